@@ -1,0 +1,79 @@
+"""What every controller provides to the closed loop.
+
+A controller declares its gains (entries of ``p``), the conditions on them
+and its internal states; given the symbolic context it returns the control
+``u = (uF, u1, u2, u3)``, the derivative of its states and named signals.
+The four tracked channels (z, phi, theta, psi) share one code path over a
+channel index: entry 0 is altitude, entries 1..3 the attitude axes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Protocol
+
+import casadi as ca
+
+from workbench.model.parameters import Condition, ParamSpec
+from workbench.model.plant import PlantParams, PlantState
+
+# Signals every controller reports, each a 4-vector over (z, phi, theta, psi).
+ESTIMATE = "est"  # estimate of the lumped disturbance of each channel
+SLIDING = "s"  # sliding / tracking surface of each channel
+
+
+@dataclass(frozen=True)
+class ControlContext:
+    """Symbolic inputs of a control law at one time instant."""
+
+    t: ca.SX
+    plant: PlantState
+    pp: PlantParams
+    gains: Mapping[str, ca.SX]
+    ref: ca.SX  # (z_d, phi_d, theta_d, psi_d)
+    ref_dot: ca.SX
+
+    @property
+    def y1(self) -> ca.SX:
+        """Measured tracked positions (z, phi, theta, psi)."""
+        return ca.vertcat(self.plant.pos[2], self.plant.att)
+
+    @property
+    def y2(self) -> ca.SX:
+        """Their rates."""
+        return ca.vertcat(self.plant.vel[2], self.plant.rate)
+
+    def drift_and_gain(self) -> tuple[ca.SX, ca.SX]:
+        """Model-based drift A0 and input gain B per channel, from (14) and (50).
+
+        Altitude: ``zddot = f1 uF - g - k3/m zdot + d3`` with ``f1 = cos(phi) cos(theta)/m``.
+        Attitude: ``yddot = -f3 k xi1 ydot + f3 xi2 u + dbar`` with ``f3 = 1/J`` (nominal).
+        """
+        pp, phi, theta = self.pp, self.plant.att[0], self.plant.att[1]
+        f1 = ca.cos(phi) * ca.cos(theta) / pp.m
+        f3 = 1 / pp.J
+        drift = ca.vertcat(-pp.g - pp.k_lin[2] / pp.m * self.plant.vel[2], -f3 * pp.k_att * pp.xi1 * self.plant.rate)
+        gain = ca.vertcat(f1, f3 * pp.xi2)
+        return drift, gain
+
+
+@dataclass(frozen=True)
+class ControlLaw:
+    u: ca.SX  # (uF, u1, u2, u3)
+    state_dot: ca.SX
+    signals: Mapping[str, ca.SX]  # each a 4-vector over the channels
+
+
+class Controller(Protocol):
+    kind: str
+    gain_specs: tuple[ParamSpec, ...]
+    conditions: tuple[Condition, ...]
+    state_names: tuple[str, ...]
+
+    def law(self, ctx: ControlContext, xc: ca.SX) -> ControlLaw: ...
+
+
+def stacked(gains: Mapping[str, ca.SX], altitude: str, attitude: str) -> ca.SX:
+    """A 4-vector gain over the channels: altitude scalar then per-axis attitude gain."""
+    return ca.vertcat(gains[altitude], gains[attitude])

@@ -1,0 +1,145 @@
+"""The controller of the paper (``kind = "ntsm-dsc"``), sections 3.1-3.4.
+
+Finite-time ESO (20)/(56), virtual control (31)/(60) as corrected in
+NOTES.md, finite-time filter (32)/(61), nonsingular terminal sliding variable
+(35)/(63), control law (36)/(64) and adaptive law (37)/(65).  Altitude and
+the three attitude axes have the same structure and run as one code path
+over the channel index (z, phi, theta, psi).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+
+from workbench.control.base import ESTIMATE, SLIDING, ControlContext, ControlLaw, stacked
+from workbench.control.primitives import nts_slope, nts_term, sig
+from workbench.model.parameters import (
+    AXES,
+    FILTER_EXPONENT,
+    POSITIVE,
+    UNIT_OPEN,
+    Condition,
+    Interval,
+    ParamSpec,
+)
+
+CHOSEN = "not given in the paper; mirrors the altitude value (studies/paper.toml)"
+
+
+@dataclass(frozen=True)
+class GainPair:
+    """An altitude gain and its per-axis attitude twin, stacked as one channel gain."""
+
+    key: str
+    altitude: str
+    attitude: str
+    alt_default: float
+    att_default: tuple[float, float, float]
+    interval: Interval
+    unit: str
+    description: str
+    alt_eq: str
+    att_eq: str
+    att_source: str = "§4.1"
+
+
+PAIRS: tuple[GainPair, ...] = (
+    GainPair("ra", "r1", "r3", 2.0, (2.0, 1.0, 0.6), POSITIVE, "-", "ESO nonlinear gain", "(20)", "(56)"),
+    GainPair("rb", "r2", "r4", 0.02, (0.05, 0.5, 0.2), POSITIVE, "-", "ESO switching gain", "(20)", "(56)"),
+    GainPair("b", "b1", "b3", 0.9, (0.8, 0.8, 0.8), UNIT_OPEN, "-", "ESO exponent", "(20)", "(56)"),
+    GainPair("La", "L1", "L3", 1.0, (1.0, 1.0, 1.0), POSITIVE, "1/s", "ESO linear gain", "(20)", "(56)", CHOSEN),
+    GainPair("Lb", "L2", "L4", 0.2, (0.2, 0.2, 0.2), POSITIVE, "1/s^2", "ESO linear gain", "(20)", "(56)", CHOSEN),
+    GainPair("l", "l1", "l2", 1.0, (1.0, 1.0, 1.0), POSITIVE, "-", "virtual-control gain", "(31)", "(60)", CHOSEN),
+    GainPair("c", "c1", "c2", 0.8, (0.9, 0.9, 0.8), UNIT_OPEN, "-", "virtual-control and reaching exponent", "(31)", "(60)"),
+    GainPair("lam_a", "lambda1", "lambda3", 0.2, (0.2, 0.2, 0.2), POSITIVE, "-", "filter gain", "(32)", "(61)", CHOSEN),
+    GainPair("lam_b", "lambda2", "lambda4", 0.3, (0.3, 0.3, 0.3), POSITIVE, "-", "filter gain", "(32)", "(61)", CHOSEN),
+    GainPair("p", "p1", "p3", 0.6, (0.6, 0.6, 0.6), FILTER_EXPONENT, "-", "filter exponent (p2 = 2 p1 - 1)", "(32)", "(61)", CHOSEN),
+    GainPair("eps", "eps", "eps2", 0.5, (2.0, 5.0, 1.0), POSITIVE, "-", "reaching gain", "(36)", "(64)"),
+    GainPair("m", "m1", "m2", 0.1, (0.1, 0.1, 0.1), POSITIVE, "-", "adaptive gain", "(37)", "(65)", CHOSEN),
+    GainPair("n", "n1", "n2", 0.1, (0.1, 0.1, 0.1), POSITIVE, "1/s", "adaptive leakage", "(37)", "(65)", CHOSEN),
+)
+
+SHARED: tuple[ParamSpec, ...] = (
+    ParamSpec("zeta", 1e-4, "-", POSITIVE, "NTSM coefficient, all channels", "eq. (15), §4.1"),
+    ParamSpec("rho", 1e-4, "-", POSITIVE, "NTSM regulariser, all channels", "eq. (15), §4.1"),
+)
+
+
+def _pair_specs(pair: GainPair) -> tuple[ParamSpec, ParamSpec]:
+    return (
+        ParamSpec(pair.altitude, pair.alt_default, pair.unit, pair.interval,
+                  f"altitude {pair.description}", f"eq. {pair.alt_eq}, §4.1"),
+        ParamSpec(pair.attitude, pair.att_default, pair.unit, pair.interval,
+                  f"attitude {pair.description}", f"eq. {pair.att_eq}, {pair.att_source}", per_axis=True),
+    )
+
+
+def _altitude_first(specs: list[tuple[ParamSpec, ParamSpec]]) -> tuple[ParamSpec, ...]:
+    return tuple(a for a, _ in specs) + tuple(b for _, b in specs)
+
+
+QUANTITIES = ("Zhat", "Dhat", "xf", "varphi", "ahat")
+_ALT_NAMES = ("Z1hat", "Z2hat", "beta_f", "varphi1", "a1hat")
+_ATT_NAMES = ("Z3hat", "Z4hat", "alpha_f", "varphi2", "a2hat")
+
+
+def channel(xc: ca.SX, q: int) -> ca.SX:
+    """Quantity ``q`` of :data:`QUANTITIES` over the 4 channels."""
+    n_q = len(QUANTITIES)
+    return ca.vertcat(xc[q], xc[n_q + 3 * q: n_q + 3 * q + 3])
+
+
+def pack(quantities: list[ca.SX]) -> ca.SX:
+    """Inverse of :func:`channel`: altitude entries first, then attitude blocks."""
+    return ca.vertcat(*(v[0] for v in quantities), *(v[1:4] for v in quantities))
+
+
+class NtsmDsc:
+    """NTSM + finite-time DSC with finite-time ESO (the proposed scheme)."""
+
+    kind = "ntsm-dsc"
+    gain_specs = SHARED[:2] + _altitude_first([_pair_specs(p) for p in PAIRS])
+    conditions = (
+        Condition("L1^2 >= 4*L2", ("L1", "L2"), lambda a, b: a * a >= 4 * b, "eq. (22)"),
+        Condition("L3^2 > 4*L4", ("L3", "L4"), lambda a, b: a * a > 4 * b, "eq. (58)", per_axis=True),
+    )
+    state_names = _ALT_NAMES + tuple(f"{q}[{a}]" for q in _ATT_NAMES for a in AXES)
+
+    def law(self, ctx: ControlContext, xc: ca.SX) -> ControlLaw:
+        k = {p.key: stacked(ctx.gains, p.altitude, p.attitude) for p in PAIRS}
+        zeta, rho = ctx.gains["zeta"], ctx.gains["rho"]
+        zhat, dhat, xf, varphi, ahat = (channel(xc, q) for q in range(len(QUANTITIES)))
+        y1, y2 = ctx.y1, ctx.y2
+        drift, gain = ctx.drift_and_gain()
+
+        # ESO variable (15)/(51) from measured states and its model part (18)/(54)
+        s_meas = y2 + nts_term(y1, zeta, rho)
+        model = y2 * nts_slope(y1, zeta, rho) + drift  # A1 = f2 + drift
+        ztil = zhat - s_meas
+
+        # virtual control (31)/(60) and finite-time filter (32)/(61)
+        e1 = y1 - ctx.ref
+        e1_dot = y2 - ctx.ref_dot
+        virtual = ctx.ref_dot - k["l"] * sig(e1, k["c"])
+        ferr = xf - virtual
+        xf_dot = varphi - k["lam_a"] * sig(ferr, k["p"])
+        varphi_dot = -k["lam_b"] * sig(ferr, 2 * k["p"] - 1)
+
+        # sliding variable (35)/(63), f2' (38)/(66), control law (36)/(64)
+        s = y2 - xf + nts_term(e1, zeta, rho)
+        f2_prime = e1_dot * nts_slope(e1, zeta, rho)
+        bracket = drift + dhat - xf_dot + f2_prime + k["eps"] * sig(s, k["c"]) + e1 + ahat * ca.sign(s)
+        u = -bracket / gain
+
+        # ESO (20)/(56) and adaptive law (37)/(65)
+        zhat_dot = dhat - k["ra"] * sig(ztil, k["b"]) - k["La"] * ztil + model + gain * u
+        dhat_dot = -k["rb"] * ca.sign(ztil) - k["Lb"] * ztil
+        ahat_dot = k["m"] * ca.fabs(s) - k["n"] * ahat
+
+        signals = {
+            ESTIMATE: dhat, SLIDING: s, "eso_err": ztil, "virtual": virtual,
+            "filter_err": ferr, "filter_dot": xf_dot, "adaptive": ahat,
+        }
+        return ControlLaw(u=u, state_dot=pack([zhat_dot, dhat_dot, xf_dot, varphi_dot, ahat_dot]), signals=signals)

@@ -1,0 +1,30 @@
+"""What produced a result: package versions, machine, study hash, command line."""
+
+from __future__ import annotations
+
+import platform
+import sys
+from importlib import metadata
+from typing import Any
+
+PACKAGES: tuple[str, ...] = ("workbench", "casadi", "numpy", "scipy", "matplotlib", "optuna")
+
+
+def versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for name in PACKAGES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def provenance(study_sha256: str, **extra: Any) -> dict[str, Any]:
+    return {
+        "versions": versions(),
+        "study_sha256": study_sha256,
+        "machine": {"platform": platform.platform(), "processor": platform.machine()},
+        "command": sys.argv,
+        **extra,
+    }

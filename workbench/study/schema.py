@@ -1,0 +1,169 @@
+"""Study files (TOML) validated into frozen dataclasses.
+
+A study is data: it is parsed with :mod:`tomllib`, every section and field is
+checked against the contract documented in the README, expressions are kept
+as text here and parsed by the safe parser when the model is built.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any
+
+from workbench.errors import InputError
+from workbench.model.parameters import suggest
+from workbench.model.plant import DISTURBANCE_NAMES, STATE_NAMES, TRACKED
+
+SECTIONS = ("name", "description", "simulation", "initial", "reference", "disturbance", "plant", "controller")
+SIMULATION_FIELDS = ("duration", "dt")
+CONTROLLER_FIELDS = ("kind", "gains")
+# dt above this cannot resolve the closed loop (the ESO and filter poles are O(1..100) 1/s)
+MAX_DT = 0.1
+
+
+class StudyError(InputError):
+    """One-line error naming the file, the field and the rule."""
+
+    def __init__(self, path: str | Path, field: str, rule: str) -> None:
+        self.path, self.field, self.rule = str(path), field, rule
+        where = f"{self.path}: {field}: " if field else f"{self.path}: "
+        super().__init__(where + rule)
+
+
+@dataclass(frozen=True)
+class SimulationSpec:
+    duration: float  # s
+    dt: float  # s
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    kind: str
+    gains: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
+
+
+@dataclass(frozen=True)
+class Study:
+    path: str
+    sha256: str
+    name: str
+    description: str
+    simulation: SimulationSpec
+    initial: Mapping[str, float]
+    reference: Mapping[str, str]
+    disturbance: Mapping[str, str]
+    plant: Mapping[str, float]
+    controller: ControllerSpec
+
+
+def load_study(path: str | Path) -> Study:
+    """Read and validate a study file; raises :class:`StudyError`."""
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise StudyError(path, "", "file not found") from None
+    except OSError as exc:
+        raise StudyError(path, "", f"cannot read file ({exc.strerror or exc})") from None
+    try:
+        data = tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise StudyError(path, "", "not UTF-8 text") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise StudyError(path, "", f"malformed TOML ({exc})") from None
+    return parse_study(data, path=str(path), sha256=hashlib.sha256(raw).hexdigest())
+
+
+def parse_study(data: Mapping[str, Any], path: str = "<study>", sha256: str = "") -> Study:
+    """Validate a decoded TOML document."""
+    if not data:
+        raise StudyError(path, "", "empty study (needs at least [simulation] and [controller])")
+    _known(path, "", data, SECTIONS)
+    sim = _table(path, "simulation", data.get("simulation"), required=True)
+    _known(path, "simulation", sim, SIMULATION_FIELDS)
+    ctrl = _table(path, "controller", data.get("controller"), required=True)
+    _known(path, "controller", ctrl, CONTROLLER_FIELDS)
+    kind = ctrl.get("kind")
+    if not isinstance(kind, str):
+        raise StudyError(path, "controller.kind", "required string (e.g. \"ntsm-dsc\")")
+    gains = _table(path, "controller.gains", ctrl.get("gains"))
+    return Study(
+        path=path,
+        sha256=sha256,
+        name=_string(path, "name", data.get("name", Path(path).stem)),
+        description=_string(path, "description", data.get("description", "")),
+        simulation=_simulation(path, sim),
+        initial=_numbers(path, "initial", _table(path, "initial", data.get("initial")), STATE_NAMES),
+        reference=_expressions(path, "reference", data.get("reference"), TRACKED),
+        disturbance=_expressions(path, "disturbance", data.get("disturbance"), DISTURBANCE_NAMES),
+        plant=MappingProxyType(dict(_table(path, "plant", data.get("plant")))),
+        controller=ControllerSpec(kind=kind, gains=MappingProxyType(dict(gains))),
+    )
+
+
+def _known(path: str, section: str, table: Mapping[str, Any], allowed: tuple[str, ...]) -> None:
+    for key in table:
+        if key not in allowed:
+            where = f"{section}.{key}" if section else key
+            what = "section" if not section else "field"
+            raise StudyError(path, where, f"unknown {what}{suggest(key, allowed)}; allowed: {', '.join(allowed)}")
+
+
+def _table(path: str, name: str, value: Any, required: bool = False) -> Mapping[str, Any]:
+    if value is None:
+        if required:
+            raise StudyError(path, name, f"missing section [{name}]")
+        return {}
+    if not isinstance(value, dict):
+        raise StudyError(path, name, f"must be a table [{name}], got {type(value).__name__}")
+    return value
+
+
+def _string(path: str, name: str, value: Any) -> str:
+    if not isinstance(value, str):
+        raise StudyError(path, name, f"must be a string, got {type(value).__name__}")
+    return value
+
+
+def _number(path: str, name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise StudyError(path, name, f"must be a finite number, got {value!r}")
+    return float(value)
+
+
+def _simulation(path: str, sim: Mapping[str, Any]) -> SimulationSpec:
+    for key in SIMULATION_FIELDS:
+        if key not in sim:
+            raise StudyError(path, f"simulation.{key}", "required (seconds)")
+    duration = _number(path, "simulation.duration", sim["duration"])
+    dt = _number(path, "simulation.dt", sim["dt"])
+    if dt <= 0 or dt > MAX_DT:
+        raise StudyError(path, "simulation.dt", f"must satisfy 0 < dt <= {MAX_DT:g} s, got {dt:g}")
+    if duration <= 0:
+        raise StudyError(path, "simulation.duration", f"must be > 0 s, got {duration:g}")
+    steps = duration / dt
+    if abs(steps - round(steps)) > 1e-9 * max(1.0, steps):
+        raise StudyError(path, "simulation.duration", f"must be a whole multiple of dt = {dt:g} ({steps:.6g} steps)")
+    return SimulationSpec(duration=duration, dt=dt)
+
+
+def _numbers(path: str, section: str, table: Mapping[str, Any], allowed: tuple[str, ...]) -> Mapping[str, float]:
+    _known(path, section, table, allowed)
+    return MappingProxyType({k: _number(path, f"{section}.{k}", v) for k, v in table.items()})
+
+
+def _expressions(path: str, section: str, value: Any, allowed: tuple[str, ...]) -> Mapping[str, str]:
+    table = _table(path, section, value)
+    _known(path, section, table, allowed)
+    out = {name: "0" for name in allowed}
+    for key, v in table.items():
+        if isinstance(v, bool) or not isinstance(v, (str, int, float)):
+            raise StudyError(path, f"{section}.{key}", f"must be an expression string in t, got {type(v).__name__}")
+        out[key] = v if isinstance(v, str) else repr(float(v))
+    return MappingProxyType(out)
