@@ -26,6 +26,8 @@ from workbench.model.parameters import (
 )
 
 CHOSEN = "not given in the paper; mirrors the altitude value (studies/paper.toml)"
+CHOSEN_FILTER = ("not given in the paper; the linearised outer loop s^3 + l3 s^2 + (l4 + l2 l3) s + l2 l4 "
+                 "is Hurwitz with margin (studies/paper.toml)")
 
 
 @dataclass(frozen=True)
@@ -53,8 +55,8 @@ PAIRS: tuple[GainPair, ...] = (
     GainPair("Lb", "L2", "L4", 0.2, (0.2, 0.2, 0.2), POSITIVE, "1/s^2", "ESO linear gain", "(20)", "(56)", CHOSEN),
     GainPair("l", "l1", "l2", 1.0, (1.0, 1.0, 1.0), POSITIVE, "-", "virtual-control gain", "(31)", "(60)", CHOSEN),
     GainPair("c", "c1", "c2", 0.8, (0.9, 0.9, 0.8), UNIT_OPEN, "-", "virtual-control and reaching exponent", "(31)", "(60)"),
-    GainPair("lam_a", "lambda1", "lambda3", 0.2, (0.2, 0.2, 0.2), POSITIVE, "-", "filter gain", "(32)", "(61)", CHOSEN),
-    GainPair("lam_b", "lambda2", "lambda4", 0.3, (0.3, 0.3, 0.3), POSITIVE, "-", "filter gain", "(32)", "(61)", CHOSEN),
+    GainPair("lam_a", "lambda1", "lambda3", 0.2, (2.0, 2.0, 2.0), POSITIVE, "-", "filter gain", "(32)", "(61)", CHOSEN_FILTER),
+    GainPair("lam_b", "lambda2", "lambda4", 0.3, (1.0, 1.0, 1.0), POSITIVE, "-", "filter gain", "(32)", "(61)", CHOSEN_FILTER),
     GainPair("p", "p1", "p3", 0.6, (0.6, 0.6, 0.6), FILTER_EXPONENT, "-", "filter exponent (p2 = 2 p1 - 1)", "(32)", "(61)", CHOSEN),
     GainPair("eps", "eps", "eps2", 0.5, (2.0, 5.0, 1.0), POSITIVE, "-", "reaching gain", "(36)", "(64)"),
     GainPair("m", "m1", "m2", 0.1, (0.1, 0.1, 0.1), POSITIVE, "-", "adaptive gain", "(37)", "(65)", CHOSEN),
@@ -96,6 +98,19 @@ def pack(quantities: list[ca.SX]) -> ca.SX:
     return ca.vertcat(*(v[0] for v in quantities), *(v[1:4] for v in quantities))
 
 
+def filter_rhs(xf: ca.SX, varphi: ca.SX, target: ca.SX, lam_a: ca.SX, lam_b: ca.SX, p: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """Finite-time filter (32)/(61): ``xf`` tracks ``target``, ``xf'`` its derivative; exponent ``2p - 1`` derived."""
+    err = xf - target
+    return varphi - lam_a * sig(err, p), -lam_b * sig(err, 2 * p - 1)
+
+
+def eso_rhs(zhat: ca.SX, dhat: ca.SX, measured: ca.SX, known: ca.SX,
+            ra: ca.SX, rb: ca.SX, b: ca.SX, La: ca.SX, Lb: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """Finite-time ESO (20)/(56) of ``measured' = known + d``: ``zhat`` tracks ``measured``, ``dhat`` the disturbance."""
+    err = zhat - measured
+    return dhat - ra * sig(err, b) - La * err + known, -rb * ca.sign(err) - Lb * err
+
+
 class NtsmDsc:
     """NTSM + finite-time DSC with finite-time ESO (the proposed scheme)."""
 
@@ -124,8 +139,7 @@ class NtsmDsc:
         e1_dot = y2 - ctx.ref_dot
         virtual = ctx.ref_dot - k["l"] * sig(e1, k["c"])
         ferr = xf - virtual
-        xf_dot = varphi - k["lam_a"] * sig(ferr, k["p"])
-        varphi_dot = -k["lam_b"] * sig(ferr, 2 * k["p"] - 1)
+        xf_dot, varphi_dot = filter_rhs(xf, varphi, virtual, k["lam_a"], k["lam_b"], k["p"])
 
         # sliding variable (35)/(63), f2' (38)/(66), control law (36)/(64)
         s = y2 - xf + nts_term(e1, zeta, rho)
@@ -134,8 +148,7 @@ class NtsmDsc:
         u = -bracket / gain
 
         # ESO (20)/(56) and adaptive law (37)/(65)
-        zhat_dot = dhat - k["ra"] * sig(ztil, k["b"]) - k["La"] * ztil + model + gain * u
-        dhat_dot = -k["rb"] * ca.sign(ztil) - k["Lb"] * ztil
+        zhat_dot, dhat_dot = eso_rhs(zhat, dhat, s_meas, model + gain * u, k["ra"], k["rb"], k["b"], k["La"], k["Lb"])
         ahat_dot = k["m"] * ca.fabs(s) - k["n"] * ahat
 
         signals = {

@@ -178,7 +178,7 @@ class ParameterLayout:
             for slot, v in zip(s.slot_names(), _as_tuple(values[s.name])):
                 if not s.interval.contains(v):
                     raise ParameterError(
-                        s.name, f"{slot} = {v:g} violates {s.interval.describe(s.name)} ({s.source})"
+                        s.name, f"{slot} = {v:g} violates {s.interval.describe(s.name)}, {s.source}"
                     )
         for c in self.conditions:
             for axis in range(3 if c.per_axis else 1):
@@ -186,7 +186,7 @@ class ParameterLayout:
                 if not c.predicate(*args):
                     where = f"[{AXES[axis]}]" if c.per_axis else ""
                     shown = ", ".join(f"{n}{where} = {a:g}" for n, a in zip(c.names, args))
-                    raise ParameterError(c.names[-1], f"{shown} violates {c.rule} ({c.source})")
+                    raise ParameterError(c.names[-1], f"{shown} violates {c.rule}, {c.source}")
 
 
 def _as_tuple(v: Value) -> tuple[float, ...]:

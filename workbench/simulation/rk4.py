@@ -1,7 +1,7 @@
 """Fixed-step classical RK4 over the whole horizon as one CasADi Function.
 
 The closed-loop ODE (controller included) is evaluated at every RK4 stage;
-the step is folded over the horizon with ``mapaccum``, so one call returns
+steps are unrolled in blocks chained over the horizon, so one call returns
 the trajectory on the grid ``t_k = k dt, k = 0..N`` and every named signal.
 """
 
@@ -57,6 +57,31 @@ def rk4_step(ode: ca.Function, dt: float) -> ca.Function:
     return ca.Function("rk4_step", [x, t, p, w], [x_next], ["x", "t", "p", "w"], ["x_next"])
 
 
+# RK4 steps unrolled inside one SX function; the horizon is a chain of such
+# blocks.  Measured on the paper study (T = 30 s, dt = 1 ms): CasADi's mapaccum
+# towers and a map over the stacked trajectory spend seconds handling wide
+# matrices, while a chain of 1 500 block calls joined by one horzcat builds in
+# under a second, evaluates in ~0.25 s and differentiates in reverse mode in ~1 s.
+BLOCK_STEPS = 20
+
+
+def block(step: ca.Function, outputs: ca.Function, k: int) -> ca.Function:
+    """``k`` RK4 steps as one SX function ``(x, T[1 x k], p, w) -> (X_next, Y)``.
+
+    ``X_next`` holds the states after each step, ``Y`` the signals at the
+    points ``T`` (the state before each step).
+    """
+    x, p, w = (ca.SX.sym(n, step.size_in(n)) for n in ("x", "p", "w"))
+    T = ca.SX.sym("T", 1, k)
+    xs, ys, xk = [], [], x
+    for j in range(k):
+        ys.append(outputs(T[0, j], xk, p, w))
+        xk = step(xk, T[0, j], p, w)
+        xs.append(xk)
+    return ca.Function(f"rk4_block{k}", [x, T, p, w], [ca.horzcat(*xs), ca.horzcat(*ys)],
+                       ["x", "T", "p", "w"], ["X_next", "Y"])
+
+
 @dataclass(frozen=True)
 class Simulation:
     """``simulate(x0, p, w) -> (X, Y)``: states and signals on the whole grid."""
@@ -66,16 +91,24 @@ class Simulation:
     function: ca.Function = field(init=False)
 
     def __post_init__(self) -> None:
-        m, h = self.model, self.horizon
-        step = rk4_step(m.ode, h.dt)
-        rollout = step.mapaccum("rollout", h.steps)
+        m, grid = self.model, self.horizon.grid
+        step = rk4_step(m.ode, self.horizon.dt)
         x0 = ca.MX.sym("x0", m.nx)
         p = ca.MX.sym("p", m.layout.size)
         w = ca.MX.sym("w", m.scenario.w.numel())
-        grid = h.grid
-        X = ca.horzcat(x0, rollout(x0, ca.DM(grid[:-1]).T, p, w))
-        Y = m.outputs.map(h.steps + 1)(ca.DM(grid).T, X, p, w)
-        f = ca.Function("simulate", [x0, p, w], [X, Y], ["x0", "p", "w"], ["X", "Y"])
+        blocks: dict[int, ca.Function] = {}
+        xs, ys, x = [x0], [], x0
+        for start in range(0, grid.size - 1, BLOCK_STEPS):
+            times = grid[start: min(start + BLOCK_STEPS, grid.size - 1)]
+            if times.size not in blocks:
+                blocks[times.size] = block(step, m.outputs, times.size)
+            f = blocks[times.size]
+            X_next, Y = f(x, ca.DM(times).T, p, w)
+            xs.append(X_next)
+            ys.append(Y)
+            x = X_next[:, -1]
+        ys.append(m.outputs(grid[-1], x, p, w))
+        f = ca.Function("simulate", [x0, p, w], [ca.horzcat(*xs), ca.horzcat(*ys)], ["x0", "p", "w"], ["X", "Y"])
         assert not f.has_free()
         object.__setattr__(self, "function", f)
 

@@ -1,0 +1,65 @@
+"""G(e), its AD slope against the printed closed forms, and the guarded powers."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+import reference_numpy as ref
+
+from workbench.control.primitives import abs_pow, nts_slope, nts_term, sig
+
+RNG = np.random.default_rng(20211029)
+
+
+def _slope_function(n: int) -> ca.Function:
+    e, zeta, rho = ca.SX.sym("e", n), ca.SX.sym("zeta"), ca.SX.sym("rho")
+    return ca.Function("slope", [e, zeta, rho], [nts_slope(e, zeta, rho), nts_term(e, zeta, rho)])
+
+
+@pytest.mark.parametrize("zeta, rho", [(1e-4, 1e-4), (0.7, 0.3), (2.0, 1e-6)])
+def test_ad_slope_matches_closed_forms_17_38(zeta, rho):
+    """AD of G against the two-branch closed form of (17)/(38)/(53)/(66), both signs."""
+    n = 400
+    e = RNG.choice([-1.0, 1.0], n) * 10 ** RNG.uniform(-6, 1.0, n)
+    edot = RNG.normal(size=n)
+    slope, value = (np.asarray(v).ravel() for v in _slope_function(n)(e, zeta, rho))
+    closed = ref.f2_closed_form(e, edot, zeta, rho)
+    np.testing.assert_allclose(edot * slope, closed, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(value, ref.G(e, zeta, rho), rtol=1e-13)
+    assert (e < 0).sum() > 100 and (e > 0).sum() > 100
+
+
+def test_slope_at_zero_is_the_papers_zero():
+    slope, value = _slope_function(1)(0.0, 1e-4, 1e-4)
+    assert float(slope) == 0.0 and float(value) == 0.0
+    assert ref.f2_closed_form(np.array([0.0]), np.array([3.0]), 1e-4, 1e-4)[0] == 0.0
+
+
+def test_ad_slope_detects_a_mutated_closed_form():
+    """The comparison can fail: dropping the factor 4 of (17) is caught."""
+    e = np.linspace(0.1, 2.0, 20)
+    slope = np.asarray(_slope_function(20)(e, 0.5, 0.1)[0]).ravel()
+    mutated = 0.5 * (1 + e * (np.arctan(e) + 0.1)) / np.sqrt(0.1 + np.arctan(e))
+    assert np.max(np.abs(slope - mutated)) > 1e-2
+
+
+def test_guarded_power_values_unchanged():
+    x = np.array([-3.0, -1e-12, 0.0, 1e-300, 0.5, 2.0])
+    b = 0.37
+    xs, bs = ca.SX.sym("x", x.size), ca.SX.sym("b")
+    f = ca.Function("f", [xs, bs], [abs_pow(xs, bs), sig(xs, bs)])
+    a, s = (np.asarray(v).ravel() for v in f(x, b))
+    np.testing.assert_array_equal(a, np.abs(x) ** b)
+    np.testing.assert_array_equal(s, np.abs(x) ** b * np.sign(x))
+
+
+def test_guarded_power_has_finite_derivatives_where_the_naive_one_does_not():
+    xs, bs = ca.SX.sym("x"), ca.SX.sym("b")
+    args = ca.vertcat(xs, bs)
+    guarded = ca.Function("g", [xs, bs], [ca.jacobian(sig(xs, bs), args)])
+    naive = ca.Function("n", [xs, bs], [ca.jacobian(ca.fabs(xs) ** bs * ca.sign(xs), args)])
+    assert np.all(np.isfinite(np.asarray(guarded(0.0, 0.6))))
+    assert not np.all(np.isfinite(np.asarray(naive(0.0, 0.6))))
+    # away from 0 both are the exact derivative
+    np.testing.assert_allclose(np.asarray(guarded(-0.3, 0.6)), np.asarray(naive(-0.3, 0.6)), rtol=1e-14)

@@ -1,0 +1,40 @@
+"""Exact gradients of the tracking metrics with respect to ``p`` (reverse-mode AD
+through the whole simulation): one compiled function, not one run per gain."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from workbench.analysis.metrics import METRICS, TrackingMetrics
+from workbench.model.plant import TRACKED
+
+METRIC_KEYS: tuple[str, ...] = tuple(f"{m}.{c}" for m in METRICS for c in TRACKED)
+
+
+@dataclass(frozen=True)
+class MetricGradients:
+    """``gradient(x0, p, w, v) -> d(v . metrics)/dp``; one adjoint sweep per weight vector ``v``."""
+
+    metrics: TrackingMetrics
+    function: ca.Function = field(init=False)
+
+    def __post_init__(self) -> None:
+        f = self.metrics.function
+        x0, p, w = (ca.MX.sym(n, f.size_in(n)) for n in ("x0", "p", "w"))
+        v = ca.MX.sym("v", len(METRIC_KEYS))
+        out = f(x0=x0, p=p, w=w)
+        scalar = ca.dot(v, ca.vertcat(*(out[m] for m in METRICS)))
+        g = ca.Function("metric_gradient", [x0, p, w, v], [ca.gradient(scalar, p)],
+                        ["x0", "p", "w", "v"], ["dJ_dp"])
+        assert not g.has_free()
+        object.__setattr__(self, "function", g)
+
+    def jacobian(self, x0: np.ndarray, p: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
+        """All metric gradients: rows METRIC_KEYS, columns the slots of ``p``."""
+        n = len(METRIC_KEYS)
+        batched = self.function.map(n)
+        w = np.zeros(0) if w is None else w
+        return np.asarray(batched(x0, p, w, np.eye(n))).T

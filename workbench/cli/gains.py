@@ -1,0 +1,38 @@
+"""``workbench gains``: the declared entries of ``p`` with units, rules and sources."""
+
+from __future__ import annotations
+
+import argparse
+
+from workbench.control import CONTROLLERS
+from workbench.model.parameters import ParameterLayout
+from workbench.model.plant import PLANT_SPECS
+
+
+class Gains:
+    name = "gains"
+    help = "list every gain and plant parameter: default, unit, admissible range, paper source"
+
+    def add_arguments(self, parser: argparse.ArgumentParser) -> None:
+        parser.add_argument("--kind", default="ntsm-dsc", choices=sorted(CONTROLLERS), help="controller kind")
+        parser.add_argument("--markdown", action="store_true", help="print a Markdown table")
+
+    def run(self, args: argparse.Namespace) -> int:
+        ctrl = CONTROLLERS[args.kind]()
+        layout = ParameterLayout(ctrl.gain_specs + PLANT_SPECS, ctrl.conditions)
+        rows = [("name", "default", "unit", "rule", "source")]
+        for s in layout.specs:
+            default = "[" + ", ".join(f"{v:g}" for v in s.default) + "]" if isinstance(s.default, tuple) else f"{s.default:g}"
+            rows.append((s.name + ("[axis]" if s.per_axis else ""), default, s.unit, s.interval.describe(s.name), s.source))
+        for c in layout.conditions:
+            rows.append(("+".join(c.names), "", "", c.rule + (" per axis" if c.per_axis else ""), c.source))
+        if args.markdown:
+            print("| " + " | ".join(rows[0]) + " |")
+            print("|" + "---|" * len(rows[0]))
+            for r in rows[1:]:
+                print("| " + " | ".join(r) + " |")
+        else:
+            widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+            for r in rows:
+                print("  ".join(v.ljust(w) for v, w in zip(r, widths)).rstrip())
+        return 0
