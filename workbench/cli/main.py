@@ -8,6 +8,7 @@ import traceback
 from collections.abc import Sequence
 
 from workbench.cli.base import Command
+from workbench.cli.compare import Compare
 from workbench.cli.gains import Gains
 from workbench.cli.simulate import Simulate
 from workbench.errors import DivergenceError, InputError
@@ -16,7 +17,7 @@ EXIT_INPUT = 2  # bad study file, gain or command line
 EXIT_DIVERGED = 3  # the simulation left the model's domain
 EXIT_INTERNAL = 1
 
-COMMANDS: tuple[Command, ...] = (Simulate(), Gains())
+COMMANDS: tuple[Command, ...] = (Simulate(), Compare(), Gains())
 
 
 def parser() -> argparse.ArgumentParser:

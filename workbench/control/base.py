@@ -15,7 +15,7 @@ from typing import Protocol
 
 import casadi as ca
 
-from workbench.model.parameters import Condition, ParamSpec
+from workbench.model.parameters import AXES, Condition, Interval, ParamSpec
 from workbench.model.plant import PlantParams, PlantState
 
 # Signals every controller reports, each a 4-vector over (z, phi, theta, psi).
@@ -77,3 +77,53 @@ class Controller(Protocol):
 def stacked(gains: Mapping[str, ca.SX], altitude: str, attitude: str) -> ca.SX:
     """A 4-vector gain over the channels: altitude scalar then per-axis attitude gain."""
     return ca.vertcat(gains[altitude], gains[attitude])
+
+
+@dataclass(frozen=True)
+class GainPair:
+    """An altitude gain and its per-axis attitude twin, stacked as one channel gain."""
+
+    key: str
+    altitude: str
+    attitude: str
+    alt_default: float
+    att_default: tuple[float, float, float]
+    interval: Interval
+    unit: str
+    description: str
+    alt_eq: str
+    att_eq: str
+    att_source: str = "§4.1"
+    alt_source: str = "§4.1"
+
+
+def pair_specs(pairs: tuple[GainPair, ...]) -> tuple[ParamSpec, ...]:
+    """Declared entries of ``p``: the altitude gains first, then the per-axis attitude gains."""
+    alt = tuple(ParamSpec(g.altitude, g.alt_default, g.unit, g.interval, f"altitude {g.description}",
+                          f"eq. {g.alt_eq}, {g.alt_source}") for g in pairs)
+    att = tuple(ParamSpec(g.attitude, g.att_default, g.unit, g.interval, f"attitude {g.description}",
+                          f"eq. {g.att_eq}, {g.att_source}", per_axis=True) for g in pairs)
+    return alt + att
+
+
+@dataclass(frozen=True)
+class ChannelStates:
+    """Controller states: one name per quantity for altitude and for attitude.
+
+    Layout: the altitude entries of every quantity, then per quantity the three
+    attitude axes.  :meth:`split` gives each quantity as a 4-vector over the channels.
+    """
+
+    altitude: tuple[str, ...]
+    attitude: tuple[str, ...]
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return self.altitude + tuple(f"{q}[{a}]" for q in self.attitude for a in AXES)
+
+    def split(self, xc: ca.SX) -> list[ca.SX]:
+        n = len(self.altitude)
+        return [ca.vertcat(xc[q], xc[n + 3 * q: n + 3 * q + 3]) for q in range(n)]
+
+    def pack(self, quantities: list[ca.SX]) -> ca.SX:
+        return ca.vertcat(*(v[0] for v in quantities), *(v[1:4] for v in quantities))

@@ -9,42 +9,24 @@ over the channel index (z, phi, theta, psi).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import casadi as ca
 
-from workbench.control.base import ESTIMATE, SLIDING, ControlContext, ControlLaw, stacked
-from workbench.control.primitives import nts_slope, nts_term, sig
-from workbench.model.parameters import (
-    AXES,
-    FILTER_EXPONENT,
-    POSITIVE,
-    UNIT_OPEN,
-    Condition,
-    Interval,
-    ParamSpec,
+from workbench.control.base import (
+    ESTIMATE,
+    SLIDING,
+    ChannelStates,
+    ControlContext,
+    ControlLaw,
+    GainPair,
+    pair_specs,
+    stacked,
 )
+from workbench.control.primitives import nts_slope, nts_term, sig
+from workbench.model.parameters import FILTER_EXPONENT, POSITIVE, UNIT_OPEN, Condition, ParamSpec
 
 CHOSEN = "not given in the paper; mirrors the altitude value (studies/paper.toml)"
 CHOSEN_FILTER = ("not given in the paper; the linearised outer loop s^3 + l3 s^2 + (l4 + l2 l3) s + l2 l4 "
                  "is Hurwitz with margin (studies/paper.toml)")
-
-
-@dataclass(frozen=True)
-class GainPair:
-    """An altitude gain and its per-axis attitude twin, stacked as one channel gain."""
-
-    key: str
-    altitude: str
-    attitude: str
-    alt_default: float
-    att_default: tuple[float, float, float]
-    interval: Interval
-    unit: str
-    description: str
-    alt_eq: str
-    att_eq: str
-    att_source: str = "§4.1"
 
 
 PAIRS: tuple[GainPair, ...] = (
@@ -69,33 +51,10 @@ SHARED: tuple[ParamSpec, ...] = (
 )
 
 
-def _pair_specs(pair: GainPair) -> tuple[ParamSpec, ParamSpec]:
-    return (
-        ParamSpec(pair.altitude, pair.alt_default, pair.unit, pair.interval,
-                  f"altitude {pair.description}", f"eq. {pair.alt_eq}, §4.1"),
-        ParamSpec(pair.attitude, pair.att_default, pair.unit, pair.interval,
-                  f"attitude {pair.description}", f"eq. {pair.att_eq}, {pair.att_source}", per_axis=True),
-    )
-
-
-def _altitude_first(specs: list[tuple[ParamSpec, ParamSpec]]) -> tuple[ParamSpec, ...]:
-    return tuple(a for a, _ in specs) + tuple(b for _, b in specs)
-
-
-QUANTITIES = ("Zhat", "Dhat", "xf", "varphi", "ahat")
-_ALT_NAMES = ("Z1hat", "Z2hat", "beta_f", "varphi1", "a1hat")
-_ATT_NAMES = ("Z3hat", "Z4hat", "alpha_f", "varphi2", "a2hat")
-
-
-def channel(xc: ca.SX, q: int) -> ca.SX:
-    """Quantity ``q`` of :data:`QUANTITIES` over the 4 channels."""
-    n_q = len(QUANTITIES)
-    return ca.vertcat(xc[q], xc[n_q + 3 * q: n_q + 3 * q + 3])
-
-
-def pack(quantities: list[ca.SX]) -> ca.SX:
-    """Inverse of :func:`channel`: altitude entries first, then attitude blocks."""
-    return ca.vertcat(*(v[0] for v in quantities), *(v[1:4] for v in quantities))
+STATES = ChannelStates(
+    altitude=("Z1hat", "Z2hat", "beta_f", "varphi1", "a1hat"),
+    attitude=("Z3hat", "Z4hat", "alpha_f", "varphi2", "a2hat"),
+)
 
 
 def filter_rhs(xf: ca.SX, varphi: ca.SX, target: ca.SX, lam_a: ca.SX, lam_b: ca.SX, p: ca.SX) -> tuple[ca.SX, ca.SX]:
@@ -115,17 +74,17 @@ class NtsmDsc:
     """NTSM + finite-time DSC with finite-time ESO (the proposed scheme)."""
 
     kind = "ntsm-dsc"
-    gain_specs = SHARED[:2] + _altitude_first([_pair_specs(p) for p in PAIRS])
+    gain_specs = SHARED + pair_specs(PAIRS)
     conditions = (
         Condition("L1^2 >= 4*L2", ("L1", "L2"), lambda a, b: a * a >= 4 * b, "eq. (22)"),
         Condition("L3^2 > 4*L4", ("L3", "L4"), lambda a, b: a * a > 4 * b, "eq. (58)", per_axis=True),
     )
-    state_names = _ALT_NAMES + tuple(f"{q}[{a}]" for q in _ATT_NAMES for a in AXES)
+    state_names = STATES.names
 
     def law(self, ctx: ControlContext, xc: ca.SX) -> ControlLaw:
         k = {p.key: stacked(ctx.gains, p.altitude, p.attitude) for p in PAIRS}
         zeta, rho = ctx.gains["zeta"], ctx.gains["rho"]
-        zhat, dhat, xf, varphi, ahat = (channel(xc, q) for q in range(len(QUANTITIES)))
+        zhat, dhat, xf, varphi, ahat = STATES.split(xc)
         y1, y2 = ctx.y1, ctx.y2
         drift, gain = ctx.drift_and_gain()
 
@@ -155,4 +114,4 @@ class NtsmDsc:
             ESTIMATE: dhat, SLIDING: s, "eso_err": ztil, "virtual": virtual,
             "filter_err": ferr, "filter_dot": xf_dot, "adaptive": ahat,
         }
-        return ControlLaw(u=u, state_dot=pack([zhat_dot, dhat_dot, xf_dot, varphi_dot, ahat_dot]), signals=signals)
+        return ControlLaw(u=u, state_dot=STATES.pack([zhat_dot, dhat_dot, xf_dot, varphi_dot, ahat_dot]), signals=signals)

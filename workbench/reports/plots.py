@@ -1,70 +1,120 @@
-"""Figures of simulated runs (PNG), one function per figure.
+"""Figures of simulated runs (PNG): Figures 2-6 of the paper, one 2x2 panel each.
 
-Every function takes labelled trajectories, so one scheme or a comparison of
-several plot the same way.  Angles are shown in degrees, z in metres.
+Every figure takes labelled trajectories, so one scheme or a comparison of
+several plot the same way.  Angles and rates are shown in degrees, z in metres.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402  (backend must be chosen first)
+import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first)
+import numpy as np  # noqa: E402
 
-from workbench.analysis.metrics import DISPLAY_SCALE, DISPLAY_UNIT  # noqa: E402
+from workbench.analysis.metrics import DISPLAY_SCALE  # noqa: E402
 from workbench.model.plant import TRACKED  # noqa: E402
 from workbench.simulation.result import Trajectory  # noqa: E402
 
-LABELS = {"z": "z", "phi": "φ", "theta": "θ", "psi": "ψ"}
+SYMBOL = {"z": "z", "phi": "φ", "theta": "θ", "psi": "ψ"}
 FIGSIZE = (10, 6.5)
 DPI = 130
+Panel = Callable[[str], str]  # channel -> signal name
 
 
-def _panels(title: str):
+@dataclass(frozen=True)
+class Figure:
+    """One 2x2 figure over the tracked channels."""
+
+    file: str
+    title: str
+    signal: Panel
+    ylabel: Callable[[str], str]
+    scale: Callable[[str], float]
+    reference: Panel | None = None  # drawn once, black dashed
+    reference_label: str = "reference"
+    zero_line: bool = False
+
+
+def _deg(ch: str) -> float:
+    return DISPLAY_SCALE[ch]
+
+
+def _unit(ch: str, lin: str, ang: str) -> str:
+    return lin if ch == "z" else ang
+
+
+CONTROL = {"z": "uF", "phi": "u1", "theta": "u2", "psi": "u3"}
+RATE = {"z": "zdot", "phi": "phidot", "theta": "thetadot", "psi": "psidot"}
+
+TRACKING = Figure("tracking.png", "Trajectory / attitude tracking (Fig. 2)", lambda c: c,
+                  lambda c: f"{SYMBOL[c]} [{_unit(c, 'm', 'deg')}]", _deg, reference=lambda c: f"ref_{c}")
+ERRORS = Figure("errors.png", "Tracking errors, state − reference (Fig. 3)", lambda c: f"err_{c}",
+                lambda c: f"e_{SYMBOL[c]} [{_unit(c, 'm', 'deg')}]", _deg, zero_line=True)
+VELOCITIES = Figure("velocities.png", "Linear / angular velocity (Fig. 4)", lambda c: RATE[c],
+                    lambda c: f"d{SYMBOL[c]}/dt [{_unit(c, 'm/s', 'deg/s')}]", _deg, reference=lambda c: f"dref_{c}",
+                    reference_label="reference rate")
+CONTROLS = Figure("controls.png", "Control inputs (Fig. 5)", lambda c: CONTROL[c],
+                  lambda c: f"{CONTROL[c]} [{_unit(c, 'N', 'N·m')}]", lambda c: 1.0)
+ESTIMATES = Figure("estimates.png", "ESO estimates against the true lumped disturbance", lambda c: f"est_{c}",
+                   lambda c: f"{SYMBOL[c]} channel [{_unit(c, 'm/s²', 'rad/s²')}]", lambda c: 1.0,
+                   reference=lambda c: f"dist_{c}", reference_label="true disturbance")
+OBSERVATION = Figure("observation_errors.png", "ESO observation errors, estimate − true (Fig. 6)",
+                     lambda c: f"obs_err_{c}", lambda c: f"{SYMBOL[c]} channel [{_unit(c, 'm/s²', 'rad/s²')}]",
+                     lambda c: 1.0, zero_line=True)
+PAPER_FIGURES = (TRACKING, ERRORS, VELOCITIES, CONTROLS, ESTIMATES, OBSERVATION)
+
+
+def plot(fig_spec: Figure, runs: Mapping[str, Trajectory], folder: Path) -> Path:
+    """Draw ``fig_spec`` for every labelled run into ``folder``."""
+    fig, axes = plt.subplots(2, 2, figsize=FIGSIZE, sharex=True)
+    fig.suptitle(fig_spec.title)
+    first = next(iter(runs.values()))
+    for ax, ch in zip(axes.ravel(), TRACKED):
+        k = fig_spec.scale(ch)
+        if fig_spec.reference is not None:
+            ax.plot(first.t, k * first[fig_spec.reference(ch)], "k--", lw=1.2, label=fig_spec.reference_label)
+        for label, tr in runs.items():
+            ax.plot(tr.t, k * tr[fig_spec.signal(ch)], lw=1.0, label=label)
+        if fig_spec.zero_line:
+            ax.axhline(0.0, color="k", lw=0.6)
+        ax.set_ylabel(fig_spec.ylabel(ch))
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best", fontsize=8)
+    for ax in axes[1]:
+        ax.set_xlabel("t [s]")
+    return _save(fig, folder / fig_spec.file)
+
+
+def plot_envelope(signal: Callable[[str], str], runs: np.ndarray, t: np.ndarray, names: tuple[str, ...],
+                  title: str, ylabel: Callable[[str], str], scale: Callable[[str], float], path: Path) -> Path:
+    """Monte Carlo: every run thin, with the min-max envelope shaded. ``runs``: (R, n_signals, N+1)."""
     fig, axes = plt.subplots(2, 2, figsize=FIGSIZE, sharex=True)
     fig.suptitle(title)
-    return fig, axes.ravel()
+    for ax, ch in zip(axes.ravel(), TRACKED):
+        y = scale(ch) * runs[:, names.index(signal(ch)), :]
+        finite = np.all(np.isfinite(y), axis=1)
+        for row in y[finite]:
+            ax.plot(t, row, lw=0.4, alpha=0.35, color="tab:blue")
+        if finite.any():
+            ax.fill_between(t, y[finite].min(axis=0), y[finite].max(axis=0), color="tab:orange", alpha=0.25,
+                            label=f"envelope of {int(finite.sum())} runs")
+        ax.axhline(0.0, color="k", lw=0.6)
+        ax.set_ylabel(ylabel(ch))
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best", fontsize=8)
+    for ax in axes[1]:
+        ax.set_xlabel("t [s]")
+    return _save(fig, path)
 
 
 def _save(fig, path: Path) -> Path:
-    for ax in fig.axes:
-        ax.grid(True, alpha=0.3)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=DPI)
     plt.close(fig)
     return path
-
-
-def plot_tracking(runs: Mapping[str, Trajectory], path: Path) -> Path:
-    """Tracked channels against their references (Figure 2)."""
-    fig, axes = _panels("Trajectory / attitude tracking")
-    first = next(iter(runs.values()))
-    for ax, ch in zip(axes, TRACKED):
-        k = DISPLAY_SCALE[ch]
-        ax.plot(first.t, k * first[f"ref_{ch}"], "k--", lw=1.2, label="reference")
-        for label, tr in runs.items():
-            ax.plot(tr.t, k * tr[ch], lw=1.0, label=label)
-        ax.set_ylabel(f"{LABELS[ch]} [{DISPLAY_UNIT[ch]}]")
-        ax.legend(loc="best", fontsize=8)
-    for ax in axes[2:]:
-        ax.set_xlabel("t [s]")
-    return _save(fig, path)
-
-
-def plot_errors(runs: Mapping[str, Trajectory], path: Path) -> Path:
-    """Tracking errors state - reference (Figure 3)."""
-    fig, axes = _panels("Tracking errors (state − reference)")
-    for ax, ch in zip(axes, TRACKED):
-        k = DISPLAY_SCALE[ch]
-        for label, tr in runs.items():
-            ax.plot(tr.t, k * tr[f"err_{ch}"], lw=1.0, label=label)
-        ax.axhline(0.0, color="k", lw=0.6)
-        ax.set_ylabel(f"e_{LABELS[ch]} [{DISPLAY_UNIT[ch]}]")
-        ax.legend(loc="best", fontsize=8)
-    for ax in axes[2:]:
-        ax.set_xlabel("t [s]")
-    return _save(fig, path)

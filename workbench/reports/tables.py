@@ -21,3 +21,30 @@ def table1(rows: Mapping[str, Metrics]) -> str:
     widths = [max(len(r[i]) for r in [head, *body]) for i in range(len(head))]
     fmt = "  ".join(f"{{:<{w}}}" if i < 2 else f"{{:>{w}}}" for i, w in enumerate(widths))
     return "\n".join(fmt.format(*r) for r in [head, *body])
+
+
+def ratios(ours: Mapping[str, Metrics], paper: Mapping[str, Metrics]) -> dict[str, dict[str, dict[str, float]]]:
+    """ours / paper per scheme, metric and channel (schemes present in both)."""
+    return {
+        kind: {m: {c: ours[kind][m][c] / paper[kind][m][c] for c in TRACKED} for m in ("mae", "rmse")}
+        for kind in ours if kind in paper
+    }
+
+
+def table1_beside_paper(ours: Mapping[str, Metrics], paper: Mapping[str, Metrics],
+                        labels: Mapping[str, str]) -> str:
+    """Table 1 with our value, the printed value and their ratio in every cell: ``ours / paper (ratio)``."""
+    r = ratios(ours, paper)
+    head = ["index", "scheme"] + [f"{c} ({DISPLAY_UNIT[c]}): ours / paper (ratio)" for c in TRACKED]
+    body = []
+    for metric in ("mae", "rmse"):
+        for kind, m in ours.items():
+            cells = [
+                f"{m[metric][c]:.4f} / {paper[kind][metric][c]:.4f} ({r[kind][metric][c]:.2f})" if kind in paper
+                else f"{m[metric][c]:.4f}"
+                for c in TRACKED
+            ]
+            body.append([metric.upper(), labels.get(kind, kind)] + cells)
+    widths = [max(len(row[i]) for row in [head, *body]) for i in range(len(head))]
+    fmt = "  ".join(f"{{:<{w}}}" if i < 2 else f"{{:>{w}}}" for i, w in enumerate(widths))
+    return "\n".join(fmt.format(*row) for row in [head, *body])

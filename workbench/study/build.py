@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from dataclasses import dataclass
 
 import casadi as ca
@@ -30,10 +29,11 @@ class Experiment:
     p: np.ndarray
     w: np.ndarray
 
-    def parameter_vector(self, gains: Mapping[str, object] | None = None) -> np.ndarray:
-        """``p`` of this study with further gain overrides (validated)."""
-        merged = {**self.study.controller.gains, **self.study.plant, **(gains or {})}
-        return self.model.layout.vector(merged)
+    role: str = "controller"
+
+    @property
+    def kind(self) -> str:
+        return self.study.role(self.role).kind
 
 
 def scenario_from_study(study: Study) -> Scenario:
@@ -50,31 +50,31 @@ def scenario_from_study(study: Study) -> Scenario:
     return Scenario(t=t, reference=ref, disturbance=dist)
 
 
-def parameter_values(study: Study, model: ClosedLoop) -> np.ndarray:
+def parameter_values(study: Study, model: ClosedLoop, role: str = "controller") -> np.ndarray:
     """Validated ``p``: controller gains and plant overrides, each checked in its own section."""
     gain_names = tuple(s.name for s in model.controller.gain_specs)
-    for section, table, allowed in (("controller.gains", study.controller.gains, gain_names),
+    gains = study.role(role).gains
+    for section, table, allowed in ((f"{role}.gains", gains, gain_names),
                                     ("plant", study.plant, PLANT_NAMES)):
         for name in table:
             if name not in allowed:
-                raise StudyError(study.path, f"{section}.{name}",
+                raise StudyError(study.source, f"{section}.{name}",
                                  f"unknown name{suggest(name, allowed)}; allowed: {', '.join(allowed)}")
     try:
-        return model.layout.vector({**study.controller.gains, **study.plant})
+        return model.layout.vector({**gains, **study.plant})
     except ParameterError as exc:
-        section = "plant" if exc.field in PLANT_NAMES else "controller.gains"
-        raise StudyError(study.path, f"{section}.{exc.field}", exc.message) from None
+        section = "plant" if exc.field in PLANT_NAMES else f"{role}.gains"
+        raise StudyError(study.source, f"{section}.{exc.field}", exc.message) from None
 
 
-def build_experiment(study: Study) -> Experiment:
-    """Seal the closed loop of ``study`` and compile its whole-horizon simulation."""
-    kinds = tuple(CONTROLLERS)
-    if study.controller.kind not in CONTROLLERS:
-        raise StudyError(study.path, "controller.kind",
-                         f"unknown controller {study.controller.kind!r}{suggest(study.controller.kind, kinds)}; "
-                         f"allowed: {', '.join(kinds)}")
-    model = ClosedLoop(CONTROLLERS[study.controller.kind](), scenario_from_study(study))
-    p = parameter_values(study, model)
+def build_experiment(study: Study, role: str = "controller") -> Experiment:
+    """Seal the closed loop of ``study``'s ``[controller]`` (or ``[baseline]``) and compile its simulation."""
+    kind, kinds = study.role(role).kind, tuple(CONTROLLERS)
+    if kind not in CONTROLLERS:
+        raise StudyError(study.path, f"{role}.kind",
+                         f"unknown controller {kind!r}{suggest(kind, kinds)}; allowed: {', '.join(kinds)}")
+    model = ClosedLoop(CONTROLLERS[kind](), scenario_from_study(study))
+    p = parameter_values(study, model, role)
     horizon = Horizon(study.simulation.duration, study.simulation.dt)
     return Experiment(study=study, model=model, simulation=Simulation(model, horizon),
-                      x0=model.initial_state(dict(study.initial)), p=p, w=np.zeros(0))
+                      x0=model.initial_state(dict(study.initial)), p=p, w=np.zeros(0), role=role)

@@ -20,7 +20,8 @@ from workbench.errors import InputError
 from workbench.model.parameters import suggest
 from workbench.model.plant import DISTURBANCE_NAMES, STATE_NAMES, TRACKED
 
-SECTIONS = ("name", "description", "simulation", "initial", "reference", "disturbance", "plant", "controller")
+SECTIONS = ("name", "description", "simulation", "initial", "reference", "disturbance", "plant", "controller",
+            "baseline")
 SIMULATION_FIELDS = ("duration", "dt")
 CONTROLLER_FIELDS = ("kind", "gains")
 # dt above this cannot resolve the closed loop (the ESO and filter poles are O(1..100) 1/s)
@@ -60,6 +61,20 @@ class Study:
     disturbance: Mapping[str, str]
     plant: Mapping[str, float]
     controller: ControllerSpec
+    baseline: ControllerSpec | None = None
+    gains_file: str | None = None  # a --gains fragment merged over the study (its hash is in sha256)
+
+    @property
+    def source(self) -> str:
+        """The file(s) values came from, for error messages."""
+        return self.path if self.gains_file is None else f"{self.path} + {self.gains_file}"
+
+    def role(self, role: str) -> ControllerSpec:
+        """The ``controller`` or the ``baseline`` section."""
+        spec = self.controller if role == "controller" else self.baseline
+        if spec is None:
+            raise StudyError(self.path, role, f"missing section [{role}] (needed to compare against a baseline)")
+        return spec
 
 
 def load_study(path: str | Path) -> Study:
@@ -87,12 +102,6 @@ def parse_study(data: Mapping[str, Any], path: str = "<study>", sha256: str = ""
     _known(path, "", data, SECTIONS)
     sim = _table(path, "simulation", data.get("simulation"), required=True)
     _known(path, "simulation", sim, SIMULATION_FIELDS)
-    ctrl = _table(path, "controller", data.get("controller"), required=True)
-    _known(path, "controller", ctrl, CONTROLLER_FIELDS)
-    kind = ctrl.get("kind")
-    if not isinstance(kind, str):
-        raise StudyError(path, "controller.kind", "required string (e.g. \"ntsm-dsc\")")
-    gains = _table(path, "controller.gains", ctrl.get("gains"))
     return Study(
         path=path,
         sha256=sha256,
@@ -103,8 +112,19 @@ def parse_study(data: Mapping[str, Any], path: str = "<study>", sha256: str = ""
         reference=_expressions(path, "reference", data.get("reference"), TRACKED),
         disturbance=_expressions(path, "disturbance", data.get("disturbance"), DISTURBANCE_NAMES),
         plant=MappingProxyType(dict(_table(path, "plant", data.get("plant")))),
-        controller=ControllerSpec(kind=kind, gains=MappingProxyType(dict(gains))),
+        controller=_controller(path, "controller", data.get("controller")),
+        baseline=_controller(path, "baseline", data.get("baseline")) if "baseline" in data else None,
     )
+
+
+def _controller(path: str, section: str, value: Any) -> ControllerSpec:
+    ctrl = _table(path, section, value, required=True)
+    _known(path, section, ctrl, CONTROLLER_FIELDS)
+    kind = ctrl.get("kind")
+    if not isinstance(kind, str):
+        raise StudyError(path, f"{section}.kind", "required string (e.g. \"ntsm-dsc\" or \"ftdsc\")")
+    gains = _table(path, f"{section}.gains", ctrl.get("gains"))
+    return ControllerSpec(kind=kind, gains=MappingProxyType(dict(gains)))
 
 
 def _known(path: str, section: str, table: Mapping[str, Any], allowed: tuple[str, ...]) -> None:

@@ -1,0 +1,64 @@
+"""``workbench compare STUDY``: the proposed controller against the baseline, beside Table 1."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from workbench.analysis.paper import TABLE1
+from workbench.analysis.run import RunResult, run_study
+from workbench.cli.common import add_gains_argument, load_with_gains
+from workbench.io import atomic_write_json
+from workbench.provenance import provenance
+from workbench.reports.plots import PAPER_FIGURES, plot
+from workbench.reports.tables import ratios, table1_beside_paper
+from workbench.study.schema import Study
+
+LABELS = {"ntsm-dsc": "proposed (ntsm-dsc)", "ftdsc": "FTDSC (reconstruction)"}
+
+
+def compare(study: Study) -> dict[str, RunResult]:
+    """Both controllers of ``study`` on the same scenario."""
+    return {res.experiment.kind: res for res in (run_study(study, "controller"), run_study(study, "baseline"))}
+
+
+def compare_record(study: Study, runs: dict[str, RunResult]) -> dict:
+    ours = {k: r.metrics for k, r in runs.items()}
+    return {
+        "study": study.name,
+        "controllers": list(runs),
+        "metrics": ours,
+        "paper": {k: v for k, v in TABLE1.items()},
+        "ratio": ratios(ours, TABLE1),
+        "timing": {k: {"build_s": r.build_s, "simulate_s": r.simulate_s} for k, r in runs.items()},
+        "diverged": {k: r.summary()["diverged"] for k, r in runs.items()},
+        "provenance": provenance(study.sha256, gains_file=study.gains_file),
+    }
+
+
+class Compare:
+    name = "compare"
+    help = "run [controller] and [baseline] on the same scenario: Table 1 beside the paper, Figures 2-6"
+
+    def add_arguments(self, parser: argparse.ArgumentParser) -> None:
+        parser.add_argument("study", type=Path, help="study file (TOML) with [controller] and [baseline]")
+        parser.add_argument("--json", type=Path, metavar="FILE", help="write metrics per controller, paper, ratios")
+        parser.add_argument("--plots", type=Path, metavar="DIR", default=None, help="write Figures 2-6 (PNG)")
+        add_gains_argument(parser)
+
+    def run(self, args: argparse.Namespace) -> int:
+        study = load_with_gains(args)
+        runs = compare(study)
+        print(f"study {study.name} ({study.source}), T = {study.simulation.duration:g} s")
+        print(table1_beside_paper({k: r.metrics for k, r in runs.items()}, TABLE1, LABELS))
+        for kind, r in runs.items():
+            status = "ok" if r.diverged is None else f"DIVERGED: {r.diverged}"
+            print(f"{LABELS.get(kind, kind)}: build {r.build_s:.2f} s, simulate {r.simulate_s:.3f} s, {status}")
+        if args.plots is not None:
+            labelled = {LABELS.get(k, k): r.trajectory for k, r in runs.items()}
+            for spec in PAPER_FIGURES:
+                print(f"figure: {plot(spec, labelled, args.plots)}")
+        if args.json is not None:
+            atomic_write_json(args.json, compare_record(study, runs))
+            print(f"json: {args.json}")
+        return 0
