@@ -10,6 +10,7 @@ from collections.abc import Sequence
 from workbench.cli.base import Command
 from workbench.cli.compare import Compare
 from workbench.cli.gains import Gains
+from workbench.cli.montecarlo import MonteCarlo
 from workbench.cli.simulate import Simulate
 from workbench.errors import DivergenceError, InputError
 
@@ -17,7 +18,7 @@ EXIT_INPUT = 2  # bad study file, gain or command line
 EXIT_DIVERGED = 3  # the simulation left the model's domain
 EXIT_INTERNAL = 1
 
-COMMANDS: tuple[Command, ...] = (Simulate(), Compare(), Gains())
+COMMANDS: tuple[Command, ...] = (Simulate(), Compare(), MonteCarlo(), Gains())
 
 
 def parser() -> argparse.ArgumentParser:

@@ -48,3 +48,13 @@ def table1_beside_paper(ours: Mapping[str, Metrics], paper: Mapping[str, Metrics
     widths = [max(len(row[i]) for row in [head, *body]) for i in range(len(head))]
     fmt = "  ".join(f"{{:<{w}}}" if i < 2 else f"{{:>{w}}}" for i, w in enumerate(widths))
     return "\n".join(fmt.format(*row) for row in [head, *body])
+
+
+def montecarlo_table(summary: Mapping[str, Mapping[str, Mapping[str, float]]]) -> str:
+    """mean ± std (worst) per metric and channel."""
+    head = ["index"] + [f"{c} ({DISPLAY_UNIT[c]}): mean ± std (worst)" for c in TRACKED]
+    body = [[metric.upper()] + [f"{s[c]['mean']:.4f} ± {s[c]['std']:.4f} ({s[c]['worst']:.4f})" for c in TRACKED]
+            for metric, s in summary.items()]
+    widths = [max(len(row[i]) for row in [head, *body]) for i in range(len(head))]
+    fmt = "  ".join(f"{{:<{w}}}" if i == 0 else f"{{:>{w}}}" for i, w in enumerate(widths))
+    return "\n".join(fmt.format(*row) for row in [head, *body])

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from workbench.analysis.paper import MONTE_CARLO_68_69
 from workbench.control import CONTROLLERS
 from workbench.model.closed_loop import ClosedLoop, Scenario
 from workbench.model.parameters import ParameterError, suggest
@@ -36,18 +37,31 @@ class Experiment:
         return self.study.role(self.role).kind
 
 
-def scenario_from_study(study: Study) -> Scenario:
+# Monte Carlo expressions may use rand1 .. rand{MAX_RANDS}, each an independent U(0, 1) draw per run.
+MAX_RANDS = 64
+
+
+def scenario_from_study(study: Study, montecarlo: bool = False) -> Scenario:
+    """Symbolic references and disturbances; with ``montecarlo`` the random disturbances
+    of ``[montecarlo.disturbance]`` (default (68)-(69)) with their draws as ``w``."""
     t = ca.SX.sym("t")
+    rands = {f"rand{k}": ca.SX.sym(f"rand{k}") for k in range(1, MAX_RANDS + 1)} if montecarlo else {}
 
     def parse(section: str, name: str, text: str) -> ca.SX:
         try:
-            return parse_expression(text, {"t": t})
+            return parse_expression(text, {"t": t, **rands})
         except ExpressionError as exc:
             raise StudyError(study.path, f"{section}.{name}", str(exc)) from None
 
     ref = ca.vertcat(*(parse("reference", n, study.reference[n]) for n in TRACKED))
-    dist = ca.vertcat(*(parse("disturbance", n, study.disturbance[n]) for n in DISTURBANCE_NAMES))
-    return Scenario(t=t, reference=ref, disturbance=dist)
+    texts = {n: ("disturbance", study.disturbance[n]) for n in DISTURBANCE_NAMES}
+    if montecarlo:
+        random = study.montecarlo.disturbance if study.montecarlo.disturbance is not None else MONTE_CARLO_68_69
+        texts.update({n: ("montecarlo.disturbance", v) for n, v in random.items()})
+    dist = ca.vertcat(*(parse(section, n, text) for n, (section, text) in texts.items()))
+    used = [s for s in rands.values() if ca.depends_on(dist, s)]
+    return Scenario(t=t, reference=ref, disturbance=dist, w=ca.vertcat(*used) if used else ca.SX(0, 1),
+                    w_names=tuple(s.name() for s in used))
 
 
 def parameter_values(study: Study, model: ClosedLoop, role: str = "controller") -> np.ndarray:
@@ -67,14 +81,17 @@ def parameter_values(study: Study, model: ClosedLoop, role: str = "controller") 
         raise StudyError(study.source, f"{section}.{exc.field}", exc.message) from None
 
 
-def build_experiment(study: Study, role: str = "controller") -> Experiment:
-    """Seal the closed loop of ``study``'s ``[controller]`` (or ``[baseline]``) and compile its simulation."""
+def build_experiment(study: Study, role: str = "controller", montecarlo: bool = False) -> Experiment:
+    """Seal the closed loop of ``study``'s ``[controller]`` (or ``[baseline]``) and compile its simulation.
+
+    With ``montecarlo`` the disturbances are the random ones and ``w`` holds their draws."""
     kind, kinds = study.role(role).kind, tuple(CONTROLLERS)
     if kind not in CONTROLLERS:
         raise StudyError(study.path, f"{role}.kind",
                          f"unknown controller {kind!r}{suggest(kind, kinds)}; allowed: {', '.join(kinds)}")
-    model = ClosedLoop(CONTROLLERS[kind](), scenario_from_study(study))
+    model = ClosedLoop(CONTROLLERS[kind](), scenario_from_study(study, montecarlo))
     p = parameter_values(study, model, role)
     horizon = Horizon(study.simulation.duration, study.simulation.dt)
     return Experiment(study=study, model=model, simulation=Simulation(model, horizon),
-                      x0=model.initial_state(dict(study.initial)), p=p, w=np.zeros(0), role=role)
+                      x0=model.initial_state(dict(study.initial)), p=p,
+                      w=np.full(model.scenario.w.numel(), 0.5), role=role)

@@ -21,7 +21,9 @@ from workbench.model.parameters import suggest
 from workbench.model.plant import DISTURBANCE_NAMES, STATE_NAMES, TRACKED
 
 SECTIONS = ("name", "description", "simulation", "initial", "reference", "disturbance", "plant", "controller",
-            "baseline")
+            "baseline", "montecarlo")
+MONTECARLO_FIELDS = ("runs", "seed", "disturbance")
+MAX_RUNS = 100_000
 SIMULATION_FIELDS = ("duration", "dt")
 CONTROLLER_FIELDS = ("kind", "gains")
 # dt above this cannot resolve the closed loop (the ESO and filter poles are O(1..100) 1/s)
@@ -50,6 +52,15 @@ class ControllerSpec:
 
 
 @dataclass(frozen=True)
+class MonteCarloSpec:
+    """(68)-(69): random disturbances; ``disturbance`` overrides the defaults, symbols rand1, rand2, … ~ U(0, 1)."""
+
+    runs: int = 50
+    seed: int = 0
+    disturbance: Mapping[str, str] | None = None  # None: the paper's (68)-(69)
+
+
+@dataclass(frozen=True)
 class Study:
     path: str
     sha256: str
@@ -62,6 +73,7 @@ class Study:
     plant: Mapping[str, float]
     controller: ControllerSpec
     baseline: ControllerSpec | None = None
+    montecarlo: MonteCarloSpec = field(default_factory=MonteCarloSpec)
     gains_file: str | None = None  # a --gains fragment merged over the study (its hash is in sha256)
 
     @property
@@ -114,7 +126,24 @@ def parse_study(data: Mapping[str, Any], path: str = "<study>", sha256: str = ""
         plant=MappingProxyType(dict(_table(path, "plant", data.get("plant")))),
         controller=_controller(path, "controller", data.get("controller")),
         baseline=_controller(path, "baseline", data.get("baseline")) if "baseline" in data else None,
+        montecarlo=_montecarlo(path, data.get("montecarlo")),
     )
+
+
+def _montecarlo(path: str, value: Any) -> MonteCarloSpec:
+    table = _table(path, "montecarlo", value)
+    _known(path, "montecarlo", table, MONTECARLO_FIELDS)
+    runs = table.get("runs", MonteCarloSpec.runs)
+    seed = table.get("seed", MonteCarloSpec.seed)
+    if isinstance(runs, bool) or not isinstance(runs, int) or not 1 <= runs <= MAX_RUNS:
+        raise StudyError(path, "montecarlo.runs", f"must be an integer in [1, {MAX_RUNS}], got {runs!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise StudyError(path, "montecarlo.seed", f"must be a non-negative integer, got {seed!r}")
+    dist = None
+    if "disturbance" in table:
+        dist = {k: v for k, v in _expressions(path, "montecarlo.disturbance", table["disturbance"],
+                                              DISTURBANCE_NAMES).items() if k in table["disturbance"]}
+    return MonteCarloSpec(runs=runs, seed=seed, disturbance=None if dist is None else MappingProxyType(dist))
 
 
 def _controller(path: str, section: str, value: Any) -> ControllerSpec:

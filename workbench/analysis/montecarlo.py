@@ -1,0 +1,90 @@
+"""Monte Carlo study (68)-(69): seeded draws, one batched evaluation, summary statistics.
+
+Each run has its own integer seed derived from the study seed, so any run,
+failed or not, is reproduced alone with ``--run-seed``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from workbench.analysis.metrics import DISPLAY_SCALE, metrics_from_errors
+from workbench.model.closed_loop import channel_names
+from workbench.model.plant import TRACKED
+from workbench.simulation.batch import Batch, Progress
+from workbench.simulation.domain import TILT_LIMIT
+from workbench.study.build import Experiment
+
+ERRORS = channel_names("err")
+OBSERVATION = channel_names("obs_err")
+ROWS = ERRORS + OBSERVATION + ("phi", "theta")
+
+
+def run_seeds(seed: int, runs: int) -> np.ndarray:
+    """One integer seed per run, derived from the study seed."""
+    return np.array([s.generate_state(1)[0] for s in np.random.SeedSequence(seed).spawn(runs)], dtype=np.uint64)
+
+
+def draws(run_seed: int, n: int) -> np.ndarray:
+    """The ``n`` U(0, 1) draws (rand1 .. randn) of one run."""
+    return np.random.default_rng(int(run_seed)).uniform(size=n)
+
+
+@dataclass(frozen=True)
+class MonteCarloResult:
+    t: np.ndarray
+    run_seeds: np.ndarray
+    W: np.ndarray  # (n_rand, runs)
+    signals: np.ndarray  # (runs, len(ROWS), N+1)
+    per_run: list[dict]  # metrics of each run, or the failure
+    failed: list[dict]
+
+    def summary(self) -> dict[str, dict[str, dict[str, float]]]:
+        """mean, std and worst of each metric and channel over the runs that did not fail."""
+        ok = [r["metrics"] for r in self.per_run if r["metrics"] is not None]
+        out: dict[str, dict[str, dict[str, float]]] = {}
+        for metric in ("rmse", "mae"):
+            out[metric] = {}
+            for ch in TRACKED:
+                v = np.array([m[metric][ch] for m in ok]) if ok else np.array([np.nan])
+                out[metric][ch] = {"mean": float(v.mean()), "std": float(v.std(ddof=1)) if v.size > 1 else 0.0,
+                                   "worst": float(v.max())}
+        return out
+
+
+def _failure(t: np.ndarray, S: np.ndarray) -> dict | None:
+    bad = ~np.all(np.isfinite(S), axis=0)
+    for name in ("phi", "theta"):
+        bad |= np.abs(S[ROWS.index(name)]) >= TILT_LIMIT
+    hits = np.flatnonzero(bad)
+    if not hits.size:
+        return None
+    k = int(hits[0])
+    reason = "non-finite" if not np.all(np.isfinite(S[:, k])) else "|phi| or |theta| reached pi/2"
+    return {"time": float(t[k]), "reason": reason}
+
+
+def run_montecarlo(exp: Experiment, runs: int, seed: int, threads: int | None = None,
+                   progress: Progress | None = None, only_seeds: np.ndarray | None = None) -> MonteCarloResult:
+    """All runs as one batched evaluation over the draws."""
+    n = exp.model.scenario.w.numel()
+    seeds = run_seeds(seed, runs) if only_seeds is None else np.asarray(only_seeds, dtype=np.uint64)
+    W = np.column_stack([draws(s, n) for s in seeds]) if n else np.zeros((0, seeds.size))
+    batch = Batch(exp.simulation, ROWS)
+    S = batch.evaluate(exp.x0, exp.p, W, threads=threads, progress=progress)
+    t = exp.simulation.horizon.grid
+    scale = np.array([DISPLAY_SCALE[c] for c in TRACKED])[:, None]
+    per_run, failed = [], []
+    for k, s in enumerate(seeds):
+        fail = _failure(t, S[k])
+        record = {"run": k, "run_seed": int(s), "draws": W[:, k].tolist()}
+        if fail is None:
+            record["metrics"] = metrics_from_errors(scale * S[k, : len(ERRORS)])
+        else:
+            record["metrics"] = None
+            record["failure"] = fail
+            failed.append(record)
+        per_run.append(record)
+    return MonteCarloResult(t=t, run_seeds=seeds, W=W, signals=S, per_run=per_run, failed=failed)

@@ -1,0 +1,82 @@
+"""``workbench montecarlo STUDY``: the random disturbances of (68)-(69), batched, seeded."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from workbench.analysis.montecarlo import ERRORS, OBSERVATION, ROWS, MonteCarloResult, run_montecarlo
+from workbench.cli.common import add_gains_argument, load_with_gains
+from workbench.errors import InputError
+from workbench.io import atomic_write_json
+from workbench.provenance import provenance
+from workbench.reports.plots import OBSERVATION as OBS_FIG
+from workbench.reports.plots import _deg, plot_envelope
+from workbench.reports.progress import ProgressBar
+from workbench.reports.tables import montecarlo_table
+from workbench.simulation.batch import default_threads
+from workbench.study.build import build_experiment
+
+
+def montecarlo_figures(res: MonteCarloResult, folder: Path) -> list[Path]:
+    """Figures 7 and 8: tracking and observation errors of every run, with their envelope."""
+    return [
+        plot_envelope(lambda c: f"err_{c}", res.signals, res.t, ROWS, "Monte Carlo tracking errors (Fig. 7)",
+                      lambda c: f"e_{c} [{'m' if c == 'z' else 'deg'}]", _deg, folder / "mc_tracking_errors.png"),
+        plot_envelope(lambda c: f"obs_err_{c}", res.signals, res.t, ROWS, "Monte Carlo observation errors (Fig. 8)",
+                      OBS_FIG.ylabel, lambda c: 1.0, folder / "mc_observation_errors.png"),
+    ]
+
+
+class MonteCarlo:
+    name = "montecarlo"
+    help = "Monte Carlo study of (68)-(69): seeded draws, one batched run, mean/std/worst metrics"
+
+    def add_arguments(self, parser: argparse.ArgumentParser) -> None:
+        parser.add_argument("study", type=Path, help="study file (TOML)")
+        parser.add_argument("--runs", type=int, default=None, help="number of runs (default: [montecarlo] runs, 50)")
+        parser.add_argument("--seed", type=int, default=None, help="seed (default: [montecarlo] seed)")
+        parser.add_argument("--run-seed", type=int, action="append", default=None, metavar="S",
+                            help="reproduce only the run(s) with this run seed (as reported)")
+        parser.add_argument("--threads", type=int, default=None, help=f"threads (default: {default_threads()})")
+        parser.add_argument("--baseline", action="store_true", help="run the study's [baseline] controller")
+        parser.add_argument("--json", type=Path, metavar="FILE", help="write summary, per-run metrics, failures")
+        parser.add_argument("--plots", type=Path, metavar="DIR", help="write Figures 7-8 (PNG)")
+        add_gains_argument(parser)
+
+    def run(self, args: argparse.Namespace) -> int:
+        study = load_with_gains(args)
+        runs = study.montecarlo.runs if args.runs is None else args.runs
+        seed = study.montecarlo.seed if args.seed is None else args.seed
+        if runs < 1 or seed < 0 or (args.threads is not None and args.threads < 1):
+            raise InputError("--runs and --threads must be >= 1, --seed >= 0")
+        exp = build_experiment(study, "baseline" if args.baseline else "controller", montecarlo=True)
+        t0 = time.perf_counter()
+        res = run_montecarlo(exp, runs, seed, threads=args.threads, progress=ProgressBar("montecarlo"),
+                             only_seeds=args.run_seed)
+        wall = time.perf_counter() - t0
+        n = len(res.per_run)
+        print(f"study {study.name}, controller {exp.kind}, {n} runs, seed {seed}, "
+              f"random inputs {', '.join(exp.model.scenario.w_names)}; {wall:.2f} s")
+        print(montecarlo_table(res.summary()))
+        print(f"failed runs: {len(res.failed)} of {n}")
+        for f in res.failed:
+            print(f"  run {f['run']} (run seed {f['run_seed']}): {f['failure']['reason']} at t = "
+                  f"{f['failure']['time']:.3f} s; reproduce with --run-seed {f['run_seed']}")
+        if args.plots is not None:
+            for path in montecarlo_figures(res, args.plots):
+                print(f"figure: {path}")
+        if args.json is not None:
+            atomic_write_json(args.json, {
+                "study": study.name, "controller": exp.kind, "runs": n, "seed": seed,
+                "random_inputs": list(exp.model.scenario.w_names),
+                "metrics": res.summary(), "failed": res.failed, "per_run": res.per_run,
+                "timing": {"wall_s": wall, "threads": args.threads or default_threads()},
+                "provenance": provenance(study.sha256, gains_file=study.gains_file),
+            })
+            print(f"json: {args.json}")
+        return 0
+
+
+__all__ = ["MonteCarlo", "montecarlo_figures", "ERRORS", "OBSERVATION"]

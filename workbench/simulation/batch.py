@@ -1,0 +1,74 @@
+"""Batched simulation: many (p, w) at once with CasADi ``map`` over threads.
+
+Only the requested rows are returned (a few signals rather than every state
+and signal), which keeps a 50-run Monte Carlo batch small in memory.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from workbench.simulation.rk4 import Simulation
+
+Progress = Callable[[int, int], None]  # (done, total)
+
+
+def default_threads() -> int:
+    return max(1, os.cpu_count() or 1)
+
+
+@dataclass(frozen=True)
+class Batch:
+    """``selected(x0, p, w) -> S``: the named state and signal rows of one run."""
+
+    simulation: Simulation
+    names: tuple[str, ...]
+    function: ca.Function = field(init=False)
+
+    def __post_init__(self) -> None:
+        sim, model = self.simulation.function, self.simulation.model
+        x0, p, w = (ca.MX.sym(n, sim.size_in(n)) for n in ("x0", "p", "w"))
+        out = sim(x0=x0, p=p, w=w)
+        rows = []
+        for n in self.names:
+            if n in model.state_names:
+                rows.append(out["X"][model.state_names.index(n), :])
+            elif n in model.signal_names:
+                rows.append(out["Y"][model.signal_names.index(n), :])
+            else:
+                raise KeyError(f"no state or signal named {n!r}")
+        f = ca.Function("selected", [x0, p, w], [ca.vertcat(*rows)], ["x0", "p", "w"], ["S"])
+        object.__setattr__(self, "function", f)
+
+    def evaluate(self, x0: np.ndarray, p: np.ndarray, W: np.ndarray, threads: int | None = None,
+                 progress: Progress | None = None, chunk_per_thread: int = 2) -> np.ndarray:
+        """Runs over the columns of ``W`` (and of ``p`` if it has as many): (runs, rows, N+1)."""
+        W = np.atleast_2d(np.asarray(W, dtype=float))
+        runs = W.shape[1]
+        P = np.asarray(p, dtype=float)
+        P = P[:, None] if P.ndim == 1 else P
+        threads = threads or default_threads()
+        chunk = max(1, threads * chunk_per_thread)
+        maps: dict[int, ca.Function] = {}
+        out = []
+        for start in range(0, runs, chunk):
+            n = min(chunk, runs - start)
+            if n not in maps:
+                maps[n] = self.function.map(n, "thread", min(threads, n))
+            cols = slice(start, start + n)
+            pc = P if P.shape[1] == 1 else P[:, cols]
+            S = np.asarray(maps[n](x0, pc, W[:, cols]))
+            out.append(S.reshape(len(self.names), n, -1).transpose(1, 0, 2))
+            if progress is not None:
+                progress(start + n, runs)
+        return np.concatenate(out, axis=0)
+
+
+def select(batch_out: np.ndarray, names: Sequence[str], batch: Batch) -> np.ndarray:
+    """Rows ``names`` of a batch result, shape (runs, len(names), N+1)."""
+    return batch_out[:, [batch.names.index(n) for n in names], :]
