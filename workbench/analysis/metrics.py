@@ -56,3 +56,9 @@ def metrics_from_errors(E: np.ndarray) -> dict[str, dict[str, float]]:
         "rmse": dict(zip(TRACKED, np.sqrt(np.mean(E**2, axis=1)).tolist())),
         "mae": dict(zip(TRACKED, np.mean(np.abs(E), axis=1).tolist())),
     }
+
+
+def residual_errors(t: np.ndarray, E: np.ndarray, settled_fraction: float = 1 / 3) -> dict[str, float]:
+    """max |error| over the last ``settled_fraction`` of the run (display units): the error after the transient."""
+    tail = np.asarray(E)[:, t >= t[-1] * (1 - settled_fraction)]
+    return dict(zip(TRACKED, np.max(np.abs(tail), axis=1).tolist()))

@@ -5,36 +5,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from workbench.analysis.comparison import LABELS, compare, compare_record
 from workbench.analysis.paper import TABLE1
-from workbench.analysis.run import RunResult, run_study
 from workbench.cli.common import add_gains_argument, load_with_gains
 from workbench.io import atomic_write_json
-from workbench.provenance import provenance
 from workbench.reports.plots import PAPER_FIGURES, plot
-from workbench.reports.tables import ratios, table1_beside_paper
-from workbench.study.schema import Study
-
-LABELS = {"ntsm-dsc": "proposed (ntsm-dsc)", "ftdsc": "FTDSC (reconstruction)"}
-
-
-def compare(study: Study) -> dict[str, RunResult]:
-    """Both controllers of ``study`` on the same scenario."""
-    return {res.experiment.kind: res for res in (run_study(study, "controller"), run_study(study, "baseline"))}
-
-
-def compare_record(study: Study, runs: dict[str, RunResult]) -> dict:
-    ours = {k: r.metrics for k, r in runs.items()}
-    return {
-        "study": study.name,
-        "controllers": list(runs),
-        "metrics": ours,
-        "paper": {k: v for k, v in TABLE1.items()},
-        "ratio": ratios(ours, TABLE1),
-        "timing": {k: {"build_s": r.build_s, "simulate_s": r.simulate_s} for k, r in runs.items()},
-        "diverged": {k: r.summary()["diverged"] for k, r in runs.items()},
-        "provenance": provenance(study.sha256, gains_file=study.gains_file),
-    }
-
+from workbench.reports.tables import table1_beside_paper
 
 class Compare:
     name = "compare"

@@ -11,6 +11,7 @@ from workbench.cli.base import Command
 from workbench.cli.compare import Compare
 from workbench.cli.gains import Gains
 from workbench.cli.montecarlo import MonteCarlo
+from workbench.cli.reproduce import Reproduce
 from workbench.cli.simulate import Simulate
 from workbench.errors import DivergenceError, InputError
 
@@ -18,7 +19,7 @@ EXIT_INPUT = 2  # bad study file, gain or command line
 EXIT_DIVERGED = 3  # the simulation left the model's domain
 EXIT_INTERNAL = 1
 
-COMMANDS: tuple[Command, ...] = (Simulate(), Compare(), MonteCarlo(), Gains())
+COMMANDS: tuple[Command, ...] = (Reproduce(), Simulate(), Compare(), MonteCarlo(), Gains())
 
 
 def parser() -> argparse.ArgumentParser:
@@ -41,6 +42,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _fail(args, f"error: {exc}", EXIT_INPUT)
     except DivergenceError as exc:
         return _fail(args, f"diverged: {exc}", EXIT_DIVERGED)
+    except BrokenPipeError:  # output piped into e.g. `head`
+        return 0
     except KeyboardInterrupt:
         return _fail(args, "interrupted", 130)
     except Exception as exc:  # a bug: still one line unless --debug

@@ -6,27 +6,16 @@ import argparse
 import time
 from pathlib import Path
 
-from workbench.analysis.montecarlo import ERRORS, OBSERVATION, ROWS, MonteCarloResult, run_montecarlo
+from workbench.analysis.montecarlo import run_montecarlo
 from workbench.cli.common import add_gains_argument, load_with_gains
 from workbench.errors import InputError
 from workbench.io import atomic_write_json
 from workbench.provenance import provenance
-from workbench.reports.plots import OBSERVATION as OBS_FIG
-from workbench.reports.plots import _deg, plot_envelope
+from workbench.reports.plots import montecarlo_figures
 from workbench.reports.progress import ProgressBar
 from workbench.reports.tables import montecarlo_table
 from workbench.simulation.batch import default_threads
 from workbench.study.build import build_experiment
-
-
-def montecarlo_figures(res: MonteCarloResult, folder: Path) -> list[Path]:
-    """Figures 7 and 8: tracking and observation errors of every run, with their envelope."""
-    return [
-        plot_envelope(lambda c: f"err_{c}", res.signals, res.t, ROWS, "Monte Carlo tracking errors (Fig. 7)",
-                      lambda c: f"e_{c} [{'m' if c == 'z' else 'deg'}]", _deg, folder / "mc_tracking_errors.png"),
-        plot_envelope(lambda c: f"obs_err_{c}", res.signals, res.t, ROWS, "Monte Carlo observation errors (Fig. 8)",
-                      OBS_FIG.ylabel, lambda c: 1.0, folder / "mc_observation_errors.png"),
-    ]
 
 
 class MonteCarlo:
@@ -77,6 +66,3 @@ class MonteCarlo:
             })
             print(f"json: {args.json}")
         return 0
-
-
-__all__ = ["MonteCarlo", "montecarlo_figures", "ERRORS", "OBSERVATION"]

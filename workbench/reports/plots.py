@@ -17,6 +17,8 @@ import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first
 import numpy as np  # noqa: E402
 
 from workbench.analysis.metrics import DISPLAY_SCALE  # noqa: E402
+from workbench.analysis.montecarlo import ROWS as MC_ROWS  # noqa: E402
+from workbench.analysis.montecarlo import MonteCarloResult  # noqa: E402
 from workbench.model.plant import TRACKED  # noqa: E402
 from workbench.simulation.result import Trajectory  # noqa: E402
 
@@ -118,3 +120,35 @@ def _save(fig, path: Path) -> Path:
     fig.savefig(path, dpi=DPI)
     plt.close(fig)
     return path
+
+
+def plot_filter_sweep(sweep, marks: dict[str, tuple[float, float]], path: Path) -> Path:
+    """Residual altitude error over (lambda1, lambda2) with the Routh boundary of the linearised loop."""
+    fig, ax = plt.subplots(figsize=(7.5, 5.5))
+    res = np.clip(sweep.residual, 1e-6, 1e3)
+    mesh = ax.pcolormesh(sweep.lambda1, sweep.lambda2, np.log10(res), shading="nearest", cmap="viridis")
+    fig.colorbar(mesh, ax=ax, label="log10 max |e_z| over the last third [m]")
+    l1 = sweep.l1
+    lam1 = np.geomspace(sweep.lambda1.min(), min(sweep.lambda1.max(), 0.999 * l1), 200)
+    ax.plot(lam1, l1 * lam1**2 / (l1 - lam1), "w--", lw=2, label="Routh boundary λ1(λ2 + l1 λ1) = l1 λ2")
+    for label, (x, y) in marks.items():
+        ax.plot(x, y, "o", ms=9, mfc="none", mew=2, label=label)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlim(sweep.lambda1.min(), sweep.lambda1.max())
+    ax.set_ylim(sweep.lambda2.min(), sweep.lambda2.max())
+    ax.set_xlabel("λ1 (filter (32))")
+    ax.set_ylabel("λ2 (filter (32))")
+    ax.set_title("Altitude error after the transient vs filter gains")
+    ax.legend(loc="lower right", fontsize=8)
+    return _save(fig, path)
+
+
+def montecarlo_figures(res: MonteCarloResult, folder: Path) -> list[Path]:
+    """Figures 7 and 8: tracking and observation errors of every run, with their envelope."""
+    return [
+        plot_envelope(lambda c: f"err_{c}", res.signals, res.t, MC_ROWS, "Monte Carlo tracking errors (Fig. 7)",
+                      lambda c: f"e_{c} [{'m' if c == 'z' else 'deg'}]", _deg, folder / "mc_tracking_errors.png"),
+        plot_envelope(lambda c: f"obs_err_{c}", res.signals, res.t, MC_ROWS, "Monte Carlo observation errors (Fig. 8)",
+                      OBSERVATION.ylabel, lambda c: 1.0, folder / "mc_observation_errors.png"),
+    ]

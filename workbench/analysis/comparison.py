@@ -1,0 +1,30 @@
+"""Both controllers of a study on the same scenario, and the record of the comparison."""
+
+from __future__ import annotations
+
+from workbench.analysis.paper import TABLE1
+from workbench.analysis.run import RunResult, run_study
+from workbench.provenance import provenance
+from workbench.reports.tables import ratios
+from workbench.study.schema import Study
+
+LABELS = {"ntsm-dsc": "proposed (ntsm-dsc)", "ftdsc": "FTDSC (reconstruction)"}
+
+
+def compare(study: Study) -> dict[str, RunResult]:
+    """Both controllers of ``study`` on the same scenario."""
+    return {res.experiment.kind: res for res in (run_study(study, "controller"), run_study(study, "baseline"))}
+
+
+def compare_record(study: Study, runs: dict[str, RunResult]) -> dict:
+    ours = {k: r.metrics for k, r in runs.items()}
+    return {
+        "study": study.name,
+        "controllers": list(runs),
+        "metrics": ours,
+        "paper": {k: v for k, v in TABLE1.items()},
+        "ratio": ratios(ours, TABLE1),
+        "timing": {k: {"build_s": r.build_s, "simulate_s": r.simulate_s} for k, r in runs.items()},
+        "diverged": {k: r.summary()["diverged"] for k, r in runs.items()},
+        "provenance": provenance(study.sha256, gains_file=study.gains_file),
+    }

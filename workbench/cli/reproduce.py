@@ -1,0 +1,55 @@
+"""``workbench reproduce``: the README's main job; writes reports/paper/index.html and index.md."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from workbench.io import atomic_write_bytes, atomic_write_json
+from workbench.provenance import provenance
+from workbench.reports.document import to_html, to_markdown
+from workbench.reports.paper_report import build_document
+from workbench.reports.reproduction import reproduce, results_record
+
+DEFAULT_STUDY = Path("studies/paper.toml")
+DEFAULT_GAINS = Path("studies/gains/filter-fix.toml")
+DEFAULT_OUT = Path("reports/paper")
+
+
+class Reproduce:
+    name = "reproduce"
+    help = "reproduce section 4: compare, Monte Carlo, filter sweep, checks; write reports/paper/index.html"
+
+    def add_arguments(self, parser: argparse.ArgumentParser) -> None:
+        parser.add_argument("--study", type=Path, default=DEFAULT_STUDY, help=f"study file (default {DEFAULT_STUDY})")
+        parser.add_argument("--gains", type=Path, default=DEFAULT_GAINS,
+                            help=f"second gain set (default {DEFAULT_GAINS}); 'none' to skip")
+        parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"report folder (default {DEFAULT_OUT})")
+        parser.add_argument("--duration", type=float, default=None, help="override the horizon (s), e.g. for a quick look")
+        parser.add_argument("--runs", type=int, default=None, help="Monte Carlo runs (default: the study's, 50)")
+        parser.add_argument("--seed", type=int, default=None, help="Monte Carlo seed (default: the study's)")
+        parser.add_argument("--threads", type=int, default=None, help="threads for batched runs")
+        parser.add_argument("--no-checks", action="store_true", help="skip the derivation checks")
+
+    def run(self, args: argparse.Namespace) -> int:
+        t0 = time.perf_counter()
+        gains = None if str(args.gains).lower() == "none" else args.gains
+        rep = reproduce(args.study, gains, args.out, duration=args.duration, runs=args.runs, seed=args.seed,
+                        threads=args.threads, with_checks=not args.no_checks)
+        record = results_record(rep)
+        record["provenance"] = provenance(rep.gain_sets[0].study.sha256, seed=rep.seed,
+                                          gains_file=None if gains is None else str(gains))
+        doc = build_document(rep, sys.argv)
+        atomic_write_json(args.out / "results.json", record)
+        atomic_write_bytes(args.out / "index.md", to_markdown(doc).encode())
+        atomic_write_bytes(args.out / "index.html", to_html(doc).encode())
+        for gs in rep.gain_sets:
+            print(f"[{gs.label}]")
+            for kind, r in gs.runs.items():
+                m = r.metrics
+                print(f"  {kind:9s} RMSE " + " ".join(f"{c}={m['rmse'][c]:.4f}" for c in m["rmse"])
+                      + " | MAE " + " ".join(f"{c}={m['mae'][c]:.4f}" for c in m["mae"]))
+        print(f"report: {args.out / 'index.html'} ({time.perf_counter() - t0:.1f} s)")
+        return 0

@@ -1,0 +1,174 @@
+"""The reproduction report of section 4: findings, Table 1 side by side, figures, provenance.
+
+Three kinds of statement are kept apart and labelled: what the paper claims,
+what we chose where the paper is silent (reconstruction choices), and what we
+found.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+
+from workbench.analysis.comparison import LABELS
+from workbench.analysis.metrics import DISPLAY_UNIT
+from workbench.analysis.paper import MONTE_CARLO_68_69, TABLE1, TABLE1_SOURCE
+from workbench.control.ftdsc import __doc__ as FTDSC_DOC
+from workbench.model.plant import TRACKED
+from workbench.provenance import versions
+from workbench.reports.document import Bullets, Code, Document, Image, Para, Section, Table
+from workbench.reports.reproduction import SWEEP_TOLERANCE, GainSet, Reproduction
+from workbench.reports.tables import ratios
+
+CH = ("z", "φ", "θ", "ψ")
+
+
+def _unit_head() -> tuple[str, ...]:
+    return tuple(f"{s} ({DISPLAY_UNIT[c]})" for s, c in zip(CH, TRACKED))
+
+
+def table1(gs: GainSet) -> Table:
+    ours = {k: r.metrics for k, r in gs.runs.items()}
+    r = ratios(ours, TABLE1)
+    rows = []
+    for metric in ("mae", "rmse"):
+        for kind in ours:
+            rows.append((metric.upper(), f"{LABELS[kind]}, ours") + tuple(f"{ours[kind][metric][c]:.4f}" for c in TRACKED))
+            rows.append((metric.upper(), f"{LABELS[kind]}, paper") + tuple(f"{TABLE1[kind][metric][c]:.4f}" for c in TRACKED))
+            rows.append((metric.upper(), "ratio ours / paper") + tuple(f"{r[kind][metric][c]:.2f}" for c in TRACKED))
+    return Table(("index", "scheme") + _unit_head(), tuple(rows),
+                 caption=f"Table 1, gain set '{gs.label}': ours beside {TABLE1_SOURCE}")
+
+
+def residual_table(gs: GainSet) -> Table:
+    rows = tuple((LABELS[k],) + tuple(f"{v[c]:.4g}" for c in TRACKED) for k, v in gs.residuals.items())
+    return Table(("scheme",) + _unit_head(), rows,
+                 caption=f"Error after the transient (max |e| over the last third of the run), gain set '{gs.label}'")
+
+
+def _converged(gs: GainSet, kind: str) -> list[str]:
+    return [s for s, c in zip(CH, TRACKED) if gs.residuals[kind][c] < (SWEEP_TOLERANCE if c == "z" else 0.5)]
+
+
+def findings(rep: Reproduction) -> Bullets:
+    printed = rep.gain_sets[0]
+    items = []
+    z_res = printed.residuals["ntsm-dsc"]["z"]
+    conv = _converged(printed, "ntsm-dsc")
+    items.append(
+        f"Printed gains (studies/paper.toml): the altitude loop of the proposed scheme does "
+        f"{'not ' if 'z' not in conv else ''}converge: max |e_z| after the transient is {z_res:.3f} m "
+        f"(paper: MAE {TABLE1['ntsm-dsc']['mae']['z']} m). Converged channels: {', '.join(conv) or 'none'}.")
+    sw = rep.sweep
+    items.append(
+        f"Mechanism: the finite-time filter (32). Its printed gains λ1 = 0.2, λ2 = 0.3 violate the Routh condition "
+        f"λ1(λ2 + l1 λ1) > l1 λ2 of the linearised outer loop (0.2·0.5 = 0.1 < 0.3). Over a {sw.lambda1.size}×"
+        f"{sw.lambda2.size} grid of (λ1, λ2) the nonlinear loop converges (max |e_z| < {SWEEP_TOLERANCE} m after the "
+        f"transient) exactly where the linear condition predicts on {100 * sw.agreement(SWEEP_TOLERANCE):.0f}% of the grid.")
+    for gs in rep.gain_sets[1:]:
+        r = ratios({k: x.metrics for k, x in gs.runs.items()}, TABLE1)["ntsm-dsc"]
+        items.append(
+            f"Gain set '{gs.label}' (ours, not the paper's): every channel of the proposed scheme converges "
+            f"({', '.join(_converged(gs, 'ntsm-dsc'))}); Table 1 ratios ours/paper, RMSE: "
+            + ", ".join(f"{s} {r['rmse'][c]:.2f}" for s, c in zip(CH, TRACKED)) + ".")
+    last = rep.gain_sets[-1]
+    better = [s for s, c in zip(CH, TRACKED)
+              if last.runs["ntsm-dsc"].metrics["rmse"][c] < last.runs["ftdsc"].metrics["rmse"][c]]
+    paper_better = [s for s, c in zip(CH, TRACKED) if TABLE1["ntsm-dsc"]["rmse"][c] < TABLE1["ftdsc"]["rmse"][c]]
+    items.append(
+        f"Against the FTDSC reconstruction (gain set '{last.label}'), the proposed scheme has the lower RMSE in "
+        f"{', '.join(better) or 'no channel'} of z, φ, θ, ψ; the paper reports it lower in "
+        f"{', '.join(paper_better)}. The baseline is a reconstruction, so this comparison is only as good as it.")
+    for label, mc in rep.montecarlo.items():
+        s = mc.summary()
+        items.append(f"Monte Carlo '{label}' ({len(mc.per_run)} runs, seed {rep.seed}): {len(mc.failed)} failed; "
+                     "worst RMSE " + ", ".join(f"{sym} {s['rmse'][c]['worst']:.3f}" for sym, c in zip(CH, TRACKED)) + ".")
+    if rep.checks is not None:
+        items.append(f"Derivation checks: {checks_summary(rep.checks)} (see ../checks/index.html).")
+    return Bullets(tuple(items))
+
+
+def checks_summary(checks: object) -> str:
+    summary = getattr(checks, "summary", None)
+    return str(summary() if callable(summary) else summary)
+
+
+def montecarlo_table(rep: Reproduction) -> Table:
+    rows = []
+    for label, mc in rep.montecarlo.items():
+        s = mc.summary()
+        for metric in ("rmse", "mae"):
+            rows.append((label, metric.upper()) + tuple(
+                f"{s[metric][c]['mean']:.4f} ± {s[metric][c]['std']:.4f} ({s[metric][c]['worst']:.4f})" for c in TRACKED))
+    return Table(("gain set", "index") + _unit_head(), tuple(rows),
+                 caption="Monte Carlo (68)-(69): mean ± std (worst) over the runs that did not fail")
+
+
+def failed_table(rep: Reproduction) -> Table:
+    rows = tuple((label, str(f["run"]), str(f["run_seed"]), f["failure"]["reason"], f"{f['failure']['time']:.3f}")
+                 for label, mc in rep.montecarlo.items() for f in mc.failed)
+    return Table(("gain set", "run", "run seed (--run-seed)", "reason", "t (s)"), rows or (("-", "-", "-", "none", "-"),),
+                 caption="Failed Monte Carlo runs")
+
+
+def sweep_table(rep: Reproduction) -> Table:
+    sw = rep.sweep
+    rows = tuple((f"{l2:.3g}",) + tuple("diverged" if not np.isfinite(v) else f"{v:.3g}" for v in row)
+                 for l2, row in zip(sw.lambda2, sw.residual))
+    return Table(("λ2 \\ λ1",) + tuple(f"{x:.3g}" for x in sw.lambda1), rows,
+                 caption="max |e_z| (m) over the last third of the run, printed gains otherwise")
+
+
+def provenance_section(rep: Reproduction, command: list[str]) -> Section:
+    v = versions()
+    rows = tuple((k, val) for k, val in v.items())
+    files = tuple((gs.label, gs.study.source, gs.study.sha256) for gs in rep.gain_sets)
+    times = tuple((k, f"{t:.2f}") for k, t in rep.timings.items())
+    return Section("Provenance", (
+        Table(("package", "version"), rows),
+        Table(("gain set", "files", "sha256 (study + gains)"), files),
+        Table(("stage", "wall time (s)"), times + (("total", f"{sum(rep.timings.values()):.2f}"),)),
+        Para(f"Monte Carlo seed {rep.seed}; every run's own seed is in results.json (per_run) and reproduces it "
+             "alone with workbench montecarlo --run-seed."),
+        Code(" ".join(command)),
+    ))
+
+
+def build_document(rep: Reproduction, command: list[str] | None = None) -> Document:
+    command = command if command is not None else sys.argv
+    first = rep.gain_sets[0].study
+    sections = [
+        Section("Findings", (findings(rep),)),
+        Section("What is the paper's, what is ours", (
+            Para("Paper's claims: the finite-time ESOs estimate the disturbances with a settling time under 10 s "
+                 "(Fig. 6); the proposed scheme tracks better than FTDSC (Table 1, Figs. 2-5); the Monte Carlo tracking "
+                 "errors converge to zero in finite time (Figs. 7-8)."),
+            Para("Our reconstruction choices (the paper does not give them): references, initial state, duration, "
+                 "step, the attitude gains L3, L4, l2, λ3, λ4, p3, m2, n2, and the whole FTDSC baseline. Each is "
+                 f"stated with its reason in {first.path} and in README.md."),
+            Para("Our findings are the bullets above; every number comes from the runs on this page."),
+        )),
+    ]
+    for gs in rep.gain_sets:
+        blocks = [table1(gs), residual_table(gs)]
+        blocks += [Image(p, f"{gs.label}: {p.split('/')[-1].removesuffix('.png').replace('_', ' ')}")
+                   for p in rep.figures[gs.label]]
+        sections.append(Section(f"Gain set '{gs.label}': Table 1 and Figures 2-6", tuple(blocks)))
+    mc_blocks = [montecarlo_table(rep), failed_table(rep),
+                 Para("Random disturbances (68)-(69), each rand an independent U(0,1) draw per run: "
+                      + "; ".join(f"{k} = {v}" for k, v in MONTE_CARLO_68_69.items()))]
+    for label in rep.montecarlo:
+        mc_blocks += [Image(p, f"Monte Carlo, {label}: {p.split('/')[-1].removesuffix('.png').replace('_', ' ')}")
+                      for p in rep.figures[f"montecarlo[{label}]"]]
+    sections.append(Section("Monte Carlo (section 4.2, Figures 7-8)", tuple(mc_blocks)))
+    sections.append(Section("Why the printed filter gains fail", (
+        Image(rep.figures["sweep"][0], "Residual altitude error over the filter gains, with the Routh boundary"),
+        sweep_table(rep),
+    )))
+    sections.append(Section("The FTDSC baseline (a reconstruction of [14])", (Code(FTDSC_DOC.strip()),)))
+    if rep.checks is not None:
+        sections.append(Section("Derivation checks", (Para(f"{checks_summary(rep.checks)}. Full list: "
+                                                           "../checks/index.html"),)))
+    sections.append(provenance_section(rep, command))
+    return Document("Reproduction of Niu et al. 2021, section 4", tuple(sections))

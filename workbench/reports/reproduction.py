@@ -1,0 +1,145 @@
+"""``workbench reproduce``: section 4 of the paper, end to end.
+
+Runs the comparison for the printed gains and for the second gain set, the
+Monte Carlo study, the filter-gain sweep that explains the difference and the
+derivation checks; writes every figure, ``results.json``, ``index.md`` and
+``index.html`` into one folder.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from workbench.analysis.filter_sweep import FilterSweep, sweep_filter_gains
+from workbench.analysis.metrics import residual_errors, tracking_errors
+from workbench.analysis.montecarlo import MonteCarloResult, run_montecarlo
+from workbench.analysis.run import RunResult
+from workbench.analysis.comparison import LABELS, compare, compare_record
+from workbench.reports.plots import PAPER_FIGURES, montecarlo_figures, plot, plot_filter_sweep
+from workbench.reports.progress import ProgressBar
+from workbench.study.build import build_experiment
+from workbench.study.overrides import apply_gains_file
+from workbench.study.schema import SimulationSpec, Study, load_study
+
+# Grid of the filter sweep: two decades either side of the printed (0.2, 0.3).
+SWEEP_LAMBDA1 = np.geomspace(0.05, 5.0, 7)
+SWEEP_LAMBDA2 = np.geomspace(0.05, 5.0, 7)
+SWEEP_TOLERANCE = 0.05  # m: "converged" if max |e_z| after the transient is below this
+
+
+@dataclass(frozen=True)
+class GainSet:
+    label: str
+    study: Study
+    runs: dict[str, RunResult]
+    residuals: dict[str, dict[str, float]]  # kind -> channel -> max |e| after the transient
+
+
+@dataclass(frozen=True)
+class Reproduction:
+    out: Path
+    gain_sets: tuple[GainSet, ...]
+    montecarlo: dict[str, MonteCarloResult]  # gain-set label -> result
+    sweep: FilterSweep
+    checks: object | None
+    timings: dict[str, float]
+    seed: int
+    figures: dict[str, list[str]] = field(default_factory=dict)  # section -> relative paths
+
+
+def _shortened(study: Study, duration: float | None) -> Study:
+    if duration is None:
+        return study
+    return dataclasses.replace(study, simulation=SimulationSpec(duration, study.simulation.dt))
+
+
+def _gain_set(label: str, study: Study, out: Path, figures: dict[str, list[str]]) -> GainSet:
+    runs = compare(study)
+    residuals = {}
+    for kind, r in runs.items():
+        E = np.asarray(tracking_errors(r.experiment.model.signal_names, r.trajectory.signals))
+        residuals[kind] = residual_errors(r.trajectory.t, E)
+    labelled = {LABELS.get(k, k): r.trajectory for k, r in runs.items()}
+    figures[label] = [str(plot(spec, labelled, out / label).relative_to(out)) for spec in PAPER_FIGURES]
+    return GainSet(label=label, study=study, runs=runs, residuals=residuals)
+
+
+def reproduce(study_path: Path, gains_path: Path | None, out: Path, duration: float | None = None,
+              runs: int | None = None, seed: int | None = None, threads: int | None = None,
+              with_checks: bool = True) -> Reproduction:
+    timings: dict[str, float] = {}
+    figures: dict[str, list[str]] = {}
+    base = _shortened(load_study(study_path), duration)
+    studies = [("printed", base)]
+    if gains_path is not None:
+        studies.append((gains_path.stem, apply_gains_file(base, gains_path)))
+
+    sets = []
+    for label, study in studies:
+        t0 = time.perf_counter()
+        sets.append(_gain_set(label, study, out, figures))
+        timings[f"compare[{label}]"] = time.perf_counter() - t0
+
+    n_runs = base.montecarlo.runs if runs is None else runs
+    mc_seed = base.montecarlo.seed if seed is None else seed
+    mc = {}
+    for label, study in studies:
+        t0 = time.perf_counter()
+        exp = build_experiment(study, montecarlo=True)
+        mc[label] = run_montecarlo(exp, n_runs, mc_seed, threads=threads, progress=ProgressBar(f"montecarlo[{label}]"))
+        figures[f"montecarlo[{label}]"] = [str(p.relative_to(out)) for p in montecarlo_figures(mc[label], out / label)]
+        timings[f"montecarlo[{label}]"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    exp = build_experiment(base)
+    sweep = sweep_filter_gains(exp, SWEEP_LAMBDA1, SWEEP_LAMBDA2, threads=threads, progress=ProgressBar("sweep"))
+    values = exp.model.layout.values(exp.p)
+    marks = {"printed (0.2, 0.3)": (values["lambda1"], values["lambda2"])}
+    if len(sets) > 1:
+        fixed = sets[1].runs["ntsm-dsc"].experiment.model.layout.values(sets[1].runs["ntsm-dsc"].experiment.p)
+        marks[f"{sets[1].label} ({fixed['lambda1']:g}, {fixed['lambda2']:g})"] = (fixed["lambda1"], fixed["lambda2"])
+    figures["sweep"] = [str(plot_filter_sweep(sweep, marks, out / "filter_sweep.png").relative_to(out))]
+    timings["filter sweep"] = time.perf_counter() - t0
+
+    checks = None
+    if with_checks:
+        t0 = time.perf_counter()
+        checks = run_checks(out)
+        timings["checks"] = time.perf_counter() - t0
+    return Reproduction(out=out, gain_sets=tuple(sets), montecarlo=mc, sweep=sweep, checks=checks,
+                        timings=timings, seed=mc_seed, figures=figures)
+
+
+def run_checks(out: Path) -> object | None:
+    """The derivation checks (workbench check), written under ``out/../checks``; None if unavailable."""
+    try:
+        from workbench.checks import run_report  # type: ignore[attr-defined]
+    except ImportError:
+        return None
+    return run_report(out.parent / "checks")
+
+
+def results_record(rep: Reproduction) -> dict:
+    """Every number of the report, for results.json."""
+    return {
+        "gain_sets": {
+            s.label: {**compare_record(s.study, s.runs), "residual_after_transient": s.residuals}
+            for s in rep.gain_sets
+        },
+        "montecarlo": {
+            label: {"runs": len(r.per_run), "seed": rep.seed, "metrics": r.summary(), "failed": r.failed}
+            for label, r in rep.montecarlo.items()
+        },
+        "filter_sweep": {
+            "lambda1": rep.sweep.lambda1.tolist(), "lambda2": rep.sweep.lambda2.tolist(),
+            "residual_m": np.where(np.isfinite(rep.sweep.residual), rep.sweep.residual, None).tolist(),
+            "routh_stable": rep.sweep.stable_linear().tolist(),
+            "agreement": rep.sweep.agreement(SWEEP_TOLERANCE), "tolerance_m": SWEEP_TOLERANCE,
+        },
+        "timings_s": rep.timings,
+    }
