@@ -51,9 +51,16 @@ def test_symbolic_metrics_equal_the_numpy_metric_code():
     exp = build_experiment(shortened(load_study(PAPER_STUDY), 1.0))
     tr = exp.simulation.run(exp.x0, exp.p)
     numeric = metrics_from_errors(np.asarray(tracking_errors(exp.model.signal_names, tr.signals)))
-    rmse, mae = (np.asarray(v).ravel() for v in TrackingMetrics(exp.simulation).function(exp.x0, exp.p, exp.w))
+    out = TrackingMetrics(exp.simulation).function(x0=exp.x0, p=exp.p, w=exp.w)
+    rmse, mae = (np.asarray(out[k]).ravel() for k in ("rmse", "mae"))
     np.testing.assert_allclose(rmse, list(numeric["rmse"].values()), rtol=1e-12)
     np.testing.assert_allclose(mae, list(numeric["mae"].values()), rtol=1e-12)
+    # effort and chatter against plain numpy on the exported controls
+    U = np.array([tr[n] for n in ("uF", "u1", "u2", "u3")])
+    hover = np.array([1.1 * 9.81, 0, 0, 0])[:, None]
+    np.testing.assert_allclose(np.asarray(out["effort"]).ravel(), np.sqrt(np.mean((U - hover) ** 2, axis=1)), rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(out["chatter"]).ravel(), np.abs(np.diff(U, axis=1)).sum(axis=1) / 1.0,
+                               rtol=1e-12)
 
 
 def _mc_experiment(extra: str = ""):

@@ -13,19 +13,20 @@ from workbench.study.schema import load_study
 
 def test_all_metric_gradients_finite_on_the_paper_study():
     exp = build_experiment(load_study(PAPER_STUDY))
-    J = MetricGradients(TrackingMetrics(exp.simulation)).jacobian(exp.x0, exp.p)
-    assert J.shape == (len(METRIC_KEYS), exp.model.layout.size)
-    bad = [(METRIC_KEYS[i], exp.model.layout.slot_names()[j]) for i, j in zip(*np.nonzero(~np.isfinite(J)))]
+    keys = tuple(k for k in METRIC_KEYS if k.startswith(("rmse.", "mae.")))
+    J = MetricGradients(TrackingMetrics(exp.simulation)).jacobian(exp.x0, exp.p, keys=keys, threads=2)
+    assert J.shape == (len(keys), exp.model.layout.size)
+    bad = [(keys[i], exp.model.layout.slot_names()[j]) for i, j in zip(*np.nonzero(~np.isfinite(J)))]
     assert not bad, f"non-finite gradients: {bad[:5]}"
     # structure, an invariant of (1): the attitude axes are decoupled from each other and
     # from the altitude gains; z sees the angles only through f1, which the thrust law divides out
     slots = exp.model.layout.slot_names()
     axes = ("phi", "theta", "psi")
     for metric in ("rmse", "mae"):
-        z_row = J[METRIC_KEYS.index(f"{metric}.z")]
+        z_row = J[keys.index(f"{metric}.z")]
         assert abs(z_row[slots.index("l1")]) > 1e-3 and abs(z_row[slots.index("lambda1")]) > 1e-3
         for axis in axes:
-            row = J[METRIC_KEYS.index(f"{metric}.{axis}")]
+            row = J[keys.index(f"{metric}.{axis}")]
             assert abs(row[slots.index(f"eps2[{axis}]")]) > 0
             assert abs(row[slots.index(f"lambda3[{axis}]")]) > 0
             assert row[slots.index("l1")] == 0.0 and row[slots.index("lambda1")] == 0.0
@@ -39,9 +40,9 @@ def test_gradient_matches_central_difference_on_a_smooth_direction():
     """Exact gradient against central finite differences for a gain whose effect is smooth."""
     exp = build_experiment(shortened(load_study(PAPER_STUDY), 2.0))
     metrics = TrackingMetrics(exp.simulation)
-    J = MetricGradients(metrics).jacobian(exp.x0, exp.p)
+    J = MetricGradients(metrics).jacobian(exp.x0, exp.p, keys=("rmse.z",))
     slots = exp.model.layout.slot_names()
-    k = METRIC_KEYS.index("rmse.z")
+    k = 0
     for name in ("l1", "m"):
         j = slots.index(name)
         h = 1e-6 * max(1.0, abs(exp.p[j]))

@@ -16,7 +16,11 @@ METRIC_KEYS: tuple[str, ...] = tuple(f"{m}.{c}" for m in METRICS for c in TRACKE
 
 @dataclass(frozen=True)
 class MetricGradients:
-    """``gradient(x0, p, w, v) -> d(v . metrics)/dp``; one adjoint sweep per weight vector ``v``."""
+    """``gradient(x0, p, w, v) -> d(v . metrics)/dp``; one adjoint sweep per weight vector ``v``.
+
+    ``v`` weighs the entries of METRIC_KEYS (``rmse.z`` … ``chatter.psi``); a unit
+    vector gives one metric's gradient, a weight vector a weighted cost's.
+    """
 
     metrics: TrackingMetrics
     function: ca.Function = field(init=False)
@@ -32,9 +36,12 @@ class MetricGradients:
         assert not g.has_free()
         object.__setattr__(self, "function", g)
 
-    def jacobian(self, x0: np.ndarray, p: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
-        """All metric gradients: rows METRIC_KEYS, columns the slots of ``p``."""
-        n = len(METRIC_KEYS)
-        batched = self.function.map(n)
+    def jacobian(self, x0: np.ndarray, p: np.ndarray, w: np.ndarray | None = None,
+                 keys: tuple[str, ...] = METRIC_KEYS, threads: int = 1) -> np.ndarray:
+        """Gradients of the metrics ``keys``: one row each, columns the slots of ``p``."""
+        V = np.zeros((len(METRIC_KEYS), len(keys)))
+        for j, key in enumerate(keys):
+            V[METRIC_KEYS.index(key), j] = 1.0
+        batched = self.function.map(len(keys), "thread", threads) if threads > 1 else self.function.map(len(keys))
         w = np.zeros(0) if w is None else w
-        return np.asarray(batched(x0, p, w, np.eye(n))).T
+        return np.asarray(batched(x0, p, w, V)).T

@@ -16,7 +16,9 @@ from workbench.model.closed_loop import channel_names
 from workbench.model.plant import TRACKED
 from workbench.simulation.rk4 import Simulation
 
-METRICS: tuple[str, ...] = ("rmse", "mae")
+METRICS: tuple[str, ...] = ("rmse", "mae", "effort", "chatter")
+METRIC_UNITS: dict[str, str] = {"rmse": "m | deg", "mae": "m | deg", "effort": "N | N·m", "chatter": "N/s | N·m/s"}
+CONTROL_OF: dict[str, str] = {"z": "uF", "phi": "u1", "theta": "u2", "psi": "u3"}
 # Table 1 reports z in m and the angles in degrees.
 DISPLAY_SCALE: dict[str, float] = {"z": 1.0, "phi": 180 / np.pi, "theta": 180 / np.pi, "psi": 180 / np.pi}
 DISPLAY_UNIT: dict[str, str] = {"z": "m", "phi": "deg", "theta": "deg", "psi": "deg"}
@@ -31,7 +33,12 @@ def tracking_errors(signal_names: tuple[str, ...], Y: ca.MX | ca.DM) -> ca.MX | 
 
 @dataclass(frozen=True)
 class TrackingMetrics:
-    """``metrics(x0, p, w) -> (rmse, mae)``, each a 4-vector over (z, phi, theta, psi)."""
+    """``metrics(x0, p, w) -> (rmse, mae, effort, chatter)``, each a 4-vector over (z, phi, theta, psi).
+
+    rmse, mae: Table 1's, of ``state - reference`` (m, deg).  effort: RMS of each
+    channel's control about hover, ``uF - m g`` and the torques ``u1..u3`` (N, N·m).
+    chatter: total variation of each control per second, ``sum |u_{k+1} - u_k| / T``.
+    """
 
     simulation: Simulation
     function: ca.Function = field(init=False)
@@ -44,7 +51,17 @@ class TrackingMetrics:
         n = E.shape[1]
         rmse = ca.sqrt(ca.sum2(E**2) / n)
         mae = ca.sum2(ca.fabs(E)) / n
-        f = ca.Function("metrics", [x0, p, w], [rmse, mae], ["x0", "p", "w"], list(METRICS))
+        model = self.simulation.model
+        U = Y[[model.signal_names.index(CONTROL_OF[c]) for c in TRACKED], :]
+        gains = model.layout.symbols(p)
+        hover = ca.vertcat(gains["m"] * gains["g"], 0, 0, 0)
+        effort = ca.sqrt(ca.sum2((U - ca.repmat(hover, 1, n)) ** 2) / n)
+        chatter = ca.sum2(ca.fabs(U[:, 1:] - U[:, :-1])) / self.simulation.horizon.duration
+        X = sim(x0=x0, p=p, w=w)["X"]
+        att = X[[model.state_names.index("phi"), model.state_names.index("theta")], :]
+        tilt = ca.mmax(ca.fabs(att))  # domain indicator: the thrust law needs |phi|, |theta| < pi/2
+        f = ca.Function("metrics", [x0, p, w], [rmse, mae, effort, chatter, tilt], ["x0", "p", "w"],
+                        [*METRICS, "tilt"])
         assert not f.has_free()
         object.__setattr__(self, "function", f)
 

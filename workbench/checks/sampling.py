@@ -44,8 +44,8 @@ def batch(f: ca.Function, columns: Sequence[np.ndarray]) -> list[np.ndarray]:
 
 
 def expression_text(expr: ca.SX, limit: int = 600) -> str:
-    """A CasADi expression as text (simplified where CasADi can), cut at ``limit`` characters."""
-    text = str(ca.simplify(expr))
+    """A CasADi expression as text (common subexpressions merged, then simplified), cut at ``limit`` characters."""
+    text = str(ca.simplify(ca.cse(expr)))
     return text if len(text) <= limit else text[:limit] + " …"
 
 
@@ -82,4 +82,4 @@ def inequality(lhs: np.ndarray, rhs: np.ndarray, tol: float = INEQUALITY_RTOL) -
 
 def at(columns: Mapping[str, np.ndarray], k: int) -> dict[str, str]:
     """Sample ``k`` of named columns, printed exactly."""
-    return point({name: float(np.asarray(v).ravel()[k]) for name, v in columns.items()})
+    return point({name: float(np.asarray(v).ravel()[k if np.asarray(v).size > 1 else 0]) for name, v in columns.items()})

@@ -13,13 +13,14 @@ from workbench.cli.gains import Gains
 from workbench.cli.montecarlo import MonteCarlo
 from workbench.cli.reproduce import Reproduce
 from workbench.cli.simulate import Simulate
+from workbench.cli.tune import Tune
 from workbench.errors import DivergenceError, InputError
 
 EXIT_INPUT = 2  # bad study file, gain or command line
 EXIT_DIVERGED = 3  # the simulation left the model's domain
 EXIT_INTERNAL = 1
 
-COMMANDS: tuple[Command, ...] = (Reproduce(), Simulate(), Compare(), MonteCarlo(), Gains())
+COMMANDS: tuple[Command, ...] = (Reproduce(), Simulate(), Compare(), MonteCarlo(), Tune(), Gains())
 
 
 def parser() -> argparse.ArgumentParser:

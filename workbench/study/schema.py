@@ -19,9 +19,10 @@ from typing import Any
 from workbench.errors import InputError
 from workbench.model.parameters import suggest
 from workbench.model.plant import DISTURBANCE_NAMES, STATE_NAMES, TRACKED
+from workbench.tuning.spec import TuningSpec, TuningSpecError, parse_tuning
 
 SECTIONS = ("name", "description", "simulation", "initial", "reference", "disturbance", "plant", "controller",
-            "baseline", "montecarlo")
+            "baseline", "montecarlo", "tuning")
 MONTECARLO_FIELDS = ("runs", "seed", "disturbance")
 MAX_RUNS = 100_000
 SIMULATION_FIELDS = ("duration", "dt")
@@ -74,6 +75,7 @@ class Study:
     controller: ControllerSpec
     baseline: ControllerSpec | None = None
     montecarlo: MonteCarloSpec = field(default_factory=MonteCarloSpec)
+    tuning: TuningSpec | None = None
     gains_file: str | None = None  # a --gains fragment merged over the study (its hash is in sha256)
 
     @property
@@ -127,7 +129,17 @@ def parse_study(data: Mapping[str, Any], path: str = "<study>", sha256: str = ""
         controller=_controller(path, "controller", data.get("controller")),
         baseline=_controller(path, "baseline", data.get("baseline")) if "baseline" in data else None,
         montecarlo=_montecarlo(path, data.get("montecarlo")),
+        tuning=_tuning(path, data.get("tuning")),
     )
+
+
+def _tuning(path: str, value: Any) -> TuningSpec | None:
+    if value is None:
+        return None
+    try:
+        return parse_tuning(_table(path, "tuning", value))
+    except TuningSpecError as exc:
+        raise StudyError(path, exc.field, exc.rule) from None
 
 
 def _montecarlo(path: str, value: Any) -> MonteCarloSpec:

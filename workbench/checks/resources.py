@@ -1,0 +1,41 @@
+"""Shared, lazily built inputs of one run of the checks (no module-level caches)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+
+from workbench.checks.loop import LoopModel
+from workbench.simulation.result import Trajectory
+from workbench.study.build import Experiment, build_experiment
+from workbench.study.schema import load_study
+
+PAPER_STUDY = Path("studies/paper.toml")
+
+
+@dataclass(frozen=True)
+class PaperRun:
+    """The §4.1 scenario simulated once: the experiment (gains in ``p``) and its trajectory."""
+
+    experiment: Experiment
+    trajectory: Trajectory
+
+    def gain(self, name: str) -> float | tuple[float, float, float]:
+        return self.experiment.model.layout.values(self.experiment.p)[name]
+
+
+@dataclass(frozen=True)
+class Resources:
+    """What checks share: the symbolic loop model and the paper run, each built on first use."""
+
+    study_path: Path = PAPER_STUDY
+
+    @cached_property
+    def loop(self) -> LoopModel:
+        return LoopModel()
+
+    @cached_property
+    def paper_run(self) -> PaperRun:
+        exp = build_experiment(load_study(self.study_path))
+        return PaperRun(exp, exp.simulation.run(exp.x0, exp.p, exp.w))

@@ -1,0 +1,84 @@
+"""The tuning cost as compiled CasADi Functions: batched values and exact gradients.
+
+cost = sum_c w_c metric_c + effort_weight * sum effort + chatter_weight * sum chatter,
+metric = RMSE or MAE of Table 1 (z in m, angles in deg).  Robust mode: the
+statistic (mean or CVaR) of the cost over fixed Monte Carlo draws (common
+random numbers: the same draws for every trial).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from workbench.analysis.metrics import TrackingMetrics
+from workbench.model.plant import TRACKED
+from workbench.simulation.batch import default_threads
+from workbench.simulation.domain import TILT_LIMIT
+from workbench.study.build import Experiment
+from workbench.tuning.space import SearchSpace
+from workbench.tuning.spec import TuningSpec
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    value: float | None  # the (statistic of the) cost; None if failed
+    effort: float | None
+    reason: str | None = None  # why it failed
+
+
+@dataclass(frozen=True)
+class CostModel:
+    experiment: Experiment
+    spec: TuningSpec
+    draws: np.ndarray  # (nw, K): the columns of w every trial is evaluated on
+    function: ca.Function = field(init=False)  # (x0, p, w) -> (cost, effort, tilt)
+
+    def __post_init__(self) -> None:
+        f = TrackingMetrics(self.experiment.simulation).function
+        x0, p, w = (ca.MX.sym(n, f.size_in(n)) for n in ("x0", "p", "w"))
+        out = f(x0=x0, p=p, w=w)
+        weights = ca.DM([self.spec.channel_weights()[c] for c in TRACKED])
+        effort = ca.sum1(out["effort"])
+        cost = ca.dot(weights, out[self.spec.objective]) + self.spec.chatter_weight * ca.sum1(out["chatter"])
+        if not self.spec.multi_objective:
+            cost = cost + self.spec.effort_weight * effort
+        fn = ca.Function("cost", [x0, p, w], [cost, effort, out["tilt"]], ["x0", "p", "w"], ["cost", "effort", "tilt"])
+        object.__setattr__(self, "function", fn)
+
+    def evaluate(self, P: np.ndarray, threads: int | None = None) -> list[Evaluation]:
+        """Every column of ``P`` on every draw, one batched map."""
+        n, k = P.shape[1], self.draws.shape[1]
+        cols = n * k
+        batched = self.function.map(cols, "thread", min(threads or default_threads(), cols))
+        Pk = np.repeat(P, k, axis=1)
+        Wk = np.tile(self.draws, (1, n))
+        cost, effort, tilt = (np.asarray(v).reshape(n, k) for v in batched(self.experiment.x0, Pk, Wk))
+        return [self._statistic(cost[i], effort[i], tilt[i]) for i in range(n)]
+
+    def _statistic(self, cost: np.ndarray, effort: np.ndarray, tilt: np.ndarray) -> Evaluation:
+        if not (np.all(np.isfinite(cost)) and np.all(np.isfinite(tilt))):
+            return Evaluation(None, None, "non-finite simulation (diverged)")
+        if np.any(tilt >= TILT_LIMIT):
+            return Evaluation(None, None, f"left the domain: max(|phi|, |theta|) = {tilt.max():.3g} >= pi/2")
+        idx = self.selected(cost)
+        return Evaluation(float(cost[idx].mean()), float(effort.mean()))
+
+    def selected(self, cost: np.ndarray) -> np.ndarray:
+        """Indices of the draws the statistic averages: all (mean) or the worst tail (CVaR)."""
+        level = self.spec.robust.cvar_level if self.spec.robust is not None else None
+        if level is None:
+            return np.arange(cost.size)
+        m = max(1, math.ceil((1 - level) * cost.size))
+        return np.argsort(cost)[-m:]
+
+    def gradient_function(self, space: SearchSpace) -> ca.Function:
+        """``(theta, w) -> (cost, d cost / d theta)`` in the tuned coordinates (reverse mode)."""
+        theta = ca.MX.sym("theta", len(space.dims))
+        w = ca.MX.sym("w", self.draws.shape[0])
+        cost = self.function(x0=self.experiment.x0, p=space.symbolic()(theta), w=w)["cost"]
+        return ca.Function("cost_gradient", [theta, w], [cost, ca.gradient(cost, theta)], ["theta", "w"],
+                           ["cost", "gradient"])

@@ -1,0 +1,158 @@
+"""Global search with optuna (ask/tell, trials batched over threads), then gradient refinement.
+
+Failures are data: a trial whose simulation diverges or leaves the domain is
+told FAIL with its reason and the study goes on; a failed trial is never
+best.  Every completed trial satisfies the paper's conditions by construction
+of the search space, and is checked again before it is simulated.  The
+refinement (bounded L-BFGS-B on the exact gradient) writes its evaluations
+into the same optuna study with the user attribute ``stage = "refine"``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import optuna
+from optuna.trial import TrialState
+from scipy.optimize import minimize
+
+from workbench.model.parameters import ParameterError
+from workbench.tuning.objective import CostModel
+from workbench.tuning.space import SearchSpace
+from workbench.tuning.spec import TuningSpec
+
+STAGE = "stage"
+FAIL_REASON = "fail_reason"
+FINISHED = (TrialState.COMPLETE, TrialState.FAIL, TrialState.PRUNED)
+
+Progress = Callable[[int, int, str], None]
+
+
+def make_sampler(spec: TuningSpec) -> optuna.samplers.BaseSampler:
+    if spec.sampler == "cmaes":
+        return optuna.samplers.CmaEsSampler(seed=spec.seed)
+    if spec.sampler == "nsga2":
+        return optuna.samplers.NSGAIISampler(seed=spec.seed)
+    if spec.sampler == "random":
+        return optuna.samplers.RandomSampler(seed=spec.seed)
+    return optuna.samplers.TPESampler(seed=spec.seed)
+
+
+@dataclass(frozen=True)
+class TuneOutcome:
+    study: optuna.Study
+    start_value: float | None
+    best_params: dict[str, float] | None
+    best_value: float | None
+    refine: dict | None
+    wall_s: float
+
+    def counts(self) -> dict[str, int]:
+        out: dict[str, int] = {}
+        for t in self.study.get_trials(deepcopy=False):
+            key = t.state.name.lower() + ("(refine)" if t.user_attrs.get(STAGE) == "refine" else "")
+            out[key] = out.get(key, 0) + 1
+        return out
+
+
+def _search_trials(study: optuna.Study) -> list[optuna.trial.FrozenTrial]:
+    return [t for t in study.get_trials(deepcopy=False, states=FINISHED) if t.user_attrs.get(STAGE) != "refine"]
+
+
+def _best(study: optuna.Study) -> optuna.trial.FrozenTrial | None:
+    done = [t for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)) if t.values]
+    return min(done, key=lambda t: t.values[0]) if done else None
+
+
+def _tell(study: optuna.Study, trial: optuna.Trial, value: float | None, effort: float | None,
+          reason: str | None, multi: bool) -> None:
+    if value is None:
+        trial.set_user_attr(FAIL_REASON, reason or "failed")
+        study.tell(trial, state=TrialState.FAIL)
+    else:
+        study.tell(trial, [value, effort] if multi else value)
+
+
+def global_search(study: optuna.Study, cost: CostModel, space: SearchSpace, spec: TuningSpec, workers: int,
+                  progress: Progress | None = None) -> None:
+    """Ask batches of ``workers`` trials, evaluate each batch in one threaded map, tell."""
+    dists = space.distributions()
+    remaining = spec.trials - len(_search_trials(study))
+    total, done = max(remaining, 0), 0
+    while remaining > 0:
+        batch = [study.ask(dists) for _ in range(min(workers, remaining))]
+        ps, ok = [], []
+        for trial in batch:
+            trial.set_user_attr(STAGE, "search")
+            p = space.to_p(trial.params)
+            try:
+                space.layout.validate(space.layout.values(p))
+            except ParameterError as exc:
+                _tell(study, trial, None, None, f"constraint: {exc}", spec.multi_objective)
+                continue
+            ps.append(p)
+            ok.append(trial)
+        if ok:
+            for trial, ev in zip(ok, cost.evaluate(np.column_stack(ps), threads=workers)):
+                _tell(study, trial, ev.value, ev.effort, ev.reason, spec.multi_objective)
+        remaining -= len(batch)
+        done += len(batch)
+        if progress is not None:
+            best = _best(study)
+            progress(done, total, f"best {best.values[0]:.5g}" if best else "no completed trial yet")
+
+
+def refine(study: optuna.Study, cost: CostModel, space: SearchSpace, spec: TuningSpec) -> dict | None:
+    """Bounded quasi-Newton from the best trial on the exact gradient; every evaluation recorded."""
+    best = _best(study)
+    if best is None or spec.refine_iterations == 0 or not spec.refine or spec.multi_objective:
+        return None
+    grad_fn = cost.gradient_function(space)
+    dists = space.distributions()
+    draws = cost.draws
+
+    def fun(theta: np.ndarray) -> tuple[float, np.ndarray]:
+        params = space.from_internal(theta)
+        values, grads = [], []
+        for k in range(draws.shape[1]):
+            v, g = grad_fn(np.array(list(space.to_internal(params))), draws[:, k])
+            values.append(float(v))
+            grads.append(np.asarray(g).ravel())
+        values_a = np.array(values)
+        if not np.all(np.isfinite(values_a)) or not all(np.all(np.isfinite(g)) for g in grads):
+            study.add_trial(optuna.trial.create_trial(params=params, distributions=dists, state=TrialState.FAIL,
+                                                      user_attrs={STAGE: "refine", FAIL_REASON: "non-finite"}))
+            return 1e30, np.zeros_like(theta)
+        idx = cost.selected(values_a)
+        ev = cost.evaluate(space.to_p(params)[:, None])[0]
+        if ev.value is None:
+            study.add_trial(optuna.trial.create_trial(params=params, distributions=dists, state=TrialState.FAIL,
+                                                      user_attrs={STAGE: "refine", FAIL_REASON: ev.reason}))
+            return 1e30, np.zeros_like(theta)
+        study.add_trial(optuna.trial.create_trial(params=params, distributions=dists, value=ev.value,
+                                                  user_attrs={STAGE: "refine"}))
+        return float(values_a[idx].mean()), np.mean([grads[i] for i in idx], axis=0)
+
+    theta0 = space.to_internal(best.params)
+    res = minimize(fun, theta0, jac=True, method="L-BFGS-B", bounds=space.internal_bounds(),
+                   options={"maxiter": spec.refine_iterations, "maxfun": 3 * spec.refine_iterations})
+    after = _best(study)
+    return {"start_value": best.values[0], "end_value": after.values[0] if after else None,
+            "iterations": int(res.nit), "evaluations": int(res.nfev), "message": str(res.message)}
+
+
+def tune(study: optuna.Study, cost: CostModel, space: SearchSpace, spec: TuningSpec, workers: int,
+         progress: Progress | None = None) -> TuneOutcome:
+    t0 = time.perf_counter()
+    start = cost.evaluate(space.p0[:, None])[0].value
+    if "start_value" not in study.user_attrs and start is not None:
+        study.set_user_attr("start_value", start)
+    global_search(study, cost, space, spec, workers, progress)
+    refined = refine(study, cost, space, spec)
+    best = _best(study)
+    return TuneOutcome(study=study, start_value=start, best_params=None if best is None else dict(best.params),
+                       best_value=None if best is None else best.values[0], refine=refined,
+                       wall_s=time.perf_counter() - t0)
