@@ -1,0 +1,170 @@
+"""Tuning: constraints hold in every completed trial, failures are data, resume, refinement, seeds."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tomllib
+
+import numpy as np
+import optuna
+import pytest
+from optuna.trial import TrialState
+
+from workbench.study.build import build_experiment
+from workbench.study.schema import StudyError, parse_study
+from workbench.tuning.objective import CostModel
+from workbench.tuning.optimize import STAGE, tune
+from workbench.tuning.space import SearchSpace
+from workbench.tuning.spec import TuningSpecError, parse_tuning
+
+STUDY = """
+name = "tune-test"
+[simulation]
+duration = 2.0
+dt = 0.001
+[initial]
+theta = 0.2
+[reference]
+z = "1"
+phi = "0.1*sin(0.5*t)"
+[controller]
+kind = "ntsm-dsc"
+[tuning]
+trials = 8
+seed = 11
+refine_iterations = 3
+holdout = 2
+[tuning.gains]
+lambda1 = { low = 0.1, high = 10.0, log = true }
+lambda2 = { low = 0.1, high = 10.0, log = true }
+L1 = { low = 0.5, high = 3.0 }
+L2 = { ratio = [0.05, 1.0] }
+L4 = { ratio = [0.05, 1.0] }
+"c2[theta]" = { low = 0.5, high = 0.95 }
+"""
+
+
+def _setup(text: str = STUDY, storage: str | None = None, name: str = "t"):
+    study = parse_study(tomllib.loads(text))
+    exp = build_experiment(study)
+    space = SearchSpace.build(study.tuning.gains, exp.model.layout, exp.p, tuple(s.name for s in exp.model.controller.gain_specs))
+    cost = CostModel(exp, study.tuning, exp.w[:, None])
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    ostudy = optuna.create_study(storage=storage, study_name=name, load_if_exists=True,
+                                 sampler=optuna.samplers.TPESampler(seed=study.tuning.seed))
+    return study, exp, space, cost, ostudy
+
+
+def test_every_completed_trial_meets_the_conditions_and_best_beats_start():
+    study, exp, space, cost, ostudy = _setup()
+    outcome = tune(ostudy, cost, space, study.tuning, workers=2)
+    done = [t for t in ostudy.get_trials() if t.state == TrialState.COMPLETE]
+    assert len(done) >= 8
+    slots = exp.model.layout.slot_names()
+    for t in done:
+        p = space.to_p(t.params)
+        exp.model.layout.validate(exp.model.layout.values(p))  # raises on any broken rule
+        L1, L2 = p[slots.index("L1")], p[slots.index("L2")]
+        assert L1**2 >= 4 * L2
+        for axis in ("phi", "theta", "psi"):
+            assert p[slots.index(f"L3[{axis}]")] ** 2 > 4 * p[slots.index(f"L4[{axis}]")]
+    assert np.isfinite(outcome.best_value) and outcome.best_value < outcome.start_value
+    assert outcome.refine is not None and outcome.refine["end_value"] <= outcome.refine["start_value"]
+    assert any(t.user_attrs.get(STAGE) == "refine" for t in ostudy.get_trials())
+
+
+def test_resume_keeps_every_earlier_trial(tmp_path):
+    storage = f"sqlite:///{tmp_path / 'o.db'}"
+    text = STUDY.replace("trials = 8", "trials = 4").replace("refine_iterations = 3", "refine_iterations = 0")
+    study, exp, space, cost, ostudy = _setup(text, storage)
+    tune(ostudy, cost, space, study.tuning, workers=1)
+    first = [(t.number, t.params, t.value) for t in ostudy.get_trials()]
+    study2, _, space2, cost2, ostudy2 = _setup(text.replace("trials = 4", "trials = 7"), storage)
+    tune(ostudy2, cost2, space2, study2.tuning, workers=1)
+    again = [(t.number, t.params, t.value) for t in ostudy2.get_trials()]
+    assert again[:4] == first and len(again) == 7
+
+
+def test_same_seed_reproduces_single_worker_trials():
+    text = STUDY.replace("refine_iterations = 3", "refine_iterations = 0").replace("trials = 8", "trials = 5")
+    runs = []
+    for _ in range(2):
+        study, _, space, cost, ostudy = _setup(text)
+        tune(ostudy, cost, space, study.tuning, workers=1)
+        runs.append([(t.params, t.value) for t in ostudy.get_trials()])
+    assert runs[0] == runs[1]
+    study, _, space, cost, ostudy = _setup(text.replace("seed = 11", "seed = 12"))
+    tune(ostudy, cost, space, study.tuning, workers=1)
+    assert [t.params for t in ostudy.get_trials()] != [r[0] for r in runs[0]]
+
+
+def test_a_diverging_trial_is_a_failed_trial_and_never_best():
+    text = STUDY.replace('"c2[theta]" = { low = 0.5, high = 0.95 }', 'eps2 = { low = 1e-3, high = 50.0, log = true }')
+    text = text.replace('[reference]', '[disturbance]\nd5 = "10*sin(3*t)"\n[reference]').replace("trials = 8", "trials = 16")
+    study, exp, space, cost, ostudy = _setup(text)
+    outcome = tune(ostudy, cost, space, study.tuning, workers=2)
+    failed = [t for t in ostudy.get_trials() if t.state == TrialState.FAIL]
+    assert failed, "expected some diverging trials"
+    assert all(t.user_attrs["fail_reason"] for t in failed)
+    best = min((t for t in ostudy.get_trials() if t.state == TrialState.COMPLETE), key=lambda t: t.value)
+    assert outcome.best_value == best.value and np.isfinite(best.value)
+
+
+@pytest.mark.parametrize("gains, fragment", [
+    ('L2 = { low = 0.1, high = 0.2 }', "ratio"),
+    ('b1 = { low = 0.5, high = 1.0 }', "0 < b1 < 1"),
+    ('p1 = { low = 0.3, high = 0.9 }', "0.5 <= p1 < 1"),
+    ('lamda1 = { low = 0.1, high = 1.0 }', "did you mean 'lambda1'"),
+    ('m = { low = 1.0, high = 2.0 }', "not a gain"),
+    ('L1 = { low = 0.1, high = 0.5 }', "cannot meet"),
+    ('"eps2[yaw]" = { low = 0.1, high = 1.0 }', "no axis"),
+    ('eps = { low = 2.0, high = 1.0 }', "low < high"),
+])
+def test_bad_tuning_ranges_are_refused(gains, fragment):
+    text = STUDY.split("[tuning.gains]")[0] + "[tuning.gains]\n" + gains + "\n"
+    with pytest.raises((StudyError, TuningSpecError)) as info:
+        study = parse_study(tomllib.loads(text))
+        exp = build_experiment(study)
+        SearchSpace.build(study.tuning.gains, exp.model.layout, exp.p, tuple(s.name for s in exp.model.controller.gain_specs))
+    assert fragment in str(info.value)
+
+
+def test_tuning_section_validation():
+    with pytest.raises(StudyError, match="tuning.sampler"):
+        parse_study(tomllib.loads(STUDY.replace("seed = 11", 'seed = 11\nsampler = "tpee"')))
+    with pytest.raises(StudyError, match="tuning.robust.statistic"):
+        parse_study(tomllib.loads(STUDY + '\n[tuning.robust]\ndraws = 2\nstatistic = "median"\n'))
+    spec = parse_tuning({"gains": {"eps": {"low": 0.1, "high": 1.0}}, "robust": {"draws": 4, "statistic": "cvar0.75"}})
+    assert spec.robust.cvar_level == 0.75
+
+
+def test_robust_cvar_selects_the_worst_draws():
+    text = STUDY + '\n[tuning.robust]\ndraws = 4\nstatistic = "cvar0.5"\n'
+    study = parse_study(tomllib.loads(text))
+    exp = build_experiment(study, montecarlo=True)
+    W = np.random.default_rng(0).uniform(size=(exp.model.scenario.w.numel(), 4))
+    cost = CostModel(exp, study.tuning, W)
+    per_draw = [cost.function(exp.x0, exp.p, W[:, k])[0] for k in range(4)]
+    per_draw = np.array([float(v) for v in per_draw])
+    ev = cost.evaluate(exp.p[:, None])[0]
+    assert abs(ev.value - np.sort(per_draw)[-2:].mean()) < 1e-12
+
+
+def test_tune_cli_writes_fragment_json_and_report(tmp_path):
+    path = tmp_path / "s.toml"
+    path.write_text(STUDY.replace("trials = 8", "trials = 4"))
+    out = tmp_path / "out"
+    res = subprocess.run([sys.executable, "-m", "workbench", "tune", str(path), "--out", str(out), "--json",
+                          str(tmp_path / "r.json"), "--workers", "2"], capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    record = json.loads((tmp_path / "r.json").read_text())
+    assert record["best_value"] < record["start_value"] and record["trials"]["complete"] >= 4
+    fragment = (out / "tuned-gains.toml").read_text()
+    assert "[controller.gains]" in fragment and "lambda1" in fragment
+    sim = subprocess.run([sys.executable, "-m", "workbench", "simulate", str(path), "--gains", str(out / "tuned-gains.toml")],
+                         capture_output=True, text=True, timeout=600)
+    assert sim.returncode == 0, sim.stderr
+    for f in ("index.html", "index.md", "history.png", "optuna.db"):
+        assert (out / f).is_file()
