@@ -1,4 +1,4 @@
-"""Lemma 5 and its proof (11)-(12): V_s = |atan δ|^ϱ1 along the sliding motion s = 0, i.e. δ̇ = −G(δ)."""
+"""Lemma 4 (10) and Lemma 5 with its proof (11)-(12): V_s = |atan δ|^ϱ1 along the sliding motion s = 0, δ̇ = −G(δ)."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ from collections.abc import Callable
 
 import casadi as ca
 import numpy as np
+from scipy.integrate import quad
 
 from workbench.checks import sampling as smp
 from workbench.checks.record import COUNTEREXAMPLE, DOMAIN, MAX_RESIDUAL, RESIDUAL, SAMPLES, SEED, SUMMARY, TOLERANCE, \
@@ -130,3 +131,39 @@ def check_lemma1_step(res: Resources, t4: Callable[[np.ndarray, np.ndarray, np.n
          RESIDUAL: "line 3 − line 2; t4 − V0^(1−p)/(M(1−p)) with p = 1 − 1/ϱ1",
          MAX_RESIDUAL: max(r3.worst, rt.worst), TOLERANCE: smp.IDENTITY_RTOL, DOMAIN: DOMAIN_TEXT, SAMPLES: N,
          SEED: seed, COUNTEREXAMPLE: smp.at(d, k) if verdict != "holds" else None}, cond)
+
+
+def check_lemma4_fixed_time(res: Resources, bound: Callable[[np.ndarray], np.ndarray] =
+                            lambda zeta: np.sqrt(np.pi / 2) / zeta, seed: int = 34) -> Check:
+    """Lemma 4: on s = 0 of (10), δ1 reaches 0 within a time bounded independently of δ1(0) (fixed time).
+
+    The exact time is ∫_0^|δ0| dδ / (2ζ√(atan δ)(1+δ²)), by quadrature; the check compares it with a bound that
+    does not depend on δ0 (default √(π/2)/ζ, the limit δ0 → ∞).
+    """
+    gen = smp.rng(seed)
+    n = 60
+    d0, zeta = 10 ** gen.uniform(-6, 8, n), smp.log_uniform(gen, n, 1e-4, 10)
+
+    def time(x: float, z: float) -> float:
+        # [0, min(x, 1)]: the 1/√δ end point by the algebraic weight; [1, x]: in u = ln δ (smooth, decaying)
+        head = quad(lambda d: np.sqrt(d / np.arctan(d)) / (2 * z * (1 + d * d)) if d > 0 else 1 / (2 * z),
+                    0, min(x, 1.0), weight="alg", wvar=(-0.5, 0.0), epsrel=1e-12)[0]
+        def in_log(u: float) -> float:
+            return np.exp(u) / (2 * z * np.sqrt(np.arctan(np.exp(u))) * (1 + np.exp(2 * u)))
+
+        tail = 0.0 if x <= 1 else quad(in_log, 0, np.log(x), epsrel=1e-12, limit=400)[0]
+        return head + tail
+
+    t = np.array([time(x, z) for x, z in zip(d0, zeta)])
+    r = smp.inequality(t, bound(zeta), tol=1e-8)
+    verdict, cond = decide(r.ok(1e-8))
+    return Check(
+        "lemma4.fixed_time", ("9", "10"),
+        "Lemma 4: on s = 0 of (10), δ1 reaches 0 in a time bounded independently of δ1(0) (fixed time)",
+        "sampling", verdict, "paper",
+        {SUMMARY: f"exact time / (√(π/2)/ζ) ≤ {float(np.max(t / (np.sqrt(np.pi / 2) / zeta))):.6f} for δ0 up to "
+                  f"{d0.max():.3g}; (11) gives (√(ρ+|atan δ0|) − √ρ)/ζ likewise",
+         RESIDUAL: "∫_0^|δ0| dδ/(2ζ√(atan δ)(1+δ²)) − bound (must be ≤ 0)", MAX_RESIDUAL: r.worst,
+         TOLERANCE: 1e-8, DOMAIN: "δ0 = 10^U(-6, 8), ζ log-uniform [1e-4, 10]", SAMPLES: n, SEED: seed,
+         COUNTEREXAMPLE: None if verdict == "holds" else smp.at({"delta0": d0, "zeta": zeta, "time": t}, r.index)},
+        cond)

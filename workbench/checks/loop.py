@@ -141,7 +141,8 @@ class LoopModel:
         for spec in m.layout.specs:
             p[m.layout.slice(spec.name)] = self._draw_gain(gen, spec, n)
         for big, small in (("L1", "L2"), ("L3", "L4")):  # (22) L1^2 >= 4 L2, (58) L3^2 > 4 L4
-            p[m.layout.slice(small)] = p[m.layout.slice(big)] ** 2 / 4 * gen.uniform(0.05, 0.99, p[m.layout.slice(small)].shape)
+            sl = m.layout.slice(small)
+            p[sl] = p[m.layout.slice(big)] ** 2 / 4 * gen.uniform(0.05, 0.99, p[sl].shape)
         return gen.uniform(*TIME_BOX, n), x, p
 
     def _draw_gain(self, gen: np.random.Generator, spec: ParamSpec, n: int) -> np.ndarray:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from types import MappingProxyType
 from typing import Any
 
 VERDICTS: tuple[str, ...] = ("holds", "fails", "conditional", "inconclusive")
@@ -54,6 +55,8 @@ class Check:
             raise ValueError(f"{self.id}: a condition is given exactly when the verdict is 'conditional'")
         if SUMMARY not in self.evidence:
             raise ValueError(f"{self.id}: evidence needs a one-line {SUMMARY!r}")
+        object.__setattr__(self, "equations", tuple(self.equations))
+        object.__setattr__(self, "evidence", MappingProxyType(dict(self.evidence)))  # read-only, like the record
 
     @property
     def summary(self) -> str:
@@ -99,6 +102,8 @@ def jsonable(obj: Any) -> Any:
         return {str(k): jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
         return [jsonable(v) for v in obj]
+    if hasattr(obj, "tolist") and getattr(obj, "ndim", 0) > 0:  # numpy arrays
+        return jsonable(obj.tolist())
     if isinstance(obj, bool) or obj is None or isinstance(obj, str):
         return obj
     if isinstance(obj, int):

@@ -11,7 +11,15 @@ from workbench.simulation.result import Trajectory
 from workbench.study.build import Experiment, build_experiment
 from workbench.study.schema import load_study
 
-PAPER_STUDY = Path("studies/paper.toml")
+PAPER_STUDY = Path("studies/paper.toml")  # relative to the working directory, else next to the package
+
+
+def default_study() -> Path:
+    """``studies/paper.toml`` of the working directory if present, else the one of this source tree."""
+    if PAPER_STUDY.is_file():
+        return PAPER_STUDY
+    beside = Path(__file__).resolve().parents[2] / PAPER_STUDY
+    return beside if beside.is_file() else PAPER_STUDY
 
 
 @dataclass(frozen=True)

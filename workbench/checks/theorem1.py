@@ -93,7 +93,7 @@ def vdot(c: Columns, error_rhs: ErrorRhs = eso_error_rhs) -> np.ndarray:
     return v[0]
 
 
-def _check(cid: str, eqs: tuple[str, ...], claim: str, method: str, r: smp.Residual, tol: float, c: Columns,
+def step_record(cid: str, eqs: tuple[str, ...], claim: str, method: str, r: smp.Residual, tol: float, c: Columns,
            residual: str, seed: int, extra: dict | None = None, condition: tuple[bool, str] | None = None) -> Check:
     """A record for an identity (``residual`` starting with "identity") or an inequality ``lhs <= rhs``."""
     ok = r.ok(tol)
@@ -109,7 +109,7 @@ def _check(cid: str, eqs: tuple[str, ...], claim: str, method: str, r: smp.Resid
 def check_line2(res: Resources, error_rhs: ErrorRhs = eso_error_rhs, seed: int = 51) -> Check:
     c = draw(seed)
     r = smp.identity(vdot(c, error_rhs), line2(c))
-    return _check("theorem1.24_line2", ("21", "23", "24"),
+    return step_record("theorem1.24_line2", ("21", "23", "24"),
                   "(24) lines 1-2: V̇1 = Z̃1 Ż̃1 + Z̃2 Ż̃2 with (21) substituted (V̇1 by AD along the error dynamics "
                   "derived from our ESO)", "ad-vs-closed-form", r, smp.IDENTITY_RTOL, c,
                   "identity: AD of ½Z̃ᵀZ̃ along (21) − line 2 of (24)", seed)
@@ -118,7 +118,7 @@ def check_line2(res: Resources, error_rhs: ErrorRhs = eso_error_rhs, seed: int =
 def check_line3(res: Resources, bound: Callable[[Columns], np.ndarray] = line3, seed: int = 52) -> Check:
     c = draw(seed)
     r = smp.inequality(line2(c), bound(c))
-    return _check("theorem1.24_line3", ("24",),
+    return step_record("theorem1.24_line3", ("24",),
                   "(24) line 2 ≤ line 3: −r2 Z̃2 sign(Z̃1) ≤ r2|Z̃2| and −Z̃2Ż2 ≤ μ|Z̃2|; the term −L2 Z̃1Z̃2 is kept",
                   "sampling", r, smp.INEQUALITY_RTOL, c, "line 2 − line 3 (must be ≤ 0)", seed)
 
@@ -130,7 +130,7 @@ def check_line4(res: Resources, q: QMatrix = q_printed, seed: int = 53) -> Check
     rq = smp.identity(quadratic, -quad(q(c["L1"], c["L2"]), c["Z1"], c["Z2"]))
     worst = r if not r.ok(smp.INEQUALITY_RTOL) else rq
     tol = smp.INEQUALITY_RTOL if worst is r else smp.IDENTITY_RTOL
-    return _check("theorem1.24_line4", ("24",),
+    return step_record("theorem1.24_line4", ("24",),
                   "(24) line 3 ≤ line 4 = −Z̃ᵀQZ̃ + (r2+μ)‖Z̃‖ with Q = [[L1, −1], [L2, 0]]: the quadratic part "
                   "Z̃1Z̃2 − L1Z̃1² − L2Z̃1Z̃2 equals −Z̃ᵀQZ̃", "sampling", worst, tol, c,
                   "line 3 − line 4 (must be ≤ 0); quadratic part + Z̃ᵀQZ̃ (must be 0)", seed,
@@ -144,7 +144,7 @@ def check_charpoly(res: Resources, q: QMatrix = q_printed, seed: int = 54) -> Ch
     det = (lam - qm[:, 0, 0]) * (lam - qm[:, 1, 1]) - qm[:, 0, 1] * qm[:, 1, 0]
     r = smp.identity(det, lam**2 - c["L1"] * lam + c["L2"])
     c = {**c, "lambda": lam}
-    return _check("theorem1.25", ("25",), "(25): |λI − Q| = λ² − L1 λ + L2", "symbolic", r, smp.IDENTITY_RTOL, c,
+    return step_record("theorem1.25", ("25",), "(25): |λI − Q| = λ² − L1 λ + L2", "symbolic", r, smp.IDENTITY_RTOL, c,
                   "identity: det(λI − Q) − (λ² − L1λ + L2)", seed)
 
 

@@ -9,9 +9,9 @@ import numpy as np
 from workbench.checks import sampling as smp
 from workbench.checks.observer import ErrorRhs, eso_error_rhs
 from workbench.checks.record import COUNTEREXAMPLE, DOMAIN, MAX_RESIDUAL, RESIDUAL, SAMPLES, SEED, SUMMARY, TOLERANCE, \
-    Check, decide, exact, point
+    Check, decide, point
 from workbench.checks.resources import Resources
-from workbench.checks.theorem1 import DOMAIN_TEXT, N, PAPER, QMatrix, _check, draw, lambda_min, norm, q_printed, quad, \
+from workbench.checks.theorem1 import DOMAIN_TEXT, N, PAPER, QMatrix, draw, lambda_min, norm, q_printed, step_record, \
     vdot
 
 M1Form = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]  # (r2, mu, theta1) -> M1
@@ -69,7 +69,7 @@ def check_28(res: Resources, seed: int = 58, half: float = 0.5) -> Check:
     lhs = -lam * nz**2 + r2mu * nz
     rhs = -half * (lam * nz - 2 * r2mu) * nz - half * lam * nz**2
     r = smp.identity(lhs, rhs)
-    return _check("theorem1.28", ("28",),
+    return step_record("theorem1.28", ("28",),
                   "(28): −λmin‖Z̃‖² + (r2+μ)‖Z̃‖ = [−½(λmin‖Z̃‖ − 2(r2+μ))]‖Z̃‖ − ½λmin‖Z̃‖²", "symbolic", r,
                   smp.IDENTITY_RTOL, c, "identity: left − right of (28)", seed)
 
@@ -122,7 +122,7 @@ def check_29(res: Resources, m1: M1Form = m1_printed, seed: int = 60) -> Check:
     rhs28 = -0.5 * (lam * nz - 2 * c) * nz - 0.5 * lam * nz**2
     rhs29 = -m1(c, np.zeros(N), th) * np.sqrt(v1) - lam * v1
     r = smp.inequality(rhs28, rhs29)
-    return _check("theorem1.29", ("28", "29"),
+    return step_record("theorem1.29", ("28", "29"),
                   "(29): if ‖Z̃‖ ≥ 2(r2+μ)/(θ1 λmin), the bound (28) implies V̇1 ≤ −M1 V1^½ − M2 V1 with "
                   "M1 = √2(r2+μ)(1−θ1)/θ1, M2 = λmin(Q)", "sampling", r, smp.INEQUALITY_RTOL, s,
                   "RHS(28) − RHS(29) (must be ≤ 0)", seed,
@@ -165,7 +165,7 @@ def check_30(res: Resources, p: float = 0.5, seed: int = 62) -> Check:
     gen = smp.rng(seed)
     m1, m2, v0 = (smp.log_uniform(gen, N, 1e-4, 1e2) for _ in range(3))
     r = smp.identity(t_f1(m1, m2, v0), lemma2_time(m2, m1, p, v0))
-    return _check("theorem1.30", ("6", "29", "30"),
+    return step_record("theorem1.30", ("6", "29", "30"),
                   "(30): (29) and Lemma 2 (6) with ν1 = M2, ν2 = M1, p = ½ give t_f1 ≤ (2/M2) ln((M2√V1(0) + M1)/M1)",
                   "symbolic", r, smp.IDENTITY_RTOL, {"M1": m1, "M2": m2, "V0": v0},
                   "identity: (30) − (6)", seed, {DOMAIN: "M1, M2, V1(0) log-uniform [1e-4, 1e2]"})

@@ -8,6 +8,7 @@ import traceback
 from collections.abc import Sequence
 
 from workbench.cli.base import Command
+from workbench.cli.check import Check
 from workbench.cli.compare import Compare
 from workbench.cli.gains import Gains
 from workbench.cli.montecarlo import MonteCarlo
@@ -20,7 +21,7 @@ EXIT_INPUT = 2  # bad study file, gain or command line
 EXIT_DIVERGED = 3  # the simulation left the model's domain
 EXIT_INTERNAL = 1
 
-COMMANDS: tuple[Command, ...] = (Reproduce(), Simulate(), Compare(), MonteCarlo(), Tune(), Gains())
+COMMANDS: tuple[Command, ...] = (Reproduce(), Simulate(), Compare(), MonteCarlo(), Tune(), Check(), Gains())
 
 
 def parser() -> argparse.ArgumentParser:

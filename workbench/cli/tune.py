@@ -16,10 +16,10 @@ from workbench.io import atomic_write_bytes, atomic_write_json
 from workbench.provenance import provenance
 from workbench.reports.document import to_html, to_markdown
 from workbench.reports.progress import ProgressBar
-from workbench.study.build import build_experiment
-from workbench.study.schema import SimulationSpec, StudyError
+from workbench.study.build import Experiment, build_experiment
+from workbench.study.schema import SimulationSpec, Study, StudyError
 from workbench.tuning.objective import CostModel
-from workbench.tuning.optimize import make_sampler, tune
+from workbench.tuning.optimize import TuneOutcome, make_sampler, tune
 from workbench.tuning.report import (
     build_tune_document,
     gains_fragment,
@@ -31,7 +31,8 @@ from workbench.tuning.report import (
     pareto_figure,
 )
 from workbench.tuning.space import SearchSpace
-from workbench.tuning.spec import TuningSpecError
+from workbench.tuning.storage import fail_stale, open_storage
+from workbench.tuning.spec import TuningSpec, TuningSpecError
 
 DEFAULT_REPORTS = Path("reports/tune")
 
@@ -87,10 +88,28 @@ class Tune:
 
         optuna.logging.set_verbosity(optuna.logging.WARNING)
         directions = ["minimize", "minimize"] if spec.multi_objective else ["minimize"]
-        ostudy = optuna.create_study(storage=storage, study_name=name, load_if_exists=True,
-                                     directions=directions, sampler=make_sampler(spec))
-        ostudy.set_user_attr("study_sha256", study.sha256)
-        outcome = tune(ostudy, cost, space, spec, args.workers, progress=ProgressBar("tune"))
+        handle = open_storage(storage)
+        try:
+            ostudy = optuna.create_study(storage=handle.storage, study_name=name, load_if_exists=True,
+                                         directions=directions, sampler=make_sampler(spec))
+            stale = fail_stale(ostudy, handle)
+            if stale:
+                print(f"failed {stale} stale trial(s) of a worker that died (reason recorded)")
+            ostudy.set_user_attr("study_sha256", study.sha256)
+            outcome = tune(ostudy, cost, space, spec, args.workers, progress=ProgressBar("tune"),
+                           heartbeat=handle.heartbeat)
+            self._write(args, study, spec, name, out, storage, nominal, mc, space, ostudy, outcome)
+        finally:
+            handle.close()
+        if outcome.interrupted:
+            print("interrupted: every finished trial is saved; run the same command again to continue")
+            return 130
+        return 0 if outcome.best_params is not None else 4
+
+    def _write(self, args: argparse.Namespace, study: Study, spec: TuningSpec, name: str, out: Path, storage: str,
+               nominal: Experiment, mc: Experiment, space: SearchSpace, ostudy: optuna.Study,
+               outcome: TuneOutcome) -> None:
+        """Tuned-gains fragment, before/after metrics, report and JSON, from whatever the study holds."""
 
         p_best = None if outcome.best_params is None else space.to_p(outcome.best_params)
         figures = [history_figure(ostudy, out / "history.png").name]
@@ -118,6 +137,7 @@ class Tune:
         record = {"study": study.name, "optuna_study": name, "storage": storage,
                   "best_value": outcome.best_value, "start_value": outcome.start_value, "best_gains": best_gains,
                   "trials": outcome.counts(), "refine": outcome.refine, "wall_s": outcome.wall_s,
+                  "interrupted": outcome.interrupted,
                   "before_after": before_after, "provenance": provenance(study.sha256, seed=spec.seed)}
         atomic_write_json(out / "result.json", record)
         if args.json is not None:
@@ -128,4 +148,3 @@ class Tune:
             print(f"refinement: {outcome.refine['start_value']:.6g} -> {outcome.refine['end_value']:.6g} "
                   f"in {outcome.refine['evaluations']} evaluations")
         print(f"tuned gains: {out / 'tuned-gains.toml'} (use with --gains); report: {out / 'index.html'}")
-        return 0 if p_best is not None else 4

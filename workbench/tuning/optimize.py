@@ -49,6 +49,7 @@ class TuneOutcome:
     best_value: float | None
     refine: dict | None
     wall_s: float
+    interrupted: bool = False
 
     def counts(self) -> dict[str, int]:
         out: dict[str, int] = {}
@@ -77,32 +78,50 @@ def _tell(study: optuna.Study, trial: optuna.Trial, value: float | None, effort:
 
 
 def global_search(study: optuna.Study, cost: CostModel, space: SearchSpace, spec: TuningSpec, workers: int,
-                  progress: Progress | None = None) -> None:
-    """Ask batches of ``workers`` trials, evaluate each batch in one threaded map, tell."""
+                  progress: Progress | None = None, heartbeat: bool = False) -> None:
+    """Ask batches of ``workers`` trials, evaluate each batch in one threaded map, tell.
+
+    Ctrl-C (SIGINT) fails the trials of the batch under way with reason
+    "interrupted" and stops; everything told before stays in the storage.
+    """
     dists = space.distributions()
     remaining = spec.trials - len(_search_trials(study))
     total, done = max(remaining, 0), 0
     while remaining > 0:
         batch = [study.ask(dists) for _ in range(min(workers, remaining))]
-        ps, ok = [], []
-        for trial in batch:
-            trial.set_user_attr(STAGE, "search")
-            p = space.to_p(trial.params)
-            try:
-                space.layout.validate(space.layout.values(p))
-            except ParameterError as exc:
-                _tell(study, trial, None, None, f"constraint: {exc}", spec.multi_objective)
-                continue
-            ps.append(p)
-            ok.append(trial)
-        if ok:
-            for trial, ev in zip(ok, cost.evaluate(np.column_stack(ps), threads=workers)):
-                _tell(study, trial, ev.value, ev.effort, ev.reason, spec.multi_objective)
+        try:
+            _run_batch(study, batch, cost, space, spec, workers, heartbeat)
+        except KeyboardInterrupt:
+            for trial in batch:
+                if study._storage.get_trial(trial._trial_id).state == TrialState.RUNNING:
+                    _tell(study, trial, None, None, "interrupted", spec.multi_objective)
+            raise
         remaining -= len(batch)
         done += len(batch)
         if progress is not None:
             best = _best(study)
             progress(done, total, f"best {best.values[0]:.5g}" if best else "no completed trial yet")
+
+
+def _run_batch(study: optuna.Study, batch: list[optuna.Trial], cost: CostModel, space: SearchSpace,
+               spec: TuningSpec, workers: int, heartbeat: bool) -> None:
+    if heartbeat:
+        for trial in batch:
+            study._storage.record_heartbeat(trial._trial_id)
+    ps, ok = [], []
+    for trial in batch:
+        trial.set_user_attr(STAGE, "search")
+        p = space.to_p(trial.params)
+        try:
+            space.layout.validate(space.layout.values(p))
+        except ParameterError as exc:
+            _tell(study, trial, None, None, f"constraint: {exc}", spec.multi_objective)
+            continue
+        ps.append(p)
+        ok.append(trial)
+    if ok:
+        for trial, ev in zip(ok, cost.evaluate(np.column_stack(ps), threads=workers)):
+            _tell(study, trial, ev.value, ev.effort, ev.reason, spec.multi_objective)
 
 
 def refine(study: optuna.Study, cost: CostModel, space: SearchSpace, spec: TuningSpec) -> dict | None:
@@ -145,14 +164,19 @@ def refine(study: optuna.Study, cost: CostModel, space: SearchSpace, spec: Tunin
 
 
 def tune(study: optuna.Study, cost: CostModel, space: SearchSpace, spec: TuningSpec, workers: int,
-         progress: Progress | None = None) -> TuneOutcome:
+         progress: Progress | None = None, heartbeat: bool = False) -> TuneOutcome:
+    """Search then refine; on Ctrl-C the outcome holds what was done (``interrupted``)."""
     t0 = time.perf_counter()
     start = cost.evaluate(space.p0[:, None])[0].value
     if "start_value" not in study.user_attrs and start is not None:
         study.set_user_attr("start_value", start)
-    global_search(study, cost, space, spec, workers, progress)
-    refined = refine(study, cost, space, spec)
+    refined, interrupted = None, False
+    try:
+        global_search(study, cost, space, spec, workers, progress, heartbeat)
+        refined = refine(study, cost, space, spec)
+    except KeyboardInterrupt:
+        interrupted = True
     best = _best(study)
     return TuneOutcome(study=study, start_value=start, best_params=None if best is None else dict(best.params),
                        best_value=None if best is None else best.values[0], refine=refined,
-                       wall_s=time.perf_counter() - t0)
+                       wall_s=time.perf_counter() - t0, interrupted=interrupted)

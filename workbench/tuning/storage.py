@@ -1,0 +1,82 @@
+"""Optuna storage: an embedded SQLite file for one process, a database server for many.
+
+SQLite is for one worker process: a lock file next to the database makes a
+second process refuse with a message that points to PostgreSQL, instead of
+"database is locked" tracebacks.  On a server URL, workers record heartbeats,
+and trials of a worker that died are failed (their reason recorded) when a
+worker starts, so none is lost or left RUNNING.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO
+
+import optuna
+from optuna.trial import TrialState
+
+from workbench.errors import InputError
+
+HEARTBEAT_S = 10  # a RUNNING trial without a heartbeat for GRACE_S belongs to a dead worker
+GRACE_S = 60
+STALE_REASON = "stale: its worker died before telling a result"
+
+
+@dataclass
+class StorageHandle:
+    storage: optuna.storages.BaseStorage | str
+    url: str
+    lock: IO[str] | None = None
+
+    @property
+    def heartbeat(self) -> bool:
+        return isinstance(self.storage, optuna.storages.RDBStorage) and self.storage.is_heartbeat_enabled()
+
+    def close(self) -> None:
+        if self.lock is not None:
+            self.lock.close()
+            self.lock = None
+
+
+def sqlite_path(url: str) -> Path | None:
+    return Path(url.removeprefix("sqlite:///")) if url.startswith("sqlite:///") else None
+
+
+def open_storage(url: str) -> StorageHandle:
+    path = sqlite_path(url)
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        lock = open(f"{path}.lock", "w")
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            lock.close()
+            raise InputError(f"--storage {url}: another worker process is using this SQLite file; SQLite serves one "
+                             "process here - run several workers on PostgreSQL (--storage postgresql://…, see README) "
+                             "or use --workers K in one process") from None
+        lock.write(str(os.getpid()))
+        lock.flush()
+        return StorageHandle(storage=url, url=url, lock=lock)
+    if url.startswith(("sqlite", "mysql", "postgresql")):
+        storage = optuna.storages.RDBStorage(url, heartbeat_interval=HEARTBEAT_S, grace_period=GRACE_S)
+        return StorageHandle(storage=storage, url=url)
+    raise InputError(f"--storage {url}: expected sqlite:///FILE or postgresql://… (or mysql://…)")
+
+
+def fail_stale(study: optuna.Study, handle: StorageHandle) -> int:
+    """Fail the RUNNING trials no live worker owns; returns how many."""
+    if handle.heartbeat:
+        before = {t.number for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))}
+        optuna.storages.fail_stale_trials(study)
+        after = {t.number for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))}
+        stale = before - after
+    else:  # SQLite under our lock: this process is the only worker, every RUNNING trial is stale
+        stale = set()
+        for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+            study._storage.set_trial_user_attr(t._trial_id, "fail_reason", STALE_REASON)
+            study._storage.set_trial_state_values(t._trial_id, TrialState.FAIL)
+            stale.add(t.number)
+    return len(stale)
