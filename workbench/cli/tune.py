@@ -137,7 +137,7 @@ class Tune:
         record = {"study": study.name, "optuna_study": name, "storage": storage,
                   "best_value": outcome.best_value, "start_value": outcome.start_value, "best_gains": best_gains,
                   "trials": outcome.counts(), "refine": outcome.refine, "wall_s": outcome.wall_s,
-                  "interrupted": outcome.interrupted,
+                  "interrupted": outcome.interrupted, "search_trials_this_worker": outcome.search_trials_run,
                   "before_after": before_after, "provenance": provenance(study.sha256, seed=spec.seed)}
         atomic_write_json(out / "result.json", record)
         if args.json is not None:

@@ -50,6 +50,7 @@ class TuneOutcome:
     refine: dict | None
     wall_s: float
     interrupted: bool = False
+    search_trials_run: int = 0  # by this process (several workers share one study)
 
     def counts(self) -> dict[str, int]:
         out: dict[str, int] = {}
@@ -78,8 +79,8 @@ def _tell(study: optuna.Study, trial: optuna.Trial, value: float | None, effort:
 
 
 def global_search(study: optuna.Study, cost: CostModel, space: SearchSpace, spec: TuningSpec, workers: int,
-                  progress: Progress | None = None, heartbeat: bool = False) -> None:
-    """Ask batches of ``workers`` trials, evaluate each batch in one threaded map, tell.
+                  progress: Progress | None = None, heartbeat: bool = False) -> int:
+    """Ask batches of ``workers`` trials, evaluate each batch in one threaded map, tell; returns how many.
 
     Ctrl-C (SIGINT) fails the trials of the batch under way with reason
     "interrupted" and stops; everything told before stays in the storage.
@@ -101,6 +102,8 @@ def global_search(study: optuna.Study, cost: CostModel, space: SearchSpace, spec
         if progress is not None:
             best = _best(study)
             progress(done, total, f"best {best.values[0]:.5g}" if best else "no completed trial yet")
+        remaining = min(remaining, spec.trials - len(_search_trials(study)))  # other workers share the budget
+    return done
 
 
 def _run_batch(study: optuna.Study, batch: list[optuna.Trial], cost: CostModel, space: SearchSpace,
@@ -170,13 +173,13 @@ def tune(study: optuna.Study, cost: CostModel, space: SearchSpace, spec: TuningS
     start = cost.evaluate(space.p0[:, None])[0].value
     if "start_value" not in study.user_attrs and start is not None:
         study.set_user_attr("start_value", start)
-    refined, interrupted = None, False
+    refined, interrupted, ran = None, False, 0
     try:
-        global_search(study, cost, space, spec, workers, progress, heartbeat)
+        ran = global_search(study, cost, space, spec, workers, progress, heartbeat)
         refined = refine(study, cost, space, spec)
     except KeyboardInterrupt:
         interrupted = True
     best = _best(study)
     return TuneOutcome(study=study, start_value=start, best_params=None if best is None else dict(best.params),
                        best_value=None if best is None else best.values[0], refine=refined,
-                       wall_s=time.perf_counter() - t0, interrupted=interrupted)
+                       wall_s=time.perf_counter() - t0, interrupted=interrupted, search_trials_run=ran)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import fcntl
 import os
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
@@ -33,7 +34,8 @@ class StorageHandle:
 
     @property
     def heartbeat(self) -> bool:
-        return isinstance(self.storage, optuna.storages.RDBStorage) and self.storage.is_heartbeat_enabled()
+        return (isinstance(self.storage, optuna.storages.RDBStorage)
+                and self.storage.get_heartbeat_interval() is not None)
 
     def close(self) -> None:
         if self.lock is not None:
@@ -61,7 +63,14 @@ def open_storage(url: str) -> StorageHandle:
         lock.flush()
         return StorageHandle(storage=url, url=url, lock=lock)
     if url.startswith(("sqlite", "mysql", "postgresql")):
-        storage = optuna.storages.RDBStorage(url, heartbeat_interval=HEARTBEAT_S, grace_period=GRACE_S)
+        with warnings.catch_warnings():  # heartbeats are marked experimental in optuna
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            try:
+                storage = optuna.storages.RDBStorage(url, heartbeat_interval=HEARTBEAT_S, grace_period=GRACE_S)
+            except ImportError as exc:
+                raise InputError(f"--storage {url}: no database driver ({exc}); pip install 'psycopg[binary]'") from None
+            except Exception as exc:  # connection refused, bad credentials, unknown database
+                raise InputError(f"--storage {url}: cannot connect ({type(exc).__name__}: {exc})".split("\n")[0]) from None
         return StorageHandle(storage=storage, url=url)
     raise InputError(f"--storage {url}: expected sqlite:///FILE or postgresql://… (or mysql://…)")
 
