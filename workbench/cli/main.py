@@ -13,6 +13,7 @@ from workbench.cli.compare import Compare
 from workbench.cli.gains import Gains
 from workbench.cli.montecarlo import MonteCarlo
 from workbench.cli.reproduce import Reproduce
+from workbench.cli.sensitivity import Sensitivity
 from workbench.cli.simulate import Simulate
 from workbench.cli.tune import Tune
 from workbench.errors import DivergenceError, InputError
@@ -21,7 +22,7 @@ EXIT_INPUT = 2  # bad study file, gain or command line
 EXIT_DIVERGED = 3  # the simulation left the model's domain
 EXIT_INTERNAL = 1
 
-COMMANDS: tuple[Command, ...] = (Reproduce(), Simulate(), Compare(), MonteCarlo(), Tune(), Check(), Gains())
+COMMANDS: tuple[Command, ...] = (Reproduce(), Simulate(), Compare(), MonteCarlo(), Sensitivity(), Tune(), Check(), Gains())
 
 
 def parser() -> argparse.ArgumentParser:

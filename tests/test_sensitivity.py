@@ -1,0 +1,325 @@
+"""``workbench sensitivity``: exact gradients against central finite differences, elasticities,
+ranking, forward-mode trajectory sensitivities, the JSON contract (in-process and subprocess).
+
+Finite differences need a smooth piece of the cost.  The study here is the paper's with
+well-damped filters (lambda1 = lambda3 = 3, lambda2 = lambda4 = 2) on a 1.5 s horizon: the
+transient, before the filter and ESO errors reach their chattering band.  On 3 s the ψ and φ
+filter errors already chatter and some attitude gains are rough; that is documented by a
+separate test instead of loosening every tolerance.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import PAPER_STUDY
+
+from workbench.analysis.metrics import DISPLAY_SCALE, METRICS
+from workbench.analysis.sensitivity import (
+    COST,
+    COST_KEYS,
+    EFFORT_KEYS,
+    FD_NOTE,
+    KEYS,
+    MetricSensitivities,
+    SensitivityAnalysis,
+    elasticity,
+    ranking,
+    reported_slots,
+)
+from workbench.cli.sensitivity import Sensitivity
+from workbench.control import CONTROLLERS
+from workbench.errors import InputError
+from workbench.model.plant import PLANT_SPECS, TRACKED
+from workbench.study.build import build_experiment
+from workbench.study.schema import load_study
+
+DAMPED = {"lambda1": 3.0, "lambda2": 2.0, "lambda3": 3.0, "lambda4": 2.0}
+SMOOTH_DURATION = 1.5  # s
+ROUGH_DURATION = 3.0  # s
+REL_STEP = 1e-6  # central FD step, relative to the gain
+TOLERANCE = 1e-4  # relative, where the cost is smooth (measured: 1e-9 .. 5e-7)
+SCALAR_GAINS = ("l1", "eps", "c1", "m1", "lambda1")
+AXIS_GAINS = ("eps2[theta]", "l2[psi]", "c2[phi]", "c2[theta]", "lambda3[psi]")
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def damped_study_text(duration: float) -> str:
+    """studies/paper.toml with well-damped filter gains and a short horizon."""
+    text, n = re.subn(r"(?m)^duration = 30\.0$", f"duration = {duration}", PAPER_STUDY.read_text())
+    assert n == 1, "studies/paper.toml: [simulation] duration line not found"
+    gains = text.index("[controller.gains]")
+    head, tail = text[:gains], text[gains:]
+    for name, value in DAMPED.items():
+        tail, n = re.subn(rf"(?m)^{name} = [0-9.]+", f"{name} = {value}", tail, count=1)
+        assert n == 1, f"studies/paper.toml: [controller.gains] {name} not found"
+    return head + tail
+
+
+def write_damped(folder: Path, duration: float) -> Path:
+    path = folder / f"damped-{duration:g}s.toml"
+    path.write_text(damped_study_text(duration))
+    return path
+
+
+@pytest.fixture(scope="module")
+def smooth(tmp_path_factory) -> SensitivityAnalysis:
+    study = write_damped(tmp_path_factory.mktemp("smooth"), SMOOTH_DURATION)
+    return SensitivityAnalysis(build_experiment(load_study(study)))
+
+
+@pytest.fixture(scope="module")
+def smooth_record(smooth) -> MetricSensitivities:
+    return smooth.metric_sensitivities(reported_slots(smooth.experiment, plant=True), threads=2)
+
+
+def metric(analysis: SensitivityAnalysis, p: np.ndarray, key: str) -> float:
+    """One key of KEYS at ``p`` (a plain simulation, no AD)."""
+    exp = analysis.experiment
+    out = analysis.metrics.function(x0=exp.x0, p=p, w=exp.w)
+    values = {f"{m}.{c}": float(out[m][i]) for m in METRICS for i, c in enumerate(TRACKED)}
+    values[COST] = sum(values[k] for k in COST_KEYS)
+    values["effort"] = sum(values[k] for k in EFFORT_KEYS)
+    return values[key]
+
+
+def central_difference(analysis: SensitivityAnalysis, slot: str, key: str,
+                       rel: float = REL_STEP) -> tuple[float, float]:
+    """``(dJ/dp, h)`` by a central difference of step ``h = rel · |p|``."""
+    exp = analysis.experiment
+    j = exp.model.layout.slot_names().index(slot)
+    h = rel * abs(exp.p[j])
+    plus, minus = exp.p.copy(), exp.p.copy()
+    plus[j] += h
+    minus[j] -= h
+    return (metric(analysis, plus, key) - metric(analysis, minus, key)) / (2 * h), h
+
+
+def relative_error(exact: float, fd: float) -> float:
+    return abs(exact - fd) / max(abs(fd), 1e-12)
+
+
+@pytest.mark.parametrize("slot", SCALAR_GAINS + AXIS_GAINS)
+def test_cost_gradient_matches_central_difference(smooth, smooth_record, slot):
+    exact = float(smooth_record.gradients[COST][smooth_record.slots.index(slot)])
+    fd, h = central_difference(smooth, slot, COST)
+    rel = relative_error(exact, fd)
+    assert rel <= TOLERANCE, (f"{slot}: exact dJ/dp = {exact:.9e}, central FD = {fd:.9e} (h = {h:.2e}): "
+                              f"relative error {rel:.2e} > {TOLERANCE:g}")
+
+
+@pytest.mark.parametrize(("key", "slot"), [("mae.z", "l1"), ("effort", "c1"), ("effort.theta", "c2[theta]"),
+                                           ("rmse.phi", "c2[phi]"), ("mae.psi", "l2[psi]")])
+def test_metric_gradients_match_central_difference(smooth, smooth_record, key, slot):
+    exact = float(smooth_record.gradients[key][smooth_record.slots.index(slot)])
+    fd, h = central_difference(smooth, slot, key)
+    rel = relative_error(exact, fd)
+    assert rel <= TOLERANCE, (f"d {key}/d {slot}: exact {exact:.9e}, central FD {fd:.9e} (h = {h:.2e}): "
+                              f"relative error {rel:.2e} > {TOLERANCE:g}")
+
+
+def test_cost_sweep_equals_the_sum_of_the_rmse_gradients(smooth_record):
+    rec = smooth_record
+    summed = sum(rec.gradients[k] for k in COST_KEYS)
+    scale = np.abs(rec.gradients[COST]).max()
+    assert np.max(np.abs(rec.gradients[COST] - summed)) <= 1e-10 * scale
+    assert rec.metrics[COST] == pytest.approx(sum(rec.metrics[k] for k in COST_KEYS), rel=1e-14)
+    assert rec.metrics["effort"] == pytest.approx(sum(rec.metrics[k] for k in EFFORT_KEYS), rel=1e-14)
+    assert set(rec.gradients) == set(KEYS) == set(rec.elasticities)
+
+
+def test_rough_gain_disagrees_with_finite_differences_and_why(tmp_path):
+    """On 3 s the ψ finite-time filter error chatters: its number of sign switches changes with
+    relative changes of l2[psi] as small as 1e-7, each change a kink of the cost.  The central FD then
+    measures a reproducible secant across those kinks (the same for steps 1e-7 and 1e-6), which differs
+    from the exact derivative of the discrete map on its smooth piece.  A gain of a non-chattering
+    channel (l2[theta]) still agrees to round-off on the same study."""
+    rough = SensitivityAnalysis(build_experiment(load_study(write_damped(tmp_path, ROUGH_DURATION))))
+    exp = rough.experiment
+    rec = rough.metric_sensitivities(("l2[psi]", "l2[theta]"))
+    exact = float(rec.gradients["rmse.psi"][0])
+    fd6, _ = central_difference(rough, "l2[psi]", "rmse.psi", 1e-6)
+    fd7, _ = central_difference(rough, "l2[psi]", "rmse.psi", 1e-7)
+    disagreement = relative_error(exact, fd6)
+    assert disagreement > 1e-4, f"l2[psi] expected rough on 3 s, exact vs FD relative difference {disagreement:.2e}"
+    assert abs(fd6 - fd7) < 0.25 * abs(fd6 - exact), (
+        f"FD secants h=1e-6: {fd6:.9e}, h=1e-7: {fd7:.9e}, exact {exact:.9e}: the FD should be a stable secant")
+    j = exp.model.layout.slot_names().index("l2[psi]")
+    switches = set()
+    for rel in (-1e-6, -1e-7, 0.0, 1e-7, 1e-6):
+        p = exp.p.copy()
+        p[j] *= 1 + rel
+        e = exp.simulation.run(exp.x0, p, exp.w)["filter_err_psi"]
+        switches.add(int(np.count_nonzero(np.diff(np.sign(e)))))
+    assert len(switches) > 1, f"sign switches of filter_err_psi did not change: {switches}"
+    smooth_exact = float(rec.gradients["rmse.theta"][1])
+    fd, h = central_difference(rough, "l2[theta]", "rmse.theta")
+    rel = relative_error(smooth_exact, fd)
+    assert rel <= TOLERANCE, f"l2[theta] on 3 s: exact {smooth_exact:.9e}, FD {fd:.9e}: relative error {rel:.2e}"
+
+
+def test_step_spanning_a_jump_gives_a_wrong_secant(smooth, smooth_record):
+    """r4[theta] (the θ ESO's sign gain) on the smooth study: a jump of the discrete map (a sign() term
+    flipping at some RK4 stage) lies about 4e-6 (relative) below the gain.  A central FD of step
+    1e-5 spans it and is far off; a step of 1e-6 does not and agrees with the exact gradient."""
+    exact = float(smooth_record.gradients["rmse.theta"][smooth_record.slots.index("r4[theta]")])
+    fd_small, _ = central_difference(smooth, "r4[theta]", "rmse.theta", 1e-6)
+    fd_large, _ = central_difference(smooth, "r4[theta]", "rmse.theta", 1e-5)
+    assert relative_error(exact, fd_small) <= TOLERANCE, (
+        f"r4[theta], step 1e-6: exact {exact:.9e}, FD {fd_small:.9e}: relative error "
+        f"{relative_error(exact, fd_small):.2e}")
+    assert relative_error(exact, fd_large) > 0.1, (
+        f"r4[theta], step 1e-5 expected to span the jump: exact {exact:.9e}, FD {fd_large:.9e}")
+
+
+def test_elasticity_formula():
+    assert elasticity(2.0, 4.0, 3.0) == pytest.approx(1.5)
+    assert elasticity(-0.5, 2.0, 4.0) == pytest.approx(-1.0)
+    assert elasticity(0.0, 2.0, 4.0) is None  # p = 0
+    assert elasticity(1.0, 0.0, 4.0) is None  # J = 0
+    assert elasticity(1.0, 2.0, math.nan) is None
+
+
+def test_elasticities_are_p_over_J_times_the_gradient_and_the_log_derivative(smooth, smooth_record):
+    rec = smooth_record
+    for key in (COST, "rmse.z", "effort.psi"):
+        expected = rec.values * rec.gradients[key] / rec.metrics[key]
+        assert np.allclose(rec.elasticities[key], expected, rtol=1e-14, atol=0.0), key
+    # d ln J / d ln p by a central difference in ln p
+    slot, h = "c2[phi]", 1e-6
+    exp = smooth.experiment
+    j = exp.model.layout.slot_names().index(slot)
+    plus, minus = exp.p.copy(), exp.p.copy()
+    plus[j] *= math.exp(h)
+    minus[j] *= math.exp(-h)
+    fd = (math.log(metric(smooth, plus, COST)) - math.log(metric(smooth, minus, COST))) / (2 * h)
+    exact = float(rec.elasticities[COST][rec.slots.index(slot)])
+    rel = relative_error(exact, fd)
+    assert rel <= TOLERANCE, f"elasticity of {slot}: exact {exact:.9e}, FD in ln p {fd:.9e}: relative error {rel:.2e}"
+
+
+def test_ranking_orders_by_absolute_elasticity_undefined_last():
+    ranked = ranking(("a", "b", "c", "d", "e"), np.array([0.1, -0.5, np.nan, 0.3, -0.1]))
+    assert ranked == (("b", -0.5), ("d", 0.3), ("a", 0.1), ("e", -0.1), ("c", None))
+
+
+def test_ranking_of_the_real_cost(smooth_record):
+    rec = smooth_record
+    ranked = rec.ranking(COST)
+    assert sorted(name for name, _ in ranked) == sorted(rec.slots)
+    size = [abs(e) for _, e in ranked if e is not None]
+    assert size == sorted(size, reverse=True) and size[0] > 0
+    assert rec.top(5) == tuple(name for name, _ in ranked[:5])
+    best = int(np.nanargmax(np.abs(rec.elasticities[COST])))
+    assert ranked[0][0] == rec.slots[best]
+
+
+def test_forward_time_series_matches_finite_differences_of_the_trajectory(smooth):
+    exp = smooth.experiment
+    slots = ("c2[theta]", "l1")
+    ts = smooth.trajectory_sensitivities(slots)
+    n = exp.simulation.horizon.steps + 1
+    assert ts.derivative.shape == (2, 4, n) and ts.nominal.shape == (4, n)
+    assert np.allclose(ts.scaled, ts.values[:, None, None] * ts.derivative)
+    rows = [exp.model.state_names.index(c) for c in TRACKED]
+    scale = np.array([DISPLAY_SCALE[c] for c in TRACKED])[:, None]
+
+    def tracked(p: np.ndarray) -> np.ndarray:
+        return scale * exp.simulation.run(exp.x0, p, exp.w).states[rows]
+
+    assert np.allclose(ts.nominal, tracked(exp.p), rtol=0, atol=1e-12)
+    j = exp.model.layout.slot_names().index("c2[theta]")
+    h = REL_STEP * exp.p[j]
+    plus, minus = exp.p.copy(), exp.p.copy()
+    plus[j] += h
+    minus[j] -= h
+    fd = (tracked(plus) - tracked(minus)) / (2 * h)
+    theta = TRACKED.index("theta")
+    rel = np.max(np.abs(ts.derivative[0, theta] - fd[theta])) / np.max(np.abs(fd[theta]))
+    assert rel <= TOLERANCE, f"dθ(t)/dc2[theta]: max |forward AD - FD| / max |FD| = {rel:.2e}"
+    # structure: an attitude gain of θ moves neither φ nor ψ; l1 (altitude) no angle
+    assert np.all(ts.derivative[0, [TRACKED.index("phi"), TRACKED.index("psi")]] == 0.0)
+    assert np.all(ts.derivative[1, 1:] == 0.0) and np.max(np.abs(ts.derivative[1, 0])) > 1e-3
+
+
+def controller_slots() -> tuple[str, ...]:
+    """The ParameterLayout slot names of the ntsm-dsc gains (no simulation built)."""
+    return tuple(n for s in CONTROLLERS["ntsm-dsc"]().gain_specs for n in s.slot_names())
+
+
+def _check_contract(doc: dict, slots: tuple[str, ...], figures: Path) -> None:
+    assert set(doc) >= {"gradients", "elasticities", "metrics", "ranking", "timing", "provenance"}
+    assert list(doc["gradients"]) == list(KEYS) and list(doc["elasticities"]) == list(KEYS)
+    assert {"rmse.z", "rmse.phi", "rmse.theta", "rmse.psi", "effort", COST} <= set(doc["gradients"])
+    for key in KEYS:
+        assert list(doc["gradients"][key]) == list(slots), key
+        assert list(doc["elasticities"][key]) == list(slots), key
+        assert all(isinstance(v, float) for v in doc["gradients"][key].values()), key
+        assert all(v is None or isinstance(v, float) for v in doc["elasticities"][key].values()), key
+    assert list(doc["metrics"]) == list(KEYS)
+    assert doc["metrics"][COST] == pytest.approx(sum(doc["metrics"][k] for k in COST_KEYS))
+    assert [name for name, _ in doc["ranking"]] == sorted(slots, key=lambda s: (
+        doc["elasticities"][COST][s] is None, -abs(doc["elasticities"][COST][s] or 0.0)))
+    for name, e in doc["ranking"]:
+        assert e == doc["elasticities"][COST][name]
+    assert doc["timing"]["gradient_s"] > 0 and doc["timing"]["forward_run_s"] > 0
+    assert doc["provenance"]["study_sha256"] and doc["provenance"]["versions"]["casadi"]
+    assert doc["notes"]["finite_differences"] == FD_NOTE
+    for name in ("tornado_cost.png", "tornado_rmse.png", "time_sensitivities.png"):
+        assert (figures / name).read_bytes()[:8] == PNG, name
+
+
+def test_command_in_process_with_plant_parameters(tmp_path, capsys):
+    cmd = Sensitivity()
+    parser = argparse.ArgumentParser()
+    cmd.add_arguments(parser)
+    study = write_damped(tmp_path, 1.0)
+    args = parser.parse_args([str(study), "--json", str(tmp_path / "s.json"), "--plots", str(tmp_path / "fig"),
+                              "--plant", "--top", "5", "--duration", "0.5"])
+    assert cmd.name == "sensitivity" and cmd.help
+    assert cmd.run(args) == 0
+    out = capsys.readouterr().out
+    assert "elasticity" in out and f"note: {FD_NOTE}" in out and "T = 0.5 s" in out
+    table = out[out.index("rank  gain"):].splitlines()[1:6]
+    assert [line.split()[0] for line in table] == ["1", "2", "3", "4", "5"]
+    doc = json.loads((tmp_path / "s.json").read_text())
+    gains = controller_slots()
+    plant = tuple(n for s in PLANT_SPECS for n in s.slot_names())
+    assert {"eps", "c2[phi]", "c2[theta]", "c2[psi]", "m", "J1"} <= set(gains + plant)
+    _check_contract(doc, gains + plant, tmp_path / "fig")
+    assert doc["duration_s"] == 0.5
+    assert [name for name, _ in doc["ranking"]][:5] == [line.split()[1] for line in table]
+
+
+def test_command_rejects_a_duration_off_the_grid(tmp_path):
+    parser = argparse.ArgumentParser()
+    Sensitivity().add_arguments(parser)
+    with pytest.raises(InputError, match="--duration"):
+        Sensitivity().run(parser.parse_args([str(PAPER_STUDY), "--duration", "0.0005"]))
+
+
+def _registered() -> bool:
+    out = subprocess.run([sys.executable, "-m", "workbench", "--help"], capture_output=True, text=True, timeout=120)
+    return "sensitivity" in out.stdout
+
+
+def test_cli_subprocess_json_contract(tmp_path):
+    if not _registered():
+        pytest.skip("`sensitivity` is not registered in workbench/cli/main.py yet")
+    out = subprocess.run([sys.executable, "-m", "workbench", "sensitivity", str(PAPER_STUDY), "--json",
+                          str(tmp_path / "s.json"), "--plots", str(tmp_path / "fig"), "--duration", "2"],
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    assert "note: " in out.stdout
+    doc = json.loads((tmp_path / "s.json").read_text())
+    slots = controller_slots()
+    assert "m" not in doc["gradients"][COST]  # plant parameters only with --plant
+    _check_contract(doc, slots, tmp_path / "fig")

@@ -1,0 +1,123 @@
+"""Figures of ``workbench sensitivity`` (PNG): tornado charts of elasticities and
+forward-mode time-series sensitivities, in the style of :mod:`workbench.reports.plots`."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first)
+import numpy as np  # noqa: E402
+
+from workbench.analysis.metrics import DISPLAY_UNIT  # noqa: E402
+from workbench.analysis.sensitivity import (  # noqa: E402
+    COST,
+    COST_KEYS,
+    MetricSensitivities,
+    TrajectorySensitivities,
+)
+from workbench.model.plant import TRACKED  # noqa: E402
+from workbench.reports.plots import DPI, FIGSIZE, SYMBOL  # noqa: E402
+
+TORNADO_COST = "tornado_cost.png"
+TORNADO_RMSE = "tornado_rmse.png"
+TIME_SERIES = "time_sensitivities.png"
+POSITIVE, NEGATIVE = "tab:red", "tab:blue"  # increasing the gain raises / lowers the metric
+
+NEGLIGIBLE = 1e-9  # a curve below this fraction of its panel's largest is round-off of a structural zero
+
+Bars = Sequence[tuple[str, float]]  # (gain, elasticity), largest |elasticity| first
+
+
+def _save(fig: plt.Figure, path: Path) -> Path:
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+    return path
+
+
+def draw_tornado(ax: plt.Axes, bars: Bars, title: str, fontsize: float = 9) -> None:
+    """Horizontal bars, the largest |elasticity| on top, red raises / blue lowers the metric."""
+    if not bars:
+        ax.text(0.5, 0.5, "no nonzero sensitivity", ha="center", va="center", transform=ax.transAxes)
+        ax.set_title(title, fontsize=10)
+        ax.set_yticks([])
+        return
+    names = [n for n, _ in bars][::-1]
+    values = np.array([e for _, e in bars][::-1])
+    y = np.arange(len(values))
+    ax.barh(y, values, color=[POSITIVE if v > 0 else NEGATIVE for v in values], height=0.7)
+    ax.set_yticks(y, names, fontsize=fontsize)
+    ax.axvline(0.0, color="k", lw=0.8)
+    span = float(np.max(np.abs(values))) or 1.0
+    ax.set_xlim(-1.35 * span, 1.35 * span)
+    for yi, v in zip(y, values):
+        ax.text(v + (0.03 if v >= 0 else -0.03) * span, yi, f"{v:+.3g}", va="center",
+                ha="left" if v >= 0 else "right", fontsize=fontsize - 1)
+    ax.set_title(title, fontsize=10)
+    ax.set_xlabel("elasticity ∂ln J/∂ln p", fontsize=9)
+    ax.grid(True, axis="x", alpha=0.3)
+
+
+def _bars(ms: MetricSensitivities, key: str, top: int) -> Bars:
+    e = ms.elasticities[key]
+    return [(s, float(e[ms.slots.index(s)])) for s in ms.top(top, key, nonzero=True)]
+
+
+def plot_cost_tornado(ms: MetricSensitivities, top: int, path: Path) -> Path:
+    """Top ``top`` elasticities of the tuning cost."""
+    fig, ax = plt.subplots(figsize=(8, 1.2 + 0.38 * max(top, 3)))
+    draw_tornado(ax, _bars(ms, COST, top),
+                 f"Elasticities of the cost J = Σ RMSE (z m; φ, θ, ψ deg) = {ms.metrics[COST]:.4g}, top {top}")
+    fig.text(0.99, 0.005, "red: raising the gain raises J; blue: lowers J", ha="right", va="bottom", fontsize=8)
+    return _save(fig, path)
+
+
+def plot_rmse_tornados(ms: MetricSensitivities, top: int, path: Path) -> Path:
+    """One tornado per tracked channel's RMSE (2 x 2)."""
+    fig, axes = plt.subplots(2, 2, figsize=(FIGSIZE[0] + 1, 1.6 + 0.55 * max(top, 3)))
+    fig.suptitle(f"Elasticities of the RMSE per channel, top {top}")
+    for ax, key, ch in zip(axes.ravel(), COST_KEYS, TRACKED):
+        draw_tornado(ax, _bars(ms, key, top), f"RMSE {SYMBOL[ch]} = {ms.metrics[key]:.4g} {DISPLAY_UNIT[ch]}",
+                     fontsize=8)
+    return _save(fig, path)
+
+
+def plot_time_series(ts: TrajectorySensitivities, path: Path) -> Path:
+    """``p · ∂y/∂p`` of z, φ, θ, ψ over time, one curve per seeded gain (forward mode).
+
+    A gain's curve is left out of a panel where it is zero up to round-off (per-axis gains act
+    on their own axis only); each gain keeps its colour across panels."""
+    fig, axes = plt.subplots(2, 2, figsize=FIGSIZE, sharex=True)
+    fig.suptitle("Trajectory sensitivities p·∂y/∂p (change of y per relative change of the gain; forward AD)")
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for ax, (c, ch) in zip(axes.ravel(), enumerate(TRACKED)):
+        peaks = np.max(np.abs(ts.scaled[:, c, :]), axis=1)
+        shown = [j for j in range(len(ts.slots)) if peaks[j] > NEGLIGIBLE * max(float(peaks.max()), 1e-300)]
+        for j in shown:
+            ax.plot(ts.t, ts.scaled[j, c], lw=1.0, color=colours[j % len(colours)],
+                    label=f"{ts.slots[j]} = {ts.values[j]:.3g}")
+        if len(shown) < len(ts.slots):
+            ax.text(0.01, 0.01, f"{len(ts.slots) - len(shown)} gain(s) ≡ 0 here, not drawn", transform=ax.transAxes,
+                    fontsize=7, color="0.4", va="bottom")
+        ax.axhline(0.0, color="k", lw=0.6)
+        ax.set_ylabel(f"p·∂{SYMBOL[ch]}/∂p [{DISPLAY_UNIT[ch]}]")
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best", fontsize=7)
+    for ax in axes[1]:
+        ax.set_xlabel("t [s]")
+    return _save(fig, path)
+
+
+def sensitivity_figures(ms: MetricSensitivities, ts: TrajectorySensitivities | None, top: int,
+                        folder: Path) -> list[Path]:
+    """Every figure of the command into ``folder``."""
+    paths = [plot_cost_tornado(ms, top, folder / TORNADO_COST), plot_rmse_tornados(ms, top, folder / TORNADO_RMSE)]
+    if ts is not None:
+        paths.append(plot_time_series(ts, folder / TIME_SERIES))
+    return paths
+
