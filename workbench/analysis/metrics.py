@@ -46,7 +46,8 @@ class TrackingMetrics:
     def __post_init__(self) -> None:
         sim = self.simulation.function
         x0, p, w = (ca.MX.sym(n, sim.size_in(n)) for n in ("x0", "p", "w"))
-        Y = sim(x0=x0, p=p, w=w)["Y"]
+        out = sim(x0=x0, p=p, w=w)  # one simulation for both X and Y
+        X, Y = out["X"], out["Y"]
         E = tracking_errors(self.simulation.model.signal_names, Y)
         n = E.shape[1]
         rmse = ca.sqrt(ca.sum2(E**2) / n)
@@ -57,7 +58,6 @@ class TrackingMetrics:
         hover = ca.vertcat(gains["m"] * gains["g"], 0, 0, 0)
         effort = ca.sqrt(ca.sum2((U - ca.repmat(hover, 1, n)) ** 2) / n)
         chatter = ca.sum2(ca.fabs(U[:, 1:] - U[:, :-1])) / self.simulation.horizon.duration
-        X = sim(x0=x0, p=p, w=w)["X"]
         att = X[[model.state_names.index("phi"), model.state_names.index("theta")], :]
         tilt = ca.mmax(ca.fabs(att))  # domain indicator: the thrust law needs |phi|, |theta| < pi/2
         f = ca.Function("metrics", [x0, p, w], [rmse, mae, effort, chatter, tilt], ["x0", "p", "w"],

@@ -8,6 +8,7 @@ import traceback
 from collections.abc import Sequence
 
 from workbench.cli.base import Command
+from workbench.cli.bench import Bench
 from workbench.cli.check import Check
 from workbench.cli.compare import Compare
 from workbench.cli.gains import Gains
@@ -22,7 +23,7 @@ EXIT_INPUT = 2  # bad study file, gain or command line
 EXIT_DIVERGED = 3  # the simulation left the model's domain
 EXIT_INTERNAL = 1
 
-COMMANDS: tuple[Command, ...] = (Reproduce(), Simulate(), Compare(), MonteCarlo(), Sensitivity(), Tune(), Check(), Gains())
+COMMANDS: tuple[Command, ...] = (Reproduce(), Simulate(), Compare(), MonteCarlo(), Sensitivity(), Tune(), Check(), Bench(), Gains())
 
 
 def parser() -> argparse.ArgumentParser:

@@ -65,7 +65,7 @@ def findings(rep: Reproduction) -> Bullets:
         f"Mechanism: the finite-time filter (32). Its printed gains λ1 = 0.2, λ2 = 0.3 violate the Routh condition "
         f"λ1(λ2 + l1 λ1) > l1 λ2 of the linearised outer loop (0.2·0.5 = 0.1 < 0.3). Over a {sw.lambda1.size}×"
         f"{sw.lambda2.size} grid of (λ1, λ2) the nonlinear loop converges (max |e_z| < {SWEEP_TOLERANCE} m after the "
-        f"transient) exactly where the linear condition predicts on {100 * sw.agreement(SWEEP_TOLERANCE):.0f}% of the grid.")
+        f"transient) where the linear condition predicts it on {100 * sw.agreement(SWEEP_TOLERANCE):.0f}% of the grid points.")
     for gs in rep.gain_sets[1:]:
         r = ratios({k: x.metrics for k, x in gs.runs.items()}, TABLE1)["ntsm-dsc"]
         items.append(
@@ -79,7 +79,12 @@ def findings(rep: Reproduction) -> Bullets:
     items.append(
         f"Against the FTDSC reconstruction (gain set '{last.label}'), the proposed scheme has the lower RMSE in "
         f"{', '.join(better) or 'no channel'} of z, φ, θ, ψ; the paper reports it lower in "
-        f"{', '.join(paper_better)}. The baseline is a reconstruction, so this comparison is only as good as it.")
+        f"{', '.join(paper_better)}. After the transient, though, the largest errors (last third of the run) are "
+        + ", ".join(f"{sym} {last.residuals['ntsm-dsc'][c]:.2g} vs {last.residuals['ftdsc'][c]:.2g}"
+                    for sym, c in zip(CH, TRACKED))
+        + " (proposed vs FTDSC; m, deg): the finite-time filter and ESO drive the errors to ~0 where the "
+        "first-order filter and linear ESO leave a residual, as the paper's Remark 3 says. The baseline is a "
+        "reconstruction, so the comparison is only as good as it.")
     for label, mc in rep.montecarlo.items():
         s = mc.summary()
         items.append(f"Monte Carlo '{label}' ({len(mc.per_run)} runs, seed {rep.seed}): {len(mc.failed)} failed; "

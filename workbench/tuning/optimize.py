@@ -10,6 +10,8 @@ into the same optuna study with the user attribute ``stage = "refine"``.
 
 from __future__ import annotations
 
+import signal
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -82,28 +84,48 @@ def global_search(study: optuna.Study, cost: CostModel, space: SearchSpace, spec
                   progress: Progress | None = None, heartbeat: bool = False) -> int:
     """Ask batches of ``workers`` trials, evaluate each batch in one threaded map, tell; returns how many.
 
-    Ctrl-C (SIGINT) fails the trials of the batch under way with reason
-    "interrupted" and stops; everything told before stays in the storage.
+    Ctrl-C (SIGINT) stops after the batch under way has been told; everything told
+    stays in the storage (a second Ctrl-C interrupts at once).
     """
     dists = space.distributions()
     remaining = spec.trials - len(_search_trials(study))
     total, done = max(remaining, 0), 0
-    while remaining > 0:
-        batch = [study.ask(dists) for _ in range(min(workers, remaining))]
-        try:
+    with StopOnSigint() as stop:
+        while remaining > 0 and not stop.requested:
+            batch = [study.ask(dists) for _ in range(min(workers, remaining))]
             _run_batch(study, batch, cost, space, spec, workers, heartbeat)
-        except KeyboardInterrupt:
-            for trial in batch:
-                if study._storage.get_trial(trial._trial_id).state == TrialState.RUNNING:
-                    _tell(study, trial, None, None, "interrupted", spec.multi_objective)
-            raise
-        remaining -= len(batch)
-        done += len(batch)
-        if progress is not None:
-            best = _best(study)
-            progress(done, total, f"best {best.values[0]:.5g}" if best else "no completed trial yet")
-        remaining = min(remaining, spec.trials - len(_search_trials(study)))  # other workers share the budget
+            remaining -= len(batch)
+            done += len(batch)
+            if progress is not None:
+                best = _best(study)
+                progress(done, total, f"best {best.values[0]:.5g}" if best else "no completed trial yet")
+            remaining = min(remaining, spec.trials - len(_search_trials(study)))  # other workers share the budget
+    if stop.requested:
+        raise KeyboardInterrupt
     return done
+
+
+class StopOnSigint:
+    """The first Ctrl-C asks the loop to stop after the batch under way (no trial is left
+    half-told); a second one interrupts at once."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._previous = None
+
+    def _handler(self, signum, frame) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __enter__(self) -> StopOnSigint:
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
 
 
 def _run_batch(study: optuna.Study, batch: list[optuna.Trial], cost: CostModel, space: SearchSpace,

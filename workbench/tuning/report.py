@@ -68,12 +68,7 @@ def history_figure(study: optuna.Study, path: Path) -> Path:
     ax.set_xlabel("trial")
     ax.set_ylabel("cost")
     ax.set_title("Optimisation history (search, then gradient refinement)")
-    ax.grid(True, alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
-    return path
+    return _finish(fig, ax, path)
 
 
 def pareto_figure(study: optuna.Study, path: Path) -> Path:
@@ -86,6 +81,10 @@ def pareto_figure(study: optuna.Study, path: Path) -> Path:
         ax.plot(*zip(*pts), "r.-", label="Pareto front")
     ax.set_xlabel("control effort (sum of RMS controls about hover)")
     ax.set_ylabel("tracking cost")
+    return _finish(fig, ax, path)
+
+
+def _finish(fig, ax, path: Path) -> Path:
     ax.grid(True, alpha=0.3)
     ax.legend()
     fig.tight_layout()

@@ -1,0 +1,181 @@
+"""Native compilation of the RK4 blocks: the disk cache, its keys, the VM fallback, derivatives;
+the numpy reference's re-export; a smoke run of the bench (structure only, never timings)."""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import math
+
+import numpy as np
+import pytest
+import reference_numpy
+from conftest import PAPER_STUDY, shortened
+
+from workbench.analysis.gradients import METRIC_KEYS, MetricGradients
+from workbench.analysis.metrics import TrackingMetrics
+from workbench.bench import numpy_reference
+from workbench.simulation import compile as jit
+from workbench.study.build import build_experiment
+from workbench.study.schema import load_study
+
+DURATION = 0.1  # 100 steps: 20 compiled blocks of 5, one block function to compile
+FLAGS = "-O0"  # the fastest compile; the cache logic does not depend on the level
+
+pytestmark = pytest.mark.skipif(jit.JitConfig.from_env().compiler is None, reason="no C compiler")
+
+
+@pytest.fixture
+def cache(tmp_path, monkeypatch):
+    monkeypatch.setenv(jit.ENV_CACHE, str(tmp_path / "cache"))
+    monkeypatch.setenv(jit.ENV_JIT, "1")
+    monkeypatch.setenv(jit.ENV_CFLAGS, FLAGS)
+    monkeypatch.delenv(jit.ENV_CC, raising=False)
+    monkeypatch.setattr(jit, "_warned", set())
+    return tmp_path / "cache"
+
+
+def _study(text_change: tuple[str, str] | None = None, write_study=None):
+    study = shortened(load_study(PAPER_STUDY), DURATION)
+    if text_change is None:
+        return study
+    text = PAPER_STUDY.read_text()
+    assert text_change[0] in text
+    return shortened(load_study(write_study(text.replace(*text_change))), DURATION)
+
+
+def _run(study):
+    first = len(jit.EVENTS)
+    exp = build_experiment(study)
+    tr = exp.simulation.run(exp.x0, exp.p, exp.w)
+    return exp, np.vstack([tr.states, tr.signals]), [e.outcome for e in jit.EVENTS[first:]]
+
+
+def _libraries(directory):
+    return sorted(p.name for p in directory.glob("*.so")) if directory.exists() else []
+
+
+def test_cached_and_fresh_compilations_are_bit_identical_and_match_the_vm(cache, tmp_path, monkeypatch):
+    _, fresh, outcomes = _run(_study())
+    assert outcomes == ["compiled"]
+    assert len(_libraries(cache)) == 1
+    assert not [p for p in cache.iterdir() if p.suffix != ".so"]  # no temporary left behind
+    _, cached, outcomes = _run(_study())
+    assert outcomes == ["cached"]
+    assert np.array_equal(fresh, cached)
+    monkeypatch.setenv(jit.ENV_CACHE, str(tmp_path / "other"))  # a second, independent compilation
+    _, again, outcomes = _run(_study())
+    assert outcomes == ["compiled"]
+    assert np.array_equal(fresh, again)
+    monkeypatch.setenv(jit.ENV_JIT, "0")
+    _, vm, outcomes = _run(_study())
+    assert outcomes == ["vm"]
+    assert np.max(np.abs(fresh - vm) / np.maximum(1.0, np.abs(vm))) <= 1e-12
+
+
+def test_a_changed_model_or_option_misses_the_cache(cache, monkeypatch, write_study):
+    _run(_study())
+    before = _libraries(cache)
+    _, _, outcomes = _run(_study(('phi = "0.1*sin(0.5*t)"', 'phi = "0.1*sin(0.6*t)"'), write_study))
+    assert outcomes == ["compiled"]
+    after_model = _libraries(cache)
+    assert len(after_model) == 2 and set(before) < set(after_model)
+    monkeypatch.setenv(jit.ENV_CFLAGS, FLAGS + " -fno-inline")
+    _, _, outcomes = _run(_study())
+    assert outcomes == ["compiled"]
+    assert len(_libraries(cache)) == 3
+    monkeypatch.setenv(jit.ENV_CFLAGS, FLAGS)
+    _, _, outcomes = _run(_study())
+    assert outcomes == ["cached"] and len(_libraries(cache)) == 3
+
+
+def test_without_a_compiler_the_vm_is_used_with_one_warning(cache, monkeypatch, capsys):
+    monkeypatch.setenv(jit.ENV_JIT, "0")
+    _, vm, _ = _run(_study())
+    monkeypatch.setenv(jit.ENV_JIT, "1")
+    monkeypatch.setattr(jit.shutil, "which", lambda name: None)
+    _, out, outcomes = _run(_study())
+    assert outcomes == ["fallback"]
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no C compiler" in err[0]
+    assert np.array_equal(out, vm)
+    assert _libraries(cache) == []
+
+
+def test_a_failing_compiler_falls_back_to_the_vm(cache, monkeypatch, capsys):
+    monkeypatch.setenv(jit.ENV_CC, "false")  # exists, exits 1
+    _, out, outcomes = _run(_study())
+    assert outcomes == ["fallback"]
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "failed" in err[0] and "VM" in err[0]
+    assert _libraries(cache) == [] and not list(cache.glob(".*"))  # nothing half-written
+    assert np.all(np.isfinite(out))
+
+
+def test_derivatives_of_the_compiled_simulation_are_the_vms(cache, monkeypatch):
+    """The compiled blocks carry CasADi's exact AD of the SX blocks: reverse and forward mode."""
+    v = np.array([1.0 if k.startswith("rmse.") else 0.0 for k in METRIC_KEYS])
+    grads, jacs = [], []
+    for flag in ("1", "0"):
+        monkeypatch.setenv(jit.ENV_JIT, flag)
+        exp = build_experiment(_study())
+        grads.append(np.asarray(MetricGradients(TrackingMetrics(exp.simulation)).function(exp.x0, exp.p, exp.w, v)))
+        f = exp.simulation.function
+        fwd = f.forward(2)
+        seeds = np.zeros((exp.p.size, 2))
+        seeds[0, 0], seeds[5, 1] = 1.0, 1.0
+        X, Y = f(exp.x0, exp.p, exp.w)
+        dX = fwd(exp.x0, exp.p, exp.w, X, Y, np.zeros((exp.x0.size, 2)), seeds, np.zeros((exp.w.size, 2)))[0]
+        jacs.append(np.asarray(dX))
+    scale = np.maximum(1.0, np.abs(grads[1]))
+    assert np.max(np.abs(grads[0] - grads[1]) / scale) <= 1e-9
+    assert np.max(np.abs(jacs[0] - jacs[1]) / np.maximum(1.0, np.abs(jacs[1]))) <= 1e-9
+
+
+def test_the_tests_reference_re_exports_every_public_name():
+    tree = ast.parse(open(numpy_reference.__file__).read())
+    defined = {t.id for n in tree.body if isinstance(n, (ast.Assign, ast.AnnAssign))
+               for t in (n.targets if isinstance(n, ast.Assign) else [n.target]) if isinstance(t, ast.Name)}
+    defined |= {n.name for n in tree.body if isinstance(n, (ast.FunctionDef, ast.ClassDef))}
+    public = {n for n in defined if not n.startswith("_")}
+    assert public == set(numpy_reference.__all__)
+    for name in public:
+        assert getattr(reference_numpy, name) is getattr(numpy_reference, name)
+    source = open(reference_numpy.__file__).read()
+    assert "import *" not in source and "def " not in source
+
+
+def _finite_numbers(obj):
+    if isinstance(obj, dict):
+        return all(_finite_numbers(v) for v in obj.values())
+    if isinstance(obj, list):
+        return all(_finite_numbers(v) for v in obj)
+    if isinstance(obj, float):
+        return math.isfinite(obj)
+    return True
+
+
+def test_bench_smoke_on_a_tiny_horizon(cache):
+    import json
+
+    from workbench.bench.runner import format_table, run_bench
+    from workbench.cli.bench import Bench
+
+    res = run_bench(PAPER_STUDY, quick=True, duration=0.05, horizons=(0.05,),
+                    sections=("numpy", "scipy", "gradient", "tuning", "horizon"))
+    for key in ("simulation", "simulation_vm", "numpy_rk4", "scipy_rk45", "gradient", "gradient_vm", "tuning",
+                "horizon", "machine", "versions", "jit"):
+        assert key in res, key
+    assert res["machine"]["cpu_count"] >= 1 and res["repeats"] == 1
+    assert res["numpy_rk4"]["max_scaled_state_diff_first_2s"] <= 1e-9
+    assert res["gradient"]["n_gains"] < res["gradient"]["n_parameters"]
+    assert res["horizon"][0]["steps"] == 50 and res["horizon"][0]["rss_peak_children_mb"] > 0
+    assert res["horizon"][0]["gradient_finite"]
+    assert _finite_numbers(res)
+    json.dumps(res)
+    table = format_table(res)
+    assert "exact gradient" in table and "numpy RK4" in table
+    parser = argparse.ArgumentParser()
+    Bench().add_arguments(parser)
+    args = parser.parse_args(["--quick", "--json", "out.json"])
+    assert args.quick and args.study == PAPER_STUDY

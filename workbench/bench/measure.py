@@ -1,0 +1,317 @@
+"""The measurements of ``workbench bench``; each returns a plain dict of numbers.
+
+Times are wall-clock medians of ``repeats`` runs (after one untimed warm-up
+where the first call differs: allocations, thread pools).  Nothing here asserts
+on a time; the tests only check structure and finiteness.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from workbench.analysis.gradients import METRIC_KEYS, MetricGradients
+from workbench.analysis.metrics import TrackingMetrics
+from workbench.analysis.montecarlo import run_montecarlo
+from workbench.bench import numpy_reference as ref
+from workbench.model.plant import PLANT_SPECS
+from workbench.simulation import compile as jit
+from workbench.simulation import rk4
+from workbench.study.build import Experiment, build_experiment
+from workbench.study.schema import SimulationSpec, Study
+
+
+def machine() -> dict:
+    return {"platform": platform.platform(), "processor": platform.machine(), "cpu_count": os.cpu_count(),
+            "python": sys.version.split()[0]}
+
+
+def timed(fn: Callable[[], object], repeats: int, warmup: bool = True) -> tuple[float, list[float]]:
+    """Median wall time of ``repeats`` calls of ``fn`` (and every sample)."""
+    if warmup:
+        fn()
+    samples = []
+    for _ in range(max(1, repeats)):
+        t0 = time.perf_counter()
+        fn()
+        samples.append(time.perf_counter() - t0)
+    return statistics.median(samples), samples
+
+
+def shortened(study: Study, duration: float) -> Study:
+    return dataclasses.replace(study, simulation=SimulationSpec(duration, study.simulation.dt))
+
+
+@contextmanager
+def environment(**values: str | None) -> Iterator[None]:
+    """Temporarily set (or, with None, remove) environment variables."""
+    old = {k: os.environ.get(k) for k in values}
+    try:
+        for k, v in values.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def jit_description() -> dict:
+    cfg = jit.JitConfig.from_env()
+    return {"enabled": cfg.enabled, "active": jit.jit_active(cfg), "compiler": cfg.compiler,
+            "compiler_version": jit.compiler_identity(cfg.compiler).splitlines()[-1] if cfg.compiler else None,
+            "flags": list(cfg.flags), "cache_dir": str(cfg.cache_dir),
+            "block_steps": rk4.COMPILED_BLOCK_STEPS if jit.jit_active(cfg) else rk4.BLOCK_STEPS,
+            "vm_block_steps": rk4.BLOCK_STEPS}
+
+
+# ---------------------------------------------------------------------------
+# Our simulation, compiled and on the VM
+# ---------------------------------------------------------------------------
+
+
+def simulation(study: Study, repeats: int, jit_enabled: bool) -> tuple[dict, Experiment]:
+    with environment(WORKBENCH_JIT="1" if jit_enabled else "0"):
+        first = len(jit.EVENTS)
+        t0 = time.perf_counter()
+        exp = build_experiment(study)
+        build_s = time.perf_counter() - t0
+    events = jit.EVENTS[first:]
+    warm, samples = timed(lambda: exp.simulation.run(exp.x0, exp.p, exp.w), repeats)
+    return {"build_s": build_s, "warm_s": warm, "samples_s": samples,
+            "blocks": [{"name": e.name, "outcome": e.outcome, "seconds": e.seconds, "instructions": e.instructions}
+                       for e in events]}, exp
+
+
+# ---------------------------------------------------------------------------
+# Baselines: the numpy closed loop, fixed-step RK4 and scipy's RK45
+# ---------------------------------------------------------------------------
+
+
+def numpy_inputs(exp: Experiment) -> tuple[dict, dict]:
+    """``gains`` and ``plant`` dicts of the numpy reference from ``exp.p``."""
+    values = exp.model.layout.values(exp.p)
+    plant = {s.name: values.pop(s.name) for s in PLANT_SPECS}
+    gains = {k: list(v) if isinstance(v, tuple) else v for k, v in values.items()}
+    return gains, plant
+
+
+def signal_function(exp: Experiment) -> ca.Function:
+    """``t -> (reference, reference', disturbance)`` of the study, from its parsed expressions."""
+    sc = exp.model.scenario
+    return ca.Function("signals", [sc.t, sc.w], [sc.reference, sc.reference_dot, sc.disturbance])
+
+
+def tabulated_signals(exp: Experiment, duration: float):
+    """References and disturbances tabulated on the RK4 half-step grid ``t = j dt/2``, as callables of ``t``.
+
+    The numpy RK4 then times the closed loop and the integrator only, not the
+    evaluation of the study's expressions."""
+    dt = exp.simulation.horizon.dt
+    n = int(round(duration / dt)) * 2 + 1
+    t = np.arange(n) * (dt / 2)
+    R, dR, D = (np.asarray(v) for v in signal_function(exp).map(n)(t[None, :], exp.w))
+
+    def index(s: float) -> int:
+        return int(round(s * 2 / dt))
+
+    def reference(s: float):
+        j = index(s)
+        return R[:, j], dR[:, j]
+
+    def disturbance(s: float):
+        return D[:, index(s)]
+
+    return reference, disturbance
+
+
+def numpy_rk4(exp: Experiment, duration: float, repeats: int) -> dict:
+    gains, plant = numpy_inputs(exp)
+    reference, disturbance = tabulated_signals(exp, duration)
+    dt = exp.simulation.horizon.dt
+    out = {}
+
+    def run():
+        out["X"] = ref.simulate_reference(exp.x0, gains, plant, reference, disturbance, duration, dt)
+
+    seconds, samples = timed(run, repeats, warmup=False)
+    ours = exp.simulation.run(exp.x0, exp.p, exp.w).states.T[: out["X"].shape[0]]
+    k2 = min(out["X"].shape[0], int(round(2.0 / dt)) + 1)  # the agreement window of the tests (see README)
+    diff = np.abs(ours[:k2] - out["X"][:k2]) / np.maximum(1.0, np.abs(out["X"][:k2]))
+    full = exp.simulation.horizon.duration
+    return {"duration_s": duration, "seconds": seconds, "samples_s": samples, "scaled_s": seconds * full / duration,
+            "scale": full / duration, "max_scaled_state_diff_first_2s": float(diff.max())}
+
+
+class _Budget(Exception):
+    pass
+
+
+def scipy_rk45(exp: Experiment, duration: float, budget_s: float) -> dict:
+    """``solve_ivp(RK45)`` with default tolerances on the numpy right-hand side; signals by a CasADi
+    function of ``t`` (RK45 asks for arbitrary times).  Stops after ``budget_s`` of wall time."""
+    from scipy.integrate import solve_ivp
+
+    gains, plant = numpy_inputs(exp)
+    sig = signal_function(exp)
+    w = exp.w
+    state = {"nfev": 0, "t": 0.0}
+    t_start = time.perf_counter()
+
+    def signals(t: float):
+        r, dr, d = sig(t, w)
+        return np.asarray(r).ravel(), np.asarray(dr).ravel(), np.asarray(d).ravel()
+
+    def rhs(t: float, x: np.ndarray) -> np.ndarray:
+        state["nfev"] += 1
+        state["t"] = max(state["t"], t)
+        if time.perf_counter() - t_start > budget_s:
+            raise _Budget
+        r, dr, d = signals(t)
+        return ref.closed_loop_rhs(t, x, gains, plant, lambda _t: (r, dr), lambda _t: d)
+
+    status = "completed"
+    try:
+        sol = solve_ivp(rhs, (0.0, duration), exp.x0, method="RK45")
+        reached = duration
+        if not sol.success:
+            status = f"failed: {sol.message}"
+    except _Budget:
+        reached = state["t"]
+        status = f"stopped by the {budget_s:g} s budget"
+    seconds = time.perf_counter() - t_start
+    full = exp.simulation.horizon.duration
+    return {"duration_s": duration, "reached_s": reached, "seconds": seconds, "nfev": state["nfev"],
+            "status": status, "scaled_s": seconds * full / reached if reached > 0 else float("inf"),
+            "scale": full / reached if reached > 0 else float("inf")}
+
+
+# ---------------------------------------------------------------------------
+# Exact gradient against finite differences
+# ---------------------------------------------------------------------------
+
+
+def gain_slots(exp: Experiment) -> int:
+    return sum(spec.size for spec in exp.model.controller.gain_specs)
+
+
+def gradient(exp: Experiment, repeats: int) -> dict:
+    metrics = TrackingMetrics(exp.simulation).function
+    forward_s, _ = timed(lambda: metrics(exp.x0, exp.p, exp.w), repeats)
+    t0 = time.perf_counter()
+    grad = MetricGradients(TrackingMetrics(exp.simulation)).function
+    build_s = time.perf_counter() - t0
+    v = np.array([1.0 if k.startswith("rmse.") else 0.0 for k in METRIC_KEYS])  # cost = sum of rmse over channels
+    holder = {}
+
+    def run():
+        holder["g"] = np.asarray(grad(exp.x0, exp.p, exp.w, v)).ravel()
+
+    seconds, samples = timed(run, repeats)
+    n = gain_slots(exp)
+    return {"forward_s": forward_s, "gradient_build_s": build_s, "gradient_s": seconds, "samples_s": samples,
+            "ratio": seconds / forward_s, "n_gains": n, "n_parameters": int(exp.p.size),
+            "fd_forward_s": (n + 1) * forward_s, "fd_central_s": 2 * n * forward_s,
+            "gradient_norm": float(np.linalg.norm(holder["g"]))}
+
+
+# ---------------------------------------------------------------------------
+# Monte Carlo batch and tuning throughput
+# ---------------------------------------------------------------------------
+
+
+def montecarlo(study: Study, runs: int, repeats: int) -> dict:
+    exp = build_experiment(study, montecarlo=True)
+    cores = os.cpu_count() or 1
+    out = {"runs": runs, "threads": cores}
+    for label, threads in (("threads1_s", 1), ("threadsN_s", cores)):
+        holder = {}
+
+        def run(threads=threads):
+            holder["r"] = run_montecarlo(exp, runs, seed=0, threads=threads)
+
+        out[label], _ = timed(run, repeats, warmup=False)
+        out[label.replace("_s", "_failed")] = len(holder["r"].failed)
+    out["speedup"] = out["threads1_s"] / out["threadsN_s"]
+    return out
+
+
+TUNED = ("lambda1", "lambda2", "l1", "eps", "lambda3", "lambda4", "l2", "eps2")
+
+
+def tuning_throughput(exp: Experiment, trials: int, repeats: int, seed: int = 0) -> dict:
+    """Trials per second of ``CostModel.evaluate`` on random gain columns (+-10 % on the tuned gains)."""
+    from workbench.tuning.objective import CostModel
+
+    if exp.study.tuning is None:
+        return {"skipped": "the study has no [tuning] section"}
+    cost = CostModel(exp, exp.study.tuning, exp.w[:, None])
+    rng = np.random.default_rng(seed)
+    P = np.repeat(exp.p[:, None], trials, axis=1)
+    for name in TUNED:
+        sl = exp.model.layout.slice(name)
+        P[sl, :] *= np.exp(rng.uniform(-0.1, 0.1, size=(sl.stop - sl.start, trials)))
+    out = {"trials": trials}
+    for workers in (1, 2):
+        seconds, _ = timed(lambda workers=workers: cost.evaluate(P, threads=workers), repeats, warmup=False)
+        out[f"workers{workers}_trials_per_s"] = trials / seconds
+    return out
+
+
+# ---------------------------------------------------------------------------
+# Subprocesses: the CLI cold and warm, memory and time against the horizon
+# ---------------------------------------------------------------------------
+
+
+def _cli_env(cache: str, jit_on: bool) -> dict:
+    env = dict(os.environ, WORKBENCH_CACHE=cache, WORKBENCH_JIT="1" if jit_on else "0")
+    return env
+
+
+def _run_cli(study_path: Path, env: dict) -> float:
+    t0 = time.perf_counter()
+    done = subprocess.run([sys.executable, "-m", "workbench", "simulate", str(study_path)],
+                          capture_output=True, text=True, env=env)
+    seconds = time.perf_counter() - t0
+    if done.returncode not in (0, 3):  # 3: diverged, the results are still written
+        raise RuntimeError(f"workbench simulate exited with {done.returncode}: {done.stderr.strip()[-300:]}")
+    return seconds
+
+
+def cli_cold_warm(study_path: Path, repeats: int) -> dict:
+    cold, warm, vm = [], [], []
+    for _ in range(max(1, repeats)):
+        with tempfile.TemporaryDirectory(prefix="workbench-bench-cache-") as cache:
+            cold.append(_run_cli(study_path, _cli_env(cache, True)))  # empty cache: compiles
+            warm.append(_run_cli(study_path, _cli_env(cache, True)))  # filled cache: loads
+            vm.append(_run_cli(study_path, _cli_env(cache, False)))
+    return {"cold_s": statistics.median(cold), "warm_s": statistics.median(warm), "vm_s": statistics.median(vm),
+            "command": f"python -m workbench simulate {study_path}"}
+
+
+def horizon(study_path: Path, duration: float, repeats: int) -> dict:
+    """Time and peak RSS of build, forward and gradient on one horizon (a subprocess of a subprocess)."""
+    cmd = [sys.executable, "-m", "workbench.bench.worker", str(study_path), "--duration", str(duration),
+           "--repeats", str(repeats)]
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise RuntimeError(f"bench worker (T = {duration:g} s) failed: {done.stderr.strip()[-300:]}")
+    return json.loads(done.stdout.strip().splitlines()[-1])

@@ -1,0 +1,129 @@
+"""All measurements of ``workbench bench`` in one run, and their table."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from workbench.bench import measure as m
+from workbench.provenance import versions
+from workbench.study.schema import load_study
+
+# Horizons of the numpy and scipy baselines (s): fixed-step RK4 cost is exactly linear
+# in the steps, so a shorter run scaled to T is sound; RK45's step count is not, see its note.
+NUMPY_DURATION = {False: 10.0, True: 1.0}
+SCIPY_DURATION = {False: 2.0, True: 0.2}
+SCIPY_BUDGET_S = {False: 60.0, True: 10.0}
+HORIZONS = {False: (10.0, 30.0, 100.0), True: (10.0, 30.0)}
+
+
+def run_bench(study_path: Path, repeats: int | None = None, quick: bool = False,
+              horizons: tuple[float, ...] | None = None, duration: float | None = None,
+              say: Callable[[str], None] = lambda s: None, sections: tuple[str, ...] | None = None) -> dict:
+    """Every measurement; ``duration`` shortens the study (for smoke tests), ``sections`` selects some."""
+    repeats = repeats or (1 if quick else 3)
+    study = load_study(study_path)
+    if duration is not None:
+        study = m.shortened(study, duration)
+    T = study.simulation.duration
+    want = (lambda s: True) if sections is None else (lambda s: s in sections)
+    res: dict = {"study": study.name, "study_path": str(study_path), "duration_s": T, "dt_s": study.simulation.dt,
+                 "repeats": repeats, "quick": quick, "machine": m.machine(), "versions": versions(),
+                 "jit": m.jit_description()}
+    t_all = time.perf_counter()
+
+    say("simulation (compiled, then CasADi VM)")
+    res["simulation"], exp = m.simulation(study, repeats, jit_enabled=True)
+    res["simulation_vm"], exp_vm = m.simulation(study, repeats, jit_enabled=False)
+    if want("numpy"):
+        d = min(T, NUMPY_DURATION[quick] if duration is None else T)
+        say(f"numpy RK4 ({d:g} s)")
+        res["numpy_rk4"] = m.numpy_rk4(exp, d, repeats)
+    if want("scipy"):
+        d = min(T, SCIPY_DURATION[quick] if duration is None else T)
+        say(f"scipy solve_ivp RK45 ({d:g} s)")
+        res["scipy_rk45"] = m.scipy_rk45(exp, d, SCIPY_BUDGET_S[quick])
+    if want("gradient"):
+        say("gradient (compiled, then VM)")
+        res["gradient"] = m.gradient(exp, repeats)
+        res["gradient_vm"] = m.gradient(exp_vm, repeats)
+    if want("montecarlo"):
+        say("Monte Carlo, 50 runs")
+        res["montecarlo"] = m.montecarlo(study, 50, repeats)
+    if want("tuning"):
+        say("tuning throughput")
+        res["tuning"] = m.tuning_throughput(exp, trials=8, repeats=repeats)
+    if want("cli") and duration is None:
+        say("CLI cold / warm (subprocesses)")
+        res["cli"] = m.cli_cold_warm(study_path, repeats)
+    if want("horizon"):
+        res["horizon"] = []
+        for h in horizons if horizons is not None else HORIZONS[quick]:
+            say(f"time and memory, T = {h:g} s (subprocess)")
+            res["horizon"].append(m.horizon(study_path, h, repeats))
+    res["wall_s"] = time.perf_counter() - t_all
+    return res
+
+
+def _s(v: float) -> str:
+    return f"{v:.3f} s" if v < 10 else f"{v:.1f} s"
+
+
+def format_table(res: dict) -> str:
+    """The results as an aligned text table: measurement, value, comparison, what bounds it."""
+    rows: list[tuple[str, str, str]] = []
+    sim, vm = res["simulation"], res["simulation_vm"]
+    ours = sim["warm_s"]
+    rows.append(("simulation, warm (compiled)", _s(ours), f"build {_s(sim['build_s'])}"))
+    rows.append(("simulation, warm (CasADi VM)", _s(vm["warm_s"]), f"x{vm['warm_s'] / ours:.1f} ours; build {_s(vm['build_s'])}"))
+    if "numpy_rk4" in res:
+        n = res["numpy_rk4"]
+        rows.append((f"numpy RK4 loop ({n['duration_s']:g} s, x{n['scale']:g})", _s(n["scaled_s"]),
+                     f"x{n['scaled_s'] / ours:.0f} ours; state diff (2 s) {n['max_scaled_state_diff_first_2s']:.1e}"))
+    if "scipy_rk45" in res:
+        s = res["scipy_rk45"]
+        rows.append((f"solve_ivp RK45 ({s['reached_s']:.3g} s, x{s['scale']:.3g})", _s(s["scaled_s"]),
+                     f"x{s['scaled_s'] / ours:.0f} ours; {s['nfev']} rhs evals; {s['status']}; scaled linearly"))
+    for key, label in (("gradient", "compiled"), ("gradient_vm", "VM")):
+        if key in res:
+            g = res[key]
+            rows.append((f"forward cost (metrics, {label})", _s(g["forward_s"]), ""))
+            rows.append((f"exact gradient, {g['n_parameters']} slots ({label})", _s(g["gradient_s"]),
+                         f"= {g['ratio']:.1f} forward runs; build {_s(g['gradient_build_s'])}"))
+            rows.append((f"finite differences, {g['n_gains']} gains ({label})",
+                         f"{_s(g['fd_forward_s'])} / {_s(g['fd_central_s'])}",
+                         f"n+1 / 2n forward runs: x{g['fd_forward_s'] / g['gradient_s']:.0f} / "
+                         f"x{g['fd_central_s'] / g['gradient_s']:.0f} the gradient"))
+    if "montecarlo" in res:
+        mc = res["montecarlo"]
+        rows.append((f"Monte Carlo {mc['runs']} runs, 1 thread", _s(mc["threads1_s"]),
+                     f"{mc['threads1_s'] / mc['runs'] / ours:.2f} x one run per run"))
+        rows.append((f"Monte Carlo {mc['runs']} runs, {mc['threads']} threads", _s(mc["threadsN_s"]),
+                     f"speed-up x{mc['speedup']:.2f}"))
+    if "tuning" in res and "skipped" not in res["tuning"]:
+        t = res["tuning"]
+        rows.append(("tuning, CostModel.evaluate", f"{t['workers1_trials_per_s']:.2f} / {t['workers2_trials_per_s']:.2f}",
+                     "trials/s with 1 / 2 workers"))
+    if "cli" in res:
+        c = res["cli"]
+        rows.append(("CLI simulate, cold (compile)", _s(c["cold_s"]), "empty cache dir"))
+        rows.append(("CLI simulate, warm (cached)", _s(c["warm_s"]), "filled cache dir"))
+        rows.append(("CLI simulate, VM (WORKBENCH_JIT=0)", _s(c["vm_s"]), ""))
+    w = [max(len(r[i]) for r in rows) for i in range(3)]
+    lines = [f"{'measurement':<{w[0]}}  {'value':>{w[1]}}  comparison", "-" * (sum(w) + 4)]
+    lines += [f"{a:<{w[0]}}  {b:>{w[1]}}  {c}" for a, b, c in rows]
+    if res.get("horizon"):
+        lines += ["", "T (s)  steps    build    forward  gradient  grad/fwd  peak RSS  RSS after forward",
+                  "-" * 80]
+        for h in res["horizon"]:
+            lines.append(f"{h['duration_s']:5g}  {h['steps']:6d}  {_s(h['build_s']):>7}  {_s(h['forward_s']):>8}  "
+                         f"{_s(h['gradient_s']):>8}  {h['gradient_s'] / h['forward_s']:8.1f}  "
+                         f"{h['rss_peak_children_mb']:6.0f} MB  {h['rss_after_forward_mb']:6.0f} MB")
+    mach, ver, j = res["machine"], res["versions"], res["jit"]
+    lines += ["", f"study {res['study']}: T = {res['duration_s']:g} s, dt = {res['dt_s']:g} s; medians of "
+              f"{res['repeats']} run(s); {mach['platform']}, {mach['cpu_count']} CPUs; "
+              f"casadi {ver.get('casadi')}, numpy {ver.get('numpy')}, scipy {ver.get('scipy')}, python {ver.get('python')}",
+              f"compiled path: {j['compiler_version'] or 'no compiler'} {' '.join(j['flags'])}, "
+              f"{j['block_steps']} RK4 steps per compiled block (VM: {j['vm_block_steps']}); cache {j['cache_dir']}"]
+    return "\n".join(lines)
