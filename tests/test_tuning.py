@@ -168,3 +168,19 @@ def test_tune_cli_writes_fragment_json_and_report(tmp_path):
     assert sim.returncode == 0, sim.stderr
     for f in ("index.html", "index.md", "history.png", "optuna.db"):
         assert (out / f).is_file()
+
+
+def test_multi_objective_nsga2_gives_a_pareto_front(tmp_path):
+    text = STUDY.replace("seed = 11", 'seed = 11\nsampler = "nsga2"\nmulti_objective = true').replace("trials = 8", "trials = 6")
+    path = tmp_path / "mo.toml"
+    path.write_text(text)
+    out = tmp_path / "out"
+    res = subprocess.run([sys.executable, "-m", "workbench", "tune", str(path), "--out", str(out), "--workers", "2",
+                          "--json", str(tmp_path / "r.json")], capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    ostudy = optuna.load_study(study_name="tune-test", storage=f"sqlite:///{out / 'optuna.db'}")
+    front = ostudy.best_trials
+    assert front and all(len(t.values) == 2 for t in front)
+    for a in front:  # no member of the front dominates another
+        assert not any(b.values[0] <= a.values[0] and b.values[1] <= a.values[1] and b.values != a.values for b in front)
+    assert (out / "pareto.png").is_file()
