@@ -212,19 +212,7 @@ def simulate_reference(
     ``t_k = k dt``, ``N = round(duration / dt)``; returns shape ``(N + 1, 24)``
     with row 0 equal to (padded) ``x0``.  The controller is evaluated at every stage.
     """
-    n_steps = int(round(duration / dt))
-    out = np.empty((n_steps + 1, N_STATE))
-    out[0] = pad_state(x0)
-
     def rhs(t: float, x: FloatArray) -> FloatArray:
         return closed_loop_rhs(t, x, gains, plant, reference, disturbance)
 
-    for k in range(n_steps):
-        t = k * dt
-        x = out[k]
-        k1 = rhs(t, x)
-        k2 = rhs(t + 0.5 * dt, x + 0.5 * dt * k1)
-        k3 = rhs(t + 0.5 * dt, x + 0.5 * dt * k2)
-        k4 = rhs(t + dt, x + dt * k3)
-        out[k + 1] = x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    return out
+    return ref.rk4_loop(rhs, pad_state(x0), int(round(duration / dt)), dt)

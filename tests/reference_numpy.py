@@ -33,6 +33,7 @@ from workbench.bench.numpy_reference import (
     ntsm_dsc_law,
     pad_state,
     plant_rhs,
+    rk4_loop,
     sig,
     simulate_reference,
 )
@@ -42,5 +43,5 @@ __all__ = [
     "N_PLANT", "N_STATE", "PLANT", "POS", "VEL", "ANG", "RATE", "ALT_CTRL", "ATT_CTRL",
     "sig", "G", "f2_closed_form", "ChannelGains", "eso_rhs", "filter_rhs", "adaptive_rhs", "ntsm_dsc_law",
     "ChannelOutput", "ntsm_dsc_channel", "plant_rhs", "altitude_channel", "attitude_channel",
-    "pad_state", "controls", "closed_loop_rhs", "simulate_reference",
+    "pad_state", "controls", "closed_loop_rhs", "simulate_reference", "rk4_loop",
 ]

@@ -44,6 +44,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
+    "rk4_loop",
     "FloatArray", "Reference", "Disturbance",
     "N_PLANT", "N_STATE", "PLANT", "POS", "VEL", "ANG", "RATE", "ALT_CTRL", "ATT_CTRL",
     "sig", "G", "f2_closed_form", "ChannelGains", "eso_rhs", "filter_rhs", "adaptive_rhs", "ntsm_dsc_law",
@@ -503,13 +504,16 @@ def simulate_reference(
     with row 0 equal to (padded) ``x0``.  The controller is re-evaluated at every
     RK4 stage (continuous-time controller; nothing is held between steps).
     """
-    n_steps = int(round(duration / dt))
-    out = np.empty((n_steps + 1, N_STATE))
-    out[0] = pad_state(x0)
-
     def rhs(t: float, x: FloatArray) -> FloatArray:
         return closed_loop_rhs(t, x, gains, plant, reference, disturbance)
 
+    return rk4_loop(rhs, pad_state(x0), int(round(duration / dt)), dt)
+
+
+def rk4_loop(rhs: Callable[[float, FloatArray], FloatArray], x0: FloatArray, n_steps: int, dt: float) -> FloatArray:
+    """Classical fixed-step RK4 of ``x' = rhs(t, x)`` on ``t_k = k dt``; rows are the states."""
+    out = np.empty((n_steps + 1, x0.size))
+    out[0] = x0
     for k in range(n_steps):
         t = k * dt
         x = out[k]
