@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from workbench.simulation.rk4 import Simulation
+from workbench.simulation.rk4 import Simulation, evaluate_dense
 
 Progress = Callable[[int, int], None]  # (done, total)
 
@@ -42,11 +42,11 @@ class Batch:
                 rows.append(out["Y"][model.signal_names.index(n), :])
             else:
                 raise KeyError(f"no state or signal named {n!r}")
-        f = ca.Function("selected", [x0, p, w], [ca.vertcat(*rows)], ["x0", "p", "w"], ["S"])
+        f = ca.Function("selected", [x0, p, w], [ca.densify(ca.vertcat(*rows))], ["x0", "p", "w"], ["S"])
         object.__setattr__(self, "function", f)
 
     def evaluate(self, x0: np.ndarray, p: np.ndarray, W: np.ndarray, threads: int | None = None,
-                 progress: Progress | None = None, chunk_per_thread: int = 2) -> np.ndarray:
+                 progress: Progress | None = None, chunk_per_thread: int = 4) -> np.ndarray:
         """Runs over the columns of ``W`` (and of ``p`` if it has as many): (runs, rows, N+1)."""
         W = np.atleast_2d(np.asarray(W, dtype=float))
         runs = W.shape[1]
@@ -61,8 +61,10 @@ class Batch:
             if n not in maps:
                 maps[n] = self.function.map(n, "thread", min(threads, n))
             cols = slice(start, start + n)
-            pc = P if P.shape[1] == 1 else P[:, cols]
-            S = np.asarray(maps[n](x0, pc, W[:, cols]))
+            pc = np.repeat(P, n, axis=1) if P.shape[1] == 1 else P[:, cols]
+            x0n = np.repeat(np.asarray(x0, dtype=float).reshape(-1, 1), n, axis=1)
+            # results written straight into numpy (a DM conversion costs as much as the runs)
+            S = evaluate_dense(maps[n], (x0n, pc, W[:, cols]))[0]
             out.append(S.reshape(len(self.names), n, -1).transpose(1, 0, 2))
             if progress is not None:
                 progress(start + n, runs)
