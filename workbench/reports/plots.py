@@ -16,6 +16,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first)
 import numpy as np  # noqa: E402
 
+from workbench.io import atomic_savefig  # noqa: E402
 from workbench.analysis.metrics import DISPLAY_SCALE  # noqa: E402
 from workbench.analysis.montecarlo import ROWS as MC_ROWS  # noqa: E402
 from workbench.analysis.montecarlo import MonteCarloResult  # noqa: E402
@@ -117,7 +118,7 @@ def plot_envelope(signal: Callable[[str], str], runs: np.ndarray, t: np.ndarray,
 def _save(fig, path: Path) -> Path:
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=DPI)
+    atomic_savefig(fig, path, dpi=DPI)
     plt.close(fig)
     return path
 

@@ -12,6 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first)
 import numpy as np  # noqa: E402
 
+from workbench.io import atomic_savefig  # noqa: E402
 from workbench.analysis.metrics import DISPLAY_UNIT  # noqa: E402
 from workbench.analysis.sensitivity import (  # noqa: E402
     COST,
@@ -35,7 +36,7 @@ Bars = Sequence[tuple[str, float]]  # (gain, elasticity), largest |elasticity| f
 def _save(fig: plt.Figure, path: Path) -> Path:
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=DPI)
+    atomic_savefig(fig, path, dpi=DPI)
     plt.close(fig)
     return path
 

@@ -11,6 +11,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import optuna  # noqa: E402
 
+from workbench.io import atomic_savefig  # noqa: E402
 from workbench.analysis.metrics import DISPLAY_SCALE, metrics_from_errors  # noqa: E402
 from workbench.analysis.montecarlo import ERRORS, draws, run_seeds  # noqa: E402
 from workbench.model.plant import TRACKED  # noqa: E402
@@ -88,7 +89,7 @@ def _finish(fig, ax, path: Path) -> Path:
     ax.grid(True, alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=130)
+    atomic_savefig(fig, path, dpi=130)
     plt.close(fig)
     return path
 
