@@ -3,34 +3,44 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 import traceback
 from collections.abc import Sequence
 
 from workbench.cli.base import Command
-from workbench.cli.bench import Bench
-from workbench.cli.check import Check
-from workbench.cli.compare import Compare
-from workbench.cli.gains import Gains
-from workbench.cli.montecarlo import MonteCarlo
-from workbench.cli.reproduce import Reproduce
-from workbench.cli.sensitivity import Sensitivity
-from workbench.cli.simulate import Simulate
-from workbench.cli.tune import Tune
 from workbench.errors import DivergenceError, InputError
 
 EXIT_INPUT = 2  # bad study file, gain or command line
 EXIT_DIVERGED = 3  # the simulation left the model's domain
 EXIT_INTERNAL = 1
 
-COMMANDS: tuple[Command, ...] = (Reproduce(), Simulate(), Compare(), MonteCarlo(), Sensitivity(), Tune(), Check(), Bench(), Gains())
+# name -> "module:Class".  Only the command that runs is imported (matplotlib, optuna and
+# scipy.optimize cost about a second together); --help and unknown commands load them all.
+COMMANDS: dict[str, str] = {
+    "reproduce": "workbench.cli.reproduce:Reproduce",
+    "simulate": "workbench.cli.simulate:Simulate",
+    "compare": "workbench.cli.compare:Compare",
+    "montecarlo": "workbench.cli.montecarlo:MonteCarlo",
+    "sensitivity": "workbench.cli.sensitivity:Sensitivity",
+    "tune": "workbench.cli.tune:Tune",
+    "check": "workbench.cli.check:Check",
+    "bench": "workbench.cli.bench:Bench",
+    "gains": "workbench.cli.gains:Gains",
+}
 
 
-def parser() -> argparse.ArgumentParser:
+def load(name: str) -> Command:
+    module, cls = COMMANDS[name].split(":")
+    return getattr(importlib.import_module(module), cls)()
+
+
+def parser(names: Sequence[str] | None = None) -> argparse.ArgumentParser:
     top = argparse.ArgumentParser(prog="workbench", description="CasADi workbench for the NTSM-DSC quadrotor controller")
     top.add_argument("--debug", action="store_true", help="show tracebacks")
     sub = top.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for cmd in COMMANDS:
+    for name in names or COMMANDS:
+        cmd = load(name)
         p = sub.add_parser(cmd.name, help=cmd.help, description=cmd.help)
         p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
         cmd.add_arguments(p)
@@ -39,7 +49,10 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = parser().parse_args(argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    chosen = next((a for a in argv if not a.startswith("-")), None)
+    only = [chosen] if chosen in COMMANDS and not ({"-h", "--help"} & set(argv[: argv.index(chosen)])) else None
+    args = parser(only).parse_args(argv)
     try:
         return int(args.handler.run(args))
     except InputError as exc:
