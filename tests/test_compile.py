@@ -1,4 +1,4 @@
-"""Native compilation of the RK4 blocks: the disk cache, its keys, the VM fallback, derivatives;
+"""Native compilation of the horizon loop: the disk cache, its keys, the VM fallback, derivatives;
 the numpy reference's re-export; a smoke run of the bench (structure only, never timings)."""
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from workbench.simulation import compile as jit
 from workbench.study.build import build_experiment
 from workbench.study.schema import load_study
 
-DURATION = 0.1  # 100 steps: 20 compiled blocks of 5, one block function to compile
+DURATION = 0.1  # 100 steps: one library to compile
 FLAGS = "-O0"  # the fastest compile; the cache logic does not depend on the level
 
 pytestmark = pytest.mark.skipif(jit.JitConfig.from_env().compiler is None, reason="no C compiler")
@@ -113,7 +113,8 @@ def test_a_failing_compiler_falls_back_to_the_vm(cache, monkeypatch, capsys):
 
 
 def test_derivatives_of_the_compiled_simulation_are_the_vms(cache, monkeypatch):
-    """The compiled blocks carry CasADi's exact AD of the SX blocks: reverse and forward mode."""
+    """The native loop's derivatives (CasADi's exact AD of the step, looped in C) equal the VM
+    chain's AD of its SX blocks: reverse and forward mode."""
     v = np.array([1.0 if k.startswith("rmse.") else 0.0 for k in METRIC_KEYS])
     grads, jacs = [], []
     for flag in ("1", "0"):
@@ -163,10 +164,11 @@ def test_bench_smoke_on_a_tiny_horizon(cache):
 
     res = run_bench(PAPER_STUDY, quick=True, duration=0.05, horizons=(0.05,),
                     sections=("numpy", "scipy", "gradient", "tuning", "horizon"))
-    for key in ("simulation", "simulation_vm", "numpy_rk4", "scipy_rk45", "gradient", "gradient_vm", "tuning",
-                "horizon", "machine", "versions", "jit"):
+    for key in ("calibration", "simulation", "simulation_vm", "numpy_rk4", "scipy_rk45", "gradient", "gradient_vm",
+                "tuning", "horizon", "machine", "versions", "jit"):
         assert key in res, key
     assert res["machine"]["cpu_count"] >= 1 and res["repeats"] == 1
+    assert res["calibration"]["single_s"] > 0 and res["calibration"]["scaling"] > 0
     assert res["numpy_rk4"]["max_scaled_state_diff_first_2s"] <= 1e-9
     assert res["gradient"]["n_gains"] < res["gradient"]["n_parameters"]
     assert res["horizon"][0]["steps"] == 50 and res["horizon"][0]["rss_peak_children_mb"] > 0

@@ -50,8 +50,11 @@ def test_guarded_power_values_unchanged():
     xs, bs = ca.SX.sym("x", x.size), ca.SX.sym("b")
     f = ca.Function("f", [xs, bs], [abs_pow(xs, bs), sig(xs, bs)])
     a, s = (np.asarray(v).ravel() for v in f(x, b))
-    np.testing.assert_array_equal(a, np.abs(x) ** b)
-    np.testing.assert_array_equal(s, np.abs(x) ** b * np.sign(x))
+    # exp(b log|x|): within |b log|x|| + 2 ulps of libm's pow (x = 1e-300: b log|x| = -256)
+    tol = (np.abs(b * np.log(np.where(x == 0, 1.0, np.abs(x)))) + 2) * np.finfo(float).eps
+    assert np.all(np.abs(a - np.abs(x) ** b) <= tol * np.abs(x) ** b)
+    assert np.all(np.abs(s - np.abs(x) ** b * np.sign(x)) <= tol * np.abs(x) ** b)
+    assert a[x == 0] == 0 and s[x == 0] == 0 and np.all(np.sign(s) == np.sign(x))
 
 
 def test_guarded_power_has_finite_derivatives_where_the_naive_one_does_not():

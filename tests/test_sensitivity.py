@@ -136,23 +136,30 @@ def test_cost_sweep_equals_the_sum_of_the_rmse_gradients(smooth_record):
     assert set(rec.gradients) == set(KEYS) == set(rec.elasticities)
 
 
+# Above the worst central-FD error measured where the cost is smooth (5e-7) by a factor 40.
+ROUGH_DISAGREEMENT = 2e-5
+
+
 def test_rough_gain_disagrees_with_finite_differences_and_why(tmp_path):
     """On 3 s the ψ finite-time filter error chatters: its number of sign switches changes with
-    relative changes of l2[psi] as small as 1e-7, each change a kink of the cost.  The central FD then
-    measures a reproducible secant across those kinks (the same for steps 1e-7 and 1e-6), which differs
-    from the exact derivative of the discrete map on its smooth piece.  A gain of a non-chattering
-    channel (l2[theta]) still agrees to round-off on the same study."""
+    relative changes of p3[psi] (its exponent) as small as 1e-6, each change a kink of the cost.
+    The central FD then measures a reproducible secant across those kinks (the same for steps 1e-7
+    and 1e-6), which differs from the exact derivative of the discrete map on its smooth piece
+    (measured 1.2e-4 relative).  A gain of a non-chattering channel (l2[theta]) still agrees to
+    round-off on the same study.  Which gain shows it depends on round-off: with ``a**b`` instead of
+    ``exp(b log a)`` in the guarded power it was l2[psi] (2.4e-4)."""
     rough = SensitivityAnalysis(build_experiment(load_study(write_damped(tmp_path, ROUGH_DURATION))))
     exp = rough.experiment
-    rec = rough.metric_sensitivities(("l2[psi]", "l2[theta]"))
+    rec = rough.metric_sensitivities(("p3[psi]", "l2[theta]"))
     exact = float(rec.gradients["rmse.psi"][0])
-    fd6, _ = central_difference(rough, "l2[psi]", "rmse.psi", 1e-6)
-    fd7, _ = central_difference(rough, "l2[psi]", "rmse.psi", 1e-7)
+    fd6, _ = central_difference(rough, "p3[psi]", "rmse.psi", 1e-6)
+    fd7, _ = central_difference(rough, "p3[psi]", "rmse.psi", 1e-7)
     disagreement = relative_error(exact, fd6)
-    assert disagreement > 1e-4, f"l2[psi] expected rough on 3 s, exact vs FD relative difference {disagreement:.2e}"
+    assert disagreement > ROUGH_DISAGREEMENT, (
+        f"p3[psi] expected rough on 3 s, exact vs FD relative difference {disagreement:.2e}")
     assert abs(fd6 - fd7) < 0.25 * abs(fd6 - exact), (
         f"FD secants h=1e-6: {fd6:.9e}, h=1e-7: {fd7:.9e}, exact {exact:.9e}: the FD should be a stable secant")
-    j = exp.model.layout.slot_names().index("l2[psi]")
+    j = exp.model.layout.slot_names().index("p3[psi]")
     switches = set()
     for rel in (-1e-6, -1e-7, 0.0, 1e-7, 1e-6):
         p = exp.p.copy()

@@ -46,8 +46,7 @@ class TrackingMetrics:
     def __post_init__(self) -> None:
         sim = self.simulation.function
         x0, p, w = (ca.MX.sym(n, sim.size_in(n)) for n in ("x0", "p", "w"))
-        out = sim(x0=x0, p=p, w=w)  # one simulation for both X and Y
-        X, Y = out["X"], out["Y"]
+        X, Y = self.simulation.symbolic(x0, p, w)  # one simulation for both X and Y
         E = tracking_errors(self.simulation.model.signal_names, Y)
         n = E.shape[1]
         rmse = ca.sqrt(ca.sum2(E**2) / n)

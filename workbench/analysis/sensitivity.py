@@ -193,7 +193,7 @@ def trajectory_sensitivity_function(simulation: Simulation, k: int, threads: int
     sim, model = simulation.function, simulation.model
     rows = [model.state_names.index(c) for c in TRACKED]
     x0, p, w = (ca.MX.sym(n, sim.size_in(n)) for n in ("x0", "p", "w"))
-    tracked = ca.Function("tracked", [x0, p, w], [sim(x0=x0, p=p, w=w)["X"][rows, :]], ["x0", "p", "w"], ["Y"])
+    tracked = ca.Function("tracked", [x0, p, w], [simulation.symbolic(x0, p, w)[0][rows, :]], ["x0", "p", "w"], ["Y"])
     forward = tracked.forward(1)
     seed = ca.MX.sym("seed", p.numel())
     one = ca.Function("direction", [x0, p, w, seed],

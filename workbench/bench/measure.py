@@ -39,6 +39,40 @@ def machine() -> dict:
             "python": sys.version.split()[0]}
 
 
+# The calibration workload: libm's pow over this many values (pow/exp/log dominate our step).
+CALIBRATION_VALUES = 2_000_000
+
+
+def calibration(repeats: int) -> dict:
+    """How fast this machine is right now, and what a second core adds.
+
+    A fixed CPU-bound workload (numpy ``power`` over CALIBRATION_VALUES values, no
+    allocation) timed alone, then on every core at once (threads: numpy releases the
+    GIL in its loops).  ``scaling`` is the ceiling of every threaded speed-up below; on
+    machines whose cores share a physical core (or a busy host) it is well under the
+    core count.  Rerunning the bench when ``single_s`` differs tells noise from change."""
+    import threading
+
+    cores = os.cpu_count() or 1
+    x = np.linspace(0.01, 10.0, CALIBRATION_VALUES)
+    outs = [np.empty_like(x) for _ in range(cores)]
+
+    def work(k: int = 0) -> None:
+        np.power(x, 0.6, out=outs[k])
+
+    def parallel() -> None:
+        threads = [threading.Thread(target=work, args=(k,)) for k in range(cores)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+
+    single, _ = timed(work, max(3, repeats))
+    together, _ = timed(parallel, max(3, repeats))
+    return {"workload": f"numpy.power over {CALIBRATION_VALUES} values", "single_s": single,
+            "all_cores_s": together, "cores": cores, "scaling": cores * single / together}
+
+
 def timed(fn: Callable[[], object], repeats: int, warmup: bool = True) -> tuple[float, list[float]]:
     """Median wall time of ``repeats`` calls of ``fn`` (and every sample)."""
     if warmup:
@@ -79,8 +113,7 @@ def jit_description() -> dict:
     return {"enabled": cfg.enabled, "active": jit.jit_active(cfg), "compiler": cfg.compiler,
             "compiler_version": jit.compiler_identity(cfg.compiler).splitlines()[-1] if cfg.compiler else None,
             "flags": list(cfg.flags), "cache_dir": str(cfg.cache_dir),
-            "block_steps": rk4.COMPILED_BLOCK_STEPS if jit.jit_active(cfg) else rk4.BLOCK_STEPS,
-            "vm_block_steps": rk4.BLOCK_STEPS}
+            "backend": "native" if jit.jit_active(cfg) else "vm", "vm_block_steps": rk4.BLOCK_STEPS}
 
 
 # ---------------------------------------------------------------------------

@@ -33,6 +33,8 @@ def run_bench(study_path: Path, repeats: int | None = None, quick: bool = False,
                  "jit": m.jit_description()}
     t_all = time.perf_counter()
 
+    say("machine calibration")
+    res["calibration"] = m.calibration(repeats)
     say("simulation (compiled, then CasADi VM)")
     res["simulation"], exp = m.simulation(study, repeats, jit_enabled=True)
     res["simulation_vm"], exp_vm = m.simulation(study, repeats, jit_enabled=False)
@@ -73,6 +75,11 @@ def _s(v: float) -> str:
 def format_table(res: dict) -> str:
     """The results as an aligned text table: measurement, value, comparison, what bounds it."""
     rows: list[tuple[str, str, str]] = []
+    if "calibration" in res:
+        c = res["calibration"]
+        rows.append(("machine calibration (numpy pow, 1 thread)", _s(c["single_s"]),
+                     f"{c['cores']} threads at once: x{c['scaling']:.2f} the work per second "
+                     "(ceiling of every threaded speed-up)"))
     sim, vm = res["simulation"], res["simulation_vm"]
     ours = sim["warm_s"]
     rows.append(("simulation, warm (compiled)", _s(ours), f"build {_s(sim['build_s'])}"))
@@ -124,6 +131,7 @@ def format_table(res: dict) -> str:
     lines += ["", f"study {res['study']}: T = {res['duration_s']:g} s, dt = {res['dt_s']:g} s; medians of "
               f"{res['repeats']} run(s); {mach['platform']}, {mach['cpu_count']} CPUs; "
               f"casadi {ver.get('casadi')}, numpy {ver.get('numpy')}, scipy {ver.get('scipy')}, python {ver.get('python')}",
-              f"compiled path: {j['compiler_version'] or 'no compiler'} {' '.join(j['flags'])}, "
-              f"{j['block_steps']} RK4 steps per compiled block (VM: {j['vm_block_steps']}); cache {j['cache_dir']}"]
+              f"compiled path: {j['compiler_version'] or 'no compiler'} {' '.join(j['flags'])}, one native loop over "
+              f"the generated RK4 step and its derivatives (VM: blocks of {j['vm_block_steps']} steps); "
+              f"cache {j['cache_dir']}"]
     return "\n".join(lines)

@@ -2,9 +2,10 @@
 
 ``|x|^b`` with ``b < 1`` has an infinite derivative in ``x`` and a NaN
 derivative in ``b`` (``0 * log 0``) at ``x = 0``, and controller arguments
-are exactly 0 at t = 0.  The guarded forms below keep every value unchanged
-(``|0|^b = 0``) and select a zero derivative branch at exactly ``x = 0``, so
-every gradient with respect to gains stays finite.
+are exactly 0 at t = 0.  The guarded forms below keep every value (``|0|^b = 0``;
+elsewhere ``exp(b log|x|)``, within ``|b log|x|| + 2`` ulps of ``|x|**b``) and select
+a zero derivative branch at exactly ``x = 0``, so every gradient with respect to
+gains stays finite.
 """
 
 from __future__ import annotations
@@ -17,7 +18,9 @@ def abs_pow(x: ca.SX, b: ca.SX | float) -> ca.SX:
     a = ca.fabs(x)
     nonzero = a > 0
     base = ca.if_else(nonzero, a, 1.0)
-    return ca.if_else(nonzero, base**b, 0.0)
+    # exp(b log a) rather than a**b: equal to a few ulps, and terms of one base share the log
+    # (sig^p and sig^(2p-1) of the filter (32)); libm's pow costs about one log plus one exp.
+    return ca.if_else(nonzero, ca.exp(b * ca.log(base)), 0.0)
 
 
 def sig(x: ca.SX, b: ca.SX | float) -> ca.SX:

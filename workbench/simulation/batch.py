@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from workbench.simulation.rk4 import Simulation, evaluate_dense
+from workbench.simulation.rk4 import DenseCall, Simulation
 
 Progress = Callable[[int, int], None]  # (done, total)
 
@@ -33,13 +33,13 @@ class Batch:
     def __post_init__(self) -> None:
         sim, model = self.simulation.function, self.simulation.model
         x0, p, w = (ca.MX.sym(n, sim.size_in(n)) for n in ("x0", "p", "w"))
-        out = sim(x0=x0, p=p, w=w)
+        X, Y = self.simulation.symbolic(x0, p, w)
         rows = []
         for n in self.names:
             if n in model.state_names:
-                rows.append(out["X"][model.state_names.index(n), :])
+                rows.append(X[model.state_names.index(n), :])
             elif n in model.signal_names:
-                rows.append(out["Y"][model.signal_names.index(n), :])
+                rows.append(Y[model.signal_names.index(n), :])
             else:
                 raise KeyError(f"no state or signal named {n!r}")
         f = ca.Function("selected", [x0, p, w], [ca.densify(ca.vertcat(*rows))], ["x0", "p", "w"], ["S"])
@@ -54,21 +54,22 @@ class Batch:
         P = P[:, None] if P.ndim == 1 else P
         threads = threads or default_threads()
         chunk = max(1, threads * chunk_per_thread)
-        maps: dict[int, ca.Function] = {}
-        out = []
+        points = self.simulation.horizon.steps + 1
+        out = np.empty((runs, len(self.names), points))
+        maps: dict[int, DenseCall] = {}
         for start in range(0, runs, chunk):
             n = min(chunk, runs - start)
-            if n not in maps:
-                maps[n] = self.function.map(n, "thread", min(threads, n))
+            if n not in maps:  # one map and one buffer per chunk size, reused (allocating them costs ~3 ms a run)
+                maps[n] = DenseCall(self.function.map(n, "thread", min(threads, n)))
             cols = slice(start, start + n)
             pc = np.repeat(P, n, axis=1) if P.shape[1] == 1 else P[:, cols]
             x0n = np.repeat(np.asarray(x0, dtype=float).reshape(-1, 1), n, axis=1)
             # results written straight into numpy (a DM conversion costs as much as the runs)
-            S = evaluate_dense(maps[n], (x0n, pc, W[:, cols]))[0]
-            out.append(S.reshape(len(self.names), n, -1).transpose(1, 0, 2))
+            S = maps[n](x0n, pc, W[:, cols])[0]  # (rows, n (N+1)): the transpose of the reused buffer
+            out[cols] = S.T.reshape(n, points, len(self.names)).transpose(0, 2, 1)  # one copy
             if progress is not None:
                 progress(start + n, runs)
-        return np.concatenate(out, axis=0)
+        return out
 
 
 def select(batch_out: np.ndarray, names: Sequence[str], batch: Batch) -> np.ndarray:

@@ -1,8 +1,9 @@
 """Fixed-step classical RK4 over the whole horizon as one CasADi Function.
 
-The closed-loop ODE (controller included) is evaluated at every RK4 stage;
-steps are unrolled in blocks chained over the horizon, so one call returns
-the trajectory on the grid ``t_k = k dt, k = 0..N`` and every named signal.
+The closed-loop ODE (controller included) is evaluated at every RK4 stage; one
+call returns the trajectory on the grid ``t_k = k dt, k = 0..N`` and every named
+signal: a native loop over a generated step function when a C compiler is
+there, else a chain of unrolled SX blocks on CasADi's VM.
 """
 
 from __future__ import annotations
@@ -14,7 +15,8 @@ import casadi as ca
 import numpy as np
 
 from workbench.model.closed_loop import ClosedLoop
-from workbench.simulation.compile import JitConfig, compile_function, jit_active
+from workbench.simulation.compile import JitConfig
+from workbench.simulation.native import horizon_kernel
 from workbench.simulation.result import Trajectory
 
 # |duration/dt - N| below this counts as a whole number of steps (float round-off).
@@ -58,76 +60,104 @@ def rk4_step(ode: ca.Function, dt: float) -> ca.Function:
     return ca.Function("rk4_step", [x, t, p, w], [x_next], ["x", "t", "p", "w"], ["x_next"])
 
 
-# RK4 steps unrolled inside one SX function; the horizon is a chain of such
-# blocks.  Measured on the paper study (T = 30 s, dt = 1 ms): CasADi's mapaccum
-# towers and a map over the stacked trajectory spend seconds handling wide
-# matrices, while a chain of 1 500 block calls joined by one horzcat builds in
-# under a second, evaluates in ~0.25 s and differentiates in reverse mode in ~1 s.
+def step_function(model: ClosedLoop, dt: float) -> ca.Function:
+    """``(x, t, p, w) -> (x_next, y)``: one RK4 step and the signals at its start.
+
+    Dense outputs (structurally zero signals, e.g. d1 = 0, as stored zeros) and common
+    subexpressions merged (``casadi.cse``: the two mid-point stages share their
+    reference evaluations; 3 979 -> 2 840 instructions on the paper study)."""
+    step = rk4_step(model.ode, dt)
+    x, t, p, w = step.sx_in()
+    outs = ca.cse([ca.densify(step(x, t, p, w)), ca.densify(model.outputs(t, x, p, w))])
+    return ca.Function("rk4_step_y", [x, t, p, w], outs, ["x", "t", "p", "w"], ["x_next", "y"])
+
+
+# Without a C compiler (CasADi's VM) the horizon is a chain of SX blocks of this many steps.
+# Measured on the paper study (T = 30 s, dt = 1 ms): CasADi's mapaccum towers and a map over
+# the stacked trajectory spend seconds handling wide matrices, while a chain of 1 500 block
+# calls joined by one horzcat builds in under a second and evaluates in ~0.25 s.
 BLOCK_STEPS = 20
-# Compiled blocks (workbench.simulation.compile) are shorter: gcc's time grows faster than
-# linearly with the function's size.  Paper study, gcc 12, 2 cores (compile / native eval of
-# 30 000 steps; the VM takes ~0.33 s): 20 steps -O0 6 s / no faster than the VM, -O1 24 s,
-# -O2 35 s; 10 steps -O1 10.5 s / 0.15 s; 5 steps -O1 3.5-5 s / 0.14-0.2 s, -O2 5-6.7 s / 0.14 s,
-# -O0 1.4 s / ~VM; 1-2 steps compile in 1-1.6 s but the 15-30 000-call MX chain builds in
-# 2.4-3.6 s.  5 steps at -O1 gives the smallest cold + warm start of the compiled path.
-COMPILED_BLOCK_STEPS = 5
 
 
-def block(step: ca.Function, outputs: ca.Function, k: int) -> ca.Function:
-    """``k`` RK4 steps as one SX function ``(x, T[1 x k], p, w) -> (X_next, Y)``.
+def block(step: ca.Function, k: int) -> ca.Function:
+    """``k`` steps of ``step_function`` as one SX function ``(x, T[1 x k], p, w) -> (X_next, Y)``.
 
     ``X_next`` holds the states after each step, ``Y`` the signals at the
-    points ``T`` (the state before each step).
-    """
+    points ``T`` (the state before each step)."""
     x, p, w = (ca.SX.sym(n, step.size_in(n)) for n in ("x", "p", "w"))
     T = ca.SX.sym("T", 1, k)
     xs, ys, xk = [], [], x
     for j in range(k):
-        ys.append(outputs(T[0, j], xk, p, w))
-        xk = step(xk, T[0, j], p, w)
+        xk, y = step(xk, T[0, j], p, w)
         xs.append(xk)
+        ys.append(y)
     return ca.Function(f"rk4_block{k}", [x, T, p, w], [ca.horzcat(*xs), ca.horzcat(*ys)],
                        ["x", "T", "p", "w"], ["X_next", "Y"])
 
 
+def block_chain(step: ca.Function, grid: np.ndarray) -> ca.Function:
+    """The VM's ``simulate(x0, p, w) -> (X, Y)``: blocks of ``BLOCK_STEPS`` chained in MX."""
+    x0, p, w = (ca.MX.sym(n, step.size_in(n)) for n in ("x", "p", "w"))
+    blocks: dict[int, ca.Function] = {}
+    xs, ys, x = [x0], [], x0
+    for start in range(0, grid.size - 1, BLOCK_STEPS):
+        times = grid[start: min(start + BLOCK_STEPS, grid.size - 1)]
+        if times.size not in blocks:
+            blocks[times.size] = block(step, times.size)
+        X_next, Y = blocks[times.size](x, ca.DM(times).T, p, w)
+        xs.append(X_next)
+        ys.append(Y)
+        x = X_next[:, -1]
+    ys.append(step(x, grid[-1], p, w)[1])
+    return ca.Function("simulate", [x0, p, w], [ca.horzcat(*xs), ca.horzcat(*ys)], ["x0", "p", "w"], ["X", "Y"])
+
+
 @dataclass(frozen=True)
 class Simulation:
-    """``simulate(x0, p, w) -> (X, Y)``: states and signals on the whole grid."""
+    """``simulate(x0, p, w) -> (X, Y)``: states and signals on the whole grid.
+
+    ``kernel`` is the native horizon loop ``sim(x0, T, p, w)`` (workbench.simulation.native)
+    when a C compiler is available, else None and ``function`` is a chain of SX blocks on
+    CasADi's VM; both give the same numbers and the same exact derivatives."""
 
     model: ClosedLoop
     horizon: Horizon
     function: ca.Function = field(init=False)
+    kernel: ca.Function | None = field(init=False)
 
     def __post_init__(self) -> None:
         m, grid = self.model, self.horizon.grid
-        step = rk4_step(m.ode, self.horizon.dt)
-        config = JitConfig.from_env()
-        steps = COMPILED_BLOCK_STEPS if jit_active(config) else BLOCK_STEPS
-        x0 = ca.MX.sym("x0", m.nx)
-        p = ca.MX.sym("p", m.layout.size)
-        w = ca.MX.sym("w", m.scenario.w.numel())
-        blocks: dict[int, ca.Function] = {}
-        xs, ys, x = [x0], [], x0
-        for start in range(0, grid.size - 1, steps):
-            times = grid[start: min(start + steps, grid.size - 1)]
-            if times.size not in blocks:
-                blocks[times.size] = compile_function(block(step, m.outputs, times.size), config)
-            f = blocks[times.size]
-            X_next, Y = f(x, ca.DM(times).T, p, w)
-            xs.append(X_next)
-            ys.append(Y)
-            x = X_next[:, -1]
-        ys.append(m.outputs(grid[-1], x, p, w))
-        # Dense outputs (structurally zero signals, e.g. d1 = 0, as stored zeros): run() then
-        # lets the function write straight into numpy arrays (no DM -> numpy conversion).
-        f = ca.Function("simulate", [x0, p, w], [ca.densify(ca.horzcat(*xs)), ca.densify(ca.horzcat(*ys))],
-                        ["x0", "p", "w"], ["X", "Y"])
+        step = step_function(m, self.horizon.dt)
+        kernel = horizon_kernel(step, self.horizon.steps, JitConfig.from_env())
+        object.__setattr__(self, "kernel", kernel)
+        if kernel is None:
+            f = block_chain(step, grid)
+        else:
+            x0, p, w = (ca.MX.sym(n, step.size_in(n)) for n in ("x", "p", "w"))
+            f = ca.Function("simulate", [x0, p, w], list(self.symbolic(x0, p, w)), ["x0", "p", "w"], ["X", "Y"])
         assert not f.has_free()
         object.__setattr__(self, "function", f)
 
+    def symbolic(self, x0: ca.MX, p: ca.MX, w: ca.MX) -> tuple[ca.MX, ca.MX]:
+        """``(X, Y)`` as MX expressions of ``x0, p, w``, for graphs built on the simulation (metrics,
+        batches): the native loop is called directly, not through a nested Function (one copy less)."""
+        if self.kernel is None:
+            out = self.function(x0=x0, p=p, w=w)
+            return out["X"], out["Y"]
+        X, Y = self.kernel(x0, ca.DM(self.horizon.grid).T, p, w)
+        return X, Y
+
+    @property
+    def backend(self) -> str:
+        return "vm" if self.kernel is None else "native"
+
     def run(self, x0: np.ndarray, p: np.ndarray, w: np.ndarray | None = None) -> Trajectory:
-        """Evaluate the compiled simulation and name its rows."""
-        X, Y = evaluate_dense(self.function, (x0, p, np.zeros(0) if w is None else w))
+        """Evaluate the simulation (the native loop directly, when there is one) and name its rows."""
+        w = np.zeros(0) if w is None else w
+        if self.kernel is None:
+            X, Y = evaluate_dense(self.function, (x0, p, w))
+        else:
+            X, Y = evaluate_dense(self.kernel, (x0, self.horizon.grid, p, w))
         return Trajectory(
             t=self.horizon.grid,
             states=X,
@@ -137,27 +167,40 @@ class Simulation:
         )
 
 
-def evaluate_dense(f: ca.Function, args: tuple[np.ndarray, ...]) -> list[np.ndarray]:
-    """Evaluate ``f`` (dense inputs and outputs) writing its results directly into numpy arrays.
+class DenseCall:
+    """``f`` (dense inputs and outputs) called on numpy arrays, its results written straight into numpy.
 
     The usual call returns DMs whose conversion to numpy costs more than the whole
-    compiled simulation (0.18 s for the paper study); a function buffer does not copy."""
-    ins = []
-    for i, a in enumerate(args):
-        a = np.asarray(a, dtype=float)
-        if a.size != f.nnz_in(i):
-            raise ValueError(f"input {f.name_in(i)}: expected {f.nnz_in(i)} values, got {a.size}")
-        ins.append(np.ascontiguousarray(a.reshape(f.size1_in(i), f.size2_in(i)).T))  # column-major
-    if not all(f.sparsity_out(i).is_dense() for i in range(f.n_out())):
-        out = f(*ins)
-        return [np.asarray(o) for o in (out if isinstance(out, (list, tuple)) else [out])]
-    outs = [np.empty((f.size2_out(i), f.size1_out(i))) for i in range(f.n_out())]
-    buf, evaluate = f.buffer()
-    for i, a in enumerate(ins):
-        buf.set_arg(i, memoryview(a))
-    for i, a in enumerate(outs):
-        buf.set_res(i, memoryview(a))
-    evaluate()
-    if buf.ret() != 0:
-        raise RuntimeError(f"evaluation of {f.name()} failed (return code {buf.ret()})")
-    return [a.T for a in outs]
+    compiled simulation (0.18 s for the paper study); a function buffer does not copy.
+    The buffer (and its work arrays) is made once and reused: the returned arrays are
+    views of it, valid until the next call."""
+
+    def __init__(self, f: ca.Function) -> None:
+        self.f = f
+        self.dense = all(f.sparsity_out(i).is_dense() for i in range(f.n_out()))
+        self.outs = [np.empty((f.size2_out(i), f.size1_out(i))) for i in range(f.n_out())]
+        self.buffer, self.evaluate = f.buffer() if self.dense else (None, None)
+        for i, a in enumerate(self.outs if self.dense else []):
+            self.buffer.set_res(i, memoryview(a))
+
+    def __call__(self, *args: np.ndarray) -> list[np.ndarray]:
+        f, ins = self.f, []
+        for i, a in enumerate(args):
+            a = np.asarray(a, dtype=float)
+            if a.size != f.nnz_in(i):
+                raise ValueError(f"input {f.name_in(i)}: expected {f.nnz_in(i)} values, got {a.size}")
+            ins.append(np.ascontiguousarray(a.reshape(f.size1_in(i), f.size2_in(i)).T))  # column-major
+        if not self.dense:
+            out = f(*ins)
+            return [np.asarray(o) for o in (out if isinstance(out, (list, tuple)) else [out])]
+        for i, a in enumerate(ins):
+            self.buffer.set_arg(i, memoryview(a))
+        self.evaluate()
+        if self.buffer.ret() != 0:
+            raise RuntimeError(f"evaluation of {f.name()} failed (return code {self.buffer.ret()})")
+        return [a.T for a in self.outs]
+
+
+def evaluate_dense(f: ca.Function, args: tuple[np.ndarray, ...]) -> list[np.ndarray]:
+    """One call of ``f`` with fresh result arrays (see :class:`DenseCall`)."""
+    return DenseCall(f)(*args)

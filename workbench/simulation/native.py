@@ -1,0 +1,278 @@
+"""The whole horizon as one native loop: ``sim(x0, T, p, w) -> (X, Y)`` and its exact derivatives.
+
+CasADi generates C for one step ``step(x, t, p, w) -> (x_next, y)`` and for its
+forward and reverse derivatives (``step.forward(1)``, ``step.reverse(1)``, exact AD
+of the SX function).  A small C driver (below) loops them over the grid:
+
+* ``sim``: ``x_{k+1}, y_k = step(x_k, T_k, p, w)`` for ``k = 0..N-1``;
+* ``fwd1_sim``: the tangent recursion (forward mode), step by step;
+* ``adj1_sim``: the discrete adjoint, backwards over the stored trajectory (the
+  nominal output ``X`` CasADi passes to every reverse call), accumulating ``p`` and ``w``.
+
+The library is loaded with ``casadi.external``: it is a ``casadi.Function`` like any
+other, so Monte Carlo ``map``s, metric graphs and reverse-mode gradients use it
+unchanged.  The driver is integrator plumbing only; every number it moves comes from
+the generated step functions.  Why: a chain of 6 000 block calls costs 0.3-0.6 s to
+build in every process and runs its backward pass on CasADi's VM; one loop builds
+instantly, and its adjoint is native (measured in ``workbench bench``).
+
+The cache key is the sha256 of the driver and of the generated C of ``step`` (the
+derivatives are a deterministic function of ``step`` and of the CasADi version,
+which is part of the key), so a warm process never builds the derivative graphs.
+"""
+
+from __future__ import annotations
+
+import time
+
+import casadi as ca
+
+from workbench.simulation.compile import EVENTS, CompileEvent, JitConfig, build_library, cache_key, warn
+
+# Names of the generated step functions inside the library.
+STEP, STEP_FWD, STEP_ADJ = "wb_step", "wb_step_fwd", "wb_step_adj"
+DRIVER_VERSION = "4"
+
+_DRIVER = r"""
+/* ---- workbench horizon driver (version {version}) ----
+   Grid t_k = T[k], k = 0..N (N = WB_N steps): X[:, 0] = x0, X[:, k+1] = step_x(X[:, k], T[k]),
+   Y[:, k] = step_y(X[:, k], T[k]); the state after the last output point is not kept. */
+#define WB_N {n}
+#define WB_NX {nx}
+#define WB_NY {ny}
+#define WB_NP {np}
+#define WB_NW {nw}
+#define WB_SZ_ARG {sz_arg}
+#define WB_SZ_RES {sz_res}
+#define WB_SZ_IW {sz_iw}
+#define WB_SZ_W {sz_w}
+
+/* The step functions' argument and result pointers live on this thread's stack, not in the
+   caller's pointer workspace: in a threaded map the workspaces of neighbouring threads share
+   cache lines, and rewriting them at every step made the threads slow each other down. */
+#define WB_LOCAL_POINTERS const casadi_real* a[WB_SZ_ARG]; casadi_real* r[WB_SZ_RES]
+
+static const casadi_int wb_sp_x[3] = {{WB_NX, 1, 1}};
+static const casadi_int wb_sp_T[3] = {{1, WB_N + 1, 1}};
+static const casadi_int wb_sp_p[3] = {{WB_NP, 1, 1}};
+static const casadi_int wb_sp_w[3] = {{WB_NW, 1, 1}};
+static const casadi_int wb_sp_X[3] = {{WB_NX, WB_N + 1, 1}};
+static const casadi_int wb_sp_Y[3] = {{WB_NY, WB_N + 1, 1}};
+
+static void wb_copy(const casadi_real* src, casadi_real* dst, casadi_int n) {{
+  casadi_int i;
+  for (i = 0; i < n; ++i) dst[i] = src ? src[i] : 0;
+}}
+
+/* Forward loop into X (nx x (N+1)) and Y (ny x (N+1)); either may be NULL (X: two scratch
+   columns hold the state).  Uses 3 nx doubles of w, then the step's own work. */
+static int wb_forward(const casadi_real* x0, const casadi_real* T, const casadi_real* p,
+                      const casadi_real* wv, casadi_real* X, casadi_real* Y,
+                      const casadi_real** a, casadi_real** r, casadi_int* iw, casadi_real* w) {{
+  casadi_real* scratch = w;
+  casadi_real* x = X ? X : scratch;
+  casadi_int k;
+  w += 3 * WB_NX;
+  wb_copy(x0, x, WB_NX);
+  for (k = 0; k <= WB_N; ++k) {{
+    a[0] = x; a[1] = T ? T + k : 0; a[2] = p; a[3] = wv;
+    r[0] = k == WB_N ? scratch + 2 * WB_NX : X ? X + (k + 1) * WB_NX : scratch + ((k + 1) % 2) * WB_NX;
+    r[1] = Y ? Y + k * WB_NY : 0;
+    if ({step}(a, r, iw, w, 0)) return 1;
+    x = r[0];
+  }}
+  return 0;
+}}
+
+CASADI_SYMBOL_EXPORT int sim(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {{
+  WB_LOCAL_POINTERS;
+  return wb_forward(arg[0], arg[1], arg[2], arg[3], res[0], res[1], a, r, iw, w);
+}}
+
+/* Tangents: arg = (x0, T, p, w, out_X, out_Y, fwd_x0, fwd_T, fwd_p, fwd_w), res = (fwd_X, fwd_Y). */
+CASADI_SYMBOL_EXPORT int fwd1_sim(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {{
+  WB_LOCAL_POINTERS;
+  casadi_real* traj = w;
+  casadi_real* dX = res[0] ? res[0] : traj + (WB_N + 1) * WB_NX;
+  const casadi_real* X = arg[4];
+  casadi_int k;
+  w += 2 * (WB_N + 1) * WB_NX;
+  if (!X) {{
+    if (wb_forward(arg[0], arg[1], arg[2], arg[3], traj, 0, a, r, iw, w)) return 1;
+    X = traj;
+  }}
+  wb_copy(arg[6], dX, WB_NX);
+  for (k = 0; k <= WB_N; ++k) {{
+    a[0] = X + k * WB_NX; a[1] = arg[1] ? arg[1] + k : 0; a[2] = arg[2]; a[3] = arg[3];
+    a[4] = 0; a[5] = 0;
+    a[6] = dX + k * WB_NX; a[7] = arg[7] ? arg[7] + k : 0; a[8] = arg[8]; a[9] = arg[9];
+    r[0] = k < WB_N ? dX + (k + 1) * WB_NX : w;
+    r[1] = res[1] ? res[1] + k * WB_NY : 0;
+    if ({step_fwd}(a, r, iw, w + WB_NX, 0)) return 1;
+  }}
+  return 0;
+}}
+
+/* Adjoint: arg = (x0, T, p, w, out_X, out_Y, adj_X, adj_Y), res = (adj_x0, adj_T, adj_p, adj_w). */
+CASADI_SYMBOL_EXPORT int adj1_sim(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {{
+  WB_LOCAL_POINTERS;
+  casadi_real* traj = w;
+  casadi_real* lam = traj + (WB_N + 1) * WB_NX;
+  casadi_real* seed = lam + WB_NX;
+  casadi_real* gp = seed + WB_NX;
+  casadi_real* gw = gp + WB_NP;
+  const casadi_real* X = arg[4];
+  const casadi_real* adj_X = arg[6];
+  casadi_int k, i;
+  w = gw + WB_NW;
+  if (!X) {{
+    if (wb_forward(arg[0], arg[1], arg[2], arg[3], traj, 0, a, r, iw, w)) return 1;
+    X = traj;
+  }}
+  for (i = 0; i < WB_NX; ++i) lam[i] = 0;
+  if (res[2]) for (i = 0; i < WB_NP; ++i) res[2][i] = 0;
+  if (res[3]) for (i = 0; i < WB_NW; ++i) res[3][i] = 0;
+  for (k = WB_N; k >= 0; --k) {{
+    /* lam: adjoint of X[:, k+1] from the later steps (0 past the last point) */
+    for (i = 0; i < WB_NX; ++i) seed[i] = lam[i] + (adj_X && k < WB_N ? adj_X[(k + 1) * WB_NX + i] : 0);
+    a[0] = X + k * WB_NX; a[1] = arg[1] ? arg[1] + k : 0; a[2] = arg[2]; a[3] = arg[3];
+    a[4] = 0; a[5] = 0;
+    a[6] = seed; a[7] = arg[7] ? arg[7] + k * WB_NY : 0;
+    r[0] = lam; r[1] = res[1] ? res[1] + k : 0; r[2] = gp; r[3] = gw;
+    if ({step_adj}(a, r, iw, w, 0)) return 1;
+    if (res[2]) for (i = 0; i < WB_NP; ++i) res[2][i] += gp[i];
+    if (res[3]) for (i = 0; i < WB_NW; ++i) res[3][i] += gw[i];
+  }}
+  if (res[0]) for (i = 0; i < WB_NX; ++i) res[0][i] = lam[i] + (adj_X ? adj_X[i] : 0);
+  return 0;
+}}
+"""
+
+# Metadata CasADi's external loader reads: counts, names, sparsities, work sizes.
+_META = r"""
+CASADI_SYMBOL_EXPORT casadi_int {name}_n_in(void) {{ return {n_in}; }}
+CASADI_SYMBOL_EXPORT casadi_int {name}_n_out(void) {{ return {n_out}; }}
+static const casadi_int* {name}_sp_in[{n_in}] = {{{sp_in}}};
+static const casadi_int* {name}_sp_out[{n_out}] = {{{sp_out}}};
+static const char* {name}_nm_in[{n_in}] = {{{nm_in}}};
+static const char* {name}_nm_out[{n_out}] = {{{nm_out}}};
+CASADI_SYMBOL_EXPORT const casadi_int* {name}_sparsity_in(casadi_int i) {{ return i >= 0 && i < {n_in} ? {name}_sp_in[i] : 0; }}
+CASADI_SYMBOL_EXPORT const casadi_int* {name}_sparsity_out(casadi_int i) {{ return i >= 0 && i < {n_out} ? {name}_sp_out[i] : 0; }}
+CASADI_SYMBOL_EXPORT const char* {name}_name_in(casadi_int i) {{ return i >= 0 && i < {n_in} ? {name}_nm_in[i] : 0; }}
+CASADI_SYMBOL_EXPORT const char* {name}_name_out(casadi_int i) {{ return i >= 0 && i < {n_out} ? {name}_nm_out[i] : 0; }}
+CASADI_SYMBOL_EXPORT int {name}_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, casadi_int* sz_w) {{
+  if (sz_arg) *sz_arg = {n_in};
+  if (sz_res) *sz_res = {n_out};
+  if (sz_iw) *sz_iw = WB_SZ_IW;
+  if (sz_w) *sz_w = {extra_w} + WB_SZ_W;
+  return 0;
+}}
+"""
+
+_NOMINAL_IN = ("x0", "T", "p", "w")
+_NOMINAL_OUT = ("X", "Y")
+_SPARSITY = {"x0": "wb_sp_x", "T": "wb_sp_T", "p": "wb_sp_p", "w": "wb_sp_w", "X": "wb_sp_X", "Y": "wb_sp_Y"}
+
+
+def _meta(name: str, ins: list[tuple[str, str]], outs: list[tuple[str, str]], extra_w: str) -> str:
+    """``ins``/``outs``: (name, nominal signal whose sparsity it has)."""
+    def join(items: list[str]) -> str:
+        return ", ".join(items)
+    return _META.format(
+        name=name, n_in=len(ins), n_out=len(outs), extra_w=extra_w,
+        sp_in=join([_SPARSITY[s] for _, s in ins]), sp_out=join([_SPARSITY[s] for _, s in outs]),
+        nm_in=join([f'"{n}"' for n, _ in ins]), nm_out=join([f'"{n}"' for n, _ in outs]))
+
+
+def _signatures() -> str:
+    nominal_in = [(n, n) for n in _NOMINAL_IN]
+    nominal_out = [(n, n) for n in _NOMINAL_OUT]
+    outs_as_in = [(f"out_{n}", n) for n in _NOMINAL_OUT]
+    fwd_in = nominal_in + outs_as_in + [(f"fwd_{n}", n) for n in _NOMINAL_IN]
+    fwd_out = [(f"fwd_{n}", n) for n in _NOMINAL_OUT]
+    adj_in = nominal_in + outs_as_in + [(f"adj_{n}", n) for n in _NOMINAL_OUT]
+    adj_out = [(f"adj_{n}", n) for n in _NOMINAL_IN]
+    return (_meta("sim", nominal_in, nominal_out, "3 * WB_NX")
+            + _meta("fwd1_sim", fwd_in, fwd_out, "(2 * WB_N + 6) * WB_NX")
+            + _meta("adj1_sim", adj_in, adj_out, "(WB_N + 6) * WB_NX + WB_NP + WB_NW"))
+
+
+def _renamed(f: ca.Function, name: str) -> ca.Function:
+    sx_in = f.sx_in()
+    return ca.Function(name, sx_in, f.call(sx_in), f.name_in(), f.name_out())
+
+
+def _derivatives(step: ca.Function) -> tuple[ca.Function, ca.Function]:
+    """Forward and reverse derivative of ``step``, checked not to read the nominal outputs
+    (the driver passes NULL for them)."""
+    fwd, adj = _renamed(step.forward(1), STEP_FWD), _renamed(step.reverse(1), STEP_ADJ)
+    for d in (fwd, adj):
+        for i in range(step.n_in(), step.n_in() + step.n_out()):
+            if d.nnz_in(i) != 0:
+                raise RuntimeError(f"{d.name()} reads the nominal output {d.name_in(i)}")
+    return fwd, adj
+
+
+def _work(functions: list[ca.Function]) -> dict[str, int]:
+    return {"sz_arg": max(int(f.sz_arg()) for f in functions), "sz_res": max(int(f.sz_res()) for f in functions),
+            "sz_iw": max(int(f.sz_iw()) for f in functions), "sz_w": max(int(f.sz_w()) for f in functions)}
+
+
+def driver_source(step: ca.Function, n_steps: int, work: dict[str, int]) -> str:
+    nx, ny = step.nnz_out(0), step.nnz_out(1)
+    return (_DRIVER.format(version=DRIVER_VERSION, n=n_steps, nx=nx, ny=ny, np=step.nnz_in(2),
+                           nw=step.nnz_in(3), step=STEP, step_fwd=STEP_FWD, step_adj=STEP_ADJ, **work)
+            + _signatures())
+
+
+def library_source(step: ca.Function, n_steps: int) -> str:
+    """The whole C file: generated step, its derivatives, the driver."""
+    step = _renamed(step, STEP)
+    fwd, adj = _derivatives(step)
+    cg = ca.CodeGenerator("wb_horizon.c", {"with_header": False})
+    for f in (step, fwd, adj):
+        cg.add(f)
+    return cg.dump() + driver_source(step, n_steps, _work([step, fwd, adj]))
+
+
+def key_source(step: ca.Function, n_steps: int) -> str:
+    """What the cache key hashes: the generated C of ``step`` and the driver with its sizes."""
+    step = _renamed(step, STEP)
+    cg = ca.CodeGenerator("wb_key.c", {"with_header": False})
+    cg.add(step)
+    shape = f"/* N={n_steps} nx={step.nnz_out(0)} ny={step.nnz_out(1)} np={step.nnz_in(2)} nw={step.nnz_in(3)} */"
+    return cg.dump() + _DRIVER + _META + shape + DRIVER_VERSION
+
+
+def horizon_kernel(step: ca.Function, n_steps: int, config: JitConfig) -> ca.Function | None:
+    """The native loop, or None when compilation is disabled (``WORKBENCH_JIT=0``), there is
+    no compiler (one warning line) or it fails (one warning line): then the caller uses the VM."""
+    if not config.enabled:
+        EVENTS.append(CompileEvent("sim", "vm", 0.0))
+        return None
+    if config.compiler is None:
+        warn("no C compiler found (cc/gcc, or WORKBENCH_CC); using the CasADi VM (slower)")
+        EVENTS.append(CompileEvent("sim", "fallback", 0.0))
+        return None
+    return native_horizon(step, n_steps, config)
+
+
+def native_horizon(step: ca.Function, n_steps: int, config: JitConfig) -> ca.Function | None:
+    """``sim(x0, T[1 x (N+1)], p, w) -> (X[nx x (N+1)], Y[ny x (N+1)])`` from the cache or compiled now;
+    None (after one warning line) when it cannot be built: the caller falls back to the VM."""
+    t0 = time.perf_counter()
+    name = "sim"
+    try:
+        key = cache_key(key_source(step, n_steps), config)
+        path = config.cache_dir / f"horizon-{key}.so"
+        outcome = "cached"
+        if not path.exists():
+            build_library(library_source(step, n_steps), path, config)
+            outcome = "compiled"
+        f = ca.external(name, str(path))
+    except Exception as exc:  # noqa: BLE001 -- any failure: the VM still gives the same results
+        warn(f"compiling the horizon loop failed ({exc}); using the CasADi VM (slower)")
+        EVENTS.append(CompileEvent(name, "fallback", time.perf_counter() - t0))
+        return None
+    EVENTS.append(CompileEvent(name, outcome, time.perf_counter() - t0, path, int(step.n_instructions())))
+    return f
