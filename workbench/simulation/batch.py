@@ -29,6 +29,9 @@ class Batch:
     simulation: Simulation
     names: tuple[str, ...]
     function: ca.Function = field(init=False)
+    # (runs per chunk, threads) -> the threaded map and its buffer, made once: building a map and
+    # allocating its work arrays costs about 10 ms a run, as much as an eighth of the run itself
+    _maps: dict[tuple[int, int], DenseCall] = field(init=False, default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         sim, model = self.simulation.function, self.simulation.model
@@ -46,8 +49,13 @@ class Batch:
         object.__setattr__(self, "function", f)
 
     def evaluate(self, x0: np.ndarray, p: np.ndarray, W: np.ndarray, threads: int | None = None,
-                 progress: Progress | None = None, chunk_per_thread: int = 4) -> np.ndarray:
-        """Runs over the columns of ``W`` (and of ``p`` if it has as many): (runs, rows, N+1)."""
+                 progress: Progress | None = None, chunk_per_thread: int = 1) -> np.ndarray:
+        """Runs over the columns of ``W`` (and of ``p`` if it has as many): (runs, rows, N+1).
+
+        Chunks of ``threads * chunk_per_thread`` runs, one threaded map call each.  One run per
+        thread per chunk was measured fastest (50 runs, 2 threads: median 3.0 s against 3.7 s with
+        4): CasADi's map costs time and memory growing with its size (its output sparsity alone
+        is rows x runs x (N+1) indices), and the runs of a chunk take equally long anyway."""
         W = np.atleast_2d(np.asarray(W, dtype=float))
         runs = W.shape[1]
         P = np.asarray(p, dtype=float)
@@ -56,16 +64,16 @@ class Batch:
         chunk = max(1, threads * chunk_per_thread)
         points = self.simulation.horizon.steps + 1
         out = np.empty((runs, len(self.names), points))
-        maps: dict[int, DenseCall] = {}
         for start in range(0, runs, chunk):
             n = min(chunk, runs - start)
-            if n not in maps:  # one map and one buffer per chunk size, reused (allocating them costs ~3 ms a run)
-                maps[n] = DenseCall(self.function.map(n, "thread", min(threads, n)))
+            key = (n, min(threads, n))
+            if key not in self._maps:
+                self._maps[key] = DenseCall(self.function.map(n, "thread", key[1]))
             cols = slice(start, start + n)
             pc = np.repeat(P, n, axis=1) if P.shape[1] == 1 else P[:, cols]
             x0n = np.repeat(np.asarray(x0, dtype=float).reshape(-1, 1), n, axis=1)
             # results written straight into numpy (a DM conversion costs as much as the runs)
-            S = maps[n](x0n, pc, W[:, cols])[0]  # (rows, n (N+1)): the transpose of the reused buffer
+            S = self._maps[key](x0n, pc, W[:, cols])[0]  # (rows, n (N+1)): the transpose of the reused buffer
             out[cols] = S.T.reshape(n, points, len(self.names)).transpose(0, 2, 1)  # one copy
             if progress is not None:
                 progress(start + n, runs)

@@ -36,6 +36,8 @@ class CostModel:
     spec: TuningSpec
     draws: np.ndarray  # (nw, K): the columns of w every trial is evaluated on
     function: ca.Function = field(init=False)  # (x0, p, w) -> (cost, effort, tilt)
+    # (columns, threads) -> threaded map, made once (a new map per batch costs ~50 ms)
+    _maps: dict[tuple[int, int], ca.Function] = field(init=False, default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         f = TrackingMetrics(self.experiment.simulation).function
@@ -53,7 +55,10 @@ class CostModel:
         """Every column of ``P`` on every draw, one batched map."""
         n, k = P.shape[1], self.draws.shape[1]
         cols = n * k
-        batched = self.function.map(cols, "thread", min(threads or default_threads(), cols))
+        key = (cols, min(threads or default_threads(), cols))
+        if key not in self._maps:
+            self._maps[key] = self.function.map(cols, "thread", key[1])
+        batched = self._maps[key]
         Pk = np.repeat(P, k, axis=1)
         Wk = np.tile(self.draws, (1, n))
         cost, effort, tilt = (np.asarray(v).reshape(n, k) for v in batched(self.experiment.x0, Pk, Wk))
