@@ -51,14 +51,14 @@ def _run(study):
     return exp, np.vstack([tr.states, tr.signals]), [e.outcome for e in jit.EVENTS[first:]]
 
 
-def _libraries(directory):
-    return sorted(p.name for p in directory.glob("*.so")) if directory.exists() else []
+def _libraries(directory, prefix=""):
+    return sorted(p.name for p in directory.glob(f"{prefix}*.so")) if directory.exists() else []
 
 
 def test_cached_and_fresh_compilations_are_bit_identical_and_match_the_vm(cache, tmp_path, monkeypatch):
     _, fresh, outcomes = _run(_study())
     assert outcomes == ["compiled"]
-    assert len(_libraries(cache)) == 1
+    assert len(_libraries(cache, "step-")) == 1 and len(_libraries(cache, "horizon-")) == 1
     assert not [p for p in cache.iterdir() if p.suffix != ".so"]  # no temporary left behind
     _, cached, outcomes = _run(_study())
     assert outcomes == ["cached"]
@@ -79,14 +79,30 @@ def test_a_changed_model_or_option_misses_the_cache(cache, monkeypatch, write_st
     _, _, outcomes = _run(_study(('phi = "0.1*sin(0.5*t)"', 'phi = "0.1*sin(0.6*t)"'), write_study))
     assert outcomes == ["compiled"]
     after_model = _libraries(cache)
-    assert len(after_model) == 2 and set(before) < set(after_model)
+    assert len(after_model) == 4 and set(before) < set(after_model)
     monkeypatch.setenv(jit.ENV_CFLAGS, FLAGS + " -fno-inline")
     _, _, outcomes = _run(_study())
     assert outcomes == ["compiled"]
-    assert len(_libraries(cache)) == 3
+    assert len(_libraries(cache)) == 6
     monkeypatch.setenv(jit.ENV_CFLAGS, FLAGS)
     _, _, outcomes = _run(_study())
-    assert outcomes == ["cached"] and len(_libraries(cache)) == 3
+    assert outcomes == ["cached"] and len(_libraries(cache)) == 6
+
+
+def test_a_new_horizon_reuses_the_step_library(cache, monkeypatch):
+    """Only the small driver (horizon length compiled in) is built for a new T; same numbers on the
+    common prefix of the grid; the cache directory can move (the driver finds the step by $ORIGIN)."""
+    _, short, _ = _run(_study())
+    steps = _libraries(cache, "step-")
+    exp, longer, outcomes = _run(shortened(_study(), 2 * DURATION))
+    assert outcomes == ["linked"]
+    assert _libraries(cache, "step-") == steps and len(_libraries(cache, "horizon-")) == 2
+    assert np.array_equal(longer[:, : short.shape[1]], short)
+    moved = cache.parent / "moved"
+    cache.rename(moved)
+    monkeypatch.setenv(jit.ENV_CACHE, str(moved))
+    _, again, outcomes = _run(_study())
+    assert outcomes == ["cached"] and np.array_equal(again, short)
 
 
 def test_without_a_compiler_the_vm_is_used_with_one_warning(cache, monkeypatch, capsys):

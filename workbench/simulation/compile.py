@@ -104,15 +104,16 @@ def cache_key(source: str, config: JitConfig) -> str:
     return h.hexdigest()
 
 
-def _build(source: str, target: Path, config: JitConfig) -> None:
-    """Compile ``source`` to ``target`` atomically (temporary names in the same directory)."""
+def _build(source: str, target: Path, config: JitConfig, link: tuple[str, ...] = ()) -> None:
+    """Compile ``source`` to ``target`` atomically (temporary names in the same directory);
+    ``link``: further arguments after the source (libraries, linker options)."""
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, c_path = tempfile.mkstemp(prefix=f".{target.stem}-", suffix=".c", dir=target.parent)
     so_tmp = c_path[:-2] + ".so.tmp"
     try:
         with os.fdopen(fd, "w") as fh:
             fh.write(source)
-        cmd = [str(config.compiler), *BASE_FLAGS, *config.flags, c_path, "-o", so_tmp, "-lm"]
+        cmd = [str(config.compiler), *BASE_FLAGS, *config.flags, c_path, "-o", so_tmp, *link, "-lm"]
         done = subprocess.run(cmd, capture_output=True, text=True)
         if done.returncode != 0:
             tail = (done.stderr.strip().splitlines() or ["(no output)"])[-1]
@@ -126,11 +127,11 @@ def _build(source: str, target: Path, config: JitConfig) -> None:
                 pass
 
 
-def build_library(source: str, target: Path, config: JitConfig) -> None:
+def build_library(source: str, target: Path, config: JitConfig, link: tuple[str, ...] = ()) -> None:
     """Compile ``source`` to ``target`` unless another thread already did."""
     with _lock:
         if not target.exists():
-            _build(source, target, config)
+            _build(source, target, config, link)
 
 
 def jit_active(config: JitConfig | None = None) -> bool:

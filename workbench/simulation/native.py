@@ -16,14 +16,17 @@ the generated step functions.  Why: a chain of 6 000 block calls costs 0.3-0.6 s
 build in every process and runs its backward pass on CasADi's VM; one loop builds
 instantly, and its adjoint is native (measured in ``workbench bench``).
 
-The cache key is the sha256 of the driver and of the generated C of ``step`` (the
-derivatives are a deterministic function of ``step`` and of the CasADi version,
-which is part of the key), so a warm process never builds the derivative graphs.
+The generated step code lives in its own library, keyed by the sha256 of the generated C
+of ``step`` (the derivatives are a deterministic function of ``step`` and of the CasADi
+version, part of every key), so a warm process never builds the derivative graphs; the
+driver, with the horizon length compiled in, is a second small library linked to it, so a
+new horizon costs a fraction of a second of gcc, not seconds.
 """
 
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import casadi as ca
 
@@ -213,35 +216,53 @@ def _derivatives(step: ca.Function) -> tuple[ca.Function, ca.Function]:
     return fwd, adj
 
 
-def _work(functions: list[ca.Function]) -> dict[str, int]:
-    return {"sz_arg": max(int(f.sz_arg()) for f in functions), "sz_res": max(int(f.sz_res()) for f in functions),
-            "sz_iw": max(int(f.sz_iw()) for f in functions), "sz_w": max(int(f.sz_w()) for f in functions)}
+_PRELUDE = r"""
+/* ---- workbench horizon driver: links to the step library ---- */
+#ifndef casadi_real
+#define casadi_real double
+#endif
+#ifndef casadi_int
+#define casadi_int long long int
+#endif
+#define CASADI_SYMBOL_EXPORT __attribute__ ((visibility ("default")))
+int {step}(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int {step_fwd}(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int {step_adj}(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+"""
+
+
+def step_source(step: ca.Function) -> str:
+    """C of the step library: the generated step and its exact forward and reverse derivatives."""
+    step = _renamed(step, STEP)
+    fwd, adj = _derivatives(step)
+    cg = ca.CodeGenerator("wb_step.c", {"with_header": False})
+    for f in (step, fwd, adj):
+        cg.add(f)
+    return cg.dump()
+
+
+def step_key_source(step: ca.Function) -> str:
+    """What the step library's key hashes: the generated C of ``step`` (its derivatives are a
+    deterministic function of it and of the CasADi version, part of every key) and DRIVER_VERSION."""
+    cg = ca.CodeGenerator("wb_key.c", {"with_header": False})
+    cg.add(_renamed(step, STEP))
+    return cg.dump() + DRIVER_VERSION
 
 
 def driver_source(step: ca.Function, n_steps: int, work: dict[str, int]) -> str:
-    nx, ny = step.nnz_out(0), step.nnz_out(1)
-    return (_DRIVER.format(version=DRIVER_VERSION, n=n_steps, nx=nx, ny=ny, np=step.nnz_in(2),
-                           nw=step.nnz_in(3), step=STEP, step_fwd=STEP_FWD, step_adj=STEP_ADJ, **work)
+    """C of the driver library for ``n_steps`` steps; ``work``: the step functions' largest work sizes."""
+    names = {"step": STEP, "step_fwd": STEP_FWD, "step_adj": STEP_ADJ}
+    return (_PRELUDE.format(**names)
+            + _DRIVER.format(version=DRIVER_VERSION, n=n_steps, nx=step.nnz_out(0), ny=step.nnz_out(1),
+                             np=step.nnz_in(2), nw=step.nnz_in(3), **names, **work)
             + _signatures())
 
 
-def library_source(step: ca.Function, n_steps: int) -> str:
-    """The whole C file: generated step, its derivatives, the driver."""
-    step = _renamed(step, STEP)
-    fwd, adj = _derivatives(step)
-    cg = ca.CodeGenerator("wb_horizon.c", {"with_header": False})
-    for f in (step, fwd, adj):
-        cg.add(f)
-    return cg.dump() + driver_source(step, n_steps, _work([step, fwd, adj]))
-
-
-def key_source(step: ca.Function, n_steps: int) -> str:
-    """What the cache key hashes: the generated C of ``step`` and the driver with its sizes."""
-    step = _renamed(step, STEP)
-    cg = ca.CodeGenerator("wb_key.c", {"with_header": False})
-    cg.add(step)
-    shape = f"/* N={n_steps} nx={step.nnz_out(0)} ny={step.nnz_out(1)} np={step.nnz_in(2)} nw={step.nnz_in(3)} */"
-    return cg.dump() + _DRIVER + _META + shape + DRIVER_VERSION
+def _work(path: Path) -> dict[str, int]:
+    """Largest work sizes of the step library's three functions, read from the library itself."""
+    fs = [ca.external(n, str(path)) for n in (STEP, STEP_FWD, STEP_ADJ)]
+    return {"sz_arg": max(int(f.sz_arg()) for f in fs), "sz_res": max(int(f.sz_res()) for f in fs),
+            "sz_iw": max(int(f.sz_iw()) for f in fs), "sz_w": max(int(f.sz_w()) for f in fs)}
 
 
 def horizon_kernel(step: ca.Function, n_steps: int, config: JitConfig) -> ca.Function | None:
@@ -259,16 +280,27 @@ def horizon_kernel(step: ca.Function, n_steps: int, config: JitConfig) -> ca.Fun
 
 def native_horizon(step: ca.Function, n_steps: int, config: JitConfig) -> ca.Function | None:
     """``sim(x0, T[1 x (N+1)], p, w) -> (X[nx x (N+1)], Y[ny x (N+1)])`` from the cache or compiled now;
-    None (after one warning line) when it cannot be built: the caller falls back to the VM."""
+    None (after one warning line) when it cannot be built: the caller falls back to the VM.
+
+    Two libraries: the step library (the generated code, seconds of gcc) keyed by the model only,
+    and the driver (a fraction of a second) keyed by the step library and the horizon, linked to
+    it by file name (``$ORIGIN``: the cache directory can move).  A new horizon compiles the driver
+    only.  Outcome recorded: ``compiled`` (step library built), ``linked`` (driver only), ``cached``."""
     t0 = time.perf_counter()
     name = "sim"
     try:
-        key = cache_key(key_source(step, n_steps), config)
-        path = config.cache_dir / f"horizon-{key}.so"
+        step_key = cache_key(step_key_source(step), config)
+        step_path = config.cache_dir / f"step-{step_key}.so"
         outcome = "cached"
-        if not path.exists():
-            build_library(library_source(step, n_steps), path, config)
+        if not step_path.exists():
+            build_library(step_source(step), step_path, config, ("-Wl,-soname," + step_path.name,))
             outcome = "compiled"
+        shape = f"/* step {step_key} N={n_steps} */"
+        path = config.cache_dir / f"horizon-{cache_key(shape + _PRELUDE + _DRIVER + _META, config)}.so"
+        if not path.exists():
+            link = (f"-L{config.cache_dir}", f"-l:{step_path.name}", "-Wl,-rpath,$ORIGIN")
+            build_library(driver_source(step, n_steps, _work(step_path)), path, config, link)
+            outcome = "linked" if outcome == "cached" else outcome
         f = ca.external(name, str(path))
     except Exception as exc:  # noqa: BLE001 -- any failure: the VM still gives the same results
         warn(f"compiling the horizon loop failed ({exc}); using the CasADi VM (slower)")
