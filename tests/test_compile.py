@@ -181,7 +181,7 @@ def test_bench_smoke_on_a_tiny_horizon(cache):
     res = run_bench(PAPER_STUDY, quick=True, duration=0.05, horizons=(0.05,),
                     sections=("numpy", "scipy", "gradient", "tuning", "horizon"))
     for key in ("calibration", "simulation", "simulation_vm", "numpy_rk4", "scipy_rk45", "gradient", "gradient_vm",
-                "tuning", "horizon", "machine", "versions", "jit"):
+                "tuning", "tuning_search", "horizon", "machine", "versions", "jit"):
         assert key in res, key
     assert res["machine"]["cpu_count"] >= 1 and res["repeats"] == 1
     assert res["calibration"]["single_s"] > 0 and res["calibration"]["scaling"] > 0
@@ -192,7 +192,8 @@ def test_bench_smoke_on_a_tiny_horizon(cache):
     assert _finite_numbers(res)
     json.dumps(res)
     table = format_table(res)
-    assert "exact gradient" in table and "numpy RK4" in table
+    assert "exact gradient" in table and "numpy RK4" in table and "tuning search loop" in table
+    assert res["tuning_search"]["trials"] == 4 and res["tuning_search"]["workers1_trials_per_s"] > 0
     parser = argparse.ArgumentParser()
     Bench().add_arguments(parser)
     args = parser.parse_args(["--quick", "--json", "out.json"])

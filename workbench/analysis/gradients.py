@@ -29,7 +29,7 @@ class MetricGradients:
         f = self.metrics.function
         x0, p, w = (ca.MX.sym(n, f.size_in(n)) for n in ("x0", "p", "w"))
         v = ca.MX.sym("v", len(METRIC_KEYS))
-        out = f(x0=x0, p=p, w=w)
+        out = self.metrics.symbolic(x0, p, w)  # inline: no second forward run inside the adjoint
         scalar = ca.dot(v, ca.vertcat(*(out[m] for m in METRICS)))
         g = ca.Function("metric_gradient", [x0, p, w, v], [ca.gradient(scalar, p)],
                         ["x0", "p", "w", "v"], ["dJ_dp"])

@@ -39,8 +39,10 @@ def machine() -> dict:
             "python": sys.version.split()[0]}
 
 
-# The calibration workload: libm's pow over this many values (pow/exp/log dominate our step).
-CALIBRATION_VALUES = 2_000_000
+# The calibration workload: libm's pow over this many values, this many times (~0.1 s on one
+# core: long enough that starting threads does not count; pow/exp/log dominate our step).
+CALIBRATION_VALUES = 1_000_000
+CALIBRATION_ROUNDS = 25
 
 
 def calibration(repeats: int) -> dict:
@@ -58,7 +60,8 @@ def calibration(repeats: int) -> dict:
     outs = [np.empty_like(x) for _ in range(cores)]
 
     def work(k: int = 0) -> None:
-        np.power(x, 0.6, out=outs[k])
+        for _ in range(CALIBRATION_ROUNDS):
+            np.power(x, 0.6, out=outs[k])
 
     def parallel() -> None:
         threads = [threading.Thread(target=work, args=(k,)) for k in range(cores)]
@@ -69,7 +72,7 @@ def calibration(repeats: int) -> dict:
 
     single, _ = timed(work, max(3, repeats))
     together, _ = timed(parallel, max(3, repeats))
-    return {"workload": f"numpy.power over {CALIBRATION_VALUES} values", "single_s": single,
+    return {"workload": f"numpy.power over {CALIBRATION_VALUES} values x {CALIBRATION_ROUNDS}", "single_s": single,
             "all_cores_s": together, "cores": cores, "scaling": cores * single / together}
 
 
@@ -305,6 +308,42 @@ def tuning_throughput(exp: Experiment, trials: int, repeats: int, seed: int = 0)
     out = {"trials": trials}
     for workers in (1, 2):
         seconds, _ = timed(lambda workers=workers: cost.evaluate(P, threads=workers), repeats, warmup=False)
+        out[f"workers{workers}_trials_per_s"] = trials / seconds
+    return out
+
+
+def tuning_search(exp: Experiment, trials: int) -> dict:
+    """The real search loop of ``workbench tune`` (optuna's sampler, ask/tell, a SQLite file, the
+    batched cost) for ``trials`` trials on 1 and on all workers; once each (the sampler's cost per
+    trial grows with the trials already told, so the count matters more than a median)."""
+    import optuna
+
+    from workbench.tuning.objective import CostModel
+    from workbench.tuning.optimize import global_search, make_sampler
+    from workbench.tuning.space import SearchSpace
+    from workbench.tuning.storage import open_storage
+
+    spec = exp.study.tuning
+    if spec is None:
+        return {"skipped": "the study has no [tuning] section"}
+    spec = dataclasses.replace(spec, trials=trials)
+    space = SearchSpace.build(spec.gains, exp.model.layout, exp.p,
+                              tuple(g.name for g in exp.model.controller.gain_specs))
+    cost = CostModel(exp, spec, exp.w[:, None])
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    out: dict = {"trials": trials, "storage": "sqlite", "sampler": spec.sampler,
+                 "workers": sorted({1, os.cpu_count() or 1})}
+    for workers in out["workers"]:
+        with tempfile.TemporaryDirectory(prefix="workbench-bench-tune-") as folder:
+            handle = open_storage(f"sqlite:///{folder}/optuna.db")
+            try:
+                study = optuna.create_study(storage=handle.storage, study_name="bench", sampler=make_sampler(spec))
+                t0 = time.perf_counter()
+                global_search(study, cost, space, spec, workers)
+                seconds = time.perf_counter() - t0
+            finally:
+                handle.close()
+        out[f"workers{workers}_s"] = seconds
         out[f"workers{workers}_trials_per_s"] = trials / seconds
     return out
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -16,6 +17,7 @@ NUMPY_DURATION = {False: 10.0, True: 1.0}
 SCIPY_DURATION = {False: 2.0, True: 0.2}
 SCIPY_BUDGET_S = {False: 60.0, True: 10.0}
 HORIZONS = {False: (10.0, 30.0, 100.0), True: (10.0, 30.0)}
+SEARCH_TRIALS = {False: 200, True: 40}  # the issue's 200-trial target; --quick: a first look
 
 
 def run_bench(study_path: Path, repeats: int | None = None, quick: bool = False,
@@ -56,6 +58,9 @@ def run_bench(study_path: Path, repeats: int | None = None, quick: bool = False,
     if want("tuning"):
         say("tuning throughput")
         res["tuning"] = m.tuning_throughput(exp, trials=8, repeats=repeats)
+        n = SEARCH_TRIALS[quick] if duration is None else 4
+        say(f"tuning search loop, {n} trials on 1 and {os.cpu_count() or 1} workers")
+        res["tuning_search"] = m.tuning_search(exp, trials=n)
     if want("cli") and duration is None:
         say("CLI cold / warm (subprocesses)")
         res["cli"] = m.cli_cold_warm(study_path, repeats)
@@ -112,6 +117,13 @@ def format_table(res: dict) -> str:
         t = res["tuning"]
         rows.append(("tuning, CostModel.evaluate", f"{t['workers1_trials_per_s']:.2f} / {t['workers2_trials_per_s']:.2f}",
                      "trials/s with 1 / 2 workers"))
+    if "tuning_search" in res and "skipped" not in res["tuning_search"]:
+        t = res["tuning_search"]
+        workers = t["workers"]
+        rows.append((f"tuning search loop, {t['trials']} trials ({t['sampler']}, {t['storage']})",
+                     " / ".join(_s(t[f"workers{w}_s"]) for w in workers),
+                     " / ".join(f"{t[f'workers{w}_trials_per_s']:.1f}" for w in workers)
+                     + f" trials/s with {' / '.join(map(str, workers))} worker(s): optuna + storage + cost"))
     if "cli" in res:
         c = res["cli"]
         rows.append(("CLI simulate, cold (compile)", _s(c["cold_s"]), "empty cache dir"))

@@ -40,16 +40,21 @@ class CostModel:
     _maps: dict[tuple[int, int], ca.Function] = field(init=False, default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        f = TrackingMetrics(self.experiment.simulation).function
-        x0, p, w = (ca.MX.sym(n, f.size_in(n)) for n in ("x0", "p", "w"))
-        out = f(x0=x0, p=p, w=w)
+        sim = self.experiment.simulation.function
+        x0, p, w = (ca.MX.sym(n, sim.size_in(n)) for n in ("x0", "p", "w"))
+        fn = ca.Function("cost", [x0, p, w], list(self.symbolic(x0, p, w)), ["x0", "p", "w"],
+                         ["cost", "effort", "tilt"])
+        object.__setattr__(self, "function", fn)
+
+    def symbolic(self, x0: ca.MX, p: ca.MX, w: ca.MX) -> tuple[ca.MX, ca.MX, ca.MX]:
+        """``(cost, effort, tilt)`` as MX expressions (inline: see TrackingMetrics.symbolic)."""
+        out = TrackingMetrics(self.experiment.simulation).symbolic(x0, p, w)
         weights = ca.DM([self.spec.channel_weights()[c] for c in TRACKED])
         effort = ca.sum1(out["effort"])
         cost = ca.dot(weights, out[self.spec.objective]) + self.spec.chatter_weight * ca.sum1(out["chatter"])
         if not self.spec.multi_objective:
             cost = cost + self.spec.effort_weight * effort
-        fn = ca.Function("cost", [x0, p, w], [cost, effort, out["tilt"]], ["x0", "p", "w"], ["cost", "effort", "tilt"])
-        object.__setattr__(self, "function", fn)
+        return cost, effort, out["tilt"]
 
     def evaluate(self, P: np.ndarray, threads: int | None = None) -> list[Evaluation]:
         """Every column of ``P`` on every draw, one batched map."""
@@ -84,6 +89,6 @@ class CostModel:
         """``(theta, w) -> (cost, d cost / d theta)`` in the tuned coordinates (reverse mode)."""
         theta = ca.MX.sym("theta", len(space.dims))
         w = ca.MX.sym("w", self.draws.shape[0])
-        cost = self.function(x0=self.experiment.x0, p=space.symbolic()(theta), w=w)["cost"]
+        cost = self.symbolic(ca.MX(ca.DM(self.experiment.x0)), space.symbolic()(theta), w)[0]
         return ca.Function("cost_gradient", [theta, w], [cost, ca.gradient(cost, theta)], ["theta", "w"],
                            ["cost", "gradient"])

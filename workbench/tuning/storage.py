@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import fcntl
 import os
+import sqlite3
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,6 +48,22 @@ def sqlite_path(url: str) -> Path | None:
     return Path(url.removeprefix("sqlite:///")) if url.startswith("sqlite:///") else None
 
 
+# SQLite in write-ahead-log mode with synchronous=NORMAL: a commit is an append, not three fsyncs
+# (measured: optuna's per-parameter commits took ~5 ms each, half the time of a trial).  A
+# committed trial survives the process being killed (the OS holds the log); after a power
+# loss the database is consistent but may lack the last trials.
+SQLITE_PRAGMAS = ("PRAGMA journal_mode=WAL", "PRAGMA synchronous=NORMAL")
+
+
+def _sqlite_connection(path: Path):
+    def connect() -> sqlite3.Connection:
+        con = sqlite3.connect(str(path), check_same_thread=False)
+        for pragma in SQLITE_PRAGMAS:
+            con.execute(pragma)
+        return con
+    return connect
+
+
 def open_storage(url: str) -> StorageHandle:
     path = sqlite_path(url)
     if path is not None:
@@ -61,7 +78,12 @@ def open_storage(url: str) -> StorageHandle:
                              "or use --workers K in one process") from None
         lock.write(str(os.getpid()))
         lock.flush()
-        return StorageHandle(storage=url, url=url, lock=lock)
+        try:
+            storage = optuna.storages.RDBStorage(url, engine_kwargs={"creator": _sqlite_connection(path)})
+        except Exception as exc:  # not a database, unreadable, a newer schema
+            lock.close()
+            raise InputError(f"--storage {url}: cannot open ({type(exc).__name__}: {exc})".split("\n")[0]) from None
+        return StorageHandle(storage=storage, url=url, lock=lock)
     if url.startswith(("sqlite", "mysql", "postgresql")):
         with warnings.catch_warnings():  # heartbeats are marked experimental in optuna
             warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
