@@ -50,9 +50,9 @@ def calibration(repeats: int) -> dict:
 
     A fixed CPU-bound workload (numpy ``power`` over CALIBRATION_VALUES values, no
     allocation) timed alone, then on every core at once (threads: numpy releases the
-    GIL in its loops).  ``scaling`` is the ceiling of every threaded speed-up below; on
-    machines whose cores share a physical core (or a busy host) it is well under the
-    core count.  Rerunning the bench when ``single_s`` differs tells noise from change."""
+    GIL in its loops), the fastest of several samples each.  ``scaling`` is the ceiling
+    of every threaded speed-up below; on machines whose cores share a physical core (or
+    a busy host) it is well under the core count.  Rerunning the bench when ``single_s`` differs tells noise from change."""
     import threading
 
     cores = os.cpu_count() or 1
@@ -70,8 +70,9 @@ def calibration(repeats: int) -> dict:
         for t in threads:
             t.join()
 
-    single, _ = timed(work, max(3, repeats))
-    together, _ = timed(parallel, max(3, repeats))
+    # minima of at least 5 samples: the machine's capability, not its momentary load
+    single = min(timed(work, max(5, repeats))[1])
+    together = min(timed(parallel, max(5, repeats))[1])
     return {"workload": f"numpy.power over {CALIBRATION_VALUES} values x {CALIBRATION_ROUNDS}", "single_s": single,
             "all_cores_s": together, "cores": cores, "scaling": cores * single / together}
 

@@ -110,7 +110,8 @@ def format_table(res: dict) -> str:
     if "montecarlo" in res:
         mc = res["montecarlo"]
         rows.append((f"Monte Carlo {mc['runs']} runs, 1 thread", _s(mc["threads1_s"]),
-                     f"{mc['threads1_s'] / mc['runs'] / ours:.2f} x one run per run"))
+                     f"per run {mc['threads1_s'] / mc['runs'] / ours:.2f} x the warm simulation above "
+                     "(random disturbances, one threaded map, metrics)"))
         rows.append((f"Monte Carlo {mc['runs']} runs, {mc['threads']} threads", _s(mc["threadsN_s"]),
                      f"speed-up x{mc['speedup']:.2f}"))
     if "tuning" in res and "skipped" not in res["tuning"]:
