@@ -10,7 +10,6 @@ from workbench.cli.common import add_gains_argument, load_with_gains
 from workbench.errors import InputError
 from workbench.io import atomic_write_json
 from workbench.provenance import provenance
-from workbench.reports.plots import ERRORS, TRACKING, plot
 from workbench.reports.tables import table1
 
 
@@ -39,6 +38,8 @@ class Simulate:
             res.trajectory.write(args.trajectory)
             print(f"trajectory: {args.trajectory}")
         if args.plots is not None:
+            from workbench.reports.plots import ERRORS, TRACKING, plot  # matplotlib: 0.5 s of import, only here
+
             for spec in (TRACKING, ERRORS):
                 print(f"figure: {plot(spec, {res.experiment.kind: res.trajectory}, args.plots)}")
         if args.json is not None:

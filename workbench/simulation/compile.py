@@ -104,34 +104,56 @@ def cache_key(source: str, config: JitConfig) -> str:
     return h.hexdigest()
 
 
-def _build(source: str, target: Path, config: JitConfig, link: tuple[str, ...] = ()) -> None:
-    """Compile ``source`` to ``target`` atomically (temporary names in the same directory);
-    ``link``: further arguments after the source (libraries, linker options)."""
+def _run(cmd: list[str]) -> subprocess.Popen:
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _check(proc: subprocess.Popen, cmd: list[str]) -> None:
+    _, err = proc.communicate()
+    if proc.returncode != 0:
+        tail = (err.strip().splitlines() or ["(no output)"])[-1]
+        raise RuntimeError(f"{Path(cmd[0]).name} exited with {proc.returncode}: {tail}")
+
+
+def _build(sources: tuple[str, ...], target: Path, config: JitConfig, link: tuple[str, ...] = ()) -> None:
+    """Compile ``sources`` into the shared library ``target`` atomically (temporary names in the
+    same directory); ``link``: further arguments after the objects (libraries, linker options).
+
+    Several sources are compiled in parallel, one process each (gcc's time on generated code
+    grows faster than its size), each with its own CasADi codegen prefix so that their
+    internal symbols cannot clash, then linked."""
     target.parent.mkdir(parents=True, exist_ok=True)
-    fd, c_path = tempfile.mkstemp(prefix=f".{target.stem}-", suffix=".c", dir=target.parent)
-    so_tmp = c_path[:-2] + ".so.tmp"
+    fd, base = tempfile.mkstemp(prefix=f".{target.stem}-", dir=target.parent)
+    os.close(fd)
+    c_files = [f"{base}-{i}.c" for i in range(len(sources))]
+    objects = [f"{base}-{i}.o" for i in range(len(sources))]
+    so_tmp = f"{base}.so.tmp"
     try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(source)
-        cmd = [str(config.compiler), *BASE_FLAGS, *config.flags, c_path, "-o", so_tmp, *link, "-lm"]
-        done = subprocess.run(cmd, capture_output=True, text=True)
-        if done.returncode != 0:
-            tail = (done.stderr.strip().splitlines() or ["(no output)"])[-1]
-            raise RuntimeError(f"{Path(cmd[0]).name} exited with {done.returncode}: {tail}")
+        for path, text in zip(c_files, sources):
+            Path(path).write_text(text)
+        cc = str(config.compiler)
+        prefix = ("-DCASADI_CODEGEN_PREFIX",)
+        compiles = [[cc, "-fPIC", "-c", *config.flags, *prefix, f"-DCODEGEN_PREFIX=wb{i}_", c, "-o", o]
+                    for i, (c, o) in enumerate(zip(c_files, objects))]
+        for proc, cmd in [(_run(cmd), cmd) for cmd in compiles]:
+            _check(proc, cmd)
+        cmd = [cc, *BASE_FLAGS, *config.flags, *objects, "-o", so_tmp, *link, "-lm"]
+        _check(_run(cmd), cmd)
         os.replace(so_tmp, target)
     finally:
-        for leftover in (c_path, so_tmp):
+        for leftover in (base, *c_files, *objects, so_tmp):
             try:
                 os.unlink(leftover)
             except FileNotFoundError:
                 pass
 
 
-def build_library(source: str, target: Path, config: JitConfig, link: tuple[str, ...] = ()) -> None:
-    """Compile ``source`` to ``target`` unless another thread already did."""
+def build_library(sources: str | tuple[str, ...], target: Path, config: JitConfig, link: tuple[str, ...] = ()) -> None:
+    """Compile ``sources`` (C, one or several translation units) to ``target`` unless another
+    thread already did."""
     with _lock:
         if not target.exists():
-            _build(source, target, config, link)
+            _build((sources,) if isinstance(sources, str) else tuple(sources), target, config, link)
 
 
 def jit_active(config: JitConfig | None = None) -> bool:

@@ -35,7 +35,7 @@ from workbench.simulation.compile import EVENTS, CompileEvent, JitConfig, build_
 
 # Names of the generated step functions inside the library.
 STEP, STEP_FWD, STEP_ADJ = "wb_step", "wb_step_fwd", "wb_step_adj"
-DRIVER_VERSION = "5"  # part of every key: bump when the generated or driver code changes
+DRIVER_VERSION = "6"  # part of every key: bump when the generated or driver code changes
 
 _DRIVER = r"""
 /* ---- workbench horizon driver (version {version}) ----
@@ -235,14 +235,16 @@ int {step_adj}(const casadi_real** arg, casadi_real** res, casadi_int* iw, casad
 """
 
 
-def step_source(step: ca.Function) -> str:
-    """C of the step library: the generated step and its exact forward and reverse derivatives."""
+def step_source(step: ca.Function) -> tuple[str, ...]:
+    """C of the step library: the generated step and its exact forward and reverse derivatives,
+    one translation unit each (compiled in parallel: 3.5 -> ~2 s of gcc on the paper study)."""
     step = _renamed(step, STEP)
-    fwd, adj = _derivatives(step)
-    cg = ca.CodeGenerator("wb_step.c", {"with_header": False})
-    for f in (step, fwd, adj):
+    sources = []
+    for f in (step, *_derivatives(step)):
+        cg = ca.CodeGenerator(f"{f.name()}.c", {"with_header": False})
         cg.add(f)
-    return cg.dump()
+        sources.append(cg.dump())
+    return tuple(sources)
 
 
 def step_key_source(step: ca.Function) -> str:
