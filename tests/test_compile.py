@@ -180,8 +180,8 @@ def test_bench_smoke_on_a_tiny_horizon(cache):
 
     res = run_bench(PAPER_STUDY, quick=True, duration=0.05, horizons=(0.05,),
                     sections=("numpy", "scipy", "gradient", "tuning", "horizon"))
-    for key in ("calibration", "simulation", "simulation_vm", "numpy_rk4", "scipy_rk45", "gradient", "gradient_vm",
-                "tuning", "tuning_search", "horizon", "machine", "versions", "jit"):
+    for key in ("calibration", "calibration_end", "simulation", "simulation_vm", "numpy_rk4", "scipy_rk45",
+                "gradient", "gradient_vm", "tuning", "tuning_search", "horizon", "machine", "versions", "jit"):
         assert key in res, key
     assert res["machine"]["cpu_count"] >= 1 and res["repeats"] == 1
     assert res["calibration"]["single_s"] > 0 and res["calibration"]["scaling"] > 0

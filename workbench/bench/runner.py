@@ -69,6 +69,8 @@ def run_bench(study_path: Path, repeats: int | None = None, quick: bool = False,
         for h in horizons if horizons is not None else HORIZONS[quick]:
             say(f"time and memory, T = {h:g} s (subprocess)")
             res["horizon"].append(m.horizon(study_path, h, repeats))
+    say("machine calibration, again")
+    res["calibration_end"] = m.calibration(repeats)  # drift of the machine during the run
     res["wall_s"] = time.perf_counter() - t_all
     return res
 
@@ -82,9 +84,10 @@ def format_table(res: dict) -> str:
     rows: list[tuple[str, str, str]] = []
     if "calibration" in res:
         c = res["calibration"]
-        rows.append(("machine calibration (numpy pow, 1 thread)", _s(c["single_s"]),
-                     f"{c['cores']} threads at once: x{c['scaling']:.2f} the work per second "
-                     "(ceiling of every threaded speed-up)"))
+        end = res.get("calibration_end", c)
+        rows.append(("machine calibration (numpy pow, 1 thread)", f"{_s(c['single_s'])} / {_s(end['single_s'])}",
+                     f"at the start / end of the run; {c['cores']} threads at once: x{c['scaling']:.2f} / "
+                     f"x{end['scaling']:.2f} the work per second (ceiling of every threaded speed-up)"))
     sim, vm = res["simulation"], res["simulation_vm"]
     ours = sim["warm_s"]
     rows.append(("simulation, warm (compiled)", _s(ours), f"build {_s(sim['build_s'])}"))
