@@ -65,7 +65,7 @@ def step_function(model: ClosedLoop, dt: float) -> ca.Function:
 
     Dense outputs (structurally zero signals, e.g. d1 = 0, as stored zeros) and common
     subexpressions merged (``casadi.cse``: the two mid-point stages share their
-    reference evaluations; 3 979 -> 2 840 instructions on the paper study)."""
+    reference evaluations; 4 164 -> 2 984 instructions on the paper study)."""
     step = rk4_step(model.ode, dt)
     x, t, p, w = step.sx_in()
     outs = ca.cse([ca.densify(step(x, t, p, w)), ca.densify(model.outputs(t, x, p, w))])
