@@ -35,11 +35,13 @@ class CostModel:
     experiment: Experiment
     spec: TuningSpec
     draws: np.ndarray  # (nw, K): the columns of w every trial is evaluated on
+    metrics: TrackingMetrics = field(init=False)
     function: ca.Function = field(init=False)  # (x0, p, w) -> (cost, effort, tilt)
     # (columns, threads) -> threaded map, made once (a new map per batch costs ~50 ms)
     _maps: dict[tuple[int, int], ca.Function] = field(init=False, default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "metrics", TrackingMetrics(self.experiment.simulation))
         sim = self.experiment.simulation.function
         x0, p, w = (ca.MX.sym(n, sim.size_in(n)) for n in ("x0", "p", "w"))
         fn = ca.Function("cost", [x0, p, w], list(self.symbolic(x0, p, w)), ["x0", "p", "w"],
@@ -48,7 +50,7 @@ class CostModel:
 
     def symbolic(self, x0: ca.MX, p: ca.MX, w: ca.MX) -> tuple[ca.MX, ca.MX, ca.MX]:
         """``(cost, effort, tilt)`` as MX expressions (inline: see TrackingMetrics.symbolic)."""
-        out = TrackingMetrics(self.experiment.simulation).symbolic(x0, p, w)
+        out = self.metrics.symbolic(x0, p, w)
         weights = ca.DM([self.spec.channel_weights()[c] for c in TRACKED])
         effort = ca.sum1(out["effort"])
         cost = ca.dot(weights, out[self.spec.objective]) + self.spec.chatter_weight * ca.sum1(out["chatter"])
