@@ -37,8 +37,8 @@ Closed-loop state layout (24 entries)::
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Callable, Mapping
 
 import numpy as np
 import reference_numpy as ref
@@ -74,7 +74,7 @@ GAIN_KEYS: dict[str, tuple[str, str]] = {
 class ChannelGains:
     """FTDSC gains as 4-vectors over ``(z, phi, theta, psi)``."""
 
-    l: FloatArray
+    l: FloatArray  # noqa: E741 -- the paper's symbol
     c: FloatArray
     tau: FloatArray
     eps: FloatArray
@@ -215,4 +215,4 @@ def simulate_reference(
     def rhs(t: float, x: FloatArray) -> FloatArray:
         return closed_loop_rhs(t, x, gains, plant, reference, disturbance)
 
-    return ref.rk4_loop(rhs, pad_state(x0), int(round(duration / dt)), dt)
+    return ref.rk4_loop(rhs, pad_state(x0), round(duration / dt), dt)

@@ -16,8 +16,19 @@ import numpy as np
 import pytest
 from conftest import PAPER_STUDY, ROOT
 
-from workbench.checks import bounds, control_law, lemma5, notes, observer, selfchecks, settling, settling_run, sliding, \
-    theorem1, theorem1_bound
+from workbench.checks import (
+    bounds,
+    control_law,
+    lemma5,
+    notes,
+    observer,
+    selfchecks,
+    settling,
+    settling_run,
+    sliding,
+    theorem1,
+    theorem1_bound,
+)
 from workbench.checks import filter as filt
 from workbench.checks.record import KINDS, METHODS, RECORD_KEYS, SUMMARY, VERDICTS, Check
 from workbench.checks.registry import REGISTRY, RunResult, run, select
@@ -271,8 +282,9 @@ def test_command_in_process_writes_json_and_report(tmp_path, capsys, monkeypatch
 
 
 def _fake_result(verdict: str) -> RunResult:
-    mk = (lambda cid, kind, v: Check(cid, ("1",), "c", "symbolic", v, kind, {SUMMARY: "s"},
-                                     "cond" if v == "conditional" else None))
+    def mk(cid: str, kind: str, v: str) -> Check:
+        return Check(cid, ("1",), "c", "symbolic", v, kind, {SUMMARY: "s"}, "cond" if v == "conditional" else None)
+
     return RunResult((mk("p.one", "paper", "fails"), mk("self.one", "self", verdict)), ())
 
 
@@ -299,7 +311,7 @@ def test_only_selects_and_unknown_pattern_is_an_input_error():
 
 def _registered() -> bool:
     """Is `check` one of the commands `python -m workbench --help` lists (a line starting with the name)?"""
-    out = subprocess.run([sys.executable, "-m", "workbench", "--help"], capture_output=True, text=True, cwd=ROOT,
+    out = subprocess.run([sys.executable, "-m", "workbench", "--help"], check=False, capture_output=True, text=True, cwd=ROOT,
                          timeout=120)
     return re.search(r"^\s+check(\s|$)", out.stdout, flags=re.MULTILINE) is not None
 
@@ -307,12 +319,12 @@ def _registered() -> bool:
 @pytest.mark.skipif(not _registered(), reason="`check` is not yet registered in workbench/cli/main.py")
 def test_cli_subprocess(tmp_path):
     out = subprocess.run([sys.executable, "-m", "workbench", "check", "--json", str(tmp_path / "c.json"),
-                          "--report", str(tmp_path / "rep")], capture_output=True, text=True, cwd=ROOT, timeout=600)
+                          "--report", str(tmp_path / "rep")], check=False, capture_output=True, text=True, cwd=ROOT, timeout=600)
     assert out.returncode == 0, out.stderr
     validate_document(json.loads((tmp_path / "c.json").read_text()))
     assert (tmp_path / "rep" / "index.md").is_file() and (tmp_path / "rep" / "index.html").is_file()
     bad = subprocess.run([sys.executable, "-m", "workbench", "check", "--only", "zzz", "--no-report"],
-                         capture_output=True, text=True, cwd=ROOT, timeout=120)
+                         check=False, capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert bad.returncode == 2 and "no check id matches" in bad.stderr
 
 

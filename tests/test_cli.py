@@ -14,7 +14,7 @@ SHORT = PAPER_STUDY.read_text().replace("duration = 30.0", "duration = 1.5")
 
 
 def workbench(*args: str, cwd=None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "workbench", *args], capture_output=True, text=True, cwd=cwd, timeout=600)
+    return subprocess.run([sys.executable, "-m", "workbench", *args], check=False, capture_output=True, text=True, cwd=cwd, timeout=600)
 
 
 def test_simulate_writes_contract_json_trajectory_and_plots(write_study, tmp_path):

@@ -22,7 +22,7 @@ SHORT = PAPER_STUDY.read_text().replace("duration = 30.0", "duration = 2.0")
 
 
 def workbench(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "workbench", *args], capture_output=True, text=True, timeout=900,
+    return subprocess.run([sys.executable, "-m", "workbench", *args], check=False, capture_output=True, text=True, timeout=900,
                           cwd=ROOT)
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import ast
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -94,7 +95,7 @@ def test_a_new_horizon_reuses_the_step_library(cache, monkeypatch):
     common prefix of the grid; the cache directory can move (the driver finds the step by $ORIGIN)."""
     _, short, _ = _run(_study())
     steps = _libraries(cache, "step-")
-    exp, longer, outcomes = _run(shortened(_study(), 2 * DURATION))
+    _exp, longer, outcomes = _run(shortened(_study(), 2 * DURATION))
     assert outcomes == ["linked"]
     assert _libraries(cache, "step-") == steps and len(_libraries(cache, "horizon-")) == 2
     assert np.array_equal(longer[:, : short.shape[1]], short)
@@ -150,7 +151,7 @@ def test_derivatives_of_the_compiled_simulation_are_the_vms(cache, monkeypatch):
 
 
 def test_the_tests_reference_re_exports_every_public_name():
-    tree = ast.parse(open(numpy_reference.__file__).read())
+    tree = ast.parse(Path(numpy_reference.__file__).read_text())
     defined = {t.id for n in tree.body if isinstance(n, (ast.Assign, ast.AnnAssign))
                for t in (n.targets if isinstance(n, ast.Assign) else [n.target]) if isinstance(t, ast.Name)}
     defined |= {n.name for n in tree.body if isinstance(n, (ast.FunctionDef, ast.ClassDef))}
@@ -158,7 +159,7 @@ def test_the_tests_reference_re_exports_every_public_name():
     assert public == set(numpy_reference.__all__)
     for name in public:
         assert getattr(reference_numpy, name) is getattr(numpy_reference, name)
-    source = open(reference_numpy.__file__).read()
+    source = Path(reference_numpy.__file__).read_text()
     assert "import *" not in source and "def " not in source
 
 

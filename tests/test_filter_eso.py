@@ -18,7 +18,7 @@ DT = 1e-3
 def _integrate(rhs: ca.SX, x: ca.SX, t: ca.SX, duration: float, x0) -> tuple[np.ndarray, np.ndarray, ca.Function]:
     empty = ca.SX.sym("p", 0)
     ode = ca.Function("ode", [t, x, empty, empty], [rhs])
-    n = int(round(duration / DT))
+    n = round(duration / DT)
     grid = np.arange(n + 1) * DT
     X = np.asarray(rk4_step(ode, DT).mapaccum("roll", n)(x0, grid[None, :-1], np.zeros(0), np.zeros(0)))
     return grid, np.hstack([np.asarray(x0, float)[:, None], X]), ode

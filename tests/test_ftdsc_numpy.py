@@ -5,7 +5,8 @@ written equations (tests/reference_ftdsc_numpy.py)."""
 from __future__ import annotations
 
 import tomllib
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import pytest

@@ -168,7 +168,7 @@ def test_rough_gain_disagrees_with_finite_differences_and_why(tmp_path):
         switches.add(int(np.count_nonzero(np.diff(np.sign(e)))))
     assert len(switches) > 1, f"sign switches of filter_err_psi did not change: {switches}"
     smooth_exact = float(rec.gradients["rmse.theta"][1])
-    fd, h = central_difference(rough, "l2[theta]", "rmse.theta")
+    fd, _h = central_difference(rough, "l2[theta]", "rmse.theta")
     rel = relative_error(smooth_exact, fd)
     assert rel <= TOLERANCE, f"l2[theta] on 3 s: exact {smooth_exact:.9e}, FD {fd:.9e}: relative error {rel:.2e}"
 
@@ -314,7 +314,7 @@ def test_command_rejects_a_duration_off_the_grid(tmp_path):
 
 
 def _registered() -> bool:
-    out = subprocess.run([sys.executable, "-m", "workbench", "--help"], capture_output=True, text=True, timeout=120)
+    out = subprocess.run([sys.executable, "-m", "workbench", "--help"], check=False, capture_output=True, text=True, timeout=120)
     return "sensitivity" in out.stdout
 
 
@@ -323,7 +323,7 @@ def test_cli_subprocess_json_contract(tmp_path):
         pytest.skip("`sensitivity` is not registered in workbench/cli/main.py yet")
     out = subprocess.run([sys.executable, "-m", "workbench", "sensitivity", str(PAPER_STUDY), "--json",
                           str(tmp_path / "s.json"), "--plots", str(tmp_path / "fig"), "--duration", "2"],
-                         capture_output=True, text=True, timeout=600)
+                         check=False, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr
     assert "note: " in out.stdout
     doc = json.loads((tmp_path / "s.json").read_text())

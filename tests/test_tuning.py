@@ -78,7 +78,7 @@ def test_every_completed_trial_meets_the_conditions_and_best_beats_start():
 def test_resume_keeps_every_earlier_trial(tmp_path):
     storage = f"sqlite:///{tmp_path / 'o.db'}"
     text = STUDY.replace("trials = 8", "trials = 4").replace("refine_iterations = 3", "refine_iterations = 0")
-    study, exp, space, cost, ostudy = _setup(text, storage)
+    study, _exp, space, cost, ostudy = _setup(text, storage)
     tune(ostudy, cost, space, study.tuning, workers=1)
     first = [(t.number, t.params, t.value) for t in ostudy.get_trials()]
     study2, _, space2, cost2, ostudy2 = _setup(text.replace("trials = 4", "trials = 7"), storage)
@@ -103,7 +103,7 @@ def test_same_seed_reproduces_single_worker_trials():
 def test_a_diverging_trial_is_a_failed_trial_and_never_best():
     text = STUDY.replace('"c2[theta]" = { low = 0.5, high = 0.95 }', 'eps2 = { low = 1e-3, high = 50.0, log = true }')
     text = text.replace('[reference]', '[disturbance]\nd5 = "10*sin(3*t)"\n[reference]').replace("trials = 8", "trials = 16")
-    study, exp, space, cost, ostudy = _setup(text)
+    study, _exp, space, cost, ostudy = _setup(text)
     outcome = tune(ostudy, cost, space, study.tuning, workers=2)
     failed = [t for t in ostudy.get_trials() if t.state == TrialState.FAIL]
     assert failed, "expected some diverging trials"
@@ -132,9 +132,9 @@ def test_bad_tuning_ranges_are_refused(gains, fragment):
 
 
 def test_tuning_section_validation():
-    with pytest.raises(StudyError, match="tuning.sampler"):
+    with pytest.raises(StudyError, match=r"tuning\.sampler"):
         parse_study(tomllib.loads(STUDY.replace("seed = 11", 'seed = 11\nsampler = "tpee"')))
-    with pytest.raises(StudyError, match="tuning.robust.statistic"):
+    with pytest.raises(StudyError, match=r"tuning\.robust\.statistic"):
         parse_study(tomllib.loads(STUDY + '\n[tuning.robust]\ndraws = 2\nstatistic = "median"\n'))
     spec = parse_tuning({"gains": {"eps": {"low": 0.1, "high": 1.0}}, "robust": {"draws": 4, "statistic": "cvar0.75"}})
     assert spec.robust.cvar_level == 0.75
@@ -157,14 +157,14 @@ def test_tune_cli_writes_fragment_json_and_report(tmp_path):
     path.write_text(STUDY.replace("trials = 8", "trials = 4"))
     out = tmp_path / "out"
     res = subprocess.run([sys.executable, "-m", "workbench", "tune", str(path), "--out", str(out), "--json",
-                          str(tmp_path / "r.json"), "--workers", "2"], capture_output=True, text=True, timeout=600)
+                          str(tmp_path / "r.json"), "--workers", "2"], check=False, capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr
     record = json.loads((tmp_path / "r.json").read_text())
     assert record["best_value"] < record["start_value"] and record["trials"]["complete"] >= 4
     fragment = (out / "tuned-gains.toml").read_text()
     assert "[controller.gains]" in fragment and "lambda1" in fragment
     sim = subprocess.run([sys.executable, "-m", "workbench", "simulate", str(path), "--gains", str(out / "tuned-gains.toml")],
-                         capture_output=True, text=True, timeout=600)
+                         check=False, capture_output=True, text=True, timeout=600)
     assert sim.returncode == 0, sim.stderr
     for f in ("index.html", "index.md", "history.png", "optuna.db"):
         assert (out / f).is_file()
@@ -176,7 +176,7 @@ def test_multi_objective_nsga2_gives_a_pareto_front(tmp_path):
     path.write_text(text)
     out = tmp_path / "out"
     res = subprocess.run([sys.executable, "-m", "workbench", "tune", str(path), "--out", str(out), "--workers", "2",
-                          "--json", str(tmp_path / "r.json")], capture_output=True, text=True, timeout=600)
+                          "--json", str(tmp_path / "r.json")], check=False, capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr
     ostudy = optuna.load_study(study_name="tune-test", storage=f"sqlite:///{out / 'optuna.db'}")
     front = ostudy.best_trials

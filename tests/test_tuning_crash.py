@@ -67,7 +67,7 @@ def test_sigkill_loses_no_completed_trial_and_restart_continues(tmp_path):
     assert len(completed) >= 15
     path.write_text(STUDY.replace("trials = 400", f"trials = {len(before) + 5}"))
     res = subprocess.run([sys.executable, "-m", "workbench", "tune", str(path), "--out", str(out), "--json",
-                          str(tmp_path / "r.json")], capture_output=True, text=True, cwd=ROOT, timeout=600)
+                          str(tmp_path / "r.json")], check=False, capture_output=True, text=True, cwd=ROOT, timeout=600)
     assert res.returncode == 0, res.stderr
     with sqlite3.connect(db) as con:
         after = dict(con.execute("select number, state from trials").fetchall())
@@ -101,7 +101,7 @@ def test_second_process_on_one_sqlite_file_is_refused(tmp_path):
     try:
         _wait_for(out / "optuna.db", 2, first)
         second = subprocess.run([sys.executable, "-m", "workbench", "tune", str(path), "--out", str(out)],
-                                capture_output=True, text=True, cwd=ROOT, timeout=300)
+                                check=False, capture_output=True, text=True, cwd=ROOT, timeout=300)
         assert second.returncode == 2
         assert "PostgreSQL" in second.stderr and "Traceback" not in second.stderr
         assert len(second.stderr.strip().splitlines()) == 1

@@ -163,12 +163,12 @@ def tabulated_signals(exp: Experiment, duration: float):
     The numpy RK4 then times the closed loop and the integrator only, not the
     evaluation of the study's expressions."""
     dt = exp.simulation.horizon.dt
-    n = int(round(duration / dt)) * 2 + 1
+    n = round(duration / dt) * 2 + 1
     t = np.arange(n) * (dt / 2)
     R, dR, D = (np.asarray(v) for v in signal_function(exp).map(n)(t[None, :], exp.w))
 
     def index(s: float) -> int:
-        return int(round(s * 2 / dt))
+        return round(s * 2 / dt)
 
     def reference(s: float):
         j = index(s)
@@ -191,7 +191,7 @@ def numpy_rk4(exp: Experiment, duration: float, repeats: int) -> dict:
 
     seconds, samples = timed(run, repeats, warmup=False)
     ours = exp.simulation.run(exp.x0, exp.p, exp.w).states.T[: out["X"].shape[0]]
-    k2 = min(out["X"].shape[0], int(round(2.0 / dt)) + 1)  # the agreement window of the tests (see README)
+    k2 = min(out["X"].shape[0], round(2.0 / dt) + 1)  # the agreement window of the tests (see README)
     diff = np.abs(ours[:k2] - out["X"][:k2]) / np.maximum(1.0, np.abs(out["X"][:k2]))
     full = exp.simulation.horizon.duration
     return {"duration_s": duration, "seconds": seconds, "samples_s": samples, "scaled_s": seconds * full / duration,
@@ -282,7 +282,7 @@ def montecarlo(study: Study, runs: int, repeats: int) -> dict:
     for label, threads in (("threads1_s", 1), ("threadsN_s", cores)):
         holder = {}
 
-        def run(threads=threads):
+        def run(threads=threads, holder=holder):
             holder["r"] = run_montecarlo(exp, runs, seed=0, threads=threads)
 
         out[label], _ = timed(run, repeats, warmup=False)
@@ -362,7 +362,7 @@ def _cli_env(cache: str, jit_on: bool) -> dict:
 def _run_cli(study_path: Path, env: dict) -> float:
     t0 = time.perf_counter()
     done = subprocess.run([sys.executable, "-m", "workbench", "simulate", str(study_path)],
-                          capture_output=True, text=True, env=env)
+                          check=False, capture_output=True, text=True, env=env)
     seconds = time.perf_counter() - t0
     if done.returncode not in (0, 3):  # 3: diverged, the results are still written
         raise RuntimeError(f"workbench simulate exited with {done.returncode}: {done.stderr.strip()[-300:]}")
@@ -384,7 +384,7 @@ def horizon(study_path: Path, duration: float, repeats: int) -> dict:
     """Time and peak RSS of build, forward and gradient on one horizon (a subprocess of a subprocess)."""
     cmd = [sys.executable, "-m", "workbench.bench.worker", str(study_path), "--duration", str(duration),
            "--repeats", str(repeats)]
-    done = subprocess.run(cmd, capture_output=True, text=True)
+    done = subprocess.run(cmd, check=False, capture_output=True, text=True)
     if done.returncode != 0:
         raise RuntimeError(f"bench worker (T = {duration:g} s) failed: {done.stderr.strip()[-300:]}")
     return json.loads(done.stdout.strip().splitlines()[-1])

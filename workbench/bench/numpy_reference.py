@@ -37,19 +37,43 @@ Closed-loop state layout (32 entries)::
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Callable, Mapping, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
+    "ALT_CTRL",
+    "ANG",
+    "ATT_CTRL",
+    "N_PLANT",
+    "N_STATE",
+    "PLANT",
+    "POS",
+    "RATE",
+    "VEL",
+    "ChannelGains",
+    "ChannelOutput",
+    "Disturbance",
+    "FloatArray",
+    "G",
+    "Reference",
+    "adaptive_rhs",
+    "altitude_channel",
+    "attitude_channel",
+    "closed_loop_rhs",
+    "controls",
+    "eso_rhs",
+    "f2_closed_form",
+    "filter_rhs",
+    "ntsm_dsc_channel",
+    "ntsm_dsc_law",
+    "pad_state",
+    "plant_rhs",
     "rk4_loop",
-    "FloatArray", "Reference", "Disturbance",
-    "N_PLANT", "N_STATE", "PLANT", "POS", "VEL", "ANG", "RATE", "ALT_CTRL", "ATT_CTRL",
-    "sig", "G", "f2_closed_form", "ChannelGains", "eso_rhs", "filter_rhs", "adaptive_rhs", "ntsm_dsc_law",
-    "ChannelOutput", "ntsm_dsc_channel", "plant_rhs", "altitude_channel", "attitude_channel",
-    "pad_state", "controls", "closed_loop_rhs", "simulate_reference",
+    "sig",
+    "simulate_reference",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -159,7 +183,7 @@ class ChannelGains:
     b: FloatArray
     L_a: FloatArray
     L_b: FloatArray
-    l: FloatArray
+    l: FloatArray  # noqa: E741 -- the paper's symbol
     c: FloatArray
     lam_a: FloatArray
     lam_b: FloatArray
@@ -507,7 +531,7 @@ def simulate_reference(
     def rhs(t: float, x: FloatArray) -> FloatArray:
         return closed_loop_rhs(t, x, gains, plant, reference, disturbance)
 
-    return rk4_loop(rhs, pad_state(x0), int(round(duration / dt)), dt)
+    return rk4_loop(rhs, pad_state(x0), round(duration / dt), dt)
 
 
 def rk4_loop(rhs: Callable[[float, FloatArray], FloatArray], x0: FloatArray, n_steps: int, dt: float) -> FloatArray:

@@ -25,13 +25,14 @@ def _rss_mb() -> float:
 
 
 def child(study_path: str, duration: float, repeats: int) -> dict:
+    import dataclasses
+
     import numpy as np
 
     from workbench.analysis.gradients import METRIC_KEYS, MetricGradients
     from workbench.analysis.metrics import TrackingMetrics
     from workbench.study.build import build_experiment
     from workbench.study.schema import SimulationSpec, load_study
-    import dataclasses
 
     study = load_study(study_path)
     study = dataclasses.replace(study, simulation=SimulationSpec(duration, study.simulation.dt))
@@ -68,7 +69,7 @@ def measure(study_path: str, duration: float, repeats: int, env: dict | None = N
     """Run the child and add its peak RSS as seen by RUSAGE_CHILDREN (call from a process with no other child)."""
     cmd = [sys.executable, "-m", "workbench.bench.worker", study_path, "--duration", str(duration),
            "--repeats", str(repeats), "--child"]
-    done = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    done = subprocess.run(cmd, check=False, capture_output=True, text=True, env=env)
     if done.returncode != 0:
         raise RuntimeError(f"bench worker failed: {done.stderr.strip().splitlines()[-1:]}")
     out = json.loads(done.stdout.strip().splitlines()[-1])
@@ -83,10 +84,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--child", action="store_true", help="measure in this process (else in a child)")
     args = ap.parse_args(argv)
-    if args.child:
-        out = child(args.study, args.duration, args.repeats)
-    else:
-        out = measure(args.study, args.duration, args.repeats)
+    run = child if args.child else measure
+    out = run(args.study, args.duration, args.repeats)
     print(json.dumps(out))
     return 0
 

@@ -48,4 +48,4 @@ def run_report(directory: Path, study: Path | None = None) -> ReportedRun:
     return ReportedRun(result, (md, page, js))
 
 
-__all__ = ["Check", "KINDS", "METHODS", "VERDICTS", "ReportedRun", "run_report"]
+__all__ = ["KINDS", "METHODS", "VERDICTS", "Check", "ReportedRun", "run_report"]

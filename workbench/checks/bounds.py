@@ -13,8 +13,18 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 
 from workbench.checks import sampling as smp
-from workbench.checks.record import COUNTEREXAMPLE, DOMAIN, MAX_RESIDUAL, RESIDUAL, SAMPLES, SEED, SUMMARY, TOLERANCE, \
-    Check, decide
+from workbench.checks.record import (
+    COUNTEREXAMPLE,
+    DOMAIN,
+    MAX_RESIDUAL,
+    RESIDUAL,
+    SAMPLES,
+    SEED,
+    SUMMARY,
+    TOLERANCE,
+    Check,
+    decide,
+)
 from workbench.checks.resources import Resources
 from workbench.checks.sliding import Term, g_printed
 from workbench.control.primitives import nts_term
@@ -157,7 +167,7 @@ def check_43(res: Resources, bound: Callable[[np.ndarray], np.ndarray] = varsigm
     maxima, minima = np.empty(n), np.empty(n)
     for i, c in enumerate(c1):
         h = grid ** (c + 1) - grid**2
-        opt = minimize_scalar(lambda x: -(x ** (c + 1) - x**2), bounds=(0, 1), method="bounded",
+        opt = minimize_scalar(lambda x, c=c: -(x ** (c + 1) - x**2), bounds=(0, 1), method="bounded",
                               options={"xatol": 1e-13})
         maxima[i], minima[i] = max(float(h.max()), -float(opt.fun)), float(h.min())
     r_max = smp.identity(maxima, bound(c1), tol=1e-9)

@@ -11,8 +11,19 @@ import numpy as np
 
 from workbench.checks import sampling as smp
 from workbench.checks.loop import LoopModel, Samples, domain_text
-from workbench.checks.record import COUNTEREXAMPLE, DOMAIN, MAX_RESIDUAL, RESIDUAL, SAMPLES, SEED, SUMMARY, TOLERANCE, \
-    Check, decide, exact
+from workbench.checks.record import (
+    COUNTEREXAMPLE,
+    DOMAIN,
+    MAX_RESIDUAL,
+    RESIDUAL,
+    SAMPLES,
+    SEED,
+    SUMMARY,
+    TOLERANCE,
+    Check,
+    decide,
+    exact,
+)
 from workbench.checks.resources import Resources
 from workbench.model.plant import TRACKED
 

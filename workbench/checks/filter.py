@@ -12,8 +12,20 @@ import casadi as ca
 import numpy as np
 
 from workbench.checks import sampling as smp
-from workbench.checks.record import COUNTEREXAMPLE, DOMAIN, MAX_RESIDUAL, RESIDUAL, SAMPLES, SEED, SUMMARY, TOLERANCE, \
-    Check, decide, exact, point
+from workbench.checks.record import (
+    COUNTEREXAMPLE,
+    DOMAIN,
+    MAX_RESIDUAL,
+    RESIDUAL,
+    SAMPLES,
+    SEED,
+    SUMMARY,
+    TOLERANCE,
+    Check,
+    decide,
+    exact,
+    point,
+)
 from workbench.checks.resources import Resources
 from workbench.control.ntsm_dsc import filter_rhs
 from workbench.simulation.rk4 import rk4_step
@@ -79,7 +91,7 @@ def _late_error(rhs: FilterRhs, p: float, lam_a: float, lam_b: float, dt: float)
     xf_dot, varphi_dot = rhs(x[0], x[1], ca.sin(t), lam_a, lam_b, p)
     empty = ca.SX.sym("p", 0)
     ode = ca.Function("filter", [t, x, empty, empty], [ca.vertcat(xf_dot, varphi_dot)])
-    n = int(round(TRACK_DURATION / dt))
+    n = round(TRACK_DURATION / dt)
     grid = np.arange(n + 1) * dt
     traj = np.asarray(rk4_step(ode, dt).mapaccum("roll", n)([0.0, 0.0], grid[None, :-1], np.zeros(0), np.zeros(0)))
     late = grid[1:] >= TRACK_LATE

@@ -9,8 +9,18 @@ import numpy as np
 from scipy.integrate import quad
 
 from workbench.checks import sampling as smp
-from workbench.checks.record import COUNTEREXAMPLE, DOMAIN, MAX_RESIDUAL, RESIDUAL, SAMPLES, SEED, SUMMARY, TOLERANCE, \
-    Check, decide
+from workbench.checks.record import (
+    COUNTEREXAMPLE,
+    DOMAIN,
+    MAX_RESIDUAL,
+    RESIDUAL,
+    SAMPLES,
+    SEED,
+    SUMMARY,
+    TOLERANCE,
+    Check,
+    decide,
+)
 from workbench.checks.resources import Resources
 from workbench.checks.sliding import Term, g_printed
 from workbench.control.primitives import nts_term

@@ -14,8 +14,19 @@ import numpy as np
 
 from workbench.checks import bounds, sliding
 from workbench.checks import sampling as smp
-from workbench.checks.record import COUNTEREXAMPLE, DOMAIN, MAX_RESIDUAL, RESIDUAL, SAMPLES, SEED, SUMMARY, TOLERANCE, \
-    Check, exact, point
+from workbench.checks.record import (
+    COUNTEREXAMPLE,
+    DOMAIN,
+    MAX_RESIDUAL,
+    RESIDUAL,
+    SAMPLES,
+    SEED,
+    SUMMARY,
+    TOLERANCE,
+    Check,
+    exact,
+    point,
+)
 from workbench.checks.resources import Resources
 from workbench.checks.theorem1 import q_printed
 from workbench.checks.theorem1_bound import m1_printed

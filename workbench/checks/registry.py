@@ -6,8 +6,20 @@ import fnmatch
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-from workbench.checks import bounds, control_law, filter as filt, lemma5, notes, observer, selfchecks, settling, \
-    settling_run, sliding, theorem1, theorem1_bound
+from workbench.checks import (
+    bounds,
+    control_law,
+    lemma5,
+    notes,
+    observer,
+    selfchecks,
+    settling,
+    settling_run,
+    sliding,
+    theorem1,
+    theorem1_bound,
+)
+from workbench.checks import filter as filt
 from workbench.checks.record import KINDS, VERDICTS, Check
 from workbench.checks.resources import Resources
 from workbench.errors import InputError
@@ -135,7 +147,7 @@ def run(resources: Resources, entries: Sequence[tuple[str, CheckFn]] = REGISTRY,
             c = fn(resources)
         except InputError:  # e.g. the study file: the user's input, reported by the CLI as such
             raise
-        except Exception as exc:  # a crashing check is a bug of ours: reported, never hidden
+        except Exception as exc:  # noqa: BLE001 -- a crashing check is a bug of ours: reported, never hidden
             errors.append((cid, f"{type(exc).__name__}: {exc}"))
             continue
         if c.id != cid:

@@ -75,7 +75,7 @@ def _findings(result: RunResult) -> list[Check]:
 def markdown(result: RunResult) -> str:
     s = result.summary()
     by_id = {c.id: c for c in result.checks}
-    lines = [f"# Mechanical derivation checks", "", f"Paper: {PAPER}.  `workbench check` — {s['total']} checks.", "",
+    lines = ["# Mechanical derivation checks", "", f"Paper: {PAPER}.  `workbench check` — {s['total']} checks.", "",
              "| kind | " + " | ".join(VERDICTS) + " |", "|---|" + "---|" * len(VERDICTS)]
     lines += [f"| {k} | " + " | ".join(str(s["by_kind_and_verdict"][k][v]) for v in VERDICTS) + " |" for k in KINDS]
     lines += ["", "Verdicts: " + "; ".join(f"**{v}**: {VERDICT_NOTE[v]}" for v in VERDICTS) + ".", "",

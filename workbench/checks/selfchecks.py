@@ -13,8 +13,19 @@ import numpy as np
 
 from workbench.checks import sampling as smp
 from workbench.checks.loop import LoopModel, Samples, domain_text
-from workbench.checks.record import COUNTEREXAMPLE, DOMAIN, MAX_RESIDUAL, RESIDUAL, SAMPLES, SEED, SUMMARY, TOLERANCE, \
-    Check, decide, exact
+from workbench.checks.record import (
+    COUNTEREXAMPLE,
+    DOMAIN,
+    MAX_RESIDUAL,
+    RESIDUAL,
+    SAMPLES,
+    SEED,
+    SUMMARY,
+    TOLERANCE,
+    Check,
+    decide,
+    exact,
+)
 from workbench.checks.resources import Resources
 from workbench.checks.sliding import f2_printed
 from workbench.model.parameters import ParameterError
@@ -130,7 +141,9 @@ def check_states_in_loop(res: Resources, p2: Callable[[np.ndarray], np.ndarray] 
     s = lm.sample(smp.rng(seed), N)
     q = parts(lm, s)
     idx = lm.model.state_names.index
-    rows = (lambda a, b: np.vstack([s.xdot[idx(a)], *(s.xdot[idx(f"{b}[{x}]")] for x in ("phi", "theta", "psi"))]))
+    def rows(a: str, b: str) -> np.ndarray:
+        return np.vstack([s.xdot[idx(a)], *(s.xdot[idx(f"{b}[{x}]")] for x in ("phi", "theta", "psi"))])
+
     ours = [lm.channel(s, "virtual"), rows("beta_f", "alpha_f"), rows("varphi1", "varphi2"), rows("a1hat", "a2hat")]
     printed = [q["beta"], q["xf_dot"], -q["lb"] * sig(q["ferr"], p2(q["p"])),
                q["m"] * np.abs(q["s"]) - q["n"] * q["ahat"]]

@@ -14,8 +14,19 @@ import numpy as np
 from scipy.integrate import quad
 
 from workbench.checks import sampling as smp
-from workbench.checks.record import COUNTEREXAMPLE, DOMAIN, MAX_RESIDUAL, RESIDUAL, SAMPLES, SEED, SUMMARY, TOLERANCE, \
-    Check, decide, exact
+from workbench.checks.record import (
+    COUNTEREXAMPLE,
+    DOMAIN,
+    MAX_RESIDUAL,
+    RESIDUAL,
+    SAMPLES,
+    SEED,
+    SUMMARY,
+    TOLERANCE,
+    Check,
+    decide,
+    exact,
+)
 from workbench.checks.resources import Resources
 from workbench.checks.settling_run import settle_time
 from workbench.checks.theorem1_bound import lemma2_time
@@ -154,7 +165,7 @@ def check_remark2(res: Resources, factor: Callable[[float], float] = lambda c: 2
         e0 = float(tr[f"err_{c}"][0])
         v0, p = 0.5 * e0**2, (cc + 1) / 2
         bound = v0 ** (1 - p) / (factor(cc) * l_ * (1 - p))
-        t_exact = quad(lambda e: 1 / (l_ * e**cc + g_value(e, zeta, rho)), 0.0, abs(e0), epsrel=QUAD_RTOL, limit=400)[0]
+        t_exact = quad(lambda e, l_=l_, cc=cc: 1 / (l_ * e**cc + g_value(e, zeta, rho)), 0.0, abs(e0), epsrel=QUAD_RTOL, limit=400)[0]
         err = np.abs(tr[f"err_{c}"])
         settled = settle_time(tr.t, err <= 0.01 * abs(e0))
         rows.append({"channel": c, "e0": exact(e0), "reduced_exact_time_s": exact(t_exact), "bound_49_s": exact(bound),

@@ -14,10 +14,10 @@ from collections.abc import Callable
 import casadi as ca
 import numpy as np
 
+from workbench.checks.bounds import m3_printed, varsigma
 from workbench.checks.observer import ErrorRhs, eso_error_rhs
 from workbench.checks.record import COUNTEREXAMPLE, DOMAIN, SAMPLES, SEED, SUMMARY, TOLERANCE, Check, decide, exact
 from workbench.checks.resources import PaperRun, Resources
-from workbench.checks.bounds import m3_printed, varsigma
 from workbench.checks.theorem1 import PAPER
 from workbench.checks.theorem1_bound import m1_printed, t_f1
 from workbench.simulation.rk4 import rk4_step
@@ -211,7 +211,7 @@ def check_eso_simulated(res: Resources, error_rhs: ErrorRhs = eso_error_rhs,
     d1, d2 = error_rhs(z1, z2, w, PAPER["r1"], PAPER["r2"], PAPER["b1"], PAPER["L1"], PAPER["L2"])
     empty = ca.SX.sym("p", 0)
     ode = ca.Function("err21", [t, x, empty, empty], [ca.vertcat(d1, d2)])
-    n = int(round(SIM_T / SIM_DT))
+    n = round(SIM_T / SIM_DT)
     grid = np.arange(n + 1) * SIM_DT
     x0 = np.concatenate([z0[0], z0[1]])
     traj = integrate(ode, x0, SIM_DT, n)

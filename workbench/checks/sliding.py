@@ -13,8 +13,20 @@ import casadi as ca
 import numpy as np
 
 from workbench.checks import sampling as smp
-from workbench.checks.record import COUNTEREXAMPLE, DOMAIN, MAX_RESIDUAL, RESIDUAL, SAMPLES, SEED, SUMMARY, TOLERANCE, \
-    Check, decide, exact, point
+from workbench.checks.record import (
+    COUNTEREXAMPLE,
+    DOMAIN,
+    MAX_RESIDUAL,
+    RESIDUAL,
+    SAMPLES,
+    SEED,
+    SUMMARY,
+    TOLERANCE,
+    Check,
+    decide,
+    exact,
+    point,
+)
 from workbench.checks.resources import Resources
 from workbench.control.primitives import nts_slope, nts_term
 

@@ -13,8 +13,20 @@ import numpy as np
 
 from workbench.checks import sampling as smp
 from workbench.checks.observer import ErrorRhs, eso_error_rhs
-from workbench.checks.record import COUNTEREXAMPLE, DOMAIN, MAX_RESIDUAL, RESIDUAL, SAMPLES, SEED, SUMMARY, TOLERANCE, \
-    Check, decide, exact, point
+from workbench.checks.record import (
+    COUNTEREXAMPLE,
+    DOMAIN,
+    MAX_RESIDUAL,
+    RESIDUAL,
+    SAMPLES,
+    SEED,
+    SUMMARY,
+    TOLERANCE,
+    Check,
+    decide,
+    exact,
+    point,
+)
 from workbench.checks.resources import Resources
 
 QMatrix = Callable[[np.ndarray, np.ndarray], np.ndarray]  # (L1, L2) -> (n, 2, 2)

@@ -8,11 +8,32 @@ import numpy as np
 
 from workbench.checks import sampling as smp
 from workbench.checks.observer import ErrorRhs, eso_error_rhs
-from workbench.checks.record import COUNTEREXAMPLE, DOMAIN, MAX_RESIDUAL, RESIDUAL, SAMPLES, SEED, SUMMARY, TOLERANCE, \
-    Check, decide, point
+from workbench.checks.record import (
+    COUNTEREXAMPLE,
+    DOMAIN,
+    MAX_RESIDUAL,
+    RESIDUAL,
+    SAMPLES,
+    SEED,
+    SUMMARY,
+    TOLERANCE,
+    Check,
+    decide,
+    point,
+)
 from workbench.checks.resources import Resources
-from workbench.checks.theorem1 import DOMAIN_TEXT, N, PAPER, QMatrix, draw, lambda_min, norm, q_printed, step_record, \
-    vdot
+from workbench.checks.theorem1 import (
+    DOMAIN_TEXT,
+    PAPER,
+    N,
+    QMatrix,
+    draw,
+    lambda_min,
+    norm,
+    q_printed,
+    step_record,
+    vdot,
+)
 
 M1Form = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]  # (r2, mu, theta1) -> M1
 

@@ -12,6 +12,7 @@ from workbench.io import atomic_write_json
 from workbench.reports.plots import PAPER_FIGURES, plot
 from workbench.reports.tables import table1_beside_paper
 
+
 class Compare:
     name = "compare"
     help = "run [controller] and [baseline] on the same scenario: Table 1 beside the paper, Figures 2-6"

@@ -63,7 +63,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     except KeyboardInterrupt:
         return _fail(args, "interrupted", 130)
-    except Exception as exc:  # a bug: still one line unless --debug
+    except Exception as exc:  # noqa: BLE001 -- a bug: still one line unless --debug
         return _fail(args, f"internal error: {type(exc).__name__}: {exc} (rerun with --debug)", EXIT_INTERNAL)
 
 

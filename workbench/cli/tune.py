@@ -31,8 +31,8 @@ from workbench.tuning.report import (
     pareto_figure,
 )
 from workbench.tuning.space import SearchSpace
-from workbench.tuning.storage import fail_stale, open_storage
 from workbench.tuning.spec import TuningSpec, TuningSpecError
+from workbench.tuning.storage import fail_stale, open_storage
 
 DEFAULT_REPORTS = Path("reports/tune")
 

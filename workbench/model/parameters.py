@@ -46,9 +46,7 @@ class Interval:
             return False
         if self.lo is not None and (v < self.lo or (self.lo_open and v == self.lo)):
             return False
-        if self.hi is not None and (v > self.hi or (self.hi_open and v == self.hi)):
-            return False
-        return True
+        return not (self.hi is not None and (v > self.hi or (self.hi_open and v == self.hi)))
 
     def describe(self, name: str) -> str:
         left = "" if self.lo is None else f"{self.lo:g} {'<' if self.lo_open else '<='} "

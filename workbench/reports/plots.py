@@ -13,15 +13,15 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first)
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from workbench.io import atomic_savefig  # noqa: E402
-from workbench.analysis.metrics import DISPLAY_SCALE  # noqa: E402
-from workbench.analysis.montecarlo import ROWS as MC_ROWS  # noqa: E402
-from workbench.analysis.montecarlo import MonteCarloResult  # noqa: E402
-from workbench.model.plant import TRACKED  # noqa: E402
-from workbench.simulation.result import Trajectory  # noqa: E402
+from workbench.analysis.metrics import DISPLAY_SCALE
+from workbench.analysis.montecarlo import ROWS as MC_ROWS
+from workbench.analysis.montecarlo import MonteCarloResult
+from workbench.io import atomic_savefig
+from workbench.model.plant import TRACKED
+from workbench.simulation.result import Trajectory
 
 SYMBOL = {"z": "z", "phi": "φ", "theta": "θ", "psi": "ψ"}
 FIGSIZE = (10, 6.5)

@@ -15,11 +15,11 @@ from pathlib import Path
 
 import numpy as np
 
+from workbench.analysis.comparison import LABELS, compare, compare_record
 from workbench.analysis.filter_sweep import FilterSweep, sweep_filter_gains
 from workbench.analysis.metrics import residual_errors, tracking_errors
 from workbench.analysis.montecarlo import MonteCarloResult, run_montecarlo
 from workbench.analysis.run import RunResult
-from workbench.analysis.comparison import LABELS, compare, compare_record
 from workbench.reports.plots import PAPER_FIGURES, montecarlo_figures, plot, plot_filter_sweep
 from workbench.reports.progress import ProgressBar
 from workbench.study.build import build_experiment

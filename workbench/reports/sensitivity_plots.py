@@ -9,19 +9,19 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first)
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from workbench.io import atomic_savefig  # noqa: E402
-from workbench.analysis.metrics import DISPLAY_UNIT  # noqa: E402
-from workbench.analysis.sensitivity import (  # noqa: E402
+from workbench.analysis.metrics import DISPLAY_UNIT
+from workbench.analysis.sensitivity import (
     COST,
     COST_KEYS,
     MetricSensitivities,
     TrajectorySensitivities,
 )
-from workbench.model.plant import TRACKED  # noqa: E402
-from workbench.reports.plots import DPI, FIGSIZE, SYMBOL  # noqa: E402
+from workbench.io import atomic_savefig
+from workbench.model.plant import TRACKED
+from workbench.reports.plots import DPI, FIGSIZE, SYMBOL
 
 TORNADO_COST = "tornado_cost.png"
 TORNADO_RMSE = "tornado_rmse.png"

@@ -18,6 +18,7 @@ warning line on stderr.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import shlex
@@ -90,7 +91,7 @@ def compiler_identity(compiler: str) -> str:
     """Resolved path and first ``--version`` line: a different compiler is a different key."""
     real = os.path.realpath(compiler)
     try:
-        out = subprocess.run([compiler, "--version"], capture_output=True, text=True, timeout=30).stdout
+        out = subprocess.run([compiler, "--version"], check=False, capture_output=True, text=True, timeout=30).stdout
     except (OSError, subprocess.SubprocessError):
         out = ""
     return f"{real}\n{out.splitlines()[0] if out else ''}"
@@ -142,10 +143,8 @@ def _build(sources: tuple[str, ...], target: Path, config: JitConfig, link: tupl
         os.replace(so_tmp, target)
     finally:
         for leftover in (base, *c_files, *objects, so_tmp):
-            try:
+            with contextlib.suppress(FileNotFoundError):
                 os.unlink(leftover)
-            except FileNotFoundError:
-                pass
 
 
 def build_library(sources: str | tuple[str, ...], target: Path, config: JitConfig, link: tuple[str, ...] = ()) -> None:

@@ -41,7 +41,7 @@ class Horizon:
 
     @property
     def steps(self) -> int:
-        return int(round(self.duration / self.dt))
+        return round(self.duration / self.dt)
 
     @property
     def grid(self) -> np.ndarray:

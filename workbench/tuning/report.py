@@ -7,19 +7,19 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import optuna  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+import optuna
 
-from workbench.io import atomic_savefig  # noqa: E402
-from workbench.analysis.metrics import DISPLAY_SCALE, metrics_from_errors  # noqa: E402
-from workbench.analysis.montecarlo import ERRORS, draws, run_seeds  # noqa: E402
-from workbench.model.plant import TRACKED  # noqa: E402
-from workbench.reports.document import Document, Image, Para, Section, Table  # noqa: E402
-from workbench.simulation.batch import Batch  # noqa: E402
-from workbench.study.build import Experiment  # noqa: E402
-from workbench.tuning.optimize import STAGE, TuneOutcome  # noqa: E402
-from workbench.tuning.space import SearchSpace  # noqa: E402
+from workbench.analysis.metrics import DISPLAY_SCALE, metrics_from_errors
+from workbench.analysis.montecarlo import ERRORS, draws, run_seeds
+from workbench.io import atomic_savefig
+from workbench.model.plant import TRACKED
+from workbench.reports.document import Document, Image, Para, Section, Table
+from workbench.simulation.batch import Batch
+from workbench.study.build import Experiment
+from workbench.tuning.optimize import STAGE, TuneOutcome
+from workbench.tuning.space import SearchSpace
 
 HOLDOUT_SEED_OFFSET = 1_000_003  # held-out draws never coincide with the robust-mode draws
 

@@ -68,7 +68,7 @@ def open_storage(url: str) -> StorageHandle:
     path = sqlite_path(url)
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
-        lock = open(f"{path}.lock", "w")
+        lock = open(f"{path}.lock", "w")  # noqa: SIM115 -- held open for the process lifetime
         try:
             fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -80,7 +80,7 @@ def open_storage(url: str) -> StorageHandle:
         lock.flush()
         try:
             storage = optuna.storages.RDBStorage(url, engine_kwargs={"creator": _sqlite_connection(path)})
-        except Exception as exc:  # not a database, unreadable, a newer schema
+        except Exception as exc:  # noqa: BLE001 -- not a database, unreadable, a newer schema
             lock.close()
             raise InputError(f"--storage {url}: cannot open ({type(exc).__name__}: {exc})".split("\n")[0]) from None
         return StorageHandle(storage=storage, url=url, lock=lock)
@@ -91,7 +91,7 @@ def open_storage(url: str) -> StorageHandle:
                 storage = optuna.storages.RDBStorage(url, heartbeat_interval=HEARTBEAT_S, grace_period=GRACE_S)
             except ImportError as exc:
                 raise InputError(f"--storage {url}: no database driver ({exc}); pip install 'psycopg[binary]'") from None
-            except Exception as exc:  # connection refused, bad credentials, unknown database
+            except Exception as exc:  # noqa: BLE001 -- connection refused, bad credentials, unknown database
                 raise InputError(f"--storage {url}: cannot connect ({type(exc).__name__}: {exc})".split("\n")[0]) from None
         return StorageHandle(storage=storage, url=url)
     raise InputError(f"--storage {url}: expected sqlite:///FILE or postgresql://… (or mysql://…)")
