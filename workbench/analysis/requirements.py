@@ -1,0 +1,363 @@
+"""Requirements on a simulated trajectory: named metrics ``family.channel`` (docs/core.md, section 4).
+
+The numpy functions here are the reference definitions; :func:`symbolic_requirement` gives the
+differentiable ones as CasADi expressions (for gradient refinement under constraints) and agrees
+with them to rounding.  Errors are ``state - reference`` in display units (z in m, angles in deg,
+as Table 1); inputs in N (``uF``, rotors) and N·m (``u1..u3``); times in s.
+
+Per tracked channel ``c`` in (z, phi, theta, psi), with ``e = err_c`` and ``e0 = e(0)``:
+
+- ``overshoot.c`` (fraction): set-point references only. ``max(0, max_t(-e(t) sign(e0))) / |e0|``:
+  how far the response passes the set-point, relative to the step ``|e0|`` (the classical
+  ``(y_max - r) / (r - y0)``).  Null, with a reason, for a reference that varies in time (no step)
+  or that equals the initial value (no step to overshoot).
+- ``rise_time.c`` (s): set-point references only.  The time from 10 % to 90 % of the step: between
+  the first crossings of ``q(t) = 1 - e(t)/e0`` of 0.1 and 0.9, linearly interpolated on the grid.
+  Null if the response never reaches 90 %.
+- ``settling_time.c`` (s): every reference.  The time after which ``|e| <= band |e0|`` for the rest
+  of the run (band 2 % unless declared), interpolated; for a set-point this is the classical
+  settling time of the step, for a moving reference the time the tracking error takes to shrink
+  to the band of its initial value.  0 if the error starts inside the band; null if it never
+  settles within the run or ``e0 = 0``.
+- ``steady_state_error.c`` (m | deg): mean ``|e|`` over the last ``tail`` fraction of the run
+  (default 10 %).
+- ``peak_error_after.c`` (m | deg): ``max |e(t)|`` for ``t >= after`` (default: the last third,
+  as :func:`workbench.analysis.metrics.residual_errors`).
+- ``eso_error_rms.c``: RMS over the run of ``obs_err_c`` (disturbance estimate minus truth, in the
+  channel's acceleration units: m/s² for z, rad/s² for the angles).
+
+Per input ``u`` in (uF, u1, u2, u3), and per rotor set (``rotor``: rotor1..rotor4, when present):
+
+- ``peak.u`` (N | N·m): ``max_t |u|``; ``peak.rotor``: the largest rotor thrust.
+- ``min.u`` (N | N·m): ``min_t u`` (``min.uF < 0`` is negative total thrust); ``min.rotor``.
+- ``rms.u`` (N | N·m): RMS of ``u`` about hover (``uF - m g``; torques about 0): ``effort.c``.
+- ``tv.u`` (N/s | N·m/s): total variation per second ``sum |u_{k+1} - u_k| / T``: chattering.
+- ``saturation.u``, ``saturation.rotor`` (fraction of time): the fraction of grid points at which
+  the applied input differs from the commanded one (``u`` vs ``u_cmd``; any ``rotor_i`` vs
+  ``rotor_cmd_i``) by more than ``saturation_tol`` relative; with declared rotor limits, the
+  fraction at which any commanded rotor thrust is outside ``[T_min, T_max]`` (right under a motor
+  lag, where applied and commanded differ anyway).  Absent without actuator signals.
+
+And ``peak_tilt`` (deg): ``max_t arccos(cos phi cos theta)``, the largest angle between the body
+z axis and the vertical.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from workbench.analysis.metrics import CONTROL_OF, DISPLAY_SCALE
+from workbench.model.plant import TRACKED
+
+INPUTS: tuple[str, ...] = tuple(CONTROL_OF[c] for c in TRACKED)  # uF, u1, u2, u3
+ROTORS: tuple[str, ...] = tuple(f"rotor{i}" for i in range(1, 5))
+ROTOR_COMMANDS: tuple[str, ...] = tuple(f"rotor_cmd{i}" for i in range(1, 5))
+CHANNEL_FAMILIES: tuple[str, ...] = ("overshoot", "rise_time", "settling_time", "steady_state_error",
+                                     "peak_error_after", "eso_error_rms")
+INPUT_FAMILIES: tuple[str, ...] = ("peak", "min", "rms", "tv", "saturation")
+ROTOR_FAMILIES: tuple[str, ...] = ("peak", "min", "saturation")
+NAMES: tuple[str, ...] = (
+    tuple(f"{f}.{c}" for f in CHANNEL_FAMILIES for c in TRACKED)
+    + tuple(f"{f}.{u}" for f in INPUT_FAMILIES for u in INPUTS)
+    + tuple(f"{f}.rotor" for f in ROTOR_FAMILIES)
+    + ("peak_tilt",)
+)
+# Families whose value is best large: their Monte Carlo "worst" is the minimum.
+LOWER_IS_WORSE: tuple[str, ...] = ("min",)
+_CHANNEL_UNIT = {"z": "m", "phi": "deg", "theta": "deg", "psi": "deg"}
+_ACCEL_UNIT = {"z": "m/s^2", "phi": "rad/s^2", "theta": "rad/s^2", "psi": "rad/s^2"}
+_INPUT_UNIT = {"uF": "N", "u1": "N·m", "u2": "N·m", "u3": "N·m", "rotor": "N"}
+DEG_PER_RAD = 180.0 / math.pi
+# Fraction of the 10 %-90 % rise (the usual definition of rise time).
+RISE_FROM, RISE_TO = 0.1, 0.9
+# A reference is a set-point when it moves less than this (relative to max(1, |r|)) over the run.
+SETPOINT_TOL = 1e-12
+
+
+def family(name: str) -> str:
+    """``"overshoot.z" -> "overshoot"``."""
+    return name.partition(".")[0]
+
+
+def unit(name: str) -> str:
+    """Unit of a requirement, e.g. ``unit("peak.uF") == "N"``."""
+    fam, _, ch = name.partition(".")
+    if fam in ("overshoot", "saturation"):
+        return "fraction"
+    if fam in ("rise_time", "settling_time"):
+        return "s"
+    if fam in ("steady_state_error", "peak_error_after"):
+        return _CHANNEL_UNIT[ch]
+    if fam == "eso_error_rms":
+        return _ACCEL_UNIT[ch]
+    if fam == "tv":
+        return f"{_INPUT_UNIT[ch]}/s"
+    if fam == "peak_tilt":
+        return "deg"
+    return _INPUT_UNIT[ch]
+
+
+@dataclass(frozen=True)
+class RequirementSettings:
+    """The declared numbers the definitions use (module docstring)."""
+
+    band: float = 0.02  # settling band, fraction of |e0|
+    tail: float = 0.1  # steady-state window, fraction of the run
+    after: float | None = None  # s; None: the last third of the run
+    saturation_tol: float = 1e-9  # relative |applied - commanded| counted as saturated
+    rotor_limits: tuple[float, float] | None = None  # (T_min, T_max), N
+
+    def after_time(self, duration: float) -> float:
+        return duration * (2 / 3) if self.after is None else self.after
+
+
+@dataclass(frozen=True)
+class Requirement:
+    """One value, or ``None`` with the reason it is undefined."""
+
+    value: float | None
+    reason: str | None = None
+
+
+def _first_crossing(t: np.ndarray, q: np.ndarray, level: float) -> float | None:
+    k = np.flatnonzero(q >= level)
+    if not k.size:
+        return None
+    i = int(k[0])
+    if i == 0:
+        return float(t[0])
+    return float(t[i - 1] + (level - q[i - 1]) / (q[i] - q[i - 1]) * (t[i] - t[i - 1]))
+
+
+def settling_time(t: np.ndarray, e: np.ndarray, band: float) -> Requirement:
+    """Time after which ``|e| <= band |e(0)|`` to the end (interpolated into the last sample outside).
+
+    >>> t = np.linspace(0, 4, 5); round(settling_time(t, np.array([1, 0.5, 0.1, 0.01, 0.0]), 0.02).value, 3)
+    2.889
+    """
+    e0 = abs(float(e[0]))
+    if e0 == 0.0:
+        return Requirement(None, "no initial error to settle from")
+    width = band * e0
+    outside = np.flatnonzero(np.abs(e) > width)
+    if not outside.size:
+        return Requirement(0.0)
+    i = int(outside[-1])
+    if i == e.size - 1:
+        return Requirement(None, f"did not settle within {band:.0%} by the end of the run")
+    a, b = abs(float(e[i])), abs(float(e[i + 1]))
+    return Requirement(float(t[i] + (a - width) / (a - b) * (t[i + 1] - t[i])))
+
+
+def _step(ref: np.ndarray | None, e: np.ndarray) -> str | None:
+    """Why the step-response measures are undefined, or None."""
+    if ref is not None and np.ptp(ref) > SETPOINT_TOL * max(1.0, float(np.max(np.abs(ref)))):
+        return "reference is not a set-point (it varies in time): no step response"
+    if e[0] == 0.0:
+        return "reference equals the initial value: no step"
+    return None
+
+
+def channel_requirements(t: np.ndarray, e: np.ndarray, ref: np.ndarray | None, obs_err: np.ndarray | None,
+                         settings: RequirementSettings = RequirementSettings()) -> dict[str, Requirement]:
+    """The channel families of one channel's error ``e`` (display units), keyed by family.
+
+    >>> t = np.linspace(0, 1, 3); sorted(channel_requirements(t, np.array([-1, 0.2, 0]), None, None))[0]
+    'overshoot'
+    """
+    out: dict[str, Requirement] = {}
+    why = _step(ref, e)
+    if why is None:
+        e0 = float(e[0])
+        out["overshoot"] = Requirement(max(0.0, float(np.max(-e * np.sign(e0)))) / abs(e0))
+        q = 1.0 - e / e0
+        lo, hi = _first_crossing(t, q, RISE_FROM), _first_crossing(t, q, RISE_TO)
+        out["rise_time"] = (Requirement(None, f"never reached {RISE_TO:.0%} of the step") if hi is None
+                            else Requirement(hi - lo))
+    else:
+        out["overshoot"] = out["rise_time"] = Requirement(None, why)
+    out["settling_time"] = settling_time(t, e, settings.band)
+    duration = float(t[-1] - t[0])
+    out["steady_state_error"] = Requirement(float(np.mean(np.abs(e[t >= t[-1] - settings.tail * duration]))))
+    after = t >= t[0] + settings.after_time(duration)
+    out["peak_error_after"] = (Requirement(float(np.max(np.abs(e[after])))) if after.any()
+                               else Requirement(None, "declared time is after the end of the run"))
+    if obs_err is not None:
+        out["eso_error_rms"] = Requirement(float(np.sqrt(np.mean(obs_err**2))))
+    return out
+
+
+def input_requirements(t: np.ndarray, u: np.ndarray, hover: float, commanded: np.ndarray | None,
+                       settings: RequirementSettings = RequirementSettings()) -> dict[str, Requirement]:
+    """The input families of one input ``u`` (about its hover value ``hover`` for the RMS).
+
+    >>> sorted(input_requirements(np.array([0.0, 1.0]), np.array([1.0, -2.0]), 0.0, None))
+    ['min', 'peak', 'rms', 'tv']
+    """
+    out = {"peak": Requirement(float(np.max(np.abs(u)))), "min": Requirement(float(np.min(u))),
+           "rms": Requirement(float(np.sqrt(np.mean((u - hover) ** 2)))),
+           "tv": Requirement(float(np.sum(np.abs(np.diff(u))) / (t[-1] - t[0])))}
+    if commanded is not None:
+        out["saturation"] = Requirement(float(np.mean(_saturated(u, commanded, settings.saturation_tol))))
+    return out
+
+
+def _saturated(applied: np.ndarray, commanded: np.ndarray, tol: float) -> np.ndarray:
+    return np.abs(applied - commanded) > tol * np.maximum(1.0, np.abs(commanded))
+
+
+def rotor_requirements(rotors: np.ndarray, commands: np.ndarray | None,
+                       settings: RequirementSettings = RequirementSettings()) -> dict[str, Requirement]:
+    """``peak``, ``min`` and ``saturation`` over the rotors (rows of ``rotors``, N).
+
+    >>> rotor_requirements(np.array([[1.0, 3.0], [2.0, 0.5]]), None)["peak"].value
+    3.0
+    """
+    out = {"peak": Requirement(float(np.max(rotors))), "min": Requirement(float(np.min(rotors)))}
+    if settings.rotor_limits is not None and commands is not None:
+        lo, hi = settings.rotor_limits
+        out["saturation"] = Requirement(float(np.mean(np.any((commands < lo) | (commands > hi), axis=0))))
+    elif commands is not None:
+        out["saturation"] = Requirement(float(np.mean(np.any(_saturated(rotors, commands, settings.saturation_tol),
+                                                             axis=0))))
+    return out
+
+
+def peak_tilt(phi: np.ndarray, theta: np.ndarray) -> float:
+    """``max arccos(cos phi cos theta)`` in deg.
+
+    >>> round(peak_tilt(np.array([0.0, 0.1]), np.array([0.0, 0.0])), 4)
+    5.7296
+    """
+    return float(np.max(np.arccos(np.clip(np.cos(phi) * np.cos(theta), -1.0, 1.0)))) * DEG_PER_RAD
+
+
+def requirements(t: np.ndarray, signals: Mapping[str, np.ndarray], hover_thrust: float,
+                 settings: RequirementSettings = RequirementSettings()) -> dict[str, Requirement]:
+    """Every requirement whose signals are in ``signals`` (a :class:`Trajectory` works), in :data:`NAMES` order.
+
+    ``signals`` needs ``err_c`` (rad for the angles, as simulated); ``ref_c``, ``obs_err_c``, the
+    inputs, ``*_cmd``, ``rotor*``, ``phi``, ``theta`` are used when present.
+
+    >>> t = np.linspace(0, 1, 11); s = {"err_z": -np.exp(-5 * t)}
+    >>> round(requirements(t, s, 0.0)["settling_time.z"].value, 3)
+    0.786
+    """
+    names = set(_names(signals))
+    t = np.asarray(t, dtype=float)
+    out: dict[str, Requirement] = {}
+    for c in TRACKED:
+        if f"err_{c}" not in names:
+            continue
+        got = channel_requirements(
+            t, DISPLAY_SCALE[c] * np.asarray(signals[f"err_{c}"], dtype=float),
+            np.asarray(signals[f"ref_{c}"]) if f"ref_{c}" in names else None,
+            np.asarray(signals[f"obs_err_{c}"]) if f"obs_err_{c}" in names else None, settings)
+        out.update({f"{f}.{c}": r for f, r in got.items()})
+    for u in INPUTS:
+        if u in names:
+            cmd = np.asarray(signals[f"{u}_cmd"]) if f"{u}_cmd" in names else None
+            got = input_requirements(t, np.asarray(signals[u], dtype=float), hover_thrust if u == "uF" else 0.0,
+                                     cmd, settings)
+            out.update({f"{f}.{u}": r for f, r in got.items()})
+    if set(ROTORS) <= names:
+        cmds = np.vstack([signals[n] for n in ROTOR_COMMANDS]) if set(ROTOR_COMMANDS) <= names else None
+        got = rotor_requirements(np.vstack([signals[n] for n in ROTORS]), cmds, settings)
+        out.update({f"{f}.rotor": r for f, r in got.items()})
+    if {"phi", "theta"} <= names:
+        out["peak_tilt"] = Requirement(peak_tilt(np.asarray(signals["phi"]), np.asarray(signals["theta"])))
+    return {n: out[n] for n in NAMES if n in out}
+
+
+def _names(signals: Mapping[str, np.ndarray]) -> tuple[str, ...]:
+    return tuple(signals.names) if hasattr(signals, "names") else tuple(signals)
+
+
+def values(reqs: Mapping[str, Requirement]) -> dict[str, float | None]:
+    """The ``"requirements"`` JSON object: name -> value or null."""
+    return {n: r.value for n, r in reqs.items()}
+
+
+def notes(reqs: Mapping[str, Requirement]) -> dict[str, str]:
+    """Why each null requirement is null (the ``"requirement_notes"`` JSON object)."""
+    return {n: r.reason for n, r in reqs.items() if r.value is None and r.reason}
+
+
+def signals_needed(names: tuple[str, ...]) -> tuple[str, ...]:
+    """The trajectory rows the numpy definitions of ``names`` read (for a batched evaluation).
+
+    >>> signals_needed(("overshoot.z", "peak.uF"))
+    ('err_z', 'ref_z', 'uF')
+    """
+    rows: list[str] = []
+    for n in names:
+        fam, _, ch = n.partition(".")
+        if n == "peak_tilt":
+            new = ["phi", "theta"]
+        elif ch == "rotor":
+            new = [*ROTORS, *ROTOR_COMMANDS] if fam == "saturation" else list(ROTORS)
+        elif ch in INPUTS:
+            new = [ch, f"{ch}_cmd"] if fam == "saturation" else [ch]
+        elif fam == "eso_error_rms":
+            new = [f"obs_err_{ch}"]
+        else:
+            new = [f"err_{ch}", f"ref_{ch}"]
+        rows.extend(r for r in new if r not in rows)
+    return tuple(rows)
+
+
+# The families with a CasADi definition (differentiable almost everywhere: max, RMS, total variation).
+SYMBOLIC_FAMILIES: tuple[str, ...] = ("peak", "min", "rms", "tv", "peak_error_after", "steady_state_error",
+                                      "eso_error_rms", "overshoot", "peak_tilt")
+
+
+def is_symbolic(name: str) -> bool:
+    """Whether ``name`` has a CasADi definition (usable with exact gradients in refinement)."""
+    return family(name) in SYMBOLIC_FAMILIES and not name.endswith(".rotor")
+
+
+def symbolic_requirement(name: str, t: np.ndarray, rows: Mapping[str, ca.MX], hover_thrust: ca.MX | float,
+                         e0: float | None = None, settings: RequirementSettings = RequirementSettings()) -> ca.MX:
+    """The CasADi expression of ``name`` from the MX rows of :func:`signals_needed` (1 x N+1 each).
+
+    ``overshoot`` needs the (gain-independent) initial error ``e0`` in display units.  Agrees with
+    :func:`requirements` (tests/test_requirements.py).
+
+    >>> y = ca.MX.sym("y", 1, 3); f = ca.Function("f", [y], [symbolic_requirement("peak.uF", np.arange(3.0), {"uF": y}, 0.0)])
+    >>> float(f(ca.DM([[1, -4, 2]])))
+    4.0
+    """
+    fam, _, ch = name.partition(".")
+    t = np.asarray(t, dtype=float)
+    duration = float(t[-1] - t[0])
+    if fam == "peak_tilt":
+        return ca.mmax(ca.acos(ca.cos(rows["phi"]) * ca.cos(rows["theta"]))) * DEG_PER_RAD
+    if ch in INPUTS:
+        u = rows[ch]
+        if fam == "peak":
+            return ca.mmax(ca.fabs(u))
+        if fam == "min":
+            return ca.mmin(u)
+        if fam == "rms":
+            return ca.sqrt(ca.sum2((u - (hover_thrust if ch == "uF" else 0.0)) ** 2) / u.shape[1])
+        if fam == "tv":
+            return ca.sum2(ca.fabs(u[:, 1:] - u[:, :-1])) / duration
+    if fam == "eso_error_rms":
+        o = rows[f"obs_err_{ch}"]
+        return ca.sqrt(ca.sum2(o**2) / o.shape[1])
+    if ch in TRACKED:
+        e = DISPLAY_SCALE[ch] * rows[f"err_{ch}"]
+        if fam == "peak_error_after":
+            idx = np.flatnonzero(t >= t[0] + settings.after_time(duration)).tolist()
+            return ca.mmax(ca.fabs(e[:, idx]))
+        if fam == "steady_state_error":
+            idx = np.flatnonzero(t >= t[-1] - settings.tail * duration).tolist()
+            return ca.sum2(ca.fabs(e[:, idx])) / len(idx)
+        if fam == "overshoot" and e0:
+            return ca.fmax(0.0, ca.mmax(-e * float(np.sign(e0)))) / abs(e0)
+    raise ValueError(f"{name}: no symbolic definition (only {', '.join(SYMBOLIC_FAMILIES)}, not .rotor)")
