@@ -53,7 +53,7 @@ class TrackingMetrics:
         object.__setattr__(self, "function", f)
 
     def symbolic(self, x0: ca.MX, p: ca.MX, w: ca.MX) -> dict[str, ca.MX]:
-        """The metrics (and ``tilt``) as MX expressions, for graphs built on them: a cost, a gradient.
+        """The metrics (and ``tilt``, and the simulated ``X``, ``Y``) as MX expressions, for graphs built on them: a cost, a gradient.
         Inline rather than a nested Function call, whose reverse derivative would run the forward
         simulation a second time inside (measured: refinement gradients 0.38 -> 0.2 s)."""
         X, Y = self.simulation.symbolic(x0, p, w)  # one simulation for both X and Y
@@ -69,7 +69,7 @@ class TrackingMetrics:
         chatter = ca.sum2(ca.fabs(U[:, 1:] - U[:, :-1])) / self.simulation.horizon.duration
         att = X[[model.state_names.index("phi"), model.state_names.index("theta")], :]
         tilt = ca.mmax(ca.fabs(att))  # domain indicator: the thrust law needs |phi|, |theta| < pi/2
-        return dict(zip((*METRICS, "tilt"), (rmse, mae, effort, chatter, tilt)))
+        return dict(zip((*METRICS, "tilt", "X", "Y"), (rmse, mae, effort, chatter, tilt, X, Y)))
 
 
 def metrics_from_errors(E: np.ndarray) -> dict[str, dict[str, float]]:

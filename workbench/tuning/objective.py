@@ -4,6 +4,11 @@ cost = sum_c w_c metric_c + effort_weight * sum effort + chatter_weight * sum ch
 metric = RMSE or MAE of Table 1 (z in m, angles in deg).  Robust mode: the
 statistic (mean or CVaR) of the cost over fixed Monte Carlo draws (common
 random numbers: the same draws for every trial).
+
+With ``[tuning.constraints]`` the same batched evaluation also returns the trajectory rows the
+constrained requirements read, and each is computed by its numpy reference definition
+(:mod:`workbench.analysis.requirements`).  Over several draws a constraint must hold on every
+draw: the reported value is the worst draw's.
 """
 
 from __future__ import annotations
@@ -15,12 +20,13 @@ import casadi as ca
 import numpy as np
 
 from workbench.analysis.metrics import TrackingMetrics
+from workbench.analysis.requirements import requirements, signals_needed
 from workbench.model.plant import TRACKED
 from workbench.simulation.batch import default_threads
 from workbench.simulation.domain import TILT_LIMIT
 from workbench.study.build import Experiment
 from workbench.tuning.space import SearchSpace
-from workbench.tuning.spec import TuningSpec
+from workbench.tuning.spec import Constraint, TuningSpec, TuningSpecError
 
 
 @dataclass(frozen=True)
@@ -28,6 +34,24 @@ class Evaluation:
     value: float | None  # the (statistic of the) cost; None if failed
     effort: float | None
     reason: str | None = None  # why it failed
+    requirements: dict[str, float | None] = field(default_factory=dict)  # constrained ones, worst draw
+    violations: tuple[float, ...] = ()  # per constraint, 0 when met (spec order)
+    notes: dict[str, str] = field(default_factory=dict)  # why a constrained requirement is null
+
+    @property
+    def feasible(self) -> bool:
+        return self.value is not None and all(v == 0.0 for v in self.violations)
+
+
+def worst_value(c: Constraint, values: list[float | None]) -> float | None:
+    """The value of the draw that breaks ``c`` most (or is closest to its bound).
+
+    >>> worst_value(Constraint("peak.uF", max=25.0), [20.0, 27.0])
+    27.0
+    """
+    if any(v is None for v in values):
+        return None
+    return max(values, key=lambda v: (c.violation(v), v if c.max is not None else -v))
 
 
 @dataclass(frozen=True)
@@ -36,21 +60,49 @@ class CostModel:
     spec: TuningSpec
     draws: np.ndarray  # (nw, K): the columns of w every trial is evaluated on
     metrics: TrackingMetrics = field(init=False)
-    function: ca.Function = field(init=False)  # (x0, p, w) -> (cost, effort, tilt)
+    function: ca.Function = field(init=False)  # (x0, p, w) -> (cost, effort, tilt[, rows])
+    rows: tuple[str, ...] = field(init=False)  # the signals the constrained requirements read
     # (columns, threads) -> threaded map, made once (a new map per batch costs ~50 ms)
     _maps: dict[tuple[int, int], ca.Function] = field(init=False, default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "metrics", TrackingMetrics(self.experiment.simulation))
+        model = self.experiment.model
+        rows = signals_needed(tuple(c.name for c in self.spec.constraints))
+        known = set(model.state_names) | set(model.signal_names)
+        for c in self.spec.constraints:
+            missing = [r for r in signals_needed((c.name,)) if r not in known]
+            if missing:
+                raise TuningSpecError(f"tuning.constraints.\"{c.name}\"",
+                                      f"needs the signal(s) {', '.join(missing)} (an [actuators] section)")
+        object.__setattr__(self, "rows", rows)
         sim = self.experiment.simulation.function
         x0, p, w = (ca.MX.sym(n, sim.size_in(n)) for n in ("x0", "p", "w"))
-        fn = ca.Function("cost", [x0, p, w], list(self.symbolic(x0, p, w)), ["x0", "p", "w"],
-                         ["cost", "effort", "tilt"])
+        terms = self.metrics.symbolic(x0, p, w)  # one simulation for the cost and the rows
+        out = list(self.cost_terms(terms))
+        if rows:
+            out.append(ca.densify(ca.vertcat(*self.row_exprs(terms).values())))
+        fn = ca.Function("cost", [x0, p, w], out, ["x0", "p", "w"],
+                         ["cost", "effort", "tilt", *(["rows"] if rows else [])])
         object.__setattr__(self, "function", fn)
+
+    def row_exprs(self, terms: dict[str, ca.MX], names: tuple[str, ...] | None = None) -> dict[str, ca.MX]:
+        """The named state/signal rows (1 x N+1) of the simulated ``X``, ``Y`` in ``terms``."""
+        model = self.experiment.model
+        return {r: terms["X"][model.state_names.index(r), :] if r in model.state_names
+                else terms["Y"][model.signal_names.index(r), :] for r in (self.rows if names is None else names)}
+
+    @property
+    def hover_thrust(self) -> float:
+        """``m g`` of the experiment's plant (N): the reference of ``rms.uF``."""
+        v = self.experiment.model.layout.values(self.experiment.p)
+        return float(v["m"]) * float(v["g"])
 
     def symbolic(self, x0: ca.MX, p: ca.MX, w: ca.MX) -> tuple[ca.MX, ca.MX, ca.MX]:
         """``(cost, effort, tilt)`` as MX expressions (inline: see TrackingMetrics.symbolic)."""
-        out = self.metrics.symbolic(x0, p, w)
+        return self.cost_terms(self.metrics.symbolic(x0, p, w))
+
+    def cost_terms(self, out: dict[str, ca.MX]) -> tuple[ca.MX, ca.MX, ca.MX]:
         weights = ca.DM([self.spec.channel_weights()[c] for c in TRACKED])
         effort = ca.sum1(out["effort"])
         cost = ca.dot(weights, out[self.spec.objective]) + self.spec.chatter_weight * ca.sum1(out["chatter"])
@@ -68,16 +120,37 @@ class CostModel:
         batched = self._maps[key]
         Pk = np.repeat(P, k, axis=1)
         Wk = np.tile(self.draws, (1, n))
-        cost, effort, tilt = (np.asarray(v).reshape(n, k) for v in batched(self.experiment.x0, Pk, Wk))
-        return [self._statistic(cost[i], effort[i], tilt[i]) for i in range(n)]
+        res = batched(self.experiment.x0, Pk, Wk)
+        cost, effort, tilt = (np.asarray(v).reshape(n, k) for v in res[:3])
+        rows = np.asarray(res[3]).reshape(len(self.rows), cols, -1) if self.rows else None
+        return [self._statistic(cost[i], effort[i], tilt[i],
+                                None if rows is None else rows[:, i * k:(i + 1) * k, :]) for i in range(n)]
 
-    def _statistic(self, cost: np.ndarray, effort: np.ndarray, tilt: np.ndarray) -> Evaluation:
+    def _statistic(self, cost: np.ndarray, effort: np.ndarray, tilt: np.ndarray,
+                   rows: np.ndarray | None = None) -> Evaluation:
         if not (np.all(np.isfinite(cost)) and np.all(np.isfinite(tilt))):
             return Evaluation(None, None, "non-finite simulation (diverged)")
         if np.any(tilt >= TILT_LIMIT):
             return Evaluation(None, None, f"left the domain: max(|phi|, |theta|) = {tilt.max():.3g} >= pi/2")
         idx = self.selected(cost)
-        return Evaluation(float(cost[idx].mean()), float(effort.mean()))
+        reqs, viol, notes = self._constraints(rows)
+        return Evaluation(float(cost[idx].mean()), float(effort.mean()), requirements=reqs, violations=viol,
+                          notes=notes)
+
+    def _constraints(self, rows: np.ndarray | None) -> tuple[dict[str, float | None], tuple[float, ...], dict]:
+        """The constrained requirements (worst draw) and their violations, from the rows of each draw."""
+        if rows is None:
+            return {}, (), {}
+        t = self.experiment.simulation.horizon.grid
+        per_draw = [requirements(t, dict(zip(self.rows, rows[:, j, :])), self.hover_thrust, self.spec.requirements)
+                    for j in range(rows.shape[1])]
+        reqs, notes = {}, {}
+        for c in self.spec.constraints:
+            reqs[c.name] = worst_value(c, [r[c.name].value for r in per_draw])
+            why = [r[c.name].reason for r in per_draw if r[c.name].value is None and r[c.name].reason]
+            if why:
+                notes[c.name] = why[0]
+        return reqs, tuple(c.violation(reqs[c.name]) for c in self.spec.constraints), notes
 
     def selected(self, cost: np.ndarray) -> np.ndarray:
         """Indices of the draws the statistic averages: all (mean) or the worst tail (CVaR)."""

@@ -6,6 +6,15 @@ best.  Every completed trial satisfies the paper's conditions by construction
 of the search space, and is checked again before it is simulated.  The
 refinement (bounded L-BFGS-B on the exact gradient) writes its evaluations
 into the same optuna study with the user attribute ``stage = "refine"``.
+
+Requirements as hard constraints (``[tuning.constraints]``): every evaluated trial stores the
+constrained values (user attribute ``requirements``), the violation per constraint
+(``constraint_violation``, 0 when met) and ``feasible``; an infeasible trial is never best.  TPE
+and NSGA-II get the violations through optuna's ``constraints_func`` (stored on the trial before
+``tell``, read back by the sampler after it).  CMA-ES and random search have no constraint
+support: they are told a value that ranks every infeasible trial after every feasible one seen so
+far (Deb's rule as a penalty, :func:`workbench.tuning.constraints.penalised`), the raw cost stays
+in the user attribute ``cost``.  Refinement under constraints: :mod:`workbench.tuning.constraints`.
 """
 
 from __future__ import annotations
@@ -23,25 +32,40 @@ from optuna.trial import TrialState
 from scipy.optimize import minimize
 
 from workbench.model.parameters import ParameterError
-from workbench.tuning.objective import CostModel
+from workbench.tuning.constraints import (
+    COST,
+    FAIL_REASON,
+    FEASIBLE,
+    REQUIREMENTS,
+    STAGE,
+    VIOLATION,
+    best_feasible,
+    constrained_refine,
+    constraint_attrs,
+    penalised,
+    stored_violations,
+    trial_cost,
+)
+from workbench.tuning.objective import CostModel, Evaluation
 from workbench.tuning.space import SearchSpace
 from workbench.tuning.spec import TuningSpec
 
-STAGE = "stage"
-FAIL_REASON = "fail_reason"
+CONSTRAINED_SAMPLERS = ("tpe", "nsga2")  # optuna samplers with constraints_func
 FINISHED = (TrialState.COMPLETE, TrialState.FAIL, TrialState.PRUNED)
 
 Progress = Callable[[int, int, str], None]
+__all__ = ["COST", "FAIL_REASON", "FEASIBLE", "REQUIREMENTS", "STAGE", "VIOLATION", "trial_cost"]
 
 
 def make_sampler(spec: TuningSpec) -> optuna.samplers.BaseSampler:
+    cf = {"constraints_func": stored_violations} if spec.constraints else {}
     if spec.sampler == "cmaes":
         return optuna.samplers.CmaEsSampler(seed=spec.seed)
     if spec.sampler == "nsga2":
-        return optuna.samplers.NSGAIISampler(seed=spec.seed)
+        return optuna.samplers.NSGAIISampler(seed=spec.seed, **cf)
     if spec.sampler == "random":
         return optuna.samplers.RandomSampler(seed=spec.seed)
-    return optuna.samplers.TPESampler(seed=spec.seed)
+    return optuna.samplers.TPESampler(seed=spec.seed, **cf)
 
 
 @dataclass(frozen=True)
@@ -68,17 +92,26 @@ def _search_trials(study: optuna.Study) -> list[optuna.trial.FrozenTrial]:
 
 
 def _best(study: optuna.Study) -> optuna.trial.FrozenTrial | None:
-    done = [t for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)) if t.values]
-    return min(done, key=lambda t: t.values[0]) if done else None
+    return best_feasible(study)
 
 
-def _tell(study: optuna.Study, trial: optuna.Trial, value: float | None, effort: float | None,
-          reason: str | None, multi: bool) -> None:
-    if value is None:
-        trial.set_user_attr(FAIL_REASON, reason or "failed")
+def _tell(study: optuna.Study, trial: optuna.Trial, ev: Evaluation, spec: TuningSpec) -> None:
+    if ev.value is None:
+        trial.set_user_attr(FAIL_REASON, ev.reason or "failed")
         study.tell(trial, state=TrialState.FAIL)
-    else:
-        study.tell(trial, [value, effort] if multi else value)
+        return
+    for k, v in constraint_attrs(ev).items():
+        trial.set_user_attr(k, v)
+    value = ev.value
+    if ev.violations and spec.sampler not in CONSTRAINED_SAMPLERS:
+        value = penalised(ev, spec, _worst_feasible(study))
+    study.tell(trial, [value, ev.effort] if spec.multi_objective else value)
+
+
+def _worst_feasible(study: optuna.Study) -> float | None:
+    costs = [trial_cost(t) for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+             if t.values and t.user_attrs.get(FEASIBLE, False)]
+    return max(costs) if costs else None
 
 
 def global_search(study: optuna.Study, cost: CostModel, space: SearchSpace, spec: TuningSpec, workers: int,
@@ -115,7 +148,7 @@ def global_search(study: optuna.Study, cost: CostModel, space: SearchSpace, spec
                 done += len(finished[0])
                 if progress is not None:
                     best = _best(study)
-                    progress(done, total, f"best {best.values[0]:.5g}" if best else "no completed trial yet")
+                    progress(done, total, f"best {trial_cost(best):.5g}" if best else "no feasible trial yet")
                 in_flight = len(running[0]) if running is not None else 0
                 remaining = min(remaining, spec.trials - len(_search_trials(study)) - in_flight)  # other workers
             if running is None:
@@ -139,7 +172,7 @@ def _prepare(study: optuna.Study, batch: list[optuna.Trial], space: SearchSpace,
         try:
             space.layout.validate(space.layout.values(p))
         except ParameterError as exc:
-            _tell(study, trial, None, None, f"constraint: {exc}", spec.multi_objective)
+            _tell(study, trial, Evaluation(None, None, f"constraint: {exc}"), spec)
             continue
         ps.append(p)
         ok.append(trial)
@@ -148,7 +181,7 @@ def _prepare(study: optuna.Study, batch: list[optuna.Trial], space: SearchSpace,
 
 def _tell_batch(study: optuna.Study, trials: list[optuna.Trial], evaluations: list, spec: TuningSpec) -> None:
     for trial, ev in zip(trials, evaluations):
-        _tell(study, trial, ev.value, ev.effort, ev.reason, spec.multi_objective)
+        _tell(study, trial, ev, spec)
 
 
 class StopOnSigint:
@@ -176,6 +209,8 @@ class StopOnSigint:
 
 def refine(study: optuna.Study, cost: CostModel, space: SearchSpace, spec: TuningSpec) -> dict | None:
     """Bounded quasi-Newton from the best trial on the exact gradient; every evaluation recorded."""
+    if spec.constraints and spec.refine and spec.refine_iterations and not spec.multi_objective:
+        return constrained_refine(study, cost, space, spec)  # SLSQP on exact constraint gradients
     best = _best(study)
     if best is None or spec.refine_iterations == 0 or not spec.refine or spec.multi_objective:
         return None
@@ -228,5 +263,5 @@ def tune(study: optuna.Study, cost: CostModel, space: SearchSpace, spec: TuningS
         interrupted = True
     best = _best(study)
     return TuneOutcome(study=study, start_value=start, best_params=None if best is None else dict(best.params),
-                       best_value=None if best is None else best.values[0], refine=refined,
+                       best_value=None if best is None else trial_cost(best), refine=refined,
                        wall_s=time.perf_counter() - t0, interrupted=interrupted, search_trials_run=ran)

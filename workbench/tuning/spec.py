@@ -19,6 +19,13 @@ L2 = { ratio = [0.05, 1.0] }   # L2, L4 are tuned through 4 L2 / L1^2 (22), 4 L4
 [tuning.robust]           # optional: objective over Monte Carlo draws (68)-(69), common random numbers
 draws = 8
 statistic = "mean"        # mean | cvar0.9 (mean of the worst 10 %)
+[tuning.constraints]      # optional: hard requirements (workbench/analysis/requirements.py NAMES)
+"peak.uF" = { max = 25.0 }
+"min.uF" = { min = 2.0 }
+[tuning.requirements]     # optional: the numbers the requirement definitions use
+band = 0.02               # settling band, fraction of the initial error
+tail = 0.1                # steady-state window, fraction of the run
+after = 20.0              # s: peak_error_after.* looks at t >= after (default: the last third)
 ```
 """
 
@@ -27,16 +34,21 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
+from workbench.analysis.requirements import NAMES as REQUIREMENT_NAMES
+from workbench.analysis.requirements import RequirementSettings
 from workbench.model.parameters import suggest
 from workbench.model.plant import TRACKED
 
 SAMPLERS = ("tpe", "cmaes", "nsga2", "random")
 OBJECTIVES = ("rmse", "mae")
 FIELDS = ("trials", "seed", "sampler", "objective", "weights", "effort_weight", "chatter_weight",
-          "multi_objective", "refine", "refine_iterations", "holdout", "gains", "robust")
+          "multi_objective", "refine", "refine_iterations", "holdout", "gains", "robust", "constraints",
+          "requirements")
+BOUND_FIELDS = ("max", "min")
+SETTINGS_FIELDS = ("band", "tail", "after")
 RANGE_FIELDS = ("low", "high", "log")
 RATIO_FIELDS = ("ratio",)
 ROBUST_FIELDS = ("draws", "statistic")
@@ -71,6 +83,32 @@ class RobustSpec:
 
 
 @dataclass(frozen=True)
+class Constraint:
+    """A requirement bound: ``min <= value(name) <= max`` (either side may be absent)."""
+
+    name: str  # a requirement name, e.g. "peak.uF"
+    max: float | None = None
+    min: float | None = None
+
+    def violation(self, value: float | None) -> float:
+        """How far ``value`` is outside the bound (0 when met; ``math.inf`` when undefined).
+
+        >>> Constraint("peak.uF", max=25.0).violation(27.5)
+        2.5
+        """
+        if value is None or not math.isfinite(value):
+            return math.inf
+        return max(0.0, value - self.max if self.max is not None else 0.0,
+                   self.min - value if self.min is not None else 0.0)
+
+    def describe(self) -> str:
+        """``"<= 25"``, ``">= 2"`` or ``"in [2, 25]"``."""
+        if self.max is not None and self.min is not None:
+            return f"in [{self.min:g}, {self.max:g}]"
+        return f"<= {self.max:g}" if self.max is not None else f">= {self.min:g}"
+
+
+@dataclass(frozen=True)
 class TuningSpec:
     gains: tuple[GainRange, ...]
     trials: int = 100
@@ -85,6 +123,8 @@ class TuningSpec:
     refine_iterations: int = 20
     holdout: int = 20
     robust: RobustSpec | None = None
+    constraints: tuple[Constraint, ...] = ()
+    requirements: RequirementSettings = field(default_factory=RequirementSettings)
 
     def channel_weights(self) -> dict[str, float]:
         return {c: (self.weights or {}).get(c, 1.0) for c in TRACKED}
@@ -141,6 +181,36 @@ def _range(name: str, v: Any) -> GainRange:
     return GainRange(name, low, high, log=log)
 
 
+def _constraint(name: str, v: Any) -> Constraint:
+    field = f"tuning.constraints.\"{name}\""
+    if name not in REQUIREMENT_NAMES:
+        raise TuningSpecError(field, f"unknown requirement{suggest(name, REQUIREMENT_NAMES)}; "
+                                     "see README: Requirements")
+    if not isinstance(v, dict) or not v or set(v) - set(BOUND_FIELDS):
+        raise TuningSpecError(field, "must be { max = … } and/or { min = … }")
+    hi = _float(f"{field}.max", v["max"], -math.inf) if "max" in v else None
+    lo = _float(f"{field}.min", v["min"], -math.inf) if "min" in v else None
+    if hi is not None and lo is not None and not lo <= hi:
+        raise TuningSpecError(field, f"needs min <= max, got [{lo:g}, {hi:g}]")
+    return Constraint(name, max=hi, min=lo)
+
+
+def _settings(v: Any) -> RequirementSettings:
+    if not isinstance(v, dict):
+        raise TuningSpecError("tuning.requirements", "must be a table { band = 0.02, tail = 0.1, after = … }")
+    for key in v:
+        if key not in SETTINGS_FIELDS:
+            raise TuningSpecError(f"tuning.requirements.{key}",
+                                  f"unknown field{suggest(key, SETTINGS_FIELDS)}; allowed: {', '.join(SETTINGS_FIELDS)}")
+    band = _float("tuning.requirements.band", v.get("band", 0.02))
+    tail = _float("tuning.requirements.tail", v.get("tail", 0.1))
+    for key, x in (("band", band), ("tail", tail)):
+        if not 0 < x < 1:
+            raise TuningSpecError(f"tuning.requirements.{key}", f"must be in (0, 1), got {x:g}")
+    after = _float("tuning.requirements.after", v["after"]) if "after" in v else None
+    return RequirementSettings(band=band, tail=tail, after=after)
+
+
 def parse_tuning(table: Mapping[str, Any]) -> TuningSpec:
     """Validate a ``[tuning]`` table (names of gains are checked against the controller later)."""
     for key in table:
@@ -182,4 +252,12 @@ def parse_tuning(table: Mapping[str, Any]) -> TuningSpec:
         refine_iterations=_int("tuning.refine_iterations", table.get("refine_iterations", 20), 0, 10_000),
         holdout=_int("tuning.holdout", table.get("holdout", 20), 0, 10_000),
         robust=robust,
+        constraints=tuple(_constraint(k, v) for k, v in _table("tuning.constraints", table.get("constraints", {})).items()),
+        requirements=_settings(table.get("requirements", {})),
     )
+
+
+def _table(field: str, v: Any) -> Mapping[str, Any]:
+    if not isinstance(v, dict):
+        raise TuningSpecError(field, "must be a table")
+    return v

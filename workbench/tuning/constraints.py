@@ -1,0 +1,206 @@
+"""Requirements as hard constraints: the trial attributes, the penalty for samplers without
+constraint support, and the constrained gradient refinement.
+
+Refinement under constraints is SLSQP (scipy) on the exact gradients of the cost and of the
+differentiable constrained requirements (peaks, minima, RMS, total variation, overshoot, steady
+error: :func:`workbench.analysis.requirements.is_symbolic`), one constraint per draw, normalised by
+``max(1, |bound|)``.  Why SLSQP rather than a penalty continuation: the constraints are few, their
+exact Jacobians cost one reverse sweep each, and SLSQP keeps the box bounds and meets active
+constraints to first order without a penalty schedule to tune.  The requirements without a
+CasADi definition (rise and settling times, saturation fractions) are piecewise constant in the
+gains: they are not given to SLSQP but checked, by their numpy definition, at every point it
+evaluates; a point that breaks any constraint is recorded infeasible and is never best.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+import optuna
+from optuna.trial import TrialState
+from scipy.optimize import minimize
+
+from workbench.analysis.metrics import DISPLAY_SCALE
+from workbench.analysis.requirements import is_symbolic, signals_needed, symbolic_requirement
+from workbench.model.plant import TRACKED
+from workbench.tuning.objective import CostModel, Evaluation
+from workbench.tuning.space import SearchSpace
+from workbench.tuning.spec import Constraint, TuningSpec
+
+STAGE = "stage"
+FAIL_REASON = "fail_reason"
+REQUIREMENTS = "requirements"
+VIOLATION = "constraint_violation"
+FEASIBLE = "feasible"
+COST = "cost"
+VIOLATION_CAP = 1e30  # an undefined requirement (inf) as a finite number for optuna's storage
+# Infeasible trials told to a sampler without constraint support rank after the worst feasible
+# one by this much per unit of normalised violation (relative to that cost).
+PENALTY_SLOPE = 1.0
+
+
+def scale(c: Constraint) -> float:
+    """The normalisation of ``c``'s violation: ``max(1, |bound|)`` in the requirement's unit."""
+    return max(1.0, abs(c.max if c.max is not None else c.min))
+
+
+def normalised_violation(ev: Evaluation, spec: TuningSpec) -> float:
+    """Sum over the constraints of violation / scale (0: feasible).
+
+    >>> from workbench.tuning.spec import GainRange
+    >>> spec = TuningSpec(gains=(GainRange("eps", 0.1, 1.0),), constraints=(Constraint("peak.uF", max=20.0),))
+    >>> normalised_violation(Evaluation(1.0, 0.0, violations=(5.0,)), spec)
+    0.25
+    """
+    return float(sum(min(v, VIOLATION_CAP) / scale(c) for c, v in zip(spec.constraints, ev.violations)))
+
+
+def penalised(ev: Evaluation, spec: TuningSpec, worst_feasible: float | None) -> float:
+    """The value told to CMA-ES / random for a trial: its cost if feasible, else Deb's rule as a
+    number: ``max(cost, worst feasible cost) * (1 + PENALTY_SLOPE * (1 + normalised violation))``,
+    which ranks it after every feasible trial seen so far and orders infeasible ones by violation.
+
+    >>> from workbench.tuning.spec import GainRange
+    >>> spec = TuningSpec(gains=(GainRange("eps", 0.1, 1.0),), constraints=(Constraint("peak.uF", max=20.0),))
+    >>> penalised(Evaluation(1.0, 0.0, violations=(5.0,)), spec, 3.0)
+    6.75
+    """
+    if ev.feasible:
+        return float(ev.value)
+    base = max(float(ev.value), worst_feasible if worst_feasible is not None else float(ev.value))
+    return base * (1.0 + PENALTY_SLOPE * (1.0 + min(normalised_violation(ev, spec), 1e6)))
+
+
+def constraint_attrs(ev: Evaluation) -> dict:
+    """The user attributes of an evaluation under constraints (empty without constraints)."""
+    if not ev.violations:
+        return {}
+    return {REQUIREMENTS: ev.requirements, VIOLATION: [min(v, VIOLATION_CAP) for v in ev.violations],
+            FEASIBLE: ev.feasible, COST: ev.value}
+
+
+def stored_violations(trial: optuna.trial.FrozenTrial) -> list[float]:
+    """optuna's ``constraints_func``: the violations stored on the trial before ``tell`` (<= 0 met)."""
+    return [min(float(v), VIOLATION_CAP) for v in trial.user_attrs.get(VIOLATION, [])]
+
+
+def trial_cost(t: optuna.trial.FrozenTrial) -> float:
+    """The trial's tracking cost (the told value may be penalised)."""
+    return float(t.user_attrs.get(COST, t.values[0]))
+
+
+def best_feasible(study: optuna.Study) -> optuna.trial.FrozenTrial | None:
+    """The feasible COMPLETE trial of least cost (a trial without constraint attributes is feasible)."""
+    done = [t for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+            if t.values and t.user_attrs.get(FEASIBLE, True)]
+    return min(done, key=trial_cost) if done else None
+
+
+def _least_violating(study: optuna.Study) -> optuna.trial.FrozenTrial | None:
+    done = [t for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)) if t.values]
+    return min(done, key=lambda t: (sum(stored_violations(t)), trial_cost(t))) if done else None
+
+
+@dataclass(frozen=True)
+class ConstraintGradients:
+    """``(theta, w) -> (cost, d cost, g, d g)``: g the differentiable constrained requirements."""
+
+    constraints: tuple[Constraint, ...]
+    function: ca.Function
+
+
+def constraint_gradients(cost: CostModel, space: SearchSpace, spec: TuningSpec) -> ConstraintGradients:
+    """The cost and the symbolic constrained requirements with their exact Jacobians (reverse mode)."""
+    exp = cost.experiment
+    sym = tuple(c for c in spec.constraints if is_symbolic(c.name))
+    theta = ca.MX.sym("theta", len(space.dims))
+    w = ca.MX.sym("w", cost.draws.shape[0])
+    terms = cost.metrics.symbolic(ca.MX(ca.DM(exp.x0)), space.symbolic()(theta), w)
+    value = cost.cost_terms(terms)[0]
+    rows = cost.row_exprs(terms, signals_needed(tuple(c.name for c in sym)))
+    e0 = _initial_errors(cost)
+    t = exp.simulation.horizon.grid
+    g = ca.vertcat(*(symbolic_requirement(c.name, t, rows, cost.hover_thrust, e0.get(c.name.partition(".")[2]),
+                                          spec.requirements) for c in sym))
+    fn = ca.Function("constrained", [theta, w], [value, ca.gradient(value, theta), g, ca.jacobian(g, theta)],
+                     ["theta", "w"], ["cost", "gradient", "g", "jacobian"])
+    return ConstraintGradients(sym, fn)
+
+
+def _initial_errors(cost: CostModel) -> dict[str, float]:
+    """``err_c(0)`` in display units: fixed by the initial state and the reference, not by the gains."""
+    exp = cost.experiment
+    tr = exp.simulation.run(exp.x0, exp.p, exp.w)
+    return {c: DISPLAY_SCALE[c] * float(tr[f"err_{c}"][0]) for c in TRACKED}
+
+
+def constrained_refine(study: optuna.Study, cost: CostModel, space: SearchSpace, spec: TuningSpec) -> dict | None:
+    """SLSQP from the best feasible trial (or the least violating one); every point recorded.
+
+    Returns the refinement record of :func:`workbench.tuning.optimize.refine` plus ``method``.
+    """
+    start = best_feasible(study) or _least_violating(study)
+    if start is None:
+        return None
+    grads = constraint_gradients(cost, space, spec)
+    dists = space.distributions()
+    draws = cost.draws
+    cache: dict[tuple[float, ...], tuple[float, np.ndarray, np.ndarray, np.ndarray]] = {}
+
+    def evaluate(theta: np.ndarray) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+        key = tuple(np.round(theta, 15))
+        if key in cache:
+            return cache[key]
+        params = space.from_internal(theta)
+        outs = [grads.function(theta, draws[:, k]) for k in range(draws.shape[1])]
+        values = np.array([float(o[0]) for o in outs])
+        ev = cost.evaluate(space.to_p(params)[:, None])[0]
+        _record(study, params, dists, ev)
+        if ev.value is None or not np.all(np.isfinite(values)):
+            result = (1e30, np.zeros_like(theta), -np.ones(len(grads.constraints) * len(outs)),
+                      np.zeros((len(grads.constraints) * len(outs), theta.size)))
+        else:
+            idx = cost.selected(values)
+            f = float(values[idx].mean())
+            df = np.mean([np.asarray(outs[i][1]).ravel() for i in idx], axis=0)
+            g, jac = _margins(grads.constraints, outs)
+            result = (f, df, g, jac)
+        cache[key] = result
+        return result
+
+    res = minimize(lambda th: evaluate(th)[0], space.to_internal(start.params), jac=lambda th: evaluate(th)[1],
+                   method="SLSQP", bounds=space.internal_bounds(),
+                   constraints=[{"type": "ineq", "fun": lambda th: evaluate(th)[2], "jac": lambda th: evaluate(th)[3]}]
+                   if grads.constraints else [],
+                   options={"maxiter": spec.refine_iterations})
+    after = best_feasible(study)
+    return {"start_value": trial_cost(start), "start_feasible": bool(start.user_attrs.get(FEASIBLE, True)),
+            "end_value": trial_cost(after) if after else None, "iterations": int(res.nit),
+            "evaluations": len(cache), "message": str(res.message), "method": "SLSQP",
+            "gradient_constraints": [c.name for c in grads.constraints]}
+
+
+def _margins(constraints: tuple[Constraint, ...], outs: list) -> tuple[np.ndarray, np.ndarray]:
+    """SLSQP's ``g >= 0`` form of every constraint on every draw, normalised, and its Jacobian."""
+    g, jac = [], []
+    for o in outs:
+        values, d = np.asarray(o[2]).ravel(), np.asarray(o[3])
+        for i, c in enumerate(constraints):
+            for bound, sign in ((c.max, -1.0), (c.min, 1.0)):
+                if bound is not None:
+                    g.append(sign * (values[i] - bound) / scale(c))
+                    jac.append(sign * d[i] / scale(c))
+    return np.array(g), (np.vstack(jac) if jac else np.zeros((0, 0)))
+
+
+def _record(study: optuna.Study, params: dict, dists: dict, ev: Evaluation) -> None:
+    attrs = {STAGE: "refine", **constraint_attrs(ev)}
+    if ev.value is None:
+        state, value, attrs[FAIL_REASON] = TrialState.FAIL, None, ev.reason or "failed"
+    else:
+        state, value = TrialState.COMPLETE, ev.value
+    study.add_trial(optuna.trial.create_trial(params=params, distributions=dists, state=state, value=value,
+                                              user_attrs=attrs))
+
