@@ -18,9 +18,11 @@ from workbench.reports.document import to_html, to_markdown
 from workbench.reports.progress import ProgressBar
 from workbench.study.build import Experiment, build_experiment
 from workbench.study.schema import SimulationSpec, Study, StudyError
+from workbench.tuning.constraints import stored_violations
 from workbench.tuning.objective import CostModel
 from workbench.tuning.optimize import TuneOutcome, make_sampler, tune
 from workbench.tuning.report import (
+    bound_warnings,
     build_tune_document,
     gains_fragment,
     history_figure,
@@ -29,6 +31,7 @@ from workbench.tuning.report import (
     mean_metrics,
     metrics_of,
     pareto_figure,
+    requirements_before_after,
 )
 from workbench.tuning.space import SearchSpace
 from workbench.tuning.spec import TuningSpec, TuningSpecError
@@ -79,12 +82,16 @@ class Tune:
         except TuningSpecError as exc:
             raise StudyError(study.path, exc.field, exc.rule) from None
         mc = build_experiment(study, montecarlo=True)
-        if spec.robust is not None:
-            k = mc.model.scenario.w.numel()
-            W = np.column_stack([draws(s, k) for s in run_seeds(spec.seed, spec.robust.draws)])
-            cost = CostModel(mc, spec, W)
-        else:
-            cost = CostModel(nominal, spec, nominal.w[:, None])
+        try:
+            if spec.robust is not None:
+                k = mc.model.scenario.w.numel()
+                W = np.column_stack([draws(s, k) for s in run_seeds(spec.seed, spec.robust.draws)])
+                cost = CostModel(mc, spec, W)
+            else:
+                cost = CostModel(nominal, spec, nominal.w[:, None])
+        except TuningSpecError as exc:
+            raise StudyError(study.path, exc.field, exc.rule) from None
+        check_defined(study, cost, space)
 
         optuna.logging.set_verbosity(optuna.logging.WARNING)
         directions = ["minimize", "minimize"] if spec.multi_objective else ["minimize"]
@@ -98,17 +105,20 @@ class Tune:
             ostudy.set_user_attr("study_sha256", study.sha256)
             outcome = tune(ostudy, cost, space, spec, args.workers, progress=ProgressBar("tune"),
                            heartbeat=handle.heartbeat)
-            self._write(args, study, spec, name, out, storage, nominal, mc, space, ostudy, outcome)
+            self._write(args, study, spec, name, out, storage, nominal, mc, space, ostudy, outcome, cost)
         finally:
             handle.close()
         if outcome.interrupted:
             print("interrupted: every finished trial is saved; run the same command again to continue")
             return 130
-        return 0 if outcome.best_params is not None else 4
+        if outcome.best_params is None:
+            print(no_feasible_message(ostudy, spec))
+            return 4
+        return 0
 
     def _write(self, args: argparse.Namespace, study: Study, spec: TuningSpec, name: str, out: Path, storage: str,
                nominal: Experiment, mc: Experiment, space: SearchSpace, ostudy: optuna.Study,
-               outcome: TuneOutcome) -> None:
+               outcome: TuneOutcome, cost: CostModel) -> None:
         """Tuned-gains fragment, before/after metrics, report and JSON, from whatever the study holds."""
 
         p_best = None if outcome.best_params is None else space.to_p(outcome.best_params)
@@ -127,7 +137,9 @@ class Tune:
                 W_hold = holdout_draws(mc, spec.seed, spec.holdout)
                 before_after[f"held-out draws ({spec.holdout})"] = {
                     label: mean_metrics(metrics_of(mc, both[:, i], W_hold)) for i, label in enumerate(("start", "tuned"))}
-        doc = build_tune_document(name, outcome, space, p_best, before_after, figures, importances(ostudy))
+        reqs = None if p_best is None else requirements_before_after(
+            nominal, cost, spec, {"start": space.p0, "tuned": p_best})
+        doc = build_tune_document(name, outcome, space, p_best, before_after, figures, importances(ostudy), reqs)
         atomic_write_bytes(out / "index.md", to_markdown(doc).encode())
         atomic_write_bytes(out / "index.html", to_html(doc).encode())
 
@@ -138,7 +150,8 @@ class Tune:
                   "best_value": outcome.best_value, "start_value": outcome.start_value, "best_gains": best_gains,
                   "trials": outcome.counts(), "refine": outcome.refine, "wall_s": outcome.wall_s,
                   "interrupted": outcome.interrupted, "search_trials_this_worker": outcome.search_trials_run,
-                  "before_after": before_after, "provenance": provenance(study.sha256, seed=spec.seed)}
+                  "before_after": before_after, "requirements": reqs,
+                  "constraints": [dataclasses.asdict(c) for c in spec.constraints], "provenance": provenance(study.sha256, seed=spec.seed)}
         atomic_write_json(out / "result.json", record)
         if args.json is not None:
             atomic_write_json(args.json, record)
@@ -147,4 +160,43 @@ class Tune:
         if outcome.refine:
             print(f"refinement: {outcome.refine['start_value']:.6g} -> {outcome.refine['end_value']:.6g} "
                   f"in {outcome.refine['evaluations']} evaluations")
+        if reqs and spec.constraints:
+            for c in spec.constraints:
+                r = reqs[c.name]
+                print(f"requirement {c.name} {c.describe()}: start {_value(r['start'])} "
+                      f"({'pass' if r['start_pass'] else 'FAIL'}), tuned {_value(r['tuned'])} "
+                      f"({'pass' if r['tuned_pass'] else 'FAIL'})")
+        for warning in bound_warnings(space, outcome.best_params):
+            print(f"warning: {warning}")
         print(f"tuned gains: {out / 'tuned-gains.toml'} (use with --gains); report: {out / 'index.html'}")
+
+
+def _value(v: float | None) -> str:
+    return "undefined" if v is None else f"{v:.4g}"
+
+
+# Reasons for which a requirement is undefined whatever the gains (the study's reference or horizon).
+STRUCTURAL = ("not a set-point", "no step", "after the end of the run")
+
+
+def check_defined(study: Study, cost: CostModel, space: SearchSpace) -> None:
+    """A constraint on a requirement the study cannot define (overshoot of a moving reference) is
+    bad input: exit 2 naming the field, before any trial runs."""
+    if not cost.spec.constraints:
+        return
+    ev = cost.evaluate(space.p0[:, None])[0]
+    for name, why in ev.notes.items():
+        if any(s in why for s in STRUCTURAL):
+            raise StudyError(study.path, f'tuning.constraints."{name}"', f"undefined on this study: {why}")
+
+
+def no_feasible_message(ostudy: optuna.Study, spec: TuningSpec) -> str:
+    """One line: why there is no result (no completed trial, or none meets the constraints)."""
+    done = [t for t in ostudy.get_trials(deepcopy=False) if t.state.name == "COMPLETE"]
+    if not spec.constraints or not done:
+        return f"no completed trial ({len(ostudy.trials)} trials, all failed): no tuned gains"
+    broken = {c.name: sum(1 for t in done if stored_violations(t)[i] > 0) for i, c in enumerate(spec.constraints)}
+    worst = ", ".join(f"{n} {c.describe()} broken by {broken[n]}" for c in spec.constraints
+                      for n in (c.name,) if broken[n])
+    return (f"no feasible trial: none of {len(done)} completed trials meets every constraint ({worst} of "
+            f"{len(done)}); loosen [tuning.constraints] or widen [tuning.gains]")

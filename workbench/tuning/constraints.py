@@ -124,7 +124,9 @@ def constraint_gradients(cost: CostModel, space: SearchSpace, spec: TuningSpec) 
     t = exp.simulation.horizon.grid
     g = ca.vertcat(*(symbolic_requirement(c.name, t, rows, cost.hover_thrust, e0.get(c.name.partition(".")[2]),
                                           spec.requirements) for c in sym))
-    fn = ca.Function("constrained", [theta, w], [value, ca.gradient(value, theta), g, ca.jacobian(g, theta)],
+    # one reverse sweep per constraint (ca.jacobian over the native loop's External runs out of memory)
+    jac = ca.horzcat(*(ca.gradient(g[i], theta) for i in range(g.numel()))).T if g.numel() else ca.MX(0, theta.numel())
+    fn = ca.Function("constrained", [theta, w], [value, ca.gradient(value, theta), g, jac],
                      ["theta", "w"], ["cost", "gradient", "g", "jacobian"])
     return ConstraintGradients(sym, fn)
 

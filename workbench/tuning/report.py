@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import matplotlib
@@ -13,13 +14,16 @@ import optuna
 
 from workbench.analysis.metrics import DISPLAY_SCALE, metrics_from_errors
 from workbench.analysis.montecarlo import ERRORS, draws, run_seeds
+from workbench.analysis.requirements import INPUT_FAMILIES, family, requirements, unit
 from workbench.io import atomic_savefig
 from workbench.model.plant import TRACKED
-from workbench.reports.document import Document, Image, Para, Section, Table
+from workbench.reports.document import Bullets, Document, Image, Para, Section, Table
 from workbench.simulation.batch import Batch
 from workbench.study.build import Experiment
+from workbench.tuning.objective import CostModel
 from workbench.tuning.optimize import STAGE, TuneOutcome
 from workbench.tuning.space import SearchSpace
+from workbench.tuning.spec import TuningSpec
 
 HOLDOUT_SEED_OFFSET = 1_000_003  # held-out draws never coincide with the robust-mode draws
 
@@ -101,31 +105,152 @@ def importances(study: optuna.Study) -> dict[str, float]:
         return {}
 
 
+def requirements_before_after(exp: Experiment, cost: CostModel, spec: TuningSpec,
+                              gains: dict[str, np.ndarray]) -> dict[str, dict]:
+    """Every requirement of each labelled ``p`` on the nominal scenario, with the bound and pass/fail
+    of the constrained ones (on the tuning's draws, worst draw: the definition the tuning used).
+
+    Returns ``{name: {"unit", "bound": {"max", "min"} | None, label: value, f"{label}_pass": bool | None}}``.
+    """
+    hover = cost.hover_thrust
+    nominal = {}
+    for label, p in gains.items():
+        tr = exp.simulation.run(exp.x0, p, exp.w)
+        nominal[label] = requirements(tr.t, tr, hover, spec.requirements)
+    bounds = {c.name: c for c in spec.constraints}
+    checked = {label: cost.evaluate(p[:, None])[0] for label, p in gains.items()} if bounds else {}
+    out: dict[str, dict] = {}
+    for name in next(iter(nominal.values())):
+        c = bounds.get(name)
+        row: dict = {"unit": unit(name), "bound": None if c is None else {"max": c.max, "min": c.min}}
+        for label, reqs in nominal.items():
+            row[label] = reqs[name].value
+            if c is not None:
+                ev = checked[label]
+                row[label] = ev.requirements.get(name, row[label]) if ev.value is not None else row[label]
+                row[f"{label}_pass"] = bool(ev.value is not None and c.violation(row[label]) == 0.0)
+            else:
+                row[f"{label}_pass"] = None
+        out[name] = row
+    return out
+
+
+BOUND_MARGIN = 0.01  # a tuned gain this close to a bound of its range (fraction of the range) is flagged
+
+
+def bound_warnings(space: SearchSpace, params: dict[str, float] | None) -> list[str]:
+    """One sentence per tuned dimension within 1 % of a bound of its range (log ranges: in log).
+
+    >>> from workbench.tuning.space import Dimension
+    >>> class S: dims = (Dimension("l1", 0.2, 5.0, True, (0,)),)
+    >>> bound_warnings(S(), {"l1": 4.99})[0][:36]
+    'l1 = 4.99 is within 1 % of the upper'
+    """
+    out = []
+    for d in space.dims:
+        if params is None or d.param not in params:
+            continue
+        v = float(params[d.param])
+        f = ((math.log(v) - math.log(d.low)) / (math.log(d.high) - math.log(d.low)) if d.log
+             else (v - d.low) / (d.high - d.low))
+        if min(f, 1 - f) <= BOUND_MARGIN:
+            side, bound = ("upper", d.high) if f > 0.5 else ("lower", d.low)
+            out.append(f"{d.param} = {v:.4g} is within 1 % of the {side} bound {bound:g} of its range "
+                       f"[{d.low:g}, {d.high:g}]{' (log scale)' if d.log else ''}: the optimum may lie beyond it; "
+                       "widen the range, or bound the effort it buys with [tuning.constraints].")
+    return out
+
+
+def fmt_gain(v: float | tuple[float, ...]) -> str:
+    """A gain for reading: 4 significant digits; a per-axis gain equal on every axis once.
+
+    >>> fmt_gain((18.994762694906484,) * 3), fmt_gain((2.0, 5.0, 1.0)), fmt_gain(0.75034)
+    ('19 (every axis)', '[2, 5, 1]', '0.7503')
+    """
+    if isinstance(v, tuple):
+        return f"{v[0]:.4g} (every axis)" if len(set(v)) == 1 else "[" + ", ".join(f"{x:.4g}" for x in v) + "]"
+    return f"{float(v):.4g}"
+
+
+def _fmt(v: float | None, digits: int = 4) -> str:
+    return "-" if v is None else f"{v:.{digits}g}"
+
+
+def _counts(counts: dict[str, int]) -> str:
+    return ", ".join(f"{n} {k.replace('(refine)', ' (refinement)')}" for k, n in counts.items()) or "none"
+
+
+def _refine_text(r: dict | None) -> str:
+    if not r:
+        return "Gradient refinement: not run."
+    method = r.get("method", "L-BFGS-B")
+    end = "no feasible point" if r.get("end_value") is None else f"{r['end_value']:.6g}"
+    text = (f"Gradient refinement ({method}, exact gradients): cost {r['start_value']:.6g} -> {end} in "
+            f"{r['evaluations']} evaluations, {r['iterations']} iterations; {r['message']}.")
+    if r.get("gradient_constraints"):
+        text += f" Constraints with exact gradients: {', '.join(r['gradient_constraints'])}; the others checked at every point."
+    return text
+
+
+def _requirement_rows(reqs: dict[str, dict], names: list[str]) -> tuple[tuple[str, ...], ...]:
+    rows = []
+    for n in names:
+        r = reqs[n]
+        b = r["bound"]
+        bound = "-" if b is None else (f"in [{b['min']:g}, {b['max']:g}]" if b["max"] is not None and b["min"] is not None
+                                       else f"<= {b['max']:g}" if b["max"] is not None else f">= {b['min']:g}")
+        verdict = "-" if r["start_pass"] is None else " -> ".join("pass" if r[f"{k}_pass"] else "FAIL"
+                                                                  for k in ("start", "tuned") if f"{k}_pass" in r)
+        rows.append((n, r["unit"], bound, _fmt(r.get("start")), _fmt(r.get("tuned")), verdict))
+    return tuple(rows)
+
+
 def build_tune_document(name: str, outcome: TuneOutcome, space: SearchSpace, p_best: np.ndarray | None,
-                        before_after: dict[str, dict], figures: list[str], imp: dict[str, float]) -> Document:
+                        before_after: dict[str, dict], figures: list[str], imp: dict[str, float],
+                        reqs: dict[str, dict] | None = None) -> Document:
     start = space.layout.values(space.p0)
     best = space.layout.values(p_best) if p_best is not None else {}
     gain_rows = []
     for d in space.dims:
         base = d.param.split("/")[0].partition("[")[0]
-        gain_rows.append((d.param, str(start[base]), str(best.get(base, "-")), f"[{d.low:g}, {d.high:g}]"
-                          + (" log" if d.log else "")))
+        gain_rows.append((d.param, fmt_gain(start[base]), fmt_gain(best[base]) if base in best else "-",
+                          f"[{d.low:g}, {d.high:g}]" + (" log" if d.log else "")))
     metric_rows = []
     for scenario, rows in before_after.items():
         for label, m in rows.items():
             metric_rows.append((scenario, label) + tuple(f"{m['rmse'][c]:.4f} / {m['mae'][c]:.4f}" for c in TRACKED))
-    counts = outcome.counts()
+    best_text = "no feasible trial" if outcome.best_value is None else f"{outcome.best_value:.6g}"
+    start_text = "-" if outcome.start_value is None else f"{outcome.start_value:.6g}"
+    blocks: list = [
+        Para(f"Cost of the starting gains: {start_text}; best: {best_text}; wall time {outcome.wall_s:.1f} s; "
+             f"trials by state: {_counts(outcome.counts())}."),
+        Para(_refine_text(outcome.refine)),
+    ]
+    warnings = bound_warnings(space, outcome.best_params)
+    if warnings:
+        blocks.append(Bullets(tuple(f"Warning: {w}" for w in warnings)))
+    blocks.append(Table(("dimension", "start", "tuned", "range"), tuple(gain_rows),
+                        caption="Tuned gains against the starting ones (4 significant digits; exact values in "
+                                "tuned-gains.toml)"))
+    if reqs:
+        effort = [n for n in reqs if family(n) in INPUT_FAMILIES or n.endswith(".rotor")]
+        other = [n for n in reqs if n not in effort]
+        blocks.append(Table(("input metric", "unit", "bound", "start", "tuned", "pass/fail"),
+                            _requirement_rows(reqs, effort),
+                            caption="Effort and peaks, nominal scenario (peak |u|, min u, RMS about hover, "
+                                    "total variation per s)"))
+        blocks.append(Table(("requirement", "unit", "bound", "start", "tuned", "pass/fail"),
+                            _requirement_rows(reqs, other),
+                            caption="Requirements, nominal scenario (README: Requirements); pass/fail for the "
+                                    "constrained ones, on the tuning's draws"))
+    blocks += [
+        Table(("scenario", "gains") + tuple(f"{c}: RMSE / MAE" for c in TRACKED), tuple(metric_rows),
+              caption="Table-1 metrics before and after (held-out draws were not used in tuning)"),
+        Table(("parameter", "importance"), tuple((k, f"{v:.3f}") for k, v in imp.items()) or (("-", "-"),),
+              caption="optuna parameter importances (fANOVA)"),
+    ]
     sections = [
-        Section("Result", (
-            Para(f"Cost of the starting gains: {outcome.start_value}; best: {outcome.best_value}; "
-                 f"wall time {outcome.wall_s:.1f} s; trials by state: {counts}."),
-            Para(f"Gradient refinement: {outcome.refine}"),
-            Table(("dimension", "start", "tuned", "range"), tuple(gain_rows), caption="Tuned gains against the starting ones"),
-            Table(("scenario", "gains") + tuple(f"{c}: RMSE / MAE" for c in TRACKED), tuple(metric_rows),
-                  caption="Table-1 metrics before and after (held-out draws were not used in tuning)"),
-            Table(("parameter", "importance"), tuple((k, f"{v:.3f}") for k, v in imp.items()) or (("-", "-"),),
-                  caption="optuna parameter importances (fANOVA)"),
-        )),
+        Section("Result", tuple(blocks)),
         Section("Figures", tuple(Image(f, f.removesuffix(".png").replace("_", " ")) for f in figures)),
     ]
     return Document(f"Tuning: {name}", tuple(sections))
