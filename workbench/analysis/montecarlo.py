@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from workbench.analysis.metrics import DISPLAY_SCALE, metrics_from_errors
+from workbench.analysis.requirements import of_run, rows_of, summary, values
 from workbench.model.closed_loop import channel_names
 from workbench.model.plant import TRACKED
 from workbench.simulation.batch import Batch, Progress
@@ -38,8 +39,13 @@ class MonteCarloResult:
     run_seeds: np.ndarray
     W: np.ndarray  # (n_rand, runs)
     signals: np.ndarray  # (runs, len(ROWS), N+1)
-    per_run: list[dict]  # metrics of each run, or the failure
+    per_run: list[dict]  # metrics (and "requirements") of each run, or the failure
     failed: list[dict]
+    rows: tuple[str, ...] = ROWS  # the rows of signals: ROWS first, then the requirements' rows
+
+    def requirements_summary(self) -> dict[str, dict[str, float | None]]:
+        """mean, std, worst of each requirement over the runs that did not fail."""
+        return summary([r["requirements"] for r in self.per_run if r["metrics"] is not None])
 
     def summary(self) -> dict[str, dict[str, dict[str, float]]]:
         """mean, std and worst of each metric and channel over the runs that did not fail."""
@@ -72,7 +78,8 @@ def run_montecarlo(exp: Experiment, runs: int, seed: int, threads: int | None = 
     n = exp.model.scenario.w.numel()
     seeds = run_seeds(seed, runs) if only_seeds is None else np.asarray(only_seeds, dtype=np.uint64)
     W = np.column_stack([draws(s, n) for s in seeds]) if n else np.zeros((0, seeds.size))
-    batch = Batch(exp.simulation, ROWS)
+    rows = ROWS + tuple(r for r in rows_of(exp) if r not in ROWS)
+    batch = Batch(exp.simulation, rows)
     S = batch.evaluate(exp.x0, exp.p, W, threads=threads, progress=progress)
     t = exp.simulation.horizon.grid
     scale = np.array([DISPLAY_SCALE[c] for c in TRACKED])[:, None]
@@ -82,9 +89,10 @@ def run_montecarlo(exp: Experiment, runs: int, seed: int, threads: int | None = 
         record = {"run": k, "run_seed": int(s), "draws": W[:, k].tolist()}
         if fail is None:
             record["metrics"] = metrics_from_errors(scale * S[k, : len(ERRORS)])
+            record["requirements"] = values(of_run(exp, t, dict(zip(rows, S[k]))))
         else:
-            record["metrics"] = None
+            record["metrics"] = record["requirements"] = None
             record["failure"] = fail
             failed.append(record)
         per_run.append(record)
-    return MonteCarloResult(t=t, run_seeds=seeds, W=W, signals=S, per_run=per_run, failed=failed)
+    return MonteCarloResult(t=t, run_seeds=seeds, W=W, signals=S, per_run=per_run, failed=failed, rows=rows)

@@ -45,14 +45,19 @@ z axis and the vertical.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
 
 from workbench.analysis.metrics import CONTROL_OF, DISPLAY_SCALE
 from workbench.model.plant import TRACKED
+
+if TYPE_CHECKING:
+    from workbench.study.build import Experiment
+    from workbench.study.schema import Study
 
 INPUTS: tuple[str, ...] = tuple(CONTROL_OF[c] for c in TRACKED)  # uF, u1, u2, u3
 ROTORS: tuple[str, ...] = tuple(f"rotor{i}" for i in range(1, 5))
@@ -361,3 +366,42 @@ def symbolic_requirement(name: str, t: np.ndarray, rows: Mapping[str, ca.MX], ho
         if fam == "overshoot" and e0:
             return ca.fmax(0.0, ca.mmax(-e * float(np.sign(e0)))) / abs(e0)
     raise ValueError(f"{name}: no symbolic definition (only {', '.join(SYMBOLIC_FAMILIES)}, not .rotor)")
+
+
+def settings_of(study: Study) -> RequirementSettings:
+    """The study's ``[tuning.requirements]`` settings, or the defaults."""
+    return study.tuning.requirements if study.tuning is not None else RequirementSettings()
+
+
+def hover_thrust(exp: Experiment) -> float:
+    """``m g`` of the experiment's plant (N)."""
+    v = exp.model.layout.values(exp.p)
+    return float(v["m"]) * float(v["g"])
+
+
+def rows_of(exp: Experiment) -> tuple[str, ...]:
+    """Every row the requirements of ``exp``'s model read (for a batched evaluation)."""
+    known = set(exp.model.state_names) | set(exp.model.signal_names)
+    return tuple(r for r in signals_needed(NAMES) if r in known)
+
+
+def of_run(exp: Experiment, t: np.ndarray, signals: Mapping[str, np.ndarray]) -> dict[str, Requirement]:
+    """The requirements of one run of ``exp`` (its study's settings, its plant's hover thrust)."""
+    return requirements(t, signals, hover_thrust(exp), settings_of(exp.study))
+
+
+def summary(runs: Sequence[Mapping[str, float | None]]) -> dict[str, dict[str, float | None]]:
+    """mean, std and worst of each requirement over runs (worst: max, or min for ``min.*``); a
+    requirement null in some run is summarised over the others, ``undefined`` counts those.
+
+    >>> summary([{"peak.uF": 1.0}, {"peak.uF": 3.0}])["peak.uF"]["worst"]
+    3.0
+    """
+    out: dict[str, dict[str, float | None]] = {}
+    for name in (runs[0] if runs else {}):
+        v = np.array([r[name] for r in runs if r.get(name) is not None], dtype=float)
+        worst = (float(v.min()) if family(name) in LOWER_IS_WORSE else float(v.max())) if v.size else None
+        out[name] = {"mean": float(v.mean()) if v.size else None,
+                     "std": float(v.std(ddof=1)) if v.size > 1 else (0.0 if v.size else None),
+                     "worst": worst, "undefined": int(len(runs) - v.size)}
+    return out

@@ -7,10 +7,11 @@ from pathlib import Path
 
 from workbench.analysis.comparison import LABELS, compare, compare_record
 from workbench.analysis.paper import TABLE1
+from workbench.analysis.requirements import notes, of_run, values
 from workbench.cli.common import add_gains_argument, load_with_gains
 from workbench.io import atomic_write_json
 from workbench.reports.plots import PAPER_FIGURES, plot
-from workbench.reports.tables import table1_beside_paper
+from workbench.reports.tables import requirements_table, table1_beside_paper
 
 
 class Compare:
@@ -28,6 +29,8 @@ class Compare:
         runs = compare(study)
         print(f"study {study.name} ({study.source}), T = {study.simulation.duration:g} s")
         print(table1_beside_paper({k: r.metrics for k, r in runs.items()}, TABLE1, LABELS))
+        reqs = {k: of_run(r.experiment, r.trajectory.t, r.trajectory) for k, r in runs.items()}
+        print(requirements_table({LABELS.get(k, k): values(v) for k, v in reqs.items()}))
         for kind, r in runs.items():
             status = "ok" if r.diverged is None else f"DIVERGED: {r.diverged}"
             print(f"{LABELS.get(kind, kind)}: build {r.build_s:.2f} s, simulate {r.simulate_s:.3f} s, {status}")
@@ -36,6 +39,9 @@ class Compare:
             for spec in PAPER_FIGURES:
                 print(f"figure: {plot(spec, labelled, args.plots)}")
         if args.json is not None:
-            atomic_write_json(args.json, compare_record(study, runs))
+            record = compare_record(study, runs)
+            record["requirements"] = {k: values(v) for k, v in reqs.items()}
+            record["requirement_notes"] = {k: notes(v) for k, v in reqs.items()}
+            atomic_write_json(args.json, record)
             print(f"json: {args.json}")
         return 0

@@ -13,7 +13,7 @@ from workbench.io import atomic_write_json
 from workbench.provenance import provenance
 from workbench.reports.plots import montecarlo_figures
 from workbench.reports.progress import ProgressBar
-from workbench.reports.tables import montecarlo_table
+from workbench.reports.tables import montecarlo_table, requirements_summary_table
 from workbench.simulation.batch import default_threads
 from workbench.study.build import build_experiment
 
@@ -49,6 +49,7 @@ class MonteCarlo:
         print(f"study {study.name}, controller {exp.kind}, {n} runs, seed {seed}, "
               f"random inputs {', '.join(exp.model.scenario.w_names)}; {wall:.2f} s")
         print(montecarlo_table(res.summary()))
+        print(requirements_summary_table(res.requirements_summary()))
         print(f"failed runs: {len(res.failed)} of {n}")
         for f in res.failed:
             print(f"  run {f['run']} (run seed {f['run_seed']}): {f['failure']['reason']} at t = "
@@ -60,7 +61,7 @@ class MonteCarlo:
             atomic_write_json(args.json, {
                 "study": study.name, "controller": exp.kind, "runs": n, "seed": seed,
                 "random_inputs": list(exp.model.scenario.w_names),
-                "metrics": res.summary(), "failed": res.failed, "per_run": res.per_run,
+                "metrics": res.summary(), "requirements": res.requirements_summary(), "failed": res.failed, "per_run": res.per_run,
                 "timing": {"wall_s": wall, "threads": args.threads or default_threads()},
                 "provenance": provenance(study.sha256, gains_file=study.gains_file),
             })

@@ -5,12 +5,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from workbench.analysis.requirements import notes, of_run, values
 from workbench.analysis.run import run_study
 from workbench.cli.common import add_gains_argument, load_with_gains
 from workbench.errors import InputError
 from workbench.io import atomic_write_json
 from workbench.provenance import provenance
-from workbench.reports.tables import table1
+from workbench.reports.tables import requirements_table, table1
 
 
 class Simulate:
@@ -33,6 +34,8 @@ class Simulate:
         print(f"study {study.name} ({study.source}), controller {res.experiment.kind}, "
               f"T = {study.simulation.duration:g} s, dt = {study.simulation.dt:g} s")
         print(table1({res.experiment.kind: res.metrics}))
+        reqs = of_run(res.experiment, res.trajectory.t, res.trajectory)
+        print(requirements_table({res.experiment.kind: values(reqs)}))
         print(f"build {res.build_s:.2f} s, simulate {res.simulate_s:.3f} s (warm)")
         if args.trajectory is not None:
             res.trajectory.write(args.trajectory)
@@ -43,7 +46,8 @@ class Simulate:
             for spec in (TRACKING, ERRORS):
                 print(f"figure: {plot(spec, {res.experiment.kind: res.trajectory}, args.plots)}")
         if args.json is not None:
-            atomic_write_json(args.json, {"study": study.name, **res.summary(), "provenance": provenance(study.sha256)})
+            atomic_write_json(args.json, {"study": study.name, **res.summary(), "requirements": values(reqs),
+                                          "requirement_notes": notes(reqs), "provenance": provenance(study.sha256)})
             print(f"json: {args.json}")
         if res.diverged is not None:
             raise res.diverged

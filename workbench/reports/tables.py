@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 from workbench.analysis.metrics import DISPLAY_UNIT
+from workbench.analysis.requirements import unit
 from workbench.model.plant import TRACKED
 
 Metrics = Mapping[str, Mapping[str, float]]  # metric -> channel -> value
@@ -58,3 +59,33 @@ def montecarlo_table(summary: Mapping[str, Mapping[str, Mapping[str, float]]]) -
     widths = [max(len(row[i]) for row in [head, *body]) for i in range(len(head))]
     fmt = "  ".join(f"{{:<{w}}}" if i == 0 else f"{{:>{w}}}" for i, w in enumerate(widths))
     return "\n".join(fmt.format(*row) for row in [head, *body])
+
+
+def _aligned(head: list[str], body: list[list[str]], left: int) -> str:
+    widths = [max(len(row[i]) for row in [head, *body]) for i in range(len(head))]
+    fmt = "  ".join(f"{{:<{w}}}" if i < left else f"{{:>{w}}}" for i, w in enumerate(widths))
+    return "\n".join(fmt.format(*row) for row in [head, *body])
+
+
+def _cell(v: float | None) -> str:
+    return "-" if v is None else f"{v:.4g}"
+
+
+def requirements_table(rows: Mapping[str, Mapping[str, float | None]]) -> str:
+    """One line per requirement, one column per label (``-``: undefined, see the JSON's notes).
+
+    >>> print(requirements_table({"ntsm-dsc": {"peak.uF": 13.96}}))
+    requirement  unit  ntsm-dsc
+    peak.uF      N        13.96
+    """
+    labels = list(rows)
+    names = list(dict.fromkeys(n for r in rows.values() for n in r))
+    body = [[n, unit(n)] + [_cell(rows[k].get(n)) for k in labels] for n in names]
+    return _aligned(["requirement", "unit", *labels], body, 2)
+
+
+def requirements_summary_table(summary: Mapping[str, Mapping[str, float | None]]) -> str:
+    """mean ± std (worst) per requirement over Monte Carlo runs."""
+    body = [[n, unit(n), "- (undefined in every run)" if s["mean"] is None
+             else f"{_cell(s['mean'])} ± {_cell(s['std'])} ({_cell(s['worst'])})"] for n, s in summary.items()]
+    return _aligned(["requirement", "unit", "mean ± std (worst)"], body, 2)

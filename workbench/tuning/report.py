@@ -22,7 +22,7 @@ from workbench.simulation.batch import Batch
 from workbench.study.build import Experiment
 from workbench.tuning.objective import CostModel
 from workbench.tuning.optimize import STAGE, TuneOutcome
-from workbench.tuning.space import SearchSpace
+from workbench.tuning.space import Dimension, SearchSpace
 from workbench.tuning.spec import TuningSpec
 
 HOLDOUT_SEED_OFFSET = 1_000_003  # held-out draws never coincide with the robust-mode draws
@@ -125,6 +125,8 @@ def requirements_before_after(exp: Experiment, cost: CostModel, spec: TuningSpec
         row: dict = {"unit": unit(name), "bound": None if c is None else {"max": c.max, "min": c.min}}
         for label, reqs in nominal.items():
             row[label] = reqs[name].value
+            if reqs[name].value is None:
+                row[f"{label}_note"] = reqs[name].reason
             if c is not None:
                 ev = checked[label]
                 row[label] = ev.requirements.get(name, row[label]) if ev.value is not None else row[label]
@@ -159,6 +161,12 @@ def bound_warnings(space: SearchSpace, params: dict[str, float] | None) -> list[
                        f"[{d.low:g}, {d.high:g}]{' (log scale)' if d.log else ''}: the optimum may lie beyond it; "
                        "widen the range, or bound the effort it buys with [tuning.constraints].")
     return out
+
+
+def dimension_value(d: Dimension, p: np.ndarray) -> float | tuple[float, ...]:
+    """The value of a tuned dimension in ``p``: the gain, or for a ratio dimension 4 L2 / L1^2."""
+    v = tuple(4 * p[s] / p[q] ** 2 for s, q in zip(d.slots, d.partners)) if d.ratio else tuple(p[s] for s in d.slots)
+    return v if len(v) > 1 else v[0]
 
 
 def fmt_gain(v: float | tuple[float, ...]) -> str:
@@ -208,13 +216,9 @@ def _requirement_rows(reqs: dict[str, dict], names: list[str]) -> tuple[tuple[st
 def build_tune_document(name: str, outcome: TuneOutcome, space: SearchSpace, p_best: np.ndarray | None,
                         before_after: dict[str, dict], figures: list[str], imp: dict[str, float],
                         reqs: dict[str, dict] | None = None) -> Document:
-    start = space.layout.values(space.p0)
-    best = space.layout.values(p_best) if p_best is not None else {}
-    gain_rows = []
-    for d in space.dims:
-        base = d.param.split("/")[0].partition("[")[0]
-        gain_rows.append((d.param, fmt_gain(start[base]), fmt_gain(best[base]) if base in best else "-",
-                          f"[{d.low:g}, {d.high:g}]" + (" log" if d.log else "")))
+    gain_rows = tuple((d.param, fmt_gain(dimension_value(d, space.p0)),
+                       "-" if p_best is None else fmt_gain(dimension_value(d, p_best)),
+                       f"[{d.low:g}, {d.high:g}]" + (" log" if d.log else "")) for d in space.dims)
     metric_rows = []
     for scenario, rows in before_after.items():
         for label, m in rows.items():
@@ -229,7 +233,7 @@ def build_tune_document(name: str, outcome: TuneOutcome, space: SearchSpace, p_b
     warnings = bound_warnings(space, outcome.best_params)
     if warnings:
         blocks.append(Bullets(tuple(f"Warning: {w}" for w in warnings)))
-    blocks.append(Table(("dimension", "start", "tuned", "range"), tuple(gain_rows),
+    blocks.append(Table(("dimension", "start", "tuned", "range"), gain_rows,
                         caption="Tuned gains against the starting ones (4 significant digits; exact values in "
                                 "tuned-gains.toml)"))
     if reqs:
@@ -243,6 +247,15 @@ def build_tune_document(name: str, outcome: TuneOutcome, space: SearchSpace, p_b
                             _requirement_rows(reqs, other),
                             caption="Requirements, nominal scenario (README: Requirements); pass/fail for the "
                                     "constrained ones, on the tuning's draws"))
+        undefined: dict[str, list[str]] = {}
+        for n, r in reqs.items():
+            labels = [k for k in ("start", "tuned") if r.get(f"{k}_note")]
+            for k in labels:
+                tag = n if len(labels) == 2 and r["start_note"] == r["tuned_note"] else f"{n} ({k})"
+                undefined.setdefault(r[f"{k}_note"], []).append(tag)
+        if undefined:
+            blocks.append(Bullets(tuple(f"Undefined ('-'): {', '.join(dict.fromkeys(ns))}: {why}"
+                                        for why, ns in undefined.items())))
     blocks += [
         Table(("scenario", "gains") + tuple(f"{c}: RMSE / MAE" for c in TRACKED), tuple(metric_rows),
               caption="Table-1 metrics before and after (held-out draws were not used in tuning)"),
