@@ -158,8 +158,8 @@ class Tune:
         print(f"optuna study {name!r} on {storage}: trials {outcome.counts()}")
         print(f"cost: start {outcome.start_value}, best {outcome.best_value} ({outcome.wall_s:.1f} s)")
         if outcome.refine:
-            print(f"refinement: {outcome.refine['start_value']:.6g} -> {outcome.refine['end_value']:.6g} "
-                  f"in {outcome.refine['evaluations']} evaluations")
+            print(f"refinement ({outcome.refine.get('method', 'L-BFGS-B')}): {_value(outcome.refine['start_value'])} -> "
+                  f"{_value(outcome.refine['end_value'])} in {outcome.refine['evaluations']} evaluations")
         if reqs and spec.constraints:
             for c in spec.constraints:
                 r = reqs[c.name]

@@ -82,7 +82,7 @@ def constraint_attrs(ev: Evaluation) -> dict:
 
 
 def stored_violations(trial: optuna.trial.FrozenTrial) -> list[float]:
-    """optuna's ``constraints_func``: the violations stored on the trial before ``tell`` (<= 0 met)."""
+    """The violations stored on the trial (<= 0 met), in the order of the constraints."""
     return [min(float(v), VIOLATION_CAP) for v in trial.user_attrs.get(VIOLATION, [])]
 
 
@@ -159,7 +159,7 @@ def constrained_refine(study: optuna.Study, cost: CostModel, space: SearchSpace,
         outs = [grads.function(theta, draws[:, k]) for k in range(draws.shape[1])]
         values = np.array([float(o[0]) for o in outs])
         ev = cost.evaluate(space.to_p(params)[:, None])[0]
-        _record(study, params, dists, ev)
+        _record(study, params, dists, ev, spec)
         if ev.value is None or not np.all(np.isfinite(values)):
             result = (1e30, np.zeros_like(theta), -np.ones(len(grads.constraints) * len(outs)),
                       np.zeros((len(grads.constraints) * len(outs), theta.size)))
@@ -197,12 +197,13 @@ def _margins(constraints: tuple[Constraint, ...], outs: list) -> tuple[np.ndarra
     return np.array(g), (np.vstack(jac) if jac else np.zeros((0, 0)))
 
 
-def _record(study: optuna.Study, params: dict, dists: dict, ev: Evaluation) -> None:
+def _record(study: optuna.Study, params: dict, dists: dict, ev: Evaluation, spec: TuningSpec) -> None:
     attrs = {STAGE: "refine", **constraint_attrs(ev)}
     if ev.value is None:
         state, value, attrs[FAIL_REASON] = TrialState.FAIL, None, ev.reason or "failed"
     else:
         state, value = TrialState.COMPLETE, ev.value
+    constraints = {c.name: min(v, VIOLATION_CAP) for c, v in zip(spec.constraints, ev.violations)} or None
     study.add_trial(optuna.trial.create_trial(params=params, distributions=dists, state=state, value=value,
-                                              user_attrs=attrs))
+                                              user_attrs=attrs, constraints=constraints))
 

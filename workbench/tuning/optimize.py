@@ -9,9 +9,9 @@ into the same optuna study with the user attribute ``stage = "refine"``.
 
 Requirements as hard constraints (``[tuning.constraints]``): every evaluated trial stores the
 constrained values (user attribute ``requirements``), the violation per constraint
-(``constraint_violation``, 0 when met) and ``feasible``; an infeasible trial is never best.  TPE
-and NSGA-II get the violations through optuna's ``constraints_func`` (stored on the trial before
-``tell``, read back by the sampler after it).  CMA-ES and random search have no constraint
+(``constraint_violation``, 0 when met) and ``feasible``; an infeasible trial is never best.  The violations are also optuna's constraints of
+the trial (``Trial.set_constraint``, optuna 5; stored before ``tell``), which TPE (c-TPE) and
+NSGA-II (constrained domination) use, and which optuna's own ``best_trial`` respects.  CMA-ES and random search have no constraint
 support: they are told a value that ranks every infeasible trial after every feasible one seen so
 far (Deb's rule as a penalty, :func:`workbench.tuning.constraints.penalised`), the raw cost stays
 in the user attribute ``cost``.  Refinement under constraints: :mod:`workbench.tuning.constraints`.
@@ -22,6 +22,7 @@ from __future__ import annotations
 import signal
 import threading
 import time
+import warnings
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
@@ -39,18 +40,18 @@ from workbench.tuning.constraints import (
     REQUIREMENTS,
     STAGE,
     VIOLATION,
+    VIOLATION_CAP,
     best_feasible,
     constrained_refine,
     constraint_attrs,
     penalised,
-    stored_violations,
     trial_cost,
 )
 from workbench.tuning.objective import CostModel, Evaluation
 from workbench.tuning.space import SearchSpace
 from workbench.tuning.spec import TuningSpec
 
-CONSTRAINED_SAMPLERS = ("tpe", "nsga2")  # optuna samplers with constraints_func
+CONSTRAINED_SAMPLERS = ("tpe", "nsga2")  # optuna samplers that use the trials' constraints
 FINISHED = (TrialState.COMPLETE, TrialState.FAIL, TrialState.PRUNED)
 
 Progress = Callable[[int, int, str], None]
@@ -58,14 +59,13 @@ __all__ = ["COST", "FAIL_REASON", "FEASIBLE", "REQUIREMENTS", "STAGE", "VIOLATIO
 
 
 def make_sampler(spec: TuningSpec) -> optuna.samplers.BaseSampler:
-    cf = {"constraints_func": stored_violations} if spec.constraints else {}
     if spec.sampler == "cmaes":
         return optuna.samplers.CmaEsSampler(seed=spec.seed)
     if spec.sampler == "nsga2":
-        return optuna.samplers.NSGAIISampler(seed=spec.seed, **cf)
+        return optuna.samplers.NSGAIISampler(seed=spec.seed)
     if spec.sampler == "random":
         return optuna.samplers.RandomSampler(seed=spec.seed)
-    return optuna.samplers.TPESampler(seed=spec.seed, **cf)
+    return optuna.samplers.TPESampler(seed=spec.seed)
 
 
 @dataclass(frozen=True)
@@ -102,10 +102,14 @@ def _tell(study: optuna.Study, trial: optuna.Trial, ev: Evaluation, spec: Tuning
         return
     for k, v in constraint_attrs(ev).items():
         trial.set_user_attr(k, v)
+    for c, v in zip(spec.constraints, ev.violations):
+        trial.set_constraint(c.name, min(v, VIOLATION_CAP))
     value = ev.value
-    if ev.violations and spec.sampler not in CONSTRAINED_SAMPLERS:
-        value = penalised(ev, spec, _worst_feasible(study))
-    study.tell(trial, [value, ev.effort] if spec.multi_objective else value)
+    with warnings.catch_warnings():
+        if ev.violations and spec.sampler not in CONSTRAINED_SAMPLERS:
+            value = penalised(ev, spec, _worst_feasible(study))
+            warnings.filterwarnings("ignore", message="Constraints have been set", category=UserWarning)
+        study.tell(trial, [value, ev.effort] if spec.multi_objective else value)
 
 
 def _worst_feasible(study: optuna.Study) -> float | None:
