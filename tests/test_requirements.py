@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import json
 import math
+import subprocess
+import sys
 
 import casadi as ca
 import numpy as np
 import pytest
+from conftest import PAPER_STUDY, ROOT
 from scipy.optimize import brentq
 
 from workbench.analysis.requirements import (
@@ -152,3 +156,25 @@ def test_symbolic_agrees_with_numpy() -> None:
         f = ca.Function("f", list(syms.values()), [expr])
         got = float(f(*[ca.DM(data[r][None, :]) for r in rows]))
         assert got == pytest.approx(ref[name].value, rel=1e-12, abs=1e-12), name
+
+
+def test_simulate_compare_montecarlo_json_have_the_same_requirements(tmp_path):
+    """One definition everywhere: simulate's requirements equal compare's and the one-run Monte Carlo's
+    of the same scenario (no random input: the disturbance of the study)."""
+    text = PAPER_STUDY.read_text().replace("duration = 30.0", "duration = 2.0")
+    path = tmp_path / "s.toml"
+    path.write_text(text + '\n[montecarlo]\nruns = 1\n[montecarlo.disturbance]\nd3 = "0.1*cos(0.2*t)"\n')
+
+    def run(*args: str) -> dict:
+        out = tmp_path / f"{args[0]}.json"
+        res = subprocess.run([sys.executable, "-m", "workbench", *args, str(path), "--json", str(out)],
+                             check=False, capture_output=True, text=True, timeout=900, cwd=ROOT)
+        assert res.returncode == 0, res.stderr
+        return json.loads(out.read_text())
+
+    sim, cmp, mc = run("simulate"), run("compare"), run("montecarlo")
+    assert set(sim["requirements"]) == set(NAMES) - {n for n in NAMES if "saturation" in n or n.endswith(".rotor")}
+    assert sim["requirements"] == cmp["requirements"]["ntsm-dsc"]
+    assert sim["requirements"]["overshoot.phi"] is None and "set-point" in sim["requirement_notes"]["overshoot.phi"]
+    assert set(mc["requirements"]["peak.uF"]) == {"mean", "std", "worst", "undefined"}
+    assert mc["per_run"][0]["requirements"]["peak.uF"] > 0
