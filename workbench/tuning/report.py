@@ -20,6 +20,7 @@ from workbench.model.plant import TRACKED
 from workbench.reports.document import Bullets, Document, Image, Para, Section, Table
 from workbench.simulation.batch import Batch
 from workbench.study.build import Experiment
+from workbench.tuning.constraints import FEASIBLE, trial_cost
 from workbench.tuning.objective import CostModel
 from workbench.tuning.optimize import STAGE, TuneOutcome
 from workbench.tuning.space import Dimension, SearchSpace
@@ -63,12 +64,16 @@ def history_figure(study: optuna.Study, path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(8, 4.5))
     trials = [t for t in study.get_trials(deepcopy=False) if t.values]
     for stage, marker in (("search", "o"), ("refine", "x")):
-        pts = [(t.number, t.values[0]) for t in trials if t.user_attrs.get(STAGE, "search") == stage]
-        if pts:
-            ax.plot(*zip(*pts), marker, ms=4, alpha=0.7, label=f"{stage} trials")
-    if trials:
-        order = sorted(trials, key=lambda t: t.number)
-        ax.plot([t.number for t in order], np.minimum.accumulate([t.values[0] for t in order]), "k-", label="best so far")
+        for feasible in (True, False):
+            pts = [(t.number, trial_cost(t)) for t in trials if t.user_attrs.get(STAGE, "search") == stage
+                   and t.user_attrs.get(FEASIBLE, True) == feasible]
+            if pts:
+                ax.plot(*zip(*pts), marker, ms=4, alpha=0.7 if feasible else 0.3, color=None if feasible else "grey",
+                        label=f"{stage} trials" + ("" if feasible else " (infeasible)"))
+    ok = sorted((t for t in trials if t.user_attrs.get(FEASIBLE, True)), key=lambda t: t.number)
+    if ok:
+        ax.plot([t.number for t in ok], np.minimum.accumulate([trial_cost(t) for t in ok]), "k-",
+                label="best feasible so far")
     ax.set_yscale("log")
     ax.set_xlabel("trial")
     ax.set_ylabel("cost")
