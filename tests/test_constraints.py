@@ -170,3 +170,23 @@ def test_tuned_gains_meet_the_constraints_in_a_fresh_simulate(tmp_path):
     assert np.isclose(reqs["peak.uF"], record["requirements"]["peak.uF"]["tuned"], rtol=1e-9)
     report = (tmp_path / "out" / "index.md").read_text()
     assert "Effort and peaks" in report and "{'" not in report
+
+
+def test_resuming_under_other_constraints_is_refused(tmp_path):
+    assert _cli(tmp_path, STUDY + CONSTRAINTS).returncode == 0
+    res = _cli(tmp_path, STUDY + '[tuning.constraints]\n"peak.uF" = { max = 30.0 }\n')
+    assert res.returncode == 2 and "other [tuning.constraints] (peak.uF <= 12.5, min.uF >= 2)" in res.stderr
+
+
+def test_bound_warnings_and_readable_gains():
+    from workbench.tuning.report import bound_warnings, fmt_gain
+    from workbench.tuning.space import Dimension
+
+    class Space:
+        dims = (Dimension("l1", 0.2, 5.0, True, (0,)), Dimension("eps", 0.0, 10.0, False, (1,)))
+
+    # log range: ln(4.99/0.2) / ln(25) = 0.9994 -> flagged; 0.05 of a linear [0, 10] is 0.5 % -> flagged
+    got = bound_warnings(Space(), {"l1": 4.99, "eps": 0.05})
+    assert len(got) == 2 and "upper bound 5" in got[0] and "lower bound 0" in got[1] and "widen" in got[0]
+    assert bound_warnings(Space(), {"l1": 4.5, "eps": 0.2}) == []  # 0.967 and 2 % of the range
+    assert fmt_gain((19.999999999999996,) * 3) == "20 (every axis)" and fmt_gain(4.999999999999999) == "5"

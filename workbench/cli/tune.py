@@ -34,7 +34,7 @@ from workbench.tuning.report import (
     requirements_before_after,
 )
 from workbench.tuning.space import SearchSpace
-from workbench.tuning.spec import TuningSpec, TuningSpecError
+from workbench.tuning.spec import Constraint, TuningSpec, TuningSpecError
 from workbench.tuning.storage import fail_stale, open_storage
 
 DEFAULT_REPORTS = Path("reports/tune")
@@ -103,6 +103,7 @@ class Tune:
             if stale:
                 print(f"failed {stale} stale trial(s) of a worker that died (reason recorded)")
             ostudy.set_user_attr("study_sha256", study.sha256)
+            same_constraints(ostudy, spec, name)
             outcome = tune(ostudy, cost, space, spec, args.workers, progress=ProgressBar("tune"),
                            heartbeat=handle.heartbeat)
             self._write(args, study, spec, name, out, storage, nominal, mc, space, ostudy, outcome, cost)
@@ -188,6 +189,17 @@ def check_defined(study: Study, cost: CostModel, space: SearchSpace) -> None:
     for name, why in ev.notes.items():
         if any(s in why for s in STRUCTURAL):
             raise StudyError(study.path, f'tuning.constraints."{name}"', f"undefined on this study: {why}")
+
+
+def same_constraints(ostudy: optuna.Study, spec: TuningSpec, name: str) -> None:
+    """Trials told under other constraints would carry a stale feasibility: refuse to continue them."""
+    mine = [dataclasses.asdict(c) for c in spec.constraints]
+    theirs = ostudy.user_attrs.get("constraints", [])
+    if ostudy.trials and theirs != mine:
+        text = ", ".join(f"{c['name']} {Constraint(**c).describe()}" for c in theirs) or "none"
+        raise InputError(f"optuna study {name!r} was tuned under other [tuning.constraints] ({text}); "
+                         "use another --study-name or --out")
+    ostudy.set_user_attr("constraints", mine)
 
 
 def no_feasible_message(ostudy: optuna.Study, spec: TuningSpec) -> str:
