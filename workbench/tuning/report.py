@@ -178,7 +178,7 @@ def fmt_gain(v: float | tuple[float, ...]) -> str:
     """A gain for reading: 4 significant digits; a per-axis gain equal on every axis once.
 
     >>> fmt_gain((18.994762694906484,) * 3), fmt_gain((2.0, 5.0, 1.0)), fmt_gain(0.75034)
-    ('19 (every axis)', '[2, 5, 1]', '0.7503')
+    ('18.99 (every axis)', '[2, 5, 1]', '0.7503')
     """
     if isinstance(v, tuple):
         return f"{v[0]:.4g} (every axis)" if len(set(v)) == 1 else "[" + ", ".join(f"{x:.4g}" for x in v) + "]"
