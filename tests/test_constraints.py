@@ -81,6 +81,7 @@ def test_feasible_trials_meet_every_constraint_and_best_is_feasible(sampler):
     for t in feasible:
         got = _independent(exp, space, t.params)
         assert got["peak.uF"] <= PEAK_UF and got["min.uF"] >= 2.0
+        assert t.user_attrs["requirements"] == pytest.approx(got, rel=1e-9)  # the values are stored
     for t in infeasible:
         got = _independent(exp, space, t.params)
         assert got["peak.uF"] > PEAK_UF or got["min.uF"] < 2.0
