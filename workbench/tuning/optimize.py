@@ -9,12 +9,13 @@ into the same optuna study with the user attribute ``stage = "refine"``.
 
 Requirements as hard constraints (``[tuning.constraints]``): every evaluated trial stores the
 constrained values (user attribute ``requirements``), the violation per constraint
-(``constraint_violation``, 0 when met) and ``feasible``; an infeasible trial is never best.  The violations are also optuna's constraints of
-the trial (``Trial.set_constraint``, optuna 5; stored before ``tell``), which TPE (c-TPE) and
-NSGA-II (constrained domination) use, and which optuna's own ``best_trial`` respects.  CMA-ES and random search have no constraint
-support: they are told a value that ranks every infeasible trial after every feasible one seen so
-far (Deb's rule as a penalty, :func:`workbench.tuning.constraints.penalised`), the raw cost stays
-in the user attribute ``cost``.  Refinement under constraints: :mod:`workbench.tuning.constraints`.
+(``constraint_violation``, 0 when met) and ``feasible``; an infeasible trial is never best.  The
+violations are also optuna's constraints of the trial (``Trial.set_constraint``, optuna 5; stored
+before ``tell``), which TPE (c-TPE) and NSGA-II (constrained domination) use, and which optuna's
+own ``best_trial`` respects.  CMA-ES and random search have no constraint support: they are told
+a value that ranks every infeasible trial after every feasible one seen so far (Deb's rule as a
+penalty, :func:`workbench.tuning.constraints.penalised`); the raw cost stays in the user
+attribute ``cost``.  Refinement under constraints: :mod:`workbench.tuning.constraints`.
 """
 
 from __future__ import annotations
