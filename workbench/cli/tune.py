@@ -169,7 +169,10 @@ class Tune:
                       f"({'pass' if r['tuned_pass'] else 'FAIL'})")
         for warning in bound_warnings(space, outcome.best_params):
             print(f"warning: {warning}")
-        print(f"tuned gains: {out / 'tuned-gains.toml'} (use with --gains); report: {out / 'index.html'}")
+        if p_best is not None:
+            print(f"tuned gains: {out / 'tuned-gains.toml'} (use with --gains); report: {out / 'index.html'}")
+        else:
+            print(f"report: {out / 'index.html'}")
 
 
 def _value(v: float | None) -> str:
