@@ -14,6 +14,8 @@ import casadi as ca
 import numpy as np
 
 from workbench.control.base import ESTIMATE, SLIDING, ControlContext, Controller
+from workbench.model.actuators import LIMIT_CONDITIONS
+from workbench.model.conditions import FlightConditions, FlightModel
 from workbench.model.parameters import ParameterLayout
 from workbench.model.plant import (
     CONTROL_NAMES,
@@ -56,10 +58,16 @@ def channel_names(prefix: str) -> tuple[str, ...]:
 
 @dataclass(frozen=True)
 class ClosedLoop:
-    """Sealed closed-loop model: layout of ``p``, named states, named signals, Functions."""
+    """Sealed closed-loop model: layout of ``p``, named states, named signals, Functions.
+
+    With ``conditions`` (flight conditions, :mod:`workbench.model.conditions`) the loop is the
+    hybrid :class:`FlightModel`: ``ode`` and ``outputs`` take the per-step input ``v`` too, and
+    ``flight`` builds the step; without, it is the idealised loop, unchanged."""
 
     controller: Controller
     scenario: Scenario
+    conditions: FlightConditions | None = None
+    flight: FlightModel | None = field(init=False, default=None)
     layout: ParameterLayout = field(init=False)
     state_names: tuple[str, ...] = field(init=False)
     signal_names: tuple[str, ...] = field(init=False)
@@ -67,6 +75,9 @@ class ClosedLoop:
     outputs: ca.Function = field(init=False)
 
     def __post_init__(self) -> None:
+        if self.conditions is not None:
+            self._seal_flight(self.conditions)
+            return
         ctrl, sc = self.controller, self.scenario
         layout = ParameterLayout(ctrl.gain_specs + PLANT_SPECS, ctrl.conditions)
         states = STATE_NAMES + ctrl.state_names
@@ -107,13 +118,37 @@ class ClosedLoop:
         object.__setattr__(self, "ode", ode)
         object.__setattr__(self, "outputs", outputs)
 
+    def _seal_flight(self, conditions: FlightConditions) -> None:
+        ctrl, sc = self.controller, self.scenario
+        fm = FlightModel(ctrl, conditions, sc.t, sc.w, sc.reference, sc.reference_dot, sc.disturbance,
+                         ctrl.gain_specs + PLANT_SPECS)
+        limits = LIMIT_CONDITIONS if conditions.actuators is not None else ()
+        for name, value in (("flight", fm), ("layout", ParameterLayout(fm.layout_specs, ctrl.conditions + limits)),
+                            ("state_names", fm.state_names), ("signal_names", fm.signal_names),
+                            ("ode", fm.ode), ("outputs", fm.outputs)):
+            object.__setattr__(self, name, value)
+
     @property
     def nx(self) -> int:
         return len(self.state_names)
 
-    def initial_state(self, plant: dict[str, float] | None = None) -> np.ndarray:
-        """Full initial state: plant values by name (omitted = 0), controller states 0."""
+    @property
+    def input_names(self) -> tuple[str, ...]:
+        """Rows of the per-step input ``V`` (none for the idealised loop)."""
+        return () if self.conditions is None else self.conditions.input_names
+
+    @property
+    def nv(self) -> int:
+        return len(self.input_names)
+
+    def initial_state(self, plant: dict[str, float] | None = None, p: np.ndarray | None = None) -> np.ndarray:
+        """Full initial state: plant values by name (omitted = 0), controller states 0; under flight
+        conditions the extra states as :meth:`FlightModel.initial_extra` (``p``: default values)."""
         x0 = np.zeros(self.nx)
         for name, v in (plant or {}).items():
             x0[STATE_NAMES.index(name)] = v
+        if self.flight is not None:
+            values = self.layout.values(self.layout.vector() if p is None else p)
+            extra = self.flight.initial_extra(x0[: len(STATE_NAMES)], values)  # type: ignore[arg-type]
+            x0[self.nx - extra.size:] = extra
         return x0

@@ -40,8 +40,11 @@ DRIVER_VERSION = "6"  # part of every key: bump when the generated or driver cod
 _DRIVER = r"""
 /* ---- workbench horizon driver (version {version}) ----
    Grid t_k = T[k], k = 0..N (N = WB_N steps): X[:, 0] = x0, X[:, k+1] = step_x(X[:, k], T[k]),
-   Y[:, k] = step_y(X[:, k], T[k]); the state after the last output point is not kept. */
+   Y[:, k] = step_y(X[:, k], T[k]); the state after the last output point is not kept.
+   With per-step inputs (WB_NV > 0) the step also reads column k of V (nv x (N+1)), like T. */
 #define WB_N {n}
+#define WB_NV {nv}
+#define WB_NIN {nin}
 #define WB_NX {nx}
 #define WB_NY {ny}
 #define WB_NP {np}
@@ -62,6 +65,9 @@ static const casadi_int wb_sp_p[3] = {{WB_NP, 1, 1}};
 static const casadi_int wb_sp_w[3] = {{WB_NW, 1, 1}};
 static const casadi_int wb_sp_X[3] = {{WB_NX, WB_N + 1, 1}};
 static const casadi_int wb_sp_Y[3] = {{WB_NY, WB_N + 1, 1}};
+#if WB_NV
+static const casadi_int wb_sp_V[3] = {{WB_NV, WB_N + 1, 1}};
+#endif
 
 static void wb_copy(const casadi_real* src, casadi_real* dst, casadi_int n) {{
   casadi_int i;
@@ -71,7 +77,7 @@ static void wb_copy(const casadi_real* src, casadi_real* dst, casadi_int n) {{
 /* Forward loop into X (nx x (N+1)) and Y (ny x (N+1)); either may be NULL (X: two scratch
    columns hold the state).  Uses 3 nx doubles of w, then the step's own work. */
 static int wb_forward(const casadi_real* x0, const casadi_real* T, const casadi_real* p,
-                      const casadi_real* wv, casadi_real* X, casadi_real* Y,
+                      const casadi_real* wv, const casadi_real* V, casadi_real* X, casadi_real* Y,
                       const casadi_real** a, casadi_real** r, casadi_int* iw, casadi_real* w) {{
   casadi_real* scratch = w;
   casadi_real* x = X ? X : scratch;
@@ -80,6 +86,9 @@ static int wb_forward(const casadi_real* x0, const casadi_real* T, const casadi_
   wb_copy(x0, x, WB_NX);
   for (k = 0; k <= WB_N; ++k) {{
     a[0] = x; a[1] = T ? T + k : 0; a[2] = p; a[3] = wv;
+#if WB_NV
+    a[4] = V ? V + k * WB_NV : 0;
+#endif
     r[0] = k == WB_N ? scratch + 2 * WB_NX : X ? X + (k + 1) * WB_NX : scratch + ((k + 1) % 2) * WB_NX;
     r[1] = Y ? Y + k * WB_NY : 0;
     if ({step}(a, r, iw, w, 0)) return 1;
@@ -90,26 +99,31 @@ static int wb_forward(const casadi_real* x0, const casadi_real* T, const casadi_
 
 CASADI_SYMBOL_EXPORT int sim(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {{
   WB_LOCAL_POINTERS;
-  return wb_forward(arg[0], arg[1], arg[2], arg[3], res[0], res[1], a, r, iw, w);
+  return wb_forward(arg[0], arg[1], arg[2], arg[3], WB_NV ? arg[WB_NIN - 1] : 0, res[0], res[1], a, r, iw, w);
 }}
 
-/* Tangents: arg = (x0, T, p, w, out_X, out_Y, fwd_x0, fwd_T, fwd_p, fwd_w), res = (fwd_X, fwd_Y). */
+/* Tangents: arg = (x0, T, p, w[, V], out_X, out_Y, fwd_x0, fwd_T, fwd_p, fwd_w[, fwd_V]), res = (fwd_X, fwd_Y). */
 CASADI_SYMBOL_EXPORT int fwd1_sim(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {{
   WB_LOCAL_POINTERS;
   casadi_real* traj = w;
   casadi_real* dX = res[0] ? res[0] : traj + (WB_N + 1) * WB_NX;
-  const casadi_real* X = arg[4];
+  const casadi_real* X = arg[WB_NIN];
   casadi_int k;
   w += 2 * (WB_N + 1) * WB_NX;
   if (!X) {{
-    if (wb_forward(arg[0], arg[1], arg[2], arg[3], traj, 0, a, r, iw, w)) return 1;
+    if (wb_forward(arg[0], arg[1], arg[2], arg[3], WB_NV ? arg[WB_NIN - 1] : 0, traj, 0, a, r, iw, w)) return 1;
     X = traj;
   }}
-  wb_copy(arg[6], dX, WB_NX);
+  wb_copy(arg[WB_NIN + 2], dX, WB_NX);
   for (k = 0; k <= WB_N; ++k) {{
     a[0] = X + k * WB_NX; a[1] = arg[1] ? arg[1] + k : 0; a[2] = arg[2]; a[3] = arg[3];
-    a[4] = 0; a[5] = 0;
-    a[6] = dX + k * WB_NX; a[7] = arg[7] ? arg[7] + k : 0; a[8] = arg[8]; a[9] = arg[9];
+    a[WB_NIN] = 0; a[WB_NIN + 1] = 0;
+    a[WB_NIN + 2] = dX + k * WB_NX; a[WB_NIN + 3] = arg[WB_NIN + 3] ? arg[WB_NIN + 3] + k : 0;
+    a[WB_NIN + 4] = arg[WB_NIN + 4]; a[WB_NIN + 5] = arg[WB_NIN + 5];
+#if WB_NV
+    a[4] = arg[4] ? arg[4] + k * WB_NV : 0;
+    a[WB_NIN + 6] = arg[WB_NIN + 6] ? arg[WB_NIN + 6] + k * WB_NV : 0;
+#endif
     r[0] = k < WB_N ? dX + (k + 1) * WB_NX : w;
     r[1] = res[1] ? res[1] + k * WB_NY : 0;
     if ({step_fwd}(a, r, iw, w + WB_NX, 0)) return 1;
@@ -117,7 +131,7 @@ CASADI_SYMBOL_EXPORT int fwd1_sim(const casadi_real** arg, casadi_real** res, ca
   return 0;
 }}
 
-/* Adjoint: arg = (x0, T, p, w, out_X, out_Y, adj_X, adj_Y), res = (adj_x0, adj_T, adj_p, adj_w). */
+/* Adjoint: arg = (x0, T, p, w[, V], out_X, out_Y, adj_X, adj_Y), res = (adj_x0, adj_T, adj_p, adj_w[, adj_V]). */
 CASADI_SYMBOL_EXPORT int adj1_sim(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {{
   WB_LOCAL_POINTERS;
   casadi_real* traj = w;
@@ -125,12 +139,12 @@ CASADI_SYMBOL_EXPORT int adj1_sim(const casadi_real** arg, casadi_real** res, ca
   casadi_real* seed = lam + WB_NX;
   casadi_real* gp = seed + WB_NX;
   casadi_real* gw = gp + WB_NP;
-  const casadi_real* X = arg[4];
-  const casadi_real* adj_X = arg[6];
+  const casadi_real* X = arg[WB_NIN];
+  const casadi_real* adj_X = arg[WB_NIN + 2];
   casadi_int k, i;
   w = gw + WB_NW;
   if (!X) {{
-    if (wb_forward(arg[0], arg[1], arg[2], arg[3], traj, 0, a, r, iw, w)) return 1;
+    if (wb_forward(arg[0], arg[1], arg[2], arg[3], WB_NV ? arg[WB_NIN - 1] : 0, traj, 0, a, r, iw, w)) return 1;
     X = traj;
   }}
   for (i = 0; i < WB_NX; ++i) lam[i] = 0;
@@ -140,9 +154,13 @@ CASADI_SYMBOL_EXPORT int adj1_sim(const casadi_real** arg, casadi_real** res, ca
     /* lam: adjoint of X[:, k+1] from the later steps (0 past the last point) */
     for (i = 0; i < WB_NX; ++i) seed[i] = lam[i] + (adj_X && k < WB_N ? adj_X[(k + 1) * WB_NX + i] : 0);
     a[0] = X + k * WB_NX; a[1] = arg[1] ? arg[1] + k : 0; a[2] = arg[2]; a[3] = arg[3];
-    a[4] = 0; a[5] = 0;
-    a[6] = seed; a[7] = arg[7] ? arg[7] + k * WB_NY : 0;
+    a[WB_NIN] = 0; a[WB_NIN + 1] = 0;
+    a[WB_NIN + 2] = seed; a[WB_NIN + 3] = arg[WB_NIN + 3] ? arg[WB_NIN + 3] + k * WB_NY : 0;
     r[0] = lam; r[1] = res[1] ? res[1] + k : 0; r[2] = gp; r[3] = gw;
+#if WB_NV
+    a[4] = arg[4] ? arg[4] + k * WB_NV : 0;
+    r[4] = res[4] ? res[4] + k * WB_NV : 0;
+#endif
     if ({step_adj}(a, r, iw, w, 0)) return 1;
     if (res[2]) for (i = 0; i < WB_NP; ++i) res[2][i] += gp[i];
     if (res[3]) for (i = 0; i < WB_NW; ++i) res[3][i] += gw[i];
@@ -175,7 +193,8 @@ CASADI_SYMBOL_EXPORT int {name}_work(casadi_int* sz_arg, casadi_int* sz_res, cas
 
 _NOMINAL_IN = ("x0", "T", "p", "w")
 _NOMINAL_OUT = ("X", "Y")
-_SPARSITY = {"x0": "wb_sp_x", "T": "wb_sp_T", "p": "wb_sp_p", "w": "wb_sp_w", "X": "wb_sp_X", "Y": "wb_sp_Y"}
+_SPARSITY = {"x0": "wb_sp_x", "T": "wb_sp_T", "p": "wb_sp_p", "w": "wb_sp_w", "X": "wb_sp_X", "Y": "wb_sp_Y",
+             "V": "wb_sp_V"}
 
 
 def _meta(name: str, ins: list[tuple[str, str]], outs: list[tuple[str, str]], extra_w: str) -> str:
@@ -188,14 +207,15 @@ def _meta(name: str, ins: list[tuple[str, str]], outs: list[tuple[str, str]], ex
         nm_in=join([f'"{n}"' for n, _ in ins]), nm_out=join([f'"{n}"' for n, _ in outs]))
 
 
-def _signatures() -> str:
-    nominal_in = [(n, n) for n in _NOMINAL_IN]
+def _signatures(nv: int) -> str:
+    ins = _NOMINAL_IN + (("V",) if nv else ())
+    nominal_in = [(n, n) for n in ins]
     nominal_out = [(n, n) for n in _NOMINAL_OUT]
     outs_as_in = [(f"out_{n}", n) for n in _NOMINAL_OUT]
-    fwd_in = nominal_in + outs_as_in + [(f"fwd_{n}", n) for n in _NOMINAL_IN]
+    fwd_in = nominal_in + outs_as_in + [(f"fwd_{n}", n) for n in ins]
     fwd_out = [(f"fwd_{n}", n) for n in _NOMINAL_OUT]
     adj_in = nominal_in + outs_as_in + [(f"adj_{n}", n) for n in _NOMINAL_OUT]
-    adj_out = [(f"adj_{n}", n) for n in _NOMINAL_IN]
+    adj_out = [(f"adj_{n}", n) for n in ins]
     return (_meta("sim", nominal_in, nominal_out, "3 * WB_NX")
             + _meta("fwd1_sim", fwd_in, fwd_out, "(2 * WB_N + 6) * WB_NX")
             + _meta("adj1_sim", adj_in, adj_out, "(WB_N + 6) * WB_NX + WB_NP + WB_NW"))
@@ -256,12 +276,14 @@ def step_key_source(step: ca.Function) -> str:
 
 
 def driver_source(step: ca.Function, n_steps: int, work: dict[str, int]) -> str:
-    """C of the driver library for ``n_steps`` steps; ``work``: the step functions' largest work sizes."""
+    """C of the driver library for ``n_steps`` steps; ``work``: the step functions' largest work sizes.
+    A step with a fifth input ``v`` (per-step inputs) gives a loop with a fifth input ``V``."""
     names = {"step": STEP, "step_fwd": STEP_FWD, "step_adj": STEP_ADJ}
+    nv = step.nnz_in(4) if step.n_in() == 5 else 0
     return (_PRELUDE.format(**names)
             + _DRIVER.format(version=DRIVER_VERSION, n=n_steps, nx=step.nnz_out(0), ny=step.nnz_out(1),
-                             np=step.nnz_in(2), nw=step.nnz_in(3), **names, **work)
-            + _signatures())
+                             np=step.nnz_in(2), nw=step.nnz_in(3), nv=nv, nin=step.n_in(), **names, **work)
+            + _signatures(nv))
 
 
 def _work(path: Path) -> dict[str, int]:

@@ -65,7 +65,11 @@ def step_function(model: ClosedLoop, dt: float) -> ca.Function:
 
     Dense outputs (structurally zero signals, e.g. d1 = 0, as stored zeros) and common
     subexpressions merged (``casadi.cse``: the two mid-point stages share their
-    reference evaluations; 4 164 -> 2 984 instructions on the paper study)."""
+    reference evaluations; 4 164 -> 2 984 instructions on the paper study).  Under flight
+    conditions the step of :class:`~workbench.model.conditions.FlightModel`, with the per-step
+    input ``v``: ``(x, t, p, w, v) -> (x_next, y)``."""
+    if model.flight is not None:
+        return model.flight.step(dt)
     step = rk4_step(model.ode, dt)
     x, t, p, w = step.sx_in()
     outs = ca.cse([ca.densify(step(x, t, p, w)), ca.densify(model.outputs(t, x, p, w))])
@@ -79,85 +83,111 @@ def step_function(model: ClosedLoop, dt: float) -> ca.Function:
 BLOCK_STEPS = 20
 
 
+def stepped(step: ca.Function) -> bool:
+    """Whether ``step`` takes the per-step input ``v`` (flight conditions with ``nv > 0``)."""
+    return step.n_in() == 5
+
+
 def block(step: ca.Function, k: int) -> ca.Function:
-    """``k`` steps of ``step_function`` as one SX function ``(x, T[1 x k], p, w) -> (X_next, Y)``.
+    """``k`` steps of ``step_function`` as one SX function ``(x, T[1 x k], p, w[, V[nv x k]]) -> (X_next, Y)``.
 
     ``X_next`` holds the states after each step, ``Y`` the signals at the
-    points ``T`` (the state before each step)."""
+    points ``T`` (the state before each step); column ``j`` of ``V`` is step ``j``'s input."""
     x, p, w = (ca.SX.sym(n, step.size_in(n)) for n in ("x", "p", "w"))
     T = ca.SX.sym("T", 1, k)
+    V = ca.SX.sym("V", step.size1_in(4) if stepped(step) else 0, k)
     xs, ys, xk = [], [], x
     for j in range(k):
-        xk, y = step(xk, T[0, j], p, w)
+        xk, y = step(xk, T[0, j], p, w, *([V[:, j]] if stepped(step) else []))
         xs.append(xk)
         ys.append(y)
-    return ca.Function(f"rk4_block{k}", [x, T, p, w], [ca.horzcat(*xs), ca.horzcat(*ys)],
-                       ["x", "T", "p", "w"], ["X_next", "Y"])
+    ins, names = [x, T, p, w, V], ["x", "T", "p", "w", "V"]
+    n = 5 if stepped(step) else 4
+    return ca.Function(f"rk4_block{k}", ins[:n], [ca.horzcat(*xs), ca.horzcat(*ys)], names[:n], ["X_next", "Y"])
 
 
 def block_chain(step: ca.Function, grid: np.ndarray) -> ca.Function:
-    """The VM's ``simulate(x0, p, w) -> (X, Y)``: blocks of ``BLOCK_STEPS`` chained in MX."""
+    """The VM's ``simulate(x0, p, w[, V]) -> (X, Y)``: blocks of ``BLOCK_STEPS`` chained in MX."""
     x0, p, w = (ca.MX.sym(n, step.size_in(n)) for n in ("x", "p", "w"))
+    V = ca.MX.sym("V", step.size1_in(4) if stepped(step) else 0, grid.size)
+    extra = (lambda a, b: [V[:, a:b]]) if stepped(step) else (lambda a, b: [])
     blocks: dict[int, ca.Function] = {}
     xs, ys, x = [x0], [], x0
     for start in range(0, grid.size - 1, BLOCK_STEPS):
-        times = grid[start: min(start + BLOCK_STEPS, grid.size - 1)]
+        stop = min(start + BLOCK_STEPS, grid.size - 1)
+        times = grid[start:stop]
         if times.size not in blocks:
             blocks[times.size] = block(step, times.size)
-        X_next, Y = blocks[times.size](x, ca.DM(times).T, p, w)
+        X_next, Y = blocks[times.size](x, ca.DM(times).T, p, w, *extra(start, stop))
         xs.append(X_next)
         ys.append(Y)
         x = X_next[:, -1]
-    ys.append(step(x, grid[-1], p, w)[1])
-    return ca.Function("simulate", [x0, p, w], [ca.horzcat(*xs), ca.horzcat(*ys)], ["x0", "p", "w"], ["X", "Y"])
+    ys.append(step(x, grid[-1], p, w, *extra(grid.size - 1, grid.size))[1])
+    ins, names = ([x0, p, w, V], ["x0", "p", "w", "V"]) if stepped(step) else ([x0, p, w], ["x0", "p", "w"])
+    return ca.Function("simulate", ins, [ca.horzcat(*xs), ca.horzcat(*ys)], names, ["X", "Y"])
 
 
 @dataclass(frozen=True)
 class Simulation:
     """``simulate(x0, p, w) -> (X, Y)``: states and signals on the whole grid.
 
-    ``kernel`` is the native horizon loop ``sim(x0, T, p, w)`` (workbench.simulation.native)
+    ``kernel`` is the native horizon loop ``sim(x0, T, p, w[, V])`` (workbench.simulation.native)
     when a C compiler is available, else None and ``function`` is a chain of SX blocks on
-    CasADi's VM; both give the same numbers and the same exact derivatives."""
+    CasADi's VM; both give the same numbers and the same exact derivatives.
+
+    Under flight conditions with per-step inputs (``model.nv > 0``) ``inputs`` is the nominal
+    ``V`` (nv x (N+1): sample clock, noise draws), used wherever no other ``V`` is given, so every
+    graph built on ``(x0, p, w)`` (metrics, cost, gradients) runs at these fixed draws."""
 
     model: ClosedLoop
     horizon: Horizon
+    inputs: np.ndarray | None = None
     function: ca.Function = field(init=False)
     kernel: ca.Function | None = field(init=False)
 
     def __post_init__(self) -> None:
         m, grid = self.model, self.horizon.grid
+        if m.nv and (self.inputs is None or np.shape(self.inputs) != (m.nv, grid.size)):
+            raise ValueError(f"the model takes per-step inputs {m.input_names}: inputs must be {m.nv} x {grid.size}")
         step = step_function(m, self.horizon.dt)
         kernel = horizon_kernel(step, self.horizon.steps, JitConfig.from_env())
         object.__setattr__(self, "kernel", kernel)
+        x0, p, w = (ca.MX.sym(n, step.size_in(n)) for n in ("x", "p", "w"))
         if kernel is None:
-            f = block_chain(step, grid)
+            chain = block_chain(step, grid)
+            nominal = ca.Function("simulate", [x0, p, w], chain(x0, p, w, ca.DM(self.inputs)), ["x0", "p", "w"], ["X", "Y"])
+            f = nominal if m.nv else chain
+            object.__setattr__(self, "_chain", chain)
         else:
-            x0, p, w = (ca.MX.sym(n, step.size_in(n)) for n in ("x", "p", "w"))
             f = ca.Function("simulate", [x0, p, w], list(self.symbolic(x0, p, w)), ["x0", "p", "w"], ["X", "Y"])
         assert not f.has_free()
         object.__setattr__(self, "function", f)
 
-    def symbolic(self, x0: ca.MX, p: ca.MX, w: ca.MX) -> tuple[ca.MX, ca.MX]:
-        """``(X, Y)`` as MX expressions of ``x0, p, w``, for graphs built on the simulation (metrics,
-        batches): the native loop is called directly, not through a nested Function (one copy less)."""
+    def symbolic(self, x0: ca.MX, p: ca.MX, w: ca.MX, V: ca.MX | None = None) -> tuple[ca.MX, ca.MX]:
+        """``(X, Y)`` as MX expressions of ``x0, p, w`` (and ``V``, default the nominal inputs), for graphs
+        built on the simulation (metrics, batches): the native loop is called directly, not through a
+        nested Function (one copy less)."""
+        extra = [ca.DM(self.inputs) if V is None else V] if self.model.nv else []
         if self.kernel is None:
-            out = self.function(x0=x0, p=p, w=w)
-            return out["X"], out["Y"]
-        X, Y = self.kernel(x0, ca.DM(self.horizon.grid).T, p, w)
+            X, Y = self._chain(x0, p, w, *extra) if self.model.nv else self.function(x0, p, w)  # type: ignore[attr-defined]
+            return X, Y
+        X, Y = self.kernel(x0, ca.DM(self.horizon.grid).T, p, w, *extra)
         return X, Y
 
     @property
     def backend(self) -> str:
         return "vm" if self.kernel is None else "native"
 
-    def run(self, x0: np.ndarray, p: np.ndarray, w: np.ndarray | None = None) -> Trajectory:
-        """Evaluate the simulation (the native loop directly, when there is one) and name its rows."""
+    def run(self, x0: np.ndarray, p: np.ndarray, w: np.ndarray | None = None, V: np.ndarray | None = None) -> Trajectory:
+        """Evaluate the simulation (the native loop directly, when there is one) and name its rows;
+        ``V``: per-step inputs of this run (default the nominal ``inputs``)."""
         w = np.zeros(0) if w is None else w
+        extra = (self.inputs if V is None else V,) if self.model.nv else ()
         if self.kernel is None:
-            X, Y = evaluate_dense(self.function, (x0, p, w))
+            f = self._chain if self.model.nv else self.function  # type: ignore[attr-defined]
+            X, Y = evaluate_dense(f, (x0, p, w, *extra))
         else:
-            X, Y = evaluate_dense(self.kernel, (x0, self.horizon.grid, p, w))
+            X, Y = evaluate_dense(self.kernel, (x0, self.horizon.grid, p, w, *extra))
         return Trajectory(
             t=self.horizon.grid,
             states=X,
