@@ -36,6 +36,40 @@ class Experiment:
     def kind(self) -> str:
         return self.study.role(self.role).kind
 
+    @property
+    def V(self) -> np.ndarray | None:
+        """The nominal per-step inputs (sample clock, the sensors' seeded noise), or None (idealised loop)."""
+        return self.simulation.inputs
+
+    def run_inputs(self, seeds: np.ndarray) -> np.ndarray:
+        """Per-step inputs of each run: (runs, nv, N+1), the noise drawn from each run's seed
+        (common random numbers: fixed per seed, so a run's gradients are exact).
+
+        >>> exp.run_inputs(np.array([7])).shape  # doctest: +SKIP
+        (1, 5, 30001)
+        """
+        c, h = self.model.conditions, self.simulation.horizon
+        if c is None or not self.model.nv:
+            return np.zeros((len(seeds), 0, h.steps + 1))
+        return np.stack([c.inputs(h.steps, h.dt, int(s)) for s in seeds])
+
+    def parameter_draws(self, seeds: np.ndarray, p: np.ndarray | None = None) -> np.ndarray:
+        """``P`` (len(p) x runs): ``p`` (default the study's) with the ``[uncertainty]`` deviations of
+        each run's seed; every column equals ``p`` without that section.
+
+        >>> exp.parameter_draws(np.array([1, 2])).shape  # doctest: +SKIP
+        (75, 2)
+        """
+        base = self.p if p is None else np.asarray(p, dtype=float)
+        P = np.repeat(base[:, None], len(seeds), axis=1)
+        c = self.model.conditions
+        if c is None or c.uncertainty is None:
+            return P
+        for k, s in enumerate(seeds):
+            for name, value in c.uncertainty.deviations(int(s)).items():
+                P[self.model.layout.slice(name), k] = value
+        return P
+
 
 # Monte Carlo expressions may use rand1 .. rand{MAX_RANDS}, each an independent U(0, 1) draw per run.
 MAX_RANDS = 64
@@ -89,9 +123,11 @@ def build_experiment(study: Study, role: str = "controller", montecarlo: bool = 
     if kind not in CONTROLLERS:
         raise StudyError(study.path, f"{role}.kind",
                          f"unknown controller {kind!r}{suggest(kind, kinds)}; allowed: {', '.join(kinds)}")
-    model = ClosedLoop(CONTROLLERS[kind](), scenario_from_study(study, montecarlo))
+    model = ClosedLoop(CONTROLLERS[kind](), scenario_from_study(study, montecarlo), study.conditions)
     p = parameter_values(study, model, role)
     horizon = Horizon(study.simulation.duration, study.simulation.dt)
-    return Experiment(study=study, model=model, simulation=Simulation(model, horizon),
-                      x0=model.initial_state(dict(study.initial)), p=p,
+    conditions = study.conditions
+    inputs = conditions.inputs(horizon.steps, horizon.dt) if conditions is not None and model.nv else None
+    return Experiment(study=study, model=model, simulation=Simulation(model, horizon, inputs),
+                      x0=model.initial_state(dict(study.initial), p), p=p,
                       w=np.full(model.scenario.w.numel(), 0.5), role=role)

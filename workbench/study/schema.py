@@ -17,12 +17,15 @@ from types import MappingProxyType
 from typing import Any
 
 from workbench.errors import InputError
+from workbench.model.conditions import FlightConditions
 from workbench.model.parameters import suggest
 from workbench.model.plant import DISTURBANCE_NAMES, STATE_NAMES, TRACKED
+from workbench.study.flight import SECTIONS as FLIGHT_SECTIONS
+from workbench.study.flight import FlightSpecError, parse_conditions
 from workbench.tuning.spec import TuningSpec, TuningSpecError, parse_tuning
 
 SECTIONS = ("name", "description", "simulation", "initial", "reference", "disturbance", "plant", "controller",
-            "baseline", "montecarlo", "tuning")
+            "baseline", "montecarlo", "tuning", *FLIGHT_SECTIONS)
 MONTECARLO_FIELDS = ("runs", "seed", "disturbance")
 MAX_RUNS = 100_000
 SIMULATION_FIELDS = ("duration", "dt")
@@ -77,6 +80,7 @@ class Study:
     montecarlo: MonteCarloSpec = field(default_factory=MonteCarloSpec)
     tuning: TuningSpec | None = None
     gains_file: str | None = None  # a --gains fragment merged over the study (its hash is in sha256)
+    conditions: FlightConditions | None = None  # [actuators], [sampling], [sensors], [uncertainty]; None: idealised
 
     @property
     def source(self) -> str:
@@ -130,7 +134,15 @@ def parse_study(data: Mapping[str, Any], path: str = "<study>", sha256: str = ""
         baseline=_controller(path, "baseline", data.get("baseline")) if "baseline" in data else None,
         montecarlo=_montecarlo(path, data.get("montecarlo")),
         tuning=_tuning(path, data.get("tuning")),
+        conditions=_conditions(path, data, _simulation(path, sim).dt),
     )
+
+
+def _conditions(path: str, data: Mapping[str, Any], dt: float) -> FlightConditions | None:
+    try:
+        return parse_conditions(data, dt)
+    except FlightSpecError as exc:
+        raise StudyError(path, exc.field, exc.rule) from None
 
 
 def _tuning(path: str, value: Any) -> TuningSpec | None:
