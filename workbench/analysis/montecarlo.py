@@ -1,7 +1,9 @@
 """Monte Carlo study (68)-(69): seeded draws, one batched evaluation, summary statistics.
 
 Each run has its own integer seed derived from the study seed, so any run,
-failed or not, is reproduced alone with ``--run-seed``.
+failed or not, is reproduced alone with ``--run-seed``.  Under flight conditions the
+run seed also draws the run's sensor noise (its ``V``) and its plant parameters
+(``[uncertainty]``), each from its own stream, so the disturbance draws are unchanged.
 """
 
 from __future__ import annotations
@@ -73,13 +75,18 @@ def run_montecarlo(exp: Experiment, runs: int, seed: int, threads: int | None = 
     seeds = run_seeds(seed, runs) if only_seeds is None else np.asarray(only_seeds, dtype=np.uint64)
     W = np.column_stack([draws(s, n) for s in seeds]) if n else np.zeros((0, seeds.size))
     batch = Batch(exp.simulation, ROWS)
-    S = batch.evaluate(exp.x0, exp.p, W, threads=threads, progress=progress)
+    P = exp.parameter_draws(seeds)
+    V = exp.run_inputs(seeds) if exp.model.nv else None
+    S = batch.evaluate(exp.x0, P, W, threads=threads, progress=progress, V=V)
+    uncertain = [n for n in exp.model.layout.names if n.startswith("delta_")]
     t = exp.simulation.horizon.grid
     scale = np.array([DISPLAY_SCALE[c] for c in TRACKED])[:, None]
     per_run, failed = [], []
     for k, s in enumerate(seeds):
         fail = _failure(t, S[k])
         record = {"run": k, "run_seed": int(s), "draws": W[:, k].tolist()}
+        if uncertain:
+            record["plant_deviations"] = {name: float(P[exp.model.layout.slice(name), k][0]) for name in uncertain}
         if fail is None:
             record["metrics"] = metrics_from_errors(scale * S[k, : len(ERRORS)])
         else:

@@ -10,7 +10,9 @@ One step of length ``dt`` of the loop under conditions, ``step(x, t, p, w, v) ->
   as in the idealised loop) or, with ``[sampling]``, once per sample period ``Ts = M dt``: on a
   sample step (``v[0] = 1``, the sample clock) it reads the (delayed) measurement, its states
   advance by one forward-Euler step of length ``Ts`` (a discrete-time controller), and its
-  control is held (zero-order hold, a state) until the next sample;
+  control is held (zero-order hold, a state) until the next sample.  The clock row of ``V``
+  holds ``Ts`` at a sample step and 0 elsewhere, so the rate is data: one compiled step serves
+  every rate;
 * the measurement of a noisy channel is ``x + sigma xi_k`` (``xi_k`` the channel's entry of
   ``v``, a standard normal draw held over step ``k``), optionally through an analogue
   first-order low-pass (a state, integrated with the plant: an anti-aliasing filter);
@@ -53,7 +55,6 @@ DISTRIBUTIONS: tuple[str, ...] = ("uniform", "normal")
 # 100 % / NORMAL_TRUNCATION keeps every drawn parameter positive.
 NORMAL_TRUNCATION = 3.0
 CLOCK = "clock"
-CLOCK_THRESHOLD = 0.5  # the clock row of V is 0 or 1
 COMMAND_NAMES = tuple(f"{n}_cmd" for n in CONTROL_NAMES)
 # Independent random streams of one run seed (the disturbance draws use the seed alone).
 NOISE_STREAM, PLANT_STREAM = 1, 2
@@ -175,15 +176,16 @@ class FlightConditions:
         return tuple(out)
 
     def inputs(self, steps: int, dt: float, seed: int | None = None) -> np.ndarray:
-        """``V`` (nv x (steps + 1)): the sample clock and the noise draws of ``seed`` (default: the sensors' seed).
+        """``V`` (nv x (steps + 1)): the sample clock (``Ts`` at a sample step, else 0) and the noise draws
+        of ``seed`` (default: the sensors' seed).
 
         >>> FlightConditions(sampling=Sampling(500.0)).inputs(4, 0.001)
-        array([[1., 0., 1., 0., 1.]])
+        array([[0.002, 0.   , 0.002, 0.   , 0.002]])
         """
         rows = []
         if self.sampling is not None:
             ratio = self.sampling.ratio(dt)
-            rows.append((np.arange(steps + 1) % ratio == 0).astype(float))
+            rows.append(np.where(np.arange(steps + 1) % ratio == 0, 1.0 / self.sampling.rate, 0.0))
         if self.noise_channels:
             assert self.sensors is not None
             rng = np.random.default_rng([int(self.sensors.seed if seed is None else seed), NOISE_STREAM])
@@ -293,12 +295,6 @@ class FlightModel:
     def lowpass(self) -> bool:
         return self.conditions.sensors is not None and self.conditions.sensors.cutoff is not None
 
-    @property
-    def sample_period(self) -> float:
-        """``Ts = 1 / rate`` (s)."""
-        assert self.conditions.sampling is not None
-        return 1.0 / self.conditions.sampling.rate
-
     def _extra_states(self) -> tuple[str, ...]:
         c = self.conditions
         names: list[str] = list(act.LAG_STATE_NAMES) if self.lag else []
@@ -383,11 +379,12 @@ class FlightModel:
         return self.controller.law(ctx, xc)
 
     def _jump(self, parts: Mapping[str, ca.SX], measured: ca.SX, law: ControlLaw, v: ca.SX) -> dict[str, ca.SX]:
-        """The state after a sample step's jump (unchanged when the clock ``v[0]`` is 0)."""
-        clock = v[0] > CLOCK_THRESHOLD
+        """The state after a sample step's jump (unchanged when the clock ``v[0]`` is 0, else ``Ts``)."""
+        period = v[0]
+        clock = period > 0
         delayed = parts["delayed"]
         out = dict(parts)
-        out["controller"] = ca.if_else(clock, parts["controller"] + self.sample_period * law.state_dot, parts["controller"])
+        out["controller"] = ca.if_else(clock, parts["controller"] + period * law.state_dot, parts["controller"])
         out["held"] = ca.if_else(clock, law.u, parts["held"])
         if delayed.numel():
             out["delayed"] = ca.if_else(clock, ca.vertcat(measured, delayed[: -len(STATE_NAMES)]), delayed)

@@ -24,7 +24,8 @@ def default_threads() -> int:
 
 @dataclass(frozen=True)
 class Batch:
-    """``selected(x0, p, w) -> S``: the named state and signal rows of one run."""
+    """``selected(x0, p, w[, V]) -> S``: the named state and signal rows of one run (``V``: its per-step
+    inputs, an input only when the model has some)."""
 
     simulation: Simulation
     names: tuple[str, ...]
@@ -36,7 +37,8 @@ class Batch:
     def __post_init__(self) -> None:
         sim, model = self.simulation.function, self.simulation.model
         x0, p, w = (ca.MX.sym(n, sim.size_in(n)) for n in ("x0", "p", "w"))
-        X, Y = self.simulation.symbolic(x0, p, w)
+        V = ca.MX.sym("V", model.nv, self.simulation.horizon.steps + 1)
+        X, Y = self.simulation.symbolic(x0, p, w, V if model.nv else None)
         rows = []
         for n in self.names:
             if n in model.state_names:
@@ -45,12 +47,16 @@ class Batch:
                 rows.append(Y[model.signal_names.index(n), :])
             else:
                 raise KeyError(f"no state or signal named {n!r}")
-        f = ca.Function("selected", [x0, p, w], [ca.densify(ca.vertcat(*rows))], ["x0", "p", "w"], ["S"])
+        ins, names = ([x0, p, w, V], ["x0", "p", "w", "V"]) if model.nv else ([x0, p, w], ["x0", "p", "w"])
+        f = ca.Function("selected", ins, [ca.densify(ca.vertcat(*rows))], names, ["S"])
         object.__setattr__(self, "function", f)
 
     def evaluate(self, x0: np.ndarray, p: np.ndarray, W: np.ndarray, threads: int | None = None,
-                 progress: Progress | None = None, chunk_per_thread: int = 1) -> np.ndarray:
+                 progress: Progress | None = None, chunk_per_thread: int = 1, V: np.ndarray | None = None) -> np.ndarray:
         """Runs over the columns of ``W`` (and of ``p`` if it has as many): (runs, rows, N+1).
+
+        ``V`` (runs, nv, N+1): each run's per-step inputs (default: the simulation's nominal ones for
+        every run); ignored by a model without per-step inputs.
 
         Chunks of ``threads * chunk_per_thread`` runs, one threaded map call each.  One run per
         thread per chunk was measured fastest (50 runs, 2 threads: median 3.0 s against 3.7 s with
@@ -63,6 +69,9 @@ class Batch:
         threads = threads or default_threads()
         chunk = max(1, threads * chunk_per_thread)
         points = self.simulation.horizon.steps + 1
+        nv = self.simulation.model.nv
+        if nv and V is not None and np.shape(V) != (runs, nv, points):
+            raise ValueError(f"V must be (runs, nv, N+1) = ({runs}, {nv}, {points}), got {np.shape(V)}")
         out = np.empty((runs, len(self.names), points))
         for start in range(0, runs, chunk):
             n = min(chunk, runs - start)
@@ -72,12 +81,19 @@ class Batch:
             cols = slice(start, start + n)
             pc = np.repeat(P, n, axis=1) if P.shape[1] == 1 else P[:, cols]
             x0n = np.repeat(np.asarray(x0, dtype=float).reshape(-1, 1), n, axis=1)
+            extra = (self._inputs(V, start, n),) if nv else ()
             # results written straight into numpy (a DM conversion costs as much as the runs)
-            S = self._maps[key](x0n, pc, W[:, cols])[0]  # (rows, n (N+1)): the transpose of the reused buffer
+            S = self._maps[key](x0n, pc, W[:, cols], *extra)[0]  # (rows, n (N+1)): the transpose of the reused buffer
             out[cols] = S.T.reshape(n, points, len(self.names)).transpose(0, 2, 1)  # one copy
             if progress is not None:
                 progress(start + n, runs)
         return out
+
+    def _inputs(self, V: np.ndarray | None, start: int, n: int) -> np.ndarray:
+        """The map's ``V`` input for runs ``start .. start + n``: their inputs side by side (nv x n (N+1))."""
+        if V is None:
+            return np.tile(np.asarray(self.simulation.inputs, dtype=float), (1, n))
+        return np.concatenate(list(V[start: start + n]), axis=1)
 
 
 def select(batch_out: np.ndarray, names: Sequence[str], batch: Batch) -> np.ndarray:
