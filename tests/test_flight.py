@@ -273,3 +273,17 @@ def test_bad_flight_sections_name_the_field(extra, field):
     with pytest.raises(StudyError) as err:
         parse_study(data, path="s.toml")
     assert err.value.field == field and "\n" not in str(err.value) and str(err.value).startswith("s.toml: ")
+
+
+def test_bench_row_times_flight_conditions_against_the_idealised_loop():
+    from workbench.bench import measure
+    from workbench.bench.runner import format_table
+
+    row = measure.flight_conditions(shortened(load_study(PAPER_STUDY), 0.05), repeats=1)
+    assert row["ratio"] == pytest.approx(row["flight_s"] / row["ideal_s"]) and np.isfinite(row["ratio"])
+    assert row["inputs"][0] == "clock" and "500 Hz" in row["conditions"]
+    res = {"simulation": {"warm_s": 1.0, "build_s": 0.0}, "simulation_vm": {"warm_s": 1.0, "build_s": 0.0},
+           "flight": row, "duration_s": 30.0, "dt_s": 0.001, "repeats": 1, "study": "s",
+           "machine": {"platform": "p", "cpu_count": 2}, "versions": {},
+           "jit": {"compiler_version": None, "flags": [], "vm_block_steps": 20, "cache_dir": "c"}}
+    assert "flight conditions on: 30 s simulation" in format_table(res)

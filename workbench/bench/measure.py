@@ -31,7 +31,7 @@ from workbench.model.plant import PLANT_SPECS
 from workbench.simulation import compile as jit
 from workbench.simulation import rk4
 from workbench.study.build import Experiment, build_experiment
-from workbench.study.schema import SimulationSpec, Study
+from workbench.study.schema import SimulationSpec, Study, load_study
 
 
 def machine() -> dict:
@@ -136,6 +136,50 @@ def simulation(study: Study, repeats: int, jit_enabled: bool) -> tuple[dict, Exp
     return {"build_s": build_s, "warm_s": warm, "samples_s": samples,
             "blocks": [{"name": e.name, "outcome": e.outcome, "seconds": e.seconds, "instructions": e.instructions}
                        for e in events]}, exp
+
+
+# The conditions of the flight-conditions row: those of this study file (all four on).
+FLIGHT_STUDY = Path(__file__).resolve().parents[2] / "studies" / "flight.toml"
+
+
+def flight_conditions(study: Study, repeats: int) -> dict:
+    """The study's simulation with every flight condition on against the idealised loop, timed alternately
+    in this run (same horizon, same machine state); the conditions are the study's own, else those of
+    ``studies/flight.toml`` (rotor limits and lag, 500 Hz control with a delay, filtered noise, plant draws)."""
+    conditions = study.conditions or load_study(FLIGHT_STUDY).conditions
+    ideal = build_experiment(dataclasses.replace(study, conditions=None))
+    first = len(jit.EVENTS)
+    t0 = time.perf_counter()
+    flight = build_experiment(dataclasses.replace(study, conditions=conditions))
+    build_s = time.perf_counter() - t0
+    events = jit.EVENTS[first:]
+    runs = {"ideal": lambda: ideal.simulation.run(ideal.x0, ideal.p, ideal.w),
+            "flight": lambda: flight.simulation.run(flight.x0, flight.p, flight.w)}
+    samples: dict[str, list[float]] = {k: [] for k in runs}
+    for fn in runs.values():
+        fn()  # warm-up
+    for _ in range(max(3, repeats)):
+        for name, fn in runs.items():
+            samples[name].append(timed(fn, 1, warmup=False)[0])
+    ideal_s, flight_s = statistics.median(samples["ideal"]), statistics.median(samples["flight"])
+    return {"ideal_s": ideal_s, "flight_s": flight_s, "ratio": flight_s / ideal_s, "build_s": build_s,
+            "samples_s": samples, "states": flight.model.nx, "inputs": list(flight.model.input_names),
+            "instructions": [e.instructions for e in events], "conditions": conditions_summary(conditions)}
+
+
+def conditions_summary(conditions) -> str:
+    """One line: which conditions are on, with their main numbers."""
+    parts = []
+    if conditions.actuators is not None:
+        a = conditions.actuators
+        parts.append(f"rotors [{a.T_min:g}, {a.T_max:g}] N" + (f", lag {a.tau * 1e3:g} ms" if a.tau else ""))
+    if conditions.sampling is not None:
+        parts.append(f"{conditions.sampling.rate:g} Hz, delay {conditions.sampling.delay}")
+    if conditions.sensors is not None:
+        parts.append(f"noise on {len(conditions.sensors.std)} channels")
+    if conditions.uncertainty is not None:
+        parts.append(f"{len(conditions.uncertainty.spread)} uncertain parameters")
+    return "; ".join(parts)
 
 
 # ---------------------------------------------------------------------------

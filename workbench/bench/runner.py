@@ -40,6 +40,9 @@ def run_bench(study_path: Path, repeats: int | None = None, quick: bool = False,
     say("simulation (compiled, then CasADi VM)")
     res["simulation"], exp = m.simulation(study, repeats, jit_enabled=True)
     res["simulation_vm"], exp_vm = m.simulation(study, repeats, jit_enabled=False)
+    if want("flight"):
+        say("flight conditions on (compiled)")
+        res["flight"] = m.flight_conditions(study, repeats)
     if want("numpy"):
         d = min(T, NUMPY_DURATION[quick] if duration is None else T)
         say(f"numpy RK4 ({d:g} s)")
@@ -92,6 +95,11 @@ def format_table(res: dict) -> str:
     ours = sim["warm_s"]
     rows.append(("simulation, warm (compiled)", _s(ours), f"build {_s(sim['build_s'])}"))
     rows.append(("simulation, warm (CasADi VM)", _s(vm["warm_s"]), f"x{vm['warm_s'] / ours:.1f} ours; build {_s(vm['build_s'])}"))
+    if "flight" in res:
+        f = res["flight"]
+        rows.append((f"flight conditions on: {res['duration_s']:g} s simulation", _s(f["flight_s"]),
+                     f"x{f['ratio']:.2f} the idealised loop ({_s(f['ideal_s'])}, timed alternately; target <= x1.5); "
+                     f"{f['conditions']}"))
     if "numpy_rk4" in res:
         n = res["numpy_rk4"]
         rows.append((f"numpy RK4 loop ({n['duration_s']:g} s, x{n['scale']:g})", _s(n["scaled_s"]),
