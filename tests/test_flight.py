@@ -287,3 +287,28 @@ def test_bench_row_times_flight_conditions_against_the_idealised_loop():
            "machine": {"platform": "p", "cpu_count": 2}, "versions": {},
            "jit": {"compiler_version": None, "flags": [], "vm_block_steps": 20, "cache_dir": "c"}}
     assert "flight conditions on: 30 s simulation" in format_table(res)
+
+
+def test_cli_refuses_a_rate_that_is_not_a_whole_number_of_steps(tmp_path):
+    import subprocess
+    import sys
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text(FLIGHT_STUDY.read_text().replace("rate = 500.0", "rate = 300.0"))
+    out = subprocess.run([sys.executable, "-m", "workbench", "simulate", str(bad)], check=False, capture_output=True,
+                         text=True, cwd=ROOT, timeout=120)
+    lines = out.stderr.strip().splitlines()
+    assert out.returncode == 2 and len(lines) == 1 and "sampling.rate" in lines[0] and str(bad) in lines[0]
+
+
+def test_the_delay_line_feeds_the_controller_the_previous_sample(flight):
+    """delay = 1: after sample step k the line holds the measurement taken at k (the controller uses it at
+    the next sample); between samples it is held."""
+    exp = flight
+    tr = exp.simulation.run(exp.x0, exp.p)
+    clock = exp.V[0] > 0
+    k = np.flatnonzero(clock[:-1])
+    np.testing.assert_array_equal(tr["delayed1[x]"][k + 1], tr["x"][k])  # x: not a noisy channel
+    np.testing.assert_array_equal(tr["delayed1[z]"][k + 1], tr["lowpass[z]"][k])  # z: measured through the low-pass
+    held = np.flatnonzero(~clock[:-1])
+    np.testing.assert_array_equal(tr["delayed1[z]"][held + 1], tr["delayed1[z]"][held])

@@ -222,6 +222,7 @@ class FlightModel:
     ode: ca.Function = field(init=False)
     reset: ca.Function | None = field(init=False)
     outputs: ca.Function = field(init=False)
+    _sym: Mapping[str, ca.SX] = field(init=False, repr=False, compare=False)  # named entries of the symbolic p
 
     def __post_init__(self) -> None:
         c, ctrl = self.conditions, self.controller
@@ -237,7 +238,7 @@ class FlightModel:
         for s in specs:
             sym[s.name] = p[k: k + s.size]
             k += s.size
-        object.__setattr__(self, "_sym", sym)  # used while sealing only
+        object.__setattr__(self, "_sym", sym)
         parts = self._split(x)
         ins, in_names = [self.t, x, p, self.w, v], ["t", "x", "p", "w", "v"]
         sampled = c.sampling is not None

@@ -155,8 +155,8 @@ class Simulation:
         x0, p, w = (ca.MX.sym(n, step.size_in(n)) for n in ("x", "p", "w"))
         if kernel is None:
             chain = block_chain(step, grid)
-            f = (ca.Function("simulate", [x0, p, w], chain(x0, p, w, ca.DM(self.inputs)), ["x0", "p", "w"], ["X", "Y"])
-                 if m.nv else chain)
+            f = (ca.Function("simulate", [x0, p, w], list(chain(x0, p, w, self._nominal_inputs())), ["x0", "p", "w"],
+                             ["X", "Y"]) if m.nv else chain)
             object.__setattr__(self, "_chain", chain)
         else:
             f = ca.Function("simulate", [x0, p, w], list(self.symbolic(x0, p, w)), ["x0", "p", "w"], ["X", "Y"])
@@ -167,12 +167,16 @@ class Simulation:
         """``(X, Y)`` as MX expressions of ``x0, p, w`` (and ``V``, default the nominal inputs), for graphs
         built on the simulation (metrics, batches): the native loop is called directly, not through a
         nested Function (one copy less)."""
-        extra = [ca.DM(self.inputs) if V is None else V] if self.model.nv else []
+        extra = [self._nominal_inputs() if V is None else V] if self.model.nv else []
         if self.kernel is None:
             X, Y = self._chain(x0, p, w, *extra) if self.model.nv else self.function(x0, p, w)  # type: ignore[attr-defined]
             return X, Y
         X, Y = self.kernel(x0, ca.DM(self.horizon.grid).T, p, w, *extra)
         return X, Y
+
+    def _nominal_inputs(self) -> ca.DM:
+        assert self.inputs is not None
+        return ca.DM(np.asarray(self.inputs, dtype=float))
 
     @property
     def backend(self) -> str:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from types import MappingProxyType
 from typing import Any
 
 from workbench.model.conditions import (
@@ -63,8 +64,8 @@ def parse_conditions(data: Mapping[str, Any], dt: float) -> FlightConditions | N
 def _table(name: str, value: Any, allowed: tuple[str, ...] | None) -> Mapping[str, Any]:
     if not isinstance(value, dict):
         raise FlightSpecError(name, f"must be a table [{name}], got {type(value).__name__}")
-    for key in value if allowed is not None else ():
-        if key not in allowed:
+    for key in value:
+        if allowed is not None and key not in allowed:
             raise FlightSpecError(f"{name}.{key}", f"unknown field{suggest(key, allowed)}; allowed: {', '.join(allowed)}")
     return value
 
@@ -119,7 +120,7 @@ def _sensors(value: Any) -> Sensors:
     seed = t.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise FlightSpecError("sensors.seed", f"must be a non-negative integer, got {seed!r}")
-    return Sensors(std=values, cutoff=cutoff, seed=seed)
+    return Sensors(std=MappingProxyType(values), cutoff=cutoff, seed=seed)
 
 
 def _uncertainty(value: Any) -> Uncertainty:
@@ -138,4 +139,4 @@ def _uncertainty(value: Any) -> Uncertainty:
         if pct >= limit:
             raise FlightSpecError(f"{field}.{kind}", f"must be < {limit:g} % (the parameter must stay positive), got {pct:g}")
         spread[name] = (kind, pct)
-    return Uncertainty(spread=spread)
+    return Uncertainty(spread=MappingProxyType(spread))
