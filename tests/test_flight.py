@@ -281,12 +281,14 @@ def test_bench_row_times_flight_conditions_against_the_idealised_loop():
 
     row = measure.flight_conditions(shortened(load_study(PAPER_STUDY), 0.05), repeats=1)
     assert row["ratio"] == pytest.approx(row["flight_s"] / row["ideal_s"]) and np.isfinite(row["ratio"])
+    assert row["gradient_ratio"] == pytest.approx(row["flight_gradient_s"] / row["ideal_gradient_s"])
     assert row["inputs"][0] == "clock" and "500 Hz" in row["conditions"]
     res = {"simulation": {"warm_s": 1.0, "build_s": 0.0}, "simulation_vm": {"warm_s": 1.0, "build_s": 0.0},
            "flight": row, "duration_s": 30.0, "dt_s": 0.001, "repeats": 1, "study": "s",
            "machine": {"platform": "p", "cpu_count": 2}, "versions": {},
            "jit": {"compiler_version": None, "flags": [], "vm_block_steps": 20, "cache_dir": "c"}}
-    assert "flight conditions on: 30 s simulation" in format_table(res)
+    table = format_table(res)
+    assert "flight conditions on: 30 s simulation" in table and "flight conditions on: exact gradient" in table
 
 
 def test_cli_refuses_a_rate_that_is_not_a_whole_number_of_steps(tmp_path):
@@ -312,3 +314,17 @@ def test_the_delay_line_feeds_the_controller_the_previous_sample(flight):
     np.testing.assert_array_equal(tr["delayed1[z]"][k + 1], tr["lowpass[z]"][k])  # z: measured through the low-pass
     held = np.flatnonzero(~clock[:-1])
     np.testing.assert_array_equal(tr["delayed1[z]"][held + 1], tr["delayed1[z]"][held])
+
+
+def test_monte_carlo_draws_noise_and_plant_per_run_seed(flight):
+    from workbench.analysis.montecarlo import run_draws, run_montecarlo, run_seeds
+
+    seeds = run_seeds(3, 3)
+    d = run_draws(flight, seeds)
+    again = run_draws(flight, seeds[1:2])
+    np.testing.assert_array_equal(d.V[1], again.V[0])
+    np.testing.assert_array_equal(d.P[:, 1], again.P[:, 0])
+    mc = run_montecarlo(flight, runs=3, seed=3)
+    alone = run_montecarlo(flight, runs=1, seed=3, only_seeds=seeds[2:3])  # --run-seed reproduces a run alone
+    assert mc.per_run[2]["plant_deviations"] == alone.per_run[0]["plant_deviations"]
+    np.testing.assert_array_equal(mc.signals[2], alone.signals[0])

@@ -35,6 +35,33 @@ def draws(run_seed: int, n: int) -> np.ndarray:
 
 
 @dataclass(frozen=True)
+class RunDraws:
+    """Everything random about a set of runs, from their seeds: disturbance draws ``W`` (n_rand x runs),
+    parameter columns ``P`` (len(p) x runs, ``[uncertainty]`` deviations) and per-step inputs ``V``
+    ((runs, nv, N+1), sensor noise; None without per-step inputs)."""
+
+    seeds: np.ndarray
+    W: np.ndarray
+    P: np.ndarray
+    V: np.ndarray | None
+
+
+def run_draws(exp: Experiment, seeds: np.ndarray, p: np.ndarray | None = None) -> RunDraws:
+    """The draws of the runs ``seeds`` (see :func:`run_seeds`) around ``p`` (default the study's), for
+    Monte Carlo and robust tuning: K fixed runs are ``run_draws(exp, run_seeds(seed, K))``.
+
+    >>> d = run_draws(exp, run_seeds(0, 8))  # doctest: +SKIP
+    >>> d.P.shape[1], d.W.shape[1]  # doctest: +SKIP
+    (8, 8)
+    """
+    seeds = np.asarray(seeds, dtype=np.uint64)
+    n = exp.model.scenario.w.numel()
+    W = np.column_stack([draws(s, n) for s in seeds]) if n else np.zeros((0, seeds.size))
+    V = exp.run_inputs(seeds) if exp.model.nv else None
+    return RunDraws(seeds=seeds, W=W, P=exp.parameter_draws(seeds, p), V=V)
+
+
+@dataclass(frozen=True)
 class MonteCarloResult:
     t: np.ndarray
     run_seeds: np.ndarray
@@ -71,13 +98,11 @@ def _failure(t: np.ndarray, S: np.ndarray) -> dict | None:
 def run_montecarlo(exp: Experiment, runs: int, seed: int, threads: int | None = None,
                    progress: Progress | None = None, only_seeds: np.ndarray | None = None) -> MonteCarloResult:
     """All runs as one batched evaluation over the draws."""
-    n = exp.model.scenario.w.numel()
     seeds = run_seeds(seed, runs) if only_seeds is None else np.asarray(only_seeds, dtype=np.uint64)
-    W = np.column_stack([draws(s, n) for s in seeds]) if n else np.zeros((0, seeds.size))
+    d = run_draws(exp, seeds)
+    W, P = d.W, d.P
     batch = Batch(exp.simulation, ROWS)
-    P = exp.parameter_draws(seeds)
-    V = exp.run_inputs(seeds) if exp.model.nv else None
-    S = batch.evaluate(exp.x0, P, W, threads=threads, progress=progress, V=V)
+    S = batch.evaluate(exp.x0, P, W, threads=threads, progress=progress, V=d.V)
     uncertain = [n for n in exp.model.layout.names if n.startswith("delta_")]
     t = exp.simulation.horizon.grid
     scale = np.array([DISPLAY_SCALE[c] for c in TRACKED])[:, None]

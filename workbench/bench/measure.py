@@ -153,16 +153,22 @@ def flight_conditions(study: Study, repeats: int) -> dict:
     flight = build_experiment(dataclasses.replace(study, conditions=conditions))
     build_s = time.perf_counter() - t0
     events = jit.EVENTS[first:]
+    v = np.array([1.0 if k.startswith("rmse.") else 0.0 for k in METRIC_KEYS])  # cost = sum of rmse over channels
+    grads = {name: MetricGradients(TrackingMetrics(e.simulation)).function for name, e in (("ideal", ideal), ("flight", flight))}
     runs = {"ideal": lambda: ideal.simulation.run(ideal.x0, ideal.p, ideal.w),
-            "flight": lambda: flight.simulation.run(flight.x0, flight.p, flight.w)}
+            "flight": lambda: flight.simulation.run(flight.x0, flight.p, flight.w),
+            "ideal_gradient": lambda: grads["ideal"](ideal.x0, ideal.p, ideal.w, v),
+            "flight_gradient": lambda: grads["flight"](flight.x0, flight.p, flight.w, v)}
     samples: dict[str, list[float]] = {k: [] for k in runs}
     for fn in runs.values():
         fn()  # warm-up
     for _ in range(max(3, repeats)):
         for name, fn in runs.items():
             samples[name].append(timed(fn, 1, warmup=False)[0])
-    ideal_s, flight_s = statistics.median(samples["ideal"]), statistics.median(samples["flight"])
-    return {"ideal_s": ideal_s, "flight_s": flight_s, "ratio": flight_s / ideal_s, "build_s": build_s,
+    med = {k: statistics.median(v) for k, v in samples.items()}
+    return {"ideal_s": med["ideal"], "flight_s": med["flight"], "ratio": med["flight"] / med["ideal"],
+            "ideal_gradient_s": med["ideal_gradient"], "flight_gradient_s": med["flight_gradient"],
+            "gradient_ratio": med["flight_gradient"] / med["ideal_gradient"], "build_s": build_s,
             "samples_s": samples, "states": flight.model.nx, "inputs": list(flight.model.input_names),
             "instructions": [e.instructions for e in events], "conditions": conditions_summary(conditions)}
 

@@ -100,6 +100,8 @@ def format_table(res: dict) -> str:
         rows.append((f"flight conditions on: {res['duration_s']:g} s simulation", _s(f["flight_s"]),
                      f"x{f['ratio']:.2f} the idealised loop ({_s(f['ideal_s'])}, timed alternately; target <= x1.5); "
                      f"{f['conditions']}"))
+        rows.append(("flight conditions on: exact gradient of the cost", _s(f["flight_gradient_s"]),
+                     f"x{f['gradient_ratio']:.2f} the idealised loop's ({_s(f['ideal_gradient_s'])}), timed alternately"))
     if "numpy_rk4" in res:
         n = res["numpy_rk4"]
         rows.append((f"numpy RK4 loop ({n['duration_s']:g} s, x{n['scale']:g})", _s(n["scaled_s"]),
