@@ -55,6 +55,8 @@ DISTRIBUTIONS: tuple[str, ...] = ("uniform", "normal")
 # 100 % / NORMAL_TRUNCATION keeps every drawn parameter positive.
 NORMAL_TRUNCATION = 3.0
 CLOCK = "clock"
+# |1 / (rate dt) - M| below this (relative) counts as a whole number of steps (float round-off).
+RATIO_TOLERANCE = 1e-9
 COMMAND_NAMES = tuple(f"{n}_cmd" for n in CONTROL_NAMES)
 # Independent random streams of one run seed (the disturbance draws use the seed alone).
 NOISE_STREAM, PLANT_STREAM = 1, 2
@@ -85,7 +87,7 @@ class Sampling:
         2
         """
         m = 1.0 / (self.rate * dt)
-        if abs(m - round(m)) > 1e-9 * max(1.0, m) or round(m) < 1:
+        if abs(m - round(m)) > RATIO_TOLERANCE * max(1.0, m) or round(m) < 1:
             raise ValueError(f"1 / (rate dt) = {m:.6g} must be a whole number of steps")
         return round(m)
 
@@ -201,7 +203,7 @@ def _default(spec: ParamSpec, value: float) -> ParamSpec:
 class FlightModel:
     """The closed loop under ``conditions`` as a hybrid system of named Functions of ``(t, x, p, w, v)``.
 
-    ``reset`` is the sample-step jump (identity unless ``v[0] = 1``; None without ``[sampling]``):
+    ``reset`` is the sample-step jump (identity unless the clock ``v[0]`` is ``Ts > 0``; None without ``[sampling]``):
     the controller reads the (delayed) measurement, its states advance by ``Ts`` (forward Euler),
     the held control takes the new command, the delay line shifts.  ``ode`` is the continuous
     part: plant, motor lag and low-pass; without ``[sampling]`` also the controller (its law in
@@ -261,7 +263,8 @@ class FlightModel:
         u_cmd = post["held"] if sampled else law.u
         xp_dot, _, u_app, rotors = self._physics(parts, u_cmd)
         truth = lumped_truth(parts["plant"], xp_dot, u_cmd, self._nominal())
-        err = ca.vertcat(parts["plant"][STATE_NAMES.index("z")], parts["plant"][6:9]) - self.reference
+        true_state = PlantState.split(parts["plant"])
+        err = ca.vertcat(true_state.pos[2], true_state.att) - self.reference  # the true, not the measured, error
         rows: dict[str, ca.SX] = {}
         rows.update(zip(CONTROL_NAMES, ca.vertsplit(u_app)))
         for prefix, vec in (("ref", self.reference), ("dref", self.reference_dot), ("err", err)):

@@ -1,4 +1,8 @@
-"""The whole horizon as one native loop: ``sim(x0, T, p, w) -> (X, Y)`` and its exact derivatives.
+"""The whole horizon as one native loop: ``sim(x0, T, p, w[, V]) -> (X, Y)`` and its exact derivatives.
+
+A step with a fifth input ``v`` (flight conditions: sample clock, sensor noise) gives a loop with a
+fifth input ``V`` (nv x (N+1)), indexed like ``T``: column ``k`` at step ``k`` in the simulation,
+the tangent and the adjoint sweep (which returns ``adj_V`` column by column).
 
 CasADi generates C for one step ``step(x, t, p, w) -> (x_next, y)`` and for its
 forward and reverse derivatives (``step.forward(1)``, ``step.reverse(1)``, exact AD
