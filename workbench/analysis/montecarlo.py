@@ -1,7 +1,9 @@
 """Monte Carlo study (68)-(69): seeded draws, one batched evaluation, summary statistics.
 
 Each run has its own integer seed derived from the study seed, so any run,
-failed or not, is reproduced alone with ``--run-seed``.
+failed or not, is reproduced alone with ``--run-seed``.  Under flight conditions the
+run seed also draws the run's sensor noise (its ``V``) and its plant parameters
+(``[uncertainty]``), each from its own stream, so the disturbance draws are unchanged.
 """
 
 from __future__ import annotations
@@ -31,6 +33,33 @@ def run_seeds(seed: int, runs: int) -> np.ndarray:
 def draws(run_seed: int, n: int) -> np.ndarray:
     """The ``n`` U(0, 1) draws (rand1 .. randn) of one run."""
     return np.random.default_rng(int(run_seed)).uniform(size=n)
+
+
+@dataclass(frozen=True)
+class RunDraws:
+    """Everything random about a set of runs, from their seeds: disturbance draws ``W`` (n_rand x runs),
+    parameter columns ``P`` (len(p) x runs, ``[uncertainty]`` deviations) and per-step inputs ``V``
+    ((runs, nv, N+1), sensor noise; None without per-step inputs)."""
+
+    seeds: np.ndarray
+    W: np.ndarray
+    P: np.ndarray
+    V: np.ndarray | None
+
+
+def run_draws(exp: Experiment, seeds: np.ndarray, p: np.ndarray | None = None) -> RunDraws:
+    """The draws of the runs ``seeds`` (see :func:`run_seeds`) around ``p`` (default the study's), for
+    Monte Carlo and robust tuning: K fixed runs are ``run_draws(exp, run_seeds(seed, K))``.
+
+    >>> d = run_draws(exp, run_seeds(0, 8))  # doctest: +SKIP
+    >>> d.P.shape[1], d.W.shape[1]  # doctest: +SKIP
+    (8, 8)
+    """
+    seeds = np.asarray(seeds, dtype=np.uint64)
+    n = exp.model.scenario.w.numel()
+    W = np.column_stack([draws(s, n) for s in seeds]) if n else np.zeros((0, seeds.size))
+    V = exp.run_inputs(seeds) if exp.model.nv else None
+    return RunDraws(seeds=seeds, W=W, P=exp.parameter_draws(seeds, p), V=V)
 
 
 @dataclass(frozen=True)
@@ -75,18 +104,21 @@ def _failure(t: np.ndarray, S: np.ndarray) -> dict | None:
 def run_montecarlo(exp: Experiment, runs: int, seed: int, threads: int | None = None,
                    progress: Progress | None = None, only_seeds: np.ndarray | None = None) -> MonteCarloResult:
     """All runs as one batched evaluation over the draws."""
-    n = exp.model.scenario.w.numel()
     seeds = run_seeds(seed, runs) if only_seeds is None else np.asarray(only_seeds, dtype=np.uint64)
-    W = np.column_stack([draws(s, n) for s in seeds]) if n else np.zeros((0, seeds.size))
+    d = run_draws(exp, seeds)
+    W, P = d.W, d.P
     rows = ROWS + tuple(r for r in rows_of(exp) if r not in ROWS)
     batch = Batch(exp.simulation, rows)
-    S = batch.evaluate(exp.x0, exp.p, W, threads=threads, progress=progress)
+    S = batch.evaluate(exp.x0, P, W, threads=threads, progress=progress, V=d.V)
+    uncertain = [n for n in exp.model.layout.names if n.startswith("delta_")]
     t = exp.simulation.horizon.grid
     scale = np.array([DISPLAY_SCALE[c] for c in TRACKED])[:, None]
     per_run, failed = [], []
     for k, s in enumerate(seeds):
         fail = _failure(t, S[k])
         record = {"run": k, "run_seed": int(s), "draws": W[:, k].tolist()}
+        if uncertain:
+            record["plant_deviations"] = {name: float(P[exp.model.layout.slice(name), k][0]) for name in uncertain}
         if fail is None:
             record["metrics"] = metrics_from_errors(scale * S[k, : len(ERRORS)])
             record["requirements"] = values(of_run(exp, t, dict(zip(rows, S[k]))))
