@@ -44,6 +44,7 @@ z axis and the vertical.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -53,6 +54,7 @@ import casadi as ca
 import numpy as np
 
 from workbench.analysis.metrics import CONTROL_OF, DISPLAY_SCALE
+from workbench.model.actuators import PITCH_SIGNS, ROLL_SIGNS, ROTOR_CMD_NAMES, ROTOR_NAMES, YAW_SIGNS
 from workbench.model.plant import TRACKED
 
 if TYPE_CHECKING:
@@ -60,8 +62,10 @@ if TYPE_CHECKING:
     from workbench.study.schema import Study
 
 INPUTS: tuple[str, ...] = tuple(CONTROL_OF[c] for c in TRACKED)  # uF, u1, u2, u3
-ROTORS: tuple[str, ...] = tuple(f"rotor{i}" for i in range(1, 5))
-ROTOR_COMMANDS: tuple[str, ...] = tuple(f"rotor_cmd{i}" for i in range(1, 5))
+ROTORS: tuple[str, ...] = ROTOR_NAMES
+ROTOR_COMMANDS: tuple[str, ...] = ROTOR_CMD_NAMES
+# rows of the "+" mixer of eq. (1) in the units of (uF, u1, u2, u3): F = ΣT, u1 = T2 − T4, ...
+MIXER_SIGNS: tuple[tuple[int, ...], ...] = ((1, 1, 1, 1), ROLL_SIGNS, PITCH_SIGNS, YAW_SIGNS)
 CHANNEL_FAMILIES: tuple[str, ...] = ("overshoot", "rise_time", "settling_time", "steady_state_error",
                                      "peak_error_after", "eso_error_rms")
 INPUT_FAMILIES: tuple[str, ...] = ("peak", "min", "rms", "tv", "saturation")
@@ -212,6 +216,21 @@ def input_requirements(t: np.ndarray, u: np.ndarray, hover: float, commanded: np
     return out
 
 
+def _clipped_input_saturation(signals: Mapping[str, np.ndarray], rotor_commands: np.ndarray,
+                              settings: RequirementSettings) -> dict[str, Requirement]:
+    """``saturation.u`` with declared rotor limits: the fraction of time at which clipping the rotor
+    commands to ``[T_min, T_max]`` changes input ``u`` (the mixer's rows of eq. (1), in the units of u).
+    Applied and commanded inputs also differ under a motor lag, which is not saturation."""
+    lo, hi = settings.rotor_limits or (-np.inf, np.inf)
+    change = np.asarray(MIXER_SIGNS) @ (np.clip(rotor_commands, lo, hi) - rotor_commands)
+    out, names = {}, set(_names(signals))
+    for i, u in enumerate(INPUTS):
+        if f"{u}_cmd" in names:
+            sat = np.abs(change[i]) > settings.saturation_tol * np.maximum(1.0, np.abs(np.asarray(signals[f"{u}_cmd"])))
+            out[f"saturation.{u}"] = Requirement(float(np.mean(sat)))
+    return out
+
+
 def _saturated(applied: np.ndarray, commanded: np.ndarray, tol: float) -> np.ndarray:
     return np.abs(applied - commanded) > tol * np.maximum(1.0, np.abs(commanded))
 
@@ -272,6 +291,8 @@ def requirements(t: np.ndarray, signals: Mapping[str, np.ndarray], hover_thrust:
             out.update({f"{f}.{u}": r for f, r in got.items()})
     if set(ROTORS) <= names:
         cmds = np.vstack([signals[n] for n in ROTOR_COMMANDS]) if set(ROTOR_COMMANDS) <= names else None
+        if cmds is not None and settings.rotor_limits is not None:
+            out.update(_clipped_input_saturation(signals, cmds, settings))
         got = rotor_requirements(np.vstack([signals[n] for n in ROTORS]), cmds, settings)
         out.update({f"{f}.rotor": r for f, r in got.items()})
     if {"phi", "theta"} <= names:
@@ -307,7 +328,7 @@ def signals_needed(names: tuple[str, ...]) -> tuple[str, ...]:
         elif ch == "rotor":
             new = [*ROTORS, *ROTOR_COMMANDS] if fam == "saturation" else list(ROTORS)
         elif ch in INPUTS:
-            new = [ch, f"{ch}_cmd"] if fam == "saturation" else [ch]
+            new = [ch, f"{ch}_cmd", *ROTOR_COMMANDS] if fam == "saturation" else [ch]
         elif fam == "eso_error_rms":
             new = [f"obs_err_{ch}"]
         else:
@@ -373,6 +394,20 @@ def settings_of(study: Study) -> RequirementSettings:
     return study.tuning.requirements if study.tuning is not None else RequirementSettings()
 
 
+def with_rotor_limits(settings: RequirementSettings, exp: Experiment) -> RequirementSettings:
+    """``settings`` with the rotor limits of ``exp``'s ``[actuators]`` (entries ``T_min``, ``T_max`` of p),
+    so that saturation counts commands outside the limits, right under a motor lag too.
+
+    >>> with_rotor_limits(RequirementSettings(), exp).rotor_limits  # doctest: +SKIP
+    (0.0, 6.0)
+    """
+    names = exp.model.layout.names
+    if "T_min" not in names or "T_max" not in names:
+        return settings
+    v = exp.model.layout.values(exp.p)
+    return dataclasses.replace(settings, rotor_limits=(float(v["T_min"]), float(v["T_max"])))
+
+
 def hover_thrust(exp: Experiment) -> float:
     """``m g`` of the experiment's plant (N)."""
     v = exp.model.layout.values(exp.p)
@@ -387,7 +422,7 @@ def rows_of(exp: Experiment) -> tuple[str, ...]:
 
 def of_run(exp: Experiment, t: np.ndarray, signals: Mapping[str, np.ndarray]) -> dict[str, Requirement]:
     """The requirements of one run of ``exp`` (its study's settings, its plant's hover thrust)."""
-    return requirements(t, signals, hover_thrust(exp), settings_of(exp.study))
+    return requirements(t, signals, hover_thrust(exp), with_rotor_limits(settings_of(exp.study), exp))
 
 
 def summary(runs: Sequence[Mapping[str, float | None]]) -> dict[str, dict[str, float | None]]:

@@ -20,7 +20,7 @@ import casadi as ca
 import numpy as np
 
 from workbench.analysis.metrics import TrackingMetrics
-from workbench.analysis.requirements import requirements, signals_needed
+from workbench.analysis.requirements import requirements, signals_needed, with_rotor_limits
 from workbench.model.plant import TRACKED
 from workbench.simulation.batch import default_threads
 from workbench.simulation.domain import TILT_LIMIT
@@ -142,7 +142,8 @@ class CostModel:
         if rows is None:
             return {}, (), {}
         t = self.experiment.simulation.horizon.grid
-        per_draw = [requirements(t, dict(zip(self.rows, rows[:, j, :])), self.hover_thrust, self.spec.requirements)
+        per_draw = [requirements(t, dict(zip(self.rows, rows[:, j, :])), self.hover_thrust,
+                                 with_rotor_limits(self.spec.requirements, self.experiment))
                     for j in range(rows.shape[1])]
         reqs, notes = {}, {}
         for c in self.spec.constraints:
