@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from workbench.analysis.discretisation import DISCRETISATION_HELP, estimate_study
 from workbench.analysis.run import run_study
 from workbench.cli.common import add_gains_argument, load_with_gains
 from workbench.errors import InputError
@@ -23,16 +24,21 @@ class Simulate:
         parser.add_argument("--trajectory", type=Path, metavar="FILE", help="write every named signal (.csv or .npz)")
         parser.add_argument("--plots", type=Path, metavar="DIR", help="write tracking and error figures (PNG)")
         parser.add_argument("--baseline", action="store_true", help="simulate the study's [baseline] controller")
+        parser.add_argument("--discretisation", action="store_true", help=DISCRETISATION_HELP)
         add_gains_argument(parser)
 
     def run(self, args: argparse.Namespace) -> int:
         if args.trajectory is not None and args.trajectory.suffix not in (".csv", ".npz"):
             raise InputError(f"--trajectory {args.trajectory}: format must be .csv or .npz")
         study = load_with_gains(args)
-        res = run_study(study, "baseline" if args.baseline else "controller")
+        role = "baseline" if args.baseline else "controller"
+        res = run_study(study, role)
+        disc = estimate_study(study, role, res.metrics) if args.discretisation else None
         print(f"study {study.name} ({study.source}), controller {res.experiment.kind}, "
               f"T = {study.simulation.duration:g} s, dt = {study.simulation.dt:g} s")
-        print(table1({res.experiment.kind: res.metrics}))
+        print(table1({res.experiment.kind: res.metrics}, None if disc is None else {res.experiment.kind: disc.error}))
+        if disc is not None:
+            print(disc.line())
         print(f"build {res.build_s:.2f} s, simulate {res.simulate_s:.3f} s (warm)")
         if args.trajectory is not None:
             res.trajectory.write(args.trajectory)
@@ -43,7 +49,10 @@ class Simulate:
             for spec in (TRACKING, ERRORS):
                 print(f"figure: {plot(spec, {res.experiment.kind: res.trajectory}, args.plots)}")
         if args.json is not None:
-            atomic_write_json(args.json, {"study": study.name, **res.summary(), "provenance": provenance(study.sha256)})
+            record = {"study": study.name, **res.summary(), "provenance": provenance(study.sha256)}
+            if disc is not None:
+                record["discretisation"] = disc.record()
+            atomic_write_json(args.json, record)
             print(f"json: {args.json}")
         if res.diverged is not None:
             raise res.diverged

@@ -1,20 +1,65 @@
-"""Plain-text tables in the layout of Table 1."""
+"""Plain-text tables in the layout of Table 1.
+
+With discretisation error estimates (``errors``: scheme -> ``family.channel`` -> error, see
+:mod:`workbench.analysis.discretisation`) every value is printed as :func:`format_measured`
+does: ``value ± error``, no more digits than the error supports.
+"""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 
 from workbench.analysis.metrics import DISPLAY_UNIT
 from workbench.model.plant import TRACKED
 
 Metrics = Mapping[str, Mapping[str, float]]  # metric -> channel -> value
+Errors = Mapping[str, float]  # "rmse.z" -> discretisation error of that metric
+# Decimals of a value without an estimate (Table 1 prints 4), and the most a value is ever given.
+DECIMALS = 4
 
 
-def table1(rows: Mapping[str, Metrics]) -> str:
-    """``rows``: scheme label -> metrics; one line per (index, scheme) as in Table 1."""
+def format_measured(value: float, error: float | None, decimals: int = DECIMALS) -> str:
+    """``value ± error`` with the error to one significant digit and the value to the same decimal place,
+    never finer than ``decimals`` (an error below it is printed as is: the ``decimals`` are all supported).
+    Without an estimate (None, non-finite) the value with ``decimals`` decimals.
+
+    >>> format_measured(1.856341, 1.1e-3)
+    '1.856 ± 0.001'
+    >>> format_measured(0.840417, 5.3e-4)
+    '0.8404 ± 0.0005'
+    >>> format_measured(0.719034, 2.8e-5)
+    '0.7190 ± 3e-05'
+    >>> format_measured(123.4, 21.0)
+    '120 ± 20'
+    >>> format_measured(0.5, None)
+    '0.5000'
+    """
+    if error is None or not math.isfinite(error) or not math.isfinite(value):
+        return f"{value:.{decimals}f}"
+    if error == 0.0:
+        return f"{value:.{decimals}f} ± 0"
+    e = float(f"{abs(error):.1g}")  # one significant digit (may round up a decade: 0.00096 -> 0.001)
+    place = -math.floor(math.log10(e))  # decimal place of the error's digit
+    if place > decimals:
+        return f"{value:.{decimals}f} ± {e:.0e}"
+    if place >= 0:
+        return f"{value:.{place}f} ± {e:.{place}f}"
+    scale = 10.0 ** (-place)
+    return f"{round(value / scale) * scale:.0f} ± {e:.0f}"
+
+
+def _cell(value: float, errors: Errors | None, key: str) -> str:
+    return format_measured(value, None if errors is None else errors.get(key))
+
+
+def table1(rows: Mapping[str, Metrics], errors: Mapping[str, Errors] | None = None) -> str:
+    """``rows``: scheme label -> metrics; one line per (index, scheme) as in Table 1; ``errors``: per scheme
+    label the discretisation errors, printed beside the values (:func:`format_measured`)."""
+    errors = errors or {}
     head = ["index", "scheme"] + [f"{c} ({DISPLAY_UNIT[c]})" for c in TRACKED]
     body = [
-        [metric.upper(), label] + [f"{m[metric][c]:.4f}" for c in TRACKED]
+        [metric.upper(), label] + [_cell(m[metric][c], errors.get(label), f"{metric}.{c}") for c in TRACKED]
         for metric in ("mae", "rmse")
         for label, m in rows.items()
     ]
@@ -32,16 +77,19 @@ def ratios(ours: Mapping[str, Metrics], paper: Mapping[str, Metrics]) -> dict[st
 
 
 def table1_beside_paper(ours: Mapping[str, Metrics], paper: Mapping[str, Metrics],
-                        labels: Mapping[str, str]) -> str:
-    """Table 1 with our value, the printed value and their ratio in every cell: ``ours / paper (ratio)``."""
+                        labels: Mapping[str, str], errors: Mapping[str, Errors] | None = None) -> str:
+    """Table 1 with our value, the printed value and their ratio in every cell: ``ours / paper (ratio)``;
+    with ``errors`` (per scheme) ours is ``value ± error`` (:func:`format_measured`)."""
     r = ratios(ours, paper)
+    errors = errors or {}
     head = ["index", "scheme"] + [f"{c} ({DISPLAY_UNIT[c]}): ours / paper (ratio)" for c in TRACKED]
     body = []
     for metric in ("mae", "rmse"):
         for kind, m in ours.items():
             cells = [
-                f"{m[metric][c]:.4f} / {paper[kind][metric][c]:.4f} ({r[kind][metric][c]:.2f})" if kind in paper
-                else f"{m[metric][c]:.4f}"
+                f"{_cell(m[metric][c], errors.get(kind), f'{metric}.{c}')} / {paper[kind][metric][c]:.4f} "
+                f"({r[kind][metric][c]:.2f})" if kind in paper
+                else _cell(m[metric][c], errors.get(kind), f"{metric}.{c}")
                 for c in TRACKED
             ]
             body.append([metric.upper(), labels.get(kind, kind)] + cells)
@@ -50,11 +98,23 @@ def table1_beside_paper(ours: Mapping[str, Metrics], paper: Mapping[str, Metrics
     return "\n".join(fmt.format(*row) for row in [head, *body])
 
 
-def montecarlo_table(summary: Mapping[str, Mapping[str, Mapping[str, float]]]) -> str:
-    """mean ± std (worst) per metric and channel."""
+def montecarlo_table(summary: Mapping[str, Mapping[str, Mapping[str, float]]], errors: Errors | None = None) -> str:
+    """mean ± std (worst) per metric and channel; with ``errors`` a row ``dt-error`` per metric below,
+    and mean, std and worst to the decimals that error supports."""
     head = ["index"] + [f"{c} ({DISPLAY_UNIT[c]}): mean ± std (worst)" for c in TRACKED]
-    body = [[metric.upper()] + [f"{s[c]['mean']:.4f} ± {s[c]['std']:.4f} ({s[c]['worst']:.4f})" for c in TRACKED]
-            for metric, s in summary.items()]
+    body = []
+    for metric, s in summary.items():
+        cells = []
+        for c in TRACKED:
+            e = None if errors is None else errors.get(f"{metric}.{c}")
+            mean = format_measured(s[c]["mean"], e).split(" ± ")[0]
+            places = len(mean.split(".")[1]) if "." in mean else 0
+            cells.append(f"{mean} ± {s[c]['std']:.{places}f} ({s[c]['worst']:.{places}f})")
+        body.append([metric.upper()] + cells)
+        if errors is not None:
+            body.append([f"{metric.upper()} dt-error"]
+                        + [format_measured(s[c]["mean"], errors.get(f"{metric}.{c}")).partition(" ± ")[2] or "-"
+                           for c in TRACKED])
     widths = [max(len(row[i]) for row in [head, *body]) for i in range(len(head))]
     fmt = "  ".join(f"{{:<{w}}}" if i == 0 else f"{{:>{w}}}" for i, w in enumerate(widths))
     return "\n".join(fmt.format(*row) for row in [head, *body])
