@@ -26,6 +26,7 @@ import casadi as ca
 import numpy as np
 
 from workbench.analysis.metrics import metrics_from_errors, tracking_errors
+from workbench.analysis.run import RunResult
 from workbench.simulation.rk4 import rk4_step
 from workbench.study.build import Experiment, build_experiment
 from workbench.study.schema import SimulationSpec, Study
@@ -170,6 +171,15 @@ def estimate_study(study: Study, role: str = "controller", reported: Metrics | N
     values = [flatten(reported) if reported is not None and n == 1 and quadrature == "grid" else
               run_metrics(build_experiment(at_dt(study, dt / n), role), quadrature) for n in REFINEMENTS]
     return estimate_from_values(dt, values)
+
+
+def estimate_comparison(study: Study, runs: Mapping[str, RunResult]) -> dict[str, Estimate]:
+    """:func:`estimate_study` for each controller of a comparison (``runs``: kind -> its run at dt).
+
+    >>> from workbench.analysis.comparison import compare  # doctest: +SKIP
+    >>> estimate_comparison(study, compare(study))["ftdsc"].error["rmse.z"]  # doctest: +SKIP
+    """
+    return {kind: estimate_study(study, r.experiment.role, r.metrics) for kind, r in runs.items()}
 
 
 def estimate_montecarlo(study: Study, role: str, seed: int, seeds: Sequence[int],

@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from workbench.analysis.comparison import LABELS, compare, compare_record
+from workbench.analysis.discretisation import DISCRETISATION_HELP, estimate_comparison
 from workbench.analysis.paper import TABLE1
 from workbench.cli.common import add_gains_argument, load_with_gains
 from workbench.io import atomic_write_json
@@ -21,13 +22,18 @@ class Compare:
         parser.add_argument("study", type=Path, help="study file (TOML) with [controller] and [baseline]")
         parser.add_argument("--json", type=Path, metavar="FILE", help="write metrics per controller, paper, ratios")
         parser.add_argument("--plots", type=Path, metavar="DIR", default=None, help="write Figures 2-6 (PNG)")
+        parser.add_argument("--discretisation", action="store_true", help=DISCRETISATION_HELP)
         add_gains_argument(parser)
 
     def run(self, args: argparse.Namespace) -> int:
         study = load_with_gains(args)
         runs = compare(study)
+        disc = estimate_comparison(study, runs) if args.discretisation else {}
         print(f"study {study.name} ({study.source}), T = {study.simulation.duration:g} s")
-        print(table1_beside_paper({k: r.metrics for k, r in runs.items()}, TABLE1, LABELS))
+        print(table1_beside_paper({k: r.metrics for k, r in runs.items()}, TABLE1, LABELS,
+                                  {k: e.error for k, e in disc.items()}))
+        for kind, e in disc.items():
+            print(f"{LABELS.get(kind, kind)}: {e.line()}")
         for kind, r in runs.items():
             status = "ok" if r.diverged is None else f"DIVERGED: {r.diverged}"
             print(f"{LABELS.get(kind, kind)}: build {r.build_s:.2f} s, simulate {r.simulate_s:.3f} s, {status}")
@@ -36,6 +42,9 @@ class Compare:
             for spec in PAPER_FIGURES:
                 print(f"figure: {plot(spec, labelled, args.plots)}")
         if args.json is not None:
-            atomic_write_json(args.json, compare_record(study, runs))
+            record = compare_record(study, runs)
+            if disc:
+                record["discretisation"] = {k: e.record() for k, e in disc.items()}
+            atomic_write_json(args.json, record)
             print(f"json: {args.json}")
         return 0

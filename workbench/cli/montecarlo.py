@@ -6,6 +6,7 @@ import argparse
 import time
 from pathlib import Path
 
+from workbench.analysis.discretisation import DISCRETISATION_HELP, estimate_montecarlo
 from workbench.analysis.montecarlo import run_montecarlo
 from workbench.cli.common import add_gains_argument, load_with_gains
 from workbench.errors import InputError
@@ -32,6 +33,8 @@ class MonteCarlo:
         parser.add_argument("--baseline", action="store_true", help="run the study's [baseline] controller")
         parser.add_argument("--json", type=Path, metavar="FILE", help="write summary, per-run metrics, failures")
         parser.add_argument("--plots", type=Path, metavar="DIR", help="write Figures 7-8 (PNG)")
+        parser.add_argument("--discretisation", action="store_true",
+                            help=DISCRETISATION_HELP + "; made on 3 representative runs")
         add_gains_argument(parser)
 
     def run(self, args: argparse.Namespace) -> int:
@@ -46,9 +49,13 @@ class MonteCarlo:
                              only_seeds=args.run_seed)
         wall = time.perf_counter() - t0
         n = len(res.per_run)
+        disc = (estimate_montecarlo(study, "baseline" if args.baseline else "controller", seed, res.run_seeds,
+                                    threads=args.threads) if args.discretisation else None)
         print(f"study {study.name}, controller {exp.kind}, {n} runs, seed {seed}, "
               f"random inputs {', '.join(exp.model.scenario.w_names)}; {wall:.2f} s")
-        print(montecarlo_table(res.summary()))
+        print(montecarlo_table(res.summary(), None if disc is None else disc.error))
+        if disc is not None:
+            print(disc.line())
         print(f"failed runs: {len(res.failed)} of {n}")
         for f in res.failed:
             print(f"  run {f['run']} (run seed {f['run_seed']}): {f['failure']['reason']} at t = "
@@ -63,6 +70,7 @@ class MonteCarlo:
                 "metrics": res.summary(), "failed": res.failed, "per_run": res.per_run,
                 "timing": {"wall_s": wall, "threads": args.threads or default_threads()},
                 "provenance": provenance(study.sha256, gains_file=study.gains_file),
+                **({} if disc is None else {"discretisation": disc.record()}),
             })
             print(f"json: {args.json}")
         return 0

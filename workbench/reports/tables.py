@@ -109,7 +109,9 @@ def montecarlo_table(summary: Mapping[str, Mapping[str, Mapping[str, float]]], e
             e = None if errors is None else errors.get(f"{metric}.{c}")
             mean = format_measured(s[c]["mean"], e).split(" ± ")[0]
             places = len(mean.split(".")[1]) if "." in mean else 0
-            cells.append(f"{mean} ± {s[c]['std']:.{places}f} ({s[c]['worst']:.{places}f})")
+            std = f"{s[c]['std']:.{places}f}"
+            std = f"{s[c]['std']:.0e}" if float(std) == 0.0 and s[c]["std"] > 0 else std
+            cells.append(f"{mean} ± {std} ({s[c]['worst']:.{places}f})")
         body.append([metric.upper()] + cells)
         if errors is not None:
             body.append([f"{metric.upper()} dt-error"]
