@@ -12,6 +12,7 @@ from workbench.provenance import provenance
 from workbench.reports.document import to_html, to_markdown
 from workbench.reports.paper_report import build_document
 from workbench.reports.reproduction import reproduce, results_record
+from workbench.reports.tables import format_measured
 
 DEFAULT_STUDY = Path("studies/paper.toml")
 DEFAULT_GAINS = Path("studies/gains/filter-fix.toml")
@@ -48,8 +49,10 @@ class Reproduce:
         for gs in rep.gain_sets:
             print(f"[{gs.label}]")
             for kind, r in gs.runs.items():
-                m = r.metrics
-                print(f"  {kind:9s} RMSE " + " ".join(f"{c}={m['rmse'][c]:.4f}" for c in m["rmse"])
-                      + " | MAE " + " ".join(f"{c}={m['mae'][c]:.4f}" for c in m["mae"]))
+                m, err = r.metrics, gs.discretisation[kind].error
+                print(f"  {kind:9s} " + " | ".join(
+                    f"{fam.upper()} " + " ".join(f"{c}={format_measured(m[fam][c], err[f'{fam}.{c}'])}" for c in m[fam])
+                    for fam in ("rmse", "mae")))
+                print(f"  {'':9s} {gs.discretisation[kind].line()}")
         print(f"report: {args.out / 'index.html'} ({time.perf_counter() - t0:.1f} s)")
         return 0

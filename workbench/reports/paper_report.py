@@ -19,7 +19,7 @@ from workbench.model.plant import TRACKED
 from workbench.provenance import versions
 from workbench.reports.document import Bullets, Code, Document, Image, Para, Section, Table
 from workbench.reports.reproduction import SWEEP_TOLERANCE, GainSet, Reproduction
-from workbench.reports.tables import ratios
+from workbench.reports.tables import format_measured, ratios
 
 CH = ("z", "φ", "θ", "ψ")
 
@@ -34,11 +34,14 @@ def table1(gs: GainSet) -> Table:
     rows = []
     for metric in ("mae", "rmse"):
         for kind in ours:
-            rows.append((metric.upper(), f"{LABELS[kind]}, ours") + tuple(f"{ours[kind][metric][c]:.4f}" for c in TRACKED))
+            err = gs.discretisation[kind].error if kind in gs.discretisation else {}
+            rows.append((metric.upper(), f"{LABELS[kind]}, ours") + tuple(
+                format_measured(ours[kind][metric][c], err.get(f"{metric}.{c}")) for c in TRACKED))
             rows.append((metric.upper(), f"{LABELS[kind]}, paper") + tuple(f"{TABLE1[kind][metric][c]:.4f}" for c in TRACKED))
             rows.append((metric.upper(), "ratio ours / paper") + tuple(f"{r[kind][metric][c]:.2f}" for c in TRACKED))
     return Table(("index", "scheme") + _unit_head(), tuple(rows),
-                 caption=f"Table 1, gain set '{gs.label}': ours beside {TABLE1_SOURCE}")
+                 caption=f"Table 1, gain set '{gs.label}': ours (± the discretisation error of dt, see "
+                         f"'Discretisation error') beside {TABLE1_SOURCE}")
 
 
 def residual_table(gs: GainSet) -> Table:
@@ -103,11 +106,43 @@ def montecarlo_table(rep: Reproduction) -> Table:
     rows = []
     for label, mc in rep.montecarlo.items():
         s = mc.summary()
+        disc = rep.montecarlo_discretisation.get(label)
         for metric in ("rmse", "mae"):
-            rows.append((label, metric.upper()) + tuple(
-                f"{s[metric][c]['mean']:.4f} ± {s[metric][c]['std']:.4f} ({s[metric][c]['worst']:.4f})" for c in TRACKED))
+            cells = []
+            for c in TRACKED:
+                e = None if disc is None else disc.error[f"{metric}.{c}"]
+                mean, _, err = format_measured(s[metric][c]["mean"], e).partition(" ± ")
+                places = len(mean.split(".")[1]) if "." in mean else 0
+                cells.append(f"{mean} ± {s[metric][c]['std']:.{places}f} ({s[metric][c]['worst']:.{places}f})"
+                             + (f" [dt: ±{err}]" if err else ""))
+            rows.append((label, metric.upper()) + tuple(cells))
     return Table(("gain set", "index") + _unit_head(), tuple(rows),
-                 caption="Monte Carlo (68)-(69): mean ± std (worst) over the runs that did not fail")
+                 caption="Monte Carlo (68)-(69): mean ± std (worst) over the runs that did not fail; [dt: ± e] the "
+                         "discretisation error, estimated on a few representative runs (see 'Discretisation error')")
+
+
+def discretisation_table(rep: Reproduction) -> Table:
+    """Observed order and error per reported run: the evidence behind the digits of the tables."""
+    rows = []
+    cases = [(gs.label, LABELS[k], e) for gs in rep.gain_sets for k, e in gs.discretisation.items()]
+    cases += [(label, "Monte Carlo (representative runs)", e) for label, e in rep.montecarlo_discretisation.items()]
+    for label, who, e in cases:
+        q = e.observed_order
+        for metric in ("mae", "rmse"):
+            rows.append((label, who, metric.upper(), "n/a" if q is None else f"{q:.2f}")
+                        + tuple(f"{e.error[f'{metric}.{c}']:.1e}" for c in TRACKED))
+    return Table(("gain set", "run", "index", "observed order") + _unit_head(), tuple(rows),
+                 caption="Discretisation error of the reported values at dt (Richardson from dt, dt/2, dt/4 with the "
+                         "observed order)")
+
+
+DISCRETISATION_NOTE = (
+    "The metrics converge at first order in dt, not RK4's fourth. Measured (workbench bench, row 'discretisation'): "
+    "the RK4 step has order 4 on a smooth loop; the first order comes mostly from the metric itself, Table 1's mean "
+    "over the N+1 grid points, whose end points carry a quadrature error dt/T ((f(0) + f(T))/2 - mean f) that is "
+    "large here because the run starts tilted. A trapezoid-rule average removes that term (the angles' differences "
+    "drop about a hundredfold); what remains is the irregular error of the sign and |x|^b terms. Table 1 keeps the "
+    "grid mean, so its numbers do not change; the digits printed above are those the error supports.")
 
 
 def failed_table(rep: Reproduction) -> Table:
@@ -167,6 +202,8 @@ def build_document(rep: Reproduction, command: list[str] | None = None) -> Docum
         mc_blocks += [Image(p, f"Monte Carlo, {label}: {p.split('/')[-1].removesuffix('.png').replace('_', ' ')}")
                       for p in rep.figures[f"montecarlo[{label}]"]]
     sections.append(Section("Monte Carlo (section 4.2, Figures 7-8)", tuple(mc_blocks)))
+    if rep.montecarlo_discretisation or any(gs.discretisation for gs in rep.gain_sets):
+        sections.append(Section("Discretisation error", (discretisation_table(rep), Para(DISCRETISATION_NOTE))))
     sections.append(Section("Why the printed filter gains fail", (
         Image(rep.figures["sweep"][0], "Residual altitude error over the filter gains, with the Routh boundary"),
         sweep_table(rep),

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from workbench.analysis.comparison import LABELS, compare, compare_record
+from workbench.analysis.discretisation import Estimate, estimate_comparison, estimate_montecarlo
 from workbench.analysis.filter_sweep import FilterSweep, sweep_filter_gains
 from workbench.analysis.metrics import residual_errors, tracking_errors
 from workbench.analysis.montecarlo import MonteCarloResult, run_montecarlo
@@ -38,6 +39,7 @@ class GainSet:
     study: Study
     runs: dict[str, RunResult]
     residuals: dict[str, dict[str, float]]  # kind -> channel -> max |e| after the transient
+    discretisation: dict[str, Estimate] = field(default_factory=dict)  # kind -> error estimate of its metrics
 
 
 @dataclass(frozen=True)
@@ -50,6 +52,7 @@ class Reproduction:
     timings: dict[str, float]
     seed: int
     figures: dict[str, list[str]] = field(default_factory=dict)  # section -> relative paths
+    montecarlo_discretisation: dict[str, Estimate] = field(default_factory=dict)  # gain-set label -> estimate
 
 
 def _shortened(study: Study, duration: float | None) -> Study:
@@ -66,7 +69,8 @@ def _gain_set(label: str, study: Study, out: Path, figures: dict[str, list[str]]
         residuals[kind] = residual_errors(r.trajectory.t, E)
     labelled = {LABELS.get(k, k): r.trajectory for k, r in runs.items()}
     figures[label] = [str(plot(spec, labelled, out / label).relative_to(out)) for spec in PAPER_FIGURES]
-    return GainSet(label=label, study=study, runs=runs, residuals=residuals)
+    return GainSet(label=label, study=study, runs=runs, residuals=residuals,
+                   discretisation=estimate_comparison(study, runs))
 
 
 def reproduce(study_path: Path, gains_path: Path | None, out: Path, duration: float | None = None,
@@ -87,13 +91,16 @@ def reproduce(study_path: Path, gains_path: Path | None, out: Path, duration: fl
 
     n_runs = base.montecarlo.runs if runs is None else runs
     mc_seed = base.montecarlo.seed if seed is None else seed
-    mc = {}
+    mc, mc_disc = {}, {}
     for label, study in studies:
         t0 = time.perf_counter()
         exp = build_experiment(study, montecarlo=True)
         mc[label] = run_montecarlo(exp, n_runs, mc_seed, threads=threads, progress=ProgressBar(f"montecarlo[{label}]"))
         figures[f"montecarlo[{label}]"] = [str(p.relative_to(out)) for p in montecarlo_figures(mc[label], out / label)]
         timings[f"montecarlo[{label}]"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        mc_disc[label] = estimate_montecarlo(study, "controller", mc_seed, mc[label].run_seeds, threads=threads)
+        timings[f"discretisation[montecarlo {label}]"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     exp = build_experiment(base)
@@ -112,7 +119,7 @@ def reproduce(study_path: Path, gains_path: Path | None, out: Path, duration: fl
         checks = run_checks(out)
         timings["checks"] = time.perf_counter() - t0
     return Reproduction(out=out, gain_sets=tuple(sets), montecarlo=mc, sweep=sweep, checks=checks,
-                        timings=timings, seed=mc_seed, figures=figures)
+                        timings=timings, seed=mc_seed, figures=figures, montecarlo_discretisation=mc_disc)
 
 
 def run_checks(out: Path) -> object | None:
@@ -128,11 +135,14 @@ def results_record(rep: Reproduction) -> dict:
     """Every number of the report, for results.json."""
     return {
         "gain_sets": {
-            s.label: {**compare_record(s.study, s.runs), "residual_after_transient": s.residuals}
+            s.label: {**compare_record(s.study, s.runs), "residual_after_transient": s.residuals,
+                      "discretisation": {k: e.record() for k, e in s.discretisation.items()}}
             for s in rep.gain_sets
         },
         "montecarlo": {
-            label: {"runs": len(r.per_run), "seed": rep.seed, "metrics": r.summary(), "failed": r.failed}
+            label: {"runs": len(r.per_run), "seed": rep.seed, "metrics": r.summary(), "failed": r.failed,
+                    **({"discretisation": rep.montecarlo_discretisation[label].record()}
+                       if label in rep.montecarlo_discretisation else {})}
             for label, r in rep.montecarlo.items()
         },
         "filter_sweep": {
