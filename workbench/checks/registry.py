@@ -9,6 +9,7 @@ from dataclasses import dataclass
 from workbench.checks import (
     bounds,
     control_law,
+    discretisation,
     lemma5,
     notes,
     observer,
@@ -86,6 +87,8 @@ REGISTRY: tuple[tuple[str, CheckFn], ...] = (
     ("self.eso_in_loop", selfchecks.check_eso_in_loop),
     ("self.controller_states", selfchecks.check_states_in_loop),
     ("self.gain_rules", selfchecks.check_gain_rules),
+    ("self.rk4_order", discretisation.check_rk4_order),
+    ("self.discretisation", discretisation.check_discretisation),
 )
 
 # Which NOTES.md item each check answers (for the report).
