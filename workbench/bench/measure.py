@@ -24,7 +24,7 @@ import casadi as ca
 import numpy as np
 
 from workbench.analysis.gradients import METRIC_KEYS, MetricGradients
-from workbench.analysis.metrics import TrackingMetrics
+from workbench.analysis.metrics import TrackingMetrics, metrics_from_errors, tracking_errors
 from workbench.analysis.montecarlo import run_montecarlo
 from workbench.bench import numpy_reference as ref
 from workbench.model.plant import PLANT_SPECS
@@ -388,3 +388,30 @@ def horizon(study_path: Path, duration: float, repeats: int) -> dict:
     if done.returncode != 0:
         raise RuntimeError(f"bench worker (T = {duration:g} s) failed: {done.stderr.strip()[-300:]}")
     return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def discretisation(study: Study) -> dict:
+    """Where RK4's order is lost, and the quadrature remedy: observed order, largest error and cost of the
+    estimate with Table 1's grid-mean metrics (before) and trapezoid-rule metrics (after); RK4 on a smooth
+    loop; the fraction of steps in which each sign argument switches (why event location is not cheap)."""
+    from workbench.analysis import discretisation as disc
+
+    out: dict = {"smooth_state_order": disc.smooth_loop_order("state").observed_order,
+                 "smooth_grid_metric_order": disc.smooth_loop_order("grid").fits["rmse.y"].order,
+                 "smooth_trapezoid_metric_order": disc.smooth_loop_order("trapezoid").fits["rmse.y"].order}
+    exp = build_experiment(study)
+    tr = exp.simulation.run(exp.x0, exp.p, exp.w)
+    E = np.asarray(tracking_errors(exp.model.signal_names, tr.signals))
+    metric_s = {"grid": timed(lambda: metrics_from_errors(E), 5)[0],
+                "trapezoid": timed(lambda: disc.trapezoid_metrics(tr.t, E), 5)[0]}
+    for quadrature in ("grid", "trapezoid"):
+        disc.estimate_study(study, quadrature=quadrature)  # compiles the dt/2 and dt/4 steps (cached)
+        t0 = time.perf_counter()
+        e = disc.estimate_study(study, quadrature=quadrature)
+        wall = time.perf_counter() - t0
+        worst = max(e.error, key=e.error.__getitem__)
+        out[quadrature] = {"observed_order": e.observed_order, "error": e.error, "largest": worst,
+                           "largest_error": e.error[worst], "order": {k: f.order for k, f in e.fits.items()},
+                           "estimate_s": wall, "metric_s": metric_s[quadrature]}
+    out["switching_fraction"] = disc.switching_fraction(exp)
+    return out

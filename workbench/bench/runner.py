@@ -61,6 +61,9 @@ def run_bench(study_path: Path, repeats: int | None = None, quick: bool = False,
         n = SEARCH_TRIALS[quick] if duration is None else 4
         say(f"tuning search loop, {n} trials on 1 and {os.cpu_count() or 1} workers")
         res["tuning_search"] = m.tuning_search(exp, trials=n)
+    if want("discretisation"):
+        say("discretisation: observed order, grid-mean vs trapezoid metrics")
+        res["discretisation"] = m.discretisation(study)
     if want("cli") and duration is None:
         say("CLI cold / warm (subprocesses)")
         res["cli"] = m.cli_cold_warm(study_path, repeats)
@@ -128,6 +131,21 @@ def format_table(res: dict) -> str:
                      " / ".join(_s(t[f"workers{w}_s"]) for w in workers),
                      " / ".join(f"{t[f'workers{w}_trials_per_s']:.1f}" for w in workers)
                      + f" trials/s with {' / '.join(map(str, workers))} worker(s): optuna + storage + cost"))
+    if "discretisation" in res:
+        d = res["discretisation"]
+        g, t = d["grid"], d["trapezoid"]
+        sw = d["switching_fraction"]
+        rows.append(("discretisation order, smooth loop (RK4)", f"{d['smooth_state_order']:.2f}",
+                     f"state at T; its grid-mean / trapezoid RMSE: order {d['smooth_grid_metric_order']:.2f} / "
+                     f"{d['smooth_trapezoid_metric_order']:.2f} (the metric's quadrature)"))
+        rows.append(("discretisation, Table 1 metrics (grid mean)",
+                     f"{g['observed_order']:.2f}", f"largest error {g['largest']} {g['largest_error']:.1e}; estimate "
+                     f"(dt/2, dt/4) {_s(g['estimate_s'])}"))
+        rows.append(("discretisation, trapezoid metrics (remedy)",
+                     f"{t['observed_order']:.2f}" if t["observed_order"] is not None else "n/a",
+                     f"largest error {t['largest']} {t['largest_error']:.1e} (x{g['largest_error'] / t['largest_error']:.0f}"
+                     f" smaller); metrics {t['metric_s'] * 1e3:.1f} vs {g['metric_s'] * 1e3:.1f} ms; sign switches in "
+                     f"{min(sw.values()):.0%}-{max(sw.values()):.0%} of steps"))
     if "cli" in res:
         c = res["cli"]
         rows.append(("CLI simulate, cold (compile)", _s(c["cold_s"]), "empty cache dir"))
