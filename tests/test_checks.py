@@ -19,6 +19,7 @@ from conftest import PAPER_STUDY, ROOT
 from workbench.checks import (
     bounds,
     control_law,
+    discretisation,
     lemma5,
     notes,
     observer,
@@ -167,6 +168,8 @@ MUTATIONS: dict[str, tuple[Callable[..., Check], dict[str, Any]]] = {
     "self.eso_in_loop": (selfchecks.check_eso_in_loop, {"exponent": ("c1", "c2")}),
     "self.controller_states": (selfchecks.check_states_in_loop, {"p2": lambda p: 2 * p - 0.5}),
     "self.gain_rules": (selfchecks.check_gain_rules, {"cases": (("p1 < 1/2 wrongly expected", {"p1": 0.4}, True),)}),
+    "self.rk4_order": (discretisation.check_rk4_order, {"expected": 2.0}),
+    "self.discretisation": (discretisation.check_discretisation, {"dt": 0.002}),
 }
 
 

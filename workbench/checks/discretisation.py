@@ -26,19 +26,22 @@ ORDER_BAND = 0.3
 # digit of Table 1 (5e-5 absolute): at 1 ms the angle errors are about 1e-3 deg, and meeting it would
 # take dt ~ 50 µs (20x the steps); instead the tables print only the digits the error supports.
 RELATIVE_TOLERANCE = 1e-3
+# The closed loop whose simulation gives Table 1: ESOs (20)/(56), filters (32)/(61), laws (40)/(64).
+LOOP_EQUATIONS: tuple[str, ...] = ("20", "32", "40", "56", "61", "64")
 
 
-def check_rk4_order(res: Resources, dt: float = 0.05) -> Check:
-    """The RK4 step's observed order on the smooth test loop is 4 ± ORDER_BAND."""
+def check_rk4_order(res: Resources, dt: float = 0.05, expected: float = 4.0) -> Check:
+    """The RK4 step's observed order on the smooth test loop is ``expected`` (4) ± ORDER_BAND."""
     e = smooth_loop_order("state", dt)
     q = e.observed_order
-    ok = q is not None and abs(q - 4.0) <= ORDER_BAND
+    ok = q is not None and abs(q - expected) <= ORDER_BAND
     return Check(
-        "self.rk4_order", (),
-        "the generated RK4 step converges at order 4 where the right-hand side is smooth (linear test loop)",
+        "self.rk4_order", LOOP_EQUATIONS,
+        "the RK4 step that integrates the loop converges at order 4 where the right-hand side is smooth "
+        "(linear test loop)",
         "simulation", "holds" if ok else "fails", "self",
         {SUMMARY: f"observed order {'n/a' if q is None else f'{q:.3f}'} of x(T) (dt = {dt:g}, {dt / 2:g}, "
-                  f"{dt / 4:g} s), expected 4 ± {ORDER_BAND:g}",
+                  f"{dt / 4:g} s), expected {expected:g} ± {ORDER_BAND:g}",
          "order": {k: f.order for k, f in e.fits.items()}, "error": e.error, TOLERANCE: ORDER_BAND,
          DOMAIN: "damped oscillator x'' + 0.4 x' + x = sin(0.7 t), x(0) = 1, 10 s", SAMPLES: 3, SEED: None,
          COUNTEREXAMPLE: None if ok else {"observed_order": q}})
@@ -62,7 +65,7 @@ def check_discretisation(res: Resources, dt: float | None = None, duration: floa
     q = e.observed_order
     flat = [k for k, f in e.fits.items() if not f.monotone]
     return Check(
-        "self.discretisation", (),
+        "self.discretisation", LOOP_EQUATIONS,
         f"at the study's dt every Table 1 metric's discretisation error is below {tolerance:g} of its value "
         "(Richardson from dt, dt/2, dt/4 with the observed order)",
         "simulation", "fails" if bad else "holds", "self",
