@@ -174,19 +174,26 @@ def estimate_study(study: Study, role: str = "controller", reported: Metrics | N
 
 
 def estimate_comparison(study: Study, runs: Mapping[str, RunResult]) -> dict[str, Estimate]:
-    """:func:`estimate_study` for each controller of a comparison (``runs``: kind -> its run at dt).
+    """:func:`estimate_study` for each controller of a comparison (``runs``: kind -> its run at dt) that
+    did not diverge.
 
     >>> from workbench.analysis.comparison import compare  # doctest: +SKIP
     >>> estimate_comparison(study, compare(study))["ftdsc"].error["rmse.z"]  # doctest: +SKIP
     """
-    return {kind: estimate_study(study, r.experiment.role, r.metrics) for kind, r in runs.items()}
+    return {kind: estimate_study(study, r.experiment.role, r.metrics) for kind, r in runs.items() if r.diverged is None}
 
 
 def estimate_montecarlo(study: Study, role: str, seed: int, seeds: Sequence[int],
                         threads: int | None = None) -> Estimate:
-    """The error of the Monte Carlo summary, made on the runs with ``seeds`` (representative, at most
-    :data:`REPRESENTATIVE_RUNS`): per metric the largest per-run error, a bound on the error of the mean
-    and of the worst run if those runs are typical (stated in the record's ``note``)."""
+    """The error of the Monte Carlo summary, made on the runs with ``seeds`` (representative: the first
+    :data:`REPRESENTATIVE_RUNS` of them; pass those that did not fail): per metric the largest per-run
+    error, a bound on the error of the mean and of the worst run if those runs are typical (stated in the
+    record's ``note``).  ValueError if none of them finishes at every step size.
+
+    >>> e = estimate_montecarlo(study, "controller", 0, result.run_seeds)  # doctest: +SKIP
+    >>> e.note  # doctest: +SKIP
+    'estimated on 3 representative run(s), run seeds [...]; ...'
+    """
     from workbench.analysis.montecarlo import run_montecarlo
 
     chosen = np.asarray(list(seeds)[:REPRESENTATIVE_RUNS], dtype=np.uint64)

@@ -49,8 +49,9 @@ class MonteCarlo:
                              only_seeds=args.run_seed)
         wall = time.perf_counter() - t0
         n = len(res.per_run)
-        disc = (estimate_montecarlo(study, "baseline" if args.baseline else "controller", seed, res.run_seeds,
-                                    threads=args.threads) if args.discretisation else None)
+        finished = [r["run_seed"] for r in res.per_run if r["metrics"] is not None]
+        disc = (estimate_montecarlo(study, "baseline" if args.baseline else "controller", seed, finished,
+                                    threads=args.threads) if args.discretisation and finished else None)
         print(f"study {study.name}, controller {exp.kind}, {n} runs, seed {seed}, "
               f"random inputs {', '.join(exp.model.scenario.w_names)}; {wall:.2f} s")
         print(montecarlo_table(res.summary(), None if disc is None else disc.error))

@@ -49,10 +49,13 @@ class Reproduce:
         for gs in rep.gain_sets:
             print(f"[{gs.label}]")
             for kind, r in gs.runs.items():
-                m, err = r.metrics, gs.discretisation[kind].error
+                m, disc = r.metrics, gs.discretisation.get(kind)
+                err = {} if disc is None else disc.error
                 print(f"  {kind:9s} " + " | ".join(
-                    f"{fam.upper()} " + " ".join(f"{c}={format_measured(m[fam][c], err[f'{fam}.{c}'])}" for c in m[fam])
+                    f"{fam.upper()} " + " ".join(f"{c}={format_measured(m[fam][c], err.get(f'{fam}.{c}'))}"
+                                                 for c in m[fam])
                     for fam in ("rmse", "mae")))
-                print(f"  {'':9s} {gs.discretisation[kind].line()}")
+                if disc is not None:
+                    print(f"  {'':9s} {disc.line()}")
         print(f"report: {args.out / 'index.html'} ({time.perf_counter() - t0:.1f} s)")
         return 0

@@ -33,7 +33,7 @@ class Simulate:
         study = load_with_gains(args)
         role = "baseline" if args.baseline else "controller"
         res = run_study(study, role)
-        disc = estimate_study(study, role, res.metrics) if args.discretisation else None
+        disc = estimate_study(study, role, res.metrics) if args.discretisation and res.diverged is None else None
         print(f"study {study.name} ({study.source}), controller {res.experiment.kind}, "
               f"T = {study.simulation.duration:g} s, dt = {study.simulation.dt:g} s")
         print(table1({res.experiment.kind: res.metrics}, None if disc is None else {res.experiment.kind: disc.error}))

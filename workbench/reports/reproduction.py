@@ -99,7 +99,9 @@ def reproduce(study_path: Path, gains_path: Path | None, out: Path, duration: fl
         figures[f"montecarlo[{label}]"] = [str(p.relative_to(out)) for p in montecarlo_figures(mc[label], out / label)]
         timings[f"montecarlo[{label}]"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        mc_disc[label] = estimate_montecarlo(study, "controller", mc_seed, mc[label].run_seeds, threads=threads)
+        finished = [r["run_seed"] for r in mc[label].per_run if r["metrics"] is not None]
+        if finished:
+            mc_disc[label] = estimate_montecarlo(study, "controller", mc_seed, finished, threads=threads)
         timings[f"discretisation[montecarlo {label}]"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
