@@ -391,9 +391,10 @@ def horizon(study_path: Path, duration: float, repeats: int) -> dict:
 
 
 def discretisation(study: Study) -> dict:
-    """Where RK4's order is lost, and the quadrature remedy: observed order, largest error and cost of the
-    estimate with Table 1's grid-mean metrics (before) and trapezoid-rule metrics (after); RK4 on a smooth
-    loop; the fraction of steps in which each sign argument switches (why event location is not cheap)."""
+    """Where RK4's order is lost, and two remedies: observed order, largest error and cost of the estimate
+    with Table 1's grid-mean metrics (before) and trapezoid-rule metrics (after); the sign terms held over
+    each step (trapezoid metrics, so that the trajectory's error shows); RK4 on a smooth loop; the fraction
+    of steps in which each sign argument switches (why event location is not cheap)."""
     from workbench.analysis import discretisation as disc
 
     out: dict = {"smooth_state_order": disc.smooth_loop_order("state").observed_order,
@@ -414,4 +415,13 @@ def discretisation(study: Study) -> dict:
                            "largest_error": e.error[worst], "order": {k: f.order for k, f in e.fits.items()},
                            "estimate_s": wall, "metric_s": metric_s[quadrature]}
     out["switching_fraction"] = disc.switching_fraction(exp)
+    # remedy 2, the sign terms held over each step: its trajectory error, seen through trapezoid metrics
+    e = disc.estimate_frozen(study, quadrature="trapezoid")
+    worst = max(e.error, key=e.error.__getitem__)
+    plain_s = timed(lambda: disc.run_metrics(exp, "trapezoid"), 3)[0]
+    frozen_s = timed(lambda: disc.frozen_sign_metrics(study, quadrature="trapezoid"), 1)[0]
+    out["frozen_trapezoid"] = {"observed_order": e.observed_order, "error": e.error, "largest": worst,
+                               "largest_error": e.error[worst], "order": {k: f.order for k, f in e.fits.items()},
+                               "signs": disc.frozen_sign_loop(study, study.simulation.dt).signs,
+                               "run_s": frozen_s, "plain_run_s": plain_s}
     return out
