@@ -413,7 +413,8 @@ def discretisation(study: Study) -> dict:
         worst = max(e.error, key=e.error.__getitem__)
         out[quadrature] = {"observed_order": e.observed_order, "error": e.error, "largest": worst,
                            "largest_error": e.error[worst], "order": {k: f.order for k, f in e.fits.items()},
-                           "estimate_s": wall, "metric_s": metric_s[quadrature]}
+                           "estimate_s": wall, "metric_s": metric_s[quadrature],
+                           "monotone": sum(f.monotone for f in e.fits.values())}
     out["switching_fraction"] = disc.switching_fraction(exp)
     # remedy 2, the sign terms held over each step: its trajectory error, seen through trapezoid metrics
     e = disc.estimate_frozen(study, quadrature="trapezoid")
@@ -423,5 +424,6 @@ def discretisation(study: Study) -> dict:
     out["frozen_trapezoid"] = {"observed_order": e.observed_order, "error": e.error, "largest": worst,
                                "largest_error": e.error[worst], "order": {k: f.order for k, f in e.fits.items()},
                                "signs": disc.frozen_sign_loop(study, study.simulation.dt).signs,
-                               "run_s": frozen_s, "plain_run_s": plain_s}
+                               "run_s": frozen_s, "plain_run_s": plain_s,
+                               "monotone": sum(f.monotone for f in e.fits.values())}
     return out

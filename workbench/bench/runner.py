@@ -143,14 +143,16 @@ def format_table(res: dict) -> str:
                      f"(dt/2, dt/4) {_s(g['estimate_s'])}"))
         rows.append(("discretisation, trapezoid metrics (remedy)",
                      f"{t['observed_order']:.2f}" if t["observed_order"] is not None else "n/a",
-                     f"largest error {t['largest']} {t['largest_error']:.1e} (x{g['largest_error'] / t['largest_error']:.0f}"
+                     f"{t['monotone']}/8 metrics monotone; largest error {t['largest']} {t['largest_error']:.1e} "
+                     f"(x{g['largest_error'] / t['largest_error']:.0f}"
                      f" smaller); metrics {t['metric_s'] * 1e3:.1f} vs {g['metric_s'] * 1e3:.1f} ms; sign switches in "
                      f"{min(sw.values()):.0%}-{max(sw.values()):.0%} of steps"))
         if "frozen_trapezoid" in d:
             f = d["frozen_trapezoid"]
             rows.append((f"discretisation, {f['signs']} sign terms held per step",
                          "n/a" if f["observed_order"] is None else f"{f['observed_order']:.2f}",
-                         f"trapezoid metrics: largest error {f['largest']} {f['largest_error']:.1e} (not held: "
+                         f"trapezoid metrics, {f['monotone']}/8 monotone: largest error {f['largest']} "
+                         f"{f['largest_error']:.1e} (not held: "
                          f"{t['largest_error']:.1e}); run incl. build {_s(f['run_s'])} vs {_s(f['plain_run_s'])} warm"))
     if "cli" in res:
         c = res["cli"]
