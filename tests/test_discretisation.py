@@ -129,3 +129,23 @@ def test_simulate_json_carries_the_discretisation_key(write_study, tmp_path):
     d = json.loads(out.read_text())
     assert set(d["discretisation"]["error"]) == set(flatten(d["metrics"]))
     assert "observed_order" in d["discretisation"] and d["metrics"]["rmse"]  # existing keys unchanged
+
+
+def test_frozen_sign_loop_integrates_the_same_loop_and_the_bench_rows_print():
+    from workbench.analysis.discretisation import frozen_sign_loop, frozen_sign_metrics
+    from workbench.bench.measure import discretisation
+    from workbench.bench.runner import format_table
+
+    study = shortened(load_study(PAPER_STUDY), 0.5)
+    assert frozen_sign_loop(study, study.simulation.dt).signs > 0
+    held, plain = frozen_sign_metrics(study), run_metrics(build_experiment(study))
+    for key, value in plain.items():  # same ODE, the held signs change the solution by O(dt) only
+        assert held[key] == pytest.approx(value, rel=1e-2), key
+    d = discretisation(study)
+    assert d["smooth_state_order"] == pytest.approx(4.0, abs=0.3)
+    res = {"simulation": {"warm_s": 0.1, "build_s": 0.1}, "simulation_vm": {"warm_s": 0.2, "build_s": 0.1},
+           "discretisation": d, "machine": {"platform": "p", "cpu_count": 1}, "study": "s", "duration_s": 0.5,
+           "dt_s": 0.001, "repeats": 1, "versions": {}, "jit": {"compiler_version": "", "flags": [],
+                                                               "vm_block_steps": 20, "cache_dir": ""}}
+    text = format_table(res)
+    assert "sign terms held per step" in text and "trapezoid metrics (remedy)" in text

@@ -8,10 +8,12 @@ differences do not shrink monotonically (``d1``, ``d2`` of opposite sign or ``|d
 the asymptotic regime is not reached: the estimate falls back to the plain ``|d1|`` and
 says so (``monotone`` false, no order for that metric).
 
-On the paper study the order is 1, not 4: the ``sign`` and ``|x|^b`` terms of the ESOs,
-filters and sliding laws are evaluated inside every RK4 stage and switch at almost every
-step (a discrete sliding mode).  :func:`switching_fraction` measures that and
-:func:`smooth_loop_order` shows the same integrator at order 4 on a smooth loop.
+On the paper study the order is 1, not 4.  :func:`smooth_loop_order` shows the same RK4 step at
+order 4 on a smooth loop, and Table 1's metric (the mean over the N+1 grid points) at order 1 there
+too: that quadrature is most of the error (:func:`trapezoid_metrics`, the remedy, an option).  What
+remains comes from the ``sign`` and ``|x|^b`` terms evaluated inside the RK4 stages, whose arguments
+change sign in up to 31 % of the steps (:func:`switching_fraction`); holding them over each step
+(:func:`frozen_sign_loop`) does not reduce it.
 """
 
 from __future__ import annotations
