@@ -149,3 +149,16 @@ def test_frozen_sign_loop_integrates_the_same_loop_and_the_bench_rows_print():
                                                                "vm_block_steps": 20, "cache_dir": ""}}
     text = format_table(res)
     assert "sign terms held per step" in text and "trapezoid metrics (remedy)" in text
+
+
+def test_study_option_turns_the_estimate_on_and_is_validated(write_study, tmp_path):
+    text = PAPER_STUDY.read_text().replace("duration = 30.0", "duration = 0.5")
+    on = write_study(text + "\n[discretisation]\ncheck = true\n", "on.toml")
+    assert load_study(on).discretisation.check is True and load_study(PAPER_STUDY).discretisation is None
+    proc = subprocess.run([sys.executable, "-m", "workbench", "simulate", str(on)], check=False, cwd=ROOT,
+                          capture_output=True, text=True)
+    assert proc.returncode == 0 and "observed order" in proc.stdout, proc.stderr
+    bad = write_study(text + "\n[discretisation]\ncheck = 1\n", "bad.toml")
+    proc = subprocess.run([sys.executable, "-m", "workbench", "simulate", str(bad)], check=False, cwd=ROOT,
+                          capture_output=True, text=True)
+    assert proc.returncode == 2 and "discretisation.check" in proc.stderr and len(proc.stderr.splitlines()) == 1

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from workbench.analysis.comparison import LABELS, compare, compare_record
 from workbench.analysis.discretisation import DISCRETISATION_HELP, estimate_comparison
+from workbench.analysis.discretisation_spec import wanted
 from workbench.analysis.paper import TABLE1
 from workbench.cli.common import add_gains_argument, load_with_gains
 from workbench.io import atomic_write_json
@@ -28,7 +29,7 @@ class Compare:
     def run(self, args: argparse.Namespace) -> int:
         study = load_with_gains(args)
         runs = compare(study)
-        disc = estimate_comparison(study, runs) if args.discretisation else {}
+        disc = estimate_comparison(study, runs) if wanted(args.discretisation, study.discretisation) else {}
         print(f"study {study.name} ({study.source}), T = {study.simulation.duration:g} s")
         print(table1_beside_paper({k: r.metrics for k, r in runs.items()}, TABLE1, LABELS,
                                   {k: e.error for k, e in disc.items()}))

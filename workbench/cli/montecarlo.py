@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 
 from workbench.analysis.discretisation import DISCRETISATION_HELP, estimate_montecarlo
+from workbench.analysis.discretisation_spec import wanted
 from workbench.analysis.montecarlo import run_montecarlo
 from workbench.cli.common import add_gains_argument, load_with_gains
 from workbench.errors import InputError
@@ -50,8 +51,9 @@ class MonteCarlo:
         wall = time.perf_counter() - t0
         n = len(res.per_run)
         finished = [r["run_seed"] for r in res.per_run if r["metrics"] is not None]
+        estimate = wanted(args.discretisation, study.discretisation) and bool(finished)
         disc = (estimate_montecarlo(study, "baseline" if args.baseline else "controller", seed, finished,
-                                    threads=args.threads) if args.discretisation and finished else None)
+                                    threads=args.threads) if estimate else None)
         print(f"study {study.name}, controller {exp.kind}, {n} runs, seed {seed}, "
               f"random inputs {', '.join(exp.model.scenario.w_names)}; {wall:.2f} s")
         print(montecarlo_table(res.summary(), None if disc is None else disc.error))

@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from workbench.analysis.discretisation import DISCRETISATION_HELP, estimate_study
+from workbench.analysis.discretisation_spec import wanted
 from workbench.analysis.run import run_study
 from workbench.cli.common import add_gains_argument, load_with_gains
 from workbench.errors import InputError
@@ -33,7 +34,8 @@ class Simulate:
         study = load_with_gains(args)
         role = "baseline" if args.baseline else "controller"
         res = run_study(study, role)
-        disc = estimate_study(study, role, res.metrics) if args.discretisation and res.diverged is None else None
+        estimate = wanted(args.discretisation, study.discretisation) and res.diverged is None
+        disc = estimate_study(study, role, res.metrics) if estimate else None
         print(f"study {study.name} ({study.source}), controller {res.experiment.kind}, "
               f"T = {study.simulation.duration:g} s, dt = {study.simulation.dt:g} s")
         print(table1({res.experiment.kind: res.metrics}, None if disc is None else {res.experiment.kind: disc.error}))

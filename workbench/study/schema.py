@@ -16,13 +16,14 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
+from workbench.analysis.discretisation_spec import DiscretisationSpec, DiscretisationSpecError, parse_discretisation
 from workbench.errors import InputError
 from workbench.model.parameters import suggest
 from workbench.model.plant import DISTURBANCE_NAMES, STATE_NAMES, TRACKED
 from workbench.tuning.spec import TuningSpec, TuningSpecError, parse_tuning
 
 SECTIONS = ("name", "description", "simulation", "initial", "reference", "disturbance", "plant", "controller",
-            "baseline", "montecarlo", "tuning")
+            "baseline", "montecarlo", "tuning", "discretisation")
 MONTECARLO_FIELDS = ("runs", "seed", "disturbance")
 MAX_RUNS = 100_000
 SIMULATION_FIELDS = ("duration", "dt")
@@ -77,6 +78,7 @@ class Study:
     montecarlo: MonteCarloSpec = field(default_factory=MonteCarloSpec)
     tuning: TuningSpec | None = None
     gains_file: str | None = None  # a --gains fragment merged over the study (its hash is in sha256)
+    discretisation: DiscretisationSpec | None = None  # [discretisation]; None: estimate only when asked
 
     @property
     def source(self) -> str:
@@ -130,7 +132,17 @@ def parse_study(data: Mapping[str, Any], path: str = "<study>", sha256: str = ""
         baseline=_controller(path, "baseline", data.get("baseline")) if "baseline" in data else None,
         montecarlo=_montecarlo(path, data.get("montecarlo")),
         tuning=_tuning(path, data.get("tuning")),
+        discretisation=_discretisation(path, data.get("discretisation")),
     )
+
+
+def _discretisation(path: str, value: Any) -> DiscretisationSpec | None:
+    if value is None:
+        return None
+    try:
+        return parse_discretisation(_table(path, "discretisation", value))
+    except DiscretisationSpecError as exc:
+        raise StudyError(path, exc.field, exc.rule) from None
 
 
 def _tuning(path: str, value: Any) -> TuningSpec | None:
