@@ -24,7 +24,7 @@ import casadi as ca
 import numpy as np
 
 from workbench.analysis.gradients import METRIC_KEYS, MetricGradients
-from workbench.analysis.metrics import TrackingMetrics
+from workbench.analysis.metrics import TrackingMetrics, metrics_from_errors, tracking_errors
 from workbench.analysis.montecarlo import run_montecarlo
 from workbench.bench import numpy_reference as ref
 from workbench.model.plant import PLANT_SPECS
@@ -438,3 +438,42 @@ def horizon(study_path: Path, duration: float, repeats: int) -> dict:
     if done.returncode != 0:
         raise RuntimeError(f"bench worker (T = {duration:g} s) failed: {done.stderr.strip()[-300:]}")
     return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def discretisation(study: Study) -> dict:
+    """Where RK4's order is lost, and two remedies: observed order, largest error and cost of the estimate
+    with Table 1's grid-mean metrics (before) and trapezoid-rule metrics (after); the sign terms held over
+    each step (trapezoid metrics, so that the trajectory's error shows); RK4 on a smooth loop; the fraction
+    of steps in which each sign argument switches (why event location is not cheap)."""
+    from workbench.analysis import discretisation as disc
+
+    out: dict = {"smooth_state_order": disc.smooth_loop_order("state").observed_order,
+                 "smooth_grid_metric_order": disc.smooth_loop_order("grid").fits["rmse.y"].order,
+                 "smooth_trapezoid_metric_order": disc.smooth_loop_order("trapezoid").fits["rmse.y"].order}
+    exp = build_experiment(study)
+    tr = exp.simulation.run(exp.x0, exp.p, exp.w)
+    E = np.asarray(tracking_errors(exp.model.signal_names, tr.signals))
+    metric_s = {"grid": timed(lambda: metrics_from_errors(E), 5)[0],
+                "trapezoid": timed(lambda: disc.trapezoid_metrics(tr.t, E), 5)[0]}
+    for quadrature in ("grid", "trapezoid"):
+        disc.estimate_study(study, quadrature=quadrature)  # compiles the dt/2 and dt/4 steps (cached)
+        t0 = time.perf_counter()
+        e = disc.estimate_study(study, quadrature=quadrature)
+        wall = time.perf_counter() - t0
+        worst = max(e.error, key=e.error.__getitem__)
+        out[quadrature] = {"observed_order": e.observed_order, "error": e.error, "largest": worst,
+                           "largest_error": e.error[worst], "order": {k: f.order for k, f in e.fits.items()},
+                           "estimate_s": wall, "metric_s": metric_s[quadrature],
+                           "monotone": sum(f.monotone for f in e.fits.values())}
+    out["switching_fraction"] = disc.switching_fraction(exp)
+    # remedy 2, the sign terms held over each step: its trajectory error, seen through trapezoid metrics
+    e = disc.estimate_frozen(study, quadrature="trapezoid")
+    worst = max(e.error, key=e.error.__getitem__)
+    plain_s = timed(lambda: disc.run_metrics(exp, "trapezoid"), 3)[0]
+    frozen_s = timed(lambda: disc.frozen_sign_metrics(study, quadrature="trapezoid"), 1)[0]
+    out["frozen_trapezoid"] = {"observed_order": e.observed_order, "error": e.error, "largest": worst,
+                               "largest_error": e.error[worst], "order": {k: f.order for k, f in e.fits.items()},
+                               "signs": disc.frozen_sign_loop(study, study.simulation.dt).signs,
+                               "run_s": frozen_s, "plain_run_s": plain_s,
+                               "monotone": sum(f.monotone for f in e.fits.values())}
+    return out

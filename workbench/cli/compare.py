@@ -6,6 +6,8 @@ import argparse
 from pathlib import Path
 
 from workbench.analysis.comparison import LABELS, compare, compare_record
+from workbench.analysis.discretisation import DISCRETISATION_HELP, estimate_comparison
+from workbench.analysis.discretisation_spec import wanted
 from workbench.analysis.paper import TABLE1
 from workbench.analysis.requirements import notes, of_run, values
 from workbench.cli.common import add_gains_argument, load_with_gains
@@ -22,13 +24,18 @@ class Compare:
         parser.add_argument("study", type=Path, help="study file (TOML) with [controller] and [baseline]")
         parser.add_argument("--json", type=Path, metavar="FILE", help="write metrics per controller, paper, ratios")
         parser.add_argument("--plots", type=Path, metavar="DIR", default=None, help="write Figures 2-6 (PNG)")
+        parser.add_argument("--discretisation", action="store_true", help=DISCRETISATION_HELP)
         add_gains_argument(parser)
 
     def run(self, args: argparse.Namespace) -> int:
         study = load_with_gains(args)
         runs = compare(study)
+        disc = estimate_comparison(study, runs) if wanted(args.discretisation, study.discretisation) else {}
         print(f"study {study.name} ({study.source}), T = {study.simulation.duration:g} s")
-        print(table1_beside_paper({k: r.metrics for k, r in runs.items()}, TABLE1, LABELS))
+        print(table1_beside_paper({k: r.metrics for k, r in runs.items()}, TABLE1, LABELS,
+                                  {k: e.error for k, e in disc.items()}))
+        for kind, e in disc.items():
+            print(f"{LABELS.get(kind, kind)}: {e.line()}")
         reqs = {k: of_run(r.experiment, r.trajectory.t, r.trajectory) for k, r in runs.items()}
         print(requirements_table({LABELS.get(k, k): values(v) for k, v in reqs.items()}))
         for kind, r in runs.items():
@@ -42,6 +49,8 @@ class Compare:
             record = compare_record(study, runs)
             record["requirements"] = {k: values(v) for k, v in reqs.items()}
             record["requirement_notes"] = {k: notes(v) for k, v in reqs.items()}
+            if disc:
+                record["discretisation"] = {k: e.record() for k, e in disc.items()}
             atomic_write_json(args.json, record)
             print(f"json: {args.json}")
         return 0

@@ -16,6 +16,7 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
+from workbench.analysis.discretisation_spec import DiscretisationSpec, DiscretisationSpecError, parse_discretisation
 from workbench.errors import InputError
 from workbench.model.conditions import FlightConditions
 from workbench.model.parameters import suggest
@@ -25,7 +26,7 @@ from workbench.study.flight import FlightSpecError, parse_conditions
 from workbench.tuning.spec import TuningSpec, TuningSpecError, parse_tuning
 
 SECTIONS = ("name", "description", "simulation", "initial", "reference", "disturbance", "plant", "controller",
-            "baseline", "montecarlo", "tuning", *FLIGHT_SECTIONS)
+            "baseline", "montecarlo", "tuning", "discretisation", *FLIGHT_SECTIONS)
 MONTECARLO_FIELDS = ("runs", "seed", "disturbance")
 MAX_RUNS = 100_000
 SIMULATION_FIELDS = ("duration", "dt")
@@ -81,6 +82,7 @@ class Study:
     tuning: TuningSpec | None = None
     gains_file: str | None = None  # a --gains fragment merged over the study (its hash is in sha256)
     conditions: FlightConditions | None = None  # [actuators], [sampling], [sensors], [uncertainty]; None: idealised
+    discretisation: DiscretisationSpec | None = None  # [discretisation]; None: estimate only when asked
 
     @property
     def source(self) -> str:
@@ -135,6 +137,7 @@ def parse_study(data: Mapping[str, Any], path: str = "<study>", sha256: str = ""
         montecarlo=_montecarlo(path, data.get("montecarlo")),
         tuning=_tuning(path, data.get("tuning")),
         conditions=_conditions(path, data, _simulation(path, sim).dt),
+        discretisation=_discretisation(path, data.get("discretisation")),
     )
 
 
@@ -142,6 +145,15 @@ def _conditions(path: str, data: Mapping[str, Any], dt: float) -> FlightConditio
     try:
         return parse_conditions(data, dt)
     except FlightSpecError as exc:
+        raise StudyError(path, exc.field, exc.rule) from None
+
+
+def _discretisation(path: str, value: Any) -> DiscretisationSpec | None:
+    if value is None:
+        return None
+    try:
+        return parse_discretisation(_table(path, "discretisation", value))
+    except DiscretisationSpecError as exc:
         raise StudyError(path, exc.field, exc.rule) from None
 
 

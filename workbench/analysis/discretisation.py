@@ -1,0 +1,421 @@
+"""Discretisation error of every reported metric: runs at dt/2 and dt/4, Richardson with the observed order.
+
+Fixed-step RK4 has a global error ``C dt^q``; for a metric ``m`` computed at ``dt``,
+``dt/2`` and ``dt/4`` the differences ``d1 = m(dt) - m(dt/2)`` and ``d2 = m(dt/2) - m(dt/4)``
+give the observed order ``q = log2(d1 / d2)`` and the error of the reported value
+``m(dt) - m(0) = d1 r / (r - 1)`` with ``r = d1 / d2 = 2^q`` (Richardson).  When the
+differences do not shrink monotonically (``d1``, ``d2`` of opposite sign or ``|d2| >= |d1|``)
+the asymptotic regime is not reached: the estimate falls back to the plain ``|d1|`` and
+says so (``monotone`` false, no order for that metric).
+
+On the paper study the order is 1, not 4.  :func:`smooth_loop_order` shows the same RK4 step at
+order 4 on a smooth loop, and Table 1's metric (the mean over the N+1 grid points) at order 1 there
+too: that quadrature is most of the error (:func:`trapezoid_metrics`, the remedy, an option).  What
+remains comes from the ``sign`` and ``|x|^b`` terms evaluated inside the RK4 stages, whose arguments
+change sign in up to 31 % of the steps (:func:`switching_fraction`); holding them over each step
+(:func:`frozen_sign_loop`) does not reduce it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import statistics
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from workbench.analysis.metrics import metrics_from_errors, tracking_errors
+from workbench.analysis.run import RunResult
+from workbench.control import CONTROLLERS
+from workbench.model.closed_loop import ClosedLoop, Scenario
+from workbench.simulation.rk4 import rk4_step
+from workbench.study.build import Experiment, build_experiment, scenario_from_study
+from workbench.study.schema import SimulationSpec, Study
+
+# dt, dt/2, dt/4: two differences, the fewest that give an order and an error; dt/8 would
+# cost 8x the reported run again for a check the test suite makes (tests/test_discretisation.py).
+REFINEMENTS: tuple[int, ...] = (1, 2, 4)
+# Monte Carlo: the estimate is made on this many runs (the first run seeds), not on all of them:
+# the error is a property of the scheme and the loop, which the draws change little, and 3 runs
+# at dt/2 and dt/4 cost 3 x 6 = 18 runs' work instead of 6 x the whole batch.
+REPRESENTATIVE_RUNS = 3
+# Table 1's metrics, the keys of ``family.channel`` (docs/core.md section 4).
+TABLE1_FAMILIES: tuple[str, ...] = ("rmse", "mae")
+
+Metrics = Mapping[str, Mapping[str, float]]  # family -> channel -> value
+DISCRETISATION_HELP = ("also run at dt/2 and dt/4: the observed order and an error estimate beside every metric "
+                       "(two more step libraries to compile, cached; about 6x the simulation's steps)")
+
+
+def flatten(metrics: Metrics) -> dict[str, float]:
+    """``{"rmse": {"z": v}}`` -> ``{"rmse.z": v}`` (Table 1's families only).
+
+    >>> flatten({"rmse": {"z": 0.5}, "mae": {"z": 0.1}})
+    {'rmse.z': 0.5, 'mae.z': 0.1}
+    """
+    return {f"{fam}.{ch}": float(v) for fam in TABLE1_FAMILIES if fam in metrics for ch, v in metrics[fam].items()}
+
+
+@dataclass(frozen=True)
+class Richardson:
+    """The error of ``values[0]`` from runs at dt, dt/2, dt/4: order (None if not monotone), error, signed bias."""
+
+    order: float | None
+    error: float  # |m(dt) - m(0)|, estimated
+    bias: float  # m(dt) - m(0), estimated (signed)
+    monotone: bool
+
+
+def richardson(values: Sequence[float]) -> Richardson:
+    """Observed order and Richardson error of ``values[0]``; ``values`` at dt, dt/2, dt/4.
+
+    >>> r = richardson([1.0 + 0.1, 1.0 + 0.05, 1.0 + 0.025])  # first order: error = 2 d1
+    >>> round(r.order, 6), round(r.error, 6)
+    (1.0, 0.1)
+    >>> richardson([1.0, 1.1, 1.0]).monotone  # not shrinking: the plain difference, flagged
+    False
+    """
+    if len(values) != len(REFINEMENTS):
+        raise ValueError(f"need {len(REFINEMENTS)} values (dt, dt/2, dt/4), got {len(values)}")
+    v0, v1, v2 = (float(v) for v in values)
+    d1, d2 = v0 - v1, v1 - v2
+    if d1 == 0.0 and d2 == 0.0:
+        return Richardson(order=None, error=0.0, bias=0.0, monotone=True)
+    if d2 == 0.0 or d1 * d2 < 0 or abs(d2) >= abs(d1):
+        return Richardson(order=None, error=abs(d1), bias=d1, monotone=False)
+    r = d1 / d2
+    bias = d1 * r / (r - 1.0)
+    return Richardson(order=math.log2(r), error=abs(bias), bias=bias, monotone=True)
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """Discretisation error of every metric of one run; ``values[k]`` are the metrics at ``dt / REFINEMENTS[k]``."""
+
+    dt: float
+    values: tuple[Mapping[str, float], ...]
+    fits: Mapping[str, Richardson]
+    note: str = ""
+
+    @property
+    def error(self) -> dict[str, float]:
+        return {k: f.error for k, f in self.fits.items()}
+
+    @property
+    def observed_order(self) -> float | None:
+        """Median of the per-metric orders over the metrics that converge monotonically (None if none does)."""
+        orders = [f.order for f in self.fits.values() if f.order is not None]
+        return statistics.median(orders) if orders else None
+
+    def line(self) -> str:
+        """One line for the terminal: the order and the largest error."""
+        q = self.observed_order
+        key = max(self.fits, key=lambda k: self.fits[k].error)
+        flat = [k for k, f in self.fits.items() if not f.monotone]
+        return (f"discretisation: observed order {'n/a' if q is None else f'{q:.2f}'} (dt, dt/2, dt/4 = "
+                f"{self.dt:g}, {self.dt / 2:g}, {self.dt / 4:g} s); largest error {key} {self.fits[key].error:.1e}"
+                + (f"; not monotone (plain difference used): {', '.join(flat)}" if flat else "")
+                + (f"; {self.note}" if self.note else ""))
+
+    def record(self) -> dict:
+        """The ``"discretisation"`` JSON object (README "Discretisation error")."""
+        return {
+            "observed_order": self.observed_order,
+            "error": self.error,
+            "order": {k: f.order for k, f in self.fits.items()},
+            "monotone": {k: f.monotone for k, f in self.fits.items()},
+            "extrapolated": {k: self.values[0][k] - f.bias for k, f in self.fits.items()},
+            "dt": [self.dt / n for n in REFINEMENTS],
+            "values": [dict(v) for v in self.values],
+            "method": "Richardson from dt, dt/2, dt/4 with the observed order; the plain |m(dt) - m(dt/2)| "
+                      "where the differences do not shrink monotonically",
+            **({"note": self.note} if self.note else {}),
+        }
+
+
+def estimate_from_values(dt: float, values: Sequence[Mapping[str, float]], note: str = "") -> Estimate:
+    """The estimate from flattened metrics at dt, dt/2, dt/4 (keys of ``values[0]``).
+
+    >>> e = estimate_from_values(1e-3, [{"rmse.z": 1.2}, {"rmse.z": 1.1}, {"rmse.z": 1.05}])
+    >>> round(e.error["rmse.z"], 6), round(e.observed_order, 6)
+    (0.2, 1.0)
+    """
+    fits = {k: richardson([v[k] for v in values]) for k in values[0]}
+    return Estimate(dt=dt, values=tuple(dict(v) for v in values), fits=fits, note=note)
+
+
+def at_dt(study: Study, dt: float) -> Study:
+    """``study`` with its step changed to ``dt`` (same horizon)."""
+    return dataclasses.replace(study, simulation=SimulationSpec(study.simulation.duration, dt))
+
+
+def run_metrics(exp: Experiment, quadrature: str = "grid") -> dict[str, float]:
+    """Table 1's metrics of one run of ``exp``, flattened; ``quadrature="trapezoid"``: :func:`trapezoid_metrics`."""
+    tr = exp.simulation.run(exp.x0, exp.p, exp.w)
+    E = np.asarray(tracking_errors(exp.model.signal_names, tr.signals))
+    return trapezoid_metrics(tr.t, E) if quadrature == "trapezoid" else flatten(metrics_from_errors(E))
+
+
+def estimate_study(study: Study, role: str = "controller", reported: Metrics | None = None,
+                   quadrature: str = "grid") -> Estimate:
+    """The error of the metrics ``simulate`` reports for ``role`` (``reported``: those at dt, if already run;
+    ``quadrature``: ``"grid"``, Table 1's mean over the grid points, or ``"trapezoid"``, the remedy).
+
+    >>> from workbench.study.schema import load_study
+    >>> e = estimate_study(load_study("studies/paper.toml"))  # doctest: +SKIP
+    >>> e.observed_order  # doctest: +SKIP
+    1.0...
+    """
+    dt = study.simulation.dt
+    if quadrature not in ("grid", "trapezoid"):
+        raise ValueError("quadrature must be 'grid' or 'trapezoid'")
+    values = [flatten(reported) if reported is not None and n == 1 and quadrature == "grid" else
+              run_metrics(build_experiment(at_dt(study, dt / n), role), quadrature) for n in REFINEMENTS]
+    return estimate_from_values(dt, values)
+
+
+def estimate_comparison(study: Study, runs: Mapping[str, RunResult]) -> dict[str, Estimate]:
+    """:func:`estimate_study` for each controller of a comparison (``runs``: kind -> its run at dt) that
+    did not diverge.
+
+    >>> from workbench.analysis.comparison import compare  # doctest: +SKIP
+    >>> estimate_comparison(study, compare(study))["ftdsc"].error["rmse.z"]  # doctest: +SKIP
+    """
+    return {kind: estimate_study(study, r.experiment.role, r.metrics) for kind, r in runs.items() if r.diverged is None}
+
+
+def estimate_montecarlo(study: Study, role: str, seed: int, seeds: Sequence[int],
+                        threads: int | None = None) -> Estimate:
+    """The error of the Monte Carlo summary, made on the runs with ``seeds`` (representative: the first
+    :data:`REPRESENTATIVE_RUNS` of them; pass those that did not fail): per metric the largest per-run
+    error, a bound on the error of the mean and of the worst run if those runs are typical (stated in the
+    record's ``note``).  ValueError if none of them finishes at every step size.
+
+    >>> e = estimate_montecarlo(study, "controller", 0, result.run_seeds)  # doctest: +SKIP
+    >>> e.note  # doctest: +SKIP
+    'estimated on 3 representative run(s), run seeds [...]; ...'
+    """
+    from workbench.analysis.montecarlo import run_montecarlo
+
+    chosen = np.asarray(list(seeds)[:REPRESENTATIVE_RUNS], dtype=np.uint64)
+    dt = study.simulation.dt
+    per_level = []
+    for n in REFINEMENTS:
+        exp = build_experiment(at_dt(study, dt / n), role, montecarlo=True)
+        res = run_montecarlo(exp, chosen.size, seed, threads=threads, only_seeds=chosen)
+        per_level.append([None if r["metrics"] is None else flatten(r["metrics"]) for r in res.per_run])
+    ok = [k for k in range(chosen.size) if all(level[k] is not None for level in per_level)]
+    if not ok:
+        raise ValueError("no representative run finished at every step size")
+    runs = [estimate_from_values(dt, [level[k] for level in per_level]) for k in ok]
+    worst = max(range(len(runs)), key=lambda i: sum(runs[i].error.values()))
+    keys = runs[0].fits
+    fits = {key: max((r.fits[key] for r in runs), key=lambda f: f.error) for key in keys}
+    note = (f"estimated on {len(ok)} representative run(s), run seeds {[int(chosen[k]) for k in ok]}; "
+            "per metric the largest per-run error (order and values: of that run)")
+    return Estimate(dt=dt, values=runs[worst].values, fits=fits, note=note)
+
+
+# The arguments of sign(.) and |.|^b in the controllers, as named signals.
+SWITCHING_SIGNALS: tuple[str, ...] = ("s_", "eso_err_", "filter_err_")
+
+
+def switching_fraction(exp: Experiment, prefixes: tuple[str, ...] = SWITCHING_SIGNALS) -> dict[str, float]:
+    """Fraction of RK4 steps over which each nonsmooth argument changes sign (sliding surfaces ``s_*``,
+    ESO errors ``eso_err_*``, filter errors ``filter_err_*``): near 1, a discrete sliding mode where
+    locating switches would mean one root-find per step; near 0, isolated switches that event location
+    could repair.
+
+    >>> from workbench.study.schema import load_study  # doctest: +SKIP
+    >>> switching_fraction(build_experiment(load_study("studies/paper.toml")))["s_z"]  # doctest: +SKIP
+    0.9...
+    """
+    tr = exp.simulation.run(exp.x0, exp.p, exp.w)
+    out = {}
+    for i, name in enumerate(exp.model.signal_names):
+        if name.startswith(prefixes):
+            row = np.sign(tr.signals[i])
+            out[name] = float(np.mean(row[1:] != row[:-1]))
+    return out
+
+
+# The smooth test loop: a damped oscillator driven by a smooth input, y = position.  Its period
+# (2 pi s), damping and horizon resemble the paper's attitude loops.
+SMOOTH_OMEGA = 1.0  # rad/s
+SMOOTH_DAMPING = 0.2
+SMOOTH_DURATION = 10.0  # s
+QUANTITIES: tuple[str, ...] = ("state", "grid", "trapezoid")
+
+
+def trapezoid_metrics(t: np.ndarray, E: np.ndarray) -> dict[str, float]:
+    """Table 1's metrics as trapezoid-rule time averages ``(1/T) integral`` instead of the mean over the
+    N+1 grid points: the mean weights both end points fully, a first-order quadrature error
+    ``dt/T ((f(0) + f(T))/2 - mean f)`` that dominates the angles' discretisation error on the paper
+    study (its initial tilt makes ``f(0)`` large).  An option (the remedy of the bench row), not the default.
+
+    >>> t = np.linspace(0.0, 1.0, 11)
+    >>> round(trapezoid_metrics(t, np.vstack([t] * 4))["mae.z"], 6)  # integral of t over [0, 1]
+    0.5
+    """
+    from workbench.model.plant import TRACKED
+
+    E, T = np.asarray(E, dtype=float), float(t[-1] - t[0])
+    out = {f"rmse.{c}": float(np.sqrt(np.trapezoid(E[i] ** 2, t) / T)) for i, c in enumerate(TRACKED)}
+    out.update({f"mae.{c}": float(np.trapezoid(np.abs(E[i]), t) / T) for i, c in enumerate(TRACKED)})
+    return out
+
+
+def smooth_loop_order(quantity: str = "state", dt: float = 0.05) -> Estimate:
+    """The same RK4 step (:func:`workbench.simulation.rk4.rk4_step`) on a linear, smooth loop.
+
+    ``quantity``: ``"state"`` the state at T (``x_T.y``, ``x_T.v``): RK4's order 4; ``"grid"`` the
+    RMSE/MAE of y as Table 1 computes them (mean over the grid points): order 1, the metric's own
+    quadrature; ``"trapezoid"`` the same metrics by :func:`trapezoid_metrics`: order 2.  Steps this
+    coarse (50, 25, 12.5 ms) keep the differences far above round-off.
+
+    >>> round(smooth_loop_order("state").observed_order)
+    4
+    """
+    if quantity not in QUANTITIES:
+        raise ValueError(f"quantity must be one of {', '.join(QUANTITIES)}")
+    t, x = ca.SX.sym("t"), ca.SX.sym("x", 2)
+    p, w = ca.SX.sym("p", 0), ca.SX.sym("w", 0)
+    xdot = ca.vertcat(x[1], -SMOOTH_OMEGA**2 * x[0] - 2 * SMOOTH_DAMPING * SMOOTH_OMEGA * x[1] + ca.sin(0.7 * t))
+    ode = ca.Function("smooth_ode", [t, x, p, w], [xdot])
+    values = []
+    for n in REFINEMENTS:
+        h = dt / n
+        step = rk4_step(ode, h)
+        steps = round(SMOOTH_DURATION / h)
+        xs = [np.array([1.0, 0.0])]
+        for k in range(steps):
+            xs.append(np.asarray(step(xs[-1], k * h, [], [])).ravel())
+        X, grid = np.array(xs).T, np.arange(steps + 1) * h
+        if quantity == "state":
+            values.append({"x_T.y": float(X[0, -1]), "x_T.v": float(X[1, -1])})
+        elif quantity == "grid":
+            values.append({"rmse.y": float(np.sqrt(np.mean(X[0] ** 2))), "mae.y": float(np.mean(np.abs(X[0])))})
+        else:
+            trap = trapezoid_metrics(grid, np.vstack([X[0]] * 4))
+            values.append({"rmse.y": trap["rmse.z"], "mae.y": trap["mae.z"]})
+    return estimate_from_values(dt, values)
+
+
+# Frozen switching terms: the most sign(.) elements a controller may have (NTSM-DSC has about 30).
+MAX_SIGNS = 128
+
+
+@dataclass(frozen=True)
+class FrozenSignLoop:
+    """The closed loop with every ``sign(a)`` held over each RK4 step at its value at the step's start
+    (the remedy "evaluate the switching terms once per step"); an option for measurement only: the
+    default model and its numbers are untouched.  ``step(x, t, p, w) -> (x_next, y)`` like
+    :func:`workbench.simulation.rk4.step_function`."""
+
+    model: ClosedLoop
+    step: ca.Function
+    signs: int  # number of sign(.) elements frozen
+
+
+def frozen_sign_loop(study: Study, dt: float, role: str = "controller") -> FrozenSignLoop:
+    """Build :class:`FrozenSignLoop`: the controller is built with ``casadi.sign`` standing for held values
+    ``sigma`` (appended to ``w``), then one RK4 step evaluates ``sigma = sign(a(x_k))`` once and uses it
+    in all four stages.
+
+    >>> loop = frozen_sign_loop(load_study("studies/paper.toml"), 1e-3)  # doctest: +SKIP
+    >>> loop.signs  # doctest: +SKIP
+    30
+    """
+    base = scenario_from_study(study)
+    sigma = ca.SX.sym("sigma", MAX_SIGNS)
+    recorded: list[ca.SX] = []
+    real_sign = ca.sign
+
+    def held(a: object) -> object:
+        if not isinstance(a, ca.SX) or a.is_symbolic():  # numbers; a helper's own symbols (nts_slope's AD)
+            return real_sign(a)
+        start = sum(r.numel() for r in recorded)
+        if start + a.numel() > MAX_SIGNS:
+            raise ValueError(f"more than {MAX_SIGNS} sign terms")
+        recorded.append(a)
+        return ca.reshape(sigma[start:start + a.numel()], a.shape)
+
+    n_w = base.w.numel()
+    scenario = Scenario(t=base.t, reference=base.reference, disturbance=base.disturbance,
+                        w=ca.vertcat(base.w, sigma), w_names=base.w_names + tuple(f"sigma{i}" for i in range(MAX_SIGNS)))
+    ca.sign = held
+    try:
+        model = ClosedLoop(CONTROLLERS[study.role(role).kind](), scenario)
+    finally:
+        ca.sign = real_sign
+    n = sum(r.numel() for r in recorded)
+    t_in, x_in, p_in, w_in = model.ode.sx_in()
+    args = ca.Function("sign_args", [t_in, x_in, p_in, w_in], [ca.vertcat(*(ca.vec(r) for r in recorded))])
+    # a sign's argument may contain other signs (nested): resolve level by level, as deep as the nesting
+    deps = [ca.which_depends(ca.vec(r), sigma[:n], 1, True) for r in recorded]
+    depth = _nesting_depth(recorded, deps)
+    x, t = ca.SX.sym("x", model.nx), ca.SX.sym("t")
+    p, w = ca.SX.sym("p", model.layout.size), ca.SX.sym("w", n_w)
+    s = ca.SX.zeros(MAX_SIGNS)
+    for _ in range(depth + 1):
+        s = ca.vertcat(real_sign(args(t, x, p, ca.vertcat(w, s))), ca.SX.zeros(MAX_SIGNS - n))
+    ws = ca.vertcat(w, s)
+
+    def f(tt: ca.SX, xx: ca.SX) -> ca.SX:
+        return model.ode(tt, xx, p, ws)
+
+    k1 = f(t, x)
+    k2 = f(t + dt / 2, x + dt / 2 * k1)
+    k3 = f(t + dt / 2, x + dt / 2 * k2)
+    k4 = f(t + dt, x + dt * k3)
+    x_next = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    outs = ca.cse([ca.densify(x_next), ca.densify(model.outputs(t, x, p, ws))])
+    step = ca.Function("rk4_frozen_step_y", [x, t, p, w], outs, ["x", "t", "p", "w"], ["x_next", "y"])
+    return FrozenSignLoop(model=model, step=step, signs=n)
+
+
+def _nesting_depth(recorded: Sequence[ca.SX], deps: Sequence[Sequence[bool]]) -> int:
+    """Longest chain sign(... sign(...) ...) among the recorded arguments."""
+    owner = [k for k, r in enumerate(recorded) for _ in range(r.numel())]
+    depth: dict[int, int] = {}
+
+    def level(k: int) -> int:
+        if k not in depth:
+            depth[k] = 0  # guards a (impossible) cycle
+            depth[k] = 1 + max((level(owner[j]) for j, d in enumerate(deps[k]) if d), default=-1)
+        return depth[k]
+
+    return max((level(k) for k in range(len(recorded))), default=0)
+
+
+def frozen_sign_metrics(study: Study, role: str = "controller", quadrature: str = "grid") -> dict[str, float]:
+    """Table 1's metrics of ``study`` simulated with the sign terms frozen over each step (see
+    :func:`frozen_sign_loop`), on the native loop when a compiler is there; ``quadrature`` as in
+    :func:`run_metrics`."""
+    from workbench.simulation.compile import JitConfig
+    from workbench.simulation.native import horizon_kernel
+    from workbench.simulation.rk4 import Horizon, block_chain, evaluate_dense
+    from workbench.study.build import parameter_values
+
+    loop = frozen_sign_loop(study, study.simulation.dt, role)
+    horizon = Horizon(study.simulation.duration, study.simulation.dt)
+    p = parameter_values(study, loop.model, role)
+    x0 = loop.model.initial_state(dict(study.initial))
+    kernel = horizon_kernel(loop.step, horizon.steps, JitConfig.from_env())
+    w = np.zeros(0)
+    if kernel is None:
+        _, Y = evaluate_dense(block_chain(loop.step, horizon.grid), (x0, p, w))
+    else:
+        _, Y = evaluate_dense(kernel, (x0, horizon.grid, p, w))
+    E = np.asarray(tracking_errors(loop.model.signal_names, Y))
+    return trapezoid_metrics(horizon.grid, E) if quadrature == "trapezoid" else flatten(metrics_from_errors(E))
+
+
+def estimate_frozen(study: Study, role: str = "controller", quadrature: str = "grid") -> Estimate:
+    """:func:`estimate_from_values` of :func:`frozen_sign_metrics` at dt, dt/2, dt/4."""
+    dt = study.simulation.dt
+    return estimate_from_values(dt, [frozen_sign_metrics(at_dt(study, dt / n), role, quadrature)
+                                     for n in REFINEMENTS])
