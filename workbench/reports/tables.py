@@ -129,7 +129,7 @@ def _aligned(head: list[str], body: list[list[str]], left: int) -> str:
     return "\n".join(fmt.format(*row) for row in [head, *body])
 
 
-def _cell(v: float | None) -> str:
+def _requirement_cell(v: float | None) -> str:
     return "-" if v is None else f"{v:.4g}"
 
 
@@ -142,12 +142,12 @@ def requirements_table(rows: Mapping[str, Mapping[str, float | None]]) -> str:
     """
     labels = list(rows)
     names = list(dict.fromkeys(n for r in rows.values() for n in r))
-    body = [[n, unit(n)] + [_cell(rows[k].get(n)) for k in labels] for n in names]
+    body = [[n, unit(n)] + [_requirement_cell(rows[k].get(n)) for k in labels] for n in names]
     return _aligned(["requirement", "unit", *labels], body, 2)
 
 
 def requirements_summary_table(summary: Mapping[str, Mapping[str, float | None]]) -> str:
     """mean ± std (worst) per requirement over Monte Carlo runs."""
     body = [[n, unit(n), "- (undefined in every run)" if s["mean"] is None
-             else f"{_cell(s['mean'])} ± {_cell(s['std'])} ({_cell(s['worst'])})"] for n, s in summary.items()]
+             else f"{_requirement_cell(s['mean'])} ± {_requirement_cell(s['std'])} ({_requirement_cell(s['worst'])})"] for n, s in summary.items()]
     return _aligned(["requirement", "unit", "mean ± std (worst)"], body, 2)
