@@ -148,6 +148,7 @@ def requirements_table(rows: Mapping[str, Mapping[str, float | None]]) -> str:
 
 def requirements_summary_table(summary: Mapping[str, Mapping[str, float | None]]) -> str:
     """mean ± std (worst) per requirement over Monte Carlo runs."""
+    cell = _requirement_cell
     body = [[n, unit(n), "- (undefined in every run)" if s["mean"] is None
-             else f"{_requirement_cell(s['mean'])} ± {_requirement_cell(s['std'])} ({_requirement_cell(s['worst'])})"] for n, s in summary.items()]
+             else f"{cell(s['mean'])} ± {cell(s['std'])} ({cell(s['worst'])})"] for n, s in summary.items()]
     return _aligned(["requirement", "unit", "mean ± std (worst)"], body, 2)
