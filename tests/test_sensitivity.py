@@ -36,7 +36,7 @@ from workbench.analysis.sensitivity import (
     reported_slots,
 )
 from workbench.cli.sensitivity import Sensitivity
-from workbench.control import CONTROLLERS
+from workbench.control.registry import controller_class
 from workbench.errors import InputError
 from workbench.model.plant import PLANT_SPECS, TRACKED
 from workbench.study.build import build_experiment
@@ -259,7 +259,7 @@ def test_forward_time_series_matches_finite_differences_of_the_trajectory(smooth
 
 def controller_slots() -> tuple[str, ...]:
     """The ParameterLayout slot names of the ntsm-dsc gains (no simulation built)."""
-    return tuple(n for s in CONTROLLERS["ntsm-dsc"]().gain_specs for n in s.slot_names())
+    return tuple(n for s in controller_class("ntsm-dsc")().gain_specs for n in s.slot_names())
 
 
 def _check_contract(doc: dict, slots: tuple[str, ...], figures: Path) -> None:

@@ -4,11 +4,13 @@ from __future__ import annotations
 
 from workbench.analysis.paper import TABLE1
 from workbench.analysis.run import RunResult, run_study
+from workbench.control.registry import Labels
 from workbench.provenance import provenance
 from workbench.reports.tables import ratios
 from workbench.study.schema import Study
 
-LABELS = {"ntsm-dsc": "proposed (ntsm-dsc)", "ftdsc": "FTDSC (reconstruction)"}
+# kind -> display label, read from each controller class (its ``label``) when looked up
+LABELS = Labels()
 
 
 def compare(study: Study) -> dict[str, RunResult]:

@@ -35,9 +35,14 @@ class RunResult:
 
 
 def run_study(study: Study, role: str = "controller") -> RunResult:
+    """Build the ``role`` controller of ``study`` and run it (:func:`run_experiment`)."""
     t0 = time.perf_counter()
     exp = build_experiment(study, role)
-    build_s = time.perf_counter() - t0
+    return run_experiment(exp, build_s=time.perf_counter() - t0)
+
+
+def run_experiment(exp: Experiment, build_s: float = 0.0) -> RunResult:
+    """One warm timed evaluation of a built experiment, its Table 1 metrics and its domain check."""
     exp.simulation.run(exp.x0, exp.p, exp.w)  # first evaluation: allocations
     t0 = time.perf_counter()
     tr = exp.simulation.run(exp.x0, exp.p, exp.w)

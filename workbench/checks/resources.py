@@ -2,24 +2,22 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
 
 from workbench.checks.loop import LoopModel
+from workbench.resources import resolve_study
 from workbench.simulation.result import Trajectory
 from workbench.study.build import Experiment, build_experiment
 from workbench.study.schema import load_study
 
-PAPER_STUDY = Path("studies/paper.toml")  # relative to the working directory, else next to the package
+PAPER_STUDY = Path("paper")  # the shipped study of that name (workbench.resources)
 
 
 def default_study() -> Path:
-    """``studies/paper.toml`` of the working directory if present, else the one of this source tree."""
-    if PAPER_STUDY.is_file():
-        return PAPER_STUDY
-    beside = Path(__file__).resolve().parents[2] / PAPER_STUDY
-    return beside if beside.is_file() else PAPER_STUDY
+    """The shipped ``paper`` study (package data), wherever the working directory is."""
+    return resolve_study(PAPER_STUDY)
 
 
 @dataclass(frozen=True)
@@ -37,7 +35,7 @@ class PaperRun:
 class Resources:
     """What checks share: the symbolic loop model and the paper run, each built on first use."""
 
-    study_path: Path = PAPER_STUDY
+    study_path: Path = field(default_factory=default_study)
 
     @cached_property
     def loop(self) -> LoopModel:

@@ -9,7 +9,7 @@ from pathlib import Path
 from workbench.bench.runner import format_table, run_bench
 from workbench.io import atomic_write_json
 
-PAPER_STUDY = Path(__file__).resolve().parents[2] / "studies" / "paper.toml"
+PAPER_STUDY = Path("paper")  # the shipped study of that name (workbench.resources)
 
 
 class Bench:
@@ -19,7 +19,7 @@ class Bench:
 
     def add_arguments(self, parser: argparse.ArgumentParser) -> None:
         parser.add_argument("study", type=Path, nargs="?", default=PAPER_STUDY,
-                            help="study file (default: studies/paper.toml)")
+                            help="study file or shipped name (default: paper)")
         parser.add_argument("--json", type=Path, metavar="FILE", help="write every number")
         parser.add_argument("--quick", action="store_true",
                             help="one run per median, shorter baselines, horizons 10 and 30 s only")

@@ -12,6 +12,7 @@ from workbench.checks.report import table, write_json, write_report
 from workbench.checks.resources import PAPER_STUDY, Resources, default_study
 from workbench.errors import InputError
 from workbench.provenance import provenance
+from workbench.resources import resolve_study
 
 DEFAULT_REPORT = Path("reports/checks")
 
@@ -31,8 +32,7 @@ class Check:
         parser.add_argument("--only", action="append", metavar="PATTERN",
                             help="run only checks whose id matches this glob (repeatable), e.g. 'theorem1.*'")
         parser.add_argument("--study", type=Path, default=None,
-                            help=f"study of the simulation checks (default {PAPER_STUDY} of the working directory, "
-                                 f"else of the source tree)")
+                            help=f"study of the simulation checks, a file or a shipped name (default {PAPER_STUDY})")
         parser.add_argument("--list", action="store_true", help="list the check ids and exit")
 
     def run(self, args: argparse.Namespace) -> int:
@@ -42,7 +42,7 @@ class Check:
         entries = select(args.only)
         if not entries:
             raise InputError(f"--only {' '.join(args.only)}: no check id matches (see workbench check --list)")
-        study = args.study if args.study is not None else default_study()
+        study = resolve_study(args.study) if args.study is not None else default_study()
         result = run(Resources(study_path=study), entries)
         print(table(result))
         if args.json is not None:

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import argparse
 
-from workbench.control import CONTROLLERS
-from workbench.model.parameters import ParameterLayout
+from workbench.control.registry import available
+from workbench.errors import InputError
+from workbench.model.parameters import ParameterLayout, suggest
 from workbench.model.plant import PLANT_SPECS
 
 
@@ -14,11 +15,16 @@ class Gains:
     help = "list every gain and plant parameter: default, unit, admissible range, paper source"
 
     def add_arguments(self, parser: argparse.ArgumentParser) -> None:
-        parser.add_argument("--kind", default="ntsm-dsc", choices=sorted(CONTROLLERS), help="controller kind")
+        parser.add_argument("--kind", default="ntsm-dsc",
+                            help="controller kind: a built-in (ntsm-dsc, ftdsc) or an installed plug-in")
         parser.add_argument("--markdown", action="store_true", help="print a Markdown table")
 
     def run(self, args: argparse.Namespace) -> int:
-        ctrl = CONTROLLERS[args.kind]()
+        controllers = available()
+        if args.kind not in controllers:
+            raise InputError(f"--kind {args.kind}: unknown controller{suggest(args.kind, tuple(controllers))}; "
+                             f"allowed: {', '.join(sorted(controllers))}")
+        ctrl = controllers[args.kind]()
         layout = ParameterLayout(ctrl.gain_specs + PLANT_SPECS, ctrl.conditions)
         rows = [("name", "default", "unit", "rule", "source")]
         for s in layout.specs:

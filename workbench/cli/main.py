@@ -8,6 +8,7 @@ import sys
 import traceback
 from collections.abc import Sequence
 
+from workbench import __version__
 from workbench.cli.base import Command
 from workbench.errors import DivergenceError, InputError
 
@@ -38,6 +39,7 @@ def load(name: str) -> Command:
 def parser(names: Sequence[str] | None = None) -> argparse.ArgumentParser:
     top = argparse.ArgumentParser(prog="workbench", description="CasADi workbench for the NTSM-DSC quadrotor controller")
     top.add_argument("--debug", action="store_true", help="show tracebacks")
+    top.add_argument("--version", action="version", version=f"workbench {__version__}")
     sub = top.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in names or COMMANDS:
         cmd = load(name)
@@ -50,6 +52,9 @@ def parser(names: Sequence[str] | None = None) -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["--version"]:  # without loading every command
+        print(f"workbench {__version__}")
+        return 0
     chosen = next((a for a in argv if not a.startswith("-")), None)
     only = [chosen] if chosen in COMMANDS and not ({"-h", "--help"} & set(argv[: argv.index(chosen)])) else None
     args = parser(only).parse_args(argv)

@@ -16,6 +16,7 @@ from workbench.reports.progress import ProgressBar
 from workbench.reports.tables import montecarlo_table
 from workbench.simulation.batch import default_threads
 from workbench.study.build import build_experiment
+from workbench.study.schema import Study
 
 
 class MonteCarlo:
@@ -35,7 +36,10 @@ class MonteCarlo:
         add_gains_argument(parser)
 
     def run(self, args: argparse.Namespace) -> int:
-        study = load_with_gains(args)
+        return self.execute(load_with_gains(args), args)
+
+    def execute(self, study: Study, args: argparse.Namespace) -> int:
+        """The command on a loaded study (the Python API calls this: ``Study.montecarlo``)."""
         runs = study.montecarlo.runs if args.runs is None else args.runs
         seed = study.montecarlo.seed if args.seed is None else args.seed
         if runs < 1 or seed < 0 or (args.threads is not None and args.threads < 1):

@@ -13,8 +13,8 @@ from workbench.reports.document import to_html, to_markdown
 from workbench.reports.paper_report import build_document
 from workbench.reports.reproduction import reproduce, results_record
 
-DEFAULT_STUDY = Path("studies/paper.toml")
-DEFAULT_GAINS = Path("studies/gains/filter-fix.toml")
+DEFAULT_STUDY = Path("paper")  # shipped study names (workbench.resources), valid outside a checkout
+DEFAULT_GAINS = Path("filter-fix")
 DEFAULT_OUT = Path("reports/paper")
 
 

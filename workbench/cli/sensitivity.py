@@ -128,7 +128,11 @@ class Sensitivity:
         parser.add_argument("--duration", type=float, default=None, metavar="S", help="override the horizon (s)")
 
     def run(self, args: argparse.Namespace) -> int:
-        study = with_duration(load_with_gains(args), args.duration)
+        return self.execute(load_with_gains(args), args)
+
+    def execute(self, study: Study, args: argparse.Namespace) -> int:
+        """The command on a loaded study (the Python API calls this: ``Study.sensitivity``)."""
+        study = with_duration(study, args.duration)
         t0 = time.perf_counter()
         exp = build_experiment(study)
         analysis = SensitivityAnalysis(exp)

@@ -58,7 +58,10 @@ class Tune:
         add_gains_argument(parser)
 
     def run(self, args: argparse.Namespace) -> int:
-        study = load_with_gains(args)
+        return self.execute(load_with_gains(args), args)
+
+    def execute(self, study: Study, args: argparse.Namespace) -> int:
+        """The command on a loaded study (the Python API calls this: ``Study.tune``)."""
         if study.tuning is None:
             raise StudyError(study.path, "tuning", "missing section [tuning] (see README: Tuning)")
         if args.workers < 1 or (args.trials is not None and args.trials < 1):

@@ -66,7 +66,16 @@ class ControlLaw:
 
 
 class Controller(Protocol):
+    """What the closed loop needs of a control law; built-ins and plug-ins alike.
+
+    ``kind`` selects it in a study, ``label`` names it in tables, figures and reports.
+    ``law`` must return ``u`` (4 x 1), ``state_dot`` (one entry per ``state_names``) and at
+    least the signals ``est`` (disturbance estimate) and ``s`` (sliding/tracking surface),
+    4-vectors over (z, phi, theta, psi).  :func:`workbench.testing.check_controller` checks it.
+    """
+
     kind: str
+    label: str
     gain_specs: tuple[ParamSpec, ...]
     conditions: tuple[Condition, ...]
     state_names: tuple[str, ...]

@@ -54,6 +54,7 @@ class Ftdsc:
     """Finite-time DSC with a first-order filter and a linear ESO (reconstructed baseline)."""
 
     kind = "ftdsc"
+    label = "FTDSC (reconstruction)"
     gain_specs = pair_specs(PAIRS)
     conditions = ()
     state_names = STATES.names

@@ -74,6 +74,7 @@ class NtsmDsc:
     """NTSM + finite-time DSC with finite-time ESO (the proposed scheme)."""
 
     kind = "ntsm-dsc"
+    label = "proposed (ntsm-dsc)"
     gain_specs = SHARED + pair_specs(PAIRS)
     conditions = (
         Condition("L1^2 >= 4*L2", ("L1", "L2"), lambda a, b: a * a >= 4 * b, "eq. (22)"),

@@ -7,6 +7,7 @@ found.
 
 from __future__ import annotations
 
+import inspect
 import sys
 
 import numpy as np
@@ -14,7 +15,7 @@ import numpy as np
 from workbench.analysis.comparison import LABELS
 from workbench.analysis.metrics import DISPLAY_UNIT
 from workbench.analysis.paper import MONTE_CARLO_68_69, TABLE1, TABLE1_SOURCE
-from workbench.control.ftdsc import __doc__ as FTDSC_DOC
+from workbench.control.registry import controller_class
 from workbench.model.plant import TRACKED
 from workbench.provenance import versions
 from workbench.reports.document import Bullets, Code, Document, Image, Para, Section, Table
@@ -34,15 +35,17 @@ def table1(gs: GainSet) -> Table:
     rows = []
     for metric in ("mae", "rmse"):
         for kind in ours:
-            rows.append((metric.upper(), f"{LABELS[kind]}, ours") + tuple(f"{ours[kind][metric][c]:.4f}" for c in TRACKED))
-            rows.append((metric.upper(), f"{LABELS[kind]}, paper") + tuple(f"{TABLE1[kind][metric][c]:.4f}" for c in TRACKED))
-            rows.append((metric.upper(), "ratio ours / paper") + tuple(f"{r[kind][metric][c]:.2f}" for c in TRACKED))
+            name = LABELS.get(kind, kind)
+            rows.append((metric.upper(), f"{name}, ours") + tuple(f"{ours[kind][metric][c]:.4f}" for c in TRACKED))
+            if kind in TABLE1:  # the paper prints Table 1 for its two schemes only
+                rows.append((metric.upper(), f"{name}, paper") + tuple(f"{TABLE1[kind][metric][c]:.4f}" for c in TRACKED))
+                rows.append((metric.upper(), "ratio ours / paper") + tuple(f"{r[kind][metric][c]:.2f}" for c in TRACKED))
     return Table(("index", "scheme") + _unit_head(), tuple(rows),
                  caption=f"Table 1, gain set '{gs.label}': ours beside {TABLE1_SOURCE}")
 
 
 def residual_table(gs: GainSet) -> Table:
-    rows = tuple((LABELS[k],) + tuple(f"{v[c]:.4g}" for c in TRACKED) for k, v in gs.residuals.items())
+    rows = tuple((LABELS.get(k, k),) + tuple(f"{v[c]:.4g}" for c in TRACKED) for k, v in gs.residuals.items())
     return Table(("scheme",) + _unit_head(), rows,
                  caption=f"Error after the transient (max |e| over the last third of the run), gain set '{gs.label}'")
 
@@ -51,15 +54,26 @@ def _converged(gs: GainSet, kind: str) -> list[str]:
     return [s for s, c in zip(CH, TRACKED) if gs.residuals[kind][c] < (SWEEP_TOLERANCE if c == "z" else 0.5)]
 
 
+def _kinds(gs: GainSet) -> tuple[str, str]:
+    """The kinds of the study's [controller] and [baseline] (whatever classes they are)."""
+    return gs.study.controller.kind, gs.study.role("baseline").kind
+
+
+def _paper_value(kind: str, metric: str, channel: str) -> str:
+    return f"{TABLE1[kind][metric][channel]}" if kind in TABLE1 else "not printed"
+
+
 def findings(rep: Reproduction) -> Bullets:
     printed = rep.gain_sets[0]
+    ours, base = _kinds(printed)
+    name, base_name = LABELS.get(ours, ours), LABELS.get(base, base)
     items = []
-    z_res = printed.residuals["ntsm-dsc"]["z"]
-    conv = _converged(printed, "ntsm-dsc")
+    z_res = printed.residuals[ours]["z"]
+    conv = _converged(printed, ours)
     items.append(
-        f"Printed gains (studies/paper.toml): the altitude loop of the proposed scheme does "
+        f"Printed gains ({printed.study.path}): the altitude loop of {name} does "
         f"{'not ' if 'z' not in conv else ''}converge: max |e_z| after the transient is {z_res:.3f} m "
-        f"(paper: MAE {TABLE1['ntsm-dsc']['mae']['z']} m). Converged channels: {', '.join(conv) or 'none'}.")
+        f"(paper: MAE {_paper_value(ours, 'mae', 'z')} m). Converged channels: {', '.join(conv) or 'none'}.")
     sw = rep.sweep
     items.append(
         f"Mechanism: the finite-time filter (32). Its printed gains λ1 = 0.2, λ2 = 0.3 violate the Routh condition "
@@ -67,24 +81,27 @@ def findings(rep: Reproduction) -> Bullets:
         f"{sw.lambda2.size} grid of (λ1, λ2) the nonlinear loop converges (max |e_z| < {SWEEP_TOLERANCE} m after the "
         f"transient) where the linear condition predicts it on {100 * sw.agreement(SWEEP_TOLERANCE):.0f}% of the grid points.")
     for gs in rep.gain_sets[1:]:
-        r = ratios({k: x.metrics for k, x in gs.runs.items()}, TABLE1)["ntsm-dsc"]
+        r = ratios({k: x.metrics for k, x in gs.runs.items()}, TABLE1).get(ours)
         items.append(
-            f"Gain set '{gs.label}' (ours, not the paper's): every channel of the proposed scheme converges "
-            f"({', '.join(_converged(gs, 'ntsm-dsc'))}); Table 1 ratios ours/paper, RMSE: "
-            + ", ".join(f"{s} {r['rmse'][c]:.2f}" for s, c in zip(CH, TRACKED)) + ".")
+            f"Gain set '{gs.label}' (ours, not the paper's): converged channels of {name}: "
+            f"{', '.join(_converged(gs, ours)) or 'none'}"
+            + ("" if r is None else "; Table 1 ratios ours/paper, RMSE: "
+               + ", ".join(f"{s} {r['rmse'][c]:.2f}" for s, c in zip(CH, TRACKED))) + ".")
     last = rep.gain_sets[-1]
     better = [s for s, c in zip(CH, TRACKED)
-              if last.runs["ntsm-dsc"].metrics["rmse"][c] < last.runs["ftdsc"].metrics["rmse"][c]]
-    paper_better = [s for s, c in zip(CH, TRACKED) if TABLE1["ntsm-dsc"]["rmse"][c] < TABLE1["ftdsc"]["rmse"][c]]
+              if last.runs[ours].metrics["rmse"][c] < last.runs[base].metrics["rmse"][c]]
+    paper_better = [s for s, c in zip(CH, TRACKED)
+                    if ours in TABLE1 and base in TABLE1 and TABLE1[ours]["rmse"][c] < TABLE1[base]["rmse"][c]]
     items.append(
-        f"Against the FTDSC reconstruction (gain set '{last.label}'), the proposed scheme has the lower RMSE in "
+        f"Against {base_name} (gain set '{last.label}'), {name} has the lower RMSE in "
         f"{', '.join(better) or 'no channel'} of z, φ, θ, ψ; the paper reports it lower in "
-        f"{', '.join(paper_better)}. After the transient, though, the largest errors (last third of the run) are "
-        + ", ".join(f"{sym} {last.residuals['ntsm-dsc'][c]:.2g} vs {last.residuals['ftdsc'][c]:.2g}"
+        f"{', '.join(paper_better) or 'no channel it prints'}. The largest errors after the transient (last third "
+        "of the run) are "
+        + ", ".join(f"{sym} {last.residuals[ours][c]:.2g} vs {last.residuals[base][c]:.2g}"
                     for sym, c in zip(CH, TRACKED))
-        + " (proposed vs FTDSC; m, deg): the finite-time filter and ESO drive the errors to ~0 where the "
-        "first-order filter and linear ESO leave a residual, as the paper's Remark 3 says. The baseline is a "
-        "reconstruction, so the comparison is only as good as it.")
+        + f" ({name} vs {base_name}; m, deg). For the paper's pair, the finite-time filter and ESO drive the errors "
+        "to ~0 where the first-order filter and linear ESO leave a residual, as the paper's Remark 3 says; the "
+        "FTDSC baseline is a reconstruction, so that comparison is only as good as it.")
     for label, mc in rep.montecarlo.items():
         s = mc.summary()
         items.append(f"Monte Carlo '{label}' ({len(mc.per_run)} runs, seed {rep.seed}): {len(mc.failed)} failed; "
@@ -140,6 +157,13 @@ def provenance_section(rep: Reproduction, command: list[str]) -> Section:
     ))
 
 
+def baseline_doc(kind: str) -> str:
+    """The description of the baseline's class: its module's docstring, else its own."""
+    cls = controller_class(kind)
+    module = inspect.getmodule(cls)
+    return ((module.__doc__ if module is not None else None) or cls.__doc__ or kind).strip()
+
+
 def build_document(rep: Reproduction, command: list[str] | None = None) -> Document:
     command = command if command is not None else sys.argv
     first = rep.gain_sets[0].study
@@ -171,7 +195,8 @@ def build_document(rep: Reproduction, command: list[str] | None = None) -> Docum
         Image(rep.figures["sweep"][0], "Residual altitude error over the filter gains, with the Routh boundary"),
         sweep_table(rep),
     )))
-    sections.append(Section("The FTDSC baseline (a reconstruction of [14])", (Code(FTDSC_DOC.strip()),)))
+    base = first.role("baseline").kind
+    sections.append(Section(f"The baseline: {LABELS.get(base, base)}", (Code(baseline_doc(base)),)))
     if rep.checks is not None:
         sections.append(Section("Derivation checks", (Para(f"{checks_summary(rep.checks)}. Full list: "
                                                            "../checks/index.html"),)))

@@ -10,17 +10,15 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.figure import Figure as MplFigure
 
 from workbench.analysis.metrics import DISPLAY_SCALE
 from workbench.analysis.montecarlo import ROWS as MC_ROWS
 from workbench.analysis.montecarlo import MonteCarloResult
 from workbench.io import atomic_savefig
 from workbench.model.plant import TRACKED
+from workbench.reports.canvas import subplots
 from workbench.simulation.result import Trajectory
 
 SYMBOL = {"z": "z", "phi": "φ", "theta": "θ", "psi": "ψ"}
@@ -74,7 +72,7 @@ PAPER_FIGURES = (TRACKING, ERRORS, VELOCITIES, CONTROLS, ESTIMATES, OBSERVATION)
 
 def plot(fig_spec: Figure, runs: Mapping[str, Trajectory], folder: Path) -> Path:
     """Draw ``fig_spec`` for every labelled run into ``folder``."""
-    fig, axes = plt.subplots(2, 2, figsize=FIGSIZE, sharex=True)
+    fig, axes = subplots(2, 2, figsize=FIGSIZE, sharex=True)
     fig.suptitle(fig_spec.title)
     first = next(iter(runs.values()))
     for ax, ch in zip(axes.ravel(), TRACKED):
@@ -96,7 +94,7 @@ def plot(fig_spec: Figure, runs: Mapping[str, Trajectory], folder: Path) -> Path
 def plot_envelope(signal: Callable[[str], str], runs: np.ndarray, t: np.ndarray, names: tuple[str, ...],
                   title: str, ylabel: Callable[[str], str], scale: Callable[[str], float], path: Path) -> Path:
     """Monte Carlo: every run thin, with the min-max envelope shaded. ``runs``: (R, n_signals, N+1)."""
-    fig, axes = plt.subplots(2, 2, figsize=FIGSIZE, sharex=True)
+    fig, axes = subplots(2, 2, figsize=FIGSIZE, sharex=True)
     fig.suptitle(title)
     for ax, ch in zip(axes.ravel(), TRACKED):
         y = scale(ch) * runs[:, names.index(signal(ch)), :]
@@ -115,17 +113,16 @@ def plot_envelope(signal: Callable[[str], str], runs: np.ndarray, t: np.ndarray,
     return _save(fig, path)
 
 
-def _save(fig, path: Path) -> Path:
+def _save(fig: MplFigure, path: Path) -> Path:
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_savefig(fig, path, dpi=DPI)
-    plt.close(fig)
     return path
 
 
 def plot_filter_sweep(sweep, marks: dict[str, tuple[float, float]], path: Path) -> Path:
     """Residual altitude error over (lambda1, lambda2) with the Routh boundary of the linearised loop."""
-    fig, ax = plt.subplots(figsize=(7.5, 5.5))
+    fig, ax = subplots(figsize=(7.5, 5.5))
     res = np.clip(sweep.residual, 1e-6, 1e3)
     mesh = ax.pcolormesh(sweep.lambda1, sweep.lambda2, np.log10(res), shading="nearest", cmap="viridis")
     fig.colorbar(mesh, ax=ax, label="log10 max |e_z| over the last third [m]")

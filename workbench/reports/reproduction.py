@@ -101,7 +101,8 @@ def reproduce(study_path: Path, gains_path: Path | None, out: Path, duration: fl
     values = exp.model.layout.values(exp.p)
     marks = {"printed (0.2, 0.3)": (values["lambda1"], values["lambda2"])}
     if len(sets) > 1:
-        fixed = sets[1].runs["ntsm-dsc"].experiment.model.layout.values(sets[1].runs["ntsm-dsc"].experiment.p)
+        fixed_exp = sets[1].runs[base.controller.kind].experiment
+        fixed = fixed_exp.model.layout.values(fixed_exp.p)
         marks[f"{sets[1].label} ({fixed['lambda1']:g}, {fixed['lambda2']:g})"] = (fixed["lambda1"], fixed["lambda2"])
     figures["sweep"] = [str(plot_filter_sweep(sweep, marks, out / "filter_sweep.png").relative_to(out))]
     timings["filter sweep"] = time.perf_counter() - t0

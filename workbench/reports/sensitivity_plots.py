@@ -7,10 +7,9 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
 
 from workbench.analysis.metrics import DISPLAY_UNIT
 from workbench.analysis.sensitivity import (
@@ -21,6 +20,7 @@ from workbench.analysis.sensitivity import (
 )
 from workbench.io import atomic_savefig
 from workbench.model.plant import TRACKED
+from workbench.reports.canvas import subplots
 from workbench.reports.plots import DPI, FIGSIZE, SYMBOL
 
 TORNADO_COST = "tornado_cost.png"
@@ -33,15 +33,14 @@ NEGLIGIBLE = 1e-9  # a curve below this fraction of its panel's largest is round
 Bars = Sequence[tuple[str, float]]  # (gain, elasticity), largest |elasticity| first
 
 
-def _save(fig: plt.Figure, path: Path) -> Path:
+def _save(fig: Figure, path: Path) -> Path:
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_savefig(fig, path, dpi=DPI)
-    plt.close(fig)
     return path
 
 
-def draw_tornado(ax: plt.Axes, bars: Bars, title: str, fontsize: float = 9) -> None:
+def draw_tornado(ax: Axes, bars: Bars, title: str, fontsize: float = 9) -> None:
     """Horizontal bars, the largest |elasticity| on top, red raises / blue lowers the metric."""
     if not bars:
         ax.text(0.5, 0.5, "no nonzero sensitivity", ha="center", va="center", transform=ax.transAxes)
@@ -71,7 +70,7 @@ def _bars(ms: MetricSensitivities, key: str, top: int) -> Bars:
 
 def plot_cost_tornado(ms: MetricSensitivities, top: int, path: Path) -> Path:
     """Top ``top`` elasticities of the tuning cost."""
-    fig, ax = plt.subplots(figsize=(8, 1.2 + 0.38 * max(top, 3)))
+    fig, ax = subplots(figsize=(8, 1.2 + 0.38 * max(top, 3)))
     draw_tornado(ax, _bars(ms, COST, top),
                  f"Elasticities of the cost J = Σ RMSE (z m; φ, θ, ψ deg) = {ms.metrics[COST]:.4g}, top {top}")
     fig.text(0.99, 0.005, "red: raising the gain raises J; blue: lowers J", ha="right", va="bottom", fontsize=8)
@@ -80,7 +79,7 @@ def plot_cost_tornado(ms: MetricSensitivities, top: int, path: Path) -> Path:
 
 def plot_rmse_tornados(ms: MetricSensitivities, top: int, path: Path) -> Path:
     """One tornado per tracked channel's RMSE (2 x 2)."""
-    fig, axes = plt.subplots(2, 2, figsize=(FIGSIZE[0] + 1, 1.6 + 0.55 * max(top, 3)))
+    fig, axes = subplots(2, 2, figsize=(FIGSIZE[0] + 1, 1.6 + 0.55 * max(top, 3)))
     fig.suptitle(f"Elasticities of the RMSE per channel, top {top}")
     for ax, key, ch in zip(axes.ravel(), COST_KEYS, TRACKED):
         draw_tornado(ax, _bars(ms, key, top), f"RMSE {SYMBOL[ch]} = {ms.metrics[key]:.4g} {DISPLAY_UNIT[ch]}",
@@ -93,9 +92,9 @@ def plot_time_series(ts: TrajectorySensitivities, path: Path) -> Path:
 
     A gain's curve is left out of a panel where it is zero up to round-off (per-axis gains act
     on their own axis only); each gain keeps its colour across panels."""
-    fig, axes = plt.subplots(2, 2, figsize=FIGSIZE, sharex=True)
+    fig, axes = subplots(2, 2, figsize=FIGSIZE, sharex=True)
     fig.suptitle("Trajectory sensitivities p·∂y/∂p (change of y per relative change of the gain; forward AD)")
-    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    colours = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
     for ax, (c, ch) in zip(axes.ravel(), enumerate(TRACKED)):
         peaks = np.max(np.abs(ts.scaled[:, c, :]), axis=1)
         shown = [j for j in range(len(ts.slots)) if peaks[j] > NEGLIGIBLE * max(float(peaks.max()), 1e-300)]

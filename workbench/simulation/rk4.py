@@ -15,6 +15,7 @@ import casadi as ca
 import numpy as np
 
 from workbench.model.closed_loop import ClosedLoop
+from workbench.model.parameters import ParameterError
 from workbench.simulation.compile import JitConfig
 from workbench.simulation.native import horizon_kernel
 from workbench.simulation.result import Trajectory
@@ -152,7 +153,14 @@ class Simulation:
         return "vm" if self.kernel is None else "native"
 
     def run(self, x0: np.ndarray, p: np.ndarray, w: np.ndarray | None = None) -> Trajectory:
-        """Evaluate the simulation (the native loop directly, when there is one) and name its rows."""
+        """Evaluate the simulation (the native loop directly, when there is one) and name its rows.
+
+        ``p`` is checked against every declared interval and condition first (the rules a study
+        file's gains meet): a broken rule raises :class:`~workbench.model.parameters.ParameterError`."""
+        layout = self.model.layout
+        if np.asarray(p).size != layout.size:
+            raise ParameterError("p", f"p has {np.asarray(p).size} entries, the layout {layout.size}")
+        layout.validate(layout.values(p))
         w = np.zeros(0) if w is None else w
         if self.kernel is None:
             X, Y = evaluate_dense(self.function, (x0, p, w))

@@ -8,7 +8,7 @@ import casadi as ca
 import numpy as np
 
 from workbench.analysis.paper import MONTE_CARLO_68_69
-from workbench.control import CONTROLLERS
+from workbench.control.registry import available
 from workbench.model.closed_loop import ClosedLoop, Scenario
 from workbench.model.parameters import ParameterError, suggest
 from workbench.model.plant import DISTURBANCE_NAMES, PLANT_SPECS, TRACKED
@@ -85,11 +85,12 @@ def build_experiment(study: Study, role: str = "controller", montecarlo: bool = 
     """Seal the closed loop of ``study``'s ``[controller]`` (or ``[baseline]``) and compile its simulation.
 
     With ``montecarlo`` the disturbances are the random ones and ``w`` holds their draws."""
-    kind, kinds = study.role(role).kind, tuple(CONTROLLERS)
-    if kind not in CONTROLLERS:
+    kind, controllers = study.role(role).kind, available()
+    if kind not in controllers:
+        kinds = tuple(controllers)
         raise StudyError(study.path, f"{role}.kind",
                          f"unknown controller {kind!r}{suggest(kind, kinds)}; allowed: {', '.join(kinds)}")
-    model = ClosedLoop(CONTROLLERS[kind](), scenario_from_study(study, montecarlo))
+    model = ClosedLoop(controllers[kind](), scenario_from_study(study, montecarlo))
     p = parameter_values(study, model, role)
     horizon = Horizon(study.simulation.duration, study.simulation.dt)
     return Experiment(study=study, model=model, simulation=Simulation(model, horizon),

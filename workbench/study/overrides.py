@@ -14,19 +14,20 @@ from pathlib import Path
 from types import MappingProxyType
 
 from workbench.model.parameters import suggest
+from workbench.resources import gains_names, resolve_gains
 from workbench.study.schema import Study, StudyError
 
 ROLES = ("controller", "baseline")
 
 
 def apply_gains_file(study: Study, path: str | Path) -> Study:
-    """``study`` with the gains of ``path`` merged over its own."""
-    path = Path(path)
+    """``study`` with the gains of ``path`` (a file, or a shipped gain set by name) merged over its own."""
+    path = resolve_gains(path)
     try:
         raw = path.read_bytes()
         data = tomllib.loads(raw.decode("utf-8"))
     except FileNotFoundError:
-        raise StudyError(path, "", "gains file not found") from None
+        raise StudyError(path, "", f"gains file not found (shipped gain sets: {', '.join(gains_names())})") from None
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise StudyError(path, "", f"unreadable gains file ({exc})") from None
     if not data:

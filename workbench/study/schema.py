@@ -92,12 +92,14 @@ class Study:
 
 
 def load_study(path: str | Path) -> Study:
-    """Read and validate a study file; raises :class:`StudyError`."""
-    path = Path(path)
+    """Read and validate a study file, or a shipped study by name (``"paper"``); raises :class:`StudyError`."""
+    from workbench.resources import resolve_study, study_names
+
+    path = resolve_study(path)
     try:
         raw = path.read_bytes()
     except FileNotFoundError:
-        raise StudyError(path, "", "file not found") from None
+        raise StudyError(path, "", f"file not found (shipped study names: {', '.join(study_names())})") from None
     except OSError as exc:
         raise StudyError(path, "", f"cannot read file ({exc.strerror or exc})") from None
     try:

@@ -4,17 +4,16 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
 import optuna
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
 
 from workbench.analysis.metrics import DISPLAY_SCALE, metrics_from_errors
 from workbench.analysis.montecarlo import ERRORS, draws, run_seeds
 from workbench.io import atomic_savefig
 from workbench.model.plant import TRACKED
+from workbench.reports.canvas import subplots
 from workbench.reports.document import Document, Image, Para, Section, Table
 from workbench.simulation.batch import Batch
 from workbench.study.build import Experiment
@@ -56,7 +55,7 @@ def mean_metrics(rows: list[dict]) -> dict[str, dict[str, float]]:
 
 
 def history_figure(study: optuna.Study, path: Path) -> Path:
-    fig, ax = plt.subplots(figsize=(8, 4.5))
+    fig, ax = subplots(figsize=(8, 4.5))
     trials = [t for t in study.get_trials(deepcopy=False) if t.values]
     for stage, marker in (("search", "o"), ("refine", "x")):
         pts = [(t.number, t.values[0]) for t in trials if t.user_attrs.get(STAGE, "search") == stage]
@@ -73,7 +72,7 @@ def history_figure(study: optuna.Study, path: Path) -> Path:
 
 
 def pareto_figure(study: optuna.Study, path: Path) -> Path:
-    fig, ax = plt.subplots(figsize=(7, 5))
+    fig, ax = subplots(figsize=(7, 5))
     done = [t for t in study.get_trials(deepcopy=False) if t.values and len(t.values) == 2]
     front = {t.number for t in study.best_trials}
     ax.plot([t.values[1] for t in done], [t.values[0] for t in done], "o", ms=3, alpha=0.4, label="trials")
@@ -85,12 +84,11 @@ def pareto_figure(study: optuna.Study, path: Path) -> Path:
     return _finish(fig, ax, path)
 
 
-def _finish(fig, ax, path: Path) -> Path:
+def _finish(fig: Figure, ax: Axes, path: Path) -> Path:
     ax.grid(True, alpha=0.3)
     ax.legend()
     fig.tight_layout()
     atomic_savefig(fig, path, dpi=130)
-    plt.close(fig)
     return path
 
 

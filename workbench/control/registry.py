@@ -1,0 +1,127 @@
+"""The controller registry: built-ins, the ``workbench.controllers`` entry points, and notebook registrations.
+
+A study's ``[controller] kind = "..."`` names a class in this registry.  Packages make a
+controller available without editing the workbench by declaring an entry point::
+
+    [project.entry-points."workbench.controllers"]
+    stsmc = "workbench_stsmc:SuperTwisting"
+
+Entry points are read on first use (never at import), so ``workbench gains --kind`` and
+study validation see every installed plug-in.  :func:`register_controller` adds a class
+from a running session (a notebook).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Mapping
+from importlib.metadata import entry_points
+
+from workbench.errors import InputError
+
+GROUP = "workbench.controllers"
+
+_registered: dict[str, type] = {}
+
+
+class RegistryError(InputError):
+    """A plug-in cannot be loaded or registered; one line naming the entry point or class."""
+
+
+def _builtins() -> dict[str, type]:
+    from workbench.control.ftdsc import Ftdsc
+    from workbench.control.ntsm_dsc import NtsmDsc
+
+    return {NtsmDsc.kind: NtsmDsc, Ftdsc.kind: Ftdsc}
+
+
+def _plugins() -> dict[str, type]:
+    found: dict[str, type] = {}
+    for ep in entry_points(group=GROUP):
+        try:
+            cls = ep.load()
+        except Exception as exc:  # noqa: BLE001 -- a broken plug-in is reported in one line, not a traceback
+            raise RegistryError(f"entry point {GROUP}:{ep.name} ({ep.value}): cannot be loaded "
+                                f"({type(exc).__name__}: {exc})") from None
+        _check_class(cls, f"entry point {GROUP}:{ep.name}")
+        found[cls.kind] = cls
+    return found
+
+
+def _check_class(cls: object, where: str) -> None:
+    if not isinstance(cls, type):
+        raise RegistryError(f"{where}: must be a class, got {type(cls).__name__}")
+    kind = getattr(cls, "kind", None)
+    if not isinstance(kind, str) or not kind:
+        raise RegistryError(f"{where}: {cls.__name__}.kind must be a non-empty string")
+    for attr in ("gain_specs", "conditions", "state_names", "law"):
+        if not hasattr(cls, attr):
+            raise RegistryError(f"{where}: {cls.__name__} has no attribute {attr!r} (see workbench.control.Controller)")
+
+
+def register_controller(cls: type, *, replace: bool = False) -> type:
+    """Make ``cls`` selectable as ``[controller] kind = cls.kind`` in this session.
+
+    Usable as a decorator.  A kind that is already taken (built-in, plug-in or registered)
+    is refused unless ``replace``.
+
+    Example::
+
+        >>> import workbench as wb
+        >>> @wb.register_controller
+        ... class Mine(wb.control.NtsmDsc):
+        ...     kind = "mine"
+        >>> "mine" in wb.controllers()
+        True
+    """
+    _check_class(cls, "register_controller")
+    if not replace and cls.kind in available() and available()[cls.kind] is not cls:
+        raise RegistryError(f"register_controller: kind {cls.kind!r} is already registered "
+                            f"({available()[cls.kind].__module__}); pass replace=True")
+    _registered[cls.kind] = cls
+    return cls
+
+
+def unregister_controller(kind: str) -> None:
+    """Forget a class added by :func:`register_controller` (built-ins and entry points stay)."""
+    _registered.pop(kind, None)
+
+
+def available() -> dict[str, type]:
+    """Every selectable kind -> class: built-ins, then entry points, then session registrations.
+
+    Example::
+
+        >>> from workbench.control.registry import available
+        >>> sorted(available())[:2]
+        ['ftdsc', 'ntsm-dsc']
+    """
+    return {**_builtins(), **_plugins(), **_registered}
+
+
+def controller_class(kind: str) -> type:
+    """The class of ``kind``; :class:`KeyError` when unknown (callers phrase the error)."""
+    return available()[kind]
+
+
+def label(kind: str) -> str:
+    """The display label of ``kind``: the class's ``label`` attribute, else the kind itself."""
+    cls = available().get(kind)
+    return str(getattr(cls, "label", kind)) if cls is not None else kind
+
+
+class Labels(Mapping[str, str]):
+    """A read-only view ``kind -> label`` over the registry as it is when read."""
+
+    def __getitem__(self, kind: str) -> str:
+        if kind not in available():
+            raise KeyError(kind)
+        return label(kind)
+
+    def get(self, kind: str, default: str | None = None) -> str:  # type: ignore[override]
+        return label(kind) if kind in available() else (kind if default is None else default)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(available())
+
+    def __len__(self) -> int:
+        return len(available())
