@@ -112,7 +112,8 @@ def check_controller(cls: type[Controller]) -> ContractReport:
     law_ok = _guard(findings, "law", lambda: _law_shapes(ctrl, layout))
     if law_ok is None:
         return ContractReport(kind, tuple(findings))
-    _guard(findings, "signals", lambda: _signals(law_ok))
+    if _guard(findings, "signals", lambda: _signals(law_ok)) is None:
+        return ContractReport(kind, tuple(findings))
     _guard(findings, "finite at t = 0", lambda: _finite_at_zero(ctrl, layout))
     _guard(findings, "gradient", lambda: _gradient(ctrl, layout))
     for spec in layout.specs[: len(ctrl.gain_specs)]:
@@ -206,7 +207,7 @@ def _signals(shapes: object) -> tuple[None, str]:
     if missing:
         raise ValueError(f"missing signal(s) the reports need: {', '.join(missing)} "
                          f"({ESTIMATE}: disturbance estimate, {SLIDING}: sliding surface)")
-    return None, f"{', '.join(REPORT_SIGNALS)} present"
+    return True, f"{', '.join(REPORT_SIGNALS)} present"
 
 
 def _scenario(reference: tuple[str, ...] | None) -> Scenario:
