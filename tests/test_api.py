@@ -173,3 +173,14 @@ def test_shipped_studies_by_name(tmp_path: Path, monkeypatch) -> None:
     assert wb.study_names() == ("paper",)
     assert wb.load_study("paper").spec.sha256 == load_study(PAPER_STUDY).sha256
     assert wb.load_study("paper", gains_file="filter-fix").spec.controller.gains["lambda1"] == 2.0
+
+
+def test_a_broken_plugin_is_one_line_and_only_where_used(tmp_path: Path, monkeypatch) -> None:
+    info = tmp_path / "broken_plugin-0.1.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: broken-plugin\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text("[workbench.controllers]\nbroken = no_such_module:Controller\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    assert "ntsm-dsc" in wb.controllers() and "broken" not in wb.controllers()
+    with pytest.raises(StudyError, match=r"controller\.kind: entry point workbench\.controllers:broken .*cannot be loaded"):
+        wb.load_study("paper", overrides={**SHORT, "controller.kind": "broken"}).simulate()

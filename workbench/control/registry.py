@@ -34,17 +34,27 @@ def _builtins() -> dict[str, type]:
     return {NtsmDsc.kind: NtsmDsc, Ftdsc.kind: Ftdsc}
 
 
-def _plugins() -> dict[str, type]:
+def _plugins() -> tuple[dict[str, type], dict[str, str]]:
+    """Loaded entry points by kind, and the broken ones by entry-point name with why (one line)."""
     found: dict[str, type] = {}
+    broken: dict[str, str] = {}
     for ep in entry_points(group=GROUP):
         try:
             cls = ep.load()
+            _check_class(cls, f"entry point {GROUP}:{ep.name}")
+        except RegistryError as exc:
+            broken[ep.name] = str(exc)
         except Exception as exc:  # noqa: BLE001 -- a broken plug-in is reported in one line, not a traceback
-            raise RegistryError(f"entry point {GROUP}:{ep.name} ({ep.value}): cannot be loaded "
-                                f"({type(exc).__name__}: {exc})") from None
-        _check_class(cls, f"entry point {GROUP}:{ep.name}")
-        found[cls.kind] = cls
-    return found
+            broken[ep.name] = (f"entry point {GROUP}:{ep.name} ({ep.value}): cannot be loaded "
+                               f"({type(exc).__name__}: {' '.join(str(exc).split())})")
+        else:
+            found[cls.kind] = cls
+    return found, broken
+
+
+def broken_plugins() -> dict[str, str]:
+    """Entry points that cannot be loaded: name -> one-line reason (they are left out of :func:`available`)."""
+    return _plugins()[1]
 
 
 def _check_class(cls: object, where: str) -> None:
@@ -95,7 +105,7 @@ def available() -> dict[str, type]:
         >>> sorted(available())[:2]
         ['ftdsc', 'ntsm-dsc']
     """
-    return {**_builtins(), **_plugins(), **_registered}
+    return {**_builtins(), **_plugins()[0], **_registered}
 
 
 def controller_class(kind: str) -> type:

@@ -8,7 +8,7 @@ import casadi as ca
 import numpy as np
 
 from workbench.analysis.paper import MONTE_CARLO_68_69
-from workbench.control.registry import available
+from workbench.control.registry import available, broken_plugins
 from workbench.model.closed_loop import ClosedLoop, Scenario
 from workbench.model.parameters import ParameterError, suggest
 from workbench.model.plant import DISTURBANCE_NAMES, PLANT_SPECS, TRACKED
@@ -87,6 +87,8 @@ def build_experiment(study: Study, role: str = "controller", montecarlo: bool = 
     With ``montecarlo`` the disturbances are the random ones and ``w`` holds their draws."""
     kind, controllers = study.role(role).kind, available()
     if kind not in controllers:
+        if kind in broken_plugins():
+            raise StudyError(study.path, f"{role}.kind", broken_plugins()[kind])
         kinds = tuple(controllers)
         raise StudyError(study.path, f"{role}.kind",
                          f"unknown controller {kind!r}{suggest(kind, kinds)}; allowed: {', '.join(kinds)}")
