@@ -16,6 +16,7 @@ from conftest import PAPER_STUDY, shortened
 from workbench.analysis.gradients import METRIC_KEYS, MetricGradients
 from workbench.analysis.metrics import TrackingMetrics
 from workbench.bench import numpy_reference
+from workbench.resources import resolve_study
 from workbench.simulation import compile as jit
 from workbench.study.build import build_experiment
 from workbench.study.schema import load_study
@@ -198,4 +199,4 @@ def test_bench_smoke_on_a_tiny_horizon(cache):
     parser = argparse.ArgumentParser()
     Bench().add_arguments(parser)
     args = parser.parse_args(["--quick", "--json", "out.json"])
-    assert args.quick and args.study == PAPER_STUDY
+    assert args.quick and resolve_study(args.study).resolve() == PAPER_STUDY.resolve()
