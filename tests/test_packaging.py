@@ -7,6 +7,7 @@ line), so nothing but the build backend is fetched, from the index CI installs f
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sysconfig
 import venv
@@ -19,7 +20,9 @@ pytestmark = pytest.mark.slow
 
 
 def run(cmd: list[str | Path], cwd: Path) -> subprocess.CompletedProcess:
-    out = subprocess.run([str(c) for c in cmd], cwd=cwd, capture_output=True, text=True, check=False)
+    """``cmd`` as a user outside the checkout runs it: no PYTHONPATH pointing into the source tree."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    out = subprocess.run([str(c) for c in cmd], cwd=cwd, capture_output=True, text=True, check=False, env=env)
     assert out.returncode == 0, f"{' '.join(map(str, cmd))}:\n{out.stdout[-2000:]}\n{out.stderr[-4000:]}"
     return out
 
@@ -34,7 +37,7 @@ def test_installed_wheel_works_outside_a_checkout(tmp_path: Path) -> None:
     run([python, "-m", "pip", "install", "--quiet", "--no-deps", ROOT], empty)
     located = run([python, "-c", "import workbench, workbench.resources as r; print(workbench.__file__); "
                                  "print(r.studies_dir())"], empty).stdout.split()
-    assert not located[0].startswith(str(ROOT)) and (Path(located[1]) / "paper.toml").is_file()
+    assert located[0].startswith(str(env_dir)) and (Path(located[1]) / "paper.toml").is_file()
     workbench = env_dir / "bin" / "workbench"
     assert run([workbench, "--version"], empty).stdout.startswith("workbench ")
     out = empty / "report"
