@@ -81,3 +81,12 @@ def test_tune_sensitivity_montecarlo(study: Path) -> None:
     workbench("montecarlo", study, "--runs", "2", "--json", "mc.json", cwd=d)
     assert json.loads((d / "mc.json").read_text())["controller"] == "stsmc"
     workbench("montecarlo", study, "--runs", "2", "--baseline", cwd=d)
+
+
+def test_reproduce_report_with_the_plugin(study: Path) -> None:
+    d = study.parent
+    workbench("reproduce", "--study", study, "--gains", "none", "--duration", "1", "--runs", "2", "--no-checks",
+              "--out", d / "report", cwd=d)
+    report = (d / "report" / "index.md").read_text()
+    assert "super-twisting SMC (plug-in), ours" in report and "The baseline: proposed (ntsm-dsc)" in report
+    assert json.loads((d / "report" / "results.json").read_text())["filter_sweep"] is None

@@ -60,7 +60,8 @@ def _kinds(gs: GainSet) -> tuple[str, str]:
 
 
 def _paper_value(kind: str, metric: str, channel: str) -> str:
-    return f"{TABLE1[kind][metric][channel]}" if kind in TABLE1 else "not printed"
+    unit = DISPLAY_UNIT[channel]
+    return f"{TABLE1[kind][metric][channel]} {unit}" if kind in TABLE1 else "not printed"
 
 
 def findings(rep: Reproduction) -> Bullets:
@@ -73,13 +74,15 @@ def findings(rep: Reproduction) -> Bullets:
     items.append(
         f"Printed gains ({printed.study.path}): the altitude loop of {name} does "
         f"{'not ' if 'z' not in conv else ''}converge: max |e_z| after the transient is {z_res:.3f} m "
-        f"(paper: MAE {_paper_value(ours, 'mae', 'z')} m). Converged channels: {', '.join(conv) or 'none'}.")
+        f"(paper: MAE {_paper_value(ours, 'mae', 'z')}). Converged channels: {', '.join(conv) or 'none'}.")
     sw = rep.sweep
-    items.append(
-        f"Mechanism: the finite-time filter (32). Its printed gains λ1 = 0.2, λ2 = 0.3 violate the Routh condition "
-        f"λ1(λ2 + l1 λ1) > l1 λ2 of the linearised outer loop (0.2·0.5 = 0.1 < 0.3). Over a {sw.lambda1.size}×"
-        f"{sw.lambda2.size} grid of (λ1, λ2) the nonlinear loop converges (max |e_z| < {SWEEP_TOLERANCE} m after the "
-        f"transient) where the linear condition predicts it on {100 * sw.agreement(SWEEP_TOLERANCE):.0f}% of the grid points.")
+    if sw is not None:
+        items.append(
+            f"Mechanism: the finite-time filter (32). Its printed gains λ1 = 0.2, λ2 = 0.3 violate the Routh condition "
+            f"λ1(λ2 + l1 λ1) > l1 λ2 of the linearised outer loop (0.2·0.5 = 0.1 < 0.3). Over a {sw.lambda1.size}×"
+            f"{sw.lambda2.size} grid of (λ1, λ2) the nonlinear loop converges (max |e_z| < {SWEEP_TOLERANCE} m after "
+            f"the transient) where the linear condition predicts it on {100 * sw.agreement(SWEEP_TOLERANCE):.0f}% of "
+            "the grid points.")
     for gs in rep.gain_sets[1:]:
         r = ratios({k: x.metrics for k, x in gs.runs.items()}, TABLE1).get(ours)
         items.append(
@@ -191,10 +194,11 @@ def build_document(rep: Reproduction, command: list[str] | None = None) -> Docum
         mc_blocks += [Image(p, f"Monte Carlo, {label}: {p.split('/')[-1].removesuffix('.png').replace('_', ' ')}")
                       for p in rep.figures[f"montecarlo[{label}]"]]
     sections.append(Section("Monte Carlo (section 4.2, Figures 7-8)", tuple(mc_blocks)))
-    sections.append(Section("Why the printed filter gains fail", (
-        Image(rep.figures["sweep"][0], "Residual altitude error over the filter gains, with the Routh boundary"),
-        sweep_table(rep),
-    )))
+    if rep.sweep is not None:
+        sections.append(Section("Why the printed filter gains fail", (
+            Image(rep.figures["sweep"][0], "Residual altitude error over the filter gains, with the Routh boundary"),
+            sweep_table(rep),
+        )))
     base = first.role("baseline").kind
     sections.append(Section(f"The baseline: {LABELS.get(base, base)}", (Code(baseline_doc(base)),)))
     if rep.checks is not None:

@@ -29,6 +29,7 @@ from workbench.study.schema import SimulationSpec, Study, load_study
 # Grid of the filter sweep: two decades either side of the printed (0.2, 0.3).
 SWEEP_LAMBDA1 = np.geomspace(0.05, 5.0, 7)
 SWEEP_LAMBDA2 = np.geomspace(0.05, 5.0, 7)
+SWEPT_GAINS = ("lambda1", "lambda2", "l1")  # the altitude filter (32) and the outer-loop gain
 SWEEP_TOLERANCE = 0.05  # m: "converged" if max |e_z| after the transient is below this
 
 
@@ -45,7 +46,7 @@ class Reproduction:
     out: Path
     gain_sets: tuple[GainSet, ...]
     montecarlo: dict[str, MonteCarloResult]  # gain-set label -> result
-    sweep: FilterSweep
+    sweep: FilterSweep | None  # None: the controller has no (lambda1, lambda2) filter
     checks: object | None
     timings: dict[str, float]
     seed: int
@@ -97,15 +98,17 @@ def reproduce(study_path: Path, gains_path: Path | None, out: Path, duration: fl
 
     t0 = time.perf_counter()
     exp = build_experiment(base)
-    sweep = sweep_filter_gains(exp, SWEEP_LAMBDA1, SWEEP_LAMBDA2, threads=threads, progress=ProgressBar("sweep"))
-    values = exp.model.layout.values(exp.p)
-    marks = {"printed (0.2, 0.3)": (values["lambda1"], values["lambda2"])}
-    if len(sets) > 1:
-        fixed_exp = sets[1].runs[base.controller.kind].experiment
-        fixed = fixed_exp.model.layout.values(fixed_exp.p)
-        marks[f"{sets[1].label} ({fixed['lambda1']:g}, {fixed['lambda2']:g})"] = (fixed["lambda1"], fixed["lambda2"])
-    figures["sweep"] = [str(plot_filter_sweep(sweep, marks, out / "filter_sweep.png").relative_to(out))]
-    timings["filter sweep"] = time.perf_counter() - t0
+    sweep = None
+    if set(SWEPT_GAINS) <= set(exp.model.layout.names):  # the paper's filter; other controllers have none
+        sweep = sweep_filter_gains(exp, SWEEP_LAMBDA1, SWEEP_LAMBDA2, threads=threads, progress=ProgressBar("sweep"))
+        values = exp.model.layout.values(exp.p)
+        marks = {"printed (0.2, 0.3)": (values["lambda1"], values["lambda2"])}
+        if len(sets) > 1:
+            fixed_exp = sets[1].runs[base.controller.kind].experiment
+            fixed = fixed_exp.model.layout.values(fixed_exp.p)
+            marks[f"{sets[1].label} ({fixed['lambda1']:g}, {fixed['lambda2']:g})"] = (fixed["lambda1"], fixed["lambda2"])
+        figures["sweep"] = [str(plot_filter_sweep(sweep, marks, out / "filter_sweep.png").relative_to(out))]
+        timings["filter sweep"] = time.perf_counter() - t0
 
     checks = None
     if with_checks:
@@ -136,7 +139,7 @@ def results_record(rep: Reproduction) -> dict:
             label: {"runs": len(r.per_run), "seed": rep.seed, "metrics": r.summary(), "failed": r.failed}
             for label, r in rep.montecarlo.items()
         },
-        "filter_sweep": {
+        "filter_sweep": None if rep.sweep is None else {
             "lambda1": rep.sweep.lambda1.tolist(), "lambda2": rep.sweep.lambda2.tolist(),
             "residual_m": np.where(np.isfinite(rep.sweep.residual), rep.sweep.residual, None).tolist(),
             "routh_stable": rep.sweep.stable_linear().tolist(),
