@@ -5,9 +5,12 @@ from __future__ import annotations
 import io
 import json
 import os
+import re
 import tempfile
 from pathlib import Path
 from typing import Any
+
+from workbench.errors import InputError
 
 
 def _umask() -> int:
@@ -42,3 +45,23 @@ def atomic_savefig(fig: Any, path: str | Path, dpi: int) -> None:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi)
     atomic_write_bytes(path, buf.getvalue())
+
+
+# a folder name taken from a study's contents: letters, digits, '.', '_', '-'; never '.', '..' or hidden
+_UNSAFE = re.compile(r"[^A-Za-z0-9._-]+")
+_LEADING = "._-"
+
+
+def safe_folder(parent: Path, name: str, field: str) -> Path:
+    """``parent / slug(name)``, guaranteed inside ``parent``; a name with no usable character is an InputError.
+
+    Example: ``safe_folder(Path("reports/tune"), "../paper", "study name")`` is
+    ``reports/tune/paper``; ``"x/../../y"`` gives ``reports/tune/x-..-..-y``; ``".."`` is refused.
+    """
+    slug = _UNSAFE.sub("-", name).lstrip(_LEADING).rstrip("-")
+    if not slug:
+        raise InputError(f"{field} {name!r}: no letter or digit to name a folder under {parent}/ (use --out)")
+    folder = parent / slug
+    if folder.resolve().parent != parent.resolve():  # cannot happen after the slug; checked anyway
+        raise InputError(f"{field} {name!r}: would be written outside {parent}/")
+    return folder

@@ -12,7 +12,7 @@ import optuna
 from workbench.analysis.montecarlo import draws, run_seeds
 from workbench.cli.common import add_gains_argument, load_with_gains
 from workbench.errors import InputError
-from workbench.io import atomic_write_bytes, atomic_write_json
+from workbench.io import atomic_write_bytes, atomic_write_json, safe_folder
 from workbench.provenance import provenance
 from workbench.reports.document import to_html, to_markdown
 from workbench.reports.progress import ProgressBar
@@ -68,7 +68,7 @@ class Tune:
         if args.duration is not None:
             study = dataclasses.replace(study, simulation=SimulationSpec(args.duration, study.simulation.dt))
         name = args.study_name or study.name
-        out = args.out or DEFAULT_REPORTS / name
+        out = args.out or safe_folder(DEFAULT_REPORTS, name, "--study-name" if args.study_name else f"{study.path}: name")
         out.mkdir(parents=True, exist_ok=True)
         storage = args.storage or default_storage(out)
 

@@ -20,6 +20,7 @@ from workbench.analysis.filter_sweep import FilterSweep, sweep_filter_gains
 from workbench.analysis.metrics import residual_errors, tracking_errors
 from workbench.analysis.montecarlo import MonteCarloResult, run_montecarlo
 from workbench.analysis.run import RunResult
+from workbench.io import safe_folder
 from workbench.reports.plots import PAPER_FIGURES, montecarlo_figures, plot, plot_filter_sweep
 from workbench.reports.progress import ProgressBar
 from workbench.study.build import build_experiment
@@ -77,7 +78,7 @@ def reproduce(study_path: Path, gains_path: Path | None, out: Path, duration: fl
     base = _shortened(load_study(study_path), duration)
     studies = [("printed", base)]
     if gains_path is not None:
-        studies.append((gains_path.stem, apply_gains_file(base, gains_path)))
+        studies.append((safe_folder(out, gains_path.stem, "--gains").name, apply_gains_file(base, gains_path)))
 
     sets = []
     for label, study in studies:

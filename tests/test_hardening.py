@@ -1,0 +1,55 @@
+"""Hardening: output paths from study contents, bad flags, memory bounds, non-finite constants."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from workbench.cli.main import main
+
+TUNE_STUDY = """
+name = {name!r}
+[simulation]
+duration = 0.2
+dt = 0.001
+[reference]
+z = "1"
+[controller]
+kind = "ntsm-dsc"
+[tuning]
+trials = 1
+seed = 3
+refine = false
+holdout = 0
+[tuning.gains]
+eps = {{ low = 0.1, high = 5.0, log = true }}
+"""
+
+
+def _files(root: Path) -> set[Path]:
+    return {p for p in root.rglob("*") if p.is_file()}
+
+
+@pytest.mark.parametrize(("name", "folder"), [("../paper", "paper"), ("x/../../y", "x-..-..-y"),
+                                              ("{tmp}/abs", None), ("..", None)])
+def test_a_study_name_never_writes_outside_the_output_folder(name, folder, tmp_path, monkeypatch, capsys):
+    work = tmp_path / "work"
+    work.mkdir()
+    study = tmp_path / "s.toml"
+    name = name.format(tmp=tmp_path)  # an absolute path inside tmp_path: a write there would be seen
+    folder = folder or (name.replace("/", "-").lstrip("-") if name.startswith("/") else None)
+    study.write_text(TUNE_STUDY.format(name=name))
+    before = _files(tmp_path)
+    monkeypatch.chdir(work)
+    code = main(["tune", str(study), "--trials", "1"])
+    new = _files(tmp_path) - before
+    outside = [p for p in new if not p.is_relative_to(work / "reports" / "tune")]
+    assert outside == []
+    if folder is None:
+        assert code == 2 and new == set()
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "name" in err[0], err
+    else:
+        assert code == 0, capsys.readouterr().err
+        assert (work / "reports" / "tune" / folder / "result.json").is_file()
