@@ -16,5 +16,7 @@ for _ in $(seq 1 30); do
   sleep 1
 done
 su postgres -c "psql -q -tc \"SELECT 1 FROM pg_roles WHERE rolname = 'workbench'\" | grep -q 1 || psql -q -c \"CREATE ROLE workbench LOGIN PASSWORD 'workbench'\"" >/dev/null
+# CREATEDB: the concurrency test starts its workers on a database it has just created
+su postgres -c "psql -q -c \"ALTER ROLE workbench CREATEDB\"" >/dev/null
 su postgres -c "psql -q -tc \"SELECT 1 FROM pg_database WHERE datname = 'workbench_ci'\" | grep -q 1 || createdb -O workbench workbench_ci" >/dev/null
 echo "postgresql://workbench:workbench@127.0.0.1:5432/workbench_ci"

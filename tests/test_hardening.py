@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
+from conftest import ROOT
 
 from workbench.cli.main import main
 
@@ -53,3 +58,26 @@ def test_a_study_name_never_writes_outside_the_output_folder(name, folder, tmp_p
     else:
         assert code == 0, capsys.readouterr().err
         assert (work / "reports" / "tune" / folder / "result.json").is_file()
+
+
+def _run(code: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=cwd, check=False,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)})
+
+
+@pytest.mark.parametrize("installed", [True, False])
+def test_cmaes_sampler_runs_or_is_refused_before_any_trial(installed, tmp_path):
+    study = tmp_path / "s.toml"
+    study.write_text(TUNE_STUDY.format(name="cma").replace("trials = 1", 'trials = 3\nsampler = "cmaes"')
+                     + 'lambda1 = { low = 0.5, high = 5.0 }\n')
+    block = "" if installed else "sys.modules['cmaes'] = None; "
+    res = _run(f"import sys; {block}from workbench.cli.main import main; "
+               f"sys.exit(main(['tune', {str(study)!r}, '--out', 'out']))", tmp_path)
+    if installed:
+        assert res.returncode == 0, res.stderr
+        assert json.loads((tmp_path / "out" / "result.json").read_text())["trials"]["complete"] == 3
+    else:
+        lines = res.stderr.strip().splitlines()
+        assert res.returncode == 2 and len(lines) == 1, res.stderr
+        assert "sampler" in lines[0] and "cmaes" in lines[0]
+        assert not (tmp_path / "out" / "optuna.db").exists()  # refused before the storage was opened

@@ -60,3 +60,66 @@ def test_two_workers_share_one_study_without_losing_or_duplicating_trials(tmp_pa
     assert min(per_worker) > 0, f"one worker did nothing: {per_worker}"
     assert len(trials) >= 150
     print(f"2 workers: {len(trials)} trials ({per_worker}) in {wall:.1f} s")
+
+
+FRESH_STUDY = STUDY.replace("trials = 150", "trials = 12").replace("duration = 2.0", "duration = 0.5")
+WORKERS = 3
+
+
+@pytest.fixture
+def fresh_database():
+    """A database created for this test (no optuna tables yet); dropped afterwards."""
+    import psycopg
+
+    admin = URL.rsplit("/", 1)[0]
+    name = f"wb_fresh_{uuid.uuid4().hex[:10]}"
+    with psycopg.connect(f"{admin}/postgres", autocommit=True) as con:
+        con.execute(f"CREATE DATABASE {name}")
+    try:
+        yield f"{admin}/{name}"
+    finally:
+        with psycopg.connect(f"{admin}/postgres", autocommit=True) as con:
+            con.execute(f"DROP DATABASE IF EXISTS {name} WITH (FORCE)")
+
+
+def test_workers_started_at_the_same_instant_on_a_fresh_database_all_succeed(tmp_path, fresh_database):
+    path = tmp_path / "s.toml"
+    path.write_text(FRESH_STUDY)
+    cmd = [sys.executable, "-m", "workbench", "tune", str(path), "--storage", fresh_database, "--study-name", "fresh"]
+    t0 = time.time()
+    procs = [subprocess.Popen([*cmd, "--out", str(tmp_path / f"w{k}")], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True, cwd=ROOT) for k in range(WORKERS)]
+    outs = [p.communicate(timeout=600) for p in procs]
+    wall = time.time() - t0
+    assert [p.returncode for p in procs] == [0] * WORKERS, [err for _, err in outs]
+    summaries = optuna.get_all_study_summaries(storage=fresh_database)
+    assert [s.study_name for s in summaries] == ["fresh"]
+    trials = optuna.load_study(study_name="fresh", storage=fresh_database).get_trials()
+    assert all(t.state.is_finished() for t in trials)
+    assert len(trials) >= 12
+    print(f"{WORKERS} workers on a fresh database: {len(trials)} trials in {wall:.1f} s")
+
+
+def test_a_batch_slower_than_the_grace_period_is_not_failed_as_stale(monkeypatch):
+    from optuna.trial import TrialState
+
+    from workbench.tuning.storage import Heartbeat, fail_stale, heartbeat_settings, open_storage, trial_id
+
+    monkeypatch.setenv("WORKBENCH_HEARTBEAT_S", "1")
+    monkeypatch.setenv("WORKBENCH_GRACE_S", "2")
+    interval, grace = heartbeat_settings()
+    owner, other = open_storage(URL), open_storage(URL)
+    name = f"slow-{uuid.uuid4().hex[:8]}"
+    study = optuna.create_study(storage=owner.storage, study_name=name)
+    mine, orphan = study.ask(), study.ask()
+    owner.storage.record_heartbeat(trial_id(owner.storage, study, orphan.number))  # one heartbeat, then silence
+    with Heartbeat(owner.storage, study, interval) as beat:
+        beat.add([mine])
+        time.sleep(2 * grace)  # the batch takes twice the grace period
+        failed = fail_stale(optuna.load_study(study_name=name, storage=other.storage), other)
+        study.tell(mine, 1.0, skip_if_finished=True)
+        beat.done([mine])
+    study.tell(orphan, 2.0, skip_if_finished=True)  # failed meanwhile: no error, stays failed
+    states = {t.number: t.state for t in study.get_trials()}
+    assert failed == 1
+    assert states == {mine.number: TrialState.COMPLETE, orphan.number: TrialState.FAIL}

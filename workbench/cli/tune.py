@@ -19,7 +19,7 @@ from workbench.reports.progress import ProgressBar
 from workbench.study.build import Experiment, build_experiment
 from workbench.study.schema import SimulationSpec, Study, StudyError
 from workbench.tuning.objective import CostModel
-from workbench.tuning.optimize import TuneOutcome, make_sampler, tune
+from workbench.tuning.optimize import TuneOutcome, check_sampler, make_sampler, tune
 from workbench.tuning.report import (
     build_tune_document,
     gains_fragment,
@@ -32,7 +32,7 @@ from workbench.tuning.report import (
 )
 from workbench.tuning.space import SearchSpace
 from workbench.tuning.spec import TuningSpec, TuningSpecError
-from workbench.tuning.storage import fail_stale, open_storage
+from workbench.tuning.storage import fail_stale, heartbeat, open_storage
 
 DEFAULT_REPORTS = Path("reports/tune")
 
@@ -76,6 +76,7 @@ class Tune:
         try:
             space = SearchSpace.build(spec.gains, nominal.model.layout, nominal.p,
                                       tuple(s.name for s in nominal.model.controller.gain_specs))
+            check_sampler(spec, space.distributions())
         except TuningSpecError as exc:
             raise StudyError(study.path, exc.field, exc.rule) from None
         mc = build_experiment(study, montecarlo=True)
@@ -96,8 +97,8 @@ class Tune:
             if stale:
                 print(f"failed {stale} stale trial(s) of a worker that died (reason recorded)")
             ostudy.set_user_attr("study_sha256", study.sha256)
-            outcome = tune(ostudy, cost, space, spec, args.workers, progress=ProgressBar("tune"),
-                           heartbeat=handle.heartbeat)
+            with heartbeat(handle, ostudy) as beat:
+                outcome = tune(ostudy, cost, space, spec, args.workers, progress=ProgressBar("tune"), heartbeat=beat)
             self._write(args, study, spec, name, out, storage, nominal, mc, space, ostudy, outcome)
         finally:
             handle.close()

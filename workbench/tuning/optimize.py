@@ -25,7 +25,8 @@ from scipy.optimize import minimize
 from workbench.model.parameters import ParameterError
 from workbench.tuning.objective import CostModel
 from workbench.tuning.space import SearchSpace
-from workbench.tuning.spec import TuningSpec
+from workbench.tuning.spec import TuningSpec, TuningSpecError
+from workbench.tuning.storage import Heartbeat
 
 STAGE = "stage"
 FAIL_REASON = "fail_reason"
@@ -42,6 +43,32 @@ def make_sampler(spec: TuningSpec) -> optuna.samplers.BaseSampler:
     if spec.sampler == "random":
         return optuna.samplers.RandomSampler(seed=spec.seed)
     return optuna.samplers.TPESampler(seed=spec.seed)
+
+
+SAMPLER_PROBE_TRIALS = 3  # enough for every sampler to leave its start-up (independent) sampling
+
+
+def check_sampler(spec: TuningSpec, distributions: dict[str, optuna.distributions.BaseDistribution]) -> None:
+    """Start a fresh copy of the study's sampler on a throw-away in-memory study, before any real trial
+    is asked: a missing package or an unsupported search space is a ``TuningSpecError`` on ``tuning.sampler``.
+
+    Example: ``check_sampler(spec, space.distributions())`` returns ``None`` or raises
+    ``TuningSpecError("tuning.sampler", "'cmaes' cannot start (ModuleNotFoundError: …); pip install cmaes")``.
+    """
+    directions = ["minimize", "minimize"] if spec.multi_objective else ["minimize"]
+    verbosity = optuna.logging.get_verbosity()
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    try:
+        probe = optuna.create_study(sampler=make_sampler(spec), directions=directions)
+        for k in range(SAMPLER_PROBE_TRIALS):
+            trial = probe.ask(distributions)
+            probe.tell(trial, [float(k)] * len(directions) if spec.multi_objective else float(k))
+    except Exception as exc:  # noqa: BLE001 -- whatever stops the sampler is the study's to fix
+        hint = f"; pip install {exc.name}" if isinstance(exc, ImportError) and exc.name else ""
+        raise TuningSpecError("tuning.sampler", f"{spec.sampler!r} cannot start ({type(exc).__name__}: {exc}){hint}"
+                              .split("\n")[0]) from None
+    finally:
+        optuna.logging.set_verbosity(verbosity)
 
 
 @dataclass(frozen=True)
@@ -76,13 +103,13 @@ def _tell(study: optuna.Study, trial: optuna.Trial, value: float | None, effort:
           reason: str | None, multi: bool) -> None:
     if value is None:
         trial.set_user_attr(FAIL_REASON, reason or "failed")
-        study.tell(trial, state=TrialState.FAIL)
-    else:
-        study.tell(trial, [value, effort] if multi else value)
+        study.tell(trial, state=TrialState.FAIL, skip_if_finished=True)
+    else:  # skip_if_finished: a trial another worker failed as stale meanwhile is not an error here
+        study.tell(trial, [value, effort] if multi else value, skip_if_finished=True)
 
 
 def global_search(study: optuna.Study, cost: CostModel, space: SearchSpace, spec: TuningSpec, workers: int,
-                  progress: Progress | None = None, heartbeat: bool = False) -> int:
+                  progress: Progress | None = None, heartbeat: Heartbeat | None = None) -> int:
     """Ask batches of ``workers`` trials, evaluate each batch in one threaded map, tell; returns how many.
 
     Pipelined: the next batch is asked (the sampler's Python work) while the current one is
@@ -112,6 +139,8 @@ def global_search(study: optuna.Study, cost: CostModel, space: SearchSpace, spec
                 done += len(batch) - len(ok)  # told already (constraint failures)
             if finished is not None:
                 _tell_batch(study, finished[0], results, spec)
+                if heartbeat is not None:
+                    heartbeat.done(finished[0])
                 done += len(finished[0])
                 if progress is not None:
                     best = _best(study)
@@ -126,12 +155,11 @@ def global_search(study: optuna.Study, cost: CostModel, space: SearchSpace, spec
 
 
 def _prepare(study: optuna.Study, batch: list[optuna.Trial], space: SearchSpace, spec: TuningSpec,
-             heartbeat: bool) -> tuple[list[optuna.Trial], np.ndarray | None]:
+             heartbeat: Heartbeat | None) -> tuple[list[optuna.Trial], np.ndarray | None]:
     """Mark the batch as search trials and check every condition: breaking trials are told as
     failed now; returns the others and their parameter columns."""
-    if heartbeat:
-        for trial in batch:
-            study._storage.record_heartbeat(trial._trial_id)
+    if heartbeat is not None:
+        heartbeat.add(batch)
     ps, ok = [], []
     for trial in batch:
         trial.set_user_attr(STAGE, "search")
@@ -143,6 +171,8 @@ def _prepare(study: optuna.Study, batch: list[optuna.Trial], space: SearchSpace,
             continue
         ps.append(p)
         ok.append(trial)
+    if heartbeat is not None:
+        heartbeat.done(t for t in batch if t not in ok)
     return ok, (np.column_stack(ps) if ps else None)
 
 
@@ -214,7 +244,7 @@ def refine(study: optuna.Study, cost: CostModel, space: SearchSpace, spec: Tunin
 
 
 def tune(study: optuna.Study, cost: CostModel, space: SearchSpace, spec: TuningSpec, workers: int,
-         progress: Progress | None = None, heartbeat: bool = False) -> TuneOutcome:
+         progress: Progress | None = None, heartbeat: Heartbeat | None = None) -> TuneOutcome:
     """Search then refine; on Ctrl-C the outcome holds what was done (``interrupted``)."""
     t0 = time.perf_counter()
     start = cost.evaluate(space.p0[:, None])[0].value

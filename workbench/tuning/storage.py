@@ -2,9 +2,12 @@
 
 SQLite is for one worker process: a lock file next to the database makes a
 second process refuse with a message that points to PostgreSQL, instead of
-"database is locked" tracebacks.  On a server URL, workers record heartbeats,
-and trials of a worker that died are failed (their reason recorded) when a
-worker starts, so none is lost or left RUNNING.
+"database is locked" tracebacks.  On a server URL, the schema is created under
+an advisory lock (PostgreSQL; a retry elsewhere), so any number of workers may
+start at once on an empty database; a background thread records the heartbeat
+of every trial in flight, and trials of a worker that died are failed (their
+reason recorded) when a worker starts, so none is lost or left RUNNING.  Only
+optuna's public API is used (storage methods on the storage this module opened).
 """
 
 from __future__ import annotations
@@ -12,19 +15,47 @@ from __future__ import annotations
 import fcntl
 import os
 import sqlite3
+import threading
+import time
 import warnings
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
 
 import optuna
+import sqlalchemy
 from optuna.trial import TrialState
+from sqlalchemy.pool import NullPool
 
 from workbench.errors import InputError
 
 HEARTBEAT_S = 10  # a RUNNING trial without a heartbeat for GRACE_S belongs to a dead worker
 GRACE_S = 60
+HEARTBEAT_ENV = "WORKBENCH_HEARTBEAT_S"  # overrides, whole seconds (tests use short ones)
+GRACE_ENV = "WORKBENCH_GRACE_S"
 STALE_REASON = "stale: its worker died before telling a result"
+# pg_advisory_lock key held while optuna creates its tables: the bytes of "workbnch" as an int64
+SCHEMA_LOCK_KEY = int.from_bytes(b"workbnch", "big") & (2**63 - 1)
+SCHEMA_ATTEMPTS = 5  # other servers: creating the schema is retried, with this many attempts
+SCHEMA_RETRY_S = 0.5
+
+
+def heartbeat_settings() -> tuple[int, int]:
+    """(heartbeat interval, grace period) in whole seconds: the defaults or the environment's overrides.
+
+    Example: with ``WORKBENCH_HEARTBEAT_S=1 WORKBENCH_GRACE_S=3``, ``heartbeat_settings() == (1, 3)``.
+    """
+    values = []
+    for env, default in ((HEARTBEAT_ENV, HEARTBEAT_S), (GRACE_ENV, GRACE_S)):
+        text = os.environ.get(env, str(default))
+        if not text.isdigit() or int(text) < 1:
+            raise InputError(f"environment {env}={text!r}: must be a whole number of seconds >= 1")
+        values.append(int(text))
+    if values[1] <= values[0]:
+        raise InputError(f"environment {GRACE_ENV}={values[1]}: must exceed {HEARTBEAT_ENV}={values[0]}")
+    return values[0], values[1]
 
 
 @dataclass
@@ -85,10 +116,11 @@ def open_storage(url: str) -> StorageHandle:
             raise InputError(f"--storage {url}: cannot open ({type(exc).__name__}: {exc})".split("\n")[0]) from None
         return StorageHandle(storage=storage, url=url, lock=lock)
     if url.startswith(("sqlite", "mysql", "postgresql")):
+        interval, grace = heartbeat_settings()
         with warnings.catch_warnings():  # heartbeats are marked experimental in optuna
             warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
             try:
-                storage = optuna.storages.RDBStorage(url, heartbeat_interval=HEARTBEAT_S, grace_period=GRACE_S)
+                storage = _server_storage(url, interval, grace)
             except ImportError as exc:
                 raise InputError(f"--storage {url}: no database driver ({exc}); pip install 'psycopg[binary]'") from None
             except Exception as exc:  # noqa: BLE001 -- connection refused, bad credentials, unknown database
@@ -97,17 +129,116 @@ def open_storage(url: str) -> StorageHandle:
     raise InputError(f"--storage {url}: expected sqlite:///FILE or postgresql://… (or mysql://…)")
 
 
+def _server_storage(url: str, interval: int, grace: int) -> optuna.storages.RDBStorage:
+    """``RDBStorage(url)``, its schema created by one worker at a time.
+
+    Several workers on an empty database would each create optuna's tables; PostgreSQL then
+    refuses all but one (``UniqueViolation`` on ``pg_type``).  There, the creation runs under a
+    session advisory lock; on other servers it is retried.
+    """
+    def create() -> optuna.storages.RDBStorage:
+        return optuna.storages.RDBStorage(url, heartbeat_interval=interval, grace_period=grace)
+
+    if url.startswith("postgresql"):
+        engine = sqlalchemy.create_engine(url, poolclass=NullPool)
+        try:
+            with engine.connect() as con:  # the lock is released when this connection closes
+                con.execute(sqlalchemy.text("SELECT pg_advisory_lock(:key)"), {"key": SCHEMA_LOCK_KEY})
+                return create()
+        finally:
+            engine.dispose()
+    for attempt in range(1, SCHEMA_ATTEMPTS + 1):
+        try:
+            return create()
+        except sqlalchemy.exc.DBAPIError:
+            if attempt == SCHEMA_ATTEMPTS:
+                raise
+            time.sleep(SCHEMA_RETRY_S * attempt)
+    raise AssertionError("unreachable")
+
+
+def trial_id(storage: optuna.storages.BaseStorage, study: optuna.Study, number: int) -> int:
+    """The storage's id of trial ``number`` of ``study`` (public storage API)."""
+    return storage.get_trial_id_from_study_id_trial_number(storage.get_study_id_from_name(study.study_name), number)
+
+
+class Heartbeat:
+    """Records the heartbeat of every trial in flight every ``interval`` s, from a background thread,
+    so a batch that takes longer than the grace period is never failed as stale by another worker.
+
+    Example::
+
+        with Heartbeat(storage, study, interval=10) as beat:
+            trials = [study.ask() for _ in range(4)]
+            beat.add(trials)        # one heartbeat now, then every 10 s
+            ...                     # evaluate, tell
+            beat.done(trials)
+    """
+
+    def __init__(self, storage: optuna.storages.BaseStorage, study: optuna.Study, interval: float) -> None:
+        self._storage, self._study, self._interval = storage, study, interval
+        self._ids: dict[int, int] = {}  # trial number -> storage id
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="workbench-heartbeat", daemon=True)
+
+    def add(self, trials: Iterable[optuna.Trial]) -> None:
+        for t in trials:
+            tid = trial_id(self._storage, self._study, t.number)
+            self._storage.record_heartbeat(tid)
+            with self._lock:
+                self._ids[t.number] = tid
+
+    def done(self, trials: Iterable[optuna.Trial]) -> None:
+        with self._lock:
+            for t in trials:
+                self._ids.pop(t.number, None)
+
+    def _run(self) -> None:
+        while not self._stop.wait(self._interval):
+            with self._lock:
+                ids = list(self._ids.values())
+            for tid in ids:
+                self._storage.record_heartbeat(tid)
+
+    def __enter__(self) -> Heartbeat:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join()
+
+
+@contextmanager
+def heartbeat(handle: StorageHandle, study: optuna.Study) -> Iterator[Heartbeat | None]:
+    """A running :class:`Heartbeat` on a server storage, ``None`` on SQLite (one process, no heartbeats)."""
+    if not handle.heartbeat:
+        yield None
+        return
+    interval = handle.storage.get_heartbeat_interval()
+    with warnings.catch_warnings(), Heartbeat(handle.storage, study, interval) as beat:
+        # optuna warns on ask() with a heartbeat storage outside Study.optimize: here this thread beats
+        warnings.filterwarnings("ignore", message="Heartbeat of storage is supposed", category=UserWarning)
+        yield beat
+
+
 def fail_stale(study: optuna.Study, handle: StorageHandle) -> int:
     """Fail the RUNNING trials no live worker owns; returns how many."""
     if handle.heartbeat:
         before = {t.number for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))}
-        optuna.storages.fail_stale_trials(study)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            optuna.storages.fail_stale_trials(study)
         after = {t.number for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))}
         stale = before - after
     else:  # SQLite under our lock: this process is the only worker, every RUNNING trial is stale
         stale = set()
+        storage = handle.storage
+        assert isinstance(storage, optuna.storages.BaseStorage)
         for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
-            study._storage.set_trial_user_attr(t._trial_id, "fail_reason", STALE_REASON)
-            study._storage.set_trial_state_values(t._trial_id, TrialState.FAIL)
+            tid = trial_id(storage, study, t.number)
+            storage.set_trial_user_attr(tid, "fail_reason", STALE_REASON)
+            storage.set_trial_state_values(tid, TrialState.FAIL)
             stale.add(t.number)
     return len(stale)
