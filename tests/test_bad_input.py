@@ -13,6 +13,7 @@ SHORT = PAPER_STUDY.read_text().replace("duration = 30.0", "duration = 0.05")
 EXPRESSIONS = [
     "t.real", "(1).__class__", "__import__('os').system('true')", "lambda: 1", "[t][0]", "sin(x=t)", "foo(t)",
     "getattr(t, 'x')", "t if t else 1", "2^t", "",
+    "9**9**9**9", "0/0", "1e300*1e300*sin(t)", "log(0)+t",  # non-finite constants: expression errors, not divergences
 ]
 
 

@@ -17,8 +17,10 @@ Accepted grammar
 * calls ``sin cos tan exp log sqrt abs atan tanh`` (one argument) and
   ``min max`` (two arguments), positional arguments only.
 
-All arithmetic is done on CasADi SX values, so e.g. ``1/0`` gives
-``inf`` rather than a Python exception.
+All arithmetic is done on CasADi SX values.  A part of the expression that
+does not depend on any symbol and evaluates to a non-finite number (``0/0``,
+``1/0``, ``9**9**9**9``, ``log(0)``, an overflow) is refused: it would only
+surface later as a diverged simulation.
 """
 
 from __future__ import annotations
@@ -284,7 +286,7 @@ class _Converter:
         if isinstance(node.op, ast.UAdd):
             return self.convert(node.operand, depth + 1)
         if isinstance(node.op, ast.USub):
-            return -self.convert(node.operand, depth + 1)
+            return self._finite(-self.convert(node.operand, depth + 1), node)
         self._refuse(f"operator {OPERATOR_SPELLING.get(type(node.op), '?')!r} is not allowed")
 
     def _binary(self, node: ast.BinOp, depth: int) -> casadi.SX:
@@ -295,7 +297,7 @@ class _Converter:
             self._refuse(f"operator {OPERATOR_SPELLING.get(type(node.op), '?')!r} is not allowed")
         left = self.convert(node.left, depth + 1)
         right = self.convert(node.right, depth + 1)
-        return combine(left, right)
+        return self._finite(combine(left, right), node)
 
     def _call(self, node: ast.Call, depth: int) -> casadi.SX:
         name = self._callee(node)
@@ -308,7 +310,14 @@ class _Converter:
             plural = "argument" if arity == 1 else "arguments"
             self._refuse(f"{name}() takes exactly {arity} {plural} (got {len(node.args)})")
         args = [self.convert(arg, depth + 1) for arg in node.args]
-        return function(*args)
+        return self._finite(function(*args), node)
+
+    def _finite(self, value: casadi.SX, node: ast.expr) -> casadi.SX:
+        """``value``, unless it is a constant that is not finite (nan, inf)."""
+        if value.is_constant() and not math.isfinite(float(casadi.DM(value))):
+            part = ast.get_source_segment(self._text.strip(), node) or ast.unparse(node)
+            self._refuse(f"{part} is not a finite number ({float(casadi.DM(value))})")
+        return value
 
     def _callee(self, node: ast.Call) -> str:
         """Name of an allowed function being called, or refuse."""
