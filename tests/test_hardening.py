@@ -81,3 +81,24 @@ def test_cmaes_sampler_runs_or_is_refused_before_any_trial(installed, tmp_path):
         assert res.returncode == 2 and len(lines) == 1, res.stderr
         assert "sampler" in lines[0] and "cmaes" in lines[0]
         assert not (tmp_path / "out" / "optuna.db").exists()  # refused before the storage was opened
+
+
+PAPER = str(ROOT / "studies" / "paper.toml")
+FLAGS = {"reproduce": ("--duration", "--runs", "--seed"), "montecarlo": ("--runs", "--seed"),
+         "tune": ("--duration", "--seed"), "sensitivity": ("--duration",)}
+BAD = {"--duration": ("0.0005", "0", "-1", "nan", "inf", "abc"), "--runs": ("0", "-3", "100001", "x"),
+       "--seed": ("-1", str(2**32), "1.5")}
+CASES = [(cmd, flag, value) for cmd, flags in FLAGS.items() for flag in flags for value in BAD[flag]]
+
+
+@pytest.mark.parametrize(("command", "flag", "value"), CASES)
+def test_bad_horizon_runs_and_seed_flags_exit_2_with_one_line(command, flag, value, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    study = ["--study", PAPER] if command == "reproduce" else [PAPER]
+    out = ["--out" if command in ("reproduce", "tune") else "--json", "out"]
+    args = [command, *study, flag, value, *out]
+    code = main(args)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2, err
+    assert len(err) == 1 and flag in err[0], err
+    assert list(tmp_path.iterdir()) == []  # refused before any work

@@ -31,7 +31,8 @@ from workbench.model.plant import PLANT_SPECS
 from workbench.simulation import compile as jit
 from workbench.simulation import rk4
 from workbench.study.build import Experiment, build_experiment
-from workbench.study.schema import SimulationSpec, Study
+from workbench.study.overrides import with_duration
+from workbench.study.schema import Study
 
 
 def machine() -> dict:
@@ -90,7 +91,7 @@ def timed(fn: Callable[[], object], repeats: int, warmup: bool = True) -> tuple[
 
 
 def shortened(study: Study, duration: float) -> Study:
-    return dataclasses.replace(study, simulation=SimulationSpec(duration, study.simulation.dt))
+    return with_duration(study, duration)
 
 
 @contextmanager

@@ -25,17 +25,16 @@ def _rss_mb() -> float:
 
 
 def child(study_path: str, duration: float, repeats: int) -> dict:
-    import dataclasses
-
     import numpy as np
 
     from workbench.analysis.gradients import METRIC_KEYS, MetricGradients
     from workbench.analysis.metrics import TrackingMetrics
     from workbench.study.build import build_experiment
-    from workbench.study.schema import SimulationSpec, load_study
+    from workbench.study.overrides import with_duration
+    from workbench.study.schema import load_study
 
     study = load_study(study_path)
-    study = dataclasses.replace(study, simulation=SimulationSpec(duration, study.simulation.dt))
+    study = with_duration(study, duration)
     t0 = time.perf_counter()
     exp = build_experiment(study)
     build_s = time.perf_counter() - t0

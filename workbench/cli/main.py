@@ -9,6 +9,7 @@ import traceback
 from collections.abc import Sequence
 
 from workbench.cli.base import Command
+from workbench.cli.options import OneLineParser
 from workbench.errors import DivergenceError, InputError
 
 EXIT_INPUT = 2  # bad study file, gain or command line
@@ -36,7 +37,7 @@ def load(name: str) -> Command:
 
 
 def parser(names: Sequence[str] | None = None) -> argparse.ArgumentParser:
-    top = argparse.ArgumentParser(prog="workbench", description="CasADi workbench for the NTSM-DSC quadrotor controller")
+    top = OneLineParser(prog="workbench", description="CasADi workbench for the NTSM-DSC quadrotor controller")
     top.add_argument("--debug", action="store_true", help="show tracebacks")
     sub = top.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in names or COMMANDS:
@@ -52,7 +53,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     chosen = next((a for a in argv if not a.startswith("-")), None)
     only = [chosen] if chosen in COMMANDS and not ({"-h", "--help"} & set(argv[: argv.index(chosen)])) else None
-    args = parser(only).parse_args(argv)
+    try:
+        args = parser(only).parse_args(argv)
+    except SystemExit as exc:  # argparse: --help (0) or a bad command line (2, one line already printed)
+        return int(exc.code or 0)
     try:
         return int(args.handler.run(args))
     except InputError as exc:

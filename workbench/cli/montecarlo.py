@@ -8,7 +8,8 @@ from pathlib import Path
 
 from workbench.analysis.montecarlo import run_montecarlo
 from workbench.cli.common import add_gains_argument, load_with_gains
-from workbench.errors import InputError
+from workbench.cli.options import add_runs, add_seed, count
+from workbench.cli.options import seed as seed_type
 from workbench.io import atomic_write_json
 from workbench.provenance import provenance
 from workbench.reports.plots import montecarlo_figures
@@ -24,11 +25,11 @@ class MonteCarlo:
 
     def add_arguments(self, parser: argparse.ArgumentParser) -> None:
         parser.add_argument("study", type=Path, help="study file (TOML)")
-        parser.add_argument("--runs", type=int, default=None, help="number of runs (default: [montecarlo] runs, 50)")
-        parser.add_argument("--seed", type=int, default=None, help="seed (default: [montecarlo] seed)")
-        parser.add_argument("--run-seed", type=int, action="append", default=None, metavar="S",
+        add_runs(parser, "number of runs (default: [montecarlo] runs, 50)")
+        add_seed(parser, "seed (default: [montecarlo] seed)")
+        parser.add_argument("--run-seed", type=seed_type, action="append", default=None, metavar="S",
                             help="reproduce only the run(s) with this run seed (as reported)")
-        parser.add_argument("--threads", type=int, default=None, help=f"threads (default: {default_threads()})")
+        parser.add_argument("--threads", type=count, default=None, help=f"threads (default: {default_threads()})")
         parser.add_argument("--baseline", action="store_true", help="run the study's [baseline] controller")
         parser.add_argument("--json", type=Path, metavar="FILE", help="write summary, per-run metrics, failures")
         parser.add_argument("--plots", type=Path, metavar="DIR", help="write Figures 7-8 (PNG)")
@@ -38,8 +39,6 @@ class MonteCarlo:
         study = load_with_gains(args)
         runs = study.montecarlo.runs if args.runs is None else args.runs
         seed = study.montecarlo.seed if args.seed is None else args.seed
-        if runs < 1 or seed < 0 or (args.threads is not None and args.threads < 1):
-            raise InputError("--runs and --threads must be >= 1, --seed >= 0")
         exp = build_experiment(study, "baseline" if args.baseline else "controller", montecarlo=True)
         t0 = time.perf_counter()
         res = run_montecarlo(exp, runs, seed, threads=args.threads, progress=ProgressBar("montecarlo"),

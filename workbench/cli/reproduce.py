@@ -7,6 +7,7 @@ import sys
 import time
 from pathlib import Path
 
+from workbench.cli.options import add_duration, add_runs, add_seed, count
 from workbench.io import atomic_write_bytes, atomic_write_json
 from workbench.provenance import provenance
 from workbench.reports.document import to_html, to_markdown
@@ -27,10 +28,10 @@ class Reproduce:
         parser.add_argument("--gains", type=Path, default=DEFAULT_GAINS,
                             help=f"second gain set (default {DEFAULT_GAINS}); 'none' to skip")
         parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"report folder (default {DEFAULT_OUT})")
-        parser.add_argument("--duration", type=float, default=None, help="override the horizon (s), e.g. for a quick look")
-        parser.add_argument("--runs", type=int, default=None, help="Monte Carlo runs (default: the study's, 50)")
-        parser.add_argument("--seed", type=int, default=None, help="Monte Carlo seed (default: the study's)")
-        parser.add_argument("--threads", type=int, default=None, help="threads for batched runs")
+        add_duration(parser, "override the horizon (s), e.g. for a quick look")
+        add_runs(parser, "Monte Carlo runs (default: the study's, 50)")
+        add_seed(parser, "Monte Carlo seed (default: the study's)")
+        parser.add_argument("--threads", type=count, default=None, help="threads for batched runs")
         parser.add_argument("--no-checks", action="store_true", help="skip the derivation checks")
 
     def run(self, args: argparse.Namespace) -> int:

@@ -4,7 +4,6 @@ with respect to every gain (reverse-mode AD), and forward-mode trajectory sensit
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import math
 import os
 import time
@@ -26,38 +25,16 @@ from workbench.analysis.sensitivity import (
     time_series_slots,
 )
 from workbench.cli.common import add_gains_argument, load_with_gains
-from workbench.errors import InputError
+from workbench.cli.options import add_duration, count, with_duration
 from workbench.io import atomic_write_json
 from workbench.model.plant import TRACKED
 from workbench.provenance import provenance
 from workbench.reports.sensitivity_plots import sensitivity_figures
 from workbench.simulation.domain import check_domain
-from workbench.simulation.rk4 import Horizon
 from workbench.study.build import build_experiment
-from workbench.study.schema import SimulationSpec, Study
+from workbench.study.schema import Study
 
 DEFAULT_TOP = 10
-
-
-def with_duration(study: Study, duration: float | None) -> Study:
-    """``study`` on the horizon ``duration`` (validated against its ``dt``)."""
-    if duration is None:
-        return study
-    try:
-        Horizon(duration, study.simulation.dt)
-    except ValueError as exc:
-        raise InputError(f"--duration {duration:g}: {exc} (dt = {study.simulation.dt:g} s)") from None
-    return dataclasses.replace(study, simulation=SimulationSpec(duration, study.simulation.dt))
-
-
-def positive_int(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {n}")
-    return n
 
 
 def available_threads() -> int:
@@ -122,10 +99,10 @@ class Sensitivity:
         parser.add_argument("--json", type=Path, metavar="FILE", help="write gradients, elasticities, ranking, timing")
         parser.add_argument("--plots", type=Path, metavar="DIR", help="write tornado and time-series figures (PNG)")
         parser.add_argument("--plant", action="store_true", help="also the plant parameters (m g l c k1..k6 J1..J3)")
-        parser.add_argument("--top", type=positive_int, default=DEFAULT_TOP, metavar="N",
+        parser.add_argument("--top", type=count, default=DEFAULT_TOP, metavar="N",
                             help=f"gains in the table and the tornado figures (default {DEFAULT_TOP})")
         add_gains_argument(parser)
-        parser.add_argument("--duration", type=float, default=None, metavar="S", help="override the horizon (s)")
+        add_duration(parser)
 
     def run(self, args: argparse.Namespace) -> int:
         study = with_duration(load_with_gains(args), args.duration)

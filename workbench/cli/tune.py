@@ -11,13 +11,13 @@ import optuna
 
 from workbench.analysis.montecarlo import draws, run_seeds
 from workbench.cli.common import add_gains_argument, load_with_gains
-from workbench.errors import InputError
+from workbench.cli.options import add_duration, add_seed, count, with_duration
 from workbench.io import atomic_write_bytes, atomic_write_json, safe_folder
 from workbench.provenance import provenance
 from workbench.reports.document import to_html, to_markdown
 from workbench.reports.progress import ProgressBar
 from workbench.study.build import Experiment, build_experiment
-from workbench.study.schema import SimulationSpec, Study, StudyError
+from workbench.study.schema import Study, StudyError
 from workbench.tuning.objective import CostModel
 from workbench.tuning.optimize import TuneOutcome, check_sampler, make_sampler, tune
 from workbench.tuning.report import (
@@ -47,13 +47,13 @@ class Tune:
 
     def add_arguments(self, parser: argparse.ArgumentParser) -> None:
         parser.add_argument("study", type=Path, help="study file with a [tuning] section")
-        parser.add_argument("--trials", type=int, default=None, help="total search trials (default: [tuning] trials)")
+        parser.add_argument("--trials", type=count, default=None, help="total search trials (default: [tuning] trials)")
         parser.add_argument("--storage", default=None, help="optuna storage URL (default: SQLite in the report folder)")
         parser.add_argument("--study-name", default=None, help="optuna study name (default: the study's name)")
-        parser.add_argument("--workers", type=int, default=1, help="trials evaluated together, one thread each")
-        parser.add_argument("--seed", type=int, default=None, help="sampler seed (default: [tuning] seed)")
+        parser.add_argument("--workers", type=count, default=1, help="trials evaluated together, one thread each")
+        add_seed(parser, "sampler seed (default: [tuning] seed)")
         parser.add_argument("--out", type=Path, default=None, help="report folder (default reports/tune/NAME)")
-        parser.add_argument("--duration", type=float, default=None, help="override the horizon (s)")
+        add_duration(parser)
         parser.add_argument("--json", type=Path, metavar="FILE", help="best value, best gains, trials by state, wall time")
         add_gains_argument(parser)
 
@@ -61,12 +61,9 @@ class Tune:
         study = load_with_gains(args)
         if study.tuning is None:
             raise StudyError(study.path, "tuning", "missing section [tuning] (see README: Tuning)")
-        if args.workers < 1 or (args.trials is not None and args.trials < 1):
-            raise InputError("--workers and --trials must be >= 1")
         spec = dataclasses.replace(study.tuning, **{k: v for k, v in (("trials", args.trials), ("seed", args.seed))
                                                     if v is not None})
-        if args.duration is not None:
-            study = dataclasses.replace(study, simulation=SimulationSpec(args.duration, study.simulation.dt))
+        study = with_duration(study, args.duration)
         name = args.study_name or study.name
         out = args.out or safe_folder(DEFAULT_REPORTS, name, "--study-name" if args.study_name else f"{study.path}: name")
         out.mkdir(parents=True, exist_ok=True)

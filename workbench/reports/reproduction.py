@@ -8,7 +8,6 @@ derivation checks; writes every figure, ``results.json``, ``index.md`` and
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,8 +23,8 @@ from workbench.io import safe_folder
 from workbench.reports.plots import PAPER_FIGURES, montecarlo_figures, plot, plot_filter_sweep
 from workbench.reports.progress import ProgressBar
 from workbench.study.build import build_experiment
-from workbench.study.overrides import apply_gains_file
-from workbench.study.schema import SimulationSpec, Study, load_study
+from workbench.study.overrides import apply_gains_file, with_duration
+from workbench.study.schema import Study, load_study
 
 # Grid of the filter sweep: two decades either side of the printed (0.2, 0.3).
 SWEEP_LAMBDA1 = np.geomspace(0.05, 5.0, 7)
@@ -53,12 +52,6 @@ class Reproduction:
     figures: dict[str, list[str]] = field(default_factory=dict)  # section -> relative paths
 
 
-def _shortened(study: Study, duration: float | None) -> Study:
-    if duration is None:
-        return study
-    return dataclasses.replace(study, simulation=SimulationSpec(duration, study.simulation.dt))
-
-
 def _gain_set(label: str, study: Study, out: Path, figures: dict[str, list[str]]) -> GainSet:
     runs = compare(study)
     residuals = {}
@@ -75,7 +68,7 @@ def reproduce(study_path: Path, gains_path: Path | None, out: Path, duration: fl
               with_checks: bool = True) -> Reproduction:
     timings: dict[str, float] = {}
     figures: dict[str, list[str]] = {}
-    base = _shortened(load_study(study_path), duration)
+    base = with_duration(load_study(study_path), duration)
     studies = [("printed", base)]
     if gains_path is not None:
         studies.append((safe_folder(out, gains_path.stem, "--gains").name, apply_gains_file(base, gains_path)))

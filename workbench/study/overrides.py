@@ -13,10 +13,27 @@ import tomllib
 from pathlib import Path
 from types import MappingProxyType
 
+from workbench.errors import InputError
 from workbench.model.parameters import suggest
-from workbench.study.schema import Study, StudyError
+from workbench.study.schema import Study, StudyError, simulation_spec
 
 ROLES = ("controller", "baseline")
+
+
+def with_duration(study: Study, duration: float | None, flag: str = "--duration") -> Study:
+    """``study`` on the horizon ``duration`` (same ``dt``), validated like ``simulation.duration``.
+
+    The one way every command changes a horizon.  Example: ``with_duration(study, 2.0)`` runs 2 s;
+    ``with_duration(study, None)`` is ``study``; ``0.0005`` with ``dt = 0.001`` is an ``InputError``.
+    """
+    if duration is None:
+        return study
+    try:
+        spec = simulation_spec(study.path, duration, study.simulation.dt)
+    except StudyError as exc:
+        raise InputError(f"{flag} {duration:g}: {exc.rule.replace('must', 'the horizon must', 1)} "
+                         f"(dt of {study.path})") from None
+    return dataclasses.replace(study, simulation=spec)
 
 
 def apply_gains_file(study: Study, path: str | Path) -> Study:

@@ -228,3 +228,12 @@ def _expressions(path: str, section: str, value: Any, allowed: tuple[str, ...]) 
             raise StudyError(path, f"{section}.{key}", f"must be an expression string in t, got {type(v).__name__}")
         out[key] = v if isinstance(v, str) else repr(float(v))
     return MappingProxyType(out)
+
+
+def simulation_spec(path: str | Path, duration: float, dt: float) -> SimulationSpec:
+    """The horizon ``(duration, dt)`` under the rules of ``[simulation]``; a ``StudyError`` otherwise.
+
+    Example: ``simulation_spec("s.toml", 2.0, 0.001)`` is ``SimulationSpec(2.0, 0.001)``;
+    ``simulation_spec("s.toml", 0.0005, 0.001)`` raises (not a whole multiple of dt).
+    """
+    return _simulation(str(path), {"duration": duration, "dt": dt})

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import matplotlib
@@ -95,8 +96,15 @@ def _finish(fig, ax, path: Path) -> Path:
 
 
 def importances(study: optuna.Study) -> dict[str, float]:
+    """PED-ANOVA importances (optuna's default from 5.0; stated, so that 4.x, whose default needs
+    scikit-learn, gives the same); ``{}`` for several objectives or too few trials."""
     try:
-        return optuna.importance.get_param_importances(study) if len(study.directions) == 1 else {}
+        if len(study.directions) != 1:
+            return {}
+        with warnings.catch_warnings():  # experimental in optuna 4.x
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            evaluator = optuna.importance.PedAnovaImportanceEvaluator()
+        return optuna.importance.get_param_importances(study, evaluator=evaluator)
     except (RuntimeError, ValueError, ZeroDivisionError):
         return {}
 
