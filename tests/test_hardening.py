@@ -102,3 +102,38 @@ def test_bad_horizon_runs_and_seed_flags_exit_2_with_one_line(command, flag, val
     assert code == 2, err
     assert len(err) == 1 and flag in err[0], err
     assert list(tmp_path.iterdir()) == []  # refused before any work
+
+
+def test_a_montecarlo_that_cannot_fit_is_refused_before_any_run(tmp_path, monkeypatch, capsys):
+    from workbench.simulation.batch import Batch
+
+    def no_run(*args, **kwargs):
+        raise AssertionError("a run was started")
+
+    monkeypatch.setattr(Batch, "evaluate", no_run)
+    monkeypatch.setenv("WORKBENCH_MEMORY_MB", "200")  # 72 MiB beyond the process itself; 50 runs of 30 s need ~200
+    code = main(["montecarlo", PAPER, "--json", str(tmp_path / "mc.json")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1, err
+    assert "need about" in err[0] and "MiB" in err[0] and "available" in err[0]
+    assert not (tmp_path / "mc.json").exists()
+
+
+def test_montecarlo_keeps_signals_of_the_figure_runs_only_and_reduces_every_run():
+    import numpy as np
+    from conftest import shortened
+
+    from workbench.analysis.montecarlo import FIGURE_RUNS, run_montecarlo
+    from workbench.study.build import build_experiment
+    from workbench.study.schema import load_study
+
+    exp = build_experiment(shortened(load_study(PAPER), 0.05), montecarlo=True)
+    runs = FIGURE_RUNS + 7
+    res = run_montecarlo(exp, runs, seed=5, threads=2)
+    assert res.signals.shape[0] == FIGURE_RUNS and len(res.per_run) == runs
+    last = res.per_run[-1]  # a run whose signals were not kept: its metrics equal those of the run alone
+    alone = run_montecarlo(exp, 1, seed=0, only_seeds=np.array([last["run_seed"]]))
+    assert alone.per_run[0]["metrics"] == last["metrics"]
+    # the envelope covers every run: at least as wide as the kept runs, and wider somewhere
+    assert np.all(res.envelope_low <= res.signals.min(axis=0)) and np.all(res.envelope_high >= res.signals.max(axis=0))
+    assert np.any(res.envelope_high > res.signals.max(axis=0))

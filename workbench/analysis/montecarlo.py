@@ -1,25 +1,41 @@
-"""Monte Carlo study (68)-(69): seeded draws, one batched evaluation, summary statistics.
+"""Monte Carlo study (68)-(69): seeded draws, batched evaluation, summary statistics.
 
 Each run has its own integer seed derived from the study seed, so any run,
 failed or not, is reproduced alone with ``--run-seed``.
+
+Memory is bounded: runs are evaluated in blocks, each block is reduced to its
+metrics and failures at once, and only the signals of the first
+``FIGURE_RUNS`` runs (drawn in Figures 7-8) and the min/max envelope over all
+runs are kept.  A request whose memory would not fit is refused before any
+run (:func:`check_memory`), with an estimate of what it needs.
 """
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import numpy as np
 
 from workbench.analysis.metrics import DISPLAY_SCALE, metrics_from_errors
+from workbench.errors import InputError
 from workbench.model.closed_loop import channel_names
 from workbench.model.plant import TRACKED
-from workbench.simulation.batch import Batch, Progress
+from workbench.simulation.batch import Batch, Progress, default_threads
 from workbench.simulation.domain import TILT_LIMIT
 from workbench.study.build import Experiment
 
 ERRORS = channel_names("err")
 OBSERVATION = channel_names("obs_err")
 ROWS = ERRORS + OBSERVATION + ("phi", "theta")
+
+FIGURE_RUNS = 50  # runs whose signals are kept and drawn in Figures 7-8 (the paper's 50); the envelope has all
+BLOCK_PER_THREAD = 4  # runs per thread in one evaluated block, reduced before the next block
+FLOAT_BYTES = 8
+# one run's record (draws, metrics, seed as Python dicts and floats): ~1.7 KB by tracemalloc on the paper study
+RECORD_BYTES = 2048
+BASELINE_BYTES = 128 * 2**20  # the process itself: ~90 MB of RSS after building the paper study
+MEMORY_ENV = "WORKBENCH_MEMORY_MB"  # overrides the available memory (tests)
 
 
 def run_seeds(seed: int, runs: int) -> np.ndarray:
@@ -32,14 +48,70 @@ def draws(run_seed: int, n: int) -> np.ndarray:
     return np.random.default_rng(int(run_seed)).uniform(size=n)
 
 
+def available_memory() -> int:
+    """Bytes this process may still use: ``WORKBENCH_MEMORY_MB`` if set, else the kernel's MemAvailable.
+
+    Example: with ``WORKBENCH_MEMORY_MB=512``, ``available_memory() == 512 * 2**20``.
+    """
+    if MEMORY_ENV in os.environ:
+        text = os.environ[MEMORY_ENV]
+        if not text.isdigit():
+            raise InputError(f"environment {MEMORY_ENV}={text!r}: must be a whole number of MiB")
+        return int(text) * 2**20
+    try:
+        with open("/proc/meminfo") as fh:
+            info = dict(line.split(":", 1) for line in fh)
+        return int(info["MemAvailable"].split()[0]) * 1024
+    except (OSError, KeyError, ValueError):
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_AVPHYS_PAGES")
+
+
+def memory_needed(exp: Experiment, runs: int, threads: int | None = None) -> int:
+    """Estimated peak bytes of :func:`run_montecarlo` with ``runs`` runs (not counting the process itself).
+
+    The kept figure signals and the envelope, one block's output and its copy, the whole
+    trajectory (every state and signal) each thread integrates, and the per-run records.
+    Example: on the paper study (30 001 points) with 50 runs and 2 threads, about 0.2 GB.
+    """
+    points = exp.simulation.horizon.steps + 1
+    model = exp.model
+    threads = threads or default_threads()
+    row = len(ROWS) * points * FLOAT_BYTES
+    block = min(runs, threads * BLOCK_PER_THREAD)
+    trajectory = (len(model.state_names) + len(model.signal_names)) * points * FLOAT_BYTES
+    return (min(runs, FIGURE_RUNS) + 2) * row + 2 * block * row + min(threads, block) * trajectory + runs * RECORD_BYTES
+
+
+def _gib(n: float) -> str:
+    return f"{n / 2**30:.2f} GiB" if n >= 2**30 else f"{n / 2**20:.0f} MiB"
+
+
+def check_memory(exp: Experiment, runs: int, threads: int | None = None) -> int:
+    """Refuse (``InputError``) a Monte Carlo whose estimated memory exceeds what is available; else the estimate.
+
+    Example: ``check_memory(exp, 50)`` returns about 2e8 on the paper study; on a 10^8-step
+    horizon it raises ``montecarlo: 50 runs of 100000001 points need about 384 GiB …``.
+    """
+    need = memory_needed(exp, runs, threads)
+    have = available_memory() - BASELINE_BYTES
+    if need > have:
+        points = exp.simulation.horizon.steps + 1
+        raise InputError(f"montecarlo: {runs} runs of {points} points need about {_gib(need)} of memory, "
+                         f"{_gib(max(have, 0))} available; use fewer runs, a shorter --duration or a larger dt")
+    return need
+
+
 @dataclass(frozen=True)
 class MonteCarloResult:
     t: np.ndarray
     run_seeds: np.ndarray
     W: np.ndarray  # (n_rand, runs)
-    signals: np.ndarray  # (runs, len(ROWS), N+1)
+    signals: np.ndarray  # (min(runs, FIGURE_RUNS), len(ROWS), N+1): the runs drawn in the figures
     per_run: list[dict]  # metrics of each run, or the failure
     failed: list[dict]
+    envelope_low: np.ndarray  # (len(ROWS), N+1): min over the runs whose row is finite throughout
+    envelope_high: np.ndarray
+    envelope_runs: np.ndarray  # (len(ROWS),): how many runs each row's envelope covers
 
     def summary(self) -> dict[str, dict[str, dict[str, float]]]:
         """mean, std and worst of each metric and channel over the runs that did not fail."""
@@ -68,23 +140,48 @@ def _failure(t: np.ndarray, S: np.ndarray) -> dict | None:
 
 def run_montecarlo(exp: Experiment, runs: int, seed: int, threads: int | None = None,
                    progress: Progress | None = None, only_seeds: np.ndarray | None = None) -> MonteCarloResult:
-    """All runs as one batched evaluation over the draws."""
+    """All runs, evaluated in blocks that are reduced to metrics as they come (bounded memory).
+
+    Example: ``run_montecarlo(exp, 50, seed=0).summary()["rmse"]["z"]["mean"]``.
+    """
     n = exp.model.scenario.w.numel()
     seeds = run_seeds(seed, runs) if only_seeds is None else np.asarray(only_seeds, dtype=np.uint64)
-    W = np.column_stack([draws(s, n) for s in seeds]) if n else np.zeros((0, seeds.size))
+    total = int(seeds.size)
+    check_memory(exp, total, threads)
+    W = np.column_stack([draws(s, n) for s in seeds]) if n else np.zeros((0, total))
     batch = Batch(exp.simulation, ROWS)
-    S = batch.evaluate(exp.x0, exp.p, W, threads=threads, progress=progress)
     t = exp.simulation.horizon.grid
     scale = np.array([DISPLAY_SCALE[c] for c in TRACKED])[:, None]
+    kept = np.empty((min(total, FIGURE_RUNS), len(ROWS), t.size))
+    low = np.full((len(ROWS), t.size), np.inf)
+    high = np.full((len(ROWS), t.size), -np.inf)
+    covered = np.zeros(len(ROWS), dtype=int)
+    block = (threads or default_threads()) * BLOCK_PER_THREAD
     per_run, failed = [], []
-    for k, s in enumerate(seeds):
-        fail = _failure(t, S[k])
-        record = {"run": k, "run_seed": int(s), "draws": W[:, k].tolist()}
-        if fail is None:
-            record["metrics"] = metrics_from_errors(scale * S[k, : len(ERRORS)])
-        else:
-            record["metrics"] = None
-            record["failure"] = fail
-            failed.append(record)
-        per_run.append(record)
-    return MonteCarloResult(t=t, run_seeds=seeds, W=W, signals=S, per_run=per_run, failed=failed)
+    for start in range(0, total, block):
+        cols = slice(start, min(start + block, total))
+
+        def report(done: int, _: int, start: int = start) -> None:
+            if progress is not None:
+                progress(start + done, total)
+
+        S = batch.evaluate(exp.x0, exp.p, W[:, cols], threads=threads, progress=report)
+        for j, k in enumerate(range(cols.start, cols.stop)):
+            if k < kept.shape[0]:
+                kept[k] = S[j]
+            finite = np.all(np.isfinite(S[j]), axis=1)
+            low[finite] = np.minimum(low[finite], S[j][finite])
+            high[finite] = np.maximum(high[finite], S[j][finite])
+            covered += finite
+            fail = _failure(t, S[j])
+            record = {"run": k, "run_seed": int(seeds[k]), "draws": W[:, k].tolist()}
+            if fail is None:
+                record["metrics"] = metrics_from_errors(scale * S[j, : len(ERRORS)])
+            else:
+                record["metrics"] = None
+                record["failure"] = fail
+                failed.append(record)
+            per_run.append(record)
+        del S
+    return MonteCarloResult(t=t, run_seeds=seeds, W=W, signals=kept, per_run=per_run, failed=failed,
+                            envelope_low=low, envelope_high=high, envelope_runs=covered)

@@ -381,6 +381,16 @@ def cli_cold_warm(study_path: Path, repeats: int) -> dict:
             "command": f"python -m workbench simulate {study_path}"}
 
 
+def montecarlo_memory(study_path: Path, duration: float, runs: int) -> dict:
+    """Peak RSS of a Monte Carlo of ``runs`` runs in a fresh process (a subprocess of a subprocess)."""
+    cmd = [sys.executable, "-m", "workbench.bench.worker", str(study_path), "--duration", str(duration),
+           "--montecarlo", str(runs)]
+    done = subprocess.run(cmd, check=False, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise RuntimeError(f"bench worker (Monte Carlo, {runs} runs) failed: {done.stderr.strip()[-300:]}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
 def horizon(study_path: Path, duration: float, repeats: int) -> dict:
     """Time and peak RSS of build, forward and gradient on one horizon (a subprocess of a subprocess)."""
     cmd = [sys.executable, "-m", "workbench.bench.worker", str(study_path), "--duration", str(duration),

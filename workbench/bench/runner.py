@@ -17,7 +17,10 @@ NUMPY_DURATION = {False: 10.0, True: 1.0}
 SCIPY_DURATION = {False: 2.0, True: 0.2}
 SCIPY_BUDGET_S = {False: 60.0, True: 10.0}
 HORIZONS = {False: (10.0, 30.0, 100.0), True: (10.0, 30.0)}
-SEARCH_TRIALS = {False: 200, True: 40}  # the issue's 200-trial target; --quick: a first look
+SEARCH_TRIALS = {False: 200, True: 40}
+# Monte Carlo peak RSS against the number of runs: bounded (signals kept for the figures' runs only)
+MC_MEMORY_RUNS = {False: (50, 250), True: (20, 100)}
+MC_MEMORY_T = 10.0  # the issue's 200-trial target; --quick: a first look
 
 
 def run_bench(study_path: Path, repeats: int | None = None, quick: bool = False,
@@ -55,6 +58,10 @@ def run_bench(study_path: Path, repeats: int | None = None, quick: bool = False,
     if want("montecarlo"):
         say("Monte Carlo, 50 runs")
         res["montecarlo"] = m.montecarlo(study, 50, repeats)
+        runs = MC_MEMORY_RUNS[quick]
+        say(f"Monte Carlo peak memory, {' and '.join(map(str, runs))} runs, T = {MC_MEMORY_T:g} s (subprocesses)")
+        res["montecarlo_memory"] = [m.montecarlo_memory(study_path, MC_MEMORY_T if duration is None else T, r)
+                                    for r in runs]
     if want("tuning"):
         say("tuning throughput")
         res["tuning"] = m.tuning_throughput(exp, trials=8, repeats=repeats)
@@ -117,6 +124,10 @@ def format_table(res: dict) -> str:
                      "(random disturbances, one threaded map, metrics)"))
         rows.append((f"Monte Carlo {mc['runs']} runs, {mc['threads']} threads", _s(mc["threadsN_s"]),
                      f"speed-up x{mc['speedup']:.2f}"))
+    for mm in res.get("montecarlo_memory", []):
+        rows.append((f"Monte Carlo {mm['runs']} runs, T = {mm['duration_s']:g} s: peak RSS",
+                     f"{mm['rss_peak_children_mb']:.0f} MB",
+                     f"estimate {mm['estimate_mb']:.0f} MB + the process ({mm['rss_after_build_mb']:.0f} MB after build)"))
     if "tuning" in res and "skipped" not in res["tuning"]:
         t = res["tuning"]
         rows.append(("tuning, CostModel.evaluate", f"{t['workers1_trials_per_s']:.2f} / {t['workers2_trials_per_s']:.2f}",

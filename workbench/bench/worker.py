@@ -64,10 +64,26 @@ def child(study_path: str, duration: float, repeats: int) -> dict:
     }
 
 
-def measure(study_path: str, duration: float, repeats: int, env: dict | None = None) -> dict:
+def montecarlo_child(study_path: str, duration: float, runs: int) -> dict:
+    """Peak RSS of one Monte Carlo of ``runs`` runs, against the estimate it was admitted with."""
+    from workbench.analysis.montecarlo import memory_needed, run_montecarlo
+    from workbench.study.build import build_experiment
+    from workbench.study.overrides import with_duration
+    from workbench.study.schema import load_study
+
+    exp = build_experiment(with_duration(load_study(study_path), duration), montecarlo=True)
+    rss_build = _rss_mb()
+    t0 = time.perf_counter()
+    res = run_montecarlo(exp, runs, seed=0)
+    return {"duration_s": duration, "runs": runs, "wall_s": time.perf_counter() - t0, "failed": len(res.failed),
+            "estimate_mb": memory_needed(exp, runs) / 2**20, "rss_after_build_mb": rss_build,
+            "rss_peak_self_mb": _rss_mb()}
+
+
+def measure(study_path: str, duration: float, repeats: int, env: dict | None = None, montecarlo: int | None = None) -> dict:
     """Run the child and add its peak RSS as seen by RUSAGE_CHILDREN (call from a process with no other child)."""
     cmd = [sys.executable, "-m", "workbench.bench.worker", study_path, "--duration", str(duration),
-           "--repeats", str(repeats), "--child"]
+           "--repeats", str(repeats), "--child"] + ([] if montecarlo is None else ["--montecarlo", str(montecarlo)])
     done = subprocess.run(cmd, check=False, capture_output=True, text=True, env=env)
     if done.returncode != 0:
         raise RuntimeError(f"bench worker failed: {done.stderr.strip().splitlines()[-1:]}")
@@ -82,9 +98,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, required=True)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--child", action="store_true", help="measure in this process (else in a child)")
+    ap.add_argument("--montecarlo", type=int, metavar="RUNS", help="measure a Monte Carlo of RUNS runs instead")
     args = ap.parse_args(argv)
-    run = child if args.child else measure
-    out = run(args.study, args.duration, args.repeats)
+    if args.child:
+        out = child(args.study, args.duration, args.repeats) if args.montecarlo is None else \
+            montecarlo_child(args.study, args.duration, args.montecarlo)
+    else:
+        out = measure(args.study, args.duration, args.repeats, montecarlo=args.montecarlo)
     print(json.dumps(out))
     return 0
 

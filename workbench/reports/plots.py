@@ -93,23 +93,29 @@ def plot(fig_spec: Figure, runs: Mapping[str, Trajectory], folder: Path) -> Path
     return _save(fig, folder / fig_spec.file)
 
 
-def plot_envelope(signal: Callable[[str], str], runs: np.ndarray, t: np.ndarray, names: tuple[str, ...],
-                  title: str, ylabel: Callable[[str], str], scale: Callable[[str], float], path: Path) -> Path:
-    """Monte Carlo: every run thin, with the min-max envelope shaded. ``runs``: (R, n_signals, N+1)."""
+def plot_envelope(signal: Callable[[str], str], res: MonteCarloResult, title: str, ylabel: Callable[[str], str],
+                  scale: Callable[[str], float], path: Path) -> Path:
+    """Monte Carlo: the kept runs thin, and the min-max envelope over every run shaded and outlined."""
     fig, axes = plt.subplots(2, 2, figsize=FIGSIZE, sharex=True)
     fig.suptitle(title)
+    t = res.t
     for ax, ch in zip(axes.ravel(), TRACKED):
-        y = scale(ch) * runs[:, names.index(signal(ch)), :]
+        row = MC_ROWS.index(signal(ch))
+        k = scale(ch)
+        y = k * res.signals[:, row, :]
         finite = np.all(np.isfinite(y), axis=1)
-        for row in y[finite]:
-            ax.plot(t, row, lw=0.4, alpha=0.35, color="tab:blue")
-        if finite.any():
-            ax.fill_between(t, y[finite].min(axis=0), y[finite].max(axis=0), color="tab:orange", alpha=0.25,
-                            label=f"envelope of {int(finite.sum())} runs")
+        for i, line in enumerate(y[finite]):
+            ax.plot(t, line, lw=0.4, alpha=0.35, color="tab:blue",
+                    label=f"{int(finite.sum())} runs drawn" if i == 0 else None)
+        if res.envelope_runs[row]:
+            ax.fill_between(t, k * res.envelope_low[row], k * res.envelope_high[row], facecolor="tab:orange",
+                            alpha=0.3, edgecolor="tab:orange", linewidth=1.0,
+                            label=f"envelope (min-max) of {int(res.envelope_runs[row])} runs")
         ax.axhline(0.0, color="k", lw=0.6)
         ax.set_ylabel(ylabel(ch))
         ax.grid(True, alpha=0.3)
-        ax.legend(loc="best", fontsize=8)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc="best", fontsize=8)
     for ax in axes[1]:
         ax.set_xlabel("t [s]")
     return _save(fig, path)
@@ -148,8 +154,8 @@ def plot_filter_sweep(sweep, marks: dict[str, tuple[float, float]], path: Path) 
 def montecarlo_figures(res: MonteCarloResult, folder: Path) -> list[Path]:
     """Figures 7 and 8: tracking and observation errors of every run, with their envelope."""
     return [
-        plot_envelope(lambda c: f"err_{c}", res.signals, res.t, MC_ROWS, "Monte Carlo tracking errors (Fig. 7)",
+        plot_envelope(lambda c: f"err_{c}", res, "Monte Carlo tracking errors (Fig. 7)",
                       lambda c: f"e_{c} [{'m' if c == 'z' else 'deg'}]", _deg, folder / "mc_tracking_errors.png"),
-        plot_envelope(lambda c: f"obs_err_{c}", res.signals, res.t, MC_ROWS, "Monte Carlo observation errors (Fig. 8)",
+        plot_envelope(lambda c: f"obs_err_{c}", res, "Monte Carlo observation errors (Fig. 8)",
                       OBSERVATION.ylabel, lambda c: 1.0, folder / "mc_observation_errors.png"),
     ]

@@ -17,7 +17,7 @@ import numpy as np
 from workbench.analysis.comparison import LABELS, compare, compare_record
 from workbench.analysis.filter_sweep import FilterSweep, sweep_filter_gains
 from workbench.analysis.metrics import residual_errors, tracking_errors
-from workbench.analysis.montecarlo import MonteCarloResult, run_montecarlo
+from workbench.analysis.montecarlo import MonteCarloResult, check_memory, run_montecarlo
 from workbench.analysis.run import RunResult
 from workbench.io import safe_folder
 from workbench.reports.plots import PAPER_FIGURES, montecarlo_figures, plot, plot_filter_sweep
@@ -73,18 +73,21 @@ def reproduce(study_path: Path, gains_path: Path | None, out: Path, duration: fl
     if gains_path is not None:
         studies.append((safe_folder(out, gains_path.stem, "--gains").name, apply_gains_file(base, gains_path)))
 
+    n_runs = base.montecarlo.runs if runs is None else runs
+    mc_seed = base.montecarlo.seed if seed is None else seed
+    mc_experiments = {label: build_experiment(study, montecarlo=True) for label, study in studies}
+    for exp in mc_experiments.values():  # a Monte Carlo that cannot fit is refused before any run
+        check_memory(exp, n_runs, threads)
+
     sets = []
     for label, study in studies:
         t0 = time.perf_counter()
         sets.append(_gain_set(label, study, out, figures))
         timings[f"compare[{label}]"] = time.perf_counter() - t0
 
-    n_runs = base.montecarlo.runs if runs is None else runs
-    mc_seed = base.montecarlo.seed if seed is None else seed
     mc = {}
-    for label, study in studies:
+    for label, exp in mc_experiments.items():
         t0 = time.perf_counter()
-        exp = build_experiment(study, montecarlo=True)
         mc[label] = run_montecarlo(exp, n_runs, mc_seed, threads=threads, progress=ProgressBar(f"montecarlo[{label}]"))
         figures[f"montecarlo[{label}]"] = [str(p.relative_to(out)) for p in montecarlo_figures(mc[label], out / label)]
         timings[f"montecarlo[{label}]"] = time.perf_counter() - t0
