@@ -84,3 +84,25 @@ def test_diverging_simulation_is_reported_and_results_kept(write_study, tmp_path
     assert "left the domain" in out.stderr and "theta" in out.stderr and "Traceback" not in out.stderr
     result = json.loads((tmp_path / "r.json").read_text())
     assert result["diverged"]["time"] > 0
+
+
+def test_a_diverged_run_is_flagged_in_the_table_its_metrics_stop_there_and_plots_mark_it(write_study, tmp_path):
+    import numpy as np
+
+    from workbench.analysis.metrics import metrics_from_errors, tracking_errors
+    from workbench.analysis.run import run_study
+    from workbench.study.schema import load_study
+
+    study = write_study(SHORT.replace('d5 = "0.6*cos(0.5*t)"', 'd5 = "200*t"'), "diverge.toml")
+    out = workbench("simulate", str(study), "--plots", str(tmp_path / "fig"), "--json", str(tmp_path / "r.json"))
+    assert out.returncode == 3
+    t_div = json.loads((tmp_path / "r.json").read_text())["diverged"]["time"]
+    assert f"diverged at t = {t_div:g} s" in out.stdout and "ntsm-dsc *" in out.stdout
+    res = run_study(load_study(study))
+    E = np.asarray(tracking_errors(res.experiment.model.signal_names, res.trajectory.signals))
+    before = res.trajectory.t < t_div
+    expected = metrics_from_errors(E[:, before])  # metrics over [0, t_div) only
+    for m in ("rmse", "mae"):
+        np.testing.assert_allclose([res.metrics[m][c] for c in expected[m]], list(expected[m].values()), rtol=1e-12)
+    assert np.all(np.isfinite([v for m in res.metrics.values() for v in m.values()]))
+    assert (tmp_path / "fig" / "errors.png").is_file()

@@ -12,6 +12,15 @@ TABLE1 = MappingProxyType({
               "rmse": {"z": 0.5119, "phi": 0.8936, "theta": 2.8448, "psi": 4.2335}},
 })
 TABLE1_SOURCE = "Niu et al. 2021, Table 1"
+PAPER_STUDY_NAME = "paper-4.1"  # the name of studies/paper.toml, the §4.1 scenario
+
+
+def is_paper_study(study: object) -> bool:
+    """Whether ``study`` is the paper's §4.1 scenario (by its name), so figures may cite the paper's numbers.
+
+    Example: ``is_paper_study(load_study("studies/paper.toml"))`` is ``True``.
+    """
+    return getattr(study, "name", None) == PAPER_STUDY_NAME
 
 # (68)-(69): the Monte Carlo disturbances; every `rand` an independent U(0, 1) draw per run (NOTES.md).
 MONTE_CARLO_68_69 = MappingProxyType({

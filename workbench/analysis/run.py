@@ -9,7 +9,7 @@ import numpy as np
 
 from workbench.analysis.metrics import metrics_from_errors, tracking_errors
 from workbench.errors import DivergenceError
-from workbench.simulation.domain import check_domain
+from workbench.simulation.domain import check_domain, first_exit
 from workbench.simulation.result import Trajectory
 from workbench.study.build import Experiment, build_experiment
 from workbench.study.schema import Study
@@ -24,17 +24,25 @@ class RunResult:
     simulate_s: float
     diverged: DivergenceError | None
 
+    @property
+    def diverged_at(self) -> float | None:
+        """Time (s) the run left the domain; its metrics cover [0, that time)."""
+        return None if self.diverged is None else self.diverged.time
+
     def summary(self) -> dict:
         """The JSON record of one controller's run."""
         return {
             "controller": self.experiment.kind,
             "metrics": self.metrics,
             "timing": {"build_s": self.build_s, "simulate_s": self.simulate_s},
-            "diverged": None if self.diverged is None else {"time": self.diverged.time, "message": str(self.diverged)},
+            "diverged": None if self.diverged is None else {"time": self.diverged.time, "message": str(self.diverged),
+                                                            "metrics_over_s": [0.0, self.diverged.time]},
         }
 
 
 def run_study(study: Study, role: str = "controller") -> RunResult:
+    """Build and run one controller of ``study``; a run that leaves the domain has its metrics over the
+    grid points before it left (``diverged`` says when).  Example: ``run_study(study).metrics["rmse"]["z"]``."""
     t0 = time.perf_counter()
     exp = build_experiment(study, role)
     build_s = time.perf_counter() - t0
@@ -42,7 +50,9 @@ def run_study(study: Study, role: str = "controller") -> RunResult:
     t0 = time.perf_counter()
     tr = exp.simulation.run(exp.x0, exp.p, exp.w)
     simulate_s = time.perf_counter() - t0
-    metrics = metrics_from_errors(np.asarray(tracking_errors(exp.model.signal_names, tr.signals)))
+    errors = np.asarray(tracking_errors(exp.model.signal_names, tr.signals))
+    exit_k = first_exit(tr)
+    metrics = metrics_from_errors(errors if exit_k is None else errors[:, : max(exit_k, 1)])
     try:
         check_domain(tr)
         diverged = None

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from workbench.analysis.comparison import LABELS, compare, compare_record
-from workbench.analysis.paper import TABLE1
+from workbench.analysis.paper import TABLE1, is_paper_study
 from workbench.cli.common import add_gains_argument, load_with_gains
 from workbench.io import atomic_write_json
 from workbench.reports.plots import PAPER_FIGURES, plot
@@ -27,14 +27,16 @@ class Compare:
         study = load_with_gains(args)
         runs = compare(study)
         print(f"study {study.name} ({study.source}), T = {study.simulation.duration:g} s")
-        print(table1_beside_paper({k: r.metrics for k, r in runs.items()}, TABLE1, LABELS))
+        print(table1_beside_paper({k: r.metrics for k, r in runs.items()}, TABLE1, LABELS,
+                                  diverged={k: r.diverged_at for k, r in runs.items()}))
         for kind, r in runs.items():
             status = "ok" if r.diverged is None else f"DIVERGED: {r.diverged}"
             print(f"{LABELS.get(kind, kind)}: build {r.build_s:.2f} s, simulate {r.simulate_s:.3f} s, {status}")
         if args.plots is not None:
             labelled = {LABELS.get(k, k): r.trajectory for k, r in runs.items()}
+            diverged = {LABELS.get(k, k): r.diverged_at for k, r in runs.items()}
             for spec in PAPER_FIGURES:
-                print(f"figure: {plot(spec, labelled, args.plots)}")
+                print(f"figure: {plot(spec, labelled, args.plots, diverged=diverged, paper=is_paper_study(study))}")
         if args.json is not None:
             atomic_write_json(args.json, compare_record(study, runs))
             print(f"json: {args.json}")

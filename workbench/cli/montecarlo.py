@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 
 from workbench.analysis.montecarlo import run_montecarlo
+from workbench.analysis.paper import is_paper_study
 from workbench.cli.common import add_gains_argument, load_with_gains
 from workbench.cli.options import add_runs, add_seed, count
 from workbench.cli.options import seed as seed_type
@@ -53,7 +54,7 @@ class MonteCarlo:
             print(f"  run {f['run']} (run seed {f['run_seed']}): {f['failure']['reason']} at t = "
                   f"{f['failure']['time']:.3f} s; reproduce with --run-seed {f['run_seed']}")
         if args.plots is not None:
-            for path in montecarlo_figures(res, args.plots):
+            for path in montecarlo_figures(res, args.plots, paper=is_paper_study(study)):
                 print(f"figure: {path}")
         if args.json is not None:
             atomic_write_json(args.json, {

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from workbench.analysis.paper import is_paper_study
 from workbench.analysis.run import run_study
 from workbench.cli.common import add_gains_argument, load_with_gains
 from workbench.errors import InputError
@@ -32,7 +33,7 @@ class Simulate:
         res = run_study(study, "baseline" if args.baseline else "controller")
         print(f"study {study.name} ({study.source}), controller {res.experiment.kind}, "
               f"T = {study.simulation.duration:g} s, dt = {study.simulation.dt:g} s")
-        print(table1({res.experiment.kind: res.metrics}))
+        print(table1({res.experiment.kind: res.metrics}, diverged={res.experiment.kind: res.diverged_at}))
         print(f"build {res.build_s:.2f} s, simulate {res.simulate_s:.3f} s (warm)")
         if args.trajectory is not None:
             res.trajectory.write(args.trajectory)
@@ -40,8 +41,9 @@ class Simulate:
         if args.plots is not None:
             from workbench.reports.plots import ERRORS, TRACKING, plot  # matplotlib: 0.5 s of import, only here
 
+            runs, diverged = {res.experiment.kind: res.trajectory}, {res.experiment.kind: res.diverged_at}
             for spec in (TRACKING, ERRORS):
-                print(f"figure: {plot(spec, {res.experiment.kind: res.trajectory}, args.plots)}")
+                print(f"figure: {plot(spec, runs, args.plots, diverged=diverged, paper=is_paper_study(study))}")
         if args.json is not None:
             atomic_write_json(args.json, {"study": study.name, **res.summary(), "provenance": provenance(study.sha256)})
             print(f"json: {args.json}")

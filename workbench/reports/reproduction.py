@@ -18,6 +18,7 @@ from workbench.analysis.comparison import LABELS, compare, compare_record
 from workbench.analysis.filter_sweep import FilterSweep, sweep_filter_gains
 from workbench.analysis.metrics import residual_errors, tracking_errors
 from workbench.analysis.montecarlo import MonteCarloResult, check_memory, run_montecarlo
+from workbench.analysis.paper import is_paper_study
 from workbench.analysis.run import RunResult
 from workbench.io import safe_folder
 from workbench.reports.plots import PAPER_FIGURES, montecarlo_figures, plot, plot_filter_sweep
@@ -59,7 +60,9 @@ def _gain_set(label: str, study: Study, out: Path, figures: dict[str, list[str]]
         E = np.asarray(tracking_errors(r.experiment.model.signal_names, r.trajectory.signals))
         residuals[kind] = residual_errors(r.trajectory.t, E)
     labelled = {LABELS.get(k, k): r.trajectory for k, r in runs.items()}
-    figures[label] = [str(plot(spec, labelled, out / label).relative_to(out)) for spec in PAPER_FIGURES]
+    diverged = {LABELS.get(k, k): r.diverged_at for k, r in runs.items()}
+    figures[label] = [str(plot(spec, labelled, out / label, diverged=diverged, paper=is_paper_study(study))
+                          .relative_to(out)) for spec in PAPER_FIGURES]
     return GainSet(label=label, study=study, runs=runs, residuals=residuals)
 
 
@@ -89,7 +92,8 @@ def reproduce(study_path: Path, gains_path: Path | None, out: Path, duration: fl
     for label, exp in mc_experiments.items():
         t0 = time.perf_counter()
         mc[label] = run_montecarlo(exp, n_runs, mc_seed, threads=threads, progress=ProgressBar(f"montecarlo[{label}]"))
-        figures[f"montecarlo[{label}]"] = [str(p.relative_to(out)) for p in montecarlo_figures(mc[label], out / label)]
+        mc_figures = montecarlo_figures(mc[label], out / label, paper=is_paper_study(base))
+        figures[f"montecarlo[{label}]"] = [str(p.relative_to(out)) for p in mc_figures]
         timings[f"montecarlo[{label}]"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
