@@ -277,7 +277,7 @@ def test_command_in_process_writes_json_and_report(tmp_path, capsys, monkeypatch
     assert doc["summary"]["self_checks_pass"] is True
     assert {r["id"] for r in doc["checks"]} == {cid for cid, _ in REGISTRY}
     md, page = (tmp_path / "rep" / "index.md").read_text(), (tmp_path / "rep" / "index.html").read_text()
-    assert "Z̃ᵀQZ̃" in md and "NOTES.md readings" in md
+    assert "Z̃ᵀQZ̃" in md and "Readings of the paper" in md and "docs/paper-readings.md" in md
     assert page.startswith("<!DOCTYPE html>") and "<script" not in page and "http" not in page.split("</head>")[0]
 
 

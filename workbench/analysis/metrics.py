@@ -55,7 +55,7 @@ class TrackingMetrics:
     def symbolic(self, x0: ca.MX, p: ca.MX, w: ca.MX) -> dict[str, ca.MX]:
         """The metrics (and ``tilt``) as MX expressions, for graphs built on them: a cost, a gradient.
         Inline rather than a nested Function call, whose reverse derivative would run the forward
-        simulation a second time inside (measured: refinement gradients 0.38 -> 0.2 s)."""
+        simulation a second time inside (about twice the cost of a refinement gradient)."""
         X, Y = self.simulation.symbolic(x0, p, w)  # one simulation for both X and Y
         E = tracking_errors(self.simulation.model.signal_names, Y)
         n = E.shape[1]

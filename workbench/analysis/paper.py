@@ -22,7 +22,7 @@ def is_paper_study(study: object) -> bool:
     """
     return getattr(study, "name", None) == PAPER_STUDY_NAME
 
-# (68)-(69): the Monte Carlo disturbances; every `rand` an independent U(0, 1) draw per run (NOTES.md).
+# (68)-(69): the Monte Carlo disturbances; every `rand` an independent U(0, 1) draw per run (docs/paper-readings.md).
 MONTE_CARLO_68_69 = MappingProxyType({
     "d3": "0.1*cos(rand1*0.2*t)",
     "d4": "rand2*0.2*sin(rand3*0.1*t)",

@@ -187,10 +187,10 @@ def trajectory_sensitivity_function(simulation: Simulation, k: int, threads: int
     their forward derivatives along the ``k`` columns of ``S``; direction ``j`` is the column block
     ``j (N+1) .. (j+1)(N+1)``.
 
-    ``Function.forward(1)`` of the simulation, mapped over the ``k`` seeds inside one Function.  Measured on
-    the 30 s study (k = 6): with the native loop (its tangent recursion compiled) this builds in 0.4 s and
-    evaluates in 0.7 s; on the VM's block chain it builds in 4 s (``forward(6)``: 15-25 s, CasADi's MX
-    forward sweep costs per direction and per call node) and evaluates in 3-8 s."""
+    ``Function.forward(1)`` of the simulation, mapped over the ``k`` seeds inside one Function: with the
+    native loop its tangent recursion is compiled; on the VM's block chain it is several times slower to
+    build and to evaluate (``forward(k)`` slower still: CasADi's MX forward sweep costs per direction and
+    per call node)."""
     sim, model = simulation.function, simulation.model
     rows = [model.state_names.index(c) for c in TRACKED]
     x0, p, w = (ca.MX.sym(n, sim.size_in(n)) for n in ("x0", "p", "w"))

@@ -3,7 +3,7 @@
 Paper: Niu, Ban, Zhang, Gong, Yu, "Nonsingular Terminal Sliding Mode Based
 Finite-Time Dynamic Surface Control for a Quadrotor UAV", Algorithms 2021, 14,
 315.  Equation numbers below are the paper's.  The formulas are implemented as
-printed, with the corrections of the reading notes (``NOTES.md``):
+printed, with the corrections of the reading notes (``docs/paper-readings.md``):
 
 * the sliding term of (11), (15), (35), (51), (63) is read as
   ``G(e) = 2 zeta sqrt(rho + |arctan e|) (1 + e^2) sign(e)``;
@@ -134,7 +134,7 @@ def sig(x: ArrayLike, b: ArrayLike) -> FloatArray:
 def G(e: ArrayLike, zeta: float, rho: float) -> FloatArray:
     """Sliding term ``G(e) = 2 zeta sqrt(rho + |arctan e|) (1 + e^2) sign(e)``.
 
-    Reading of (11), (15), (35), (51), (63) fixed by NOTES.md (the printed
+    Reading of (11), (15), (35), (51), (63) fixed by docs/paper-readings.md (the printed
     ``2 zeta sqrt(rho) + |arctan e| ...`` is an extraction typo).  ``G(0) = 0``
     because ``sign(0) = 0``; ``G`` jumps by ``4 zeta sqrt(rho)`` across 0.
     """

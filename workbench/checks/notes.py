@@ -1,4 +1,4 @@
-"""The readings proposed in NOTES.md, each confirmed or refuted mechanically.
+"""The readings proposed in docs/paper-readings.md, each confirmed or refuted mechanically.
 
 Verdict of a ``notes.*`` record: ``holds`` = the reading is confirmed (the
 printed text fails where the reading holds), ``fails`` = refuted,

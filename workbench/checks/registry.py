@@ -88,7 +88,7 @@ REGISTRY: tuple[tuple[str, CheckFn], ...] = (
     ("self.gain_rules", selfchecks.check_gain_rules),
 )
 
-# Which NOTES.md item each check answers (for the report).
+# Which docs/paper-readings.md item each check answers (for the report).
 NOTES_MAP: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("G(e): √(ρ + |atan e|) reading of (11), (15), (35), (51), (63)", ("notes.sqrt_reading", "lemma5.derivative",
                                                                         "theorem2.41_line4", "remark2.48")),

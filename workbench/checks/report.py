@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import html
 import json
+import os
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +21,10 @@ VERDICT_NOTE = {
     "conditional": "holds only under the extra condition named",
     "inconclusive": "the evidence decides neither way",
 }
+
+
+READINGS = Path(__file__).resolve().parents[2] / "docs" / "paper-readings.md"  # the readings the checks test
+READINGS_LINK = "../../docs/paper-readings.md"  # from reports/checks/, where the published report lives
 
 
 def _cut(text: str, width: int) -> str:
@@ -72,7 +77,7 @@ def _findings(result: RunResult) -> list[Check]:
     return [c for c in result.checks if c.kind == "paper" and c.verdict in ("fails", "conditional")]
 
 
-def markdown(result: RunResult) -> str:
+def markdown(result: RunResult, readings: str = READINGS_LINK) -> str:
     s = result.summary()
     by_id = {c.id: c for c in result.checks}
     lines = ["# Mechanical derivation checks", "", f"Paper: {PAPER}.  `workbench check` — {s['total']} checks.", "",
@@ -86,7 +91,8 @@ def markdown(result: RunResult) -> str:
     for c in _findings(result):
         extra = f" — condition: {c.condition}" if c.condition else ""
         lines.append(f"- **{c.id}** ({', '.join(c.equations)}), {c.verdict}: {c.claim}{extra}")
-    lines += ["", "## NOTES.md readings", "", "| reading | checks |", "|---|---|"]
+    lines += ["", f"## Readings of the paper ([docs/paper-readings.md]({readings}))", "",
+              "| reading | checks |", "|---|---|"]
     for item, ids in NOTES_MAP:
         cells = ", ".join(f"{i}: {by_id[i].verdict}" for i in ids if i in by_id)
         lines.append(f"| {_md_cell(item)} | {cells} |")
@@ -116,7 +122,7 @@ CSS = ("body{font-family:sans-serif;max-width:72em;margin:2em auto;line-height:1
        ".inconclusive{background:#e8e8f4}pre{background:#f6f6f6;padding:.5em;overflow-x:auto}")
 
 
-def html_page(result: RunResult) -> str:
+def html_page(result: RunResult, readings: str = READINGS_LINK) -> str:
     e = html.escape
     s = result.summary()
     by_id = {c.id: c for c in result.checks}
@@ -134,7 +140,8 @@ def html_page(result: RunResult) -> str:
     out += ["</table>", "<h2>Findings about the paper (fails, conditional)</h2><ul>"]
     out += [f"<li><b>{e(c.id)}</b> ({e(', '.join(c.equations))}), {c.verdict}: {e(c.claim)}"
             + (f" — <i>condition</i>: {e(c.condition)}" if c.condition else "") + "</li>" for c in _findings(result)]
-    out += ["</ul>", "<h2>NOTES.md readings</h2><table><tr><th>reading</th><th>checks</th></tr>"]
+    out += ["</ul>", f"<h2>Readings of the paper (<a href=\"{e(readings)}\">docs/paper-readings.md</a>)</h2>"
+            "<table><tr><th>reading</th><th>checks</th></tr>"]
     out += [f"<tr><td>{e(item)}</td><td>" + ", ".join(f"{e(i)}: {by_id[i].verdict}" for i in ids if i in by_id)
             + "</td></tr>" for item, ids in NOTES_MAP]
     out.append("</table>")
@@ -158,6 +165,7 @@ def html_page(result: RunResult) -> str:
 
 def write_report(directory: Path, result: RunResult) -> tuple[Path, Path]:
     md, page = directory / "index.md", directory / "index.html"
-    atomic_write_bytes(md, markdown(result).encode())
-    atomic_write_bytes(page, html_page(result).encode())
+    readings = Path(os.path.relpath(READINGS, directory.resolve())).as_posix()
+    atomic_write_bytes(md, markdown(result, readings).encode())
+    atomic_write_bytes(page, html_page(result, readings).encode())
     return md, page

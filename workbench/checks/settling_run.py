@@ -1,10 +1,6 @@
 """Settling-time bounds (30) and (8)/(46) for the §4.1 gains, beside the paper scenario's simulation.
 
-Values the paper does not give, and what is assumed instead:
-* μ (Assumption 1): altitude μ = max |ḋ3| of the §4.1 d3 = 0.1 cos 0.2t, i.e. 0.1 · 0.2 = 0.02; attitude: the
-  largest |d/dt d̄_j| measured along the run (finite differences of dist_c), since d̄_j contains ΔJ_i ÿ_i.
-* θ1 ∈ (0, 1) of (8)/(29): 0.5, the middle of its range.
-* a1 (the bound on |Z̃2| in Theorem 2): the largest |Z̃2| along the run, the smallest valid value.
+Values the paper does not give, and what is assumed instead: :data:`ASSUMPTIONS`.
 """
 
 from __future__ import annotations
@@ -22,6 +18,11 @@ from workbench.checks.theorem1 import PAPER
 from workbench.checks.theorem1_bound import m1_printed, t_f1
 from workbench.simulation.rk4 import rk4_step
 
+# the values the paper does not give, as recorded in the check's evidence (data: it survives ``python -OO``)
+ASSUMPTIONS = """* μ (Assumption 1): altitude μ = max |ḋ3| of the §4.1 d3 = 0.1 cos 0.2t, i.e. 0.1 · 0.2 = 0.02; attitude: the
+  largest |d/dt d̄_j| measured along the run (finite differences of dist_c), since d̄_j contains ΔJ_i ÿ_i.
+* θ1 ∈ (0, 1) of (8)/(29): 0.5, the middle of its range.
+* a1 (the bound on |Z̃2| in Theorem 2): the largest |Z̃2| along the run, the smallest valid value."""
 CHANNELS = ("z", "phi", "theta", "psi")
 MU_D3 = 0.1 * 0.2  # max |d/dt 0.1 cos(0.2 t)|, §4.1
 THETA1 = 0.5  # chosen: the middle of (0, 1)
@@ -115,7 +116,7 @@ def check_eso_bound(res: Resources, bound: Callable[[float, float, float], float
         "‖Z̃‖ ≤ 2(r+μ)/(θ1λmin(Q)) within t_f1", "simulation", verdict, "paper",
         {SUMMARY: "; ".join(f"{r['channel']}: t_f1 {float(r['t_f1_bound_s']):.3g} s, in at {_s(r['entered_s'])}"
                             + (f", out again at {_s(r['left_again_s'])}" if "left_again_s" in r else "") for r in rows),
-         "channels": rows, "assumptions": __doc__.split("instead:")[1].strip(),
+         "channels": rows, "assumptions": ASSUMPTIONS,
          DOMAIN: "studies/paper.toml, 30 s, dt = 1 ms; Z̃ = (eso_err_c, obs_err_c)", SAMPLES: len(rows), SEED: None,
          COUNTEREXAMPLE: bad or None}, cond)
 

@@ -1,20 +1,4 @@
-"""The FTDSC baseline (``kind = "ftdsc"``): a RECONSTRUCTION of reference [14].
-
-Li, Ban, Gong, Xiao, Trans. Inst. Meas. Control 42 (2020) 2956-2968 is not
-available here.  What Niu et al. say of it fixes the structure (NOTES.md):
-the same finite-time virtual control (31)/(60); a first-order low-pass DSC
-filter whose error only converges to a neighbourhood (Remark 3) instead of
-the finite-time filter; a plain dynamic surface ``s = e2`` (no nonsingular
-terminal term); no adaptive term; an observer that is not finite-time: a
-linear ESO of the rate channel with bandwidth ``omega`` (poles at ``-omega``).
-
-Per channel (z, phi, theta, psi), with drift ``A0`` and input gain ``B`` of (14)/(50)::
-
-    e1 = y1 - yd                       alpha = yd' - l sig^c(e1)           (31)/(60)
-    tau xf' = alpha - xf               e2 = y2 - xf                         first-order DSC filter
-    z1' = z2 + 2 omega (y2 - z1) + A0 + B u,   z2' = omega^2 (y2 - z1)      linear ESO
-    u = -(1/B) [A0 + z2 - xf' + eps sig^c(e2) + e1]
-"""
+"""The FTDSC baseline (``kind = "ftdsc"``): a RECONSTRUCTION of reference [14]; see :data:`DESCRIPTION`."""
 
 from __future__ import annotations
 
@@ -32,6 +16,25 @@ from workbench.control.base import (
 )
 from workbench.control.primitives import sig
 from workbench.model.parameters import POSITIVE, UNIT_OPEN
+
+# What the baseline is, as the reproduction report prints it (data, so it survives ``python -OO``).
+DESCRIPTION = """The FTDSC baseline (``kind = "ftdsc"``): a RECONSTRUCTION of reference [14].
+
+Li, Ban, Gong, Xiao, Trans. Inst. Meas. Control 42 (2020) 2956-2968 is not
+available here.  What Niu et al. say of it fixes the structure (docs/paper-readings.md):
+the same finite-time virtual control (31)/(60); a first-order low-pass DSC
+filter whose error only converges to a neighbourhood (Remark 3) instead of
+the finite-time filter; a plain dynamic surface ``s = e2`` (no nonsingular
+terminal term); no adaptive term; an observer that is not finite-time: a
+linear ESO of the rate channel with bandwidth ``omega`` (poles at ``-omega``).
+
+Per channel (z, phi, theta, psi), with drift ``A0`` and input gain ``B`` of (14)/(50)::
+
+    e1 = y1 - yd                       alpha = yd' - l sig^c(e1)           (31)/(60)
+    tau xf' = alpha - xf               e2 = y2 - xf                         first-order DSC filter
+    z1' = z2 + 2 omega (y2 - z1) + A0 + B u,   z2' = omega^2 (y2 - z1)      linear ESO
+    u = -(1/B) [A0 + z2 - xf' + eps sig^c(e2) + e1]
+"""
 
 RECONSTRUCTED = "reconstruction of [14] (not printed; studies/paper.toml)"
 

@@ -1,7 +1,7 @@
 """The controller of the paper (``kind = "ntsm-dsc"``), sections 3.1-3.4.
 
 Finite-time ESO (20)/(56), virtual control (31)/(60) as corrected in
-NOTES.md, finite-time filter (32)/(61), nonsingular terminal sliding variable
+docs/paper-readings.md, finite-time filter (32)/(61), nonsingular terminal sliding variable
 (35)/(63), control law (36)/(64) and adaptive law (37)/(65).  Altitude and
 the three attitude axes have the same structure and run as one code path
 over the channel index (z, phi, theta, psi).

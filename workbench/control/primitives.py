@@ -31,7 +31,7 @@ def sig(x: ca.SX, b: ca.SX | float) -> ca.SX:
 def nts_term(e: ca.SX, zeta: ca.SX, rho: ca.SX) -> ca.SX:
     """G(e) = 2 zeta sqrt(rho + |atan e|) (1 + e^2) sign(e), the term of (15), (35), (51), (63).
 
-    Reading of NOTES.md: the printed ``2ζ√ρ + |arctan e|`` is taken as
+    Reading of docs/paper-readings.md: the printed ``2ζ√ρ + |arctan e|`` is taken as
     ``2ζ√(ρ + |arctan e|)``, the form consistent with (17), (38).
     """
     return 2 * zeta * ca.sqrt(rho + ca.fabs(ca.atan(e))) * (1 + e**2) * ca.sign(e)

@@ -34,7 +34,17 @@ class Code:
     text: str
 
 
-Block = Para | Bullets | Table | Image | Code
+@dataclass(frozen=True)
+class Link:
+    """A paragraph ``before [text](href) after``; ``href`` relative to the document."""
+
+    before: str
+    text: str
+    href: str
+    after: str = ""
+
+
+Block = Para | Bullets | Table | Image | Code | Link
 
 
 @dataclass(frozen=True)
@@ -70,6 +80,8 @@ def to_markdown(doc: Document) -> str:
                 out += [f"![{b.caption}]({b.path})", "", f"*{b.caption}*", ""]
             elif isinstance(b, Code):
                 out += ["```", b.text, "```", ""]
+            elif isinstance(b, Link):
+                out += [f"{b.before}[{b.text}]({b.href}){b.after}", ""]
     return "\n".join(out)
 
 
@@ -100,5 +112,7 @@ def to_html(doc: Document) -> str:
                 out.append(f"<figure><img src='{e(b.path)}' alt='{e(b.caption)}'><figcaption>{e(b.caption)}</figcaption></figure>")
             elif isinstance(b, Code):
                 out.append(f"<pre>{e(b.text)}</pre>")
+            elif isinstance(b, Link):
+                out.append(f"<p>{e(b.before)}<a href='{e(b.href)}'>{e(b.text)}</a>{e(b.after)}</p>")
     out.append("</body></html>")
     return "\n".join(out)

@@ -14,11 +14,11 @@ import numpy as np
 from workbench.analysis.comparison import LABELS
 from workbench.analysis.metrics import DISPLAY_UNIT
 from workbench.analysis.paper import MONTE_CARLO_68_69, TABLE1, TABLE1_SOURCE
-from workbench.control.ftdsc import __doc__ as FTDSC_DOC
+from workbench.control.ftdsc import DESCRIPTION as FTDSC_DESCRIPTION
 from workbench.model.plant import TRACKED
 from workbench.provenance import versions
-from workbench.reports.document import Bullets, Code, Document, Image, Para, Section, Table
-from workbench.reports.reproduction import SWEEP_TOLERANCE, GainSet, Reproduction
+from workbench.reports.document import Bullets, Code, Document, Image, Link, Para, Section, Table
+from workbench.reports.reproduction import CHECKS_PAGE, SWEEP_TOLERANCE, GainSet, Reproduction
 from workbench.reports.tables import ratios
 
 CH = ("z", "φ", "θ", "ψ")
@@ -57,15 +57,21 @@ def findings(rep: Reproduction) -> Bullets:
     z_res = printed.residuals["ntsm-dsc"]["z"]
     conv = _converged(printed, "ntsm-dsc")
     items.append(
-        f"Printed gains (studies/paper.toml): the altitude loop of the proposed scheme does "
+        f"Gains of {printed.study.path} (gain set '{printed.label}'): the altitude loop of the proposed scheme does "
         f"{'not ' if 'z' not in conv else ''}converge: max |e_z| after the transient is {z_res:.3f} m "
         f"(paper: MAE {TABLE1['ntsm-dsc']['mae']['z']} m). Converged channels: {', '.join(conv) or 'none'}.")
     sw = rep.sweep
+    run = printed.runs["ntsm-dsc"].experiment
+    g = run.model.layout.values(run.p)
+    lam1, lam2, l1 = (float(np.ravel(g[n])[0]) for n in ("lambda1", "lambda2", "l1"))
+    lhs, rhs = lam1 * (lam2 + l1 * lam1), l1 * lam2
     items.append(
-        f"Mechanism: the finite-time filter (32). Its printed gains λ1 = 0.2, λ2 = 0.3 violate the Routh condition "
-        f"λ1(λ2 + l1 λ1) > l1 λ2 of the linearised outer loop (0.2·0.5 = 0.1 < 0.3). Over a {sw.lambda1.size}×"
-        f"{sw.lambda2.size} grid of (λ1, λ2) the nonlinear loop converges (max |e_z| < {SWEEP_TOLERANCE} m after the "
-        f"transient) where the linear condition predicts it on {100 * sw.agreement(SWEEP_TOLERANCE):.0f}% of the grid points.")
+        f"The finite-time filter (32) with λ1 = {lam1:g}, λ2 = {lam2:g}, l1 = {l1:g} "
+        f"{'meets' if lhs > rhs else 'violates'} the Routh condition λ1(λ2 + l1 λ1) > l1 λ2 of the linearised outer "
+        f"loop ({lam1:g}·({lam2:g} + {l1:g}·{lam1:g}) = {lhs:.3g} {'>' if lhs > rhs else '≤'} {rhs:.3g}). Over a "
+        f"{sw.lambda1.size}×{sw.lambda2.size} grid of (λ1, λ2) the nonlinear loop converges (max |e_z| < "
+        f"{SWEEP_TOLERANCE} m after the transient) where the linear condition predicts it on "
+        f"{100 * sw.agreement(SWEEP_TOLERANCE):.0f}% of the grid points.")
     for gs in rep.gain_sets[1:]:
         r = ratios({k: x.metrics for k, x in gs.runs.items()}, TABLE1)["ntsm-dsc"]
         items.append(
@@ -90,7 +96,7 @@ def findings(rep: Reproduction) -> Bullets:
         items.append(f"Monte Carlo '{label}' ({len(mc.per_run)} runs, seed {rep.seed}): {len(mc.failed)} failed; "
                      "worst RMSE " + ", ".join(f"{sym} {s['rmse'][c]['worst']:.3f}" for sym, c in zip(CH, TRACKED)) + ".")
     if rep.checks is not None:
-        items.append(f"Derivation checks: {checks_summary(rep.checks)} (see ../checks/index.html).")
+        items.append(f"Derivation checks: {checks_summary(rep.checks)} (report linked below).")
     return Bullets(tuple(items))
 
 
@@ -171,9 +177,9 @@ def build_document(rep: Reproduction, command: list[str] | None = None) -> Docum
         Image(rep.figures["sweep"][0], "Residual altitude error over the filter gains, with the Routh boundary"),
         sweep_table(rep),
     )))
-    sections.append(Section("The FTDSC baseline (a reconstruction of [14])", (Code(FTDSC_DOC.strip()),)))
+    sections.append(Section("The FTDSC baseline (a reconstruction of [14])", (Code(FTDSC_DESCRIPTION.strip()),)))
     if rep.checks is not None:
-        sections.append(Section("Derivation checks", (Para(f"{checks_summary(rep.checks)}. Full list: "
-                                                           "../checks/index.html"),)))
+        sections.append(Section("Derivation checks", (Link(f"{checks_summary(rep.checks)}. Full list: ",
+                                                           "the derivation checks report", CHECKS_PAGE, "."),)))
     sections.append(provenance_section(rep, command))
     return Document("Reproduction of Niu et al. 2021, section 4", tuple(sections))

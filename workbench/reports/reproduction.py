@@ -100,7 +100,8 @@ def reproduce(study_path: Path, gains_path: Path | None, out: Path, duration: fl
     exp = build_experiment(base)
     sweep = sweep_filter_gains(exp, SWEEP_LAMBDA1, SWEEP_LAMBDA2, threads=threads, progress=ProgressBar("sweep"))
     values = exp.model.layout.values(exp.p)
-    marks = {"printed (0.2, 0.3)": (values["lambda1"], values["lambda2"])}
+    marks = {f"{studies[0][0]} ({float(values['lambda1']):g}, {float(values['lambda2']):g})":
+             (values["lambda1"], values["lambda2"])}
     if len(sets) > 1:
         fixed = sets[1].runs["ntsm-dsc"].experiment.model.layout.values(sets[1].runs["ntsm-dsc"].experiment.p)
         marks[f"{sets[1].label} ({fixed['lambda1']:g}, {fixed['lambda2']:g})"] = (fixed["lambda1"], fixed["lambda2"])
@@ -116,13 +117,17 @@ def reproduce(study_path: Path, gains_path: Path | None, out: Path, duration: fl
                         timings=timings, seed=mc_seed, figures=figures)
 
 
-def run_checks(out: Path) -> object | None:
-    """The derivation checks (workbench check), written under ``out/../checks``; None if unavailable."""
+CHECKS_DIR = "checks"  # the derivation checks' report, inside the reproduction's folder
+CHECKS_PAGE = f"{CHECKS_DIR}/index.html"
+
+
+def run_checks(out: Path, study: Path | None = None) -> object | None:
+    """The derivation checks (workbench check) on ``study``, written under ``out/checks``; None if unavailable."""
     try:
-        from workbench.checks import run_report  # type: ignore[attr-defined]
+        from workbench.checks import run_report
     except ImportError:
         return None
-    return run_report(out.parent / "checks")
+    return run_report(out / CHECKS_DIR, study)
 
 
 def results_record(rep: Reproduction) -> dict:

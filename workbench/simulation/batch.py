@@ -53,8 +53,8 @@ class Batch:
         """Runs over the columns of ``W`` (and of ``p`` if it has as many): (runs, rows, N+1).
 
         Chunks of ``threads * chunk_per_thread`` runs, one threaded map call each.  One run per
-        thread per chunk was measured fastest (50 runs, 2 threads: median 3.0 s against 3.7 s with
-        4): CasADi's map costs time and memory growing with its size (its output sparsity alone
+        thread per chunk was measured fastest (``workbench bench``): CasADi's map costs time and
+        memory growing with its size (its output sparsity alone
         is rows x runs x (N+1) indices), and the runs of a chunk take equally long anyway."""
         W = np.atleast_2d(np.asarray(W, dtype=float))
         runs = W.shape[1]

@@ -13,9 +13,9 @@ of the SX function).  A small C driver (below) loops them over the grid:
 The library is loaded with ``casadi.external``: it is a ``casadi.Function`` like any
 other, so Monte Carlo ``map``s, metric graphs and reverse-mode gradients use it
 unchanged.  The driver is integrator plumbing only; every number it moves comes from
-the generated step functions.  Why: a chain of 6 000 block calls costs 0.3-0.6 s to
-build in every process and runs its backward pass on CasADi's VM; one loop builds
-instantly, and its adjoint is native (measured in ``workbench bench``).
+the generated step functions.  Why: a chain of thousands of block calls takes a
+noticeable time to build in every process and runs its backward pass on CasADi's VM;
+one loop builds at once, and its adjoint is native (measured in ``workbench bench``).
 
 The generated step code lives in its own library, keyed by the sha256 of the generated C
 of ``step`` (the derivatives are a deterministic function of ``step`` and of the CasADi
@@ -237,7 +237,7 @@ int {step_adj}(const casadi_real** arg, casadi_real** res, casadi_int* iw, casad
 
 def step_source(step: ca.Function) -> tuple[str, ...]:
     """C of the step library: the generated step and its exact forward and reverse derivatives,
-    one translation unit each (compiled in parallel: 3.5 -> ~2 s of gcc on the paper study)."""
+    one translation unit each (compiled in parallel, faster than one file)."""
     step = _renamed(step, STEP)
     sources = []
     for f in (step, *_derivatives(step)):

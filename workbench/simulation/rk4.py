@@ -171,7 +171,7 @@ class DenseCall:
     """``f`` (dense inputs and outputs) called on numpy arrays, its results written straight into numpy.
 
     The usual call returns DMs whose conversion to numpy costs more than the whole
-    compiled simulation (0.18 s for the paper study); a function buffer does not copy.
+    compiled simulation; a function buffer does not copy.
     The buffer (and its work arrays) is made once and reused: the returned arrays are
     views of it, valid until the next call."""
 

@@ -114,8 +114,8 @@ def global_search(study: optuna.Study, cost: CostModel, space: SearchSpace, spec
 
     Pipelined: the next batch is asked (the sampler's Python work) while the current one is
     evaluated in a background thread (CasADi releases the GIL), so the sampler sees the
-    trials up to the one before last.  Measured on the paper study, one worker: 200 trials in
-    25 s without the overlap, 16-22 s with it.  Ctrl-C (SIGINT) stops asking; the batches under way are
+    trials up to the one before last (``workbench bench`` measures the loop).  Ctrl-C (SIGINT) stops asking;
+    the batches under way are
     evaluated and told, so everything asked ends in the storage (a second Ctrl-C interrupts
     at once).
     """
