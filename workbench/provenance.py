@@ -5,6 +5,7 @@ from __future__ import annotations
 import platform
 import sys
 from importlib import metadata
+from pathlib import Path
 from typing import Any
 
 PACKAGES: tuple[str, ...] = ("workbench", "casadi", "numpy", "scipy", "matplotlib", "optuna")
@@ -20,11 +21,21 @@ def versions() -> dict[str, str]:
     return out
 
 
+def command() -> list[str]:
+    """The command line, with the program named ``workbench`` (not the path of this machine's script).
+
+    Example: ``/home/u/.venv/bin/workbench simulate s.toml`` gives ``["workbench", "simulate", "s.toml"]``.
+    """
+    program = Path(sys.argv[0]).name if sys.argv else ""
+    named = "workbench" if program in ("workbench", "__main__.py", "-m") else program
+    return [named, *sys.argv[1:]]
+
+
 def provenance(study_sha256: str, **extra: Any) -> dict[str, Any]:
     return {
         "versions": versions(),
         "study_sha256": study_sha256,
         "machine": {"platform": platform.platform(), "processor": platform.machine()},
-        "command": sys.argv,
+        "command": command(),
         **extra,
     }

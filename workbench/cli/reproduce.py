@@ -3,16 +3,15 @@
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
 from workbench.cli.options import add_duration, add_runs, add_seed, count
 from workbench.io import atomic_write_bytes, atomic_write_json
-from workbench.provenance import provenance
+from workbench.provenance import command, provenance
 from workbench.reports.document import to_html, to_markdown
 from workbench.reports.paper_report import build_document
-from workbench.reports.reproduction import reproduce, results_record
+from workbench.reports.reproduction import TIMINGS_FILE, reproduce, results_record, timings_record
 
 DEFAULT_STUDY = Path("studies/paper.toml")
 DEFAULT_GAINS = Path("studies/gains/filter-fix.toml")
@@ -42,8 +41,9 @@ class Reproduce:
         record = results_record(rep)
         record["provenance"] = provenance(rep.gain_sets[0].study.sha256, seed=rep.seed,
                                           gains_file=None if gains is None else str(gains))
-        doc = build_document(rep, sys.argv)
+        doc = build_document(rep, command())
         atomic_write_json(args.out / "results.json", record)
+        atomic_write_json(args.out / TIMINGS_FILE, timings_record(rep))
         atomic_write_bytes(args.out / "index.md", to_markdown(doc).encode())
         atomic_write_bytes(args.out / "index.html", to_html(doc).encode())
         for gs in rep.gain_sets:

@@ -7,8 +7,6 @@ found.
 
 from __future__ import annotations
 
-import sys
-
 import numpy as np
 
 from workbench.analysis.comparison import LABELS
@@ -16,9 +14,10 @@ from workbench.analysis.metrics import DISPLAY_UNIT
 from workbench.analysis.paper import MONTE_CARLO_68_69, TABLE1, TABLE1_SOURCE
 from workbench.control.ftdsc import DESCRIPTION as FTDSC_DESCRIPTION
 from workbench.model.plant import TRACKED
+from workbench.provenance import command as current_command
 from workbench.provenance import versions
 from workbench.reports.document import Bullets, Code, Document, Image, Link, Para, Section, Table
-from workbench.reports.reproduction import CHECKS_PAGE, SWEEP_TOLERANCE, GainSet, Reproduction
+from workbench.reports.reproduction import CHECKS_PAGE, SWEEP_TOLERANCE, TIMINGS_FILE, GainSet, Reproduction
 from workbench.reports.tables import ratios
 
 CH = ("z", "φ", "θ", "ψ")
@@ -135,11 +134,11 @@ def provenance_section(rep: Reproduction, command: list[str]) -> Section:
     v = versions()
     rows = tuple((k, val) for k, val in v.items())
     files = tuple((gs.label, gs.study.source, gs.study.sha256) for gs in rep.gain_sets)
-    times = tuple((k, f"{t:.2f}") for k, t in rep.timings.items())
     return Section("Provenance", (
         Table(("package", "version"), rows),
         Table(("gain set", "files", "sha256 (study + gains)"), files),
-        Table(("stage", "wall time (s)"), times + (("total", f"{sum(rep.timings.values()):.2f}"),)),
+        Link("Wall times of each stage: ", TIMINGS_FILE, TIMINGS_FILE,
+             " (beside this page, not committed: they change with every run)."),
         Para(f"Monte Carlo seed {rep.seed}; every run's own seed is in results.json (per_run) and reproduces it "
              "alone with workbench montecarlo --run-seed."),
         Code(" ".join(command)),
@@ -147,7 +146,7 @@ def provenance_section(rep: Reproduction, command: list[str]) -> Section:
 
 
 def build_document(rep: Reproduction, command: list[str] | None = None) -> Document:
-    command = command if command is not None else sys.argv
+    command = command if command is not None else current_command()
     first = rep.gain_sets[0].study
     sections = [
         Section("Findings", (findings(rep),)),

@@ -131,10 +131,12 @@ def run_checks(out: Path, study: Path | None = None) -> object | None:
 
 
 def results_record(rep: Reproduction) -> dict:
-    """Every number of the report, for results.json."""
+    """Every number of the report, for results.json; wall times go to :func:`timings_record` instead, so
+    that running the reproduction again on the same code rewrites results.json only if a result changed."""
     return {
         "gain_sets": {
-            s.label: {**compare_record(s.study, s.runs), "residual_after_transient": s.residuals}
+            s.label: {**{k: v for k, v in compare_record(s.study, s.runs).items() if k != "timing"},
+                      "residual_after_transient": s.residuals}
             for s in rep.gain_sets
         },
         "montecarlo": {
@@ -147,5 +149,14 @@ def results_record(rep: Reproduction) -> dict:
             "routh_stable": rep.sweep.stable_linear().tolist(),
             "agreement": rep.sweep.agreement(SWEEP_TOLERANCE), "tolerance_m": SWEEP_TOLERANCE,
         },
-        "timings_s": rep.timings,
     }
+
+
+TIMINGS_FILE = "timings.json"  # beside the report, not committed (.gitignore): it changes with every run
+
+
+def timings_record(rep: Reproduction) -> dict:
+    """Wall times of every stage and of each controller's build and warm run (``timings.json``)."""
+    return {"stages_s": rep.timings,
+            "runs": {s.label: {k: {"build_s": r.build_s, "simulate_s": r.simulate_s} for k, r in s.runs.items()}
+                     for s in rep.gain_sets}}
