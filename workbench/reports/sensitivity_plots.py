@@ -108,7 +108,8 @@ def plot_time_series(ts: TrajectorySensitivities, path: Path) -> Path:
         ax.axhline(0.0, color="k", lw=0.6)
         ax.set_ylabel(f"p·∂{SYMBOL[ch]}/∂p [{DISPLAY_UNIT[ch]}]")
         ax.grid(True, alpha=0.3)
-        ax.legend(loc="best", fontsize=7)
+        if shown:  # an empty panel gets no (empty) legend box
+            ax.legend(loc="best", fontsize=7)
     for ax in axes[1]:
         ax.set_xlabel("t [s]")
     return _save(fig, path)
