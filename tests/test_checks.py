@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 import subprocess
 import sys
 from collections.abc import Callable
@@ -309,14 +308,6 @@ def test_only_selects_and_unknown_pattern_is_an_input_error():
         cmd.run(args)
 
 
-def _registered() -> bool:
-    """Is `check` one of the commands `python -m workbench --help` lists (a line starting with the name)?"""
-    out = subprocess.run([sys.executable, "-m", "workbench", "--help"], check=False, capture_output=True, text=True, cwd=ROOT,
-                         timeout=120)
-    return re.search(r"^\s+check(\s|$)", out.stdout, flags=re.MULTILINE) is not None
-
-
-@pytest.mark.skipif(not _registered(), reason="`check` is not yet registered in workbench/cli/main.py")
 def test_cli_subprocess(tmp_path):
     out = subprocess.run([sys.executable, "-m", "workbench", "check", "--json", str(tmp_path / "c.json"),
                           "--report", str(tmp_path / "rep")], check=False, capture_output=True, text=True, cwd=ROOT, timeout=600)

@@ -28,7 +28,7 @@ def test_simulate_writes_contract_json_trajectory_and_plots(write_study, tmp_pat
     assert set(result["metrics"]) >= {"rmse", "mae"}
     for metric in ("rmse", "mae"):
         assert set(result["metrics"][metric]) == {"z", "phi", "theta", "psi"}
-    assert result["timing"]["build_s"] > 0 and result["timing"]["simulate_s"] > 0
+    assert set(result["timing"]) == {"build_s", "simulate_s"}
     assert result["provenance"]["study_sha256"] and result["provenance"]["versions"]["casadi"]
 
     # independent check: MAE/RMSE recomputed with plain numpy from the exported columns

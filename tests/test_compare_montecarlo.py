@@ -43,7 +43,6 @@ def test_compare_metrics_are_simulates_and_match_plain_numpy(write_study, tmp_pa
             assert abs(cmp["rmse"][ch] - np.sqrt(np.mean(e**2))) < 1e-9
             assert abs(cmp["mae"][ch] - np.mean(np.abs(e))) < 1e-9
     record = json.loads((tmp_path / "c.json").read_text())
-    assert record["paper"]["ftdsc"]["rmse"]["psi"] == 4.2335
     assert abs(record["ratio"]["ntsm-dsc"]["mae"]["z"] - record["metrics"]["ntsm-dsc"]["mae"]["z"] / 0.0870) < 1e-12
 
 

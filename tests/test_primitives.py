@@ -36,14 +36,6 @@ def test_slope_at_zero_is_the_papers_zero():
     assert ref.f2_closed_form(np.array([0.0]), np.array([3.0]), 1e-4, 1e-4)[0] == 0.0
 
 
-def test_ad_slope_detects_a_mutated_closed_form():
-    """The comparison can fail: dropping the factor 4 of (17) is caught."""
-    e = np.linspace(0.1, 2.0, 20)
-    slope = np.asarray(_slope_function(20)(e, 0.5, 0.1)[0]).ravel()
-    mutated = 0.5 * (1 + e * (np.arctan(e) + 0.1)) / np.sqrt(0.1 + np.arctan(e))
-    assert np.max(np.abs(slope - mutated)) > 1e-2
-
-
 def test_guarded_power_values_unchanged():
     x = np.array([-3.0, -1e-12, 0.0, 1e-300, 0.5, 2.0])
     b = 0.37

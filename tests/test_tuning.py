@@ -71,7 +71,9 @@ def test_every_completed_trial_meets_the_conditions_and_best_beats_start():
         for axis in ("phi", "theta", "psi"):
             assert p[slots.index(f"L3[{axis}]")] ** 2 > 4 * p[slots.index(f"L4[{axis}]")]
     assert np.isfinite(outcome.best_value) and outcome.best_value < outcome.start_value
-    assert outcome.refine is not None and outcome.refine["end_value"] <= outcome.refine["start_value"]
+    assert outcome.refine is not None and outcome.refine["evaluations"] > 0
+    again = cost.evaluate(space.to_p(outcome.best_params)[:, None])[0]  # the best, recomputed from its gains
+    assert again.reason is None and again.value == pytest.approx(outcome.best_value, rel=1e-12)
     assert any(t.user_attrs.get(STAGE) == "refine" for t in ostudy.get_trials())
 
 
@@ -108,8 +110,10 @@ def test_a_diverging_trial_is_a_failed_trial_and_never_best():
     failed = [t for t in ostudy.get_trials() if t.state == TrialState.FAIL]
     assert failed, "expected some diverging trials"
     assert all(t.user_attrs["fail_reason"] for t in failed)
-    best = min((t for t in ostudy.get_trials() if t.state == TrialState.COMPLETE), key=lambda t: t.value)
-    assert outcome.best_value == best.value and np.isfinite(best.value)
+    assert all(t.values is None for t in failed)
+    assert outcome.best_params not in [t.params for t in failed if t.user_attrs[STAGE] == "search"]
+    again = cost.evaluate(space.to_p(outcome.best_params)[:, None])[0]  # the best trial's gains do not diverge
+    assert again.reason is None and again.value == pytest.approx(outcome.best_value, rel=1e-12)
 
 
 @pytest.mark.parametrize("gains, fragment", [

@@ -21,7 +21,8 @@ class Simulate:
     def add_arguments(self, parser: argparse.ArgumentParser) -> None:
         parser.add_argument("study", type=Path, help="study file (TOML)")
         parser.add_argument("--json", type=Path, metavar="FILE", help="write metrics, timing and provenance")
-        parser.add_argument("--trajectory", type=Path, metavar="FILE", help="write every named signal (.csv or .npz; SI units, angles in rad)")
+        parser.add_argument("--trajectory", type=Path, metavar="FILE",
+                            help="write every named signal (.csv or .npz; SI units, angles in rad)")
         parser.add_argument("--plots", type=Path, metavar="DIR", help="write tracking and error figures (PNG)")
         parser.add_argument("--baseline", action="store_true", help="simulate the study's [baseline] controller")
         add_gains_argument(parser)
