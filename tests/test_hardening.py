@@ -60,8 +60,8 @@ def test_a_study_name_never_writes_outside_the_output_folder(name, folder, tmp_p
         assert (work / "reports" / "tune" / folder / "result.json").is_file()
 
 
-def _run(code: str, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=cwd, check=False,
+def _run(code: str, cwd: Path, *flags: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, *flags, "-c", code], capture_output=True, text=True, cwd=cwd, check=False,
                           env={**os.environ, "PYTHONPATH": str(ROOT)})
 
 
@@ -137,3 +137,16 @@ def test_montecarlo_keeps_signals_of_the_figure_runs_only_and_reduces_every_run(
     # the envelope covers every run: at least as wide as the kept runs, and wider somewhere
     assert np.all(res.envelope_low <= res.signals.min(axis=0)) and np.all(res.envelope_high >= res.signals.max(axis=0))
     assert np.any(res.envelope_high > res.signals.max(axis=0))
+
+
+def test_docstrings_are_not_data_the_code_runs_under_python_OO(tmp_path):
+    out = tmp_path / "c.json"
+    res = subprocess.run([sys.executable, "-OO", "-m", "workbench", "check", "--only", "settling.eso_bound", "--json",
+                          str(out), "--no-report"], capture_output=True, text=True, cwd=ROOT, check=False,
+                         env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert res.returncode == 0, res.stderr
+    (record,) = json.loads(out.read_text())["checks"]
+    assert "θ1" in record["evidence"]["assumptions"]
+    probe = _run("from workbench.reports.paper_report import FTDSC_DESCRIPTION, build_document; "
+                 "assert 'omega' in FTDSC_DESCRIPTION and build_document.__doc__ is None", tmp_path, "-OO")
+    assert probe.returncode == 0, probe.stderr
