@@ -176,7 +176,8 @@ class Heartbeat:
     """
 
     def __init__(self, storage: optuna.storages.BaseStorage, study: optuna.Study, interval: float) -> None:
-        self._storage, self._study, self._interval = storage, study, interval
+        self._storage, self._interval = storage, interval
+        self._study_id = storage.get_study_id_from_name(study.study_name)
         self._ids: dict[int, int] = {}  # trial number -> storage id
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -184,7 +185,7 @@ class Heartbeat:
 
     def add(self, trials: Iterable[optuna.Trial]) -> None:
         for t in trials:
-            tid = trial_id(self._storage, self._study, t.number)
+            tid = self._storage.get_trial_id_from_study_id_trial_number(self._study_id, t.number)
             self._storage.record_heartbeat(tid)
             with self._lock:
                 self._ids[t.number] = tid
