@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from workbench.bench.runner import format_table, run_bench
+from workbench.cli.options import count
 from workbench.io import atomic_write_json
 
 PAPER_STUDY = Path(__file__).resolve().parents[2] / "studies" / "paper.toml"
@@ -23,7 +24,7 @@ class Bench:
         parser.add_argument("--json", type=Path, metavar="FILE", help="write every number")
         parser.add_argument("--quick", action="store_true",
                             help="one run per median, shorter baselines, horizons 10 and 30 s only")
-        parser.add_argument("--repeats", type=int, metavar="N", help="runs per median (default 3, 1 with --quick)")
+        parser.add_argument("--repeats", type=count, metavar="N", help="runs per median (default 3, 1 with --quick)")
 
     def run(self, args: argparse.Namespace) -> int:
         res = run_bench(args.study, repeats=args.repeats, quick=args.quick,
