@@ -31,7 +31,8 @@ from workbench.model.plant import PLANT_SPECS
 from workbench.simulation import compile as jit
 from workbench.simulation import rk4
 from workbench.study.build import Experiment, build_experiment
-from workbench.study.schema import SimulationSpec, Study, load_study
+from workbench.study.overrides import with_duration
+from workbench.study.schema import Study, load_study
 
 
 def machine() -> dict:
@@ -90,7 +91,7 @@ def timed(fn: Callable[[], object], repeats: int, warmup: bool = True) -> tuple[
 
 
 def shortened(study: Study, duration: float) -> Study:
-    return dataclasses.replace(study, simulation=SimulationSpec(duration, study.simulation.dt))
+    return with_duration(study, duration)
 
 
 @contextmanager
@@ -428,6 +429,16 @@ def cli_cold_warm(study_path: Path, repeats: int) -> dict:
             vm.append(_run_cli(study_path, _cli_env(cache, False)))
     return {"cold_s": statistics.median(cold), "warm_s": statistics.median(warm), "vm_s": statistics.median(vm),
             "command": f"python -m workbench simulate {study_path}"}
+
+
+def montecarlo_memory(study_path: Path, duration: float, runs: int) -> dict:
+    """Peak RSS of a Monte Carlo of ``runs`` runs in a fresh process (a subprocess of a subprocess)."""
+    cmd = [sys.executable, "-m", "workbench.bench.worker", str(study_path), "--duration", str(duration),
+           "--montecarlo", str(runs)]
+    done = subprocess.run(cmd, check=False, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise RuntimeError(f"bench worker (Monte Carlo, {runs} runs) failed: {done.stderr.strip()[-300:]}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
 
 
 def horizon(study_path: Path, duration: float, repeats: int) -> dict:

@@ -8,7 +8,7 @@ from pathlib import Path
 from workbench.analysis.comparison import LABELS, compare, compare_record
 from workbench.analysis.discretisation import DISCRETISATION_HELP, estimate_comparison
 from workbench.analysis.discretisation_spec import wanted
-from workbench.analysis.paper import TABLE1
+from workbench.analysis.paper import TABLE1, is_paper_study
 from workbench.analysis.requirements import notes, of_run, values
 from workbench.cli.common import add_gains_argument, load_with_gains
 from workbench.io import atomic_write_json
@@ -33,7 +33,7 @@ class Compare:
         disc = estimate_comparison(study, runs) if wanted(args.discretisation, study.discretisation) else {}
         print(f"study {study.name} ({study.source}), T = {study.simulation.duration:g} s")
         print(table1_beside_paper({k: r.metrics for k, r in runs.items()}, TABLE1, LABELS,
-                                  {k: e.error for k, e in disc.items()}))
+                                  {k: e.error for k, e in disc.items()}, diverged={k: r.diverged_at for k, r in runs.items()}))
         for kind, e in disc.items():
             print(f"{LABELS.get(kind, kind)}: {e.line()}")
         reqs = {k: of_run(r.experiment, r.trajectory.t, r.trajectory) for k, r in runs.items()}
@@ -43,8 +43,9 @@ class Compare:
             print(f"{LABELS.get(kind, kind)}: build {r.build_s:.2f} s, simulate {r.simulate_s:.3f} s, {status}")
         if args.plots is not None:
             labelled = {LABELS.get(k, k): r.trajectory for k, r in runs.items()}
+            diverged = {LABELS.get(k, k): r.diverged_at for k, r in runs.items()}
             for spec in PAPER_FIGURES:
-                print(f"figure: {plot(spec, labelled, args.plots)}")
+                print(f"figure: {plot(spec, labelled, args.plots, diverged=diverged, paper=is_paper_study(study))}")
         if args.json is not None:
             record = compare_record(study, runs)
             record["requirements"] = {k: values(v) for k, v in reqs.items()}

@@ -3,15 +3,15 @@
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
+from workbench.cli.options import add_duration, add_runs, add_seed, count
 from workbench.io import atomic_write_bytes, atomic_write_json
-from workbench.provenance import provenance
+from workbench.provenance import command, provenance
 from workbench.reports.document import to_html, to_markdown
 from workbench.reports.paper_report import build_document
-from workbench.reports.reproduction import reproduce, results_record
+from workbench.reports.reproduction import TIMINGS_FILE, reproduce, results_record, timings_record
 from workbench.reports.tables import format_measured
 
 DEFAULT_STUDY = Path("paper")  # shipped study names (workbench.resources), valid outside a checkout
@@ -28,10 +28,10 @@ class Reproduce:
         parser.add_argument("--gains", type=Path, default=DEFAULT_GAINS,
                             help=f"second gain set (default {DEFAULT_GAINS}); 'none' to skip")
         parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"report folder (default {DEFAULT_OUT})")
-        parser.add_argument("--duration", type=float, default=None, help="override the horizon (s), e.g. for a quick look")
-        parser.add_argument("--runs", type=int, default=None, help="Monte Carlo runs (default: the study's, 50)")
-        parser.add_argument("--seed", type=int, default=None, help="Monte Carlo seed (default: the study's)")
-        parser.add_argument("--threads", type=int, default=None, help="threads for batched runs")
+        add_duration(parser, "override the horizon (s), e.g. for a quick look")
+        add_runs(parser, "Monte Carlo runs (default: the study's, 50)")
+        add_seed(parser, "Monte Carlo seed (default: the study's)")
+        parser.add_argument("--threads", type=count, default=None, help="threads for batched runs")
         parser.add_argument("--no-checks", action="store_true", help="skip the derivation checks")
 
     def run(self, args: argparse.Namespace) -> int:
@@ -42,8 +42,9 @@ class Reproduce:
         record = results_record(rep)
         record["provenance"] = provenance(rep.gain_sets[0].study.sha256, seed=rep.seed,
                                           gains_file=None if gains is None else str(gains))
-        doc = build_document(rep, sys.argv)
+        doc = build_document(rep, command())
         atomic_write_json(args.out / "results.json", record)
+        atomic_write_json(args.out / TIMINGS_FILE, timings_record(rep))
         atomic_write_bytes(args.out / "index.md", to_markdown(doc).encode())
         atomic_write_bytes(args.out / "index.html", to_html(doc).encode())
         for gs in rep.gain_sets:

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from workbench.analysis.discretisation import DISCRETISATION_HELP, estimate_study
 from workbench.analysis.discretisation_spec import wanted
+from workbench.analysis.paper import is_paper_study
 from workbench.analysis.requirements import notes, of_run, values
 from workbench.analysis.run import run_study
 from workbench.cli.common import add_gains_argument, load_with_gains
@@ -23,7 +24,8 @@ class Simulate:
     def add_arguments(self, parser: argparse.ArgumentParser) -> None:
         parser.add_argument("study", type=Path, help="study file (TOML)")
         parser.add_argument("--json", type=Path, metavar="FILE", help="write metrics, timing and provenance")
-        parser.add_argument("--trajectory", type=Path, metavar="FILE", help="write every named signal (.csv or .npz)")
+        parser.add_argument("--trajectory", type=Path, metavar="FILE",
+                            help="write every named signal (.csv or .npz; SI units, angles in rad)")
         parser.add_argument("--plots", type=Path, metavar="DIR", help="write tracking and error figures (PNG)")
         parser.add_argument("--baseline", action="store_true", help="simulate the study's [baseline] controller")
         parser.add_argument("--discretisation", action="store_true", help=DISCRETISATION_HELP)
@@ -39,7 +41,8 @@ class Simulate:
         disc = estimate_study(study, role, res.metrics) if estimate else None
         print(f"study {study.name} ({study.source}), controller {res.experiment.kind}, "
               f"T = {study.simulation.duration:g} s, dt = {study.simulation.dt:g} s")
-        print(table1({res.experiment.kind: res.metrics}, None if disc is None else {res.experiment.kind: disc.error}))
+        print(table1({res.experiment.kind: res.metrics}, None if disc is None else {res.experiment.kind: disc.error},
+                     diverged={res.experiment.kind: res.diverged_at}))
         if disc is not None:
             print(disc.line())
         reqs = of_run(res.experiment, res.trajectory.t, res.trajectory)
@@ -51,8 +54,9 @@ class Simulate:
         if args.plots is not None:
             from workbench.reports.plots import ERRORS, TRACKING, plot  # matplotlib: 0.5 s of import, only here
 
+            runs, diverged = {res.experiment.kind: res.trajectory}, {res.experiment.kind: res.diverged_at}
             for spec in (TRACKING, ERRORS):
-                print(f"figure: {plot(spec, {res.experiment.kind: res.trajectory}, args.plots)}")
+                print(f"figure: {plot(spec, runs, args.plots, diverged=diverged, paper=is_paper_study(study))}")
         if args.json is not None:
             record = {"study": study.name, **res.summary(), "requirements": values(reqs),
                       "requirement_notes": notes(reqs), "provenance": provenance(study.sha256)}

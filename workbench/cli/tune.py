@@ -11,16 +11,17 @@ import optuna
 
 from workbench.analysis.montecarlo import draws, run_seeds
 from workbench.cli.common import add_gains_argument, load_with_gains
+from workbench.cli.options import add_duration, add_seed, count, with_duration
 from workbench.errors import InputError
-from workbench.io import atomic_write_bytes, atomic_write_json
+from workbench.io import atomic_write_bytes, atomic_write_json, safe_folder
 from workbench.provenance import provenance
 from workbench.reports.document import to_html, to_markdown
 from workbench.reports.progress import ProgressBar
 from workbench.study.build import Experiment, build_experiment
-from workbench.study.schema import SimulationSpec, Study, StudyError
+from workbench.study.schema import Study, StudyError
 from workbench.tuning.constraints import stored_violations
 from workbench.tuning.objective import CostModel
-from workbench.tuning.optimize import TuneOutcome, make_sampler, tune
+from workbench.tuning.optimize import TuneOutcome, check_sampler, make_sampler, tune
 from workbench.tuning.report import (
     bound_warnings,
     build_tune_document,
@@ -35,7 +36,7 @@ from workbench.tuning.report import (
 )
 from workbench.tuning.space import SearchSpace
 from workbench.tuning.spec import Constraint, TuningSpec, TuningSpecError
-from workbench.tuning.storage import fail_stale, open_storage
+from workbench.tuning.storage import fail_stale, heartbeat, open_storage
 
 DEFAULT_REPORTS = Path("reports/tune")
 
@@ -50,13 +51,13 @@ class Tune:
 
     def add_arguments(self, parser: argparse.ArgumentParser) -> None:
         parser.add_argument("study", type=Path, help="study file with a [tuning] section")
-        parser.add_argument("--trials", type=int, default=None, help="total search trials (default: [tuning] trials)")
+        parser.add_argument("--trials", type=count, default=None, help="total search trials (default: [tuning] trials)")
         parser.add_argument("--storage", default=None, help="optuna storage URL (default: SQLite in the report folder)")
         parser.add_argument("--study-name", default=None, help="optuna study name (default: the study's name)")
-        parser.add_argument("--workers", type=int, default=1, help="trials evaluated together, one thread each")
-        parser.add_argument("--seed", type=int, default=None, help="sampler seed (default: [tuning] seed)")
+        parser.add_argument("--workers", type=count, default=1, help="trials evaluated together, one thread each")
+        add_seed(parser, "sampler seed (default: [tuning] seed)")
         parser.add_argument("--out", type=Path, default=None, help="report folder (default reports/tune/NAME)")
-        parser.add_argument("--duration", type=float, default=None, help="override the horizon (s)")
+        add_duration(parser)
         parser.add_argument("--json", type=Path, metavar="FILE", help="best value, best gains, trials by state, wall time")
         add_gains_argument(parser)
 
@@ -67,14 +68,11 @@ class Tune:
         """The command on a loaded study (the Python API calls this: ``Study.tune``)."""
         if study.tuning is None:
             raise StudyError(study.path, "tuning", "missing section [tuning] (see README: Tuning)")
-        if args.workers < 1 or (args.trials is not None and args.trials < 1):
-            raise InputError("--workers and --trials must be >= 1")
         spec = dataclasses.replace(study.tuning, **{k: v for k, v in (("trials", args.trials), ("seed", args.seed))
                                                     if v is not None})
-        if args.duration is not None:
-            study = dataclasses.replace(study, simulation=SimulationSpec(args.duration, study.simulation.dt))
+        study = with_duration(study, args.duration)
         name = args.study_name or study.name
-        out = args.out or DEFAULT_REPORTS / name
+        out = args.out or safe_folder(DEFAULT_REPORTS, name, "--study-name" if args.study_name else f"{study.path}: name")
         out.mkdir(parents=True, exist_ok=True)
         storage = args.storage or default_storage(out)
 
@@ -82,6 +80,7 @@ class Tune:
         try:
             space = SearchSpace.build(spec.gains, nominal.model.layout, nominal.p,
                                       tuple(s.name for s in nominal.model.controller.gain_specs))
+            check_sampler(spec, space.distributions())
         except TuningSpecError as exc:
             raise StudyError(study.path, exc.field, exc.rule) from None
         mc = build_experiment(study, montecarlo=True)
@@ -107,8 +106,8 @@ class Tune:
                 print(f"failed {stale} stale trial(s) of a worker that died (reason recorded)")
             ostudy.set_user_attr("study_sha256", study.sha256)
             same_constraints(ostudy, spec, name)
-            outcome = tune(ostudy, cost, space, spec, args.workers, progress=ProgressBar("tune"),
-                           heartbeat=handle.heartbeat)
+            with heartbeat(handle, ostudy) as beat:
+                outcome = tune(ostudy, cost, space, spec, args.workers, progress=ProgressBar("tune"), heartbeat=beat)
             self._write(args, study, spec, name, out, storage, nominal, mc, space, ostudy, outcome, cost)
         finally:
             handle.close()

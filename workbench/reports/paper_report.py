@@ -8,7 +8,6 @@ found.
 from __future__ import annotations
 
 import inspect
-import sys
 
 import numpy as np
 
@@ -17,9 +16,10 @@ from workbench.analysis.metrics import DISPLAY_UNIT
 from workbench.analysis.paper import MONTE_CARLO_68_69, TABLE1, TABLE1_SOURCE
 from workbench.control.registry import controller_class
 from workbench.model.plant import TRACKED
+from workbench.provenance import command as current_command
 from workbench.provenance import versions
-from workbench.reports.document import Bullets, Code, Document, Image, Para, Section, Table
-from workbench.reports.reproduction import SWEEP_TOLERANCE, GainSet, Reproduction
+from workbench.reports.document import Bullets, Code, Document, Image, Link, Para, Section, Table
+from workbench.reports.reproduction import CHECKS_PAGE, SWEEP_TOLERANCE, TIMINGS_FILE, GainSet, Reproduction
 from workbench.reports.tables import format_measured, ratios
 
 CH = ("z", "φ", "θ", "ψ")
@@ -75,17 +75,22 @@ def findings(rep: Reproduction) -> Bullets:
     z_res = printed.residuals[ours]["z"]
     conv = _converged(printed, ours)
     items.append(
-        f"Printed gains ({printed.study.path}): the altitude loop of {name} does "
+        f"Gains of {printed.study.path} (gain set '{printed.label}'): the altitude loop of {name} does "
         f"{'not ' if 'z' not in conv else ''}converge: max |e_z| after the transient is {z_res:.3f} m "
         f"(paper: MAE {_paper_value(ours, 'mae', 'z')}). Converged channels: {', '.join(conv) or 'none'}.")
     sw = rep.sweep
-    if sw is not None:
+    if sw is not None:  # the paper's filter (32): the sweep runs only for controllers that have lambda1, lambda2
+        run = printed.runs[ours].experiment
+        g = run.model.layout.values(run.p)
+        lam1, lam2, l1 = (float(np.ravel(g[n])[0]) for n in ("lambda1", "lambda2", "l1"))
+        lhs, rhs = lam1 * (lam2 + l1 * lam1), l1 * lam2
         items.append(
-            f"Mechanism: the finite-time filter (32). Its printed gains λ1 = 0.2, λ2 = 0.3 violate the Routh condition "
-            f"λ1(λ2 + l1 λ1) > l1 λ2 of the linearised outer loop (0.2·0.5 = 0.1 < 0.3). Over a {sw.lambda1.size}×"
-            f"{sw.lambda2.size} grid of (λ1, λ2) the nonlinear loop converges (max |e_z| < {SWEEP_TOLERANCE} m after "
-            f"the transient) where the linear condition predicts it on {100 * sw.agreement(SWEEP_TOLERANCE):.0f}% of "
-            "the grid points.")
+            f"The finite-time filter (32) with λ1 = {lam1:g}, λ2 = {lam2:g}, l1 = {l1:g} "
+            f"{'meets' if lhs > rhs else 'violates'} the Routh condition λ1(λ2 + l1 λ1) > l1 λ2 of the linearised "
+            f"outer loop ({lam1:g}·({lam2:g} + {l1:g}·{lam1:g}) = {lhs:.3g} {'>' if lhs > rhs else '≤'} {rhs:.3g}). "
+            f"Over a {sw.lambda1.size}×{sw.lambda2.size} grid of (λ1, λ2) the nonlinear loop converges (max |e_z| < "
+            f"{SWEEP_TOLERANCE} m after the transient) where the linear condition predicts it on "
+            f"{100 * sw.agreement(SWEEP_TOLERANCE):.0f}% of the grid points.")
     for gs in rep.gain_sets[1:]:
         r = ratios({k: x.metrics for k, x in gs.runs.items()}, TABLE1).get(ours)
         items.append(
@@ -113,7 +118,7 @@ def findings(rep: Reproduction) -> Bullets:
         items.append(f"Monte Carlo '{label}' ({len(mc.per_run)} runs, seed {rep.seed}): {len(mc.failed)} failed; "
                      "worst RMSE " + ", ".join(f"{sym} {s['rmse'][c]['worst']:.3f}" for sym, c in zip(CH, TRACKED)) + ".")
     if rep.checks is not None:
-        items.append(f"Derivation checks: {checks_summary(rep.checks)} (see ../checks/index.html).")
+        items.append(f"Derivation checks: {checks_summary(rep.checks)} (report linked below).")
     return Bullets(tuple(items))
 
 
@@ -184,11 +189,11 @@ def provenance_section(rep: Reproduction, command: list[str]) -> Section:
     v = versions()
     rows = tuple((k, val) for k, val in v.items())
     files = tuple((gs.label, gs.study.source, gs.study.sha256) for gs in rep.gain_sets)
-    times = tuple((k, f"{t:.2f}") for k, t in rep.timings.items())
     return Section("Provenance", (
         Table(("package", "version"), rows),
         Table(("gain set", "files", "sha256 (study + gains)"), files),
-        Table(("stage", "wall time (s)"), times + (("total", f"{sum(rep.timings.values()):.2f}"),)),
+        Link("Wall times of each stage: ", TIMINGS_FILE, TIMINGS_FILE,
+             " (beside this page, not committed: they change with every run)."),
         Para(f"Monte Carlo seed {rep.seed}; every run's own seed is in results.json (per_run) and reproduces it "
              "alone with workbench montecarlo --run-seed."),
         Code(" ".join(command)),
@@ -199,11 +204,13 @@ def baseline_doc(kind: str) -> str:
     """The description of the baseline's class: its module's docstring, else its own."""
     cls = controller_class(kind)
     module = inspect.getmodule(cls)
-    return ((module.__doc__ if module is not None else None) or cls.__doc__ or kind).strip()
+    # a module constant first: docstrings are gone under python -OO
+    text = getattr(cls, "description", None) or getattr(module, "DESCRIPTION", None)
+    return (text or (module.__doc__ if module is not None else None) or cls.__doc__ or kind).strip()
 
 
 def build_document(rep: Reproduction, command: list[str] | None = None) -> Document:
-    command = command if command is not None else sys.argv
+    command = command if command is not None else current_command()
     first = rep.gain_sets[0].study
     sections = [
         Section("Findings", (findings(rep),)),
@@ -239,7 +246,7 @@ def build_document(rep: Reproduction, command: list[str] | None = None) -> Docum
     base = first.role("baseline").kind
     sections.append(Section(f"The baseline: {LABELS.get(base, base)}", (Code(baseline_doc(base)),)))
     if rep.checks is not None:
-        sections.append(Section("Derivation checks", (Para(f"{checks_summary(rep.checks)}. Full list: "
-                                                           "../checks/index.html"),)))
+        sections.append(Section("Derivation checks", (Link(f"{checks_summary(rep.checks)}. Full list: ",
+                                                           "the derivation checks report", CHECKS_PAGE, "."),)))
     sections.append(provenance_section(rep, command))
     return Document("Reproduction of Niu et al. 2021, section 4", tuple(sections))

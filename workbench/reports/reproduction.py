@@ -8,7 +8,6 @@ derivation checks; writes every figure, ``results.json``, ``index.md`` and
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,13 +18,15 @@ from workbench.analysis.comparison import LABELS, compare, compare_record
 from workbench.analysis.discretisation import Estimate, estimate_comparison, estimate_montecarlo
 from workbench.analysis.filter_sweep import FilterSweep, sweep_filter_gains
 from workbench.analysis.metrics import residual_errors, tracking_errors
-from workbench.analysis.montecarlo import MonteCarloResult, run_montecarlo
+from workbench.analysis.montecarlo import MonteCarloResult, check_memory, run_montecarlo
+from workbench.analysis.paper import is_paper_study
 from workbench.analysis.run import RunResult
+from workbench.io import safe_folder
 from workbench.reports.plots import PAPER_FIGURES, montecarlo_figures, plot, plot_filter_sweep
 from workbench.reports.progress import ProgressBar
 from workbench.study.build import build_experiment
-from workbench.study.overrides import apply_gains_file
-from workbench.study.schema import SimulationSpec, Study, load_study
+from workbench.study.overrides import apply_gains_file, with_duration
+from workbench.study.schema import Study, load_study
 
 # Grid of the filter sweep: two decades either side of the printed (0.2, 0.3).
 SWEEP_LAMBDA1 = np.geomspace(0.05, 5.0, 7)
@@ -56,12 +57,6 @@ class Reproduction:
     montecarlo_discretisation: dict[str, Estimate] = field(default_factory=dict)  # gain-set label -> estimate
 
 
-def _shortened(study: Study, duration: float | None) -> Study:
-    if duration is None:
-        return study
-    return dataclasses.replace(study, simulation=SimulationSpec(duration, study.simulation.dt))
-
-
 def _gain_set(label: str, study: Study, out: Path, figures: dict[str, list[str]]) -> GainSet:
     runs = compare(study)
     residuals = {}
@@ -69,7 +64,9 @@ def _gain_set(label: str, study: Study, out: Path, figures: dict[str, list[str]]
         E = np.asarray(tracking_errors(r.experiment.model.signal_names, r.trajectory.signals))
         residuals[kind] = residual_errors(r.trajectory.t, E)
     labelled = {LABELS.get(k, k): r.trajectory for k, r in runs.items()}
-    figures[label] = [str(plot(spec, labelled, out / label).relative_to(out)) for spec in PAPER_FIGURES]
+    diverged = {LABELS.get(k, k): r.diverged_at for k, r in runs.items()}
+    figures[label] = [str(plot(spec, labelled, out / label, diverged=diverged, paper=is_paper_study(study))
+                          .relative_to(out)) for spec in PAPER_FIGURES]
     return GainSet(label=label, study=study, runs=runs, residuals=residuals,
                    discretisation=estimate_comparison(study, runs))
 
@@ -79,10 +76,16 @@ def reproduce(study_path: Path, gains_path: Path | None, out: Path, duration: fl
               with_checks: bool = True) -> Reproduction:
     timings: dict[str, float] = {}
     figures: dict[str, list[str]] = {}
-    base = _shortened(load_study(study_path), duration)
+    base = with_duration(load_study(study_path), duration)
     studies = [("printed", base)]
     if gains_path is not None:
-        studies.append((gains_path.stem, apply_gains_file(base, gains_path)))
+        studies.append((safe_folder(out, gains_path.stem, "--gains").name, apply_gains_file(base, gains_path)))
+
+    n_runs = base.montecarlo.runs if runs is None else runs
+    mc_seed = base.montecarlo.seed if seed is None else seed
+    mc_experiments = {label: build_experiment(study, montecarlo=True) for label, study in studies}
+    for exp in mc_experiments.values():  # a Monte Carlo that cannot fit is refused before any run
+        check_memory(exp, n_runs, threads)
 
     sets = []
     for label, study in studies:
@@ -90,14 +93,13 @@ def reproduce(study_path: Path, gains_path: Path | None, out: Path, duration: fl
         sets.append(_gain_set(label, study, out, figures))
         timings[f"compare[{label}]"] = time.perf_counter() - t0
 
-    n_runs = base.montecarlo.runs if runs is None else runs
-    mc_seed = base.montecarlo.seed if seed is None else seed
     mc, mc_disc = {}, {}
     for label, study in studies:
+        exp = mc_experiments[label]
         t0 = time.perf_counter()
-        exp = build_experiment(study, montecarlo=True)
         mc[label] = run_montecarlo(exp, n_runs, mc_seed, threads=threads, progress=ProgressBar(f"montecarlo[{label}]"))
-        figures[f"montecarlo[{label}]"] = [str(p.relative_to(out)) for p in montecarlo_figures(mc[label], out / label)]
+        mc_figures = montecarlo_figures(mc[label], out / label, paper=is_paper_study(base))
+        figures[f"montecarlo[{label}]"] = [str(p.relative_to(out)) for p in mc_figures]
         timings[f"montecarlo[{label}]"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         finished = [r["run_seed"] for r in mc[label].per_run if r["metrics"] is not None]
@@ -111,7 +113,8 @@ def reproduce(study_path: Path, gains_path: Path | None, out: Path, duration: fl
     if set(SWEPT_GAINS) <= set(exp.model.layout.names):  # the paper's filter; other controllers have none
         sweep = sweep_filter_gains(exp, SWEEP_LAMBDA1, SWEEP_LAMBDA2, threads=threads, progress=ProgressBar("sweep"))
         values = exp.model.layout.values(exp.p)
-        marks = {"printed (0.2, 0.3)": (values["lambda1"], values["lambda2"])}
+        marks = {f"{studies[0][0]} ({float(values['lambda1']):g}, {float(values['lambda2']):g})":
+                 (values["lambda1"], values["lambda2"])}
         if len(sets) > 1:
             fixed_exp = sets[1].runs[base.controller.kind].experiment
             fixed = fixed_exp.model.layout.values(fixed_exp.p)
@@ -128,20 +131,26 @@ def reproduce(study_path: Path, gains_path: Path | None, out: Path, duration: fl
                         timings=timings, seed=mc_seed, figures=figures, montecarlo_discretisation=mc_disc)
 
 
-def run_checks(out: Path) -> object | None:
-    """The derivation checks (workbench check), written under ``out/../checks``; None if unavailable."""
+CHECKS_DIR = "checks"  # the derivation checks' report, inside the reproduction's folder
+CHECKS_PAGE = f"{CHECKS_DIR}/index.html"
+
+
+def run_checks(out: Path, study: Path | None = None) -> object | None:
+    """The derivation checks (workbench check) on ``study``, written under ``out/checks``; None if unavailable."""
     try:
-        from workbench.checks import run_report  # type: ignore[attr-defined]
+        from workbench.checks import run_report
     except ImportError:
         return None
-    return run_report(out.parent / "checks")
+    return run_report(out / CHECKS_DIR, study)
 
 
 def results_record(rep: Reproduction) -> dict:
-    """Every number of the report, for results.json."""
+    """Every number of the report, for results.json; wall times go to :func:`timings_record` instead, so
+    that running the reproduction again on the same code rewrites results.json only if a result changed."""
     return {
         "gain_sets": {
-            s.label: {**compare_record(s.study, s.runs), "residual_after_transient": s.residuals,
+            s.label: {**{k: v for k, v in compare_record(s.study, s.runs).items() if k != "timing"},
+                      "residual_after_transient": s.residuals,
                       "discretisation": {k: e.record() for k, e in s.discretisation.items()}}
             for s in rep.gain_sets
         },
@@ -157,5 +166,14 @@ def results_record(rep: Reproduction) -> dict:
             "routh_stable": rep.sweep.stable_linear().tolist(),
             "agreement": rep.sweep.agreement(SWEEP_TOLERANCE), "tolerance_m": SWEEP_TOLERANCE,
         },
-        "timings_s": rep.timings,
     }
+
+
+TIMINGS_FILE = "timings.json"  # beside the report, not committed (.gitignore): it changes with every run
+
+
+def timings_record(rep: Reproduction) -> dict:
+    """Wall times of every stage and of each controller's build and warm run (``timings.json``)."""
+    return {"stages_s": rep.timings,
+            "runs": {s.label: {k: {"build_s": r.build_s, "simulate_s": r.simulate_s} for k, r in s.runs.items()}
+                     for s in rep.gain_sets}}
