@@ -48,13 +48,34 @@ lambda2 = lambda4 = 2):
 Neither number is wrong: the exact gradient is the local slope of the map that
 is simulated; for tuning across a rough surface the secant over the scale of
 interest may be the more useful one.
+
+Reported gradients (issue 11): method ``"smoothed"`` (the default).  Where an ESO or filter error
+sits at round-off, ``d|x|^b/dx = b|x|^(b-1)`` multiplies the tangent at every step and the exact
+derivative overflows (1e54 on the 10 s set-point study, studies/sensitivity/setpoint.toml).  What
+a user means by a sensitivity is the slope at the scale at which gains are set: the central secant
+of the unmodified model at relative steps of 0.5 % to 2 %.  Three estimates are computed through
+the compiled simulation (no finite differences): the exact derivative E of the unmodified loop and
+the derivatives A, B of the smoothed loop (control/primitives.py) at the widths
+``SMOOTHING_WIDTHS`` (an entry of ``p``, so the second width recompiles nothing).  Per entry:
+
+- E finite and within ``AGREEMENT`` of B: E is reported (``source = "exact"``);
+- else A and B agree within ``AGREEMENT`` while E is non-finite or ``BLOWUP`` times larger than
+  both (the exact tangent amplified at the kinks): B is reported (``source = "smoothed"``);
+- else ``null``, with the reason (which estimates disagree, by how much).
+
+Measured against the central secants of the unmodified model (reports/sensitivity/audit.md):
+the exact derivative alone is right on smooth pieces and wrong by orders of magnitude at kinks;
+the surrogate alone is right at kinks and biased on smooth transients where an ESO error stays
+inside the smoothing band (p3[theta] on the 1.5 s damped study: surrogate 0.137, secant 0.267,
+both widths agreeing); requiring two of the three estimates to agree rejects both failure modes.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -62,6 +83,7 @@ import numpy as np
 
 from workbench.analysis.gradients import METRIC_KEYS, MetricGradients
 from workbench.analysis.metrics import DISPLAY_SCALE, METRICS, TrackingMetrics
+from workbench.model.closed_loop import ClosedLoop
 from workbench.model.plant import PLANT_SPECS, TRACKED
 from workbench.simulation.rk4 import Simulation
 from workbench.study.build import Experiment
@@ -74,6 +96,22 @@ EFFORT_KEYS: tuple[str, ...] = tuple(f"effort.{c}" for c in TRACKED)
 KEYS: tuple[str, ...] = METRIC_KEYS + (EFFORT, COST)
 # time-series seeds: this many top gains of the cost, plus each channel's top RMSE gain (no panel stays empty)
 TIME_SERIES_COST_GAINS = 4
+
+EXACT, SMOOTHED = "exact", "smoothed"
+METHODS: tuple[str, ...] = (SMOOTHED, EXACT)
+# Smoothing widths of the surrogate (units of each smoothed argument: m, rad, and their rates):
+# measured over the corpus of reports/sensitivity/audit.md.  Wider than 3e-3 the surrogate's
+# bias against the 0.5 % / 2 % secants exceeds 25 % on the theta and phi gains of the set-point
+# study; narrower than 1e-4 the surrogate chatters in the altitude limit cycle (c1, lambda1, m1
+# drift by 30-90 %).  The reported value is the narrower width's.
+SMOOTHING_WIDTHS: tuple[float, float] = (1e-3, 3e-4)
+AGREEMENT = 0.10  # relative: two estimates "agree" within this
+BLOWUP = 10.0  # the exact derivative exceeds both smoothed ones by this factor: amplified at a kink
+OK, UNRELIABLE = "ok", "unreliable"
+# Relative step of the directional secant of the unmodified loop that arbitrates between the exact
+# derivative and the surrogate where they disagree: between the issue's 0.5 % and 2 % (2 forward runs).
+ARBITER_STEP = 0.01
+ARBITER_TOLERANCE = 0.25  # the winner predicts the secant within this share of the two predictions' gap
 
 FD_NOTE = ("exact gradients are derivatives of the simulated (discrete) map; sign() and |x|^b (b<1) terms make "
            "the cost piecewise smooth with many kinks (the number of sign switches of the ESO/filter errors "
@@ -125,20 +163,108 @@ def reported_slots(experiment: Experiment, plant: bool = False) -> tuple[str, ..
 
 
 @dataclass(frozen=True)
+class Verdict:
+    """Reliability of one reported gradient entry: ``status`` ok / unreliable, where it came from, why."""
+
+    status: str
+    source: str | None  # "exact" | "smoothed" | None (unreliable)
+    reason: str
+
+    @property
+    def ok(self) -> bool:
+        return self.status == OK
+
+    def record(self) -> dict[str, str | None]:
+        return {"status": self.status, "source": self.source, "reason": self.reason}
+
+
+def _close(a: float, b: float, tolerance: float = AGREEMENT) -> bool:
+    return math.isfinite(a) and math.isfinite(b) and abs(a - b) <= tolerance * max(abs(a), abs(b))
+
+
+def _gap(a: float, b: float) -> str:
+    if not (math.isfinite(a) and math.isfinite(b)):
+        return "not finite"
+    return f"{abs(a - b) / max(abs(a), abs(b), 1e-300):.0%} apart"
+
+
+def judge(exact: float, wide: float, narrow: float, widths: tuple[float, float] = SMOOTHING_WIDTHS) -> tuple[float, Verdict]:
+    """The reported value and its verdict from the three estimates of one entry (module docstring).
+
+    >>> judge(-1.8e55, 0.0103, 0.0101)[1].source
+    'smoothed'
+    >>> judge(0.267, 0.137, 0.136)[1].status
+    'unreliable'
+    """
+    if _close(exact, narrow):
+        return exact, Verdict(OK, EXACT, f"exact derivative, confirmed by the surrogate (width {widths[1]:g})")
+    amplified = not math.isfinite(exact) or abs(exact) > BLOWUP * max(abs(wide), abs(narrow))
+    if _close(wide, narrow) and amplified:
+        what = "not finite" if not math.isfinite(exact) else f"{exact:.3g}"
+        return narrow, Verdict(OK, SMOOTHED, f"surrogate, widths {widths[0]:g} and {widths[1]:g} agree; "
+                                             f"exact derivative amplified at the kinks ({what})")
+    if _close(wide, narrow):
+        return math.nan, Verdict(UNRELIABLE, None, f"exact derivative {exact:.3g} and surrogate {narrow:.3g} "
+                                                   f"disagree ({_gap(exact, narrow)}): smoothing bias or a kink")
+    return math.nan, Verdict(UNRELIABLE, None, f"surrogate widths {widths[0]:g} and {widths[1]:g} disagree "
+                                               f"({_gap(wide, narrow)}) and the exact derivative is {exact:.3g}: "
+                                               "rough at the scale of the gain's resolution")
+
+
+def arbitrate(slots_exact: np.ndarray, smoothed: np.ndarray, values: np.ndarray,
+              secant: Callable[[np.ndarray], float]) -> tuple[str | None, str]:
+    """Which of the exact derivative and the surrogate the unmodified loop follows, where they disagree.
+
+    The direction ``v_j = p_j sign(S_j - E_j)`` (relative steps, the two predictions as far apart as
+    possible) is probed by one central secant of step ``ARBITER_STEP``; the estimate whose prediction
+    ``v . g`` is nearer wins if it is within ``ARBITER_TOLERANCE`` of the gap.  Returns the winner
+    (``"exact"``, ``"smoothed"`` or None) and a note.
+
+    >>> arbitrate(np.array([1.0]), np.array([2.0]), np.array([1.0]), lambda v: 2.0)[0]
+    'smoothed'
+    """
+    v = values * np.sign(smoothed - slots_exact)
+    predicted = {EXACT: float(v @ slots_exact), SMOOTHED: float(v @ smoothed)}
+    measured = secant(v)
+    gap = abs(predicted[SMOOTHED] - predicted[EXACT])
+    winner = min(predicted, key=lambda k: abs(predicted[k] - measured))
+    note = (f"directional secant {measured:.4g} (step {ARBITER_STEP:g}); exact predicts {predicted[EXACT]:.4g}, "
+            f"surrogate {predicted[SMOOTHED]:.4g}")
+    if not math.isfinite(measured) or abs(predicted[winner] - measured) > ARBITER_TOLERANCE * gap:
+        return None, note
+    return winner, note
+
+
+def exact_verdict(exact: float) -> tuple[float, Verdict]:
+    """``method = "exact"``: the derivative of the discrete map, reported where finite (not cross-checked)."""
+    if math.isfinite(exact):
+        return exact, Verdict(OK, EXACT, "exact derivative of the discrete map (not cross-checked)")
+    return math.nan, Verdict(UNRELIABLE, None, "exact derivative not finite: the tangent overflowed where an "
+                                               "ESO or filter error sits at a kink of |x|^b (b < 1)")
+
+
+@dataclass(frozen=True)
 class MetricSensitivities:
-    """Metric values, exact gradients and elasticities over the reported ``slots``."""
+    """Metric values, reported gradients (NaN where unreliable), their verdicts and elasticities over ``slots``."""
 
     slots: tuple[str, ...]
     values: np.ndarray  # p at the slots
     metrics: Mapping[str, float]  # key -> J
-    gradients: Mapping[str, np.ndarray]  # key -> dJ/dp over slots
-    cost_gradient_s: float  # the cost's one adjoint sweep
-    gradient_s: float  # every gradient (cost sweep included)
+    gradients: Mapping[str, np.ndarray]  # key -> dJ/dp over slots (NaN where unreliable)
+    cost_gradient_s: float  # the cost's adjoint sweeps
+    gradient_s: float  # every gradient (cost sweeps included)
+    verdicts: Mapping[str, tuple[Verdict, ...]] = field(default_factory=dict)  # key -> one per slot
+    method: Mapping[str, object] = field(default_factory=lambda: {"method": EXACT})
+    estimates: Mapping[str, Mapping[str, np.ndarray]] = field(default_factory=dict)  # key -> name -> raw estimate
     elasticities: Mapping[str, np.ndarray] = field(init=False)  # key -> p/J dJ/dp, NaN where undefined
 
     def __post_init__(self) -> None:
         e = {k: elasticities(self.values, self.metrics[k], g) for k, g in self.gradients.items()}
         object.__setattr__(self, "elasticities", e)
+
+    def trustworthy_share(self, key: str = COST) -> float:
+        """Share of the slots whose ``key`` gradient is reported."""
+        return float(np.mean(np.isfinite(self.gradients[key]))) if self.slots else 1.0
 
     def ranking(self, key: str = COST) -> tuple[tuple[str, float | None], ...]:
         return ranking(self.slots, self.elasticities[key])
@@ -149,8 +275,12 @@ class MetricSensitivities:
         return tuple(ranked[:n])
 
     def undefined(self) -> tuple[tuple[str, str, str], ...]:
-        """``(key, slot, reason)`` of every undefined elasticity."""
-        return tuple((k, s, undefined_reason(float(self.values[j]), self.metrics[k]))
+        """``(key, slot, reason)`` of every undefined elasticity: the verdict's reason where the gradient is null."""
+        def reason(k: str, j: int) -> str:
+            if not np.isfinite(self.gradients[k][j]) and k in self.verdicts:
+                return f"gradient unreliable: {self.verdicts[k][j].reason}"
+            return undefined_reason(float(self.values[j]), self.metrics[k])
+        return tuple((k, s, reason(k, j))
                      for k, e in self.elasticities.items() for j, s in enumerate(self.slots) if not np.isfinite(e[j]))
 
 
@@ -172,9 +302,10 @@ class TrajectorySensitivities:
     slots: tuple[str, ...]  # k seeded slots
     values: np.ndarray  # k
     nominal: np.ndarray  # 4 x N+1
-    derivative: np.ndarray  # k x 4 x N+1
+    derivative: np.ndarray  # k x 4 x N+1 (NaN rows: not trustworthy, not drawn)
     forward_build_s: float
     forward_run_s: float
+    sources: tuple[str, ...] = ()  # per slot: "exact" | "smoothed" (the model the curve comes from)
 
     @property
     def scaled(self) -> np.ndarray:
@@ -208,20 +339,46 @@ def trajectory_sensitivity_function(simulation: Simulation, k: int, threads: int
     return f
 
 
+def smoothed_experiment(experiment: Experiment, width: float) -> Experiment:
+    """The same experiment on the smoothed loop (``ClosedLoop(..., smoothing=True)``): ``p`` ends with ``width``.
+
+    >>> # smoothed_experiment(build_experiment(load_study("studies/paper.toml")), 3e-4).p[-1] == 3e-4
+    """
+    model = ClosedLoop(experiment.model.controller, experiment.model.scenario, smoothing=True)
+    n = experiment.p.size
+    assert model.layout.slot_names()[:n] == experiment.model.layout.slot_names(), "numerics must follow p"
+    return dataclasses.replace(experiment, model=model, simulation=Simulation(model, experiment.simulation.horizon),
+                               p=np.append(experiment.p, width))
+
+
 @dataclass(frozen=True)
 class SensitivityAnalysis:
-    """The compiled metrics and their gradient function for one experiment."""
+    """The compiled metrics and gradient functions for one experiment: the unmodified loop's and, with
+    ``method = "smoothed"``, the surrogate's (built once; the two widths are values of its ``p``).
+
+    >>> # SensitivityAnalysis(build_experiment(study)).metric_sensitivities(("c2[theta]",)).verdicts["cost"]
+    """
 
     experiment: Experiment
+    method: str = SMOOTHED
+    widths: tuple[float, float] = SMOOTHING_WIDTHS
     metrics: TrackingMetrics = field(init=False)
     gradients: MetricGradients = field(init=False)
+    surrogate: Experiment | None = field(init=False)
+    surrogate_gradients: MetricGradients | None = field(init=False)
     build_s: float = field(init=False)
 
     def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ValueError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
         t0 = time.perf_counter()
         metrics = TrackingMetrics(self.experiment.simulation)
         object.__setattr__(self, "metrics", metrics)
         object.__setattr__(self, "gradients", MetricGradients(metrics))
+        surrogate = smoothed_experiment(self.experiment, self.widths[1]) if self.method == SMOOTHED else None
+        object.__setattr__(self, "surrogate", surrogate)
+        object.__setattr__(self, "surrogate_gradients",
+                           None if surrogate is None else MetricGradients(TrackingMetrics(surrogate.simulation)))
         object.__setattr__(self, "build_s", time.perf_counter() - t0)
 
     def slot_indices(self, slots: Sequence[str]) -> list[int]:
@@ -229,7 +386,7 @@ class SensitivityAnalysis:
         return [names.index(s) for s in slots]
 
     def metric_values(self) -> dict[str, float]:
-        """Every key of KEYS at the experiment's ``p``."""
+        """Every key of KEYS at the experiment's ``p`` (the unmodified loop)."""
         exp = self.experiment
         out = self.metrics.function(x0=exp.x0, p=exp.p, w=exp.w)
         flat = np.concatenate([np.asarray(out[m]).ravel() for m in METRICS])
@@ -238,37 +395,146 @@ class SensitivityAnalysis:
         values[COST] = sum(values[k] for k in COST_KEYS)
         return values
 
-    def metric_sensitivities(self, slots: Sequence[str], threads: int = 1) -> MetricSensitivities:
-        """Exact gradients of every key of KEYS: the cost in one sweep, then the 16 metrics batched."""
-        exp, idx = self.experiment, self.slot_indices(slots)
+    def surrogate_p(self, width: float) -> np.ndarray:
+        """``p`` of the smoothed loop at ``width``."""
+        return np.append(self.experiment.p, width)
+
+    def _raw(self, gradients: MetricGradients, p: np.ndarray, idx: list[int],
+             threads: int, cost_only: bool = False) -> tuple[dict[str, np.ndarray], float]:
+        """Every key's gradient over ``idx`` at ``p``: the cost in one sweep, then the 16 metrics batched."""
+        exp = self.experiment
         t0 = time.perf_counter()
-        cost = np.asarray(self.gradients.function(exp.x0, exp.p, exp.w, weight_vector(COST_KEYS))).ravel()
+        cost = np.asarray(gradients.function(exp.x0, p, exp.w, weight_vector(COST_KEYS))).ravel()
         cost_s = time.perf_counter() - t0
-        rows = self.gradients.jacobian(exp.x0, exp.p, exp.w, keys=METRIC_KEYS, threads=min(threads, len(METRIC_KEYS)))
-        total_s = time.perf_counter() - t0
+        if cost_only:
+            return {COST: cost[idx]}, cost_s
+        rows = gradients.jacobian(exp.x0, p, exp.w, keys=METRIC_KEYS, threads=min(threads, len(METRIC_KEYS)))
         grads = {k: rows[i, idx] for i, k in enumerate(METRIC_KEYS)}
         grads[EFFORT] = sum(grads[k] for k in EFFORT_KEYS)
         grads[COST] = cost[idx]
-        return MetricSensitivities(slots=tuple(slots), values=exp.p[idx].copy(), metrics=self.metric_values(),
-                                   gradients=grads, cost_gradient_s=cost_s, gradient_s=total_s)
+        return grads, cost_s
 
-    def trajectory_sensitivities(self, slots: Sequence[str], threads: int = 1) -> TrajectorySensitivities:
-        """Forward-mode ``∂y(t)/∂p`` seeded with the unit vectors of ``slots``: one evaluation for all."""
-        exp, idx = self.experiment, self.slot_indices(slots)
-        k = len(idx)
-        if k == 0:
+    def metric_sensitivities(self, slots: Sequence[str], threads: int = 1,
+                             cost_only: bool = False) -> MetricSensitivities:
+        """Reported gradients of every key of KEYS (only ``cost`` with ``cost_only``) with their verdicts."""
+        idx = self.slot_indices(slots)
+        keys = (COST,) if cost_only else KEYS
+        t0 = time.perf_counter()
+        exact, cost_s = self._raw(self.gradients, self.experiment.p, idx, threads, cost_only)
+        estimates: dict[str, dict[str, np.ndarray]] = {k: {EXACT: g} for k, g in exact.items()}
+        method: dict[str, object] = {"method": self.method}
+        if self.surrogate_gradients is None:
+            judged = {k: [exact_verdict(float(e)) for e in g] for k, g in exact.items()}
+        else:
+            wide, wide_s = self._raw(self.surrogate_gradients, self.surrogate_p(self.widths[0]), idx, threads, cost_only)
+            narrow, narrow_s = self._raw(self.surrogate_gradients, self.surrogate_p(self.widths[1]), idx, threads,
+                                         cost_only)
+            cost_s += wide_s + narrow_s
+            for k in keys:
+                estimates[k].update({f"{SMOOTHED}@{self.widths[0]:g}": wide[k], f"{SMOOTHED}@{self.widths[1]:g}": narrow[k]})
+            judged = {k: [judge(float(e), float(a), float(b), self.widths) for e, a, b in zip(exact[k], wide[k], narrow[k])]
+                      for k in keys}
+            probe = self._directional_secants(idx)
+            for k in keys:
+                judged[k] = self._arbitrated(k, judged[k], exact[k], narrow[k], probe, self.experiment.p[idx])
+            method.update({"smoothing": {"widths": list(self.widths), "reported_width": self.widths[1],
+                                         "agreement": AGREEMENT, "blowup": BLOWUP,
+                                         "surrogate": "|x| -> sqrt(x^2+d^2), sign(x) -> x/sqrt(x^2+d^2), "
+                                                      "sig^b(x) -> x (x^2+d^2)^((b-1)/2)"},
+                           "arbiter": {"step": ARBITER_STEP, "tolerance": ARBITER_TOLERANCE},
+                           "sweeps": {"cost": 3, "per_metric": 3}, "arbiter_forward_runs": 2})
+        total_s = time.perf_counter() - t0
+        grads = {k: np.array([v for v, _ in judged[k]]) for k in keys}
+        verdicts = {k: tuple(v for _, v in judged[k]) for k in keys}
+        exp = self.experiment
+        metrics = self.metric_values()
+        return MetricSensitivities(slots=tuple(slots), values=exp.p[idx].copy(),
+                                   metrics={k: metrics[k] for k in keys},
+                                   gradients=grads, cost_gradient_s=cost_s, gradient_s=total_s, verdicts=verdicts,
+                                   method=method, estimates=estimates)
+
+    def _directional_secants(self, idx: list[int]) -> Callable[[str, np.ndarray], float]:
+        """``(key, v) -> central secant of key along relative direction v`` of the unmodified loop (2 runs each)."""
+        exp = self.experiment
+
+        def secant(key: str, v: np.ndarray) -> float:
+            if not np.any(v):
+                return math.nan
+            plus, minus = exp.p.copy(), exp.p.copy()
+            plus[idx] += ARBITER_STEP * v
+            minus[idx] -= ARBITER_STEP * v
+            values = [self._values_at(q) for q in (plus, minus)]
+            return (values[0][key] - values[1][key]) / (2 * ARBITER_STEP)
+        return secant
+
+    def _values_at(self, p: np.ndarray) -> dict[str, float]:
+        exp = self.experiment
+        out = self.metrics.function(x0=exp.x0, p=p, w=exp.w)
+        flat = np.concatenate([np.asarray(out[m]).ravel() for m in METRICS])
+        values = {k: float(v) for k, v in zip(METRIC_KEYS, flat)}
+        values[EFFORT] = sum(values[k] for k in EFFORT_KEYS)
+        values[COST] = sum(values[k] for k in COST_KEYS)
+        return values
+
+    def _arbitrated(self, key: str, judged: list[tuple[float, Verdict]], exact: np.ndarray, narrow: np.ndarray,
+                    probe: Callable[[str, np.ndarray], float], p: np.ndarray) -> list[tuple[float, Verdict]]:
+        """Entries where a finite exact derivative and the surrogate disagree: decided by a directional secant."""
+        open_ = [j for j, (_, v) in enumerate(judged) if not v.ok and math.isfinite(exact[j]) and math.isfinite(narrow[j])
+                 and abs(exact[j]) <= BLOWUP * abs(narrow[j])]
+        if not open_:
+            return judged
+        mask = np.zeros(len(exact))
+        mask[open_] = 1.0
+        on = mask > 0
+        winner, note = arbitrate(np.where(on, exact, 0.0), np.where(on, narrow, 0.0), np.where(on, np.abs(p), 0.0), lambda v: probe(key, v))
+        out = list(judged)
+        for j in open_:
+            if winner is None:
+                out[j] = (math.nan, Verdict(UNRELIABLE, None, f"{judged[j][1].reason}; undecided by the {note}"))
+            else:
+                value = float(exact[j] if winner == EXACT else narrow[j])
+                out[j] = (value, Verdict(OK, winner, f"exact {exact[j]:.3g} vs surrogate {narrow[j]:.3g}: "
+                                                     f"{winner} chosen by the {note}"))
+        return out
+
+    def trajectory_sensitivities(self, slots: Sequence[str], threads: int = 1,
+                                 sources: Sequence[str] | None = None) -> TrajectorySensitivities:
+        """Forward-mode ``∂y(t)/∂p`` seeded with the unit vectors of ``slots``: one evaluation per model.
+
+        ``sources`` (default: all exact) says per slot which loop the curve comes from: the unmodified
+        one (``"exact"``) or the surrogate at the reported width (``"smoothed"``), as the verdict of the
+        slot's cost gradient says.  A curve that is not finite is NaN (not drawn)."""
+        exp = self.experiment
+        if not slots:
             raise ValueError("no slot to seed")
-        t0 = time.perf_counter()
-        f = trajectory_sensitivity_function(exp.simulation, k, min(threads, k))
-        build_s = time.perf_counter() - t0
-        S = np.zeros((exp.p.size, k))
-        S[idx, range(k)] = 1.0
-        t0 = time.perf_counter()
-        Y, dY = (np.asarray(v) for v in f(exp.x0, exp.p, exp.w, S))
-        run_s = time.perf_counter() - t0
-        n, scale = Y.shape[1], np.array([DISPLAY_SCALE[c] for c in TRACKED])[:, None]
-        derivative = scale * dY.reshape(len(TRACKED), k, n).transpose(1, 0, 2)
-        return TrajectorySensitivities(t=exp.simulation.horizon.grid, slots=tuple(slots), values=exp.p[idx].copy(),
-                                       nominal=scale * Y, derivative=derivative, forward_build_s=build_s,
-                                       forward_run_s=run_s)
-
+        sources = tuple(sources) if sources is not None else (EXACT,) * len(slots)
+        n = exp.simulation.horizon.steps + 1
+        derivative = np.full((len(slots), len(TRACKED), n), np.nan)
+        scale = np.array([DISPLAY_SCALE[c] for c in TRACKED])[:, None]
+        nominal, build_s, run_s = None, 0.0, 0.0
+        for source in (EXACT, SMOOTHED):
+            rows = [j for j, s in enumerate(sources) if s == source]
+            if not rows:
+                continue
+            target = exp if source == EXACT else self.surrogate
+            if target is None:
+                raise ValueError("smoothed curves need method = 'smoothed'")
+            p = exp.p if source == EXACT else self.surrogate_p(self.widths[1])
+            idx = self.slot_indices([slots[j] for j in rows])
+            t0 = time.perf_counter()
+            f = trajectory_sensitivity_function(target.simulation, len(idx), min(threads, len(idx)))
+            build_s += time.perf_counter() - t0
+            S = np.zeros((p.size, len(idx)))
+            S[idx, range(len(idx))] = 1.0
+            t0 = time.perf_counter()
+            Y, dY = (np.asarray(v) for v in f(exp.x0, p, exp.w, S))
+            run_s += time.perf_counter() - t0
+            if source == EXACT or nominal is None:
+                nominal = scale * Y
+            block = scale * dY.reshape(len(TRACKED), len(idx), n).transpose(1, 0, 2)
+            for r, j in enumerate(rows):
+                derivative[j] = block[r] if np.all(np.isfinite(block[r])) else np.nan
+        return TrajectorySensitivities(t=exp.simulation.horizon.grid, slots=tuple(slots),
+                                       values=exp.p[self.slot_indices(slots)].copy(), nominal=nominal,
+                                       derivative=derivative, forward_build_s=build_s, forward_run_s=run_s,
+                                       sources=sources)

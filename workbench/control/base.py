@@ -33,6 +33,7 @@ class ControlContext:
     gains: Mapping[str, ca.SX]
     ref: ca.SX  # (z_d, phi_d, theta_d, psi_d)
     ref_dot: ca.SX
+    smoothing: ca.SX | None = None  # width of the smoothed sign/|x|^b (control/primitives.py); None: nominal
 
     @property
     def y1(self) -> ca.SX:

@@ -65,10 +65,10 @@ class Ftdsc:
         drift, gain = ctx.drift_and_gain()
 
         e1 = y1 - ctx.ref
-        virtual = ctx.ref_dot - k["l"] * sig(e1, k["c"])
+        virtual = ctx.ref_dot - k["l"] * sig(e1, k["c"], ctx.smoothing)
         xf_dot = (virtual - xf) / k["tau"]
         e2 = y2 - xf
-        u = -(drift + dhat - xf_dot + k["eps"] * sig(e2, k["c"]) + e1) / gain
+        u = -(drift + dhat - xf_dot + k["eps"] * sig(e2, k["c"], ctx.smoothing) + e1) / gain
 
         innovation = y2 - zhat
         zhat_dot = dhat + 2 * k["omega"] * innovation + drift + gain * u

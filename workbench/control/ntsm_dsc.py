@@ -21,7 +21,7 @@ from workbench.control.base import (
     pair_specs,
     stacked,
 )
-from workbench.control.primitives import nts_slope, nts_term, sig
+from workbench.control.primitives import Width, magnitude, nts_slope, nts_term, sig, sign
 from workbench.model.parameters import FILTER_EXPONENT, POSITIVE, UNIT_OPEN, Condition, ParamSpec
 
 CHOSEN = "not given in the paper; mirrors the altitude value (studies/paper.toml)"
@@ -57,17 +57,18 @@ STATES = ChannelStates(
 )
 
 
-def filter_rhs(xf: ca.SX, varphi: ca.SX, target: ca.SX, lam_a: ca.SX, lam_b: ca.SX, p: ca.SX) -> tuple[ca.SX, ca.SX]:
+def filter_rhs(xf: ca.SX, varphi: ca.SX, target: ca.SX, lam_a: ca.SX, lam_b: ca.SX, p: ca.SX,
+               delta: Width = None) -> tuple[ca.SX, ca.SX]:
     """Finite-time filter (32)/(61): ``xf`` tracks ``target``, ``xf'`` its derivative; exponent ``2p - 1`` derived."""
     err = xf - target
-    return varphi - lam_a * sig(err, p), -lam_b * sig(err, 2 * p - 1)
+    return varphi - lam_a * sig(err, p, delta), -lam_b * sig(err, 2 * p - 1, delta)
 
 
 def eso_rhs(zhat: ca.SX, dhat: ca.SX, measured: ca.SX, known: ca.SX,
-            ra: ca.SX, rb: ca.SX, b: ca.SX, La: ca.SX, Lb: ca.SX) -> tuple[ca.SX, ca.SX]:
+            ra: ca.SX, rb: ca.SX, b: ca.SX, La: ca.SX, Lb: ca.SX, delta: Width = None) -> tuple[ca.SX, ca.SX]:
     """Finite-time ESO (20)/(56) of ``measured' = known + d``: ``zhat`` tracks ``measured``, ``dhat`` the disturbance."""
     err = zhat - measured
-    return dhat - ra * sig(err, b) - La * err + known, -rb * ca.sign(err) - Lb * err
+    return dhat - ra * sig(err, b, delta) - La * err + known, -rb * sign(err, delta) - Lb * err
 
 
 class NtsmDsc:
@@ -83,32 +84,33 @@ class NtsmDsc:
 
     def law(self, ctx: ControlContext, xc: ca.SX) -> ControlLaw:
         k = {p.key: stacked(ctx.gains, p.altitude, p.attitude) for p in PAIRS}
-        zeta, rho = ctx.gains["zeta"], ctx.gains["rho"]
+        zeta, rho, dl = ctx.gains["zeta"], ctx.gains["rho"], ctx.smoothing
         zhat, dhat, xf, varphi, ahat = STATES.split(xc)
         y1, y2 = ctx.y1, ctx.y2
         drift, gain = ctx.drift_and_gain()
 
         # ESO variable (15)/(51) from measured states and its model part (18)/(54)
-        s_meas = y2 + nts_term(y1, zeta, rho)
-        model = y2 * nts_slope(y1, zeta, rho) + drift  # A1 = f2 + drift
+        s_meas = y2 + nts_term(y1, zeta, rho, dl)
+        model = y2 * nts_slope(y1, zeta, rho, dl) + drift  # A1 = f2 + drift
         ztil = zhat - s_meas
 
         # virtual control (31)/(60) and finite-time filter (32)/(61)
         e1 = y1 - ctx.ref
         e1_dot = y2 - ctx.ref_dot
-        virtual = ctx.ref_dot - k["l"] * sig(e1, k["c"])
+        virtual = ctx.ref_dot - k["l"] * sig(e1, k["c"], dl)
         ferr = xf - virtual
-        xf_dot, varphi_dot = filter_rhs(xf, varphi, virtual, k["lam_a"], k["lam_b"], k["p"])
+        xf_dot, varphi_dot = filter_rhs(xf, varphi, virtual, k["lam_a"], k["lam_b"], k["p"], dl)
 
         # sliding variable (35)/(63), f2' (38)/(66), control law (36)/(64)
-        s = y2 - xf + nts_term(e1, zeta, rho)
-        f2_prime = e1_dot * nts_slope(e1, zeta, rho)
-        bracket = drift + dhat - xf_dot + f2_prime + k["eps"] * sig(s, k["c"]) + e1 + ahat * ca.sign(s)
+        s = y2 - xf + nts_term(e1, zeta, rho, dl)
+        f2_prime = e1_dot * nts_slope(e1, zeta, rho, dl)
+        bracket = drift + dhat - xf_dot + f2_prime + k["eps"] * sig(s, k["c"], dl) + e1 + ahat * sign(s, dl)
         u = -bracket / gain
 
         # ESO (20)/(56) and adaptive law (37)/(65)
-        zhat_dot, dhat_dot = eso_rhs(zhat, dhat, s_meas, model + gain * u, k["ra"], k["rb"], k["b"], k["La"], k["Lb"])
-        ahat_dot = k["m"] * ca.fabs(s) - k["n"] * ahat
+        zhat_dot, dhat_dot = eso_rhs(zhat, dhat, s_meas, model + gain * u, k["ra"], k["rb"], k["b"], k["La"], k["Lb"],
+                                     dl)
+        ahat_dot = k["m"] * magnitude(s, dl) - k["n"] * ahat
 
         signals = {
             ESTIMATE: dhat, SLIDING: s, "eso_err": ztil, "virtual": virtual,

@@ -1,4 +1,4 @@
-"""Guarded nonsmooth primitives and the nonsingular terminal term G(e).
+"""Guarded nonsmooth primitives, the nonsingular terminal term G(e) and their smoothed surrogates.
 
 ``|x|^b`` with ``b < 1`` has an infinite derivative in ``x`` and a NaN
 derivative in ``b`` (``0 * log 0``) at ``x = 0``, and controller arguments
@@ -6,15 +6,33 @@ are exactly 0 at t = 0.  The guarded forms below keep every value (``|0|^b = 0``
 elsewhere ``exp(b log|x|)``, within ``|b log|x|| + 2`` ulps of ``|x|**b``) and select
 a zero derivative branch at exactly ``x = 0``, so every gradient with respect to
 gains stays finite.
+
+Smoothing (issue 11).  Every primitive takes an optional width ``delta`` (an SX entry of ``p``,
+the ``numerics`` group of a smoothed :class:`~workbench.model.closed_loop.ClosedLoop`).  With
+``delta = None`` the expression is the nominal one, unchanged.  With a width:
+
+- ``|x|     -> sqrt(x^2 + delta^2)``
+- ``sign(x) -> x / sqrt(x^2 + delta^2)``
+- ``sig^b(x) = |x|^b sign(x) -> x (x^2 + delta^2)^((b - 1)/2)``: 0 at 0, slope ``delta^(b-1)`` there
+  instead of infinite, and within a relative ``(1 - b) delta^2 / (2 x^2)`` of ``sig^b`` for ``|x| >> delta``.
+
+The smoothed loop is built only for sensitivities and refinement; what it is measured against
+is the unmodified loop (``workbench/analysis/sensitivity.py``).
 """
 
 from __future__ import annotations
 
 import casadi as ca
 
+Width = ca.SX | None
+
 
 def abs_pow(x: ca.SX, b: ca.SX | float) -> ca.SX:
-    """``|x|^b`` for ``b >= 0``, with finite derivatives at ``x = 0``."""
+    """``|x|^b`` for ``b >= 0``, with finite derivatives at ``x = 0``.
+
+    >>> float(ca.evalf(abs_pow(ca.SX(-4.0), 0.5)))
+    2.0
+    """
     a = ca.fabs(x)
     nonzero = a > 0
     base = ca.if_else(nonzero, a, 1.0)
@@ -23,29 +41,60 @@ def abs_pow(x: ca.SX, b: ca.SX | float) -> ca.SX:
     return ca.if_else(nonzero, ca.exp(b * ca.log(base)), 0.0)
 
 
-def sig(x: ca.SX, b: ca.SX | float) -> ca.SX:
-    """``sig^b(x) = |x|^b sign(x)`` with ``sign(0) = 0`` (paper's notation)."""
-    return abs_pow(x, b) * ca.sign(x)
+def magnitude(x: ca.SX, delta: Width = None) -> ca.SX:
+    """``|x|``, or ``sqrt(x^2 + delta^2)`` with a smoothing width.
+
+    >>> float(ca.evalf(magnitude(ca.SX(3.0), ca.SX(4.0))))
+    5.0
+    """
+    return ca.fabs(x) if delta is None else ca.sqrt(x * x + delta * delta)
 
 
-def nts_term(e: ca.SX, zeta: ca.SX, rho: ca.SX) -> ca.SX:
+def sign(x: ca.SX, delta: Width = None) -> ca.SX:
+    """``sign(x)`` (``sign(0) = 0``), or ``x / sqrt(x^2 + delta^2)`` with a smoothing width.
+
+    >>> float(ca.evalf(sign(ca.SX(3.0), ca.SX(4.0))))
+    0.6
+    """
+    return ca.sign(x) if delta is None else x / magnitude(x, delta)
+
+
+def sig(x: ca.SX, b: ca.SX | float, delta: Width = None) -> ca.SX:
+    """``sig^b(x) = |x|^b sign(x)`` with ``sign(0) = 0`` (paper's notation); smoothed with a width.
+
+    >>> float(ca.evalf(sig(ca.SX(-4.0), 0.5)))
+    -2.0
+    """
+    if delta is None:
+        return abs_pow(x, b) * ca.sign(x)
+    return x * ca.exp((b - 1) / 2 * ca.log(x * x + delta * delta))
+
+
+def nts_term(e: ca.SX, zeta: ca.SX, rho: ca.SX, delta: Width = None) -> ca.SX:
     """G(e) = 2 zeta sqrt(rho + |atan e|) (1 + e^2) sign(e), the term of (15), (35), (51), (63).
 
     Reading of NOTES.md: the printed ``2ζ√ρ + |arctan e|`` is taken as
     ``2ζ√(ρ + |arctan e|)``, the form consistent with (17), (38).
+
+    >>> float(ca.evalf(nts_term(ca.SX(0.0), 1.0, 1.0)))
+    0.0
     """
-    return 2 * zeta * ca.sqrt(rho + ca.fabs(ca.atan(e))) * (1 + e**2) * ca.sign(e)
+    return 2 * zeta * ca.sqrt(rho + magnitude(ca.atan(e), delta)) * (1 + e**2) * sign(e, delta)
 
 
-def nts_slope(e: ca.SX, zeta: ca.SX, rho: ca.SX) -> ca.SX:
+def nts_slope(e: ca.SX, zeta: ca.SX, rho: ca.SX, delta: Width = None) -> ca.SX:
     """dG/de at every entry of ``e``, by CasADi AD of :func:`nts_term` (never typed in by hand).
 
     f2 of (17)/(53) is ``x2 * dG/de(x1)``, f2' of (38)/(66) is ``edot * dG/de(e)``.
     At ``e = 0`` AD gives 0, the value the paper assigns there.
+
+    >>> float(ca.evalf(nts_slope(ca.SX(0.0), 1.0, 1.0)))
+    0.0
     """
     n = e.numel()
-    es, zs, rs = ca.SX.sym("e", n), ca.SX.sym("zeta"), ca.SX.sym("rho")
-    slope = ca.diag(ca.jacobian(nts_term(es, zs, rs), es))
-    f = ca.Function("dG_de", [es, zs, rs], [slope], ["e", "zeta", "rho"], ["dG_de"])
+    es, zs, rs, ds = ca.SX.sym("e", n), ca.SX.sym("zeta"), ca.SX.sym("rho"), ca.SX.sym("delta")
+    width = None if delta is None else ds
+    slope = ca.diag(ca.jacobian(nts_term(es, zs, rs, width), es))
+    f = ca.Function("dG_de", [es, zs, rs, ds], [slope], ["e", "zeta", "rho", "delta"], ["dG_de"])
     assert not f.has_free()
-    return f(e, zeta, rho)
+    return f(e, zeta, rho, 0.0 if delta is None else delta)

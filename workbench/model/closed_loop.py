@@ -14,7 +14,7 @@ import casadi as ca
 import numpy as np
 
 from workbench.control.base import ESTIMATE, SLIDING, ControlContext, Controller
-from workbench.model.parameters import ParameterLayout
+from workbench.model.parameters import POSITIVE, ParameterLayout, ParamSpec
 from workbench.model.plant import (
     CONTROL_NAMES,
     DISTURBANCE_NAMES,
@@ -50,6 +50,16 @@ class Scenario:
         return ca.jacobian(self.reference, self.t)
 
 
+# The "numerics" group of p, present only in the smoothed loop (issue 11, docs/core.md section 2):
+# the width of the smoothed sign / |x|^b of control/primitives.py, in the units of each argument.
+# The default is measured in workbench/analysis/sensitivity.py (SMOOTHING_WIDTH).
+SMOOTHING_WIDTH_DEFAULT = 1e-3
+SMOOTHING_SPECS: tuple[ParamSpec, ...] = (
+    ParamSpec("delta", SMOOTHING_WIDTH_DEFAULT, "-", POSITIVE,
+              "smoothing width of sign and |x|^b in the sensitivity surrogate", "issue 11, control/primitives.py"),
+)
+
+
 def channel_names(prefix: str) -> tuple[str, ...]:
     return tuple(f"{prefix}_{c}" for c in TRACKED)
 
@@ -60,6 +70,7 @@ class ClosedLoop:
 
     controller: Controller
     scenario: Scenario
+    smoothing: bool = False  # the surrogate with smoothed sign / |x|^b, width p["delta"] (sensitivities only)
     layout: ParameterLayout = field(init=False)
     state_names: tuple[str, ...] = field(init=False)
     signal_names: tuple[str, ...] = field(init=False)
@@ -68,7 +79,8 @@ class ClosedLoop:
 
     def __post_init__(self) -> None:
         ctrl, sc = self.controller, self.scenario
-        layout = ParameterLayout(ctrl.gain_specs + PLANT_SPECS, ctrl.conditions)
+        numerics = SMOOTHING_SPECS if self.smoothing else ()
+        layout = ParameterLayout(ctrl.gain_specs + PLANT_SPECS + numerics, ctrl.conditions)
         states = STATE_NAMES + ctrl.state_names
         t, w = sc.t, sc.w
         x = ca.SX.sym("x", len(states))
@@ -77,7 +89,8 @@ class ClosedLoop:
         pp = PlantParams.from_symbols(sym)
         xp, xc = x[: len(STATE_NAMES)], x[len(STATE_NAMES):]
         ctx = ControlContext(t=t, plant=PlantState.split(xp), pp=pp, gains=sym,
-                             ref=sc.reference, ref_dot=sc.reference_dot)
+                             ref=sc.reference, ref_dot=sc.reference_dot,
+                             smoothing=sym["delta"] if self.smoothing else None)
         law = ctrl.law(ctx, xc)
         d = sc.disturbance
         xdot = ca.vertcat(plant_rhs(xp, law.u, pp, d), law.state_dot)

@@ -1,0 +1,213 @@
+"""The measured account of the reported gradients (issue 11): a corpus of studies, every controller
+gain, the reported value and its verdict against central secants of the *unmodified* loop.
+
+Per study: the three estimates (exact, surrogate at both widths), the reported value, and the
+central secants at relative steps ``SECANT_STEPS``.  Summaries: the share of gains reported, the
+share within ``FLOOR_TOLERANCE`` of the 0.5 % secant among the gains whose two secants agree within
+``SECANTS_AGREE`` (the issue's floor), the worst error of a reported number against the nearer
+secant, the median bias of each estimate alone, and the cost of the reported cost gradient in
+forward runs (wall time of its sweeps / one forward run).
+
+>>> # audit_corpus(CORPUS[:1]).cases[0].summary()["share_reported"]
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from workbench.analysis.sensitivity import (
+    COST,
+    COST_KEYS,
+    EXACT,
+    SMOOTHED,
+    MetricSensitivities,
+    SensitivityAnalysis,
+    reported_slots,
+)
+from workbench.study.build import build_experiment
+from workbench.study.schema import SimulationSpec, load_study
+
+SECANT_STEPS: tuple[float, float] = (0.005, 0.02)  # relative steps of the central secants (issue 11)
+SECANTS_AGREE = 0.10  # the floor counts the gains whose two secants agree within this (issue 11)
+FLOOR_TOLERANCE = 0.25  # a reported gradient within this of the secant (issue 11)
+FLOOR_SHARE = 0.90  # the issue's floor for that share
+
+
+@dataclass(frozen=True)
+class AuditCase:
+    """One study of the corpus: a file, an optional horizon override, the role (controller / baseline)."""
+
+    path: str
+    duration: float | None = None
+    role: str = "controller"
+    why: str = ""
+
+    @property
+    def label(self) -> str:
+        tail = "" if self.duration is None else f" ({self.duration:g} s)"
+        role = "" if self.role == "controller" else f" [{self.role}]"
+        return f"{Path(self.path).stem}{tail}{role}"
+
+
+CORPUS: tuple[AuditCase, ...] = (
+    AuditCase("studies/sensitivity/setpoint.toml", why="issue 11's table: steps from rest, printed gains"),
+    AuditCase("studies/sensitivity/setpoint-damped.toml", why="no altitude limit cycle: every channel converges"),
+    AuditCase("studies/sensitivity/setpoint-all-axes.toml", why="steps on all four channels"),
+    AuditCase("studies/sensitivity/setpoint-large-disturbance.toml", why="5x the §4.1 disturbances"),
+    AuditCase("studies/paper.toml", 10.0, why="the paper's sinusoids, tilted start"),
+    AuditCase("studies/paper.toml", why="the printed-gains altitude limit cycle over 30 s"),
+    AuditCase("studies/sensitivity/setpoint.toml", role="baseline", why="FTDSC baseline (sig^c only)"),
+)
+
+
+def relative(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``|a - b| / |b|`` (inf where b = 0 and a != b)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = np.abs(a - b) / np.abs(b)
+    return np.where(a == b, 0.0, out)
+
+
+@dataclass(frozen=True)
+class CaseAudit:
+    case: AuditCase
+    cost: float
+    sensitivities: MetricSensitivities
+    secants: np.ndarray  # slots x len(SECANT_STEPS)
+    forward_run_s: float
+
+    def summary(self) -> dict[str, object]:
+        """The case's numbers (see the module docstring)."""
+        ms, sec = self.sensitivities, self.secants
+        g = ms.gradients[COST]
+        reported = np.isfinite(g)
+        agree = relative(sec[:, 0], sec[:, 1]) <= SECANTS_AGREE
+        within = relative(g, sec[:, 0]) <= FLOOR_TOLERANCE
+        nearer = np.minimum(relative(g, sec[:, 0]), relative(g, sec[:, 1]))
+        worst = float(np.max(nearer[reported])) if reported.any() else 0.0
+        bias = {name: float(np.median(relative(est, sec[:, 0])[agree])) if agree.any() else None
+                for name, est in ms.estimates[COST].items()}
+        alone = {name: float(np.mean(relative(est, sec[:, 0])[agree] <= FLOOR_TOLERANCE)) if agree.any() else None
+                 for name, est in ms.estimates[COST].items()}
+        return {"study": self.case.label, "why": self.case.why, "cost": self.cost, "gains": len(ms.slots),
+                "reported": int(reported.sum()), "share_reported": float(reported.mean()),
+                "secants_agree": int(agree.sum()),
+                "floor_share": float(np.mean(within[agree])) if agree.any() else None,
+                "worst_error": worst,
+                "wrong": [ms.slots[j] for j in np.nonzero(reported & (nearer > FLOOR_TOLERANCE))[0]],
+                "median_bias_alone": bias, "floor_share_alone": alone,
+                "cost_gradient_forward_runs": ms.cost_gradient_s / self.forward_run_s}
+
+    def rows(self) -> list[dict[str, object]]:
+        ms = self.sensitivities
+        return [{"gain": s, "value": float(ms.values[j]),
+                 **{name: float(est[j]) for name, est in ms.estimates[COST].items()},
+                 "reported": None if not np.isfinite(ms.gradients[COST][j]) else float(ms.gradients[COST][j]),
+                 "verdict": ms.verdicts[COST][j].record(),
+                 **{f"secant {h:.1%}": float(self.secants[j, i]) for i, h in enumerate(SECANT_STEPS)}}
+                for j, s in enumerate(ms.slots)]
+
+
+def central_secants(analysis: SensitivityAnalysis, slots: Sequence[str], steps: Sequence[float] = SECANT_STEPS,
+                    threads: int = 1) -> np.ndarray:
+    """Central secants of the unmodified loop's cost (Σ RMSE) at relative ``steps``: one batched map."""
+    exp = analysis.experiment
+    idx = analysis.slot_indices(slots)
+    cols = []
+    for j in idx:
+        for h in steps:
+            for sign in (1.0, -1.0):
+                p = exp.p.copy()
+                p[j] += sign * h * abs(exp.p[j])
+                cols.append(p)
+    P = np.column_stack(cols)
+    f = analysis.metrics.function.map(P.shape[1], "thread", threads) if threads > 1 else analysis.metrics.function.map(P.shape[1])
+    rmse = np.asarray(f(exp.x0, P, np.tile(exp.w[:, None], (1, P.shape[1])))[0])
+    J = rmse[[k for k in range(4)], :].sum(axis=0).reshape(len(idx), len(steps), 2)
+    h = np.array([[s * abs(exp.p[j]) for s in steps] for j in idx])
+    return (J[:, :, 0] - J[:, :, 1]) / (2 * h)
+
+
+def audit_case(case: AuditCase, threads: int = 1, root: Path = Path(".")) -> CaseAudit:
+    """Build the case, its reported cost gradient (3 sweeps) and the secants of the unmodified loop."""
+    study = load_study(root / case.path)
+    if case.duration is not None:
+        study = dataclasses.replace(study, simulation=SimulationSpec(case.duration, study.simulation.dt))
+    exp = build_experiment(study, role=case.role)
+    analysis = SensitivityAnalysis(exp)
+    slots = reported_slots(exp)
+    ms = analysis.metric_sensitivities(slots, threads=threads, cost_only=True)
+    t0 = time.perf_counter()
+    analysis.metrics.function(exp.x0, exp.p, exp.w)
+    forward_s = time.perf_counter() - t0
+    assert len(COST_KEYS) == 4
+    return CaseAudit(case, ms.metrics[COST], ms, central_secants(analysis, slots, threads=threads), forward_s)
+
+
+@dataclass(frozen=True)
+class CorpusAudit:
+    cases: tuple[CaseAudit, ...]
+
+    def summary(self) -> dict[str, object]:
+        rows = [c.summary() for c in self.cases]
+        return {"cases": len(rows), "share_reported": float(np.mean([r["share_reported"] for r in rows])),
+                "floor_share_min": min(r["floor_share"] for r in rows if r["floor_share"] is not None),
+                "worst_error": max(r["worst_error"] for r in rows),
+                "wrong": sum(len(r["wrong"]) for r in rows),
+                "cost_gradient_forward_runs_median": float(np.median([r["cost_gradient_forward_runs"] for r in rows]))}
+
+
+def audit_corpus(corpus: Sequence[AuditCase] = CORPUS, threads: int = 1, root: Path = Path(".")) -> CorpusAudit:
+    """Every case of ``corpus``."""
+    return CorpusAudit(tuple(audit_case(c, threads, root) for c in corpus))
+
+
+def _fmt(x: object) -> str:
+    if x is None:
+        return "null"
+    if isinstance(x, float):
+        return f"{x:.4g}"
+    return str(x)
+
+
+def markdown(audit: CorpusAudit) -> str:
+    """The report page (reports/sensitivity/audit.md)."""
+    s = audit.summary()
+    lines = ["# Sensitivity audit: reported gradients against secants of the unmodified loop", "",
+             "Generated by `workbench sensitivity-audit`.  Method: `workbench/analysis/sensitivity.py` "
+             f"(exact derivative, surrogate at two widths, reported where two of them agree).  Secants: central, "
+             f"relative steps {', '.join(f'{h:.1%}' for h in SECANT_STEPS)}, of Σ RMSE of the unmodified loop.", "",
+             f"**Corpus**: {s['cases']} studies; share of gains reported {s['share_reported']:.0%}; "
+             f"floor share (reported within {FLOOR_TOLERANCE:.0%} of the 0.5 % secant, among gains whose secants agree "
+             f"within {SECANTS_AGREE:.0%}) at worst {s['floor_share_min']:.0%} (issue floor {FLOOR_SHARE:.0%}); "
+             f"worst error of a reported number against the nearer secant {s['worst_error']:.1%} "
+             f"({s['wrong']} reported numbers beyond {FLOOR_TOLERANCE:.0%}); cost gradient "
+             f"{s['cost_gradient_forward_runs_median']:.1f} forward runs (median; 3 sweeps).", "",
+             "| study | why | J | reported | secants agree | floor share | worst error | wrong | "
+             f"exact alone | {SMOOTHED} alone | forward runs |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for c in audit.cases:
+        r = c.summary()
+        alone = r["floor_share_alone"]
+        names = list(alone)
+        lines.append(f"| {r['study']} | {r['why']} | {r['cost']:.4g} | {r['reported']}/{r['gains']} | {r['secants_agree']} | "
+                     f"{_fmt(r['floor_share'])} | {r['worst_error']:.1%} | {', '.join(r['wrong']) or '-'} | "
+                     f"{_fmt(alone[names[0]])} | {_fmt(alone[names[-1]])} | {r['cost_gradient_forward_runs']:.1f} |")
+    lines += ["", f"'exact alone', '{SMOOTHED} alone': the floor share each estimate would have if reported everywhere.", ""]
+    for c in audit.cases:
+        rows = c.rows()
+        names = [k for k in rows[0] if k == EXACT or k.startswith(SMOOTHED)]
+        secs = [k for k in rows[0] if k.startswith("secant")]
+        lines += [f"## {c.case.label}", "", "| gain | value | " + " | ".join(names) + " | reported | " + " | ".join(secs)
+                  + " | verdict |", "|---" * (4 + len(names) + len(secs)) + "|"]
+        for r in rows:
+            v = r["verdict"]
+            lines.append(f"| {r['gain']} | {r['value']:.4g} | " + " | ".join(f"{r[n]:.4g}" for n in names)
+                         + f" | {_fmt(r['reported'])} | " + " | ".join(f"{r[n]:.4g}" for n in secs)
+                         + f" | {v['status']}{'' if v['source'] is None else ' (' + v['source'] + ')'}: {v['reason']} |")
+        lines.append("")
+    return "\n".join(lines)
