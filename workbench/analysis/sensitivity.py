@@ -75,7 +75,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -83,6 +83,7 @@ import numpy as np
 
 from workbench.analysis.gradients import METRIC_KEYS, MetricGradients
 from workbench.analysis.metrics import DISPLAY_SCALE, METRICS, TrackingMetrics
+from workbench.analysis.sensitivity_spec import EXACT, METHODS, SMOOTHED, SMOOTHING_WIDTHS
 from workbench.model.closed_loop import ClosedLoop
 from workbench.model.plant import PLANT_SPECS, TRACKED
 from workbench.simulation.rk4 import Simulation
@@ -97,20 +98,16 @@ KEYS: tuple[str, ...] = METRIC_KEYS + (EFFORT, COST)
 # time-series seeds: this many top gains of the cost, plus each channel's top RMSE gain (no panel stays empty)
 TIME_SERIES_COST_GAINS = 4
 
-EXACT, SMOOTHED = "exact", "smoothed"
-METHODS: tuple[str, ...] = (SMOOTHED, EXACT)
-# Smoothing widths of the surrogate (units of each smoothed argument: m, rad, and their rates):
-# measured over the corpus of reports/sensitivity/audit.md.  Wider than 3e-3 the surrogate's
-# bias against the 0.5 % / 2 % secants exceeds 25 % on the theta and phi gains of the set-point
-# study; narrower than 1e-4 the surrogate chatters in the altitude limit cycle (c1, lambda1, m1
-# drift by 30-90 %).  The reported value is the narrower width's.
-SMOOTHING_WIDTHS: tuple[float, float] = (1e-3, 3e-4)
 AGREEMENT = 0.10  # relative: two estimates "agree" within this
 BLOWUP = 10.0  # the exact derivative exceeds both smoothed ones by this factor: amplified at a kink
 OK, UNRELIABLE = "ok", "unreliable"
 # Relative step of the directional secant of the unmodified loop that arbitrates between the exact
 # derivative and the surrogate where they disagree: between the issue's 0.5 % and 2 % (2 forward runs).
 ARBITER_STEP = 0.01
+# Below this |elasticity| a 1 % change of the gain moves J by less than 1e-5 J: measured on the corpus
+# (reports/sensitivity/audit.md), at that level the 0.5 % and 2 % secants themselves differ by their
+# own size and every estimate that was off by > 25 % was below it.  Such entries are null ("negligible").
+NEGLIGIBLE_ELASTICITY = 1e-3
 ARBITER_TOLERANCE = 0.25  # the winner predicts the secant within this share of the two predictions' gap
 
 FD_NOTE = ("exact gradients are derivatives of the simulated (discrete) map; sign() and |x|^b (b<1) terms make "
@@ -211,28 +208,49 @@ def judge(exact: float, wide: float, narrow: float, widths: tuple[float, float] 
                                                "rough at the scale of the gain's resolution")
 
 
-def arbitrate(slots_exact: np.ndarray, smoothed: np.ndarray, values: np.ndarray,
-              secant: Callable[[np.ndarray], float]) -> tuple[str | None, str]:
-    """Which of the exact derivative and the surrogate the unmodified loop follows, where they disagree.
+def decide(exact: float, smoothed: float, measured: float) -> tuple[str | None, str]:
+    """Which prediction of a directional secant, the exact derivative's or the surrogate's, the
+    measured secant of the unmodified loop follows: the nearer one, if within ``ARBITER_TOLERANCE``
+    of the gap between the two predictions.  Returns the winner (or None) and a note.
 
-    The direction ``v_j = p_j sign(S_j - E_j)`` (relative steps, the two predictions as far apart as
-    possible) is probed by one central secant of step ``ARBITER_STEP``; the estimate whose prediction
-    ``v . g`` is nearer wins if it is within ``ARBITER_TOLERANCE`` of the gap.  Returns the winner
-    (``"exact"``, ``"smoothed"`` or None) and a note.
-
-    >>> arbitrate(np.array([1.0]), np.array([2.0]), np.array([1.0]), lambda v: 2.0)[0]
+    >>> decide(1.0, 2.0, 1.9)[0]
     'smoothed'
+    >>> decide(1.0, 2.0, 1.5)[0] is None
+    True
     """
-    v = values * np.sign(smoothed - slots_exact)
-    predicted = {EXACT: float(v @ slots_exact), SMOOTHED: float(v @ smoothed)}
-    measured = secant(v)
-    gap = abs(predicted[SMOOTHED] - predicted[EXACT])
+    predicted = {EXACT: exact, SMOOTHED: smoothed}
+    gap = abs(smoothed - exact)
+    note = (f"directional secant {measured:.4g} (step {ARBITER_STEP:g}); exact predicts {exact:.4g}, "
+            f"surrogate {smoothed:.4g}")
+    if not math.isfinite(measured):
+        return None, note
     winner = min(predicted, key=lambda k: abs(predicted[k] - measured))
-    note = (f"directional secant {measured:.4g} (step {ARBITER_STEP:g}); exact predicts {predicted[EXACT]:.4g}, "
-            f"surrogate {predicted[SMOOTHED]:.4g}")
-    if not math.isfinite(measured) or abs(predicted[winner] - measured) > ARBITER_TOLERANCE * gap:
+    if abs(predicted[winner] - measured) > ARBITER_TOLERANCE * gap:
         return None, note
     return winner, note
+
+
+def negligible(entry: tuple[float, Verdict], value: float, J: float) -> tuple[float, Verdict]:
+    """``entry`` unless its nonzero gradient has ``|p/J dJ/dp| < NEGLIGIBLE_ELASTICITY``: then null, say why.
+
+    >>> negligible((1e-6, Verdict(OK, EXACT, "")), 1.0, 1.0)[1].status
+    'unreliable'
+    """
+    g, verdict = entry
+    if not verdict.ok or g == 0.0 or J == 0.0 or abs(value * g / J) >= NEGLIGIBLE_ELASTICITY:
+        return entry
+    return math.nan, Verdict(UNRELIABLE, None, f"negligible: |elasticity| {abs(value * g / J):.1e} < "
+                                               f"{NEGLIGIBLE_ELASTICITY:g} (a 1 % change moves J by less than "
+                                               "its roughness at that scale); estimate was " + f"{g:.3g}")
+
+
+def _component(key: str, channel: str) -> str | None:
+    """The part of ``key`` that channel ``channel``'s gains move: ``rmse.theta`` of the cost for theta."""
+    if key == COST:
+        return f"rmse.{channel}"
+    if key == EFFORT:
+        return f"effort.{channel}"
+    return key if key.endswith(f".{channel}") else None
 
 
 def exact_verdict(exact: float) -> tuple[float, Verdict]:
@@ -434,14 +452,16 @@ class SensitivityAnalysis:
                 estimates[k].update({f"{SMOOTHED}@{self.widths[0]:g}": wide[k], f"{SMOOTHED}@{self.widths[1]:g}": narrow[k]})
             judged = {k: [judge(float(e), float(a), float(b), self.widths) for e, a, b in zip(exact[k], wide[k], narrow[k])]
                       for k in keys}
-            probe = self._directional_secants(idx)
+            self._arbitrate_all(keys, judged, exact, narrow, slots, idx)
+            values = self.metric_values()
             for k in keys:
-                judged[k] = self._arbitrated(k, judged[k], exact[k], narrow[k], probe, self.experiment.p[idx])
+                judged[k] = [negligible(v, float(p), values[k]) for v, p in zip(judged[k], self.experiment.p[idx])]
             method.update({"smoothing": {"widths": list(self.widths), "reported_width": self.widths[1],
                                          "agreement": AGREEMENT, "blowup": BLOWUP,
                                          "surrogate": "|x| -> sqrt(x^2+d^2), sign(x) -> x/sqrt(x^2+d^2), "
                                                       "sig^b(x) -> x (x^2+d^2)^((b-1)/2)"},
                            "arbiter": {"step": ARBITER_STEP, "tolerance": ARBITER_TOLERANCE},
+                           "negligible_elasticity": NEGLIGIBLE_ELASTICITY,
                            "sweeps": {"cost": 3, "per_metric": 3}, "arbiter_forward_runs": 2})
         total_s = time.perf_counter() - t0
         grads = {k: np.array([v for v, _ in judged[k]]) for k in keys}
@@ -453,19 +473,57 @@ class SensitivityAnalysis:
                                    gradients=grads, cost_gradient_s=cost_s, gradient_s=total_s, verdicts=verdicts,
                                    method=method, estimates=estimates)
 
-    def _directional_secants(self, idx: list[int]) -> Callable[[str, np.ndarray], float]:
-        """``(key, v) -> central secant of key along relative direction v`` of the unmodified loop (2 runs each)."""
-        exp = self.experiment
+    def channel_groups(self, slots: Sequence[str]) -> tuple[str | None, ...]:
+        """The tracked channel each slot acts on alone (None: shared by several, never probed).
 
-        def secant(key: str, v: np.ndarray) -> float:
-            if not np.any(v):
-                return math.nan
-            plus, minus = exp.p.copy(), exp.p.copy()
+        The attitude axes are decoupled from each other and from the altitude gains (an invariant
+        of (1), tests/test_gradients.py): ``name[axis]`` acts on its axis, the altitude twins of
+        the per-axis gains on z; zeta, rho and plant parameters act on several channels."""
+        altitude = {s.name for s in self.experiment.model.controller.gain_specs
+                    if not s.per_axis and s.description.startswith("altitude ")}
+        out: list[str | None] = []
+        for slot in slots:
+            base, _, axis = slot.partition("[")
+            out.append(axis.rstrip("]") if axis else ("z" if base in altitude else None))
+        return tuple(out)
+
+    def _arbitrate_all(self, keys: Sequence[str], judged: dict[str, list[tuple[float, Verdict]]],
+                       exact: Mapping[str, np.ndarray], narrow: Mapping[str, np.ndarray], slots: Sequence[str],
+                       idx: list[int]) -> None:
+        """Entries where a finite exact derivative and the surrogate disagree, decided per channel: one
+        probe direction over every channel's open entries, two runs of the unmodified loop per key, and
+        each channel judged by its own component of the key (``rmse.theta`` of the cost for theta gains)."""
+        groups = self.channel_groups(slots)
+        values = np.abs(self.experiment.p[idx])
+        for key in keys:
+            open_ = [j for j, (_, v) in enumerate(judged[key]) if not v.ok and groups[j] is not None
+                     and math.isfinite(exact[key][j]) and math.isfinite(narrow[key][j])
+                     and abs(exact[key][j]) <= BLOWUP * abs(narrow[key][j])]
+            if not open_:
+                continue
+            v = np.zeros(len(slots))
+            v[open_] = values[open_] * np.sign(narrow[key][open_] - exact[key][open_])
+            plus, minus = self.experiment.p.copy(), self.experiment.p.copy()
             plus[idx] += ARBITER_STEP * v
             minus[idx] -= ARBITER_STEP * v
-            values = [self._values_at(q) for q in (plus, minus)]
-            return (values[0][key] - values[1][key]) / (2 * ARBITER_STEP)
-        return secant
+            up, down = self._values_at(plus), self._values_at(minus)
+            for channel in sorted({groups[j] for j in open_}):
+                component = _component(key, channel)
+                members = [j for j in open_ if groups[j] == channel]
+                if component is None:
+                    continue
+                measured = (up[component] - down[component]) / (2 * ARBITER_STEP)
+                winner, note = decide(float(v[members] @ exact[key][members]), float(v[members] @ narrow[key][members]),
+                                      measured)
+                for j in members:
+                    if winner is None:
+                        judged[key][j] = (math.nan, Verdict(UNRELIABLE, None, f"{judged[key][j][1].reason}; "
+                                                                              f"undecided by the {channel} {note}"))
+                    else:
+                        value = float(exact[key][j] if winner == EXACT else narrow[key][j])
+                        judged[key][j] = (value, Verdict(OK, winner, f"exact {exact[key][j]:.3g} vs surrogate "
+                                                                     f"{narrow[key][j]:.3g}: {winner} chosen by the "
+                                                                     f"{channel} {note}"))
 
     def _values_at(self, p: np.ndarray) -> dict[str, float]:
         exp = self.experiment
@@ -475,27 +533,6 @@ class SensitivityAnalysis:
         values[EFFORT] = sum(values[k] for k in EFFORT_KEYS)
         values[COST] = sum(values[k] for k in COST_KEYS)
         return values
-
-    def _arbitrated(self, key: str, judged: list[tuple[float, Verdict]], exact: np.ndarray, narrow: np.ndarray,
-                    probe: Callable[[str, np.ndarray], float], p: np.ndarray) -> list[tuple[float, Verdict]]:
-        """Entries where a finite exact derivative and the surrogate disagree: decided by a directional secant."""
-        open_ = [j for j, (_, v) in enumerate(judged) if not v.ok and math.isfinite(exact[j]) and math.isfinite(narrow[j])
-                 and abs(exact[j]) <= BLOWUP * abs(narrow[j])]
-        if not open_:
-            return judged
-        mask = np.zeros(len(exact))
-        mask[open_] = 1.0
-        on = mask > 0
-        winner, note = arbitrate(np.where(on, exact, 0.0), np.where(on, narrow, 0.0), np.where(on, np.abs(p), 0.0), lambda v: probe(key, v))
-        out = list(judged)
-        for j in open_:
-            if winner is None:
-                out[j] = (math.nan, Verdict(UNRELIABLE, None, f"{judged[j][1].reason}; undecided by the {note}"))
-            else:
-                value = float(exact[j] if winner == EXACT else narrow[j])
-                out[j] = (value, Verdict(OK, winner, f"exact {exact[j]:.3g} vs surrogate {narrow[j]:.3g}: "
-                                                     f"{winner} chosen by the {note}"))
-        return out
 
     def trajectory_sensitivities(self, slots: Sequence[str], threads: int = 1,
                                  sources: Sequence[str] | None = None) -> TrajectorySensitivities:

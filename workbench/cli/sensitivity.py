@@ -1,5 +1,6 @@
-"""``workbench sensitivity STUDY``: exact gradients and elasticities of the metrics and the tuning cost
-with respect to every gain (reverse-mode AD), and forward-mode trajectory sensitivities of the top gains."""
+"""``workbench sensitivity STUDY``: gradients and elasticities of the metrics and the tuning cost with
+respect to every gain (reverse-mode AD of the unmodified and the smoothed loop, a verdict per entry),
+and forward-mode trajectory sensitivities of the top trustworthy gains."""
 
 from __future__ import annotations
 
@@ -16,8 +17,11 @@ import numpy as np
 from workbench.analysis.metrics import DISPLAY_UNIT
 from workbench.analysis.sensitivity import (
     COST,
+    COST_KEYS,
+    EXACT,
     FD_NOTE,
     KEYS,
+    METHODS,
     TIME_SERIES_COST_GAINS,
     MetricSensitivities,
     SensitivityAnalysis,
@@ -25,6 +29,7 @@ from workbench.analysis.sensitivity import (
     reported_slots,
     time_series_slots,
 )
+from workbench.analysis.sensitivity_spec import SensitivitySpec
 from workbench.cli.common import add_gains_argument, load_with_gains
 from workbench.errors import InputError
 from workbench.io import atomic_write_json
@@ -78,13 +83,17 @@ def record(ms: MetricSensitivities, ts: TrajectorySensitivities | None, timing: 
            study: Study, kind: str) -> dict[str, Any]:
     """The ``--json`` document (without provenance)."""
     nulls = [{"metric": k, "gain": s, "reason": r} for k, s, r in ms.undefined()]
+    verdicts = {k: {s: v.record() for s, v in zip(ms.slots, ms.verdicts[k])} for k in KEYS}
     peaks = {} if ts is None else {
         s: {c: float(np.max(np.abs(ts.scaled[j, i]))) for i, c in enumerate(TRACKED)} for j, s in enumerate(ts.slots)}
     return {
         "study": study.name,
         "controller": kind,
         "duration_s": study.simulation.duration,
+        "method": dict(ms.method),
         "gradients": _by_slot(ms, dict(ms.gradients)),
+        "verdicts": verdicts,
+        "trustworthy": {k: float(np.mean(np.isfinite(ms.gradients[k]))) for k in KEYS},
         "elasticities": _by_slot(ms, dict(ms.elasticities)),
         "metrics": {k: _number(ms.metrics[k]) for k in KEYS},
         "values": {s: float(v) for s, v in zip(ms.slots, ms.values)},
@@ -94,20 +103,32 @@ def record(ms: MetricSensitivities, ts: TrajectorySensitivities | None, timing: 
         "timing": timing,
         "notes": {"cost": "sum over channels of RMSE, z in m, angles in deg (weights 1 on rmse.z, rmse.phi, "
                           "rmse.theta, rmse.psi); effort = sum of effort.*",
-                  "elasticity": "p/J dJ/dp; null where J = 0 or p = 0",
+                  "elasticity": "p/J dJ/dp; null where J = 0, p = 0 or the gradient is null (unreliable)",
+                  "gradients": "null where the verdict is unreliable; verdicts[key][gain] = {status, source, reason}",
                   "null_elasticities": nulls,
                   "finite_differences": FD_NOTE},
     }
 
 
+def seed_sources(ms: MetricSensitivities, seeds: tuple[str, ...]) -> tuple[str, ...]:
+    """Per seed, the loop its curve comes from: the source of its first trustworthy verdict (cost, then rmse.*)."""
+    out = []
+    for s in seeds:
+        j = ms.slots.index(s)
+        sources = [ms.verdicts[k][j].source for k in (COST, *COST_KEYS) if ms.verdicts[k][j].ok]
+        out.append(sources[0] if sources else EXACT)
+    return tuple(out)
+
+
 def table(ms: MetricSensitivities, top: int) -> str:
     """Top ``top`` gains of the cost: rank, gain, value, gradient, elasticity."""
-    head = ["rank", "gain", "value", "dJ/dp", "elasticity"]
+    head = ["rank", "gain", "value", "dJ/dp", "elasticity", "source"]
     body = []
     for rank, (slot, e) in enumerate(ms.ranking(COST)[:top], start=1):
         j = ms.slots.index(slot)
-        body.append([str(rank), slot, f"{ms.values[j]:.6g}", f"{ms.gradients[COST][j]:+.4e}",
-                     "null" if e is None else f"{e:+.4e}"])
+        g, verdict = ms.gradients[COST][j], ms.verdicts[COST][j]
+        body.append([str(rank), slot, f"{ms.values[j]:.6g}", "null" if not math.isfinite(g) else f"{g:+.4e}",
+                     "null" if e is None else f"{e:+.4e}", verdict.source or "unreliable"])
     widths = [max(len(r[i]) for r in [head, *body]) for i in range(len(head))]
     fmt = "  ".join(f"{{:<{w}}}" if i == 1 else f"{{:>{w}}}" for i, w in enumerate(widths))
     return "\n".join(fmt.format(*r) for r in [head, *body])
@@ -115,7 +136,7 @@ def table(ms: MetricSensitivities, top: int) -> str:
 
 class Sensitivity:
     name = "sensitivity"
-    help = "exact gradients and elasticities of the metrics and the tuning cost w.r.t. every gain (AD)"
+    help = "gradients (with a verdict each) and elasticities of the metrics and the tuning cost w.r.t. every gain"
 
     def add_arguments(self, parser: argparse.ArgumentParser) -> None:
         parser.add_argument("study", type=Path, help="study file (TOML)")
@@ -126,12 +147,15 @@ class Sensitivity:
                             help=f"gains in the table and the tornado figures (default {DEFAULT_TOP})")
         add_gains_argument(parser)
         parser.add_argument("--duration", type=float, default=None, metavar="S", help="override the horizon (s)")
+        parser.add_argument("--method", choices=METHODS, default=None,
+                            help="smoothed (default; [sensitivity] method): verdict per entry | exact: the raw derivative")
 
     def run(self, args: argparse.Namespace) -> int:
         study = with_duration(load_with_gains(args), args.duration)
         t0 = time.perf_counter()
         exp = build_experiment(study)
-        analysis = SensitivityAnalysis(exp)
+        spec = study.sensitivity or SensitivitySpec()
+        analysis = SensitivityAnalysis(exp, method=args.method or spec.method, widths=spec.widths)
         build_s = time.perf_counter() - t0
         t0 = time.perf_counter()
         check_domain(exp.simulation.run(exp.x0, exp.p, exp.w))  # gradients of a diverged run mean nothing
@@ -142,7 +166,7 @@ class Sensitivity:
         threads = available_threads()
         ms = analysis.metric_sensitivities(slots, threads=threads)
         seeds = time_series_slots(ms, min(args.top, TIME_SERIES_COST_GAINS))
-        ts = analysis.trajectory_sensitivities(seeds, threads=threads) if seeds else None
+        ts = analysis.trajectory_sensitivities(seeds, threads=threads, sources=seed_sources(ms, seeds)) if seeds else None
         timing = {"build_s": build_s, "simulate_s": simulate_s, "gradient_s": ms.gradient_s,
                   "cost_gradient_s": ms.cost_gradient_s,
                   "forward_build_s": 0.0 if ts is None else ts.forward_build_s,
@@ -164,11 +188,15 @@ class Sensitivity:
         m = ms.metrics
         print(f"cost J = sum of RMSE = {m[COST]:.4f}  (z {m['rmse.z']:.4f} m, phi {m['rmse.phi']:.4f}, "
               f"theta {m['rmse.theta']:.4f}, psi {m['rmse.psi']:.4f} deg); effort = {m['effort']:.4f}")
-        print(f"top {top} sensitivities of the cost (elasticity = p/J dJ/dp, exact reverse-mode AD):")
+        print(f"top {top} trustworthy sensitivities of the cost (elasticity = p/J dJ/dp; method {ms.method['method']}):")
         print(table(ms, top))
-        undefined = ms.undefined()
+        unreliable = sum(int(np.sum(~np.isfinite(ms.gradients[k]))) for k in KEYS)
+        share = float(np.mean(np.isfinite(ms.gradients[COST])))
+        print(f"cost gradient: {share:.0%} of the gains trustworthy; {unreliable} gradient entries over all metrics "
+              "are null (unreliable, reason in the JSON verdicts)")
+        undefined = [u for u in ms.undefined() if not u[2].startswith("gradient unreliable")]
         if undefined:
-            print(f"{len(undefined)} elasticities are null (J = 0 or p = 0), listed in the JSON notes")
+            print(f"{len(undefined)} further elasticities are null (J = 0 or p = 0), listed in the JSON notes")
         if ts is not None:
             print(f"trajectory sensitivities (forward AD, {len(ts.slots)} directions): {', '.join(ts.slots)}")
         print(f"timing: build {timing['build_s']:.2f} s, gradients {timing['gradient_s']:.2f} s "

@@ -31,7 +31,7 @@ from workbench.tuning.report import (
     pareto_figure,
 )
 from workbench.tuning.space import SearchSpace
-from workbench.tuning.spec import TuningSpec, TuningSpecError
+from workbench.tuning.spec import MAX_REFINE_STARTS, TuningSpec, TuningSpecError
 from workbench.tuning.storage import fail_stale, open_storage
 
 DEFAULT_REPORTS = Path("reports/tune")
@@ -55,16 +55,26 @@ class Tune:
         parser.add_argument("--out", type=Path, default=None, help="report folder (default reports/tune/NAME)")
         parser.add_argument("--duration", type=float, default=None, help="override the horizon (s)")
         parser.add_argument("--json", type=Path, metavar="FILE", help="best value, best gains, trials by state, wall time")
+        parser.add_argument("--refine-only", action="store_true",
+                            help="no search: refine from the study's own gains (same as --trials 0)")
+        parser.add_argument("--multistart", type=int, default=None, metavar="K",
+                            help="refinement starts (default: [tuning] refine_starts)")
         add_gains_argument(parser)
 
     def run(self, args: argparse.Namespace) -> int:
         study = load_with_gains(args)
         if study.tuning is None:
             raise StudyError(study.path, "tuning", "missing section [tuning] (see README: Tuning)")
-        if args.workers < 1 or (args.trials is not None and args.trials < 1):
-            raise InputError("--workers and --trials must be >= 1")
-        spec = dataclasses.replace(study.tuning, **{k: v for k, v in (("trials", args.trials), ("seed", args.seed))
+        if args.workers < 1 or (args.trials is not None and args.trials < 0):
+            raise InputError("--workers must be >= 1 and --trials >= 0")
+        if args.multistart is not None and not 1 <= args.multistart <= MAX_REFINE_STARTS:
+            raise InputError(f"--multistart must be in [1, {MAX_REFINE_STARTS}], got {args.multistart}")
+        trials = 0 if args.refine_only else args.trials
+        spec = dataclasses.replace(study.tuning, **{k: v for k, v in (("trials", trials), ("seed", args.seed),
+                                                                      ("refine_starts", args.multistart))
                                                     if v is not None})
+        if spec.trials == 0 and (not spec.refine or spec.refine_iterations == 0):
+            raise InputError("--refine-only / trials = 0 needs refine = true and refine_iterations >= 1")
         if args.duration is not None:
             study = dataclasses.replace(study, simulation=SimulationSpec(args.duration, study.simulation.dt))
         name = args.study_name or study.name
@@ -145,6 +155,8 @@ class Tune:
         print(f"optuna study {name!r} on {storage}: trials {outcome.counts()}")
         print(f"cost: start {outcome.start_value}, best {outcome.best_value} ({outcome.wall_s:.1f} s)")
         if outcome.refine:
-            print(f"refinement: {outcome.refine['start_value']:.6g} -> {outcome.refine['end_value']:.6g} "
-                  f"in {outcome.refine['evaluations']} evaluations")
+            r = outcome.refine
+            end = "none" if r["end_value"] is None else f"{r['end_value']:.6g}"
+            print(f"refinement ({r.get('from', 'best trial')}, {len(r.get('starts', []))} start(s)): "
+                  f"{r['start_value']:.6g} -> {end} unsmoothed, in {r['evaluations']} evaluations; {r['message']}")
         print(f"tuned gains: {out / 'tuned-gains.toml'} (use with --gains); report: {out / 'index.html'}")

@@ -29,6 +29,9 @@ TIME_SERIES = "time_sensitivities.png"
 POSITIVE, NEGATIVE = "tab:red", "tab:blue"  # increasing the gain raises / lowers the metric
 
 NEGLIGIBLE = 1e-9  # a curve below this fraction of its panel's largest is round-off of a structural zero
+# A curve p·∂y/∂p above this multiple of max |y| is not a slope at the gain's scale but a tangent amplified
+# at a kink (issue 11: 1e61 on the set-point study); a 1 % gain change moving y by 100x its size is implausible.
+IMPLAUSIBLE = 1e4
 
 Bars = Sequence[tuple[str, float]]  # (gain, elasticity), largest |elasticity| first
 
@@ -92,23 +95,37 @@ def plot_time_series(ts: TrajectorySensitivities, path: Path) -> Path:
     """``p · ∂y/∂p`` of z, φ, θ, ψ over time, one curve per seeded gain (forward mode).
 
     A gain's curve is left out of a panel where it is zero up to round-off (per-axis gains act
-    on their own axis only); each gain keeps its colour across panels."""
+    on their own axis only) or not trustworthy (not finite, or larger than ``IMPLAUSIBLE`` times the
+    signal itself: the tangent amplified at a kink); each gain keeps its colour across panels.  A
+    panel with nothing to draw says so, without a legend."""
     fig, axes = plt.subplots(2, 2, figsize=FIGSIZE, sharex=True)
     fig.suptitle("Trajectory sensitivities p·∂y/∂p (change of y per relative change of the gain; forward AD)")
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for ax, (c, ch) in zip(axes.ravel(), enumerate(TRACKED)):
-        peaks = np.max(np.abs(ts.scaled[:, c, :]), axis=1)
-        shown = [j for j in range(len(ts.slots)) if peaks[j] > NEGLIGIBLE * max(float(peaks.max()), 1e-300)]
+        scaled = ts.scaled[:, c, :]
+        signal = max(float(np.max(np.abs(ts.nominal[c]))), 1e-12)
+        trusted = [j for j in range(len(ts.slots)) if np.all(np.isfinite(scaled[j]))
+                   and np.max(np.abs(scaled[j])) <= IMPLAUSIBLE * signal]
+        peaks = {j: float(np.max(np.abs(scaled[j]))) for j in trusted}
+        top = max(peaks.values(), default=0.0)
+        shown = [j for j in trusted if peaks[j] > NEGLIGIBLE * max(top, 1e-300)]
+        source = dict(zip(ts.slots, ts.sources or ("exact",) * len(ts.slots)))
         for j in shown:
-            ax.plot(ts.t, ts.scaled[j, c], lw=1.0, color=colours[j % len(colours)],
-                    label=f"{ts.slots[j]} = {ts.values[j]:.3g}")
-        if len(shown) < len(ts.slots):
-            ax.text(0.01, 0.01, f"{len(ts.slots) - len(shown)} gain(s) ≡ 0 here, not drawn", transform=ax.transAxes,
-                    fontsize=7, color="0.4", va="bottom")
+            ax.plot(ts.t, scaled[j], lw=1.0, color=colours[j % len(colours)],
+                    label=f"{ts.slots[j]} = {ts.values[j]:.3g} ({source[ts.slots[j]]})")
+        untrusted, zero = len(ts.slots) - len(trusted), len(trusted) - len(shown)
+        notes = ([f"{zero} gain(s) ≡ 0 here"] if zero else []) + ([f"{untrusted} not trustworthy"] if untrusted else [])
+        if notes:
+            ax.text(0.01, 0.01, ", ".join(notes) + ", not drawn", transform=ax.transAxes, fontsize=7, color="0.4",
+                    va="bottom")
+        if shown:
+            ax.legend(loc="best", fontsize=7)
+        else:
+            ax.text(0.5, 0.5, "nothing trustworthy to plot", ha="center", va="center", transform=ax.transAxes,
+                    fontsize=9, color="0.3")
         ax.axhline(0.0, color="k", lw=0.6)
         ax.set_ylabel(f"p·∂{SYMBOL[ch]}/∂p [{DISPLAY_UNIT[ch]}]")
         ax.grid(True, alpha=0.3)
-        ax.legend(loc="best", fontsize=7)
     for ax in axes[1]:
         ax.set_xlabel("t [s]")
     return _save(fig, path)

@@ -16,13 +16,14 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
+from workbench.analysis.sensitivity_spec import SensitivitySpec, SensitivitySpecError, parse_sensitivity
 from workbench.errors import InputError
 from workbench.model.parameters import suggest
 from workbench.model.plant import DISTURBANCE_NAMES, STATE_NAMES, TRACKED
 from workbench.tuning.spec import TuningSpec, TuningSpecError, parse_tuning
 
 SECTIONS = ("name", "description", "simulation", "initial", "reference", "disturbance", "plant", "controller",
-            "baseline", "montecarlo", "tuning")
+            "baseline", "montecarlo", "tuning", "sensitivity")
 MONTECARLO_FIELDS = ("runs", "seed", "disturbance")
 MAX_RUNS = 100_000
 SIMULATION_FIELDS = ("duration", "dt")
@@ -76,6 +77,7 @@ class Study:
     baseline: ControllerSpec | None = None
     montecarlo: MonteCarloSpec = field(default_factory=MonteCarloSpec)
     tuning: TuningSpec | None = None
+    sensitivity: SensitivitySpec | None = None  # [sensitivity] (issue 11); None: the defaults
     gains_file: str | None = None  # a --gains fragment merged over the study (its hash is in sha256)
 
     @property
@@ -130,7 +132,17 @@ def parse_study(data: Mapping[str, Any], path: str = "<study>", sha256: str = ""
         baseline=_controller(path, "baseline", data.get("baseline")) if "baseline" in data else None,
         montecarlo=_montecarlo(path, data.get("montecarlo")),
         tuning=_tuning(path, data.get("tuning")),
+        sensitivity=_sensitivity(path, data.get("sensitivity")),
     )
+
+
+def _sensitivity(path: str, value: Any) -> SensitivitySpec | None:
+    if value is None:
+        return None
+    try:
+        return parse_sensitivity(_table(path, "sensitivity", value))
+    except SensitivitySpecError as exc:
+        raise StudyError(path, exc.field, exc.rule) from None
 
 
 def _tuning(path: str, value: Any) -> TuningSpec | None:

@@ -20,7 +20,6 @@ from dataclasses import dataclass
 import numpy as np
 import optuna
 from optuna.trial import TrialState
-from scipy.optimize import minimize
 
 from workbench.model.parameters import ParameterError
 from workbench.tuning.objective import CostModel
@@ -174,43 +173,12 @@ class StopOnSigint:
             signal.signal(signal.SIGINT, self._previous)
 
 
-def refine(study: optuna.Study, cost: CostModel, space: SearchSpace, spec: TuningSpec) -> dict | None:
-    """Bounded quasi-Newton from the best trial on the exact gradient; every evaluation recorded."""
-    best = _best(study)
-    if best is None or spec.refine_iterations == 0 or not spec.refine or spec.multi_objective:
-        return None
-    grad_fn = cost.gradient_function(space)
-    dists = space.distributions()
-    draws = cost.draws
+def refine(study: optuna.Study, cost: CostModel, space: SearchSpace, spec: TuningSpec, own: bool = False) -> dict | None:
+    """Gradient refinement (``workbench/tuning/refine.py``): the smoothed surrogate's L-BFGS-B with a width
+    continuation, judged by the unsmoothed cost, from the best trial (or the study's gains with ``own``)."""
+    from workbench.tuning.refine import refine_study
 
-    def fun(theta: np.ndarray) -> tuple[float, np.ndarray]:
-        params = space.from_internal(theta)
-        values, grads = [], []
-        for k in range(draws.shape[1]):
-            v, g = grad_fn(np.array(list(space.to_internal(params))), draws[:, k])
-            values.append(float(v))
-            grads.append(np.asarray(g).ravel())
-        values_a = np.array(values)
-        if not np.all(np.isfinite(values_a)) or not all(np.all(np.isfinite(g)) for g in grads):
-            study.add_trial(optuna.trial.create_trial(params=params, distributions=dists, state=TrialState.FAIL,
-                                                      user_attrs={STAGE: "refine", FAIL_REASON: "non-finite"}))
-            return 1e30, np.zeros_like(theta)
-        idx = cost.selected(values_a)
-        ev = cost.evaluate(space.to_p(params)[:, None])[0]
-        if ev.value is None:
-            study.add_trial(optuna.trial.create_trial(params=params, distributions=dists, state=TrialState.FAIL,
-                                                      user_attrs={STAGE: "refine", FAIL_REASON: ev.reason}))
-            return 1e30, np.zeros_like(theta)
-        study.add_trial(optuna.trial.create_trial(params=params, distributions=dists, value=ev.value,
-                                                  user_attrs={STAGE: "refine"}))
-        return float(values_a[idx].mean()), np.mean([grads[i] for i in idx], axis=0)
-
-    theta0 = space.to_internal(best.params)
-    res = minimize(fun, theta0, jac=True, method="L-BFGS-B", bounds=space.internal_bounds(),
-                   options={"maxiter": spec.refine_iterations, "maxfun": 3 * spec.refine_iterations})
-    after = _best(study)
-    return {"start_value": best.values[0], "end_value": after.values[0] if after else None,
-            "iterations": int(res.nit), "evaluations": int(res.nfev), "message": str(res.message)}
+    return refine_study(study, cost, space, spec, own=own)
 
 
 def tune(study: optuna.Study, cost: CostModel, space: SearchSpace, spec: TuningSpec, workers: int,
@@ -222,8 +190,8 @@ def tune(study: optuna.Study, cost: CostModel, space: SearchSpace, spec: TuningS
         study.set_user_attr("start_value", start)
     refined, interrupted, ran = None, False, 0
     try:
-        ran = global_search(study, cost, space, spec, workers, progress, heartbeat)
-        refined = refine(study, cost, space, spec)
+        ran = global_search(study, cost, space, spec, workers, progress, heartbeat) if spec.trials > 0 else 0
+        refined = refine(study, cost, space, spec, own=spec.trials == 0)
     except KeyboardInterrupt:
         interrupted = True
     best = _best(study)

@@ -10,8 +10,9 @@ weights = { z = 1.0, phi = 1.0, theta = 1.0, psi = 1.0 }
 effort_weight = 0.0       # + weight * sum of effort.* (RMS control about hover)
 chatter_weight = 0.0      # + weight * sum of chatter.* (control total variation per s)
 multi_objective = false   # nsga2: Pareto front of (tracking cost, effort)
-refine = true             # gradient refinement from the best trial (L-BFGS-B, exact gradient)
-refine_iterations = 20
+refine = true             # gradient refinement from the best trial (L-BFGS-B, smoothed surrogate; tuning/refine.py)
+refine_iterations = 20    # per smoothing width; trials = 0: refinement only, from the study's own gains
+refine_starts = 1         # multi-start: the best trial, then the next best distinct trials, then random points
 holdout = 20              # held-out Monte Carlo draws for the before/after report
 [tuning.gains]            # name = { low, high, log } ; per-axis: "c2" (all axes) or "c2[phi]"
 eps = { low = 0.05, high = 5.0, log = true }
@@ -36,11 +37,12 @@ from workbench.model.plant import TRACKED
 SAMPLERS = ("tpe", "cmaes", "nsga2", "random")
 OBJECTIVES = ("rmse", "mae")
 FIELDS = ("trials", "seed", "sampler", "objective", "weights", "effort_weight", "chatter_weight",
-          "multi_objective", "refine", "refine_iterations", "holdout", "gains", "robust")
+          "multi_objective", "refine", "refine_iterations", "refine_starts", "holdout", "gains", "robust")
 RANGE_FIELDS = ("low", "high", "log")
 RATIO_FIELDS = ("ratio",)
 ROBUST_FIELDS = ("draws", "statistic")
 MAX_TRIALS = 1_000_000
+MAX_REFINE_STARTS = 100
 _CVAR = re.compile(r"^cvar(0\.\d+)$")
 
 
@@ -83,6 +85,7 @@ class TuningSpec:
     multi_objective: bool = False
     refine: bool = True
     refine_iterations: int = 20
+    refine_starts: int = 1
     holdout: int = 20
     robust: RobustSpec | None = None
 
@@ -170,7 +173,7 @@ def parse_tuning(table: Mapping[str, Any]) -> TuningSpec:
         raise TuningSpecError("tuning.sampler", "multi_objective needs nsga2 (or tpe / random)")
     return TuningSpec(
         gains=tuple(_range(k, v) for k, v in gains.items()),
-        trials=_int("tuning.trials", table.get("trials", 100), 1, MAX_TRIALS),
+        trials=_int("tuning.trials", table.get("trials", 100), 0, MAX_TRIALS),
         seed=_int("tuning.seed", table.get("seed", 0), 0, 2**32 - 1),
         sampler=sampler,
         objective=_choice("tuning.objective", table.get("objective", "rmse"), OBJECTIVES),
@@ -180,6 +183,7 @@ def parse_tuning(table: Mapping[str, Any]) -> TuningSpec:
         multi_objective=multi,
         refine=_bool("tuning.refine", table.get("refine", True)),
         refine_iterations=_int("tuning.refine_iterations", table.get("refine_iterations", 20), 0, 10_000),
+        refine_starts=_int("tuning.refine_starts", table.get("refine_starts", 1), 1, MAX_REFINE_STARTS),
         holdout=_int("tuning.holdout", table.get("holdout", 20), 0, 10_000),
         robust=robust,
     )

@@ -1,0 +1,164 @@
+"""Issue 11: reported gradients where the finite-time terms sit at their kinks, checked against
+central secants of the *unmodified* loop (plain simulations, independent of any derivative code),
+and refinement on a set-point study.
+
+Horizons are short (4 s: the set-point transients are over and the ESO / filter errors sit at
+round-off by 2-3 s, which is where the exact derivative overflows)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import optuna
+import pytest
+from conftest import ROOT, shortened
+
+from workbench.analysis.sensitivity import (
+    COST,
+    EXACT,
+    SMOOTHED,
+    SensitivityAnalysis,
+    decide,
+    judge,
+    reported_slots,
+)
+from workbench.analysis.sensitivity_audit import FLOOR_TOLERANCE, SECANTS_AGREE, central_secants, relative
+from workbench.analysis.sensitivity_spec import SensitivitySpecError, parse_sensitivity
+from workbench.study.build import build_experiment
+from workbench.study.schema import load_study
+from workbench.tuning.objective import CostModel
+from workbench.tuning.refine import SurrogateCost, params_of, refine_from
+from workbench.tuning.space import SearchSpace
+
+CORPUS = ROOT / "studies" / "sensitivity"
+KINK_DURATION = 4.0  # s
+SETPOINT_CASES = ("setpoint.toml", "setpoint-damped.toml")
+# at least this share of the gains whose two secants agree must be reported (the rest null with a reason)
+MIN_REPORTED_OF_AGREEING = 0.5
+
+
+def _analysis(name: str, duration: float = KINK_DURATION) -> SensitivityAnalysis:
+    return SensitivityAnalysis(build_experiment(shortened(load_study(CORPUS / name), duration)))
+
+
+@pytest.fixture(scope="module", params=SETPOINT_CASES)
+def kink_case(request):
+    analysis = _analysis(request.param)
+    slots = reported_slots(analysis.experiment)
+    ms = analysis.metric_sensitivities(slots, cost_only=True)
+    return request.param, analysis, ms, central_secants(analysis, slots)
+
+
+def test_exact_derivative_overflows_on_the_set_point_study(kink_case):
+    """The premise: some exact derivative is not finite or absurdly large where the errors sit at round-off."""
+    _, _, ms, secants = kink_case
+    exact = ms.estimates[COST][EXACT]
+    absurd = ~np.isfinite(exact) | (np.abs(exact) > 1e6 * np.max(np.abs(secants)))
+    assert absurd.any(), "expected the exact derivative to blow up at the kinks"
+
+
+def test_reported_gradients_match_secants_or_are_null_with_a_reason(kink_case):
+    name, _, ms, secants = kink_case
+    g = ms.gradients[COST]
+    wrong = []
+    for j, slot in enumerate(ms.slots):
+        verdict = ms.verdicts[COST][j]
+        if math.isfinite(g[j]):
+            assert verdict.ok and verdict.source in (EXACT, SMOOTHED)
+            err = min(relative(g[j:j + 1], secants[j:j + 1, 0])[0], relative(g[j:j + 1], secants[j:j + 1, 1])[0])
+            if err > FLOOR_TOLERANCE:
+                wrong.append(f"{slot}: reported {g[j]:.4g}, secants {secants[j, 0]:.4g} / {secants[j, 1]:.4g}")
+        else:
+            assert not verdict.ok and verdict.reason and "J = 0" not in verdict.reason
+    assert not wrong, f"{name}: finite numbers off the secants by > {FLOOR_TOLERANCE:.0%}: {wrong}"
+    agree = relative(secants[:, 0], secants[:, 1]) <= SECANTS_AGREE
+    reported = np.isfinite(g) & agree
+    assert reported.sum() >= MIN_REPORTED_OF_AGREEING * agree.sum(), (
+        f"{name}: only {reported.sum()} of {agree.sum()} gains with agreeing secants reported")
+
+
+def test_elasticity_of_a_null_gradient_gives_the_verdict_as_reason(kink_case):
+    _, _, ms, _ = kink_case
+    reasons = {(k, s): r for k, s, r in ms.undefined()}
+    for j, slot in enumerate(ms.slots):
+        if not math.isfinite(ms.gradients[COST][j]):
+            assert reasons[(COST, slot)].startswith("gradient unreliable: ")
+
+
+def test_judge_and_decide_rules():
+    assert judge(0.5, 0.51, 0.502)[1].source == EXACT
+    value, verdict = judge(math.inf, 1.0, 1.02)
+    assert verdict.source == SMOOTHED and value == 1.02
+    assert not judge(math.nan, 1.0, 2.0)[1].ok  # widths disagree
+    assert not judge(0.267, 0.137, 0.136)[1].ok  # surrogate biased, exact not amplified: undecided here
+    assert decide(1.0, 2.0, 1.05)[0] == EXACT and decide(1.0, 2.0, math.nan)[0] is None
+
+
+def test_sensitivity_section_is_validated():
+    assert parse_sensitivity({}).method == SMOOTHED
+    for table, field in (({"widths": [1e-4, 1e-3]}, "sensitivity.widths"), ({"method": "smooth"}, "sensitivity.method"),
+                         ({"width": 1e-3}, "sensitivity.width")):
+        with pytest.raises(SensitivitySpecError) as info:
+            parse_sensitivity(table)
+        assert info.value.field == field
+
+
+def _refinement_setup(duration: float):
+    study = shortened(load_study(CORPUS / "setpoint.toml"), duration)
+    exp = build_experiment(study)
+    spec = study.tuning
+    space = SearchSpace.build(spec.gains, exp.model.layout, exp.p, tuple(s.name for s in exp.model.controller.gain_specs))
+    cost = CostModel(exp, spec, exp.w[:, None])
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    return spec, space, cost, optuna.create_study()
+
+
+def test_refinement_from_the_study_gains_lowers_the_unsmoothed_cost():
+    spec, space, cost, ostudy = _refinement_setup(3.0)
+    start = params_of(space, space.p0)
+    assert np.allclose(space.to_p(start), space.p0)  # per-axis space: the study's own gains are a point of it
+    result = refine_from(start, ostudy, cost, SurrogateCost(cost, space), space, spec)
+    before = cost.evaluate(space.p0[:, None])[0].value
+    after = cost.evaluate(space.to_p(result["params"])[:, None])[0].value  # independent re-evaluation
+    assert after < before, result["stop_reason"]
+    assert result["end_value"] == pytest.approx(after, rel=1e-12)
+    assert result["stop_reason"] and result["nonfinite_penalties"] == 0
+
+
+class _NanSurrogate:
+    """A surrogate whose gradient is NaN on every other call: refinement must not pass it on."""
+
+    def __init__(self, inner: SurrogateCost) -> None:
+        self.inner, self.calls = inner, 0
+
+    def value_and_gradient(self, theta: np.ndarray, delta: float) -> tuple[float, np.ndarray, bool]:
+        self.calls += 1
+        value, grad, fallback = self.inner.value_and_gradient(theta, delta)
+        return (math.nan, grad * math.nan, fallback) if self.calls % 2 == 0 else (value, grad, fallback)
+
+
+def test_no_nan_reaches_the_optimizer(monkeypatch):
+    spec, space, cost, ostudy = _refinement_setup(1.0)
+    seen = []
+    import workbench.tuning.refine as refine_module
+
+    original = refine_module.minimize
+
+    def spy(fun, x0, **kwargs):
+        def checked(theta):
+            value, grad = fun(theta)
+            seen.append(math.isfinite(value) and bool(np.all(np.isfinite(grad))))
+            return value, grad
+        return original(checked, x0, **kwargs)
+
+    monkeypatch.setattr(refine_module, "minimize", spy)
+    surrogate = _NanSurrogate(SurrogateCost(cost, space))
+    result = refine_from(params_of(space, space.p0), ostudy, cost, surrogate, space, spec)
+    assert seen and all(seen) and result["nonfinite_penalties"] > 0
+
+
+def test_corpus_files_exist():
+    names = {p.name for p in Path(CORPUS).glob("*.toml")}
+    assert set(SETPOINT_CASES) <= names and len(names) >= 4

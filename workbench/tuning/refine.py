@@ -1,0 +1,216 @@
+"""Gradient refinement of the tuning cost (issue 11): L-BFGS-B on the smoothed surrogate of the cost,
+judged by the unsmoothed cost, until a stated convergence test holds.
+
+Why the surrogate.  The unsmoothed cost is piecewise smooth with kinks wherever an ESO or filter
+error sits at round-off; there its exact gradient is the slope of a smooth piece (or overflows,
+analysis/sensitivity.py), so a quasi-Newton line search on it ends ``ABNORMAL`` (4 of 10 runs on
+studies/paper.toml before this module).  The surrogate's value and gradient are consistent (one
+smooth function), so the line search is well posed; a width continuation (``SMOOTHING_WIDTHS``, wide
+then narrow: values of ``p``, nothing recompiled) brings it towards the unsmoothed loop.  Every
+iterate's *unsmoothed* cost is evaluated and recorded in the optuna study (``stage = "refine"``); the
+result is the best unsmoothed point, so refinement never reports a surrogate number as the cost.
+
+Convergence test (stated in the result): L-BFGS-B's own, ``|proj grad|_inf <= REFINE_GTOL`` or a
+relative decrease of the surrogate below ``REFINE_FTOL`` per iteration, at the narrow width.  A stop
+for any other reason (iteration budget, line search) is reported as not converged, with scipy's
+message.  No NaN reaches the optimizer: a non-finite surrogate gradient falls back to the exact
+gradient of the unsmoothed loop, and a non-finite value is replaced by ``NONFINITE_PENALTY`` times
+the best value so far with the last finite gradient (the line search backtracks); both are counted.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+import optuna
+from optuna.trial import TrialState
+from scipy.optimize import minimize
+
+from workbench.analysis.sensitivity import smoothed_experiment
+from workbench.analysis.sensitivity_spec import SMOOTHING_WIDTHS
+from workbench.tuning.objective import CostModel
+from workbench.tuning.space import SearchSpace
+from workbench.tuning.spec import TuningSpec
+
+STAGE, FAIL_REASON = "stage", "fail_reason"
+REFINE_GTOL = 1e-5  # L-BFGS-B pgtol in the tuned coordinates (log gains: relative steps)
+REFINE_FTOL = 1e-9  # L-BFGS-B factr * eps: relative decrease per iteration
+NONFINITE_PENALTY = 10.0
+
+
+@dataclass(frozen=True)
+class SurrogateCost:
+    """``(theta, w, delta) -> (cost, d cost/d theta)`` of the smoothed loop, and the exact gradient of the unmodified one.
+
+    >>> # SurrogateCost(cost, space).value_and_gradient(theta0, 3e-4)
+    """
+
+    cost: CostModel
+    space: SearchSpace
+    function: ca.Function = field(init=False)
+    exact: ca.Function = field(init=False)
+
+    def __post_init__(self) -> None:
+        exp = smoothed_experiment(self.cost.experiment, SMOOTHING_WIDTHS[1])
+        smoothed = CostModel(exp, self.cost.spec, self.cost.draws)
+        theta = ca.MX.sym("theta", len(self.space.dims))
+        w, delta = ca.MX.sym("w", self.cost.draws.shape[0]), ca.MX.sym("delta")
+        p = ca.vertcat(self.space.symbolic()(theta), delta)
+        value = smoothed.symbolic(ca.MX(ca.DM(exp.x0)), p, w)[0]
+        f = ca.Function("surrogate_cost", [theta, w, delta], [value, ca.gradient(value, theta)],
+                        ["theta", "w", "delta"], ["cost", "gradient"])
+        object.__setattr__(self, "function", f)
+        object.__setattr__(self, "exact", self.cost.gradient_function(self.space))
+
+    def value_and_gradient(self, theta: np.ndarray, delta: float) -> tuple[float, np.ndarray, bool]:
+        """The draws' statistic of the surrogate and its gradient; ``fallback`` when the exact gradient was used."""
+        draws = self.cost.draws
+        values, grads, fallback = [], [], False
+        for k in range(draws.shape[1]):
+            v, g = (np.asarray(x, dtype=float).ravel() for x in self.function(theta, draws[:, k], delta))
+            if not np.all(np.isfinite(g)):
+                _, g = (np.asarray(x, dtype=float).ravel() for x in self.exact(theta, draws[:, k]))
+                fallback = True
+            values.append(float(v[0]))
+            grads.append(g)
+        idx = self.cost.selected(np.array(values))
+        return float(np.mean([values[i] for i in idx])), np.mean([grads[i] for i in idx], axis=0), fallback
+
+
+def params_of(space: SearchSpace, p: np.ndarray) -> dict[str, float]:
+    """The tuned parameters of ``p`` (inverse of ``space.to_p``), clipped into the box.  A dimension that
+    ties the three axes ("c2") takes the phi value: the start is then ``p`` projected onto the space.
+
+    >>> # params_of(space, space.p0) == the study's own gains in the tuned coordinates
+    """
+    out = {}
+    for d in space.dims:
+        s = d.slots[0]
+        v = 4 * p[s] / p[d.partners[0]] ** 2 if d.ratio else p[s]
+        out[d.param] = min(max(float(v), d.low), d.high)
+    return out
+
+
+def starting_points(study: optuna.Study, space: SearchSpace, starts: int, seed: int,
+                    own: bool) -> list[dict[str, float]]:
+    """``starts`` points: the study's own gains (``own``) or the best trial, then the next best distinct
+    completed search trials, then seeded uniform points of the box (in the tuned coordinates)."""
+    done = sorted((t for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+                   if t.values and t.user_attrs.get(STAGE) != "refine"), key=lambda t: t.values[0])
+    points = [params_of(space, space.p0)] if own else []
+    for t in done:
+        if len(points) >= starts:
+            break
+        if t.params not in points:
+            points.append(dict(t.params))
+    rng = np.random.default_rng(seed)
+    bounds = space.internal_bounds()
+    while len(points) < starts:
+        points.append(space.from_internal(np.array([rng.uniform(lo, hi) for lo, hi in bounds])))
+    return points[:starts]
+
+
+@dataclass
+class _Track:
+    """The unsmoothed evaluations of one start: best point, counts."""
+
+    best_value: float = math.inf
+    best_params: dict[str, float] | None = None
+    evaluations: int = 0
+    fallbacks: int = 0
+    penalties: int = 0
+    last_gradient: np.ndarray | None = None
+    best_surrogate: float = math.inf
+
+
+def refine_from(start: dict[str, float], study: optuna.Study, cost: CostModel, surrogate: SurrogateCost,
+                space: SearchSpace, spec: TuningSpec) -> dict[str, object]:
+    """One refinement (width continuation, L-BFGS-B at each width) from ``start``; every iterate recorded."""
+    dists = space.distributions()
+    track = _Track()
+    true_start = cost.evaluate(space.to_p(start)[:, None])[0].value
+
+    def record(params: dict[str, float]) -> float | None:
+        ev = cost.evaluate(space.to_p(params)[:, None])[0]
+        state = {"state": TrialState.FAIL, "user_attrs": {STAGE: "refine", FAIL_REASON: ev.reason}} if ev.value is None \
+            else {"value": ev.value, "user_attrs": {STAGE: "refine"}}
+        study.add_trial(optuna.trial.create_trial(params=params, distributions=dists, **state))
+        track.evaluations += 1
+        if ev.value is not None and ev.value < track.best_value:
+            track.best_value, track.best_params = ev.value, dict(params)
+        return ev.value
+
+    def fun_at(delta: float) -> Callable[[np.ndarray], tuple[float, np.ndarray]]:
+        def fun(theta: np.ndarray) -> tuple[float, np.ndarray]:
+            params = space.from_internal(theta)
+            record(params)
+            value, grad, fallback = surrogate.value_and_gradient(space.to_internal(params), delta)
+            track.fallbacks += int(fallback)
+            if not (math.isfinite(value) and np.all(np.isfinite(grad))):
+                track.penalties += 1
+                base = track.best_surrogate if math.isfinite(track.best_surrogate) else (true_start or 1.0)
+                last = track.last_gradient if track.last_gradient is not None else np.zeros_like(theta)
+                return NONFINITE_PENALTY * abs(base), last
+            track.best_surrogate = min(track.best_surrogate, value)
+            track.last_gradient = grad
+            return value, grad
+        return fun
+
+    theta = space.to_internal(start)
+    stages = []
+    for delta in SMOOTHING_WIDTHS:
+        res = minimize(fun_at(delta), theta, jac=True, method="L-BFGS-B", bounds=space.internal_bounds(),
+                       options={"maxiter": spec.refine_iterations, "maxfun": 3 * spec.refine_iterations,
+                                "gtol": REFINE_GTOL, "ftol": REFINE_FTOL})
+        theta = res.x
+        stages.append({"width": delta, "iterations": int(res.nit), "evaluations": int(res.nfev),
+                       "converged": bool(res.success), "message": str(res.message), "surrogate": float(res.fun)})
+    improved = true_start is not None and track.best_value < true_start
+    last = stages[-1]
+    reason = (f"converged at width {last['width']:g}: {last['message']}" if last["converged"]
+              else f"not converged: {last['message']}")
+    if not improved:
+        reason += "; the surrogate's descent did not lower the unsmoothed cost (its kinks or the smoothing bias)"
+    return {"start_value": true_start, "end_value": track.best_value if math.isfinite(track.best_value) else None,
+            "params": track.best_params, "improved": improved, "converged": bool(last["converged"]),
+            "stop_reason": reason, "stages": stages, "evaluations": track.evaluations,
+            "iterations": sum(int(s["iterations"]) for s in stages),
+            "gradient_fallbacks": track.fallbacks, "nonfinite_penalties": track.penalties}
+
+
+def refine_study(study: optuna.Study, cost: CostModel, space: SearchSpace, spec: TuningSpec,
+                 own: bool = False) -> dict | None:
+    """Refinement of the best trial (or the study's own gains with ``own``), ``spec.refine_starts`` starts.
+
+    >>> # refine_study(ostudy, cost, space, spec, own=True)["converged"]
+    """
+    if spec.refine_iterations == 0 or not spec.refine or spec.multi_objective:
+        return None
+    completed = [t for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)) if t.values]
+    if not completed and not own:
+        return None
+    search_best = min((t.values[0] for t in completed), default=None)
+    surrogate = SurrogateCost(cost, space)
+    runs = [refine_from(s, study, cost, surrogate, space, spec)
+            for s in starting_points(study, space, spec.refine_starts, spec.seed, own)]
+    finite = [r for r in runs if r["end_value"] is not None]
+    best = min(finite, key=lambda r: r["end_value"]) if finite else runs[0]
+    start = runs[0]["start_value"] if own or search_best is None else search_best
+    projected = own and not np.allclose(space.to_p(params_of(space, space.p0)), space.p0, rtol=1e-12, atol=0.0)
+    return {"start_projected": projected,"start_value": start, "end_value": best["end_value"], "iterations": best["iterations"],
+            "evaluations": sum(int(r["evaluations"]) for r in runs), "message": best["stop_reason"],
+            "converged": best["converged"], "improved": best["improved"], "method": "smoothed surrogate, widths "
+            + ", ".join(f"{d:g}" for d in SMOOTHING_WIDTHS) + "; unsmoothed cost recorded",
+            "from": "study gains" if own else "best trial", "starts": [
+                {k: r[k] for k in ("start_value", "end_value", "converged", "improved", "stop_reason", "stages",
+                                   "evaluations", "gradient_fallbacks", "nonfinite_penalties")} for r in runs]}
+
+
+def with_refine_only(spec: TuningSpec) -> TuningSpec:
+    """``spec`` with no search trials (refinement from the study's own gains)."""
+    return dataclasses.replace(spec, trials=0)
