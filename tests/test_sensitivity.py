@@ -27,6 +27,7 @@ from workbench.analysis.sensitivity import (
     COST,
     COST_KEYS,
     EFFORT_KEYS,
+    EXACT,
     FD_NOTE,
     KEYS,
     MetricSensitivities,
@@ -72,8 +73,27 @@ def write_damped(folder: Path, duration: float) -> Path:
 
 @pytest.fixture(scope="module")
 def smooth(tmp_path_factory) -> SensitivityAnalysis:
+    """The exact derivative of the discrete map (``method = "exact"``): what these FD tests check."""
     study = write_damped(tmp_path_factory.mktemp("smooth"), SMOOTH_DURATION)
-    return SensitivityAnalysis(build_experiment(load_study(study)))
+    return SensitivityAnalysis(build_experiment(load_study(study)), method=EXACT)
+
+
+# where the cost is smooth the default method must keep the exact derivative's agreement with FD (issue 11)
+SMOOTH_DEFAULT_TOLERANCE = 1e-5
+
+
+def test_default_method_reports_the_exact_derivative_where_the_cost_is_smooth(smooth, smooth_record):
+    """The smoothed method reports the exact derivative wherever the surrogate confirms it (or the
+    directional secant prefers it); on the smooth study those entries still agree with a small-step FD."""
+    default = SensitivityAnalysis(smooth.experiment)
+    ms = default.metric_sensitivities(SCALAR_GAINS + AXIS_GAINS, cost_only=True)
+    from_exact = [s for j, s in enumerate(ms.slots) if ms.verdicts[COST][j].source == EXACT]
+    assert len(from_exact) >= len(ms.slots) // 2, [v.reason for v in ms.verdicts[COST]]
+    for slot in from_exact:
+        g = float(ms.gradients[COST][ms.slots.index(slot)])
+        assert g == float(smooth_record.gradients[COST][smooth_record.slots.index(slot)])
+        fd, _ = central_difference(smooth, slot, COST)
+        assert relative_error(g, fd) <= SMOOTH_DEFAULT_TOLERANCE, (slot, g, fd)
 
 
 @pytest.fixture(scope="module")
@@ -263,13 +283,19 @@ def controller_slots() -> tuple[str, ...]:
 
 
 def _check_contract(doc: dict, slots: tuple[str, ...], figures: Path) -> None:
-    assert set(doc) >= {"gradients", "elasticities", "metrics", "ranking", "timing", "provenance"}
+    assert set(doc) >= {"gradients", "elasticities", "metrics", "ranking", "timing", "provenance", "verdicts", "method"}
+    assert doc["method"]["method"] in ("smoothed", "exact")
     assert list(doc["gradients"]) == list(KEYS) and list(doc["elasticities"]) == list(KEYS)
     assert {"rmse.z", "rmse.phi", "rmse.theta", "rmse.psi", "effort", COST} <= set(doc["gradients"])
     for key in KEYS:
         assert list(doc["gradients"][key]) == list(slots), key
         assert list(doc["elasticities"][key]) == list(slots), key
-        assert all(isinstance(v, float) for v in doc["gradients"][key].values()), key
+        assert list(doc["verdicts"][key]) == list(slots), key
+        for slot, v in doc["gradients"][key].items():
+            verdict = doc["verdicts"][key][slot]
+            assert verdict["status"] in ("ok", "unreliable") and verdict["reason"], (key, slot)
+            assert (v is None) == (verdict["status"] == "unreliable"), (key, slot, v, verdict)
+            assert v is None or isinstance(v, float), (key, slot)
         assert all(v is None or isinstance(v, float) for v in doc["elasticities"][key].values()), key
     assert list(doc["metrics"]) == list(KEYS)
     assert doc["metrics"][COST] == pytest.approx(sum(doc["metrics"][k] for k in COST_KEYS))
