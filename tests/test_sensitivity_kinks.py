@@ -162,3 +162,31 @@ def test_no_nan_reaches_the_optimizer(monkeypatch):
 def test_corpus_files_exist():
     names = {p.name for p in Path(CORPUS).glob("*.toml")}
     assert set(SETPOINT_CASES) <= names and len(names) >= 4
+
+
+def test_smoothed_primitives_approach_the_nominal_ones_and_have_finite_slopes():
+    import casadi as ca
+
+    from workbench.control.primitives import magnitude, sig, sign
+
+    x, d = ca.SX.sym("x"), ca.SX.sym("d")
+    width = 1e-3
+    xs = np.concatenate([-np.logspace(-2, 0, 7), np.logspace(-2, 0, 7)])
+    for b in (0.2, 0.8):
+        f = ca.Function("f", [x, d], [sig(x, b, d), sig(x, b), ca.jacobian(sig(x, b, d), x)])
+        for v in xs:
+            smooth, nominal, _ = (float(o) for o in f(v, width))
+            assert abs(smooth - nominal) <= (1 - b) * width**2 / (2 * v**2) * abs(nominal) * 1.01 + 1e-15
+        assert math.isfinite(float(f(0.0, width)[2])) and float(f(0.0, width)[0]) == 0.0
+    g = ca.Function("g", [x, d], [sign(x, d), magnitude(x, d)])
+    assert [float(v) for v in g(0.0, width)] == [0.0, width]
+
+
+def test_the_numerics_group_exists_only_in_the_smoothed_loop():
+    from workbench.analysis.sensitivity import smoothed_experiment
+
+    exp = build_experiment(shortened(load_study(CORPUS / "setpoint.toml"), 0.01))
+    names = exp.model.layout.slot_names()
+    assert "delta" not in names
+    smoothed = smoothed_experiment(exp, 3e-4)
+    assert smoothed.model.layout.slot_names() == (*names, "delta") and smoothed.p[-1] == 3e-4
