@@ -452,7 +452,10 @@ class SensitivityAnalysis:
                 estimates[k].update({f"{SMOOTHED}@{self.widths[0]:g}": wide[k], f"{SMOOTHED}@{self.widths[1]:g}": narrow[k]})
             judged = {k: [judge(float(e), float(a), float(b), self.widths) for e, a, b in zip(exact[k], wide[k], narrow[k])]
                       for k in keys}
+            t_arbiter = time.perf_counter()
             self._arbitrate_all(keys, judged, exact, narrow, slots, idx)
+            if cost_only:  # the cost's own price includes its arbiter (2 forward runs at most)
+                cost_s += time.perf_counter() - t_arbiter
             values = self.metric_values()
             for k in keys:
                 judged[k] = [negligible(v, float(p), values[k]) for v, p in zip(judged[k], self.experiment.p[idx])]

@@ -167,8 +167,12 @@ class Sensitivity:
         ms = analysis.metric_sensitivities(slots, threads=threads)
         seeds = time_series_slots(ms, min(args.top, TIME_SERIES_COST_GAINS))
         ts = analysis.trajectory_sensitivities(seeds, threads=threads, sources=seed_sources(ms, seeds)) if seeds else None
+        t0 = time.perf_counter()
+        analysis.metrics.function(exp.x0, exp.p, exp.w)
+        forward_s = time.perf_counter() - t0
         timing = {"build_s": build_s, "simulate_s": simulate_s, "gradient_s": ms.gradient_s,
-                  "cost_gradient_s": ms.cost_gradient_s,
+                  "cost_gradient_s": ms.cost_gradient_s, "metrics_forward_s": forward_s,
+                  "cost_gradient_forward_runs": ms.cost_gradient_s / forward_s,
                   "forward_build_s": 0.0 if ts is None else ts.forward_build_s,
                   "forward_run_s": 0.0 if ts is None else ts.forward_run_s}
         self._print(ms, ts, timing, args.top)
@@ -200,7 +204,7 @@ class Sensitivity:
         if ts is not None:
             print(f"trajectory sensitivities (forward AD, {len(ts.slots)} directions): {', '.join(ts.slots)}")
         print(f"timing: build {timing['build_s']:.2f} s, gradients {timing['gradient_s']:.2f} s "
-              f"(cost: one adjoint sweep {timing['cost_gradient_s']:.2f} s), "
+              f"(cost: {timing['cost_gradient_s']:.2f} s = {timing['cost_gradient_forward_runs']:.1f} forward runs), "
               f"forward run {timing['forward_run_s']:.2f} s "
               f"(+ build {timing['forward_build_s']:.2f} s)")
         print(f"note: {FD_NOTE}")
