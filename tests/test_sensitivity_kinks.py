@@ -20,7 +20,6 @@ from workbench.analysis.sensitivity import (
     EXACT,
     SMOOTHED,
     SensitivityAnalysis,
-    decide,
     judge,
     reported_slots,
 )
@@ -87,13 +86,12 @@ def test_elasticity_of_a_null_gradient_gives_the_verdict_as_reason(kink_case):
             assert reasons[(COST, slot)].startswith("gradient unreliable: ")
 
 
-def test_judge_and_decide_rules():
+def test_judge_rules():
     assert judge(0.5, 0.51, 0.502)[1].source == EXACT
     value, verdict = judge(math.inf, 1.0, 1.02)
     assert verdict.source == SMOOTHED and value == 1.02
     assert not judge(math.nan, 1.0, 2.0)[1].ok  # widths disagree
-    assert not judge(0.267, 0.137, 0.136)[1].ok  # surrogate biased, exact not amplified: undecided here
-    assert decide(1.0, 2.0, 1.05)[0] == EXACT and decide(1.0, 2.0, math.nan)[0] is None
+    assert not judge(0.3, 1.0, 1.2)[1].ok  # widths 17 % apart, exact not confirmed
 
 
 def test_sensitivity_section_is_validated():

@@ -63,6 +63,7 @@ CORPUS: tuple[AuditCase, ...] = (
     AuditCase("studies/paper.toml", 10.0, why="the paper's sinusoids, tilted start"),
     AuditCase("studies/paper.toml", why="the printed-gains altitude limit cycle over 30 s"),
     AuditCase("studies/sensitivity/setpoint.toml", role="baseline", why="FTDSC baseline (sig^c only)"),
+    AuditCase("studies/sensitivity/paper-damped-transient.toml", why="smooth case: 1.5 s transient, damped filters"),
 )
 
 
