@@ -188,3 +188,36 @@ def test_the_numerics_group_exists_only_in_the_smoothed_loop():
     assert "delta" not in names
     smoothed = smoothed_experiment(exp, 3e-4)
     assert smoothed.model.layout.slot_names() == (*names, "delta") and smoothed.p[-1] == 3e-4
+
+
+def test_tune_refine_only_and_multistart(tmp_path):
+    """``trials = 0``: no search, refinement from the study's own gains; two starts; tune --json keys kept."""
+    import dataclasses
+
+    from workbench.tuning.optimize import tune
+
+    spec, space, cost, ostudy = _refinement_setup(1.0)
+    spec = dataclasses.replace(spec, trials=0, refine_starts=2, refine_iterations=3)
+    outcome = tune(ostudy, cost, space, spec, workers=1)
+    r = outcome.refine
+    assert r is not None and r["from"] == "study gains" and len(r["starts"]) == 2 and not r["start_projected"]
+    assert {"start_value", "end_value", "iterations", "evaluations", "message"} <= set(r)
+    assert r["end_value"] <= r["start_value"] == pytest.approx(cost.evaluate(space.p0[:, None])[0].value)
+    assert outcome.best_value == pytest.approx(r["end_value"])
+
+
+def test_tune_cli_rejects_bad_refinement_flags(tmp_path):
+    from workbench.cli.main import main
+
+    assert main(["tune", str(CORPUS / "setpoint.toml"), "--multistart", "0", "--out", str(tmp_path)]) == 2
+    assert main(["tune", str(CORPUS / "setpoint.toml"), "--trials", "-1", "--out", str(tmp_path)]) == 2
+
+
+def test_audit_page_of_one_short_case():
+    from workbench.analysis.sensitivity_audit import AuditCase, CorpusAudit, audit_case, markdown
+
+    case = audit_case(AuditCase("studies/sensitivity/setpoint.toml", 1.0, why="test"), root=ROOT)
+    page = markdown(CorpusAudit((case,)))
+    assert "| setpoint (1 s) |" in page and "secant 0.5%" in page
+    s = case.summary()
+    assert s["gains"] == len(case.rows()) and 0.0 <= s["share_reported"] <= 1.0

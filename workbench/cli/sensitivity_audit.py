@@ -18,7 +18,7 @@ QUICK_DURATION = 4.0  # s: --quick runs every case on this horizon (transients o
 
 class SensitivityAudit:
     name = "sensitivity-audit"
-    help = "reported gradients vs central secants (0.5 %, 2 %) of the unmodified loop over a corpus of studies"
+    help = "reported gradients vs central secants (0.5 and 2 percent steps) of the unmodified loop over a corpus"
 
     def add_arguments(self, parser: argparse.ArgumentParser) -> None:
         parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"report folder (default {DEFAULT_OUT})")
