@@ -64,10 +64,11 @@ the derivatives A, B of the smoothed loop (control/primitives.py) at the widths
 - else ``null``, with the reason; and ``null`` ("negligible") where ``|p/J dJ/dp| < NEGLIGIBLE_ELASTICITY``.
 
 Measured against the central secants of the unmodified loop over the corpus of
-reports/sensitivity/audit.md: the exact derivative alone is right on smooth pieces and wrong by
-orders of magnitude at kinks (within 25 % of the secant for 32-89 % of the gains); the surrogate
-alone is within 25 % for 87-98 % but also reports numbers 30-400 % off where its two widths differ
-or the effect is below the cost's roughness; the rule above reported none off by more than 25 %.
+reports/sensitivity/audit.md (8 studies): the exact derivative alone is within 25 % of the 0.5 %
+secant for 32-89 % of the gains whose two secants agree (100 % for the FTDSC baseline) and wrong by
+orders of magnitude at kinks; the surrogate alone for 91-98 %, but it also gives numbers 30-400 %
+off where its two widths differ or the effect is below the cost's roughness; the rule above
+reports 33-85 % of the gains and none off by more than 15 %.
 Cost: three adjoint sweeps (E, A, B), run side by side in threads.
 """
 
