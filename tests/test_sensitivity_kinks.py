@@ -221,3 +221,14 @@ def test_audit_page_of_one_short_case():
     assert "| setpoint (1 s) |" in page and "secant 0.5%" in page
     s = case.summary()
     assert s["gains"] == len(case.rows()) and 0.0 <= s["share_reported"] <= 1.0
+
+
+def test_bad_sensitivity_section_is_one_line_exit_2(tmp_path, capsys):
+    from workbench.cli.main import main
+
+    text = (CORPUS / "setpoint.toml").read_text() + '\n[sensitivity]\nmethod = "smooth"\n'
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    assert main(["sensitivity", str(path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "sensitivity.method" in err and str(path) in err

@@ -394,7 +394,7 @@ class SensitivityAnalysis:
         exp = self.experiment
         rows = gradients.jacobian(exp.x0, p, exp.w, keys=METRIC_KEYS, threads=min(threads, len(METRIC_KEYS)))
         grads = {k: rows[i, idx] for i, k in enumerate(METRIC_KEYS)}
-        grads[EFFORT] = sum(grads[k] for k in EFFORT_KEYS)
+        grads[EFFORT] = np.sum([grads[k] for k in EFFORT_KEYS], axis=0)
         return grads
 
     def metric_sensitivities(self, slots: Sequence[str], threads: int = 1,
@@ -480,6 +480,7 @@ class SensitivityAnalysis:
             block = scale * dY.reshape(len(TRACKED), len(idx), n).transpose(1, 0, 2)
             for r, j in enumerate(rows):
                 derivative[j] = block[r] if np.all(np.isfinite(block[r])) else np.nan
+        assert nominal is not None
         return TrajectorySensitivities(t=exp.simulation.horizon.grid, slots=tuple(slots),
                                        values=exp.p[self.slot_indices(slots)].copy(), nominal=nominal,
                                        derivative=derivative, forward_build_s=build_s, forward_run_s=run_s,

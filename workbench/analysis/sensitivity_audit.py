@@ -18,12 +18,12 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from workbench.analysis.sensitivity import (
     COST,
-    COST_KEYS,
     EXACT,
     SMOOTHED,
     MetricSensitivities,
@@ -82,7 +82,7 @@ class CaseAudit:
     secants: np.ndarray  # slots x len(SECANT_STEPS)
     forward_run_s: float
 
-    def summary(self) -> dict[str, object]:
+    def summary(self) -> dict[str, Any]:
         """The case's numbers (see the module docstring)."""
         ms, sec = self.sensitivities, self.secants
         g = ms.gradients[COST]
@@ -104,7 +104,7 @@ class CaseAudit:
                 "median_bias_alone": bias, "floor_share_alone": alone,
                 "cost_gradient_forward_runs": ms.cost_gradient_s / self.forward_run_s}
 
-    def rows(self) -> list[dict[str, object]]:
+    def rows(self) -> list[dict[str, Any]]:
         ms = self.sensitivities
         return [{"gain": s, "value": float(ms.values[j]),
                  **{name: float(est[j]) for name, est in ms.estimates[COST].items()},
@@ -128,10 +128,10 @@ def central_secants(analysis: SensitivityAnalysis, slots: Sequence[str], steps: 
                 cols.append(p)
     P = np.column_stack(cols)
     f = analysis.metrics.function.map(P.shape[1], "thread", threads) if threads > 1 else analysis.metrics.function.map(P.shape[1])
-    rmse = np.asarray(f(exp.x0, P, np.tile(exp.w[:, None], (1, P.shape[1])))[0])
-    J = rmse[[k for k in range(4)], :].sum(axis=0).reshape(len(idx), len(steps), 2)
-    h = np.array([[s * abs(exp.p[j]) for s in steps] for j in idx])
-    return (J[:, :, 0] - J[:, :, 1]) / (2 * h)
+    rmse = np.asarray(f(exp.x0, P, np.tile(exp.w[:, None], (1, P.shape[1])))[0])  # 4 channels x columns
+    cost = rmse.sum(axis=0).reshape(len(idx), len(steps), 2)
+    steps_abs = np.array([[s * abs(exp.p[j]) for s in steps] for j in idx])
+    return (cost[:, :, 0] - cost[:, :, 1]) / (2 * steps_abs)
 
 
 def audit_case(case: AuditCase, threads: int = 1, root: Path = Path(".")) -> CaseAudit:
@@ -146,7 +146,6 @@ def audit_case(case: AuditCase, threads: int = 1, root: Path = Path(".")) -> Cas
     t0 = time.perf_counter()
     analysis.metrics.function(exp.x0, exp.p, exp.w)
     forward_s = time.perf_counter() - t0
-    assert len(COST_KEYS) == 4
     return CaseAudit(case, ms.metrics[COST], ms, central_secants(analysis, slots, threads=threads), forward_s)
 
 
@@ -154,7 +153,7 @@ def audit_case(case: AuditCase, threads: int = 1, root: Path = Path(".")) -> Cas
 class CorpusAudit:
     cases: tuple[CaseAudit, ...]
 
-    def summary(self) -> dict[str, object]:
+    def summary(self) -> dict[str, Any]:
         rows = [c.summary() for c in self.cases]
         return {"cases": len(rows), "share_reported": float(np.mean([r["share_reported"] for r in rows])),
                 "floor_share_min": min(r["floor_share"] for r in rows if r["floor_share"] is not None),

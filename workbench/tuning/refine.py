@@ -24,6 +24,7 @@ import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -129,17 +130,21 @@ class _Track:
 
 
 def refine_from(start: dict[str, float], study: optuna.Study, cost: CostModel, surrogate: SurrogateCost,
-                space: SearchSpace, spec: TuningSpec) -> dict[str, object]:
+                space: SearchSpace, spec: TuningSpec) -> dict[str, Any]:
     """One refinement (width continuation, L-BFGS-B at each width) from ``start``; every iterate recorded."""
-    dists = space.distributions()
+    dists: dict[str, optuna.distributions.BaseDistribution] = dict(space.distributions())
     track = _Track()
     true_start = cost.evaluate(space.to_p(start)[:, None])[0].value
 
     def record(params: dict[str, float]) -> float | None:
         ev = cost.evaluate(space.to_p(params)[:, None])[0]
-        state = {"state": TrialState.FAIL, "user_attrs": {STAGE: "refine", FAIL_REASON: ev.reason}} if ev.value is None \
-            else {"value": ev.value, "user_attrs": {STAGE: "refine"}}
-        study.add_trial(optuna.trial.create_trial(params=params, distributions=dists, **state))
+        if ev.value is None:
+            trial = optuna.trial.create_trial(params=params, distributions=dists, state=TrialState.FAIL,
+                                              user_attrs={STAGE: "refine", FAIL_REASON: ev.reason})
+        else:
+            trial = optuna.trial.create_trial(params=params, distributions=dists, value=ev.value,
+                                              user_attrs={STAGE: "refine"})
+        study.add_trial(trial)
         track.evaluations += 1
         if ev.value is not None and ev.value < track.best_value:
             track.best_value, track.best_params = ev.value, dict(params)
@@ -162,7 +167,7 @@ def refine_from(start: dict[str, float], study: optuna.Study, cost: CostModel, s
         return fun
 
     theta = space.to_internal(start)
-    stages = []
+    stages: list[dict[str, Any]] = []
     for delta in SMOOTHING_WIDTHS:
         res = minimize(fun_at(delta), theta, jac=True, method="L-BFGS-B", bounds=space.internal_bounds(),
                        options={"maxiter": spec.refine_iterations, "maxfun": 3 * spec.refine_iterations,
