@@ -58,7 +58,8 @@ the compiled simulation (no finite differences): the exact derivative E of the u
 the derivatives A, B of the smoothed loop (control/primitives.py) at the widths
 ``SMOOTHING_WIDTHS`` (an entry of ``p``, so the second width recompiles nothing).  Per entry:
 
-- E finite and within ``AGREEMENT`` (10 %) of B: E is reported (``source = "exact"``): on smooth
+- E finite, within ``AGREEMENT`` (10 %) of B and ``WIDE_AGREEMENT`` (20 %) of A: E is reported
+  (``source = "exact"``): on smooth
   pieces it keeps its agreement with small-step finite differences (1e-9 .. 5e-7);
 - else A and B agree within ``WIDTHS_AGREEMENT`` (5 %): B is reported (``source = "smoothed"``);
 - else ``null``, with the reason; and ``null`` ("negligible") where ``|p/J dJ/dp| < NEGLIGIBLE_ELASTICITY``.
@@ -68,7 +69,7 @@ reports/sensitivity/audit.md (8 studies): the exact derivative alone is within 2
 secant for 32-89 % of the gains whose two secants agree (100 % for the FTDSC baseline) and wrong by
 orders of magnitude at kinks; the surrogate alone for 91-98 %, but it also gives numbers 30-400 %
 off where its two widths differ or the effect is below the cost's roughness; the rule above
-reports 33-85 % of the gains and none off by more than 15 %.
+reports 44-90 % of the gains and none off by more than 20 % (the thresholds were chosen on this corpus).
 Cost: three adjoint sweeps (E, A, B), run side by side in threads.
 """
 
@@ -101,15 +102,16 @@ KEYS: tuple[str, ...] = METRIC_KEYS + (EFFORT, COST)
 # time-series seeds: this many top gains of the cost, plus each channel's top RMSE gain (no panel stays empty)
 TIME_SERIES_COST_GAINS = 4
 
-AGREEMENT = 0.10  # relative: the surrogate confirms the exact derivative within this
+AGREEMENT = 0.10  # relative: the surrogate at the narrow width confirms the exact derivative within this
+WIDE_AGREEMENT = 0.20  # ... and at the wide width within this (its bias is about 3x the narrow one's)
 # relative: the two widths agree within this.  Measured on the corpus (reports/sensitivity/audit.md):
 # at 10 % four reported numbers were > 25 % off the secants, at 5 % none.
 WIDTHS_AGREEMENT = 0.05
 OK, UNRELIABLE = "ok", "unreliable"
-# Below this |elasticity| a 1 % change of the gain moves J by less than 1e-5 J: measured on the corpus
-# (reports/sensitivity/audit.md), at that level the 0.5 % and 2 % secants themselves differ by their
-# own size and every estimate that was off by > 25 % was below it.  Such entries are null ("negligible").
-NEGLIGIBLE_ELASTICITY = 1e-3
+# Below this |elasticity| a 1 % change of the gain moves J by less than 3e-6 J: measured on the corpus
+# (reports/sensitivity/audit.md), every estimate that passed the agreement tests yet was > 25 % off the
+# secants was below it (at 2e-4 two such numbers got through).  Such entries are null ("negligible").
+NEGLIGIBLE_ELASTICITY = 3e-4
 
 FD_NOTE = ("exact gradients are derivatives of the simulated (discrete) map; sign() and |x|^b (b<1) terms make "
            "the cost piecewise smooth with many kinks (the number of sign switches of the ESO/filter errors "
@@ -194,8 +196,8 @@ def judge(exact: float, wide: float, narrow: float, widths: tuple[float, float] 
     >>> judge(0.267, 0.137, 0.121)[1].status
     'unreliable'
     """
-    if _close(exact, narrow):
-        return exact, Verdict(OK, EXACT, f"exact derivative, confirmed by the surrogate (width {widths[1]:g})")
+    if _close(exact, narrow) and _close(exact, wide, WIDE_AGREEMENT):
+        return exact, Verdict(OK, EXACT, "exact derivative, confirmed by the surrogate at both widths")
     what = "not finite" if not math.isfinite(exact) else f"{exact:.3g}"
     if _close(wide, narrow, WIDTHS_AGREEMENT):
         return narrow, Verdict(OK, SMOOTHED, f"surrogate, widths {widths[0]:g} and {widths[1]:g} agree; the exact "
@@ -428,7 +430,8 @@ class SensitivityAnalysis:
             for k in keys:
                 judged[k] = [negligible(v, float(p), values[k]) for v, p in zip(judged[k], self.experiment.p[idx])]
             method.update({"smoothing": {"widths": list(self.widths), "reported_width": self.widths[1],
-                                         "agreement_exact": AGREEMENT, "agreement_widths": WIDTHS_AGREEMENT,
+                                         "agreement_exact": [AGREEMENT, WIDE_AGREEMENT],
+                                         "agreement_widths": WIDTHS_AGREEMENT,
                                          "surrogate": "|x| -> sqrt(x^2+d^2), sign(x) -> x/sqrt(x^2+d^2), "
                                                       "sig^b(x) -> x (x^2+d^2)^((b-1)/2)"},
                            "negligible_elasticity": NEGLIGIBLE_ELASTICITY,
