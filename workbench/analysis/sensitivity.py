@@ -48,13 +48,38 @@ lambda2 = lambda4 = 2):
 Neither number is wrong: the exact gradient is the local slope of the map that
 is simulated; for tuning across a rough surface the secant over the scale of
 interest may be the more useful one.
+
+Reported gradients (issue 11): method ``"smoothed"`` (the default).  Where an ESO or filter error
+sits at round-off, ``d|x|^b/dx = b|x|^(b-1)`` multiplies the tangent at every step and the exact
+derivative overflows (1e54 on the 10 s set-point study, studies/sensitivity/setpoint.toml).  What
+a user means by a sensitivity is the slope at the scale at which gains are set: the central secant
+of the unmodified model at relative steps of 0.5 % to 2 %.  Three estimates are computed through
+the compiled simulation (no finite differences): the exact derivative E of the unmodified loop and
+the derivatives A, B of the smoothed loop (control/primitives.py) at the widths
+``SMOOTHING_WIDTHS`` (an entry of ``p``, so the second width recompiles nothing).  Per entry:
+
+- E finite, within ``AGREEMENT`` (10 %) of B and ``WIDE_AGREEMENT`` (20 %) of A: E is reported
+  (``source = "exact"``): on smooth
+  pieces it keeps its agreement with small-step finite differences (1e-9 .. 5e-7);
+- else A and B agree within ``WIDTHS_AGREEMENT`` (5 %): B is reported (``source = "smoothed"``);
+- else ``null``, with the reason; and ``null`` ("negligible") where ``|p/J dJ/dp| < NEGLIGIBLE_ELASTICITY``.
+
+Measured against the central secants of the unmodified loop over the corpus of
+reports/sensitivity/audit.md (8 studies): the exact derivative alone is within 25 % of the 0.5 %
+secant for 32-89 % of the gains whose two secants agree (100 % for the FTDSC baseline) and wrong by
+orders of magnitude at kinks; the surrogate alone for 91-98 %, but it also gives numbers 30-400 %
+off where its two widths differ or the effect is below the cost's roughness; the rule above
+reports 44-90 % of the gains and none off by more than 20 % (the thresholds were chosen on this corpus).
+Cost: three adjoint sweeps (E, A, B), run side by side in threads.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -62,6 +87,8 @@ import numpy as np
 
 from workbench.analysis.gradients import METRIC_KEYS, MetricGradients
 from workbench.analysis.metrics import DISPLAY_SCALE, METRICS, TrackingMetrics
+from workbench.analysis.sensitivity_spec import EXACT, METHODS, SMOOTHED, SMOOTHING_WIDTHS
+from workbench.model.closed_loop import ClosedLoop
 from workbench.model.plant import PLANT_SPECS, TRACKED
 from workbench.simulation.rk4 import Simulation
 from workbench.study.build import Experiment
@@ -74,6 +101,17 @@ EFFORT_KEYS: tuple[str, ...] = tuple(f"effort.{c}" for c in TRACKED)
 KEYS: tuple[str, ...] = METRIC_KEYS + (EFFORT, COST)
 # time-series seeds: this many top gains of the cost, plus each channel's top RMSE gain (no panel stays empty)
 TIME_SERIES_COST_GAINS = 4
+
+AGREEMENT = 0.10  # relative: the surrogate at the narrow width confirms the exact derivative within this
+WIDE_AGREEMENT = 0.20  # ... and at the wide width within this (its bias is about 3x the narrow one's)
+# relative: the two widths agree within this.  Measured on the corpus (reports/sensitivity/audit.md):
+# at 10 % four reported numbers were > 25 % off the secants, at 5 % none.
+WIDTHS_AGREEMENT = 0.05
+OK, UNRELIABLE = "ok", "unreliable"
+# Below this |elasticity| a 1 % change of the gain moves J by less than 3e-6 J: measured on the corpus
+# (reports/sensitivity/audit.md), every estimate that passed the agreement tests yet was > 25 % off the
+# secants was below it (at 2e-4 two such numbers got through).  Such entries are null ("negligible").
+NEGLIGIBLE_ELASTICITY = 3e-4
 
 FD_NOTE = ("exact gradients are derivatives of the simulated (discrete) map; sign() and |x|^b (b<1) terms make "
            "the cost piecewise smooth with many kinks (the number of sign switches of the ESO/filter errors "
@@ -125,20 +163,94 @@ def reported_slots(experiment: Experiment, plant: bool = False) -> tuple[str, ..
 
 
 @dataclass(frozen=True)
+class Verdict:
+    """Reliability of one reported gradient entry: ``status`` ok / unreliable, where it came from, why."""
+
+    status: str
+    source: str | None  # "exact" | "smoothed" | None (unreliable)
+    reason: str
+
+    @property
+    def ok(self) -> bool:
+        return self.status == OK
+
+    def record(self) -> dict[str, str | None]:
+        return {"status": self.status, "source": self.source, "reason": self.reason}
+
+
+def _close(a: float, b: float, tolerance: float = AGREEMENT) -> bool:
+    return math.isfinite(a) and math.isfinite(b) and abs(a - b) <= tolerance * max(abs(a), abs(b))
+
+
+def _gap(a: float, b: float) -> str:
+    if not (math.isfinite(a) and math.isfinite(b)):
+        return "not finite"
+    return f"{abs(a - b) / max(abs(a), abs(b), 1e-300):.0%} apart"
+
+
+def judge(exact: float, wide: float, narrow: float, widths: tuple[float, float] = SMOOTHING_WIDTHS) -> tuple[float, Verdict]:
+    """The reported value and its verdict from the three estimates of one entry (module docstring).
+
+    >>> judge(-1.8e55, 0.0103, 0.0101)[1].source
+    'smoothed'
+    >>> judge(0.267, 0.137, 0.121)[1].status
+    'unreliable'
+    """
+    if _close(exact, narrow) and _close(exact, wide, WIDE_AGREEMENT):
+        return exact, Verdict(OK, EXACT, "exact derivative, confirmed by the surrogate at both widths")
+    what = "not finite" if not math.isfinite(exact) else f"{exact:.3g}"
+    if _close(wide, narrow, WIDTHS_AGREEMENT):
+        return narrow, Verdict(OK, SMOOTHED, f"surrogate, widths {widths[0]:g} and {widths[1]:g} agree; the exact "
+                                             f"derivative ({what}) is not the slope at the gain's resolution")
+    return math.nan, Verdict(UNRELIABLE, None, f"surrogate widths {widths[0]:g} and {widths[1]:g} disagree "
+                                               f"({_gap(wide, narrow)}) and the exact derivative ({what}) is not "
+                                               "confirmed: rough at the scale of the gain's resolution")
+
+
+def negligible(entry: tuple[float, Verdict], value: float, J: float) -> tuple[float, Verdict]:
+    """``entry`` unless its nonzero gradient has ``|p/J dJ/dp| < NEGLIGIBLE_ELASTICITY``: then null, say why.
+
+    >>> negligible((1e-6, Verdict(OK, EXACT, "")), 1.0, 1.0)[1].status
+    'unreliable'
+    """
+    g, verdict = entry
+    if not verdict.ok or g == 0.0 or J == 0.0 or abs(value * g / J) >= NEGLIGIBLE_ELASTICITY:
+        return entry
+    return math.nan, Verdict(UNRELIABLE, None, f"negligible: |elasticity| {abs(value * g / J):.1e} < "
+                                               f"{NEGLIGIBLE_ELASTICITY:g} (a 1 % change moves J by less than "
+                                               "its roughness at that scale); estimate was " + f"{g:.3g}")
+
+
+def exact_verdict(exact: float) -> tuple[float, Verdict]:
+    """``method = "exact"``: the derivative of the discrete map, reported where finite (not cross-checked)."""
+    if math.isfinite(exact):
+        return exact, Verdict(OK, EXACT, "exact derivative of the discrete map (not cross-checked)")
+    return math.nan, Verdict(UNRELIABLE, None, "exact derivative not finite: the tangent overflowed where an "
+                                               "ESO or filter error sits at a kink of |x|^b (b < 1)")
+
+
+@dataclass(frozen=True)
 class MetricSensitivities:
-    """Metric values, exact gradients and elasticities over the reported ``slots``."""
+    """Metric values, reported gradients (NaN where unreliable), their verdicts and elasticities over ``slots``."""
 
     slots: tuple[str, ...]
     values: np.ndarray  # p at the slots
     metrics: Mapping[str, float]  # key -> J
-    gradients: Mapping[str, np.ndarray]  # key -> dJ/dp over slots
-    cost_gradient_s: float  # the cost's one adjoint sweep
-    gradient_s: float  # every gradient (cost sweep included)
+    gradients: Mapping[str, np.ndarray]  # key -> dJ/dp over slots (NaN where unreliable)
+    cost_gradient_s: float  # the cost's adjoint sweeps
+    gradient_s: float  # every gradient (cost sweeps included)
+    verdicts: Mapping[str, tuple[Verdict, ...]] = field(default_factory=dict)  # key -> one per slot
+    method: Mapping[str, object] = field(default_factory=lambda: {"method": EXACT})
+    estimates: Mapping[str, Mapping[str, np.ndarray]] = field(default_factory=dict)  # key -> name -> raw estimate
     elasticities: Mapping[str, np.ndarray] = field(init=False)  # key -> p/J dJ/dp, NaN where undefined
 
     def __post_init__(self) -> None:
         e = {k: elasticities(self.values, self.metrics[k], g) for k, g in self.gradients.items()}
         object.__setattr__(self, "elasticities", e)
+
+    def trustworthy_share(self, key: str = COST) -> float:
+        """Share of the slots whose ``key`` gradient is reported."""
+        return float(np.mean(np.isfinite(self.gradients[key]))) if self.slots else 1.0
 
     def ranking(self, key: str = COST) -> tuple[tuple[str, float | None], ...]:
         return ranking(self.slots, self.elasticities[key])
@@ -149,8 +261,12 @@ class MetricSensitivities:
         return tuple(ranked[:n])
 
     def undefined(self) -> tuple[tuple[str, str, str], ...]:
-        """``(key, slot, reason)`` of every undefined elasticity."""
-        return tuple((k, s, undefined_reason(float(self.values[j]), self.metrics[k]))
+        """``(key, slot, reason)`` of every undefined elasticity: the verdict's reason where the gradient is null."""
+        def reason(k: str, j: int) -> str:
+            if not np.isfinite(self.gradients[k][j]) and k in self.verdicts:
+                return f"gradient unreliable: {self.verdicts[k][j].reason}"
+            return undefined_reason(float(self.values[j]), self.metrics[k])
+        return tuple((k, s, reason(k, j))
                      for k, e in self.elasticities.items() for j, s in enumerate(self.slots) if not np.isfinite(e[j]))
 
 
@@ -172,9 +288,10 @@ class TrajectorySensitivities:
     slots: tuple[str, ...]  # k seeded slots
     values: np.ndarray  # k
     nominal: np.ndarray  # 4 x N+1
-    derivative: np.ndarray  # k x 4 x N+1
+    derivative: np.ndarray  # k x 4 x N+1 (NaN rows: not trustworthy, not drawn)
     forward_build_s: float
     forward_run_s: float
+    sources: tuple[str, ...] = ()  # per slot: "exact" | "smoothed" (the model the curve comes from)
 
     @property
     def scaled(self) -> np.ndarray:
@@ -208,20 +325,46 @@ def trajectory_sensitivity_function(simulation: Simulation, k: int, threads: int
     return f
 
 
+def smoothed_experiment(experiment: Experiment, width: float) -> Experiment:
+    """The same experiment on the smoothed loop (``ClosedLoop(..., smoothing=True)``): ``p`` ends with ``width``.
+
+    >>> # smoothed_experiment(build_experiment(load_study("studies/paper.toml")), 3e-4).p[-1] == 3e-4
+    """
+    model = ClosedLoop(experiment.model.controller, experiment.model.scenario, smoothing=True)
+    n = experiment.p.size
+    assert model.layout.slot_names()[:n] == experiment.model.layout.slot_names(), "numerics must follow p"
+    return dataclasses.replace(experiment, model=model, simulation=Simulation(model, experiment.simulation.horizon),
+                               p=np.append(experiment.p, width))
+
+
 @dataclass(frozen=True)
 class SensitivityAnalysis:
-    """The compiled metrics and their gradient function for one experiment."""
+    """The compiled metrics and gradient functions for one experiment: the unmodified loop's and, with
+    ``method = "smoothed"``, the surrogate's (built once; the two widths are values of its ``p``).
+
+    >>> # SensitivityAnalysis(build_experiment(study)).metric_sensitivities(("c2[theta]",)).verdicts["cost"]
+    """
 
     experiment: Experiment
+    method: str = SMOOTHED
+    widths: tuple[float, float] = SMOOTHING_WIDTHS
     metrics: TrackingMetrics = field(init=False)
     gradients: MetricGradients = field(init=False)
+    surrogate: Experiment | None = field(init=False)
+    surrogate_gradients: MetricGradients | None = field(init=False)
     build_s: float = field(init=False)
 
     def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ValueError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
         t0 = time.perf_counter()
         metrics = TrackingMetrics(self.experiment.simulation)
         object.__setattr__(self, "metrics", metrics)
         object.__setattr__(self, "gradients", MetricGradients(metrics))
+        surrogate = smoothed_experiment(self.experiment, self.widths[1]) if self.method == SMOOTHED else None
+        object.__setattr__(self, "surrogate", surrogate)
+        object.__setattr__(self, "surrogate_gradients",
+                           None if surrogate is None else MetricGradients(TrackingMetrics(surrogate.simulation)))
         object.__setattr__(self, "build_s", time.perf_counter() - t0)
 
     def slot_indices(self, slots: Sequence[str]) -> list[int]:
@@ -229,7 +372,7 @@ class SensitivityAnalysis:
         return [names.index(s) for s in slots]
 
     def metric_values(self) -> dict[str, float]:
-        """Every key of KEYS at the experiment's ``p``."""
+        """Every key of KEYS at the experiment's ``p`` (the unmodified loop)."""
         exp = self.experiment
         out = self.metrics.function(x0=exp.x0, p=exp.p, w=exp.w)
         flat = np.concatenate([np.asarray(out[m]).ravel() for m in METRICS])
@@ -238,37 +381,110 @@ class SensitivityAnalysis:
         values[COST] = sum(values[k] for k in COST_KEYS)
         return values
 
-    def metric_sensitivities(self, slots: Sequence[str], threads: int = 1) -> MetricSensitivities:
-        """Exact gradients of every key of KEYS: the cost in one sweep, then the 16 metrics batched."""
-        exp, idx = self.experiment, self.slot_indices(slots)
-        t0 = time.perf_counter()
-        cost = np.asarray(self.gradients.function(exp.x0, exp.p, exp.w, weight_vector(COST_KEYS))).ravel()
-        cost_s = time.perf_counter() - t0
-        rows = self.gradients.jacobian(exp.x0, exp.p, exp.w, keys=METRIC_KEYS, threads=min(threads, len(METRIC_KEYS)))
-        total_s = time.perf_counter() - t0
+    def surrogate_p(self, width: float) -> np.ndarray:
+        """``p`` of the smoothed loop at ``width``."""
+        return np.append(self.experiment.p, width)
+
+    def _cost_sweep(self, gradients: MetricGradients, p: np.ndarray) -> np.ndarray:
+        """The cost's gradient over all of ``p``: one adjoint sweep."""
+        exp = self.experiment
+        return np.asarray(gradients.function(exp.x0, p, exp.w, weight_vector(COST_KEYS))).ravel()
+
+    def _metric_rows(self, gradients: MetricGradients, p: np.ndarray, idx: list[int],
+                     threads: int) -> dict[str, np.ndarray]:
+        """The 16 metrics' gradients over ``idx`` (batched sweeps) and the total effort's."""
+        exp = self.experiment
+        rows = gradients.jacobian(exp.x0, p, exp.w, keys=METRIC_KEYS, threads=min(threads, len(METRIC_KEYS)))
         grads = {k: rows[i, idx] for i, k in enumerate(METRIC_KEYS)}
-        grads[EFFORT] = sum(grads[k] for k in EFFORT_KEYS)
-        grads[COST] = cost[idx]
-        return MetricSensitivities(slots=tuple(slots), values=exp.p[idx].copy(), metrics=self.metric_values(),
-                                   gradients=grads, cost_gradient_s=cost_s, gradient_s=total_s)
+        grads[EFFORT] = np.sum([grads[k] for k in EFFORT_KEYS], axis=0)
+        return grads
 
-    def trajectory_sensitivities(self, slots: Sequence[str], threads: int = 1) -> TrajectorySensitivities:
-        """Forward-mode ``∂y(t)/∂p`` seeded with the unit vectors of ``slots``: one evaluation for all."""
-        exp, idx = self.experiment, self.slot_indices(slots)
-        k = len(idx)
-        if k == 0:
+    def metric_sensitivities(self, slots: Sequence[str], threads: int = 1,
+                             cost_only: bool = False) -> MetricSensitivities:
+        """Reported gradients of every key of KEYS (only ``cost`` with ``cost_only``) with their verdicts.
+
+        The cost's sweeps (exact, and the surrogate at both widths) run side by side in up to
+        ``threads`` threads (CasADi releases the GIL); ``cost_gradient_s`` is their wall time."""
+        idx = self.slot_indices(slots)
+        keys = (COST,) if cost_only else KEYS
+        runs = [(self.gradients, self.experiment.p)]
+        if self.surrogate_gradients is not None:
+            runs += [(self.surrogate_gradients, self.surrogate_p(w)) for w in self.widths]
+        t0 = time.perf_counter()
+        with ThreadPoolExecutor(max_workers=max(1, min(threads, len(runs))), thread_name_prefix="workbench-sweep") as pool:
+            costs = list(pool.map(lambda run: self._cost_sweep(*run), runs))
+        cost_s = time.perf_counter() - t0
+        names = [EXACT] + [f"{SMOOTHED}@{w:g}" for w in self.widths][: len(runs) - 1]
+        estimates: dict[str, dict[str, np.ndarray]] = {k: {} for k in keys}
+        for name, (gradients, p), cost in zip(names, runs, costs):
+            rows = {} if cost_only else self._metric_rows(gradients, p, idx, threads)
+            for k in keys:
+                estimates[k][name] = cost[idx] if k == COST else rows[k]
+        method: dict[str, object] = {"method": self.method}
+        if self.surrogate_gradients is None:
+            judged = {k: [exact_verdict(float(e)) for e in estimates[k][EXACT]] for k in keys}
+        else:
+            judged = {k: [judge(float(e), float(a), float(b), self.widths)
+                          for e, a, b in zip(*(estimates[k][n] for n in names))] for k in keys}
+            values = self.metric_values()
+            for k in keys:
+                judged[k] = [negligible(v, float(p), values[k]) for v, p in zip(judged[k], self.experiment.p[idx])]
+            method.update({"smoothing": {"widths": list(self.widths), "reported_width": self.widths[1],
+                                         "agreement_exact": [AGREEMENT, WIDE_AGREEMENT],
+                                         "agreement_widths": WIDTHS_AGREEMENT,
+                                         "surrogate": "|x| -> sqrt(x^2+d^2), sign(x) -> x/sqrt(x^2+d^2), "
+                                                      "sig^b(x) -> x (x^2+d^2)^((b-1)/2)"},
+                           "negligible_elasticity": NEGLIGIBLE_ELASTICITY,
+                           "sweeps": {"cost": len(runs), "per_metric": len(runs)}})
+        total_s = time.perf_counter() - t0
+        grads = {k: np.array([v for v, _ in judged[k]]) for k in keys}
+        verdicts = {k: tuple(v for _, v in judged[k]) for k in keys}
+        exp = self.experiment
+        metrics = self.metric_values()
+        return MetricSensitivities(slots=tuple(slots), values=exp.p[idx].copy(),
+                                   metrics={k: metrics[k] for k in keys},
+                                   gradients=grads, cost_gradient_s=cost_s, gradient_s=total_s, verdicts=verdicts,
+                                   method=method, estimates=estimates)
+
+    def trajectory_sensitivities(self, slots: Sequence[str], threads: int = 1,
+                                 sources: Sequence[str] | None = None) -> TrajectorySensitivities:
+        """Forward-mode ``∂y(t)/∂p`` seeded with the unit vectors of ``slots``: one evaluation per model.
+
+        ``sources`` (default: all exact) says per slot which loop the curve comes from: the unmodified
+        one (``"exact"``) or the surrogate at the reported width (``"smoothed"``), as the verdict of the
+        slot's cost gradient says.  A curve that is not finite is NaN (not drawn)."""
+        exp = self.experiment
+        if not slots:
             raise ValueError("no slot to seed")
-        t0 = time.perf_counter()
-        f = trajectory_sensitivity_function(exp.simulation, k, min(threads, k))
-        build_s = time.perf_counter() - t0
-        S = np.zeros((exp.p.size, k))
-        S[idx, range(k)] = 1.0
-        t0 = time.perf_counter()
-        Y, dY = (np.asarray(v) for v in f(exp.x0, exp.p, exp.w, S))
-        run_s = time.perf_counter() - t0
-        n, scale = Y.shape[1], np.array([DISPLAY_SCALE[c] for c in TRACKED])[:, None]
-        derivative = scale * dY.reshape(len(TRACKED), k, n).transpose(1, 0, 2)
-        return TrajectorySensitivities(t=exp.simulation.horizon.grid, slots=tuple(slots), values=exp.p[idx].copy(),
-                                       nominal=scale * Y, derivative=derivative, forward_build_s=build_s,
-                                       forward_run_s=run_s)
-
+        sources = tuple(sources) if sources is not None else (EXACT,) * len(slots)
+        n = exp.simulation.horizon.steps + 1
+        derivative = np.full((len(slots), len(TRACKED), n), np.nan)
+        scale = np.array([DISPLAY_SCALE[c] for c in TRACKED])[:, None]
+        nominal, build_s, run_s = None, 0.0, 0.0
+        for source in (EXACT, SMOOTHED):
+            rows = [j for j, s in enumerate(sources) if s == source]
+            if not rows:
+                continue
+            target = exp if source == EXACT else self.surrogate
+            if target is None:
+                raise ValueError("smoothed curves need method = 'smoothed'")
+            p = exp.p if source == EXACT else self.surrogate_p(self.widths[1])
+            idx = self.slot_indices([slots[j] for j in rows])
+            t0 = time.perf_counter()
+            f = trajectory_sensitivity_function(target.simulation, len(idx), min(threads, len(idx)))
+            build_s += time.perf_counter() - t0
+            S = np.zeros((p.size, len(idx)))
+            S[idx, range(len(idx))] = 1.0
+            t0 = time.perf_counter()
+            Y, dY = (np.asarray(v) for v in f(exp.x0, p, exp.w, S))
+            run_s += time.perf_counter() - t0
+            if source == EXACT or nominal is None:
+                nominal = scale * Y
+            block = scale * dY.reshape(len(TRACKED), len(idx), n).transpose(1, 0, 2)
+            for r, j in enumerate(rows):
+                derivative[j] = block[r] if np.all(np.isfinite(block[r])) else np.nan
+        assert nominal is not None
+        return TrajectorySensitivities(t=exp.simulation.horizon.grid, slots=tuple(slots),
+                                       values=exp.p[self.slot_indices(slots)].copy(), nominal=nominal,
+                                       derivative=derivative, forward_build_s=build_s, forward_run_s=run_s,
+                                       sources=sources)

@@ -16,7 +16,7 @@ from workbench.study.schema import MAX_RUNS
 
 SEED_MAX = 2**32 - 1  # optuna's samplers and numpy's RandomState take seeds in [0, 2**32)
 
-__all__ = ["SEED_MAX", "add_duration", "add_runs", "add_seed", "count", "duration", "runs", "seed", "with_duration"]
+__all__ = ["SEED_MAX", "add_duration", "add_runs", "add_seed", "count", "duration", "runs", "seed", "trials", "with_duration"]
 
 
 def duration(text: str) -> float:
@@ -54,6 +54,12 @@ def seed(text: str) -> int:
 def count(text: str) -> int:
     """A count >= 1 (trials, workers, threads, repeats).  Example: ``count("4") == 4``."""
     return _integer(text, 1, None)
+
+
+def trials(text: str) -> int:
+    """``--trials N``: search trials, >= 0 (0: refinement from the study's own gains only).
+    Example: ``trials("0") == 0``."""
+    return _integer(text, 0, None)
 
 
 def add_duration(parser: argparse.ArgumentParser, help: str = "override the horizon (s)") -> None:

@@ -11,7 +11,7 @@ import optuna
 
 from workbench.analysis.montecarlo import draws, run_seeds
 from workbench.cli.common import add_gains_argument, load_with_gains
-from workbench.cli.options import add_duration, add_seed, count, with_duration
+from workbench.cli.options import add_duration, add_seed, count, trials, with_duration
 from workbench.errors import InputError
 from workbench.io import atomic_write_bytes, atomic_write_json, safe_folder
 from workbench.provenance import provenance
@@ -35,7 +35,7 @@ from workbench.tuning.report import (
     requirements_before_after,
 )
 from workbench.tuning.space import SearchSpace
-from workbench.tuning.spec import Constraint, TuningSpec, TuningSpecError
+from workbench.tuning.spec import MAX_REFINE_STARTS, Constraint, TuningSpec, TuningSpecError
 from workbench.tuning.storage import fail_stale, heartbeat, open_storage
 
 DEFAULT_REPORTS = Path("reports/tune")
@@ -51,7 +51,8 @@ class Tune:
 
     def add_arguments(self, parser: argparse.ArgumentParser) -> None:
         parser.add_argument("study", type=Path, help="study file with a [tuning] section")
-        parser.add_argument("--trials", type=count, default=None, help="total search trials (default: [tuning] trials)")
+        parser.add_argument("--trials", type=trials, default=None,
+                            help="total search trials, 0: refinement only (default: [tuning] trials)")
         parser.add_argument("--storage", default=None, help="optuna storage URL (default: SQLite in the report folder)")
         parser.add_argument("--study-name", default=None, help="optuna study name (default: the study's name)")
         parser.add_argument("--workers", type=count, default=1, help="trials evaluated together, one thread each")
@@ -59,6 +60,10 @@ class Tune:
         parser.add_argument("--out", type=Path, default=None, help="report folder (default reports/tune/NAME)")
         add_duration(parser)
         parser.add_argument("--json", type=Path, metavar="FILE", help="best value, best gains, trials by state, wall time")
+        parser.add_argument("--refine-only", action="store_true",
+                            help="no search: refine from the study's own gains (same as --trials 0)")
+        parser.add_argument("--multistart", type=count, default=None, metavar="K",
+                            help="refinement starts (default: [tuning] refine_starts)")
         add_gains_argument(parser)
 
     def run(self, args: argparse.Namespace) -> int:
@@ -68,8 +73,14 @@ class Tune:
         """The command on a loaded study (the Python API calls this: ``Study.tune``)."""
         if study.tuning is None:
             raise StudyError(study.path, "tuning", "missing section [tuning] (see README: Tuning)")
-        spec = dataclasses.replace(study.tuning, **{k: v for k, v in (("trials", args.trials), ("seed", args.seed))
+        if args.multistart is not None and not 1 <= args.multistart <= MAX_REFINE_STARTS:
+            raise InputError(f"--multistart must be in [1, {MAX_REFINE_STARTS}], got {args.multistart}")
+        n_trials = 0 if args.refine_only else args.trials
+        spec = dataclasses.replace(study.tuning, **{k: v for k, v in (("trials", n_trials), ("seed", args.seed),
+                                                                      ("refine_starts", args.multistart))
                                                     if v is not None})
+        if spec.trials == 0 and (not spec.refine or spec.refine_iterations == 0):
+            raise InputError("--refine-only / trials = 0 needs refine = true and refine_iterations >= 1")
         study = with_duration(study, args.duration)
         name = args.study_name or study.name
         out = args.out or safe_folder(DEFAULT_REPORTS, name, "--study-name" if args.study_name else f"{study.path}: name")
@@ -161,8 +172,10 @@ class Tune:
         print(f"optuna study {name!r} on {storage}: trials {outcome.counts()}")
         print(f"cost: start {outcome.start_value}, best {outcome.best_value} ({outcome.wall_s:.1f} s)")
         if outcome.refine:
-            print(f"refinement ({outcome.refine.get('method', 'L-BFGS-B')}): {_value(outcome.refine['start_value'])} -> "
-                  f"{_value(outcome.refine['end_value'])} in {outcome.refine['evaluations']} evaluations")
+            r = outcome.refine
+            print(f"refinement ({r.get('method', 'L-BFGS-B')}, {r.get('from', 'best trial')}, "
+                  f"{len(r.get('starts', [])) or 1} start(s)): {_value(r['start_value'])} -> {_value(r['end_value'])} "
+                  f"unsmoothed, in {r['evaluations']} evaluations; {r.get('message', '')}")
         if reqs and spec.constraints:
             for c in spec.constraints:
                 r = reqs[c.name]

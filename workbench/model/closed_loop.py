@@ -16,7 +16,7 @@ import numpy as np
 from workbench.control.base import ESTIMATE, SLIDING, ControlContext, Controller
 from workbench.model.actuators import LIMIT_CONDITIONS
 from workbench.model.conditions import FlightConditions, FlightModel
-from workbench.model.parameters import ParameterLayout
+from workbench.model.parameters import POSITIVE, ParameterLayout, ParamSpec
 from workbench.model.plant import (
     CONTROL_NAMES,
     DISTURBANCE_NAMES,
@@ -52,6 +52,16 @@ class Scenario:
         return ca.jacobian(self.reference, self.t)
 
 
+# The "numerics" group of p, present only in the smoothed loop (issue 11, docs/core.md section 2):
+# the width of the smoothed sign / |x|^b of control/primitives.py, in the units of each argument.
+# The default is measured in workbench/analysis/sensitivity.py (SMOOTHING_WIDTH).
+SMOOTHING_WIDTH_DEFAULT = 1e-3
+SMOOTHING_SPECS: tuple[ParamSpec, ...] = (
+    ParamSpec("delta", SMOOTHING_WIDTH_DEFAULT, "-", POSITIVE,
+              "smoothing width of sign and |x|^b in the sensitivity surrogate", "issue 11, control/primitives.py"),
+)
+
+
 def channel_names(prefix: str) -> tuple[str, ...]:
     return tuple(f"{prefix}_{c}" for c in TRACKED)
 
@@ -68,6 +78,7 @@ class ClosedLoop:
     scenario: Scenario
     conditions: FlightConditions | None = None
     flight: FlightModel | None = field(init=False, default=None)
+    smoothing: bool = False  # the surrogate with smoothed sign / |x|^b, width p["delta"] (sensitivities only)
     layout: ParameterLayout = field(init=False)
     state_names: tuple[str, ...] = field(init=False)
     signal_names: tuple[str, ...] = field(init=False)
@@ -79,7 +90,8 @@ class ClosedLoop:
             self._seal_flight(self.conditions)
             return
         ctrl, sc = self.controller, self.scenario
-        layout = ParameterLayout(ctrl.gain_specs + PLANT_SPECS, ctrl.conditions)
+        numerics = SMOOTHING_SPECS if self.smoothing else ()
+        layout = ParameterLayout(ctrl.gain_specs + PLANT_SPECS + numerics, ctrl.conditions)
         states = STATE_NAMES + ctrl.state_names
         t, w = sc.t, sc.w
         x = ca.SX.sym("x", len(states))
@@ -88,7 +100,8 @@ class ClosedLoop:
         pp = PlantParams.from_symbols(sym)
         xp, xc = x[: len(STATE_NAMES)], x[len(STATE_NAMES):]
         ctx = ControlContext(t=t, plant=PlantState.split(xp), pp=pp, gains=sym,
-                             ref=sc.reference, ref_dot=sc.reference_dot)
+                             ref=sc.reference, ref_dot=sc.reference_dot,
+                             smoothing=sym["delta"] if self.smoothing else None)
         law = ctrl.law(ctx, xc)
         d = sc.disturbance
         xdot = ca.vertcat(plant_rhs(xp, law.u, pp, d), law.state_dot)
@@ -120,8 +133,9 @@ class ClosedLoop:
 
     def _seal_flight(self, conditions: FlightConditions) -> None:
         ctrl, sc = self.controller, self.scenario
+        numerics = SMOOTHING_SPECS if self.smoothing else ()  # the sensitivity surrogate under flight conditions too
         fm = FlightModel(ctrl, conditions, sc.t, sc.w, sc.reference, sc.reference_dot, sc.disturbance,
-                         ctrl.gain_specs + PLANT_SPECS)
+                         ctrl.gain_specs + PLANT_SPECS + numerics)
         limits = LIMIT_CONDITIONS if conditions.actuators is not None else ()
         for name, value in (("flight", fm), ("layout", ParameterLayout(fm.layout_specs, ctrl.conditions + limits)),
                             ("state_names", fm.state_names), ("signal_names", fm.signal_names),

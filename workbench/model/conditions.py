@@ -379,7 +379,8 @@ class FlightModel:
 
     def _law(self, measured: ca.SX, xc: ca.SX) -> ControlLaw:
         ctx = ControlContext(t=self.t, plant=PlantState.split(measured), pp=self._nominal(), gains=self._sym,
-                             ref=self.reference, ref_dot=self.reference_dot)
+                             ref=self.reference, ref_dot=self.reference_dot,
+                             smoothing=self._sym.get("delta"))  # the sensitivity surrogate, when present
         return self.controller.law(ctx, xc)
 
     def _jump(self, parts: Mapping[str, ca.SX], measured: ca.SX, law: ControlLaw, v: ca.SX) -> dict[str, ca.SX]:

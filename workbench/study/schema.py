@@ -17,6 +17,7 @@ from types import MappingProxyType
 from typing import Any
 
 from workbench.analysis.discretisation_spec import DiscretisationSpec, DiscretisationSpecError, parse_discretisation
+from workbench.analysis.sensitivity_spec import SensitivitySpec, SensitivitySpecError, parse_sensitivity
 from workbench.errors import InputError
 from workbench.model.conditions import FlightConditions
 from workbench.model.parameters import suggest
@@ -26,7 +27,7 @@ from workbench.study.flight import FlightSpecError, parse_conditions
 from workbench.tuning.spec import TuningSpec, TuningSpecError, parse_tuning
 
 SECTIONS = ("name", "description", "simulation", "initial", "reference", "disturbance", "plant", "controller",
-            "baseline", "montecarlo", "tuning", "discretisation", *FLIGHT_SECTIONS)
+            "baseline", "montecarlo", "tuning", "discretisation", "sensitivity", *FLIGHT_SECTIONS)
 MONTECARLO_FIELDS = ("runs", "seed", "disturbance")
 MAX_RUNS = 100_000
 SIMULATION_FIELDS = ("duration", "dt")
@@ -80,6 +81,7 @@ class Study:
     baseline: ControllerSpec | None = None
     montecarlo: MonteCarloSpec = field(default_factory=MonteCarloSpec)
     tuning: TuningSpec | None = None
+    sensitivity: SensitivitySpec | None = None  # [sensitivity] (issue 11); None: the defaults
     gains_file: str | None = None  # a --gains fragment merged over the study (its hash is in sha256)
     conditions: FlightConditions | None = None  # [actuators], [sampling], [sensors], [uncertainty]; None: idealised
     discretisation: DiscretisationSpec | None = None  # [discretisation]; None: estimate only when asked
@@ -140,6 +142,7 @@ def parse_study(data: Mapping[str, Any], path: str = "<study>", sha256: str = ""
         tuning=_tuning(path, data.get("tuning")),
         conditions=_conditions(path, data, _simulation(path, sim).dt),
         discretisation=_discretisation(path, data.get("discretisation")),
+        sensitivity=_sensitivity(path, data.get("sensitivity")),
     )
 
 
@@ -156,6 +159,15 @@ def _discretisation(path: str, value: Any) -> DiscretisationSpec | None:
     try:
         return parse_discretisation(_table(path, "discretisation", value))
     except DiscretisationSpecError as exc:
+        raise StudyError(path, exc.field, exc.rule) from None
+
+
+def _sensitivity(path: str, value: Any) -> SensitivitySpec | None:
+    if value is None:
+        return None
+    try:
+        return parse_sensitivity(_table(path, "sensitivity", value))
+    except SensitivitySpecError as exc:
         raise StudyError(path, exc.field, exc.rule) from None
 
 
