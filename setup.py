@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from setuptools import find_packages, setup
 
-STUDIES = {"workbench.studies": "studies", "workbench.studies.gains": "studies/gains"}
+STUDIES = {"workbench.studies": "studies", "workbench.studies.gains": "studies/gains",
+           "workbench.studies.sensitivity": "studies/sensitivity"}
 
 setup(
     packages=find_packages(include=["workbench", "workbench.*"]) + list(STUDIES),

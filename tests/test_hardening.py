@@ -147,6 +147,6 @@ def test_docstrings_are_not_data_the_code_runs_under_python_OO(tmp_path):
     assert res.returncode == 0, res.stderr
     (record,) = json.loads(out.read_text())["checks"]
     assert "θ1" in record["evidence"]["assumptions"]
-    probe = _run("from workbench.reports.paper_report import FTDSC_DESCRIPTION, build_document; "
-                 "assert 'omega' in FTDSC_DESCRIPTION and build_document.__doc__ is None", tmp_path, "-OO")
+    probe = _run("from workbench.reports.paper_report import baseline_doc, build_document; "
+                 "assert 'omega' in baseline_doc('ftdsc') and build_document.__doc__ is None", tmp_path, "-OO")
     assert probe.returncode == 0, probe.stderr

@@ -30,6 +30,7 @@ from workbench.analysis.sensitivity import (
     SensitivityAnalysis,
     reported_slots,
 )
+from workbench.resources import studies_dir
 from workbench.study.build import build_experiment
 from workbench.study.schema import SimulationSpec, load_study
 
@@ -134,9 +135,11 @@ def central_secants(analysis: SensitivityAnalysis, slots: Sequence[str], steps: 
     return (cost[:, :, 0] - cost[:, :, 1]) / (2 * steps_abs)
 
 
-def audit_case(case: AuditCase, threads: int = 1, root: Path = Path(".")) -> CaseAudit:
-    """Build the case, its reported cost gradient (3 sweeps) and the secants of the unmodified loop."""
-    study = load_study(root / case.path)
+def audit_case(case: AuditCase, threads: int = 1, root: Path | None = None) -> CaseAudit:
+    """Build the case, its reported cost gradient (3 sweeps) and the secants of the unmodified loop;
+    ``root``: the folder the case paths are relative to (default: the shipped studies' parent, so the
+    corpus is found outside a checkout too)."""
+    study = load_study((studies_dir().parent if root is None else root) / case.path)
     if case.duration is not None:
         study = dataclasses.replace(study, simulation=SimulationSpec(case.duration, study.simulation.dt))
     exp = build_experiment(study, role=case.role)
@@ -162,7 +165,7 @@ class CorpusAudit:
                 "cost_gradient_forward_runs_median": float(np.median([r["cost_gradient_forward_runs"] for r in rows]))}
 
 
-def audit_corpus(corpus: Sequence[AuditCase] = CORPUS, threads: int = 1, root: Path = Path(".")) -> CorpusAudit:
+def audit_corpus(corpus: Sequence[AuditCase] = CORPUS, threads: int = 1, root: Path | None = None) -> CorpusAudit:
     """Every case of ``corpus``."""
     return CorpusAudit(tuple(audit_case(c, threads, root) for c in corpus))
 
