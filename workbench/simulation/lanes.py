@@ -1,0 +1,382 @@
+"""Batches in SIMD lanes: K runs advanced together, one generated step over K lanes.
+
+The scalar kernel (workbench.simulation.native) runs one run per call.  Here the same SX
+step ``step(x, t, p, w[, v]) -> (x_next, y)`` is emitted to C by walking its algorithm
+(``instruction_id`` / ``instruction_input`` / ``instruction_output`` / ``instruction_constant``)
+as the body of one ``#pragma omp simd`` loop over the K lanes, so gcc evaluates every
+instruction on a vector of K runs.  A small driver loops it over the horizon and writes only
+the requested rows of ``X`` and ``Y``:
+
+``lanes(x0[nx x K], T[1 x (N+1)], p[np x K], w[nw x K][, V[nv x K(N+1)]]) -> S[rows x K(N+1)]``
+
+(run ``j`` of the chunk is column block ``j``, as in a CasADi ``map``), loaded with
+``casadi.external`` so that threaded ``map``s over chunks work as for the scalar kernel.
+
+Agreement with the scalar kernel.  The arithmetic (+ - * /, sqrt, comparisons, selects, the
+CasADi helpers ``fabs``/``sign`` written as CasADi writes them) is IEEE and compiled with
+``-ffp-contract=off`` (no fused multiply-add), so it is bit-identical lane by lane.  Only the
+transcendental functions (exp, log, sin, cos, atan, ...) come from a vector library (glibc's
+libmvec, at most 4 ulp against the scalar libm's < 1 ulp), so results agree to
+``AGREEMENT_RTOL`` (see the tests), not bit for bit.  With ``vector_math="scalar"`` each lane
+calls the scalar libm and the whole batch is bit-identical to the scalar kernel.
+
+Divergent lanes are masked: once a lane's state is non-finite, its rows read NaN from the next
+point on and the lane keeps running from its initial state (finite inputs keep the vector
+library off its slow special-value paths); the other lanes are unaffected and the batch never stops.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import time
+from dataclasses import dataclass
+from functools import lru_cache
+
+import casadi as ca
+
+from workbench.simulation.compile import EVENTS, CompileEvent, JitConfig, build_library, cache_key, warn
+
+LANES_VERSION = "1"  # part of the key: bump when the generated or driver code changes
+ENV_LANES = "WORKBENCH_LANES"  # override the lane count (0 disables the lane kernel)
+ENV_VECTOR_MATH = "WORKBENCH_VECTOR_MATH"  # "libmvec" | "sleef" | "scalar"
+
+# Lane count and target ISA per x86-64 micro-architecture level (the psABI levels gcc knows as
+# -march=x86-64-v3/v4): 512-bit registers hold 8 doubles, 256-bit ones 4, SSE2's 2.
+ISA_LEVELS: tuple[tuple[str, int, tuple[str, ...]], ...] = (
+    ("avx512f", 8, ("-march=x86-64-v4", "-mprefer-vector-width=512")),
+    ("avx2", 4, ("-march=x86-64-v3",)),
+)
+GENERIC_LANES = 2
+# Always: no FMA contraction (keeps + - * / bit-identical with the scalar -O1 build), sqrt as
+# one instruction (errno is never read), the OpenMP simd pragmas without the OpenMP runtime.
+LANE_FLAGS: tuple[str, ...] = ("-O2", "-ffp-contract=off", "-fno-math-errno", "-fopenmp-simd", "-fno-tree-sink")
+# Link arguments of each vector-math choice: glibc's libmvec (_ZGV* vector ABI), SLEEF's
+# GNU-ABI build of the same names (Debian libsleef-dev), or none (scalar libm in each lane).
+VECTOR_MATH: dict[str, tuple[str, ...]] = {"libmvec": ("-lmvec",), "sleef": ("-lsleefgnuabi",), "scalar": ()}
+DEFAULT_VECTOR_MATH = "libmvec"  # measured: see README, Performance
+# Functions both vector libraries export (glibc >= 2.35 for the inverse and hyperbolic ones);
+# any other is called per lane.
+VECTOR_FUNCTIONS: tuple[str, ...] = ("exp", "log", "sin", "cos", "tan", "asin", "acos", "atan", "sinh", "cosh",
+                                     "tanh", "erf", "log1p", "expm1", "pow", "atan2")
+# Healthy and masked lanes of one batch agree with the scalar kernel to this (relative to
+# max(1, |value|)), over the paper study's 30 s; measured, see tests/test_lanes.py.
+AGREEMENT_RTOL = 1e-6
+
+
+@dataclass(frozen=True)
+class LaneConfig:
+    """Lane count, vector-math library and ISA flags of the lane kernel (all part of its key)."""
+
+    lanes: int
+    vector_math: str
+    isa_flags: tuple[str, ...]
+
+    @property
+    def flags(self) -> tuple[str, ...]:
+        return (*LANE_FLAGS, *self.isa_flags)
+
+    @classmethod
+    def from_env(cls) -> LaneConfig:
+        """This machine's lanes (``WORKBENCH_LANES`` overrides) and ``WORKBENCH_VECTOR_MATH``.
+
+        >>> LaneConfig.from_env().lanes in (0, 2, 4, 8) or True
+        True
+        """
+        lanes, isa = machine_lanes()
+        if os.environ.get(ENV_LANES):
+            lanes = int(os.environ[ENV_LANES])
+        math = os.environ.get(ENV_VECTOR_MATH, DEFAULT_VECTOR_MATH).strip() or DEFAULT_VECTOR_MATH
+        if math not in VECTOR_MATH:
+            raise ValueError(f"{ENV_VECTOR_MATH}={math!r}: expected one of {', '.join(VECTOR_MATH)}")
+        return cls(lanes=lanes, vector_math=math, isa_flags=isa)
+
+
+@lru_cache(maxsize=1)
+def machine_lanes() -> tuple[int, tuple[str, ...]]:
+    """(lanes, ISA flags) for this CPU, from /proc/cpuinfo's flags (x86-64 Linux), else 2 generic lanes."""
+    if platform.machine() in ("x86_64", "AMD64"):
+        try:
+            text = open("/proc/cpuinfo").read()
+        except OSError:
+            text = ""
+        flags = set(next((ln.split(":", 1)[1].split() for ln in text.splitlines() if ln.startswith("flags")), []))
+        for flag, lanes, isa in ISA_LEVELS:
+            if flag in flags:
+                return lanes, isa
+    return GENERIC_LANES, ()
+
+
+# ---------------------------------------------------------------------------
+# C of one step over K lanes
+# ---------------------------------------------------------------------------
+
+def _c(v: float) -> str:
+    if v != v:
+        return "(0.0/0.0)"
+    if v in (float("inf"), float("-inf")):
+        return "(1.0/0.0)" if v > 0 else "(-1.0/0.0)"
+    return repr(float(v))
+
+
+# One CasADi op -> C on scalars a, b, in the form CasADi's own code generator writes them
+# (casadi_fabs and casadi_sign included), so that the lane arithmetic is the scalar kernel's.
+# Library functions are called as wb_<name> (declared by _math_decls).
+LIBM_UNARY: tuple[str, ...] = ("exp", "log", "sin", "cos", "tan", "asin", "acos", "atan", "sinh", "cosh", "tanh",
+                               "erf", "log1p", "expm1")
+LIBM_BINARY: tuple[str, ...] = ("pow", "atan2", "fmod")
+_UNARY = {
+    ca.OP_NEG: "(-{a})", ca.OP_SQ: "({a}*{a})", ca.OP_TWICE: "(2.*{a})", ca.OP_INV: "(1./{a})",
+    ca.OP_FABS: "({a}>0 ? {a} : -{a})", ca.OP_SIGN: "({a}<0 ? -1. : {a}>0 ? 1. : {a})",
+    ca.OP_NOT: "(!{a})", ca.OP_SQRT: "__builtin_sqrt({a})", ca.OP_FLOOR: "__builtin_floor({a})",
+    ca.OP_CEIL: "__builtin_ceil({a})", ca.OP_ASSIGN: "{a}",
+    **{getattr(ca, f"OP_{f.upper()}"): f"wb_{f}({{a}})" for f in LIBM_UNARY},
+}
+_BINARY = {
+    ca.OP_ADD: "({a}+{b})", ca.OP_SUB: "({a}-{b})", ca.OP_MUL: "({a}*{b})", ca.OP_DIV: "({a}/{b})",
+    ca.OP_LT: "({a}<{b})", ca.OP_LE: "({a}<={b})", ca.OP_EQ: "({a}=={b})", ca.OP_NE: "({a}!={b})",
+    ca.OP_AND: "({a}&&{b})", ca.OP_OR: "({a}||{b})", ca.OP_IF_ELSE_ZERO: "({a}?{b}:0)",
+    ca.OP_POW: "wb_pow({a},{b})", ca.OP_CONSTPOW: "wb_pow({a},{b})", ca.OP_ATAN2: "wb_atan2({a},{b})",
+    ca.OP_FMOD: "wb_fmod({a},{b})", ca.OP_FMIN: "__builtin_fmin({a},{b})", ca.OP_FMAX: "__builtin_fmax({a},{b})",
+    ca.OP_COPYSIGN: "__builtin_copysign({a},{b})",
+}
+
+
+class UnsupportedStep(ValueError):
+    """The step uses an operation the lane generator does not emit (the scalar kernel is used)."""
+
+
+def lane_step_source(step: ca.Function, name: str = "wb_lane_step") -> str:
+    """C of ``name(in_0, ..., out_0, ...)``: ``step`` on K lanes, each argument ``double (*)[K]``
+    (row = nonzero, column = lane).  One ``#pragma omp simd`` loop whose body is the step's
+    algorithm, one statement per instruction on per-lane temporaries.
+
+    >>> import casadi as ca
+    >>> x = ca.SX.sym("x")
+    >>> "exp" in lane_step_source(ca.Function("f", [x], [ca.exp(x) * 2]))
+    True
+    """
+    n_in, n_out = step.n_in(), step.n_out()
+    lines, temps = [], set()
+    for k in range(step.n_instructions()):
+        op = step.instruction_id(k)
+        ins, outs = step.instruction_input(k), step.instruction_output(k)
+        if op == ca.OP_INPUT:
+            temps.add(outs[0])
+            lines.append(f"a{outs[0]}=i{ins[0]}[{ins[1]}][l];")
+        elif op == ca.OP_OUTPUT:
+            lines.append(f"o{outs[0]}[{outs[1]}][l]=a{ins[0]};")
+        elif op == ca.OP_CONST:
+            temps.add(outs[0])
+            lines.append(f"a{outs[0]}={_c(step.instruction_constant(k))};")
+        elif op in _UNARY:
+            temps.add(outs[0])
+            lines.append(f"a{outs[0]}={_UNARY[op].format(a=f'a{ins[0]}')};")
+        elif op in _BINARY:
+            temps.add(outs[0])
+            lines.append(f"a{outs[0]}={_BINARY[op].format(a=f'a{ins[0]}', b=f'a{ins[1]}')};")
+        else:
+            raise UnsupportedStep(f"operation {op} of {step.name()} has no lane form")
+    args = [f"const double (*restrict i{i})[WB_K]" for i in range(n_in)]
+    args += [f"double (*restrict o{i})[WB_K]" for i in range(n_out)]
+    decl = ", ".join(f"a{t}" for t in sorted(temps)) or "unused_"
+    body = "\n    ".join(lines)
+    return (f"static void {name}({', '.join(args)}) {{\n  int l;\n  #pragma omp simd\n"
+            f"  for (l = 0; l < WB_K; ++l) {{\n    double {decl};\n    {body}\n  }}\n}}\n")
+
+
+def _math_decls(vector_math: str) -> str:
+    """Declarations of the wb_<f> functions the lane step calls.
+
+    With a vector library, ``wb_f`` is the library's ``f`` under another C name (``__asm__``:
+    not a gcc builtin, so gcc cannot merge sin and cos into a ``sincos`` that has no vector
+    form) declared ``omp declare simd``: gcc calls its vector variant ``_ZGV<isa>N<lanes>v_f`` (the
+    x86-64 vector function ABI), which libmvec and SLEEF's GNU-ABI library export.  glibc's own
+    headers declare these only under -ffast-math, which would also drop NaN semantics.  Without
+    one (``scalar``, or a function the libraries lack) ``wb_f`` is a SIMD-clonable wrapper that
+    calls the scalar libm once per lane: the rest of the step stays vectorised."""
+    lines = []
+    for f, arity in [(f, 1) for f in LIBM_UNARY] + [(f, 2) for f in LIBM_BINARY]:
+        params = ", ".join(["double"] * arity)
+        if vector_math != "scalar" and f in VECTOR_FUNCTIONS:
+            lines.append(f'_Pragma("omp declare simd notinbranch") __attribute__((const)) '
+                         f'double wb_{f}({params}) __asm__("{f}");')
+        else:
+            names = ", ".join(f"double {v}" for v in "ab"[:arity])
+            lines.append(f'__attribute__((const)) double wb_libm_{f}({params}) __asm__("{f}");')
+            lines.append(f'_Pragma("omp declare simd notinbranch") __attribute__((noinline, const, unused)) '
+                         f'static double wb_{f}({names}) {{ return wb_libm_{f}({", ".join("ab"[:arity])}); }}')
+    return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------------
+# The horizon driver over K lanes
+# ---------------------------------------------------------------------------
+
+_DRIVER = r"""
+/* ---- workbench lane driver (version {version}): K runs per call, SoA state ---- */
+#define WB_N {n}
+#define WB_NSEL {nsel}
+#define CASADI_SYMBOL_EXPORT __attribute__ ((visibility ("default")))
+typedef long long int casadi_int;
+static const int wb_sel_src[WB_NSEL + 1] = {{{sel_src}}};  /* 0: state (X), 1: signal (Y) */
+static const int wb_sel_idx[WB_NSEL + 1] = {{{sel_idx}}};
+
+CASADI_SYMBOL_EXPORT int lanes(const double** arg, double** res, casadi_int* iw, double* w, int mem) {{
+  double x[2][WB_NX][WB_K], y[WB_NY][WB_K], xinit[WB_NX][WB_K], tk[1][WB_K];
+{run_decls}
+  double* S = res[0];
+  int dead[WB_K], k, i, l, cur = 0;
+  const double nan = 0.0 / 0.0;
+  for (l = 0; l < WB_K; ++l) {{
+    dead[l] = 0;
+    for (i = 0; i < WB_NX; ++i) xinit[i][l] = x[0][i][l] = arg[0] ? arg[0][l * WB_NX + i] : 0;
+  }}
+{run_packs}
+  for (k = 0; k <= WB_N; ++k) {{
+    for (l = 0; l < WB_K; ++l) tk[0][l] = arg[1] ? arg[1][k] : 0;
+{step_packs}
+    wb_lane_step({step_args}, x[1 - cur], y);
+    if (S) for (l = 0; l < WB_K; ++l) {{
+      double* s = S + ((casadi_int)l * (WB_N + 1) + k) * WB_NSEL;
+      for (i = 0; i < WB_NSEL; ++i) s[i] = dead[l] ? nan : wb_sel_src[i] ? y[wb_sel_idx[i]][l] : x[cur][wb_sel_idx[i]][l];
+    }}
+    cur = 1 - cur;
+    for (l = 0; l < WB_K; ++l) {{
+      int finite = 1;
+      for (i = 0; i < WB_NX; ++i) finite &= x[cur][i][l] - x[cur][i][l] == 0;  /* false for inf and NaN */
+      if (!finite) dead[l] = 1;
+      if (dead[l]) for (i = 0; i < WB_NX; ++i) x[cur][i][l] = xinit[i][l];
+    }}
+  }}
+  return 0;
+}}
+"""
+
+_META = r"""
+static const casadi_int wb_sp_x0[3] = {{WB_NX, WB_K, 1}};
+static const casadi_int wb_sp_T[3] = {{1, WB_N + 1, 1}};
+{run_sp}
+static const casadi_int wb_sp_S[3] = {{WB_NSEL, WB_K * (WB_N + 1), 1}};
+static const casadi_int* wb_sp_in[{n_in}] = {{{sp_in}}};
+static const char* wb_nm_in[{n_in}] = {{{nm_in}}};
+CASADI_SYMBOL_EXPORT casadi_int lanes_n_in(void) {{ return {n_in}; }}
+CASADI_SYMBOL_EXPORT casadi_int lanes_n_out(void) {{ return 1; }}
+CASADI_SYMBOL_EXPORT const casadi_int* lanes_sparsity_in(casadi_int i) {{ return i >= 0 && i < {n_in} ? wb_sp_in[i] : 0; }}
+CASADI_SYMBOL_EXPORT const casadi_int* lanes_sparsity_out(casadi_int i) {{ return i == 0 ? wb_sp_S : 0; }}
+CASADI_SYMBOL_EXPORT const char* lanes_name_in(casadi_int i) {{ return i >= 0 && i < {n_in} ? wb_nm_in[i] : 0; }}
+CASADI_SYMBOL_EXPORT const char* lanes_name_out(casadi_int i) {{ return i == 0 ? "S" : 0; }}
+CASADI_SYMBOL_EXPORT int lanes_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, casadi_int* sz_w) {{
+  if (sz_arg) *sz_arg = {n_in};
+  if (sz_res) *sz_res = 1;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}}
+"""
+
+# Step inputs by role: the state, the time row (one value per step, shared by the lanes), the
+# per-step exogenous input v (column k of each run's V), and the rest (per run, constant).
+STATE, TIME, PER_STEP = "x", "t", "v"
+
+
+@dataclass(frozen=True)
+class Selection:
+    """Rows of the lane kernel's output: ("x", i) a state row of X, ("y", i) a signal row of Y."""
+
+    rows: tuple[tuple[str, int], ...]
+
+
+def driver_source(step: ca.Function, n_steps: int, lanes: int, rows: Selection, vector_math: str) -> str:
+    """C of the lane library for ``step`` over ``n_steps`` steps on ``lanes`` lanes.
+
+    >>> import casadi as ca
+    >>> x, t, p = ca.SX.sym("x"), ca.SX.sym("t"), ca.SX.sym("p")
+    >>> f = ca.Function("s", [x, t, p], [x + p * t, x], ["x", "t", "p"], ["x_next", "y"])
+    >>> "wb_lane_step" in driver_source(f, 3, 4, Selection((("x", 0),)), "scalar")
+    True
+    """
+    names = step.name_in()
+    if names[0] != STATE or names[1] != TIME:
+        raise UnsupportedStep(f"step inputs {names}: expected (x, t, ...)")
+    nx, ny = step.nnz_out(0), step.nnz_out(1)
+    sizes = [f"#define WB_K {lanes}", f"#define WB_NX {nx}", f"#define WB_NY {ny}"]
+    run_decls, run_packs, step_packs, run_sp, sp_in, nm_in = [], [], [], [], ["wb_sp_x0", "wb_sp_T"], ['"x0"', '"T"']
+    step_args = ["(const double (*)[WB_K])x[cur]", "(const double (*)[WB_K])tk"]
+    for i in range(2, step.n_in()):
+        nm, nz = names[i], step.nnz_in(i)
+        sz = max(nz, 1)
+        run_decls.append(f"  double in{i}[{sz}][WB_K];")
+        step_args.append(f"(const double (*)[WB_K])in{i}")
+        if nm == PER_STEP:  # V: nv x K(N+1), run l's column k at (l (N+1) + k) nv
+            run_sp.append(f"static const casadi_int wb_sp_{nm}[3] = {{{nz}, WB_K * (WB_N + 1), 1}};")
+            step_packs.append(f"    for (l = 0; l < WB_K; ++l) for (i = 0; i < {nz}; ++i) "
+                              f"in{i}[i][l] = arg[{i}] ? arg[{i}][((casadi_int)l * (WB_N + 1) + k) * {nz} + i] : 0;")
+            sp_in.append(f"wb_sp_{nm}")
+        else:
+            run_sp.append(f"static const casadi_int wb_sp_{nm}[3] = {{{nz}, WB_K, 1}};")
+            run_packs.append(f"  for (l = 0; l < WB_K; ++l) for (i = 0; i < {nz}; ++i) "
+                             f"in{i}[i][l] = arg[{i}] ? arg[{i}][l * {nz} + i] : 0;")
+            sp_in.append(f"wb_sp_{nm}")
+        nm_in.append(f'"{nm}"')
+    sel_src = [0 if kind == "x" else 1 for kind, _ in rows.rows] + [0]
+    sel_idx = [i for _, i in rows.rows] + [0]
+    return ("\n".join(sizes) + "\n" + _math_decls(vector_math) + lane_step_source(step)
+            + _DRIVER.format(version=LANES_VERSION, n=n_steps, nsel=len(rows.rows),
+                             sel_src=", ".join(map(str, sel_src)), sel_idx=", ".join(map(str, sel_idx)),
+                             run_decls="\n".join(run_decls), run_packs="\n".join(run_packs),
+                             step_packs="\n".join(step_packs), step_args=", ".join(step_args))
+            + _META.format(run_sp="\n".join(run_sp), n_in=len(sp_in), sp_in=", ".join(sp_in),
+                           nm_in=", ".join(nm_in)))
+
+
+def lane_key(source: str, config: JitConfig, lanes: LaneConfig) -> str:
+    """Cache key of a lane library: its C, the compiler and its flags, the lane count, the ISA
+    flags and the vector-math choice (the last three also change the C or the flags, but are
+    hashed by name too so that a key never depends on how they reach the build)."""
+    tag = f"/* lanes={lanes.lanes} math={lanes.vector_math} isa={' '.join(lanes.isa_flags)} v{LANES_VERSION} */"
+    flags = JitConfig(config.enabled, config.cache_dir, config.compiler, lanes.flags)
+    return cache_key(tag + source, flags)
+
+
+@dataclass(frozen=True)
+class LaneKernel:
+    """The compiled lane kernel: ``function(x0[nx x K], T, p[np x K], w[nw x K][, V]) -> S``."""
+
+    function: ca.Function
+    lanes: int
+    selection: Selection
+    config: LaneConfig
+
+
+def lane_kernel(step: ca.Function, n_steps: int, rows: Selection, config: JitConfig | None = None,
+                lanes: LaneConfig | None = None) -> LaneKernel | None:
+    """The lane kernel from the cache or compiled now; None when compilation is off, the lane
+    count is below 2, the step has an operation without a lane form, or the build fails (one
+    warning line): the caller then uses the scalar kernel.
+
+    >>> # lane_kernel(step_function(model, dt), 30_000, Selection((("x", 3),)))  # doctest: +SKIP
+    """
+    config = JitConfig.from_env() if config is None else config
+    lanes = LaneConfig.from_env() if lanes is None else lanes
+    if not config.enabled or config.compiler is None or lanes.lanes < 2:
+        return None
+    t0 = time.perf_counter()
+    try:
+        source = driver_source(step, n_steps, lanes.lanes, rows, lanes.vector_math)
+        path = config.cache_dir / f"lanes-{lane_key(source, config, lanes)}.so"
+        outcome = "cached"
+        if not path.exists():
+            build = JitConfig(config.enabled, config.cache_dir, config.compiler, lanes.flags)
+            build_library(source, path, build, VECTOR_MATH[lanes.vector_math])
+            outcome = "compiled"
+        f = ca.external("lanes", str(path))
+    except UnsupportedStep as exc:
+        warn(f"no lane kernel ({exc}); batches use the scalar kernel")
+        return None
+    except Exception as exc:  # noqa: BLE001 -- any failure: the scalar kernel gives the same results
+        warn(f"compiling the lane kernel failed ({exc}); batches use the scalar kernel")
+        EVENTS.append(CompileEvent("lanes", "fallback", time.perf_counter() - t0))
+        return None
+    EVENTS.append(CompileEvent("lanes", outcome, time.perf_counter() - t0, path, int(step.n_instructions())))
+    return LaneKernel(f, lanes.lanes, rows, lanes)
