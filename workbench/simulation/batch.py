@@ -1,7 +1,10 @@
-"""Batched simulation: many (p, w) at once with CasADi ``map`` over threads.
+"""Batched simulation: many (p, w) at once, threads x SIMD lanes.
 
-Only the requested rows are returned (a few signals rather than every state
-and signal), which keeps a 50-run Monte Carlo batch small in memory.
+With a C compiler the runs go through the lane kernel (workbench.simulation.lanes): chunks
+of K runs advanced together in SIMD lanes, one chunk per thread at a time.  Without one (or
+with ``WORKBENCH_LANES=0``) each run is one scalar loop in a CasADi ``map`` over threads.
+Only the requested rows are returned (a few signals rather than every state and signal),
+which keeps a 50-run Monte Carlo batch small in memory.
 """
 
 from __future__ import annotations
@@ -9,10 +12,12 @@ from __future__ import annotations
 import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import casadi as ca
 import numpy as np
 
+from workbench.simulation.lanes import LaneBatch, lane_batch
 from workbench.simulation.rk4 import DenseCall, Simulation
 
 Progress = Callable[[int, int], None]  # (done, total)
@@ -28,12 +33,20 @@ class Batch:
 
     simulation: Simulation
     names: tuple[str, ...]
-    function: ca.Function = field(init=False)
+    lanes: bool = True  # use the lane kernel when there is one (False: the scalar kernel's map)
+    lane: LaneBatch | None = field(init=False, repr=False, compare=False)
     # (runs per chunk, threads) -> the threaded map and its buffer, made once: building a map and
     # allocating its work arrays costs about 10 ms a run, as much as an eighth of the run itself
     _maps: dict[tuple[int, int], DenseCall] = field(init=False, default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "lane", lane_batch(self.simulation, self.names) if self.lanes else None)
+        if self.lane is None:
+            self.function  # noqa: B018 -- built now: a bad row name fails here, not at the first batch
+
+    @cached_property
+    def function(self) -> ca.Function:
+        """The scalar kernel's ``selected(x0, p, w) -> S`` (built when first needed: the lane path does not)."""
         sim, model = self.simulation.function, self.simulation.model
         x0, p, w = (ca.MX.sym(n, sim.size_in(n)) for n in ("x0", "p", "w"))
         X, Y = self.simulation.symbolic(x0, p, w)
@@ -45,14 +58,14 @@ class Batch:
                 rows.append(Y[model.signal_names.index(n), :])
             else:
                 raise KeyError(f"no state or signal named {n!r}")
-        f = ca.Function("selected", [x0, p, w], [ca.densify(ca.vertcat(*rows))], ["x0", "p", "w"], ["S"])
-        object.__setattr__(self, "function", f)
+        return ca.Function("selected", [x0, p, w], [ca.densify(ca.vertcat(*rows))], ["x0", "p", "w"], ["S"])
 
     def evaluate(self, x0: np.ndarray, p: np.ndarray, W: np.ndarray, threads: int | None = None,
                  progress: Progress | None = None, chunk_per_thread: int = 1) -> np.ndarray:
         """Runs over the columns of ``W`` (and of ``p`` if it has as many): (runs, rows, N+1).
 
-        Chunks of ``threads * chunk_per_thread`` runs, one threaded map call each.  One run per
+        Lane kernel: groups of ``threads`` chunks of K runs, one threaded map call each.
+        Scalar kernel: chunks of ``threads * chunk_per_thread`` runs, one threaded map call each.  One run per
         thread per chunk was measured fastest (50 runs, 2 threads: median 3.0 s against 3.7 s with
         4): CasADi's map costs time and memory growing with its size (its output sparsity alone
         is rows x runs x (N+1) indices), and the runs of a chunk take equally long anyway."""
@@ -61,6 +74,8 @@ class Batch:
         P = np.asarray(p, dtype=float)
         P = P[:, None] if P.ndim == 1 else P
         threads = threads or default_threads()
+        if self.lane is not None:
+            return self.lane(np.asarray(x0, dtype=float), P, W, threads, progress)
         chunk = max(1, threads * chunk_per_thread)
         points = self.simulation.horizon.steps + 1
         out = np.empty((runs, len(self.names), points))

@@ -7,9 +7,11 @@ as the body of one ``#pragma omp simd`` loop over the K lanes, so gcc evaluates 
 instruction on a vector of K runs.  A small driver loops it over the horizon and writes only
 the requested rows of ``X`` and ``Y``:
 
-``lanes(x0[nx x K], T[1 x (N+1)], p[np x K], w[nw x K][, V[nv x K(N+1)]]) -> S[rows x K(N+1)]``
+``lanes(x0[nx x K], T[1 x (N+1)], p[np x K], w[nw x K][, V[nv x K(N+1)]]) -> S[(N+1) x K rows]``
 
-(run ``j`` of the chunk is column block ``j``, as in a CasADi ``map``), loaded with
+(run ``j`` of the chunk is column block ``j`` of the inputs and of ``S``, as in a CasADi ``map``;
+``S`` is transposed, time down the columns, so that numpy reads it as (runs, rows, N+1) without
+a copy), loaded with
 ``casadi.external`` so that threaded ``map``s over chunks work as for the scalar kernel.
 
 Agreement with the scalar kernel.  The arithmetic (+ - * /, sqrt, comparisons, selects, the
@@ -27,15 +29,22 @@ library off its slow special-value paths); the other lanes are unaffected and th
 
 from __future__ import annotations
 
+import ctypes
 import os
 import platform
+import threading
 import time
-from dataclasses import dataclass
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
 from functools import lru_cache
+from pathlib import Path
 
 import casadi as ca
+import numpy as np
 
 from workbench.simulation.compile import EVENTS, CompileEvent, JitConfig, build_library, cache_key, warn
+from workbench.simulation.rk4 import Simulation, step_function
 
 LANES_VERSION = "1"  # part of the key: bump when the generated or driver code changes
 ENV_LANES = "WORKBENCH_LANES"  # override the lane count (0 disables the lane kernel)
@@ -97,7 +106,7 @@ def machine_lanes() -> tuple[int, tuple[str, ...]]:
     """(lanes, ISA flags) for this CPU, from /proc/cpuinfo's flags (x86-64 Linux), else 2 generic lanes."""
     if platform.machine() in ("x86_64", "AMD64"):
         try:
-            text = open("/proc/cpuinfo").read()
+            text = Path("/proc/cpuinfo").read_text()
         except OSError:
             text = ""
         flags = set(next((ln.split(":", 1)[1].split() for ln in text.splitlines() if ln.startswith("flags")), []))
@@ -237,9 +246,10 @@ CASADI_SYMBOL_EXPORT int lanes(const double** arg, double** res, casadi_int* iw,
     for (l = 0; l < WB_K; ++l) tk[0][l] = arg[1] ? arg[1][k] : 0;
 {step_packs}
     wb_lane_step({step_args}, x[1 - cur], y);
-    if (S) for (l = 0; l < WB_K; ++l) {{
-      double* s = S + ((casadi_int)l * (WB_N + 1) + k) * WB_NSEL;
-      for (i = 0; i < WB_NSEL; ++i) s[i] = dead[l] ? nan : wb_sel_src[i] ? y[wb_sel_idx[i]][l] : x[cur][wb_sel_idx[i]][l];
+    if (S) for (l = 0; l < WB_K; ++l) {{  /* S: (N+1) x (K rows), run l's row i in column l rows + i */
+      double* s = S + (casadi_int)l * WB_NSEL * (WB_N + 1) + k;
+      for (i = 0; i < WB_NSEL; ++i)
+        s[i * (WB_N + 1)] = dead[l] ? nan : wb_sel_src[i] ? y[wb_sel_idx[i]][l] : x[cur][wb_sel_idx[i]][l];
     }}
     cur = 1 - cur;
     for (l = 0; l < WB_K; ++l) {{
@@ -257,7 +267,7 @@ _META = r"""
 static const casadi_int wb_sp_x0[3] = {{WB_NX, WB_K, 1}};
 static const casadi_int wb_sp_T[3] = {{1, WB_N + 1, 1}};
 {run_sp}
-static const casadi_int wb_sp_S[3] = {{WB_NSEL, WB_K * (WB_N + 1), 1}};
+static const casadi_int wb_sp_S[3] = {{WB_N + 1, WB_K * WB_NSEL, 1}};
 static const casadi_int* wb_sp_in[{n_in}] = {{{sp_in}}};
 static const char* wb_nm_in[{n_in}] = {{{nm_in}}};
 CASADI_SYMBOL_EXPORT casadi_int lanes_n_in(void) {{ return {n_in}; }}
@@ -341,12 +351,31 @@ def lane_key(source: str, config: JitConfig, lanes: LaneConfig) -> str:
 
 @dataclass(frozen=True)
 class LaneKernel:
-    """The compiled lane kernel: ``function(x0[nx x K], T, p[np x K], w[nw x K][, V]) -> S``."""
+    """The compiled lane kernel: ``lanes(x0, T, p, w[, V]) -> S`` for one chunk of K runs.
 
-    function: ca.Function
+    Called through ctypes (``chunk``), which releases the GIL: threads of a thread pool run
+    chunks side by side, each writing straight into its slice of the caller's result (a CasADi
+    ``map`` over this external was measured at 0.8 s to build for 2 chunks and 11 s for 7).
+    ``external()`` loads the same library as a ``casadi.Function``."""
+
+    path: Path
     lanes: int
     selection: Selection
     config: LaneConfig
+    n_in: int
+    library: ctypes.CDLL = field(repr=False, compare=False)
+
+    def chunk(self, inputs: list[np.ndarray], out: np.ndarray) -> None:
+        """One call on K runs: ``inputs`` C-contiguous float64 in the kernel's layout (x0 as
+        (K, nx), T as (N+1,), p as (K, np), ...), ``out`` C-contiguous (K, rows, N+1)."""
+        arg = (ctypes.c_void_p * self.n_in)(*[a.ctypes.data for a in inputs])
+        res = (ctypes.c_void_p * 1)(out.ctypes.data)
+        if self.library.lanes(arg, res, None, None, 0) != 0:
+            raise RuntimeError("the lane kernel failed")
+
+    def external(self) -> ca.Function:
+        """The library as a ``casadi.Function`` (``S`` as (N+1) x (K rows))."""
+        return ca.external("lanes", str(self.path))
 
 
 def lane_kernel(step: ca.Function, n_steps: int, rows: Selection, config: JitConfig | None = None,
@@ -370,7 +399,9 @@ def lane_kernel(step: ca.Function, n_steps: int, rows: Selection, config: JitCon
             build = JitConfig(config.enabled, config.cache_dir, config.compiler, lanes.flags)
             build_library(source, path, build, VECTOR_MATH[lanes.vector_math])
             outcome = "compiled"
-        f = ca.external("lanes", str(path))
+        library = ctypes.CDLL(str(path))
+        library.lanes.restype = ctypes.c_int
+        library.lanes.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
     except UnsupportedStep as exc:
         warn(f"no lane kernel ({exc}); batches use the scalar kernel")
         return None
@@ -379,4 +410,93 @@ def lane_kernel(step: ca.Function, n_steps: int, rows: Selection, config: JitCon
         EVENTS.append(CompileEvent("lanes", "fallback", time.perf_counter() - t0))
         return None
     EVENTS.append(CompileEvent("lanes", outcome, time.perf_counter() - t0, path, int(step.n_instructions())))
-    return LaneKernel(f, lanes.lanes, rows, lanes)
+    return LaneKernel(path, lanes.lanes, rows, lanes, int(step.n_in()), library)
+
+
+@dataclass(frozen=True)
+class LaneBatch:
+    """Threads x lanes: runs in chunks of K lanes, a pool of ``threads`` threads taking chunks
+    in turn (ctypes releases the GIL), results as ``(runs, rows, N+1)``.
+
+    The last chunk, short of K runs, is padded with copies of its last run (computed, then
+    dropped), so any number of runs works.
+
+    >>> # LaneBatch(kernel, grid)(x0, P, W, threads=2).shape == (runs, len(kernel.selection.rows), grid.size)
+    """
+
+    kernel: LaneKernel
+    grid: np.ndarray
+
+    def __call__(self, x0: np.ndarray, P: np.ndarray, W: np.ndarray, threads: int = 1,
+                 progress: Callable[[int, int], None] | None = None) -> np.ndarray:
+        """Run ``j`` from ``x0`` (nx, or nx x runs), ``P[:, j]`` and ``W[:, j]`` (single columns broadcast)."""
+        K, points = self.kernel.lanes, self.grid.size
+        X0 = np.asarray(x0, dtype=float)
+        X0 = X0[:, None] if X0.ndim == 1 else X0
+        per_run = [np.atleast_2d(np.asarray(a, dtype=float)) for a in (X0, P, W)]
+        runs = max(a.shape[1] for a in per_run)
+        chunks = -(-runs // K)
+        take = np.minimum(np.arange(chunks * K), runs - 1)  # pad with the last run
+        lane_major = [np.ascontiguousarray(np.broadcast_to(a, (a.shape[0], runs))[:, take].T) for a in per_run]
+        grid = np.ascontiguousarray(self.grid, dtype=float)
+        out = np.empty((chunks * K, len(self.kernel.selection.rows), points))
+
+        def run(c: int) -> int:
+            rows = slice(c * K, (c + 1) * K)
+            ins = [lane_major[0][rows], grid, *(a[rows] for a in lane_major[1:])]
+            self.kernel.chunk(ins, out[rows])
+            return c
+
+        with ThreadPoolExecutor(max_workers=max(1, min(threads, chunks))) as pool:
+            for done, _ in enumerate(pool.map(run, range(chunks)), start=1):
+                if progress is not None:
+                    progress(min(done * K, runs), runs)
+        return out[:runs]
+
+
+def selection(state_names: tuple[str, ...], signal_names: tuple[str, ...], names: tuple[str, ...]) -> Selection:
+    """Rows ``names``, each a state (row of X) or else a signal (row of Y).
+
+    >>> selection(("z", "phi"), ("err_z",), ("phi", "err_z")).rows
+    (('x', 1), ('y', 0))
+    """
+    rows = []
+    for n in names:
+        if n in state_names:
+            rows.append(("x", state_names.index(n)))
+        elif n in signal_names:
+            rows.append(("y", signal_names.index(n)))
+        else:
+            raise KeyError(f"no state or signal named {n!r}")
+    return Selection(tuple(rows))
+
+
+def lane_batch(simulation: Simulation, names: tuple[str, ...]) -> LaneBatch | None:
+    """Threads x lanes over ``simulation`` returning the rows ``names``; None when there is no lane
+    kernel (no compiler, ``WORKBENCH_JIT=0``, ``WORKBENCH_LANES`` below 2, a failed build): the
+    caller then uses the scalar kernel's threaded map.
+
+    >>> # lane_batch(exp.simulation, ("err_z", "phi"))(exp.x0, exp.p, W, threads=2)  # doctest: +SKIP
+    """
+    if simulation.kernel is None:
+        return None
+    key = (id(simulation), tuple(names), LaneConfig.from_env())
+    with _lock:
+        if key in _BATCHES:
+            return _BATCHES[key][1]
+    model = simulation.model
+    rows = selection(model.state_names, model.signal_names, names)
+    kernel = lane_kernel(step_function(model, simulation.horizon.dt), simulation.horizon.steps, rows)
+    batch = None if kernel is None else LaneBatch(kernel, simulation.horizon.grid)
+    with _lock:
+        _BATCHES[key] = (simulation, batch)  # the simulation is kept alive: its id cannot be reused
+        while len(_BATCHES) > _BATCHES_KEPT:
+            _BATCHES.pop(next(iter(_BATCHES)))
+    return batch
+
+
+# Lane batches already made in this process, by (id of the simulation, rows, lane config): making
+# one (the step function, its C and the key) costs ~0.2 s, as much as a fifth of a Monte Carlo batch.
+_BATCHES: dict[tuple, tuple[Simulation, LaneBatch | None]] = {}
+_BATCHES_KEPT = 8
+_lock = threading.Lock()
