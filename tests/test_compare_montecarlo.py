@@ -15,6 +15,7 @@ from conftest import PAPER_STUDY, ROOT, shortened
 from workbench.analysis.comparison import compare
 from workbench.analysis.metrics import TrackingMetrics, metrics_from_errors, tracking_errors
 from workbench.analysis.montecarlo import draws, run_montecarlo, run_seeds
+from workbench.simulation.lanes import AGREEMENT_RTOL
 from workbench.study.build import build_experiment
 from workbench.study.schema import load_study, parse_study
 
@@ -76,9 +77,10 @@ def test_montecarlo_same_seed_identical_and_batch_equals_loop():
     assert a.per_run == b.per_run
     c = run_montecarlo(exp, 5, seed=8, threads=2)
     assert not np.array_equal(a.W, c.W)
-    for k, s in enumerate(a.run_seeds):  # a loop of single runs
+    for k, s in enumerate(a.run_seeds):  # a loop of single runs (the batch runs in SIMD lanes)
         tr = exp.simulation.run(exp.x0, exp.p, draws(s, exp.model.scenario.w.numel()))
-        np.testing.assert_array_equal(tr["err_theta"], a.signals[k, 2])
+        np.testing.assert_allclose(a.signals[k, 2], tr["err_theta"], rtol=0,
+                                   atol=AGREEMENT_RTOL * max(1.0, np.abs(tr["err_theta"]).max()))
     assert a.W.shape == (13, 5) and np.all((a.W >= 0) & (a.W < 1))
 
 

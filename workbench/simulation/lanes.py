@@ -68,9 +68,11 @@ DEFAULT_VECTOR_MATH = "libmvec"  # measured: see README, Performance
 # any other is called per lane.
 VECTOR_FUNCTIONS: tuple[str, ...] = ("exp", "log", "sin", "cos", "tan", "asin", "acos", "atan", "sinh", "cosh",
                                      "tanh", "erf", "log1p", "expm1", "pow", "atan2")
-# Healthy and masked lanes of one batch agree with the scalar kernel to this (relative to
-# max(1, |value|)), over the paper study's 30 s; measured, see tests/test_lanes.py.
-AGREEMENT_RTOL = 1e-6
+# Lanes agree with the scalar kernel to this, relative to max(1, |value|), on the test horizons
+# (<= 1 s of the paper study: measured 4e-16).  Over its 30 s the sign-switching sliding-mode
+# observer turns the few-ulp libm differences into chattering of another phase: obs_err rows
+# differ by up to 5e-4, tracking errors by 1e-8, the RMSE/MAE metrics by 1e-14 (measured; README).
+AGREEMENT_RTOL = 1e-12
 
 
 @dataclass(frozen=True)
@@ -471,7 +473,7 @@ def selection(state_names: tuple[str, ...], signal_names: tuple[str, ...], names
     return Selection(tuple(rows))
 
 
-def lane_batch(simulation: Simulation, names: tuple[str, ...]) -> LaneBatch | None:
+def lane_batch(simulation: Simulation, names: tuple[str, ...] | Selection) -> LaneBatch | None:
     """Threads x lanes over ``simulation`` returning the rows ``names``; None when there is no lane
     kernel (no compiler, ``WORKBENCH_JIT=0``, ``WORKBENCH_LANES`` below 2, a failed build): the
     caller then uses the scalar kernel's threaded map.
@@ -480,12 +482,12 @@ def lane_batch(simulation: Simulation, names: tuple[str, ...]) -> LaneBatch | No
     """
     if simulation.kernel is None:
         return None
-    key = (id(simulation), tuple(names), LaneConfig.from_env())
+    model = simulation.model
+    rows = names if isinstance(names, Selection) else selection(model.state_names, model.signal_names, names)
+    key = (id(simulation), rows, LaneConfig.from_env())
     with _lock:
         if key in _BATCHES:
             return _BATCHES[key][1]
-    model = simulation.model
-    rows = selection(model.state_names, model.signal_names, names)
     kernel = lane_kernel(step_function(model, simulation.horizon.dt), simulation.horizon.steps, rows)
     batch = None if kernel is None else LaneBatch(kernel, simulation.horizon.grid)
     with _lock:
@@ -500,3 +502,91 @@ def lane_batch(simulation: Simulation, names: tuple[str, ...]) -> LaneBatch | No
 _BATCHES: dict[tuple, tuple[Simulation, LaneBatch | None]] = {}
 _BATCHES_KEPT = 8
 _lock = threading.Lock()
+
+
+def _kernel_outputs(outputs: list[ca.MX], kernel: ca.Function) -> dict[int, ca.MX]:
+    """The output nodes (index -> node) of the calls of ``kernel`` in the graph of ``outputs``."""
+    found: dict[int, ca.MX] = {}
+    seen: set[int] = set()
+    stack = list(outputs)
+    while stack:
+        e = stack.pop()
+        if hash(e) in seen:
+            continue
+        seen.add(hash(e))
+        if e.is_output() and e.dep(0).is_call() and e.dep(0).which_function().name() == kernel.name():
+            if found.get(e.which_output(), e) is not e:
+                raise ValueError(f"the graph calls {kernel.name()} more than once")
+            found[e.which_output()] = e
+            continue
+        stack.extend(e.dep(i) for i in range(e.n_dep()))
+    return found
+
+
+@dataclass(frozen=True)
+class LaneReduction:
+    """A graph over one run's simulation (metrics, a cost) evaluated on the lane kernel's rows.
+
+    ``function(X, Y, x0, p, w)`` is the graph with the native loop's call replaced by its
+    results (``casadi.graph_substitute``); the lane kernel returns only the rows of X and Y
+    the graph reads (``casadi.which_depends``), written into otherwise-zero X and Y."""
+
+    batch: LaneBatch
+    function: ca.Function
+    x_rows: tuple[int, ...]
+    y_rows: tuple[int, ...]
+
+    def __call__(self, x0: np.ndarray, P: np.ndarray, W: np.ndarray, threads: int = 1) -> list[np.ndarray]:
+        """Each output of ``function`` for every run (columns of P and W): arrays (runs, nnz)."""
+        S = self.batch(x0, P, W, threads)
+        f = self.function
+        runs = S.shape[0]
+        buffer, evaluate = f.buffer()
+        # column-major X and Y (time-major numpy arrays), unread rows left at zero
+        X, Y = np.zeros((f.size2_in(0), f.size1_in(0))), np.zeros((f.size2_in(1), f.size1_in(1)))
+        outs = [np.empty(f.nnz_out(i)) for i in range(f.n_out())]
+        results = [np.empty((runs, f.nnz_out(i))) for i in range(f.n_out())]
+        for i, a in enumerate(outs):
+            buffer.set_res(i, memoryview(a))
+        cols = [np.broadcast_to(a if a.ndim == 2 else a[:, None], (a.shape[0], runs))
+                for a in (np.asarray(v, dtype=float) for v in (x0, P, W))]
+        nx = len(self.x_rows)
+        for r in range(runs):
+            X[:, list(self.x_rows)] = S[r, :nx].T
+            Y[:, list(self.y_rows)] = S[r, nx:].T
+            args = [X, Y, *(np.ascontiguousarray(c[:, r]) for c in cols)]
+            for i, a in enumerate(args):
+                buffer.set_arg(i, memoryview(a))
+            evaluate()
+            if buffer.ret() != 0:
+                raise RuntimeError(f"evaluation of {f.name()} failed")
+            for i, a in enumerate(outs):
+                results[i][r] = a
+        return results
+
+
+def lane_reduction(simulation: Simulation, build: Callable[[ca.MX, ca.MX, ca.MX], tuple[ca.MX, ...]]
+                   ) -> LaneReduction | None:
+    """``build(x0, p, w)`` (MX outputs of a graph that calls the simulation once) over lanes; None
+    without a lane kernel (the caller keeps its threaded map of the scalar kernel).
+
+    >>> # lane_reduction(exp.simulation, cost_model.symbolic)(exp.x0, P, W, threads=2)  # doctest: +SKIP
+    """
+    if simulation.kernel is None:
+        return None
+    sim = simulation.function
+    x0, p, w = (ca.MX.sym(n, sim.size_in(n)) for n in ("x0", "p", "w"))
+    outputs = list(build(x0, p, w))
+    calls = _kernel_outputs(outputs, simulation.kernel)
+    if sorted(calls) != [0, 1]:
+        return None
+    X, Y = ca.MX.sym("X", calls[0].sparsity()), ca.MX.sym("Y", calls[1].sparsity())
+    replaced = ca.graph_substitute(outputs, [calls[0], calls[1]], [X, Y])
+    f = ca.Function("from_rows", [X, Y, x0, p, w], replaced)
+    if f.has_free():
+        return None
+    flat = ca.vertcat(*[ca.vec(o) for o in replaced])
+    used = [sorted({int(k) % V.size1() for k in np.flatnonzero(ca.which_depends(flat, V, 1, False))}) for V in (X, Y)]
+    rows = Selection(tuple(("x", i) for i in used[0]) + tuple(("y", i) for i in used[1]))
+    batch = lane_batch(simulation, rows)
+    return None if batch is None else LaneReduction(batch, f, tuple(used[0]), tuple(used[1]))

@@ -18,6 +18,7 @@ from workbench.analysis.metrics import TrackingMetrics
 from workbench.model.plant import TRACKED
 from workbench.simulation.batch import default_threads
 from workbench.simulation.domain import TILT_LIMIT
+from workbench.simulation.lanes import LaneReduction, lane_reduction
 from workbench.study.build import Experiment
 from workbench.tuning.space import SearchSpace
 from workbench.tuning.spec import TuningSpec
@@ -39,6 +40,8 @@ class CostModel:
     function: ca.Function = field(init=False)  # (x0, p, w) -> (cost, effort, tilt)
     # (columns, threads) -> threaded map, made once (a new map per batch costs ~50 ms)
     _maps: dict[tuple[int, int], ca.Function] = field(init=False, default_factory=dict, repr=False, compare=False)
+    # the cost over SIMD lanes (workbench.simulation.lanes), made at the first evaluate; [None]: none
+    _lanes: list[LaneReduction | None] = field(init=False, default_factory=list, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "metrics", TrackingMetrics(self.experiment.simulation))
@@ -59,16 +62,22 @@ class CostModel:
         return cost, effort, out["tilt"]
 
     def evaluate(self, P: np.ndarray, threads: int | None = None) -> list[Evaluation]:
-        """Every column of ``P`` on every draw, one batched map."""
+        """Every column of ``P`` on every draw: threads x SIMD lanes when there is a lane kernel,
+        else one threaded map of the scalar kernel."""
         n, k = P.shape[1], self.draws.shape[1]
         cols = n * k
-        key = (cols, min(threads or default_threads(), cols))
-        if key not in self._maps:
-            self._maps[key] = self.function.map(cols, "thread", key[1])
-        batched = self._maps[key]
+        threads = min(threads or default_threads(), cols)
         Pk = np.repeat(P, k, axis=1)
         Wk = np.tile(self.draws, (1, n))
-        cost, effort, tilt = (np.asarray(v).reshape(n, k) for v in batched(self.experiment.x0, Pk, Wk))
+        if not self._lanes:
+            self._lanes.append(lane_reduction(self.experiment.simulation, self.symbolic))
+        if self._lanes[0] is not None:
+            values = self._lanes[0](self.experiment.x0, Pk, Wk, threads)
+        else:
+            if (cols, threads) not in self._maps:
+                self._maps[(cols, threads)] = self.function.map(cols, "thread", threads)
+            values = self._maps[(cols, threads)](self.experiment.x0, Pk, Wk)
+        cost, effort, tilt = (np.asarray(v).reshape(n, k) for v in values)
         return [self._statistic(cost[i], effort[i], tilt[i]) for i in range(n)]
 
     def _statistic(self, cost: np.ndarray, effort: np.ndarray, tilt: np.ndarray) -> Evaluation:

@@ -1,0 +1,130 @@
+"""The SIMD lane kernel against the scalar kernel: every run of a batch, diverging lanes,
+batch sizes that are not a multiple of the lane count, the cost, and the cache key."""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+
+import casadi as ca
+import numpy as np
+import pytest
+from conftest import PAPER_STUDY
+
+from workbench.analysis.montecarlo import ROWS, draws, run_montecarlo, run_seeds
+from workbench.simulation import lanes as L
+from workbench.simulation.batch import Batch
+from workbench.simulation.compile import JitConfig, jit_active
+from workbench.study.build import build_experiment
+from workbench.study.schema import parse_study
+from workbench.tuning.objective import CostModel
+
+pytestmark = pytest.mark.skipif(not jit_active() or L.LaneConfig.from_env().lanes < 2,
+                                reason="no C compiler or no lanes")
+
+SHORT = PAPER_STUDY.read_text().replace("duration = 30.0", "duration = 0.5")
+# rand1 > 0.5 makes a run diverge to non-finite states within ~20 steps (a disturbance of e^100)
+DIVERGING = '\n[montecarlo.disturbance]\nd5 = "max(rand1 - 0.5, 0)*exp(min(2000*t, 100))"\n'
+
+
+def _experiment(extra: str = "", montecarlo: bool = True):
+    return build_experiment(parse_study(tomllib.loads(SHORT + extra)), montecarlo=montecarlo)
+
+
+def _draws(exp, runs: int, seed: int = 3) -> np.ndarray:
+    n = exp.model.scenario.w.numel()
+    return np.column_stack([draws(s, n) for s in run_seeds(seed, runs)])
+
+
+def _assert_agree(lane: np.ndarray, scalar: np.ndarray) -> None:
+    """Healthy points agree to AGREEMENT_RTOL; from a run's first non-finite point on, the lane reads NaN."""
+    for a, b in zip(lane, scalar):
+        bad = np.flatnonzero(~np.all(np.isfinite(b), axis=0))
+        k = int(bad[0]) if bad.size else b.shape[1]
+        scale = np.maximum(1.0, np.abs(b[:, :k]))
+        assert np.all(np.abs(a[:, :k] - b[:, :k]) <= L.AGREEMENT_RTOL * scale)
+        assert np.all(np.isnan(a[:, k + 1:]))
+
+
+def test_every_run_agrees_with_the_scalar_kernel_including_diverging_lanes():
+    exp = _experiment(DIVERGING)
+    lanes = L.LaneConfig.from_env().lanes
+    W = _draws(exp, lanes + 3)  # not a multiple of the lane count
+    k = exp.model.scenario.w_names.index("rand1")
+    diverging = W[k] > 0.5
+    assert 0 < diverging.sum() < W.shape[1]
+    lane = Batch(exp.simulation, ROWS).evaluate(exp.x0, exp.p, W, threads=2)
+    scalar = Batch(exp.simulation, ROWS, lanes=False).evaluate(exp.x0, exp.p, W, threads=2)
+    assert lane.shape == scalar.shape
+    _assert_agree(lane, scalar)
+    failed = ~np.all(np.isfinite(scalar), axis=(1, 2))
+    assert np.array_equal(failed, ~np.all(np.isfinite(lane), axis=(1, 2)))
+    assert np.array_equal(failed, diverging)
+    res = run_montecarlo(exp, 5, seed=3)  # the reports: the same failed runs as the scalar kernel
+    assert {f["run"] for f in res.failed} == set(np.flatnonzero(diverging[:5]).tolist())
+
+
+@pytest.mark.parametrize("runs", [1, 3])
+def test_small_batches_and_one_thread(runs):
+    exp = _experiment()
+    W = _draws(exp, runs, seed=5)
+    lane = Batch(exp.simulation, ROWS).evaluate(exp.x0, exp.p, W, threads=1)
+    _assert_agree(lane, Batch(exp.simulation, ROWS, lanes=False).evaluate(exp.x0, exp.p, W, threads=1))
+
+
+def test_scalar_vector_math_is_bit_identical():
+    """With the scalar libm in each lane only IEEE arithmetic remains: bit for bit."""
+    exp = _experiment()
+    sim = exp.simulation
+    rows = L.selection(exp.model.state_names, exp.model.signal_names, ROWS)
+    machine = L.LaneConfig.from_env()
+    config = dataclasses.replace(machine, vector_math="scalar")
+    kernel = L.lane_kernel(L.step_function(exp.model, sim.horizon.dt), sim.horizon.steps, rows, lanes=config)
+    W = _draws(exp, kernel.lanes - 1)
+    lane = L.LaneBatch(kernel, sim.horizon.grid)(exp.x0, exp.p[:, None], W, threads=2)
+    scalar = Batch(sim, ROWS, lanes=False).evaluate(exp.x0, exp.p, W, threads=2)
+    np.testing.assert_array_equal(lane, scalar)
+
+
+def test_cost_model_over_lanes_equals_the_scalar_map(monkeypatch):
+    exp = _experiment(montecarlo=False)
+    rng = np.random.default_rng(0)
+    P = np.repeat(exp.p[:, None], 5, axis=1) * np.exp(rng.uniform(-0.05, 0.05, (exp.p.size, 5)))
+    lane = CostModel(exp, exp.study.tuning, exp.w[:, None]).evaluate(P, threads=2)
+    monkeypatch.setenv(L.ENV_LANES, "0")
+    scalar = CostModel(exp, exp.study.tuning, exp.w[:, None]).evaluate(P, threads=2)
+    for a, b in zip(lane, scalar):
+        assert a.reason == b.reason
+        assert abs(a.value - b.value) <= L.AGREEMENT_RTOL * max(1.0, abs(b.value))
+        assert abs(a.effort - b.effort) <= L.AGREEMENT_RTOL * max(1.0, abs(b.effort))
+
+
+def test_cache_key_changes_with_lanes_and_vector_math():
+    cfg = JitConfig.from_env()
+    base = L.LaneConfig(8, "libmvec", ("-march=x86-64-v4",))
+    keys = {L.lane_key("same source", cfg, c) for c in (
+        base, dataclasses.replace(base, lanes=4), dataclasses.replace(base, vector_math="scalar"),
+        dataclasses.replace(base, vector_math="sleef"), dataclasses.replace(base, isa_flags=("-march=x86-64-v3",)))}
+    assert len(keys) == 5
+
+
+def test_lane_kernel_is_generic_over_a_per_step_input():
+    """A step with a per-step input v (column k of each run's V) and a per-run w, on K lanes."""
+    x, t, w, v = ca.SX.sym("x", 2), ca.SX.sym("t"), ca.SX.sym("w"), ca.SX.sym("v")
+    step = ca.Function("s", [x, t, w, v], [ca.vertcat(x[0] + ca.exp(-x[1]) * v, x[1] + w * ca.sin(t)), x[0] * 2],
+                       ["x", "t", "w", "v"], ["x_next", "y"])
+    n = 5
+    kernel = L.lane_kernel(step, n, L.Selection((("x", 0), ("y", 0))))
+    K = kernel.lanes
+    rng = np.random.default_rng(1)
+    x0, ws, V = rng.uniform(size=(K, 2)), rng.uniform(size=(K, 1)), rng.uniform(size=(K, n + 1, 1))
+    T = np.linspace(0, 1, n + 1)
+    out = np.empty((K, 2, n + 1))
+    kernel.chunk([x0, T, ws, np.ascontiguousarray(V)], out)
+    for lane in range(K):
+        xk = x0[lane]
+        for k in range(n + 1):
+            x_next, y = (np.asarray(o).ravel() for o in step(xk, T[k], ws[lane], V[lane, k]))
+            assert abs(out[lane, 0, k] - xk[0]) <= L.AGREEMENT_RTOL * max(1, abs(xk[0]))
+            assert abs(out[lane, 1, k] - y[0]) <= L.AGREEMENT_RTOL * max(1, abs(y[0]))
+            xk = x_next
