@@ -11,6 +11,7 @@ import dataclasses
 import json
 import os
 import platform
+import shutil
 import statistics
 import subprocess
 import sys
@@ -31,7 +32,7 @@ from workbench.model.plant import PLANT_SPECS
 from workbench.simulation import compile as jit
 from workbench.simulation import rk4
 from workbench.study.build import Experiment, build_experiment
-from workbench.study.schema import SimulationSpec, Study
+from workbench.study.schema import SimulationSpec, Study, load_study
 
 
 def machine() -> dict:
@@ -289,6 +290,103 @@ def montecarlo(study: Study, runs: int, repeats: int) -> dict:
         out[label.replace("_s", "_failed")] = len(holder["r"].failed)
     out["speedup"] = out["threads1_s"] / out["threadsN_s"]
     return out
+
+
+def lanes(study: Study, runs: int, repeats: int) -> dict:
+    """The SIMD lane kernel against the scalar kernel in the same process, on the same draws:
+    Monte Carlo rows of ``runs`` runs, runs per second on 1 thread and on every core, with a
+    calibration (the machine's speed right before) so that runs on a busy host can be compared."""
+    from workbench.analysis.montecarlo import ROWS, draws, run_seeds
+    from workbench.simulation.batch import Batch
+    from workbench.simulation.lanes import LaneConfig
+
+    exp = build_experiment(study, montecarlo=True)
+    n = exp.model.scenario.w.numel()
+    W = np.column_stack([draws(s, n) for s in run_seeds(0, runs)])
+    cfg = LaneConfig.from_env()
+    cores = os.cpu_count() or 1
+    out: dict = {"runs": runs, "lanes": cfg.lanes, "vector_math": cfg.vector_math, "isa_flags": list(cfg.isa_flags),
+                 "threads": cores, "calibration_single_s": calibration(1)["single_s"]}
+    for label, use in (("lanes", True), ("scalar", False)):
+        batch = Batch(exp.simulation, ROWS, lanes=use)
+        if use and batch.lane is None:
+            return {"skipped": "no lane kernel (no compiler, WORKBENCH_LANES < 2 or a failed build)", **out}
+        for threads in sorted({1, cores}):
+            seconds, _ = timed(lambda b=batch, t=threads: b.evaluate(exp.x0, exp.p, W, threads=t), repeats)
+            out[f"{label}_threads{threads}_runs_per_s"] = runs / seconds
+    out["speedup_threads1"] = out["lanes_threads1_runs_per_s"] / out["scalar_threads1_runs_per_s"]
+    out[f"speedup_threads{cores}"] = out[f"lanes_threads{cores}_runs_per_s"] / out[f"scalar_threads{cores}_runs_per_s"]
+    return out
+
+
+# callgrind on this many steps (instruction counts per step do not depend on the horizon)
+CALLGRIND_DURATION_S = 0.05
+_CALLGRIND_SCRIPT = """
+import dataclasses, sys
+import numpy as np
+from workbench.study.schema import load_study, SimulationSpec
+from workbench.study.build import build_experiment
+from workbench.simulation.lanes import lane_batch
+from workbench.analysis.montecarlo import ROWS
+st = load_study(sys.argv[1])
+st = dataclasses.replace(st, simulation=SimulationSpec(float(sys.argv[2]), st.simulation.dt))
+exp = build_experiment(st, montecarlo=True)
+if sys.argv[3] == "sim":
+    exp.simulation.run(exp.x0, exp.p, exp.w)
+else:
+    lb = lane_batch(exp.simulation, ROWS)
+    lb(exp.x0, exp.p[:, None], np.repeat(exp.w[:, None], lb.kernel.lanes, 1), threads=1)
+"""
+# valgrind 3.19 does not decode AVX-512: the lane kernel is counted in its 4-lane AVX2 build
+CALLGRIND_LANES = 4
+
+
+def instruction_counts(study_path: Path, duration: float = CALLGRIND_DURATION_S) -> dict:
+    """Instructions per step (callgrind, exact and load-independent) of the scalar loop (``sim``)
+    and of the lane kernel (``lanes``, per run, in its CALLGRIND_LANES-lane build), each with the
+    share spent in the math library."""
+    if shutil.which("valgrind") is None:
+        return {"skipped": "valgrind is not installed"}
+    with tempfile.TemporaryDirectory(prefix="workbench-callgrind-") as folder:
+        script, out = Path(folder) / "run.py", Path(folder) / "callgrind.out"
+        script.write_text(_CALLGRIND_SCRIPT)
+        counts = {}
+        for entry in ("sim", "lanes"):
+            cmd = ["valgrind", "--tool=callgrind", "--collect-atstart=no", f"--toggle-collect={entry}",
+                   f"--callgrind-out-file={out}", sys.executable, str(script), str(study_path), str(duration), entry]
+            env = dict(_package_env(), WORKBENCH_LANES=str(CALLGRIND_LANES))
+            done = subprocess.run(cmd, check=False, capture_output=True, text=True, env=env)
+            if done.returncode != 0:
+                return {"skipped": f"callgrind failed: {done.stderr.strip()[-200:]}"}
+            ann = subprocess.run(["callgrind_annotate", str(out)], check=False, capture_output=True, text=True).stdout
+            counts[entry] = _callgrind_split(ann)
+    steps = round(duration / load_study(study_path).simulation.dt) + 1  # points of the grid: calls of the step
+    lanes = CALLGRIND_LANES
+    per = {"sim": steps, "lanes": steps * lanes}
+    return {"steps": steps, "lanes": lanes,
+            **{f"{k}_per_step": v["total"] / per[k] for k, v in counts.items()},
+            **{f"{k}_libm_share": v["libm"] / v["total"] if v["total"] else 0.0 for k, v in counts.items()}}
+
+
+def _package_env() -> dict:
+    """The environment with this checkout of ``workbench`` importable from any directory."""
+    root = str(Path(__file__).resolve().parents[2])
+    return dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, (root, os.environ.get("PYTHONPATH")))))
+
+
+def _callgrind_split(annotation: str) -> dict[str, float]:
+    """Total instructions and those in libm/libmvec, from ``callgrind_annotate``'s per-function table."""
+    total = libm = 0.0
+    for line in annotation.splitlines():
+        parts = line.split()
+        if not parts or not parts[0].replace(",", "").isdigit():
+            continue
+        value = float(parts[0].replace(",", ""))
+        if "PROGRAM TOTALS" in line:
+            total = value
+        elif "libm.so" in line or "libmvec.so" in line or "libm-" in line:
+            libm += value
+    return {"total": total, "libm": libm}
 
 
 TUNED = ("lambda1", "lambda2", "l1", "eps", "lambda3", "lambda4", "l2", "eps2")

@@ -55,6 +55,12 @@ def run_bench(study_path: Path, repeats: int | None = None, quick: bool = False,
     if want("montecarlo"):
         say("Monte Carlo, 50 runs")
         res["montecarlo"] = m.montecarlo(study, 50, repeats)
+    if want("lanes"):
+        say("SIMD lanes against the scalar kernel, 50 runs")
+        res["lanes"] = m.lanes(study, 50, repeats)
+    if want("instructions"):
+        say("instruction counts per step (callgrind)")
+        res["instructions"] = m.instruction_counts(study_path)
     if want("tuning"):
         say("tuning throughput")
         res["tuning"] = m.tuning_throughput(exp, trials=8, repeats=repeats)
@@ -117,6 +123,21 @@ def format_table(res: dict) -> str:
                      "(random disturbances, one threaded map, metrics)"))
         rows.append((f"Monte Carlo {mc['runs']} runs, {mc['threads']} threads", _s(mc["threadsN_s"]),
                      f"speed-up x{mc['speedup']:.2f}"))
+    if "lanes" in res and "skipped" not in res["lanes"]:
+        ln, n = res["lanes"], res["lanes"]["threads"]
+        rows.append((f"SIMD lanes: K = {ln['lanes']}, {ln['vector_math']} ({' '.join(ln['isa_flags'])})",
+                     f"{ln['lanes_threads1_runs_per_s']:.1f} / {ln[f'lanes_threads{n}_runs_per_s']:.1f}",
+                     f"runs/s on 1 / {n} threads; scalar kernel in the same run {ln['scalar_threads1_runs_per_s']:.1f} / "
+                     f"{ln[f'scalar_threads{n}_runs_per_s']:.1f}: x{ln['speedup_threads1']:.2f} / "
+                     f"x{ln[f'speedup_threads{n}']:.2f}"))
+        rows.append(("  calibration before the lane rows", _s(ln["calibration_single_s"]), "numpy pow, 1 thread"))
+    if "instructions" in res and "skipped" not in res["instructions"]:
+        ic = res["instructions"]
+        rows.append(("instructions per step, scalar loop", f"{ic['sim_per_step']:.0f}",
+                     f"{100 * ic['sim_libm_share']:.0f} % in libm (callgrind, {ic['steps']} steps)"))
+        rows.append((f"instructions per step and run, {ic['lanes']} lanes", f"{ic['lanes_per_step']:.0f}",
+                     f"{100 * ic['lanes_libm_share']:.0f} % in the vector libm; "
+                     f"x{ic['sim_per_step'] / ic['lanes_per_step']:.1f} fewer than scalar"))
     if "tuning" in res and "skipped" not in res["tuning"]:
         t = res["tuning"]
         rows.append(("tuning, CostModel.evaluate", f"{t['workers1_trials_per_s']:.2f} / {t['workers2_trials_per_s']:.2f}",

@@ -95,7 +95,10 @@ class LaneConfig:
         True
         """
         lanes, isa = machine_lanes()
-        if os.environ.get(ENV_LANES):
+        if os.environ.get(ENV_LANES) and int(os.environ[ENV_LANES]) < lanes:  # a narrower level's ISA
+            lanes = int(os.environ[ENV_LANES])
+            isa = next((f for _, n, f in ISA_LEVELS if n == lanes), ())
+        elif os.environ.get(ENV_LANES):
             lanes = int(os.environ[ENV_LANES])
         math = os.environ.get(ENV_VECTOR_MATH, DEFAULT_VECTOR_MATH).strip() or DEFAULT_VECTOR_MATH
         if math not in VECTOR_MATH:
@@ -430,8 +433,12 @@ class LaneBatch:
     grid: np.ndarray
 
     def __call__(self, x0: np.ndarray, P: np.ndarray, W: np.ndarray, threads: int = 1,
-                 progress: Callable[[int, int], None] | None = None) -> np.ndarray:
-        """Run ``j`` from ``x0`` (nx, or nx x runs), ``P[:, j]`` and ``W[:, j]`` (single columns broadcast)."""
+                 progress: Callable[[int, int], None] | None = None,
+                 after: Callable[[slice, np.ndarray, list[np.ndarray]], None] | None = None) -> np.ndarray:
+        """Run ``j`` from ``x0`` (nx, or nx x runs), ``P[:, j]`` and ``W[:, j]`` (single columns broadcast).
+
+        ``after(runs, S, inputs)``, if given, is called in the worker thread on each chunk's
+        results (``runs``: their indices, padding included; ``inputs``: x0, p, w lane-major)."""
         K, points = self.kernel.lanes, self.grid.size
         X0 = np.asarray(x0, dtype=float)
         X0 = X0[:, None] if X0.ndim == 1 else X0
@@ -447,6 +454,8 @@ class LaneBatch:
             rows = slice(c * K, (c + 1) * K)
             ins = [lane_major[0][rows], grid, *(a[rows] for a in lane_major[1:])]
             self.kernel.chunk(ins, out[rows])
+            if after is not None:
+                after(rows, out[rows], [a[rows] for a in lane_major])
             return c
 
         with ThreadPoolExecutor(max_workers=max(1, min(threads, chunks))) as pool:
@@ -528,41 +537,46 @@ class LaneReduction:
     """A graph over one run's simulation (metrics, a cost) evaluated on the lane kernel's rows.
 
     ``function(X, Y, x0, p, w)`` is the graph with the native loop's call replaced by its
-    results (``casadi.graph_substitute``); the lane kernel returns only the rows of X and Y
-    the graph reads (``casadi.which_depends``), written into otherwise-zero X and Y."""
+    results (``casadi.graph_substitute``); the lane kernel returns only the rows of X and Y the
+    graph reads (``casadi.which_depends``), written into otherwise-zero X and Y.  The graph is
+    generated to C too and called through ctypes in the worker threads, right after each chunk:
+    on CasADi's VM in the main thread it took about a third of a cost evaluation."""
 
     batch: LaneBatch
     function: ca.Function
     x_rows: tuple[int, ...]
     y_rows: tuple[int, ...]
+    library: ctypes.CDLL = field(repr=False, compare=False)
 
     def __call__(self, x0: np.ndarray, P: np.ndarray, W: np.ndarray, threads: int = 1) -> list[np.ndarray]:
         """Each output of ``function`` for every run (columns of P and W): arrays (runs, nnz)."""
-        S = self.batch(x0, P, W, threads)
         f = self.function
-        runs = S.shape[0]
-        buffer, evaluate = f.buffer()
-        # column-major X and Y (time-major numpy arrays), unread rows left at zero
-        X, Y = np.zeros((f.size2_in(0), f.size1_in(0))), np.zeros((f.size2_in(1), f.size1_in(1)))
-        outs = [np.empty(f.nnz_out(i)) for i in range(f.n_out())]
-        results = [np.empty((runs, f.nnz_out(i))) for i in range(f.n_out())]
-        for i, a in enumerate(outs):
-            buffer.set_res(i, memoryview(a))
-        cols = [np.broadcast_to(a if a.ndim == 2 else a[:, None], (a.shape[0], runs))
-                for a in (np.asarray(v, dtype=float) for v in (x0, P, W))]
+        runs = max(np.atleast_2d(a).shape[1] for a in (P, W))
+        padded = -(-runs // self.batch.kernel.lanes) * self.batch.kernel.lanes
+        results = [np.empty((padded, max(1, f.nnz_out(i)))) for i in range(f.n_out())]
+        local = threading.local()
         nx = len(self.x_rows)
-        for r in range(runs):
-            X[:, list(self.x_rows)] = S[r, :nx].T
-            Y[:, list(self.y_rows)] = S[r, nx:].T
-            args = [X, Y, *(np.ascontiguousarray(c[:, r]) for c in cols)]
-            for i, a in enumerate(args):
-                buffer.set_arg(i, memoryview(a))
-            evaluate()
-            if buffer.ret() != 0:
-                raise RuntimeError(f"evaluation of {f.name()} failed")
-            for i, a in enumerate(outs):
-                results[i][r] = a
-        return results
+        xr, yr = list(self.x_rows), list(self.y_rows)
+        sz_iw, sz_w = ctypes.c_longlong(), ctypes.c_longlong()
+        self.library.from_rows_work(None, None, ctypes.byref(sz_iw), ctypes.byref(sz_w))
+
+        def reduce(rows: slice, S: np.ndarray, inputs: list[np.ndarray]) -> None:
+            if not hasattr(local, "X"):  # this thread's buffers: time-major = column-major X and Y
+                local.X = np.zeros((f.size2_in(0), f.size1_in(0)))
+                local.Y = np.zeros((f.size2_in(1), f.size1_in(1)))
+                local.iw = np.zeros(max(1, sz_iw.value), dtype=np.int64)
+                local.w = np.zeros(max(1, sz_w.value))
+            for j, r in enumerate(range(rows.start, rows.stop)):
+                local.X[:, xr] = S[j, :nx].T
+                local.Y[:, yr] = S[j, nx:].T
+                args = [local.X, local.Y, *(np.ascontiguousarray(a[j]) for a in inputs)]
+                arg = (ctypes.c_void_p * len(args))(*[a.ctypes.data for a in args])
+                res = (ctypes.c_void_p * len(results))(*[o[r].ctypes.data for o in results])
+                if self.library.from_rows(arg, res, local.iw.ctypes.data, local.w.ctypes.data, 0) != 0:
+                    raise RuntimeError("evaluating the graph on the lane rows failed")
+
+        self.batch(x0, P, W, threads, after=reduce)
+        return [o[:runs] for o in results]
 
 
 def lane_reduction(simulation: Simulation, build: Callable[[ca.MX, ca.MX, ca.MX], tuple[ca.MX, ...]]
@@ -589,4 +603,19 @@ def lane_reduction(simulation: Simulation, build: Callable[[ca.MX, ca.MX, ca.MX]
     used = [sorted({int(k) % V.size1() for k in np.flatnonzero(ca.which_depends(flat, V, 1, False))}) for V in (X, Y)]
     rows = Selection(tuple(("x", i) for i in used[0]) + tuple(("y", i) for i in used[1]))
     batch = lane_batch(simulation, rows)
-    return None if batch is None else LaneReduction(batch, f, tuple(used[0]), tuple(used[1]))
+    if batch is None:
+        return None
+    cg = ca.CodeGenerator("wb_rows.c", {"with_header": False})
+    cg.add(f)
+    source = cg.dump()
+    config = JitConfig.from_env()
+    path = config.cache_dir / f"rows-{cache_key(source, config)}.so"
+    try:
+        build_library(source, path, config)
+        library = ctypes.CDLL(str(path))
+    except Exception as exc:  # noqa: BLE001 -- any failure: the caller keeps the scalar kernel's map
+        warn(f"compiling the graph over the lane rows failed ({exc}); using the scalar kernel")
+        return None
+    library.from_rows.restype = ctypes.c_int
+    library.from_rows.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
+    return LaneReduction(batch, f, tuple(used[0]), tuple(used[1]), library)
