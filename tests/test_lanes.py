@@ -64,7 +64,7 @@ def test_every_run_agrees_with_the_scalar_kernel_including_diverging_lanes():
     assert {f["run"] for f in res.failed} == set(np.flatnonzero(diverging[:5]).tolist())
 
 
-@pytest.mark.parametrize("runs", [1, 3])
+@pytest.mark.parametrize("runs", [2, 3])
 def test_small_batches_and_one_thread(runs):
     exp = _experiment()
     W = _draws(exp, runs, seed=5)

@@ -323,49 +323,34 @@ def lanes(study: Study, runs: int, repeats: int) -> dict:
 CALLGRIND_DURATION_S = 0.05
 _CALLGRIND_SCRIPT = """
 import dataclasses, sys
-import numpy as np
 from workbench.study.schema import load_study, SimulationSpec
 from workbench.study.build import build_experiment
-from workbench.simulation.lanes import lane_batch
-from workbench.analysis.montecarlo import ROWS
 st = load_study(sys.argv[1])
 st = dataclasses.replace(st, simulation=SimulationSpec(float(sys.argv[2]), st.simulation.dt))
-exp = build_experiment(st, montecarlo=True)
-if sys.argv[3] == "sim":
-    exp.simulation.run(exp.x0, exp.p, exp.w)
-else:
-    lb = lane_batch(exp.simulation, ROWS)
-    lb(exp.x0, exp.p[:, None], np.repeat(exp.w[:, None], lb.kernel.lanes, 1), threads=1)
+exp = build_experiment(st)
+exp.simulation.run(exp.x0, exp.p, exp.w)
 """
-# valgrind 3.19 does not decode AVX-512: the lane kernel is counted in its 4-lane AVX2 build
-CALLGRIND_LANES = 4
 
 
 def instruction_counts(study_path: Path, duration: float = CALLGRIND_DURATION_S) -> dict:
-    """Instructions per step (callgrind, exact and load-independent) of the scalar loop (``sim``)
-    and of the lane kernel (``lanes``, per run, in its CALLGRIND_LANES-lane build), each with the
-    share spent in the math library."""
+    """Instructions per step of the scalar loop (callgrind on the native ``sim``: exact, and
+    independent of the host's load) and the share of them in libm.  The lane kernel is not
+    counted: valgrind 3.19 does not decode AVX-512."""
     if shutil.which("valgrind") is None:
         return {"skipped": "valgrind is not installed"}
     with tempfile.TemporaryDirectory(prefix="workbench-callgrind-") as folder:
         script, out = Path(folder) / "run.py", Path(folder) / "callgrind.out"
         script.write_text(_CALLGRIND_SCRIPT)
-        counts = {}
-        for entry in ("sim", "lanes"):
-            cmd = ["valgrind", "--tool=callgrind", "--collect-atstart=no", f"--toggle-collect={entry}",
-                   f"--callgrind-out-file={out}", sys.executable, str(script), str(study_path), str(duration), entry]
-            env = dict(_package_env(), WORKBENCH_LANES=str(CALLGRIND_LANES))
-            done = subprocess.run(cmd, check=False, capture_output=True, text=True, env=env)
-            if done.returncode != 0:
-                return {"skipped": f"callgrind failed: {done.stderr.strip()[-200:]}"}
-            ann = subprocess.run(["callgrind_annotate", str(out)], check=False, capture_output=True, text=True).stdout
-            counts[entry] = _callgrind_split(ann)
+        cmd = ["valgrind", "--tool=callgrind", "--collect-atstart=no", "--toggle-collect=sim",
+               f"--callgrind-out-file={out}", sys.executable, str(script), str(study_path), str(duration)]
+        done = subprocess.run(cmd, check=False, capture_output=True, text=True, env=_package_env())
+        if done.returncode != 0:
+            return {"skipped": f"callgrind failed: {done.stderr.strip()[-200:]}"}
+        ann = subprocess.run(["callgrind_annotate", str(out)], check=False, capture_output=True, text=True).stdout
+    counts = _callgrind_split(ann)
     steps = round(duration / load_study(study_path).simulation.dt) + 1  # points of the grid: calls of the step
-    lanes = CALLGRIND_LANES
-    per = {"sim": steps, "lanes": steps * lanes}
-    return {"steps": steps, "lanes": lanes,
-            **{f"{k}_per_step": v["total"] / per[k] for k, v in counts.items()},
-            **{f"{k}_libm_share": v["libm"] / v["total"] if v["total"] else 0.0 for k, v in counts.items()}}
+    return {"steps": steps, "sim_per_step": counts["total"] / steps,
+            "sim_libm_share": counts["libm"] / counts["total"] if counts["total"] else 0.0}
 
 
 def _package_env() -> dict:

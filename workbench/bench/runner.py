@@ -135,9 +135,6 @@ def format_table(res: dict) -> str:
         ic = res["instructions"]
         rows.append(("instructions per step, scalar loop", f"{ic['sim_per_step']:.0f}",
                      f"{100 * ic['sim_libm_share']:.0f} % in libm (callgrind, {ic['steps']} steps)"))
-        rows.append((f"instructions per step and run, {ic['lanes']} lanes", f"{ic['lanes_per_step']:.0f}",
-                     f"{100 * ic['lanes_libm_share']:.0f} % in the vector libm; "
-                     f"x{ic['sim_per_step'] / ic['lanes_per_step']:.1f} fewer than scalar"))
     if "tuning" in res and "skipped" not in res["tuning"]:
         t = res["tuning"]
         rows.append(("tuning, CostModel.evaluate", f"{t['workers1_trials_per_s']:.2f} / {t['workers2_trials_per_s']:.2f}",

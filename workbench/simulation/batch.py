@@ -17,7 +17,7 @@ from functools import cached_property
 import casadi as ca
 import numpy as np
 
-from workbench.simulation.lanes import LaneBatch, lane_batch
+from workbench.simulation.lanes import LaneBatch, lane_batch, worth_lanes
 from workbench.simulation.rk4 import DenseCall, Simulation
 
 Progress = Callable[[int, int], None]  # (done, total)
@@ -74,7 +74,7 @@ class Batch:
         P = np.asarray(p, dtype=float)
         P = P[:, None] if P.ndim == 1 else P
         threads = threads or default_threads()
-        if self.lane is not None:
+        if self.lane is not None and worth_lanes(runs, threads):
             return self.lane(np.asarray(x0, dtype=float), P, W, threads, progress)
         chunk = max(1, threads * chunk_per_thread)
         points = self.simulation.horizon.steps + 1

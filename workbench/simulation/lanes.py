@@ -465,6 +465,17 @@ class LaneBatch:
         return out[:runs]
 
 
+def worth_lanes(runs: int, threads: int) -> bool:
+    """Whether ``runs`` on ``threads`` are faster in lanes: one chunk of K = 8 lanes takes about
+    1.2 scalar runs (measured: 8 runs 6.5x faster than the scalar kernel on one core), so while
+    every run can have a core of its own (runs <= threads) the scalar kernel is as fast or faster.
+
+    >>> worth_lanes(1, 2), worth_lanes(3, 2), worth_lanes(50, 2)
+    (False, True, True)
+    """
+    return runs > max(1, threads)
+
+
 def selection(state_names: tuple[str, ...], signal_names: tuple[str, ...], names: tuple[str, ...]) -> Selection:
     """Rows ``names``, each a state (row of X) or else a signal (row of Y).
 

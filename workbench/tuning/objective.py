@@ -18,7 +18,7 @@ from workbench.analysis.metrics import TrackingMetrics
 from workbench.model.plant import TRACKED
 from workbench.simulation.batch import default_threads
 from workbench.simulation.domain import TILT_LIMIT
-from workbench.simulation.lanes import LaneReduction, lane_reduction
+from workbench.simulation.lanes import LaneReduction, lane_reduction, worth_lanes
 from workbench.study.build import Experiment
 from workbench.tuning.space import SearchSpace
 from workbench.tuning.spec import TuningSpec
@@ -69,9 +69,9 @@ class CostModel:
         threads = min(threads or default_threads(), cols)
         Pk = np.repeat(P, k, axis=1)
         Wk = np.tile(self.draws, (1, n))
-        if not self._lanes:
+        if not self._lanes and worth_lanes(cols, threads):
             self._lanes.append(lane_reduction(self.experiment.simulation, self.symbolic))
-        if self._lanes[0] is not None:
+        if self._lanes and self._lanes[0] is not None and worth_lanes(cols, threads):
             values = self._lanes[0](self.experiment.x0, Pk, Wk, threads)
         else:
             if (cols, threads) not in self._maps:
