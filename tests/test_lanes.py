@@ -128,3 +128,26 @@ def test_lane_kernel_is_generic_over_a_per_step_input():
             assert abs(out[lane, 0, k] - xk[0]) <= L.AGREEMENT_RTOL * max(1, abs(xk[0]))
             assert abs(out[lane, 1, k] - y[0]) <= L.AGREEMENT_RTOL * max(1, abs(y[0]))
             xk = x_next
+
+
+def test_lane_adjoint_equals_the_scalar_adjoint():
+    """K reverse sweeps at once against the scalar kernel's adjoint (CasADi's reverse of ``sim``)."""
+    exp = _experiment()
+    sim = exp.simulation
+    step = L.step_function(exp.model, sim.horizon.dt)
+    adjoint = L.lane_adjoint(step, sim.horizon.steps)
+    K, points = adjoint.lanes, sim.horizon.grid.size
+    W = _draws(exp, K)
+    rng = np.random.default_rng(2)
+    nx, ny = step.nnz_out(0), step.nnz_out(1)
+    adj_X, adj_Y = rng.normal(size=(K, points, nx)), rng.normal(size=(K, points, ny))
+    P = np.repeat(exp.p[None, :], K, axis=0)
+    gx0, gp, gw = adjoint.chunk(np.repeat(exp.x0[None, :], K, axis=0), sim.horizon.grid, P, W.T, adj_X, adj_Y)
+    reverse = sim.kernel.reverse(1)
+    for lane in range(K):
+        args = [exp.x0, sim.horizon.grid, exp.p, W[:, lane]]
+        X, Y = sim.kernel(*args)
+        ref = reverse(*args, X, Y, adj_X[lane].T, adj_Y[lane].T)
+        for got, want in ((gx0[lane], ref[0]), (gp[lane], ref[2]), (gw[lane], ref[3])):
+            want = np.asarray(want).ravel()
+            assert np.all(np.abs(got - want) <= 1e-9 * np.maximum(1.0, np.abs(want)))
