@@ -151,3 +151,25 @@ def test_lane_adjoint_equals_the_scalar_adjoint():
         for got, want in ((gx0[lane], ref[0]), (gp[lane], ref[2]), (gw[lane], ref[3])):
             want = np.asarray(want).ravel()
             assert np.all(np.abs(got - want) <= 1e-9 * np.maximum(1.0, np.abs(want)))
+
+
+def test_lane_tangent_equals_the_scalar_tangent():
+    """K tangent sweeps at once against the scalar kernel's forward derivative (CasADi's forward of ``sim``)."""
+    exp = _experiment()
+    sim, model = exp.simulation, exp.model
+    step = L.step_function(model, sim.horizon.dt)
+    rows = L.selection(model.state_names, model.signal_names, ROWS)
+    tangent = L.lane_tangent(step, sim.horizon.steps, rows)
+    K = tangent.lanes
+    W = _draws(exp, K)
+    rng = np.random.default_rng(4)
+    dP = rng.normal(size=(K, exp.p.size)) * np.abs(exp.p)
+    dS = tangent.chunk(np.repeat(exp.x0[None, :], K, axis=0), sim.horizon.grid, np.repeat(exp.p[None, :], K, axis=0),
+                       W.T, (None, dP, None))
+    forward = sim.kernel.forward(1)
+    for lane in range(K):
+        args = [exp.x0, sim.horizon.grid, exp.p, W[:, lane]]
+        X, Y = sim.kernel(*args)
+        dX, dY = (np.asarray(v) for v in forward(*args, X, Y, 0, 0, dP[lane], 0))
+        want = np.vstack([dX[i] if kind == "x" else dY[i] for kind, i in rows.rows])
+        assert np.all(np.abs(dS[lane] - want) <= 1e-9 * np.maximum(1.0, np.abs(want)))
