@@ -547,9 +547,9 @@ def _kernel_outputs(outputs: list[ca.MX], kernel: ca.Function) -> dict[int, ca.M
 class LaneReduction:
     """A graph over one run's simulation (metrics, a cost) evaluated on the lane kernel's rows.
 
-    ``function(X, Y, x0, p, w)`` is the graph with the native loop's call replaced by its
-    results (``casadi.graph_substitute``); the lane kernel returns only the rows of X and Y the
-    graph reads (``casadi.which_depends``), written into otherwise-zero X and Y.  The graph is
+    ``function(Xs, Ys, x0, p, w)`` is the graph with the native loop's call replaced by its
+    results (``casadi.graph_substitute``), of which it reads only the rows ``x_rows`` of X and
+    ``y_rows`` of Y (``casadi.which_depends``): those the lane kernel returns.  The graph is
     generated to C too and called through ctypes in the worker threads, right after each chunk:
     on CasADi's VM in the main thread it took about a third of a cost evaluation."""
 
@@ -567,20 +567,17 @@ class LaneReduction:
         results = [np.empty((padded, max(1, f.nnz_out(i)))) for i in range(f.n_out())]
         local = threading.local()
         nx = len(self.x_rows)
-        xr, yr = list(self.x_rows), list(self.y_rows)
         sz_iw, sz_w = ctypes.c_longlong(), ctypes.c_longlong()
         self.library.from_rows_work(None, None, ctypes.byref(sz_iw), ctypes.byref(sz_w))
 
         def reduce(rows: slice, S: np.ndarray, inputs: list[np.ndarray]) -> None:
-            if not hasattr(local, "X"):  # this thread's buffers: time-major = column-major X and Y
-                local.X = np.zeros((f.size2_in(0), f.size1_in(0)))
-                local.Y = np.zeros((f.size2_in(1), f.size1_in(1)))
+            if not hasattr(local, "iw"):  # this thread's work arrays
                 local.iw = np.zeros(max(1, sz_iw.value), dtype=np.int64)
                 local.w = np.zeros(max(1, sz_w.value))
             for j, r in enumerate(range(rows.start, rows.stop)):
-                local.X[:, xr] = S[j, :nx].T
-                local.Y[:, yr] = S[j, nx:].T
-                args = [local.X, local.Y, *(np.ascontiguousarray(a[j]) for a in inputs)]
+                # the used rows of X and Y, column-major (time-major numpy arrays)
+                args = [np.ascontiguousarray(S[j, :nx].T), np.ascontiguousarray(S[j, nx:].T),
+                        *(np.ascontiguousarray(a[j]) for a in inputs)]
                 arg = (ctypes.c_void_p * len(args))(*[a.ctypes.data for a in args])
                 res = (ctypes.c_void_p * len(results))(*[o[r].ctypes.data for o in results])
                 if self.library.from_rows(arg, res, local.iw.ctypes.data, local.w.ctypes.data, 0) != 0:
@@ -607,11 +604,16 @@ def lane_reduction(simulation: Simulation, build: Callable[[ca.MX, ca.MX, ca.MX]
         return None
     X, Y = ca.MX.sym("X", calls[0].sparsity()), ca.MX.sym("Y", calls[1].sparsity())
     replaced = ca.graph_substitute(outputs, [calls[0], calls[1]], [X, Y])
-    f = ca.Function("from_rows", [X, Y, x0, p, w], replaced)
-    if f.has_free():
+    if ca.Function("check", [X, Y, x0, p, w], replaced).has_free():
         return None
     flat = ca.vertcat(*[ca.vec(o) for o in replaced])
     used = [sorted({int(k) % V.size1() for k in np.flatnonzero(ca.which_depends(flat, V, 1, False))}) for V in (X, Y)]
+    # Second cut: X and Y as their used rows only, the others structural zeros, so that the
+    # generated graph copies the 10 rows the paper study's cost reads, not all 93 (measured: half the time).
+    Xs, Ys = ca.MX.sym("Xs", len(used[0]), X.size2()), ca.MX.sym("Ys", len(used[1]), Y.size2())
+    subs = [ca.vertcat(*[S[rows.index(i), :] if i in rows else ca.MX(1, V.size2()) for i in range(V.size1())])
+            for S, V, rows in ((Xs, X, used[0]), (Ys, Y, used[1]))]
+    f = ca.Function("from_rows", [Xs, Ys, x0, p, w], ca.graph_substitute(outputs, [calls[0], calls[1]], subs))
     rows = Selection(tuple(("x", i) for i in used[0]) + tuple(("y", i) for i in used[1]))
     batch = lane_batch(simulation, rows)
     if batch is None:
