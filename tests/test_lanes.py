@@ -173,3 +173,20 @@ def test_lane_tangent_equals_the_scalar_tangent():
         dX, dY = (np.asarray(v) for v in forward(*args, X, Y, 0, 0, dP[lane], 0))
         want = np.vstack([dX[i] if kind == "x" else dY[i] for kind, i in rows.rows])
         assert np.all(np.abs(dS[lane] - want) <= 1e-9 * np.maximum(1.0, np.abs(want)))
+
+
+def test_bench_lane_rows_on_a_tiny_horizon():
+    from workbench.bench.measure import _callgrind_split
+    from workbench.bench.runner import format_table, run_bench
+
+    res = run_bench(PAPER_STUDY, quick=True, duration=0.05, horizons=(), sections=("lanes",))
+    ln = res["lanes"]
+    assert ln["lanes"] == L.LaneConfig.from_env().lanes and ln["vector_math"] == L.DEFAULT_VECTOR_MATH
+    assert ln["lanes_threads1_runs_per_s"] > 0 and ln["scalar_threads1_runs_per_s"] > 0
+    assert "SIMD lanes: K =" in format_table(res)
+    annotation = """--------
+100,000 (100.0%)  PROGRAM TOTALS
+ 60,000 (60.00%)  ???:wb_step [/cache/step-1.so]
+ 40,000 (40.00%)  ./e_exp.c:__ieee754_exp_fma [/usr/lib/x86_64-linux-gnu/libm.so.6]
+"""
+    assert _callgrind_split(annotation) == {"total": 100_000.0, "libm": 40_000.0}
