@@ -11,8 +11,9 @@ the requested rows of ``X`` and ``Y``:
 
 (run ``j`` of the chunk is column block ``j`` of the inputs and of ``S``, as in a CasADi ``map``;
 ``S`` is transposed, time down the columns, so that numpy reads it as (runs, rows, N+1) without
-a copy), loaded with
-``casadi.external`` so that threaded ``map``s over chunks work as for the scalar kernel.
+a copy).  Batches call it through ctypes, chunk by chunk on a thread pool (threads x lanes,
+:class:`LaneBatch`); the same library also loads as a ``casadi.external``.  The tangent and
+the adjoint sweeps are generated in the same way (:func:`lane_tangent`, :func:`lane_adjoint`).
 
 Agreement with the scalar kernel.  The arithmetic (+ - * /, sqrt, comparisons, selects, the
 CasADi helpers ``fabs``/``sign`` written as CasADi writes them) is IEEE and compiled with
