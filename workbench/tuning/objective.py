@@ -24,6 +24,7 @@ from workbench.analysis.requirements import requirements, signals_needed, with_r
 from workbench.model.plant import TRACKED
 from workbench.simulation.batch import default_threads
 from workbench.simulation.domain import TILT_LIMIT
+from workbench.simulation.lanes import LaneReduction, lane_reduction, worth_lanes
 from workbench.study.build import Experiment
 from workbench.tuning.space import SearchSpace
 from workbench.tuning.spec import Constraint, TuningSpec, TuningSpecError
@@ -64,6 +65,8 @@ class CostModel:
     rows: tuple[str, ...] = field(init=False)  # the signals the constrained requirements read
     # (columns, threads) -> threaded map, made once (a new map per batch costs ~50 ms)
     _maps: dict[tuple[int, int], ca.Function] = field(init=False, default_factory=dict, repr=False, compare=False)
+    # the cost over SIMD lanes (workbench.simulation.lanes), made at the first evaluate; [None]: none
+    _lanes: list[LaneReduction | None] = field(init=False, default_factory=list, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "metrics", TrackingMetrics(self.experiment.simulation))
@@ -111,16 +114,23 @@ class CostModel:
         return cost, effort, out["tilt"]
 
     def evaluate(self, P: np.ndarray, threads: int | None = None) -> list[Evaluation]:
-        """Every column of ``P`` on every draw, one batched map."""
+        """Every column of ``P`` on every draw: threads x SIMD lanes when there is a lane kernel,
+        else one threaded map of the scalar kernel."""
         n, k = P.shape[1], self.draws.shape[1]
         cols = n * k
-        key = (cols, min(threads or default_threads(), cols))
-        if key not in self._maps:
-            self._maps[key] = self.function.map(cols, "thread", key[1])
-        batched = self._maps[key]
+        threads = min(threads or default_threads(), cols)
         Pk = np.repeat(P, k, axis=1)
         Wk = np.tile(self.draws, (1, n))
-        res = batched(self.experiment.x0, Pk, Wk)
+        # the lane kernel reduces to (cost, effort, tilt): not with constrained rows or per-step inputs (yet)
+        lanes_ok = not self.rows and not self.experiment.model.nv and worth_lanes(cols, threads)
+        if lanes_ok and not self._lanes:
+            self._lanes.append(lane_reduction(self.experiment.simulation, self.symbolic))
+        if lanes_ok and self._lanes[0] is not None:
+            res = self._lanes[0](self.experiment.x0, Pk, Wk, threads)
+        else:
+            if (cols, threads) not in self._maps:
+                self._maps[(cols, threads)] = self.function.map(cols, "thread", threads)
+            res = self._maps[(cols, threads)](self.experiment.x0, Pk, Wk)
         cost, effort, tilt = (np.asarray(v).reshape(n, k) for v in res[:3])
         rows = np.asarray(res[3]).reshape(len(self.rows), cols, -1) if self.rows else None
         return [self._statistic(cost[i], effort[i], tilt[i],
