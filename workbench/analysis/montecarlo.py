@@ -26,6 +26,7 @@ from workbench.model.closed_loop import channel_names
 from workbench.model.plant import TRACKED
 from workbench.simulation.batch import Batch, Progress, default_threads
 from workbench.simulation.domain import TILT_LIMIT
+from workbench.simulation.lanes import worth_lanes
 from workbench.study.build import Experiment
 
 ERRORS = channel_names("err")
@@ -34,6 +35,8 @@ ROWS = ERRORS + OBSERVATION + ("phi", "theta")
 
 FIGURE_RUNS = 50  # runs whose signals are kept and drawn in Figures 7-8 (the paper's 50); the envelope has all
 BLOCK_PER_THREAD = 4  # runs per thread in one evaluated block, reduced before the next block
+# the widest lane chunk a block may hold per thread (workbench.simulation.lanes: K = 8 with AVX-512)
+MAX_LANE_WIDTH = 8
 FLOAT_BYTES = 8
 # one run's record (draws, metrics, seed as Python dicts and floats): ~1.7 KB by tracemalloc on the paper study
 RECORD_BYTES = 2048
@@ -81,7 +84,7 @@ def memory_needed(exp: Experiment, runs: int, threads: int | None = None) -> int
     threads = threads or default_threads()
     row = len(monte_carlo_rows(exp)) * points * FLOAT_BYTES
     noise = exp.model.nv * points * FLOAT_BYTES  # one V per run of a block
-    block = min(runs, threads * BLOCK_PER_THREAD)
+    block = min(runs, threads * max(BLOCK_PER_THREAD, MAX_LANE_WIDTH))
     trajectory = (len(model.state_names) + len(model.signal_names)) * points * FLOAT_BYTES
     return ((min(runs, FIGURE_RUNS) + 2) * row + 2 * block * row + block * noise + min(threads, block) * trajectory
             + runs * RECORD_BYTES)
@@ -199,7 +202,9 @@ def run_montecarlo(exp: Experiment, runs: int, seed: int, threads: int | None = 
     low = np.full((len(rows), t.size), np.inf)
     high = np.full((len(rows), t.size), -np.inf)
     covered = np.zeros(len(rows), dtype=int)
-    block = (threads or default_threads()) * BLOCK_PER_THREAD
+    threads = threads or default_threads()
+    block = threads * max(BLOCK_PER_THREAD, batch.lane_width)  # whole lane chunks per thread
+    use_lanes = worth_lanes(total, threads)  # one kernel for every block: the same bits for any thread count
     per_run, failed = [], []
     for start in range(0, total, block):
         cols = slice(start, min(start + block, total))
@@ -210,7 +215,7 @@ def run_montecarlo(exp: Experiment, runs: int, seed: int, threads: int | None = 
 
         d = run_draws(exp, seeds[cols])
         W[:, cols] = d.W
-        S = batch.evaluate(exp.x0, d.P, d.W, threads=threads, progress=report, V=d.V)
+        S = batch.evaluate(exp.x0, d.P, d.W, threads=threads, progress=report, V=d.V, use_lanes=use_lanes)
         for j, k in enumerate(range(cols.start, cols.stop)):
             if k < kept.shape[0]:
                 kept[k] = S[j]

@@ -8,7 +8,8 @@ import dataclasses
 from pathlib import Path
 
 from workbench.analysis.sensitivity_audit import CORPUS, audit_corpus, markdown
-from workbench.cli.sensitivity import available_threads, positive_int
+from workbench.cli.options import count
+from workbench.cli.sensitivity import available_threads
 from workbench.io import atomic_write_bytes, atomic_write_json
 from workbench.provenance import provenance
 
@@ -23,7 +24,7 @@ class SensitivityAudit:
     def add_arguments(self, parser: argparse.ArgumentParser) -> None:
         parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"report folder (default {DEFAULT_OUT})")
         parser.add_argument("--quick", action="store_true", help=f"every case on {QUICK_DURATION:g} s")
-        parser.add_argument("--threads", type=positive_int, default=None, help="threads for the secant batches")
+        parser.add_argument("--threads", type=count, default=None, help="threads for the secant batches")
 
     def run(self, args: argparse.Namespace) -> int:
         corpus = tuple(dataclasses.replace(c, duration=QUICK_DURATION) for c in CORPUS) if args.quick else CORPUS

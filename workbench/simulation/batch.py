@@ -65,11 +65,19 @@ class Batch:
         ins, names = ([x0, p, w, V], ["x0", "p", "w", "V"]) if model.nv else ([x0, p, w], ["x0", "p", "w"])
         return ca.Function("selected", ins, [ca.densify(ca.vertcat(*rows))], names, ["S"])
 
+    @property
+    def lane_width(self) -> int:
+        """Runs per lane chunk (K), 1 without a lane kernel."""
+        return 1 if self.lane is None else int(self.lane.kernel.lanes)
+
     def evaluate(self, x0: np.ndarray, p: np.ndarray, W: np.ndarray, threads: int | None = None,
-                 progress: Progress | None = None, chunk_per_thread: int = 1, V: np.ndarray | None = None) -> np.ndarray:
+                 progress: Progress | None = None, chunk_per_thread: int = 1, V: np.ndarray | None = None,
+                 use_lanes: bool | None = None) -> np.ndarray:
         """Runs over the columns of ``W`` (and of ``p`` if it has as many): (runs, rows, N+1).
 
-        ``V`` (runs, nv, N+1): each run's per-step inputs (default: the simulation's nominal ones for
+        ``use_lanes``: force the lane kernel on or off (default: when there are more runs than threads),
+        so that a caller splitting one batch into blocks gets the same kernel, and the same bits, for
+        every block.  ``V`` (runs, nv, N+1): each run's per-step inputs (default: the simulation's nominal ones for
         every run); ignored by a model without per-step inputs.
 
         Lane kernel (models without per-step inputs): groups of ``threads`` chunks of K runs.
@@ -82,7 +90,7 @@ class Batch:
         P = np.asarray(p, dtype=float)
         P = P[:, None] if P.ndim == 1 else P
         threads = threads or default_threads()
-        if self.lane is not None and worth_lanes(runs, threads):
+        if self.lane is not None and (worth_lanes(runs, threads) if use_lanes is None else use_lanes):
             return self.lane(np.asarray(x0, dtype=float), P, W, threads, progress)
         chunk = max(1, threads * chunk_per_thread)
         points = self.simulation.horizon.steps + 1
