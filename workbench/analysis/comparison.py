@@ -13,9 +13,24 @@ from workbench.study.schema import Study
 LABELS = Labels()
 
 
+BASELINE_SUFFIX = " (baseline)"  # the baseline's key when it is the controller's own kind (other gains)
+
+
+def run_keys(study: Study) -> tuple[str, str]:
+    """The keys of :func:`compare`'s result: the two kinds, the baseline's suffixed when they are equal.
+
+    >>> run_keys(study)  # doctest: +SKIP
+    ('ntsm-dsc', 'ftdsc')
+    """
+    ours, base = study.controller.kind, study.role("baseline").kind
+    return ours, base + BASELINE_SUFFIX if base == ours else base
+
+
 def compare(study: Study) -> dict[str, RunResult]:
-    """Both controllers of ``study`` on the same scenario."""
-    return {res.experiment.kind: res for res in (run_study(study, "controller"), run_study(study, "baseline"))}
+    """Both controllers of ``study`` on the same scenario, keyed by :func:`run_keys` (a controller can be
+    compared with itself under other gains: both runs are kept)."""
+    keys = run_keys(study)
+    return dict(zip(keys, (run_study(study, "controller"), run_study(study, "baseline"))))
 
 
 def compare_record(study: Study, runs: dict[str, RunResult]) -> dict:

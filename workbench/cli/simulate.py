@@ -52,9 +52,11 @@ class Simulate:
             res.trajectory.write(args.trajectory)
             print(f"trajectory: {args.trajectory}")
         if args.plots is not None:
+            from workbench.control.registry import label
             from workbench.reports.plots import ERRORS, TRACKING, plot  # matplotlib: 0.5 s of import, only here
 
-            runs, diverged = {res.experiment.kind: res.trajectory}, {res.experiment.kind: res.diverged_at}
+            name = label(res.experiment.kind)  # legends: the controller class's label, not its kind
+            runs, diverged = {name: res.trajectory}, {name: res.diverged_at}
             for spec in (TRACKING, ERRORS):
                 print(f"figure: {plot(spec, runs, args.plots, diverged=diverged, paper=is_paper_study(study))}")
         if args.json is not None:

@@ -11,7 +11,7 @@ import inspect
 
 import numpy as np
 
-from workbench.analysis.comparison import LABELS
+from workbench.analysis.comparison import LABELS, run_keys
 from workbench.analysis.metrics import DISPLAY_UNIT
 from workbench.analysis.paper import MONTE_CARLO_68_69, TABLE1, TABLE1_SOURCE
 from workbench.control.registry import controller_class
@@ -59,7 +59,7 @@ def _converged(gs: GainSet, kind: str) -> list[str]:
 
 def _kinds(gs: GainSet) -> tuple[str, str]:
     """The kinds of the study's [controller] and [baseline] (whatever classes they are)."""
-    return gs.study.controller.kind, gs.study.role("baseline").kind
+    return run_keys(gs.study)
 
 
 def _paper_value(kind: str, metric: str, channel: str) -> str:
