@@ -52,11 +52,11 @@ class TrackingMetrics:
         assert not f.has_free()
         object.__setattr__(self, "function", f)
 
-    def symbolic(self, x0: ca.MX, p: ca.MX, w: ca.MX) -> dict[str, ca.MX]:
+    def symbolic(self, x0: ca.MX, p: ca.MX, w: ca.MX, V: ca.MX | None = None) -> dict[str, ca.MX]:
         """The metrics (and ``tilt``, and the simulated ``X``, ``Y``) as MX expressions, for graphs built on them: a cost, a gradient.
         Inline rather than a nested Function call, whose reverse derivative would run the forward
         simulation a second time inside (measured: refinement gradients 0.38 -> 0.2 s)."""
-        X, Y = self.simulation.symbolic(x0, p, w)  # one simulation for both X and Y
+        X, Y = self.simulation.symbolic(x0, p, w, V)  # one simulation for both X and Y (V: default nominal)
         E = tracking_errors(self.simulation.model.signal_names, Y)
         n = E.shape[1]
         rmse = ca.sqrt(ca.sum2(E**2) / n)

@@ -344,12 +344,20 @@ def montecarlo(study: Study, runs: int, repeats: int) -> dict:
 TUNED = ("lambda1", "lambda2", "l1", "eps", "lambda3", "lambda4", "l2", "eps2")
 
 
+def tuning_experiment(exp: Experiment) -> Experiment:
+    """The experiment ``workbench tune`` evaluates: ``exp``'s study with its ``[tuning.<section>]``
+    flight conditions (``exp`` itself when there are none)."""
+    study = exp.study.for_tuning()
+    return exp if study is exp.study else build_experiment(study)
+
+
 def tuning_throughput(exp: Experiment, trials: int, repeats: int, seed: int = 0) -> dict:
     """Trials per second of ``CostModel.evaluate`` on random gain columns (+-10 % on the tuned gains)."""
     from workbench.tuning.objective import CostModel
 
     if exp.study.tuning is None:
         return {"skipped": "the study has no [tuning] section"}
+    exp = tuning_experiment(exp)
     cost = CostModel(exp, exp.study.tuning, exp.w[:, None])
     rng = np.random.default_rng(seed)
     P = np.repeat(exp.p[:, None], trials, axis=1)
@@ -378,6 +386,7 @@ def tuning_search(exp: Experiment, trials: int) -> dict:
     if spec is None:
         return {"skipped": "the study has no [tuning] section"}
     spec = dataclasses.replace(spec, trials=trials)
+    exp = tuning_experiment(exp)
     space = SearchSpace.build(spec.gains, exp.model.layout, exp.p,
                               tuple(g.name for g in exp.model.controller.gain_specs))
     cost = CostModel(exp, spec, exp.w[:, None])

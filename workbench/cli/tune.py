@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import optuna
 
-from workbench.analysis.montecarlo import draws, run_seeds
+from workbench.analysis.montecarlo import run_draws, run_seeds
 from workbench.cli.common import add_gains_argument, load_with_gains
 from workbench.errors import InputError
 from workbench.io import atomic_write_bytes, atomic_write_json
@@ -73,6 +73,7 @@ class Tune:
                                                     if v is not None})
         if args.duration is not None:
             study = dataclasses.replace(study, simulation=SimulationSpec(args.duration, study.simulation.dt))
+        study = study.for_tuning()  # [tuning.actuators] ... over the study's conditions: tune only
         name = args.study_name or study.name
         out = args.out or DEFAULT_REPORTS / name
         out.mkdir(parents=True, exist_ok=True)
@@ -86,10 +87,8 @@ class Tune:
             raise StudyError(study.path, exc.field, exc.rule) from None
         mc = build_experiment(study, montecarlo=True)
         try:
-            if spec.robust is not None:
-                k = mc.model.scenario.w.numel()
-                W = np.column_stack([draws(s, k) for s in run_seeds(spec.seed, spec.robust.draws)])
-                cost = CostModel(mc, spec, W)
+            if spec.robust is not None:  # K runs seeded from the tuning seed: disturbances, plants, noise
+                cost = CostModel.from_runs(mc, spec, run_draws(mc, run_seeds(spec.seed, spec.robust.draws)))
             else:
                 cost = CostModel(nominal, spec, nominal.w[:, None])
         except TuningSpecError as exc:

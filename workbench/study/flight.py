@@ -61,6 +61,19 @@ def parse_conditions(data: Mapping[str, Any], dt: float) -> FlightConditions | N
     )
 
 
+def merge_conditions(base: FlightConditions | None, over: FlightConditions | None) -> FlightConditions | None:
+    """``over``'s sections replacing ``base``'s, section by section (None: the section is not declared).
+
+    >>> c = merge_conditions(FlightConditions(sampling=Sampling(500.0)), FlightConditions(actuators=Actuators(0.0, 5.4)))
+    >>> c.actuators.T_max, c.sampling.rate
+    (5.4, 500.0)
+    """
+    if base is None or over is None:
+        return over if base is None else base
+    return FlightConditions(**{s: getattr(over, s) if getattr(over, s) is not None else getattr(base, s)
+                               for s in SECTIONS})
+
+
 def _table(name: str, value: Any, allowed: tuple[str, ...] | None) -> Mapping[str, Any]:
     if not isinstance(value, dict):
         raise FlightSpecError(name, f"must be a table [{name}], got {type(value).__name__}")

@@ -7,6 +7,7 @@ as text here and parsed by the safe parser when the model is built.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import math
 import tomllib
@@ -22,7 +23,7 @@ from workbench.model.conditions import FlightConditions
 from workbench.model.parameters import suggest
 from workbench.model.plant import DISTURBANCE_NAMES, STATE_NAMES, TRACKED
 from workbench.study.flight import SECTIONS as FLIGHT_SECTIONS
-from workbench.study.flight import FlightSpecError, parse_conditions
+from workbench.study.flight import FlightSpecError, merge_conditions, parse_conditions
 from workbench.tuning.spec import TuningSpec, TuningSpecError, parse_tuning
 
 SECTIONS = ("name", "description", "simulation", "initial", "reference", "disturbance", "plant", "controller",
@@ -89,6 +90,18 @@ class Study:
         """The file(s) values came from, for error messages."""
         return self.path if self.gains_file is None else f"{self.path} + {self.gains_file}"
 
+    def for_tuning(self) -> Study:
+        """The study ``tune`` builds its experiments from: the ``[tuning.<section>]`` flight conditions
+        merged over the study's own (a tuning section replaces the study's section of that name).
+
+        >>> load_study("paper").for_tuning().conditions.actuators.T_max  # doctest: +SKIP
+        5.4
+        """
+        extra = self.tuning.conditions if self.tuning is not None else None
+        if extra is None:
+            return self
+        return dataclasses.replace(self, conditions=merge_conditions(self.conditions, extra))
+
     def role(self, role: str) -> ControllerSpec:
         """The ``controller`` or the ``baseline`` section."""
         spec = self.controller if role == "controller" else self.baseline
@@ -137,7 +150,7 @@ def parse_study(data: Mapping[str, Any], path: str = "<study>", sha256: str = ""
         controller=_controller(path, "controller", data.get("controller")),
         baseline=_controller(path, "baseline", data.get("baseline")) if "baseline" in data else None,
         montecarlo=_montecarlo(path, data.get("montecarlo")),
-        tuning=_tuning(path, data.get("tuning")),
+        tuning=_tuning(path, data.get("tuning"), _simulation(path, sim).dt),
         conditions=_conditions(path, data, _simulation(path, sim).dt),
         discretisation=_discretisation(path, data.get("discretisation")),
     )
@@ -159,11 +172,11 @@ def _discretisation(path: str, value: Any) -> DiscretisationSpec | None:
         raise StudyError(path, exc.field, exc.rule) from None
 
 
-def _tuning(path: str, value: Any) -> TuningSpec | None:
+def _tuning(path: str, value: Any, dt: float) -> TuningSpec | None:
     if value is None:
         return None
     try:
-        return parse_tuning(_table(path, "tuning", value))
+        return parse_tuning(_table(path, "tuning", value), dt)
     except TuningSpecError as exc:
         raise StudyError(path, exc.field, exc.rule) from None
 

@@ -117,7 +117,7 @@ def constraint_gradients(cost: CostModel, space: SearchSpace, spec: TuningSpec) 
     sym = tuple(c for c in spec.constraints if is_symbolic(c.name))
     theta = ca.MX.sym("theta", len(space.dims))
     w = ca.MX.sym("w", cost.draws.shape[0])
-    terms = cost.metrics.symbolic(ca.MX(ca.DM(exp.x0)), space.symbolic()(theta), w)
+    terms = cost.terms(ca.MX(ca.DM(exp.x0)), space.symbolic()(theta), w)
     value = cost.cost_terms(terms)[0]
     rows = cost.row_exprs(terms, signals_needed(tuple(c.name for c in sym)))
     e0 = _initial_errors(cost)

@@ -5,6 +5,14 @@ metric = RMSE or MAE of Table 1 (z in m, angles in deg).  Robust mode: the
 statistic (mean or CVaR) of the cost over fixed Monte Carlo draws (common
 random numbers: the same draws for every trial).
 
+A draw is one column of ``CostModel.draws``; :class:`DrawColumns` says what it holds.  Plain
+columns are the disturbance draws ``w``.  Robust tuning under ``[uncertainty]`` / ``[sensors]``
+(:meth:`CostModel.from_runs`) appends to each column the run's plant deviations (the
+``delta_<name>`` entries of ``p``, replacing the trial's) and its per-step inputs ``V`` (sample
+clock and sensor noise, flattened column-major): everything random about a draw travels with it,
+so the batched map, the gradients and the SLSQP refinement, which all take ``(.., w)`` columns,
+see the same K plants and noise sequences for every trial (common random numbers).
+
 With ``[tuning.constraints]`` the same batched evaluation also returns the trajectory rows the
 constrained requirements read, and each is computed by its numpy reference definition
 (:mod:`workbench.analysis.requirements`).  Over several draws a constraint must hold on every
@@ -20,6 +28,7 @@ import casadi as ca
 import numpy as np
 
 from workbench.analysis.metrics import TrackingMetrics
+from workbench.analysis.montecarlo import RunDraws
 from workbench.analysis.requirements import requirements, signals_needed, with_rotor_limits
 from workbench.model.plant import TRACKED
 from workbench.simulation.batch import default_threads
@@ -55,17 +64,89 @@ def worst_value(c: Constraint, values: list[float | None]) -> float | None:
 
 
 @dataclass(frozen=True)
+class DrawColumns:
+    """The rows of one draw column: ``disturbances`` entries of ``w``, then one value per name in
+    ``deviations`` (``delta_<name>`` of ``p``), then ``V`` of shape ``inputs`` flattened column-major.
+
+    >>> DrawColumns(2, ("delta_m",), (1, 3)).size
+    6
+    """
+
+    disturbances: int
+    deviations: tuple[str, ...] = ()
+    inputs: tuple[int, int] | None = None  # (nv, N+1) when the column carries V
+
+    @property
+    def size(self) -> int:
+        return self.disturbances + len(self.deviations) + (self.inputs[0] * self.inputs[1] if self.inputs else 0)
+
+    def split(self, column: ca.MX) -> tuple[ca.MX, ca.MX, ca.MX | None]:
+        """``(w, deviations, V)`` of a symbolic column (``V`` None: the simulation's nominal inputs)."""
+        a, b = self.disturbances, self.disturbances + len(self.deviations)
+        V = None if self.inputs is None else ca.reshape(column[b:], *self.inputs)
+        return column[:a], column[a:b], V
+
+
+@dataclass(frozen=True)
 class CostModel:
     experiment: Experiment
     spec: TuningSpec
-    draws: np.ndarray  # (nw, K): the columns of w every trial is evaluated on
+    draws: np.ndarray  # (columns.size, K): the draw columns every trial is evaluated on
+    columns: DrawColumns | None = None  # what a column holds; None: w alone
     metrics: TrackingMetrics = field(init=False)
     function: ca.Function = field(init=False)  # (x0, p, w) -> (cost, effort, tilt[, rows])
     rows: tuple[str, ...] = field(init=False)  # the signals the constrained requirements read
     # (columns, threads) -> threaded map, made once (a new map per batch costs ~50 ms)
     _maps: dict[tuple[int, int], ca.Function] = field(init=False, default_factory=dict, repr=False, compare=False)
 
+    @classmethod
+    def from_runs(cls, experiment: Experiment, spec: TuningSpec, runs: RunDraws) -> CostModel:
+        """The cost over the draws of ``runs`` (:func:`workbench.analysis.montecarlo.run_draws`): their
+        disturbances, and, where the experiment declares them, their plant deviations and inputs ``V``.
+
+        >>> cost = CostModel.from_runs(exp, spec, run_draws(exp, run_seeds(spec.seed, 8)))  # doctest: +SKIP
+        >>> cost.draw_parameters(exp.p).shape[1]  # doctest: +SKIP
+        8
+        """
+        layout = experiment.model.layout
+        names = tuple(n for n in layout.names if n.startswith("delta_"))
+        blocks = [runs.W] + ([np.vstack([runs.P[layout.slice(n)] for n in names])] if names else [])
+        shape = None
+        if runs.V is not None and runs.V.shape[1]:
+            shape = (int(runs.V.shape[1]), int(runs.V.shape[2]))
+            blocks.append(np.column_stack([V.ravel(order="F") for V in runs.V]))
+        columns = DrawColumns(int(runs.W.shape[0]), names, shape)
+        return cls(experiment, spec, np.vstack(blocks), columns)
+
+    def draw_parameters(self, p: np.ndarray) -> np.ndarray:
+        """``P`` (len(p) x K): the parameters each draw simulates for the trial ``p`` (its plant deviations).
+
+        >>> cost.draw_parameters(exp.p)[:, 0].shape  # doctest: +SKIP
+        (75,)
+        """
+        P = np.repeat(np.asarray(p, dtype=float)[:, None], self.draws.shape[1], axis=1)
+        if self.columns is not None:
+            a = self.columns.disturbances
+            for i, name in enumerate(self.columns.deviations):
+                P[self.experiment.model.layout.slice(name)] = self.draws[a + i]
+        return P
+
+    def terms(self, x0: ca.MX, p: ca.MX, column: ca.MX) -> dict[str, ca.MX]:
+        """The metrics (with ``X``, ``Y``) of the trial ``p`` on the draw ``column``, as MX."""
+        if self.columns is None:
+            return self.metrics.symbolic(x0, p, column)
+        w, deviations, V = self.columns.split(column)
+        layout = self.experiment.model.layout
+        index = [layout.slice(n).start for n in self.columns.deviations]
+        keep = np.ones(layout.size)
+        keep[index] = 0.0
+        place = np.zeros((layout.size, len(index)))
+        place[index, np.arange(len(index))] = 1.0
+        return self.metrics.symbolic(x0, ca.DM(keep) * p + ca.DM(place) @ deviations, w, V)
+
     def __post_init__(self) -> None:
+        if self.draws.shape[0] != (self.columns.size if self.columns is not None else self.experiment.model.scenario.w.numel()):
+            raise ValueError(f"draws have {self.draws.shape[0]} rows, a draw column {self.columns}")
         object.__setattr__(self, "metrics", TrackingMetrics(self.experiment.simulation))
         model = self.experiment.model
         rows = signals_needed(tuple(c.name for c in self.spec.constraints))
@@ -77,8 +158,9 @@ class CostModel:
                                       f"needs the signal(s) {', '.join(missing)} (an [actuators] section)")
         object.__setattr__(self, "rows", rows)
         sim = self.experiment.simulation.function
-        x0, p, w = (ca.MX.sym(n, sim.size_in(n)) for n in ("x0", "p", "w"))
-        terms = self.metrics.symbolic(x0, p, w)  # one simulation for the cost and the rows
+        x0, p = (ca.MX.sym(n, sim.size_in(n)) for n in ("x0", "p"))
+        w = ca.MX.sym("w", self.draws.shape[0])
+        terms = self.terms(x0, p, w)  # one simulation for the cost and the rows
         out = list(self.cost_terms(terms))
         if rows:
             out.append(ca.densify(ca.vertcat(*self.row_exprs(terms).values())))
@@ -100,7 +182,7 @@ class CostModel:
 
     def symbolic(self, x0: ca.MX, p: ca.MX, w: ca.MX) -> tuple[ca.MX, ca.MX, ca.MX]:
         """``(cost, effort, tilt)`` as MX expressions (inline: see TrackingMetrics.symbolic)."""
-        return self.cost_terms(self.metrics.symbolic(x0, p, w))
+        return self.cost_terms(self.terms(x0, p, w))
 
     def cost_terms(self, out: dict[str, ca.MX]) -> tuple[ca.MX, ca.MX, ca.MX]:
         weights = ca.DM([self.spec.channel_weights()[c] for c in TRACKED])

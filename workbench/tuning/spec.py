@@ -26,6 +26,9 @@ statistic = "mean"        # mean | cvar0.9 (mean of the worst 10 %)
 band = 0.02               # settling band, fraction of the initial error
 tail = 0.1                # steady-state window, fraction of the run
 after = 20.0              # s: peak_error_after.* looks at t >= after (default: the last third)
+[tuning.actuators]        # optional: flight conditions for tune only, merged over the study's own
+T_min = 0.0               # (same schema as [actuators], [sampling], [sensors], [uncertainty])
+T_max = 5.4
 ```
 """
 
@@ -39,14 +42,17 @@ from typing import Any
 
 from workbench.analysis.requirements import NAMES as REQUIREMENT_NAMES
 from workbench.analysis.requirements import RequirementSettings
+from workbench.model.conditions import FlightConditions
 from workbench.model.parameters import suggest
 from workbench.model.plant import TRACKED
+from workbench.study.flight import SECTIONS as CONDITION_SECTIONS
+from workbench.study.flight import FlightSpecError, parse_conditions
 
 SAMPLERS = ("tpe", "cmaes", "nsga2", "random")
 OBJECTIVES = ("rmse", "mae")
 FIELDS = ("trials", "seed", "sampler", "objective", "weights", "effort_weight", "chatter_weight",
           "multi_objective", "refine", "refine_iterations", "holdout", "gains", "robust", "constraints",
-          "requirements")
+          "requirements", *CONDITION_SECTIONS)
 BOUND_FIELDS = ("max", "min")
 SETTINGS_FIELDS = ("band", "tail", "after")
 RANGE_FIELDS = ("low", "high", "log")
@@ -125,6 +131,7 @@ class TuningSpec:
     robust: RobustSpec | None = None
     constraints: tuple[Constraint, ...] = ()
     requirements: RequirementSettings = field(default_factory=RequirementSettings)
+    conditions: FlightConditions | None = None  # [tuning.actuators] ...: merged over the study's for tune only
 
     def channel_weights(self) -> dict[str, float]:
         return {c: (self.weights or {}).get(c, 1.0) for c in TRACKED}
@@ -211,8 +218,14 @@ def _settings(v: Any) -> RequirementSettings:
     return RequirementSettings(band=band, tail=tail, after=after)
 
 
-def parse_tuning(table: Mapping[str, Any]) -> TuningSpec:
-    """Validate a ``[tuning]`` table (names of gains are checked against the controller later)."""
+def parse_tuning(table: Mapping[str, Any], dt: float | None = None) -> TuningSpec:
+    """Validate a ``[tuning]`` table (names of gains are checked against the controller later);
+    ``dt`` (s), the study's step, validates a ``[tuning.sampling]`` rate.
+
+    >>> spec = parse_tuning({"gains": {"eps": {"low": 0.1, "high": 1.0}}, "actuators": {"T_min": 0, "T_max": 5.4}})
+    >>> spec.conditions.actuators
+    Actuators(T_min=0.0, T_max=5.4, tau=None)
+    """
     for key in table:
         if key not in FIELDS:
             raise TuningSpecError(f"tuning.{key}", f"unknown field{suggest(key, FIELDS)}; allowed: {', '.join(FIELDS)}")
@@ -254,7 +267,19 @@ def parse_tuning(table: Mapping[str, Any]) -> TuningSpec:
         robust=robust,
         constraints=tuple(_constraint(k, v) for k, v in _table("tuning.constraints", table.get("constraints", {})).items()),
         requirements=_settings(table.get("requirements", {})),
+        conditions=_conditions(table, dt),
     )
+
+
+def _conditions(table: Mapping[str, Any], dt: float | None) -> FlightConditions | None:
+    """The ``[tuning.<section>]`` flight conditions, parsed by the study's own parser."""
+    sub = {k: table[k] for k in CONDITION_SECTIONS if k in table}
+    if "sampling" in sub and dt is None:
+        raise TuningSpecError("tuning.sampling", "needs the study's [simulation] dt to check the rate")
+    try:
+        return parse_conditions(sub, dt if dt is not None else math.nan)
+    except FlightSpecError as exc:
+        raise TuningSpecError(f"tuning.{exc.field}", exc.rule) from None
 
 
 def _table(field: str, v: Any) -> Mapping[str, Any]:

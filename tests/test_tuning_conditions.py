@@ -1,0 +1,123 @@
+"""Tuning under flight conditions (issue 12, items 1 and 5): ``[tuning.<section>]`` conditions reach
+the tuning experiment only, and robust draws carry the plant deviations and the sensor noise
+(common random numbers) into the values, the constraints and the gradients.
+
+Each check compares against an independent computation: the study's own experiment, a direct
+Monte Carlo of the same seeds, or central finite differences."""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+
+import numpy as np
+import pytest
+from conftest import PAPER_STUDY, ROOT, shortened
+
+from workbench.analysis.montecarlo import run_draws, run_montecarlo, run_seeds
+from workbench.model.conditions import Actuators
+from workbench.study.build import build_experiment
+from workbench.study.schema import StudyError, load_study, parse_study
+from workbench.tuning.objective import CostModel
+from workbench.tuning.space import SearchSpace
+from workbench.tuning.spec import Constraint, RobustSpec
+
+FLIGHT_STUDY = ROOT / "studies" / "flight.toml"
+DURATION = 0.5  # s: 500 steps; enough for the noise and the plant draws to move the cost
+DRAWS = 3
+
+
+def test_paper_tuning_actuators_reach_tune_only():
+    study = load_study(PAPER_STUDY)
+    assert study.conditions is None  # simulate and reproduce: the idealised loop of Table 1
+    assert study.tuning is not None and study.tuning.conditions is not None
+    tuned = study.for_tuning()
+    a = tuned.conditions.actuators
+    assert a == Actuators(T_min=0.0, T_max=pytest.approx(2 * 1.1 * 9.81 / 4, rel=0.01))
+    assert "saturation.rotor" in {c.name for c in study.tuning.constraints}
+    ideal, tuning = build_experiment(shortened(study, DURATION)), build_experiment(shortened(tuned, DURATION))
+    assert "T_max" not in ideal.model.layout.names and "rotor1" not in ideal.model.signal_names
+    assert "T_max" in tuning.model.layout.names and "rotor1" in tuning.model.signal_names
+    # the study the other commands build is bit for bit the one without the [tuning] section
+    raw = tomllib.loads(PAPER_STUDY.read_text())
+    raw.pop("tuning")
+    bare = build_experiment(shortened(parse_study(raw), DURATION))
+    a_run, b_run = ideal.simulation.run(ideal.x0, ideal.p), bare.simulation.run(bare.x0, bare.p)
+    np.testing.assert_array_equal(a_run.states, b_run.states)
+
+
+def test_tuning_section_replaces_the_study_section_of_its_name():
+    raw = tomllib.loads(FLIGHT_STUDY.read_text())
+    raw["tuning"]["actuators"] = {"T_min": 0.5, "T_max": 4.0}
+    study = parse_study(raw)
+    merged = study.for_tuning().conditions
+    assert merged.actuators == Actuators(0.5, 4.0) and study.conditions.actuators.T_max == 6.0
+    assert merged.sampling == study.conditions.sampling and merged.sensors == study.conditions.sensors
+
+
+@pytest.mark.parametrize(("section", "value", "field"), [
+    ("actuators", {"T_min": 3.0, "T_max": 2.0}, "tuning.actuators.T_max"),
+    ("sampling", {"rate": 300.0}, "tuning.sampling.rate"),
+    ("uncertainty", {"m": {"uniform": 150}}, "tuning.uncertainty.m.uniform"),
+])
+def test_bad_tuning_conditions_name_the_field(section, value, field):
+    raw = tomllib.loads(PAPER_STUDY.read_text())
+    raw["tuning"][section] = value
+    with pytest.raises(StudyError) as exc:
+        parse_study(raw)
+    assert exc.value.field == field
+
+
+@pytest.fixture(scope="module")
+def robust():
+    """The flight study's tuning, robust over DRAWS draws of disturbances, plants and noise."""
+    study = shortened(load_study(FLIGHT_STUDY), DURATION)
+    spec = dataclasses.replace(study.tuning, robust=RobustSpec(draws=DRAWS, statistic="mean"), seed=11,
+                               constraints=(Constraint("peak.uF", max=1e3),))
+    exp = build_experiment(study, montecarlo=True)
+    cost = CostModel.from_runs(exp, spec, run_draws(exp, run_seeds(spec.seed, DRAWS)))
+    space = SearchSpace.build(spec.gains, exp.model.layout, exp.p, tuple(s.name for s in exp.model.controller.gain_specs))
+    return exp, spec, cost, space
+
+
+def test_robust_draws_differ_per_draw_and_are_common_to_every_trial(robust):
+    exp, spec, cost, _ = robust
+    layout = exp.model.layout
+    P0 = cost.draw_parameters(exp.p)
+    m = P0[layout.slice("delta_m")].ravel()
+    assert np.unique(m).size == DRAWS and np.all(np.abs(m) <= 0.1)  # one plant per draw
+    other = exp.p.copy()
+    other[layout.slice("lambda1")] = 3.0
+    P1 = cost.draw_parameters(other)
+    deltas = [n for n in layout.names if n.startswith("delta_")]
+    for n in deltas:  # the same plants for another trial (common random numbers)
+        np.testing.assert_array_equal(P1[layout.slice(n)], P0[layout.slice(n)])
+    # the noise differs per draw and is the run seed's
+    d = run_draws(exp, run_seeds(spec.seed, DRAWS))
+    assert not np.array_equal(d.V[0], d.V[1])
+    # values: the mean over a direct Monte Carlo of the same seeds (an independent batch)
+    mc = run_montecarlo(exp, DRAWS, spec.seed)
+    direct = np.mean([sum(r["metrics"]["rmse"].values()) for r in mc.per_run])
+    first, again = cost.evaluate(np.column_stack([exp.p, other, exp.p]))[::2]
+    assert first.value == pytest.approx(direct, rel=1e-12)
+    assert again.value == first.value  # the same draws on a second evaluation
+    worst = max(float(np.abs(mc.signals[k, mc.rows.index("uF")]).max()) for k in range(DRAWS))
+    assert first.requirements["peak.uF"] == pytest.approx(worst, rel=1e-12)
+
+
+def test_robust_gradient_matches_central_differences_at_fixed_draws(robust):
+    _, _, cost, space = robust
+    grad = cost.gradient_function(space)
+    theta = np.array([(lo + hi) / 2 for lo, hi in space.internal_bounds()])  # the middle of the search box
+    for k in (0, DRAWS - 1):
+        column = cost.draws[:, k]
+        _, g = grad(theta, column)
+        g = np.asarray(g).ravel()
+        for i in (0, len(theta) - 1):
+            h = 1e-6 * max(1.0, abs(theta[i]))
+            up, down = theta.copy(), theta.copy()
+            up[i] += h
+            down[i] -= h
+            fd = (float(grad(up, column)[0]) - float(grad(down, column)[0])) / (2 * h)
+            assert g[i] == pytest.approx(fd, rel=1e-4, abs=1e-8)
+
