@@ -26,7 +26,7 @@ from workbench.tuning.report import (
     build_tune_document,
     gains_fragment,
     history_figure,
-    holdout_draws,
+    holdout_metrics,
     importances,
     mean_metrics,
     metrics_of,
@@ -137,9 +137,9 @@ class Tune:
             nominal_rows = [metrics_of(nominal, both[:, i], nominal.w[:, None])[0] for i in range(2)]
             before_after["nominal"] = dict(zip(("start", "tuned"), nominal_rows))
             if spec.holdout:
-                W_hold = holdout_draws(mc, spec.seed, spec.holdout)
                 before_after[f"held-out draws ({spec.holdout})"] = {
-                    label: mean_metrics(metrics_of(mc, both[:, i], W_hold)) for i, label in enumerate(("start", "tuned"))}
+                    label: mean_metrics(holdout_metrics(mc, both[:, i], spec.seed, spec.holdout))
+                    for i, label in enumerate(("start", "tuned"))}
         reqs = None if p_best is None else requirements_before_after(
             nominal, cost, spec, {"start": space.p0, "tuned": p_best})
         doc = build_tune_document(name, outcome, space, p_best, before_after, figures, importances(ostudy), reqs)

@@ -11,7 +11,7 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from workbench.analysis.metrics import DISPLAY_SCALE, metrics_from_errors
-from workbench.analysis.montecarlo import ERRORS, draws, run_seeds
+from workbench.analysis.montecarlo import ERRORS, run_draws, run_seeds
 from workbench.analysis.requirements import INPUT_FAMILIES, family, requirements, unit
 from workbench.io import atomic_savefig
 from workbench.model.plant import TRACKED
@@ -43,16 +43,19 @@ def gains_fragment(space: SearchSpace, p: np.ndarray, comment: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def metrics_of(exp: Experiment, p: np.ndarray, W: np.ndarray) -> list[dict]:
-    """Table-1 metrics of ``p`` on each column of ``W`` (one batched evaluation)."""
-    S = Batch(exp.simulation, ERRORS).evaluate(exp.x0, p, W)
+def metrics_of(exp: Experiment, p: np.ndarray, W: np.ndarray, V: np.ndarray | None = None) -> list[dict]:
+    """Table-1 metrics of ``p`` (one column, or one per run) on each column of ``W`` (one batched
+    evaluation); ``V``: the runs' per-step inputs (default the nominal ones)."""
+    S = Batch(exp.simulation, ERRORS).evaluate(exp.x0, p, W, V=V)
     scale = np.array([DISPLAY_SCALE[c] for c in TRACKED])[:, None]
     return [metrics_from_errors(scale * s) for s in S]
 
 
-def holdout_draws(exp_mc: Experiment, seed: int, n: int) -> np.ndarray:
-    k = exp_mc.model.scenario.w.numel()
-    return np.column_stack([draws(s, k) for s in run_seeds(seed + HOLDOUT_SEED_OFFSET, n)])
+def holdout_metrics(exp_mc: Experiment, p: np.ndarray, seed: int, n: int) -> list[dict]:
+    """Table-1 metrics of ``p`` on the ``n`` held-out runs: their disturbances and, under flight
+    conditions, their plant deviations and sensor noise (:func:`workbench.analysis.montecarlo.run_draws`)."""
+    d = run_draws(exp_mc, run_seeds(seed + HOLDOUT_SEED_OFFSET, n), p)
+    return metrics_of(exp_mc, d.P, d.W, d.V)
 
 
 def mean_metrics(rows: list[dict]) -> dict[str, dict[str, float]]:
