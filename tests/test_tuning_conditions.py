@@ -8,6 +8,9 @@ Monte Carlo of the same seeds, or central finite differences."""
 from __future__ import annotations
 
 import dataclasses
+import json
+import subprocess
+import sys
 import tomllib
 
 import numpy as np
@@ -121,3 +124,52 @@ def test_robust_gradient_matches_central_differences_at_fixed_draws(robust):
             fd = (float(grad(up, column)[0]) - float(grad(down, column)[0])) / (2 * h)
             assert g[i] == pytest.approx(fd, rel=1e-4, abs=1e-8)
 
+
+
+# ---- reproduce: the gain sets under flight conditions --------------------------------------------
+
+TUNED_GAINS = ROOT / "reports" / "tune" / "paper-4.1" / "tuned-gains.toml"
+REPRODUCE_RUNS = 3
+
+
+def _workbench(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "workbench", *args], check=False, capture_output=True, text=True,
+                          timeout=900, cwd=ROOT)
+
+
+@pytest.mark.skipif(not TUNED_GAINS.is_file(), reason="no shipped tuned gains")
+def test_reproduce_flight_section_equals_a_direct_montecarlo(tmp_path):
+    out = tmp_path / "paper"
+    res = _workbench("reproduce", "--duration", "1.0", "--runs", str(REPRODUCE_RUNS), "--no-checks", "--out", str(out),
+                     "--tuned", str(TUNED_GAINS))
+    assert res.returncode == 0, res.stderr
+    assert "under flight conditions" in res.stdout and "tuned" in res.stdout
+    assert "under flight conditions" in (out / "index.md").read_text()
+    flight = json.loads((out / "results.json").read_text())["flight_conditions"]
+    assert set(flight["gain_sets"]) == {"printed", "filter-fix", "tuned"}
+    # the same runs, independently: workbench montecarlo on a study file that declares the sections
+    study = tmp_path / "flying.toml"
+    study.write_text(PAPER_STUDY.read_text().replace("duration = 30.0", "duration = 1.0") + "\n"
+                     + flight["conditions"] + "\n")
+    for label, gains in (("printed", None), ("filter-fix", "filter-fix"), ("tuned", str(TUNED_GAINS))):
+        mine = flight["gain_sets"][label]
+        assert mine["runs"] == REPRODUCE_RUNS
+        args = ["montecarlo", str(study), "--runs", str(REPRODUCE_RUNS), "--seed", str(flight["seed"]),
+                "--json", str(tmp_path / f"{label}.json"), *(["--gains", gains] if gains else [])]
+        direct = _workbench(*args)
+        assert direct.returncode == 0, direct.stderr
+        theirs = json.loads((tmp_path / f"{label}.json").read_text())
+        for c, v in theirs["metrics"]["rmse"].items():
+            assert mine["metrics"]["rmse"][c]["mean"] == pytest.approx(v["mean"], rel=1e-12)
+            assert mine["metrics"]["rmse"][c]["worst"] == pytest.approx(v["worst"], rel=1e-12)
+        for name in ("rms.uF", "tv.u1", "peak.rotor", "saturation.rotor", "min.uF"):
+            assert mine["requirements"][name] == theirs["requirements"][name], name
+
+
+def test_reproduce_without_tuned_gains_notes_the_skip(tmp_path):
+    from workbench.reports.reproduction import reproduce
+
+    rep = reproduce(PAPER_STUDY, None, tmp_path, duration=0.5, runs=2, with_checks=False,
+                    tuned_path=tmp_path / "missing.toml")
+    assert [g.label for g in rep.flight] == ["printed"]
+    assert rep.flight_notes and "does not exist" in rep.flight_notes[0]

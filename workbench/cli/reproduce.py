@@ -10,7 +10,7 @@ from pathlib import Path
 from workbench.io import atomic_write_bytes, atomic_write_json
 from workbench.provenance import provenance
 from workbench.reports.document import to_html, to_markdown
-from workbench.reports.paper_report import build_document
+from workbench.reports.paper_report import build_document, flight_text
 from workbench.reports.reproduction import reproduce, results_record
 from workbench.reports.tables import format_measured
 
@@ -33,12 +33,16 @@ class Reproduce:
         parser.add_argument("--seed", type=int, default=None, help="Monte Carlo seed (default: the study's)")
         parser.add_argument("--threads", type=int, default=None, help="threads for batched runs")
         parser.add_argument("--no-checks", action="store_true", help="skip the derivation checks")
+        parser.add_argument("--tuned", type=Path, default=None,
+                            help="tuned gains for the flight-conditions section (default "
+                                 "reports/tune/<study name>/tuned-gains.toml when present); 'none' to skip")
 
     def run(self, args: argparse.Namespace) -> int:
         t0 = time.perf_counter()
         gains = None if str(args.gains).lower() == "none" else args.gains
+        tuned = "default" if args.tuned is None else None if str(args.tuned).lower() == "none" else args.tuned
         rep = reproduce(args.study, gains, args.out, duration=args.duration, runs=args.runs, seed=args.seed,
-                        threads=args.threads, with_checks=not args.no_checks)
+                        threads=args.threads, with_checks=not args.no_checks, tuned_path=tuned)
         record = results_record(rep)
         record["provenance"] = provenance(rep.gain_sets[0].study.sha256, seed=rep.seed,
                                           gains_file=None if gains is None else str(gains))
@@ -57,5 +61,7 @@ class Reproduce:
                     for fam in ("rmse", "mae")))
                 if disc is not None:
                     print(f"  {'':9s} {disc.line()}")
+        print(f"under flight conditions ({len(rep.flight[0].result.per_run) if rep.flight else 0} runs each):")
+        print(flight_text(rep))
         print(f"report: {args.out / 'index.html'} ({time.perf_counter() - t0:.1f} s)")
         return 0

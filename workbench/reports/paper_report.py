@@ -13,6 +13,8 @@ import sys
 import numpy as np
 
 from workbench.analysis.comparison import LABELS
+from workbench.analysis.flight_check import COLUMNS as FLIGHT_COLUMNS
+from workbench.analysis.flight_check import cells, describe, reproduce_conditions
 from workbench.analysis.metrics import DISPLAY_UNIT
 from workbench.analysis.paper import MONTE_CARLO_68_69, TABLE1, TABLE1_SOURCE
 from workbench.control.registry import controller_class
@@ -180,6 +182,51 @@ def sweep_table(rep: Reproduction) -> Table:
                  caption="max |e_z| (m) over the last third of the run, printed gains otherwise")
 
 
+FLIGHT_STATISTICS = ("mean", "worst")  # worst: the largest over the runs (the smallest for min uF)
+FLIGHT_TITLE = "The printed, filter-fix and tuned gains under flight conditions"
+
+
+def _flight_rows(rep: Reproduction) -> tuple[tuple[str, ...], ...]:
+    rows = []
+    for g in rep.flight:
+        for stat in FLIGHT_STATISTICS:
+            values = cells(g, stat)
+            rows.append((g.label, f"{stat} of {len(g.result.per_run) - len(g.result.failed)}")
+                        + tuple("-" if values[key] is None else f"{scale * values[key]:.4g}"
+                                for _, key, scale in FLIGHT_COLUMNS))
+    return tuple(rows)
+
+
+def flight_table(rep: Reproduction) -> Table:
+    """Tracking, effort, chattering, peaks and saturation of each gain set under flight conditions."""
+    failed = ", ".join(f"{g.label} {len(g.result.failed)}" for g in rep.flight)
+    return Table(("gain set", "statistic") + tuple(label for label, _, _ in FLIGHT_COLUMNS), _flight_rows(rep),
+                 caption=f"Monte Carlo under flight conditions (seed {rep.seed}); failed runs: {failed}. rms: about "
+                         "hover; tv: total variation per second (chattering); torque columns: the largest of u1..u3; "
+                         "saturation: time with a commanded rotor thrust outside its limits")
+
+
+def flight_text(rep: Reproduction) -> str:
+    """The flight-conditions table as aligned text, for the terminal."""
+    head = ["gain set", "statistic", *(label for label, _, _ in FLIGHT_COLUMNS)]
+    body = [list(r) for r in _flight_rows(rep)]
+    widths = [max(len(row[i]) for row in [head, *body]) for i in range(len(head))]
+    lines = ["  ".join(cell.ljust(w) if i < 2 else cell.rjust(w) for i, (cell, w) in enumerate(zip(row, widths)))
+             for row in [head, *body]]
+    return "\n".join(lines + [f"note: {n}" for n in rep.flight_notes])
+
+
+def flight_section(rep: Reproduction) -> Section:
+    conditions = reproduce_conditions(rep.gain_sets[0].study)
+    blocks = [Para("Table 1 is computed in the paper's idealised loop. Here each gain set flies a small Monte Carlo "
+                   f"under flight conditions: {describe(conditions)} Every run draws its plant and its noise from its "
+                   "run seed; the same runs are workbench montecarlo on the study with these sections (results.json "
+                   "flight_conditions.conditions)."),
+              flight_table(rep)]
+    blocks += [Para(f"Note: {n}.") for n in rep.flight_notes]
+    return Section(FLIGHT_TITLE, tuple(blocks))
+
+
 def provenance_section(rep: Reproduction, command: list[str]) -> Section:
     v = versions()
     rows = tuple((k, val) for k, val in v.items())
@@ -236,6 +283,8 @@ def build_document(rep: Reproduction, command: list[str] | None = None) -> Docum
             Image(rep.figures["sweep"][0], "Residual altitude error over the filter gains, with the Routh boundary"),
             sweep_table(rep),
         )))
+    if rep.flight:
+        sections.append(flight_section(rep))
     base = first.role("baseline").kind
     sections.append(Section(f"The baseline: {LABELS.get(base, base)}", (Code(baseline_doc(base)),)))
     if rep.checks is not None:

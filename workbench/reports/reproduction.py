@@ -18,6 +18,13 @@ import numpy as np
 from workbench.analysis.comparison import LABELS, compare, compare_record
 from workbench.analysis.discretisation import Estimate, estimate_comparison, estimate_montecarlo
 from workbench.analysis.filter_sweep import FilterSweep, sweep_filter_gains
+from workbench.analysis.flight_check import RUNS as FLIGHT_RUNS
+from workbench.analysis.flight_check import (
+    GainSetUnderConditions,
+    conditions_toml,
+    reproduce_conditions,
+    run_under_conditions,
+)
 from workbench.analysis.metrics import residual_errors, tracking_errors
 from workbench.analysis.montecarlo import MonteCarloResult, run_montecarlo
 from workbench.analysis.run import RunResult
@@ -54,6 +61,13 @@ class Reproduction:
     seed: int
     figures: dict[str, list[str]] = field(default_factory=dict)  # section -> relative paths
     montecarlo_discretisation: dict[str, Estimate] = field(default_factory=dict)  # gain-set label -> estimate
+    flight: tuple[GainSetUnderConditions, ...] = ()  # the gain sets under flight conditions
+    flight_notes: tuple[str, ...] = ()  # why a gain set is missing from them
+
+
+def tuned_gains_path(study: Study) -> Path:
+    """Where ``workbench tune`` (default ``--out``) writes the study's tuned gains."""
+    return Path("reports") / "tune" / study.name / "tuned-gains.toml"
 
 
 def _shortened(study: Study, duration: float | None) -> Study:
@@ -76,7 +90,9 @@ def _gain_set(label: str, study: Study, out: Path, figures: dict[str, list[str]]
 
 def reproduce(study_path: Path, gains_path: Path | None, out: Path, duration: float | None = None,
               runs: int | None = None, seed: int | None = None, threads: int | None = None,
-              with_checks: bool = True) -> Reproduction:
+              with_checks: bool = True, tuned_path: Path | str | None = "default") -> Reproduction:
+    """Section 4 end to end; ``tuned_path``: the tuned gains for the flight-conditions section
+    (``"default"``: :func:`tuned_gains_path`, skipped with a note when absent; None: skipped)."""
     timings: dict[str, float] = {}
     figures: dict[str, list[str]] = {}
     base = _shortened(load_study(study_path), duration)
@@ -119,13 +135,27 @@ def reproduce(study_path: Path, gains_path: Path | None, out: Path, duration: fl
         figures["sweep"] = [str(plot_filter_sweep(sweep, marks, out / "filter_sweep.png").relative_to(out))]
         timings["filter sweep"] = time.perf_counter() - t0
 
+    t0 = time.perf_counter()
+    flying = dict(studies)
+    tuned = tuned_gains_path(base) if tuned_path == "default" else tuned_path
+    notes = []
+    if tuned is None:
+        notes.append("tuned gains: not asked for (--tuned none)")
+    elif not Path(tuned).is_file():
+        notes.append(f"tuned gains: skipped, {tuned} does not exist (run workbench tune {study_path} first)")
+    else:
+        flying["tuned"] = apply_gains_file(base, Path(tuned))
+    flight = run_under_conditions(flying, runs=min(FLIGHT_RUNS, n_runs), seed=mc_seed, threads=threads)
+    timings["flight conditions"] = time.perf_counter() - t0
+
     checks = None
     if with_checks:
         t0 = time.perf_counter()
         checks = run_checks(out)
         timings["checks"] = time.perf_counter() - t0
     return Reproduction(out=out, gain_sets=tuple(sets), montecarlo=mc, sweep=sweep, checks=checks,
-                        timings=timings, seed=mc_seed, figures=figures, montecarlo_discretisation=mc_disc)
+                        timings=timings, seed=mc_seed, figures=figures, montecarlo_discretisation=mc_disc,
+                        flight=tuple(flight), flight_notes=tuple(notes))
 
 
 def run_checks(out: Path) -> object | None:
@@ -156,6 +186,11 @@ def results_record(rep: Reproduction) -> dict:
             "residual_m": np.where(np.isfinite(rep.sweep.residual), rep.sweep.residual, None).tolist(),
             "routh_stable": rep.sweep.stable_linear().tolist(),
             "agreement": rep.sweep.agreement(SWEEP_TOLERANCE), "tolerance_m": SWEEP_TOLERANCE,
+        },
+        "flight_conditions": {
+            "conditions": conditions_toml(reproduce_conditions(rep.gain_sets[0].study)),
+            "seed": rep.seed, "notes": list(rep.flight_notes),
+            "gain_sets": {g.label: g.record() for g in rep.flight},
         },
         "timings_s": rep.timings,
     }
