@@ -5,7 +5,7 @@ Each gain set (the printed gains, a second set such as ``filter-fix``, the tuned
 are some) runs a small Monte Carlo of the study's random disturbances (68)-(69) under
 :func:`reproduce_conditions`: 500 Hz sampled control, sensor noise, rotor limits and +-10 % mass
 and inertia, every run drawing its own plant and noise from its run seed.  It is exactly
-``workbench montecarlo`` on the study with these sections declared (:func:`conditions_toml`
+``workbench montecarlo`` on the study with these sections declared (:func:`workbench.study.flight.conditions_toml`
 writes them), so any row can be checked from the command line.  The numbers are chosen for a
 small quadrotor (the paper's 1.1 kg vehicle), each named below with its reason.
 """
@@ -83,30 +83,6 @@ def reproduce_conditions(study: Study) -> FlightConditions:
         sensors=Sensors(std=MappingProxyType(dict(SENSOR_STD)), seed=SENSOR_SEED),
         uncertainty=Uncertainty(spread=MappingProxyType({n: ("uniform", SPREAD_PERCENT) for n in UNCERTAIN})),
     )
-
-
-def conditions_toml(c: FlightConditions) -> str:
-    """The conditions as study sections, for ``workbench montecarlo`` on the same runs.
-
-    >>> print(conditions_toml(FlightConditions(sampling=Sampling(500.0))))
-    [sampling]
-    rate = 500.0
-    delay = 0
-    """
-    parts = []
-    if c.actuators is not None:
-        parts.append(f"[actuators]\nT_min = {c.actuators.T_min!r}\nT_max = {c.actuators.T_max!r}"
-                     + (f"\ntau = {c.actuators.tau!r}" if c.actuators.tau is not None else ""))
-    if c.sampling is not None:
-        parts.append(f"[sampling]\nrate = {c.sampling.rate!r}\ndelay = {c.sampling.delay}")
-    if c.sensors is not None:
-        std = ", ".join(f"{k} = {v!r}" for k, v in c.sensors.std.items())
-        parts.append(f"[sensors]\nseed = {c.sensors.seed}\nstd = {{ {std} }}"
-                     + (f"\ncutoff = {c.sensors.cutoff!r}" if c.sensors.cutoff is not None else ""))
-    if c.uncertainty is not None:
-        spread = "\n".join(f"{k} = {{ {kind} = {pct!r} }}" for k, (kind, pct) in c.uncertainty.spread.items())
-        parts.append(f"[uncertainty]\n{spread}")
-    return "\n".join(parts)
 
 
 def run_under_conditions(gain_sets: dict[str, Study], runs: int = RUNS, seed: int | None = None,

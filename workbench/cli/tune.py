@@ -17,6 +17,7 @@ from workbench.provenance import provenance
 from workbench.reports.document import to_html, to_markdown
 from workbench.reports.progress import ProgressBar
 from workbench.study.build import Experiment, build_experiment
+from workbench.study.flight import conditions_toml
 from workbench.study.schema import SimulationSpec, Study, StudyError
 from workbench.tuning.constraints import stored_violations
 from workbench.tuning.objective import CostModel
@@ -142,7 +143,9 @@ class Tune:
                     for i, label in enumerate(("start", "tuned"))}
         reqs = None if p_best is None else requirements_before_after(
             nominal, cost, spec, {"start": space.p0, "tuned": p_best})
-        doc = build_tune_document(name, outcome, space, p_best, before_after, figures, importances(ostudy), reqs)
+        conditions = None if study.conditions is None else conditions_toml(study.conditions)
+        doc = build_tune_document(name, outcome, space, p_best, before_after, figures, importances(ostudy), reqs,
+                                  conditions)
         atomic_write_bytes(out / "index.md", to_markdown(doc).encode())
         atomic_write_bytes(out / "index.html", to_html(doc).encode())
 
@@ -153,7 +156,7 @@ class Tune:
                   "best_value": outcome.best_value, "start_value": outcome.start_value, "best_gains": best_gains,
                   "trials": outcome.counts(), "refine": outcome.refine, "wall_s": outcome.wall_s,
                   "interrupted": outcome.interrupted, "search_trials_this_worker": outcome.search_trials_run,
-                  "before_after": before_after, "requirements": reqs,
+                  "before_after": before_after, "requirements": reqs, "conditions": conditions,
                   "constraints": [dataclasses.asdict(c) for c in spec.constraints], "provenance": provenance(study.sha256, seed=spec.seed)}
         atomic_write_json(out / "result.json", record)
         if args.json is not None:

@@ -19,18 +19,14 @@ from workbench.analysis.comparison import LABELS, compare, compare_record
 from workbench.analysis.discretisation import Estimate, estimate_comparison, estimate_montecarlo
 from workbench.analysis.filter_sweep import FilterSweep, sweep_filter_gains
 from workbench.analysis.flight_check import RUNS as FLIGHT_RUNS
-from workbench.analysis.flight_check import (
-    GainSetUnderConditions,
-    conditions_toml,
-    reproduce_conditions,
-    run_under_conditions,
-)
+from workbench.analysis.flight_check import GainSetUnderConditions, reproduce_conditions, run_under_conditions
 from workbench.analysis.metrics import residual_errors, tracking_errors
 from workbench.analysis.montecarlo import MonteCarloResult, run_montecarlo
 from workbench.analysis.run import RunResult
 from workbench.reports.plots import PAPER_FIGURES, montecarlo_figures, plot, plot_filter_sweep
 from workbench.reports.progress import ProgressBar
 from workbench.study.build import build_experiment
+from workbench.study.flight import conditions_toml
 from workbench.study.overrides import apply_gains_file
 from workbench.study.schema import SimulationSpec, Study, load_study
 

@@ -74,6 +74,31 @@ def merge_conditions(base: FlightConditions | None, over: FlightConditions | Non
                                for s in SECTIONS})
 
 
+def conditions_toml(c: FlightConditions) -> str:
+    """The conditions as study sections (the inverse of :func:`parse_conditions`), for reports and
+    for ``workbench montecarlo`` on the same runs.
+
+    >>> print(conditions_toml(FlightConditions(sampling=Sampling(500.0))))
+    [sampling]
+    rate = 500.0
+    delay = 0
+    """
+    parts = []
+    if c.actuators is not None:
+        parts.append(f"[actuators]\nT_min = {c.actuators.T_min!r}\nT_max = {c.actuators.T_max!r}"
+                     + (f"\ntau = {c.actuators.tau!r}" if c.actuators.tau is not None else ""))
+    if c.sampling is not None:
+        parts.append(f"[sampling]\nrate = {c.sampling.rate!r}\ndelay = {c.sampling.delay}")
+    if c.sensors is not None:
+        std = ", ".join(f"{k} = {v!r}" for k, v in c.sensors.std.items())
+        parts.append(f"[sensors]\nseed = {c.sensors.seed}\nstd = {{ {std} }}"
+                     + (f"\ncutoff = {c.sensors.cutoff!r}" if c.sensors.cutoff is not None else ""))
+    if c.uncertainty is not None:
+        spread = "\n".join(f"{k} = {{ {kind} = {pct!r} }}" for k, (kind, pct) in c.uncertainty.spread.items())
+        parts.append(f"[uncertainty]\n{spread}")
+    return "\n".join(parts)
+
+
 def _table(name: str, value: Any, allowed: tuple[str, ...] | None) -> Mapping[str, Any]:
     if not isinstance(value, dict):
         raise FlightSpecError(name, f"must be a table [{name}], got {type(value).__name__}")

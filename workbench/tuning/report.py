@@ -16,7 +16,7 @@ from workbench.analysis.requirements import INPUT_FAMILIES, family, requirements
 from workbench.io import atomic_savefig
 from workbench.model.plant import TRACKED
 from workbench.reports.canvas import subplots
-from workbench.reports.document import Bullets, Document, Image, Para, Section, Table
+from workbench.reports.document import Bullets, Code, Document, Image, Para, Section, Table
 from workbench.simulation.batch import Batch
 from workbench.study.build import Experiment
 from workbench.tuning.constraints import FEASIBLE, trial_cost
@@ -221,7 +221,8 @@ def _requirement_rows(reqs: dict[str, dict], names: list[str]) -> tuple[tuple[st
 
 def build_tune_document(name: str, outcome: TuneOutcome, space: SearchSpace, p_best: np.ndarray | None,
                         before_after: dict[str, dict], figures: list[str], imp: dict[str, float],
-                        reqs: dict[str, dict] | None = None) -> Document:
+                        reqs: dict[str, dict] | None = None, conditions: str | None = None) -> Document:
+    """The tune report; ``conditions``: the flight conditions tuned under, as study sections (None: idealised)."""
     gain_rows = tuple((d.param, fmt_gain(dimension_value(d, space.p0)),
                        "-" if p_best is None else fmt_gain(dimension_value(d, p_best)),
                        f"[{d.low:g}, {d.high:g}]" + (" log" if d.log else "")) for d in space.dims)
@@ -235,6 +236,10 @@ def build_tune_document(name: str, outcome: TuneOutcome, space: SearchSpace, p_b
         Para(f"Cost of the starting gains: {start_text}; best: {best_text}; wall time {outcome.wall_s:.1f} s; "
              f"trials by state: {_counts(outcome.counts())}."),
         Para(_refine_text(outcome.refine)),
+        Para("Tuned in the idealised loop of the paper (no flight conditions)." if conditions is None else
+             "Tuned under flight conditions (the study's sections with [tuning.<section>] merged over them; "
+             "simulate and reproduce do not use the [tuning.*] ones):"),
+        *([Code(conditions)] if conditions is not None else []),
     ]
     warnings = bound_warnings(space, outcome.best_params)
     if warnings:
