@@ -82,7 +82,7 @@ def test_parse_study_overrides_and_errors() -> None:
     assert s.spec.simulation.duration == 2.0 and s.spec.controller.gains["l1"] == 1.5
     with pytest.raises(StudyError, match=r"simulation\.duration: must be a whole multiple"):
         wb.parse_study(text, {"simulation.duration": 0.0005})
-    with pytest.raises(StudyError, match="shipped study names: paper"):
+    with pytest.raises(StudyError, match="shipped study names: .*paper"):
         wb.load_study("no-such-study")
 
 
@@ -170,7 +170,7 @@ def test_the_contract_names_what_is_broken() -> None:
 
 def test_shipped_studies_by_name(tmp_path: Path, monkeypatch) -> None:
     monkeypatch.chdir(tmp_path)
-    assert wb.study_names() == ("paper",)
+    assert wb.study_names() == ("flight", "paper")
     assert wb.load_study("paper").spec.sha256 == load_study(PAPER_STUDY).sha256
     assert wb.load_study("paper", gains_file="filter-fix").spec.controller.gains["lambda1"] == 2.0
 
