@@ -82,7 +82,7 @@ def test_parse_study_overrides_and_errors() -> None:
     assert s.spec.simulation.duration == 2.0 and s.spec.controller.gains["l1"] == 1.5
     with pytest.raises(StudyError, match=r"simulation\.duration: must be a whole multiple"):
         wb.parse_study(text, {"simulation.duration": 0.0005})
-    with pytest.raises(StudyError, match="shipped study names: .*paper"):
+    with pytest.raises(StudyError, match=r"shipped study names: .*paper"):
         wb.load_study("no-such-study")
 
 

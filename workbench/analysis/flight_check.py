@@ -121,7 +121,7 @@ COLUMNS: tuple[tuple[str, str, float], ...] = (
     ("tv uF (N/s)", "tv.uF", 1.0),
     ("peak uF (N)", "peak.uF", 1.0),
     ("min uF (N)", "min.uF", 1.0),
-    ("peak |u1..u3| (N·m)", "peak.torque", 1.0),
+    ("peak u1..u3 (N·m)", "peak.torque", 1.0),
     ("tv u1..u3 (N·m/s)", "tv.torque", 1.0),
     ("peak rotor (N)", "peak.rotor", 1.0),
     ("saturation rotor (%)", "saturation.rotor", 100.0),

@@ -114,6 +114,16 @@ def findings(rep: Reproduction) -> Bullets:
         s = mc.summary()
         items.append(f"Monte Carlo '{label}' ({len(mc.per_run)} runs, seed {rep.seed}): {len(mc.failed)} failed; "
                      "worst RMSE " + ", ".join(f"{sym} {s['rmse'][c]['worst']:.3f}" for sym, c in zip(CH, TRACKED)) + ".")
+    if rep.flight:
+        parts = []
+        for g in rep.flight:
+            mean, worst = cells(g, "mean"), cells(g, "worst")
+            sat = worst["saturation.rotor"]
+            parts.append(f"'{g.label}' RMSE z {mean['rmse.z']:.3f} m (worst {worst['rmse.z']:.3f}), thrust chattering "
+                         f"{mean['tv.uF']:.3g} N/s, rotors saturated "
+                         + ("(no rotor signals)" if sat is None else f"up to {100 * sat:.2g} % of the time"))
+        items.append(f"{FLIGHT_TITLE} ({len(rep.flight[0].result.per_run)} runs each, see that section): "
+                     + "; ".join(parts) + ".")
     if rep.checks is not None:
         items.append(f"Derivation checks: {checks_summary(rep.checks)} (see ../checks/index.html).")
     return Bullets(tuple(items))
