@@ -21,6 +21,7 @@ from workbench.analysis.montecarlo import run_draws, run_montecarlo, run_seeds
 from workbench.model.conditions import Actuators
 from workbench.study.build import build_experiment
 from workbench.study.schema import StudyError, load_study, parse_study
+from workbench.tuning.constraints import constraint_gradients
 from workbench.tuning.objective import CostModel
 from workbench.tuning.space import SearchSpace
 from workbench.tuning.spec import Constraint, RobustSpec
@@ -124,6 +125,27 @@ def test_robust_gradient_matches_central_differences_at_fixed_draws(robust):
             fd = (float(grad(up, column)[0]) - float(grad(down, column)[0])) / (2 * h)
             assert g[i] == pytest.approx(fd, rel=1e-4, abs=1e-8)
 
+
+
+
+def test_robust_constraint_jacobian_matches_central_differences_at_fixed_draws(robust):
+    _, spec, cost, space = robust
+    grads = constraint_gradients(cost, space, spec)
+    assert [c.name for c in grads.constraints] == ["peak.uF"]
+    theta = np.array([(lo + hi) / 2 for lo, hi in space.internal_bounds()])
+    column = cost.draws[:, 1]
+    jac = np.asarray(grads.function(theta, column)[3])
+    for i in (0, len(theta) - 1):
+        h = 1e-6 * max(1.0, abs(theta[i]))
+        up, down = theta.copy(), theta.copy()
+        up[i] += h
+        down[i] -= h
+        fd = (float(grads.function(up, column)[2]) - float(grads.function(down, column)[2])) / (2 * h)
+        assert jac[0, i] == pytest.approx(fd, rel=1e-4, abs=1e-8)
+    # the peak on this draw is the one a direct simulation of its plant and noise gives
+    d = run_draws(cost.experiment, run_seeds(spec.seed, DRAWS), space.to_p(space.from_internal(theta)))
+    tr = cost.experiment.simulation.run(cost.experiment.x0, d.P[:, 1], d.W[:, 1], d.V[1])
+    assert float(grads.function(theta, column)[2]) == pytest.approx(np.abs(tr["uF"]).max(), rel=1e-12)
 
 
 # ---- reproduce: the gain sets under flight conditions --------------------------------------------
