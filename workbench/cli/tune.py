@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import optuna
 
-from workbench.analysis.montecarlo import draws, run_seeds
+from workbench.analysis.montecarlo import run_draws, run_seeds
 from workbench.cli.common import add_gains_argument, load_with_gains
 from workbench.cli.options import add_duration, add_seed, count, trials, with_duration
 from workbench.errors import InputError
@@ -18,6 +18,7 @@ from workbench.provenance import provenance
 from workbench.reports.document import to_html, to_markdown
 from workbench.reports.progress import ProgressBar
 from workbench.study.build import Experiment, build_experiment
+from workbench.study.flight import conditions_toml
 from workbench.study.schema import Study, StudyError
 from workbench.tuning.constraints import stored_violations
 from workbench.tuning.objective import CostModel
@@ -27,7 +28,7 @@ from workbench.tuning.report import (
     build_tune_document,
     gains_fragment,
     history_figure,
-    holdout_draws,
+    holdout_metrics,
     importances,
     mean_metrics,
     metrics_of,
@@ -82,6 +83,7 @@ class Tune:
         if spec.trials == 0 and (not spec.refine or spec.refine_iterations == 0):
             raise InputError("--refine-only / trials = 0 needs refine = true and refine_iterations >= 1")
         study = with_duration(study, args.duration)
+        study = study.for_tuning()  # [tuning.actuators] ... over the study's conditions: tune only
         name = args.study_name or study.name
         out = args.out or safe_folder(DEFAULT_REPORTS, name, "--study-name" if args.study_name else f"{study.path}: name")
         out.mkdir(parents=True, exist_ok=True)
@@ -96,10 +98,8 @@ class Tune:
             raise StudyError(study.path, exc.field, exc.rule) from None
         mc = build_experiment(study, montecarlo=True)
         try:
-            if spec.robust is not None:
-                k = mc.model.scenario.w.numel()
-                W = np.column_stack([draws(s, k) for s in run_seeds(spec.seed, spec.robust.draws)])
-                cost = CostModel(mc, spec, W)
+            if spec.robust is not None:  # K runs seeded from the tuning seed: disturbances, plants, noise
+                cost = CostModel.from_runs(mc, spec, run_draws(mc, run_seeds(spec.seed, spec.robust.draws)))
             else:
                 cost = CostModel(nominal, spec, nominal.w[:, None])
         except TuningSpecError as exc:
@@ -148,12 +148,14 @@ class Tune:
             nominal_rows = [metrics_of(nominal, both[:, i], nominal.w[:, None])[0] for i in range(2)]
             before_after["nominal"] = dict(zip(("start", "tuned"), nominal_rows))
             if spec.holdout:
-                W_hold = holdout_draws(mc, spec.seed, spec.holdout)
                 before_after[f"held-out draws ({spec.holdout})"] = {
-                    label: mean_metrics(metrics_of(mc, both[:, i], W_hold)) for i, label in enumerate(("start", "tuned"))}
+                    label: mean_metrics(holdout_metrics(mc, both[:, i], spec.seed, spec.holdout))
+                    for i, label in enumerate(("start", "tuned"))}
         reqs = None if p_best is None else requirements_before_after(
             nominal, cost, spec, {"start": space.p0, "tuned": p_best})
-        doc = build_tune_document(name, outcome, space, p_best, before_after, figures, importances(ostudy), reqs)
+        conditions = None if study.conditions is None else conditions_toml(study.conditions)
+        doc = build_tune_document(name, outcome, space, p_best, before_after, figures, importances(ostudy), reqs,
+                                  conditions)
         atomic_write_bytes(out / "index.md", to_markdown(doc).encode())
         atomic_write_bytes(out / "index.html", to_html(doc).encode())
 
@@ -164,7 +166,7 @@ class Tune:
                   "best_value": outcome.best_value, "start_value": outcome.start_value, "best_gains": best_gains,
                   "trials": outcome.counts(), "refine": outcome.refine, "wall_s": outcome.wall_s,
                   "interrupted": outcome.interrupted, "search_trials_this_worker": outcome.search_trials_run,
-                  "before_after": before_after, "requirements": reqs,
+                  "before_after": before_after, "requirements": reqs, "conditions": conditions,
                   "constraints": [dataclasses.asdict(c) for c in spec.constraints], "provenance": provenance(study.sha256, seed=spec.seed)}
         atomic_write_json(out / "result.json", record)
         if args.json is not None:

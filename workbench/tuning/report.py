@@ -12,12 +12,12 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from workbench.analysis.metrics import DISPLAY_SCALE, metrics_from_errors
-from workbench.analysis.montecarlo import ERRORS, draws, run_seeds
+from workbench.analysis.montecarlo import ERRORS, run_draws, run_seeds
 from workbench.analysis.requirements import INPUT_FAMILIES, family, requirements, unit
 from workbench.io import atomic_savefig
 from workbench.model.plant import TRACKED
 from workbench.reports.canvas import subplots
-from workbench.reports.document import Bullets, Document, Image, Para, Section, Table
+from workbench.reports.document import Bullets, Code, Document, Image, Para, Section, Table
 from workbench.simulation.batch import Batch
 from workbench.study.build import Experiment
 from workbench.tuning.constraints import FEASIBLE, trial_cost
@@ -44,16 +44,19 @@ def gains_fragment(space: SearchSpace, p: np.ndarray, comment: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def metrics_of(exp: Experiment, p: np.ndarray, W: np.ndarray) -> list[dict]:
-    """Table-1 metrics of ``p`` on each column of ``W`` (one batched evaluation)."""
-    S = Batch(exp.simulation, ERRORS).evaluate(exp.x0, p, W)
+def metrics_of(exp: Experiment, p: np.ndarray, W: np.ndarray, V: np.ndarray | None = None) -> list[dict]:
+    """Table-1 metrics of ``p`` (one column, or one per run) on each column of ``W`` (one batched
+    evaluation); ``V``: the runs' per-step inputs (default the nominal ones)."""
+    S = Batch(exp.simulation, ERRORS).evaluate(exp.x0, p, W, V=V)
     scale = np.array([DISPLAY_SCALE[c] for c in TRACKED])[:, None]
     return [metrics_from_errors(scale * s) for s in S]
 
 
-def holdout_draws(exp_mc: Experiment, seed: int, n: int) -> np.ndarray:
-    k = exp_mc.model.scenario.w.numel()
-    return np.column_stack([draws(s, k) for s in run_seeds(seed + HOLDOUT_SEED_OFFSET, n)])
+def holdout_metrics(exp_mc: Experiment, p: np.ndarray, seed: int, n: int) -> list[dict]:
+    """Table-1 metrics of ``p`` on the ``n`` held-out runs: their disturbances and, under flight
+    conditions, their plant deviations and sensor noise (:func:`workbench.analysis.montecarlo.run_draws`)."""
+    d = run_draws(exp_mc, run_seeds(seed + HOLDOUT_SEED_OFFSET, n), p)
+    return metrics_of(exp_mc, d.P, d.W, d.V)
 
 
 def mean_metrics(rows: list[dict]) -> dict[str, dict[str, float]]:
@@ -226,7 +229,8 @@ def _requirement_rows(reqs: dict[str, dict], names: list[str]) -> tuple[tuple[st
 
 def build_tune_document(name: str, outcome: TuneOutcome, space: SearchSpace, p_best: np.ndarray | None,
                         before_after: dict[str, dict], figures: list[str], imp: dict[str, float],
-                        reqs: dict[str, dict] | None = None) -> Document:
+                        reqs: dict[str, dict] | None = None, conditions: str | None = None) -> Document:
+    """The tune report; ``conditions``: the flight conditions tuned under, as study sections (None: idealised)."""
     gain_rows = tuple((d.param, fmt_gain(dimension_value(d, space.p0)),
                        "-" if p_best is None else fmt_gain(dimension_value(d, p_best)),
                        f"[{d.low:g}, {d.high:g}]" + (" log" if d.log else "")) for d in space.dims)
@@ -240,6 +244,10 @@ def build_tune_document(name: str, outcome: TuneOutcome, space: SearchSpace, p_b
         Para(f"Cost of the starting gains: {start_text}; best: {best_text}; wall time {outcome.wall_s:.1f} s; "
              f"trials by state: {_counts(outcome.counts())}."),
         Para(_refine_text(outcome.refine)),
+        Para("Tuned in the idealised loop of the paper (no flight conditions)." if conditions is None else
+             "Tuned under flight conditions (the study's sections with [tuning.<section>] merged over them; "
+             "simulate and reproduce do not use the [tuning.*] ones):"),
+        *([Code(conditions)] if conditions is not None else []),
     ]
     warnings = bound_warnings(space, outcome.best_params)
     if warnings:
