@@ -90,9 +90,10 @@ def test_cost_model_over_lanes_equals_the_scalar_map(monkeypatch):
     exp = _experiment(montecarlo=False)
     rng = np.random.default_rng(0)
     P = np.repeat(exp.p[:, None], 5, axis=1) * np.exp(rng.uniform(-0.05, 0.05, (exp.p.size, 5)))
-    lane = CostModel(exp, exp.study.tuning, exp.w[:, None]).evaluate(P, threads=2)
+    spec = dataclasses.replace(exp.study.tuning, constraints=())  # the lane path: a cost without constrained rows
+    lane = CostModel(exp, spec, exp.w[:, None]).evaluate(P, threads=2)
     monkeypatch.setenv(L.ENV_LANES, "0")
-    scalar = CostModel(exp, exp.study.tuning, exp.w[:, None]).evaluate(P, threads=2)
+    scalar = CostModel(exp, spec, exp.w[:, None]).evaluate(P, threads=2)
     for a, b in zip(lane, scalar):
         assert a.reason == b.reason
         assert abs(a.value - b.value) <= L.AGREEMENT_RTOL * max(1.0, abs(b.value))
