@@ -62,7 +62,16 @@ def _lookup(ref: str | Path, folder: Path) -> Path | None:
         return None
     stem = path.name.removesuffix(STUDY_SUFFIX)
     shipped = folder / f"{stem}{STUDY_SUFFIX}"
-    return shipped if shipped.is_file() else None
+    return _readable(shipped) if shipped.is_file() else None
+
+
+def _readable(path: Path) -> Path:
+    """``path`` relative to the working directory when it lies below it (a checkout: the reports then
+    cite ``studies/paper.toml``, not this machine's absolute path), else as it is (an installed package)."""
+    try:
+        return path.relative_to(Path.cwd())
+    except ValueError:
+        return path
 
 
 def resolve_study(ref: str | Path) -> Path:
