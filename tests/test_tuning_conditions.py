@@ -186,6 +186,14 @@ def test_reproduce_flight_section_equals_a_direct_montecarlo(tmp_path):
             assert mine["metrics"]["rmse"][c]["worst"] == pytest.approx(v["worst"], rel=1e-12)
         for name in ("rms.uF", "tv.u1", "peak.rotor", "saturation.rotor", "min.uF"):
             assert mine["requirements"][name] == theirs["requirements"][name], name
+    # the nominal gain sets' requirement tables: the values workbench simulate --json reports for the same study
+    nominal = json.loads((out / "results.json").read_text())["gain_sets"]["printed"]["requirements"]
+    short = tmp_path / "short.toml"
+    short.write_text(PAPER_STUDY.read_text().replace("duration = 30.0", "duration = 1.0"))
+    sim = _workbench("simulate", str(short), "--json", str(tmp_path / "sim.json"))
+    assert sim.returncode == 0, sim.stderr
+    assert nominal["ntsm-dsc"] == json.loads((tmp_path / "sim.json").read_text())["requirements"]
+    assert "Requirements on the simulated trajectories" in (out / "index.md").read_text()
 
 
 def test_reproduce_without_tuned_gains_notes_the_skip(tmp_path):

@@ -16,12 +16,13 @@ from workbench.analysis.flight_check import COLUMNS as FLIGHT_COLUMNS
 from workbench.analysis.flight_check import cells, describe, reproduce_conditions
 from workbench.analysis.metrics import DISPLAY_UNIT
 from workbench.analysis.paper import MONTE_CARLO_68_69, TABLE1, TABLE1_SOURCE
+from workbench.analysis.requirements import unit
 from workbench.control.registry import controller_class
 from workbench.model.plant import TRACKED
 from workbench.provenance import command as current_command
 from workbench.provenance import versions
 from workbench.reports.document import Bullets, Code, Document, Image, Link, Para, Section, Table
-from workbench.reports.reproduction import CHECKS_PAGE, SWEEP_TOLERANCE, TIMINGS_FILE, GainSet, Reproduction
+from workbench.reports.reproduction import CHECKS_PAGE, SWEEP_TOLERANCE, TIMINGS_FILE, GainSet, Reproduction, requirement_values
 from workbench.reports.tables import format_measured, ratios
 
 CH = ("z", "φ", "θ", "ψ")
@@ -53,6 +54,17 @@ def residual_table(gs: GainSet) -> Table:
     rows = tuple((LABELS.get(k, k),) + tuple(f"{v[c]:.4g}" for c in TRACKED) for k, v in gs.residuals.items())
     return Table(("scheme",) + _unit_head(), rows,
                  caption=f"Error after the transient (max |e| over the last third of the run), gain set '{gs.label}'")
+
+
+def requirement_table(gs: GainSet) -> Table:
+    """The requirements (README: Requirements) of every run of the gain set, nominal scenario; ``-``: undefined
+    (e.g. the overshoot of a moving reference)."""
+    values = requirement_values(gs)
+    names = list(dict.fromkeys(n for v in values.values() for n in v))
+    rows = tuple((n, unit(n)) + tuple("-" if v.get(n) is None else f"{v[n]:.4g}" for v in values.values())
+                 for n in names)
+    return Table(("requirement", "unit") + tuple(LABELS.get(k, k) for k in values), rows,
+                 caption=f"Requirements on the simulated trajectories, gain set '{gs.label}' (idealised loop)")
 
 
 def _converged(gs: GainSet, kind: str) -> list[str]:
@@ -282,7 +294,7 @@ def build_document(rep: Reproduction, command: list[str] | None = None) -> Docum
         )),
     ]
     for gs in rep.gain_sets:
-        blocks = [table1(gs), residual_table(gs)]
+        blocks = [table1(gs), residual_table(gs), requirement_table(gs)]
         blocks += [Image(p, f"{gs.label}: {p.split('/')[-1].removesuffix('.png').replace('_', ' ')}")
                    for p in rep.figures[gs.label]]
         sections.append(Section(f"Gain set '{gs.label}': Table 1 and Figures 2-6", tuple(blocks)))

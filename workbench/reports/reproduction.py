@@ -22,6 +22,7 @@ from workbench.analysis.flight_check import GainSetUnderConditions, reproduce_co
 from workbench.analysis.metrics import residual_errors, tracking_errors
 from workbench.analysis.montecarlo import MonteCarloResult, check_memory, run_montecarlo
 from workbench.analysis.paper import is_paper_study
+from workbench.analysis.requirements import of_run, values
 from workbench.analysis.run import RunResult
 from workbench.io import safe_folder
 from workbench.reports.plots import PAPER_FIGURES, montecarlo_figures, plot, plot_filter_sweep
@@ -65,6 +66,11 @@ class Reproduction:
 def tuned_gains_path(study: Study) -> Path:
     """Where ``workbench tune`` (default ``--out``) writes the study's tuned gains."""
     return safe_folder(Path("reports") / "tune", study.name, f"{study.path}: name") / "tuned-gains.toml"
+
+
+def requirement_values(gs: GainSet) -> dict[str, dict[str, float | None]]:
+    """Run key -> every requirement of that run (nominal scenario), the values ``simulate --json`` reports."""
+    return {k: values(of_run(r.experiment, r.trajectory.t, r.trajectory)) for k, r in gs.runs.items()}
 
 
 def _gain_set(label: str, study: Study, out: Path, figures: dict[str, list[str]]) -> GainSet:
@@ -176,7 +182,7 @@ def results_record(rep: Reproduction) -> dict:
     return {
         "gain_sets": {
             s.label: {**{k: v for k, v in compare_record(s.study, s.runs).items() if k != "timing"},
-                      "residual_after_transient": s.residuals,
+                      "residual_after_transient": s.residuals, "requirements": requirement_values(s),
                       "discretisation": {k: e.record() for k, e in s.discretisation.items()}}
             for s in rep.gain_sets
         },
