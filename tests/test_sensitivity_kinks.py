@@ -87,16 +87,22 @@ def test_elasticity_of_a_null_gradient_gives_the_verdict_as_reason(kink_case):
 
 
 def test_judge_rules():
-    assert judge(0.5, 0.51, 0.502)[1].source == EXACT
-    value, verdict = judge(math.inf, 1.0, 1.02)
+    assert judge(0.5, 0.51, 1.0, 1.0)[1].source == EXACT  # confirmed within 5 %
+    value, verdict = judge(math.inf, 1.02, 1.0, 1.0)
     assert verdict.source == SMOOTHED and value == 1.02
-    assert not judge(math.nan, 1.0, 2.0)[1].ok  # widths disagree
-    assert not judge(0.3, 1.0, 1.2)[1].ok  # widths 17 % apart, exact not confirmed
+    assert not judge(math.inf, 1.02, 1.0, 1.0, faithful=False)[1].ok  # the surrogate is no model of the channel
+    assert not judge(math.nan, 1e-3, 1.0, 1.0)[1].ok  # |elasticity| 1e-3: of the size of the smoothing bias
+    assert not judge(0.3, 1.0, 1.0, 1.0, check=1.2)[1].ok  # check width 17 % apart
+    assert judge(0.3, 1.0, 1.0, 1.0, check=1.02)[1].source == SMOOTHED
+    assert "J = 0" not in judge(math.nan, math.nan, 1.0, 1.0)[1].reason
 
 
 def test_sensitivity_section_is_validated():
     assert parse_sensitivity({}).method == SMOOTHED
+    assert parse_sensitivity({"widths": [3e-3, 1e-3]}).widths == (3e-3, 1e-3)
+    assert parse_sensitivity({"widths": [1e-3]}).widths == (1e-3,)
     for table, field in (({"widths": [1e-4, 1e-3]}, "sensitivity.widths"), ({"method": "smooth"}, "sensitivity.method"),
+                         ({"widths": []}, "sensitivity.widths"), ({"widths": [3e-3, 2e-3, 1e-3]}, "sensitivity.widths"),
                          ({"width": 1e-3}, "sensitivity.width")):
         with pytest.raises(SensitivitySpecError) as info:
             parse_sensitivity(table)

@@ -53,24 +53,28 @@ Reported gradients (issue 11): method ``"smoothed"`` (the default).  Where an ES
 sits at round-off, ``d|x|^b/dx = b|x|^(b-1)`` multiplies the tangent at every step and the exact
 derivative overflows (1e54 on the 10 s set-point study, studies/sensitivity/setpoint.toml).  What
 a user means by a sensitivity is the slope at the scale at which gains are set: the central secant
-of the unmodified model at relative steps of 0.5 % to 2 %.  Three estimates are computed through
-the compiled simulation (no finite differences): the exact derivative E of the unmodified loop and
-the derivatives A, B of the smoothed loop (control/primitives.py) at the widths
-``SMOOTHING_WIDTHS`` (an entry of ``p``, so the second width recompiles nothing).  Per entry:
+of the unmodified model at relative steps of 0.5 % to 2 %.  Two estimates are computed through the
+compiled simulation (no finite differences), one adjoint sweep each, side by side in threads: the
+exact derivative E of the unmodified loop and the derivative S of the smoothed loop
+(control/primitives.py) at the width ``REPORTED_WIDTHS`` (1e-3, an entry of ``p``); the same forward
+passes give each loop's RMSE per channel.  Per entry:
 
-- E finite, within ``AGREEMENT`` (10 %) of B and ``WIDE_AGREEMENT`` (20 %) of A: E is reported
-  (``source = "exact"``): on smooth
-  pieces it keeps its agreement with small-step finite differences (1e-9 .. 5e-7);
-- else A and B agree within ``WIDTHS_AGREEMENT`` (5 %): B is reported (``source = "smoothed"``);
-- else ``null``, with the reason; and ``null`` ("negligible") where ``|p/J dJ/dp| < NEGLIGIBLE_ELASTICITY``.
+- E within ``EXACT_AGREEMENT`` (5 %) of S: E is reported (``source = "exact"``): on smooth pieces it
+  keeps its agreement with small-step finite differences (1e-9 .. 5e-7);
+- else S is reported (``source = "smoothed"``) if the surrogate is a model of the gain's channels
+  (:func:`channels_of`; its RMSE there within ``FIDELITY`` of the unmodified loop's) and the effect is
+  not of the size of the smoothing bias (``|p/J dS| >= NEGLIGIBLE_ELASTICITY``);
+- else ``null``, with the reason.  An optional check width (``widths = [check, width]``, a third
+  sweep) also requires S to agree with the surrogate at the check width within ``WIDTHS_AGREEMENT``.
 
 Measured against the central secants of the unmodified loop over the corpus of
-reports/sensitivity/audit.md (8 studies): the exact derivative alone is within 25 % of the 0.5 %
-secant for 32-89 % of the gains whose two secants agree (100 % for the FTDSC baseline) and wrong by
-orders of magnitude at kinks; the surrogate alone for 91-98 %, but it also gives numbers 30-400 %
-off where its two widths differ or the effect is below the cost's roughness; the rule above
-reports 44-90 % of the gains and none off by more than 20 % (the thresholds were chosen on this corpus).
-Cost: three adjoint sweeps (E, A, B), run side by side in threads.
+reports/sensitivity/audit.md (8 studies; the numbers there).  Before (three sweeps: E and the surrogate
+at 1e-3 and 3e-4, reported where two of them agree): 57-90 % of the gains whose secants agree were
+reported within 25 %, at 5.8-9.9 forward runs.  The surrogate alone at 1e-3 is within 25 % of the
+secants for 89-100 % of those gains, but it also gives numbers 100-4000x off where a channel sits at
+round-off below the width, and up to 5x off where the effect is of the size of the smoothing bias:
+the fidelity and size tests remove exactly those.  A check width removes no wrong number on the corpus
+and costs a third sweep.  Every threshold was chosen on this corpus (see each constant).
 """
 
 from __future__ import annotations
@@ -87,7 +91,8 @@ import numpy as np
 
 from workbench.analysis.gradients import METRIC_KEYS, MetricGradients
 from workbench.analysis.metrics import DISPLAY_SCALE, METRICS, TrackingMetrics
-from workbench.analysis.sensitivity_spec import EXACT, METHODS, SMOOTHED, SMOOTHING_WIDTHS
+from workbench.analysis.sensitivity_spec import EXACT, METHODS, REPORTED_WIDTHS, SMOOTHED
+from workbench.control.ntsm_dsc import SHARED
 from workbench.model.closed_loop import ClosedLoop
 from workbench.model.plant import PLANT_SPECS, TRACKED
 from workbench.simulation.rk4 import Simulation
@@ -102,16 +107,34 @@ KEYS: tuple[str, ...] = METRIC_KEYS + (EFFORT, COST)
 # time-series seeds: this many top gains of the cost, plus each channel's top RMSE gain (no panel stays empty)
 TIME_SERIES_COST_GAINS = 4
 
-AGREEMENT = 0.10  # relative: the surrogate at the narrow width confirms the exact derivative within this
-WIDE_AGREEMENT = 0.20  # ... and at the wide width within this (its bias is about 3x the narrow one's)
-# relative: the two widths agree within this.  Measured on the corpus (reports/sensitivity/audit.md):
-# at 10 % four reported numbers were > 25 % off the secants, at 5 % none.
+# The thresholds of the verdict (module docstring), each measured on the corpus of
+# reports/sensitivity/audit.md (8 studies, every controller gain against the 0.5 % and 2 % secants of the
+# unmodified loop; the scan of widths 1e-5 .. 3e-3 behind REPORTED_WIDTHS in sensitivity_spec.py):
+# relative: the surrogate confirms the exact derivative within this.  At 10 % one exact number 61 % off the
+# secants gets through (r4[phi] of the 30 s paper study: exact -0.232, secants -0.139, -0.144); at 5 % none,
+# at 3 % the worst study's floor share drops from 67 % to 63 %.
+EXACT_AGREEMENT = 0.05
+# relative: the surrogate's RMSE of a channel is within this of the unmodified loop's, or the surrogate is
+# not a model of that channel.  Where a channel is at rest at round-off (phi on the set-point study: RMSE
+# 5.5e-5 deg) the smoothing itself moves it (0.017 deg at width 3e-4, 300x): its gains' surrogate numbers
+# are 100-1000x the secants (without this test 12 numbers > 25 % off get through).  Every other channel of
+# the corpus moves by < 0.2 %: 1 %, 5 % and 10 % give the same floor shares.
+FIDELITY = 0.05
+# A surrogate number is reported only where |p/J dJ/dp| >= this (a 1 % change of the gain moves J by at
+# least 3e-5 J); below it the surrogate's bias is of the size of the effect.  Measured on the corpus: at
+# 2e-3 three numbers > 25 % off the secants get through (b3[phi] of the paper's sinusoids, 10 s and 30 s;
+# p3[theta] under 5x disturbances), at 3e-3 none (worst error 5.7 %), at 5e-3 the worst study's floor
+# share drops from 67 % to 63 %.
+NEGLIGIBLE_ELASTICITY = 3e-3
+# relative: with a check width (``widths = [check, width]``, a third sweep), a surrogate number must
+# also agree with the surrogate at the check width within this.  It can only null more entries: measured
+# at [3e-3, 1e-3] the worst study's floor share drops from 67 % to 65 %, with none > 25 % off either way.
 WIDTHS_AGREEMENT = 0.05
 OK, UNRELIABLE = "ok", "unreliable"
-# Below this |elasticity| a 1 % change of the gain moves J by less than 3e-6 J: measured on the corpus
-# (reports/sensitivity/audit.md), every estimate that passed the agreement tests yet was > 25 % off the
-# secants was below it (at 2e-4 two such numbers got through).  Such entries are null ("negligible").
-NEGLIGIBLE_ELASTICITY = 3e-4
+ALL_CHANNELS: tuple[str, ...] = TRACKED
+# gains that act on every channel (the NTSM term G(e) of each channel): their surrogate numbers need
+# every channel faithful
+SHARED_GAINS: tuple[str, ...] = tuple(spec.name for spec in SHARED)
 
 FD_NOTE = ("exact gradients are derivatives of the simulated (discrete) map; sign() and |x|^b (b<1) terms make "
            "the cost piecewise smooth with many kinks (the number of sign switches of the ESO/filter errors "
@@ -178,7 +201,7 @@ class Verdict:
         return {"status": self.status, "source": self.source, "reason": self.reason}
 
 
-def _close(a: float, b: float, tolerance: float = AGREEMENT) -> bool:
+def _close(a: float, b: float, tolerance: float) -> bool:
     return math.isfinite(a) and math.isfinite(b) and abs(a - b) <= tolerance * max(abs(a), abs(b))
 
 
@@ -188,37 +211,57 @@ def _gap(a: float, b: float) -> str:
     return f"{abs(a - b) / max(abs(a), abs(b), 1e-300):.0%} apart"
 
 
-def judge(exact: float, wide: float, narrow: float, widths: tuple[float, float] = SMOOTHING_WIDTHS) -> tuple[float, Verdict]:
-    """The reported value and its verdict from the three estimates of one entry (module docstring).
+def channels_of(slot: str, controller_slots: Sequence[str]) -> tuple[str, ...]:
+    """The channels through which a gain acts: its axis for ``name[axis]``; every channel for the shared
+    NTSM gains and for plant parameters; the altitude channel for the other scalar controller gains.
 
-    >>> judge(-1.8e55, 0.0103, 0.0101)[1].source
+    >>> channels_of("p3[theta]", ("p3[theta]",)), channels_of("c1", ("c1",)), channels_of("zeta", ("zeta",))
+    (('theta',), ('z',), ('z', 'phi', 'theta', 'psi'))
+    """
+    if slot.endswith("]") and "[" in slot:
+        return (slot[slot.index("[") + 1:-1],)
+    if slot in SHARED_GAINS or slot not in controller_slots:
+        return ALL_CHANNELS
+    return ("z",)
+
+
+def judge(exact: float, smoothed: float, value: float, J: float, faithful: bool = True, width: float = 1e-3,
+          check: float | None = None) -> tuple[float, Verdict]:
+    """The reported value and its verdict for one entry (module docstring): ``exact`` the derivative of the
+    unmodified loop, ``smoothed`` the surrogate's at ``width``, ``value`` the gain, ``J`` the metric,
+    ``faithful`` whether the surrogate's RMSE is within FIDELITY of the unmodified loop's on the gain's
+    channels, ``check`` the surrogate's derivative at the check width (None: two sweeps).
+
+    >>> judge(-1.8e55, 1.365, 0.9, 7.0)[1].source
     'smoothed'
-    >>> judge(0.267, 0.137, 0.121)[1].status
+    >>> judge(0.267, 0.137, 0.6, 22.0)[1].source
+    'smoothed'
+    >>> judge(0.0123, 0.0127, 0.1, 22.0)[1].source
+    'exact'
+    >>> judge(math.nan, 0.0146, 0.6, 7.0)[1].status
     'unreliable'
     """
-    if _close(exact, narrow) and _close(exact, wide, WIDE_AGREEMENT):
-        return exact, Verdict(OK, EXACT, "exact derivative, confirmed by the surrogate at both widths")
+    if _close(exact, smoothed, EXACT_AGREEMENT):
+        return exact, Verdict(OK, EXACT, f"exact derivative, confirmed by the surrogate (width {width:g}) "
+                                         f"within {EXACT_AGREEMENT:.0%}")
     what = "not finite" if not math.isfinite(exact) else f"{exact:.3g}"
-    if _close(wide, narrow, WIDTHS_AGREEMENT):
-        return narrow, Verdict(OK, SMOOTHED, f"surrogate, widths {widths[0]:g} and {widths[1]:g} agree; the exact "
-                                             f"derivative ({what}) is not the slope at the gain's resolution")
-    return math.nan, Verdict(UNRELIABLE, None, f"surrogate widths {widths[0]:g} and {widths[1]:g} disagree "
-                                               f"({_gap(wide, narrow)}) and the exact derivative ({what}) is not "
-                                               "confirmed: rough at the scale of the gain's resolution")
-
-
-def negligible(entry: tuple[float, Verdict], value: float, J: float) -> tuple[float, Verdict]:
-    """``entry`` unless its nonzero gradient has ``|p/J dJ/dp| < NEGLIGIBLE_ELASTICITY``: then null, say why.
-
-    >>> negligible((1e-6, Verdict(OK, EXACT, "")), 1.0, 1.0)[1].status
-    'unreliable'
-    """
-    g, verdict = entry
-    if not verdict.ok or g == 0.0 or J == 0.0 or abs(value * g / J) >= NEGLIGIBLE_ELASTICITY:
-        return entry
-    return math.nan, Verdict(UNRELIABLE, None, f"negligible: |elasticity| {abs(value * g / J):.1e} < "
-                                               f"{NEGLIGIBLE_ELASTICITY:g} (a 1 % change moves J by less than "
-                                               "its roughness at that scale); estimate was " + f"{g:.3g}")
+    unconfirmed = f"the exact derivative ({what}) is not confirmed by the surrogate ({smoothed:.3g})"
+    if not math.isfinite(smoothed):
+        return math.nan, Verdict(UNRELIABLE, None, f"{unconfirmed}, which is not finite")
+    if not faithful:
+        return math.nan, Verdict(UNRELIABLE, None, f"{unconfirmed}, and the surrogate is no model of the gain's "
+                                                   f"channel (its RMSE there moves by more than {FIDELITY:.0%}: "
+                                                   "the channel sits at round-off, below the width)")
+    elasticity_ = abs(value * smoothed / J) if J != 0.0 else math.inf
+    if elasticity_ < NEGLIGIBLE_ELASTICITY:
+        return math.nan, Verdict(UNRELIABLE, None, f"negligible: {unconfirmed}, and its |elasticity| "
+                                                   f"{elasticity_:.1e} < {NEGLIGIBLE_ELASTICITY:g} is of the size "
+                                                   "of the smoothing bias")
+    if check is not None and not _close(smoothed, check, WIDTHS_AGREEMENT):
+        return math.nan, Verdict(UNRELIABLE, None, f"{unconfirmed}, and the surrogate disagrees with itself at the "
+                                                   f"check width ({_gap(smoothed, check)})")
+    return smoothed, Verdict(OK, SMOOTHED, f"surrogate (width {width:g}), faithful on the gain's channels; the "
+                                           f"exact derivative ({what}) is not the slope at the gain's resolution")
 
 
 def exact_verdict(exact: float) -> tuple[float, Verdict]:
@@ -239,6 +282,7 @@ class MetricSensitivities:
     gradients: Mapping[str, np.ndarray]  # key -> dJ/dp over slots (NaN where unreliable)
     cost_gradient_s: float  # the cost's adjoint sweeps
     gradient_s: float  # every gradient (cost sweeps included)
+    cost_gradient_cpu_s: float = math.nan  # CPU time of the cost's sweeps, all threads (independent of host load)
     verdicts: Mapping[str, tuple[Verdict, ...]] = field(default_factory=dict)  # key -> one per slot
     method: Mapping[str, object] = field(default_factory=lambda: {"method": EXACT})
     estimates: Mapping[str, Mapping[str, np.ndarray]] = field(default_factory=dict)  # key -> name -> raw estimate
@@ -337,21 +381,46 @@ def smoothed_experiment(experiment: Experiment, width: float) -> Experiment:
                                p=np.append(experiment.p, width))
 
 
+def cost_sweep_function(metrics: TrackingMetrics) -> ca.Function:
+    """``(x0, p, w) -> (dJ/dp, rmse)``: the cost's gradient (one adjoint sweep) and, from the same forward
+    pass, the RMSE of each channel (the verdict's fidelity test), ``J = sum(rmse)``.
+
+    >>> # g, rmse = cost_sweep_function(TrackingMetrics(simulation))(x0, p, w)
+    """
+    f = metrics.function
+    x0, p, w = (ca.MX.sym(n, f.size_in(n)) for n in ("x0", "p", "w"))
+    rmse = metrics.symbolic(x0, p, w)["rmse"]  # inline: one forward pass for both outputs
+    g = ca.Function("cost_sweep", [x0, p, w], [ca.gradient(ca.sum1(rmse), p), rmse], ["x0", "p", "w"],
+                    ["dJ_dp", "rmse"])
+    assert not g.has_free()
+    return g
+
+
+def faithful_channels(surrogate_rmse: np.ndarray, rmse: np.ndarray) -> dict[str, bool]:
+    """Per channel: the surrogate's RMSE within FIDELITY of the unmodified loop's.
+
+    >>> faithful_channels(np.array([0.5, 0.017, 0.24, 6.2]), np.array([0.5, 5.5e-5, 0.24, 6.2]))["phi"]
+    False
+    """
+    return {c: bool(abs(a - b) <= FIDELITY * abs(b)) for c, a, b in zip(TRACKED, surrogate_rmse, rmse)}
+
+
 @dataclass(frozen=True)
 class SensitivityAnalysis:
     """The compiled metrics and gradient functions for one experiment: the unmodified loop's and, with
-    ``method = "smoothed"``, the surrogate's (built once; the two widths are values of its ``p``).
+    ``method = "smoothed"``, the surrogate's (built once; its widths are values of its ``p``).
 
     >>> # SensitivityAnalysis(build_experiment(study)).metric_sensitivities(("c2[theta]",)).verdicts["cost"]
     """
 
     experiment: Experiment
     method: str = SMOOTHED
-    widths: tuple[float, float] = SMOOTHING_WIDTHS
+    widths: tuple[float, ...] = REPORTED_WIDTHS  # (width,) or (check, width): the last one is reported
     metrics: TrackingMetrics = field(init=False)
     gradients: MetricGradients = field(init=False)
     surrogate: Experiment | None = field(init=False)
     surrogate_gradients: MetricGradients | None = field(init=False)
+    cost_sweeps: tuple[ca.Function, ...] = field(init=False)  # (x0, p, w) -> (dJ/dp, rmse): unmodified, surrogate
     build_s: float = field(init=False)
 
     def __post_init__(self) -> None:
@@ -361,11 +430,21 @@ class SensitivityAnalysis:
         metrics = TrackingMetrics(self.experiment.simulation)
         object.__setattr__(self, "metrics", metrics)
         object.__setattr__(self, "gradients", MetricGradients(metrics))
-        surrogate = smoothed_experiment(self.experiment, self.widths[1]) if self.method == SMOOTHED else None
+        if len(self.widths) not in (1, 2) or (len(self.widths) == 2 and not self.widths[0] > self.widths[1]):
+            raise ValueError(f"widths must be (width,) or (check, width) with check > width, got {self.widths!r}")
+        surrogate = smoothed_experiment(self.experiment, self.width) if self.method == SMOOTHED else None
         object.__setattr__(self, "surrogate", surrogate)
+        surrogate_metrics = None if surrogate is None else TrackingMetrics(surrogate.simulation)
         object.__setattr__(self, "surrogate_gradients",
-                           None if surrogate is None else MetricGradients(TrackingMetrics(surrogate.simulation)))
+                           None if surrogate_metrics is None else MetricGradients(surrogate_metrics))
+        sweeps = (metrics,) + (() if surrogate_metrics is None else (surrogate_metrics,))
+        object.__setattr__(self, "cost_sweeps", tuple(cost_sweep_function(m) for m in sweeps))
         object.__setattr__(self, "build_s", time.perf_counter() - t0)
+
+    @property
+    def width(self) -> float:
+        """The reported surrogate's width."""
+        return self.widths[-1]
 
     def slot_indices(self, slots: Sequence[str]) -> list[int]:
         names = self.experiment.model.layout.slot_names()
@@ -385,10 +464,11 @@ class SensitivityAnalysis:
         """``p`` of the smoothed loop at ``width``."""
         return np.append(self.experiment.p, width)
 
-    def _cost_sweep(self, gradients: MetricGradients, p: np.ndarray) -> np.ndarray:
-        """The cost's gradient over all of ``p``: one adjoint sweep."""
+    def _cost_sweep(self, function: ca.Function, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The cost's gradient over all of ``p`` and the run's RMSE per channel: one adjoint sweep."""
         exp = self.experiment
-        return np.asarray(gradients.function(exp.x0, p, exp.w, weight_vector(COST_KEYS))).ravel()
+        g, rmse = function(exp.x0, p, exp.w)
+        return np.asarray(g).ravel(), np.asarray(rmse).ravel()
 
     def _metric_rows(self, gradients: MetricGradients, p: np.ndarray, idx: list[int],
                      threads: int) -> dict[str, np.ndarray]:
@@ -403,20 +483,24 @@ class SensitivityAnalysis:
                              cost_only: bool = False) -> MetricSensitivities:
         """Reported gradients of every key of KEYS (only ``cost`` with ``cost_only``) with their verdicts.
 
-        The cost's sweeps (exact, and the surrogate at both widths) run side by side in up to
-        ``threads`` threads (CasADi releases the GIL); ``cost_gradient_s`` is their wall time."""
+        The cost's sweeps (exact, the surrogate, and the surrogate at the check width if any) run side by
+        side in up to ``threads`` threads (CasADi releases the GIL); ``cost_gradient_s`` is their wall time,
+        ``cost_gradient_cpu_s`` their CPU time."""
         idx = self.slot_indices(slots)
         keys = (COST,) if cost_only else KEYS
-        runs = [(self.gradients, self.experiment.p)]
+        exp = self.experiment
+        # (name, cost sweep, metric gradients, p): exact first, the reported surrogate last
+        runs: list[tuple[str, ca.Function, MetricGradients, np.ndarray]] = [
+            (EXACT, self.cost_sweeps[0], self.gradients, exp.p)]
         if self.surrogate_gradients is not None:
-            runs += [(self.surrogate_gradients, self.surrogate_p(w)) for w in self.widths]
-        t0 = time.perf_counter()
+            runs += [(f"{SMOOTHED}@{w:g}", self.cost_sweeps[1], self.surrogate_gradients, self.surrogate_p(w))
+                     for w in self.widths]
+        t0, c0 = time.perf_counter(), time.process_time()
         with ThreadPoolExecutor(max_workers=max(1, min(threads, len(runs))), thread_name_prefix="workbench-sweep") as pool:
-            costs = list(pool.map(lambda run: self._cost_sweep(*run), runs))
-        cost_s = time.perf_counter() - t0
-        names = [EXACT] + [f"{SMOOTHED}@{w:g}" for w in self.widths][: len(runs) - 1]
+            costs = list(pool.map(lambda run: self._cost_sweep(run[1], run[3]), runs))
+        cost_s, cost_cpu_s = time.perf_counter() - t0, time.process_time() - c0
         estimates: dict[str, dict[str, np.ndarray]] = {k: {} for k in keys}
-        for name, (gradients, p), cost in zip(names, runs, costs):
+        for (name, _, gradients, p), (cost, _) in zip(runs, costs):
             rows = {} if cost_only else self._metric_rows(gradients, p, idx, threads)
             for k in keys:
                 estimates[k][name] = cost[idx] if k == COST else rows[k]
@@ -424,14 +508,20 @@ class SensitivityAnalysis:
         if self.surrogate_gradients is None:
             judged = {k: [exact_verdict(float(e)) for e in estimates[k][EXACT]] for k in keys}
         else:
-            judged = {k: [judge(float(e), float(a), float(b), self.widths)
-                          for e, a, b in zip(*(estimates[k][n] for n in names))] for k in keys}
-            values = self.metric_values()
-            for k in keys:
-                judged[k] = [negligible(v, float(p), values[k]) for v, p in zip(judged[k], self.experiment.p[idx])]
-            method.update({"smoothing": {"widths": list(self.widths), "reported_width": self.widths[1],
-                                         "agreement_exact": [AGREEMENT, WIDE_AGREEMENT],
-                                         "agreement_widths": WIDTHS_AGREEMENT,
+            faithful = faithful_channels(costs[-1][1], costs[0][1])
+            controller = reported_slots(exp)
+            ok_channels = [all(faithful[c] for c in channels_of(s, controller)) for s in slots]
+            values = {COST: float(np.sum(costs[0][1]))} if cost_only else self.metric_values()
+            names = [name for name, *_ in runs]
+            check = names[1] if len(names) == 3 else None
+            judged = {k: [judge(float(estimates[k][EXACT][j]), float(estimates[k][names[-1]][j]), float(exp.p[i]),
+                                values[k], ok_channels[j], self.width,
+                                None if check is None else float(estimates[k][check][j]))
+                          for j, i in enumerate(idx)] for k in keys}
+            method.update({"smoothing": {"widths": list(self.widths), "reported_width": self.width,
+                                         "agreement_exact": EXACT_AGREEMENT, "fidelity": FIDELITY,
+                                         "faithful_channels": faithful,
+                                         **({"agreement_widths": WIDTHS_AGREEMENT} if check else {}),
                                          "surrogate": "|x| -> sqrt(x^2+d^2), sign(x) -> x/sqrt(x^2+d^2), "
                                                       "sig^b(x) -> x (x^2+d^2)^((b-1)/2)"},
                            "negligible_elasticity": NEGLIGIBLE_ELASTICITY,
@@ -439,11 +529,11 @@ class SensitivityAnalysis:
         total_s = time.perf_counter() - t0
         grads = {k: np.array([v for v, _ in judged[k]]) for k in keys}
         verdicts = {k: tuple(v for _, v in judged[k]) for k in keys}
-        exp = self.experiment
         metrics = self.metric_values()
         return MetricSensitivities(slots=tuple(slots), values=exp.p[idx].copy(),
                                    metrics={k: metrics[k] for k in keys},
                                    gradients=grads, cost_gradient_s=cost_s, gradient_s=total_s, verdicts=verdicts,
+                                   cost_gradient_cpu_s=cost_cpu_s,
                                    method=method, estimates=estimates)
 
     def trajectory_sensitivities(self, slots: Sequence[str], threads: int = 1,
@@ -468,7 +558,7 @@ class SensitivityAnalysis:
             target = exp if source == EXACT else self.surrogate
             if target is None:
                 raise ValueError("smoothed curves need method = 'smoothed'")
-            p = exp.p if source == EXACT else self.surrogate_p(self.widths[1])
+            p = exp.p if source == EXACT else self.surrogate_p(self.width)
             idx = self.slot_indices([slots[j] for j in rows])
             t0 = time.perf_counter()
             f = trajectory_sensitivity_function(target.simulation, len(idx), min(threads, len(idx)))

@@ -1,12 +1,13 @@
 """The measured account of the reported gradients (issue 11): a corpus of studies, every controller
 gain, the reported value and its verdict against central secants of the *unmodified* loop.
 
-Per study: the three estimates (exact, surrogate at both widths), the reported value, and the
+Per study: the estimates (exact, the surrogate at its width), the reported value, and the
 central secants at relative steps ``SECANT_STEPS``.  Summaries: the share of gains reported, the
 share within ``FLOOR_TOLERANCE`` of the 0.5 % secant among the gains whose two secants agree within
 ``SECANTS_AGREE`` (the issue's floor), the worst error of a reported number against the nearer
 secant, the median bias of each estimate alone, and the cost of the reported cost gradient in
-forward runs (wall time of its sweeps / one forward run).
+forward runs (wall time of its sweeps / one forward run timed in the same process, and the same
+ratio of CPU times).
 
 >>> # audit_corpus(CORPUS[:1]).cases[0].summary()["share_reported"]
 """
@@ -38,6 +39,9 @@ SECANT_STEPS: tuple[float, float] = (0.005, 0.02)  # relative steps of the centr
 SECANTS_AGREE = 0.10  # the floor counts the gains whose two secants agree within this (issue 11)
 FLOOR_TOLERANCE = 0.25  # a reported gradient within this of the secant (issue 11)
 FLOOR_SHARE = 0.90  # the issue's floor for that share
+FLOOR_FORWARD_RUNS = 6.0  # the issue's floor for the cost of the cost gradient, in forward runs
+# forward runs timed per case (median): one run is 0.05-0.13 s and varies by 2x on a loaded host
+FORWARD_TIMINGS = 3
 
 
 @dataclass(frozen=True)
@@ -81,7 +85,8 @@ class CaseAudit:
     cost: float
     sensitivities: MetricSensitivities
     secants: np.ndarray  # slots x len(SECANT_STEPS)
-    forward_run_s: float
+    forward_run_s: float  # wall time of one forward run (median of FORWARD_TIMINGS), same process
+    forward_run_cpu_s: float = float("nan")  # its CPU time
 
     def summary(self) -> dict[str, Any]:
         """The case's numbers (see the module docstring)."""
@@ -103,7 +108,9 @@ class CaseAudit:
                 "worst_error": worst,
                 "wrong": [ms.slots[j] for j in np.nonzero(reported & (nearer > FLOOR_TOLERANCE))[0]],
                 "median_bias_alone": bias, "floor_share_alone": alone,
-                "cost_gradient_forward_runs": ms.cost_gradient_s / self.forward_run_s}
+                "cost_gradient_forward_runs": ms.cost_gradient_s / self.forward_run_s,
+                "cost_gradient_forward_runs_cpu": ms.cost_gradient_cpu_s / self.forward_run_cpu_s,
+                "sweeps": len(ms.estimates[COST])}
 
     def rows(self) -> list[dict[str, Any]]:
         ms = self.sensitivities
@@ -136,7 +143,7 @@ def central_secants(analysis: SensitivityAnalysis, slots: Sequence[str], steps: 
 
 
 def audit_case(case: AuditCase, threads: int = 1, root: Path | None = None) -> CaseAudit:
-    """Build the case, its reported cost gradient (3 sweeps) and the secants of the unmodified loop;
+    """Build the case, its reported cost gradient (its sweeps) and the secants of the unmodified loop;
     ``root``: the folder the case paths are relative to (default: the shipped studies' parent, so the
     corpus is found outside a checkout too)."""
     study = load_study((studies_dir().parent if root is None else root) / case.path)
@@ -146,10 +153,14 @@ def audit_case(case: AuditCase, threads: int = 1, root: Path | None = None) -> C
     analysis = SensitivityAnalysis(exp)
     slots = reported_slots(exp)
     ms = analysis.metric_sensitivities(slots, threads=threads, cost_only=True)
-    t0 = time.perf_counter()
-    analysis.metrics.function(exp.x0, exp.p, exp.w)
-    forward_s = time.perf_counter() - t0
-    return CaseAudit(case, ms.metrics[COST], ms, central_secants(analysis, slots, threads=threads), forward_s)
+    wall, cpu = [], []
+    for _ in range(FORWARD_TIMINGS):
+        t0, c0 = time.perf_counter(), time.process_time()
+        analysis.metrics.function(exp.x0, exp.p, exp.w)
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return CaseAudit(case, ms.metrics[COST], ms, central_secants(analysis, slots, threads=threads),
+                     float(np.median(wall)), float(np.median(cpu)))
 
 
 @dataclass(frozen=True)
@@ -162,7 +173,12 @@ class CorpusAudit:
                 "floor_share_min": min(r["floor_share"] for r in rows if r["floor_share"] is not None),
                 "worst_error": max(r["worst_error"] for r in rows),
                 "wrong": sum(len(r["wrong"]) for r in rows),
-                "cost_gradient_forward_runs_median": float(np.median([r["cost_gradient_forward_runs"] for r in rows]))}
+                "cost_gradient_forward_runs_median": float(np.median([r["cost_gradient_forward_runs"] for r in rows])),
+                "cost_gradient_forward_runs_max": max(r["cost_gradient_forward_runs"] for r in rows),
+                "cost_gradient_forward_runs_cpu_median": float(np.median([r["cost_gradient_forward_runs_cpu"]
+                                                                          for r in rows])),
+                "cost_gradient_forward_runs_cpu_max": max(r["cost_gradient_forward_runs_cpu"] for r in rows),
+                "sweeps": max(r["sweeps"] for r in rows)}
 
 
 def audit_corpus(corpus: Sequence[AuditCase] = CORPUS, threads: int = 1, root: Path | None = None) -> CorpusAudit:
@@ -183,23 +199,31 @@ def markdown(audit: CorpusAudit) -> str:
     s = audit.summary()
     lines = ["# Sensitivity audit: reported gradients against secants of the unmodified loop", "",
              "Generated by `workbench sensitivity-audit`.  Method: `workbench/analysis/sensitivity.py` "
-             f"(exact derivative, surrogate at two widths, reported where two of them agree).  Secants: central, "
+             f"(exact derivative E and the surrogate S at width 1e-3, two sweeps; E where S confirms it, else S where the "
+             "surrogate is faithful on the gain's channels and the effect exceeds the smoothing bias, else null).  Secants: central, "
              f"relative steps {', '.join(f'{h:.1%}' for h in SECANT_STEPS)}, of Σ RMSE of the unmodified loop.", "",
              f"**Corpus**: {s['cases']} studies; share of gains reported {s['share_reported']:.0%}; "
              f"floor share (reported within {FLOOR_TOLERANCE:.0%} of the 0.5 % secant, among gains whose secants agree "
              f"within {SECANTS_AGREE:.0%}) at worst {s['floor_share_min']:.0%} (issue floor {FLOOR_SHARE:.0%}); "
              f"worst error of a reported number against the nearer secant {s['worst_error']:.1%} "
              f"({s['wrong']} reported numbers beyond {FLOOR_TOLERANCE:.0%}); cost gradient "
-             f"{s['cost_gradient_forward_runs_median']:.1f} forward runs (median; 3 sweeps).", "",
+             f"{s['cost_gradient_forward_runs_median']:.1f} forward runs of wall time (median; at most "
+             f"{s['cost_gradient_forward_runs_max']:.1f}), {s['cost_gradient_forward_runs_cpu_median']:.1f} of CPU time "
+             f"(median; at most {s['cost_gradient_forward_runs_cpu_max']:.1f}; {s['sweeps']} sweeps; issue floor "
+             f"{FLOOR_FORWARD_RUNS:g}).", "",
+             "'forward runs': wall time of the cost's sweeps (run side by side in threads) over the wall time of one "
+             "forward run timed in the same process; 'CPU': the same ratio of CPU times (all threads), which does "
+             "not depend on how loaded the host is.", "",
              "| study | why | J | reported | secants agree | floor share | worst error | wrong | "
-             f"exact alone | {SMOOTHED} alone | forward runs |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+             f"exact alone | {SMOOTHED} alone | forward runs | CPU |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for c in audit.cases:
         r = c.summary()
         alone = r["floor_share_alone"]
         names = list(alone)
         lines.append(f"| {r['study']} | {r['why']} | {r['cost']:.4g} | {r['reported']}/{r['gains']} | {r['secants_agree']} | "
                      f"{_fmt(r['floor_share'])} | {r['worst_error']:.1%} | {', '.join(r['wrong']) or '-'} | "
-                     f"{_fmt(alone[names[0]])} | {_fmt(alone[names[-1]])} | {r['cost_gradient_forward_runs']:.1f} |")
+                     f"{_fmt(alone[names[0]])} | {_fmt(alone[names[-1]])} | {r['cost_gradient_forward_runs']:.1f} | "
+                     f"{r['cost_gradient_forward_runs_cpu']:.1f} |")
     lines += ["", f"'exact alone', '{SMOOTHED} alone': the floor share each estimate would have if reported everywhere.", ""]
     for c in audit.cases:
         rows = c.rows()

@@ -3,7 +3,8 @@
 ```toml
 [sensitivity]
 method = "smoothed"          # smoothed (default): exact derivative + surrogate, verdict per entry | exact
-widths = [1e-3, 3e-4]        # smoothing widths of the surrogate, wide then narrow (reported: the narrow one)
+widths = [1e-3]              # the surrogate's width (two sweeps); [check, width], check > width: a third
+                             # sweep at the check width, surrogate numbers must also agree across widths
 ```
 """
 
@@ -19,11 +20,15 @@ from workbench.model.parameters import suggest
 EXACT, SMOOTHED = "exact", "smoothed"
 METHODS: tuple[str, ...] = (SMOOTHED, EXACT)
 FIELDS = ("method", "widths")
-# Smoothing widths of the surrogate (units of each smoothed argument: m, rad, and their rates),
-# measured over the corpus of reports/sensitivity/audit.md: wider than 3e-3 the surrogate's bias
-# against the 0.5 % / 2 % secants exceeds 25 % on theta gains of the set-point study; narrower than
-# 1e-4 it chatters in the altitude limit cycle (c1, lambda1, m1 drift by 30-90 %).
+# The width continuation of the refinement (tuning/refine.py), wide then narrow (units of each smoothed
+# argument: m, rad, and their rates).
 SMOOTHING_WIDTHS: tuple[float, float] = (1e-3, 3e-4)
+# The width of the reported surrogate gradient.  Measured over the corpus of reports/sensitivity/audit.md
+# (the cost gradient at widths 1e-5, 3e-5, 1e-4, 3e-4, 1e-3, 3e-3, each against the secants of the unmodified
+# loop): 1e-3 is the only one at which the two-sweep verdict of analysis/sensitivity.py reports no number
+# > 25 % off (at 3e-4 it would report 3 such numbers, at 1e-4 10, at 3e-3 8: narrower widths chatter in the
+# altitude limit cycle, wider ones bias the theta gains of the set-point studies).
+REPORTED_WIDTHS: tuple[float, ...] = (1e-3,)
 
 
 class SensitivitySpecError(ValueError):
@@ -35,7 +40,7 @@ class SensitivitySpecError(ValueError):
 @dataclass(frozen=True)
 class SensitivitySpec:
     method: str = SMOOTHED
-    widths: tuple[float, float] = SMOOTHING_WIDTHS
+    widths: tuple[float, ...] = REPORTED_WIDTHS  # (width,) or (check, width)
 
 
 def parse_sensitivity(table: Mapping[str, Any]) -> SensitivitySpec:
@@ -52,9 +57,10 @@ def parse_sensitivity(table: Mapping[str, Any]) -> SensitivitySpec:
     if method not in METHODS:
         raise SensitivitySpecError("sensitivity.method", f"must be one of {', '.join(METHODS)}"
                                                          f"{suggest(str(method), METHODS)}, got {method!r}")
-    widths = table.get("widths", list(SMOOTHING_WIDTHS))
-    if (not isinstance(widths, list) or len(widths) != 2
+    widths = table.get("widths", list(REPORTED_WIDTHS))
+    if (not isinstance(widths, list) or len(widths) not in (1, 2)
             or any(isinstance(w, bool) or not isinstance(w, (int, float)) or not math.isfinite(w) or w <= 0
-                   for w in widths) or not widths[0] > widths[1]):
-        raise SensitivitySpecError("sensitivity.widths", f"must be [wide, narrow] with wide > narrow > 0, got {widths!r}")
-    return SensitivitySpec(method=method, widths=(float(widths[0]), float(widths[1])))
+                   for w in widths) or (len(widths) == 2 and not widths[0] > widths[1])):
+        raise SensitivitySpecError("sensitivity.widths", "must be [width] or [check, width] with check > width > 0, "
+                                                         f"got {widths!r}")
+    return SensitivitySpec(method=method, widths=tuple(float(w) for w in widths))
