@@ -78,6 +78,18 @@ def test_reported_gradients_match_secants_or_are_null_with_a_reason(kink_case):
         f"{name}: only {reported.sum()} of {agree.sum()} gains with agreeing secants reported")
 
 
+def test_the_fidelity_test_removes_only_wrong_surrogate_numbers(kink_case):
+    """Where the verdict says the surrogate is no model of a gain's channel, its number is far off the
+    secants of the unmodified loop (the set-point studies' phi channel sits at round-off)."""
+    name, analysis, ms, secants = kink_case
+    smoothed = ms.estimates[COST][f"{SMOOTHED}@{analysis.width:g}"]
+    unfaithful = [j for j, v in enumerate(ms.verdicts[COST]) if "no model of the gain's channel" in v.reason]
+    assert unfaithful, f"{name}: expected the phi channel at round-off to be flagged"
+    for j in unfaithful:
+        err = min(relative(smoothed[j:j + 1], secants[j:j + 1, 0])[0], relative(smoothed[j:j + 1], secants[j:j + 1, 1])[0])
+        assert err > FLOOR_TOLERANCE, (ms.slots[j], smoothed[j], secants[j])
+
+
 def test_elasticity_of_a_null_gradient_gives_the_verdict_as_reason(kink_case):
     _, _, ms, _ = kink_case
     reasons = {(k, s): r for k, s, r in ms.undefined()}

@@ -464,7 +464,7 @@ class SensitivityAnalysis:
         """``p`` of the smoothed loop at ``width``."""
         return np.append(self.experiment.p, width)
 
-    def _cost_sweep(self, function: ca.Function, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def cost_sweep(self, function: ca.Function, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The cost's gradient over all of ``p`` and the run's RMSE per channel: one adjoint sweep."""
         exp = self.experiment
         g, rmse = function(exp.x0, p, exp.w)
@@ -497,7 +497,7 @@ class SensitivityAnalysis:
                      for w in self.widths]
         t0, c0 = time.perf_counter(), time.process_time()
         with ThreadPoolExecutor(max_workers=max(1, min(threads, len(runs))), thread_name_prefix="workbench-sweep") as pool:
-            costs = list(pool.map(lambda run: self._cost_sweep(run[1], run[3]), runs))
+            costs = list(pool.map(lambda run: self.cost_sweep(run[1], run[3]), runs))
         cost_s, cost_cpu_s = time.perf_counter() - t0, time.process_time() - c0
         estimates: dict[str, dict[str, np.ndarray]] = {k: {} for k in keys}
         for (name, _, gradients, p), (cost, _) in zip(runs, costs):

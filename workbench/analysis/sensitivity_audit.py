@@ -17,7 +17,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +29,9 @@ from workbench.analysis.sensitivity import (
     SMOOTHED,
     MetricSensitivities,
     SensitivityAnalysis,
+    channels_of,
+    faithful_channels,
+    judge,
     reported_slots,
 )
 from workbench.resources import studies_dir
@@ -40,8 +43,24 @@ SECANTS_AGREE = 0.10  # the floor counts the gains whose two secants agree withi
 FLOOR_TOLERANCE = 0.25  # a reported gradient within this of the secant (issue 11)
 FLOOR_SHARE = 0.90  # the issue's floor for that share
 FLOOR_FORWARD_RUNS = 6.0  # the issue's floor for the cost of the cost gradient, in forward runs
-# forward runs timed per case (median): one run is 0.05-0.13 s and varies by 2x on a loaded host
+# rounds of (one forward run, the cost gradient's sweeps) timed back to back per case; the cost is the
+# median of the rounds' ratios.  One forward run is 0.05-0.13 s and varies by 2x on a loaded host: timed
+# apart from the sweeps (one round) the ratio moved by up to 2 forward runs between two audits.
 FORWARD_TIMINGS = 3
+# The width scan behind REPORTED_WIDTHS (sensitivity_spec.py): the surrogate's cost gradient at each of
+# these widths (one sweep each, the compiled surrogate reused), judged like the reported one
+SCAN_WIDTHS: tuple[float, ...] = (1e-5, 3e-5, 1e-4, 3e-4, 1e-3, 3e-3)
+CHANNEL_GROUPS: tuple[str, ...] = ("z", "phi", "theta", "psi", "shared")
+
+
+def channel_group(slot: str, controller_slots: tuple[str, ...]) -> str:
+    """The channel of a gain for the scan's tables ("shared" for the gains acting on every channel).
+
+    >>> channel_group("p3[theta]", ("p3[theta]",)), channel_group("zeta", ("zeta",))
+    ('theta', 'shared')
+    """
+    channels = channels_of(slot, controller_slots)
+    return channels[0] if len(channels) == 1 else "shared"
 
 
 @dataclass(frozen=True)
@@ -87,6 +106,35 @@ class CaseAudit:
     secants: np.ndarray  # slots x len(SECANT_STEPS)
     forward_run_s: float  # wall time of one forward run (median of FORWARD_TIMINGS), same process
     forward_run_cpu_s: float = float("nan")  # its CPU time
+    forward_runs: tuple[float, float] = (float("nan"), float("nan"))  # cost gradient / forward run: wall, CPU
+    rmse: np.ndarray = field(default_factory=lambda: np.zeros(0))  # the unmodified loop's RMSE per channel
+    scan: dict[float, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)  # width -> (gradient, rmse)
+
+    def scan_summary(self) -> dict[str, Any]:
+        """Per scan width: the surrogate alone within FLOOR_TOLERANCE of the 0.5 % secant per channel group
+        (``[within, of]`` among gains whose secants agree), and the verdict's floor share and wrong numbers
+        had that width been the reported one."""
+        ms, sec = self.sensitivities, self.secants
+        agree = relative(sec[:, 0], sec[:, 1]) <= SECANTS_AGREE
+        controller = tuple(ms.slots)
+        groups = [channel_group(s, controller) for s in ms.slots]
+        exact = ms.estimates[COST][EXACT]
+        out: dict[str, Any] = {}
+        for w, (g, rmse) in self.scan.items():
+            near = relative(g, sec[:, 0]) <= FLOOR_TOLERANCE
+            alone = {grp: [int(np.sum(near & agree & (np.array(groups) == grp))),
+                           int(np.sum(agree & (np.array(groups) == grp)))] for grp in CHANNEL_GROUPS}
+            faithful = faithful_channels(rmse, self.rmse)
+            judged = np.array([judge(float(exact[j]), float(g[j]), float(ms.values[j]), self.cost,
+                                     all(faithful[c] for c in channels_of(s, controller)), w)[0]
+                               for j, s in enumerate(ms.slots)])
+            reported = np.isfinite(judged)
+            nearer = np.minimum(relative(judged, sec[:, 0]), relative(judged, sec[:, 1]))
+            out[f"{w:g}"] = {"alone": alone,
+                             "floor_share": float(np.mean((relative(judged, sec[:, 0]) <= FLOOR_TOLERANCE)[agree]))
+                             if agree.any() else None,
+                             "wrong": int(np.sum(reported & (nearer > FLOOR_TOLERANCE)))}
+        return out
 
     def summary(self) -> dict[str, Any]:
         """The case's numbers (see the module docstring)."""
@@ -108,8 +156,8 @@ class CaseAudit:
                 "worst_error": worst,
                 "wrong": [ms.slots[j] for j in np.nonzero(reported & (nearer > FLOOR_TOLERANCE))[0]],
                 "median_bias_alone": bias, "floor_share_alone": alone,
-                "cost_gradient_forward_runs": ms.cost_gradient_s / self.forward_run_s,
-                "cost_gradient_forward_runs_cpu": ms.cost_gradient_cpu_s / self.forward_run_cpu_s,
+                "cost_gradient_forward_runs": self.forward_runs[0],
+                "cost_gradient_forward_runs_cpu": self.forward_runs[1],
                 "sweeps": len(ms.estimates[COST])}
 
     def rows(self) -> list[dict[str, Any]]:
@@ -152,15 +200,24 @@ def audit_case(case: AuditCase, threads: int = 1, root: Path | None = None) -> C
     exp = build_experiment(study, role=case.role)
     analysis = SensitivityAnalysis(exp)
     slots = reported_slots(exp)
-    ms = analysis.metric_sensitivities(slots, threads=threads, cost_only=True)
-    wall, cpu = [], []
+    ms = analysis.metric_sensitivities(slots, threads=threads, cost_only=True)  # warm: the first call loads code
+    wall, cpu, ratios = [], [], []
     for _ in range(FORWARD_TIMINGS):
         t0, c0 = time.perf_counter(), time.process_time()
-        analysis.metrics.function(exp.x0, exp.p, exp.w)
+        out = analysis.metrics.function(exp.x0, exp.p, exp.w)
         wall.append(time.perf_counter() - t0)
         cpu.append(time.process_time() - c0)
+        ms = analysis.metric_sensitivities(slots, threads=threads, cost_only=True)
+        ratios.append((ms.cost_gradient_s / wall[-1], ms.cost_gradient_cpu_s / max(cpu[-1], 1e-9)))
+    idx = analysis.slot_indices(slots)
+    scan = {}
+    if analysis.surrogate is not None:
+        for w in SCAN_WIDTHS:
+            g, rmse = analysis.cost_sweep(analysis.cost_sweeps[1], analysis.surrogate_p(w))
+            scan[w] = (g[idx], rmse)
     return CaseAudit(case, ms.metrics[COST], ms, central_secants(analysis, slots, threads=threads),
-                     float(np.median(wall)), float(np.median(cpu)))
+                     float(np.median(wall)), float(np.median(cpu)), tuple(np.median(ratios, axis=0).tolist()),
+                     np.asarray(out[0]).ravel(), scan)
 
 
 @dataclass(frozen=True)
@@ -194,6 +251,33 @@ def _fmt(x: object) -> str:
     return str(x)
 
 
+def scan_markdown(audit: CorpusAudit) -> list[str]:
+    """The width scan's two tables (the measurement behind REPORTED_WIDTHS and the per-channel question)."""
+    scans = [(c.case.label, c.scan_summary()) for c in audit.cases if c.scan]
+    if not scans:
+        return []
+    widths = list(scans[0][1])
+    lines = ["## Width scan", "",
+             "The surrogate's cost gradient at each width (one sweep each), against the secants.  First: the floor "
+             "share and the number of reported values > 25 % off had that width been the reported one (the same "
+             "verdict: exact where confirmed within 5 %, else the surrogate where faithful and not negligible).  "
+             "Second: the surrogate alone, within 25 % of the 0.5 % secant, per channel of the gain, summed over "
+             "the corpus (among gains whose secants agree): the question whether per-channel widths would help.", "",
+             "| study | " + " | ".join(widths) + " |", "|---" * (1 + len(widths)) + "|"]
+    for label, scan in scans:
+        lines.append(f"| {label} | " + " | ".join(f"{_fmt(scan[w]['floor_share'])} ({scan[w]['wrong']} wrong)"
+                                                for w in widths) + " |")
+    lines += ["", "| channel | " + " | ".join(widths) + " |", "|---" * (1 + len(widths)) + "|"]
+    for grp in CHANNEL_GROUPS:
+        cells = []
+        for w in widths:
+            k = sum(scan[w]["alone"][grp][0] for _, scan in scans)
+            n = sum(scan[w]["alone"][grp][1] for _, scan in scans)
+            cells.append(f"{k}/{n}")
+        lines.append(f"| {grp} | " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
 def markdown(audit: CorpusAudit) -> str:
     """The report page (reports/sensitivity/audit.md)."""
     s = audit.summary()
@@ -225,6 +309,7 @@ def markdown(audit: CorpusAudit) -> str:
                      f"{_fmt(alone[names[0]])} | {_fmt(alone[names[-1]])} | {r['cost_gradient_forward_runs']:.1f} | "
                      f"{r['cost_gradient_forward_runs_cpu']:.1f} |")
     lines += ["", f"'exact alone', '{SMOOTHED} alone': the floor share each estimate would have if reported everywhere.", ""]
+    lines += scan_markdown(audit)
     for c in audit.cases:
         rows = c.rows()
         names = [k for k in rows[0] if k == EXACT or k.startswith(SMOOTHED)]

@@ -29,7 +29,8 @@ class SensitivityAudit:
     def run(self, args: argparse.Namespace) -> int:
         corpus = tuple(dataclasses.replace(c, duration=QUICK_DURATION) for c in CORPUS) if args.quick else CORPUS
         audit = audit_corpus(corpus, threads=args.threads or available_threads())
-        doc = {"summary": audit.summary(), "cases": [{"summary": c.summary(), "gains": c.rows()} for c in audit.cases],
+        doc = {"summary": audit.summary(), "cases": [{"summary": c.summary(), "gains": c.rows(), "width_scan": c.scan_summary()}
+                                                  for c in audit.cases],
                "provenance": provenance("")}
         args.out.mkdir(parents=True, exist_ok=True)
         atomic_write_bytes(args.out / "audit.md", markdown(audit).encode())
