@@ -70,8 +70,9 @@ passes give each loop's RMSE per channel.  Per entry:
 Measured against the central secants of the unmodified loop over the corpus of
 reports/sensitivity/audit.md (8 studies; the numbers there).  Before (three sweeps: E and the surrogate
 at 1e-3 and 3e-4, reported where two of them agree): 57-90 % of the gains whose secants agree were
-reported within 25 %, at 5.8-9.9 forward runs.  The surrogate alone at 1e-3 is within 25 % of the
-secants for 89-100 % of those gains, but it also gives numbers 100-4000x off where a channel sits at
+reported within 25 %, at 5.8-9.9 forward runs.  Now: 67-100 %, none more than 5.7 % off, at 4.7-5.8
+forward runs of CPU time.  The surrogate alone at 1e-3 is within 25 % of the
+secants for 87-100 % of those gains, but it also gives numbers 100-4000x off where a channel sits at
 round-off below the width, and up to 5x off where the effect is of the size of the smoothing bias:
 the fidelity and size tests remove exactly those.  A check width removes no wrong number on the corpus
 and costs a third sweep.  Every threshold was chosen on this corpus (see each constant).
