@@ -1,12 +1,13 @@
 """The measured account of the reported gradients (issue 11): a corpus of studies, every controller
 gain, the reported value and its verdict against central secants of the *unmodified* loop.
 
-Per study: the three estimates (exact, surrogate at both widths), the reported value, and the
+Per study: the estimates (exact, the surrogate at its width), the reported value, and the
 central secants at relative steps ``SECANT_STEPS``.  Summaries: the share of gains reported, the
 share within ``FLOOR_TOLERANCE`` of the 0.5 % secant among the gains whose two secants agree within
 ``SECANTS_AGREE`` (the issue's floor), the worst error of a reported number against the nearer
 secant, the median bias of each estimate alone, and the cost of the reported cost gradient in
-forward runs (wall time of its sweeps / one forward run).
+forward runs (wall time of its sweeps / one forward run timed in the same process, and the same
+ratio of CPU times).
 
 >>> # audit_corpus(CORPUS[:1]).cases[0].summary()["share_reported"]
 """
@@ -16,7 +17,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +29,9 @@ from workbench.analysis.sensitivity import (
     SMOOTHED,
     MetricSensitivities,
     SensitivityAnalysis,
+    channels_of,
+    faithful_channels,
+    judge,
     reported_slots,
 )
 from workbench.resources import studies_dir
@@ -38,6 +42,25 @@ SECANT_STEPS: tuple[float, float] = (0.005, 0.02)  # relative steps of the centr
 SECANTS_AGREE = 0.10  # the floor counts the gains whose two secants agree within this (issue 11)
 FLOOR_TOLERANCE = 0.25  # a reported gradient within this of the secant (issue 11)
 FLOOR_SHARE = 0.90  # the issue's floor for that share
+FLOOR_FORWARD_RUNS = 6.0  # the issue's floor for the cost of the cost gradient, in forward runs
+# rounds of (one forward run, the cost gradient's sweeps) timed back to back per case; the cost is the
+# median of the rounds' ratios.  One forward run is 0.05-0.13 s and varies by 2x on a loaded host: timed
+# apart from the sweeps (one round) the ratio moved by up to 2 forward runs between two audits.
+FORWARD_TIMINGS = 3
+# The width scan behind REPORTED_WIDTHS (sensitivity_spec.py): the surrogate's cost gradient at each of
+# these widths (one sweep each, the compiled surrogate reused), judged like the reported one
+SCAN_WIDTHS: tuple[float, ...] = (1e-5, 3e-5, 1e-4, 3e-4, 1e-3, 3e-3)
+CHANNEL_GROUPS: tuple[str, ...] = ("z", "phi", "theta", "psi", "shared")
+
+
+def channel_group(slot: str, controller_slots: tuple[str, ...]) -> str:
+    """The channel of a gain for the scan's tables ("shared" for the gains acting on every channel).
+
+    >>> channel_group("p3[theta]", ("p3[theta]",)), channel_group("zeta", ("zeta",))
+    ('theta', 'shared')
+    """
+    channels = channels_of(slot, controller_slots)
+    return channels[0] if len(channels) == 1 else "shared"
 
 
 @dataclass(frozen=True)
@@ -81,7 +104,37 @@ class CaseAudit:
     cost: float
     sensitivities: MetricSensitivities
     secants: np.ndarray  # slots x len(SECANT_STEPS)
-    forward_run_s: float
+    forward_run_s: float  # wall time of one forward run (median of FORWARD_TIMINGS), same process
+    forward_run_cpu_s: float = float("nan")  # its CPU time
+    forward_runs: tuple[float, float] = (float("nan"), float("nan"))  # cost gradient / forward run: wall, CPU
+    rmse: np.ndarray = field(default_factory=lambda: np.zeros(0))  # the unmodified loop's RMSE per channel
+    scan: dict[float, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)  # width -> (gradient, rmse)
+
+    def scan_summary(self) -> dict[str, Any]:
+        """Per scan width: the surrogate alone within FLOOR_TOLERANCE of the 0.5 % secant per channel group
+        (``[within, of]`` among gains whose secants agree), and the verdict's floor share and wrong numbers
+        had that width been the reported one."""
+        ms, sec = self.sensitivities, self.secants
+        agree = relative(sec[:, 0], sec[:, 1]) <= SECANTS_AGREE
+        controller = tuple(ms.slots)
+        groups = [channel_group(s, controller) for s in ms.slots]
+        exact = ms.estimates[COST][EXACT]
+        out: dict[str, Any] = {}
+        for w, (g, rmse) in self.scan.items():
+            near = relative(g, sec[:, 0]) <= FLOOR_TOLERANCE
+            alone = {grp: [int(np.sum(near & agree & (np.array(groups) == grp))),
+                           int(np.sum(agree & (np.array(groups) == grp)))] for grp in CHANNEL_GROUPS}
+            faithful = faithful_channels(rmse, self.rmse)
+            judged = np.array([judge(float(exact[j]), float(g[j]), float(ms.values[j]), self.cost,
+                                     all(faithful[c] for c in channels_of(s, controller)), w)[0]
+                               for j, s in enumerate(ms.slots)])
+            reported = np.isfinite(judged)
+            nearer = np.minimum(relative(judged, sec[:, 0]), relative(judged, sec[:, 1]))
+            out[f"{w:g}"] = {"alone": alone,
+                             "floor_share": float(np.mean((relative(judged, sec[:, 0]) <= FLOOR_TOLERANCE)[agree]))
+                             if agree.any() else None,
+                             "wrong": int(np.sum(reported & (nearer > FLOOR_TOLERANCE)))}
+        return out
 
     def summary(self) -> dict[str, Any]:
         """The case's numbers (see the module docstring)."""
@@ -103,7 +156,9 @@ class CaseAudit:
                 "worst_error": worst,
                 "wrong": [ms.slots[j] for j in np.nonzero(reported & (nearer > FLOOR_TOLERANCE))[0]],
                 "median_bias_alone": bias, "floor_share_alone": alone,
-                "cost_gradient_forward_runs": ms.cost_gradient_s / self.forward_run_s}
+                "cost_gradient_forward_runs": self.forward_runs[0],
+                "cost_gradient_forward_runs_cpu": self.forward_runs[1],
+                "sweeps": len(ms.estimates[COST])}
 
     def rows(self) -> list[dict[str, Any]]:
         ms = self.sensitivities
@@ -136,7 +191,7 @@ def central_secants(analysis: SensitivityAnalysis, slots: Sequence[str], steps: 
 
 
 def audit_case(case: AuditCase, threads: int = 1, root: Path | None = None) -> CaseAudit:
-    """Build the case, its reported cost gradient (3 sweeps) and the secants of the unmodified loop;
+    """Build the case, its reported cost gradient (its sweeps) and the secants of the unmodified loop;
     ``root``: the folder the case paths are relative to (default: the shipped studies' parent, so the
     corpus is found outside a checkout too)."""
     study = load_study((studies_dir().parent if root is None else root) / case.path)
@@ -145,11 +200,24 @@ def audit_case(case: AuditCase, threads: int = 1, root: Path | None = None) -> C
     exp = build_experiment(study, role=case.role)
     analysis = SensitivityAnalysis(exp)
     slots = reported_slots(exp)
-    ms = analysis.metric_sensitivities(slots, threads=threads, cost_only=True)
-    t0 = time.perf_counter()
-    analysis.metrics.function(exp.x0, exp.p, exp.w)
-    forward_s = time.perf_counter() - t0
-    return CaseAudit(case, ms.metrics[COST], ms, central_secants(analysis, slots, threads=threads), forward_s)
+    ms = analysis.metric_sensitivities(slots, threads=threads, cost_only=True)  # warm: the first call loads code
+    wall, cpu, ratios = [], [], []
+    for _ in range(FORWARD_TIMINGS):
+        t0, c0 = time.perf_counter(), time.process_time()
+        out = analysis.metrics.function(exp.x0, exp.p, exp.w)
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+        ms = analysis.metric_sensitivities(slots, threads=threads, cost_only=True)
+        ratios.append((ms.cost_gradient_s / wall[-1], ms.cost_gradient_cpu_s / max(cpu[-1], 1e-9)))
+    idx = analysis.slot_indices(slots)
+    scan = {}
+    if analysis.surrogate is not None:
+        for w in SCAN_WIDTHS:
+            g, rmse = analysis.cost_sweep(analysis.cost_sweeps[1], analysis.surrogate_p(w))
+            scan[w] = (g[idx], rmse)
+    return CaseAudit(case, ms.metrics[COST], ms, central_secants(analysis, slots, threads=threads),
+                     float(np.median(wall)), float(np.median(cpu)), tuple(np.median(ratios, axis=0).tolist()),
+                     np.asarray(out[0]).ravel(), scan)
 
 
 @dataclass(frozen=True)
@@ -162,7 +230,12 @@ class CorpusAudit:
                 "floor_share_min": min(r["floor_share"] for r in rows if r["floor_share"] is not None),
                 "worst_error": max(r["worst_error"] for r in rows),
                 "wrong": sum(len(r["wrong"]) for r in rows),
-                "cost_gradient_forward_runs_median": float(np.median([r["cost_gradient_forward_runs"] for r in rows]))}
+                "cost_gradient_forward_runs_median": float(np.median([r["cost_gradient_forward_runs"] for r in rows])),
+                "cost_gradient_forward_runs_max": max(r["cost_gradient_forward_runs"] for r in rows),
+                "cost_gradient_forward_runs_cpu_median": float(np.median([r["cost_gradient_forward_runs_cpu"]
+                                                                          for r in rows])),
+                "cost_gradient_forward_runs_cpu_max": max(r["cost_gradient_forward_runs_cpu"] for r in rows),
+                "sweeps": max(r["sweeps"] for r in rows)}
 
 
 def audit_corpus(corpus: Sequence[AuditCase] = CORPUS, threads: int = 1, root: Path | None = None) -> CorpusAudit:
@@ -178,29 +251,65 @@ def _fmt(x: object) -> str:
     return str(x)
 
 
+def scan_markdown(audit: CorpusAudit) -> list[str]:
+    """The width scan's two tables (the measurement behind REPORTED_WIDTHS and the per-channel question)."""
+    scans = [(c.case.label, c.scan_summary()) for c in audit.cases if c.scan]
+    if not scans:
+        return []
+    widths = list(scans[0][1])
+    lines = ["## Width scan", "",
+             "The surrogate's cost gradient at each width (one sweep each), against the secants.  First: the floor "
+             "share and the number of reported values > 25 % off had that width been the reported one (the same "
+             "verdict: exact where confirmed within 5 %, else the surrogate where faithful and not negligible).  "
+             "Second: the surrogate alone, within 25 % of the 0.5 % secant, per channel of the gain, summed over "
+             "the corpus (among gains whose secants agree): the question whether per-channel widths would help.", "",
+             "| study | " + " | ".join(widths) + " |", "|---" * (1 + len(widths)) + "|"]
+    for label, scan in scans:
+        lines.append(f"| {label} | " + " | ".join(f"{_fmt(scan[w]['floor_share'])} ({scan[w]['wrong']} wrong)"
+                                                for w in widths) + " |")
+    lines += ["", "| channel | " + " | ".join(widths) + " |", "|---" * (1 + len(widths)) + "|"]
+    for grp in CHANNEL_GROUPS:
+        cells = []
+        for w in widths:
+            k = sum(scan[w]["alone"][grp][0] for _, scan in scans)
+            n = sum(scan[w]["alone"][grp][1] for _, scan in scans)
+            cells.append(f"{k}/{n}")
+        lines.append(f"| {grp} | " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
 def markdown(audit: CorpusAudit) -> str:
     """The report page (reports/sensitivity/audit.md)."""
     s = audit.summary()
     lines = ["# Sensitivity audit: reported gradients against secants of the unmodified loop", "",
              "Generated by `workbench sensitivity-audit`.  Method: `workbench/analysis/sensitivity.py` "
-             f"(exact derivative, surrogate at two widths, reported where two of them agree).  Secants: central, "
+             f"(exact derivative E and the surrogate S at width 1e-3, two sweeps; E where S confirms it, else S where the "
+             "surrogate is faithful on the gain's channels and the effect exceeds the smoothing bias, else null).  Secants: central, "
              f"relative steps {', '.join(f'{h:.1%}' for h in SECANT_STEPS)}, of Σ RMSE of the unmodified loop.", "",
              f"**Corpus**: {s['cases']} studies; share of gains reported {s['share_reported']:.0%}; "
              f"floor share (reported within {FLOOR_TOLERANCE:.0%} of the 0.5 % secant, among gains whose secants agree "
              f"within {SECANTS_AGREE:.0%}) at worst {s['floor_share_min']:.0%} (issue floor {FLOOR_SHARE:.0%}); "
              f"worst error of a reported number against the nearer secant {s['worst_error']:.1%} "
              f"({s['wrong']} reported numbers beyond {FLOOR_TOLERANCE:.0%}); cost gradient "
-             f"{s['cost_gradient_forward_runs_median']:.1f} forward runs (median; 3 sweeps).", "",
+             f"{s['cost_gradient_forward_runs_median']:.1f} forward runs of wall time (median; at most "
+             f"{s['cost_gradient_forward_runs_max']:.1f}), {s['cost_gradient_forward_runs_cpu_median']:.1f} of CPU time "
+             f"(median; at most {s['cost_gradient_forward_runs_cpu_max']:.1f}; {s['sweeps']} sweeps; issue floor "
+             f"{FLOOR_FORWARD_RUNS:g}).", "",
+             "'forward runs': wall time of the cost's sweeps (run side by side in threads) over the wall time of one "
+             "forward run timed in the same process; 'CPU': the same ratio of CPU times (all threads), which does "
+             "not depend on how loaded the host is.", "",
              "| study | why | J | reported | secants agree | floor share | worst error | wrong | "
-             f"exact alone | {SMOOTHED} alone | forward runs |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+             f"exact alone | {SMOOTHED} alone | forward runs | CPU |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for c in audit.cases:
         r = c.summary()
         alone = r["floor_share_alone"]
         names = list(alone)
         lines.append(f"| {r['study']} | {r['why']} | {r['cost']:.4g} | {r['reported']}/{r['gains']} | {r['secants_agree']} | "
                      f"{_fmt(r['floor_share'])} | {r['worst_error']:.1%} | {', '.join(r['wrong']) or '-'} | "
-                     f"{_fmt(alone[names[0]])} | {_fmt(alone[names[-1]])} | {r['cost_gradient_forward_runs']:.1f} |")
+                     f"{_fmt(alone[names[0]])} | {_fmt(alone[names[-1]])} | {r['cost_gradient_forward_runs']:.1f} | "
+                     f"{r['cost_gradient_forward_runs_cpu']:.1f} |")
     lines += ["", f"'exact alone', '{SMOOTHED} alone': the floor share each estimate would have if reported everywhere.", ""]
+    lines += scan_markdown(audit)
     for c in audit.cases:
         rows = c.rows()
         names = [k for k in rows[0] if k == EXACT or k.startswith(SMOOTHED)]
