@@ -100,26 +100,46 @@ def test_workers_started_at_the_same_instant_on_a_fresh_database_all_succeed(tmp
     print(f"{WORKERS} workers on a fresh database: {len(trials)} trials in {wall:.1f} s")
 
 
+class SlowCost:
+    """A cost that takes ``seconds`` per batch (no simulation): a batch slower than the grace period."""
+
+    def __init__(self, seconds: float) -> None:
+        self.seconds = seconds
+
+    def evaluate(self, P, threads=None):
+        from workbench.tuning.objective import Evaluation
+
+        time.sleep(self.seconds)
+        return [Evaluation(float(P[:, i].sum()), 0.0) for i in range(P.shape[1])]
+
+
 def test_a_batch_slower_than_the_grace_period_is_not_failed_as_stale(monkeypatch):
+    import threading
+    import tomllib
+
     from optuna.trial import TrialState
 
-    from workbench.tuning.storage import Heartbeat, fail_stale, heartbeat_settings, open_storage, trial_id
+    from workbench.study.build import build_experiment
+    from workbench.study.schema import parse_study
+    from workbench.tuning.optimize import global_search
+    from workbench.tuning.space import SearchSpace
+    from workbench.tuning.storage import fail_stale, heartbeat_settings, open_storage
 
     monkeypatch.setenv("WORKBENCH_HEARTBEAT_S", "1")
     monkeypatch.setenv("WORKBENCH_GRACE_S", "2")
-    interval, grace = heartbeat_settings()
+    _, grace = heartbeat_settings()
+    study = parse_study(tomllib.loads(FRESH_STUDY.replace("trials = 12", "trials = 2")))
+    exp = build_experiment(study)
+    space = SearchSpace.build(study.tuning.gains, exp.model.layout, exp.p,
+                              tuple(s.name for s in exp.model.controller.gain_specs))
     owner, other = open_storage(URL), open_storage(URL)
     name = f"slow-{uuid.uuid4().hex[:8]}"
-    study = optuna.create_study(storage=owner.storage, study_name=name)
-    mine, orphan = study.ask(), study.ask()
-    owner.storage.record_heartbeat(trial_id(owner.storage, study, orphan.number))  # one heartbeat, then silence
-    with Heartbeat(owner.storage, study, interval) as beat:
-        beat.add([mine])
-        time.sleep(2 * grace)  # the batch takes twice the grace period
-        failed = fail_stale(optuna.load_study(study_name=name, storage=other.storage), other)
-        study.tell(mine, 1.0, skip_if_finished=True)
-        beat.done([mine])
-    study.tell(orphan, 2.0, skip_if_finished=True)  # failed meanwhile: no error, stays failed
-    states = {t.number: t.state for t in study.get_trials()}
-    assert failed == 1
-    assert states == {mine.number: TrialState.COMPLETE, orphan.number: TrialState.FAIL}
+    ostudy = optuna.create_study(storage=owner.storage, study_name=name)
+    search = threading.Thread(target=global_search, args=(ostudy, SlowCost(2 * grace), space, study.tuning, 1))
+    search.start()
+    time.sleep(grace + 1)  # the first batch is in flight, past the grace period
+    failed = fail_stale(optuna.load_study(study_name=name, storage=other.storage), other)
+    search.join()
+    states = [t.state for t in optuna.load_study(study_name=name, storage=other.storage).get_trials()]
+    assert failed == 0
+    assert states == [TrialState.COMPLETE, TrialState.COMPLETE]

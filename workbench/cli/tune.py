@@ -36,7 +36,7 @@ from workbench.tuning.report import (
 )
 from workbench.tuning.space import SearchSpace
 from workbench.tuning.spec import Constraint, TuningSpec, TuningSpecError
-from workbench.tuning.storage import fail_stale, heartbeat, open_storage
+from workbench.tuning.storage import fail_stale, open_storage
 
 DEFAULT_REPORTS = Path("reports/tune")
 
@@ -106,8 +106,7 @@ class Tune:
                 print(f"failed {stale} stale trial(s) of a worker that died (reason recorded)")
             ostudy.set_user_attr("study_sha256", study.sha256)
             same_constraints(ostudy, spec, name)
-            with heartbeat(handle, ostudy) as beat:
-                outcome = tune(ostudy, cost, space, spec, args.workers, progress=ProgressBar("tune"), heartbeat=beat)
+            outcome = tune(ostudy, cost, space, spec, args.workers, progress=ProgressBar("tune"), shared=handle.shared)
             self._write(args, study, spec, name, out, storage, nominal, mc, space, ostudy, outcome, cost)
         finally:
             handle.close()

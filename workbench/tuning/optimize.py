@@ -20,7 +20,10 @@ attribute ``cost``.  Refinement under constraints: :mod:`workbench.tuning.constr
 
 from __future__ import annotations
 
+import os
+import secrets
 import signal
+import socket
 import threading
 import time
 import warnings
@@ -51,10 +54,10 @@ from workbench.tuning.constraints import (
 from workbench.tuning.objective import CostModel, Evaluation
 from workbench.tuning.space import SearchSpace
 from workbench.tuning.spec import TuningSpec, TuningSpecError
-from workbench.tuning.storage import Heartbeat
 
 CONSTRAINED_SAMPLERS = ("tpe", "nsga2")  # optuna samplers that use the trials' constraints
 FINISHED = (TrialState.COMPLETE, TrialState.FAIL, TrialState.PRUNED)
+TOKEN_BYTES = 4  # random part of a worker's token: unique even where host name and pid repeat (containers)
 
 Progress = Callable[[int, int, str], None]
 __all__ = ["COST", "FAIL_REASON", "FEASIBLE", "REQUIREMENTS", "STAGE", "VIOLATION", "trial_cost"]
@@ -115,6 +118,84 @@ class TuneOutcome:
         return out
 
 
+WORKER = "worker"  # user attribute: the search process that evaluated and journaled the trial
+
+
+class SearchMirror:
+    """The sampler's study in memory, every told trial journaled to the storage study in one transaction.
+
+    Asked on a storage study, a trial costs ~56 commits and ~26 reads (one per parameter, user
+    attribute and constraint, and the sampler re-reading the running trial; measured with
+    ``workbench bench``).  Here the sampler asks and is told on an in-memory copy of the
+    study, and the finished trial (parameters, values, attributes, constraints, the sampler's
+    system attributes) is written with one ``Study.add_trial``: one transaction.  A trial is in
+    the storage as soon as it is told, so a SIGKILL loses none that was told; a trial in
+    flight is not in the storage at all (nothing is left RUNNING, no heartbeat is needed).
+    On a storage other processes share (``shared``), the trials other workers write are read
+    once per batch (:meth:`sync`) and added to the copy, so the sampler of every worker sees
+    every finished trial; the in-flight trials of other workers are not seen (optuna's
+    constant liar applies within one worker).  On a storage this process alone writes (SQLite
+    under its lock file, in memory) there is nothing to read back, and no read is made.
+
+    Example::
+
+        mirror = SearchMirror(study, shared=False)         # a copy of the study's finished trials
+        trial = mirror.ask(space.distributions())
+        mirror.memory.tell(trial, 1.5)
+        mirror.journal(trial)                              # now in the storage, one transaction
+        mirror.search_count, mirror.best                   # the counts the loop reads, no scan
+    """
+
+    def __init__(self, study: optuna.Study, shared: bool) -> None:
+        self.study, self.shared = study, shared
+        self.memory = optuna.create_study(directions=study.directions, sampler=study.sampler)
+        self.token = f"{socket.gethostname()}:{os.getpid()}:{secrets.token_hex(TOKEN_BYTES)}"
+        self.search_count = 0
+        self.best: optuna.trial.FrozenTrial | None = None
+        self.worst_feasible: float | None = None
+        self._seen: set[int] = set()  # storage numbers of the finished trials already counted
+        self._read()
+
+    def sync(self) -> None:
+        """On a shared storage, add the finished trials other workers wrote since the last call
+        (one incremental read of optuna's cached storage); nothing to do on an unshared one."""
+        if self.shared:
+            self._read()
+
+    def _read(self) -> None:
+        for t in self.study.get_trials(deepcopy=False, states=FINISHED):
+            if t.number in self._seen:
+                continue
+            self._seen.add(t.number)
+            if t.user_attrs.get(WORKER) != self.token:
+                self.memory.add_trial(t)
+                self._count(t)
+
+    def ask(self, distributions: dict[str, optuna.distributions.BaseDistribution]) -> optuna.Trial:
+        """A trial of the in-memory study, marked as a search trial of this worker."""
+        trial = self.memory.ask(distributions)
+        trial.set_user_attr(STAGE, "search")
+        trial.set_user_attr(WORKER, self.token)
+        return trial
+
+    def journal(self, trial: optuna.Trial) -> None:
+        """Write the told ``trial`` to the storage (one transaction) and count it."""
+        frozen = next(t for t in reversed(self.memory.get_trials(deepcopy=False)) if t.number == trial.number)
+        self.study.add_trial(frozen)
+        self._count(frozen)
+
+    def _count(self, t: optuna.trial.FrozenTrial) -> None:
+        if t.user_attrs.get(STAGE) != "refine":
+            self.search_count += 1
+        if t.state != TrialState.COMPLETE or not t.values:
+            return
+        if t.user_attrs.get(FEASIBLE, True) and (self.best is None or trial_cost(t) < trial_cost(self.best)):
+            self.best = t
+        if t.user_attrs.get(FEASIBLE, False):
+            cost = trial_cost(t)
+            self.worst_feasible = cost if self.worst_feasible is None else max(cost, self.worst_feasible)
+
+
 def _search_trials(study: optuna.Study) -> list[optuna.trial.FrozenTrial]:
     return [t for t in study.get_trials(deepcopy=False, states=FINISHED) if t.user_attrs.get(STAGE) != "refine"]
 
@@ -123,10 +204,13 @@ def _best(study: optuna.Study) -> optuna.trial.FrozenTrial | None:
     return best_feasible(study)
 
 
-def _tell(study: optuna.Study, trial: optuna.Trial, ev: Evaluation, spec: TuningSpec) -> None:
+def _tell(mirror: SearchMirror, trial: optuna.Trial, ev: Evaluation, spec: TuningSpec) -> None:
+    """Tell ``trial`` its evaluation on the in-memory study, then journal it to the storage."""
+    memory = mirror.memory
     if ev.value is None:
         trial.set_user_attr(FAIL_REASON, ev.reason or "failed")
-        study.tell(trial, state=TrialState.FAIL, skip_if_finished=True)
+        memory.tell(trial, state=TrialState.FAIL)
+        mirror.journal(trial)
         return
     for k, v in constraint_attrs(ev).items():
         trial.set_user_attr(k, v)
@@ -135,40 +219,40 @@ def _tell(study: optuna.Study, trial: optuna.Trial, ev: Evaluation, spec: Tuning
     value = ev.value
     with warnings.catch_warnings():
         if ev.violations and spec.sampler not in CONSTRAINED_SAMPLERS:
-            value = penalised(ev, spec, _worst_feasible(study))
+            value = penalised(ev, spec, mirror.worst_feasible)
             warnings.filterwarnings("ignore", message="Constraints have been set", category=UserWarning)
-        # skip_if_finished: a trial another worker failed as stale meanwhile is not an error here
-        study.tell(trial, [value, ev.effort] if spec.multi_objective else value, skip_if_finished=True)
-
-
-def _worst_feasible(study: optuna.Study) -> float | None:
-    costs = [trial_cost(t) for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
-             if t.values and t.user_attrs.get(FEASIBLE, False)]
-    return max(costs) if costs else None
+        memory.tell(trial, [value, ev.effort] if spec.multi_objective else value)
+    mirror.journal(trial)
 
 
 def global_search(study: optuna.Study, cost: CostModel, space: SearchSpace, spec: TuningSpec, workers: int,
-                  progress: Progress | None = None, heartbeat: Heartbeat | None = None) -> int:
+                  progress: Progress | None = None, shared: bool = True) -> int:
     """Ask batches of ``workers`` trials, evaluate each batch in one threaded map, tell; returns how many.
 
     Pipelined: the next batch is asked (the sampler's Python work) while the current one is
     evaluated in a background thread (CasADi releases the GIL), so the sampler sees the
-    trials up to the one before last (``workbench bench`` measures the loop).  Ctrl-C (SIGINT) stops asking;
-    the batches under way are
-    evaluated and told, so everything asked ends in the storage (a second Ctrl-C interrupts
-    at once).
+    trials up to the one before last (``workbench bench`` measures the loop).  The sampler
+    works on an in-memory copy of the study and every told trial is journaled to ``study``
+    in one transaction (:class:`SearchMirror`); ``shared``: other processes may write to the
+    storage (a database server), whose trials are then read once per batch.  Ctrl-C (SIGINT) stops asking; the batches
+    under way are evaluated and told, so everything asked ends in the storage (a second
+    Ctrl-C interrupts at once).
+
+    Example: ``global_search(study, cost, space, spec, workers=2)`` returns ``spec.trials``
+    minus the search trials the study already held (fewer if other workers share it).
     """
     dists = space.distributions()
-    remaining = spec.trials - len(_search_trials(study))
+    mirror = SearchMirror(study, shared)
+    remaining = spec.trials - mirror.search_count
     total, done = max(remaining, 0), 0
     running: tuple[list[optuna.Trial], Future | None] | None = None
     with StopOnSigint() as stop, ThreadPoolExecutor(max_workers=1, thread_name_prefix="workbench-cost") as pool:
         while True:
             following = None
             if remaining > 0 and not stop.requested:
-                batch = [study.ask(dists) for _ in range(min(workers, remaining))]
+                batch = [mirror.ask(dists) for _ in range(min(workers, remaining))]
                 remaining -= len(batch)
-                following = (batch, *_prepare(study, batch, space, spec, heartbeat))
+                following = (batch, *_prepare(mirror, batch, space, spec))
             finished = running
             results = finished[1].result() if finished is not None and finished[1] is not None else []
             running = None
@@ -177,15 +261,14 @@ def global_search(study: optuna.Study, cost: CostModel, space: SearchSpace, spec
                 running = (ok, pool.submit(cost.evaluate, P, workers) if ok else None)
                 done += len(batch) - len(ok)  # told already (constraint failures)
             if finished is not None:
-                _tell_batch(study, finished[0], results, spec)
-                if heartbeat is not None:
-                    heartbeat.done(finished[0])
+                _tell_batch(mirror, finished[0], results, spec)
+                mirror.sync()  # the trials other workers told meanwhile
                 done += len(finished[0])
                 if progress is not None:
-                    best = _best(study)
+                    best = mirror.best
                     progress(done, total, f"best {trial_cost(best):.5g}" if best else "no feasible trial yet")
                 in_flight = len(running[0]) if running is not None else 0
-                remaining = min(remaining, spec.trials - len(_search_trials(study)) - in_flight)  # other workers
+                remaining = min(remaining, spec.trials - mirror.search_count - in_flight)  # other workers
             if running is None:
                 break
     if stop.requested:
@@ -193,31 +276,26 @@ def global_search(study: optuna.Study, cost: CostModel, space: SearchSpace, spec
     return done
 
 
-def _prepare(study: optuna.Study, batch: list[optuna.Trial], space: SearchSpace, spec: TuningSpec,
-             heartbeat: Heartbeat | None) -> tuple[list[optuna.Trial], np.ndarray | None]:
-    """Mark the batch as search trials and check every condition: breaking trials are told as
-    failed now; returns the others and their parameter columns."""
-    if heartbeat is not None:
-        heartbeat.add(batch)
+def _prepare(mirror: SearchMirror, batch: list[optuna.Trial], space: SearchSpace,
+             spec: TuningSpec) -> tuple[list[optuna.Trial], np.ndarray | None]:
+    """Check every condition of the batch: breaking trials are told as failed now; returns the
+    others and their parameter columns."""
     ps, ok = [], []
     for trial in batch:
-        trial.set_user_attr(STAGE, "search")
         p = space.to_p(trial.params)
         try:
             space.layout.validate(space.layout.values(p))
         except ParameterError as exc:
-            _tell(study, trial, Evaluation(None, None, f"constraint: {exc}"), spec)
+            _tell(mirror, trial, Evaluation(None, None, f"constraint: {exc}"), spec)
             continue
         ps.append(p)
         ok.append(trial)
-    if heartbeat is not None:
-        heartbeat.done(t for t in batch if t not in ok)
     return ok, (np.column_stack(ps) if ps else None)
 
 
-def _tell_batch(study: optuna.Study, trials: list[optuna.Trial], evaluations: list, spec: TuningSpec) -> None:
+def _tell_batch(mirror: SearchMirror, trials: list[optuna.Trial], evaluations: list, spec: TuningSpec) -> None:
     for trial, ev in zip(trials, evaluations):
-        _tell(study, trial, ev, spec)
+        _tell(mirror, trial, ev, spec)
 
 
 class StopOnSigint:
@@ -285,15 +363,16 @@ def refine(study: optuna.Study, cost: CostModel, space: SearchSpace, spec: Tunin
 
 
 def tune(study: optuna.Study, cost: CostModel, space: SearchSpace, spec: TuningSpec, workers: int,
-         progress: Progress | None = None, heartbeat: Heartbeat | None = None) -> TuneOutcome:
-    """Search then refine; on Ctrl-C the outcome holds what was done (``interrupted``)."""
+         progress: Progress | None = None, shared: bool = True) -> TuneOutcome:
+    """Search then refine; on Ctrl-C the outcome holds what was done (``interrupted``); ``shared``:
+    see :func:`global_search`."""
     t0 = time.perf_counter()
     start = cost.evaluate(space.p0[:, None])[0].value
     if "start_value" not in study.user_attrs and start is not None:
         study.set_user_attr("start_value", start)
     refined, interrupted, ran = None, False, 0
     try:
-        ran = global_search(study, cost, space, spec, workers, progress, heartbeat)
+        ran = global_search(study, cost, space, spec, workers, progress, shared)
         refined = refine(study, cost, space, spec)
     except KeyboardInterrupt:
         interrupted = True

@@ -4,9 +4,12 @@ SQLite is for one worker process: a lock file next to the database makes a
 second process refuse with a message that points to PostgreSQL, instead of
 "database is locked" tracebacks.  On a server URL, the schema is created under
 an advisory lock (PostgreSQL; a retry elsewhere), so any number of workers may
-start at once on an empty database; a background thread records the heartbeat
-of every trial in flight, and trials of a worker that died are failed (their
-reason recorded) when a worker starts, so none is lost or left RUNNING.  Only
+start at once on an empty database.  The search loop keeps its trials in flight
+in memory and writes each one when it is told
+(:class:`workbench.tuning.optimize.SearchMirror`), so it leaves nothing RUNNING
+here; a RUNNING trial another program (or an older workbench) left behind is
+failed, its reason recorded, when a worker starts: on a server once optuna's
+heartbeat grace period has passed, on SQLite at once.  Only
 optuna's public API is used (storage methods on the storage this module opened).
 """
 
@@ -15,11 +18,8 @@ from __future__ import annotations
 import fcntl
 import os
 import sqlite3
-import threading
 import time
 import warnings
-from collections.abc import Iterable, Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
@@ -68,6 +68,11 @@ class StorageHandle:
     def heartbeat(self) -> bool:
         return (isinstance(self.storage, optuna.storages.RDBStorage)
                 and self.storage.get_heartbeat_interval() is not None)
+
+    @property
+    def shared(self) -> bool:
+        """Other processes may write to this storage: a database server, not SQLite under its lock file."""
+        return self.lock is None and isinstance(self.storage, optuna.storages.RDBStorage)
 
     def close(self) -> None:
         if self.lock is not None:
@@ -160,68 +165,6 @@ def _server_storage(url: str, interval: int, grace: int) -> optuna.storages.RDBS
 def trial_id(storage: optuna.storages.BaseStorage, study: optuna.Study, number: int) -> int:
     """The storage's id of trial ``number`` of ``study`` (public storage API)."""
     return storage.get_trial_id_from_study_id_trial_number(storage.get_study_id_from_name(study.study_name), number)
-
-
-class Heartbeat:
-    """Records the heartbeat of every trial in flight every ``interval`` s, from a background thread,
-    so a batch that takes longer than the grace period is never failed as stale by another worker.
-
-    Example::
-
-        with Heartbeat(storage, study, interval=10) as beat:
-            trials = [study.ask() for _ in range(4)]
-            beat.add(trials)        # one heartbeat now, then every 10 s
-            ...                     # evaluate, tell
-            beat.done(trials)
-    """
-
-    def __init__(self, storage: optuna.storages.BaseStorage, study: optuna.Study, interval: float) -> None:
-        self._storage, self._interval = storage, interval
-        self._study_id = storage.get_study_id_from_name(study.study_name)
-        self._ids: dict[int, int] = {}  # trial number -> storage id
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="workbench-heartbeat", daemon=True)
-
-    def add(self, trials: Iterable[optuna.Trial]) -> None:
-        for t in trials:
-            tid = self._storage.get_trial_id_from_study_id_trial_number(self._study_id, t.number)
-            self._storage.record_heartbeat(tid)
-            with self._lock:
-                self._ids[t.number] = tid
-
-    def done(self, trials: Iterable[optuna.Trial]) -> None:
-        with self._lock:
-            for t in trials:
-                self._ids.pop(t.number, None)
-
-    def _run(self) -> None:
-        while not self._stop.wait(self._interval):
-            with self._lock:
-                ids = list(self._ids.values())
-            for tid in ids:
-                self._storage.record_heartbeat(tid)
-
-    def __enter__(self) -> Heartbeat:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self._stop.set()
-        self._thread.join()
-
-
-@contextmanager
-def heartbeat(handle: StorageHandle, study: optuna.Study) -> Iterator[Heartbeat | None]:
-    """A running :class:`Heartbeat` on a server storage, ``None`` on SQLite (one process, no heartbeats)."""
-    if not handle.heartbeat:
-        yield None
-        return
-    interval = handle.storage.get_heartbeat_interval()
-    with warnings.catch_warnings(), Heartbeat(handle.storage, study, interval) as beat:
-        # optuna warns on ask() with a heartbeat storage outside Study.optimize: here this thread beats
-        warnings.filterwarnings("ignore", message="Heartbeat of storage is supposed", category=UserWarning)
-        yield beat
 
 
 def fail_stale(study: optuna.Study, handle: StorageHandle) -> int:
