@@ -29,7 +29,7 @@ import numpy as np
 
 from workbench.analysis.metrics import metrics_from_errors, tracking_errors
 from workbench.analysis.run import RunResult
-from workbench.control import CONTROLLERS
+from workbench.control import controller_class
 from workbench.model.closed_loop import ClosedLoop, Scenario
 from workbench.simulation.rk4 import rk4_step
 from workbench.study.build import Experiment, build_experiment, scenario_from_study
@@ -348,7 +348,7 @@ def frozen_sign_loop(study: Study, dt: float, role: str = "controller") -> Froze
                         w=ca.vertcat(base.w, sigma), w_names=base.w_names + tuple(f"sigma{i}" for i in range(MAX_SIGNS)))
     ca.sign = held
     try:
-        model = ClosedLoop(CONTROLLERS[study.role(role).kind](), scenario)
+        model = ClosedLoop(controller_class(study.role(role).kind)(), scenario)
     finally:
         ca.sign = real_sign
     n = sum(r.numel() for r in recorded)
