@@ -187,7 +187,8 @@ def test_bench_smoke_on_a_tiny_horizon(cache):
     res = run_bench(PAPER_STUDY, quick=True, duration=0.05, horizons=(0.05,),
                     sections=("numpy", "scipy", "gradient", "tuning", "horizon"))
     for key in ("calibration", "calibration_end", "simulation", "simulation_vm", "numpy_rk4", "scipy_rk45",
-                "gradient", "gradient_vm", "tuning", "tuning_search", "horizon", "machine", "versions", "jit"):
+                "gradient", "gradient_vm", "tuning", "tuning_search", "tuning_overhead", "horizon", "machine", "versions",
+                "jit"):
         assert key in res, key
     assert res["machine"]["cpu_count"] >= 1 and res["repeats"] == 1
     assert res["numpy_rk4"]["max_scaled_state_diff_first_2s"] <= 1e-9
@@ -199,6 +200,7 @@ def test_bench_smoke_on_a_tiny_horizon(cache):
     table = format_table(res)
     assert "exact gradient" in table and "numpy RK4" in table and "tuning search loop" in table
     assert res["tuning_search"]["trials"] == 4
+    assert "tuning loop overhead" in table and res["tuning_overhead"]["trials"] == 4
     parser = argparse.ArgumentParser()
     Bench().add_arguments(parser)
     args = parser.parse_args(["--quick", "--json", "out.json"])

@@ -391,12 +391,54 @@ def tuning_search(exp: Experiment, trials: int) -> dict:
             try:
                 study = optuna.create_study(storage=handle.storage, study_name="bench", sampler=make_sampler(spec))
                 t0 = time.perf_counter()
-                global_search(study, cost, space, spec, workers)
+                global_search(study, cost, space, spec, workers, shared=False)  # SQLite: this process alone
                 seconds = time.perf_counter() - t0
             finally:
                 handle.close()
         out[f"workers{workers}_s"] = seconds
         out[f"workers{workers}_trials_per_s"] = trials / seconds
+    return out
+
+
+def tuning_overhead(exp: Experiment, trials: int) -> dict:
+    """Milliseconds per trial the search loop costs besides the simulation, on 1 and on all workers:
+    ``workbench tune``'s loop with a cost that does not simulate
+    (:class:`workbench.bench.optuna_reference.SurrogateCost`) on an in-memory study (the sampler
+    and the loop: what bounds it) and on a SQLite file (+ the storage), and the storage-backed
+    optuna ask/tell loop (:func:`workbench.bench.optuna_reference.storage_ask_tell`, the loop up
+    to issue 15) on a SQLite file.  Same sampler and seed; once each, like ``tuning_search``."""
+    import optuna
+
+    from workbench.bench.optuna_reference import SurrogateCost, storage_ask_tell
+    from workbench.tuning.optimize import global_search, make_sampler
+    from workbench.tuning.space import SearchSpace
+    from workbench.tuning.storage import open_storage
+
+    spec = exp.study.tuning
+    if spec is None:
+        return {"skipped": "the study has no [tuning] section"}
+    spec = dataclasses.replace(spec, trials=trials)
+    space = SearchSpace.build(spec.gains, exp.model.layout, exp.p,
+                              tuple(g.name for g in exp.model.controller.gain_specs))
+    cost = SurrogateCost(exp.p, spec)
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    loops = {"memory": lambda study, w: global_search(study, cost, space, spec, w, shared=False),
+             "sqlite": lambda study, w: global_search(study, cost, space, spec, w, shared=False),
+             "storage_ask_tell": lambda study, w: storage_ask_tell(study, cost, space, spec, w)}
+    out: dict = {"trials": trials, "sampler": spec.sampler, "workers": sorted({1, os.cpu_count() or 1})}
+    for workers in out["workers"]:
+        for label, loop in loops.items():
+            with tempfile.TemporaryDirectory(prefix="workbench-bench-loop-") as folder:
+                handle = open_storage(f"sqlite:///{folder}/optuna.db") if label != "memory" else None
+                try:
+                    study = optuna.create_study(storage=handle.storage if handle else None, study_name="bench",
+                                                sampler=make_sampler(spec))
+                    t0 = time.perf_counter()
+                    loop(study, workers)
+                    out[f"workers{workers}_{label}_ms"] = (time.perf_counter() - t0) / trials * 1e3
+                finally:
+                    if handle is not None:
+                        handle.close()
     return out
 
 

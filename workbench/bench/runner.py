@@ -71,6 +71,8 @@ def run_bench(study_path: Path, repeats: int | None = None, quick: bool = False,
         n = SEARCH_TRIALS[quick] if duration is None else 4
         say(f"tuning search loop, {n} trials on 1 and {os.cpu_count() or 1} workers")
         res["tuning_search"] = m.tuning_search(exp, trials=n)
+        say(f"tuning loop overhead (no simulation), {n} trials on 1 and {os.cpu_count() or 1} workers")
+        res["tuning_overhead"] = m.tuning_overhead(exp, trials=n)
     if want("discretisation"):
         say("discretisation: observed order, grid-mean vs trapezoid metrics")
         res["discretisation"] = m.discretisation(study)
@@ -152,6 +154,18 @@ def format_table(res: dict) -> str:
                      " / ".join(_s(t[f"workers{w}_s"]) for w in workers),
                      " / ".join(f"{t[f'workers{w}_trials_per_s']:.1f}" for w in workers)
                      + f" trials/s with {' / '.join(map(str, workers))} worker(s): optuna + storage + cost"))
+    if "tuning_overhead" in res and "skipped" not in res["tuning_overhead"]:
+        t = res["tuning_overhead"]
+        workers = t["workers"]
+
+        def per_worker(loop: str) -> str:
+            return " / ".join(f"{t[f'workers{w}_{loop}_ms']:.1f}" for w in workers)
+
+        rows.append((f"tuning loop overhead, {t['trials']} trials ({t['sampler']}, no simulation)",
+                     f"{per_worker('sqlite')} ms",
+                     f"per trial with {' / '.join(map(str, workers))} worker(s), SQLite; in memory (sampler + loop) "
+                     f"{per_worker('memory')} ms; storage-backed ask/tell (the loop up to issue 15) "
+                     f"{per_worker('storage_ask_tell')} ms"))
     if "discretisation" in res:
         d = res["discretisation"]
         g, t = d["grid"], d["trapezoid"]
