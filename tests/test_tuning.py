@@ -188,3 +188,55 @@ def test_multi_objective_nsga2_gives_a_pareto_front(tmp_path):
     for a in front:  # no member of the front dominates another
         assert not any(b.values[0] <= a.values[0] and b.values[1] <= a.values[1] and b.values != a.values for b in front)
     assert (out / "pareto.png").is_file()
+
+
+def test_same_seed_gives_the_same_trials_in_memory_and_journaled_to_sqlite(tmp_path):
+    text = STUDY.replace("refine_iterations = 3", "refine_iterations = 0").replace("trials = 8", "trials = 5")
+    runs = []
+    for storage in (None, f"sqlite:///{tmp_path / 'o.db'}"):
+        study, _, space, cost, ostudy = _setup(text, storage)
+        tune(ostudy, cost, space, study.tuning, workers=2, shared=False)
+        runs.append([(t.number, t.params, t.value, t.state, t.user_attrs[STAGE]) for t in ostudy.get_trials()])
+    assert runs[0] == runs[1] and len(runs[0]) == 5
+
+
+def test_the_search_reads_the_trials_other_workers_tell_and_never_twice_its_own():
+    from workbench.tuning.optimize import WORKER, SearchMirror
+
+    _study, _exp, space, _cost, ostudy = _setup()
+    dists = space.distributions()
+    params = {k: (d.low + d.high) / 2 for k, d in dists.items()}
+    foreign = optuna.trial.create_trial(params=params, distributions=dists, value=1.0, user_attrs={STAGE: "search"})
+    ostudy.add_trial(foreign)  # told by another worker before this one starts
+    mirror = SearchMirror(ostudy, shared=True)
+    assert len(mirror.memory.trials) == 1 and mirror.search_count == 1 and mirror.best.value == 1.0
+    trial = mirror.ask(dists)
+    mirror.memory.tell(trial, 0.5)
+    mirror.journal(trial)  # in the storage now, with the worker's token
+    ostudy.add_trial(optuna.trial.create_trial(params=params, distributions=dists, value=2.0,
+                                               user_attrs={STAGE: "search"}))  # another worker, meanwhile
+    mirror.sync()
+    assert [t.value for t in mirror.memory.trials] == [1.0, 0.5, 2.0]  # the own trial once, the new foreign one
+    assert mirror.search_count == 3 and mirror.best.value == 0.5 and mirror.worst_feasible is None
+    stored = ostudy.get_trials()
+    assert [t.value for t in stored] == [1.0, 0.5, 2.0] and stored[1].user_attrs[WORKER] == mirror.token
+    assert all(t.state == TrialState.COMPLETE for t in stored)
+    alone = SearchMirror(ostudy, shared=False)
+    ostudy.add_trial(foreign)
+    alone.sync()  # a storage this process alone writes: nothing to read back
+    assert len(alone.memory.trials) == 3
+
+
+def test_no_search_trial_is_left_running_in_the_storage(tmp_path):
+    storage = f"sqlite:///{tmp_path / 'o.db'}"
+    text = STUDY.replace("trials = 8", "trials = 4").replace("refine_iterations = 3", "refine_iterations = 0")
+    study, _exp, space, cost, ostudy = _setup(text, storage)
+    seen = []
+
+    def progress(done, total, note):  # every told trial is in the storage when it is reported
+        seen.append((done, len(optuna.load_study(study_name="t", storage=storage).get_trials())))
+
+    from workbench.tuning.optimize import global_search
+    global_search(ostudy, cost, space, study.tuning, workers=2, progress=progress, shared=False)
+    assert seen and all(stored >= done for done, stored in seen)
+    assert all(t.state.is_finished() for t in ostudy.get_trials()) and len(ostudy.get_trials()) == 4
