@@ -118,19 +118,20 @@ class TuneOutcome:
         return out
 
 
-WORKER = "worker"  # user attribute: the search process that evaluated and journaled the trial
+WORKER = "worker"  # user attribute on a shared storage: the search process that evaluated and wrote the trial
 
 
 class SearchMirror:
     """The sampler's study in memory, every told trial journaled to the storage study in one transaction.
 
-    Asked on a storage study, a trial costs ~56 commits and ~26 reads (one per parameter, user
-    attribute and constraint, and the sampler re-reading the running trial; measured with
-    ``workbench bench``).  Here the sampler asks and is told on an in-memory copy of the
-    study, and the finished trial (parameters, values, attributes, constraints, the sampler's
-    system attributes) is written with one ``Study.add_trial``: one transaction.  A trial is in
-    the storage as soon as it is told, so a SIGKILL loses none that was told; a trial in
-    flight is not in the storage at all (nothing is left RUNNING, no heartbeat is needed).
+    Asked on a storage study, a trial costs ~56 writes and ~26 reads (one write per parameter,
+    user attribute and constraint, and reads of the running trial by the sampler and by
+    ``set_constraint``: profiled for issue 15; ``workbench bench``, "tuning loop overhead").
+    Here the sampler asks and is told on an in-memory copy of the study, and the finished
+    trial (parameters, values, attributes, constraints, the sampler's system attributes) is
+    written with one ``Study.add_trial``: one transaction.  A trial is in the storage as soon
+    as it is told, so a SIGKILL loses none that was told; a trial in flight is not in the
+    storage at all (nothing is left RUNNING, no heartbeat is needed).
     On a storage other processes share (``shared``), the trials other workers write are read
     once per batch (:meth:`sync`) and added to the copy, so the sampler of every worker sees
     every finished trial; the in-flight trials of other workers are not seen (optuna's
@@ -172,10 +173,11 @@ class SearchMirror:
                 self._count(t)
 
     def ask(self, distributions: dict[str, optuna.distributions.BaseDistribution]) -> optuna.Trial:
-        """A trial of the in-memory study, marked as a search trial of this worker."""
+        """A trial of the in-memory study, marked as a search trial (of this worker, on a shared storage)."""
         trial = self.memory.ask(distributions)
         trial.set_user_attr(STAGE, "search")
-        trial.set_user_attr(WORKER, self.token)
+        if self.shared:  # how :meth:`sync` tells its own trials from the other workers'
+            trial.set_user_attr(WORKER, self.token)
         return trial
 
     def journal(self, trial: optuna.Trial) -> None:
@@ -194,10 +196,6 @@ class SearchMirror:
         if t.user_attrs.get(FEASIBLE, False):
             cost = trial_cost(t)
             self.worst_feasible = cost if self.worst_feasible is None else max(cost, self.worst_feasible)
-
-
-def _search_trials(study: optuna.Study) -> list[optuna.trial.FrozenTrial]:
-    return [t for t in study.get_trials(deepcopy=False, states=FINISHED) if t.user_attrs.get(STAGE) != "refine"]
 
 
 def _best(study: optuna.Study) -> optuna.trial.FrozenTrial | None:
