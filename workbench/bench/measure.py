@@ -367,7 +367,9 @@ def tuning_throughput(exp: Experiment, trials: int, repeats: int, seed: int = 0)
 def tuning_search(exp: Experiment, trials: int) -> dict:
     """The real search loop of ``workbench tune`` (optuna's sampler, ask/tell, a SQLite file, the
     batched cost) for ``trials`` trials on 1 and on all workers; once each (the sampler's cost per
-    trial grows with the trials already told, so the count matters more than a median)."""
+    trial grows with the trials already told, so the count matters more than a median).  Also the
+    CPU time of the loop's own thread per trial: the sampler and the storage, without the cost,
+    which runs in another thread (a number a busy host changes less than the wall time)."""
     import optuna
 
     from workbench.tuning.objective import CostModel
@@ -390,13 +392,14 @@ def tuning_search(exp: Experiment, trials: int) -> dict:
             handle = open_storage(f"sqlite:///{folder}/optuna.db")
             try:
                 study = optuna.create_study(storage=handle.storage, study_name="bench", sampler=make_sampler(spec))
-                t0 = time.perf_counter()
+                t0, cpu0 = time.perf_counter(), time.thread_time()
                 global_search(study, cost, space, spec, workers, shared=False)  # SQLite: this process alone
-                seconds = time.perf_counter() - t0
+                seconds, cpu = time.perf_counter() - t0, time.thread_time() - cpu0
             finally:
                 handle.close()
         out[f"workers{workers}_s"] = seconds
         out[f"workers{workers}_trials_per_s"] = trials / seconds
+        out[f"workers{workers}_loop_cpu_ms"] = cpu / trials * 1e3  # this thread: sampler + storage, not the cost
     return out
 
 

@@ -153,7 +153,9 @@ def format_table(res: dict) -> str:
         rows.append((f"tuning search loop, {t['trials']} trials ({t['sampler']}, {t['storage']})",
                      " / ".join(_s(t[f"workers{w}_s"]) for w in workers),
                      " / ".join(f"{t[f'workers{w}_trials_per_s']:.1f}" for w in workers)
-                     + f" trials/s with {' / '.join(map(str, workers))} worker(s): optuna + storage + cost"))
+                     + f" trials/s with {' / '.join(map(str, workers))} worker(s): optuna + storage + cost; the loop's "
+                     "own thread (sampler + storage) "
+                     + " / ".join(f"{t[f'workers{w}_loop_cpu_ms']:.1f}" for w in workers) + " ms CPU per trial"))
     if "tuning_overhead" in res and "skipped" not in res["tuning_overhead"]:
         t = res["tuning_overhead"]
         workers = t["workers"]
