@@ -16,11 +16,11 @@ from optuna.trial import TrialState
 from workbench.analysis.requirements import requirements
 from workbench.study.build import build_experiment
 from workbench.study.schema import parse_study
+from workbench.study.tuning_spec import Constraint, TuningSpecError, parse_tuning
 from workbench.tuning.constraints import COST, FEASIBLE, penalised
 from workbench.tuning.objective import CostModel, Evaluation
 from workbench.tuning.optimize import make_sampler, tune
 from workbench.tuning.space import SearchSpace
-from workbench.tuning.spec import Constraint, TuningSpecError, parse_tuning
 
 STUDY = """
 name = "constrained"

@@ -24,9 +24,9 @@ from workbench.analysis.sensitivity import (
     reported_slots,
 )
 from workbench.analysis.sensitivity_audit import FLOOR_TOLERANCE, SECANTS_AGREE, central_secants, relative
-from workbench.analysis.sensitivity_spec import SensitivitySpecError, parse_sensitivity
 from workbench.study.build import build_experiment
 from workbench.study.schema import load_study
+from workbench.study.sensitivity_spec import SensitivitySpecError, parse_sensitivity
 from workbench.tuning.objective import CostModel
 from workbench.tuning.refine import SurrogateCost, params_of, refine_from
 from workbench.tuning.space import SearchSpace

@@ -14,10 +14,10 @@ from optuna.trial import TrialState
 
 from workbench.study.build import build_experiment
 from workbench.study.schema import StudyError, parse_study
+from workbench.study.tuning_spec import TuningSpecError, parse_tuning
 from workbench.tuning.objective import CostModel
 from workbench.tuning.optimize import STAGE, tune
 from workbench.tuning.space import SearchSpace
-from workbench.tuning.spec import TuningSpecError, parse_tuning
 
 STUDY = """
 name = "tune-test"

@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from workbench.analysis.run import RunResult, run_experiment
-from workbench.control.registry import controller_class
+from workbench.control.registry import class_gain_specs, controller_class
 from workbench.errors import DivergenceError
 from workbench.model.parameters import AXES
 from workbench.resources import resolve_study, study_names
@@ -256,12 +256,12 @@ def _merge_gains(spec: schema.Study, gains: Gains, role: str) -> schema.Study:
         values = list(current) if isinstance(current, (list, tuple)) else [current] * len(AXES)
         values[AXES.index(axis)] = value
         merged[base] = values
-    return dataclasses.replace(spec, **{role: dataclasses.replace(section, gains=MappingProxyType(merged))})
+    return spec.with_role(role, dataclasses.replace(section, gains=MappingProxyType(merged)))
 
 
 def _default(kind: str, name: str, source: str, role: str) -> Any:
     try:
-        specs = {s.name: s for s in controller_class(kind).gain_specs}
+        specs = {s.name: s for s in class_gain_specs(controller_class(kind))}
     except KeyError:
         raise schema.StudyError(source, f"{role}.kind", f"unknown controller {kind!r}") from None
     if name not in specs:

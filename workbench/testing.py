@@ -28,17 +28,21 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from functools import partial
+from typing import TypeVar
 
 import casadi as ca
 import numpy as np
 
 from workbench.control.base import ESTIMATE, SLIDING, ControlContext, Controller
-from workbench.model.closed_loop import ClosedLoop, Scenario
-from workbench.model.parameters import AXES, Condition, ParameterError, ParameterLayout, ParamSpec
+from workbench.loop.closed_loop import ClosedLoop, Scenario
+from workbench.model.parameters import AXES, Condition, ParameterError, ParameterLayout, ParamSpec, Value, axis_value
 from workbench.model.plant import DISTURBANCE_NAMES, PLANT_SPECS, STATE_NAMES, TRACKED, PlantParams, PlantState
 from workbench.simulation.rk4 import rk4_step
+
+T = TypeVar("T")
 
 REPORT_SIGNALS: tuple[str, ...] = (ESTIMATE, SLIDING)
 CHANNELS = len(TRACKED)
@@ -117,13 +121,13 @@ def check_controller(cls: type[Controller]) -> ContractReport:
     _guard(findings, "finite at t = 0", lambda: _finite_at_zero(ctrl, layout))
     _guard(findings, "gradient", lambda: _gradient(ctrl, layout))
     for spec in layout.specs[: len(ctrl.gain_specs)]:
-        _guard(findings, f"interval {spec.name}", lambda s=spec: _interval_enforced(layout, s))
+        _guard(findings, f"interval {spec.name}", partial(_interval_enforced, layout, spec))
     for cond in layout.conditions:
-        _guard(findings, f"condition {cond.rule}", lambda c=cond: _condition_enforced(layout, c))
+        _guard(findings, f"condition {cond.rule}", partial(_condition_enforced, layout, cond))
     return ContractReport(kind, tuple(findings))
 
 
-def _guard(findings: list[Finding], name: str, check: Callable[[], tuple[object, str]]) -> object | None:
+def _guard(findings: list[Finding], name: str, check: Callable[[], tuple[T, str]]) -> T | None:
     """Record ``check``'s outcome; a failure is its exception's message, in one line."""
     try:
         value, detail = check()
@@ -148,7 +152,7 @@ def _declarations(cls: type[Controller]) -> tuple[tuple[Controller, ParameterLay
             raise TypeError(f"gain_specs holds a {type(s).__name__}, not a ParamSpec")
         if not (s.unit and s.source and s.description):
             raise ValueError(f"gain {s.name}: unit, description and source must be given")
-        if s.per_axis != isinstance(s.default, tuple) or (s.per_axis and len(s.default) != len(AXES)):
+        if s.per_axis != isinstance(s.default, tuple) or (isinstance(s.default, tuple) and len(s.default) != len(AXES)):
             raise ValueError(f"gain {s.name}: a per-axis default is a tuple (phi, theta, psi), a scalar's a number; "
                              f"got {s.default!r}")
     plant = {s.name for s in PLANT_SPECS}
@@ -187,7 +191,7 @@ def _context(layout: ParameterLayout, nxc: int) -> tuple[ControlContext, ca.SX, 
     return ctx, t, x, p
 
 
-def _law_shapes(ctrl: Controller, layout: ParameterLayout) -> tuple[dict[str, tuple[int, int]], str]:
+def _law_shapes(ctrl: Controller, layout: ParameterLayout) -> tuple[dict[str, tuple[int, ...]], str]:
     nxc = len(ctrl.state_names)
     ctx, _, x, _ = _context(layout, nxc)
     law = ctrl.law(ctx, x[len(STATE_NAMES):])
@@ -202,8 +206,8 @@ def _law_shapes(ctrl: Controller, layout: ParameterLayout) -> tuple[dict[str, tu
     return shapes, f"u 4 x 1, {nxc} state derivatives, signals {', '.join(shapes)}"
 
 
-def _signals(shapes: object) -> tuple[None, str]:
-    missing = [s for s in REPORT_SIGNALS if s not in shapes]  # type: ignore[operator]
+def _signals(shapes: Mapping[str, tuple[int, ...]]) -> tuple[bool, str]:
+    missing = [s for s in REPORT_SIGNALS if s not in shapes]
     if missing:
         raise ValueError(f"missing signal(s) the reports need: {', '.join(missing)} "
                          f"({ESTIMATE}: disturbance estimate, {SLIDING}: sliding surface)")
@@ -241,7 +245,7 @@ def _gradient(ctrl: Controller, layout: ParameterLayout) -> tuple[None, str]:
     x = ca.MX(model.initial_state(GRADIENT_START))
     err = [model.signal_names.index(f"err_{c}") for c in TRACKED]
     u = [model.signal_names.index(n) for n in ("uF", "u1", "u2", "u3")]
-    cost = 0
+    cost = ca.MX(0)
     for k in range(GRADIENT_STEPS):
         y = model.outputs(k * GRADIENT_DT, x, p, w)
         cost += ca.sumsqr(y[err]) + ca.sumsqr(y[u]) * GRADIENT_DT
@@ -290,25 +294,28 @@ def _interval_enforced(layout: ParameterLayout, spec: ParamSpec) -> tuple[None, 
     return None, f"{iv.describe(spec.name)} refused outside ({', '.join(f'{v:g}' for v in outside)})"
 
 
+def _slots(v: Value) -> tuple[float, ...]:
+    return v if isinstance(v, tuple) else (v,)
+
+
 def _condition_enforced(layout: ParameterLayout, cond: Condition) -> tuple[None, str]:
     defaults = layout.defaults()
     specs = [layout.spec(n) for n in cond.names]
 
-    def axis_values(values: dict[str, object], axis: int) -> list[float]:
-        return [v[axis] if isinstance(v, tuple) else v for v in (values[n] for n in cond.names)]  # type: ignore[index]
+    def axis_values(values: Mapping[str, Value], axis: int) -> list[float]:
+        return [axis_value(values[n], axis) for n in cond.names]
 
     for factors in itertools.product(VIOLATION_FACTORS, repeat=len(cond.names)):
-        trial = dict(defaults)
+        trial: dict[str, Value] = dict(defaults)
         for s, k in zip(specs, factors):
             d = defaults[s.name]
-            trial[s.name] = tuple(k * x for x in d) if isinstance(d, tuple) else k * d  # type: ignore[union-attr,operator]
-        if not all(s.interval.contains(v) for s in specs
-                   for v in (trial[s.name] if isinstance(trial[s.name], tuple) else (trial[s.name],))):  # type: ignore[arg-type]
+            trial[s.name] = (k * d[0], k * d[1], k * d[2]) if isinstance(d, tuple) else k * d
+        if not all(s.interval.contains(v) for s in specs for v in _slots(trial[s.name])):
             continue
         if all(cond.predicate(*axis_values(trial, a)) for a in range(len(AXES) if cond.per_axis else 1)):
             continue
         try:
-            layout.vector({s.name: trial[s.name] for s in specs})  # type: ignore[misc]
+            layout.vector({s.name: trial[s.name] for s in specs})
         except ParameterError as exc:
             return None, f"refused: {_one_line(exc, cond.rule)}"
         raise ValueError(f"{', '.join(f'{s.name} = {trial[s.name]}' for s in specs)} breaks {cond.rule} but was accepted")

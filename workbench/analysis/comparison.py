@@ -2,15 +2,36 @@
 
 from __future__ import annotations
 
-from workbench.analysis.paper import TABLE1
+from collections.abc import Mapping
+
 from workbench.analysis.run import RunResult, run_study
 from workbench.control.registry import Labels
+from workbench.model.plant import TRACKED
 from workbench.provenance import provenance
-from workbench.reports.tables import ratios
+from workbench.study.paper import TABLE1
 from workbench.study.schema import Study
+
+# metric -> channel -> value
+Metrics = Mapping[str, Mapping[str, float]]
 
 # kind -> display label, read from each controller class (its ``label``) when looked up
 LABELS = Labels()
+
+
+def ratios(ours: Mapping[str, Metrics], paper: Mapping[str, Metrics]) -> dict[str, dict[str, dict[str, float]]]:
+    """ours / paper per scheme, metric and channel (schemes present in both).
+
+    Example::
+
+        >>> one = {"mae": dict.fromkeys(TRACKED, 2.0), "rmse": dict.fromkeys(TRACKED, 4.0)}
+        >>> two = {"mae": dict.fromkeys(TRACKED, 1.0), "rmse": dict.fromkeys(TRACKED, 2.0)}
+        >>> ratios({"a": one}, {"a": two})["a"]["rmse"]["z"]
+        2.0
+    """
+    return {
+        kind: {m: {c: ours[kind][m][c] / paper[kind][m][c] for c in TRACKED} for m in ("mae", "rmse")}
+        for kind in ours if kind in paper
+    }
 
 
 def compare(study: Study) -> dict[str, RunResult]:

@@ -23,6 +23,7 @@ import math
 import statistics
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -30,7 +31,7 @@ import numpy as np
 from workbench.analysis.metrics import metrics_from_errors, tracking_errors
 from workbench.analysis.run import RunResult
 from workbench.control.registry import controller_class
-from workbench.model.closed_loop import ClosedLoop, Scenario
+from workbench.loop.closed_loop import ClosedLoop, Scenario
 from workbench.simulation.rk4 import rk4_step
 from workbench.study.build import Experiment, build_experiment, scenario_from_study
 from workbench.study.schema import SimulationSpec, Study
@@ -202,7 +203,7 @@ def estimate_montecarlo(study: Study, role: str, seed: int, seeds: Sequence[int]
 
     chosen = np.asarray(list(seeds)[:REPRESENTATIVE_RUNS], dtype=np.uint64)
     dt = study.simulation.dt
-    per_level = []
+    per_level: list[list[dict[str, float] | None]] = []
     for n in REFINEMENTS:
         exp = build_experiment(at_dt(study, dt / n), role, montecarlo=True)
         res = run_montecarlo(exp, chosen.size, seed, threads=threads, only_seeds=chosen)
@@ -210,7 +211,7 @@ def estimate_montecarlo(study: Study, role: str, seed: int, seeds: Sequence[int]
     ok = [k for k in range(chosen.size) if all(level[k] is not None for level in per_level)]
     if not ok:
         raise ValueError("no representative run finished at every step size")
-    runs = [estimate_from_values(dt, [level[k] for level in per_level]) for k in ok]
+    runs = [estimate_from_values(dt, [v for level in per_level if (v := level[k]) is not None]) for k in ok]
     worst = max(range(len(runs)), key=lambda i: sum(runs[i].error.values()))
     keys = runs[0].fits
     fits = {key: max((r.fits[key] for r in runs), key=lambda f: f.error) for key in keys}
@@ -334,7 +335,7 @@ def frozen_sign_loop(study: Study, dt: float, role: str = "controller") -> Froze
     recorded: list[ca.SX] = []
     real_sign = ca.sign
 
-    def held(a: object) -> object:
+    def held(a: Any) -> Any:
         if not isinstance(a, ca.SX) or a.is_symbolic():  # numbers; a helper's own symbols (nts_slope's AD)
             return real_sign(a)
         start = sum(r.numel() for r in recorded)
@@ -346,7 +347,7 @@ def frozen_sign_loop(study: Study, dt: float, role: str = "controller") -> Froze
     n_w = base.w.numel()
     scenario = Scenario(t=base.t, reference=base.reference, disturbance=base.disturbance,
                         w=ca.vertcat(base.w, sigma), w_names=base.w_names + tuple(f"sigma{i}" for i in range(MAX_SIGNS)))
-    ca.sign = held
+    ca.sign = held  # type: ignore[assignment]  # swapped for the build only, restored below
     try:
         model = ClosedLoop(controller_class(study.role(role).kind)(), scenario)
     finally:

@@ -8,27 +8,40 @@ differentiable through the whole simulation.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import cast, overload
 
 import casadi as ca
 import numpy as np
 
-from workbench.model.closed_loop import channel_names
-from workbench.model.plant import TRACKED
+from workbench.loop.closed_loop import channel_names
+from workbench.model.plant import CONTROL_OF, TRACKED
 from workbench.simulation.rk4 import Simulation
 
 METRICS: tuple[str, ...] = ("rmse", "mae", "effort", "chatter")
 METRIC_UNITS: dict[str, str] = {"rmse": "m | deg", "mae": "m | deg", "effort": "N | N·m", "chatter": "N/s | N·m/s"}
-CONTROL_OF: dict[str, str] = {"z": "uF", "phi": "u1", "theta": "u2", "psi": "u3"}
 # Table 1 reports z in m and the angles in degrees.
 DISPLAY_SCALE: dict[str, float] = {"z": 1.0, "phi": 180 / np.pi, "theta": 180 / np.pi, "psi": 180 / np.pi}
 DISPLAY_UNIT: dict[str, str] = {"z": "m", "phi": "deg", "theta": "deg", "psi": "deg"}
 
 
-def tracking_errors(signal_names: tuple[str, ...], Y: ca.MX | ca.DM) -> ca.MX | ca.DM:
-    """Rows err_z, err_phi, ... of ``Y`` in display units (4 x N+1)."""
+@overload
+def tracking_errors(signal_names: tuple[str, ...], Y: ca.MX) -> ca.MX: ...
+@overload
+def tracking_errors(signal_names: tuple[str, ...], Y: ca.DM | np.ndarray) -> ca.DM: ...
+def tracking_errors(signal_names: tuple[str, ...], Y: ca.MX | ca.DM | np.ndarray) -> ca.MX | ca.DM:
+    """Rows err_z, err_phi, ... of ``Y`` in display units (4 x N+1): symbolic for MX, a DM for numbers.
+
+    Example::
+
+        >>> import numpy as np
+        >>> names = ("err_z", "err_phi", "err_theta", "err_psi")
+        >>> np.asarray(tracking_errors(names, np.ones((4, 2))))[:, 0].round(2).tolist()
+        [1.0, 57.3, 57.3, 57.3]
+    """
     rows = [signal_names.index(n) for n in channel_names("err")]
     scale = ca.DM([DISPLAY_SCALE[c] for c in TRACKED])
-    return ca.diag(scale) @ Y[rows, :]
+    # DM @ ndarray is a DM at run time (casadi converts the array); numpy's stubs cannot say so
+    return cast("ca.MX | ca.DM", ca.diag(scale) @ Y[rows, :])
 
 
 @dataclass(frozen=True)

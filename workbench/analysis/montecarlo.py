@@ -22,7 +22,7 @@ import numpy as np
 from workbench.analysis.metrics import DISPLAY_SCALE, metrics_from_errors
 from workbench.analysis.requirements import of_run, rows_of, summary, values
 from workbench.errors import InputError
-from workbench.model.closed_loop import channel_names
+from workbench.loop.closed_loop import channel_names
 from workbench.model.plant import TRACKED
 from workbench.simulation.batch import Batch, Progress, default_threads
 from workbench.simulation.domain import TILT_LIMIT

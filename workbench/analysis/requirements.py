@@ -53,29 +53,24 @@ from typing import TYPE_CHECKING
 import casadi as ca
 import numpy as np
 
-from workbench.analysis.metrics import CONTROL_OF, DISPLAY_SCALE
+from workbench.analysis.metrics import DISPLAY_SCALE
 from workbench.model.actuators import PITCH_SIGNS, ROLL_SIGNS, ROTOR_CMD_NAMES, ROTOR_NAMES, YAW_SIGNS
+from workbench.model.parameters import scalar
 from workbench.model.plant import TRACKED
+from workbench.simulation.result import Trajectory
+from workbench.study.requirement_names import INPUTS, NAMES, RequirementSettings  # the vocabulary: below the study
+
+# Named rows of one run: a mapping, or a simulated Trajectory (addressable by name, not a Mapping).
+Signals = Mapping[str, np.ndarray] | Trajectory
 
 if TYPE_CHECKING:
     from workbench.study.build import Experiment
     from workbench.study.schema import Study
 
-INPUTS: tuple[str, ...] = tuple(CONTROL_OF[c] for c in TRACKED)  # uF, u1, u2, u3
 ROTORS: tuple[str, ...] = ROTOR_NAMES
 ROTOR_COMMANDS: tuple[str, ...] = ROTOR_CMD_NAMES
 # rows of the "+" mixer of eq. (1) in the units of (uF, u1, u2, u3): F = ΣT, u1 = T2 − T4, ...
 MIXER_SIGNS: tuple[tuple[int, ...], ...] = ((1, 1, 1, 1), ROLL_SIGNS, PITCH_SIGNS, YAW_SIGNS)
-CHANNEL_FAMILIES: tuple[str, ...] = ("overshoot", "rise_time", "settling_time", "steady_state_error",
-                                     "peak_error_after", "eso_error_rms")
-INPUT_FAMILIES: tuple[str, ...] = ("peak", "min", "rms", "tv", "saturation")
-ROTOR_FAMILIES: tuple[str, ...] = ("peak", "min", "saturation")
-NAMES: tuple[str, ...] = (
-    tuple(f"{f}.{c}" for f in CHANNEL_FAMILIES for c in TRACKED)
-    + tuple(f"{f}.{u}" for f in INPUT_FAMILIES for u in INPUTS)
-    + tuple(f"{f}.rotor" for f in ROTOR_FAMILIES)
-    + ("peak_tilt",)
-)
 # Families whose value is best large: their Monte Carlo "worst" is the minimum.
 LOWER_IS_WORSE: tuple[str, ...] = ("min",)
 _CHANNEL_UNIT = {"z": "m", "phi": "deg", "theta": "deg", "psi": "deg"}
@@ -109,20 +104,6 @@ def unit(name: str) -> str:
     if fam == "peak_tilt":
         return "deg"
     return _INPUT_UNIT[ch]
-
-
-@dataclass(frozen=True)
-class RequirementSettings:
-    """The declared numbers the definitions use (module docstring)."""
-
-    band: float = 0.02  # settling band, fraction of |e0|
-    tail: float = 0.1  # steady-state window, fraction of the run
-    after: float | None = None  # s; None: the last third of the run
-    saturation_tol: float = 1e-9  # relative |applied - commanded| counted as saturated
-    rotor_limits: tuple[float, float] | None = None  # (T_min, T_max), N
-
-    def after_time(self, duration: float) -> float:
-        return duration * (2 / 3) if self.after is None else self.after
 
 
 @dataclass(frozen=True)
@@ -186,7 +167,7 @@ def channel_requirements(t: np.ndarray, e: np.ndarray, ref: np.ndarray | None, o
         out["overshoot"] = Requirement(max(0.0, float(np.max(-e * np.sign(e0)))) / abs(e0))
         q = 1.0 - e / e0
         lo, hi = _first_crossing(t, q, RISE_FROM), _first_crossing(t, q, RISE_TO)
-        out["rise_time"] = (Requirement(None, f"never reached {RISE_TO:.0%} of the step") if hi is None
+        out["rise_time"] = (Requirement(None, f"never reached {RISE_TO:.0%} of the step") if hi is None or lo is None
                             else Requirement(hi - lo))
     else:
         out["overshoot"] = out["rise_time"] = Requirement(None, why)
@@ -216,7 +197,7 @@ def input_requirements(t: np.ndarray, u: np.ndarray, hover: float, commanded: np
     return out
 
 
-def _clipped_input_saturation(signals: Mapping[str, np.ndarray], rotor_commands: np.ndarray,
+def _clipped_input_saturation(signals: Signals, rotor_commands: np.ndarray,
                               settings: RequirementSettings) -> dict[str, Requirement]:
     """``saturation.u`` with declared rotor limits: the fraction of time at which clipping the rotor
     commands to ``[T_min, T_max]`` changes input ``u`` (the mixer's rows of eq. (1), in the units of u).
@@ -261,7 +242,7 @@ def peak_tilt(phi: np.ndarray, theta: np.ndarray) -> float:
     return float(np.max(np.arccos(np.clip(np.cos(phi) * np.cos(theta), -1.0, 1.0)))) * DEG_PER_RAD
 
 
-def requirements(t: np.ndarray, signals: Mapping[str, np.ndarray], hover_thrust: float,
+def requirements(t: np.ndarray, signals: Signals, hover_thrust: float,
                  settings: RequirementSettings = RequirementSettings()) -> dict[str, Requirement]:
     """Every requirement whose signals are in ``signals`` (a :class:`Trajectory` works), in :data:`NAMES` order.
 
@@ -300,8 +281,8 @@ def requirements(t: np.ndarray, signals: Mapping[str, np.ndarray], hover_thrust:
     return {n: out[n] for n in NAMES if n in out}
 
 
-def _names(signals: Mapping[str, np.ndarray]) -> tuple[str, ...]:
-    return tuple(signals.names) if hasattr(signals, "names") else tuple(signals)
+def _names(signals: Signals) -> tuple[str, ...]:
+    return tuple(signals.names) if isinstance(signals, Trajectory) else tuple(signals)
 
 
 def values(reqs: Mapping[str, Requirement]) -> dict[str, float | None]:
@@ -405,13 +386,13 @@ def with_rotor_limits(settings: RequirementSettings, exp: Experiment) -> Require
     if "T_min" not in names or "T_max" not in names:
         return settings
     v = exp.model.layout.values(exp.p)
-    return dataclasses.replace(settings, rotor_limits=(float(v["T_min"]), float(v["T_max"])))
+    return dataclasses.replace(settings, rotor_limits=(scalar(v["T_min"]), scalar(v["T_max"])))
 
 
 def hover_thrust(exp: Experiment) -> float:
     """``m g`` of the experiment's plant (N)."""
     v = exp.model.layout.values(exp.p)
-    return float(v["m"]) * float(v["g"])
+    return scalar(v["m"]) * scalar(v["g"])
 
 
 def rows_of(exp: Experiment) -> tuple[str, ...]:
@@ -420,7 +401,7 @@ def rows_of(exp: Experiment) -> tuple[str, ...]:
     return tuple(r for r in signals_needed(NAMES) if r in known)
 
 
-def of_run(exp: Experiment, t: np.ndarray, signals: Mapping[str, np.ndarray]) -> dict[str, Requirement]:
+def of_run(exp: Experiment, t: np.ndarray, signals: Signals) -> dict[str, Requirement]:
     """The requirements of one run of ``exp`` (its study's settings, its plant's hover thrust)."""
     return requirements(t, signals, hover_thrust(exp), with_rotor_limits(settings_of(exp.study), exp))
 

@@ -87,11 +87,11 @@ import numpy as np
 
 from workbench.analysis.gradients import METRIC_KEYS, MetricGradients
 from workbench.analysis.metrics import DISPLAY_SCALE, METRICS, TrackingMetrics
-from workbench.analysis.sensitivity_spec import EXACT, METHODS, SMOOTHED, SMOOTHING_WIDTHS
-from workbench.model.closed_loop import ClosedLoop
+from workbench.loop.closed_loop import ClosedLoop
 from workbench.model.plant import PLANT_SPECS, TRACKED
 from workbench.simulation.rk4 import Simulation
 from workbench.study.build import Experiment
+from workbench.study.sensitivity_spec import EXACT, METHODS, SMOOTHED, SMOOTHING_WIDTHS
 
 COST = "cost"
 EFFORT = "effort"

@@ -19,6 +19,7 @@ import tempfile
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from functools import partial
 from pathlib import Path
 
 import casadi as ca
@@ -26,7 +27,7 @@ import numpy as np
 
 from workbench.analysis.gradients import METRIC_KEYS, MetricGradients
 from workbench.analysis.metrics import TrackingMetrics, metrics_from_errors, tracking_errors
-from workbench.analysis.montecarlo import run_montecarlo
+from workbench.analysis.montecarlo import MonteCarloResult, run_montecarlo
 from workbench.bench import numpy_reference as ref
 from workbench.model.plant import PLANT_SPECS
 from workbench.simulation import compile as jit
@@ -330,11 +331,11 @@ def gradient(exp: Experiment, repeats: int) -> dict:
 def montecarlo(study: Study, runs: int, repeats: int) -> dict:
     exp = build_experiment(study, montecarlo=True)
     cores = os.cpu_count() or 1
-    out = {"runs": runs, "threads": cores}
+    out: dict[str, float] = {"runs": runs, "threads": cores}
     for label, threads in (("threads1_s", 1), ("threadsN_s", cores)):
-        holder = {}
+        holder: dict[str, MonteCarloResult] = {}
 
-        def run(threads=threads, holder=holder):
+        def run(threads: int = threads, holder: dict[str, MonteCarloResult] = holder) -> None:
             holder["r"] = run_montecarlo(exp, runs, seed=0, threads=threads)
 
         out[label], _ = timed(run, repeats, warmup=False)
@@ -363,7 +364,7 @@ def lanes(study: Study, runs: int, repeats: int) -> dict:
         if use and batch.lane is None:
             return {"skipped": "no lane kernel (no compiler, WORKBENCH_LANES < 2 or a failed build)", **out}
         for threads in sorted({1, cores}):
-            seconds, _ = timed(lambda b=batch, t=threads: b.evaluate(exp.x0, exp.p, W, threads=t), repeats)
+            seconds, _ = timed(partial(batch.evaluate, exp.x0, exp.p, W, threads=threads), repeats)
             out[f"{label}_threads{threads}_runs_per_s"] = runs / seconds
     out["speedup_threads1"] = out["lanes_threads1_runs_per_s"] / out["scalar_threads1_runs_per_s"]
     out[f"speedup_threads{cores}"] = out[f"lanes_threads{cores}_runs_per_s"] / out[f"scalar_threads{cores}_runs_per_s"]
@@ -440,9 +441,9 @@ def tuning_throughput(exp: Experiment, trials: int, repeats: int, seed: int = 0)
     for name in TUNED:
         sl = exp.model.layout.slice(name)
         P[sl, :] *= np.exp(rng.uniform(-0.1, 0.1, size=(sl.stop - sl.start, trials)))
-    out = {"trials": trials}
+    out: dict[str, float] = {"trials": trials}
     for workers in (1, 2):
-        seconds, _ = timed(lambda workers=workers: cost.evaluate(P, threads=workers), repeats, warmup=False)
+        seconds, _ = timed(partial(cost.evaluate, P, threads=workers), repeats, warmup=False)
         out[f"workers{workers}_trials_per_s"] = trials / seconds
     return out
 

@@ -317,6 +317,7 @@ def ntsm_dsc_channel(
     y2 = np.asarray(y2, dtype=float)
     yd = np.asarray(yd, dtype=float)
     yd_dot = np.asarray(yd_dot, dtype=float)
+    drift = np.asarray(drift, dtype=float)
 
     # ESO quantities on the measured states: (15)/(51), (17)/(53), (18)/(54).
     s_meas = y2 + G(y1, zeta, rho)

@@ -22,6 +22,7 @@ from workbench.checks.record import (
     SUMMARY,
     TOLERANCE,
     Check,
+    Evidence,
     decide,
     exact,
     point,
@@ -30,7 +31,8 @@ from workbench.checks.resources import Resources
 from workbench.control.ntsm_dsc import filter_rhs
 from workbench.simulation.rk4 import rk4_step
 
-FilterRhs = Callable[[ca.SX, ca.SX, ca.SX, ca.SX, ca.SX, ca.SX], tuple[ca.SX, ca.SX]]
+# gains and exponent may be numbers (the checks integrate the filter alone at fixed gains) or symbols
+FilterRhs = Callable[[ca.SX, ca.SX, ca.SX, ca.SX | float, ca.SX | float, ca.SX | float], tuple[ca.SX, ca.SX]]
 PRINTED_P_RANGE = (0.0, 1.0)  # (32): 0 < p1 < 1
 # Tracking test of the filter: β = sin t (β̈ ≠ 0); gains (p, λ1, λ2) with λ2 > max|β̈| = 1 (Levant's condition).
 TRACK_CASES: tuple[tuple[float, float, float], ...] = ((0.5, 2.1, 2.2), (0.6, 2.0, 3.0))
@@ -101,7 +103,7 @@ def _late_error(rhs: FilterRhs, p: float, lam_a: float, lam_b: float, dt: float)
 def check_exact_convergence(res: Resources, rhs: FilterRhs = filter_rhs,
                             cases: tuple[tuple[float, float, float], ...] = TRACK_CASES) -> Check:
     """(32): 'β_f converges to β after finite time, |β_f − β| = 0' — for a signal with β̈ ≠ 0."""
-    rows = []
+    rows: list[Evidence] = []
     for p, la, lb in cases:
         e1, e2 = (_late_error(rhs, p, la, lb, dt) for dt in TRACK_STEPS)
         exact_ = e2 < EXACT_BAND and e1 / max(e2, 1e-300) >= SHRINK

@@ -1,6 +1,6 @@
 """Our closed loop, symbolic, for checks along the ODE: ``d/dt y = dy/dx · xdot + dy/dt``.
 
-The model is the package's own :class:`~workbench.model.closed_loop.ClosedLoop`
+The model is the package's own :class:`~workbench.loop.closed_loop.ClosedLoop`
 with a time-varying scenario (references, disturbances and inertia errors all
 non-zero), so the chain rule exercises every term.  States, gains and times are
 sampled at random; samples near the nonsmooth points (e = 0, s = 0, …) are
@@ -16,7 +16,7 @@ import casadi as ca
 import numpy as np
 
 from workbench.control.ntsm_dsc import NtsmDsc
-from workbench.model.closed_loop import ClosedLoop, Scenario
+from workbench.loop.closed_loop import ClosedLoop, Scenario
 from workbench.model.parameters import FILTER_EXPONENT, POSITIVE, UNIT_OPEN, ParamSpec
 from workbench.model.plant import DISTURBANCE_NAMES, STATE_NAMES, TRACKED
 

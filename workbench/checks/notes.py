@@ -31,6 +31,7 @@ from workbench.checks.resources import Resources
 from workbench.checks.theorem1 import q_printed
 from workbench.checks.theorem1_bound import m1_printed
 from workbench.control.primitives import nts_slope, nts_term
+from workbench.model.parameters import scalar
 from workbench.model.plant import PLANT_SPECS, PlantParams, PlantState, angular_acceleration, plant_rhs
 
 PAPER_P1, PAPER_P2 = 0.6, 0.2  # §4.1
@@ -116,7 +117,7 @@ def check_eso_states(res: Resources, lumped: Lumped = lumped_printed, seed: int 
     gen = smp.rng(seed)
     n = 2000
     cols = [gen.uniform(-1.2, 1.2, (12, n)), gen.normal(0, 5, (4, n)), gen.uniform(-0.5, 0.5, (9, n)),
-            np.array([float(s_.default) for s_ in PLANT_SPECS])[:, None] * gen.uniform(0.7, 1.3, (len(names), n)),
+            np.array([scalar(s_.default) for s_ in PLANT_SPECS])[:, None] * gen.uniform(0.7, 1.3, (len(names), n)),
             smp.log_uniform(gen, n, 1e-3, 1)[None, :], smp.log_uniform(gen, n, 1e-3, 1)[None, :]]
     keep = np.all(np.abs(cols[0][[2, 6, 7, 8]]) > 1e-6, axis=0)
     resid, raw = (np.asarray(v)[:, keep] for v in f.map(n)(*cols))

@@ -70,6 +70,10 @@ class Check:
         }
 
 
+# One row of a check's JSON evidence (``results.json``): exact numbers as strings, lists, None, nested rows.
+Evidence = dict[str, Any]
+
+
 def exact(x: float) -> str:
     """A float printed exactly (``repr``), so a counterexample can be re-entered by hand."""
     return repr(float(x))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import fnmatch
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TypedDict
 
 from workbench.checks import (
     bounds,
@@ -109,12 +110,31 @@ NOTES_MAP: tuple[tuple[str, tuple[str, ...]], ...] = (
 )
 
 
+class CheckError(TypedDict):
+    """A check that raised: its id and the one-line message."""
+
+    id: str
+    message: str
+
+
+class RunSummary(TypedDict):
+    """Counts of a run of checks (``results.json``'s ``summary``)."""
+
+    total: int
+    by_verdict: dict[str, int]
+    by_kind: dict[str, int]
+    by_kind_and_verdict: dict[str, dict[str, int]]
+    errors: list[CheckError]
+    self_checks_pass: bool
+    self_checks_pass_strict: bool
+
+
 @dataclass(frozen=True)
 class RunResult:
     checks: tuple[Check, ...]
     errors: tuple[tuple[str, str], ...]  # (id, message) of checks that raised: a bug, counted as a failed self-check
 
-    def summary(self) -> dict[str, object]:
+    def summary(self) -> RunSummary:
         by_kind = {k: {v: sum(1 for c in self.checks if c.kind == k and c.verdict == v) for v in VERDICTS}
                    for k in KINDS}
         return {

@@ -7,6 +7,7 @@ from functools import cached_property
 from pathlib import Path
 
 from workbench.checks.loop import LoopModel
+from workbench.model.parameters import axis_value, scalar
 from workbench.resources import resolve_study
 from workbench.simulation.result import Trajectory
 from workbench.study.build import Experiment, build_experiment
@@ -29,6 +30,14 @@ class PaperRun:
 
     def gain(self, name: str) -> float | tuple[float, float, float]:
         return self.experiment.model.layout.values(self.experiment.p)[name]
+
+    def scalar_gain(self, name: str) -> float:
+        """A scalar entry of the run's ``p``."""
+        return scalar(self.gain(name))
+
+    def axis_gain(self, name: str, i: int) -> float:
+        """Axis ``i`` of a per-axis entry of the run's ``p``."""
+        return axis_value(self.gain(name), i)
 
 
 @dataclass(frozen=True)

@@ -9,6 +9,7 @@ what the paper scenario's simulation shows.
 from __future__ import annotations
 
 from collections.abc import Callable
+from functools import partial
 
 import numpy as np
 from scipy.integrate import quad
@@ -24,6 +25,7 @@ from workbench.checks.record import (
     SUMMARY,
     TOLERANCE,
     Check,
+    Evidence,
     decide,
     exact,
 )
@@ -83,10 +85,18 @@ def _lemma_record(cid: str, eqs: tuple[str, ...], claim: str, exact_t: np.ndarra
     return Check(cid, eqs, claim, "sampling", verdict, "paper", ev, cond)
 
 
+def _lemma1_ratio(u: float, nu: float, p: float) -> float:
+    return float(np.exp((1 - p) * u) / nu)
+
+
+def _lemma2_ratio(u: float, a: float, b: float, p: float) -> float:
+    return float(np.exp((1 - p) * u) / (a * np.exp((1 - p) * u) + b))
+
+
 def check_lemma1(res: Resources, bound: Bound = lemma1_bound, seed: int = 111) -> Check:
     d = _lemma_draw(seed)
     # h(V) = ν1 V^p: V/h = exp((1−p) u)/ν1
-    t = np.array([_time_log(lambda u, nu=nu, p=p: np.exp((1 - p) * u) / nu, v0, p)
+    t = np.array([_time_log(partial(_lemma1_ratio, nu=nu, p=p), v0, p)
                   for nu, p, v0 in zip(d["nu1"], d["p"], d["V0"])])
     return _lemma_record("settling.lemma1", ("3", "4"),
                          "Lemma 1: V̇ ≤ −ν1 V^p, 0 < p < 1, settles within (4) t1 ≤ V0^(1−p)/(ν1(1−p))", t,
@@ -97,7 +107,7 @@ def check_lemma1(res: Resources, bound: Bound = lemma1_bound, seed: int = 111) -
 def check_lemma2(res: Resources, bound: Bound = lemma2_time, seed: int = 112) -> Check:
     d = _lemma_draw(seed)
     # h(V) = ν1 V + ν2 V^p: V/h = w/(ν1 w + ν2), w = exp((1−p) u)
-    t = np.array([_time_log(lambda u, a=a, b=b, p=p: np.exp((1 - p) * u) / (a * np.exp((1 - p) * u) + b), v0, p)
+    t = np.array([_time_log(partial(_lemma2_ratio, a=a, b=b, p=p), v0, p)
                   for a, b, p, v0 in zip(d["nu1"], d["nu2"], d["p"], d["V0"])])
     return _lemma_record("settling.lemma2", ("5", "6"),
                          "Lemma 2: V̇ ≤ −ν1V − ν2V^p settles within (6) t2 ≤ ln((ν1V0^(1−p) + ν2)/ν2)/(ν1(1−p))", t,
@@ -132,8 +142,9 @@ def check_t4(res: Resources, bound: Callable[[float, float, float], float] =
              lambda d0, zeta, rho: abs(np.arctan(d0)) / (2 * zeta * np.sqrt(rho))) -> Check:
     """Lemma 5's t4 for the §4.1 gains: exact time of δ̇ = −G(δ) from δ0 = e(0) of the paper scenario."""
     run = res.paper_run
-    zeta, rho = float(run.gain("zeta")), float(run.gain("rho"))
-    rows, bad = [], []
+    zeta, rho = run.scalar_gain("zeta"), run.scalar_gain("rho")
+    rows: list[Evidence] = []
+    bad: list[Evidence] = []
     for c in ("z", "phi", "theta", "psi"):
         d0 = float(run.trajectory[f"err_{c}"][0])
         t_exact = quad(lambda e: 1 / g_value(e, zeta, rho), 0.0, abs(d0), epsrel=QUAD_RTOL, limit=400)[0]
@@ -156,12 +167,13 @@ def check_t4(res: Resources, bound: Callable[[float, float, float], float] =
 def check_remark2(res: Resources, factor: Callable[[float], float] = lambda c: 2 ** ((c + 1) / 2)) -> Check:
     """(49) with Lemma 1: e reaches 0 on s = 0, β_f = β within V2(0)^((1−c)/2) / (2^((c+1)/2) l (1−c)/2)."""
     run = res.paper_run
-    zeta, rho = float(run.gain("zeta")), float(run.gain("rho"))
+    zeta, rho = run.scalar_gain("zeta"), run.scalar_gain("rho")
     tr = run.trajectory
-    rows, bad = [], []
+    rows: list[Evidence] = []
+    bad: list[Evidence] = []
     for i, c in enumerate(("z", "phi", "theta", "psi")):
-        l_ = float(run.gain("l1")) if i == 0 else float(run.gain("l2")[i - 1])
-        cc = float(run.gain("c1")) if i == 0 else float(run.gain("c2")[i - 1])
+        l_ = run.scalar_gain("l1") if i == 0 else run.axis_gain("l2", i - 1)
+        cc = run.scalar_gain("c1") if i == 0 else run.axis_gain("c2", i - 1)
         e0 = float(tr[f"err_{c}"][0])
         v0, p = 0.5 * e0**2, (cc + 1) / 2
         bound = v0 ** (1 - p) / (factor(cc) * l_ * (1 - p))

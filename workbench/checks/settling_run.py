@@ -12,7 +12,7 @@ import numpy as np
 
 from workbench.checks.bounds import m3_printed, varsigma
 from workbench.checks.observer import ErrorRhs, eso_error_rhs
-from workbench.checks.record import COUNTEREXAMPLE, DOMAIN, SAMPLES, SEED, SUMMARY, TOLERANCE, Check, decide, exact
+from workbench.checks.record import COUNTEREXAMPLE, DOMAIN, SAMPLES, SEED, SUMMARY, TOLERANCE, Check, Evidence, decide, exact
 from workbench.checks.resources import PaperRun, Resources
 from workbench.checks.theorem1 import PAPER
 from workbench.checks.theorem1_bound import m1_printed, t_f1
@@ -40,14 +40,14 @@ def settle_time(t: np.ndarray, inside: np.ndarray) -> float | None:
     return float(t[0]) if out.size == 0 else float(t[out[-1] + 1])
 
 
-def entry(t: np.ndarray, inside: np.ndarray, bound: float) -> tuple[str, dict[str, object]]:
+def entry(t: np.ndarray, inside: np.ndarray, bound: float) -> tuple[str, Evidence]:
     """Does the run enter the set by ``bound`` and stay (the set is invariant in the paper's argument)?
 
     "fails": entered after the bound, never entered although the bound is inside the run, or left the set
     again after entering it; "inconclusive": not entered yet and the bound lies beyond the run; else "holds".
     """
     idx = np.flatnonzero(inside)
-    info: dict[str, object] = {"first_entry_s": None if idx.size == 0 else float(t[idx[0]]),
+    info: Evidence = {"first_entry_s": None if idx.size == 0 else float(t[idx[0]]),
                                "bound_s": exact(bound), "horizon_s": float(t[-1])}
     if idx.size == 0:
         return ("fails" if bound <= t[-1] else "inconclusive"), info
@@ -59,8 +59,8 @@ def entry(t: np.ndarray, inside: np.ndarray, bound: float) -> tuple[str, dict[st
     return "holds", info
 
 
-def _s(t: object) -> str:
-    return "never" if t is None else f"{float(t):.4g} s"  # type: ignore[arg-type]
+def _s(t: str | float | None) -> str:
+    return "never" if t is None else f"{float(t):.4g} s"
 
 
 def combine(parts: list[str]) -> str:
@@ -73,13 +73,12 @@ def q_lambda_min(la: float, lb: float) -> float:
 
 
 def _axis(run: PaperRun, name: str, i: int) -> float:
-    v = run.gain(name)
-    return float(v if isinstance(v, float) else v[i])
+    return run.axis_gain(name, i)
 
 
 def _eso_gains(run: PaperRun, i: int) -> tuple[float, float, float]:
     if i == 0:
-        return float(run.gain("r2")), float(run.gain("L1")), float(run.gain("L2"))
+        return run.scalar_gain("r2"), run.scalar_gain("L1"), run.scalar_gain("L2")
     return _axis(run, "r4", i - 1), _axis(run, "L3", i - 1), _axis(run, "L4", i - 1)
 
 
@@ -124,7 +123,7 @@ def check_eso_bound(res: Resources, bound: Callable[[float, float, float], float
 def check_fig6(res: Resources, claim_s: float = FIG6_CLAIM_S) -> Check:
     """§4.1/Fig. 6: the ESOs estimate the disturbances with a settling time below 10 s."""
     tr = res.paper_run.trajectory
-    rows = []
+    rows: list[Evidence] = []
     for c in CHANNELS:
         err = np.abs(tr[f"obs_err_{c}"])
         rows.append({"channel": c, "settled_s": settle_time(tr.t, err <= FIG6_BAND * err.max()),
@@ -147,7 +146,7 @@ def check_theorem2_bound(res: Resources, m3: Callable[..., np.ndarray] = m3_prin
     tr = run.trajectory
     names = (("l1", "eps", "m1", "n1", "c1"), ("l2", "eps2", "m2", "n2", "c2"))
     for i, c in enumerate(CHANNELS):
-        l_, eps, m_, n_, cc = (float(run.gain(n)) if i == 0 else _axis(run, n, i - 1) for n in names[i > 0])
+        l_, eps, m_, n_, cc = (run.scalar_gain(n) if i == 0 else _axis(run, n, i - 1) for n in names[i > 0])
         a1 = float(np.abs(tr[f"obs_err_{c}"]).max())
         v3 = 0.5 * tr[f"err_{c}"] ** 2 + 0.5 * tr[f"s_{c}"] ** 2 + (tr[f"adaptive_{c}"] - a1) ** 2 / (2 * m_)
         p = (cc + 1) / 2
@@ -220,7 +219,7 @@ def check_eso_simulated(res: Resources, error_rhs: ErrorRhs = eso_error_rhs,
     lam = q_lambda_min(PAPER["L1"], PAPER["L2"])
     radius = 2 * (PAPER["r2"] + PAPER["mu"]) / (THETA1 * lam)
     m1 = float(m1_printed(np.array(PAPER["r2"]), np.array(PAPER["mu"]), np.array(THETA1)))
-    rows = []
+    rows: list[Evidence] = []
     for j in range(k):
         b = float(t_f1(np.array(m1), np.array(lam), np.array(0.5 * norms[j, 0] ** 2)))
         part, info = entry(grid, norms[j] <= radius, b)

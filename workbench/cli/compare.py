@@ -7,13 +7,13 @@ from pathlib import Path
 
 from workbench.analysis.comparison import LABELS, compare, compare_record
 from workbench.analysis.discretisation import DISCRETISATION_HELP, estimate_comparison
-from workbench.analysis.discretisation_spec import wanted
-from workbench.analysis.paper import TABLE1, is_paper_study
 from workbench.analysis.requirements import notes, of_run, values
 from workbench.cli.common import add_gains_argument, load_with_gains
 from workbench.io import atomic_write_json
 from workbench.reports.plots import PAPER_FIGURES, plot
 from workbench.reports.tables import requirements_table, table1_beside_paper
+from workbench.study.discretisation_spec import wanted
+from workbench.study.paper import TABLE1, is_paper_study
 
 
 class Compare:

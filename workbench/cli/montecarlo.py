@@ -7,9 +7,7 @@ import time
 from pathlib import Path
 
 from workbench.analysis.discretisation import DISCRETISATION_HELP, estimate_montecarlo
-from workbench.analysis.discretisation_spec import wanted
 from workbench.analysis.montecarlo import run_montecarlo
-from workbench.analysis.paper import is_paper_study
 from workbench.cli.common import add_gains_argument, load_with_gains
 from workbench.cli.options import add_runs, add_seed, count
 from workbench.cli.options import seed as seed_type
@@ -20,6 +18,8 @@ from workbench.reports.progress import ProgressBar
 from workbench.reports.tables import montecarlo_table, requirements_summary_table
 from workbench.simulation.batch import default_threads
 from workbench.study.build import build_experiment
+from workbench.study.discretisation_spec import wanted
+from workbench.study.paper import is_paper_study
 from workbench.study.schema import Study
 
 

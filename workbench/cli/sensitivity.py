@@ -28,7 +28,6 @@ from workbench.analysis.sensitivity import (
     reported_slots,
     time_series_slots,
 )
-from workbench.analysis.sensitivity_spec import SensitivitySpec
 from workbench.cli.common import add_gains_argument, load_with_gains
 from workbench.cli.options import add_duration, count, with_duration
 from workbench.io import atomic_write_json
@@ -38,6 +37,7 @@ from workbench.reports.sensitivity_plots import sensitivity_figures
 from workbench.simulation.domain import check_domain
 from workbench.study.build import build_experiment
 from workbench.study.schema import Study
+from workbench.study.sensitivity_spec import SensitivitySpec
 
 DEFAULT_TOP = 10
 
@@ -92,7 +92,7 @@ def seed_sources(ms: MetricSensitivities, seeds: tuple[str, ...]) -> tuple[str, 
     out = []
     for s in seeds:
         j = ms.slots.index(s)
-        sources = [ms.verdicts[k][j].source for k in (COST, *COST_KEYS) if ms.verdicts[k][j].ok]
+        sources = [src for k in (COST, *COST_KEYS) if ms.verdicts[k][j].ok and (src := ms.verdicts[k][j].source) is not None]
         out.append(sources[0] if sources else EXACT)
     return tuple(out)
 

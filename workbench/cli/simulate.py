@@ -6,8 +6,6 @@ import argparse
 from pathlib import Path
 
 from workbench.analysis.discretisation import DISCRETISATION_HELP, estimate_study
-from workbench.analysis.discretisation_spec import wanted
-from workbench.analysis.paper import is_paper_study
 from workbench.analysis.requirements import notes, of_run, values
 from workbench.analysis.run import run_study
 from workbench.cli.common import add_gains_argument, load_with_gains
@@ -15,6 +13,8 @@ from workbench.errors import InputError
 from workbench.io import atomic_write_json
 from workbench.provenance import provenance
 from workbench.reports.tables import requirements_table, table1
+from workbench.study.discretisation_spec import wanted
+from workbench.study.paper import is_paper_study
 
 
 class Simulate:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import optuna
@@ -19,6 +20,7 @@ from workbench.reports.document import to_html, to_markdown
 from workbench.reports.progress import ProgressBar
 from workbench.study.build import Experiment, build_experiment
 from workbench.study.schema import Study, StudyError
+from workbench.study.tuning_spec import MAX_REFINE_STARTS, Constraint, TuningSpec, TuningSpecError
 from workbench.tuning.constraints import stored_violations
 from workbench.tuning.objective import CostModel
 from workbench.tuning.optimize import TuneOutcome, check_sampler, make_sampler, tune
@@ -35,7 +37,6 @@ from workbench.tuning.report import (
     requirements_before_after,
 )
 from workbench.tuning.space import SearchSpace
-from workbench.tuning.spec import MAX_REFINE_STARTS, Constraint, TuningSpec, TuningSpecError
 from workbench.tuning.storage import fail_stale, heartbeat, open_storage
 
 DEFAULT_REPORTS = Path("reports/tune")
@@ -76,9 +77,12 @@ class Tune:
         if args.multistart is not None and not 1 <= args.multistart <= MAX_REFINE_STARTS:
             raise InputError(f"--multistart must be in [1, {MAX_REFINE_STARTS}], got {args.multistart}")
         n_trials = 0 if args.refine_only else args.trials
-        spec = dataclasses.replace(study.tuning, **{k: v for k, v in (("trials", n_trials), ("seed", args.seed),
-                                                                      ("refine_starts", args.multistart))
-                                                    if v is not None})
+        spec = dataclasses.replace(
+            study.tuning,
+            trials=study.tuning.trials if n_trials is None else n_trials,
+            seed=study.tuning.seed if args.seed is None else args.seed,
+            refine_starts=study.tuning.refine_starts if args.multistart is None else args.multistart,
+        )
         if spec.trials == 0 and (not spec.refine or spec.refine_iterations == 0):
             raise InputError("--refine-only / trials = 0 needs refine = true and refine_iterations >= 1")
         study = with_duration(study, args.duration)
@@ -107,7 +111,7 @@ class Tune:
         check_defined(study, cost, space)
 
         optuna.logging.set_verbosity(optuna.logging.WARNING)
-        directions = ["minimize", "minimize"] if spec.multi_objective else ["minimize"]
+        directions: list[Literal["minimize"]] = ["minimize", "minimize"] if spec.multi_objective else ["minimize"]
         handle = open_storage(storage)
         try:
             ostudy = optuna.create_study(storage=handle.storage, study_name=name, load_if_exists=True,

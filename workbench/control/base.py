@@ -75,11 +75,18 @@ class Controller(Protocol):
     4-vectors over (z, phi, theta, psi).  :func:`workbench.testing.check_controller` checks it.
     """
 
-    kind: str
-    label: str
-    gain_specs: tuple[ParamSpec, ...]
-    conditions: tuple[Condition, ...]
-    state_names: tuple[str, ...]
+    # Read-only members: a class attribute, a property or a dataclass field all satisfy them
+    # (a plain protocol attribute would be invariant and reject a narrower declared type).
+    @property
+    def kind(self) -> str: ...
+    @property
+    def label(self) -> str: ...
+    @property
+    def gain_specs(self) -> tuple[ParamSpec, ...]: ...
+    @property
+    def conditions(self) -> tuple[Condition, ...]: ...
+    @property
+    def state_names(self) -> tuple[str, ...]: ...
 
     def law(self, ctx: ControlContext, xc: ca.SX) -> ControlLaw: ...
 

@@ -57,7 +57,7 @@ STATES = ChannelStates(
 )
 
 
-def filter_rhs(xf: ca.SX, varphi: ca.SX, target: ca.SX, lam_a: ca.SX, lam_b: ca.SX, p: ca.SX,
+def filter_rhs(xf: ca.SX, varphi: ca.SX, target: ca.SX, lam_a: ca.SX | float, lam_b: ca.SX | float, p: ca.SX | float,
                delta: Width = None) -> tuple[ca.SX, ca.SX]:
     """Finite-time filter (32)/(61): ``xf`` tracks ``target``, ``xf'`` its derivative; exponent ``2p - 1`` derived."""
     err = xf - target

@@ -8,7 +8,7 @@ a zero derivative branch at exactly ``x = 0``, so every gradient with respect to
 gains stays finite.
 
 Smoothing (issue 11).  Every primitive takes an optional width ``delta`` (an SX entry of ``p``,
-the ``numerics`` group of a smoothed :class:`~workbench.model.closed_loop.ClosedLoop`).  With
+the ``numerics`` group of a smoothed :class:`~workbench.loop.closed_loop.ClosedLoop`).  With
 ``delta = None`` the expression is the nominal one, unchanged.  With a width:
 
 - ``|x|     -> sqrt(x^2 + delta^2)``

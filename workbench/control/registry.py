@@ -15,28 +15,33 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Mapping
 from importlib.metadata import entry_points
+from typing import TYPE_CHECKING, cast
 
 from workbench.errors import InputError
 
+if TYPE_CHECKING:
+    from workbench.control.base import Controller
+    from workbench.model.parameters import ParamSpec
+
 GROUP = "workbench.controllers"
 
-_registered: dict[str, type] = {}
+_registered: dict[str, type[Controller]] = {}
 
 
 class RegistryError(InputError):
     """A plug-in cannot be loaded or registered; one line naming the entry point or class."""
 
 
-def _builtins() -> dict[str, type]:
+def _builtins() -> dict[str, type[Controller]]:
     from workbench.control.ftdsc import Ftdsc
     from workbench.control.ntsm_dsc import NtsmDsc
 
-    return {NtsmDsc.kind: NtsmDsc, Ftdsc.kind: Ftdsc}
+    return {kind_of(NtsmDsc): NtsmDsc, kind_of(Ftdsc): Ftdsc}
 
 
-def _plugins() -> tuple[dict[str, type], dict[str, str]]:
+def _plugins() -> tuple[dict[str, type[Controller]], dict[str, str]]:
     """Loaded entry points by kind, and the broken ones by entry-point name with why (one line)."""
-    found: dict[str, type] = {}
+    found: dict[str, type[Controller]] = {}
     broken: dict[str, str] = {}
     for ep in entry_points(group=GROUP):
         try:
@@ -48,13 +53,40 @@ def _plugins() -> tuple[dict[str, type], dict[str, str]]:
             broken[ep.name] = (f"entry point {GROUP}:{ep.name} ({ep.value}): cannot be loaded "
                                f"({type(exc).__name__}: {' '.join(str(exc).split())})")
         else:
-            found[cls.kind] = cls
+            found[kind_of(cls)] = cls
     return found, broken
 
 
 def broken_plugins() -> dict[str, str]:
     """Entry points that cannot be loaded: name -> one-line reason (they are left out of :func:`available`)."""
     return _plugins()[1]
+
+
+def kind_of(cls: type[Controller]) -> str:
+    """The class attribute ``kind`` of a controller class (checked by registration).
+
+    The :class:`Controller` protocol declares ``kind`` as a read-only instance member, so mypy sees a
+    property on the class object; the classes define it as a plain class attribute, read here.
+
+    Example::
+
+        >>> from workbench.control.ntsm_dsc import NtsmDsc
+        >>> kind_of(NtsmDsc)
+        'ntsm-dsc'
+    """
+    return cast(str, cls.kind)
+
+
+def class_gain_specs(cls: type[Controller]) -> tuple[ParamSpec, ...]:
+    """The class attribute ``gain_specs`` of a controller class, without building one (see :func:`kind_of`).
+
+    Example::
+
+        >>> from workbench.control.ntsm_dsc import NtsmDsc
+        >>> class_gain_specs(NtsmDsc)[0].name
+        'zeta'
+    """
+    return cast("tuple[ParamSpec, ...]", cls.gain_specs)
 
 
 def _check_class(cls: object, where: str) -> None:
@@ -68,7 +100,7 @@ def _check_class(cls: object, where: str) -> None:
             raise RegistryError(f"{where}: {cls.__name__} has no attribute {attr!r} (see workbench.control.Controller)")
 
 
-def register_controller(cls: type, *, replace: bool = False) -> type:
+def register_controller(cls: type[Controller], *, replace: bool = False) -> type[Controller]:
     """Make ``cls`` selectable as ``[controller] kind = cls.kind`` in this session.
 
     Usable as a decorator.  A kind that is already taken (built-in, plug-in or registered)
@@ -84,10 +116,11 @@ def register_controller(cls: type, *, replace: bool = False) -> type:
         True
     """
     _check_class(cls, "register_controller")
-    if not replace and cls.kind in available() and available()[cls.kind] is not cls:
-        raise RegistryError(f"register_controller: kind {cls.kind!r} is already registered "
-                            f"({available()[cls.kind].__module__}); pass replace=True")
-    _registered[cls.kind] = cls
+    kind = kind_of(cls)
+    if not replace and kind in available() and available()[kind] is not cls:
+        raise RegistryError(f"register_controller: kind {kind!r} is already registered "
+                            f"({available()[kind].__module__}); pass replace=True")
+    _registered[kind] = cls
     return cls
 
 
@@ -96,7 +129,7 @@ def unregister_controller(kind: str) -> None:
     _registered.pop(kind, None)
 
 
-def available() -> dict[str, type]:
+def available() -> dict[str, type[Controller]]:
     """Every selectable kind -> class: built-ins, then entry points, then session registrations.
 
     Example::
@@ -108,7 +141,7 @@ def available() -> dict[str, type]:
     return {**_builtins(), **_plugins()[0], **_registered}
 
 
-def controller_class(kind: str) -> type:
+def controller_class(kind: str) -> type[Controller]:
     """The class of ``kind``; :class:`KeyError` when unknown (callers phrase the error)."""
     return available()[kind]
 

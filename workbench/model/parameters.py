@@ -12,6 +12,7 @@ import difflib
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import TypeVar
 
 import casadi as ca
 import numpy as np
@@ -21,6 +22,7 @@ from workbench.errors import InputError
 AXES: tuple[str, ...] = ("phi", "theta", "psi")
 
 Value = float | tuple[float, float, float]
+Sym = TypeVar("Sym", ca.SX, ca.MX)  # p is SX in the loop, MX in graphs built on a simulation
 
 
 class ParameterError(InputError):
@@ -137,7 +139,7 @@ class ParameterLayout:
         k = self._offsets[name]
         return slice(k, k + self.spec(name).size)
 
-    def symbols(self, p: ca.SX) -> dict[str, ca.SX]:
+    def symbols(self, p: Sym) -> dict[str, Sym]:
         """Split a symbolic ``p`` into named scalars / 3-vectors."""
         return {s.name: p[self.slice(s.name)] for s in self.specs}
 
@@ -158,7 +160,7 @@ class ParameterLayout:
         out: dict[str, Value] = {}
         for s in self.specs:
             v = np.asarray(p, dtype=float).ravel()[self.slice(s.name)]
-            out[s.name] = tuple(float(x) for x in v) if s.per_axis else float(v[0])
+            out[s.name] = (float(v[0]), float(v[1]), float(v[2])) if s.per_axis else float(v[0])
         return out
 
     def normalise(self, values: Mapping[str, float | Sequence[float]]) -> dict[str, Value]:
@@ -185,6 +187,30 @@ class ParameterLayout:
                     where = f"[{AXES[axis]}]" if c.per_axis else ""
                     shown = ", ".join(f"{n}{where} = {a:g}" for n, a in zip(c.names, args))
                     raise ParameterError(c.names[-1], f"{shown} violates {c.rule}, {c.source}")
+
+
+def scalar(v: Value) -> float:
+    """The value of a scalar entry; a per-axis value is a :class:`TypeError` (as ``float(tuple)`` is).
+
+    Example::
+
+        >>> scalar(0.5), scalar(2)
+        (0.5, 2.0)
+    """
+    if isinstance(v, tuple):
+        raise TypeError(f"a scalar parameter value was expected, got the per-axis {v!r}")
+    return float(v)
+
+
+def axis_value(v: Value, i: int) -> float:
+    """Axis ``i`` (0 phi, 1 theta, 2 psi) of a per-axis entry; a scalar stands for every axis.
+
+    Example::
+
+        >>> axis_value((1.0, 2.0, 3.0), 1), axis_value(4.0, 2)
+        (2.0, 4.0)
+    """
+    return float(v[i]) if isinstance(v, tuple) else float(v)
 
 
 def _as_tuple(v: Value) -> tuple[float, ...]:

@@ -20,6 +20,20 @@ STATE_NAMES: tuple[str, ...] = (
 CONTROL_NAMES: tuple[str, ...] = ("uF", "u1", "u2", "u3")
 DISTURBANCE_NAMES: tuple[str, ...] = ("d1", "d2", "d3", "d4", "d5", "d6", "dJ1", "dJ2", "dJ3")
 TRACKED: tuple[str, ...] = ("z", "phi", "theta", "psi")
+# The control input that acts on each tracked channel.
+CONTROL_OF: dict[str, str] = {"z": "uF", "phi": "u1", "theta": "u2", "psi": "u3"}
+
+
+def channel_names(prefix: str) -> tuple[str, ...]:
+    """One signal name per tracked channel.
+
+    Example::
+
+        >>> channel_names("err")
+        ('err_z', 'err_phi', 'err_theta', 'err_psi')
+    """
+    return tuple(f"{prefix}_{c}" for c in TRACKED)
+
 
 _S41 = "§4.1"
 PLANT_SPECS: tuple[ParamSpec, ...] = (

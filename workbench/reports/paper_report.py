@@ -13,14 +13,14 @@ import numpy as np
 
 from workbench.analysis.comparison import LABELS
 from workbench.analysis.metrics import DISPLAY_UNIT
-from workbench.analysis.paper import MONTE_CARLO_68_69, TABLE1, TABLE1_SOURCE
 from workbench.control.registry import controller_class
 from workbench.model.plant import TRACKED
 from workbench.provenance import command as current_command
 from workbench.provenance import versions
-from workbench.reports.document import Bullets, Code, Document, Image, Link, Para, Section, Table
+from workbench.reports.document import Block, Bullets, Code, Document, Image, Link, Para, Section, Table
 from workbench.reports.reproduction import CHECKS_PAGE, SWEEP_TOLERANCE, TIMINGS_FILE, GainSet, Reproduction
 from workbench.reports.tables import format_measured, ratios
+from workbench.study.paper import MONTE_CARLO_68_69, TABLE1, TABLE1_SOURCE
 
 CH = ("z", "φ", "θ", "ψ")
 
@@ -179,6 +179,8 @@ def failed_table(rep: Reproduction) -> Table:
 
 def sweep_table(rep: Reproduction) -> Table:
     sw = rep.sweep
+    if sw is None:
+        raise ValueError("no filter sweep in this reproduction")
     rows = tuple((f"{l2:.3g}",) + tuple("diverged" if not np.isfinite(v) else f"{v:.3g}" for v in row)
                  for l2, row in zip(sw.lambda2, sw.residual))
     return Table(("λ2 \\ λ1",) + tuple(f"{x:.3g}" for x in sw.lambda1), rows,
@@ -225,11 +227,11 @@ def build_document(rep: Reproduction, command: list[str] | None = None) -> Docum
         )),
     ]
     for gs in rep.gain_sets:
-        blocks = [table1(gs), residual_table(gs)]
+        blocks: list[Block] = [table1(gs), residual_table(gs)]
         blocks += [Image(p, f"{gs.label}: {p.split('/')[-1].removesuffix('.png').replace('_', ' ')}")
                    for p in rep.figures[gs.label]]
         sections.append(Section(f"Gain set '{gs.label}': Table 1 and Figures 2-6", tuple(blocks)))
-    mc_blocks = [montecarlo_table(rep), failed_table(rep),
+    mc_blocks: list[Block] = [montecarlo_table(rep), failed_table(rep),
                  Para("Random disturbances (68)-(69), each rand an independent U(0,1) draw per run: "
                       + "; ".join(f"{k} = {v}" for k, v in MONTE_CARLO_68_69.items()))]
     for label in rep.montecarlo:

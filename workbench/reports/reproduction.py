@@ -19,13 +19,14 @@ from workbench.analysis.discretisation import Estimate, estimate_comparison, est
 from workbench.analysis.filter_sweep import FilterSweep, sweep_filter_gains
 from workbench.analysis.metrics import residual_errors, tracking_errors
 from workbench.analysis.montecarlo import MonteCarloResult, check_memory, run_montecarlo
-from workbench.analysis.paper import is_paper_study
 from workbench.analysis.run import RunResult
 from workbench.io import safe_folder
+from workbench.model.parameters import scalar
 from workbench.reports.plots import PAPER_FIGURES, montecarlo_figures, plot, plot_filter_sweep
 from workbench.reports.progress import ProgressBar
 from workbench.study.build import build_experiment
 from workbench.study.overrides import apply_gains_file, with_duration
+from workbench.study.paper import is_paper_study
 from workbench.study.schema import Study, load_study
 
 # Grid of the filter sweep: two decades either side of the printed (0.2, 0.3).
@@ -113,12 +114,13 @@ def reproduce(study_path: Path, gains_path: Path | None, out: Path, duration: fl
     if set(SWEPT_GAINS) <= set(exp.model.layout.names):  # the paper's filter; other controllers have none
         sweep = sweep_filter_gains(exp, SWEEP_LAMBDA1, SWEEP_LAMBDA2, threads=threads, progress=ProgressBar("sweep"))
         values = exp.model.layout.values(exp.p)
-        marks = {f"{studies[0][0]} ({float(values['lambda1']):g}, {float(values['lambda2']):g})":
-                 (values["lambda1"], values["lambda2"])}
+        marks = {f"{studies[0][0]} ({scalar(values['lambda1']):g}, {scalar(values['lambda2']):g})":
+                 (scalar(values["lambda1"]), scalar(values["lambda2"]))}
         if len(sets) > 1:
             fixed_exp = sets[1].runs[base.controller.kind].experiment
             fixed = fixed_exp.model.layout.values(fixed_exp.p)
-            marks[f"{sets[1].label} ({fixed['lambda1']:g}, {fixed['lambda2']:g})"] = (fixed["lambda1"], fixed["lambda2"])
+            marks[f"{sets[1].label} ({scalar(fixed['lambda1']):g}, {scalar(fixed['lambda2']):g})"] = (
+                scalar(fixed["lambda1"]), scalar(fixed["lambda2"]))
         figures["sweep"] = [str(plot_filter_sweep(sweep, marks, out / "filter_sweep.png").relative_to(out))]
         timings["filter sweep"] = time.perf_counter() - t0
 
@@ -162,7 +164,7 @@ def results_record(rep: Reproduction) -> dict:
         },
         "filter_sweep": None if rep.sweep is None else {
             "lambda1": rep.sweep.lambda1.tolist(), "lambda2": rep.sweep.lambda2.tolist(),
-            "residual_m": np.where(np.isfinite(rep.sweep.residual), rep.sweep.residual, None).tolist(),
+            "residual_m": np.where(np.isfinite(rep.sweep.residual), rep.sweep.residual, np.array(None)).tolist(),
             "routh_stable": rep.sweep.stable_linear().tolist(),
             "agreement": rep.sweep.agreement(SWEEP_TOLERANCE), "tolerance_m": SWEEP_TOLERANCE,
         },

@@ -59,7 +59,7 @@ def draw_tornado(ax: Axes, bars: Bars, title: str, fontsize: float = 9) -> None:
     span = float(np.max(np.abs(values))) or 1.0
     ax.set_xlim(-1.35 * span, 1.35 * span)
     for yi, v in zip(y, values):
-        ax.text(v + (0.03 if v >= 0 else -0.03) * span, yi, f"{v:+.3g}", va="center",
+        ax.text(v + (0.03 if v >= 0 else -0.03) * span, float(yi), f"{v:+.3g}", va="center",
                 ha="left" if v >= 0 else "right", fontsize=fontsize - 1)
     ax.set_title(title, fontsize=10)
     ax.set_xlabel("elasticity ∂ln J/∂ln p", fontsize=9)

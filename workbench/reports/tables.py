@@ -10,11 +10,12 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 
+from workbench.analysis.comparison import Metrics
+from workbench.analysis.comparison import ratios as ratios  # computed there; tables format it
 from workbench.analysis.metrics import DISPLAY_UNIT
 from workbench.analysis.requirements import unit
 from workbench.model.plant import TRACKED
 
-Metrics = Mapping[str, Mapping[str, float]]  # metric -> channel -> value
 Errors = Mapping[str, float]  # "rmse.z" -> discretisation error of that metric
 # Decimals of a value without an estimate (Table 1 prints 4), and the most a value is ever given.
 DECIMALS = 4
@@ -87,14 +88,6 @@ def table1(rows: Mapping[str, Metrics], errors: Mapping[str, Errors] | None = No
     widths = [max(len(r[i]) for r in [head, *body]) for i in range(len(head))]
     fmt = "  ".join(f"{{:<{w}}}" if i < 2 else f"{{:>{w}}}" for i, w in enumerate(widths))
     return "\n".join([*(fmt.format(*r) for r in [head, *body]), *diverged_notes(diverged)])
-
-
-def ratios(ours: Mapping[str, Metrics], paper: Mapping[str, Metrics]) -> dict[str, dict[str, dict[str, float]]]:
-    """ours / paper per scheme, metric and channel (schemes present in both)."""
-    return {
-        kind: {m: {c: ours[kind][m][c] / paper[kind][m][c] for c in TRACKED} for m in ("mae", "rmse")}
-        for kind in ours if kind in paper
-    }
 
 
 def table1_beside_paper(ours: Mapping[str, Metrics], paper: Mapping[str, Metrics],

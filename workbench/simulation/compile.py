@@ -99,7 +99,7 @@ def compiler_identity(compiler: str) -> str:
 
 def cache_key(source: str, config: JitConfig) -> str:
     h = hashlib.sha256()
-    for part in (source, compiler_identity(config.compiler or ""), *BASE_FLAGS, *config.flags, ca.__version__):
+    for part in (source, compiler_identity(config.compiler or ""), *BASE_FLAGS, *config.flags, ca.CasadiMeta.version()):
         h.update(part.encode())
         h.update(b"\0")
     return h.hexdigest()

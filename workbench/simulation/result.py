@@ -6,6 +6,7 @@ import csv
 import io
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -44,7 +45,8 @@ class Trajectory:
         path = Path(path)
         if path.suffix == ".npz":
             buf = io.BytesIO()
-            np.savez_compressed(buf, **{n: self[n] for n in self.names})
+            arrays: dict[str, Any] = {n: self[n] for n in self.names}  # Any: savez's own keywords are typed too
+            np.savez_compressed(buf, **arrays)
             atomic_write_bytes(path, buf.getvalue())
         elif path.suffix == ".csv":
             text = io.StringIO()

@@ -9,12 +9,13 @@ there, else a chain of unrolled SX blocks on CasADi's VM.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
 
-from workbench.model.closed_loop import ClosedLoop
+from workbench.loop.closed_loop import ClosedLoop
 from workbench.model.parameters import ParameterError
 from workbench.simulation.compile import JitConfig
 from workbench.simulation.native import horizon_kernel
@@ -221,9 +222,14 @@ class DenseCall:
         self.f = f
         self.dense = all(f.sparsity_out(i).is_dense() for i in range(f.n_out()))
         self.outs = [np.empty((f.size2_out(i), f.size1_out(i))) for i in range(f.n_out())]
-        self.buffer, self.evaluate = f.buffer() if self.dense else (None, None)
-        for i, a in enumerate(self.outs if self.dense else []):
-            self.buffer.set_res(i, memoryview(a))
+        self.buffer: ca.FunctionBuffer | None = None
+        self.evaluate: Callable[[], None] | None = None
+        if self.dense:
+            self.buffer, self.evaluate = f.buffer()
+            for i, a in enumerate(self.outs):
+                # casadi's stub lists the C++ size argument the Python binding takes from the memoryview;
+                # numpy's stubs give ndarray the buffer protocol only from Python 3.12 on
+                self.buffer.set_res(i, memoryview(a))  # type: ignore[call-arg, arg-type]
 
     def __call__(self, *args: np.ndarray) -> list[np.ndarray]:
         f, ins = self.f, []
@@ -232,14 +238,15 @@ class DenseCall:
             if a.size != f.nnz_in(i):
                 raise ValueError(f"input {f.name_in(i)}: expected {f.nnz_in(i)} values, got {a.size}")
             ins.append(np.ascontiguousarray(a.reshape(f.size1_in(i), f.size2_in(i)).T))  # column-major
-        if not self.dense:
+        buffer, evaluate = self.buffer, self.evaluate
+        if buffer is None or evaluate is None:  # not dense
             out = f(*ins)
             return [np.asarray(o) for o in (out if isinstance(out, (list, tuple)) else [out])]
         for i, a in enumerate(ins):
-            self.buffer.set_arg(i, memoryview(a))
-        self.evaluate()
-        if self.buffer.ret() != 0:
-            raise RuntimeError(f"evaluation of {f.name()} failed (return code {self.buffer.ret()})")
+            buffer.set_arg(i, memoryview(a))  # type: ignore[call-arg, arg-type]  # as set_res above
+        evaluate()
+        if buffer.ret() != 0:
+            raise RuntimeError(f"evaluation of {f.name()} failed (return code {buffer.ret()})")
         return [a.T for a in self.outs]
 
 

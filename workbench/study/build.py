@@ -7,13 +7,13 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from workbench.analysis.paper import MONTE_CARLO_68_69
 from workbench.control.registry import available, broken_plugins
-from workbench.model.closed_loop import ClosedLoop, Scenario
+from workbench.loop.closed_loop import ClosedLoop, Scenario
 from workbench.model.parameters import ParameterError, suggest
 from workbench.model.plant import DISTURBANCE_NAMES, PLANT_SPECS, TRACKED
 from workbench.simulation.rk4 import Horizon, Simulation
 from workbench.study.expressions import ExpressionError, parse_expression
+from workbench.study.paper import MONTE_CARLO_68_69
 from workbench.study.schema import Study, StudyError
 
 PLANT_NAMES = tuple(s.name for s in PLANT_SPECS)

@@ -49,13 +49,13 @@ def apply_gains_file(study: Study, path: str | Path) -> Study:
         raise StudyError(path, "", f"unreadable gains file ({exc})") from None
     if not data:
         raise StudyError(path, "", "empty gains file (needs [controller.gains] or [baseline.gains])")
-    changes = {}
+    merged = study
     for role, table in data.items():
         if role not in ROLES:
             raise StudyError(path, role, f"unknown section{suggest(role, ROLES)}; allowed: controller, baseline")
         if not isinstance(table, dict) or set(table) - {"gains"} or not isinstance(table.get("gains"), dict):
             raise StudyError(path, role, f"must contain only a [{role}.gains] table")
         spec = study.role(role)
-        changes[role] = dataclasses.replace(spec, gains=MappingProxyType({**spec.gains, **table["gains"]}))
+        merged = merged.with_role(role, dataclasses.replace(spec, gains=MappingProxyType({**spec.gains, **table["gains"]})))
     digest = hashlib.sha256((study.sha256 + hashlib.sha256(raw).hexdigest()).encode()).hexdigest()
-    return dataclasses.replace(study, sha256=digest, gains_file=str(path), **changes)
+    return dataclasses.replace(merged, sha256=digest, gains_file=str(path))

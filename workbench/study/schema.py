@@ -7,6 +7,7 @@ as text here and parsed by the safe parser when the model is built.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import math
 import tomllib
@@ -16,15 +17,15 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
-from workbench.analysis.discretisation_spec import DiscretisationSpec, DiscretisationSpecError, parse_discretisation
-from workbench.analysis.sensitivity_spec import SensitivitySpec, SensitivitySpecError, parse_sensitivity
 from workbench.errors import InputError
 from workbench.model.conditions import FlightConditions
 from workbench.model.parameters import suggest
 from workbench.model.plant import DISTURBANCE_NAMES, STATE_NAMES, TRACKED
+from workbench.study.discretisation_spec import DiscretisationSpec, DiscretisationSpecError, parse_discretisation
 from workbench.study.flight import SECTIONS as FLIGHT_SECTIONS
 from workbench.study.flight import FlightSpecError, parse_conditions
-from workbench.tuning.spec import TuningSpec, TuningSpecError, parse_tuning
+from workbench.study.sensitivity_spec import SensitivitySpec, SensitivitySpecError, parse_sensitivity
+from workbench.study.tuning_spec import TuningSpec, TuningSpecError, parse_tuning
 
 SECTIONS = ("name", "description", "simulation", "initial", "reference", "disturbance", "plant", "controller",
             "baseline", "montecarlo", "tuning", "discretisation", "sensitivity", *FLIGHT_SECTIONS)
@@ -97,6 +98,21 @@ class Study:
         if spec is None:
             raise StudyError(self.path, role, f"missing section [{role}] (needed to compare against a baseline)")
         return spec
+
+    def with_role(self, role: str, spec: ControllerSpec) -> Study:
+        """A copy with the ``controller`` or the ``baseline`` section replaced.
+
+        Example::
+
+            >>> study = load_study("paper")
+            >>> study.with_role("baseline", study.controller).baseline.kind == study.controller.kind
+            True
+        """
+        if role == "controller":
+            return dataclasses.replace(self, controller=spec)
+        if role == "baseline":
+            return dataclasses.replace(self, baseline=spec)
+        raise StudyError(self.path, role, "unknown role; allowed: controller, baseline")
 
 
 def load_study(path: str | Path) -> Study:

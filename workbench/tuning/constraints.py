@@ -25,9 +25,9 @@ from scipy.optimize import minimize
 from workbench.analysis.metrics import DISPLAY_SCALE
 from workbench.analysis.requirements import is_symbolic, signals_needed, symbolic_requirement
 from workbench.model.plant import TRACKED
+from workbench.study.tuning_spec import Constraint, TuningSpec
 from workbench.tuning.objective import CostModel, Evaluation
 from workbench.tuning.space import SearchSpace
-from workbench.tuning.spec import Constraint, TuningSpec
 
 STAGE = "stage"
 FAIL_REASON = "fail_reason"
@@ -43,13 +43,16 @@ PENALTY_SLOPE = 1.0
 
 def scale(c: Constraint) -> float:
     """The normalisation of ``c``'s violation: ``max(1, |bound|)`` in the requirement's unit."""
-    return max(1.0, abs(c.max if c.max is not None else c.min))
+    bound = c.max if c.max is not None else c.min
+    if bound is None:
+        raise ValueError(f"constraint {c.name!r} has no bound")
+    return max(1.0, abs(bound))
 
 
 def normalised_violation(ev: Evaluation, spec: TuningSpec) -> float:
     """Sum over the constraints of violation / scale (0: feasible).
 
-    >>> from workbench.tuning.spec import GainRange
+    >>> from workbench.study.tuning_spec import GainRange
     >>> spec = TuningSpec(gains=(GainRange("eps", 0.1, 1.0),), constraints=(Constraint("peak.uF", max=20.0),))
     >>> normalised_violation(Evaluation(1.0, 0.0, violations=(5.0,)), spec)
     0.25
@@ -62,11 +65,13 @@ def penalised(ev: Evaluation, spec: TuningSpec, worst_feasible: float | None) ->
     number: ``max(cost, worst feasible cost) * (1 + PENALTY_SLOPE * (1 + normalised violation))``,
     which ranks it after every feasible trial seen so far and orders infeasible ones by violation.
 
-    >>> from workbench.tuning.spec import GainRange
+    >>> from workbench.study.tuning_spec import GainRange
     >>> spec = TuningSpec(gains=(GainRange("eps", 0.1, 1.0),), constraints=(Constraint("peak.uF", max=20.0),))
     >>> penalised(Evaluation(1.0, 0.0, violations=(5.0,)), spec, 3.0)
     6.75
     """
+    if ev.value is None:
+        raise ValueError("a failed evaluation has no value to penalise")
     if ev.feasible:
         return float(ev.value)
     base = max(float(ev.value), worst_feasible if worst_feasible is not None else float(ev.value))

@@ -21,13 +21,14 @@ import numpy as np
 
 from workbench.analysis.metrics import TrackingMetrics
 from workbench.analysis.requirements import requirements, signals_needed, with_rotor_limits
+from workbench.model.parameters import scalar
 from workbench.model.plant import TRACKED
 from workbench.simulation.batch import default_threads
 from workbench.simulation.domain import TILT_LIMIT
 from workbench.simulation.lanes import LaneReduction, lane_reduction, worth_lanes
 from workbench.study.build import Experiment
+from workbench.study.tuning_spec import Constraint, TuningSpec, TuningSpecError
 from workbench.tuning.space import SearchSpace
-from workbench.tuning.spec import Constraint, TuningSpec, TuningSpecError
 
 
 @dataclass(frozen=True)
@@ -50,9 +51,10 @@ def worst_value(c: Constraint, values: list[float | None]) -> float | None:
     >>> worst_value(Constraint("peak.uF", max=25.0), [20.0, 27.0])
     27.0
     """
-    if any(v is None for v in values):
+    known = [v for v in values if v is not None]
+    if len(known) < len(values):
         return None
-    return max(values, key=lambda v: (c.violation(v), v if c.max is not None else -v))
+    return max(known, key=lambda v: (c.violation(v), v if c.max is not None else -v))
 
 
 @dataclass(frozen=True)
@@ -99,7 +101,7 @@ class CostModel:
     def hover_thrust(self) -> float:
         """``m g`` of the experiment's plant (N): the reference of ``rms.uF``."""
         v = self.experiment.model.layout.values(self.experiment.p)
-        return float(v["m"]) * float(v["g"])
+        return scalar(v["m"]) * scalar(v["g"])
 
     def symbolic(self, x0: ca.MX, p: ca.MX, w: ca.MX) -> tuple[ca.MX, ca.MX, ca.MX]:
         """``(cost, effort, tilt)`` as MX expressions (inline: see TrackingMetrics.symbolic)."""

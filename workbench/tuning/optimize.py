@@ -27,12 +27,15 @@ import warnings
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
+from types import FrameType
+from typing import Any, Literal
 
 import numpy as np
 import optuna
 from optuna.trial import TrialState
 
 from workbench.model.parameters import ParameterError
+from workbench.study.tuning_spec import TuningSpec, TuningSpecError
 from workbench.tuning.constraints import (
     COST,
     FAIL_REASON,
@@ -49,7 +52,6 @@ from workbench.tuning.constraints import (
 )
 from workbench.tuning.objective import CostModel, Evaluation
 from workbench.tuning.space import SearchSpace
-from workbench.tuning.spec import TuningSpec, TuningSpecError
 from workbench.tuning.storage import Heartbeat
 
 CONSTRAINED_SAMPLERS = ("tpe", "nsga2")  # optuna samplers that use the trials' constraints
@@ -79,7 +81,7 @@ def check_sampler(spec: TuningSpec, distributions: dict[str, optuna.distribution
     Example: ``check_sampler(spec, space.distributions())`` returns ``None`` or raises
     ``TuningSpecError("tuning.sampler", "'cmaes' cannot start (ModuleNotFoundError: …); pip install cmaes")``.
     """
-    directions = ["minimize", "minimize"] if spec.multi_objective else ["minimize"]
+    directions: list[Literal["minimize"]] = ["minimize", "minimize"] if spec.multi_objective else ["minimize"]
     verbosity = optuna.logging.get_verbosity()
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     try:
@@ -131,13 +133,18 @@ def _tell(study: optuna.Study, trial: optuna.Trial, ev: Evaluation, spec: Tuning
         trial.set_user_attr(k, v)
     for c, v in zip(spec.constraints, ev.violations):
         trial.set_constraint(c.name, min(v, VIOLATION_CAP))
-    value = ev.value
+    value: float = ev.value
     with warnings.catch_warnings():
         if ev.violations and spec.sampler not in CONSTRAINED_SAMPLERS:
             value = penalised(ev, spec, _worst_feasible(study))
             warnings.filterwarnings("ignore", message="Constraints have been set", category=UserWarning)
         # skip_if_finished: a trial another worker failed as stale meanwhile is not an error here
-        study.tell(trial, [value, ev.effort] if spec.multi_objective else value, skip_if_finished=True)
+        told: float | list[float] = value
+        if spec.multi_objective:
+            if ev.effort is None:
+                raise ValueError("a multi-objective evaluation needs its effort")
+            told = [value, ev.effort]
+        study.tell(trial, told, skip_if_finished=True)
 
 
 def _worst_feasible(study: optuna.Study) -> float | None:
@@ -173,7 +180,7 @@ def global_search(study: optuna.Study, cost: CostModel, space: SearchSpace, spec
             running = None
             if following is not None:  # start the next evaluation before telling the last one
                 batch, ok, P = following
-                running = (ok, pool.submit(cost.evaluate, P, workers) if ok else None)
+                running = (ok, pool.submit(cost.evaluate, P, workers) if ok and P is not None else None)
                 done += len(batch) - len(ok)  # told already (constraint failures)
             if finished is not None:
                 _tell_batch(study, finished[0], results, spec)
@@ -225,7 +232,7 @@ class StopOnSigint:
 
     def __init__(self) -> None:
         self.requested = False
-        self._previous = None
+        self._previous: Callable[[int, FrameType | None], Any] | int | None = None
 
     def _handler(self, signum, frame) -> None:
         if self.requested:

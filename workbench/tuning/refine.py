@@ -33,10 +33,10 @@ from optuna.trial import TrialState
 from scipy.optimize import minimize
 
 from workbench.analysis.sensitivity import smoothed_experiment
-from workbench.analysis.sensitivity_spec import SMOOTHING_WIDTHS
+from workbench.study.sensitivity_spec import SMOOTHING_WIDTHS
+from workbench.study.tuning_spec import TuningSpec
 from workbench.tuning.objective import CostModel
 from workbench.tuning.space import SearchSpace
-from workbench.tuning.spec import TuningSpec
 
 STAGE, FAIL_REASON = "stage", "fail_reason"
 REFINE_GTOL = 1e-5  # L-BFGS-B pgtol in the tuned coordinates (log gains: relative steps)

@@ -13,18 +13,19 @@ from matplotlib.figure import Figure
 
 from workbench.analysis.metrics import DISPLAY_SCALE, metrics_from_errors
 from workbench.analysis.montecarlo import ERRORS, draws, run_seeds
-from workbench.analysis.requirements import INPUT_FAMILIES, family, requirements, unit
+from workbench.analysis.requirements import family, requirements, unit
 from workbench.io import atomic_savefig
 from workbench.model.plant import TRACKED
 from workbench.reports.canvas import subplots
 from workbench.reports.document import Bullets, Document, Image, Para, Section, Table
 from workbench.simulation.batch import Batch
 from workbench.study.build import Experiment
+from workbench.study.requirement_names import INPUT_FAMILIES
+from workbench.study.tuning_spec import TuningSpec
 from workbench.tuning.constraints import FEASIBLE, trial_cost
 from workbench.tuning.objective import CostModel
 from workbench.tuning.optimize import STAGE, TuneOutcome
 from workbench.tuning.space import Dimension, SearchSpace
-from workbench.tuning.spec import TuningSpec
 
 HOLDOUT_SEED_OFFSET = 1_000_003  # held-out draws never coincide with the robust-mode draws
 

@@ -17,7 +17,7 @@ import numpy as np
 import optuna
 
 from workbench.model.parameters import AXES, ParameterLayout, suggest
-from workbench.tuning.spec import GainRange, TuningSpecError
+from workbench.study.tuning_spec import GainRange, TuningSpecError
 
 # (dependent, partner, strict): 4 dependent <= partner^2 (22), < for (58)
 RATIO_PAIRS = {"L2": ("L1", False), "L4": ("L3", True)}
@@ -67,7 +67,9 @@ class SearchSpace:
     @classmethod
     def build(cls, ranges: tuple[GainRange, ...], layout: ParameterLayout, p0: np.ndarray,
               gain_names: tuple[str, ...]) -> SearchSpace:
-        direct, ratio, taken = [], [], {}
+        direct: list[Dimension] = []
+        ratio: list[Dimension] = []
+        taken: dict[int, str] = {}
         for r in ranges:
             base, slots = _slots(layout, r.name)
             field = f"tuning.gains.{r.name}"
@@ -97,7 +99,7 @@ class SearchSpace:
         direct = [_respect_fixed_partner(d, layout, p0, {s for dim in ratio for s in dim.slots}) for d in direct]
         return cls(layout=layout, p0=np.asarray(p0, float), dims=tuple(direct + ratio))
 
-    def distributions(self) -> dict[str, optuna.distributions.FloatDistribution]:
+    def distributions(self) -> dict[str, optuna.distributions.BaseDistribution]:
         return {d.param: d.distribution() for d in self.dims}
 
     def to_p(self, params: dict[str, float]) -> np.ndarray:

@@ -175,7 +175,7 @@ class Heartbeat:
             beat.done(trials)
     """
 
-    def __init__(self, storage: optuna.storages.BaseStorage, study: optuna.Study, interval: float) -> None:
+    def __init__(self, storage: optuna.storages.RDBStorage, study: optuna.Study, interval: float) -> None:
         self._storage, self._interval = storage, interval
         self._study_id = storage.get_study_id_from_name(study.study_name)
         self._ids: dict[int, int] = {}  # trial number -> storage id
@@ -214,11 +214,13 @@ class Heartbeat:
 @contextmanager
 def heartbeat(handle: StorageHandle, study: optuna.Study) -> Iterator[Heartbeat | None]:
     """A running :class:`Heartbeat` on a server storage, ``None`` on SQLite (one process, no heartbeats)."""
-    if not handle.heartbeat:
+    storage, interval = handle.storage, None
+    if handle.heartbeat and isinstance(storage, optuna.storages.RDBStorage):  # heartbeat: an RDB storage
+        interval = storage.get_heartbeat_interval()
+    if interval is None or not isinstance(storage, optuna.storages.RDBStorage):
         yield None
         return
-    interval = handle.storage.get_heartbeat_interval()
-    with warnings.catch_warnings(), Heartbeat(handle.storage, study, interval) as beat:
+    with warnings.catch_warnings(), Heartbeat(storage, study, interval) as beat:
         # optuna warns on ask() with a heartbeat storage outside Study.optimize: here this thread beats
         warnings.filterwarnings("ignore", message="Heartbeat of storage is supposed", category=UserWarning)
         yield beat

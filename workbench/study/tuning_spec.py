@@ -1,0 +1,267 @@
+"""The ``[tuning]`` section of a study, validated into frozen dataclasses.
+
+```toml
+[tuning]
+trials = 100              # total, including earlier runs on the same storage
+seed = 0
+sampler = "tpe"           # tpe | cmaes | nsga2 | random
+objective = "rmse"        # rmse | mae: the weighted sum over channels (z in m, angles in deg)
+weights = { z = 1.0, phi = 1.0, theta = 1.0, psi = 1.0 }
+effort_weight = 0.0       # + weight * sum of effort.* (RMS control about hover)
+chatter_weight = 0.0      # + weight * sum of chatter.* (control total variation per s)
+multi_objective = false   # nsga2: Pareto front of (tracking cost, effort)
+refine = true             # gradient refinement from the best trial (L-BFGS-B, smoothed surrogate; tuning/refine.py)
+refine_iterations = 20    # per smoothing width; trials = 0: refinement only, from the study's own gains
+refine_starts = 1         # multi-start: the best trial, then the next best distinct trials, then random points
+holdout = 20              # held-out Monte Carlo draws for the before/after report
+[tuning.gains]            # name = { low, high, log } ; per-axis: "c2" (all axes) or "c2[phi]"
+eps = { low = 0.05, high = 5.0, log = true }
+L2 = { ratio = [0.05, 1.0] }   # L2, L4 are tuned through 4 L2 / L1^2 (22), 4 L4 / L3^2 (58)
+[tuning.robust]           # optional: objective over Monte Carlo draws (68)-(69), common random numbers
+draws = 8
+statistic = "mean"        # mean | cvar0.9 (mean of the worst 10 %)
+[tuning.constraints]      # optional: hard requirements (workbench/analysis/requirements.py NAMES)
+"peak.uF" = { max = 25.0 }
+"min.uF" = { min = 2.0 }
+[tuning.requirements]     # optional: the numbers the requirement definitions use
+band = 0.02               # settling band, fraction of the initial error
+tail = 0.1                # steady-state window, fraction of the run
+after = 20.0              # s: peak_error_after.* looks at t >= after (default: the last third)
+```
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from workbench.model.parameters import suggest
+from workbench.model.plant import TRACKED
+from workbench.study.requirement_names import NAMES as REQUIREMENT_NAMES
+from workbench.study.requirement_names import RequirementSettings
+
+SAMPLERS = ("tpe", "cmaes", "nsga2", "random")
+OBJECTIVES = ("rmse", "mae")
+FIELDS = ("trials", "seed", "sampler", "objective", "weights", "effort_weight", "chatter_weight",
+          "multi_objective", "refine", "refine_iterations", "refine_starts", "holdout", "gains", "robust",
+          "constraints", "requirements")
+BOUND_FIELDS = ("max", "min")
+SETTINGS_FIELDS = ("band", "tail", "after")
+RANGE_FIELDS = ("low", "high", "log")
+RATIO_FIELDS = ("ratio",)
+ROBUST_FIELDS = ("draws", "statistic")
+MAX_TRIALS = 1_000_000
+MAX_REFINE_STARTS = 100
+_CVAR = re.compile(r"^cvar(0\.\d+)$")
+
+
+class TuningSpecError(ValueError):
+    def __init__(self, field: str, rule: str) -> None:
+        super().__init__(rule)
+        self.field, self.rule = field, rule
+
+
+@dataclass(frozen=True)
+class GainRange:
+    name: str  # "eps", "c2" (all axes) or "c2[phi]"
+    low: float
+    high: float
+    log: bool = False
+    ratio: bool = False  # low/high bound the ratio 4 L2 / L1^2 (or 4 L4 / L3^2)
+
+
+@dataclass(frozen=True)
+class RobustSpec:
+    draws: int
+    statistic: str  # "mean" or "cvarA"
+
+    @property
+    def cvar_level(self) -> float | None:
+        m = _CVAR.match(self.statistic)
+        return float(m.group(1)) if m else None
+
+
+@dataclass(frozen=True)
+class Constraint:
+    """A requirement bound: ``min <= value(name) <= max`` (either side may be absent)."""
+
+    name: str  # a requirement name, e.g. "peak.uF"
+    max: float | None = None
+    min: float | None = None
+
+    def violation(self, value: float | None) -> float:
+        """How far ``value`` is outside the bound (0 when met; ``math.inf`` when undefined).
+
+        >>> Constraint("peak.uF", max=25.0).violation(27.5)
+        2.5
+        """
+        if value is None or not math.isfinite(value):
+            return math.inf
+        return max(0.0, value - self.max if self.max is not None else 0.0,
+                   self.min - value if self.min is not None else 0.0)
+
+    def describe(self) -> str:
+        """``"<= 25"``, ``">= 2"`` or ``"in [2, 25]"``."""
+        if self.max is not None and self.min is not None:
+            return f"in [{self.min:g}, {self.max:g}]"
+        return f"<= {self.max:g}" if self.max is not None else f">= {self.min:g}"
+
+
+@dataclass(frozen=True)
+class TuningSpec:
+    gains: tuple[GainRange, ...]
+    trials: int = 100
+    seed: int = 0
+    sampler: str = "tpe"
+    objective: str = "rmse"
+    weights: Mapping[str, float] | None = None
+    effort_weight: float = 0.0
+    chatter_weight: float = 0.0
+    multi_objective: bool = False
+    refine: bool = True
+    refine_iterations: int = 20
+    refine_starts: int = 1
+    holdout: int = 20
+    robust: RobustSpec | None = None
+    constraints: tuple[Constraint, ...] = ()
+    requirements: RequirementSettings = field(default_factory=RequirementSettings)
+
+    def channel_weights(self) -> dict[str, float]:
+        return {c: (self.weights or {}).get(c, 1.0) for c in TRACKED}
+
+
+def _int(field: str, v: Any, lo: int, hi: int) -> int:
+    if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+        raise TuningSpecError(field, f"must be an integer in [{lo}, {hi}], got {v!r}")
+    return v
+
+
+def _float(field: str, v: Any, lo: float = 0.0) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < lo:
+        raise TuningSpecError(field, f"must be a finite number >= {lo:g}, got {v!r}")
+    return float(v)
+
+
+def _bool(field: str, v: Any) -> bool:
+    if not isinstance(v, bool):
+        raise TuningSpecError(field, f"must be true or false, got {v!r}")
+    return v
+
+
+def _choice(field: str, v: Any, allowed: tuple[str, ...]) -> str:
+    if v not in allowed:
+        raise TuningSpecError(field, f"must be one of {', '.join(allowed)}{suggest(str(v), allowed)}, got {v!r}")
+    return v
+
+
+def _range(name: str, v: Any) -> GainRange:
+    field = f"tuning.gains.{name}"
+    if not isinstance(v, dict):
+        raise TuningSpecError(field, "must be a table { low = …, high = …, log = false } or { ratio = [lo, hi] }")
+    if "ratio" in v:
+        extra = set(v) - set(RATIO_FIELDS)
+        r = v["ratio"]
+        if extra or not isinstance(r, list) or len(r) != 2:
+            raise TuningSpecError(field, "ratio form is { ratio = [lo, hi] } with 0 < lo < hi <= 1")
+        lo, hi = (_float(field, x) for x in r)
+        if not 0 < lo < hi <= 1:
+            raise TuningSpecError(field, f"ratio bounds must satisfy 0 < lo < hi <= 1, got [{lo:g}, {hi:g}]")
+        return GainRange(name, lo, hi, log=False, ratio=True)
+    for key in v:
+        if key not in RANGE_FIELDS:
+            raise TuningSpecError(f"{field}.{key}", f"unknown field{suggest(key, RANGE_FIELDS)}; allowed: low, high, log")
+    if "low" not in v or "high" not in v:
+        raise TuningSpecError(field, "needs low and high")
+    low, high = _float(f"{field}.low", v["low"], -math.inf), _float(f"{field}.high", v["high"], -math.inf)
+    log = _bool(f"{field}.log", v.get("log", False))
+    if not low < high:
+        raise TuningSpecError(field, f"needs low < high, got [{low:g}, {high:g}]")
+    if log and low <= 0:
+        raise TuningSpecError(field, "a log range needs low > 0")
+    return GainRange(name, low, high, log=log)
+
+
+def _constraint(name: str, v: Any) -> Constraint:
+    field = f"tuning.constraints.\"{name}\""
+    if name not in REQUIREMENT_NAMES:
+        raise TuningSpecError(field, f"unknown requirement{suggest(name, REQUIREMENT_NAMES)}; "
+                                     "see README: Requirements")
+    if not isinstance(v, dict) or not v or set(v) - set(BOUND_FIELDS):
+        raise TuningSpecError(field, "must be { max = … } and/or { min = … }")
+    hi = _float(f"{field}.max", v["max"], -math.inf) if "max" in v else None
+    lo = _float(f"{field}.min", v["min"], -math.inf) if "min" in v else None
+    if hi is not None and lo is not None and not lo <= hi:
+        raise TuningSpecError(field, f"needs min <= max, got [{lo:g}, {hi:g}]")
+    return Constraint(name, max=hi, min=lo)
+
+
+def _settings(v: Any) -> RequirementSettings:
+    if not isinstance(v, dict):
+        raise TuningSpecError("tuning.requirements", "must be a table { band = 0.02, tail = 0.1, after = … }")
+    for key in v:
+        if key not in SETTINGS_FIELDS:
+            raise TuningSpecError(f"tuning.requirements.{key}",
+                                  f"unknown field{suggest(key, SETTINGS_FIELDS)}; allowed: {', '.join(SETTINGS_FIELDS)}")
+    band = _float("tuning.requirements.band", v.get("band", 0.02))
+    tail = _float("tuning.requirements.tail", v.get("tail", 0.1))
+    for key, x in (("band", band), ("tail", tail)):
+        if not 0 < x < 1:
+            raise TuningSpecError(f"tuning.requirements.{key}", f"must be in (0, 1), got {x:g}")
+    after = _float("tuning.requirements.after", v["after"]) if "after" in v else None
+    return RequirementSettings(band=band, tail=tail, after=after)
+
+
+def parse_tuning(table: Mapping[str, Any]) -> TuningSpec:
+    """Validate a ``[tuning]`` table (names of gains are checked against the controller later)."""
+    for key in table:
+        if key not in FIELDS:
+            raise TuningSpecError(f"tuning.{key}", f"unknown field{suggest(key, FIELDS)}; allowed: {', '.join(FIELDS)}")
+    gains = table.get("gains")
+    if not isinstance(gains, dict) or not gains:
+        raise TuningSpecError("tuning.gains", "needs at least one gain to tune: [tuning.gains] name = { low, high }")
+    weights = table.get("weights", {})
+    if not isinstance(weights, dict):
+        raise TuningSpecError("tuning.weights", "must be a table { z = 1.0, phi = 1.0, … }")
+    for key in weights:
+        if key not in TRACKED:
+            raise TuningSpecError(f"tuning.weights.{key}", f"unknown channel{suggest(key, TRACKED)}; allowed: z, phi, theta, psi")
+    robust = None
+    if "robust" in table:
+        r = table["robust"]
+        if not isinstance(r, dict) or set(r) - set(ROBUST_FIELDS):
+            raise TuningSpecError("tuning.robust", "must be { draws = K, statistic = \"mean\" | \"cvar0.9\" }")
+        stat = r.get("statistic", "mean")
+        if stat != "mean" and not (isinstance(stat, str) and _CVAR.match(stat)):
+            raise TuningSpecError("tuning.robust.statistic", f"must be \"mean\" or \"cvarA\" with 0 < A < 1, got {stat!r}")
+        robust = RobustSpec(draws=_int("tuning.robust.draws", r.get("draws", 8), 1, 10_000), statistic=stat)
+    sampler = _choice("tuning.sampler", table.get("sampler", "tpe"), SAMPLERS)
+    multi = _bool("tuning.multi_objective", table.get("multi_objective", False))
+    if multi and sampler not in ("nsga2", "random", "tpe"):
+        raise TuningSpecError("tuning.sampler", "multi_objective needs nsga2 (or tpe / random)")
+    return TuningSpec(
+        gains=tuple(_range(k, v) for k, v in gains.items()),
+        trials=_int("tuning.trials", table.get("trials", 100), 0, MAX_TRIALS),
+        seed=_int("tuning.seed", table.get("seed", 0), 0, 2**32 - 1),
+        sampler=sampler,
+        objective=_choice("tuning.objective", table.get("objective", "rmse"), OBJECTIVES),
+        weights={k: _float(f"tuning.weights.{k}", v) for k, v in weights.items()},
+        effort_weight=_float("tuning.effort_weight", table.get("effort_weight", 0.0)),
+        chatter_weight=_float("tuning.chatter_weight", table.get("chatter_weight", 0.0)),
+        multi_objective=multi,
+        refine=_bool("tuning.refine", table.get("refine", True)),
+        refine_iterations=_int("tuning.refine_iterations", table.get("refine_iterations", 20), 0, 10_000),
+        refine_starts=_int("tuning.refine_starts", table.get("refine_starts", 1), 1, MAX_REFINE_STARTS),
+        holdout=_int("tuning.holdout", table.get("holdout", 20), 0, 10_000),
+        robust=robust,
+        constraints=tuple(_constraint(k, v) for k, v in _table("tuning.constraints", table.get("constraints", {})).items()),
+        requirements=_settings(table.get("requirements", {})),
+    )
+
+
+def _table(field: str, v: Any) -> Mapping[str, Any]:
+    if not isinstance(v, dict):
+        raise TuningSpecError(field, "must be a table")
+    return v
