@@ -10,8 +10,23 @@ import numpy as np
 
 from workbench.analysis.metrics import METRICS, TrackingMetrics
 from workbench.model.plant import TRACKED
+from workbench.study.tuning_spec import DEFAULT_COST, TuningSpec
 
 METRIC_KEYS: tuple[str, ...] = tuple(f"{m}.{c}" for m in METRICS for c in TRACKED)
+
+
+def cost_weights(spec: TuningSpec | None) -> np.ndarray:
+    """The tuning cost of ``spec`` (a study's ``[tuning]``; None: the default cost) as a weight vector
+    ``v`` over METRIC_KEYS: ``v · metrics`` is the cost, so one adjoint sweep with ``v`` is its gradient.
+
+    Example::
+
+        >>> v = cost_weights(None)
+        >>> [k for k, w in zip(METRIC_KEYS, v) if w]
+        ['rmse.z', 'rmse.phi', 'rmse.theta', 'rmse.psi']
+    """
+    weights = (DEFAULT_COST if spec is None else spec).metric_weights()
+    return np.array([weights.get(k, 0.0) for k in METRIC_KEYS])
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,7 @@ from workbench.errors import InputError
 from workbench.loop.closed_loop import channel_names
 from workbench.model.plant import TRACKED
 from workbench.simulation.batch import Batch, Progress, default_threads
-from workbench.simulation.domain import TILT_LIMIT
+from workbench.simulation.domain import first_index, outside
 from workbench.simulation.lanes import worth_lanes
 from workbench.study.build import Experiment
 
@@ -172,13 +172,9 @@ class MonteCarloResult:
 
 
 def _failure(t: np.ndarray, S: np.ndarray) -> dict | None:
-    bad = ~np.all(np.isfinite(S), axis=0)
-    for name in ("phi", "theta"):
-        bad |= np.abs(S[ROWS.index(name)]) >= TILT_LIMIT
-    hits = np.flatnonzero(bad)
-    if not hits.size:
+    k = first_index(outside(S, S[ROWS.index("phi")], S[ROWS.index("theta")]))
+    if k is None:
         return None
-    k = int(hits[0])
     reason = "non-finite" if not np.all(np.isfinite(S[:, k])) else "|phi| or |theta| reached pi/2"
     return {"time": float(t[k]), "reason": reason}
 

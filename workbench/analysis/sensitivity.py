@@ -3,9 +3,11 @@
 Metric gradients are reverse-mode AD through the whole simulation: one
 compiled :class:`~workbench.analysis.gradients.MetricGradients` function, one
 adjoint sweep per weight vector ``v`` over METRIC_KEYS (never one simulation
-per gain).  The tuning cost is ``J = rmse.z + rmse.phi + rmse.theta + rmse.psi``
-(z in m, angles in deg): its gradient is *one* sweep with the weight vector of
-ones on those four entries.  ``effort`` is the sum of the ``effort.*`` channels
+per gain).  The tuning cost ``J`` is the study's own (:meth:`TuningSpec.metric_weights
+<workbench.study.tuning_spec.TuningSpec.metric_weights>`: the ``[tuning]`` objective, channel weights,
+effort and chatter weights; without ``[tuning]`` the default ``J = rmse.z + rmse.phi + rmse.theta +
+rmse.psi``, z in m, angles in deg): it is linear in the metrics, so its gradient is *one* sweep with
+its weight vector (:func:`~workbench.analysis.gradients.cost_weights`).  ``effort`` is the sum of the ``effort.*`` channels
 (exact: the gradient is linear in ``v``).
 
 Elasticities ``∂ln J/∂ln p = p/J · ∂J/∂p`` make gains of different units
@@ -85,7 +87,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from workbench.analysis.gradients import METRIC_KEYS, MetricGradients
+from workbench.analysis.gradients import METRIC_KEYS, MetricGradients, cost_weights
 from workbench.analysis.metrics import DISPLAY_SCALE, METRICS, TrackingMetrics
 from workbench.loop.closed_loop import ClosedLoop
 from workbench.model.plant import PLANT_SPECS, TRACKED
@@ -116,14 +118,6 @@ NEGLIGIBLE_ELASTICITY = 3e-4
 FD_NOTE = ("exact gradients are derivatives of the simulated (discrete) map; sign() and |x|^b (b<1) terms make "
            "the cost piecewise smooth with many kinks (the number of sign switches of the ESO/filter errors "
            "changes with a gain), so a central finite difference whose step spans several kinks can disagree")
-
-
-def weight_vector(keys: Sequence[str]) -> np.ndarray:
-    """``v`` over METRIC_KEYS with weight 1 on ``keys``: ``v · metrics`` is their sum."""
-    v = np.zeros(len(METRIC_KEYS))
-    for key in keys:
-        v[METRIC_KEYS.index(key)] += 1.0
-    return v
 
 
 def elasticity(value: float, J: float, gradient: float) -> float | None:
@@ -367,6 +361,12 @@ class SensitivityAnalysis:
                            None if surrogate is None else MetricGradients(TrackingMetrics(surrogate.simulation)))
         object.__setattr__(self, "build_s", time.perf_counter() - t0)
 
+    @property
+    def cost_vector(self) -> np.ndarray:
+        """The tuning cost over METRIC_KEYS: the study's ``[tuning]`` weights and objective, else the
+        default cost (the RMSE summed over the channels), :func:`workbench.analysis.gradients.cost_weights`."""
+        return cost_weights(self.experiment.study.tuning)
+
     def slot_indices(self, slots: Sequence[str]) -> list[int]:
         names = self.experiment.model.layout.slot_names()
         return [names.index(s) for s in slots]
@@ -378,7 +378,7 @@ class SensitivityAnalysis:
         flat = np.concatenate([np.asarray(out[m]).ravel() for m in METRICS])
         values = {k: float(v) for k, v in zip(METRIC_KEYS, flat)}
         values[EFFORT] = sum(values[k] for k in EFFORT_KEYS)
-        values[COST] = sum(values[k] for k in COST_KEYS)
+        values[COST] = sum(w * values[k] for k, w in zip(METRIC_KEYS, self.cost_vector) if w)
         return values
 
     def surrogate_p(self, width: float) -> np.ndarray:
@@ -388,7 +388,7 @@ class SensitivityAnalysis:
     def _cost_sweep(self, gradients: MetricGradients, p: np.ndarray) -> np.ndarray:
         """The cost's gradient over all of ``p``: one adjoint sweep."""
         exp = self.experiment
-        return np.asarray(gradients.function(exp.x0, p, exp.w, weight_vector(COST_KEYS))).ravel()
+        return np.asarray(gradients.function(exp.x0, p, exp.w, self.cost_vector)).ravel()
 
     def _metric_rows(self, gradients: MetricGradients, p: np.ndarray, idx: list[int],
                      threads: int) -> dict[str, np.ndarray]:

@@ -25,7 +25,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from workbench.analysis.gradients import METRIC_KEYS, MetricGradients
+from workbench.analysis.gradients import MetricGradients, cost_weights
 from workbench.analysis.metrics import TrackingMetrics, metrics_from_errors, tracking_errors
 from workbench.analysis.montecarlo import MonteCarloResult, run_montecarlo
 from workbench.bench import numpy_reference as ref
@@ -156,7 +156,7 @@ def flight_conditions(study: Study, repeats: int) -> dict:
     flight = build_experiment(dataclasses.replace(study, conditions=conditions))
     build_s = time.perf_counter() - t0
     events = jit.EVENTS[first:]
-    v = np.array([1.0 if k.startswith("rmse.") else 0.0 for k in METRIC_KEYS])  # cost = sum of rmse over channels
+    v = cost_weights(study.tuning)  # the tuning cost over METRIC_KEYS
     grads = {name: MetricGradients(TrackingMetrics(e.simulation)).function for name, e in (("ideal", ideal), ("flight", flight))}
     runs = {"ideal": lambda: ideal.simulation.run(ideal.x0, ideal.p, ideal.w),
             "flight": lambda: flight.simulation.run(flight.x0, flight.p, flight.w),
@@ -309,7 +309,7 @@ def gradient(exp: Experiment, repeats: int) -> dict:
     t0 = time.perf_counter()
     grad = MetricGradients(TrackingMetrics(exp.simulation)).function
     build_s = time.perf_counter() - t0
-    v = np.array([1.0 if k.startswith("rmse.") else 0.0 for k in METRIC_KEYS])  # cost = sum of rmse over channels
+    v = cost_weights(exp.study.tuning)  # the tuning cost over METRIC_KEYS
     holder = {}
 
     def run():

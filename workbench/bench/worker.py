@@ -27,7 +27,7 @@ def _rss_mb() -> float:
 def child(study_path: str, duration: float, repeats: int) -> dict:
     import numpy as np
 
-    from workbench.analysis.gradients import METRIC_KEYS, MetricGradients
+    from workbench.analysis.gradients import MetricGradients, cost_weights
     from workbench.analysis.metrics import TrackingMetrics
     from workbench.study.build import build_experiment
     from workbench.study.overrides import with_duration
@@ -49,7 +49,7 @@ def child(study_path: str, duration: float, repeats: int) -> dict:
     t0 = time.perf_counter()
     grad = MetricGradients(TrackingMetrics(exp.simulation)).function
     gradient_build_s = time.perf_counter() - t0
-    v = np.array([1.0 if k.startswith("rmse.") else 0.0 for k in METRIC_KEYS])
+    v = cost_weights(exp.study.tuning)  # the tuning cost over METRIC_KEYS
     gradient = []
     for _ in range(repeats + 1):
         t0 = time.perf_counter()

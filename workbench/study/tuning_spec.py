@@ -132,6 +132,31 @@ class TuningSpec:
     def channel_weights(self) -> dict[str, float]:
         return {c: (self.weights or {}).get(c, 1.0) for c in TRACKED}
 
+    def metric_weights(self) -> dict[str, float]:
+        """The tuning cost, the one definition: its weight on each metric key ``"<metric>.<channel>"``.
+
+        The cost is linear in the Table 1 metrics: the channel weights on the objective (``rmse`` or
+        ``mae``), ``chatter_weight`` on every ``chatter.*`` and, unless ``multi_objective`` (effort is
+        then the second objective), ``effort_weight`` on every ``effort.*``; a key not listed weighs 0.
+        :class:`workbench.tuning.objective.CostModel` builds the cost from it, and
+        :func:`workbench.analysis.gradients.cost_weights` (the sensitivity's cost, the bench) reads it.
+
+        Example::
+
+            >>> w = DEFAULT_COST.metric_weights()
+            >>> w["rmse.z"], w["chatter.z"], w.get("mae.z", 0.0)
+            (1.0, 0.0, 0.0)
+        """
+        out = {f"{self.objective}.{c}": v for c, v in self.channel_weights().items()}
+        out.update({f"chatter.{c}": self.chatter_weight for c in TRACKED})
+        if not self.multi_objective:
+            out.update({f"effort.{c}": self.effort_weight for c in TRACKED})
+        return out
+
+
+# The cost of a study without [tuning]: every default (Table 1's RMSE summed over z (m) and the angles (deg)).
+DEFAULT_COST = TuningSpec(gains=())
+
 
 def _int(field: str, v: Any, lo: int, hi: int) -> int:
     if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:

@@ -24,7 +24,7 @@ from workbench.analysis.requirements import requirements, signals_needed, with_r
 from workbench.model.parameters import scalar
 from workbench.model.plant import TRACKED
 from workbench.simulation.batch import default_threads
-from workbench.simulation.domain import TILT_LIMIT
+from workbench.simulation.domain import beyond_tilt
 from workbench.simulation.lanes import LaneReduction, lane_reduction, worth_lanes
 from workbench.study.build import Experiment
 from workbench.study.tuning_spec import Constraint, TuningSpec, TuningSpecError
@@ -108,12 +108,15 @@ class CostModel:
         return self.cost_terms(self.metrics.symbolic(x0, p, w))
 
     def cost_terms(self, out: dict[str, ca.MX]) -> tuple[ca.MX, ca.MX, ca.MX]:
-        weights = ca.DM([self.spec.channel_weights()[c] for c in TRACKED])
-        effort = ca.sum1(out["effort"])
-        cost = ca.dot(weights, out[self.spec.objective]) + self.spec.chatter_weight * ca.sum1(out["chatter"])
-        if not self.spec.multi_objective:
-            cost = cost + self.spec.effort_weight * effort
-        return cost, effort, out["tilt"]
+        """``(cost, effort, tilt)`` from the metric expressions: the cost weighs them by
+        :meth:`TuningSpec.metric_weights` (a metric whose weights are all 0 is left out of the graph)."""
+        weights = self.spec.metric_weights()
+        cost = ca.dot(ca.DM([weights[f"{self.spec.objective}.{c}"] for c in TRACKED]), out[self.spec.objective])
+        for metric in ("chatter", "effort"):  # the other terms metric_weights declares, in the cost's order
+            w = [weights.get(f"{metric}.{c}", 0.0) for c in TRACKED]
+            if any(w):
+                cost = cost + ca.dot(ca.DM(w), out[metric])
+        return cost, ca.sum1(out["effort"]), out["tilt"]
 
     def evaluate(self, P: np.ndarray, threads: int | None = None) -> list[Evaluation]:
         """Every column of ``P`` on every draw: threads x SIMD lanes when there is a lane kernel,
@@ -142,7 +145,7 @@ class CostModel:
                    rows: np.ndarray | None = None) -> Evaluation:
         if not (np.all(np.isfinite(cost)) and np.all(np.isfinite(tilt))):
             return Evaluation(None, None, "non-finite simulation (diverged)")
-        if np.any(tilt >= TILT_LIMIT):
+        if np.any(beyond_tilt(tilt)):
             return Evaluation(None, None, f"left the domain: max(|phi|, |theta|) = {tilt.max():.3g} >= pi/2")
         idx = self.selected(cost)
         reqs, viol, notes = self._constraints(rows)
