@@ -26,6 +26,7 @@ from workbench.checks.record import (
     decide,
 )
 from workbench.checks.resources import Resources
+from workbench.checks.sampling import sig
 from workbench.checks.sliding import Term, g_printed
 from workbench.control.primitives import nts_term
 
@@ -52,10 +53,6 @@ def g_values(term: Term, e: np.ndarray, zeta: np.ndarray, rho: np.ndarray) -> np
     es, zs, rs = ca.SX.sym("e"), ca.SX.sym("zeta"), ca.SX.sym("rho")
     (g,) = smp.batch(ca.Function("G", [es, zs, rs], [term(es, zs, rs)]), [e, zeta, rho])
     return g[0]
-
-
-def sig(x: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.abs(x) ** b * np.sign(x)
 
 
 def beta_printed(c: Columns) -> np.ndarray:

@@ -25,15 +25,12 @@ from workbench.checks.record import (
     exact,
 )
 from workbench.checks.resources import Resources
+from workbench.checks.sampling import sig
 from workbench.model.plant import TRACKED
 
 N = 1500
 JUMP_STEP = 1e-12  # e = ±JUMP_STEP: the two sides of e = 0
 CHANNEL_STATE = {"z": "z", "phi": "phi", "theta": "theta", "psi": "psi"}
-
-
-def sig(x: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.abs(x) ** b * np.sign(x)
 
 
 def closed_loop_rhs(lm: LoopModel, s: Samples, sign_ztilde: float, exponent: tuple[str, str]) -> np.ndarray:

@@ -26,6 +26,19 @@ def rng(seed: int = SEED) -> np.random.Generator:
     return np.random.default_rng(seed)
 
 
+def sig(x: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``sig^b(x) = |x|^b sign(x)`` on numbers, as the paper writes it (Notation): the checks evaluate the
+    printed formulas on samples, unguarded (``0^b`` for ``b < 0`` is not finite here; the controllers use
+    the guarded :func:`workbench.control.primitives.sig`).
+
+    Example::
+
+        >>> sig(np.array([-4.0, 0.0, 9.0]), np.array(0.5)).tolist()
+        [-2.0, 0.0, 3.0]
+    """
+    return np.abs(x) ** b * np.sign(x)
+
+
 def signed_log(gen: np.random.Generator, n: int, lo_exp: float, hi_exp: float) -> np.ndarray:
     """±10^U(lo_exp, hi_exp): both signs, magnitudes over many decades (never exactly 0)."""
     return gen.choice([-1.0, 1.0], n) * 10.0 ** gen.uniform(lo_exp, hi_exp, n)

@@ -27,6 +27,7 @@ from workbench.checks.record import (
     exact,
 )
 from workbench.checks.resources import Resources
+from workbench.checks.sampling import sig
 from workbench.checks.sliding import f2_printed
 from workbench.model.parameters import ParameterError
 
@@ -34,10 +35,6 @@ N = 1500
 MIN_ACCEPTED = N // 2  # fewer accepted points than this (too many near switching surfaces): inconclusive
 Parts = Mapping[str, np.ndarray]  # named (4, n) arrays of one re-derivation
 Law = Callable[[Parts], np.ndarray]
-
-
-def sig(x: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.abs(x) ** b * np.sign(x)
 
 
 def g_reading(e: np.ndarray, zeta: np.ndarray, rho: np.ndarray) -> np.ndarray:

@@ -7,10 +7,15 @@ to be closed and no window opens.
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+
+from workbench.io import atomic_savefig
+
+DPI = 130  # every PNG the workbench writes
 
 
 def subplots(nrows: int = 1, ncols: int = 1, *, figsize: tuple[float, float], **kwargs: Any) -> tuple[Figure, Any]:
@@ -25,3 +30,19 @@ def subplots(nrows: int = 1, ncols: int = 1, *, figsize: tuple[float, float], **
     fig = Figure(figsize=figsize)
     FigureCanvasAgg(fig)
     return fig, fig.subplots(nrows, ncols, **kwargs)
+
+
+def save_figure(fig: Figure, path: Path) -> Path:
+    """Lay ``fig`` out and write it as a PNG at :data:`DPI`, atomically (its folder made if needed).
+
+    Example::
+
+        >>> import tempfile
+        >>> fig, ax = subplots(figsize=(2, 2))
+        >>> save_figure(fig, Path(tempfile.mkdtemp()) / "a" / "f.png").name
+        'f.png'
+    """
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_savefig(fig, path, dpi=DPI)
+    return path

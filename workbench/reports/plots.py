@@ -11,18 +11,15 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from matplotlib.figure import Figure as MplFigure
 
 from workbench.analysis.metrics import DISPLAY_SCALE
 from workbench.analysis.montecarlo import MonteCarloResult
-from workbench.io import atomic_savefig
 from workbench.model.plant import TRACKED
-from workbench.reports.canvas import subplots
+from workbench.reports.canvas import save_figure, subplots
 from workbench.simulation.result import Trajectory
 
 SYMBOL = {"z": "z", "phi": "φ", "theta": "θ", "psi": "ψ"}
 FIGSIZE = (10, 6.5)
-DPI = 130
 Panel = Callable[[str], str]  # channel -> signal name
 
 
@@ -103,7 +100,7 @@ def plot(fig_spec: Figure, runs: Mapping[str, Trajectory], folder: Path,
         ax.legend(loc="best", fontsize=8)
     for ax in axes[1]:
         ax.set_xlabel("t [s]")
-    return _save(fig, folder / fig_spec.file)
+    return save_figure(fig, folder / fig_spec.file)
 
 
 def plot_envelope(signal: Callable[[str], str], res: MonteCarloResult, title: str, ylabel: Callable[[str], str],
@@ -131,14 +128,8 @@ def plot_envelope(signal: Callable[[str], str], res: MonteCarloResult, title: st
             ax.legend(loc="best", fontsize=8)
     for ax in axes[1]:
         ax.set_xlabel("t [s]")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
-
-def _save(fig: MplFigure, path: Path) -> Path:
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_savefig(fig, path, dpi=DPI)
-    return path
 
 
 def plot_filter_sweep(sweep, marks: dict[str, tuple[float, float]], path: Path) -> Path:
@@ -160,7 +151,7 @@ def plot_filter_sweep(sweep, marks: dict[str, tuple[float, float]], path: Path) 
     ax.set_ylabel("λ2 (filter (32))")
     ax.set_title("Altitude error after the transient vs filter gains")
     ax.legend(loc="lower right", fontsize=8)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def montecarlo_figures(res: MonteCarloResult, folder: Path, paper: bool = False) -> list[Path]:

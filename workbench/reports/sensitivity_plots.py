@@ -9,7 +9,6 @@ from pathlib import Path
 import matplotlib
 import numpy as np
 from matplotlib.axes import Axes
-from matplotlib.figure import Figure
 
 from workbench.analysis.metrics import DISPLAY_UNIT
 from workbench.analysis.sensitivity import (
@@ -18,10 +17,9 @@ from workbench.analysis.sensitivity import (
     MetricSensitivities,
     TrajectorySensitivities,
 )
-from workbench.io import atomic_savefig
 from workbench.model.plant import TRACKED
-from workbench.reports.canvas import subplots
-from workbench.reports.plots import DPI, FIGSIZE, SYMBOL
+from workbench.reports.canvas import save_figure, subplots
+from workbench.reports.plots import FIGSIZE, SYMBOL
 
 TORNADO_COST = "tornado_cost.png"
 TORNADO_RMSE = "tornado_rmse.png"
@@ -35,12 +33,6 @@ IMPLAUSIBLE = 1e4
 
 Bars = Sequence[tuple[str, float]]  # (gain, elasticity), largest |elasticity| first
 
-
-def _save(fig: Figure, path: Path) -> Path:
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_savefig(fig, path, dpi=DPI)
-    return path
 
 
 def draw_tornado(ax: Axes, bars: Bars, title: str, fontsize: float = 9) -> None:
@@ -77,7 +69,7 @@ def plot_cost_tornado(ms: MetricSensitivities, top: int, path: Path) -> Path:
     draw_tornado(ax, _bars(ms, COST, top),
                  f"Elasticities of the cost J = Σ RMSE (z m; φ, θ, ψ deg) = {ms.metrics[COST]:.4g}, top {top}")
     fig.text(0.99, 0.005, "red: raising the gain raises J; blue: lowers J", ha="right", va="bottom", fontsize=8)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_rmse_tornados(ms: MetricSensitivities, top: int, path: Path) -> Path:
@@ -87,7 +79,7 @@ def plot_rmse_tornados(ms: MetricSensitivities, top: int, path: Path) -> Path:
     for ax, key, ch in zip(axes.ravel(), COST_KEYS, TRACKED):
         draw_tornado(ax, _bars(ms, key, top), f"RMSE {SYMBOL[ch]} = {ms.metrics[key]:.4g} {DISPLAY_UNIT[ch]}",
                      fontsize=8)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_time_series(ts: TrajectorySensitivities, path: Path) -> Path:
@@ -127,7 +119,7 @@ def plot_time_series(ts: TrajectorySensitivities, path: Path) -> Path:
         ax.grid(True, alpha=0.3)
     for ax in axes[1]:
         ax.set_xlabel("t [s]")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def sensitivity_figures(ms: MetricSensitivities, ts: TrajectorySensitivities | None, top: int,

@@ -14,9 +14,8 @@ from matplotlib.figure import Figure
 from workbench.analysis.metrics import DISPLAY_SCALE, metrics_from_errors
 from workbench.analysis.montecarlo import ERRORS, draws, run_seeds
 from workbench.analysis.requirements import family, requirements, unit
-from workbench.io import atomic_savefig
 from workbench.model.plant import TRACKED
-from workbench.reports.canvas import subplots
+from workbench.reports.canvas import save_figure, subplots
 from workbench.reports.document import Bullets, Document, Image, Para, Section, Table
 from workbench.simulation.batch import Batch
 from workbench.study.build import Experiment
@@ -98,9 +97,7 @@ def pareto_figure(study: optuna.Study, path: Path) -> Path:
 def _finish(fig: Figure, ax: Axes, path: Path) -> Path:
     ax.grid(True, alpha=0.3)
     ax.legend()
-    fig.tight_layout()
-    atomic_savefig(fig, path, dpi=130)
-    return path
+    return save_figure(fig, path)
 
 
 def importances(study: optuna.Study) -> dict[str, float]:
