@@ -8,6 +8,7 @@ from workbench.control.registry import available
 from workbench.errors import InputError
 from workbench.model.parameters import ParameterLayout, suggest
 from workbench.model.plant import PLANT_SPECS
+from workbench.reports.tables import text_table
 
 
 class Gains:
@@ -38,7 +39,6 @@ class Gains:
             for r in rows[1:]:
                 print("| " + " | ".join(r) + " |")
         else:
-            widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
-            for r in rows:
-                print("  ".join(v.ljust(w) for v, w in zip(r, widths)).rstrip())
+            for line in text_table(rows[0], rows[1:], left=range(len(rows[0]))).split("\n"):
+                print(line.rstrip())
         return 0

@@ -34,6 +34,7 @@ from workbench.io import atomic_write_json
 from workbench.model.plant import TRACKED
 from workbench.provenance import provenance
 from workbench.reports.sensitivity_plots import sensitivity_figures
+from workbench.reports.tables import text_table
 from workbench.simulation.domain import check_domain
 from workbench.study.build import build_experiment
 from workbench.study.schema import Study
@@ -106,9 +107,7 @@ def table(ms: MetricSensitivities, top: int) -> str:
         g, verdict = ms.gradients[COST][j], ms.verdicts[COST][j]
         body.append([str(rank), slot, f"{ms.values[j]:.6g}", "null" if not math.isfinite(g) else f"{g:+.4e}",
                      "null" if e is None else f"{e:+.4e}", verdict.source or "unreliable"])
-    widths = [max(len(r[i]) for r in [head, *body]) for i in range(len(head))]
-    fmt = "  ".join(f"{{:<{w}}}" if i == 1 else f"{{:>{w}}}" for i, w in enumerate(widths))
-    return "\n".join(fmt.format(*r) for r in [head, *body])
+    return text_table(head, body, left=(1,))
 
 
 class Sensitivity:

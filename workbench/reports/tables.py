@@ -8,7 +8,7 @@ does: ``value ± error``, no more digits than the error supports.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Container, Mapping, Sequence
 
 from workbench.analysis.comparison import Metrics
 from workbench.analysis.comparison import ratios as ratios  # computed there; tables format it
@@ -85,9 +85,7 @@ def table1(rows: Mapping[str, Metrics], errors: Mapping[str, Errors] | None = No
         for metric in ("mae", "rmse")
         for label, m in rows.items()
     ]
-    widths = [max(len(r[i]) for r in [head, *body]) for i in range(len(head))]
-    fmt = "  ".join(f"{{:<{w}}}" if i < 2 else f"{{:>{w}}}" for i, w in enumerate(widths))
-    return "\n".join([*(fmt.format(*r) for r in [head, *body]), *diverged_notes(diverged)])
+    return "\n".join([text_table(head, body, left=(0, 1)), *diverged_notes(diverged)])
 
 
 def table1_beside_paper(ours: Mapping[str, Metrics], paper: Mapping[str, Metrics],
@@ -109,9 +107,7 @@ def table1_beside_paper(ours: Mapping[str, Metrics], paper: Mapping[str, Metrics
                 for c in TRACKED
             ]
             body.append([metric.upper(), _diverged_label(labels.get(kind, kind), diverged, kind)] + cells)
-    widths = [max(len(row[i]) for row in [head, *body]) for i in range(len(head))]
-    fmt = "  ".join(f"{{:<{w}}}" if i < 2 else f"{{:>{w}}}" for i, w in enumerate(widths))
-    return "\n".join([*(fmt.format(*row) for row in [head, *body]), *diverged_notes(diverged, labels)])
+    return "\n".join([text_table(head, body, left=(0, 1)), *diverged_notes(diverged, labels)])
 
 
 def montecarlo_table(summary: Mapping[str, Mapping[str, Mapping[str, float]]], errors: Errors | None = None) -> str:
@@ -133,14 +129,22 @@ def montecarlo_table(summary: Mapping[str, Mapping[str, Mapping[str, float]]], e
             body.append([f"{metric.upper()} dt-error"]
                         + [format_measured(s[c]["mean"], errors.get(f"{metric}.{c}")).partition(" ± ")[2] or "-"
                            for c in TRACKED])
-    widths = [max(len(row[i]) for row in [head, *body]) for i in range(len(head))]
-    fmt = "  ".join(f"{{:<{w}}}" if i == 0 else f"{{:>{w}}}" for i, w in enumerate(widths))
-    return "\n".join(fmt.format(*row) for row in [head, *body])
+    return text_table(head, body, left=(0,))
 
 
-def _aligned(head: list[str], body: list[list[str]], left: int) -> str:
+def text_table(head: Sequence[str], body: Sequence[Sequence[str]], left: Container[int] = (0,)) -> str:
+    """A plain-text table: columns two spaces apart, as wide as their widest cell; the columns in
+    ``left`` aligned left, the others right (every text table the commands print).
+
+    Example::
+
+        >>> print(text_table(["name", "value"], [["a", "1.5"], ["bb", "10"]]))
+        name  value
+        a       1.5
+        bb       10
+    """
     widths = [max(len(row[i]) for row in [head, *body]) for i in range(len(head))]
-    fmt = "  ".join(f"{{:<{w}}}" if i < left else f"{{:>{w}}}" for i, w in enumerate(widths))
+    fmt = "  ".join(f"{{:<{w}}}" if i in left else f"{{:>{w}}}" for i, w in enumerate(widths))
     return "\n".join(fmt.format(*row) for row in [head, *body])
 
 
@@ -158,7 +162,7 @@ def requirements_table(rows: Mapping[str, Mapping[str, float | None]]) -> str:
     labels = list(rows)
     names = list(dict.fromkeys(n for r in rows.values() for n in r))
     body = [[n, unit(n)] + [_requirement_cell(rows[k].get(n)) for k in labels] for n in names]
-    return _aligned(["requirement", "unit", *labels], body, 2)
+    return text_table(["requirement", "unit", *labels], body, left=(0, 1))
 
 
 def requirements_summary_table(summary: Mapping[str, Mapping[str, float | None]]) -> str:
@@ -166,4 +170,4 @@ def requirements_summary_table(summary: Mapping[str, Mapping[str, float | None]]
     cell = _requirement_cell
     body = [[n, unit(n), "- (undefined in every run)" if s["mean"] is None
              else f"{cell(s['mean'])} ± {cell(s['std'])} ({cell(s['worst'])})"] for n, s in summary.items()]
-    return _aligned(["requirement", "unit", "mean ± std (worst)"], body, 2)
+    return text_table(["requirement", "unit", "mean ± std (worst)"], body, left=(0, 1))
