@@ -4,7 +4,7 @@ Every ``import`` and ``from … import`` of every module under ``workbench/`` is
 module level, inside functions (lazy imports) and under ``if TYPE_CHECKING:`` alike.  A module's
 layer is that of its subpackage (or top-level module); imports within one layer are free.
 
-    base       errors, io, provenance, resources
+    base       errors, io, provenance, resources, document (the document model and its renderers)
     model      parameters, plant, actuators, conditions (the declarations)
     control    controllers and their registry
     loop       the closed loop (ClosedLoop, Scenario) and the hybrid loop under flight conditions
@@ -29,7 +29,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1] / "workbench"
 
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("errors", "io", "provenance", "resources"),
+    ("errors", "io", "provenance", "resources", "document"),
     ("model",),
     ("control",),
     ("loop",),

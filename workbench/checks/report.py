@@ -10,6 +10,8 @@ from typing import Any
 
 from workbench.checks.record import KINDS, VERDICTS, Check
 from workbench.checks.registry import NOTES_MAP, RunResult
+from workbench.document import html_page as html_shell
+from workbench.document import md_table
 from workbench.io import atomic_write_bytes, atomic_write_json
 
 SUMMARY_WIDTH = 110  # characters of evidence per table row
@@ -80,22 +82,20 @@ def _findings(result: RunResult) -> list[Check]:
 def markdown(result: RunResult, readings: str = READINGS_LINK) -> str:
     s = result.summary()
     by_id = {c.id: c for c in result.checks}
-    lines = ["# Mechanical derivation checks", "", f"Paper: {PAPER}.  `workbench check` — {s['total']} checks.", "",
-             "| kind | " + " | ".join(VERDICTS) + " |", "|---|" + "---|" * len(VERDICTS)]
-    lines += [f"| {k} | " + " | ".join(str(s["by_kind_and_verdict"][k][v]) for v in VERDICTS) + " |" for k in KINDS]
+    lines = ["# Mechanical derivation checks", "", f"Paper: {PAPER}.  `workbench check` — {s['total']} checks.", ""]
+    lines += md_table(["kind", *VERDICTS], [[k, *(str(s["by_kind_and_verdict"][k][v]) for v in VERDICTS)] for k in KINDS])
     lines += ["", "Verdicts: " + "; ".join(f"**{v}**: {VERDICT_NOTE[v]}" for v in VERDICTS) + ".", "",
-              "## All checks", "", "| id | equations | kind | verdict | evidence |", "|---|---|---|---|---|"]
-    lines += [f"| [{c.id}](#{_anchor(c.id)}) | {', '.join(c.equations)} | {c.kind} | {c.verdict} | "
-              f"{_md_cell(c.summary)} |" for c in result.checks]
+              "## All checks", ""]
+    lines += md_table(["id", "equations", "kind", "verdict", "evidence"],
+                      [[f"[{c.id}](#{_anchor(c.id)})", ", ".join(c.equations), c.kind, c.verdict, _md_cell(c.summary)]
+                       for c in result.checks])
     lines += ["", "## Findings about the paper (fails, conditional)", ""]
     for c in _findings(result):
         extra = f" — condition: {c.condition}" if c.condition else ""
         lines.append(f"- **{c.id}** ({', '.join(c.equations)}), {c.verdict}: {c.claim}{extra}")
-    lines += ["", f"## Readings of the paper ([docs/paper-readings.md]({readings}))", "",
-              "| reading | checks |", "|---|---|"]
-    for item, ids in NOTES_MAP:
-        cells = ", ".join(f"{i}: {by_id[i].verdict}" for i in ids if i in by_id)
-        lines.append(f"| {_md_cell(item)} | {cells} |")
+    lines += ["", f"## Readings of the paper ([docs/paper-readings.md]({readings}))", ""]
+    lines += md_table(["reading", "checks"], [[_md_cell(item), ", ".join(f"{i}: {by_id[i].verdict}" for i in ids if i in by_id)]
+                                              for item, ids in NOTES_MAP])
     if result.errors:
         lines += ["", "## Errors (checks that crashed: bugs)", ""] + [f"- {i}: {m}" for i, m in result.errors]
     lines += ["", "## Details", ""]
@@ -116,19 +116,17 @@ def _md_cell(text: str) -> str:
     return " ".join(text.split()).replace("|", "\\|")
 
 
-CSS = ("body{font-family:sans-serif;max-width:72em;margin:2em auto;line-height:1.4}"
-       "table{border-collapse:collapse}td,th{border:1px solid #bbb;padding:.2em .5em;vertical-align:top}"
-       ".holds{background:#e6f4e6}.fails{background:#f9dede}.conditional{background:#fdf3d6}"
-       ".inconclusive{background:#e8e8f4}pre{background:#f6f6f6;padding:.5em;overflow-x:auto}")
+# the verdict colours and top-aligned evidence cells, on top of the one stylesheet (workbench.document.CSS)
+VERDICT_CSS = ("td,th{vertical-align:top;text-align:left}"
+               ".holds{background:#e6f4e6}.fails{background:#f9dede}.conditional{background:#fdf3d6}"
+               ".inconclusive{background:#e8e8f4}")
 
 
 def html_page(result: RunResult, readings: str = READINGS_LINK) -> str:
     e = html.escape
     s = result.summary()
     by_id = {c.id: c for c in result.checks}
-    out = ["<!DOCTYPE html>", "<html lang='en'><head><meta charset='utf-8'>",
-           "<title>Mechanical derivation checks</title>", f"<style>{CSS}</style></head><body>",
-           "<h1>Mechanical derivation checks</h1>", f"<p>Paper: {e(PAPER)}. {s['total']} checks.</p>",
+    out = ["<h1>Mechanical derivation checks</h1>", f"<p>Paper: {e(PAPER)}. {s['total']} checks.</p>",
            "<table><tr><th>kind</th>" + "".join(f"<th>{v}</th>" for v in VERDICTS) + "</tr>"]
     out += ["<tr><td>" + k + "</td>" + "".join(f"<td>{s['by_kind_and_verdict'][k][v]}</td>" for v in VERDICTS)
             + "</tr>" for k in KINDS]
@@ -159,8 +157,7 @@ def html_page(result: RunResult, readings: str = READINGS_LINK) -> str:
             shown = f"<pre>{e(compact(v))}</pre>" if isinstance(v, (dict, list)) and v else e(str(v))
             out.append(f"<dt>{e(k)}</dt><dd>{shown}</dd>")
         out.append("</dl>")
-    out.append("</body></html>")
-    return "\n".join(out) + "\n"
+    return html_shell("Mechanical derivation checks", out, VERDICT_CSS) + "\n"
 
 
 def write_report(directory: Path, result: RunResult) -> tuple[Path, Path]:
