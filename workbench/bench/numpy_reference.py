@@ -43,6 +43,16 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+# A gain as the callers give it: a number, or three numbers (phi, theta, psi) for a per-axis gain.
+Gain = float | Sequence[float]
+
+
+def _scalar(v: Gain) -> float:
+    if isinstance(v, Sequence):
+        raise TypeError(f"a scalar gain was expected, got {v!r}")
+    return float(v)
+
+
 __all__ = [
     "ALT_CTRL",
     "ANG",
@@ -193,14 +203,14 @@ class ChannelGains:
     n: FloatArray
 
 
-def _channel_gains(gains: Mapping[str, object], attitude: bool) -> ChannelGains:
+def _channel_gains(gains: Mapping[str, Gain], attitude: bool) -> ChannelGains:
     """Collect altitude (scalar) or attitude (length-3) gains from the dict."""
     values: dict[str, FloatArray] = {}
     for role, alt_key, att_key in _ROLE_KEYS:
         if attitude:
             values[role] = np.broadcast_to(np.asarray(gains[att_key], dtype=float), (3,)).copy()
         else:
-            values[role] = np.asarray(float(gains[alt_key]))  # type: ignore[arg-type]
+            values[role] = np.asarray(_scalar(gains[alt_key]))
     return ChannelGains(**values)
 
 
@@ -390,7 +400,7 @@ def plant_rhs(x_plant: FloatArray, u: FloatArray, plant: Mapping[str, float], di
 
 
 def altitude_channel(
-    x: FloatArray, zd: float, zd_dot: float, gains: Mapping[str, object], plant: Mapping[str, float]
+    x: FloatArray, zd: float, zd_dot: float, gains: Mapping[str, Gain], plant: Mapping[str, float]
 ) -> ChannelOutput:
     """Altitude ESO (15)-(20) and controller (31)-(38); ``x1 = z``, ``x2 = zdot``.
 
@@ -413,13 +423,13 @@ def altitude_channel(
         drift,
         f1,
         _channel_gains(gains, attitude=False),
-        float(gains["zeta"]),  # type: ignore[arg-type]
-        float(gains["rho"]),  # type: ignore[arg-type]
+        _scalar(gains["zeta"]),
+        _scalar(gains["rho"]),
     )
 
 
 def attitude_channel(
-    x: FloatArray, yd: FloatArray, yd_dot: FloatArray, gains: Mapping[str, object], plant: Mapping[str, float]
+    x: FloatArray, yd: FloatArray, yd_dot: FloatArray, gains: Mapping[str, Gain], plant: Mapping[str, float]
 ) -> ChannelOutput:
     """Attitude ESO (50)-(56) and controller (59)-(66), vectorised over the 3 axes.
 
@@ -440,8 +450,8 @@ def attitude_channel(
         drift,
         f3 * xi2,
         _channel_gains(gains, attitude=True),
-        float(gains["zeta"]),  # type: ignore[arg-type]
-        float(gains["rho"]),  # type: ignore[arg-type]
+        _scalar(gains["zeta"]),
+        _scalar(gains["rho"]),
     )
 
 
@@ -463,7 +473,7 @@ def pad_state(x: ArrayLike) -> FloatArray:
 def _evaluate(
     t: float,
     x: ArrayLike,
-    gains: Mapping[str, object],
+    gains: Mapping[str, Gain],
     plant: Mapping[str, float],
     reference: Reference,
 ) -> tuple[FloatArray, ChannelOutput, ChannelOutput]:
@@ -480,7 +490,7 @@ def _evaluate(
 def controls(
     t: float,
     x: ArrayLike,
-    gains: Mapping[str, object],
+    gains: Mapping[str, Gain],
     plant: Mapping[str, float],
     reference: Reference,
     disturbance: Disturbance | None = None,
@@ -496,7 +506,7 @@ def controls(
 def closed_loop_rhs(
     t: float,
     x: ArrayLike,
-    gains: Mapping[str, object],
+    gains: Mapping[str, Gain],
     plant: Mapping[str, float],
     reference: Reference,
     disturbance: Disturbance,
@@ -516,7 +526,7 @@ def closed_loop_rhs(
 
 def simulate_reference(
     x0: ArrayLike,
-    gains: Mapping[str, object],
+    gains: Mapping[str, Gain],
     plant: Mapping[str, float],
     reference: Reference,
     disturbance: Disturbance,

@@ -17,7 +17,7 @@ import numpy as np
 
 from workbench.control.ntsm_dsc import NtsmDsc
 from workbench.loop.closed_loop import ClosedLoop, Scenario
-from workbench.model.parameters import FILTER_EXPONENT, POSITIVE, UNIT_OPEN, ParamSpec
+from workbench.model.parameters import FILTER_EXPONENT, POSITIVE, UNIT_OPEN, ParamSpec, scalar
 from workbench.model.plant import DISTURBANCE_NAMES, STATE_NAMES, TRACKED
 
 # Scenario of the checks (not the paper's): every signal moves, so every term of the chain rule is exercised.
@@ -151,7 +151,7 @@ class LoopModel:
             return 10 ** gen.uniform(np.log10(ZETA_RHO_BOX[0]), np.log10(ZETA_RHO_BOX[1]), shape)
         if spec.name in _SPREAD_NAMES or spec.name == "g":
             spread = 0.0 if spec.name == "g" else PLANT_SPREAD
-            return float(spec.default) * gen.uniform(1 - spread, 1 + spread, shape)  # type: ignore[arg-type]
+            return scalar(spec.default) * gen.uniform(1 - spread, 1 + spread, shape)
         if spec.interval == FILTER_EXPONENT:
             return gen.uniform(0.5, 0.99, shape)
         if spec.interval == UNIT_OPEN:

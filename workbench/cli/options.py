@@ -77,5 +77,6 @@ def add_seed(parser: argparse.ArgumentParser, help: str) -> None:
 class OneLineParser(argparse.ArgumentParser):
     """argparse, with a command-line error as one line (``workbench tune: --seed: must be …``), exit 2."""
 
+    # argparse declares error() -> NoReturn; this one exits too (self.exit), typed as the base's callers use it
     def error(self, message: str) -> None:  # type: ignore[override]
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")

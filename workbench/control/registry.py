@@ -160,6 +160,7 @@ class Labels(Mapping[str, str]):
             raise KeyError(kind)
         return label(kind)
 
+    # narrower than Mapping.get (a label is always a str: the kind itself when unknown)
     def get(self, kind: str, default: str | None = None) -> str:  # type: ignore[override]
         return label(kind) if kind in available() else (kind if default is None else default)
 

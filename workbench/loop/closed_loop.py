@@ -161,6 +161,6 @@ class ClosedLoop:
             x0[STATE_NAMES.index(name)] = v
         if self.flight is not None:
             values = self.layout.values(self.layout.vector() if p is None else p)
-            extra = self.flight.initial_extra(x0[: len(STATE_NAMES)], values)  # type: ignore[arg-type]
+            extra = self.flight.initial_extra(x0[: len(STATE_NAMES)], values)
             x0[self.nx - extra.size:] = extra
         return x0

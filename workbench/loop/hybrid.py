@@ -16,7 +16,7 @@ import numpy as np
 from workbench.control.base import ESTIMATE, ControlContext, ControlLaw, Controller
 from workbench.model import actuators as act
 from workbench.model.conditions import COMMAND_NAMES, UNCERTAIN, FlightConditions
-from workbench.model.parameters import ParamSpec
+from workbench.model.parameters import ParamSpec, Value, scalar
 from workbench.model.plant import (
     CONTROL_NAMES,
     DISTURBANCE_NAMES,
@@ -154,14 +154,14 @@ class FlightModel:
     def _pack(parts: Mapping[str, ca.SX]) -> ca.SX:
         return ca.vertcat(*(parts[n] for n in ("plant", "controller", "lag", "lowpass", "held", "delayed")))
 
-    def initial_extra(self, x_plant: np.ndarray, values: Mapping[str, float]) -> np.ndarray:
+    def initial_extra(self, x_plant: np.ndarray, values: Mapping[str, Value]) -> np.ndarray:
         """Initial extra states: motors at the nominal hover thrust ``m g / 4`` (within the limits),
         low-pass outputs and delay line at the initial plant values, held control 0 (replaced at
         the first sample, ``t = 0``)."""
         out: list[float] = []
         if self.lag:
-            hover = float(values["m"]) * float(values["g"]) / act.ROTORS
-            out += [min(max(hover, float(values["T_min"])), float(values["T_max"]))] * act.ROTORS
+            hover = scalar(values["m"]) * scalar(values["g"]) / act.ROTORS
+            out += [min(max(hover, scalar(values["T_min"])), scalar(values["T_max"]))] * act.ROTORS
         if self.lowpass:
             out += [float(x_plant[STATE_NAMES.index(n)]) for n in self.conditions.noise_channels]
         if self.conditions.sampling is not None:

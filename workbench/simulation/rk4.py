@@ -146,6 +146,8 @@ class Simulation:
     inputs: np.ndarray | None = None
     function: ca.Function = field(init=False)
     kernel: ca.Function | None = field(init=False)
+    # with per-step inputs: the SX block chain, the VM evaluation and derivatives of the native kernel
+    _chain: ca.Function = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         m, grid = self.model, self.horizon.grid
@@ -171,7 +173,7 @@ class Simulation:
         nested Function (one copy less)."""
         extra = [self._nominal_inputs() if V is None else V] if self.model.nv else []
         if self.kernel is None:
-            X, Y = self._chain(x0, p, w, *extra) if self.model.nv else self.function(x0, p, w)  # type: ignore[attr-defined]
+            X, Y = self._chain(x0, p, w, *extra) if self.model.nv else self.function(x0, p, w)
             return X, Y
         X, Y = self.kernel(x0, ca.DM(self.horizon.grid).T, p, w, *extra)
         return X, Y
@@ -197,7 +199,7 @@ class Simulation:
         w = np.zeros(0) if w is None else w
         extra = (self.inputs if V is None else V,) if self.model.nv else ()
         if self.kernel is None:
-            f = self._chain if self.model.nv else self.function  # type: ignore[attr-defined]
+            f = self._chain if self.model.nv else self.function
             X, Y = evaluate_dense(f, (x0, p, w, *extra))
         else:
             X, Y = evaluate_dense(self.kernel, (x0, self.horizon.grid, p, w, *extra))
