@@ -44,10 +44,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 # A gain as the callers give it: a number, or three numbers (phi, theta, psi) for a per-axis gain.
-Gain = float | Sequence[float]
+_Gain = float | Sequence[float]
 
 
-def _scalar(v: Gain) -> float:
+def _scalar(v: _Gain) -> float:
     if isinstance(v, Sequence):
         raise TypeError(f"a scalar gain was expected, got {v!r}")
     return float(v)
@@ -203,7 +203,7 @@ class ChannelGains:
     n: FloatArray
 
 
-def _channel_gains(gains: Mapping[str, Gain], attitude: bool) -> ChannelGains:
+def _channel_gains(gains: Mapping[str, _Gain], attitude: bool) -> ChannelGains:
     """Collect altitude (scalar) or attitude (length-3) gains from the dict."""
     values: dict[str, FloatArray] = {}
     for role, alt_key, att_key in _ROLE_KEYS:
@@ -400,7 +400,7 @@ def plant_rhs(x_plant: FloatArray, u: FloatArray, plant: Mapping[str, float], di
 
 
 def altitude_channel(
-    x: FloatArray, zd: float, zd_dot: float, gains: Mapping[str, Gain], plant: Mapping[str, float]
+    x: FloatArray, zd: float, zd_dot: float, gains: Mapping[str, _Gain], plant: Mapping[str, float]
 ) -> ChannelOutput:
     """Altitude ESO (15)-(20) and controller (31)-(38); ``x1 = z``, ``x2 = zdot``.
 
@@ -429,7 +429,7 @@ def altitude_channel(
 
 
 def attitude_channel(
-    x: FloatArray, yd: FloatArray, yd_dot: FloatArray, gains: Mapping[str, Gain], plant: Mapping[str, float]
+    x: FloatArray, yd: FloatArray, yd_dot: FloatArray, gains: Mapping[str, _Gain], plant: Mapping[str, float]
 ) -> ChannelOutput:
     """Attitude ESO (50)-(56) and controller (59)-(66), vectorised over the 3 axes.
 
@@ -473,7 +473,7 @@ def pad_state(x: ArrayLike) -> FloatArray:
 def _evaluate(
     t: float,
     x: ArrayLike,
-    gains: Mapping[str, Gain],
+    gains: Mapping[str, _Gain],
     plant: Mapping[str, float],
     reference: Reference,
 ) -> tuple[FloatArray, ChannelOutput, ChannelOutput]:
@@ -490,7 +490,7 @@ def _evaluate(
 def controls(
     t: float,
     x: ArrayLike,
-    gains: Mapping[str, Gain],
+    gains: Mapping[str, _Gain],
     plant: Mapping[str, float],
     reference: Reference,
     disturbance: Disturbance | None = None,
@@ -506,7 +506,7 @@ def controls(
 def closed_loop_rhs(
     t: float,
     x: ArrayLike,
-    gains: Mapping[str, Gain],
+    gains: Mapping[str, _Gain],
     plant: Mapping[str, float],
     reference: Reference,
     disturbance: Disturbance,
@@ -526,7 +526,7 @@ def closed_loop_rhs(
 
 def simulate_reference(
     x0: ArrayLike,
-    gains: Mapping[str, Gain],
+    gains: Mapping[str, _Gain],
     plant: Mapping[str, float],
     reference: Reference,
     disturbance: Disturbance,
