@@ -213,7 +213,7 @@ def audit_case(case: AuditCase, threads: int = 1, root: Path | None = None) -> C
     scan = {}
     if analysis.surrogate is not None:
         for w in SCAN_WIDTHS:
-            g, rmse = analysis.cost_sweep(analysis.cost_sweeps[1], analysis.surrogate_p(w))
+            g, rmse, _ = analysis.cost_sweep(analysis.cost_sweeps[1], analysis.surrogate_p(w))
             scan[w] = (g[idx], rmse)
     return CaseAudit(case, ms.metrics[COST], ms, central_secants(analysis, slots, threads=threads),
                      float(np.median(wall)), float(np.median(cpu)), tuple(np.median(ratios, axis=0).tolist()),

@@ -19,14 +19,15 @@ import tempfile
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from functools import partial
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
-from workbench.analysis.gradients import METRIC_KEYS, MetricGradients
+from workbench.analysis.gradients import MetricGradients, cost_weights
 from workbench.analysis.metrics import TrackingMetrics, metrics_from_errors, tracking_errors
-from workbench.analysis.montecarlo import run_montecarlo
+from workbench.analysis.montecarlo import MonteCarloResult, run_montecarlo
 from workbench.bench import numpy_reference as ref
 from workbench.model.plant import PLANT_SPECS
 from workbench.simulation import compile as jit
@@ -155,7 +156,7 @@ def flight_conditions(study: Study, repeats: int) -> dict:
     flight = build_experiment(dataclasses.replace(study, conditions=conditions))
     build_s = time.perf_counter() - t0
     events = jit.EVENTS[first:]
-    v = np.array([1.0 if k.startswith("rmse.") else 0.0 for k in METRIC_KEYS])  # cost = sum of rmse over channels
+    v = cost_weights(study.tuning)  # the tuning cost over METRIC_KEYS
     grads = {name: MetricGradients(TrackingMetrics(e.simulation)).function for name, e in (("ideal", ideal), ("flight", flight))}
     runs = {"ideal": lambda: ideal.simulation.run(ideal.x0, ideal.p, ideal.w),
             "flight": lambda: flight.simulation.run(flight.x0, flight.p, flight.w),
@@ -308,7 +309,7 @@ def gradient(exp: Experiment, repeats: int) -> dict:
     t0 = time.perf_counter()
     grad = MetricGradients(TrackingMetrics(exp.simulation)).function
     build_s = time.perf_counter() - t0
-    v = np.array([1.0 if k.startswith("rmse.") else 0.0 for k in METRIC_KEYS])  # cost = sum of rmse over channels
+    v = cost_weights(exp.study.tuning)  # the tuning cost over METRIC_KEYS
     holder = {}
 
     def run():
@@ -330,11 +331,11 @@ def gradient(exp: Experiment, repeats: int) -> dict:
 def montecarlo(study: Study, runs: int, repeats: int) -> dict:
     exp = build_experiment(study, montecarlo=True)
     cores = os.cpu_count() or 1
-    out = {"runs": runs, "threads": cores}
+    out: dict[str, float] = {"runs": runs, "threads": cores}
     for label, threads in (("threads1_s", 1), ("threadsN_s", cores)):
-        holder = {}
+        holder: dict[str, MonteCarloResult] = {}
 
-        def run(threads=threads, holder=holder):
+        def run(threads: int = threads, holder: dict[str, MonteCarloResult] = holder) -> None:
             holder["r"] = run_montecarlo(exp, runs, seed=0, threads=threads)
 
         out[label], _ = timed(run, repeats, warmup=False)
@@ -363,7 +364,7 @@ def lanes(study: Study, runs: int, repeats: int) -> dict:
         if use and batch.lane is None:
             return {"skipped": "no lane kernel (no compiler, WORKBENCH_LANES < 2 or a failed build)", **out}
         for threads in sorted({1, cores}):
-            seconds, _ = timed(lambda b=batch, t=threads: b.evaluate(exp.x0, exp.p, W, threads=t), repeats)
+            seconds, _ = timed(partial(batch.evaluate, exp.x0, exp.p, W, threads=threads), repeats)
             out[f"{label}_threads{threads}_runs_per_s"] = runs / seconds
     out["speedup_threads1"] = out["lanes_threads1_runs_per_s"] / out["scalar_threads1_runs_per_s"]
     out[f"speedup_threads{cores}"] = out[f"lanes_threads{cores}_runs_per_s"] / out[f"scalar_threads{cores}_runs_per_s"]
@@ -442,15 +443,17 @@ def tuning_throughput(exp: Experiment, trials: int, repeats: int, seed: int = 0)
     if exp.study.tuning is None:
         return {"skipped": "the study has no [tuning] section"}
     exp = tuning_experiment(exp)
-    cost = CostModel(exp, exp.study.tuning, exp.w[:, None])
+    spec = exp.study.tuning
+    assert spec is not None  # Study.for_tuning keeps [tuning]
+    cost = CostModel(exp, spec, exp.w[:, None])
     rng = np.random.default_rng(seed)
     P = np.repeat(exp.p[:, None], trials, axis=1)
     for name in TUNED:
         sl = exp.model.layout.slice(name)
         P[sl, :] *= np.exp(rng.uniform(-0.1, 0.1, size=(sl.stop - sl.start, trials)))
-    out = {"trials": trials}
+    out: dict[str, float] = {"trials": trials}
     for workers in (1, 2):
-        seconds, _ = timed(lambda workers=workers: cost.evaluate(P, threads=workers), repeats, warmup=False)
+        seconds, _ = timed(partial(cost.evaluate, P, threads=workers), repeats, warmup=False)
         out[f"workers{workers}_trials_per_s"] = trials / seconds
     return out
 

@@ -1,6 +1,6 @@
 """Our closed loop, symbolic, for checks along the ODE: ``d/dt y = dy/dx · xdot + dy/dt``.
 
-The model is the package's own :class:`~workbench.model.closed_loop.ClosedLoop`
+The model is the package's own :class:`~workbench.loop.closed_loop.ClosedLoop`
 with a time-varying scenario (references, disturbances and inertia errors all
 non-zero), so the chain rule exercises every term.  States, gains and times are
 sampled at random; samples near the nonsmooth points (e = 0, s = 0, …) are
@@ -16,8 +16,8 @@ import casadi as ca
 import numpy as np
 
 from workbench.control.ntsm_dsc import NtsmDsc
-from workbench.model.closed_loop import ClosedLoop, Scenario
-from workbench.model.parameters import FILTER_EXPONENT, POSITIVE, UNIT_OPEN, ParamSpec
+from workbench.loop.closed_loop import ClosedLoop, Scenario
+from workbench.model.parameters import FILTER_EXPONENT, POSITIVE, UNIT_OPEN, ParamSpec, scalar
 from workbench.model.plant import DISTURBANCE_NAMES, STATE_NAMES, TRACKED
 
 # Scenario of the checks (not the paper's): every signal moves, so every term of the chain rule is exercised.
@@ -151,7 +151,7 @@ class LoopModel:
             return 10 ** gen.uniform(np.log10(ZETA_RHO_BOX[0]), np.log10(ZETA_RHO_BOX[1]), shape)
         if spec.name in _SPREAD_NAMES or spec.name == "g":
             spread = 0.0 if spec.name == "g" else PLANT_SPREAD
-            return float(spec.default) * gen.uniform(1 - spread, 1 + spread, shape)  # type: ignore[arg-type]
+            return scalar(spec.default) * gen.uniform(1 - spread, 1 + spread, shape)
         if spec.interval == FILTER_EXPONENT:
             return gen.uniform(0.5, 0.99, shape)
         if spec.interval == UNIT_OPEN:

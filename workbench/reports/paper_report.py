@@ -15,15 +15,15 @@ from workbench.analysis.comparison import LABELS, run_keys
 from workbench.analysis.flight_check import COLUMNS as FLIGHT_COLUMNS
 from workbench.analysis.flight_check import cells, describe, reproduce_conditions
 from workbench.analysis.metrics import DISPLAY_UNIT
-from workbench.analysis.paper import MONTE_CARLO_68_69, TABLE1, TABLE1_SOURCE
 from workbench.analysis.requirements import unit
 from workbench.control.registry import controller_class
 from workbench.model.plant import TRACKED
 from workbench.provenance import command as current_command
 from workbench.provenance import versions
-from workbench.reports.document import Bullets, Code, Document, Image, Link, Para, Section, Table
+from workbench.reports.document import Block, Bullets, Code, Document, Image, Link, Para, Section, Table
 from workbench.reports.reproduction import CHECKS_PAGE, SWEEP_TOLERANCE, TIMINGS_FILE, GainSet, Reproduction, requirement_values
 from workbench.reports.tables import format_measured, ratios
+from workbench.study.paper import MONTE_CARLO_68_69, TABLE1, TABLE1_SOURCE
 
 CH = ("z", "φ", "θ", "ψ")
 
@@ -133,10 +133,10 @@ def findings(rep: Reproduction) -> Bullets:
                      "worst RMSE " + ", ".join(f"{sym} {s['rmse'][c]['worst']:.3f}" for sym, c in zip(CH, TRACKED)) + ".")
     if rep.flight:
         parts = []
-        for g in rep.flight:
-            mean, worst = cells(g, "mean"), cells(g, "worst")
+        for flown in rep.flight:
+            mean, worst = cells(flown, "mean"), cells(flown, "worst")
             sat = worst["saturation.rotor"]
-            parts.append(f"'{g.label}' RMSE z {mean['rmse.z']:.3f} m (worst {worst['rmse.z']:.3f}), thrust chattering "
+            parts.append(f"'{flown.label}' RMSE z {mean['rmse.z']:.3f} m (worst {worst['rmse.z']:.3f}), thrust chattering "
                          f"{mean['tv.uF']:.3g} N/s, rotors saturated "
                          + ("(no rotor signals)" if sat is None else f"up to {100 * sat:.2g} % of the time"))
         items.append(f"{FLIGHT_TITLE} ({len(rep.flight[0].result.per_run)} runs each, see that section): "
@@ -203,6 +203,8 @@ def failed_table(rep: Reproduction) -> Table:
 
 def sweep_table(rep: Reproduction) -> Table:
     sw = rep.sweep
+    if sw is None:
+        raise ValueError("no filter sweep in this reproduction")
     rows = tuple((f"{l2:.3g}",) + tuple("diverged" if not np.isfinite(v) else f"{v:.3g}" for v in row)
                  for l2, row in zip(sw.lambda2, sw.residual))
     return Table(("λ2 \\ λ1",) + tuple(f"{x:.3g}" for x in sw.lambda1), rows,
@@ -219,7 +221,7 @@ def _flight_rows(rep: Reproduction) -> tuple[tuple[str, ...], ...]:
         for stat in FLIGHT_STATISTICS:
             values = cells(g, stat)
             rows.append((g.label, f"{stat} of {len(g.result.per_run) - len(g.result.failed)}")
-                        + tuple("-" if values[key] is None else f"{scale * values[key]:.4g}"
+                        + tuple("-" if (v := values[key]) is None else f"{scale * v:.4g}"
                                 for _, key, scale in FLIGHT_COLUMNS))
     return tuple(rows)
 
@@ -245,7 +247,7 @@ def flight_text(rep: Reproduction) -> str:
 
 def flight_section(rep: Reproduction) -> Section:
     conditions = reproduce_conditions(rep.gain_sets[0].study)
-    blocks = [Para("Table 1 is computed in the paper's idealised loop. Here each gain set flies a small Monte Carlo "
+    blocks: list[Block] = [Para("Table 1 is computed in the paper's idealised loop. Here each gain set flies a small Monte Carlo "
                    f"under flight conditions: {describe(conditions)} Every run draws its plant and its noise from its "
                    "run seed; the same runs are workbench montecarlo on the study with these sections (results.json "
                    "flight_conditions.conditions)."),
@@ -294,11 +296,11 @@ def build_document(rep: Reproduction, command: list[str] | None = None) -> Docum
         )),
     ]
     for gs in rep.gain_sets:
-        blocks = [table1(gs), residual_table(gs), requirement_table(gs)]
+        blocks: list[Block] = [table1(gs), residual_table(gs), requirement_table(gs)]
         blocks += [Image(p, f"{gs.label}: {p.split('/')[-1].removesuffix('.png').replace('_', ' ')}")
                    for p in rep.figures[gs.label]]
         sections.append(Section(f"Gain set '{gs.label}': Table 1 and Figures 2-6", tuple(blocks)))
-    mc_blocks = [montecarlo_table(rep), failed_table(rep),
+    mc_blocks: list[Block] = [montecarlo_table(rep), failed_table(rep),
                  Para("Random disturbances (68)-(69), each rand an independent U(0,1) draw per run: "
                       + "; ".join(f"{k} = {v}" for k, v in MONTE_CARLO_68_69.items()))]
     for label in rep.montecarlo:

@@ -30,12 +30,15 @@ import warnings
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
+from types import FrameType
+from typing import Any, Literal, Protocol
 
 import numpy as np
 import optuna
 from optuna.trial import TrialState
 
 from workbench.model.parameters import ParameterError
+from workbench.study.tuning_spec import TuningSpec, TuningSpecError
 from workbench.tuning.constraints import (
     COST,
     FAIL_REASON,
@@ -52,7 +55,6 @@ from workbench.tuning.constraints import (
 )
 from workbench.tuning.objective import CostModel, Evaluation
 from workbench.tuning.space import SearchSpace
-from workbench.tuning.spec import TuningSpec, TuningSpecError
 
 CONSTRAINED_SAMPLERS = ("tpe", "nsga2")  # optuna samplers that use the trials' constraints
 FINISHED = (TrialState.COMPLETE, TrialState.FAIL, TrialState.PRUNED)
@@ -82,7 +84,7 @@ def check_sampler(spec: TuningSpec, distributions: dict[str, optuna.distribution
     Example: ``check_sampler(spec, space.distributions())`` returns ``None`` or raises
     ``TuningSpecError("tuning.sampler", "'cmaes' cannot start (ModuleNotFoundError: …); pip install cmaes")``.
     """
-    directions = ["minimize", "minimize"] if spec.multi_objective else ["minimize"]
+    directions: list[Literal["minimize"]] = ["minimize", "minimize"] if spec.multi_objective else ["minimize"]
     verbosity = optuna.logging.get_verbosity()
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     try:
@@ -96,6 +98,13 @@ def check_sampler(spec: TuningSpec, distributions: dict[str, optuna.distribution
                               .split("\n")[0]) from None
     finally:
         optuna.logging.set_verbosity(verbosity)
+
+
+class BatchCost(Protocol):
+    """What the search loop needs of a cost: :class:`~workbench.tuning.objective.CostModel`, or a stand-in
+    that does not simulate (:class:`workbench.bench.optuna_reference.SurrogateCost`)."""
+
+    def evaluate(self, P: np.ndarray, threads: int | None = None) -> list[Evaluation]: ...
 
 
 @dataclass(frozen=True)
@@ -213,16 +222,21 @@ def _tell(mirror: SearchMirror, trial: optuna.Trial, ev: Evaluation, spec: Tunin
         trial.set_user_attr(k, v)
     for c, v in zip(spec.constraints, ev.violations):
         trial.set_constraint(c.name, min(v, VIOLATION_CAP))
-    value = ev.value
+    value: float = ev.value
     with warnings.catch_warnings():
         if ev.violations and spec.sampler not in CONSTRAINED_SAMPLERS:
             value = penalised(ev, spec, mirror.worst_feasible)
             warnings.filterwarnings("ignore", message="Constraints have been set", category=UserWarning)
-        memory.tell(trial, [value, ev.effort] if spec.multi_objective else value)
+        told: float | list[float] = value
+        if spec.multi_objective:
+            if ev.effort is None:
+                raise ValueError("a multi-objective evaluation needs its effort")
+            told = [value, ev.effort]
+        memory.tell(trial, told)
     mirror.journal(trial)
 
 
-def global_search(study: optuna.Study, cost: CostModel, space: SearchSpace, spec: TuningSpec, workers: int,
+def global_search(study: optuna.Study, cost: BatchCost, space: SearchSpace, spec: TuningSpec, workers: int,
                   progress: Progress | None = None, shared: bool = True) -> int:
     """Ask batches of ``workers`` trials, evaluate each batch in one threaded map, tell; returns how many.
 
@@ -255,7 +269,7 @@ def global_search(study: optuna.Study, cost: CostModel, space: SearchSpace, spec
             running = None
             if following is not None:  # start the next evaluation before telling the last one
                 batch, ok, P = following
-                running = (ok, pool.submit(cost.evaluate, P, workers) if ok else None)
+                running = (ok, pool.submit(cost.evaluate, P, workers) if ok and P is not None else None)
                 done += len(batch) - len(ok)  # told already (constraint failures)
             if finished is not None:
                 _tell_batch(mirror, finished[0], results, spec)
@@ -301,7 +315,7 @@ class StopOnSigint:
 
     def __init__(self) -> None:
         self.requested = False
-        self._previous = None
+        self._previous: Callable[[int, FrameType | None], Any] | int | None = None
 
     def _handler(self, signum, frame) -> None:
         if self.requested:
