@@ -21,10 +21,10 @@ from workbench.analysis.montecarlo import run_draws, run_montecarlo, run_seeds
 from workbench.model.conditions import Actuators
 from workbench.study.build import build_experiment
 from workbench.study.schema import StudyError, load_study, parse_study
+from workbench.study.tuning_spec import Constraint, RobustSpec
 from workbench.tuning.constraints import constraint_gradients
 from workbench.tuning.objective import CostModel
 from workbench.tuning.space import SearchSpace
-from workbench.tuning.spec import Constraint, RobustSpec
 
 FLIGHT_STUDY = ROOT / "studies" / "flight.toml"
 DURATION = 0.5  # s: 500 steps; enough for the noise and the plant draws to move the cost

@@ -15,10 +15,10 @@ import numpy as np
 import optuna
 from optuna.trial import TrialState
 
+from workbench.study.tuning_spec import TuningSpec
 from workbench.tuning.constraints import STAGE, VIOLATION_CAP, best_feasible, constraint_attrs
 from workbench.tuning.objective import Evaluation
 from workbench.tuning.space import SearchSpace
-from workbench.tuning.spec import TuningSpec
 
 FINISHED = (TrialState.COMPLETE, TrialState.FAIL, TrialState.PRUNED)
 # The surrogate's constraint i is violated by the amount its gain exceeds e**SURROGATE_MARGIN times

@@ -22,7 +22,7 @@ from workbench.provenance import command as current_command
 from workbench.provenance import versions
 from workbench.reports.document import Block, Bullets, Code, Document, Image, Link, Para, Section, Table
 from workbench.reports.reproduction import CHECKS_PAGE, SWEEP_TOLERANCE, TIMINGS_FILE, GainSet, Reproduction, requirement_values
-from workbench.reports.tables import format_measured, ratios
+from workbench.reports.tables import format_measured, ratios, text_table
 from workbench.study.paper import MONTE_CARLO_68_69, TABLE1, TABLE1_SOURCE
 
 CH = ("z", "φ", "θ", "ψ")
@@ -238,11 +238,7 @@ def flight_table(rep: Reproduction) -> Table:
 def flight_text(rep: Reproduction) -> str:
     """The flight-conditions table as aligned text, for the terminal."""
     head = ["gain set", "statistic", *(label for label, _, _ in FLIGHT_COLUMNS)]
-    body = [list(r) for r in _flight_rows(rep)]
-    widths = [max(len(row[i]) for row in [head, *body]) for i in range(len(head))]
-    lines = ["  ".join(cell.ljust(w) if i < 2 else cell.rjust(w) for i, (cell, w) in enumerate(zip(row, widths)))
-             for row in [head, *body]]
-    return "\n".join(lines + [f"note: {n}" for n in rep.flight_notes])
+    return "\n".join([text_table(head, _flight_rows(rep), left=(0, 1))] + [f"note: {n}" for n in rep.flight_notes])
 
 
 def flight_section(rep: Reproduction) -> Section:
