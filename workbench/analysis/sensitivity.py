@@ -3,9 +3,11 @@
 Metric gradients are reverse-mode AD through the whole simulation: one
 compiled :class:`~workbench.analysis.gradients.MetricGradients` function, one
 adjoint sweep per weight vector ``v`` over METRIC_KEYS (never one simulation
-per gain).  The tuning cost is ``J = rmse.z + rmse.phi + rmse.theta + rmse.psi``
-(z in m, angles in deg): its gradient is *one* sweep with the weight vector of
-ones on those four entries.  ``effort`` is the sum of the ``effort.*`` channels
+per gain).  The tuning cost ``J`` is the study's own (:meth:`TuningSpec.metric_weights
+<workbench.study.tuning_spec.TuningSpec.metric_weights>`: the ``[tuning]`` objective, channel weights,
+effort and chatter weights; without ``[tuning]`` the default ``J = rmse.z + rmse.phi + rmse.theta +
+rmse.psi``, z in m, angles in deg): it is linear in the metrics, so its gradient is *one* sweep with
+its weight vector (:func:`~workbench.analysis.gradients.cost_weights`).  ``effort`` is the sum of the ``effort.*`` channels
 (exact: the gradient is linear in ``v``).
 
 Elasticities ``∂ln J/∂ln p = p/J · ∂J/∂p`` make gains of different units
@@ -90,14 +92,14 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from workbench.analysis.gradients import METRIC_KEYS, MetricGradients
+from workbench.analysis.gradients import METRIC_KEYS, MetricGradients, cost_weights
 from workbench.analysis.metrics import DISPLAY_SCALE, METRICS, TrackingMetrics
-from workbench.analysis.sensitivity_spec import EXACT, METHODS, REPORTED_WIDTHS, SMOOTHED
 from workbench.control.ntsm_dsc import SHARED
-from workbench.model.closed_loop import ClosedLoop
+from workbench.loop.closed_loop import ClosedLoop
 from workbench.model.plant import PLANT_SPECS, TRACKED
 from workbench.simulation.rk4 import Simulation
 from workbench.study.build import Experiment
+from workbench.study.sensitivity_spec import EXACT, METHODS, REPORTED_WIDTHS, SMOOTHED
 
 COST = "cost"
 EFFORT = "effort"
@@ -140,14 +142,6 @@ SHARED_GAINS: tuple[str, ...] = tuple(spec.name for spec in SHARED)
 FD_NOTE = ("exact gradients are derivatives of the simulated (discrete) map; sign() and |x|^b (b<1) terms make "
            "the cost piecewise smooth with many kinks (the number of sign switches of the ESO/filter errors "
            "changes with a gain), so a central finite difference whose step spans several kinks can disagree")
-
-
-def weight_vector(keys: Sequence[str]) -> np.ndarray:
-    """``v`` over METRIC_KEYS with weight 1 on ``keys``: ``v · metrics`` is their sum."""
-    v = np.zeros(len(METRIC_KEYS))
-    for key in keys:
-        v[METRIC_KEYS.index(key)] += 1.0
-    return v
 
 
 def elasticity(value: float, J: float, gradient: float) -> float | None:
@@ -382,17 +376,21 @@ def smoothed_experiment(experiment: Experiment, width: float) -> Experiment:
                                p=np.append(experiment.p, width))
 
 
-def cost_sweep_function(metrics: TrackingMetrics) -> ca.Function:
-    """``(x0, p, w) -> (dJ/dp, rmse)``: the cost's gradient (one adjoint sweep) and, from the same forward
-    pass, the RMSE of each channel (the verdict's fidelity test), ``J = sum(rmse)``.
+def cost_sweep_function(metrics: TrackingMetrics, v: np.ndarray) -> ca.Function:
+    """``(x0, p, w) -> (dJ/dp, rmse, J)``: the cost ``J = v · metrics`` (``v`` over METRIC_KEYS,
+    :func:`workbench.analysis.gradients.cost_weights`), its gradient (one adjoint sweep) and, from the same
+    forward pass, the RMSE of each channel (the verdict's fidelity test).
 
-    >>> # g, rmse = cost_sweep_function(TrackingMetrics(simulation))(x0, p, w)
+    >>> # g, rmse, J = cost_sweep_function(TrackingMetrics(simulation), cost_weights(None))(x0, p, w)
     """
     f = metrics.function
     x0, p, w = (ca.MX.sym(n, f.size_in(n)) for n in ("x0", "p", "w"))
-    rmse = metrics.symbolic(x0, p, w)["rmse"]  # inline: one forward pass for both outputs
-    g = ca.Function("cost_sweep", [x0, p, w], [ca.gradient(ca.sum1(rmse), p), rmse], ["x0", "p", "w"],
-                    ["dJ_dp", "rmse"])
+    sym = metrics.symbolic(x0, p, w)  # inline: one forward pass for all outputs
+    flat = ca.vertcat(*(sym[m] for m in METRICS))  # METRIC_KEYS order
+    terms = [float(v[i]) * flat[i] for i in range(len(METRIC_KEYS)) if v[i]]
+    J = ca.sum1(ca.vertcat(*terms)) if terms else ca.MX(0.0)
+    g = ca.Function("cost_sweep", [x0, p, w], [ca.gradient(J, p), sym["rmse"], J], ["x0", "p", "w"],
+                    ["dJ_dp", "rmse", "J"])
     assert not g.has_free()
     return g
 
@@ -421,7 +419,7 @@ class SensitivityAnalysis:
     gradients: MetricGradients = field(init=False)
     surrogate: Experiment | None = field(init=False)
     surrogate_gradients: MetricGradients | None = field(init=False)
-    cost_sweeps: tuple[ca.Function, ...] = field(init=False)  # (x0, p, w) -> (dJ/dp, rmse): unmodified, surrogate
+    cost_sweeps: tuple[ca.Function, ...] = field(init=False)  # (x0, p, w) -> (dJ/dp, rmse, J): unmodified, surrogate
     build_s: float = field(init=False)
 
     def __post_init__(self) -> None:
@@ -439,13 +437,19 @@ class SensitivityAnalysis:
         object.__setattr__(self, "surrogate_gradients",
                            None if surrogate_metrics is None else MetricGradients(surrogate_metrics))
         sweeps = (metrics,) + (() if surrogate_metrics is None else (surrogate_metrics,))
-        object.__setattr__(self, "cost_sweeps", tuple(cost_sweep_function(m) for m in sweeps))
+        object.__setattr__(self, "cost_sweeps", tuple(cost_sweep_function(m, self.cost_vector) for m in sweeps))
         object.__setattr__(self, "build_s", time.perf_counter() - t0)
 
     @property
     def width(self) -> float:
         """The reported surrogate's width."""
         return self.widths[-1]
+
+    @property
+    def cost_vector(self) -> np.ndarray:
+        """The tuning cost over METRIC_KEYS: the study's ``[tuning]`` weights and objective, else the
+        default cost (the RMSE summed over the channels), :func:`workbench.analysis.gradients.cost_weights`."""
+        return cost_weights(self.experiment.study.tuning)
 
     def slot_indices(self, slots: Sequence[str]) -> list[int]:
         names = self.experiment.model.layout.slot_names()
@@ -458,18 +462,18 @@ class SensitivityAnalysis:
         flat = np.concatenate([np.asarray(out[m]).ravel() for m in METRICS])
         values = {k: float(v) for k, v in zip(METRIC_KEYS, flat)}
         values[EFFORT] = sum(values[k] for k in EFFORT_KEYS)
-        values[COST] = sum(values[k] for k in COST_KEYS)
+        values[COST] = sum(w * values[k] for k, w in zip(METRIC_KEYS, self.cost_vector) if w)
         return values
 
     def surrogate_p(self, width: float) -> np.ndarray:
         """``p`` of the smoothed loop at ``width``."""
         return np.append(self.experiment.p, width)
 
-    def cost_sweep(self, function: ca.Function, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The cost's gradient over all of ``p`` and the run's RMSE per channel: one adjoint sweep."""
+    def cost_sweep(self, function: ca.Function, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """The cost's gradient over all of ``p``, the run's RMSE per channel and the cost: one adjoint sweep."""
         exp = self.experiment
-        g, rmse = function(exp.x0, p, exp.w)
-        return np.asarray(g).ravel(), np.asarray(rmse).ravel()
+        g, rmse, J = function(exp.x0, p, exp.w)
+        return np.asarray(g).ravel(), np.asarray(rmse).ravel(), float(J)
 
     def _metric_rows(self, gradients: MetricGradients, p: np.ndarray, idx: list[int],
                      threads: int) -> dict[str, np.ndarray]:
@@ -501,7 +505,7 @@ class SensitivityAnalysis:
             costs = list(pool.map(lambda run: self.cost_sweep(run[1], run[3]), runs))
         cost_s, cost_cpu_s = time.perf_counter() - t0, time.process_time() - c0
         estimates: dict[str, dict[str, np.ndarray]] = {k: {} for k in keys}
-        for (name, _, gradients, p), (cost, _) in zip(runs, costs):
+        for (name, _, gradients, p), (cost, _, _) in zip(runs, costs):
             rows = {} if cost_only else self._metric_rows(gradients, p, idx, threads)
             for k in keys:
                 estimates[k][name] = cost[idx] if k == COST else rows[k]
@@ -512,7 +516,7 @@ class SensitivityAnalysis:
             faithful = faithful_channels(costs[-1][1], costs[0][1])
             controller = reported_slots(exp)
             ok_channels = [all(faithful[c] for c in channels_of(s, controller)) for s in slots]
-            values = {COST: float(np.sum(costs[0][1]))} if cost_only else self.metric_values()
+            values = {COST: costs[0][2]} if cost_only else self.metric_values()
             names = [name for name, *_ in runs]
             check = names[1] if len(names) == 3 else None
             judged = {k: [judge(float(estimates[k][EXACT][j]), float(estimates[k][names[-1]][j]), float(exp.p[i]),

@@ -28,16 +28,17 @@ from workbench.analysis.sensitivity import (
     reported_slots,
     time_series_slots,
 )
-from workbench.analysis.sensitivity_spec import SensitivitySpec
 from workbench.cli.common import add_gains_argument, load_with_gains
 from workbench.cli.options import add_duration, count, with_duration
 from workbench.io import atomic_write_json
 from workbench.model.plant import TRACKED
 from workbench.provenance import provenance
 from workbench.reports.sensitivity_plots import sensitivity_figures
+from workbench.reports.tables import text_table
 from workbench.simulation.domain import check_domain
 from workbench.study.build import build_experiment
 from workbench.study.schema import Study
+from workbench.study.sensitivity_spec import SensitivitySpec
 
 DEFAULT_TOP = 10
 
@@ -92,7 +93,7 @@ def seed_sources(ms: MetricSensitivities, seeds: tuple[str, ...]) -> tuple[str, 
     out = []
     for s in seeds:
         j = ms.slots.index(s)
-        sources = [ms.verdicts[k][j].source for k in (COST, *COST_KEYS) if ms.verdicts[k][j].ok]
+        sources = [src for k in (COST, *COST_KEYS) if ms.verdicts[k][j].ok and (src := ms.verdicts[k][j].source) is not None]
         out.append(sources[0] if sources else EXACT)
     return tuple(out)
 
@@ -106,9 +107,7 @@ def table(ms: MetricSensitivities, top: int) -> str:
         g, verdict = ms.gradients[COST][j], ms.verdicts[COST][j]
         body.append([str(rank), slot, f"{ms.values[j]:.6g}", "null" if not math.isfinite(g) else f"{g:+.4e}",
                      "null" if e is None else f"{e:+.4e}", verdict.source or "unreliable"])
-    widths = [max(len(r[i]) for r in [head, *body]) for i in range(len(head))]
-    fmt = "  ".join(f"{{:<{w}}}" if i == 1 else f"{{:>{w}}}" for i, w in enumerate(widths))
-    return "\n".join(fmt.format(*r) for r in [head, *body])
+    return text_table(head, body, left=(1,))
 
 
 class Sensitivity:
