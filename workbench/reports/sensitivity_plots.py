@@ -112,8 +112,8 @@ def plot_time_series(ts: TrajectorySensitivities, path: Path) -> Path:
         if shown:
             ax.legend(loc="best", fontsize=7)
         else:
-            ax.text(0.5, 0.5, "nothing trustworthy to plot", ha="center", va="center", transform=ax.transAxes,
-                    fontsize=9, color="0.3")
+            empty = "nothing trustworthy to plot" if untrusted else "no seeded gain moves this channel"
+            ax.text(0.5, 0.5, empty, ha="center", va="center", transform=ax.transAxes, fontsize=9, color="0.3")
         ax.axhline(0.0, color="k", lw=0.6)
         ax.set_ylabel(f"p·∂{SYMBOL[ch]}/∂p [{DISPLAY_UNIT[ch]}]")
         ax.grid(True, alpha=0.3)
