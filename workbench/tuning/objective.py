@@ -239,9 +239,9 @@ class CostModel:
         if rows is None:
             return {}, (), {}
         t = self.experiment.simulation.horizon.grid
-        per_draw = [requirements(t, dict(zip(self.rows, rows[:, j, :])), self.hover_thrust,
-                                 with_rotor_limits(self.spec.requirements, self.experiment))
-                    for j in range(rows.shape[1])]
+        hover = self.hover_thrust  # the nominal plant's, once per batch, not per draw
+        settings = with_rotor_limits(self.spec.requirements, self.experiment)
+        per_draw = [requirements(t, dict(zip(self.rows, rows[:, j, :])), hover, settings) for j in range(rows.shape[1])]
         reqs, notes = {}, {}
         for c in self.spec.constraints:
             reqs[c.name] = worst_value(c, [r[c.name].value for r in per_draw])
