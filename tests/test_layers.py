@@ -4,19 +4,21 @@ Every ``import`` and ``from … import`` of every module under ``workbench/`` is
 module level, inside functions (lazy imports) and under ``if TYPE_CHECKING:`` alike.  A module's
 layer is that of its subpackage (or top-level module); imports within one layer are free.
 
-    base       errors, io, provenance, resources, document (the document model and its renderers)
-    model      parameters, plant, actuators, conditions (the declarations)
-    control    controllers and their registry
-    loop       the closed loop (ClosedLoop, Scenario) and the hybrid loop under flight conditions
-    simulation RK4, native, batch, compile, result
-    study      schema and the section specs ([tuning], [sensitivity], [discretisation], requirement names),
-               the paper's printed numbers, build (Experiment)
-    analysis   metrics, requirements, runs, Monte Carlo, sensitivity, discretisation, comparison
-    checks     the mechanical derivation checks
-    reports    tables, documents, figures, the reproduction
-    tuning     objective, search, storage, the tune report (it renders with reports)
-    bench      measurements
-    app        api, testing, cli, the package itself
+    base        errors, io, provenance, resources, document (the document model and its renderers)
+    model       parameters, plant, actuators, conditions (the declarations)
+    control     controllers and their registry
+    loop        the closed loop (ClosedLoop, Scenario) and the hybrid loop under flight conditions
+    simulation  RK4, native, batch, compile, result
+    study       schema and the section specs ([tuning], [sensitivity], [discretisation], requirement names),
+                the paper's printed numbers, build (Experiment)
+    analysis    metrics, requirements, runs, Monte Carlo, sensitivity, discretisation, comparison,
+                the reproduction's result records (what the reports render)
+    checks      the mechanical derivation checks
+    reports     tables, documents, figures: they render a finished result (the reproduction's page included)
+    tuning      objective, search, storage, the tune report (it renders with reports)
+    bench       measurements
+    application the use cases that run several analyses and hand the result to reports (reproduce)
+    app         api, testing, cli, the package itself
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("reports",),
     ("tuning",),
     ("bench",),
+    ("application",),
     ("api", "testing", "cli", "__init__", "__main__"),
 )
 RANK = {part: k for k, parts in enumerate(LAYERS) for part in parts}

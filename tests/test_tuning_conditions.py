@@ -197,7 +197,7 @@ def test_reproduce_flight_section_equals_a_direct_montecarlo(tmp_path):
 
 
 def test_reproduce_without_tuned_gains_notes_the_skip(tmp_path):
-    from workbench.reports.reproduction import reproduce
+    from workbench.application.reproduce import reproduce
 
     rep = reproduce(PAPER_STUDY, None, tmp_path, duration=0.5, runs=2, with_checks=False,
                     tuned_path=tmp_path / "missing.toml")

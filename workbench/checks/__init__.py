@@ -23,7 +23,12 @@ class ReportedRun:
     """A run of every check with its written report (for ``workbench reproduce``)."""
 
     result: RunResult
-    paths: tuple[Path, ...]
+    paths: tuple[Path, ...]  # index.md, index.html, checks.json
+
+    @property
+    def page(self) -> Path:
+        """The HTML report (``index.html``), the page a reproduction links to."""
+        return next(p for p in self.paths if p.suffix == ".html")
 
     def summary(self) -> str:
         s = self.result.summary()

@@ -6,12 +6,13 @@ import argparse
 import time
 from pathlib import Path
 
+from workbench.analysis.reproduction import TIMINGS_FILE
+from workbench.application.records import results_record, timings_record
+from workbench.application.reproduce import reproduce
 from workbench.cli.options import add_duration, add_runs, add_seed, count
-from workbench.io import atomic_write_bytes, atomic_write_json
+from workbench.io import atomic_write_json
 from workbench.provenance import command, provenance
-from workbench.reports.document import to_html, to_markdown
-from workbench.reports.paper_report import build_document, flight_text
-from workbench.reports.reproduction import TIMINGS_FILE, reproduce, results_record, timings_record
+from workbench.reports.paper_report import flight_text, write_report
 from workbench.reports.tables import format_measured
 
 DEFAULT_STUDY = Path("paper")  # shipped study names (workbench.resources), valid outside a checkout
@@ -46,11 +47,10 @@ class Reproduce:
         record = results_record(rep)
         record["provenance"] = provenance(rep.gain_sets[0].study.sha256, seed=rep.seed,
                                           gains_file=None if gains is None else str(gains))
-        doc = build_document(rep, command())
         atomic_write_json(args.out / "results.json", record)
-        atomic_write_json(args.out / TIMINGS_FILE, timings_record(rep))
-        atomic_write_bytes(args.out / "index.md", to_markdown(doc).encode())
-        atomic_write_bytes(args.out / "index.html", to_html(doc).encode())
+        t_report = time.perf_counter()
+        write_report(rep, command())
+        atomic_write_json(args.out / TIMINGS_FILE, timings_record(rep, report=time.perf_counter() - t_report))
         for gs in rep.gain_sets:
             print(f"[{gs.label}]")
             for kind, r in gs.runs.items():

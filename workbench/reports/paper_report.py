@@ -8,6 +8,8 @@ found.
 from __future__ import annotations
 
 import inspect
+import os
+from pathlib import Path
 
 import numpy as np
 
@@ -15,13 +17,15 @@ from workbench.analysis.comparison import LABELS, run_keys
 from workbench.analysis.flight_check import COLUMNS as FLIGHT_COLUMNS
 from workbench.analysis.flight_check import cells, describe, reproduce_conditions
 from workbench.analysis.metrics import DISPLAY_UNIT
+from workbench.analysis.reproduction import SWEEP_TOLERANCE, TIMINGS_FILE, ChecksRun, GainSet, Reproduction, requirement_values
 from workbench.analysis.requirements import unit
 from workbench.control.registry import controller_class
+from workbench.document import Block, Bullets, Code, Document, Image, Link, Para, Section, Table, to_html, to_markdown
+from workbench.io import atomic_write_bytes
 from workbench.model.plant import TRACKED
 from workbench.provenance import command as current_command
 from workbench.provenance import versions
-from workbench.reports.document import Block, Bullets, Code, Document, Image, Link, Para, Section, Table
-from workbench.reports.reproduction import CHECKS_PAGE, SWEEP_TOLERANCE, TIMINGS_FILE, GainSet, Reproduction, requirement_values
+from workbench.reports.paper_figures import Figures, write_figures
 from workbench.reports.tables import format_measured, ratios, text_table
 from workbench.study.paper import MONTE_CARLO_68_69, TABLE1, TABLE1_SOURCE
 
@@ -146,9 +150,22 @@ def findings(rep: Reproduction) -> Bullets:
     return Bullets(tuple(items))
 
 
-def checks_summary(checks: object) -> str:
-    summary = getattr(checks, "summary", None)
-    return str(summary() if callable(summary) else summary)
+def checks_summary(checks: ChecksRun) -> str:
+    """The one-line summary of the derivation checks' run (:meth:`workbench.checks.ReportedRun.summary`).
+
+    >>> checks_summary(run_report(tmp / "checks"))  # doctest: +SKIP
+    '58 checks (paper: ...); all self-checks hold'
+    """
+    return checks.summary()
+
+
+def checks_link(checks: ChecksRun, out: Path) -> str:
+    """The checks report's page (where the run wrote it) relative to the report folder ``out``.
+
+    >>> checks_link(rep.checks, rep.out)  # doctest: +SKIP
+    'checks/index.html'
+    """
+    return Path(os.path.relpath(Path(checks.page).resolve(), Path(out).resolve())).as_posix()
 
 
 def montecarlo_table(rep: Reproduction) -> Table:
@@ -276,7 +293,7 @@ def baseline_doc(kind: str) -> str:
     return (text or (module.__doc__ if module is not None else None) or cls.__doc__ or kind).strip()
 
 
-def build_document(rep: Reproduction, command: list[str] | None = None) -> Document:
+def build_document(rep: Reproduction, figures: Figures, command: list[str] | None = None) -> Document:
     command = command if command is not None else current_command()
     first = rep.gain_sets[0].study
     sections = [
@@ -294,20 +311,20 @@ def build_document(rep: Reproduction, command: list[str] | None = None) -> Docum
     for gs in rep.gain_sets:
         blocks: list[Block] = [table1(gs), residual_table(gs), requirement_table(gs)]
         blocks += [Image(p, f"{gs.label}: {p.split('/')[-1].removesuffix('.png').replace('_', ' ')}")
-                   for p in rep.figures[gs.label]]
+                   for p in figures[gs.label]]
         sections.append(Section(f"Gain set '{gs.label}': Table 1 and Figures 2-6", tuple(blocks)))
     mc_blocks: list[Block] = [montecarlo_table(rep), failed_table(rep),
                  Para("Random disturbances (68)-(69), each rand an independent U(0,1) draw per run: "
                       + "; ".join(f"{k} = {v}" for k, v in MONTE_CARLO_68_69.items()))]
     for label in rep.montecarlo:
         mc_blocks += [Image(p, f"Monte Carlo, {label}: {p.split('/')[-1].removesuffix('.png').replace('_', ' ')}")
-                      for p in rep.figures[f"montecarlo[{label}]"]]
+                      for p in figures[f"montecarlo[{label}]"]]
     sections.append(Section("Monte Carlo (section 4.2, Figures 7-8)", tuple(mc_blocks)))
     if rep.montecarlo_discretisation or any(gs.discretisation for gs in rep.gain_sets):
         sections.append(Section("Discretisation error", (discretisation_table(rep), Para(DISCRETISATION_NOTE))))
     if rep.sweep is not None:
         sections.append(Section("Why the printed filter gains fail", (
-            Image(rep.figures["sweep"][0], "Residual altitude error over the filter gains, with the Routh boundary"),
+            Image(figures["sweep"][0], "Residual altitude error over the filter gains, with the Routh boundary"),
             sweep_table(rep),
         )))
     if rep.flight:
@@ -316,6 +333,21 @@ def build_document(rep: Reproduction, command: list[str] | None = None) -> Docum
     sections.append(Section(f"The baseline: {LABELS.get(base, base)}", (Code(baseline_doc(base)),)))
     if rep.checks is not None:
         sections.append(Section("Derivation checks", (Link(f"{checks_summary(rep.checks)}. Full list: ",
-                                                           "the derivation checks report", CHECKS_PAGE, "."),)))
+                                                           "the derivation checks report",
+                                                           checks_link(rep.checks, rep.out), "."),)))
     sections.append(provenance_section(rep, command))
     return Document("Reproduction of Niu et al. 2021, section 4", tuple(sections))
+
+
+def write_report(rep: Reproduction, command: list[str] | None = None) -> Path:
+    """Render a finished reproduction into ``rep.out``: every figure, ``index.md`` and ``index.html``;
+    returns the HTML page.
+
+    >>> write_report(reproduce(Path("paper"), None, Path("/tmp/r"), duration=1, runs=2))  # doctest: +SKIP
+    PosixPath('/tmp/r/index.html')
+    """
+    doc = build_document(rep, write_figures(rep), command)
+    page = Path(rep.out) / "index.html"
+    atomic_write_bytes(Path(rep.out) / "index.md", to_markdown(doc).encode())
+    atomic_write_bytes(page, to_html(doc).encode())
+    return page
