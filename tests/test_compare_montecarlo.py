@@ -113,6 +113,8 @@ def test_reproduce_short_horizon_writes_every_linked_file(tmp_path):
     assert len(links) >= 2 * 6 + 2 * 2 + 1
     for link in links | set(re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)):
         assert (out / link).is_file(), link
+    pages = set(re.findall(r"href='([^'#]+)'", html))  # the checks report and timings.json, inside --out
+    assert {"checks/index.html", "timings.json"} <= pages and all((out / p).is_file() for p in pages), pages
     assert (out / "results.json").is_file()
     results = json.loads((out / "results.json").read_text())
     assert set(results["gain_sets"]) == {"printed", "filter-fix"}

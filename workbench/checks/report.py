@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import html
 import json
 import os
 from pathlib import Path
@@ -10,12 +9,28 @@ from typing import Any
 
 from workbench.checks.record import KINDS, VERDICTS, Check
 from workbench.checks.registry import NOTES_MAP, RunResult
-from workbench.document import html_page as html_shell
-from workbench.document import md_table
+from workbench.document import (
+    Block,
+    Bullets,
+    Document,
+    Entry,
+    Link,
+    Para,
+    Ref,
+    Section,
+    Table,
+    Term,
+    anchor,
+    text_table,
+    to_html,
+    to_markdown,
+)
 from workbench.io import atomic_write_bytes, atomic_write_json
 
 SUMMARY_WIDTH = 110  # characters of evidence per table row
 SCHEMA = "workbench.check/1"
+TITLE = "Mechanical derivation checks"
+READINGS_NAME = "docs/paper-readings.md"
 PAPER = "Niu, Ban, Zhang, Gong, Yu, Algorithms 2021, 14, 315"
 VERDICT_NOTE = {
     "holds": "the claim follows for every sampled state and admissible gain",
@@ -26,7 +41,18 @@ VERDICT_NOTE = {
 
 
 READINGS = Path(__file__).resolve().parents[2] / "docs" / "paper-readings.md"  # the readings the checks test
-READINGS_LINK = "../../docs/paper-readings.md"  # from reports/checks/, where the published report lives
+
+
+def readings_link(directory: Path) -> str | None:
+    """The relative link from a report written into ``directory`` to docs/paper-readings.md, or None
+    when the readings are not there (an installed package: they are in the source repository).
+
+    >>> readings_link(Path("reports/paper/checks"))  # from a checkout's root
+    '../../../docs/paper-readings.md'
+    """
+    if not READINGS.is_file():
+        return None
+    return Path(os.path.relpath(READINGS, Path(directory).resolve())).as_posix()
 
 
 def _cut(text: str, width: int) -> str:
@@ -35,16 +61,14 @@ def _cut(text: str, width: int) -> str:
 
 
 def table(result: RunResult) -> str:
-    head = ("id", "equations", "kind", "verdict", "evidence")
+    """The terminal's table of a run: one line per check (evidence cut to :data:`SUMMARY_WIDTH`) and the counts."""
     rows = [(c.id, ",".join(c.equations), c.kind, c.verdict, _cut(c.summary, SUMMARY_WIDTH)) for c in result.checks]
     rows += [(i, "", "self", "ERROR", _cut(m, SUMMARY_WIDTH)) for i, m in result.errors]
-    widths = [max(len(r[k]) for r in (head, *rows)) for k in range(4)]
-    lines = ["  ".join(f"{v:<{w}}" for v, w in zip(r[:4], widths)) + "  " + r[4] for r in (head, *rows)]
     s = result.summary()
     counts = ", ".join(f"{k}: " + ", ".join(f"{n} {v}" for v, n in s["by_kind_and_verdict"][k].items() if n)
                        for k in KINDS if s["by_kind"][k])
-    lines += ["", f"{s['total']} checks ({counts})"]
-    return "\n".join(lines)
+    return "\n".join([text_table(("id", "equations", "kind", "verdict", "evidence"), rows, left=range(5)), "",
+                      f"{s['total']} checks ({counts})"])
 
 
 def document(result: RunResult, provenance: dict[str, Any]) -> dict[str, Any]:
@@ -65,104 +89,75 @@ def compact(v: Any) -> str:
     return str(v)
 
 
-def _evidence_lines(c: Check) -> list[str]:
-    out = []
-    for k, v in c.to_json()["evidence"].items():
-        if isinstance(v, (dict, list)) and v:
-            out.append(f"- **{k}**:\n\n  ```\n  " + compact(v).replace("\n", "\n  ") + "\n  ```")
-        else:
-            out.append(f"- **{k}**: {v}")
-    return out
-
-
 def _findings(result: RunResult) -> list[Check]:
     return [c for c in result.checks if c.kind == "paper" and c.verdict in ("fails", "conditional")]
 
 
-def markdown(result: RunResult, readings: str = READINGS_LINK) -> str:
+def _details(c: Check) -> Entry:
+    terms = [Term("equations", ", ".join(c.equations)), Term("claim", c.claim), Term("method", c.method),
+             Term("kind", c.kind), Term("verdict", c.verdict, css=c.verdict)]
+    if c.condition:
+        terms.append(Term("condition", c.condition))
+    for k, v in c.to_json()["evidence"].items():
+        structured = isinstance(v, (dict, list)) and bool(v)
+        terms.append(Term(k, compact(v) if structured else str(v), pre=structured))
+    return Entry(c.id, tuple(terms))
+
+
+def page(result: RunResult, readings: str | None) -> Document:
+    """The report of a run as a :class:`~workbench.document.Document` (rendered by :func:`to_markdown`,
+    :func:`to_html`); ``readings``: the link to docs/paper-readings.md (:func:`readings_link`), None if absent.
+
+    >>> [s.title for s in page(result, None).sections]  # doctest: +SKIP
+    ['Summary', 'All checks', 'Findings about the paper (fails, conditional)', 'Readings of the paper', 'Details']
+    """
     s = result.summary()
     by_id = {c.id: c for c in result.checks}
-    lines = ["# Mechanical derivation checks", "", f"Paper: {PAPER}.  `workbench check` — {s['total']} checks.", ""]
-    lines += md_table(["kind", *VERDICTS], [[k, *(str(s["by_kind_and_verdict"][k][v]) for v in VERDICTS)] for k in KINDS])
-    lines += ["", "Verdicts: " + "; ".join(f"**{v}**: {VERDICT_NOTE[v]}" for v in VERDICTS) + ".", "",
-              "## All checks", ""]
-    lines += md_table(["id", "equations", "kind", "verdict", "evidence"],
-                      [[f"[{c.id}](#{_anchor(c.id)})", ", ".join(c.equations), c.kind, c.verdict, _md_cell(c.summary)]
-                       for c in result.checks])
-    lines += ["", "## Findings about the paper (fails, conditional)", ""]
-    for c in _findings(result):
-        extra = f" — condition: {c.condition}" if c.condition else ""
-        lines.append(f"- **{c.id}** ({', '.join(c.equations)}), {c.verdict}: {c.claim}{extra}")
-    lines += ["", f"## Readings of the paper ([docs/paper-readings.md]({readings}))", ""]
-    lines += md_table(["reading", "checks"], [[_md_cell(item), ", ".join(f"{i}: {by_id[i].verdict}" for i in ids if i in by_id)]
-                                              for item, ids in NOTES_MAP])
+    counts = Table(("kind", *VERDICTS), tuple((k, *(str(s["by_kind_and_verdict"][k][v]) for v in VERDICTS))
+                                              for k in KINDS), caption="Checks by kind and verdict")
+    checks = Table(("id", "equations", "kind", "verdict", "evidence"),
+                   tuple((Ref(c.id, f"#{anchor(c.id)}"), ", ".join(c.equations), c.kind, c.verdict, c.summary)
+                         for c in result.checks),
+                   row_classes=tuple(c.verdict for c in result.checks), text=True)
+    findings = Bullets(tuple(f"{c.id} ({', '.join(c.equations)}), {c.verdict}: {c.claim}"
+                             + (f" — condition: {c.condition}" if c.condition else "") for c in _findings(result)))
+    source: Block = (Para(f"{READINGS_NAME} is in the source repository (not installed with the package).")
+                     if readings is None else Link("The readings are ", READINGS_NAME, readings,
+                                                   "; each with the checks that test it."))
+    notes = Table(("reading", "checks"), tuple((item, ", ".join(f"{i}: {by_id[i].verdict}" for i in ids if i in by_id))
+                                               for item, ids in NOTES_MAP), text=True)
+    sections = [
+        Section("Summary", (Para(f"Paper: {PAPER}. workbench check: {s['total']} checks."), counts,
+                            Bullets(tuple(f"{v}: {VERDICT_NOTE[v]}" for v in VERDICTS)))),
+        Section("All checks", (checks,)),
+        Section("Findings about the paper (fails, conditional)", (findings,)),
+        Section("Readings of the paper", (source, notes)),
+    ]
     if result.errors:
-        lines += ["", "## Errors (checks that crashed: bugs)", ""] + [f"- {i}: {m}" for i, m in result.errors]
-    lines += ["", "## Details", ""]
-    for c in result.checks:
-        lines += [f"### {c.id}", "", f"- **equations**: {', '.join(c.equations)}", f"- **claim**: {c.claim}",
-                  f"- **method**: {c.method}", f"- **kind**: {c.kind}", f"- **verdict**: {c.verdict}"]
-        if c.condition:
-            lines.append(f"- **condition**: {c.condition}")
-        lines += _evidence_lines(c) + [""]
-    return "\n".join(lines) + "\n"
+        sections.append(Section("Errors (checks that crashed: bugs)",
+                                (Bullets(tuple(f"{i}: {m}" for i, m in result.errors)),)))
+    sections.append(Section("Details", tuple(_details(c) for c in result.checks)))
+    return Document(TITLE, tuple(sections))
 
 
-def _anchor(cid: str) -> str:
-    return cid.lower().replace(".", "")  # the anchor GitHub gives "### id"
+def markdown(result: RunResult, readings: str | None) -> str:
+    """``index.md`` of a run (:func:`page` in Markdown)."""
+    return to_markdown(page(result, readings))
 
 
-def _md_cell(text: str) -> str:
-    return " ".join(text.split()).replace("|", "\\|")
-
-
-# the verdict colours and top-aligned evidence cells, on top of the one stylesheet (workbench.document.CSS)
-VERDICT_CSS = ("td,th{vertical-align:top;text-align:left}"
-               ".holds{background:#e6f4e6}.fails{background:#f9dede}.conditional{background:#fdf3d6}"
-               ".inconclusive{background:#e8e8f4}")
-
-
-def html_page(result: RunResult, readings: str = READINGS_LINK) -> str:
-    e = html.escape
-    s = result.summary()
-    by_id = {c.id: c for c in result.checks}
-    out = ["<h1>Mechanical derivation checks</h1>", f"<p>Paper: {e(PAPER)}. {s['total']} checks.</p>",
-           "<table><tr><th>kind</th>" + "".join(f"<th>{v}</th>" for v in VERDICTS) + "</tr>"]
-    out += ["<tr><td>" + k + "</td>" + "".join(f"<td>{s['by_kind_and_verdict'][k][v]}</td>" for v in VERDICTS)
-            + "</tr>" for k in KINDS]
-    out += ["</table>", "<ul>" + "".join(f"<li><b>{v}</b>: {e(VERDICT_NOTE[v])}</li>" for v in VERDICTS) + "</ul>",
-            "<h2>All checks</h2>",
-            "<table><tr><th>id</th><th>equations</th><th>kind</th><th>verdict</th><th>evidence</th></tr>"]
-    out += [f"<tr class='{c.verdict}'><td><a href='#{e(c.id)}'>{e(c.id)}</a></td><td>{e(', '.join(c.equations))}</td>"
-            f"<td>{c.kind}</td><td>{c.verdict}</td><td>{e(c.summary)}</td></tr>" for c in result.checks]
-    out += ["</table>", "<h2>Findings about the paper (fails, conditional)</h2><ul>"]
-    out += [f"<li><b>{e(c.id)}</b> ({e(', '.join(c.equations))}), {c.verdict}: {e(c.claim)}"
-            + (f" — <i>condition</i>: {e(c.condition)}" if c.condition else "") + "</li>" for c in _findings(result)]
-    out += ["</ul>", f"<h2>Readings of the paper (<a href=\"{e(readings)}\">docs/paper-readings.md</a>)</h2>"
-            "<table><tr><th>reading</th><th>checks</th></tr>"]
-    out += [f"<tr><td>{e(item)}</td><td>" + ", ".join(f"{e(i)}: {by_id[i].verdict}" for i in ids if i in by_id)
-            + "</td></tr>" for item, ids in NOTES_MAP]
-    out.append("</table>")
-    if result.errors:
-        out += ["<h2>Errors (checks that crashed: bugs)</h2><ul>"]
-        out += [f"<li>{e(i)}: {e(m)}</li>" for i, m in result.errors] + ["</ul>"]
-    out.append("<h2>Details</h2>")
-    for c in result.checks:
-        out += [f"<h3 id='{e(c.id)}'>{e(c.id)}</h3><dl>", f"<dt>equations</dt><dd>{e(', '.join(c.equations))}</dd>",
-                f"<dt>claim</dt><dd>{e(c.claim)}</dd>", f"<dt>method</dt><dd>{c.method}</dd>",
-                f"<dt>kind</dt><dd>{c.kind}</dd>", f"<dt>verdict</dt><dd class='{c.verdict}'>{c.verdict}</dd>"]
-        if c.condition:
-            out.append(f"<dt>condition</dt><dd>{e(c.condition)}</dd>")
-        for k, v in c.to_json()["evidence"].items():
-            shown = f"<pre>{e(compact(v))}</pre>" if isinstance(v, (dict, list)) and v else e(str(v))
-            out.append(f"<dt>{e(k)}</dt><dd>{shown}</dd>")
-        out.append("</dl>")
-    return html_shell("Mechanical derivation checks", out, VERDICT_CSS) + "\n"
+def html_page(result: RunResult, readings: str | None) -> str:
+    """``index.html`` of a run (:func:`page` in HTML: self-contained, no script)."""
+    return to_html(page(result, readings)) + "\n"
 
 
 def write_report(directory: Path, result: RunResult) -> tuple[Path, Path]:
-    md, page = directory / "index.md", directory / "index.html"
-    readings = Path(os.path.relpath(READINGS, directory.resolve())).as_posix()
+    """Write ``index.md`` and ``index.html`` of ``result`` into ``directory``; the readings linked from there.
+
+    >>> write_report(Path("reports/paper/checks"), run(Resources()))  # doctest: +SKIP
+    (PosixPath('reports/paper/checks/index.md'), PosixPath('reports/paper/checks/index.html'))
+    """
+    md, html_file = directory / "index.md", directory / "index.html"
+    readings = readings_link(directory)
     atomic_write_bytes(md, markdown(result, readings).encode())
-    atomic_write_bytes(page, html_page(result, readings).encode())
-    return md, page
+    atomic_write_bytes(html_file, html_page(result, readings).encode())
+    return md, html_file

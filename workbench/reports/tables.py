@@ -8,12 +8,13 @@ does: ``value ± error``, no more digits than the error supports.
 from __future__ import annotations
 
 import math
-from collections.abc import Container, Mapping, Sequence
+from collections.abc import Mapping
 
 from workbench.analysis.comparison import Metrics
 from workbench.analysis.comparison import ratios as ratios  # computed there; tables format it
 from workbench.analysis.metrics import DISPLAY_UNIT
 from workbench.analysis.requirements import unit
+from workbench.document import text_table as text_table  # defined with the other renderers; every text table
 from workbench.model.plant import TRACKED
 
 Errors = Mapping[str, float]  # "rmse.z" -> discretisation error of that metric
@@ -130,22 +131,6 @@ def montecarlo_table(summary: Mapping[str, Mapping[str, Mapping[str, float]]], e
                         + [format_measured(s[c]["mean"], errors.get(f"{metric}.{c}")).partition(" ± ")[2] or "-"
                            for c in TRACKED])
     return text_table(head, body, left=(0,))
-
-
-def text_table(head: Sequence[str], body: Sequence[Sequence[str]], left: Container[int] = (0,)) -> str:
-    """A plain-text table: columns two spaces apart, as wide as their widest cell; the columns in
-    ``left`` aligned left, the others right (every text table the commands print).
-
-    Example::
-
-        >>> print(text_table(["name", "value"], [["a", "1.5"], ["bb", "10"]]))
-        name  value
-        a       1.5
-        bb       10
-    """
-    widths = [max(len(row[i]) for row in [head, *body]) for i in range(len(head))]
-    fmt = "  ".join(f"{{:<{w}}}" if i in left else f"{{:>{w}}}" for i, w in enumerate(widths))
-    return "\n".join(fmt.format(*row) for row in [head, *body])
 
 
 def _requirement_cell(v: float | None) -> str:
