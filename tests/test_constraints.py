@@ -13,6 +13,7 @@ import optuna
 import pytest
 from optuna.trial import TrialState
 
+from studies import tuning_parts, tuning_study
 from workbench.analysis.requirements import requirements
 from workbench.study.build import build_experiment
 from workbench.study.schema import parse_study
@@ -20,31 +21,16 @@ from workbench.study.tuning_spec import Constraint, TuningSpecError, parse_tunin
 from workbench.tuning.constraints import COST, FEASIBLE, penalised
 from workbench.tuning.objective import CostModel, Evaluation
 from workbench.tuning.optimize import make_sampler, tune
-from workbench.tuning.space import SearchSpace
 
-STUDY = """
-name = "constrained"
-[simulation]
-duration = 2.0
-dt = 0.001
-[initial]
-theta = 0.2
-[reference]
-z = "1"
-phi = "0.1*sin(0.5*t)"
-[controller]
-kind = "ntsm-dsc"
-[tuning]
-trials = 16
+STUDY = tuning_study("constrained", """trials = 16
 seed = 5
 refine_iterations = 3
 holdout = 0
-[tuning.gains]
-lambda1 = { low = 0.1, high = 10.0, log = true }
+""", """lambda1 = { low = 0.1, high = 10.0, log = true }
 lambda2 = { low = 0.1, high = 10.0, log = true }
 l1 = { low = 0.2, high = 5.0, log = true }
 L1 = { low = 0.5, high = 3.0 }
-"""
+""")
 # The printed gains of this study reach peak |uF| = 12.36 N; the bound is met by some trials, not all.
 PEAK_UF = 12.5
 HOVER = 1.1 * 9.81  # N: the default plant's m g (rms.uF only; not constrained here)
@@ -52,15 +38,10 @@ CONSTRAINTS = f'[tuning.constraints]\n"peak.uF" = {{ max = {PEAK_UF} }}\n"min.uF
 
 
 def _setup(text: str, sampler: str = "tpe"):
-    study = parse_study(tomllib.loads(text.replace("[tuning.gains]", f'sampler = "{sampler}"\n[tuning.gains]')
-                                      + CONSTRAINTS))
-    exp = build_experiment(study)
-    space = SearchSpace.build(study.tuning.gains, exp.model.layout, exp.p,
-                              tuple(s.name for s in exp.model.controller.gain_specs))
-    cost = CostModel(exp, study.tuning, exp.w[:, None])
+    parts = tuning_parts(text.replace("[tuning.gains]", f'sampler = "{sampler}"\n[tuning.gains]') + CONSTRAINTS)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    ostudy = optuna.create_study(sampler=make_sampler(study.tuning))
-    return study, exp, space, cost, ostudy
+    ostudy = optuna.create_study(sampler=make_sampler(parts.study.tuning))
+    return parts.study, parts.exp, parts.space, parts.cost, ostudy
 
 
 def _independent(exp, space, params) -> dict[str, float]:

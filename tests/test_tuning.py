@@ -12,6 +12,7 @@ import optuna
 import pytest
 from optuna.trial import TrialState
 
+from studies import tuning_parts, tuning_study
 from workbench.study.build import build_experiment
 from workbench.study.schema import StudyError, parse_study
 from workbench.study.tuning_spec import TuningSpecError, parse_tuning
@@ -19,42 +20,25 @@ from workbench.tuning.objective import CostModel
 from workbench.tuning.optimize import STAGE, tune
 from workbench.tuning.space import SearchSpace
 
-STUDY = """
-name = "tune-test"
-[simulation]
-duration = 2.0
-dt = 0.001
-[initial]
-theta = 0.2
-[reference]
-z = "1"
-phi = "0.1*sin(0.5*t)"
-[controller]
-kind = "ntsm-dsc"
-[tuning]
-trials = 8
+STUDY = tuning_study("tune-test", """trials = 8
 seed = 11
 refine_iterations = 3
 holdout = 2
-[tuning.gains]
-lambda1 = { low = 0.1, high = 10.0, log = true }
+""", """lambda1 = { low = 0.1, high = 10.0, log = true }
 lambda2 = { low = 0.1, high = 10.0, log = true }
 L1 = { low = 0.5, high = 3.0 }
 L2 = { ratio = [0.05, 1.0] }
 L4 = { ratio = [0.05, 1.0] }
 "c2[theta]" = { low = 0.5, high = 0.95 }
-"""
+""")
 
 
 def _setup(text: str = STUDY, storage: str | None = None, name: str = "t"):
-    study = parse_study(tomllib.loads(text))
-    exp = build_experiment(study)
-    space = SearchSpace.build(study.tuning.gains, exp.model.layout, exp.p, tuple(s.name for s in exp.model.controller.gain_specs))
-    cost = CostModel(exp, study.tuning, exp.w[:, None])
+    parts = tuning_parts(text)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     ostudy = optuna.create_study(storage=storage, study_name=name, load_if_exists=True,
-                                 sampler=optuna.samplers.TPESampler(seed=study.tuning.seed))
-    return study, exp, space, cost, ostudy
+                                 sampler=optuna.samplers.TPESampler(seed=parts.study.tuning.seed))
+    return parts.study, parts.exp, parts.space, parts.cost, ostudy
 
 
 def test_every_completed_trial_meets_the_conditions_and_best_beats_start():

@@ -13,7 +13,8 @@ order 4 on a smooth loop, and Table 1's metric (the mean over the N+1 grid point
 too: that quadrature is most of the error (:func:`trapezoid_metrics`, the remedy, an option).  What
 remains comes from the ``sign`` and ``|x|^b`` terms evaluated inside the RK4 stages, whose arguments
 change sign in up to 31 % of the steps (:func:`switching_fraction`); holding them over each step
-(:func:`frozen_sign_loop`) does not reduce it.
+(:func:`workbench.analysis.held_sign.frozen_sign_loop`, measured here by :func:`frozen_sign_metrics`)
+does not reduce it.
 """
 
 from __future__ import annotations
@@ -23,17 +24,16 @@ import math
 import statistics
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import casadi as ca
 import numpy as np
 
+from workbench.analysis.held_sign import FrozenSignLoop as FrozenSignLoop  # the held-sign loop, re-exported
+from workbench.analysis.held_sign import frozen_sign_loop
 from workbench.analysis.metrics import metrics_from_errors, tracking_errors
 from workbench.analysis.run import RunResult
-from workbench.control.registry import controller_class
-from workbench.loop.closed_loop import ClosedLoop, Scenario
 from workbench.simulation.rk4 import rk4_step
-from workbench.study.build import Experiment, build_experiment, scenario_from_study
+from workbench.study.build import Experiment, build_experiment
 from workbench.study.schema import SimulationSpec, Study
 
 # dt, dt/2, dt/4: two differences, the fewest that give an order and an error; dt/8 would
@@ -303,93 +303,6 @@ def smooth_loop_order(quantity: str = "state", dt: float = 0.05) -> Estimate:
             trap = trapezoid_metrics(grid, np.vstack([X[0]] * 4))
             values.append({"rmse.y": trap["rmse.z"], "mae.y": trap["mae.z"]})
     return estimate_from_values(dt, values)
-
-
-# Frozen switching terms: the most sign(.) elements a controller may have (NTSM-DSC has about 30).
-MAX_SIGNS = 128
-
-
-@dataclass(frozen=True)
-class FrozenSignLoop:
-    """The closed loop with every ``sign(a)`` held over each RK4 step at its value at the step's start
-    (the remedy "evaluate the switching terms once per step"); an option for measurement only: the
-    default model and its numbers are untouched.  ``step(x, t, p, w) -> (x_next, y)`` like
-    :func:`workbench.simulation.rk4.step_function`."""
-
-    model: ClosedLoop
-    step: ca.Function
-    signs: int  # number of sign(.) elements frozen
-
-
-def frozen_sign_loop(study: Study, dt: float, role: str = "controller") -> FrozenSignLoop:
-    """Build :class:`FrozenSignLoop`: the controller is built with ``casadi.sign`` standing for held values
-    ``sigma`` (appended to ``w``), then one RK4 step evaluates ``sigma = sign(a(x_k))`` once and uses it
-    in all four stages.
-
-    >>> loop = frozen_sign_loop(load_study("studies/paper.toml"), 1e-3)  # doctest: +SKIP
-    >>> loop.signs  # doctest: +SKIP
-    30
-    """
-    base = scenario_from_study(study)
-    sigma = ca.SX.sym("sigma", MAX_SIGNS)
-    recorded: list[ca.SX] = []
-    real_sign = ca.sign
-
-    def held(a: Any) -> Any:
-        if not isinstance(a, ca.SX) or a.is_symbolic():  # numbers; a helper's own symbols (nts_slope's AD)
-            return real_sign(a)
-        start = sum(r.numel() for r in recorded)
-        if start + a.numel() > MAX_SIGNS:
-            raise ValueError(f"more than {MAX_SIGNS} sign terms")
-        recorded.append(a)
-        return ca.reshape(sigma[start:start + a.numel()], a.shape)
-
-    n_w = base.w.numel()
-    scenario = Scenario(t=base.t, reference=base.reference, disturbance=base.disturbance,
-                        w=ca.vertcat(base.w, sigma), w_names=base.w_names + tuple(f"sigma{i}" for i in range(MAX_SIGNS)))
-    ca.sign = held  # type: ignore[assignment]  # swapped for the build only, restored below
-    try:
-        model = ClosedLoop(controller_class(study.role(role).kind)(), scenario)
-    finally:
-        ca.sign = real_sign
-    n = sum(r.numel() for r in recorded)
-    t_in, x_in, p_in, w_in = model.ode.sx_in()
-    args = ca.Function("sign_args", [t_in, x_in, p_in, w_in], [ca.vertcat(*(ca.vec(r) for r in recorded))])
-    # a sign's argument may contain other signs (nested): resolve level by level, as deep as the nesting
-    deps = [ca.which_depends(ca.vec(r), sigma[:n], 1, True) for r in recorded]
-    depth = _nesting_depth(recorded, deps)
-    x, t = ca.SX.sym("x", model.nx), ca.SX.sym("t")
-    p, w = ca.SX.sym("p", model.layout.size), ca.SX.sym("w", n_w)
-    s = ca.SX.zeros(MAX_SIGNS)
-    for _ in range(depth + 1):
-        s = ca.vertcat(real_sign(args(t, x, p, ca.vertcat(w, s))), ca.SX.zeros(MAX_SIGNS - n))
-    ws = ca.vertcat(w, s)
-
-    def f(tt: ca.SX, xx: ca.SX) -> ca.SX:
-        return model.ode(tt, xx, p, ws)
-
-    k1 = f(t, x)
-    k2 = f(t + dt / 2, x + dt / 2 * k1)
-    k3 = f(t + dt / 2, x + dt / 2 * k2)
-    k4 = f(t + dt, x + dt * k3)
-    x_next = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    outs = ca.cse([ca.densify(x_next), ca.densify(model.outputs(t, x, p, ws))])
-    step = ca.Function("rk4_frozen_step_y", [x, t, p, w], outs, ["x", "t", "p", "w"], ["x_next", "y"])
-    return FrozenSignLoop(model=model, step=step, signs=n)
-
-
-def _nesting_depth(recorded: Sequence[ca.SX], deps: Sequence[Sequence[bool]]) -> int:
-    """Longest chain sign(... sign(...) ...) among the recorded arguments."""
-    owner = [k for k, r in enumerate(recorded) for _ in range(r.numel())]
-    depth: dict[int, int] = {}
-
-    def level(k: int) -> int:
-        if k not in depth:
-            depth[k] = 0  # guards a (impossible) cycle
-            depth[k] = 1 + max((level(owner[j]) for j, d in enumerate(deps[k]) if d), default=-1)
-        return depth[k]
-
-    return max((level(k) for k in range(len(recorded))), default=0)
 
 
 def frozen_sign_metrics(study: Study, role: str = "controller", quadrature: str = "grid") -> dict[str, float]:

@@ -15,6 +15,7 @@ from typing import Protocol
 
 import casadi as ca
 
+from workbench.control.primitives import Width
 from workbench.model.parameters import AXES, Condition, Interval, ParamSpec
 from workbench.model.plant import PlantParams, PlantState
 
@@ -33,7 +34,9 @@ class ControlContext:
     gains: Mapping[str, ca.SX]
     ref: ca.SX  # (z_d, phi_d, theta_d, psi_d)
     ref_dot: ca.SX
-    smoothing: ca.SX | None = None  # width of the smoothed sign/|x|^b (control/primitives.py); None: nominal
+    # how the primitives (control/primitives.py) form sign/|x|^b: None nominal, an SX the smoothing width,
+    # HeldSigns every sign held over a step (a measurement); controllers pass it on to them as it is
+    smoothing: Width = None
 
     @property
     def y1(self) -> ca.SX:

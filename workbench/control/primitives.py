@@ -18,13 +18,63 @@ the ``numerics`` group of a smoothed :class:`~workbench.loop.closed_loop.ClosedL
 
 The smoothed loop is built only for sensitivities and refinement; what it is measured against
 is the unmodified loop (``workbench/analysis/sensitivity.py``).
+
+Held signs (a measurement only, ``workbench/analysis/held_sign.py``).  In place of a width the
+primitives take a :class:`HeldSigns`: every ``sign(x)`` they form (in ``sign``, ``sig^b``, ``G(e)``)
+becomes a fresh entry of its symbol vector ``sigma`` and its argument is recorded, so that a step can
+evaluate ``sigma = sign(x)`` once at its start and hold it over the RK4 stages; ``|x|`` stays exact.
 """
 
 from __future__ import annotations
 
 import casadi as ca
 
-Width = ca.SX | None
+
+class HeldSigns:
+    """The ``sign(.)`` terms of one model build, each a held value ``sigma[k]`` (at most ``capacity``).
+
+    A recorder, filled while the controller's law is built: ``arguments`` holds each sign's argument in
+    the order of ``sigma``.
+
+    >>> held = HeldSigns(4)
+    >>> x = ca.SX.sym("x")
+    >>> sign(2 * x, held), held.count
+    (SX(sigma_0), 1)
+    """
+
+    def __init__(self, capacity: int) -> None:
+        self.capacity = capacity
+        self.sigma = ca.SX.sym("sigma", capacity)
+        self.arguments: list[ca.SX] = []
+
+    @property
+    def count(self) -> int:
+        """How many entries of ``sigma`` stand for a sign."""
+        return sum(a.numel() for a in self.arguments)
+
+    def sign(self, x: ca.SX) -> ca.SX:
+        """``sigma[k : k + n]`` in the shape of ``x``, recording ``x``; a constant is signed directly."""
+        x = ca.SX(x)
+        if x.is_constant():
+            return ca.sign(x)
+        start = self.count
+        if start + x.numel() > self.capacity:
+            raise ValueError(f"more than {self.capacity} sign terms")
+        self.arguments.append(x)
+        return ca.reshape(self.sigma[start:start + x.numel()], x.shape)
+
+
+Width = ca.SX | HeldSigns | None  # None: nominal; an SX: the smoothing width; HeldSigns: the signs held
+
+
+def _width(delta: Width) -> ca.SX | None:
+    """The smoothing width of ``delta`` (None for the nominal and the held forms)."""
+    return None if isinstance(delta, HeldSigns) else delta
+
+
+def _sign(x: ca.SX, delta: Width) -> ca.SX:
+    """The unsmoothed sign: held when ``delta`` is :class:`HeldSigns`."""
+    return delta.sign(x) if isinstance(delta, HeldSigns) else ca.sign(x)
 
 
 def abs_pow(x: ca.SX, b: ca.SX | float) -> ca.SX:
@@ -47,7 +97,8 @@ def magnitude(x: ca.SX, delta: Width = None) -> ca.SX:
     >>> float(ca.evalf(magnitude(ca.SX(3.0), ca.SX(4.0))))
     5.0
     """
-    return ca.fabs(x) if delta is None else ca.sqrt(x * x + delta * delta)
+    width = _width(delta)
+    return ca.fabs(x) if width is None else ca.sqrt(x * x + width * width)
 
 
 def sign(x: ca.SX, delta: Width = None) -> ca.SX:
@@ -56,7 +107,8 @@ def sign(x: ca.SX, delta: Width = None) -> ca.SX:
     >>> float(ca.evalf(sign(ca.SX(3.0), ca.SX(4.0))))
     0.6
     """
-    return ca.sign(x) if delta is None else x / magnitude(x, delta)
+    width = _width(delta)
+    return _sign(x, delta) if width is None else x / magnitude(x, width)
 
 
 def sig(x: ca.SX, b: ca.SX | float, delta: Width = None) -> ca.SX:
@@ -65,9 +117,10 @@ def sig(x: ca.SX, b: ca.SX | float, delta: Width = None) -> ca.SX:
     >>> float(ca.evalf(sig(ca.SX(-4.0), 0.5)))
     -2.0
     """
-    if delta is None:
-        return abs_pow(x, b) * ca.sign(x)
-    return x * ca.exp((b - 1) / 2 * ca.log(x * x + delta * delta))
+    width = _width(delta)
+    if width is None:
+        return abs_pow(x, b) * _sign(x, delta)
+    return x * ca.exp((b - 1) / 2 * ca.log(x * x + width * width))
 
 
 def nts_term(e: ca.SX, zeta: ca.SX, rho: ca.SX, delta: Width = None) -> ca.SX:
@@ -91,10 +144,9 @@ def nts_slope(e: ca.SX, zeta: ca.SX, rho: ca.SX, delta: Width = None) -> ca.SX:
     >>> float(ca.evalf(nts_slope(ca.SX(0.0), 1.0, 1.0)))
     0.0
     """
-    n = e.numel()
+    n, width = e.numel(), _width(delta)  # held signs: the exact slope (sign's derivative is 0 anyway)
     es, zs, rs, ds = ca.SX.sym("e", n), ca.SX.sym("zeta"), ca.SX.sym("rho"), ca.SX.sym("delta")
-    width = None if delta is None else ds
-    slope = ca.diag(ca.jacobian(nts_term(es, zs, rs, width), es))
+    slope = ca.diag(ca.jacobian(nts_term(es, zs, rs, None if width is None else ds), es))
     f = ca.Function("dG_de", [es, zs, rs, ds], [slope], ["e", "zeta", "rho", "delta"], ["dG_de"])
     assert not f.has_free()
-    return f(e, zeta, rho, 0.0 if delta is None else delta)
+    return f(e, zeta, rho, 0.0 if width is None else width)

@@ -14,6 +14,7 @@ import casadi as ca
 import numpy as np
 
 from workbench.control.base import ESTIMATE, SLIDING, ControlContext, Controller
+from workbench.control.primitives import HeldSigns
 from workbench.loop.hybrid import FlightModel
 from workbench.model.actuators import LIMIT_CONDITIONS
 from workbench.model.conditions import FlightConditions
@@ -77,6 +78,8 @@ class ClosedLoop:
     conditions: FlightConditions | None = None
     flight: FlightModel | None = field(init=False, default=None)
     smoothing: bool = False  # the surrogate with smoothed sign / |x|^b, width p["delta"] (sensitivities only)
+    # every sign(.) of the control primitives a held value sigma (workbench/analysis/held_sign.py, a measurement)
+    held_signs: HeldSigns | None = None
     layout: ParameterLayout = field(init=False)
     state_names: tuple[str, ...] = field(init=False)
     signal_names: tuple[str, ...] = field(init=False)
@@ -88,6 +91,8 @@ class ClosedLoop:
             self._seal_flight(self.conditions)
             return
         ctrl, sc = self.controller, self.scenario
+        if self.smoothing and self.held_signs is not None:
+            raise ValueError("a loop is smoothed or has its signs held, not both")
         numerics = SMOOTHING_SPECS if self.smoothing else ()
         layout = ParameterLayout(ctrl.gain_specs + PLANT_SPECS + numerics, ctrl.conditions)
         states = STATE_NAMES + ctrl.state_names
@@ -99,7 +104,7 @@ class ClosedLoop:
         xp, xc = x[: len(STATE_NAMES)], x[len(STATE_NAMES):]
         ctx = ControlContext(t=t, plant=PlantState.split(xp), pp=pp, gains=sym,
                              ref=sc.reference, ref_dot=sc.reference_dot,
-                             smoothing=sym["delta"] if self.smoothing else None)
+                             smoothing=sym["delta"] if self.smoothing else self.held_signs)
         law = ctrl.law(ctx, xc)
         d = sc.disturbance
         xdot = ca.vertcat(plant_rhs(xp, law.u, pp, d), law.state_dot)
@@ -130,6 +135,8 @@ class ClosedLoop:
         object.__setattr__(self, "outputs", outputs)
 
     def _seal_flight(self, conditions: FlightConditions) -> None:
+        if self.held_signs is not None:
+            raise ValueError("held signs are a measurement of the idealised loop, not under flight conditions")
         ctrl, sc = self.controller, self.scenario
         numerics = SMOOTHING_SPECS if self.smoothing else ()  # the sensitivity surrogate under flight conditions too
         fm = FlightModel(ctrl, conditions, sc.t, sc.w, sc.reference, sc.reference_dot, sc.disturbance,
