@@ -20,6 +20,9 @@ from workbench.analysis.sensitivity import (
     EXACT,
     SMOOTHED,
     SensitivityAnalysis,
+    channels_of,
+    continuation_judge,
+    faithful_channels,
     judge,
     reported_slots,
 )
@@ -88,6 +91,36 @@ def test_the_fidelity_test_removes_only_wrong_surrogate_numbers(kink_case):
     for j in unfaithful:
         err = min(relative(smoothed[j:j + 1], secants[j:j + 1, 0])[0], relative(smoothed[j:j + 1], secants[j:j + 1, 1])[0])
         assert err > FLOOR_TOLERANCE, (ms.slots[j], smoothed[j], secants[j])
+
+
+# the narrower width of the continuation check measured in the test below (the next width of the audit's scan)
+CONTINUATION_NARROWER = 3e-4
+
+
+def test_the_continuation_check_alone_passes_width_stable_numbers_off_the_secants(kink_case):
+    """Why the verdict keeps its size test rather than the continuation check in the width: a surrogate
+    number that agrees with itself at a 3x narrower width (within CONTINUATION_AGREEMENT) can still be
+    > 25 % off the secants of the unmodified loop (lambda4[theta]: -0.00117 / -0.00123 against -0.00169,
+    n1 on the set-point study), and the reported verdict nulls every such number."""
+    name, analysis, ms, secants = kink_case
+    exp = analysis.experiment
+    idx = analysis.slot_indices(ms.slots)
+    _, rmse, _ = analysis.cost_sweep(analysis.cost_sweeps[0], exp.p)
+    g1, rmse1, _ = analysis.cost_sweep(analysis.cost_sweeps[1], analysis.surrogate_p(analysis.width))
+    g2, rmse2, _ = analysis.cost_sweep(analysis.cost_sweeps[1], analysis.surrogate_p(CONTINUATION_NARROWER))
+    fa, fb = faithful_channels(rmse1, rmse), faithful_channels(rmse2, rmse)
+    exact = ms.estimates[COST][EXACT]
+    passed_off = []
+    for j, slot in enumerate(ms.slots):
+        faithful = all(fa[c] and fb[c] for c in channels_of(slot, ms.slots))
+        value, verdict = continuation_judge(float(exact[j]), float(g1[idx][j]), float(g2[idx][j]), faithful)
+        if verdict.source == SMOOTHED:
+            err = min(relative(np.array([value]), secants[j:j + 1, 0])[0],
+                      relative(np.array([value]), secants[j:j + 1, 1])[0])
+            if err > FLOOR_TOLERANCE:
+                passed_off.append(slot)
+                assert not math.isfinite(ms.gradients[COST][j]), f"{name}: the verdict reports {slot}"
+    assert "lambda4[theta]" in passed_off, f"{name}: expected the width-stable, biased lambda4[theta]: {passed_off}"
 
 
 def test_elasticity_of_a_null_gradient_gives_the_verdict_as_reason(kink_case):

@@ -133,6 +133,12 @@ NEGLIGIBLE_ELASTICITY = 3e-3
 # also agree with the surrogate at the check width within this.  It can only null more entries: measured
 # at [3e-3, 1e-3] the worst study's floor share drops from 67 % to 65 %, with none > 25 % off either way.
 WIDTHS_AGREEMENT = 0.05
+# relative: the continuation check in the width (measured, not adopted; module docstring): the surrogate's
+# number at a width and at the next narrower width of the scan (a factor 3-3.3) agree within this.  Measured
+# on the corpus of reports/sensitivity/audit.md (21 widths 1e-6 .. 1e-2): at 10 %, replacing the size test,
+# the worst set-point study's floor share is 81 % but 11 numbers up to 930 % off get through; at 5 % 70 %
+# with 8; no tolerance, pair of widths or ladder of up to 6 widths reaches 90 % with none off.
+CONTINUATION_AGREEMENT = 0.10
 OK, UNRELIABLE = "ok", "unreliable"
 ALL_CHANNELS: tuple[str, ...] = TRACKED
 # gains that act on every channel (the NTSM term G(e) of each channel): their surrogate numbers need
@@ -257,6 +263,31 @@ def judge(exact: float, smoothed: float, value: float, J: float, faithful: bool 
                                                    f"check width ({_gap(smoothed, check)})")
     return smoothed, Verdict(OK, SMOOTHED, f"surrogate (width {width:g}), faithful on the gain's channels; the "
                                            f"exact derivative ({what}) is not the slope at the gain's resolution")
+
+
+def continuation_judge(exact: float, smoothed: float, narrower: float, faithful: bool = True, width: float = 1e-3,
+                       tolerance: float = CONTINUATION_AGREEMENT) -> tuple[float, Verdict]:
+    """The continuation check in the width, measured against the secants and *not* the reported verdict:
+    as :func:`judge`, but with the size test replaced by "the surrogate at ``width`` and at a narrower width
+    agree within ``tolerance``" (``faithful``: on the gain's channels at both widths).  A number stable under
+    the smoothing is not yet the unmodified loop's slope: where the smoothing bias does not vanish between
+    the widths (a term such as ``sqrt(rho + |x|)`` with ``rho`` below the width, or an effect of the size of
+    the bias) it passes numbers 30 %-900 % off the secants (module docstring; tests/test_sensitivity_kinks.py).
+
+    >>> continuation_judge(math.nan, -0.00117, -0.00123, width=1e-3)[1].source  # lambda4[theta], 4 s set-point
+    'smoothed'
+    >>> continuation_judge(math.nan, 0.0103, 0.0156)[1].ok  # p3[theta], 10 s: 34 % apart at 1e-3 and 3.3e-4
+    False
+    """
+    if _close(exact, smoothed, EXACT_AGREEMENT):
+        return exact, Verdict(OK, EXACT, f"exact derivative, confirmed by the surrogate (width {width:g}) "
+                                         f"within {EXACT_AGREEMENT:.0%}")
+    if not (math.isfinite(smoothed) and faithful):
+        return math.nan, Verdict(UNRELIABLE, None, "the surrogate is not finite or no model of the gain's channel")
+    if not _close(smoothed, narrower, tolerance):
+        return math.nan, Verdict(UNRELIABLE, None, f"the surrogate moves with the width ({_gap(smoothed, narrower)})")
+    return smoothed, Verdict(OK, SMOOTHED, f"surrogate (width {width:g}), stable within {tolerance:.0%} at a "
+                                           "narrower width")
 
 
 def exact_verdict(exact: float) -> tuple[float, Verdict]:

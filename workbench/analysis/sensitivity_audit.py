@@ -30,6 +30,7 @@ from workbench.analysis.sensitivity import (
     MetricSensitivities,
     SensitivityAnalysis,
     channels_of,
+    continuation_judge,
     faithful_channels,
     judge,
     reported_slots,
@@ -51,6 +52,10 @@ FORWARD_TIMINGS = 3
 # these widths (one sweep each, the compiled surrogate reused), judged like the reported one
 SCAN_WIDTHS: tuple[float, ...] = (1e-5, 3e-5, 1e-4, 3e-4, 1e-3, 3e-3)
 CHANNEL_GROUPS: tuple[str, ...] = ("z", "phi", "theta", "psi", "shared")
+# The continuation check in the width (sensitivity.continuation_judge, measured, not adopted): each scan width
+# against the next narrower one (a factor 3-3.3), from the same scan sweeps (no extra run)
+CONTINUATION_PAIRS: tuple[tuple[float, float], ...] = tuple(
+    zip(sorted(SCAN_WIDTHS, reverse=True)[:-1], sorted(SCAN_WIDTHS, reverse=True)[1:]))
 
 
 def channel_group(slot: str, controller_slots: tuple[str, ...]) -> str:
@@ -134,6 +139,35 @@ class CaseAudit:
                              "floor_share": float(np.mean((relative(judged, sec[:, 0]) <= FLOOR_TOLERANCE)[agree]))
                              if agree.any() else None,
                              "wrong": int(np.sum(reported & (nearer > FLOOR_TOLERANCE)))}
+        return out
+
+    def continuation_summary(self) -> dict[str, Any]:
+        """Per pair ``(width, narrower)`` of CONTINUATION_PAIRS: the floor share and the reported numbers
+        > FLOOR_TOLERANCE off had :func:`~workbench.analysis.sensitivity.continuation_judge` (the continuation
+        check in place of the size test) been the verdict.
+
+        >>> # audit_case(AuditCase("studies/sensitivity/setpoint.toml")).continuation_summary()["0.001/0.0003"]
+        """
+        ms, sec = self.sensitivities, self.secants
+        agree = relative(sec[:, 0], sec[:, 1]) <= SECANTS_AGREE
+        controller = tuple(ms.slots)
+        exact = ms.estimates[COST][EXACT]
+        out: dict[str, Any] = {}
+        for w, narrow in CONTINUATION_PAIRS:
+            if w not in self.scan or narrow not in self.scan:
+                continue
+            (g, rmse), (g2, rmse2) = self.scan[w], self.scan[narrow]
+            fa, fb = faithful_channels(rmse, self.rmse), faithful_channels(rmse2, self.rmse)
+            judged = np.array([continuation_judge(float(exact[j]), float(g[j]), float(g2[j]),
+                                                  all(fa[c] and fb[c] for c in channels_of(s, controller)), w)[0]
+                               for j, s in enumerate(ms.slots)])
+            reported = np.isfinite(judged)
+            nearer = np.minimum(relative(judged, sec[:, 0]), relative(judged, sec[:, 1]))
+            out[f"{w:g}/{narrow:g}"] = {
+                "floor_share": float(np.mean((relative(judged, sec[:, 0]) <= FLOOR_TOLERANCE)[agree]))
+                if agree.any() else None,
+                "wrong": int(np.sum(reported & (nearer > FLOOR_TOLERANCE))),
+                "worst_error": float(np.max(nearer[reported])) if reported.any() else 0.0}
         return out
 
     def summary(self) -> dict[str, Any]:
@@ -275,6 +309,20 @@ def scan_markdown(audit: CorpusAudit) -> list[str]:
             n = sum(scan[w]["alone"][grp][1] for _, scan in scans)
             cells.append(f"{k}/{n}")
         lines.append(f"| {grp} | " + " | ".join(cells) + " |")
+    lines += ["", "### Continuation check in the width (measured, not adopted)", "",
+              "The verdict had the size test been replaced by the continuation check "
+              "(`sensitivity.continuation_judge`: the surrogate at a width and at the next narrower one agree within "
+              "10 %, both faithful): floor share (reported numbers > 25 % off the nearer secant).  From the scan's "
+              "sweeps.", "",
+              "| study | " + " | ".join(f"{w:g}/{n:g}" for w, n in CONTINUATION_PAIRS) + " |",
+              "|---" * (1 + len(CONTINUATION_PAIRS)) + "|"]
+    for c in audit.cases:
+        if not c.scan:
+            continue
+        cont = c.continuation_summary()
+        lines.append(f"| {c.case.label} | " + " | ".join(
+            f"{_fmt(cont[k]['floor_share'])} ({cont[k]['wrong']} wrong)" if k in cont else "-"
+            for k in (f"{w:g}/{n:g}" for w, n in CONTINUATION_PAIRS)) + " |")
     return lines + [""]
 
 
