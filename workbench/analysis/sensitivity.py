@@ -72,12 +72,42 @@ passes give each loop's RMSE per channel.  Per entry:
 Measured against the central secants of the unmodified loop over the corpus of
 reports/sensitivity/audit.md (8 studies; the numbers there).  Before (three sweeps: E and the surrogate
 at 1e-3 and 3e-4, reported where two of them agree): 57-90 % of the gains whose secants agree were
-reported within 25 %, at 5.8-9.9 forward runs.  Now: 67-100 %, none more than 5.7 % off, at 4.7-5.8
-forward runs of CPU time.  The surrogate alone at 1e-3 is within 25 % of the
+reported within 25 %, at 5.8-9.9 forward runs.  Now: 67-100 %, none more than 5.7 % off, at 5.1-7.1
+forward runs of CPU time (median 5.3; 4.7-5.8 in the audit before, the same two sweeps on a loaded
+host).  The surrogate alone at 1e-3 is within 25 % of the
 secants for 87-100 % of those gains, but it also gives numbers 100-4000x off where a channel sits at
 round-off below the width, and up to 5x off where the effect is of the size of the smoothing bias:
 the fidelity and size tests remove exactly those.  A check width removes no wrong number on the corpus
 and costs a third sweep.  Every threshold was chosen on this corpus (see each constant).
+
+Continuation in the width, measured and not adopted (issue 11's floor of 90 % stays unmet).  The size
+test nulls small effects whose surrogate numbers are right (m1, b3[theta] on the set-point study).  Its
+candidate replacements, measured on the 10 s corpus with the surrogate's cost gradient at 21 widths
+1e-6 .. 1e-2 against the secants:
+
+- continuation check (:func:`continuation_judge`: S at δ and δ/3 agree within CONTINUATION_AGREEMENT,
+  both faithful), in place of the size test: worst set-point floor share 81 %, but 11 reported numbers
+  > 25 % off, up to 930 % (rho on setpoint-all-axes: S -0.0046 at every width 3e-3 .. 1e-4, secant
+  +0.00054, its term sqrt(rho + |x|) has rho = 1e-4 below the width; lambda4[theta] on the set-point
+  study: -0.00074 / -0.00075, secants -0.00107; zeta on the smooth transient: -25, secant -18.9).  At 5 %:
+  70 %, 8 off.  A number stable under the smoothing is not the unmodified loop's slope where the bias does
+  not vanish between the widths;
+- any pair of widths 3e-3 .. 1e-4, tolerances 3-25 %, with or without a size floor or a bias test: at
+  best 79 % with none off (δ = 3e-4 checked at 1.1e-4, 10 %: three sweeps);
+- a plateau over a ladder of up to 6 widths (3e-3 .. 1e-5, 2-3 consecutive widths agreeing): at best
+  79 % with none off (with |elasticity| >= 1e-3);
+- a bias estimate from the forward passes (p |S| against the smoothing's shift of the gain's channels'
+  RMSE): numbers > 25 % off occur up to a ratio of 95, right ones down to 0.01: no threshold separates;
+- per-channel widths (the widest at which the channel's RMSE moves by <= 3e-4): the surrogate alone is
+  within 25 % for 89-95 % on the set-point studies, but 79 numbers are > 25 % off (35 with |elasticity|
+  >= 1e-4).
+
+For 97-100 % of the gains whose secants agree *some* width of 1e-6 .. 1e-2 (or E) is within 25 %: the
+information is in the width ladder, but none of these observables picks it without false positives.
+Cost: the surrogate at 4 widths as 4 AVX2 lanes of one lane adjoint (workbench.simulation.lanes, seeds
+from one lane forward pass: 0.021 s forward, 0.005 s seeds, 0.060 s adjoint) takes 0.086 s on the
+set-point study, 4.1 forward runs (one forward run 0.021 s, one scalar sweep 0.053 s); with the exact
+sweep 6.6 > 6, the issue's cost floor (2 lanes cost the same, 8 AVX-512 lanes 7.6 alone).
 """
 
 from __future__ import annotations
