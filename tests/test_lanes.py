@@ -11,12 +11,14 @@ import numpy as np
 import pytest
 from conftest import PAPER_STUDY
 
-from workbench.analysis.montecarlo import ROWS, draws, run_montecarlo, run_seeds
+from workbench.analysis.montecarlo import ROWS, draws, run_draws, run_montecarlo, run_seeds
+from workbench.analysis.requirements import hover_thrust_of, requirements, with_rotor_limits
 from workbench.simulation import lanes as L
 from workbench.simulation.batch import Batch
 from workbench.simulation.compile import JitConfig, jit_active
 from workbench.study.build import build_experiment
 from workbench.study.schema import parse_study
+from workbench.study.tuning_spec import RobustSpec
 from workbench.tuning.objective import CostModel
 
 pytestmark = pytest.mark.skipif(not jit_active() or L.LaneConfig.from_env().lanes < 2,
@@ -86,18 +88,90 @@ def test_scalar_vector_math_is_bit_identical():
     np.testing.assert_array_equal(lane, scalar)
 
 
-def test_cost_model_over_lanes_equals_the_scalar_map(monkeypatch):
-    exp = _experiment(montecarlo=False)
+@pytest.mark.parametrize("constrained", [False, True])
+def test_cost_model_over_lanes_equals_the_scalar_map(monkeypatch, constrained):
+    """The cost, and with [tuning.constraints] (the paper study's, under its [tuning.actuators] rotor
+    limits) the constrained requirements the graph computes, on lanes and on the scalar kernel's
+    map; the requirements also against their numpy definitions on a simulated trajectory."""
+    study = parse_study(tomllib.loads(SHORT))
+    exp = build_experiment(study.for_tuning(), montecarlo=False)
     rng = np.random.default_rng(0)
-    P = np.repeat(exp.p[:, None], 5, axis=1) * np.exp(rng.uniform(-0.05, 0.05, (exp.p.size, 5)))
-    spec = dataclasses.replace(exp.study.tuning, constraints=())  # the lane path: a cost without constrained rows
-    lane = CostModel(exp, spec, exp.w[:, None]).evaluate(P, threads=2)
+    n = 5
+    P = np.repeat(exp.p[:, None], n, axis=1) * np.exp(rng.uniform(-0.05, 0.05, (exp.p.size, n)))
+    P[exp.model.layout.slice("T_max"), 0] = 2.0  # a trial with tuned rotor limits that saturate
+    spec = exp.study.tuning if constrained else dataclasses.replace(exp.study.tuning, constraints=())
+    cost = CostModel(exp, spec, exp.w[:, None])
+    assert set(cost.graphed) == ({c.name for c in spec.constraints} if constrained else set())
+    lane = cost.evaluate(P, threads=2)
     monkeypatch.setenv(L.ENV_LANES, "0")
     scalar = CostModel(exp, spec, exp.w[:, None]).evaluate(P, threads=2)
     for a, b in zip(lane, scalar):
         assert a.reason == b.reason
         assert abs(a.value - b.value) <= L.AGREEMENT_RTOL * max(1.0, abs(b.value))
         assert abs(a.effort - b.effort) <= L.AGREEMENT_RTOL * max(1.0, abs(b.effort))
+        assert a.requirements.keys() == b.requirements.keys()
+        for k, v in a.requirements.items():
+            assert abs(v - b.requirements[k]) <= L.AGREEMENT_RTOL * max(1.0, abs(b.requirements[k])), k
+    if constrained:
+        assert lane[0].requirements["saturation.rotor"] > 0 and lane[0].violations[-1] > 0
+        for j in (0, 1):  # numpy definitions, the trial's own rotor limits and hover thrust
+            tr = exp.simulation.run(exp.x0, P[:, j], exp.w)
+            layout = exp.model.layout
+            ref = requirements(tr.t, tr, hover_thrust_of(layout, P[:, j]),
+                               with_rotor_limits(spec.requirements, layout, P[:, j]))
+            for k, v in lane[j].requirements.items():
+                assert v == pytest.approx(ref[k].value, rel=1e-9, abs=1e-12), k
+
+
+FLIGHT_SHORT = (PAPER_STUDY.parent / "flight.toml").read_text().replace("duration = 30.0", "duration = 0.5")
+# Under rotor limits a large finite disturbance leaves the states finite (and chaotic); this one
+# overflows to inf after ~0.01 s where rand1 > 0.5, and is 0 elsewhere.
+DIVERGING_FLIGHT = '\n[montecarlo.disturbance]\nd4 = "max(rand1 - 0.5, 0)*1e300*exp(min(2000*t, 100))"\n'
+
+
+def test_per_step_inputs_over_lanes_agree_with_the_scalar_kernel():
+    """Sampled control and seeded sensor noise (per-step inputs V, one per run) on lanes: every run of
+    a batch that is not a multiple of the lane count, diverging lanes among them, against the scalar kernel."""
+    exp = build_experiment(parse_study(tomllib.loads(FLIGHT_SHORT + DIVERGING_FLIGHT)), montecarlo=True)
+    assert exp.model.nv > 0
+    seeds = run_seeds(4, L.LaneConfig.from_env().lanes + 3)
+    d = run_draws(exp, seeds)
+    k = exp.model.scenario.w_names.index("rand1")
+    assert 0 < (d.W[k] > 0.5).sum() < seeds.size
+    assert np.ptp(d.V[:, :, 5], axis=0).max() > 0  # the runs' noise differs
+    lane_batch = Batch(exp.simulation, ROWS)
+    assert lane_batch.lane is not None
+    lane = lane_batch.evaluate(exp.x0, d.P, d.W, threads=2, V=d.V)
+    scalar = Batch(exp.simulation, ROWS, lanes=False).evaluate(exp.x0, d.P, d.W, threads=2, V=d.V)
+    diverging = d.W[k] > 0.5
+    _assert_agree(lane[~diverging], scalar[~diverging])
+    assert np.array_equal(~np.all(np.isfinite(scalar), axis=(1, 2)), diverging)
+    assert np.array_equal(~np.all(np.isfinite(lane), axis=(1, 2)), diverging)
+    # A diverging run's disturbance is ~1e299 from t = 0, where libmvec's and libm's sin/cos of its
+    # states differ (measured): it is compared by its outcome, NaN from its divergence on.
+    for a in lane[diverging]:
+        assert np.isnan(a[:, -1]).all()
+
+
+def test_robust_cost_with_noise_and_plant_draws_over_lanes(monkeypatch):
+    """Robust tuning under [sensors] and [uncertainty]: each draw column carries its disturbances,
+    plant deviations and noise V; the lane kernel receives the deviated p and the V of each column,
+    and the cost equals the scalar kernel's map on every trial."""
+    study = parse_study(tomllib.loads(FLIGHT_SHORT)).for_tuning()
+    exp = build_experiment(study, montecarlo=True)
+    spec = dataclasses.replace(study.tuning, robust=RobustSpec(3, "mean"))
+    runs = run_draws(exp, run_seeds(1, 3))
+    rng = np.random.default_rng(2)
+    P = np.repeat(exp.p[:, None], 4, axis=1) * np.exp(rng.uniform(-0.03, 0.03, (exp.p.size, 4)))
+    cost = CostModel.from_runs(exp, spec, runs)
+    assert cost.columns is not None and cost.columns.deviations and cost.columns.inputs
+    lane = cost.evaluate(P, threads=2)
+    assert cost._lanes and cost._lanes[0] is not None  # the lane path ran
+    monkeypatch.setenv(L.ENV_LANES, "0")
+    scalar = CostModel.from_runs(exp, spec, runs).evaluate(P, threads=2)
+    assert len({round(e.value, 9) for e in scalar}) == len(scalar)  # the trials differ
+    for a, b in zip(lane, scalar):
+        assert a.value == pytest.approx(b.value, rel=L.AGREEMENT_RTOL)
 
 
 def test_cache_key_changes_with_lanes_and_vector_math():

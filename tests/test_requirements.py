@@ -13,13 +13,14 @@ import pytest
 from conftest import PAPER_STUDY, ROOT
 from scipy.optimize import brentq
 
+from workbench.analysis.requirement_graphs import graph_requirement, is_graph, is_symbolic, symbolic_requirement
 from workbench.analysis.requirements import (
     NAMES,
+    ROTOR_COMMANDS,
+    ROTORS,
     RequirementSettings,
-    is_symbolic,
     requirements,
     signals_needed,
-    symbolic_requirement,
     unit,
 )
 
@@ -156,6 +157,39 @@ def test_symbolic_agrees_with_numpy() -> None:
         f = ca.Function("f", list(syms.values()), [expr])
         got = float(f(*[ca.DM(data[r][None, :]) for r in rows]))
         assert got == pytest.approx(ref[name].value, rel=1e-12, abs=1e-12), name
+
+
+@pytest.mark.parametrize("limits", [None, (0.5, 1.5)])
+def test_graph_requirements_agree_with_numpy(limits) -> None:
+    """Every requirement a batched cost computes in its graph equals the numpy definition on random
+    rows, saturation included: commands inside and outside rotor limits, applied inputs that differ
+    from the commanded ones at some samples."""
+    rng = np.random.default_rng(5)
+    n = 1001
+    t = np.linspace(0, 2, n)
+    data = {name: rng.normal(size=n) for name in signals_needed(NAMES)}
+    for k, (r, c) in enumerate(zip(ROTORS, ROTOR_COMMANDS)):
+        data[c] = rng.uniform(0.0, 2.0, size=n)
+        data[r] = np.where(rng.uniform(size=n) < 0.3 + 0.1 * k, data[c] + 1e-3, data[c])
+    for u in ("uF", "u1", "u2", "u3"):
+        data[f"{u}_cmd"] = np.where(rng.uniform(size=n) < 0.5, data[u], data[u] + 0.1)
+    settings = RequirementSettings(rotor_limits=limits)
+    hover = 10.791
+    ref = requirements(t, data, hover, settings)
+    checked = [name for name in NAMES if is_graph(name, 2.0, settings) and name in ref]
+    assert {"saturation.rotor", "saturation.uF", "saturation.u3", "peak.u1", "rms.uF", "peak_tilt"} <= set(checked)
+    fractions = []
+    for name in checked:
+        rows = signals_needed((name,))
+        syms = {r: ca.MX.sym(r, 1, n) for r in rows}
+        lo, hi = ca.MX.sym("lo"), ca.MX.sym("hi")
+        expr = graph_requirement(name, t, syms, hover, settings, None if limits is None else (lo, hi))
+        f = ca.Function("f", [*syms.values(), lo, hi], [expr])
+        got = float(f(*[ca.DM(data[r][None, :]) for r in rows], *(limits or (0.0, 0.0))))
+        assert got == pytest.approx(ref[name].value, rel=1e-12, abs=1e-12), name
+        if name.startswith("saturation."):
+            fractions.append(got)
+    assert all(0.0 < v < 1.0 for v in fractions)  # neither all nor nothing saturated: the counts are tested
 
 
 def test_simulate_compare_montecarlo_json_have_the_same_requirements(tmp_path):

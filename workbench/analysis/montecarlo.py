@@ -15,6 +15,7 @@ is refused before any run (:func:`check_memory`), with an estimate of what it ne
 from __future__ import annotations
 
 import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,7 +26,7 @@ from workbench.errors import InputError
 from workbench.loop.closed_loop import channel_names
 from workbench.model.plant import TRACKED
 from workbench.simulation.batch import Batch, Progress, default_threads
-from workbench.simulation.domain import first_index, outside
+from workbench.simulation.domain import beyond_tilt, first_index, outside
 from workbench.simulation.lanes import worth_lanes
 from workbench.study.build import Experiment
 
@@ -201,36 +202,55 @@ def run_montecarlo(exp: Experiment, runs: int, seed: int, threads: int | None = 
     threads = threads or default_threads()
     block = threads * max(BLOCK_PER_THREAD, batch.lane_width)  # whole lane chunks per thread
     use_lanes = worth_lanes(total, threads)  # one kernel for every block: the same bits for any thread count
-    per_run, failed = [], []
-    for start in range(0, total, block):
+    per_run: list[dict] = []
+    failed: list[dict] = []
+    starts = list(range(0, total, block))
+
+    def simulate(start: int) -> tuple[slice, RunDraws, np.ndarray]:
         cols = slice(start, min(start + block, total))
 
-        def report(done: int, _: int, start: int = start) -> None:
+        def report(done: int, _: int) -> None:
             if progress is not None:
                 progress(start + done, total)
 
         d = run_draws(exp, seeds[cols])
-        W[:, cols] = d.W
-        S = batch.evaluate(exp.x0, d.P, d.W, threads=threads, progress=report, V=d.V, use_lanes=use_lanes)
-        for j, k in enumerate(range(cols.start, cols.stop)):
-            if k < kept.shape[0]:
-                kept[k] = S[j]
-            finite = np.all(np.isfinite(S[j]), axis=1)
-            low[finite] = np.minimum(low[finite], S[j][finite])
-            high[finite] = np.maximum(high[finite], S[j][finite])
-            covered += finite
-            fail = _failure(t, S[j])
-            record = {"run": k, "run_seed": int(seeds[k]), "draws": d.W[:, j].tolist()}
-            if uncertain:
-                record["plant_deviations"] = {name: float(d.P[exp.model.layout.slice(name), j][0]) for name in uncertain}
-            if fail is None:
-                record["metrics"] = metrics_from_errors(scale * S[j, : len(ERRORS)])
-                record["requirements"] = values(of_run(exp, t, dict(zip(rows, S[j]))))
+        return cols, d, batch.evaluate(exp.x0, d.P, d.W, threads=threads, progress=report, V=d.V, use_lanes=use_lanes)
+
+    # Pipelined: the next block is simulated (native threads, the GIL released) while this one is reduced.
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="workbench-mc") as pool:
+        pending = pool.submit(simulate, starts[0]) if starts else None
+        for i in range(len(starts)):
+            assert pending is not None
+            cols, d, S = pending.result()
+            pending = pool.submit(simulate, starts[i + 1]) if i + 1 < len(starts) else None
+            W[:, cols] = d.W
+            if cols.start < kept.shape[0]:
+                n_kept = min(kept.shape[0], cols.stop) - cols.start
+                kept[cols.start:cols.start + n_kept] = S[:n_kept]
+            finite = np.all(np.isfinite(S), axis=2)  # (runs, rows): a row enters the envelope only if finite throughout
+            if finite.all():
+                np.minimum(low, S.min(axis=0), out=low)
+                np.maximum(high, S.max(axis=0), out=high)
             else:
-                record["metrics"] = record["requirements"] = None
-                record["failure"] = fail
-                failed.append(record)
-            per_run.append(record)
-        del S, d
+                np.minimum(low, np.where(finite[..., None], S, np.inf).min(axis=0), out=low)
+                np.maximum(high, np.where(finite[..., None], S, -np.inf).max(axis=0), out=high)
+            covered += finite.sum(axis=0)
+            tilt = np.maximum(np.abs(S[:, rows.index("phi")]).max(axis=1), np.abs(S[:, rows.index("theta")]).max(axis=1))
+            healthy = finite.all(axis=1) & ~beyond_tilt(tilt)
+            for j, k in enumerate(range(cols.start, cols.stop)):
+                fail = None if healthy[j] else _failure(t, S[j])
+                record = {"run": k, "run_seed": int(seeds[k]), "draws": d.W[:, j].tolist()}
+                if uncertain:
+                    record["plant_deviations"] = {name: float(d.P[exp.model.layout.slice(name), j][0])
+                                                  for name in uncertain}
+                if fail is None:
+                    record["metrics"] = metrics_from_errors(scale * S[j, : len(ERRORS)])
+                    record["requirements"] = values(of_run(exp, t, dict(zip(rows, S[j]))))
+                else:
+                    record["metrics"] = record["requirements"] = None
+                    record["failure"] = fail
+                    failed.append(record)
+                per_run.append(record)
+            del S, d
     return MonteCarloResult(t=t, run_seeds=seeds, W=W, signals=kept, per_run=per_run, failed=failed,
                             envelope_low=low, envelope_high=high, envelope_runs=covered, rows=rows)

@@ -50,12 +50,11 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-import casadi as ca
 import numpy as np
 
 from workbench.analysis.metrics import DISPLAY_SCALE
 from workbench.model.actuators import PITCH_SIGNS, ROLL_SIGNS, ROTOR_CMD_NAMES, ROTOR_NAMES, YAW_SIGNS
-from workbench.model.parameters import scalar
+from workbench.model.parameters import ParameterLayout, scalar
 from workbench.model.plant import TRACKED
 from workbench.simulation.result import Trajectory
 from workbench.study.requirement_names import INPUTS, NAMES, RequirementSettings  # the vocabulary: below the study
@@ -318,81 +317,38 @@ def signals_needed(names: tuple[str, ...]) -> tuple[str, ...]:
     return tuple(rows)
 
 
-# The families with a CasADi definition (differentiable almost everywhere: max, RMS, total variation).
-SYMBOLIC_FAMILIES: tuple[str, ...] = ("peak", "min", "rms", "tv", "peak_error_after", "steady_state_error",
-                                      "eso_error_rms", "overshoot", "peak_tilt")
-
-
-def is_symbolic(name: str) -> bool:
-    """Whether ``name`` has a CasADi definition (usable with exact gradients in refinement)."""
-    return family(name) in SYMBOLIC_FAMILIES and not name.endswith(".rotor")
-
-
-def symbolic_requirement(name: str, t: np.ndarray, rows: Mapping[str, ca.MX], hover_thrust: ca.MX | float,
-                         e0: float | None = None, settings: RequirementSettings = RequirementSettings()) -> ca.MX:
-    """The CasADi expression of ``name`` from the MX rows of :func:`signals_needed` (1 x N+1 each).
-
-    ``overshoot`` needs the (gain-independent) initial error ``e0`` in display units.  Agrees with
-    :func:`requirements` (tests/test_requirements.py).
-
-    >>> y = ca.MX.sym("y", 1, 3); f = ca.Function("f", [y], [symbolic_requirement("peak.uF", np.arange(3.0), {"uF": y}, 0.0)])
-    >>> float(f(ca.DM([[1, -4, 2]])))
-    4.0
-    """
-    fam, _, ch = name.partition(".")
-    t = np.asarray(t, dtype=float)
-    duration = float(t[-1] - t[0])
-    if fam == "peak_tilt":
-        return ca.mmax(ca.acos(ca.cos(rows["phi"]) * ca.cos(rows["theta"]))) * DEG_PER_RAD
-    if ch in INPUTS:
-        u = rows[ch]
-        if fam == "peak":
-            return ca.mmax(ca.fabs(u))
-        if fam == "min":
-            return ca.mmin(u)
-        if fam == "rms":
-            return ca.sqrt(ca.sum2((u - (hover_thrust if ch == "uF" else 0.0)) ** 2) / u.shape[1])
-        if fam == "tv":
-            return ca.sum2(ca.fabs(u[:, 1:] - u[:, :-1])) / duration
-    if fam == "eso_error_rms":
-        o = rows[f"obs_err_{ch}"]
-        return ca.sqrt(ca.sum2(o**2) / o.shape[1])
-    if ch in TRACKED:
-        e = DISPLAY_SCALE[ch] * rows[f"err_{ch}"]
-        if fam == "peak_error_after":
-            idx = np.flatnonzero(t >= t[0] + settings.after_time(duration)).tolist()
-            return ca.mmax(ca.fabs(e[:, idx]))
-        if fam == "steady_state_error":
-            idx = np.flatnonzero(t >= t[-1] - settings.tail * duration).tolist()
-            return ca.sum2(ca.fabs(e[:, idx])) / len(idx)
-        if fam == "overshoot" and e0:
-            return ca.fmax(0.0, ca.mmax(-e * float(np.sign(e0)))) / abs(e0)
-    raise ValueError(f"{name}: no symbolic definition (only {', '.join(SYMBOLIC_FAMILIES)}, not .rotor)")
-
-
 def settings_of(study: Study) -> RequirementSettings:
     """The study's ``[tuning.requirements]`` settings, or the defaults."""
     return study.tuning.requirements if study.tuning is not None else RequirementSettings()
 
 
-def with_rotor_limits(settings: RequirementSettings, exp: Experiment) -> RequirementSettings:
-    """``settings`` with the rotor limits of ``exp``'s ``[actuators]`` (entries ``T_min``, ``T_max`` of p),
-    so that saturation counts commands outside the limits, right under a motor lag too.
+def with_rotor_limits(settings: RequirementSettings, layout: ParameterLayout, p: np.ndarray) -> RequirementSettings:
+    """``settings`` with the rotor limits in ``p`` (entries ``T_min``, ``T_max`` of an ``[actuators]``
+    section), so that saturation counts commands outside the limits, right under a motor lag too;
+    ``settings`` itself when the layout has no limits.
 
-    >>> with_rotor_limits(RequirementSettings(), exp).rotor_limits  # doctest: +SKIP
+    >>> with_rotor_limits(RequirementSettings(), exp.model.layout, exp.p).rotor_limits  # doctest: +SKIP
     (0.0, 6.0)
     """
-    names = exp.model.layout.names
-    if "T_min" not in names or "T_max" not in names:
+    if "T_min" not in layout.names or "T_max" not in layout.names:
         return settings
-    v = exp.model.layout.values(exp.p)
+    v = layout.values(p)
     return dataclasses.replace(settings, rotor_limits=(scalar(v["T_min"]), scalar(v["T_max"])))
+
+
+def hover_thrust_of(layout: ParameterLayout, p: np.ndarray) -> float:
+    """``m g`` (N) of the plant in ``p``.
+
+    >>> hover_thrust_of(exp.model.layout, exp.p)  # doctest: +SKIP
+    19.62
+    """
+    v = layout.values(p)
+    return scalar(v["m"]) * scalar(v["g"])
 
 
 def hover_thrust(exp: Experiment) -> float:
     """``m g`` of the experiment's plant (N)."""
-    v = exp.model.layout.values(exp.p)
-    return scalar(v["m"]) * scalar(v["g"])
+    return hover_thrust_of(exp.model.layout, exp.p)
 
 
 def rows_of(exp: Experiment) -> tuple[str, ...]:
@@ -403,7 +359,7 @@ def rows_of(exp: Experiment) -> tuple[str, ...]:
 
 def of_run(exp: Experiment, t: np.ndarray, signals: Signals) -> dict[str, Requirement]:
     """The requirements of one run of ``exp`` (its study's settings, its plant's hover thrust)."""
-    return requirements(t, signals, hover_thrust(exp), with_rotor_limits(settings_of(exp.study), exp))
+    return requirements(t, signals, hover_thrust(exp), with_rotor_limits(settings_of(exp.study), exp.model.layout, exp.p))
 
 
 def summary(runs: Sequence[Mapping[str, float | None]]) -> dict[str, dict[str, float | None]]:

@@ -41,9 +41,7 @@ class Batch:
     _maps: dict[tuple[int, int], DenseCall] = field(init=False, default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        # lanes for models without per-step inputs (the lane kernel takes V, this batch does not pass it yet)
-        use = self.lanes and not self.simulation.model.nv
-        object.__setattr__(self, "lane", lane_batch(self.simulation, self.names) if use else None)
+        object.__setattr__(self, "lane", lane_batch(self.simulation, self.names) if self.lanes else None)
         if self.lane is None:
             self.function  # noqa: B018 -- built now: a bad row name fails here, not at the first batch
 
@@ -80,7 +78,7 @@ class Batch:
         every block.  ``V`` (runs, nv, N+1): each run's per-step inputs (default: the simulation's nominal ones for
         every run); ignored by a model without per-step inputs.
 
-        Lane kernel (models without per-step inputs): groups of ``threads`` chunks of K runs.
+        Lane kernel: groups of ``threads`` chunks of K runs (each run's ``V`` in its lanes).
         Scalar kernel: chunks of ``threads * chunk_per_thread`` runs, one threaded map call each.  One run per
         thread per chunk was measured fastest (``workbench bench``): CasADi's map costs time and
         memory growing with its size (its output sparsity alone
@@ -90,13 +88,15 @@ class Batch:
         P = np.asarray(p, dtype=float)
         P = P[:, None] if P.ndim == 1 else P
         threads = threads or default_threads()
-        if self.lane is not None and (worth_lanes(runs, threads) if use_lanes is None else use_lanes):
-            return self.lane(np.asarray(x0, dtype=float), P, W, threads, progress)
-        chunk = max(1, threads * chunk_per_thread)
         points = self.simulation.horizon.steps + 1
         nv = self.simulation.model.nv
         if nv and V is not None and np.shape(V) != (runs, nv, points):
             raise ValueError(f"V must be (runs, nv, N+1) = ({runs}, {nv}, {points}), got {np.shape(V)}")
+        if self.lane is not None and (worth_lanes(runs, threads) if use_lanes is None else use_lanes):
+            nominal = np.asarray(self.simulation.inputs, dtype=float) if nv else None
+            return self.lane(np.asarray(x0, dtype=float), P, W, threads, progress,
+                             V=(V if V is not None else nominal) if nv else None)
+        chunk = max(1, threads * chunk_per_thread)
         out = np.empty((runs, len(self.names), points))
         for start in range(0, runs, chunk):
             n = min(chunk, runs - start)

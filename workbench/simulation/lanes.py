@@ -47,7 +47,7 @@ import numpy as np
 from workbench.simulation.compile import EVENTS, CompileEvent, JitConfig, build_library, cache_key, warn
 from workbench.simulation.rk4 import Simulation, step_function
 
-LANES_VERSION = "1"  # part of the key: bump when the generated or driver code changes
+LANES_VERSION = "3"  # part of the key: bump when the generated or driver code changes
 ENV_LANES = "WORKBENCH_LANES"  # override the lane count (0 disables the lane kernel)
 ENV_VECTOR_MATH = "WORKBENCH_VECTOR_MATH"  # "libmvec" | "sleef" | "scalar"
 
@@ -152,7 +152,11 @@ _BINARY = {
     ca.OP_LT: "({a}<{b})", ca.OP_LE: "({a}<={b})", ca.OP_EQ: "({a}=={b})", ca.OP_NE: "({a}!={b})",
     ca.OP_AND: "({a}&&{b})", ca.OP_OR: "({a}||{b})", ca.OP_IF_ELSE_ZERO: "({a}?{b}:0)",
     ca.OP_POW: "wb_pow({a},{b})", ca.OP_CONSTPOW: "wb_pow({a},{b})", ca.OP_ATAN2: "wb_atan2({a},{b})",
-    ca.OP_FMOD: "wb_fmod({a},{b})", ca.OP_FMIN: "__builtin_fmin({a},{b})", ca.OP_FMAX: "__builtin_fmax({a},{b})",
+    # fmin/fmax as selects with C99's NaN rule (the non-NaN operand): gcc has no vector form of the
+    # library calls without -ffinite-math-only, and one scalar call in the loop body left the whole
+    # step unvectorised (measured: the step with rotor limits 60 ms a run against 16 without)
+    ca.OP_FMOD: "wb_fmod({a},{b})", ca.OP_FMIN: "(({a}<{b} || {b}!={b}) ? {a} : {b})",
+    ca.OP_FMAX: "(({a}>{b} || {b}!={b}) ? {a} : {b})",
     ca.OP_COPYSIGN: "__builtin_copysign({a},{b})",
 }
 
@@ -232,6 +236,9 @@ _DRIVER = r"""
 /* ---- workbench lane driver (version {version}): K runs per call, SoA state ---- */
 #define WB_N {n}
 #define WB_NSEL {nsel}
+/* Steps buffered before the rows are written: each row of each run then gets WB_TILE consecutive
+   doubles at once instead of one scattered double per step (NSEL x K write streams) */
+#define WB_TILE 32
 #define CASADI_SYMBOL_EXPORT __attribute__ ((visibility ("default")))
 typedef long long int casadi_int;
 static const int wb_sel_src[WB_NSEL + 1] = {{{sel_src}}};  /* 0: state (X), 1: signal (Y) */
@@ -239,6 +246,7 @@ static const int wb_sel_idx[WB_NSEL + 1] = {{{sel_idx}}};
 
 CASADI_SYMBOL_EXPORT int lanes(const double** arg, double** res, casadi_int* iw, double* w, int mem) {{
   double x[2][WB_NX][WB_K], y[WB_NY][WB_K], xinit[WB_NX][WB_K], tk[1][WB_K];
+  static _Thread_local double tile[WB_TILE][WB_NSEL][WB_K];
 {run_decls}
   double* S = res[0];
   int dead[WB_K], k, i, l, cur = 0;
@@ -252,10 +260,19 @@ CASADI_SYMBOL_EXPORT int lanes(const double** arg, double** res, casadi_int* iw,
     for (l = 0; l < WB_K; ++l) tk[0][l] = arg[1] ? arg[1][k] : 0;
 {step_packs}
     wb_lane_step({step_args}, x[1 - cur], y);
-    if (S) for (l = 0; l < WB_K; ++l) {{  /* S: (N+1) x (K rows), run l's row i in column l rows + i */
-      double* s = S + (casadi_int)l * WB_NSEL * (WB_N + 1) + k;
+    if (S) {{  /* S: (N+1) x (K rows), run l's row i in column l rows + i; through a tile of WB_TILE steps */
+      int b = k % WB_TILE;
       for (i = 0; i < WB_NSEL; ++i)
-        s[i * (WB_N + 1)] = dead[l] ? nan : wb_sel_src[i] ? y[wb_sel_idx[i]][l] : x[cur][wb_sel_idx[i]][l];
+        for (l = 0; l < WB_K; ++l)
+          tile[b][i][l] = dead[l] ? nan : wb_sel_src[i] ? y[wb_sel_idx[i]][l] : x[cur][wb_sel_idx[i]][l];
+      if (b == WB_TILE - 1 || k == WB_N) {{  /* flush: WB_TILE consecutive doubles per row and run */
+        int k0 = k - b, j;
+        for (l = 0; l < WB_K; ++l)
+          for (i = 0; i < WB_NSEL; ++i) {{
+            double* s = S + ((casadi_int)l * WB_NSEL + i) * (WB_N + 1) + k0;
+            for (j = 0; j <= b; ++j) s[j] = tile[j][i][l];
+          }}
+      }}
     }}
     cur = 1 - cur;
     for (l = 0; l < WB_K; ++l) {{
@@ -435,28 +452,42 @@ class LaneBatch:
 
     def __call__(self, x0: np.ndarray, P: np.ndarray, W: np.ndarray, threads: int = 1,
                  progress: Callable[[int, int], None] | None = None,
-                 after: Callable[[slice, np.ndarray, list[np.ndarray]], None] | None = None) -> np.ndarray:
+                 after: Callable[[slice, np.ndarray, list[np.ndarray]], None] | None = None,
+                 V: np.ndarray | None = None) -> np.ndarray:
         """Run ``j`` from ``x0`` (nx, or nx x runs), ``P[:, j]`` and ``W[:, j]`` (single columns broadcast).
 
-        ``after(runs, S, inputs)``, if given, is called in the worker thread on each chunk's
-        results (``runs``: their indices, padding included; ``inputs``: x0, p, w lane-major)."""
+        ``V`` (runs, nv, N+1, or nv x N+1 for every run): the per-step inputs of a step that has
+        them (sample clock, sensor noise), required then.  ``after(runs, S, inputs)``, if given, is
+        called in the worker thread on each chunk's results (``runs``: their indices, padding
+        included; ``inputs``: x0, p, w lane-major)."""
         K, points = self.kernel.lanes, self.grid.size
-        X0 = np.asarray(x0, dtype=float)
-        X0 = X0[:, None] if X0.ndim == 1 else X0
-        per_run = [np.atleast_2d(np.asarray(a, dtype=float)) for a in (X0, P, W)]
-        runs = max(a.shape[1] for a in per_run)
+        per_run = [np.asarray(a, dtype=float) for a in (x0, P, W)]
+        per_run = [a[:, None] if a.ndim == 1 else a for a in per_run]
+        per_step = self.kernel.n_in > 4
+        if per_step and V is None:
+            raise ValueError("the step has per-step inputs: pass V (runs, nv, N+1)")
+        Vr = None if V is None or not per_step else np.asarray(V, dtype=float)
+        Vr = None if Vr is None else (Vr[None] if Vr.ndim == 2 else Vr)
+        runs = max([a.shape[1] for a in per_run] + ([Vr.shape[0]] if Vr is not None else []))
         chunks = -(-runs // K)
         take = np.minimum(np.arange(chunks * K), runs - 1)  # pad with the last run
-        lane_major = [np.ascontiguousarray(np.broadcast_to(a, (a.shape[0], runs))[:, take].T) for a in per_run]
+        lanes = [lane_major(a, runs, take) for a in per_run]
         grid = np.ascontiguousarray(self.grid, dtype=float)
         out = np.empty((chunks * K, len(self.kernel.selection.rows), points))
 
+        def steps(rows: slice) -> list[np.ndarray]:
+            """The chunk's V in the kernel's layout: run l's column k at (l (N+1) + k) nv."""
+            if Vr is None:
+                return []
+            idx = take[rows] if Vr.shape[0] > 1 else np.zeros(K, dtype=int)
+            return [np.ascontiguousarray(Vr[idx].transpose(0, 2, 1))]
+
         def run(c: int) -> int:
             rows = slice(c * K, (c + 1) * K)
-            ins = [lane_major[0][rows], grid, *(a[rows] for a in lane_major[1:])]
+            ins = [lanes[0][rows], grid, *(a[rows] for a in lanes[1:]), *steps(rows)]
             self.kernel.chunk(ins, out[rows])
             if after is not None:
-                after(rows, out[rows], [a[rows] for a in lane_major])
+                after(rows, out[rows], [a[rows] for a in lanes])
             return c
 
         with ThreadPoolExecutor(max_workers=max(1, min(threads, chunks))) as pool:
@@ -464,6 +495,18 @@ class LaneBatch:
                 if progress is not None:
                     progress(min(done * K, runs), runs)
         return out[:runs]
+
+
+def lane_major(a: np.ndarray, runs: int, take: np.ndarray) -> np.ndarray:
+    """Columns ``take`` of ``a`` (n, or n x runs; a single column broadcast to every run) as rows,
+    C-contiguous: the (K, n) layout of a chunk's per-run input.
+
+    >>> lane_major(np.array([[1.0, 2.0]]), 2, np.array([0, 1, 1])).tolist()
+    [[1.0], [2.0], [2.0]]
+    """
+    a = np.asarray(a, dtype=float)
+    a = a[:, None] if a.ndim == 1 else a
+    return np.ascontiguousarray(np.broadcast_to(a, (a.shape[0], runs))[:, take].T)
 
 
 def worth_lanes(runs: int, threads: int) -> bool:
@@ -560,45 +603,60 @@ class LaneReduction:
     y_rows: tuple[int, ...]
     library: ctypes.CDLL = field(repr=False, compare=False)
 
-    def __call__(self, x0: np.ndarray, P: np.ndarray, W: np.ndarray, threads: int = 1) -> list[np.ndarray]:
-        """Each output of ``function`` for every run (columns of P and W): arrays (runs, nnz)."""
+    def __call__(self, x0: np.ndarray, P: np.ndarray, W: np.ndarray, threads: int = 1,
+                 V: np.ndarray | None = None,
+                 simulated: tuple[np.ndarray, np.ndarray] | None = None) -> list[np.ndarray]:
+        """Each output of ``function`` for every run (columns of P and W): arrays (runs, nnz).
+
+        ``simulated``: the ``(p, w)`` columns the simulation inside the graph receives, when the graph
+        makes them from its own inputs (a draw column's plant deviations placed into ``p``, its
+        disturbances cut out of a longer ``w``); default ``(P, W)``.  ``V``: the runs' per-step
+        inputs (see :class:`LaneBatch`)."""
         f = self.function
         runs = max(np.atleast_2d(a).shape[1] for a in (P, W))
-        padded = -(-runs // self.batch.kernel.lanes) * self.batch.kernel.lanes
+        K = self.batch.kernel.lanes
+        padded = -(-runs // K) * K
+        take = np.minimum(np.arange(padded), runs - 1)
+        # the graph's own inputs, lane-major like the kernel's (the same padding)
+        graph_in = [lane_major(a, runs, take) for a in (x0, P, W)]
         results = [np.empty((padded, max(1, f.nnz_out(i)))) for i in range(f.n_out())]
         local = threading.local()
         nx = len(self.x_rows)
         sz_iw, sz_w = ctypes.c_longlong(), ctypes.c_longlong()
         self.library.from_rows_work(None, None, ctypes.byref(sz_iw), ctypes.byref(sz_w))
 
-        def reduce(rows: slice, S: np.ndarray, inputs: list[np.ndarray]) -> None:
+        def reduce(rows: slice, S: np.ndarray, _: list[np.ndarray]) -> None:
             if not hasattr(local, "iw"):  # this thread's work arrays
                 local.iw = np.zeros(max(1, sz_iw.value), dtype=np.int64)
                 local.w = np.zeros(max(1, sz_w.value))
             for j, r in enumerate(range(rows.start, rows.stop)):
                 # the used rows of X and Y, column-major (time-major numpy arrays)
                 args = [np.ascontiguousarray(S[j, :nx].T), np.ascontiguousarray(S[j, nx:].T),
-                        *(np.ascontiguousarray(a[j]) for a in inputs)]
+                        *(a[r] for a in graph_in)]
                 arg = (ctypes.c_void_p * len(args))(*[a.ctypes.data for a in args])
                 res = (ctypes.c_void_p * len(results))(*[o[r].ctypes.data for o in results])
                 if self.library.from_rows(arg, res, local.iw.ctypes.data, local.w.ctypes.data, 0) != 0:
                     raise RuntimeError("evaluating the graph on the lane rows failed")
 
-        self.batch(x0, P, W, threads, after=reduce)
+        Ps, Ws = (P, W) if simulated is None else simulated
+        self.batch(x0, Ps, Ws, threads, after=reduce, V=V)
         return [o[:runs] for o in results]
 
 
-def lane_reduction(simulation: Simulation, build: Callable[[ca.MX, ca.MX, ca.MX], tuple[ca.MX, ...]]
-                   ) -> LaneReduction | None:
+def lane_reduction(simulation: Simulation, build: Callable[[ca.MX, ca.MX, ca.MX], tuple[ca.MX, ...]],
+                   w_size: int | None = None) -> LaneReduction | None:
     """``build(x0, p, w)`` (MX outputs of a graph that calls the simulation once) over lanes; None
-    without a lane kernel (the caller keeps its threaded map of the scalar kernel).
+    without a lane kernel (the caller keeps its threaded map of the scalar kernel).  ``w_size``: the
+    length of the graph's ``w`` when it is not the simulation's (a draw column that also carries
+    plant deviations and per-step inputs, which the caller then passes as ``V``).
 
     >>> # lane_reduction(exp.simulation, cost_model.symbolic)(exp.x0, P, W, threads=2)  # doctest: +SKIP
     """
     if simulation.kernel is None:
         return None
     sim = simulation.function
-    x0, p, w = (ca.MX.sym(n, sim.size_in(n)) for n in ("x0", "p", "w"))
+    x0, p = (ca.MX.sym(n, sim.size_in(n)) for n in ("x0", "p"))
+    w = ca.MX.sym("w", sim.size_in("w")[0] if w_size is None else w_size)
     outputs = list(build(x0, p, w))
     calls = _kernel_outputs(outputs, simulation.kernel)
     if sorted(calls) != [0, 1]:
@@ -772,6 +830,9 @@ _TANGENT = r"""
    res: the tangents of the selected rows, (K, rows, N+1), as the forward kernel's S. */
 #define WB_N {n}
 #define WB_NSEL {nsel}
+/* Steps buffered before the rows are written: each row of each run then gets WB_TILE consecutive
+   doubles at once instead of one scattered double per step (NSEL x K write streams) */
+#define WB_TILE 32
 #define CASADI_SYMBOL_EXPORT __attribute__ ((visibility ("default")))
 typedef long long int casadi_int;
 static const int wb_sel_src[WB_NSEL + 1] = {{{sel_src}}};

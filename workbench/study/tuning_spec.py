@@ -3,6 +3,7 @@
 ```toml
 [tuning]
 trials = 100              # total, including earlier runs on the same storage
+batch = 16                # trials asked together, evaluated in one batch (threads x SIMD lanes)
 seed = 0
 sampler = "tpe"           # tpe | cmaes | nsga2 | random
 objective = "rmse"        # rmse | mae: the weighted sum over channels (z in m, angles in deg)
@@ -51,7 +52,7 @@ from workbench.study.requirement_names import RequirementSettings
 
 SAMPLERS = ("tpe", "cmaes", "nsga2", "random")
 OBJECTIVES = ("rmse", "mae")
-FIELDS = ("trials", "seed", "sampler", "objective", "weights", "effort_weight", "chatter_weight",
+FIELDS = ("trials", "batch", "seed", "sampler", "objective", "weights", "effort_weight", "chatter_weight",
           "multi_objective", "refine", "refine_iterations", "refine_starts", "holdout", "gains", "robust",
           "constraints", "requirements", *CONDITION_SECTIONS)
 BOUND_FIELDS = ("max", "min")
@@ -60,6 +61,12 @@ RANGE_FIELDS = ("low", "high", "log")
 RATIO_FIELDS = ("ratio",)
 ROBUST_FIELDS = ("draws", "statistic")
 MAX_TRIALS = 1_000_000
+# Trials asked together and evaluated as one batch.  The search depends on it (the sampler sees the
+# trials told before the batch), not on the number of threads (--workers): the same seed and batch
+# give the same trials on any machine.  16 = two chunks of the widest SIMD lane kernel (8 lanes),
+# one per thread of a 2-core machine; measured on studies/paper.toml (README, Performance).
+DEFAULT_BATCH = 16
+MAX_BATCH = 4096
 MAX_REFINE_STARTS = 100
 _CVAR = re.compile(r"^cvar(0\.\d+)$")
 
@@ -121,6 +128,7 @@ class TuningSpec:
     gains: tuple[GainRange, ...]
     trials: int = 100
     seed: int = 0
+    batch: int = DEFAULT_BATCH  # trials asked together (see DEFAULT_BATCH)
     sampler: str = "tpe"
     objective: str = "rmse"
     weights: Mapping[str, float] | None = None
@@ -282,6 +290,7 @@ def parse_tuning(table: Mapping[str, Any], dt: float | None = None) -> TuningSpe
     return TuningSpec(
         gains=tuple(_range(k, v) for k, v in gains.items()),
         trials=_int("tuning.trials", table.get("trials", 100), 0, MAX_TRIALS),
+        batch=_int("tuning.batch", table.get("batch", DEFAULT_BATCH), 1, MAX_BATCH),
         seed=_int("tuning.seed", table.get("seed", 0), 0, 2**32 - 1),
         sampler=sampler,
         objective=_choice("tuning.objective", table.get("objective", "rmse"), OBJECTIVES),

@@ -3,7 +3,7 @@ constraint support, and the constrained gradient refinement.
 
 Refinement under constraints is SLSQP (scipy) on the exact gradients of the cost and of the
 differentiable constrained requirements (peaks, minima, RMS, total variation, overshoot, steady
-error: :func:`workbench.analysis.requirements.is_symbolic`), one constraint per draw, normalised by
+error: :func:`workbench.analysis.requirement_graphs.is_symbolic`), one constraint per draw, normalised by
 ``max(1, |bound|)``.  Why SLSQP rather than a penalty continuation: the constraints are few, their
 exact Jacobians cost one reverse sweep each, and SLSQP keeps the box bounds and meets active
 constraints to first order without a penalty schedule to tune.  The requirements without a
@@ -23,7 +23,8 @@ from optuna.trial import TrialState
 from scipy.optimize import minimize
 
 from workbench.analysis.metrics import DISPLAY_SCALE
-from workbench.analysis.requirements import is_symbolic, signals_needed, symbolic_requirement
+from workbench.analysis.requirement_graphs import is_symbolic, symbolic_requirement
+from workbench.analysis.requirements import signals_needed
 from workbench.model.plant import TRACKED
 from workbench.study.tuning_spec import Constraint, TuningSpec
 from workbench.tuning.objective import CostModel, Evaluation

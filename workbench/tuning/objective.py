@@ -29,8 +29,14 @@ import numpy as np
 
 from workbench.analysis.metrics import TrackingMetrics
 from workbench.analysis.montecarlo import RunDraws
-from workbench.analysis.requirements import requirements, signals_needed, with_rotor_limits
-from workbench.model.parameters import scalar
+from workbench.analysis.requirement_graphs import graph_requirement, is_graph
+from workbench.analysis.requirements import (
+    Requirement,
+    hover_thrust_of,
+    requirements,
+    signals_needed,
+    with_rotor_limits,
+)
 from workbench.model.plant import TRACKED
 from workbench.simulation.batch import default_threads
 from workbench.simulation.domain import beyond_tilt
@@ -98,7 +104,8 @@ class CostModel:
     columns: DrawColumns | None = None  # what a column holds; None: w alone
     metrics: TrackingMetrics = field(init=False)
     function: ca.Function = field(init=False)  # (x0, p, w) -> (cost, effort, tilt[, rows])
-    rows: tuple[str, ...] = field(init=False)  # the signals the constrained requirements read
+    graphed: tuple[str, ...] = field(init=False)  # constrained requirements computed in the graph
+    rows: tuple[str, ...] = field(init=False)  # the signals the other constrained requirements read
     # (columns, threads) -> threaded map, made once (a new map per batch costs ~50 ms)
     _maps: dict[tuple[int, int], ca.Function] = field(init=False, default_factory=dict, repr=False, compare=False)
     # the cost over SIMD lanes (workbench.simulation.lanes), made at the first evaluate; [None]: none
@@ -154,24 +161,43 @@ class CostModel:
             raise ValueError(f"draws have {self.draws.shape[0]} rows, a draw column {self.columns}")
         object.__setattr__(self, "metrics", TrackingMetrics(self.experiment.simulation))
         model = self.experiment.model
-        rows = signals_needed(tuple(c.name for c in self.spec.constraints))
         known = set(model.state_names) | set(model.signal_names)
         for c in self.spec.constraints:
             missing = [r for r in signals_needed((c.name,)) if r not in known]
             if missing:
                 raise TuningSpecError(f"tuning.constraints.\"{c.name}\"",
                                       f"needs the signal(s) {', '.join(missing)} (an [actuators] section)")
-        object.__setattr__(self, "rows", rows)
+        duration = self.experiment.simulation.horizon.duration
+        graphed = tuple(c.name for c in self.spec.constraints if is_graph(c.name, duration, self.spec.requirements))
+        object.__setattr__(self, "graphed", graphed)
+        object.__setattr__(self, "rows", signals_needed(tuple(c.name for c in self.spec.constraints
+                                                              if c.name not in graphed)))
         sim = self.experiment.simulation.function
         x0, p = (ca.MX.sym(n, sim.size_in(n)) for n in ("x0", "p"))
         w = ca.MX.sym("w", self.draws.shape[0])
-        terms = self.terms(x0, p, w)  # one simulation for the cost and the rows
-        out = list(self.cost_terms(terms))
-        if rows:
-            out.append(ca.densify(ca.vertcat(*self.row_exprs(terms).values())))
-        fn = ca.Function("cost", [x0, p, w], out, ["x0", "p", "w"],
-                         ["cost", "effort", "tilt", *(["rows"] if rows else [])])
-        object.__setattr__(self, "function", fn)
+        names = ["cost", "effort", "tilt", *(["requirements"] if graphed else []), *(["rows"] if self.rows else [])]
+        object.__setattr__(self, "function", ca.Function("cost", [x0, p, w], list(self.outputs(x0, p, w)),
+                                                         ["x0", "p", "w"], names))
+
+    def outputs(self, x0: ca.MX, p: ca.MX, w: ca.MX) -> tuple[ca.MX, ...]:
+        """``(cost, effort, tilt[, requirements][, rows])`` of one draw as MX, over one simulation: the
+        graph that :attr:`function` compiles and the lane kernel evaluates.  ``requirements``: the
+        values of :attr:`graphed` (:func:`~workbench.analysis.requirement_graphs.graph_requirement`,
+        with the trial's rotor limits and hover thrust from ``p``); ``rows``: the trajectory rows the
+        other constrained requirements read (``len(rows) x N+1``), for their numpy definitions."""
+        terms = self.terms(x0, p, w)
+        out: tuple[ca.MX, ...] = self.cost_terms(terms)
+        if self.graphed:
+            layout = self.experiment.model.layout
+            limits = (p[layout.slice("T_min")], p[layout.slice("T_max")]) if "T_max" in layout.names else None
+            hover = p[layout.slice("m")] * p[layout.slice("g")]
+            rows = self.row_exprs(terms, signals_needed(self.graphed))
+            t = self.experiment.simulation.horizon.grid
+            out = (*out, ca.vertcat(*[graph_requirement(n, t, rows, hover, self.spec.requirements, limits)
+                                      for n in self.graphed]))
+        if self.rows:
+            out = (*out, ca.densify(ca.vertcat(*self.row_exprs(terms).values())))
+        return out
 
     def row_exprs(self, terms: dict[str, ca.MX], names: tuple[str, ...] | None = None) -> dict[str, ca.MX]:
         """The named state/signal rows (1 x N+1) of the simulated ``X``, ``Y`` in ``terms``."""
@@ -182,8 +208,7 @@ class CostModel:
     @property
     def hover_thrust(self) -> float:
         """``m g`` of the experiment's plant (N): the reference of ``rms.uF``."""
-        v = self.experiment.model.layout.values(self.experiment.p)
-        return scalar(v["m"]) * scalar(v["g"])
+        return hover_thrust_of(self.experiment.model.layout, self.experiment.p)
 
     def symbolic(self, x0: ca.MX, p: ca.MX, w: ca.MX) -> tuple[ca.MX, ca.MX, ca.MX]:
         """``(cost, effort, tilt)`` as MX expressions (inline: see TrackingMetrics.symbolic)."""
@@ -208,40 +233,78 @@ class CostModel:
         threads = min(threads or default_threads(), cols)
         Pk = np.repeat(P, k, axis=1)
         Wk = np.tile(self.draws, (1, n))
-        # the lane kernel reduces to (cost, effort, tilt): not with constrained rows or per-step inputs (yet)
-        lanes_ok = not self.rows and not self.experiment.model.nv and worth_lanes(cols, threads)
+        points = self.experiment.simulation.horizon.grid.size
+        lanes_ok = worth_lanes(cols, threads)
         if lanes_ok and not self._lanes:
-            self._lanes.append(lane_reduction(self.experiment.simulation, self.symbolic))
+            self._lanes.append(lane_reduction(self.experiment.simulation, self.outputs, self.draws.shape[0]))
         if lanes_ok and self._lanes[0] is not None:
-            res = self._lanes[0](self.experiment.x0, Pk, Wk, threads)
+            res = [np.asarray(r).T for r in self._lanes[0](self.experiment.x0, Pk, Wk, threads, V=self._inputs(Wk),
+                                                           simulated=self._simulated(P, Wk))]
         else:
             if (cols, threads) not in self._maps:
                 self._maps[(cols, threads)] = self.function.map(cols, "thread", threads)
-            res = self._maps[(cols, threads)](self.experiment.x0, Pk, Wk)
-        cost, effort, tilt = (np.asarray(v).reshape(n, k) for v in res[:3])
-        rows = np.asarray(res[3]).reshape(len(self.rows), cols, -1) if self.rows else None
-        return [self._statistic(cost[i], effort[i], tilt[i],
-                                None if rows is None else rows[:, i * k:(i + 1) * k, :]) for i in range(n)]
+            res = [np.asarray(r) for r in self._maps[(cols, threads)](self.experiment.x0, Pk, Wk)]
+        cost, effort, tilt = (v.reshape(n, k) for v in res[:3])
+        graphed = res[3] if self.graphed else None  # (len(graphed), cols)
+        rows = None  # (len(self.rows), cols, N+1)
+        if self.rows:  # each run's (rows x N+1) matrix, column-major: lanes give it as a column, the map side by side
+            last = res[-1]
+            rows = (last.T.reshape(cols, points, len(self.rows)).transpose(2, 0, 1) if last.shape[1] == cols
+                    else last.reshape(len(self.rows), cols, points))
+        draws = [slice(i * k, (i + 1) * k) for i in range(n)]
+        return [self._statistic(cost[i], effort[i], tilt[i], P[:, i], None if graphed is None else graphed[:, d],
+                                None if rows is None else rows[:, d, :]) for i, d in enumerate(draws)]
 
-    def _statistic(self, cost: np.ndarray, effort: np.ndarray, tilt: np.ndarray,
-                   rows: np.ndarray | None = None) -> Evaluation:
+    def _simulated(self, P: np.ndarray, Wk: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """The ``(p, w)`` the simulation of each (trial, draw) column receives, when a draw column
+        carries more than ``w`` (:meth:`terms` places its plant deviations into ``p``); else None."""
+        if self.columns is None:
+            return None
+        Ps = np.hstack([self.draw_parameters(P[:, i]) for i in range(P.shape[1])])
+        return Ps, Wk[: self.columns.disturbances]
+
+    def _inputs(self, Wk: np.ndarray) -> np.ndarray | None:
+        """The per-step inputs ``V`` (cols, nv, N+1) of the draw columns ``Wk`` for the lane kernel:
+        each column's own (robust draws under [sensors], flattened column-major) or the simulation's
+        nominal ones; None for a model without per-step inputs."""
+        nv = self.experiment.model.nv
+        if not nv:
+            return None
+        if self.columns is None or self.columns.inputs is None:
+            return np.asarray(self.experiment.simulation.inputs, dtype=float)
+        start = self.columns.disturbances + len(self.columns.deviations)
+        return Wk[start:].T.reshape(Wk.shape[1], self.columns.inputs[1], nv).transpose(0, 2, 1)
+
+    def _statistic(self, cost: np.ndarray, effort: np.ndarray, tilt: np.ndarray, p: np.ndarray,
+                   graphed: np.ndarray | None = None, rows: np.ndarray | None = None) -> Evaluation:
         if not (np.all(np.isfinite(cost)) and np.all(np.isfinite(tilt))):
             return Evaluation(None, None, "non-finite simulation (diverged)")
         if np.any(beyond_tilt(tilt)):
             return Evaluation(None, None, f"left the domain: max(|phi|, |theta|) = {tilt.max():.3g} >= pi/2")
         idx = self.selected(cost)
-        reqs, viol, notes = self._constraints(rows)
+        reqs, viol, notes = self._constraints(p, graphed, rows)
         return Evaluation(float(cost[idx].mean()), float(effort.mean()), requirements=reqs, violations=viol,
                           notes=notes)
 
-    def _constraints(self, rows: np.ndarray | None) -> tuple[dict[str, float | None], tuple[float, ...], dict]:
-        """The constrained requirements (worst draw) and their violations, from the rows of each draw."""
-        if rows is None:
+    def _constraints(self, p: np.ndarray, graphed: np.ndarray | None, rows: np.ndarray | None
+                     ) -> tuple[dict[str, float | None], tuple[float, ...], dict]:
+        """The constrained requirements (worst draw) and their violations: the graphed ones as the
+        graph computed them (``graphed``: one column per draw), the others by their numpy definitions
+        from the rows of each draw of the trial ``p`` (its rotor limits and hover thrust count)."""
+        if not self.spec.constraints:
             return {}, (), {}
-        t = self.experiment.simulation.horizon.grid
-        hover = self.hover_thrust  # the nominal plant's, once per batch, not per draw
-        settings = with_rotor_limits(self.spec.requirements, self.experiment)
-        per_draw = [requirements(t, dict(zip(self.rows, rows[:, j, :])), hover, settings) for j in range(rows.shape[1])]
+        per_draw: list[dict[str, Requirement]] = [{} for _ in range(self.draws.shape[1])]
+        if graphed is not None:
+            for i, name in enumerate(self.graphed):
+                for j in range(graphed.shape[1]):
+                    per_draw[j][name] = Requirement(float(graphed[i, j]))
+        if rows is not None:
+            t = self.experiment.simulation.horizon.grid
+            layout = self.experiment.model.layout
+            hover = hover_thrust_of(layout, p)  # the trial's nominal plant, once per trial, not per draw
+            settings = with_rotor_limits(self.spec.requirements, layout, p)
+            for j in range(rows.shape[1]):
+                per_draw[j].update(requirements(t, dict(zip(self.rows, rows[:, j, :])), hover, settings))
         reqs, notes = {}, {}
         for c in self.spec.constraints:
             reqs[c.name] = worst_value(c, [r[c.name].value for r in per_draw])

@@ -71,7 +71,9 @@ def make_sampler(spec: TuningSpec) -> optuna.samplers.BaseSampler:
         return optuna.samplers.NSGAIISampler(seed=spec.seed)
     if spec.sampler == "random":
         return optuna.samplers.RandomSampler(seed=spec.seed)
-    return optuna.samplers.TPESampler(seed=spec.seed)
+    # constant liar (optuna 5's default, not 4's): the trials of a batch in flight count as bad, so a
+    # batch spreads out (measured on studies/paper.toml, batches of 8-32, 2 seeds: best of 200 as good or better)
+    return optuna.samplers.TPESampler(seed=spec.seed, constant_liar=True)
 
 
 SAMPLER_PROBE_TRIALS = 3  # enough for every sampler to leave its start-up (independent) sampling
@@ -238,7 +240,8 @@ def _tell(mirror: SearchMirror, trial: optuna.Trial, ev: Evaluation, spec: Tunin
 
 def global_search(study: optuna.Study, cost: BatchCost, space: SearchSpace, spec: TuningSpec, workers: int,
                   progress: Progress | None = None, shared: bool = True) -> int:
-    """Ask batches of ``workers`` trials, evaluate each batch in one threaded map, tell; returns how many.
+    """Ask batches of ``spec.batch`` trials, evaluate each batch on ``workers`` threads (x SIMD lanes),
+    tell; returns how many.  The trials depend on the seed and the batch, not on ``workers``.
 
     Pipelined: the next batch is asked (the sampler's Python work) while the current one is
     evaluated in a background thread (CasADi releases the GIL), so the sampler sees the
@@ -261,7 +264,7 @@ def global_search(study: optuna.Study, cost: BatchCost, space: SearchSpace, spec
         while True:
             following = None
             if remaining > 0 and not stop.requested:
-                batch = [mirror.ask(dists) for _ in range(min(workers, remaining))]
+                batch = [mirror.ask(dists) for _ in range(min(spec.batch, remaining))]
                 remaining -= len(batch)
                 following = (batch, *_prepare(mirror, batch, space, spec))
             finished = running
