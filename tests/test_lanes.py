@@ -166,7 +166,7 @@ def test_robust_cost_with_noise_and_plant_draws_over_lanes(monkeypatch):
     cost = CostModel.from_runs(exp, spec, runs)
     assert cost.columns is not None and cost.columns.deviations and cost.columns.inputs
     lane = cost.evaluate(P, threads=2)
-    assert cost._lanes and cost._lanes[0] is not None  # the lane path ran
+    assert cost.kernel == "lanes"  # the lane path ran
     monkeypatch.setenv(L.ENV_LANES, "0")
     scalar = CostModel.from_runs(exp, spec, runs).evaluate(P, threads=2)
     assert len({round(e.value, 9) for e in scalar}) == len(scalar)  # the trials differ

@@ -102,6 +102,26 @@ def test_same_seed_reproduces_single_worker_trials():
     assert [t.params for t in ostudy.get_trials()] != [r[0] for r in runs[0]]
 
 
+def test_the_trials_depend_on_the_batch_not_on_the_threads():
+    """[tuning] batch trials are asked together and evaluated on --workers threads: 1 or 2 threads
+    give the same trials and values (batches of 4 and 3, each on the lane kernel alike)."""
+    text = STUDY.replace("refine_iterations = 3", "refine_iterations = 0").replace("trials = 8", "trials = 7\nbatch = 4")
+    runs = []
+    for workers in (1, 2):
+        study, _, space, cost, ostudy = _setup(text)
+        assert study.tuning.batch == 4
+        tune(ostudy, cost, space, study.tuning, workers=workers)
+        runs.append([(t.params, t.value, t.state) for t in ostudy.get_trials()])
+    assert len(runs[0]) == 7 and runs[0] == runs[1]
+
+
+@pytest.mark.parametrize("value", [0, -1, 1.5, "4"])
+def test_a_bad_batch_is_a_study_error(value):
+    with pytest.raises(TuningSpecError, match="must be an integer in") as err:
+        parse_tuning({"batch": value, "gains": {"eps": {"low": 0.1, "high": 1.0}}})
+    assert err.value.field == "tuning.batch"
+
+
 def test_a_diverging_trial_is_a_failed_trial_and_never_best():
     text = STUDY.replace('"c2[theta]" = { low = 0.5, high = 0.95 }', 'eps2 = { low = 1e-3, high = 50.0, log = true }')
     text = text.replace('[reference]', '[disturbance]\nd5 = "10*sin(3*t)"\n[reference]').replace("trials = 8", "trials = 16")

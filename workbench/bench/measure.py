@@ -436,8 +436,9 @@ def tuning_experiment(exp: Experiment) -> Experiment:
     return exp if study is exp.study else build_experiment(study)
 
 
-def tuning_throughput(exp: Experiment, trials: int, repeats: int, seed: int = 0) -> dict:
-    """Trials per second of ``CostModel.evaluate`` on random gain columns (+-10 % on the tuned gains)."""
+def tuning_throughput(exp: Experiment, trials: int | None, repeats: int, seed: int = 0) -> dict:
+    """Trials per second of ``CostModel.evaluate`` on random gain columns (+-10 % on the tuned gains),
+    in batches of ``trials`` (default: the study's ``[tuning] batch``, as ``workbench tune`` asks them)."""
     from workbench.tuning.objective import CostModel
 
     if exp.study.tuning is None:
@@ -445,16 +446,18 @@ def tuning_throughput(exp: Experiment, trials: int, repeats: int, seed: int = 0)
     exp = tuning_experiment(exp)
     spec = exp.study.tuning
     assert spec is not None  # Study.for_tuning keeps [tuning]
+    trials = spec.batch if trials is None else trials
     cost = CostModel(exp, spec, exp.w[:, None])
     rng = np.random.default_rng(seed)
     P = np.repeat(exp.p[:, None], trials, axis=1)
     for name in TUNED:
         sl = exp.model.layout.slice(name)
         P[sl, :] *= np.exp(rng.uniform(-0.1, 0.1, size=(sl.stop - sl.start, trials)))
-    out: dict[str, float] = {"trials": trials}
+    out: dict = {"trials": trials, "constraints": len(spec.constraints)}
     for workers in (1, 2):
-        seconds, _ = timed(partial(cost.evaluate, P, threads=workers), repeats, warmup=False)
+        seconds, _ = timed(partial(cost.evaluate, P, threads=workers), repeats, warmup=workers == 1)
         out[f"workers{workers}_trials_per_s"] = trials / seconds
+    out["kernel"] = cost.kernel
     return out
 
 

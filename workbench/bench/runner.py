@@ -73,7 +73,7 @@ def run_bench(study_path: Path, repeats: int | None = None, quick: bool = False,
         res["instructions"] = m.instruction_counts(study_path)
     if want("tuning"):
         say("tuning throughput")
-        res["tuning"] = m.tuning_throughput(exp, trials=8, repeats=repeats)
+        res["tuning"] = m.tuning_throughput(exp, trials=None, repeats=repeats)
         n = SEARCH_TRIALS[quick] if duration is None else 4
         say(f"tuning search loop, {n} trials on 1 and {os.cpu_count() or 1} workers")
         res["tuning_search"] = m.tuning_search(exp, trials=n)
@@ -163,8 +163,11 @@ def format_table(res: dict) -> str:
                      f"{100 * ic['sim_libm_share']:.0f} % in libm (callgrind, {ic['steps']} steps)"))
     if "tuning" in res and "skipped" not in res["tuning"]:
         t = res["tuning"]
-        rows.append(("tuning, CostModel.evaluate", f"{t['workers1_trials_per_s']:.2f} / {t['workers2_trials_per_s']:.2f}",
-                     "trials/s with 1 / 2 workers"))
+        rows.append((f"tuning, CostModel.evaluate, batches of {t['trials']}",
+                     f"{t['workers1_trials_per_s']:.2f} / {t['workers2_trials_per_s']:.2f}",
+                     f"trials/s with 1 / 2 workers ({t.get('kernel', 'scalar')} kernel"
+                     + (f", {t['constraints']} constrained requirements in the graph" if t.get("constraints") else "")
+                     + ")"))
     if "tuning_search" in res and "skipped" not in res["tuning_search"]:
         t = res["tuning_search"]
         workers = t["workers"]

@@ -255,6 +255,11 @@ class CostModel:
         return [self._statistic(cost[i], effort[i], tilt[i], P[:, i], None if graphed is None else graphed[:, d],
                                 None if rows is None else rows[:, d, :]) for i, d in enumerate(draws)]
 
+    @property
+    def kernel(self) -> str:
+        """``"lanes"`` once an evaluation ran on the SIMD lane kernel, else ``"scalar"``."""
+        return "lanes" if self._lanes and self._lanes[0] is not None else "scalar"
+
     def _simulated(self, P: np.ndarray, Wk: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         """The ``(p, w)`` the simulation of each (trial, draw) column receives, when a draw column
         carries more than ``w`` (:meth:`terms` places its plant deviations into ``p``); else None."""
