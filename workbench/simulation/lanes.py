@@ -830,9 +830,6 @@ _TANGENT = r"""
    res: the tangents of the selected rows, (K, rows, N+1), as the forward kernel's S. */
 #define WB_N {n}
 #define WB_NSEL {nsel}
-/* Steps buffered before the rows are written: each row of each run then gets WB_TILE consecutive
-   doubles at once instead of one scattered double per step (NSEL x K write streams) */
-#define WB_TILE 32
 #define CASADI_SYMBOL_EXPORT __attribute__ ((visibility ("default")))
 typedef long long int casadi_int;
 static const int wb_sel_src[WB_NSEL + 1] = {{{sel_src}}};
