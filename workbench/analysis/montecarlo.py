@@ -27,7 +27,6 @@ from workbench.loop.closed_loop import channel_names
 from workbench.model.plant import TRACKED
 from workbench.simulation.batch import Batch, Progress, default_threads
 from workbench.simulation.domain import beyond_tilt, first_index, outside
-from workbench.simulation.lanes import worth_lanes
 from workbench.study.build import Experiment
 
 ERRORS = channel_names("err")
@@ -201,7 +200,9 @@ def run_montecarlo(exp: Experiment, runs: int, seed: int, threads: int | None = 
     covered = np.zeros(len(rows), dtype=int)
     threads = threads or default_threads()
     block = threads * max(BLOCK_PER_THREAD, batch.lane_width)  # whole lane chunks per thread
-    use_lanes = worth_lanes(total, threads)  # one kernel for every block: the same bits for any thread count
+    # the lane kernel whenever there is one, even for a single run (a chunk costs ~1.2 scalar runs): the same
+    # bits for any thread count, any block, and for a run reproduced alone with --run-seed
+    use_lanes = batch.lane is not None
     per_run: list[dict] = []
     failed: list[dict] = []
     starts = list(range(0, total, block))
