@@ -21,6 +21,7 @@ from workbench.analysis.montecarlo import run_draws, run_montecarlo, run_seeds
 from workbench.model.conditions import Actuators
 from workbench.study.build import build_experiment
 from workbench.study.schema import StudyError, load_study, parse_study
+from workbench.study.sensitivity_spec import SMOOTHING_WIDTHS
 from workbench.study.tuning_spec import Constraint, RobustSpec
 from workbench.tuning.constraints import constraint_gradients
 from workbench.tuning.objective import CostModel
@@ -128,20 +129,26 @@ def test_robust_gradient_matches_central_differences_at_fixed_draws(robust):
 
 
 
-def test_robust_constraint_jacobian_matches_central_differences_at_fixed_draws(robust):
+@pytest.mark.parametrize("smoothed", [False, True])
+def test_robust_constraint_jacobian_matches_central_differences_at_fixed_draws(robust, smoothed):
+    """The constraint Jacobians SLSQP uses (the smoothed loop's, as refinement runs; and the
+    unmodified loop's exact ones) against central differences of the same functions."""
     _, spec, cost, space = robust
-    grads = constraint_gradients(cost, space, spec)
+    grads = constraint_gradients(cost, space, spec, smoothed=smoothed)
     assert [c.name for c in grads.constraints] == ["peak.uF"]
     theta = np.array([(lo + hi) / 2 for lo, hi in space.internal_bounds()])
     column = cost.draws[:, 1]
-    jac = np.asarray(grads.function(theta, column)[3])
+    extra = (SMOOTHING_WIDTHS[0],) if smoothed else ()
+    jac = np.asarray(grads.function(theta, column, *extra)[3])
     for i in (0, len(theta) - 1):
         h = 1e-6 * max(1.0, abs(theta[i]))
         up, down = theta.copy(), theta.copy()
         up[i] += h
         down[i] -= h
-        fd = (float(grads.function(up, column)[2]) - float(grads.function(down, column)[2])) / (2 * h)
+        fd = (float(grads.function(up, column, *extra)[2]) - float(grads.function(down, column, *extra)[2])) / (2 * h)
         assert jac[0, i] == pytest.approx(fd, rel=1e-4, abs=1e-8)
+    if smoothed:
+        return
     # the peak on this draw is the one a direct simulation of its plant and noise gives
     d = run_draws(cost.experiment, run_seeds(spec.seed, DRAWS), space.to_p(space.from_internal(theta)))
     tr = cost.experiment.simulation.run(cost.experiment.x0, d.P[:, 1], d.W[:, 1], d.V[1])
@@ -203,3 +210,28 @@ def test_reproduce_without_tuned_gains_notes_the_skip(tmp_path):
                     tuned_path=tmp_path / "missing.toml")
     assert [g.label for g in rep.flight] == ["printed"]
     assert rep.flight_notes and "does not exist" in rep.flight_notes[0]
+
+
+def test_sensitivity_of_a_study_under_flight_conditions(tmp_path):
+    """The smoothed surrogate under flight conditions keeps them (rotor limits, sampling, noise, plant
+    deviations: its p is the study's with the width appended): `workbench sensitivity` on the shipped
+    flight study runs, and its largest reported gradient of rmse.z agrees with a central secant of
+    the unmodified loop (relative step 0.5 %, the scale the verdict promises)."""
+    out = tmp_path / "s.json"
+    res = _workbench("sensitivity", str(FLIGHT_STUDY), "--duration", "2", "--json", str(out))
+    assert res.returncode == 0, res.stderr
+    doc = json.loads(out.read_text())
+    reported = {k: v for k, v in doc["gradients"]["rmse.z"].items() if v is not None}
+    assert reported, doc["verdicts"]
+    name, value = max(reported.items(), key=lambda kv: abs(kv[1]))
+    exp = build_experiment(shortened(load_study(FLIGHT_STUDY), 2.0))
+    index = exp.model.layout.slot_names().index(name)
+    h = 0.005 * exp.p[index]
+
+    def rmse_z(p: np.ndarray) -> float:
+        return float(np.sqrt(np.mean(exp.simulation.run(exp.x0, p, exp.w)["err_z"] ** 2)))
+
+    up, down = exp.p.copy(), exp.p.copy()
+    up[index] += h
+    down[index] -= h
+    assert value == pytest.approx((rmse_z(up) - rmse_z(down)) / (2 * h), rel=0.25)

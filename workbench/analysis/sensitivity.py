@@ -430,11 +430,12 @@ def smoothed_experiment(experiment: Experiment, width: float) -> Experiment:
 
     >>> # smoothed_experiment(build_experiment(load_study("studies/paper.toml")), 3e-4).p[-1] == 3e-4
     """
-    model = ClosedLoop(experiment.model.controller, experiment.model.scenario, smoothing=True)
+    model = ClosedLoop(experiment.model.controller, experiment.model.scenario, smoothing=True,
+                       conditions=experiment.model.conditions)  # under its flight conditions, if any
     n = experiment.p.size
     assert model.layout.slot_names()[:n] == experiment.model.layout.slot_names(), "numerics must follow p"
-    return dataclasses.replace(experiment, model=model, simulation=Simulation(model, experiment.simulation.horizon),
-                               p=np.append(experiment.p, width))
+    simulation = Simulation(model, experiment.simulation.horizon, experiment.simulation.inputs)
+    return dataclasses.replace(experiment, model=model, simulation=simulation, p=np.append(experiment.p, width))
 
 
 def cost_sweep_function(metrics: TrackingMetrics, v: np.ndarray) -> ca.Function:

@@ -139,8 +139,9 @@ class ClosedLoop:
             raise ValueError("held signs are a measurement of the idealised loop, not under flight conditions")
         ctrl, sc = self.controller, self.scenario
         numerics = SMOOTHING_SPECS if self.smoothing else ()  # the sensitivity surrogate under flight conditions too
+        # numerics last, after the conditions' entries, so that p of the unsmoothed loop is a prefix
         fm = FlightModel(ctrl, conditions, sc.t, sc.w, sc.reference, sc.reference_dot, sc.disturbance,
-                         ctrl.gain_specs + PLANT_SPECS + numerics)
+                         ctrl.gain_specs + PLANT_SPECS, numerics)
         limits = LIMIT_CONDITIONS if conditions.actuators is not None else ()
         for name, value in (("flight", fm), ("layout", ParameterLayout(fm.layout_specs, ctrl.conditions + limits)),
                             ("state_names", fm.state_names), ("signal_names", fm.signal_names),

@@ -47,6 +47,8 @@ class FlightModel:
     reference_dot: ca.SX
     disturbance: ca.SX
     base_specs: tuple[ParamSpec, ...]
+    # after the conditions' entries (the surrogate's smoothing width): p of the loop without them is a prefix
+    tail_specs: tuple[ParamSpec, ...] = ()
     layout_specs: tuple[ParamSpec, ...] = field(init=False)
     state_names: tuple[str, ...] = field(init=False)
     signal_names: tuple[str, ...] = field(init=False)
@@ -57,7 +59,7 @@ class FlightModel:
 
     def __post_init__(self) -> None:
         c, ctrl = self.conditions, self.controller
-        specs = self.base_specs + c.specs()
+        specs = self.base_specs + c.specs() + self.tail_specs
         object.__setattr__(self, "layout_specs", specs)
         extra = self._extra_states()
         states = STATE_NAMES + ctrl.state_names + extra

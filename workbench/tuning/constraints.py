@@ -1,10 +1,15 @@
 """Requirements as hard constraints: the trial attributes, the penalty for samplers without
 constraint support, and the constrained gradient refinement.
 
-Refinement under constraints is SLSQP (scipy) on the exact gradients of the cost and of the
+Refinement under constraints is SLSQP (scipy) on the gradients of the cost and of the
 differentiable constrained requirements (peaks, minima, RMS, total variation, overshoot, steady
 error: :func:`workbench.analysis.requirement_graphs.is_symbolic`), one constraint per draw, normalised by
-``max(1, |bound|)``.  Why SLSQP rather than a penalty continuation: the constraints are few, their
+``max(1, |bound|)``.  Values and gradients are those of the smoothed loop (the surrogate of
+:mod:`workbench.tuning.refine`, the same width continuation), whose gradients mean the slope at a
+gain's resolution: at a kink the exact gradient of the unmodified loop can be 1e38 (measured on
+the shipped tune's best trial), on which SLSQP stops at once ("Inequality constraints incompatible").
+Every point SLSQP evaluates is recorded with its unsmoothed cost and requirements, and the result
+is the best feasible unsmoothed point.  Why SLSQP rather than a penalty continuation: the constraints are few, their
 exact Jacobians cost one reverse sweep each, and SLSQP keeps the box bounds and meets active
 constraints to first order without a penalty schedule to tune.  The requirements without a
 CasADi definition (rise and settling times, saturation fractions) are piecewise constant in the
@@ -25,7 +30,9 @@ from scipy.optimize import minimize
 from workbench.analysis.metrics import DISPLAY_SCALE
 from workbench.analysis.requirement_graphs import is_symbolic, symbolic_requirement
 from workbench.analysis.requirements import signals_needed
+from workbench.analysis.sensitivity import smoothed_experiment
 from workbench.model.plant import TRACKED
+from workbench.study.sensitivity_spec import SMOOTHING_WIDTHS
 from workbench.study.tuning_spec import Constraint, TuningSpec
 from workbench.tuning.objective import CostModel, Evaluation
 from workbench.tuning.space import SearchSpace
@@ -37,6 +44,7 @@ VIOLATION = "constraint_violation"
 FEASIBLE = "feasible"
 COST = "cost"
 VIOLATION_CAP = 1e30  # an undefined requirement (inf) as a finite number for optuna's storage
+NONFINITE_COST = 1e30  # what SLSQP is told at a point whose surrogate value or gradient is not finite
 # Infeasible trials told to a sampler without constraint support rank after the worst feasible
 # one by this much per unit of normalised violation (relative to that cost).
 PENALTY_SLOPE = 1.0
@@ -117,23 +125,33 @@ class ConstraintGradients:
     function: ca.Function
 
 
-def constraint_gradients(cost: CostModel, space: SearchSpace, spec: TuningSpec) -> ConstraintGradients:
-    """The cost and the symbolic constrained requirements with their exact Jacobians (reverse mode)."""
-    exp = cost.experiment
+def constraint_gradients(cost: CostModel, space: SearchSpace, spec: TuningSpec,
+                         smoothed: bool = True) -> ConstraintGradients:
+    """The cost and the symbolic constrained requirements with their Jacobians (reverse mode):
+    ``(theta, w, delta)`` of the smoothed loop of width ``delta`` (``smoothed``), else ``(theta, w)``
+    of the unmodified loop (exact derivatives of the discrete map)."""
+    model_cost = cost
+    if smoothed:
+        model_cost = CostModel(smoothed_experiment(cost.experiment, SMOOTHING_WIDTHS[-1]), spec, cost.draws,
+                               cost.columns)
+    exp = model_cost.experiment
     sym = tuple(c for c in spec.constraints if is_symbolic(c.name))
     theta = ca.MX.sym("theta", len(space.dims))
     w = ca.MX.sym("w", cost.draws.shape[0])
-    terms = cost.terms(ca.MX(ca.DM(exp.x0)), space.symbolic()(theta), w)
-    value = cost.cost_terms(terms)[0]
-    rows = cost.row_exprs(terms, signals_needed(tuple(c.name for c in sym)))
+    delta = ca.MX.sym("delta")
+    p = ca.vertcat(space.symbolic()(theta), delta) if smoothed else space.symbolic()(theta)
+    terms = model_cost.terms(ca.MX(ca.DM(exp.x0)), p, w)
+    value = model_cost.cost_terms(terms)[0]
+    rows = model_cost.row_exprs(terms, signals_needed(tuple(c.name for c in sym)))
     e0 = _initial_errors(cost)
     t = exp.simulation.horizon.grid
     g = ca.vertcat(*(symbolic_requirement(c.name, t, rows, cost.hover_thrust, e0.get(c.name.partition(".")[2]),
                                           spec.requirements) for c in sym))
     # one reverse sweep per constraint (ca.jacobian over the native loop's External runs out of memory)
     jac = ca.horzcat(*(ca.gradient(g[i], theta) for i in range(g.numel()))).T if g.numel() else ca.MX(0, theta.numel())
-    fn = ca.Function("constrained", [theta, w], [value, ca.gradient(value, theta), g, jac],
-                     ["theta", "w"], ["cost", "gradient", "g", "jacobian"])
+    ins, names = ([theta, w, delta], ["theta", "w", "delta"]) if smoothed else ([theta, w], ["theta", "w"])
+    fn = ca.Function("constrained", ins, [value, ca.gradient(value, theta), g, jac], names,
+                     ["cost", "gradient", "g", "jacobian"])
     return ConstraintGradients(sym, fn)
 
 
@@ -156,38 +174,44 @@ def constrained_refine(study: optuna.Study, cost: CostModel, space: SearchSpace,
     dists = space.distributions()
     draws = cost.draws
     cache: dict[tuple[float, ...], tuple[float, np.ndarray, np.ndarray, np.ndarray]] = {}
+    recorded: set[tuple[float, ...]] = set()
 
-    def evaluate(theta: np.ndarray) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
-        key = tuple(np.round(theta, 15))
+    def evaluate(theta: np.ndarray, delta: float) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+        key = (*np.round(theta, 15), delta)
         if key in cache:
             return cache[key]
         params = space.from_internal(theta)
-        outs = [grads.function(theta, draws[:, k]) for k in range(draws.shape[1])]
+        outs = [grads.function(theta, draws[:, k], delta) for k in range(draws.shape[1])]
         values = np.array([float(o[0]) for o in outs])
-        ev = cost.evaluate(space.to_p(params)[:, None])[0]
-        _record(study, params, dists, ev, spec)
-        if ev.value is None or not np.all(np.isfinite(values)):
-            result = (1e30, np.zeros_like(theta), -np.ones(len(grads.constraints) * len(outs)),
-                      np.zeros((len(grads.constraints) * len(outs), theta.size)))
+        if key[:-1] not in recorded:  # the unsmoothed cost and requirements, once per point
+            recorded.add(key[:-1])
+            ev = cost.evaluate(space.to_p(params)[:, None])[0]
+            _record(study, params, dists, ev, spec)
+        g, jac = _margins(grads.constraints, outs)
+        df = np.mean([np.asarray(o[1]).ravel() for o in outs], axis=0)
+        if not (np.all(np.isfinite(values)) and np.all(np.isfinite(df)) and np.all(np.isfinite(jac))):
+            result = (NONFINITE_COST, np.zeros_like(theta), -np.ones(g.size), np.zeros((g.size, theta.size)))
         else:
             idx = cost.selected(values)
-            f = float(values[idx].mean())
-            df = np.mean([np.asarray(outs[i][1]).ravel() for i in idx], axis=0)
-            g, jac = _margins(grads.constraints, outs)
-            result = (f, df, g, jac)
+            result = (float(values[idx].mean()), np.mean([np.asarray(outs[i][1]).ravel() for i in idx], axis=0), g, jac)
         cache[key] = result
         return result
 
-    res = minimize(lambda th: evaluate(th)[0], space.to_internal(start.params), jac=lambda th: evaluate(th)[1],
-                   method="SLSQP", bounds=space.internal_bounds(),
-                   constraints=[{"type": "ineq", "fun": lambda th: evaluate(th)[2], "jac": lambda th: evaluate(th)[3]}]
-                   if grads.constraints else [],
-                   options={"maxiter": spec.refine_iterations})
+    theta = space.to_internal(start.params)
+    iterations, messages = 0, []
+    for delta in SMOOTHING_WIDTHS:  # wide, then narrow: the refinement's continuation
+        res = minimize(lambda th, d=delta: evaluate(th, d)[0], theta, jac=lambda th, d=delta: evaluate(th, d)[1],
+                       method="SLSQP", bounds=space.internal_bounds(),
+                       constraints=[{"type": "ineq", "fun": lambda th, d=delta: evaluate(th, d)[2],
+                                     "jac": lambda th, d=delta: evaluate(th, d)[3]}] if grads.constraints else [],
+                       options={"maxiter": spec.refine_iterations})
+        theta, iterations = res.x, iterations + int(res.nit)
+        messages.append(f"width {delta:g}: {res.message}")
     after = best_feasible(study)
     return {"start_value": trial_cost(start), "start_feasible": bool(start.user_attrs.get(FEASIBLE, True)),
-            "end_value": trial_cost(after) if after else None, "iterations": int(res.nit),
-            "evaluations": len(cache), "message": str(res.message), "method": "SLSQP",
-            "gradient_constraints": [c.name for c in grads.constraints]}
+            "end_value": trial_cost(after) if after else None, "iterations": iterations,
+            "evaluations": len(recorded), "message": "; ".join(messages), "method": "SLSQP", "surrogate": "smoothed",
+            "widths": list(SMOOTHING_WIDTHS), "gradient_constraints": [c.name for c in grads.constraints]}
 
 
 def _margins(constraints: tuple[Constraint, ...], outs: list) -> tuple[np.ndarray, np.ndarray]:

@@ -58,7 +58,7 @@ class SurrogateCost:
 
     def __post_init__(self) -> None:
         exp = smoothed_experiment(self.cost.experiment, SMOOTHING_WIDTHS[1])
-        smoothed = CostModel(exp, self.cost.spec, self.cost.draws)
+        smoothed = CostModel(exp, self.cost.spec, self.cost.draws, self.cost.columns)
         theta = ca.MX.sym("theta", len(self.space.dims))
         w, delta = ca.MX.sym("w", self.cost.draws.shape[0]), ca.MX.sym("delta")
         p = ca.vertcat(self.space.symbolic()(theta), delta)
