@@ -14,7 +14,7 @@ evaluates; a point that breaks any constraint is recorded infeasible and is neve
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
@@ -27,7 +27,7 @@ from workbench.analysis.requirement_graphs import is_symbolic, symbolic_requirem
 from workbench.analysis.requirements import signals_needed
 from workbench.model.plant import TRACKED
 from workbench.study.tuning_spec import Constraint, TuningSpec
-from workbench.tuning.objective import CostModel, Evaluation
+from workbench.tuning.objective import CostModel, Evaluation, draw_map
 from workbench.tuning.space import SearchSpace
 
 STAGE = "stage"
@@ -115,6 +115,19 @@ class ConstraintGradients:
 
     constraints: tuple[Constraint, ...]
     function: ca.Function
+    # (draws, threads) -> threaded map of ``function`` (draw_map)
+    _maps: dict[tuple[int, int], ca.Function] = field(default_factory=dict, repr=False, compare=False)
+
+    def per_draw(self, theta: np.ndarray, draws: np.ndarray, threads: int | None = None) -> list[tuple[np.ndarray, ...]]:
+        """``(cost, gradient, g, jacobian)`` on each draw column (K of them), one threaded map over the
+        columns: ``cost`` (1,), ``gradient`` (n,), ``g`` (len(constraints),), ``jacobian`` (len(constraints), n).
+
+        >>> # [cost_k for cost_k, *_ in constraint_gradients(cost, space, spec).per_draw(theta, cost.draws)]
+        """
+        K, n = draws.shape[1], theta.size
+        f = draw_map(self.function, K, threads, self._maps)
+        c, d, g, j = (np.asarray(x, dtype=float) for x in f(theta, draws))
+        return [(c[:, k], d[:, k], g[:, k], j[:, k * n:(k + 1) * n]) for k in range(K)]
 
 
 def constraint_gradients(cost: CostModel, space: SearchSpace, spec: TuningSpec) -> ConstraintGradients:
@@ -162,8 +175,8 @@ def constrained_refine(study: optuna.Study, cost: CostModel, space: SearchSpace,
         if key in cache:
             return cache[key]
         params = space.from_internal(theta)
-        outs = [grads.function(theta, draws[:, k]) for k in range(draws.shape[1])]
-        values = np.array([float(o[0]) for o in outs])
+        outs = grads.per_draw(theta, draws)
+        values = np.array([float(o[0][0]) for o in outs])
         ev = cost.evaluate(space.to_p(params)[:, None])[0]
         _record(study, params, dists, ev, spec)
         if ev.value is None or not np.all(np.isfinite(values)):

@@ -46,6 +46,25 @@ from workbench.study.tuning_spec import Constraint, TuningSpec, TuningSpecError
 from workbench.tuning.space import SearchSpace
 
 
+def draw_map(function: ca.Function, columns: int, threads: int | None,
+             cache: dict[tuple[int, int], ca.Function]) -> ca.Function:
+    """``function.map(columns, "thread", threads)`` made once per (columns, threads) and kept in ``cache``:
+    the per-draw gradient functions over K draw columns in one call, K draws on every core (making a
+    map costs ~50 ms, as much as a short gradient).  ``threads`` None: every core, at most ``columns``.
+
+    >>> import casadi as ca
+    >>> x = ca.MX.sym("x")
+    >>> cache: dict = {}
+    >>> f = draw_map(ca.Function("f", [x], [2 * x]), 3, 2, cache)
+    >>> f([1.0, 2.0, 3.0]).full().tolist(), draw_map(ca.Function("g", [x], [x]), 3, 2, cache) is f
+    ([[2.0, 4.0, 6.0]], True)
+    """
+    threads = max(1, min(threads or default_threads(), columns))
+    if (columns, threads) not in cache:
+        cache[(columns, threads)] = function.map(columns, "thread", threads)
+    return cache[(columns, threads)]
+
+
 @dataclass(frozen=True)
 class Evaluation:
     value: float | None  # the (statistic of the) cost; None if failed

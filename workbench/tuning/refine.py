@@ -33,9 +33,12 @@ from optuna.trial import TrialState
 from scipy.optimize import minimize
 
 from workbench.analysis.sensitivity import smoothed_experiment
+from workbench.simulation.batch import default_threads
+from workbench.simulation.lane_gradient import LaneGradient, lane_gradient
+from workbench.simulation.lanes import worth_lanes
 from workbench.study.sensitivity_spec import SMOOTHING_WIDTHS
 from workbench.study.tuning_spec import TuningSpec
-from workbench.tuning.objective import CostModel
+from workbench.tuning.objective import CostModel, draw_map
 from workbench.tuning.space import SearchSpace
 
 STAGE, FAIL_REASON = "stage", "fail_reason"
@@ -48,39 +51,80 @@ NONFINITE_PENALTY = 10.0
 class SurrogateCost:
     """``(theta, w, delta) -> (cost, d cost/d theta)`` of the smoothed loop, and the exact gradient of the unmodified one.
 
+    The K draws' gradients are batched (:meth:`per_draw`): on SIMD lanes
+    (:mod:`workbench.simulation.lane_gradient`: lane forward, lane adjoint) when the loop has no
+    per-step inputs and a lane kernel compiles, else one threaded map of :attr:`function` over the
+    draw columns (models with ``nv > 0``: the lane adjoint takes ``(x, t, p, w)`` only).
+
     >>> # SurrogateCost(cost, space).value_and_gradient(theta0, 3e-4)
     """
 
     cost: CostModel
     space: SearchSpace
+    threads: int | None = None  # threads over the draws (None: every core)
+    lanes: bool = True  # the lane gradient when there is one (False: the threaded map)
     function: ca.Function = field(init=False)
     exact: ca.Function = field(init=False)
+    smoothed: CostModel = field(init=False, repr=False)
+    to_p: ca.Function = field(init=False, repr=False)  # theta -> (p, d p / d theta) of the unsmoothed layout
+    # (draws, threads) -> threaded map of ``function``, made once (see draw_map)
+    _maps: dict[tuple[int, int], ca.Function] = field(init=False, default_factory=dict, repr=False, compare=False)
+    # the lane gradient of the smoothed cost, made at the first per_draw on lanes; [None]: none
+    _lanes: list[LaneGradient | None] = field(init=False, default_factory=list, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         exp = smoothed_experiment(self.cost.experiment, SMOOTHING_WIDTHS[1])
-        smoothed = CostModel(exp, self.cost.spec, self.cost.draws)
+        smoothed = CostModel(exp, self.cost.spec, self.cost.draws, self.cost.columns)
         theta = ca.MX.sym("theta", len(self.space.dims))
         w, delta = ca.MX.sym("w", self.cost.draws.shape[0]), ca.MX.sym("delta")
-        p = ca.vertcat(self.space.symbolic()(theta), delta)
-        value = smoothed.symbolic(ca.MX(ca.DM(exp.x0)), p, w)[0]
+        p_theta = self.space.symbolic()(theta)
+        value = smoothed.symbolic(ca.MX(ca.DM(exp.x0)), ca.vertcat(p_theta, delta), w)[0]
         f = ca.Function("surrogate_cost", [theta, w, delta], [value, ca.gradient(value, theta)],
                         ["theta", "w", "delta"], ["cost", "gradient"])
         object.__setattr__(self, "function", f)
         object.__setattr__(self, "exact", self.cost.gradient_function(self.space))
+        object.__setattr__(self, "smoothed", smoothed)
+        object.__setattr__(self, "to_p", ca.Function("theta_to_p_jac", [theta], [p_theta, ca.jacobian(p_theta, theta)]))
 
     def value_and_gradient(self, theta: np.ndarray, delta: float) -> tuple[float, np.ndarray, bool]:
         """The draws' statistic of the surrogate and its gradient; ``fallback`` when the exact gradient was used."""
+        values, grads = self.per_draw(theta, delta)
+        bad = np.flatnonzero(~np.all(np.isfinite(grads), axis=1))
+        for k in bad:  # the exact gradient of the unsmoothed loop on that draw (its value: the surrogate's)
+            grads[k] = np.asarray(self.exact(theta, self.cost.draws[:, k])[1], dtype=float).ravel()
+        idx = self.cost.selected(values)
+        return float(values[idx].mean()), grads[idx].mean(axis=0), bool(bad.size)
+
+    def per_draw(self, theta: np.ndarray, delta: float) -> tuple[np.ndarray, np.ndarray]:
+        """The surrogate's value (K,) and gradient (K, len(theta)) on each of the K draws, batched: on
+        lanes (chained ``d cost/d p @ d p/d theta``; a draw's plant deviations are placed into ``p`` by the
+        cost graph itself, :meth:`CostModel.terms`) or one threaded map of :attr:`function`.
+
+        >>> # values, grads = SurrogateCost(cost, space).per_draw(theta0, 3e-4); grads.shape == (K, len(theta0))
+        """
         draws = self.cost.draws
-        values, grads, fallback = [], [], False
-        for k in range(draws.shape[1]):
-            v, g = (np.asarray(x, dtype=float).ravel() for x in self.function(theta, draws[:, k], delta))
-            if not np.all(np.isfinite(g)):
-                _, g = (np.asarray(x, dtype=float).ravel() for x in self.exact(theta, draws[:, k]))
-                fallback = True
-            values.append(float(v[0]))
-            grads.append(g)
-        idx = self.cost.selected(np.array(values))
-        return float(np.mean([values[i] for i in idx])), np.mean([grads[i] for i in idx], axis=0), fallback
+        K = draws.shape[1]
+        threads = max(1, min(self.threads or default_threads(), K))
+        lane = self._lane_gradient() if self.lanes and worth_lanes(K, threads) else None
+        if lane is not None:
+            p, dp = (np.asarray(a, dtype=float) for a in self.to_p(np.asarray(theta, dtype=float)))
+            values, grad_p, _ = lane(self.smoothed.experiment.x0, np.append(p.ravel(), delta), draws, threads)
+            return values, grad_p[:, : p.size] @ dp
+        f = draw_map(self.function, K, threads, self._maps)
+        v, g = (np.asarray(x, dtype=float) for x in f(theta, draws, delta))
+        return v.ravel(), g.T.copy()
+
+    @property
+    def kernel(self) -> str:
+        """``"lanes"`` once a gradient ran on the lane gradient, else ``"scalar"`` (the threaded map)."""
+        return "lanes" if self._lanes and self._lanes[0] is not None else "scalar"
+
+    def _lane_gradient(self) -> LaneGradient | None:
+        if not self._lanes:
+            sm = self.smoothed
+            self._lanes.append(lane_gradient(sm.experiment.simulation, lambda x0, p, w: sm.symbolic(x0, p, w)[0],
+                                             self.cost.draws.shape[0]))
+        return self._lanes[0]
 
 
 def params_of(space: SearchSpace, p: np.ndarray) -> dict[str, float]:

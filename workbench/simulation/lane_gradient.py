@@ -1,0 +1,190 @@
+"""Value and gradient of a graph over one run's simulation, for many runs, on SIMD lanes.
+
+:class:`~workbench.simulation.lanes.LaneReduction` evaluates a graph ``build(x0, p, w)`` that calls
+the simulation once (the tuning cost) on the lane kernel's rows.  :class:`LaneGradient` does the
+same for its gradient, chunk by chunk in the worker threads of a
+:class:`~workbench.simulation.lanes.LaneBatch`:
+
+1. the lane forward pass gives each run's used rows of ``X`` and ``Y`` (``CutGraph.selection``);
+2. per run, the reverse of the cut graph (``from_rows.reverse(1)``, generated to C like
+   ``from_rows``) gives the value, the seeds on those rows, and the graph's direct ``adj_x0``,
+   ``adj_p``, ``adj_w`` (the parts of the graph outside the simulation: metric weights, rotor
+   limits, ...);
+3. the seeds, scattered into ``adj_X`` (K, N+1, nx) and ``adj_Y`` (K, N+1, ny), go to
+   :meth:`~workbench.simulation.lanes.LaneAdjoint.chunk`: K discrete adjoint sweeps at once;
+4. the simulation's adjoints go back through what the call receives (``CutGraph.inputs``: a draw
+   column's plant deviations placed into ``p``, its disturbances cut out of a longer ``w``) by
+   the reverse of that small graph, and add to the direct terms.
+
+Every number comes from generated code of CasADi Functions (the step's ``reverse(1)``, the cut
+graph's ``reverse(1)``, the input graph's ``reverse(1)``); numpy only scatters and adds.
+
+Only steps ``(x, t, p, w)``: the lane adjoint has no per-step input ``V`` (sample clock, sensor
+noise), so a model with ``nv > 0`` gets None and its callers keep the threaded map of the scalar
+gradient.  Agreement with the scalar adjoint: see ``LANE_GRADIENT_RTOL`` and the README
+(Performance, "Tangent and adjoint in lanes").
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from workbench.simulation.lanes import (
+    STATE,
+    TIME,
+    CompiledGraph,
+    CutGraph,
+    LaneAdjoint,
+    LaneBatch,
+    LaneConfig,
+    compile_graph,
+    cut_graph,
+    lane_adjoint,
+    lane_batch,
+    lane_major,
+)
+from workbench.simulation.rk4 import Simulation, step_function
+
+# Lane gradients agree with the scalar adjoint (ca.gradient through the native loop) to this on the
+# test horizons (<= 1 s), as :func:`relative_difference`: measured 9e-16 (paper, smoothed loop,
+# 8 and 11 robust draws, 0.5 s) and 2e-14 (draw columns with plant deviations).
+LANE_GRADIENT_RTOL = 1e-12
+# The scale floor of relative_difference: an entry a thousand times below the largest one (a
+# near-zero component) is judged against 1e-3 of the largest, not against itself.
+LANE_GRADIENT_FLOOR = 1e-3
+# Over the full 30 s (libmvec), the lane-scalar difference is at most this multiple of the scalar
+# gradient's own change under a one-ulp change of theta (its round-off conditioning): measured at
+# most 1.2 (ratios 0.5-1.2 at 3 points of the paper box x 2 smoothing widths, differences 4e-12 to
+# 1.4e-2, the latter where |gradient| ~ 2e7); so lanes are as exact as the scalar adjoint is
+# reproducible, and libmvec is kept (README, Performance, "Tangent and adjoint in lanes").
+ROUNDOFF_RATIO = 2.0
+
+
+def relative_difference(got: np.ndarray, want: np.ndarray) -> float:
+    """``max |got - want| / max(|want|, LANE_GRADIENT_FLOOR * max |want|)``: the agreement measure of
+    lane gradients with the scalar ones (per row when 2-d: each run's gradient on its own scale).
+
+    >>> relative_difference(np.array([1.0, 1e-9]), np.array([1.0, 0.0]))
+    1e-06
+    """
+    got, want = np.atleast_2d(got), np.atleast_2d(want)
+    floor = LANE_GRADIENT_FLOOR * np.max(np.abs(want), axis=1, keepdims=True)
+    scale = np.maximum(np.abs(want), np.maximum(floor, 1e-300))
+    return float(np.max(np.abs(got - want) / scale))
+
+
+@dataclass(frozen=True)
+class LaneGradient:
+    """``(values, d value/d p, d value/d w)`` of a scalar graph ``build(x0, p, w)`` over one run's
+    simulation, for every column of ``P`` and ``W``: lane forward, reverse of the cut graph, lane
+    adjoint, chain through the call's inputs (module docstring).
+
+    >>> # values, grad_p, grad_w = lane_gradient(exp.simulation, cost_of)(exp.x0, P, W, threads=2)
+    """
+
+    cut: CutGraph
+    batch: LaneBatch
+    adjoint: LaneAdjoint
+    reverse: CompiledGraph  # (Xs, Ys, x0, p, w) -> (value, adj_Xs, adj_Ys, adj_x0, adj_p, adj_w), dense
+    chain: ca.Function  # (x0, p, w, adj of the call's x0, T, p, w) -> (adj_x0, adj_p, adj_w)
+    nx: int
+    ny: int
+    # runs -> serial maps of cut.inputs and chain (making a map costs milliseconds)
+    _maps: dict[tuple[str, int], ca.Function] = field(default_factory=dict, repr=False, compare=False)
+
+    def _map(self, f: ca.Function, runs: int) -> ca.Function:
+        key = (f.name(), runs)
+        if key not in self._maps:
+            self._maps[key] = f.map(runs)
+        return self._maps[key]
+
+    def __call__(self, x0: np.ndarray, P: np.ndarray, W: np.ndarray, threads: int = 1
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Runs ``j``: the graph at ``(x0, P[:, j], W[:, j])`` (single columns broadcast).  Returns the
+        values (runs,) and the gradients (runs, np) and (runs, nw) of the graph's ``p`` and ``w``."""
+        P, W = (np.asarray(a, dtype=float) for a in (P, W))
+        P, W = (a[:, None] if a.ndim == 1 else a for a in (P, W))
+        x0 = np.asarray(x0, dtype=float).reshape(-1, 1)
+        runs = max(P.shape[1], W.shape[1])
+        P, W = (np.broadcast_to(a, (a.shape[0], runs)) for a in (P, W))
+        # what the simulation receives: (x0, T, p, w) of each run, from the graph's own inputs
+        sim_x0, _, sim_p, sim_w = (np.asarray(a) for a in self._map(self.cut.inputs, runs)(x0, P, W))
+        K = self.adjoint.lanes
+        padded = -(-runs // K) * K
+        take = np.minimum(np.arange(padded), runs - 1)
+        graph_in = [lane_major(a, runs, take) for a in (x0, P, W)]
+        grid = self.batch.grid
+        points = grid.size
+        f = self.reverse.function
+        value = np.empty((padded, 1))
+        direct = [np.empty((padded, f.nnz_out(i))) for i in (3, 4, 5)]  # adj_x0, adj_p, adj_w of the graph
+        through = [np.empty((padded, n)) for n in (self.nx, sim_p.shape[0], sim_w.shape[0])]  # of the call's
+        local = threading.local()
+        nxs, nys = len(self.cut.x_rows), len(self.cut.y_rows)
+        x_rows, y_rows = list(self.cut.x_rows), list(self.cut.y_rows)
+
+        def sweep(rows: slice, S: np.ndarray, inputs: list[np.ndarray]) -> None:
+            if not hasattr(local, "adj_X"):  # this thread's seeds: the unused rows stay zero
+                local.adj_X = np.zeros((K, points, self.nx))
+                local.adj_Y = np.zeros((K, points, self.ny))
+                local.seeds = [np.empty((points, nxs)), np.empty((points, nys))]
+            for j, r in enumerate(range(rows.start, rows.stop)):
+                args = [np.ascontiguousarray(S[j, :nxs].T), np.ascontiguousarray(S[j, nxs:].T),
+                        *(a[r] for a in graph_in)]
+                self.reverse(args, [value[r], *local.seeds, *(d[r] for d in direct)])
+                local.adj_X[j][:, x_rows] = local.seeds[0]
+                local.adj_Y[j][:, y_rows] = local.seeds[1]
+            a_x0, a_p, a_w = self.adjoint.chunk(inputs[0], grid, inputs[1], inputs[2], local.adj_X, local.adj_Y)
+            for out, a in zip(through, (a_x0, a_p, a_w)):
+                out[rows] = a
+
+        self.batch(sim_x0, sim_p, sim_w, threads, after=sweep)
+        zero_T = np.zeros((1, points))
+        chained = self._map(self.chain, runs)(x0, P, W, through[0][:runs].T, zero_T, through[1][:runs].T,
+                                              through[2][:runs].T)
+        grad_p = direct[1][:runs] + np.asarray(chained[1]).T
+        grad_w = direct[2][:runs] + np.asarray(chained[2]).T
+        return value[:runs, 0].copy(), grad_p, grad_w
+
+
+def lane_gradient(simulation: Simulation, build: Callable[[ca.MX, ca.MX, ca.MX], ca.MX],
+                  w_size: int | None = None, lanes: LaneConfig | None = None) -> LaneGradient | None:
+    """:class:`LaneGradient` of the scalar ``build(x0, p, w)`` (MX, calling the simulation once); None
+    without a lane kernel or lane adjoint, for a step with per-step inputs (``nv > 0``: the lane
+    adjoint takes ``(x, t, p, w)`` only), or a graph that calls the simulation other than once: the
+    caller keeps its threaded map of the scalar gradient.  ``w_size``: as for
+    :func:`~workbench.simulation.lanes.lane_reduction`.  ``lanes``: the lane configuration of the
+    adjoint (default from the environment, ``WORKBENCH_VECTOR_MATH`` included).
+
+    >>> # lane_gradient(exp.simulation, lambda x0, p, w: cost.symbolic(x0, p, w)[0], cost.draws.shape[0])
+    """
+    step = step_function(simulation.model, simulation.horizon.dt)
+    if simulation.kernel is None or step.name_in() != [STATE, TIME, "p", "w"]:
+        return None
+    cut = cut_graph(simulation, lambda x0, p, w: (build(x0, p, w),), w_size, name="rows_value")
+    if cut is None or cut.function.nnz_out(0) != 1:
+        return None
+    batch = lane_batch(simulation, cut.selection)
+    adjoint = lane_adjoint(step, simulation.horizon.steps, lanes=lanes)
+    if batch is None or adjoint is None or batch.kernel.lanes != adjoint.lanes:
+        return None
+    f = cut.function
+    sym = [ca.MX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
+    value = f(*sym)
+    adj = f.reverse(1)(*sym, value, 1.0)
+    reverse = ca.Function("rows_gradient", sym, [value, *(ca.densify(a) for a in adj)])
+    library = compile_graph(reverse)
+    if library is None:
+        return None
+    ins = cut.inputs
+    gsym = [ca.MX.sym(ins.name_in(i), ins.sparsity_in(i)) for i in range(ins.n_in())]
+    outs = ins(*gsym)
+    seeds = [ca.MX.sym(f"adj_{i}", o.sparsity()) for i, o in enumerate(outs)]
+    chain = ca.Function("chain", [*gsym, *seeds], [ca.densify(a) for a in ins.reverse(1)(*gsym, *outs, *seeds)])
+    return LaneGradient(cut, batch, adjoint, CompiledGraph(library, reverse), chain, step.nnz_out(0), step.nnz_out(1))
+
