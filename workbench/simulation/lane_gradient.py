@@ -59,7 +59,7 @@ LANE_GRADIENT_RTOL = 1e-12
 LANE_GRADIENT_FLOOR = 1e-3
 # Over the full 30 s (libmvec), the lane-scalar difference is at most this multiple of the scalar
 # gradient's own change under a one-ulp change of theta (its round-off conditioning): measured at
-# most 1.2 (ratios 0.5-1.2 at 3 points of the paper box x 2 smoothing widths, differences 4e-12 to
+# most 1.2 (ratios 0.2-1.2 at 3 points of the paper box x 2 smoothing widths, differences 4e-12 to
 # 1.4e-2, the latter where |gradient| ~ 2e7); so lanes are as exact as the scalar adjoint is
 # reproducible, and libmvec is kept (README, Performance, "Tangent and adjoint in lanes").
 ROUNDOFF_RATIO = 2.0
