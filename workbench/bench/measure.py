@@ -455,8 +455,12 @@ def tuning_throughput(exp: Experiment, trials: int | None, repeats: int, seed: i
         P[sl, :] *= np.exp(rng.uniform(-0.1, 0.1, size=(sl.stop - sl.start, trials)))
     out: dict = {"trials": trials, "constraints": len(spec.constraints)}
     for workers in (1, 2):
-        seconds, _ = timed(partial(cost.evaluate, P, threads=workers), repeats, warmup=workers == 1)
+        cpu0 = time.process_time()
+        seconds, samples = timed(partial(cost.evaluate, P, threads=workers), repeats, warmup=workers == 1)
+        cpu = (time.process_time() - cpu0) / (len(samples) + (workers == 1))  # per batch, warm-up included
         out[f"workers{workers}_trials_per_s"] = trials / seconds
+        # CPU time (all threads) per trial: what a busy host changes least; 2 / this = trials/s on 2 free cores
+        out[f"workers{workers}_cpu_ms_per_trial"] = cpu / trials * 1e3
     out["kernel"] = cost.kernel
     return out
 

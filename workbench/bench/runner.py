@@ -165,7 +165,8 @@ def format_table(res: dict) -> str:
         t = res["tuning"]
         rows.append((f"tuning, CostModel.evaluate, batches of {t['trials']}",
                      f"{t['workers1_trials_per_s']:.2f} / {t['workers2_trials_per_s']:.2f}",
-                     f"trials/s with 1 / 2 workers ({t.get('kernel', 'scalar')} kernel"
+                     f"trials/s with 1 / 2 workers; CPU {t.get('workers2_cpu_ms_per_trial', float('nan')):.1f} ms "
+                     f"a trial on 2 ({t.get('kernel', 'scalar')} kernel"
                      + (f", {t['constraints']} constrained requirements in the graph" if t.get("constraints") else "")
                      + ")"))
     if "tuning_search" in res and "skipped" not in res["tuning_search"]:

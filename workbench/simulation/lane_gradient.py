@@ -90,7 +90,7 @@ class LaneGradient:
     cut: CutGraph
     batch: LaneBatch
     adjoint: LaneAdjoint
-    reverse: CompiledGraph  # (Xs, Ys, x0, p, w) -> (value, adj_Xs, adj_Ys, adj_x0, adj_p, adj_w), dense
+    reverse: CompiledGraph  # (rows..., x0, p, w) -> (value, adj of each row..., adj_x0, adj_p, adj_w), dense
     chain: ca.Function  # (x0, p, w, adj of the call's x0, T, p, w) -> (adj_x0, adj_p, adj_w)
     nx: int
     ny: int
@@ -122,24 +122,23 @@ class LaneGradient:
         points = grid.size
         f = self.reverse.function
         value = np.empty((padded, 1))
-        direct = [np.empty((padded, f.nnz_out(i))) for i in (3, 4, 5)]  # adj_x0, adj_p, adj_w of the graph
+        n_rows = len(self.cut.x_rows) + len(self.cut.y_rows)
+        direct = [np.empty((padded, f.nnz_out(1 + n_rows + i))) for i in range(3)]  # adj_x0, adj_p, adj_w of the graph
         through = [np.empty((padded, n)) for n in (self.nx, sim_p.shape[0], sim_w.shape[0])]  # of the call's
         local = threading.local()
-        nxs, nys = len(self.cut.x_rows), len(self.cut.y_rows)
-        x_rows, y_rows = list(self.cut.x_rows), list(self.cut.y_rows)
+        # where each row's seed goes: (adj_X or adj_Y, the row's index there)
+        targets = [(0, i) for i in self.cut.x_rows] + [(1, i) for i in self.cut.y_rows]
 
         def sweep(rows: slice, S: np.ndarray, inputs: list[np.ndarray]) -> None:
-            if not hasattr(local, "adj_X"):  # this thread's seeds: the unused rows stay zero
-                local.adj_X = np.zeros((K, points, self.nx))
-                local.adj_Y = np.zeros((K, points, self.ny))
-                local.seeds = [np.empty((points, nxs)), np.empty((points, nys))]
+            if not hasattr(local, "adj"):  # this thread's seeds: the unused rows stay zero
+                local.adj = (np.zeros((K, points, self.nx)), np.zeros((K, points, self.ny)))
+                local.seeds = [np.empty(points) for _ in range(n_rows)]
             for j, r in enumerate(range(rows.start, rows.stop)):
-                args = [np.ascontiguousarray(S[j, :nxs].T), np.ascontiguousarray(S[j, nxs:].T),
-                        *(a[r] for a in graph_in)]
+                args = [*(S[j, i] for i in range(n_rows)), *(a[r] for a in graph_in)]
                 self.reverse(args, [value[r], *local.seeds, *(d[r] for d in direct)])
-                local.adj_X[j][:, x_rows] = local.seeds[0]
-                local.adj_Y[j][:, y_rows] = local.seeds[1]
-            a_x0, a_p, a_w = self.adjoint.chunk(inputs[0], grid, inputs[1], inputs[2], local.adj_X, local.adj_Y)
+                for (which, i), seed in zip(targets, local.seeds):
+                    local.adj[which][j][:, i] = seed
+            a_x0, a_p, a_w = self.adjoint.chunk(inputs[0], grid, inputs[1], inputs[2], *local.adj)
             for out, a in zip(through, (a_x0, a_p, a_w)):
                 out[rows] = a
 

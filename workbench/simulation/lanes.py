@@ -652,14 +652,12 @@ class LaneReduction:
         # the graph's own inputs, lane-major like the kernel's (the same padding)
         graph_in = [lane_major(a, runs, take) for a in (x0, P, W)]
         results = [np.empty((padded, max(1, f.nnz_out(i)))) for i in range(f.n_out())]
-        nx = len(self.x_rows)
+        n_rows = len(self.x_rows) + len(self.y_rows)
         graph = CompiledGraph(self.library, f)
 
         def reduce(rows: slice, S: np.ndarray, _: list[np.ndarray]) -> None:
-            for j, r in enumerate(range(rows.start, rows.stop)):
-                # the used rows of X and Y, column-major (time-major numpy arrays)
-                graph([np.ascontiguousarray(S[j, :nx].T), np.ascontiguousarray(S[j, nx:].T),
-                       *(a[r] for a in graph_in)], [o[r] for o in results])
+            for j, r in enumerate(range(rows.start, rows.stop)):  # the run's rows, in place
+                graph([*(S[j, i] for i in range(n_rows)), *(a[r] for a in graph_in)], [o[r] for o in results])
 
         Ps, Ws = (P, W) if simulated is None else simulated
         self.batch(x0, Ps, Ws, threads, after=reduce, V=V)
@@ -691,7 +689,8 @@ def lane_reduction(simulation: Simulation, build: Callable[[ca.MX, ca.MX, ca.MX]
 class CutGraph:
     """A graph over one run's simulation cut at the native loop's call.
 
-    ``function(Xs, Ys, x0, p, w)``: the graph on the rows ``x_rows`` of X and ``y_rows`` of Y it reads
+    ``function(x_i..., y_j..., x0, p, w)``: the graph on the rows ``x_rows`` of X and ``y_rows`` of Y it reads
+    (one 1 x N+1 input per row, in that order)
     (``casadi.which_depends``; the other rows structural zeros).  ``inputs(x0, p, w)``: what the call
     receives, ``(x0, T, p, w[, V])`` of the simulation as expressions of the graph's inputs (a draw
     column's plant deviations placed into ``p``, ...), for the chain rule of a gradient."""
@@ -731,11 +730,15 @@ def cut_graph(simulation: Simulation, build: Callable[[ca.MX, ca.MX, ca.MX], tup
     used = [sorted({int(k) % V.size1() for k in np.flatnonzero(ca.which_depends(flat, V, 1, False))}) for V in (X, Y)]
     # Second cut: X and Y as their used rows only, the others structural zeros, so that the
     # generated graph copies the 10 rows the paper study's cost reads, not all 93 (measured: half the time).
-    Xs, Ys = ca.MX.sym("Xs", len(used[0]), X.size2()), ca.MX.sym("Ys", len(used[1]), Y.size2())
-    subs = [ca.vertcat(*[S[rows.index(i), :] if i in rows else ca.MX(1, V.size2()) for i in range(V.size1())])
-            for S, V, rows in ((Xs, X, used[0]), (Ys, Y, used[1]))]
-    f = ca.Function(name, [Xs, Ys, x0, p, w], ca.graph_substitute(outputs, [calls[i] for i in found],
-                                                                   [subs[i] for i in found]))
+    # One input per row (1 x N+1): each is a row of the lane kernel's (rows, N+1) block of the run, read
+    # in place (measured on the paper study's constrained cost: 5.7 ms a run against 7.2 ms for two
+    # row-interleaved matrices, plus their transposed copies).
+    row_syms = [[ca.MX.sym(f"{kind}{i}", 1, V.size2()) for i in rows] for kind, V, rows in (("x", X, used[0]),
+                                                                                              ("y", Y, used[1]))]
+    subs = [ca.vertcat(*[syms[rows.index(i)] if i in rows else ca.MX(1, V.size2()) for i in range(V.size1())])
+            for syms, V, rows in ((row_syms[0], X, used[0]), (row_syms[1], Y, used[1]))]
+    f = ca.Function(name, [*row_syms[0], *row_syms[1], x0, p, w],
+                    ca.graph_substitute(outputs, [calls[i] for i in found], [subs[i] for i in found]))
     call = calls[found[0]].dep(0)
     inputs = ca.Function("sim_inputs", [x0, p, w], [call.dep(i) for i in range(call.n_dep())])
     return CutGraph(f, tuple(used[0]), tuple(used[1]), inputs)
