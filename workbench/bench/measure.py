@@ -3,22 +3,18 @@
 Times are wall-clock medians of ``repeats`` runs (after one untimed warm-up
 where the first call differs: allocations, thread pools).  Nothing here asserts
 on a time; the tests only check structure and finiteness.
+
+The shared helpers are in :mod:`workbench.bench.measure_common`, the tuning rows in
+:mod:`workbench.bench.measure_tuning` and the subprocess rows in :mod:`workbench.bench.measure_process`;
+every measurement is importable from here.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
-import platform
-import shutil
 import statistics
-import subprocess
-import sys
-import tempfile
 import time
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
 from functools import partial
 from pathlib import Path
 
@@ -29,98 +25,37 @@ from workbench.analysis.gradients import MetricGradients, cost_weights
 from workbench.analysis.metrics import TrackingMetrics, metrics_from_errors, tracking_errors
 from workbench.analysis.montecarlo import MonteCarloResult, run_montecarlo
 from workbench.bench import numpy_reference as ref
+from workbench.bench.measure_common import (
+    CALIBRATION_ROUNDS,
+    CALIBRATION_VALUES,
+    calibration,
+    environment,
+    jit_description,
+    machine,
+    shortened,
+    timed,
+)
+from workbench.bench.measure_process import (
+    CALLGRIND_DURATION_S,
+    cli_cold_warm,
+    horizon,
+    instruction_counts,
+    montecarlo_memory,
+)
+from workbench.bench.measure_process import _callgrind_split as _callgrind_split
+from workbench.bench.measure_tuning import TUNED, tuning_experiment, tuning_overhead, tuning_search, tuning_throughput
 from workbench.model.plant import PLANT_SPECS
 from workbench.simulation import compile as jit
-from workbench.simulation import rk4
 from workbench.study.build import Experiment, build_experiment
-from workbench.study.overrides import with_duration
 from workbench.study.schema import Study, load_study
 
-
-def machine() -> dict:
-    return {"platform": platform.platform(), "processor": platform.machine(), "cpu_count": os.cpu_count(),
-            "python": sys.version.split()[0]}
-
-
-# The calibration workload: libm's pow over this many values, this many times (~0.1 s on one
-# core: long enough that starting threads does not count; pow/exp/log dominate our step).
-CALIBRATION_VALUES = 1_000_000
-CALIBRATION_ROUNDS = 25
-
-
-def calibration(repeats: int) -> dict:
-    """How fast this machine is right now, and what a second core adds.
-
-    A fixed CPU-bound workload (numpy ``power`` over CALIBRATION_VALUES values, no
-    allocation) timed alone, then on every core at once (threads: numpy releases the
-    GIL in its loops), the fastest of several samples each.  ``scaling`` is the ceiling
-    of every threaded speed-up below; on machines whose cores share a physical core (or
-    a busy host) it is well under the core count.  Rerunning the bench when ``single_s`` differs tells noise from change."""
-    import threading
-
-    cores = os.cpu_count() or 1
-    x = np.linspace(0.01, 10.0, CALIBRATION_VALUES)
-    outs = [np.empty_like(x) for _ in range(cores)]
-
-    def work(k: int = 0) -> None:
-        for _ in range(CALIBRATION_ROUNDS):
-            np.power(x, 0.6, out=outs[k])
-
-    def parallel() -> None:
-        threads = [threading.Thread(target=work, args=(k,)) for k in range(cores)]
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join()
-
-    # minima of at least 5 samples: the machine's capability, not its momentary load
-    single = min(timed(work, max(5, repeats))[1])
-    together = min(timed(parallel, max(5, repeats))[1])
-    return {"workload": f"numpy.power over {CALIBRATION_VALUES} values x {CALIBRATION_ROUNDS}", "single_s": single,
-            "all_cores_s": together, "cores": cores, "scaling": cores * single / together}
-
-
-def timed(fn: Callable[[], object], repeats: int, warmup: bool = True) -> tuple[float, list[float]]:
-    """Median wall time of ``repeats`` calls of ``fn`` (and every sample)."""
-    if warmup:
-        fn()
-    samples = []
-    for _ in range(max(1, repeats)):
-        t0 = time.perf_counter()
-        fn()
-        samples.append(time.perf_counter() - t0)
-    return statistics.median(samples), samples
-
-
-def shortened(study: Study, duration: float) -> Study:
-    return with_duration(study, duration)
-
-
-@contextmanager
-def environment(**values: str | None) -> Iterator[None]:
-    """Temporarily set (or, with None, remove) environment variables."""
-    old = {k: os.environ.get(k) for k in values}
-    try:
-        for k, v in values.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-        yield
-    finally:
-        for k, v in old.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-
-
-def jit_description() -> dict:
-    cfg = jit.JitConfig.from_env()
-    return {"enabled": cfg.enabled, "active": jit.jit_active(cfg), "compiler": cfg.compiler,
-            "compiler_version": jit.compiler_identity(cfg.compiler).splitlines()[-1] if cfg.compiler else None,
-            "flags": list(cfg.flags), "cache_dir": str(cfg.cache_dir),
-            "backend": "native" if jit.jit_active(cfg) else "vm", "vm_block_steps": rk4.BLOCK_STEPS}
+__all__ = [
+    "CALIBRATION_ROUNDS", "CALIBRATION_VALUES", "CALLGRIND_DURATION_S", "FLIGHT_STUDY", "TUNED", "calibration",
+    "cli_cold_warm", "conditions_summary", "discretisation", "environment", "flight_conditions", "gain_slots",
+    "gradient", "horizon", "instruction_counts", "jit_description", "lanes", "machine", "montecarlo",
+    "montecarlo_memory", "numpy_inputs", "numpy_rk4", "scipy_rk45", "shortened", "signal_function", "simulation",
+    "tabulated_signals", "timed", "tuning_experiment", "tuning_overhead", "tuning_search", "tuning_throughput",
+]
 
 
 # ---------------------------------------------------------------------------
@@ -324,7 +259,7 @@ def gradient(exp: Experiment, repeats: int) -> dict:
 
 
 # ---------------------------------------------------------------------------
-# Monte Carlo batch and tuning throughput
+# Monte Carlo batch and SIMD lanes
 # ---------------------------------------------------------------------------
 
 
@@ -370,232 +305,6 @@ def lanes(study: Study, runs: int, repeats: int) -> dict:
     out[f"speedup_threads{cores}"] = out[f"lanes_threads{cores}_runs_per_s"] / out[f"scalar_threads{cores}_runs_per_s"]
     return out
 
-
-# callgrind on this many steps (instruction counts per step do not depend on the horizon)
-CALLGRIND_DURATION_S = 0.05
-_CALLGRIND_SCRIPT = """
-import dataclasses, sys
-from workbench.study.schema import load_study, SimulationSpec
-from workbench.study.build import build_experiment
-st = load_study(sys.argv[1])
-st = dataclasses.replace(st, simulation=SimulationSpec(float(sys.argv[2]), st.simulation.dt))
-exp = build_experiment(st)
-exp.simulation.run(exp.x0, exp.p, exp.w)
-"""
-
-
-def instruction_counts(study_path: Path, duration: float = CALLGRIND_DURATION_S) -> dict:
-    """Instructions per step of the scalar loop (callgrind on the native ``sim``: exact, and
-    independent of the host's load) and the share of them in libm.  The lane kernel is not
-    counted: valgrind 3.19 does not decode AVX-512."""
-    if shutil.which("valgrind") is None:
-        return {"skipped": "valgrind is not installed"}
-    with tempfile.TemporaryDirectory(prefix="workbench-callgrind-") as folder:
-        script, out = Path(folder) / "run.py", Path(folder) / "callgrind.out"
-        script.write_text(_CALLGRIND_SCRIPT)
-        cmd = ["valgrind", "--tool=callgrind", "--collect-atstart=no", "--toggle-collect=sim",
-               f"--callgrind-out-file={out}", sys.executable, str(script), str(study_path), str(duration)]
-        done = subprocess.run(cmd, check=False, capture_output=True, text=True, env=_package_env())
-        if done.returncode != 0:
-            return {"skipped": f"callgrind failed: {done.stderr.strip()[-200:]}"}
-        ann = subprocess.run(["callgrind_annotate", str(out)], check=False, capture_output=True, text=True).stdout
-    counts = _callgrind_split(ann)
-    steps = round(duration / load_study(study_path).simulation.dt) + 1  # points of the grid: calls of the step
-    return {"steps": steps, "sim_per_step": counts["total"] / steps,
-            "sim_libm_share": counts["libm"] / counts["total"] if counts["total"] else 0.0}
-
-
-def _package_env() -> dict:
-    """The environment with this checkout of ``workbench`` importable from any directory."""
-    root = str(Path(__file__).resolve().parents[2])
-    return dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, (root, os.environ.get("PYTHONPATH")))))
-
-
-def _callgrind_split(annotation: str) -> dict[str, float]:
-    """Total instructions and those in libm/libmvec, from ``callgrind_annotate``'s per-function table."""
-    total = libm = 0.0
-    for line in annotation.splitlines():
-        parts = line.split()
-        if not parts or not parts[0].replace(",", "").isdigit():
-            continue
-        value = float(parts[0].replace(",", ""))
-        if "PROGRAM TOTALS" in line:
-            total = value
-        elif "libm.so" in line or "libmvec.so" in line or "libm-" in line:
-            libm += value
-    return {"total": total, "libm": libm}
-
-
-TUNED = ("lambda1", "lambda2", "l1", "eps", "lambda3", "lambda4", "l2", "eps2")
-
-
-def tuning_experiment(exp: Experiment) -> Experiment:
-    """The experiment ``workbench tune`` evaluates: ``exp``'s study with its ``[tuning.<section>]``
-    flight conditions (``exp`` itself when there are none)."""
-    study = exp.study.for_tuning()
-    return exp if study is exp.study else build_experiment(study)
-
-
-def tuning_throughput(exp: Experiment, trials: int | None, repeats: int, seed: int = 0) -> dict:
-    """Trials per second of ``CostModel.evaluate`` on random gain columns (+-10 % on the tuned gains),
-    in batches of ``trials`` (default: the study's ``[tuning] batch``, as ``workbench tune`` asks them)."""
-    from workbench.tuning.objective import CostModel
-
-    if exp.study.tuning is None:
-        return {"skipped": "the study has no [tuning] section"}
-    exp = tuning_experiment(exp)
-    spec = exp.study.tuning
-    assert spec is not None  # Study.for_tuning keeps [tuning]
-    trials = spec.batch if trials is None else trials
-    cost = CostModel(exp, spec, exp.w[:, None])
-    rng = np.random.default_rng(seed)
-    P = np.repeat(exp.p[:, None], trials, axis=1)
-    for name in TUNED:
-        sl = exp.model.layout.slice(name)
-        P[sl, :] *= np.exp(rng.uniform(-0.1, 0.1, size=(sl.stop - sl.start, trials)))
-    out: dict = {"trials": trials, "constraints": len(spec.constraints)}
-    for workers in (1, 2):
-        cpu0 = time.process_time()
-        seconds, samples = timed(partial(cost.evaluate, P, threads=workers), repeats, warmup=workers == 1)
-        cpu = (time.process_time() - cpu0) / (len(samples) + (workers == 1))  # per batch, warm-up included
-        out[f"workers{workers}_trials_per_s"] = trials / seconds
-        # CPU time (all threads) per trial: what a busy host changes least; 2 / this = trials/s on 2 free cores
-        out[f"workers{workers}_cpu_ms_per_trial"] = cpu / trials * 1e3
-    out["kernel"] = cost.kernel
-    return out
-
-
-def tuning_search(exp: Experiment, trials: int) -> dict:
-    """The real search loop of ``workbench tune`` (optuna's sampler, ask/tell, a SQLite file, the
-    batched cost) for ``trials`` trials on 1 and on all workers; once each (the sampler's cost per
-    trial grows with the trials already told, so the count matters more than a median).  Also the
-    CPU time of the loop's own thread per trial: the sampler and the storage, without the cost,
-    which runs in another thread (a number a busy host changes less than the wall time)."""
-    import optuna
-
-    from workbench.tuning.objective import CostModel
-    from workbench.tuning.optimize import global_search, make_sampler
-    from workbench.tuning.space import SearchSpace
-    from workbench.tuning.storage import open_storage
-
-    spec = exp.study.tuning
-    if spec is None:
-        return {"skipped": "the study has no [tuning] section"}
-    spec = dataclasses.replace(spec, trials=trials)
-    exp = tuning_experiment(exp)
-    space = SearchSpace.build(spec.gains, exp.model.layout, exp.p,
-                              tuple(g.name for g in exp.model.controller.gain_specs))
-    cost = CostModel(exp, spec, exp.w[:, None])
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
-    out: dict = {"trials": trials, "storage": "sqlite", "sampler": spec.sampler,
-                 "workers": sorted({1, os.cpu_count() or 1})}
-    for workers in out["workers"]:
-        with tempfile.TemporaryDirectory(prefix="workbench-bench-tune-") as folder:
-            handle = open_storage(f"sqlite:///{folder}/optuna.db")
-            try:
-                study = optuna.create_study(storage=handle.storage, study_name="bench", sampler=make_sampler(spec))
-                t0, cpu0 = time.perf_counter(), time.thread_time()
-                global_search(study, cost, space, spec, workers, shared=False)  # SQLite: this process alone
-                seconds, cpu = time.perf_counter() - t0, time.thread_time() - cpu0
-            finally:
-                handle.close()
-        out[f"workers{workers}_s"] = seconds
-        out[f"workers{workers}_trials_per_s"] = trials / seconds
-        out[f"workers{workers}_loop_cpu_ms"] = cpu / trials * 1e3  # this thread: sampler + storage, not the cost
-    return out
-
-
-def tuning_overhead(exp: Experiment, trials: int) -> dict:
-    """Milliseconds per trial the search loop costs besides the simulation, on 1 and on all workers:
-    ``workbench tune``'s loop with a cost that does not simulate
-    (:class:`workbench.bench.optuna_reference.SurrogateCost`) on an in-memory study (the sampler
-    and the loop: what bounds it) and on a SQLite file (+ the storage), and the storage-backed
-    optuna ask/tell loop (:func:`workbench.bench.optuna_reference.storage_ask_tell`, the loop up
-    to issue 15) on a SQLite file.  Same sampler and seed; once each, like ``tuning_search``."""
-    import optuna
-
-    from workbench.bench.optuna_reference import SurrogateCost, storage_ask_tell
-    from workbench.tuning.optimize import global_search, make_sampler
-    from workbench.tuning.space import SearchSpace
-    from workbench.tuning.storage import open_storage
-
-    spec = exp.study.tuning
-    if spec is None:
-        return {"skipped": "the study has no [tuning] section"}
-    spec = dataclasses.replace(spec, trials=trials)
-    space = SearchSpace.build(spec.gains, exp.model.layout, exp.p,
-                              tuple(g.name for g in exp.model.controller.gain_specs))
-    cost = SurrogateCost(exp.p, spec)
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
-    loops = {"memory": lambda study, w: global_search(study, cost, space, spec, w, shared=False),
-             "sqlite": lambda study, w: global_search(study, cost, space, spec, w, shared=False),
-             "storage_ask_tell": lambda study, w: storage_ask_tell(study, cost, space, spec, w)}
-    out: dict = {"trials": trials, "sampler": spec.sampler, "workers": sorted({1, os.cpu_count() or 1})}
-    for workers in out["workers"]:
-        for label, loop in loops.items():
-            with tempfile.TemporaryDirectory(prefix="workbench-bench-loop-") as folder:
-                handle = open_storage(f"sqlite:///{folder}/optuna.db") if label != "memory" else None
-                try:
-                    study = optuna.create_study(storage=handle.storage if handle else None, study_name="bench",
-                                                sampler=make_sampler(spec))
-                    t0 = time.perf_counter()
-                    loop(study, workers)
-                    out[f"workers{workers}_{label}_ms"] = (time.perf_counter() - t0) / trials * 1e3
-                finally:
-                    if handle is not None:
-                        handle.close()
-    return out
-
-
-# ---------------------------------------------------------------------------
-# Subprocesses: the CLI cold and warm, memory and time against the horizon
-# ---------------------------------------------------------------------------
-
-
-def _cli_env(cache: str, jit_on: bool) -> dict:
-    env = dict(os.environ, WORKBENCH_CACHE=cache, WORKBENCH_JIT="1" if jit_on else "0")
-    return env
-
-
-def _run_cli(study_path: Path, env: dict) -> float:
-    t0 = time.perf_counter()
-    done = subprocess.run([sys.executable, "-m", "workbench", "simulate", str(study_path)],
-                          check=False, capture_output=True, text=True, env=env)
-    seconds = time.perf_counter() - t0
-    if done.returncode not in (0, 3):  # 3: diverged, the results are still written
-        raise RuntimeError(f"workbench simulate exited with {done.returncode}: {done.stderr.strip()[-300:]}")
-    return seconds
-
-
-def cli_cold_warm(study_path: Path, repeats: int) -> dict:
-    cold, warm, vm = [], [], []
-    for _ in range(max(1, repeats)):
-        with tempfile.TemporaryDirectory(prefix="workbench-bench-cache-") as cache:
-            cold.append(_run_cli(study_path, _cli_env(cache, True)))  # empty cache: compiles
-            warm.append(_run_cli(study_path, _cli_env(cache, True)))  # filled cache: loads
-            vm.append(_run_cli(study_path, _cli_env(cache, False)))
-    return {"cold_s": statistics.median(cold), "warm_s": statistics.median(warm), "vm_s": statistics.median(vm),
-            "command": f"python -m workbench simulate {study_path}"}
-
-
-def montecarlo_memory(study_path: Path, duration: float, runs: int) -> dict:
-    """Peak RSS of a Monte Carlo of ``runs`` runs in a fresh process (a subprocess of a subprocess)."""
-    cmd = [sys.executable, "-m", "workbench.bench.worker", str(study_path), "--duration", str(duration),
-           "--montecarlo", str(runs)]
-    done = subprocess.run(cmd, check=False, capture_output=True, text=True)
-    if done.returncode != 0:
-        raise RuntimeError(f"bench worker (Monte Carlo, {runs} runs) failed: {done.stderr.strip()[-300:]}")
-    return json.loads(done.stdout.strip().splitlines()[-1])
-
-
-def horizon(study_path: Path, duration: float, repeats: int) -> dict:
-    """Time and peak RSS of build, forward and gradient on one horizon (a subprocess of a subprocess)."""
-    cmd = [sys.executable, "-m", "workbench.bench.worker", str(study_path), "--duration", str(duration),
-           "--repeats", str(repeats)]
-    done = subprocess.run(cmd, check=False, capture_output=True, text=True)
-    if done.returncode != 0:
-        raise RuntimeError(f"bench worker (T = {duration:g} s) failed: {done.stderr.strip()[-300:]}")
-    return json.loads(done.stdout.strip().splitlines()[-1])
 
 
 def discretisation(study: Study) -> dict:
