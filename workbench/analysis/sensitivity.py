@@ -59,7 +59,8 @@ of the unmodified model at relative steps of 0.5 % to 2 %.  Two estimates are co
 compiled simulation (no finite differences), one adjoint sweep each, side by side in threads: the
 exact derivative E of the unmodified loop and the derivative S of the smoothed loop
 (control/primitives.py) at the width ``REPORTED_WIDTHS`` (1e-3, an entry of ``p``); the same forward
-passes give each loop's RMSE per channel.  Per entry:
+passes give each loop's RMSE per channel.  Per entry (:func:`judge`, with the thresholds, in
+:mod:`workbench.analysis.sensitivity_verdict`):
 
 - E within ``EXACT_AGREEMENT`` (5 %) of S: E is reported (``source = "exact"``): on smooth pieces it
   keeps its agreement with small-step finite differences (1e-9 .. 5e-7);
@@ -124,7 +125,23 @@ import numpy as np
 
 from workbench.analysis.gradients import METRIC_KEYS, MetricGradients, cost_weights
 from workbench.analysis.metrics import DISPLAY_SCALE, METRICS, TrackingMetrics
-from workbench.control.ntsm_dsc import SHARED
+from workbench.analysis.sensitivity_verdict import ALL_CHANNELS as ALL_CHANNELS
+from workbench.analysis.sensitivity_verdict import CONTINUATION_AGREEMENT as CONTINUATION_AGREEMENT
+from workbench.analysis.sensitivity_verdict import (
+    EXACT_AGREEMENT,
+    FIDELITY,
+    NEGLIGIBLE_ELASTICITY,
+    WIDTHS_AGREEMENT,
+    Verdict,
+    channels_of,
+    exact_verdict,
+    faithful_channels,
+    judge,
+)
+from workbench.analysis.sensitivity_verdict import OK as OK
+from workbench.analysis.sensitivity_verdict import SHARED_GAINS as SHARED_GAINS
+from workbench.analysis.sensitivity_verdict import UNRELIABLE as UNRELIABLE
+from workbench.analysis.sensitivity_verdict import continuation_judge as continuation_judge
 from workbench.loop.closed_loop import ClosedLoop
 from workbench.model.plant import PLANT_SPECS, TRACKED
 from workbench.simulation.rk4 import Simulation
@@ -140,40 +157,6 @@ KEYS: tuple[str, ...] = METRIC_KEYS + (EFFORT, COST)
 # time-series seeds: this many top gains of the cost, plus each channel's top RMSE gain (no panel stays empty)
 TIME_SERIES_COST_GAINS = 4
 
-# The thresholds of the verdict (module docstring), each measured on the corpus of
-# reports/sensitivity/audit.md (8 studies, every controller gain against the 0.5 % and 2 % secants of the
-# unmodified loop; the scan of widths 1e-5 .. 3e-3 behind REPORTED_WIDTHS in sensitivity_spec.py):
-# relative: the surrogate confirms the exact derivative within this.  At 10 % one exact number 61 % off the
-# secants gets through (r4[phi] of the 30 s paper study: exact -0.232, secants -0.139, -0.144); at 5 % none,
-# at 3 % the worst study's floor share drops from 67 % to 63 %.
-EXACT_AGREEMENT = 0.05
-# relative: the surrogate's RMSE of a channel is within this of the unmodified loop's, or the surrogate is
-# not a model of that channel.  Where a channel is at rest at round-off (phi on the set-point study: RMSE
-# 5.5e-5 deg) the smoothing itself moves it (0.017 deg at width 3e-4, 300x): its gains' surrogate numbers
-# are 100-1000x the secants (without this test 12 numbers > 25 % off get through).  Every other channel of
-# the corpus moves by < 0.2 %: 1 %, 5 % and 10 % give the same floor shares.
-FIDELITY = 0.05
-# A surrogate number is reported only where |p/J dJ/dp| >= this (a 1 % change of the gain moves J by at
-# least 3e-5 J); below it the surrogate's bias is of the size of the effect.  Measured on the corpus: at
-# 2e-3 three numbers > 25 % off the secants get through (b3[phi] of the paper's sinusoids, 10 s and 30 s;
-# p3[theta] under 5x disturbances), at 3e-3 none (worst error 5.7 %), at 5e-3 the worst study's floor
-# share drops from 67 % to 63 %.
-NEGLIGIBLE_ELASTICITY = 3e-3
-# relative: with a check width (``widths = [check, width]``, a third sweep), a surrogate number must
-# also agree with the surrogate at the check width within this.  It can only null more entries: measured
-# at [3e-3, 1e-3] the worst study's floor share drops from 67 % to 65 %, with none > 25 % off either way.
-WIDTHS_AGREEMENT = 0.05
-# relative: the continuation check in the width (measured, not adopted; module docstring): the surrogate's
-# number at a width and at the next narrower width of the scan (a factor 3-3.3) agree within this.  Measured
-# on the corpus of reports/sensitivity/audit.md (21 widths 1e-6 .. 1e-2): at 10 %, replacing the size test,
-# the worst set-point study's floor share is 81 % but 11 numbers up to 930 % off get through; at 5 % 70 %
-# with 8; no tolerance, pair of widths or ladder of up to 6 widths reaches 90 % with none off.
-CONTINUATION_AGREEMENT = 0.10
-OK, UNRELIABLE = "ok", "unreliable"
-ALL_CHANNELS: tuple[str, ...] = TRACKED
-# gains that act on every channel (the NTSM term G(e) of each channel): their surrogate numbers need
-# every channel faithful
-SHARED_GAINS: tuple[str, ...] = tuple(spec.name for spec in SHARED)
 
 FD_NOTE = ("exact gradients are derivatives of the simulated (discrete) map; sign() and |x|^b (b<1) terms make "
            "the cost piecewise smooth with many kinks (the number of sign switches of the ESO/filter errors "
@@ -214,118 +197,6 @@ def reported_slots(experiment: Experiment, plant: bool = False) -> tuple[str, ..
     """Slot names of the controller gains (``name[phi]`` … for per-axis ones), then the plant's if ``plant``."""
     specs = tuple(experiment.model.controller.gain_specs) + (PLANT_SPECS if plant else ())
     return tuple(n for s in specs for n in s.slot_names())
-
-
-@dataclass(frozen=True)
-class Verdict:
-    """Reliability of one reported gradient entry: ``status`` ok / unreliable, where it came from, why."""
-
-    status: str
-    source: str | None  # "exact" | "smoothed" | None (unreliable)
-    reason: str
-
-    @property
-    def ok(self) -> bool:
-        return self.status == OK
-
-    def record(self) -> dict[str, str | None]:
-        return {"status": self.status, "source": self.source, "reason": self.reason}
-
-
-def _close(a: float, b: float, tolerance: float) -> bool:
-    return math.isfinite(a) and math.isfinite(b) and abs(a - b) <= tolerance * max(abs(a), abs(b))
-
-
-def _gap(a: float, b: float) -> str:
-    if not (math.isfinite(a) and math.isfinite(b)):
-        return "not finite"
-    return f"{abs(a - b) / max(abs(a), abs(b), 1e-300):.0%} apart"
-
-
-def channels_of(slot: str, controller_slots: Sequence[str]) -> tuple[str, ...]:
-    """The channels through which a gain acts: its axis for ``name[axis]``; every channel for the shared
-    NTSM gains and for plant parameters; the altitude channel for the other scalar controller gains.
-
-    >>> channels_of("p3[theta]", ("p3[theta]",)), channels_of("c1", ("c1",)), channels_of("zeta", ("zeta",))
-    (('theta',), ('z',), ('z', 'phi', 'theta', 'psi'))
-    """
-    if slot.endswith("]") and "[" in slot:
-        return (slot[slot.index("[") + 1:-1],)
-    if slot in SHARED_GAINS or slot not in controller_slots:
-        return ALL_CHANNELS
-    return ("z",)
-
-
-def judge(exact: float, smoothed: float, value: float, J: float, faithful: bool = True, width: float = 1e-3,
-          check: float | None = None) -> tuple[float, Verdict]:
-    """The reported value and its verdict for one entry (module docstring): ``exact`` the derivative of the
-    unmodified loop, ``smoothed`` the surrogate's at ``width``, ``value`` the gain, ``J`` the metric,
-    ``faithful`` whether the surrogate's RMSE is within FIDELITY of the unmodified loop's on the gain's
-    channels, ``check`` the surrogate's derivative at the check width (None: two sweeps).
-
-    >>> judge(-1.8e55, 1.365, 0.9, 7.0)[1].source
-    'smoothed'
-    >>> judge(0.267, 0.137, 0.6, 22.0)[1].source
-    'smoothed'
-    >>> judge(0.0123, 0.0127, 0.1, 22.0)[1].source
-    'exact'
-    >>> judge(math.nan, 0.0146, 0.6, 7.0)[1].status
-    'unreliable'
-    """
-    if _close(exact, smoothed, EXACT_AGREEMENT):
-        return exact, Verdict(OK, EXACT, f"exact derivative, confirmed by the surrogate (width {width:g}) "
-                                         f"within {EXACT_AGREEMENT:.0%}")
-    what = "not finite" if not math.isfinite(exact) else f"{exact:.3g}"
-    unconfirmed = f"the exact derivative ({what}) is not confirmed by the surrogate ({smoothed:.3g})"
-    if not math.isfinite(smoothed):
-        return math.nan, Verdict(UNRELIABLE, None, f"{unconfirmed}, which is not finite")
-    if not faithful:
-        return math.nan, Verdict(UNRELIABLE, None, f"{unconfirmed}, and the surrogate is no model of the gain's "
-                                                   f"channel (its RMSE there moves by more than {FIDELITY:.0%}: "
-                                                   "the channel sits at round-off, below the width)")
-    elasticity_ = abs(value * smoothed / J) if J != 0.0 else math.inf
-    if elasticity_ < NEGLIGIBLE_ELASTICITY:
-        return math.nan, Verdict(UNRELIABLE, None, f"negligible: {unconfirmed}, and its |elasticity| "
-                                                   f"{elasticity_:.1e} < {NEGLIGIBLE_ELASTICITY:g} is of the size "
-                                                   "of the smoothing bias")
-    if check is not None and not _close(smoothed, check, WIDTHS_AGREEMENT):
-        return math.nan, Verdict(UNRELIABLE, None, f"{unconfirmed}, and the surrogate disagrees with itself at the "
-                                                   f"check width ({_gap(smoothed, check)})")
-    return smoothed, Verdict(OK, SMOOTHED, f"surrogate (width {width:g}), faithful on the gain's channels; the "
-                                           f"exact derivative ({what}) is not the slope at the gain's resolution")
-
-
-def continuation_judge(exact: float, smoothed: float, narrower: float, faithful: bool = True, width: float = 1e-3,
-                       tolerance: float = CONTINUATION_AGREEMENT) -> tuple[float, Verdict]:
-    """The continuation check in the width, measured against the secants and *not* the reported verdict:
-    as :func:`judge`, but with the size test replaced by "the surrogate at ``width`` and at a narrower width
-    agree within ``tolerance``" (``faithful``: on the gain's channels at both widths).  A number stable under
-    the smoothing is not yet the unmodified loop's slope: where the smoothing bias does not vanish between
-    the widths (a term such as ``sqrt(rho + |x|)`` with ``rho`` below the width, or an effect of the size of
-    the bias) it passes numbers 30 %-900 % off the secants (module docstring; tests/test_sensitivity_kinks.py).
-
-    >>> continuation_judge(math.nan, -0.00117, -0.00123, width=1e-3)[1].source  # lambda4[theta], 4 s set-point
-    'smoothed'
-    >>> continuation_judge(math.nan, 0.0103, 0.0156)[1].ok  # p3[theta], 10 s: 34 % apart at 1e-3 and 3.3e-4
-    False
-    """
-    if _close(exact, smoothed, EXACT_AGREEMENT):
-        return exact, Verdict(OK, EXACT, f"exact derivative, confirmed by the surrogate (width {width:g}) "
-                                         f"within {EXACT_AGREEMENT:.0%}")
-    if not (math.isfinite(smoothed) and faithful):
-        return math.nan, Verdict(UNRELIABLE, None, "the surrogate is not finite or no model of the gain's channel")
-    if not _close(smoothed, narrower, tolerance):
-        return math.nan, Verdict(UNRELIABLE, None, f"the surrogate moves with the width ({_gap(smoothed, narrower)})")
-    return smoothed, Verdict(OK, SMOOTHED, f"surrogate (width {width:g}), stable within {tolerance:.0%} at a "
-                                           "narrower width")
-
-
-def exact_verdict(exact: float) -> tuple[float, Verdict]:
-    """``method = "exact"``: the derivative of the discrete map, reported where finite (not cross-checked)."""
-    if math.isfinite(exact):
-        return exact, Verdict(OK, EXACT, "exact derivative of the discrete map (not cross-checked)")
-    return math.nan, Verdict(UNRELIABLE, None, "exact derivative not finite: the tangent overflowed where an "
-                                               "ESO or filter error sits at a kink of |x|^b (b < 1)")
 
 
 @dataclass(frozen=True)
@@ -455,15 +326,6 @@ def cost_sweep_function(metrics: TrackingMetrics, v: np.ndarray) -> ca.Function:
                     ["dJ_dp", "rmse", "J"])
     assert not g.has_free()
     return g
-
-
-def faithful_channels(surrogate_rmse: np.ndarray, rmse: np.ndarray) -> dict[str, bool]:
-    """Per channel: the surrogate's RMSE within FIDELITY of the unmodified loop's.
-
-    >>> faithful_channels(np.array([0.5, 0.017, 0.24, 6.2]), np.array([0.5, 5.5e-5, 0.24, 6.2]))["phi"]
-    False
-    """
-    return {c: bool(abs(a - b) <= FIDELITY * abs(b)) for c, a, b in zip(TRACKED, surrogate_rmse, rmse)}
 
 
 @dataclass(frozen=True)
