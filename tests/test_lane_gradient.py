@@ -36,6 +36,9 @@ DELTA = 3e-4
 # tuned (log) coordinates, measured relative error 6e-11 (1e-4: 4e-9 truncation; 1e-6: 1e-9 rounding).
 FD_STEP = 1e-5
 FD_RTOL = 1e-8
+# The gradient with respect to a flight draw column (its noise V included) of the unsmoothed cost,
+# lanes (libmvec) against the scalar sweep: measured 9.3e-12 over 0.5 s (the gradient in p: <= 1e-12).
+NOISE_GRADIENT_RTOL = 1e-10
 
 
 def _robust(text: str, draws: int, tuning: bool = False):
@@ -110,12 +113,25 @@ def test_lane_gradient_chains_through_the_plant_deviations_of_a_draw_column():
     assert np.all(grad_p[:, index] == 0.0)  # the trial's deviation entries are overridden by the draw's
 
 
-def test_no_lane_gradient_with_per_step_inputs_and_the_constrained_map():
-    """A loop with per-step inputs V (sample clock, sensor noise) has no lane adjoint: None, the caller
-    keeps the threaded map.  The constrained refinement's map equals its per-draw calls bit for bit."""
+def test_lane_gradient_with_per_step_inputs_and_the_constrained_map():
+    """Sampled control and sensor noise (per-step inputs V) with plant deviations: each draw column's
+    noise V travels in its w, goes to the lanes and its adjoint back through the column; the
+    gradients with respect to p and to the whole column equal the scalar reverse sweep's.  The
+    constrained refinement's map equals its per-draw calls bit for bit."""
     exp, spec, space, cost = _robust(FLIGHT_SHORT, 3, tuning=True)
-    assert exp.model.nv > 0
-    assert lane_gradient(exp.simulation, lambda x0, p, w: cost.symbolic(x0, p, w)[0], cost.draws.shape[0]) is None
+    assert exp.model.nv > 0 and cost.columns is not None and cost.columns.inputs is not None
+    lane = lane_gradient(exp.simulation, lambda x0, p, w: cost.symbolic(x0, p, w)[0], cost.draws.shape[0])
+    assert lane is not None
+    values, grad_p, grad_w = lane(exp.x0, exp.p, cost.draws, threads=2)
+    p, w = ca.MX.sym("p", exp.p.size), ca.MX.sym("w", cost.draws.shape[0])
+    c = cost.symbolic(ca.MX(ca.DM(exp.x0)), p, w)[0]
+    f = ca.Function("f", [p, w], [c, ca.gradient(c, p), ca.gradient(c, w)])
+    ref = [[np.asarray(o).ravel() for o in f(exp.p, cost.draws[:, k])] for k in range(3)]
+    assert np.allclose(values, [r[0][0] for r in ref], rtol=L.AGREEMENT_RTOL, atol=0.0)
+    assert relative_difference(grad_p, np.array([r[1] for r in ref])) <= LANE_GRADIENT_RTOL
+    assert relative_difference(grad_w, np.array([r[2] for r in ref])) <= NOISE_GRADIENT_RTOL
+    start = cost.columns.disturbances + len(cost.columns.deviations)
+    assert np.abs(grad_w[:, start:]).max() > 0  # the noise's own adjoint, not left out
     grads = constraint_gradients(cost, space, spec)  # the smoothed loop's, as refinement uses them
     theta = _theta(space)
     batched = grads.per_draw(theta, cost.draws, SMOOTHING_WIDTHS[0], threads=2)

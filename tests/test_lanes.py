@@ -228,6 +228,34 @@ def test_lane_adjoint_equals_the_scalar_adjoint():
             assert np.all(np.abs(got - want) <= 1e-9 * np.maximum(1.0, np.abs(want)))
 
 
+def test_lane_adjoint_with_per_step_inputs_equals_the_scalar_adjoint():
+    """Under sampled control and sensor noise (each lane its own V), K reverse sweeps against the scalar
+    kernel's reverse, including the adjoint of every step's V."""
+    exp = build_experiment(parse_study(tomllib.loads(FLIGHT_SHORT)), montecarlo=True)
+    sim = exp.simulation
+    step = L.step_function(exp.model, sim.horizon.dt)
+    adjoint = L.lane_adjoint(step, sim.horizon.steps)
+    assert adjoint is not None and adjoint.per_step
+    K, points = adjoint.lanes, sim.horizon.grid.size
+    d = run_draws(exp, run_seeds(6, K))
+    rng = np.random.default_rng(3)
+    nx, ny, nv = step.nnz_out(0), step.nnz_out(1), exp.model.nv
+    adj_X, adj_Y = rng.normal(size=(K, points, nx)), rng.normal(size=(K, points, ny))
+    V = np.ascontiguousarray(d.V.transpose(0, 2, 1))  # (K, N+1, nv)
+    adj_V = np.zeros((K, points, nv))
+    gx0, gp, gw = adjoint.chunk(np.repeat(exp.x0[None, :], K, axis=0), sim.horizon.grid, d.P.T, d.W.T, adj_X, adj_Y,
+                                V=V, adj_V=adj_V)
+    reverse = sim.kernel.reverse(1)
+    for lane in range(K):
+        args = [exp.x0, sim.horizon.grid, d.P[:, lane], d.W[:, lane], d.V[lane]]
+        X, Y = sim.kernel(*args)
+        ref = reverse(*args, X, Y, adj_X[lane].T, adj_Y[lane].T)
+        for got, want in ((gx0[lane], ref[0]), (gp[lane], ref[2]), (gw[lane], ref[3]), (adj_V[lane].T, ref[4])):
+            want = np.asarray(want).reshape(np.shape(got))
+            assert np.all(np.abs(got - want) <= 1e-9 * np.maximum(1.0, np.abs(want)))
+    assert np.abs(adj_V).max() > 0
+
+
 def test_lane_tangent_equals_the_scalar_tangent():
     """K tangent sweeps at once against the scalar kernel's forward derivative (CasADi's forward of ``sim``)."""
     exp = _experiment()

@@ -19,9 +19,9 @@ same for its gradient, chunk by chunk in the worker threads of a
 Every number comes from generated code of CasADi Functions (the step's ``reverse(1)``, the cut
 graph's ``reverse(1)``, the input graph's ``reverse(1)``); numpy only scatters and adds.
 
-Only steps ``(x, t, p, w)``: the lane adjoint has no per-step input ``V`` (sample clock, sensor
-noise), so a model with ``nv > 0`` gets None and its callers keep the threaded map of the scalar
-gradient.  Agreement with the scalar adjoint: see ``LANE_GRADIENT_RTOL`` and the README
+Steps with a per-step input ``v`` (sample clock, sensor noise: ``nv > 0``) run with each run's ``V``
+in its lanes, forward and backward, and the adjoint of every step's ``v`` goes back through the
+input graph too (a draw column's noise is part of its ``w``).  Agreement with the scalar adjoint: see ``LANE_GRADIENT_RTOL`` and the README
 (Performance, "Tangent and adjoint in lanes").
 """
 
@@ -113,18 +113,22 @@ class LaneGradient:
         runs = max(P.shape[1], W.shape[1])
         P, W = (np.broadcast_to(a, (a.shape[0], runs)) for a in (P, W))
         # what the simulation receives: (x0, T, p, w) of each run, from the graph's own inputs
-        sim_x0, _, sim_p, sim_w = (np.asarray(a) for a in self._map(self.cut.inputs, runs)(x0, P, W))
+        sim_in = [np.asarray(a) for a in self._map(self.cut.inputs, runs)(x0, P, W)]
+        sim_x0, sim_p, sim_w = sim_in[0], sim_in[2], sim_in[3]
+        points = self.batch.grid.size
+        per_step = len(sim_in) == 5  # (nv, runs (N+1)) side by side -> (runs, nv, N+1)
+        sim_V = (sim_in[4].reshape(sim_in[4].shape[0], runs, points).transpose(1, 0, 2) if per_step else None)
         K = self.adjoint.lanes
         padded = -(-runs // K) * K
         take = np.minimum(np.arange(padded), runs - 1)
         graph_in = [lane_major(a, runs, take) for a in (x0, P, W)]
         grid = self.batch.grid
-        points = grid.size
         f = self.reverse.function
         value = np.empty((padded, 1))
         n_rows = len(self.cut.x_rows) + len(self.cut.y_rows)
         direct = [np.empty((padded, f.nnz_out(1 + n_rows + i))) for i in range(3)]  # adj_x0, adj_p, adj_w of the graph
         through = [np.empty((padded, n)) for n in (self.nx, sim_p.shape[0], sim_w.shape[0])]  # of the call's
+        through_V = np.zeros((padded, points, sim_V.shape[1])) if sim_V is not None else None  # (runs, N+1, nv)
         local = threading.local()
         # where each row's seed goes: (adj_X or adj_Y, the row's index there)
         targets = [(0, i) for i in self.cut.x_rows] + [(1, i) for i in self.cut.y_rows]
@@ -138,14 +142,22 @@ class LaneGradient:
                 self.reverse(args, [value[r], *local.seeds, *(d[r] for d in direct)])
                 for (which, i), seed in zip(targets, local.seeds):
                     local.adj[which][j][:, i] = seed
-            a_x0, a_p, a_w = self.adjoint.chunk(inputs[0], grid, inputs[1], inputs[2], *local.adj)
+            steps = {}
+            if sim_V is not None:  # the chunk's V in the adjoint's layout, and where its adjoint goes
+                steps = {"V": np.ascontiguousarray(sim_V[take[rows]].transpose(0, 2, 1)),
+                         "adj_V": np.zeros((K, points, sim_V.shape[1]))}
+            a_x0, a_p, a_w = self.adjoint.chunk(inputs[0], grid, inputs[1], inputs[2], *local.adj, **steps)
+            if through_V is not None:
+                through_V[rows] = steps["adj_V"]
             for out, a in zip(through, (a_x0, a_p, a_w)):
                 out[rows] = a
 
-        self.batch(sim_x0, sim_p, sim_w, threads, after=sweep)
+        self.batch(sim_x0, sim_p, sim_w, threads, after=sweep, V=sim_V)
         zero_T = np.zeros((1, points))
-        chained = self._map(self.chain, runs)(x0, P, W, through[0][:runs].T, zero_T, through[1][:runs].T,
-                                              through[2][:runs].T)
+        seeds = [through[0][:runs].T, zero_T, through[1][:runs].T, through[2][:runs].T]
+        if through_V is not None:  # (nv, runs (N+1)), as the map takes it
+            seeds.append(through_V[:runs].transpose(2, 0, 1).reshape(through_V.shape[2], runs * points))
+        chained = self._map(self.chain, runs)(x0, P, W, *seeds)
         grad_p = direct[1][:runs] + np.asarray(chained[1]).T
         grad_w = direct[2][:runs] + np.asarray(chained[2]).T
         return value[:runs, 0].copy(), grad_p, grad_w
@@ -153,17 +165,17 @@ class LaneGradient:
 
 def lane_gradient(simulation: Simulation, build: Callable[[ca.MX, ca.MX, ca.MX], ca.MX],
                   w_size: int | None = None, lanes: LaneConfig | None = None) -> LaneGradient | None:
-    """:class:`LaneGradient` of the scalar ``build(x0, p, w)`` (MX, calling the simulation once); None
-    without a lane kernel or lane adjoint, for a step with per-step inputs (``nv > 0``: the lane
-    adjoint takes ``(x, t, p, w)`` only), or a graph that calls the simulation other than once: the
-    caller keeps its threaded map of the scalar gradient.  ``w_size``: as for
+    """:class:`LaneGradient` of the scalar ``build(x0, p, w)`` (MX, calling the simulation once; a step
+    with per-step inputs too, each run's ``V`` made by the graph from its ``w`` or the nominal one); None
+    without a lane kernel or lane adjoint, or for a graph that calls the simulation other than once:
+    the caller keeps its threaded map of the scalar gradient.  ``w_size``: as for
     :func:`~workbench.simulation.lanes.lane_reduction`.  ``lanes``: the lane configuration of the
     adjoint (default from the environment, ``WORKBENCH_VECTOR_MATH`` included).
 
     >>> # lane_gradient(exp.simulation, lambda x0, p, w: cost.symbolic(x0, p, w)[0], cost.draws.shape[0])
     """
     step = step_function(simulation.model, simulation.horizon.dt)
-    if simulation.kernel is None or step.name_in() != [STATE, TIME, "p", "w"]:
+    if simulation.kernel is None or step.name_in()[:4] != [STATE, TIME, "p", "w"]:
         return None
     cut = cut_graph(simulation, lambda x0, p, w: (build(x0, p, w),), w_size, name="rows_value")
     if cut is None or cut.function.nnz_out(0) != 1:

@@ -54,7 +54,7 @@ class SurrogateCost:
     The K draws' gradients are batched (:meth:`per_draw`): on SIMD lanes
     (:mod:`workbench.simulation.lane_gradient`: lane forward, lane adjoint) when the loop has no
     per-step inputs and a lane kernel compiles, else one threaded map of :attr:`function` over the
-    draw columns (models with ``nv > 0``: the lane adjoint takes ``(x, t, p, w)`` only).
+    draw columns (with per-step inputs the lane gradient is tested right but measured slower).
 
     >>> # SurrogateCost(cost, space).value_and_gradient(theta0, 3e-4)
     """
@@ -105,7 +105,11 @@ class SurrogateCost:
         draws = self.cost.draws
         K = draws.shape[1]
         threads = max(1, min(self.threads or default_threads(), K))
-        lane = self._lane_gradient() if self.lanes and worth_lanes(K, threads) else None
+        # lanes for loops without per-step inputs: with them the lane gradient is right (tests) but
+        # slower than the threaded map, its V passing through the VM (8 draws of studies/flight.toml at
+        # 30 s: 1.81 s against 0.61 s, measured)
+        use = self.lanes and worth_lanes(K, threads) and not self.smoothed.experiment.model.nv
+        lane = self._lane_gradient() if use else None
         if lane is not None:
             p, dp = (np.asarray(a, dtype=float) for a in self.to_p(np.asarray(theta, dtype=float)))
             values, grad_p, _ = lane(self.smoothed.experiment.x0, np.append(p.ravel(), delta), draws, threads)

@@ -11,7 +11,7 @@ import casadi as ca
 import numpy as np
 
 from workbench.simulation.compile import JitConfig, build_library, warn
-from workbench.simulation.lanes.codegen import STATE, TIME, UnsupportedStep, _math_decls, lane_step_source
+from workbench.simulation.lanes.codegen import PER_STEP, STATE, TIME, UnsupportedStep, _math_decls, lane_step_source
 from workbench.simulation.lanes.config import LANES_VERSION, VECTOR_MATH, LaneConfig, lane_key
 from workbench.simulation.lanes.kernel import Selection
 
@@ -21,9 +21,11 @@ from workbench.simulation.lanes.kernel import Selection
 
 _ADJOINT = r"""
 /* ---- workbench lane adjoint (version {version}): K discrete adjoints per call ----
-   arg: x0 (K, nx), T (N+1), p (K, np), w (K, nw), adj_X (K, N+1, nx) or NULL, adj_Y (K, N+1, ny) or NULL;
-   res: adj_x0 (K, nx), adj_p (K, np), adj_w (K, nw).  Forward over the horizon storing the states
-   (heap, (N+1) nx K doubles), then backwards: the scalar kernel's adj1_sim on K lanes. */
+   arg: x0 (K, nx), T (N+1), p (K, np), w (K, nw), adj_X (K, N+1, nx) or NULL, adj_Y (K, N+1, ny) or NULL
+   [, V (K, N+1, nv): the per-step inputs of a step that has them];
+   res: adj_x0 (K, nx), adj_p (K, np), adj_w (K, nw) [, adj_V (K, N+1, nv) or NULL].  Forward over the
+   horizon storing the states (heap, (N+1) nx K doubles), then backwards: the scalar kernel's adj1_sim
+   on K lanes. */
 #include <stdlib.h>
 #define WB_N {n}
 #define CASADI_SYMBOL_EXPORT __attribute__ ((visibility ("default")))
@@ -34,6 +36,7 @@ CASADI_SYMBOL_EXPORT int lanes_adj(const double** arg, double** res, casadi_int*
   double y[WB_NY][WB_K], tk[1][WB_K], p[WB_NP + 1][WB_K], wv[WB_NW + 1][WB_K];
   double lam[WB_NX][WB_K], seed_x[WB_NX][WB_K], seed_y[WB_NY][WB_K], zx[WB_NX][WB_K], zy[WB_NY][WB_K];
   double gt[1][WB_K], gp[WB_NP + 1][WB_K], gw[WB_NW + 1][WB_K], sp[WB_NP + 1][WB_K], sw[WB_NW + 1][WB_K];
+{v_decls}
   const double* adjX = arg[4];
   const double* adjY = arg[5];
   int k, i, l;
@@ -46,8 +49,9 @@ CASADI_SYMBOL_EXPORT int lanes_adj(const double** arg, double** res, casadi_int*
   }}
   for (k = 0; k < WB_N; ++k) {{
     for (l = 0; l < WB_K; ++l) tk[0][l] = arg[1][k];
+{v_pack}
     wb_lane_step((const double (*)[WB_K])X[k], (const double (*)[WB_K])tk, (const double (*)[WB_K])p,
-                 (const double (*)[WB_K])wv, X[k + 1], y);
+                 (const double (*)[WB_K])wv, {v_arg}X[k + 1], y);
   }}
   for (k = WB_N; k >= 0; --k) {{
     for (l = 0; l < WB_K; ++l) {{
@@ -56,13 +60,15 @@ CASADI_SYMBOL_EXPORT int lanes_adj(const double** arg, double** res, casadi_int*
         seed_x[i][l] = lam[i][l] + (adjX && k < WB_N ? adjX[((casadi_int)l * (WB_N + 1) + k + 1) * WB_NX + i] : 0);
       for (i = 0; i < WB_NY; ++i) seed_y[i][l] = adjY ? adjY[((casadi_int)l * (WB_N + 1) + k) * WB_NY + i] : 0;
     }}
+{v_pack}
     wb_lane_adj((const double (*)[WB_K])X[k], (const double (*)[WB_K])tk, (const double (*)[WB_K])p,
-                (const double (*)[WB_K])wv, (const double (*)[WB_K])zx, (const double (*)[WB_K])zy,
-                (const double (*)[WB_K])seed_x, (const double (*)[WB_K])seed_y, lam, gt, gp, gw);
+                (const double (*)[WB_K])wv, {v_arg}(const double (*)[WB_K])zx, (const double (*)[WB_K])zy,
+                (const double (*)[WB_K])seed_x, (const double (*)[WB_K])seed_y, lam, gt, gp, gw{v_out});
     for (l = 0; l < WB_K; ++l) {{
       for (i = 0; i < WB_NP; ++i) sp[i][l] += gp[i][l];
       for (i = 0; i < WB_NW; ++i) sw[i][l] += gw[i][l];
     }}
+{v_store}
   }}
   for (l = 0; l < WB_K; ++l) {{
     for (i = 0; i < WB_NX; ++i) res[0][l * WB_NX + i] = lam[i][l] + (adjX ? adjX[(casadi_int)l * (WB_N + 1) * WB_NX + i] : 0);
@@ -73,10 +79,17 @@ CASADI_SYMBOL_EXPORT int lanes_adj(const double** arg, double** res, casadi_int*
   return 0;
 }}
 """
+# The per-step input v of a step that has one: column k of each run's V, packed at every step of both
+# sweeps, and its adjoint (one value per step) stored when the caller asks for it.
+_V_DECLS = "  double vk[WB_NV][WB_K], gv[WB_NV][WB_K];\n  const double* V = arg[6];"
+_V_PACK = ("    for (l = 0; l < WB_K; ++l) for (i = 0; i < WB_NV; ++i) "
+           "vk[i][l] = V[((casadi_int)l * (WB_N + 1) + k) * WB_NV + i];")
+_V_STORE = ("    if (res[3]) for (l = 0; l < WB_K; ++l) for (i = 0; i < WB_NV; ++i) "
+            "res[3][((casadi_int)l * (WB_N + 1) + k) * WB_NV + i] = gv[i][l];")
 
 
 def adjoint_source(step: ca.Function, n_steps: int, lanes: int, vector_math: str) -> str:
-    """C of the lane adjoint of ``step`` (inputs x, t, p, w) over ``n_steps`` steps on ``lanes`` lanes.
+    """C of the lane adjoint of ``step`` (inputs x, t, p, w[, v]) over ``n_steps`` steps on ``lanes`` lanes.
 
     >>> import casadi as ca
     >>> x, t, p, w = ca.SX.sym("x"), ca.SX.sym("t"), ca.SX.sym("p"), ca.SX.sym("w")
@@ -84,13 +97,20 @@ def adjoint_source(step: ca.Function, n_steps: int, lanes: int, vector_math: str
     >>> "lanes_adj" in adjoint_source(f, 3, 4, "scalar")
     True
     """
-    if step.name_in() != [STATE, TIME, "p", "w"]:
-        raise UnsupportedStep(f"step inputs {step.name_in()}: the lane adjoint takes (x, t, p, w)")
+    names = step.name_in()
+    if names not in ([STATE, TIME, "p", "w"], [STATE, TIME, "p", "w", PER_STEP]):
+        raise UnsupportedStep(f"step inputs {names}: the lane adjoint takes (x, t, p, w[, v])")
+    per_step = len(names) == 5
     adj = step.reverse(1)
     sizes = [f"#define WB_K {lanes}", f"#define WB_NX {step.nnz_out(0)}", f"#define WB_NY {step.nnz_out(1)}",
              f"#define WB_NP {step.nnz_in(2)}", f"#define WB_NW {step.nnz_in(3)}"]
+    if per_step:
+        sizes.append(f"#define WB_NV {max(step.nnz_in(4), 1)}")
+    parts = {"v_decls": _V_DECLS if per_step else "", "v_pack": _V_PACK if per_step else "",
+             "v_arg": "(const double (*)[WB_K])vk, " if per_step else "", "v_out": ", gv" if per_step else "",
+             "v_store": _V_STORE if per_step else ""}
     return ("\n".join(sizes) + "\n" + _math_decls(vector_math) + lane_step_source(step)
-            + lane_step_source(adj, "wb_lane_adj") + _ADJOINT.format(version=LANES_VERSION, n=n_steps))
+            + lane_step_source(adj, "wb_lane_adj") + _ADJOINT.format(version=LANES_VERSION, n=n_steps, **parts))
 
 
 @dataclass(frozen=True)
@@ -102,20 +122,30 @@ class LaneAdjoint:
     path: Path
     lanes: int
     library: ctypes.CDLL = field(repr=False, compare=False)
+    per_step: bool = False  # the step takes a per-step input v (column k of each run's V)
 
     def chunk(self, x0: np.ndarray, T: np.ndarray, P: np.ndarray, W: np.ndarray, adj_X: np.ndarray | None,
-              adj_Y: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+              adj_Y: np.ndarray | None, V: np.ndarray | None = None, adj_V: np.ndarray | None = None
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Seeds ``adj_X`` (K, N+1, nx) and ``adj_Y`` (K, N+1, ny) (None: zero); inputs lane-major
-        (K, n).  Returns the adjoints of x0, p and w, each (K, n).
+        (K, n); ``V`` (K, N+1, nv): the per-step inputs of a step that has them (required then).
+        Returns the adjoints of x0, p and w, each (K, n); ``adj_V`` (K, N+1, nv), if given, receives
+        the adjoint of every step's v.
 
         >>> # adj_x0, adj_p, adj_w = lane_adjoint(step, N).chunk(x0, T, P, W, None, adj_Y)  # doctest: +SKIP
         """
+        if self.per_step and V is None:
+            raise ValueError("the step has per-step inputs: pass V (K, N+1, nv)")
         ins = [np.ascontiguousarray(a, dtype=float) for a in (x0, T, P, W)]
         seeds = [None if s is None else np.ascontiguousarray(s, dtype=float) for s in (adj_X, adj_Y)]
+        steps = np.ascontiguousarray(V, dtype=float) if self.per_step else None
         outs = [np.empty((self.lanes, a.shape[1])) for a in (ins[0], ins[2], ins[3])]
-        arg = (ctypes.c_void_p * 6)(*[a.ctypes.data for a in ins], *[None if s is None else s.ctypes.data
-                                                                      for s in seeds])
-        res = (ctypes.c_void_p * 3)(*[o.ctypes.data for o in outs])
+        if adj_V is not None and not (adj_V.flags.c_contiguous and adj_V.dtype == np.float64):
+            raise ValueError("adj_V must be a C-contiguous float64 array")
+        arg = (ctypes.c_void_p * 7)(*[a.ctypes.data for a in ins], *[None if s is None else s.ctypes.data
+                                                                      for s in seeds],
+                                    None if steps is None else steps.ctypes.data)
+        res = (ctypes.c_void_p * 4)(*[o.ctypes.data for o in outs], None if adj_V is None else adj_V.ctypes.data)
         if self.library.lanes_adj(arg, res, None, None, 0) != 0:
             raise RuntimeError("the lane adjoint failed (out of memory?)")
         return outs[0], outs[1], outs[2]
@@ -143,7 +173,7 @@ def lane_adjoint(step: ca.Function, n_steps: int, config: JitConfig | None = Non
         return None
     library.lanes_adj.restype = ctypes.c_int
     library.lanes_adj.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
-    return LaneAdjoint(path, lanes.lanes, library)
+    return LaneAdjoint(path, lanes.lanes, library, per_step=step.n_in() == 5)
 
 
 _TANGENT = r"""
