@@ -18,7 +18,7 @@ from workbench.simulation.batch import Batch
 from workbench.simulation.compile import JitConfig, jit_active
 from workbench.study.build import build_experiment
 from workbench.study.schema import parse_study
-from workbench.study.tuning_spec import RobustSpec
+from workbench.study.tuning_spec import Constraint, RobustSpec
 from workbench.tuning.objective import CostModel
 
 pytestmark = pytest.mark.skipif(not jit_active() or L.LaneConfig.from_env().lanes < 2,
@@ -88,20 +88,25 @@ def test_scalar_vector_math_is_bit_identical():
     np.testing.assert_array_equal(lane, scalar)
 
 
-@pytest.mark.parametrize("constrained", [False, True])
+@pytest.mark.parametrize("constrained", ["none", "graph", "mixed"])
 def test_cost_model_over_lanes_equals_the_scalar_map(monkeypatch, constrained):
     """The cost, and with [tuning.constraints] (the paper study's, under its [tuning.actuators] rotor
-    limits) the constrained requirements the graph computes, on lanes and on the scalar kernel's
-    map; the requirements also against their numpy definitions on a simulated trajectory."""
+    limits; "mixed": also a settling time and an overshoot, which have no graph form and are computed
+    from trajectory rows) the constrained requirements, on lanes and on the scalar kernel's map; the
+    requirements also against their numpy definitions on a simulated trajectory."""
     study = parse_study(tomllib.loads(SHORT))
     exp = build_experiment(study.for_tuning(), montecarlo=False)
     rng = np.random.default_rng(0)
     n = 5
     P = np.repeat(exp.p[:, None], n, axis=1) * np.exp(rng.uniform(-0.05, 0.05, (exp.p.size, n)))
     P[exp.model.layout.slice("T_max"), 0] = 2.0  # a trial with tuned rotor limits that saturate
-    spec = exp.study.tuning if constrained else dataclasses.replace(exp.study.tuning, constraints=())
+    base = exp.study.tuning
+    extra = (Constraint("overshoot.z", max=1.0), Constraint("settling_time.z", max=10.0))
+    spec = {"none": dataclasses.replace(base, constraints=()), "graph": base,
+            "mixed": dataclasses.replace(base, constraints=base.constraints + extra)}[constrained]
     cost = CostModel(exp, spec, exp.w[:, None])
-    assert set(cost.graphed) == ({c.name for c in spec.constraints} if constrained else set())
+    assert set(cost.graphed) == ({c.name for c in base.constraints} if constrained != "none" else set())
+    assert bool(cost.rows) == (constrained == "mixed")
     lane = cost.evaluate(P, threads=2)
     monkeypatch.setenv(L.ENV_LANES, "0")
     scalar = CostModel(exp, spec, exp.w[:, None]).evaluate(P, threads=2)
@@ -111,16 +116,17 @@ def test_cost_model_over_lanes_equals_the_scalar_map(monkeypatch, constrained):
         assert abs(a.effort - b.effort) <= L.AGREEMENT_RTOL * max(1.0, abs(b.effort))
         assert a.requirements.keys() == b.requirements.keys()
         for k, v in a.requirements.items():
-            assert abs(v - b.requirements[k]) <= L.AGREEMENT_RTOL * max(1.0, abs(b.requirements[k])), k
-    if constrained:
-        assert lane[0].requirements["saturation.rotor"] > 0 and lane[0].violations[-1] > 0
+            w = b.requirements[k]
+            assert (v is None and w is None) or abs(v - w) <= L.AGREEMENT_RTOL * max(1.0, abs(w)), k
+    if constrained != "none":
+        assert lane[0].requirements["saturation.rotor"] > 0 and lane[0].violations[len(base.constraints) - 1] > 0
         for j in (0, 1):  # numpy definitions, the trial's own rotor limits and hover thrust
             tr = exp.simulation.run(exp.x0, P[:, j], exp.w)
             layout = exp.model.layout
             ref = requirements(tr.t, tr, hover_thrust_of(layout, P[:, j]),
                                with_rotor_limits(spec.requirements, layout, P[:, j]))
             for k, v in lane[j].requirements.items():
-                assert v == pytest.approx(ref[k].value, rel=1e-9, abs=1e-12), k
+                assert (v is None and ref[k].value is None) or v == pytest.approx(ref[k].value, rel=1e-9, abs=1e-12), k
 
 
 FLIGHT_SHORT = (PAPER_STUDY.parent / "flight.toml").read_text().replace("duration = 30.0", "duration = 0.5")

@@ -13,8 +13,11 @@ clock and sensor noise, flattened column-major): everything random about a draw 
 so the batched map, the gradients and the SLSQP refinement, which all take ``(.., w)`` columns,
 see the same K plants and noise sequences for every trial (common random numbers).
 
-With ``[tuning.constraints]`` the same batched evaluation also returns the trajectory rows the
-constrained requirements read, and each is computed by its numpy reference definition
+With ``[tuning.constraints]`` the same batched evaluation also returns the constrained
+requirements: those with a graph form (:mod:`workbench.analysis.requirement_graphs`: peaks, minima,
+RMS, total variation, saturation fractions, ..., held to the numpy definitions to 1e-12) computed in
+the compiled graph with the trial's rotor limits and hover thrust from ``p``; the others (rise and
+settling times, overshoot) from the trajectory rows they read, by their numpy reference definition
 (:mod:`workbench.analysis.requirements`).  Over several draws a constraint must hold on every
 draw: the reported value is the worst draw's.
 """
