@@ -152,6 +152,9 @@ def test_tuned_gains_meet_the_constraints_in_a_fresh_simulate(tmp_path):
     assert np.isclose(reqs["peak.uF"], record["requirements"]["peak.uF"]["tuned"], rtol=1e-9)
     report = (tmp_path / "out" / "index.md").read_text()
     assert "Effort and peaks" in report and "{'" not in report
+    # the refinement is described as what it ran: SLSQP on the smoothed surrogate, not exact gradients
+    assert record["refine"]["method"] == "SLSQP" and record["refine"]["surrogate"] == "smoothed"
+    assert "(SLSQP, gradients of the smoothed surrogate" in report and "exact gradients" not in report
 
 
 def test_resuming_under_other_constraints_is_refused(tmp_path):
