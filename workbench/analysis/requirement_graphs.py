@@ -116,7 +116,8 @@ def _saturated(applied: ca.MX, commanded: ca.MX, tol: float) -> ca.MX:
 def graph_requirement(name: str, t: np.ndarray, rows: Mapping[str, ca.MX], hover_thrust: ca.MX | float,
                       settings: RequirementSettings = RequirementSettings(),
                       rotor_limits: tuple[ca.MX, ca.MX] | None = None) -> ca.MX:
-    """The CasADi expression of ``name`` (:func:`is_graph`) from the MX rows of :func:`graph_rows`.
+    """The CasADi expression of ``name`` (:func:`is_graph`) from the MX rows (1 x N+1) that
+    :func:`~workbench.analysis.requirements.signals_needed` names for it.
 
     ``rotor_limits``: ``(T_min, T_max)`` as expressions (entries of ``p``) when an ``[actuators]``
     section declares them; saturation then counts commands outside them, as
