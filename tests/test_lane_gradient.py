@@ -51,6 +51,28 @@ def _robust(text: str, draws: int, tuning: bool = False):
     return exp, spec, space, CostModel.from_runs(exp, spec, run_draws(exp, run_seeds(spec.seed, draws)))
 
 
+def _scalar_reference(exp, cost: CostModel) -> list[list[np.ndarray]]:
+    """Per draw column: the cost at the study's p and its gradients in p and in the whole column, by
+    CasADi's reverse mode of the scalar kernel (``ca.gradient``): the independent reference."""
+    p, w = ca.MX.sym("p", exp.p.size), ca.MX.sym("w", cost.draws.shape[0])
+    c = cost.symbolic(ca.MX(ca.DM(exp.x0)), p, w)[0]
+    f = ca.Function("f", [p, w], [c, ca.gradient(c, p), ca.gradient(c, w)])
+    return [[np.asarray(o).ravel() for o in f(exp.p, cost.draws[:, k])] for k in range(cost.draws.shape[1])]
+
+
+def _lane_against_scalar(exp, cost: CostModel, w_rtol: float) -> tuple[np.ndarray, np.ndarray]:
+    """The lane gradient of the cost over the draw columns against :func:`_scalar_reference`: values to
+    AGREEMENT_RTOL, gradients in p to LANE_GRADIENT_RTOL, in the whole column to ``w_rtol``."""
+    lane = lane_gradient(exp.simulation, lambda x0, p, w: cost.symbolic(x0, p, w)[0], cost.draws.shape[0])
+    assert lane is not None
+    values, grad_p, grad_w = lane(exp.x0, exp.p, cost.draws, threads=2)
+    ref = _scalar_reference(exp, cost)
+    assert np.allclose(values, [r[0][0] for r in ref], rtol=L.AGREEMENT_RTOL, atol=0.0)
+    assert relative_difference(grad_p, np.array([r[1] for r in ref])) <= LANE_GRADIENT_RTOL
+    assert relative_difference(grad_w, np.array([r[2] for r in ref])) <= w_rtol
+    return grad_p, grad_w
+
+
 def _theta(space: SearchSpace) -> np.ndarray:
     """A point off the study's gains (every tuned coordinate moved), inside the box."""
     theta = space.to_internal(params_of(space, space.p0))
@@ -99,16 +121,7 @@ def test_lane_gradient_chains_through_the_plant_deviations_of_a_draw_column():
     with respect to the trial's ``p`` and to the whole column equal the scalar reverse sweep's."""
     exp, _, _, cost = _robust(SHORT + UNCERTAIN, 5)
     assert cost.columns is not None and cost.columns.deviations and exp.model.nv == 0
-    lane = lane_gradient(exp.simulation, lambda x0, p, w: cost.symbolic(x0, p, w)[0], cost.draws.shape[0])
-    assert lane is not None
-    values, grad_p, grad_w = lane(exp.x0, exp.p, cost.draws, threads=2)
-    p, w = ca.MX.sym("p", exp.p.size), ca.MX.sym("w", cost.draws.shape[0])
-    c = cost.symbolic(ca.MX(ca.DM(exp.x0)), p, w)[0]
-    f = ca.Function("f", [p, w], [c, ca.gradient(c, p), ca.gradient(c, w)])
-    ref = [[np.asarray(o).ravel() for o in f(exp.p, cost.draws[:, k])] for k in range(5)]
-    assert np.allclose(values, [r[0][0] for r in ref], rtol=L.AGREEMENT_RTOL, atol=0.0)
-    assert relative_difference(grad_p, np.array([r[1] for r in ref])) <= LANE_GRADIENT_RTOL
-    assert relative_difference(grad_w, np.array([r[2] for r in ref])) <= LANE_GRADIENT_RTOL
+    grad_p, _ = _lane_against_scalar(exp, cost, LANE_GRADIENT_RTOL)
     index = [exp.model.layout.slice(n).start for n in cost.columns.deviations]
     assert np.all(grad_p[:, index] == 0.0)  # the trial's deviation entries are overridden by the draw's
 
@@ -120,16 +133,7 @@ def test_lane_gradient_with_per_step_inputs_and_the_constrained_map():
     constrained refinement's map equals its per-draw calls bit for bit."""
     exp, spec, space, cost = _robust(FLIGHT_SHORT, 3, tuning=True)
     assert exp.model.nv > 0 and cost.columns is not None and cost.columns.inputs is not None
-    lane = lane_gradient(exp.simulation, lambda x0, p, w: cost.symbolic(x0, p, w)[0], cost.draws.shape[0])
-    assert lane is not None
-    values, grad_p, grad_w = lane(exp.x0, exp.p, cost.draws, threads=2)
-    p, w = ca.MX.sym("p", exp.p.size), ca.MX.sym("w", cost.draws.shape[0])
-    c = cost.symbolic(ca.MX(ca.DM(exp.x0)), p, w)[0]
-    f = ca.Function("f", [p, w], [c, ca.gradient(c, p), ca.gradient(c, w)])
-    ref = [[np.asarray(o).ravel() for o in f(exp.p, cost.draws[:, k])] for k in range(3)]
-    assert np.allclose(values, [r[0][0] for r in ref], rtol=L.AGREEMENT_RTOL, atol=0.0)
-    assert relative_difference(grad_p, np.array([r[1] for r in ref])) <= LANE_GRADIENT_RTOL
-    assert relative_difference(grad_w, np.array([r[2] for r in ref])) <= NOISE_GRADIENT_RTOL
+    _, grad_w = _lane_against_scalar(exp, cost, NOISE_GRADIENT_RTOL)
     start = cost.columns.disturbances + len(cost.columns.deviations)
     assert np.abs(grad_w[:, start:]).max() > 0  # the noise's own adjoint, not left out
     grads = constraint_gradients(cost, space, spec)  # the smoothed loop's, as refinement uses them

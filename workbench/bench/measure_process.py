@@ -100,21 +100,20 @@ def cli_cold_warm(study_path: Path, repeats: int) -> dict:
             "command": f"python -m workbench simulate {study_path}"}
 
 
-def montecarlo_memory(study_path: Path, duration: float, runs: int) -> dict:
-    """Peak RSS of a Monte Carlo of ``runs`` runs in a fresh process (a subprocess of a subprocess)."""
-    cmd = [sys.executable, "-m", "workbench.bench.worker", str(study_path), "--duration", str(duration),
-           "--montecarlo", str(runs)]
+def _worker(study_path: Path, duration: float, extra: list[str], label: str) -> dict:
+    """The JSON line of ``workbench.bench.worker`` on the study (a fresh process: its own peak RSS)."""
+    cmd = [sys.executable, "-m", "workbench.bench.worker", str(study_path), "--duration", str(duration), *extra]
     done = subprocess.run(cmd, check=False, capture_output=True, text=True)
     if done.returncode != 0:
-        raise RuntimeError(f"bench worker (Monte Carlo, {runs} runs) failed: {done.stderr.strip()[-300:]}")
+        raise RuntimeError(f"bench worker ({label}) failed: {done.stderr.strip()[-300:]}")
     return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def montecarlo_memory(study_path: Path, duration: float, runs: int) -> dict:
+    """Peak RSS of a Monte Carlo of ``runs`` runs in a fresh process (a subprocess of a subprocess)."""
+    return _worker(study_path, duration, ["--montecarlo", str(runs)], f"Monte Carlo, {runs} runs")
 
 
 def horizon(study_path: Path, duration: float, repeats: int) -> dict:
     """Time and peak RSS of build, forward and gradient on one horizon (a subprocess of a subprocess)."""
-    cmd = [sys.executable, "-m", "workbench.bench.worker", str(study_path), "--duration", str(duration),
-           "--repeats", str(repeats)]
-    done = subprocess.run(cmd, check=False, capture_output=True, text=True)
-    if done.returncode != 0:
-        raise RuntimeError(f"bench worker (T = {duration:g} s) failed: {done.stderr.strip()[-300:]}")
-    return json.loads(done.stdout.strip().splitlines()[-1])
+    return _worker(study_path, duration, ["--repeats", str(repeats)], f"T = {duration:g} s")

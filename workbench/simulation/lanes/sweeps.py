@@ -4,6 +4,7 @@ sweeps of the horizon per call, the scalar kernel's ``adj1_sim`` and ``fwd1_sim`
 from __future__ import annotations
 
 import ctypes
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -159,20 +160,10 @@ def lane_adjoint(step: ca.Function, n_steps: int, config: JitConfig | None = Non
     """
     config = JitConfig.from_env() if config is None else config
     lanes = LaneConfig.from_env() if lanes is None else lanes
-    if not config.enabled or config.compiler is None or lanes.lanes < 2:
+    loaded = _load_sweep(lambda: adjoint_source(step, n_steps, lanes.lanes, lanes.vector_math), "adj", config, lanes)
+    if loaded is None:
         return None
-    try:
-        source = adjoint_source(step, n_steps, lanes.lanes, lanes.vector_math)
-        path = config.cache_dir / f"lanes-adj-{lane_key(source, config, lanes)}.so"
-        if not path.exists():
-            build = JitConfig(config.enabled, config.cache_dir, config.compiler, lanes.flags)
-            build_library(source, path, build, VECTOR_MATH[lanes.vector_math])
-        library = ctypes.CDLL(str(path))
-    except Exception as exc:  # noqa: BLE001 -- any failure: the scalar adjoint gives the same results
-        warn(f"compiling the lane adjoint failed ({exc}); using the scalar adjoint")
-        return None
-    library.lanes_adj.restype = ctypes.c_int
-    library.lanes_adj.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
+    path, library = loaded
     return LaneAdjoint(path, lanes.lanes, library, per_step=step.n_in() == 5)
 
 
@@ -277,18 +268,40 @@ def lane_tangent(step: ca.Function, n_steps: int, rows: Selection, config: JitCo
     """
     config = JitConfig.from_env() if config is None else config
     lanes = LaneConfig.from_env() if lanes is None else lanes
+    loaded = _load_sweep(lambda: tangent_source(step, n_steps, lanes.lanes, rows, lanes.vector_math), "fwd", config,
+                         lanes)
+    if loaded is None:
+        return None
+    path, library = loaded
+    return LaneTangent(path, lanes.lanes, rows, library)
+
+
+# What each sweep is called in warnings (the scalar sweep is its fallback)
+_SWEEP_NAMES = {"adj": "adjoint", "fwd": "tangent"}
+
+
+def _load_sweep(source: Callable[[], str], kind: str, config: JitConfig, lanes: LaneConfig
+                ) -> tuple[Path, ctypes.CDLL] | None:
+    """The sweep library ``lanes_<kind>`` of the C ``source()`` from the cache or compiled now, its entry
+    point set up for ctypes; None when compilation is off or fails (one warning line: the caller uses
+    the scalar sweep, which gives the same results).
+
+    >>> # _load_sweep(lambda: adjoint_source(step, 1000, 8, "libmvec"), "adj", JitConfig.from_env(), LaneConfig.from_env())
+    """
     if not config.enabled or config.compiler is None or lanes.lanes < 2:
         return None
+    name = _SWEEP_NAMES[kind]
     try:
-        source = tangent_source(step, n_steps, lanes.lanes, rows, lanes.vector_math)
-        path = config.cache_dir / f"lanes-fwd-{lane_key(source, config, lanes)}.so"
+        text = source()
+        path = config.cache_dir / f"lanes-{kind}-{lane_key(text, config, lanes)}.so"
         if not path.exists():
             build = JitConfig(config.enabled, config.cache_dir, config.compiler, lanes.flags)
-            build_library(source, path, build, VECTOR_MATH[lanes.vector_math])
+            build_library(text, path, build, VECTOR_MATH[lanes.vector_math])
         library = ctypes.CDLL(str(path))
-    except Exception as exc:  # noqa: BLE001 -- any failure: the scalar tangent gives the same results
-        warn(f"compiling the lane tangent failed ({exc}); using the scalar tangent")
+    except Exception as exc:  # noqa: BLE001 -- any failure: the scalar sweep gives the same results
+        warn(f"compiling the lane {name} failed ({exc}); using the scalar {name}")
         return None
-    library.lanes_fwd.restype = ctypes.c_int
-    library.lanes_fwd.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
-    return LaneTangent(path, lanes.lanes, rows, library)
+    entry = getattr(library, f"lanes_{kind}")
+    entry.restype = ctypes.c_int
+    entry.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
+    return path, library
