@@ -259,9 +259,11 @@ class CostModel:
         lanes_ok = worth_lanes(cols, threads)
         if lanes_ok and not self._lanes:
             self._lanes.append(lane_reduction(self.experiment.simulation, self.outputs, self.draws.shape[0]))
-        if lanes_ok and self._lanes[0] is not None:
-            res = [np.asarray(r).T for r in self._lanes[0](self.experiment.x0, Pk, Wk, threads, V=self._inputs(Wk),
-                                                           simulated=self._simulated(P, Wk))]
+        reduction = self._lanes[0] if lanes_ok else None
+        on_lanes = reduction is not None
+        if reduction is not None:
+            res = [np.asarray(r).T for r in reduction(self.experiment.x0, Pk, Wk, threads, V=self._inputs(Wk),
+                                                      simulated=self._simulated(P, Wk))]
         else:
             if (cols, threads) not in self._maps:
                 self._maps[(cols, threads)] = self.function.map(cols, "thread", threads)
@@ -271,7 +273,7 @@ class CostModel:
         rows = None  # (len(self.rows), cols, N+1)
         if self.rows:  # each run's (rows x N+1) matrix, column-major: lanes give it as a column, the map side by side
             last = res[-1]
-            rows = (last.T.reshape(cols, points, len(self.rows)).transpose(2, 0, 1) if last.shape[1] == cols
+            rows = (last.T.reshape(cols, points, len(self.rows)).transpose(2, 0, 1) if on_lanes
                     else last.reshape(len(self.rows), cols, points))
         draws = [slice(i * k, (i + 1) * k) for i in range(n)]
         return [self._statistic(cost[i], effort[i], tilt[i], P[:, i], None if graphed is None else graphed[:, d],
