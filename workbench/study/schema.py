@@ -11,11 +11,11 @@ import dataclasses
 import hashlib
 import math
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any
+from typing import Any, TypeVar
 
 from workbench.errors import InputError
 from workbench.model.conditions import FlightConditions
@@ -154,12 +154,13 @@ def parse_study(data: Mapping[str, Any], path: str = "<study>", sha256: str = ""
     _known(path, "", data, SECTIONS)
     sim = _table(path, "simulation", data.get("simulation"), required=True)
     _known(path, "simulation", sim, SIMULATION_FIELDS)
+    simulation = _simulation(path, sim)
     return Study(
         path=path,
         sha256=sha256,
         name=_string(path, "name", data.get("name", Path(path).stem)),
         description=_string(path, "description", data.get("description", "")),
-        simulation=_simulation(path, sim),
+        simulation=simulation,
         initial=_numbers(path, "initial", _table(path, "initial", data.get("initial")), STATE_NAMES),
         reference=_expressions(path, "reference", data.get("reference"), TRACKED),
         disturbance=_expressions(path, "disturbance", data.get("disturbance"), DISTURBANCE_NAMES),
@@ -167,10 +168,11 @@ def parse_study(data: Mapping[str, Any], path: str = "<study>", sha256: str = ""
         controller=_controller(path, "controller", data.get("controller")),
         baseline=_controller(path, "baseline", data.get("baseline")) if "baseline" in data else None,
         montecarlo=_montecarlo(path, data.get("montecarlo")),
-        tuning=_tuning(path, data.get("tuning"), _simulation(path, sim).dt),
-        conditions=_conditions(path, data, _simulation(path, sim).dt),
-        discretisation=_discretisation(path, data.get("discretisation")),
-        sensitivity=_sensitivity(path, data.get("sensitivity")),
+        tuning=_tuning(path, data.get("tuning"), simulation.dt),
+        conditions=_conditions(path, data, simulation.dt),
+        discretisation=_section(path, "discretisation", data.get("discretisation"), parse_discretisation,
+                                DiscretisationSpecError),
+        sensitivity=_section(path, "sensitivity", data.get("sensitivity"), parse_sensitivity, SensitivitySpecError),
     )
 
 
@@ -181,21 +183,18 @@ def _conditions(path: str, data: Mapping[str, Any], dt: float) -> FlightConditio
         raise StudyError(path, exc.field, exc.rule) from None
 
 
-def _discretisation(path: str, value: Any) -> DiscretisationSpec | None:
+T = TypeVar("T")  # the frozen dataclass a section parses into
+
+
+def _section(path: str, name: str, value: Any, parse: Callable[[Mapping[str, Any]], T],
+             error: type[DiscretisationSpecError] | type[SensitivitySpecError]) -> T | None:
+    """An optional section parsed by the parser of its concern (None when absent); the parser's error
+    (``field``, ``rule``) becomes a one-line :class:`StudyError` naming the file."""
     if value is None:
         return None
     try:
-        return parse_discretisation(_table(path, "discretisation", value))
-    except DiscretisationSpecError as exc:
-        raise StudyError(path, exc.field, exc.rule) from None
-
-
-def _sensitivity(path: str, value: Any) -> SensitivitySpec | None:
-    if value is None:
-        return None
-    try:
-        return parse_sensitivity(_table(path, "sensitivity", value))
-    except SensitivitySpecError as exc:
+        return parse(_table(path, name, value))
+    except error as exc:
         raise StudyError(path, exc.field, exc.rule) from None
 
 
