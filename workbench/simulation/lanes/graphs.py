@@ -71,9 +71,10 @@ class CompiledGraph:
 class LaneReduction:
     """A graph over one run's simulation (metrics, a cost) evaluated on the lane kernel's rows.
 
-    ``function(Xs, Ys, x0, p, w)`` is the graph with the native loop's call replaced by its
+    ``function(x_i..., y_j..., x0, p, w)`` is the graph with the native loop's call replaced by its
     results (``casadi.graph_substitute``), of which it reads only the rows ``x_rows`` of X and
-    ``y_rows`` of Y (``casadi.which_depends``): those the lane kernel returns.  The graph is
+    ``y_rows`` of Y (``casadi.which_depends``), one 1 x N+1 input each: those the lane kernel returns,
+    read in place from its block of the run.  The graph is
     generated to C too and called through ctypes in the worker threads, right after each chunk:
     on CasADi's VM in the main thread it took about a third of a cost evaluation."""
 
