@@ -83,8 +83,8 @@ SMOOTH_DEFAULT_TOLERANCE = 1e-5
 
 
 def test_default_method_reports_the_exact_derivative_where_the_cost_is_smooth(smooth, smooth_record):
-    """The smoothed method reports the exact derivative wherever the surrogate confirms it (or the
-    directional secant prefers it); on the smooth study those entries still agree with a small-step FD."""
+    """The default method (linearised) reports the exact derivative wherever the linearised estimate
+    confirms it; on the smooth study those entries still agree with a small-step FD."""
     default = SensitivityAnalysis(smooth.experiment)
     ms = default.metric_sensitivities(SCALAR_GAINS + AXIS_GAINS, cost_only=True)
     from_exact = [s for j, s in enumerate(ms.slots) if ms.verdicts[COST][j].source == EXACT]
@@ -255,7 +255,7 @@ def controller_slots() -> tuple[str, ...]:
 
 def _check_contract(doc: dict, slots: tuple[str, ...], figures: Path) -> None:
     assert set(doc) >= {"gradients", "elasticities", "metrics", "ranking", "timing", "provenance", "verdicts", "method"}
-    assert doc["method"]["method"] in ("smoothed", "exact")
+    assert doc["method"]["method"] in ("linearised", "smoothed", "exact")
     assert list(doc["gradients"]) == list(KEYS) and list(doc["elasticities"]) == list(KEYS)
     assert {"rmse.z", "rmse.phi", "rmse.theta", "rmse.psi", "effort", COST} <= set(doc["gradients"])
     for key in KEYS:

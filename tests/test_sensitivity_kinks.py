@@ -18,12 +18,14 @@ from conftest import ROOT, shortened
 from workbench.analysis.sensitivity import (
     COST,
     EXACT,
+    LINEARISED,
     SMOOTHED,
     SensitivityAnalysis,
     channels_of,
     continuation_judge,
     faithful_channels,
     judge,
+    judge_linearised,
     reported_slots,
 )
 from workbench.analysis.sensitivity_audit import FLOOR_TOLERANCE, SECANTS_AGREE, central_secants, relative
@@ -41,16 +43,28 @@ SETPOINT_CASES = ("setpoint.toml", "setpoint-damped.toml")
 MIN_REPORTED_OF_AGREEING = 0.5
 
 
-def _analysis(name: str, duration: float = KINK_DURATION) -> SensitivityAnalysis:
-    return SensitivityAnalysis(build_experiment(shortened(load_study(CORPUS / name), duration)))
+def _analysis(name: str, duration: float = KINK_DURATION, method: str = LINEARISED) -> SensitivityAnalysis:
+    return SensitivityAnalysis(build_experiment(shortened(load_study(CORPUS / name), duration)), method=method)
+
+
+def _case(name: str, method: str):
+    analysis = _analysis(name, method=method)
+    slots = reported_slots(analysis.experiment)
+    ms = analysis.metric_sensitivities(slots, cost_only=True)
+    return name, analysis, ms, central_secants(analysis, slots)
+
+
+@pytest.fixture(scope="module", params=[(c, m) for c in SETPOINT_CASES for m in (LINEARISED, SMOOTHED)],
+                ids=lambda cm: f"{cm[0]}-{cm[1]}")
+def kink_case(request):
+    """Both reporting methods on each set-point study: the default (linearised) and the smoothed surrogate."""
+    return _case(*request.param)
 
 
 @pytest.fixture(scope="module", params=SETPOINT_CASES)
-def kink_case(request):
-    analysis = _analysis(request.param)
-    slots = reported_slots(analysis.experiment)
-    ms = analysis.metric_sensitivities(slots, cost_only=True)
-    return request.param, analysis, ms, central_secants(analysis, slots)
+def smoothed_case(request):
+    """The smoothed surrogate's rules (fidelity, continuation) on each set-point study."""
+    return _case(request.param, SMOOTHED)
 
 
 def test_exact_derivative_overflows_on_the_set_point_study(kink_case):
@@ -68,7 +82,7 @@ def test_reported_gradients_match_secants_or_are_null_with_a_reason(kink_case):
     for j, slot in enumerate(ms.slots):
         verdict = ms.verdicts[COST][j]
         if math.isfinite(g[j]):
-            assert verdict.ok and verdict.source in (EXACT, SMOOTHED)
+            assert verdict.ok and verdict.source in (EXACT, ms.method["method"])
             err = min(relative(g[j:j + 1], secants[j:j + 1, 0])[0], relative(g[j:j + 1], secants[j:j + 1, 1])[0])
             if err > FLOOR_TOLERANCE:
                 wrong.append(f"{slot}: reported {g[j]:.4g}, secants {secants[j, 0]:.4g} / {secants[j, 1]:.4g}")
@@ -81,10 +95,10 @@ def test_reported_gradients_match_secants_or_are_null_with_a_reason(kink_case):
         f"{name}: only {reported.sum()} of {agree.sum()} gains with agreeing secants reported")
 
 
-def test_the_fidelity_test_removes_only_wrong_surrogate_numbers(kink_case):
+def test_the_fidelity_test_removes_only_wrong_surrogate_numbers(smoothed_case):
     """Where the verdict says the surrogate is no model of a gain's channel, its number is far off the
     secants of the unmodified loop (the set-point studies' phi channel sits at round-off)."""
-    name, analysis, ms, secants = kink_case
+    name, analysis, ms, secants = smoothed_case
     smoothed = ms.estimates[COST][f"{SMOOTHED}@{analysis.width:g}"]
     unfaithful = [j for j, v in enumerate(ms.verdicts[COST]) if "no model of the gain's channel" in v.reason]
     assert unfaithful, f"{name}: expected the phi channel at round-off to be flagged"
@@ -97,12 +111,12 @@ def test_the_fidelity_test_removes_only_wrong_surrogate_numbers(kink_case):
 CONTINUATION_NARROWER = 3e-4
 
 
-def test_the_continuation_check_alone_passes_width_stable_numbers_off_the_secants(kink_case):
+def test_the_continuation_check_alone_passes_width_stable_numbers_off_the_secants(smoothed_case):
     """Why the verdict keeps its size test rather than the continuation check in the width: a surrogate
     number that agrees with itself at a 3x narrower width (within CONTINUATION_AGREEMENT) can still be
     > 25 % off the secants of the unmodified loop (lambda4[theta]: -0.00117 / -0.00123 against -0.00169,
     n1 on the set-point study), and the reported verdict nulls every such number."""
-    name, analysis, ms, secants = kink_case
+    name, analysis, ms, secants = smoothed_case
     exp = analysis.experiment
     idx = analysis.slot_indices(ms.slots)
     _, rmse, _ = analysis.cost_sweep(analysis.cost_sweeps[0], exp.p)
@@ -142,11 +156,25 @@ def test_judge_rules():
     assert "J = 0" not in judge(math.nan, math.nan, 1.0, 1.0)[1].reason
 
 
+def test_judge_linearised_rules():
+    assert judge_linearised(0.5, 0.54, 1.0, 1.0)[1].source == EXACT  # confirmed within 10 %
+    assert judge_linearised(0.5, 0.6, 1.0, 1.0)[1].source == LINEARISED  # 17 % apart: the linearised number
+    value, verdict = judge_linearised(math.inf, 1.02, 1.0, 1.0)
+    assert verdict.source == LINEARISED and value == 1.02
+    assert not judge_linearised(math.nan, 5e-4, 1.0, 1.0)[1].ok  # |elasticity| 5e-4: negligible
+    assert not judge_linearised(0.3, 1.0, 1.0, 1.0, check=1.2)[1].ok  # check width 17 % apart
+    assert judge_linearised(0.3, 1.0, 1.0, 1.0, check=1.02)[1].source == LINEARISED
+    assert "J = 0" not in judge_linearised(math.nan, math.nan, 1.0, 1.0)[1].reason
+
+
 def test_sensitivity_section_is_validated():
-    assert parse_sensitivity({}).method == SMOOTHED
+    assert parse_sensitivity({}).method == LINEARISED and parse_sensitivity({}).widths == (3e-4,)
+    assert parse_sensitivity({"method": "smoothed"}).widths == (1e-3,)
     assert parse_sensitivity({"widths": [3e-3, 1e-3]}).widths == (3e-3, 1e-3)
+    assert parse_sensitivity({"widths": [1e-4, 1e-3]}).widths == (1e-4, 1e-3)  # linearised: check != width
     assert parse_sensitivity({"widths": [1e-3]}).widths == (1e-3,)
-    for table, field in (({"widths": [1e-4, 1e-3]}, "sensitivity.widths"), ({"method": "smooth"}, "sensitivity.method"),
+    for table, field in (({"method": "smoothed", "widths": [1e-4, 1e-3]}, "sensitivity.widths"),
+                         ({"widths": [1e-3, 1e-3]}, "sensitivity.widths"), ({"method": "smooth"}, "sensitivity.method"),
                          ({"widths": []}, "sensitivity.widths"), ({"widths": [3e-3, 2e-3, 1e-3]}, "sensitivity.widths"),
                          ({"width": 1e-3}, "sensitivity.width")):
         with pytest.raises(SensitivitySpecError) as info:

@@ -13,7 +13,7 @@ from typing import cast, overload
 import casadi as ca
 import numpy as np
 
-from workbench.loop.closed_loop import channel_names
+from workbench.loop.closed_loop import ClosedLoop, channel_names
 from workbench.model.plant import CONTROL_OF, TRACKED
 from workbench.simulation.rk4 import Simulation
 
@@ -70,19 +70,24 @@ class TrackingMetrics:
         Inline rather than a nested Function call, whose reverse derivative would run the forward
         simulation a second time inside (about twice the cost of a refinement gradient)."""
         X, Y = self.simulation.symbolic(x0, p, w, V)  # one simulation for both X and Y (V: default nominal)
-        E = tracking_errors(self.simulation.model.signal_names, Y)
-        n = E.shape[1]
-        rmse = ca.sqrt(ca.sum2(E**2) / n)
-        mae = ca.sum2(ca.fabs(E)) / n
-        model = self.simulation.model
-        U = Y[[model.signal_names.index(CONTROL_OF[c]) for c in TRACKED], :]
-        gains = model.layout.symbols(p)
-        hover = ca.vertcat(gains["m"] * gains["g"], 0, 0, 0)
-        effort = ca.sqrt(ca.sum2((U - ca.repmat(hover, 1, n)) ** 2) / n)
-        chatter = ca.sum2(ca.fabs(U[:, 1:] - U[:, :-1])) / self.simulation.horizon.duration
-        att = X[[model.state_names.index("phi"), model.state_names.index("theta")], :]
-        tilt = ca.mmax(ca.fabs(att))  # domain indicator: the thrust law needs |phi|, |theta| < pi/2
-        return dict(zip((*METRICS, "tilt", "X", "Y"), (rmse, mae, effort, chatter, tilt, X, Y)))
+        return metric_expressions(self.simulation.model, self.simulation.horizon.duration, X, Y, p)
+
+
+def metric_expressions(model: ClosedLoop, duration: float, X: ca.MX, Y: ca.MX, p: ca.MX) -> dict[str, ca.MX]:
+    """The metrics of :class:`TrackingMetrics` (and ``tilt``, ``X``, ``Y``) of a simulated ``X``, ``Y`` of
+    ``model`` over ``duration`` at parameters ``p`` (the hover thrust of ``effort`` is ``m g`` of ``p``)."""
+    E = tracking_errors(model.signal_names, Y)
+    n = E.shape[1]
+    rmse = ca.sqrt(ca.sum2(E**2) / n)
+    mae = ca.sum2(ca.fabs(E)) / n
+    U = Y[[model.signal_names.index(CONTROL_OF[c]) for c in TRACKED], :]
+    gains = model.layout.symbols(p)
+    hover = ca.vertcat(gains["m"] * gains["g"], 0, 0, 0)
+    effort = ca.sqrt(ca.sum2((U - ca.repmat(hover, 1, n)) ** 2) / n)
+    chatter = ca.sum2(ca.fabs(U[:, 1:] - U[:, :-1])) / duration
+    att = X[[model.state_names.index("phi"), model.state_names.index("theta")], :]
+    tilt = ca.mmax(ca.fabs(att))  # domain indicator: the thrust law needs |phi|, |theta| < pi/2
+    return dict(zip((*METRICS, "tilt", "X", "Y"), (rmse, mae, effort, chatter, tilt, X, Y)))
 
 
 def metrics_from_errors(E: np.ndarray) -> dict[str, dict[str, float]]:

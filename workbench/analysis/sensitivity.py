@@ -51,14 +51,33 @@ Neither number is wrong: the exact gradient is the local slope of the map that
 is simulated; for tuning across a rough surface the secant over the scale of
 interest may be the more useful one.
 
-Reported gradients (issue 11): method ``"smoothed"`` (the default).  Where an ESO or filter error
-sits at round-off, ``d|x|^b/dx = b|x|^(b-1)`` multiplies the tangent at every step and the exact
-derivative overflows (1e54 on the 10 s set-point study, studies/sensitivity/setpoint.toml).  What
-a user means by a sensitivity is the slope at the scale at which gains are set: the central secant
-of the unmodified model at relative steps of 0.5 % to 2 %.  Two estimates are computed through the
-compiled simulation (no finite differences), one adjoint sweep each, side by side in threads: the
-exact derivative E of the unmodified loop and the derivative S of the smoothed loop
-(control/primitives.py) at the width ``REPORTED_WIDTHS`` (1e-3, an entry of ``p``); the same forward
+Reported gradients (issue 11).  Where an ESO or filter error sits at round-off,
+``d|x|^b/dx = b|x|^(b-1)`` multiplies the tangent at every step and the exact derivative overflows
+(1e54 on the 10 s set-point study, studies/sensitivity/setpoint.toml).  What a user means by a
+sensitivity is the slope at the scale at which gains are set: the central secant of the unmodified
+model at relative steps of 0.5 % to 2 %.  Everything is computed through the compiled simulation
+(no finite differences).
+
+Method ``"linearised"`` (the default).  One native loop (workbench/simulation/linearised.py) carries
+the unmodified trajectory twice: copy 0 differentiated exactly (E), copy 1 differentiated as the
+smoothed loop of control/primitives.py at width 3e-4 (``LINEARISED_WIDTHS``), its Jacobians evaluated
+at the unmodified states (L: a regularised tangent of ``|x|^b`` and ``sign`` below the width, on the
+true trajectory, so no channel is moved by the smoothing).  One forward pass and one adjoint sweep give
+both, for the cost or any weighted metric.  Per entry (:func:`judge_linearised`): E where L confirms
+it within ``LINEARISED_EXACT_AGREEMENT`` (10 %); else L where its effect is not negligible
+(``|p/J dL| >= LINEARISED_NEGLIGIBLE``, 1e-3); else ``null`` with the reason.  ``widths = [check,
+width]`` adds a copy at the check width that L must agree with (measured: it nulls right numbers
+rather than wrong ones).  Measured over the corpus of reports/sensitivity/audit.md: among the gains
+whose secants agree, 80-95 % per study are reported within 25 % (set-point studies 81-85 %), no
+reported number is more than 18.4 % off the nearer secant, at 4.2-5.2 forward runs of CPU time
+(median 4.8).  L alone is within 25 % for 89-100 %; the nulls are small effects (where L's bias
+against the secants reaches 30-50 %: lambda3[theta], lambda4[theta] under large disturbances) and
+gains where E is right and L is not (the ESO's linear gain L4: the smoothed sign's derivative adds a
+slope the secants do not see).  Without a C compiler the method falls back to ``"smoothed"``.
+
+Method ``"smoothed"`` (the default before).  Two estimates, one adjoint sweep each, side by side in
+threads: the exact derivative E of the unmodified loop and the derivative S of the smoothed loop
+simulated as such, at the width ``REPORTED_WIDTHS`` (1e-3, an entry of ``p``); the same forward
 passes give each loop's RMSE per channel.  Per entry (:func:`judge`, with the thresholds, in
 :mod:`workbench.analysis.sensitivity_verdict`):
 
@@ -70,8 +89,8 @@ passes give each loop's RMSE per channel.  Per entry (:func:`judge`, with the th
 - else ``null``, with the reason.  An optional check width (``widths = [check, width]``, a third
   sweep) also requires S to agree with the surrogate at the check width within ``WIDTHS_AGREEMENT``.
 
-Measured against the central secants of the unmodified loop over the corpus of
-reports/sensitivity/audit.md (8 studies; the numbers there).  Before (three sweeps: E and the surrogate
+The smoothed method, measured against the central secants of the unmodified loop over the corpus of
+reports/sensitivity/audit.md (8 studies; ``workbench sensitivity-audit --method smoothed``).  Before (three sweeps: E and the surrogate
 at 1e-3 and 3e-4, reported where two of them agree): 57-90 % of the gains whose secants agree were
 reported within 25 %, at 5.8-9.9 forward runs.  Now: 67-100 %, none more than 5.7 % off, at 5.1-7.1
 forward runs of CPU time (median 5.3; 4.7-5.8 in the audit before, the same two sweeps on a loaded
@@ -124,12 +143,15 @@ import casadi as ca
 import numpy as np
 
 from workbench.analysis.gradients import METRIC_KEYS, MetricGradients, cost_weights
+from workbench.analysis.linearised_sweeps import linearised_cost_function, linearised_metric_function
 from workbench.analysis.metrics import DISPLAY_SCALE, METRICS, TrackingMetrics
 from workbench.analysis.sensitivity_verdict import ALL_CHANNELS as ALL_CHANNELS
 from workbench.analysis.sensitivity_verdict import CONTINUATION_AGREEMENT as CONTINUATION_AGREEMENT
 from workbench.analysis.sensitivity_verdict import (
     EXACT_AGREEMENT,
     FIDELITY,
+    LINEARISED_EXACT_AGREEMENT,
+    LINEARISED_NEGLIGIBLE,
     NEGLIGIBLE_ELASTICITY,
     WIDTHS_AGREEMENT,
     Verdict,
@@ -137,6 +159,7 @@ from workbench.analysis.sensitivity_verdict import (
     exact_verdict,
     faithful_channels,
     judge,
+    judge_linearised,
 )
 from workbench.analysis.sensitivity_verdict import OK as OK
 from workbench.analysis.sensitivity_verdict import SHARED_GAINS as SHARED_GAINS
@@ -144,12 +167,17 @@ from workbench.analysis.sensitivity_verdict import UNRELIABLE as UNRELIABLE
 from workbench.analysis.sensitivity_verdict import continuation_judge as continuation_judge
 from workbench.loop.closed_loop import ClosedLoop
 from workbench.model.plant import PLANT_SPECS, TRACKED
+from workbench.simulation.compile import warn
+from workbench.simulation.linearised import CopyView, LinearisedSimulation, view
 from workbench.simulation.rk4 import Simulation
 from workbench.study.build import Experiment
-from workbench.study.sensitivity_spec import EXACT, METHODS, REPORTED_WIDTHS, SMOOTHED
+from workbench.study.sensitivity_spec import DEFAULT_WIDTHS, EXACT, LINEARISED, METHODS, SMOOTHED
 
 COST = "cost"
 EFFORT = "effort"
+# per key: the raw estimates by name, the (value, verdict) of each slot; the method record; sweep wall, CPU s
+_Judged = tuple[dict[str, dict[str, np.ndarray]], dict[str, list[tuple[float, Verdict]]], dict[str, object], float,
+                float]
 COST_KEYS: tuple[str, ...] = tuple(f"rmse.{c}" for c in TRACKED)
 EFFORT_KEYS: tuple[str, ...] = tuple(f"effort.{c}" for c in TRACKED)
 # every reported key: the 16 metrics, the total effort, the tuning cost
@@ -270,7 +298,7 @@ class TrajectorySensitivities:
         return self.values[:, None, None] * self.derivative
 
 
-def trajectory_sensitivity_function(simulation: Simulation, k: int, threads: int = 1) -> ca.Function:
+def trajectory_sensitivity_function(simulation: Simulation | CopyView, k: int, threads: int = 1) -> ca.Function:
     """``(x0, p, w, S[np x k]) -> (Y[4 x N+1], dY[4 x k(N+1)])``: the tracked states (SI units: m, rad) and
     their forward derivatives along the ``k`` columns of ``S``; direction ``j`` is the column block
     ``j (N+1) .. (j+1)(N+1)``.
@@ -296,13 +324,19 @@ def trajectory_sensitivity_function(simulation: Simulation, k: int, threads: int
     return f
 
 
+def smoothed_model(experiment: Experiment) -> ClosedLoop:
+    """The experiment's loop built with ``smoothing=True`` (its ``p`` ends with the width), under its flight
+    conditions, if any."""
+    return ClosedLoop(experiment.model.controller, experiment.model.scenario, smoothing=True,
+                      conditions=experiment.model.conditions)
+
+
 def smoothed_experiment(experiment: Experiment, width: float) -> Experiment:
     """The same experiment on the smoothed loop (``ClosedLoop(..., smoothing=True)``): ``p`` ends with ``width``.
 
     >>> # smoothed_experiment(build_experiment(load_study("studies/paper.toml")), 3e-4).p[-1] == 3e-4
     """
-    model = ClosedLoop(experiment.model.controller, experiment.model.scenario, smoothing=True,
-                       conditions=experiment.model.conditions)  # under its flight conditions, if any
+    model = smoothed_model(experiment)
     n = experiment.p.size
     assert model.layout.slot_names()[:n] == experiment.model.layout.slot_names(), "numerics must follow p"
     simulation = Simulation(model, experiment.simulation.horizon, experiment.simulation.inputs)
@@ -337,13 +371,17 @@ class SensitivityAnalysis:
     """
 
     experiment: Experiment
-    method: str = SMOOTHED
-    widths: tuple[float, ...] = REPORTED_WIDTHS  # (width,) or (check, width): the last one is reported
+    method: str = LINEARISED
+    # (width,) or (check, width): the last one is reported; None: the method's default (DEFAULT_WIDTHS)
+    widths: tuple[float, ...] | None = None
     metrics: TrackingMetrics = field(init=False)
     gradients: MetricGradients = field(init=False)
     surrogate: Experiment | None = field(init=False)
     surrogate_gradients: MetricGradients | None = field(init=False)
     cost_sweeps: tuple[ca.Function, ...] = field(init=False)  # (x0, p, w) -> (dJ/dp, rmse, J): unmodified, surrogate
+    # method "linearised": the unmodified loop with one smoothed copy per width, and its sweeps
+    linearised: LinearisedSimulation | None = field(init=False)
+    linearised_sweeps: tuple[ca.Function, ca.Function] | None = field(init=False)  # cost, metric weights
     build_s: float = field(init=False)
 
     def __post_init__(self) -> None:
@@ -353,8 +391,19 @@ class SensitivityAnalysis:
         metrics = TrackingMetrics(self.experiment.simulation)
         object.__setattr__(self, "metrics", metrics)
         object.__setattr__(self, "gradients", MetricGradients(metrics))
-        if len(self.widths) not in (1, 2) or (len(self.widths) == 2 and not self.widths[0] > self.widths[1]):
-            raise ValueError(f"widths must be (width,) or (check, width) with check > width, got {self.widths!r}")
+        linearised = None
+        if self.method == LINEARISED:
+            linearised = LinearisedSimulation(self.experiment.simulation, smoothed_model(self.experiment),
+                                              copies=len(self._widths(LINEARISED)))
+            if not linearised.available:  # no C compiler: the smoothed surrogate, on the VM
+                warn("the linearised estimate needs the native loop; using method 'smoothed'")
+                object.__setattr__(self, "method", SMOOTHED)
+                object.__setattr__(self, "widths", None)
+                linearised = None
+        object.__setattr__(self, "widths", self._widths(self.method))
+        object.__setattr__(self, "linearised", linearised)
+        object.__setattr__(self, "linearised_sweeps", None if linearised is None else (
+            linearised_cost_function(linearised, self.cost_vector), linearised_metric_function(linearised)))
         surrogate = smoothed_experiment(self.experiment, self.width) if self.method == SMOOTHED else None
         object.__setattr__(self, "surrogate", surrogate)
         surrogate_metrics = None if surrogate is None else TrackingMetrics(surrogate.simulation)
@@ -364,10 +413,26 @@ class SensitivityAnalysis:
         object.__setattr__(self, "cost_sweeps", tuple(cost_sweep_function(m, self.cost_vector) for m in sweeps))
         object.__setattr__(self, "build_s", time.perf_counter() - t0)
 
+    def _widths(self, method: str) -> tuple[float, ...]:
+        """``widths`` checked for ``method`` (linearised: check != width; smoothed: check > width), or its default."""
+        widths = DEFAULT_WIDTHS[method] if self.widths is None else tuple(self.widths)
+        ordered = len(widths) == 1 or (widths[0] != widths[1] if method == LINEARISED else widths[0] > widths[1])
+        if len(widths) not in (1, 2) or not ordered or min(widths) <= 0:
+            raise ValueError(f"widths must be (width,) or (check, width) with "
+                             f"{'check != width' if method == LINEARISED else 'check > width'}, got {widths!r}")
+        return widths
+
     @property
     def width(self) -> float:
-        """The reported surrogate's width."""
+        """The reported width (of the surrogate or of the linearised estimate)."""
+        assert self.widths is not None
         return self.widths[-1]
+
+    @property
+    def reported_widths(self) -> tuple[float, ...]:
+        """``widths``, resolved."""
+        assert self.widths is not None
+        return self.widths
 
     @property
     def cost_vector(self) -> np.ndarray:
@@ -418,43 +483,12 @@ class SensitivityAnalysis:
         idx = self.slot_indices(slots)
         keys = (COST,) if cost_only else KEYS
         exp = self.experiment
-        # (name, cost sweep, metric gradients, p): exact first, the reported surrogate last
-        runs: list[tuple[str, ca.Function, MetricGradients, np.ndarray]] = [
-            (EXACT, self.cost_sweeps[0], self.gradients, exp.p)]
-        if self.surrogate_gradients is not None:
-            runs += [(f"{SMOOTHED}@{w:g}", self.cost_sweeps[1], self.surrogate_gradients, self.surrogate_p(w))
-                     for w in self.widths]
-        t0, c0 = time.perf_counter(), time.process_time()
-        with ThreadPoolExecutor(max_workers=max(1, min(threads, len(runs))), thread_name_prefix="workbench-sweep") as pool:
-            costs = list(pool.map(lambda run: self.cost_sweep(run[1], run[3]), runs))
-        cost_s, cost_cpu_s = time.perf_counter() - t0, time.process_time() - c0
-        estimates: dict[str, dict[str, np.ndarray]] = {k: {} for k in keys}
-        for (name, _, gradients, p), (cost, _, _) in zip(runs, costs):
-            rows = {} if cost_only else self._metric_rows(gradients, p, idx, threads)
-            for k in keys:
-                estimates[k][name] = cost[idx] if k == COST else rows[k]
-        method: dict[str, object] = {"method": self.method}
-        if self.surrogate_gradients is None:
-            judged = {k: [exact_verdict(float(e)) for e in estimates[k][EXACT]] for k in keys}
+        if self.linearised is not None:
+            t0 = time.perf_counter()
+            estimates, judged, method, cost_s, cost_cpu_s = self._linearised(slots, idx, keys, threads)
         else:
-            faithful = faithful_channels(costs[-1][1], costs[0][1])
-            controller = reported_slots(exp)
-            ok_channels = [all(faithful[c] for c in channels_of(s, controller)) for s in slots]
-            values = {COST: costs[0][2]} if cost_only else self.metric_values()
-            names = [name for name, *_ in runs]
-            check = names[1] if len(names) == 3 else None
-            judged = {k: [judge(float(estimates[k][EXACT][j]), float(estimates[k][names[-1]][j]), float(exp.p[i]),
-                                values[k], ok_channels[j], self.width,
-                                None if check is None else float(estimates[k][check][j]))
-                          for j, i in enumerate(idx)] for k in keys}
-            method.update({"smoothing": {"widths": list(self.widths), "reported_width": self.width,
-                                         "agreement_exact": EXACT_AGREEMENT, "fidelity": FIDELITY,
-                                         "faithful_channels": faithful,
-                                         **({"agreement_widths": WIDTHS_AGREEMENT} if check else {}),
-                                         "surrogate": "|x| -> sqrt(x^2+d^2), sign(x) -> x/sqrt(x^2+d^2), "
-                                                      "sig^b(x) -> x (x^2+d^2)^((b-1)/2)"},
-                           "negligible_elasticity": NEGLIGIBLE_ELASTICITY,
-                           "sweeps": {"cost": len(runs), "per_metric": len(runs)}})
+            t0 = time.perf_counter()
+            estimates, judged, method, cost_s, cost_cpu_s = self._swept(slots, idx, keys, threads)
         total_s = time.perf_counter() - t0
         grads = {k: np.array([v for v, _ in judged[k]]) for k in keys}
         verdicts = {k: tuple(v for _, v in judged[k]) for k in keys}
@@ -464,6 +498,88 @@ class SensitivityAnalysis:
                                    gradients=grads, cost_gradient_s=cost_s, gradient_s=total_s, verdicts=verdicts,
                                    cost_gradient_cpu_s=cost_cpu_s,
                                    method=method, estimates=estimates)
+
+    def _swept(self, slots: Sequence[str], idx: list[int], keys: tuple[str, ...], threads: int) -> _Judged:
+        """Methods ``exact`` and ``smoothed``: one sweep per estimate, side by side in threads."""
+        exp = self.experiment
+        # (name, cost sweep, metric gradients, p): exact first, the reported surrogate last
+        runs: list[tuple[str, ca.Function, MetricGradients, np.ndarray]] = [
+            (EXACT, self.cost_sweeps[0], self.gradients, exp.p)]
+        if self.surrogate_gradients is not None:
+            runs += [(f"{SMOOTHED}@{w:g}", self.cost_sweeps[1], self.surrogate_gradients, self.surrogate_p(w))
+                     for w in self.reported_widths]
+        t0, c0 = time.perf_counter(), time.process_time()
+        with ThreadPoolExecutor(max_workers=max(1, min(threads, len(runs))), thread_name_prefix="workbench-sweep") as pool:
+            costs = list(pool.map(lambda run: self.cost_sweep(run[1], run[3]), runs))
+        cost_s, cost_cpu_s = time.perf_counter() - t0, time.process_time() - c0
+        estimates: dict[str, dict[str, np.ndarray]] = {k: {} for k in keys}
+        for (name, _, gradients, p), (cost, _, _) in zip(runs, costs):
+            rows = {} if keys == (COST,) else self._metric_rows(gradients, p, idx, threads)
+            for k in keys:
+                estimates[k][name] = cost[idx] if k == COST else rows[k]
+        method: dict[str, object] = {"method": self.method}
+        if self.surrogate_gradients is None:
+            judged = {k: [exact_verdict(float(e)) for e in estimates[k][EXACT]] for k in keys}
+        else:
+            faithful = faithful_channels(costs[-1][1], costs[0][1])
+            controller = reported_slots(exp)
+            ok_channels = [all(faithful[c] for c in channels_of(s, controller)) for s in slots]
+            values = {COST: costs[0][2]} if keys == (COST,) else self.metric_values()
+            names = [name for name, *_ in runs]
+            check = names[1] if len(names) == 3 else None
+            judged = {k: [judge(float(estimates[k][EXACT][j]), float(estimates[k][names[-1]][j]), float(exp.p[i]),
+                                values[k], ok_channels[j], self.width,
+                                None if check is None else float(estimates[k][check][j]))
+                          for j, i in enumerate(idx)] for k in keys}
+            method.update({"smoothing": {"widths": list(self.reported_widths), "reported_width": self.width,
+                                         "agreement_exact": EXACT_AGREEMENT, "fidelity": FIDELITY,
+                                         "faithful_channels": faithful,
+                                         **({"agreement_widths": WIDTHS_AGREEMENT} if check else {}),
+                                         "surrogate": "|x| -> sqrt(x^2+d^2), sign(x) -> x/sqrt(x^2+d^2), "
+                                                      "sig^b(x) -> x (x^2+d^2)^((b-1)/2)"},
+                           "negligible_elasticity": NEGLIGIBLE_ELASTICITY,
+                           "sweeps": {"cost": len(runs), "per_metric": len(runs)}})
+        return estimates, judged, method, cost_s, cost_cpu_s
+
+    def _linearised(self, slots: Sequence[str], idx: list[int], keys: tuple[str, ...], threads: int) -> _Judged:
+        """Method ``linearised``: the exact and the linearised estimates of the cost from one sweep of the
+        copied loop (and one per metric), judged by :func:`judge_linearised`."""
+        assert self.linearised is not None and self.linearised_sweeps is not None
+        exp, lin = self.experiment, self.linearised
+        cost_f, metric_f = self.linearised_sweeps
+        P = lin.stacked(exp.p, self.reported_widths)
+        t0, c0 = time.perf_counter(), time.process_time()
+        G, _, J = (np.asarray(a) for a in cost_f(exp.x0, P, exp.w))
+        cost_s, cost_cpu_s = time.perf_counter() - t0, time.process_time() - c0
+        names = [EXACT] + [f"{LINEARISED}@{w:g}" for w in self.reported_widths]
+        per_key: dict[str, np.ndarray] = {COST: G[idx, :]}  # slots x copies
+        if keys != (COST,):
+            V = np.eye(len(METRIC_KEYS))
+            n = min(threads, len(METRIC_KEYS))
+            mapped = metric_f.map(len(METRIC_KEYS), "thread", n) if n > 1 else metric_f.map(len(METRIC_KEYS))
+            rows = np.asarray(mapped(exp.x0, P, exp.w, V))  # block x (copies * keys), key-major
+            k = lin.copies + 1
+            for j, key in enumerate(METRIC_KEYS):
+                per_key[key] = rows[idx, j * k:(j + 1) * k]
+            per_key[EFFORT] = np.sum([per_key[key] for key in EFFORT_KEYS], axis=0)
+        estimates = {key: {name: per_key[key][:, i] for i, name in enumerate(names)} for key in keys}
+        values = {COST: float(J.item())} if keys == (COST,) else self.metric_values()
+        check = names[1] if len(names) == 3 else None
+        judged = {key: [judge_linearised(float(estimates[key][EXACT][j]), float(estimates[key][names[-1]][j]),
+                                         float(exp.p[i]), values[key], self.width,
+                                         None if check is None else float(estimates[key][check][j]))
+                        for j, i in enumerate(idx)] for key in keys}
+        method: dict[str, object] = {
+            "method": LINEARISED,
+            "smoothing": {"widths": list(self.reported_widths), "reported_width": self.width,
+                          "agreement_exact": LINEARISED_EXACT_AGREEMENT,
+                          **({"agreement_widths": WIDTHS_AGREEMENT} if check else {}),
+                          "surrogate": "the unmodified loop's trajectory; its tangent and adjoint those of the "
+                                       "smoothed loop (|x| -> sqrt(x^2+d^2), sign(x) -> x/sqrt(x^2+d^2), "
+                                       "sig^b(x) -> x (x^2+d^2)^((b-1)/2)) at each step's unmodified state"},
+            "negligible_elasticity": LINEARISED_NEGLIGIBLE,
+            "sweeps": {"cost": 1, "per_metric": 1, "copies": len(names)}}
+        return estimates, judged, method, cost_s, cost_cpu_s
 
     def trajectory_sensitivities(self, slots: Sequence[str], threads: int = 1,
                                  sources: Sequence[str] | None = None) -> TrajectorySensitivities:
@@ -480,17 +596,24 @@ class SensitivityAnalysis:
         derivative = np.full((len(slots), len(TRACKED), n), np.nan)
         scale = np.array([DISPLAY_SCALE[c] for c in TRACKED])[:, None]
         nominal, build_s, run_s = None, 0.0, 0.0
-        for source in (EXACT, SMOOTHED):
+        for source in (EXACT, SMOOTHED, LINEARISED):
             rows = [j for j, s in enumerate(sources) if s == source]
             if not rows:
                 continue
-            target = exp if source == EXACT else self.surrogate
-            if target is None:
-                raise ValueError("smoothed curves need method = 'smoothed'")
-            p = exp.p if source == EXACT else self.surrogate_p(self.width)
+            target: Simulation | CopyView
+            if source == LINEARISED:
+                if self.linearised is None:
+                    raise ValueError("linearised curves need method = 'linearised'")
+                target, p = view(self.linearised, self.linearised.copies, self.reported_widths), exp.p
+            elif source == SMOOTHED:
+                if self.surrogate is None:
+                    raise ValueError("smoothed curves need method = 'smoothed'")
+                target, p = self.surrogate.simulation, self.surrogate_p(self.width)
+            else:
+                target, p = exp.simulation, exp.p
             idx = self.slot_indices([slots[j] for j in rows])
             t0 = time.perf_counter()
-            f = trajectory_sensitivity_function(target.simulation, len(idx), min(threads, len(idx)))
+            f = trajectory_sensitivity_function(target, len(idx), min(threads, len(idx)))
             build_s += time.perf_counter() - t0
             S = np.zeros((p.size, len(idx)))
             S[idx, range(len(idx))] = 1.0

@@ -26,6 +26,7 @@ import numpy as np
 from workbench.analysis.sensitivity import (
     COST,
     EXACT,
+    LINEARISED,
     SMOOTHED,
     MetricSensitivities,
     SensitivityAnalysis,
@@ -33,6 +34,7 @@ from workbench.analysis.sensitivity import (
     continuation_judge,
     faithful_channels,
     judge,
+    judge_linearised,
     reported_slots,
 )
 from workbench.resources import studies_dir
@@ -50,7 +52,7 @@ FLOOR_FORWARD_RUNS = 6.0  # the issue's floor for the cost of the cost gradient,
 FORWARD_TIMINGS = 3
 # The width scan behind REPORTED_WIDTHS (sensitivity_spec.py): the surrogate's cost gradient at each of
 # these widths (one sweep each, the compiled surrogate reused), judged like the reported one
-SCAN_WIDTHS: tuple[float, ...] = (1e-5, 3e-5, 1e-4, 3e-4, 1e-3, 3e-3)
+SCAN_WIDTHS: tuple[float, ...] = (1e-5, 3e-5, 1e-4, 3e-4, 1e-3, 3e-3, 1e-2)
 CHANNEL_GROUPS: tuple[str, ...] = ("z", "phi", "theta", "psi", "shared")
 # The continuation check in the width (sensitivity.continuation_judge, measured, not adopted): each scan width
 # against the next narrower one (a factor 3-3.3), from the same scan sweeps (no extra run)
@@ -130,9 +132,13 @@ class CaseAudit:
             alone = {grp: [int(np.sum(near & agree & (np.array(groups) == grp))),
                            int(np.sum(agree & (np.array(groups) == grp)))] for grp in CHANNEL_GROUPS}
             faithful = faithful_channels(rmse, self.rmse)
-            judged = np.array([judge(float(exact[j]), float(g[j]), float(ms.values[j]), self.cost,
-                                     all(faithful[c] for c in channels_of(s, controller)), w)[0]
-                               for j, s in enumerate(ms.slots)])
+            if ms.method["method"] == LINEARISED:
+                judged = np.array([judge_linearised(float(exact[j]), float(g[j]), float(ms.values[j]), self.cost, w)[0]
+                                   for j in range(len(ms.slots))])
+            else:
+                judged = np.array([judge(float(exact[j]), float(g[j]), float(ms.values[j]), self.cost,
+                                         all(faithful[c] for c in channels_of(s, controller)), w)[0]
+                                   for j, s in enumerate(ms.slots)])
             reported = np.isfinite(judged)
             nearer = np.minimum(relative(judged, sec[:, 0]), relative(judged, sec[:, 1]))
             out[f"{w:g}"] = {"alone": alone,
@@ -153,6 +159,8 @@ class CaseAudit:
         controller = tuple(ms.slots)
         exact = ms.estimates[COST][EXACT]
         out: dict[str, Any] = {}
+        if ms.method["method"] != SMOOTHED:
+            return out  # the continuation check is a rule of the smoothed surrogate
         for w, narrow in CONTINUATION_PAIRS:
             if w not in self.scan or narrow not in self.scan:
                 continue
@@ -192,7 +200,7 @@ class CaseAudit:
                 "median_bias_alone": bias, "floor_share_alone": alone,
                 "cost_gradient_forward_runs": self.forward_runs[0],
                 "cost_gradient_forward_runs_cpu": self.forward_runs[1],
-                "sweeps": len(ms.estimates[COST])}
+                "sweeps": _sweeps(ms)}
 
     def rows(self) -> list[dict[str, Any]]:
         ms = self.sensitivities
@@ -202,6 +210,12 @@ class CaseAudit:
                  "verdict": ms.verdicts[COST][j].record(),
                  **{f"secant {h:.1%}": float(self.secants[j, i]) for i, h in enumerate(SECANT_STEPS)}}
                 for j, s in enumerate(ms.slots)]
+
+
+def _sweeps(ms: MetricSensitivities) -> int:
+    """Adjoint sweeps of the cost gradient: one per estimate, or as the method records (linearised: one)."""
+    record = ms.method.get("sweeps")
+    return int(record["cost"]) if isinstance(record, dict) else len(ms.estimates[COST])
 
 
 def central_secants(analysis: SensitivityAnalysis, slots: Sequence[str], steps: Sequence[float] = SECANT_STEPS,
@@ -224,7 +238,7 @@ def central_secants(analysis: SensitivityAnalysis, slots: Sequence[str], steps: 
     return (cost[:, :, 0] - cost[:, :, 1]) / (2 * steps_abs)
 
 
-def audit_case(case: AuditCase, threads: int = 1, root: Path | None = None) -> CaseAudit:
+def audit_case(case: AuditCase, threads: int = 1, root: Path | None = None, method: str = LINEARISED) -> CaseAudit:
     """Build the case, its reported cost gradient (its sweeps) and the secants of the unmodified loop;
     ``root``: the folder the case paths are relative to (default: the shipped studies' parent, so the
     corpus is found outside a checkout too)."""
@@ -232,7 +246,7 @@ def audit_case(case: AuditCase, threads: int = 1, root: Path | None = None) -> C
     if case.duration is not None:
         study = dataclasses.replace(study, simulation=SimulationSpec(case.duration, study.simulation.dt))
     exp = build_experiment(study, role=case.role)
-    analysis = SensitivityAnalysis(exp)
+    analysis = SensitivityAnalysis(exp, method=method)
     slots = reported_slots(exp)
     ms = analysis.metric_sensitivities(slots, threads=threads, cost_only=True)  # warm: the first call loads code
     wall, cpu, ratios = [], [], []
@@ -245,7 +259,13 @@ def audit_case(case: AuditCase, threads: int = 1, root: Path | None = None) -> C
         ratios.append((ms.cost_gradient_s / wall[-1], ms.cost_gradient_cpu_s / max(cpu[-1], 1e-9)))
     idx = analysis.slot_indices(slots)
     scan = {}
-    if analysis.surrogate is not None:
+    if analysis.linearised is not None and analysis.linearised_sweeps is not None:
+        lin = analysis.linearised
+        for w in SCAN_WIDTHS:  # every smoothed copy at w: the last one is the reported one
+            G, rmse, _ = (np.asarray(a) for a in analysis.linearised_sweeps[0](exp.x0, lin.stacked(exp.p, (w,) * lin.copies),
+                                                                             exp.w))
+            scan[w] = (G[idx, -1], rmse.ravel())
+    elif analysis.surrogate is not None:
         for w in SCAN_WIDTHS:
             g, rmse, _ = analysis.cost_sweep(analysis.cost_sweeps[1], analysis.surrogate_p(w))
             scan[w] = (g[idx], rmse)
@@ -272,9 +292,10 @@ class CorpusAudit:
                 "sweeps": max(r["sweeps"] for r in rows)}
 
 
-def audit_corpus(corpus: Sequence[AuditCase] = CORPUS, threads: int = 1, root: Path | None = None) -> CorpusAudit:
-    """Every case of ``corpus``."""
-    return CorpusAudit(tuple(audit_case(c, threads, root) for c in corpus))
+def audit_corpus(corpus: Sequence[AuditCase] = CORPUS, threads: int = 1, root: Path | None = None,
+                 method: str = LINEARISED) -> CorpusAudit:
+    """Every case of ``corpus``, its gradients by ``method``."""
+    return CorpusAudit(tuple(audit_case(c, threads, root, method) for c in corpus))
 
 
 def _fmt(x: object) -> str:
@@ -285,6 +306,21 @@ def _fmt(x: object) -> str:
     return str(x)
 
 
+# What each method's audit measures (the page's opening paragraph and the width scan's caption)
+METHOD_NOTES: dict[str, str] = {
+    LINEARISED: ("the exact derivative E and the linearised estimate L (the unmodified loop differentiated as the "
+                 "smoothed one, workbench/simulation/linearised.py) at width 3e-4, from one sweep of one loop; E where L "
+                 "confirms it, else L where its effect is not negligible, else null"),
+    SMOOTHED: ("the exact derivative E and the surrogate S at width 1e-3, two sweeps; E where S confirms it, else S where "
+               "the surrogate is faithful on the gain's channels and the effect exceeds the smoothing bias, else null"),
+    EXACT: "the exact derivative alone",
+}
+
+
+def _method(audit: CorpusAudit) -> str:
+    return str(audit.cases[0].sensitivities.method["method"]) if audit.cases else LINEARISED
+
+
 def scan_markdown(audit: CorpusAudit) -> list[str]:
     """The width scan's two tables (the measurement behind REPORTED_WIDTHS and the per-channel question)."""
     scans = [(c.case.label, c.scan_summary()) for c in audit.cases if c.scan]
@@ -292,10 +328,10 @@ def scan_markdown(audit: CorpusAudit) -> list[str]:
         return []
     widths = list(scans[0][1])
     lines = ["## Width scan", "",
-             "The surrogate's cost gradient at each width (one sweep each), against the secants.  First: the floor "
-             "share and the number of reported values > 25 % off had that width been the reported one (the same "
-             "verdict: exact where confirmed within 5 %, else the surrogate where faithful and not negligible).  "
-             "Second: the surrogate alone, within 25 % of the 0.5 % secant, per channel of the gain, summed over "
+             f"The {_method(audit)} estimate of the cost gradient at each width (one sweep each), against the secants.  "
+             "First: the floor share and the number of reported values > 25 % off had that width been the reported "
+             f"one (the same verdict: {METHOD_NOTES[_method(audit)]}).  "
+             "Second: the estimate alone, within 25 % of the 0.5 % secant, per channel of the gain, summed over "
              "the corpus (among gains whose secants agree): the question whether per-channel widths would help.", "",
              "| study | " + " | ".join(widths) + " |", "|---" * (1 + len(widths)) + "|"]
     for label, scan in scans:
@@ -309,6 +345,8 @@ def scan_markdown(audit: CorpusAudit) -> list[str]:
             n = sum(scan[w]["alone"][grp][1] for _, scan in scans)
             cells.append(f"{k}/{n}")
         lines.append(f"| {grp} | " + " | ".join(cells) + " |")
+    if _method(audit) != SMOOTHED:
+        return lines + [""]
     lines += ["", "### Continuation check in the width (measured, not adopted)", "",
               "The verdict had the size test been replaced by the continuation check "
               "(`sensitivity.continuation_judge`: the surrogate at a width and at the next narrower one agree within "
@@ -331,8 +369,7 @@ def markdown(audit: CorpusAudit) -> str:
     s = audit.summary()
     lines = ["# Sensitivity audit: reported gradients against secants of the unmodified loop", "",
              "Generated by `workbench sensitivity-audit`.  Method: `workbench/analysis/sensitivity.py` "
-             f"(exact derivative E and the surrogate S at width 1e-3, two sweeps; E where S confirms it, else S where the "
-             "surrogate is faithful on the gain's channels and the effect exceeds the smoothing bias, else null).  Secants: central, "
+             f"(method {_method(audit)}: {METHOD_NOTES[_method(audit)]}).  Secants: central, "
              f"relative steps {', '.join(f'{h:.1%}' for h in SECANT_STEPS)}, of Σ RMSE of the unmodified loop.", "",
              f"**Corpus**: {s['cases']} studies; share of gains reported {s['share_reported']:.0%}; "
              f"floor share (reported within {FLOOR_TOLERANCE:.0%} of the 0.5 % secant, among gains whose secants agree "
@@ -341,13 +378,15 @@ def markdown(audit: CorpusAudit) -> str:
              f"({s['wrong']} reported numbers beyond {FLOOR_TOLERANCE:.0%}); cost gradient "
              f"{s['cost_gradient_forward_runs_median']:.1f} forward runs of wall time (median; at most "
              f"{s['cost_gradient_forward_runs_max']:.1f}), {s['cost_gradient_forward_runs_cpu_median']:.1f} of CPU time "
-             f"(median; at most {s['cost_gradient_forward_runs_cpu_max']:.1f}; {s['sweeps']} sweeps; issue floor "
+             f"(median; at most {s['cost_gradient_forward_runs_cpu_max']:.1f}; {s['sweeps']} "
+             f"sweep{'' if s['sweeps'] == 1 else 's'}; issue floor "
              f"{FLOOR_FORWARD_RUNS:g}).", "",
-             "'forward runs': wall time of the cost's sweeps (run side by side in threads) over the wall time of one "
+             "'forward runs': wall time of the cost's sweeps (one sweep of the copied loop for linearised; side by "
+             "side in threads for smoothed) over the wall time of one "
              "forward run timed in the same process; 'CPU': the same ratio of CPU times (all threads), which does "
              "not depend on how loaded the host is.", "",
              "| study | why | J | reported | secants agree | floor share | worst error | wrong | "
-             f"exact alone | {SMOOTHED} alone | forward runs | CPU |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             f"exact alone | {_method(audit)} alone | forward runs | CPU |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for c in audit.cases:
         r = c.summary()
         alone = r["floor_share_alone"]
@@ -356,11 +395,12 @@ def markdown(audit: CorpusAudit) -> str:
                      f"{_fmt(r['floor_share'])} | {r['worst_error']:.1%} | {', '.join(r['wrong']) or '-'} | "
                      f"{_fmt(alone[names[0]])} | {_fmt(alone[names[-1]])} | {r['cost_gradient_forward_runs']:.1f} | "
                      f"{r['cost_gradient_forward_runs_cpu']:.1f} |")
-    lines += ["", f"'exact alone', '{SMOOTHED} alone': the floor share each estimate would have if reported everywhere.", ""]
+    lines += ["", f"'exact alone', '{_method(audit)} alone': the floor share each estimate would have if reported "
+                  "everywhere.", ""]
     lines += scan_markdown(audit)
     for c in audit.cases:
         rows = c.rows()
-        names = [k for k in rows[0] if k == EXACT or k.startswith(SMOOTHED)]
+        names = [k for k in rows[0] if k == EXACT or k.startswith((SMOOTHED, LINEARISED))]
         secs = [k for k in rows[0] if k.startswith("secant")]
         lines += [f"## {c.case.label}", "", "| gain | value | " + " | ".join(names) + " | reported | " + " | ".join(secs)
                   + " | verdict |", "|---" * (4 + len(names) + len(secs)) + "|"]

@@ -9,6 +9,8 @@ from __future__ import annotations
 from workbench.study.sensitivity_spec import (
     EXACT,
     FIELDS,
+    LINEARISED,
+    LINEARISED_WIDTHS,
     METHODS,
     REPORTED_WIDTHS,
     SMOOTHED,
@@ -21,6 +23,8 @@ from workbench.study.sensitivity_spec import (
 __all__ = [
     "EXACT",
     "FIELDS",
+    "LINEARISED",
+    "LINEARISED_WIDTHS",
     "METHODS",
     "REPORTED_WIDTHS",
     "SMOOTHED",

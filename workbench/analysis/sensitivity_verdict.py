@@ -12,7 +12,7 @@ import numpy as np
 
 from workbench.control.ntsm_dsc import SHARED
 from workbench.model.plant import TRACKED
-from workbench.study.sensitivity_spec import EXACT, SMOOTHED
+from workbench.study.sensitivity_spec import EXACT, LINEARISED, SMOOTHED
 
 # The thresholds of the verdict (workbench.analysis.sensitivity's docstring), each measured on the corpus of
 # reports/sensitivity/audit.md (8 studies, every controller gain against the 0.5 % and 2 % secants of the
@@ -43,6 +43,18 @@ WIDTHS_AGREEMENT = 0.05
 # the worst set-point study's floor share is 81 % but 11 numbers up to 930 % off get through; at 5 % 70 %
 # with 8; no tolerance, pair of widths or ladder of up to 6 widths reaches 90 % with none off.
 CONTINUATION_AGREEMENT = 0.10
+# The size test of the linearised estimate (judge_linearised): its number is reported only where
+# |p/J dJ/dp| >= this.  Measured on the corpus of reports/sensitivity/audit.md at width 3e-4: at 7e-4 one
+# number 30 % off the secants gets through (lambda3[theta] under 5x disturbances), at 1e-3 none (worst error
+# 18 %), at 2e-3 the worst study's floor share drops from 73 % to 67 %.  Where the linearised number is
+# below it, the cost moves by less than 1e-5 J for a 1 % change of the gain.
+LINEARISED_NEGLIGIBLE = 1e-3
+# relative: the linearised estimate confirms the exact derivative within this (judge_linearised).  Measured on the
+# same corpus: at 5 % the worst study's floor share is 73 %, at 10 % 80 % with none > 25 % off (the altitude ESO
+# gains of the damped set-point study: E 5-6 % from L, both within 6 % of the secants), at 15 % one
+# number gets through 30 % off.  Where they agree, the exact derivative is reported (smooth cases keep its
+# agreement with small-step finite differences).
+LINEARISED_EXACT_AGREEMENT = 0.10
 OK, UNRELIABLE = "ok", "unreliable"
 ALL_CHANNELS: tuple[str, ...] = TRACKED
 # gains that act on every channel (the NTSM term G(e) of each channel): their surrogate numbers need
@@ -55,7 +67,7 @@ class Verdict:
     """Reliability of one reported gradient entry: ``status`` ok / unreliable, where it came from, why."""
 
     status: str
-    source: str | None  # "exact" | "smoothed" | None (unreliable)
+    source: str | None  # "exact" | "smoothed" | "linearised" | None (unreliable)
     reason: str
 
     @property
@@ -127,6 +139,43 @@ def judge(exact: float, smoothed: float, value: float, J: float, faithful: bool 
                                                    f"check width ({_gap(smoothed, check)})")
     return smoothed, Verdict(OK, SMOOTHED, f"surrogate (width {width:g}), faithful on the gain's channels; the "
                                            f"exact derivative ({what}) is not the slope at the gain's resolution")
+
+
+def judge_linearised(exact: float, linearised: float, value: float, J: float, width: float = 3e-4,
+                     check: float | None = None) -> tuple[float, Verdict]:
+    """The reported value and its verdict for one entry of method ``linearised``: ``exact`` the derivative of
+    the unmodified loop, ``linearised`` the unmodified loop differentiated as the smoothed one at ``width``
+    (workbench/simulation/linearised.py), ``check`` the same at the check width (None: no check).
+
+    E where the linearised number confirms it within LINEARISED_EXACT_AGREEMENT; else the linearised number where its
+    effect is not negligible (|p/J dJ/dp| >= LINEARISED_NEGLIGIBLE) and it agrees with the check width within
+    WIDTHS_AGREEMENT; else null with the reason.  The trajectory is the unmodified loop's, so no fidelity test.
+
+    >>> judge_linearised(-1.8e55, 0.0241, 0.6, 7.0)[1].source  # p3[theta], 10 s set-point study
+    'linearised'
+    >>> judge_linearised(-0.918, -0.911, 1.0, 7.0)[1].source
+    'exact'
+    >>> judge_linearised(1.1e54, -0.000415, 2.0, 7.0)[1].ok  # lambda3[theta]: |elasticity| 1.2e-4
+    False
+    """
+    if _close(exact, linearised, LINEARISED_EXACT_AGREEMENT):
+        return exact, Verdict(OK, EXACT, f"exact derivative, confirmed by the linearised estimate (width {width:g}) "
+                                         f"within {LINEARISED_EXACT_AGREEMENT:.0%}")
+    what = "not finite" if not math.isfinite(exact) else f"{exact:.3g}"
+    unconfirmed = f"the exact derivative ({what}) is not confirmed by the linearised estimate ({linearised:.3g})"
+    if not math.isfinite(linearised):
+        return math.nan, Verdict(UNRELIABLE, None, f"{unconfirmed}, which is not finite")
+    elasticity_ = abs(value * linearised / J) if J != 0.0 else math.inf
+    if elasticity_ < LINEARISED_NEGLIGIBLE:
+        return math.nan, Verdict(UNRELIABLE, None, f"negligible: {unconfirmed}, and its |elasticity| "
+                                                   f"{elasticity_:.1e} < {LINEARISED_NEGLIGIBLE:g} is of the size "
+                                                   "of its bias against the secants")
+    if check is not None and not _close(linearised, check, WIDTHS_AGREEMENT):
+        return math.nan, Verdict(UNRELIABLE, None, f"{unconfirmed}, and it disagrees with itself at the check "
+                                                   f"width ({_gap(linearised, check)})")
+    return linearised, Verdict(OK, LINEARISED, f"the unmodified loop differentiated as the smoothed one (width "
+                                               f"{width:g}); the exact derivative ({what}) is not the slope at "
+                                               "the gain's resolution")
 
 
 def continuation_judge(exact: float, smoothed: float, narrower: float, faithful: bool = True, width: float = 1e-3,

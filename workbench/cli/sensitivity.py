@@ -124,7 +124,9 @@ class Sensitivity:
         add_gains_argument(parser)
         add_duration(parser)
         parser.add_argument("--method", choices=METHODS, default=None,
-                            help="smoothed (default; [sensitivity] method): verdict per entry | exact: the raw derivative")
+                            help="linearised (default; [sensitivity] method): the unmodified loop differentiated as the "
+                                 "smoothed one, verdict per entry | smoothed: the smoothed surrogate, verdict per "
+                                 "entry | exact: the raw derivative")
 
     def run(self, args: argparse.Namespace) -> int:
         return self.execute(load_with_gains(args), args)

@@ -7,6 +7,7 @@ import argparse
 import dataclasses
 from pathlib import Path
 
+from workbench.analysis.sensitivity import LINEARISED, METHODS
 from workbench.analysis.sensitivity_audit import CORPUS, audit_corpus, markdown
 from workbench.cli.options import count
 from workbench.cli.sensitivity import available_threads
@@ -25,10 +26,12 @@ class SensitivityAudit:
         parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"report folder (default {DEFAULT_OUT})")
         parser.add_argument("--quick", action="store_true", help=f"every case on {QUICK_DURATION:g} s")
         parser.add_argument("--threads", type=count, default=None, help="threads for the secant batches")
+        parser.add_argument("--method", choices=METHODS, default=LINEARISED,
+                            help=f"the method audited (default {LINEARISED})")
 
     def run(self, args: argparse.Namespace) -> int:
         corpus = tuple(dataclasses.replace(c, duration=QUICK_DURATION) for c in CORPUS) if args.quick else CORPUS
-        audit = audit_corpus(corpus, threads=args.threads or available_threads())
+        audit = audit_corpus(corpus, threads=args.threads or available_threads(), method=args.method)
         doc = {"summary": audit.summary(), "cases": [{"summary": c.summary(), "gains": c.rows(), "width_scan": c.scan_summary()}
                                                   for c in audit.cases],
                "provenance": provenance("")}

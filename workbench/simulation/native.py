@@ -259,23 +259,43 @@ int {step_adj}(const casadi_real** arg, casadi_real** res, casadi_int* iw, casad
 """
 
 
-def step_source(step: ca.Function) -> tuple[str, ...]:
+Derivatives = tuple[ca.Function, ca.Function]  # (forward, reverse) in the signatures of step.forward(1), step.reverse(1)
+
+
+def _checked(step: ca.Function, derivatives: Derivatives) -> tuple[ca.Function, ca.Function]:
+    """Given derivative functions renamed for the library, checked to match ``step``'s derivative signatures."""
+    out = []
+    for d, ref, name in zip(derivatives, (step.forward(1), step.reverse(1)), (STEP_FWD, STEP_ADJ)):
+        if d.n_in() != ref.n_in() or d.n_out() != ref.n_out() or any(
+                d.sparsity_in(i).shape != ref.sparsity_in(i).shape for i in range(d.n_in())):
+            raise ValueError(f"{name}: the given derivative does not have the signature of the step's")
+        out.append(_renamed(d, name, cse=True))
+    return out[0], out[1]
+
+
+def step_source(step: ca.Function, derivatives: Derivatives | None = None) -> tuple[str, ...]:
     """C of the step library: the generated step and its exact forward and reverse derivatives,
-    one translation unit each (compiled in parallel, faster than one file)."""
+    one translation unit each (compiled in parallel, faster than one file).
+
+    ``derivatives`` (forward, reverse) replace the exact ones: a loop whose derivatives are not those of
+    its step (workbench/simulation/linearised.py: the exact step, differentiated as the smoothed loop)."""
     step = _renamed(step, STEP)
     sources = []
-    for f in (step, *_derivatives(step)):
+    for f in (step, *(_derivatives(step) if derivatives is None else _checked(step, derivatives))):
         cg = ca.CodeGenerator(f"{f.name()}.c", {"with_header": False})
         cg.add(f)
         sources.append(cg.dump())
     return tuple(sources)
 
 
-def step_key_source(step: ca.Function) -> str:
+def step_key_source(step: ca.Function, derivatives: Derivatives | None = None) -> str:
     """What the step library's key hashes: the generated C of ``step`` (its derivatives are a
-    deterministic function of it and of the CasADi version, part of every key) and DRIVER_VERSION."""
+    deterministic function of it and of the CasADi version, part of every key), of the given
+    ``derivatives`` if any, and DRIVER_VERSION."""
     cg = ca.CodeGenerator("wb_key.c", {"with_header": False})
     cg.add(_renamed(step, STEP))
+    for d, name in zip(derivatives or (), (STEP_FWD, STEP_ADJ)):
+        cg.add(_renamed(d, name))
     return cg.dump() + DRIVER_VERSION
 
 
@@ -297,7 +317,8 @@ def _work(path: Path) -> dict[str, int]:
             "sz_iw": max(int(f.sz_iw()) for f in fs), "sz_w": max(int(f.sz_w()) for f in fs)}
 
 
-def horizon_kernel(step: ca.Function, n_steps: int, config: JitConfig) -> ca.Function | None:
+def horizon_kernel(step: ca.Function, n_steps: int, config: JitConfig,
+                   derivatives: Derivatives | None = None) -> ca.Function | None:
     """The native loop, or None when compilation is disabled (``WORKBENCH_JIT=0``), there is
     no compiler (one warning line) or it fails (one warning line): then the caller uses the VM."""
     if not config.enabled:
@@ -307,10 +328,11 @@ def horizon_kernel(step: ca.Function, n_steps: int, config: JitConfig) -> ca.Fun
         warn("no C compiler found (cc/gcc, or WORKBENCH_CC); using the CasADi VM (slower)")
         EVENTS.append(CompileEvent("sim", "fallback", 0.0))
         return None
-    return native_horizon(step, n_steps, config)
+    return native_horizon(step, n_steps, config, derivatives)
 
 
-def native_horizon(step: ca.Function, n_steps: int, config: JitConfig) -> ca.Function | None:
+def native_horizon(step: ca.Function, n_steps: int, config: JitConfig,
+                   derivatives: Derivatives | None = None) -> ca.Function | None:
     """``sim(x0, T[1 x (N+1)], p, w) -> (X[nx x (N+1)], Y[ny x (N+1)])`` from the cache or compiled now;
     None (after one warning line) when it cannot be built: the caller falls back to the VM.
 
@@ -321,11 +343,11 @@ def native_horizon(step: ca.Function, n_steps: int, config: JitConfig) -> ca.Fun
     t0 = time.perf_counter()
     name = "sim"
     try:
-        step_key = cache_key(step_key_source(step), config)
+        step_key = cache_key(step_key_source(step, derivatives), config)
         step_path = config.cache_dir / f"step-{step_key}.so"
         outcome = "cached"
         if not step_path.exists():
-            build_library(step_source(step), step_path, config, ("-Wl,-soname," + step_path.name,))
+            build_library(step_source(step, derivatives), step_path, config, ("-Wl,-soname," + step_path.name,))
             outcome = "compiled"
         shape = f"/* step {step_key} N={n_steps} */"
         path = config.cache_dir / f"horizon-{cache_key(shape + _PRELUDE + _DRIVER + _META, config)}.so"

@@ -1,0 +1,106 @@
+"""The linearised loop (workbench/simulation/linearised.py): the unmodified trajectory in every copy, copy 0
+differentiated exactly, the other copies as the smoothed loop at the unmodified states.
+
+Checked against independent computations: the exact loop's own simulation and adjoint sweep, and a plain
+numpy tangent recursion over the smoothed step's Jacobians evaluated at the unmodified states."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+from conftest import ROOT, shortened
+
+from workbench.analysis.sensitivity import LINEARISED, SensitivityAnalysis, smoothed_model, trajectory_sensitivity_function
+from workbench.model.plant import TRACKED
+from workbench.simulation.linearised import LinearisedSimulation, view
+from workbench.simulation.rk4 import step_function
+from workbench.study.build import build_experiment
+from workbench.study.schema import load_study
+
+SETPOINT = ROOT / "studies" / "sensitivity" / "setpoint.toml"
+DURATION = 4.0  # s: the theta filter error reaches round-off by 2-3 s, and the exact derivative overflows
+WIDTHS = (1e-3, 3e-4)
+GAINS = ("p3[theta]", "c2[theta]", "l1")
+
+
+@pytest.fixture(scope="module")
+def setup():
+    exp = build_experiment(shortened(load_study(SETPOINT), DURATION))
+    lin = LinearisedSimulation(exp.simulation, smoothed_model(exp), copies=len(WIDTHS))
+    if not lin.available:
+        pytest.skip("no C compiler")
+    return exp, lin
+
+
+def test_every_copy_is_the_unmodified_trajectory(setup):
+    exp, lin = setup
+    x0, P, w = ca.MX.sym("x0", exp.model.nx), ca.MX.sym("P", lin.block * 3), ca.MX.sym("w", exp.w.size)
+    f = ca.Function("copies", [x0, P, w], [c for XY in lin.symbolic(x0, P, w) for c in XY])
+    out = [np.asarray(o) for o in f(exp.x0, lin.stacked(exp.p, WIDTHS), exp.w)]
+    traj = exp.simulation.run(exp.x0, exp.p, exp.w)
+    for i in range(3):
+        assert np.array_equal(out[2 * i], traj.states) and np.array_equal(out[2 * i + 1], traj.signals)
+
+
+def test_copy_zero_is_the_exact_gradient_and_the_others_are_the_smoothed_tangent(setup):
+    """Copy 0's cost gradient is the exact adjoint sweep's; copy i's forward tangent is the numpy recursion
+    ``dx_{k+1} = A_k dx_k + B_k e_j`` with ``A_k, B_k`` the smoothed step's Jacobians at the unmodified
+    state ``x_k`` and width ``WIDTHS[i - 1]``; and the adjoint of the copy agrees with its tangent."""
+    exp, lin = setup
+    analysis = SensitivityAnalysis(exp, method=LINEARISED, widths=WIDTHS)
+    names = exp.model.layout.slot_names()
+    idx = [names.index(g) for g in GAINS]
+    G, _, _ = (np.asarray(a) for a in analysis.linearised_sweeps[0](exp.x0, lin.stacked(exp.p, WIDTHS), exp.w))
+    exact, _, _ = analysis.cost_sweep(analysis.cost_sweeps[0], exp.p)
+    finite = np.isfinite(exact[idx])
+    assert np.allclose(G[idx, 0][finite], exact[idx][finite], rtol=1e-9, atol=0)
+    p3 = GAINS.index("p3[theta]")
+    assert not (np.isfinite(exact[idx[p3]]) and abs(exact[idx[p3]]) < 1e6)  # the premise: the exact one overflows
+    assert np.all(np.abs(G[idx, 1:]) < 10.0)  # the linearised ones do not
+
+    dt, traj = exp.simulation.horizon.dt, exp.simulation.run(exp.x0, exp.p, exp.w)
+    step = step_function(smoothed_model(exp), dt)
+    x, t, p, w = step.sx_in()
+    jac = ca.Function("step_jacobians", [x, t, p, w], [ca.jacobian(step(x, t, p, w)[0], x), ca.jacobian(step(x, t, p, w)[0], p)])
+    rows = [exp.model.state_names.index(c) for c in TRACKED]
+    for copy, width in enumerate(WIDTHS, start=1):
+        ps = np.append(exp.p, width)
+        dX = np.zeros((exp.model.nx, len(idx)))
+        reference = [dX[rows].copy()]
+        for k in range(traj.t.size - 1):
+            A, B = (np.asarray(m) for m in jac(traj.states[:, k], traj.t[k], ps, exp.w))
+            dX = A @ dX + B[:, idx]
+            reference.append(dX[rows].copy())
+        ref = np.stack(reference, axis=-1)  # 4 x gains x N+1
+        f = trajectory_sensitivity_function(view(lin, copy, WIDTHS), len(idx))
+        S = np.zeros((exp.p.size, len(idx)))
+        S[idx, range(len(idx))] = 1.0
+        _, dY = f(exp.x0, exp.p, exp.w, S)
+        got = np.asarray(dY).reshape(len(TRACKED), len(idx), -1)
+        scale = np.max(np.abs(ref), axis=(0, 2), keepdims=True)  # per gain, over the channels and the horizon
+        assert np.max(np.abs(got - ref) / scale) < 1e-8, (copy, width)
+        assert np.all(np.isfinite(got)) and np.max(np.abs(got)) < 1e3  # bounded where the exact one overflows
+
+
+def test_linearised_adjoint_agrees_with_its_tangent(setup):
+    """The dot-product test of the copied loop's two derivative drivers: for a direction ``s`` over the
+    gains, ``G_i . s`` (adjoint) equals the forward derivative of copy i's cost along ``s``."""
+    exp, lin = setup
+    analysis = SensitivityAnalysis(exp, method=LINEARISED, widths=WIDTHS)
+    from workbench.analysis.linearised_sweeps import weighted_metrics
+
+    cost = analysis.linearised_sweeps[0]
+    rng = np.random.default_rng(7)
+    s = np.zeros(lin.block * 3)
+    names = exp.model.layout.slot_names()
+    for g in GAINS:
+        s[lin.block + names.index(g)] = rng.normal()  # copy 1's block only
+    Pv = lin.stacked(exp.p, WIDTHS)
+    G = np.asarray(cost(exp.x0, Pv, exp.w)[0])
+    x0, P, w = ca.MX.sym("x0", exp.model.nx), ca.MX.sym("P", lin.block * 3), ca.MX.sym("w", exp.w.size)
+    total, first, _ = weighted_metrics(lin, x0, P, w, analysis.cost_vector)
+    along = ca.Function("along", [x0, P, w], [ca.jtimes(total, P, ca.DM(s)), ca.jtimes(first, P, ca.DM(s))])
+    forward, copy0 = (float(v) for v in along(exp.x0, Pv, exp.w))
+    assert forward == pytest.approx(float(G[:, 1] @ s[lin.block:2 * lin.block]), rel=1e-9)
+    assert copy0 == 0.0  # copy 0's cost does not move along copy 1's block
