@@ -102,6 +102,52 @@ def channels_of(slot: str, controller_slots: Sequence[str]) -> tuple[str, ...]:
     return ("z",)
 
 
+@dataclass(frozen=True)
+class _Rules:
+    """What distinguishes the verdicts of the two estimates besides E: their name, thresholds and words."""
+
+    source: str  # the Verdict source of a reported estimate
+    label: str  # how the reasons name the estimate
+    agreement: float  # E is reported where the estimate confirms it within this
+    negligible: float  # |elasticity| below this: not reported
+    bias: str  # what a negligible effect is of the size of
+    reported: str  # the reason of a reported estimate, with {width} and {exact}
+
+
+_SMOOTHED = _Rules(SMOOTHED, "the surrogate", EXACT_AGREEMENT, NEGLIGIBLE_ELASTICITY, "the smoothing bias",
+                   "surrogate (width {width:g}), faithful on the gain's channels; the exact derivative ({exact}) is "
+                   "not the slope at the gain's resolution")
+_LINEARISED = _Rules(LINEARISED, "the linearised estimate", LINEARISED_EXACT_AGREEMENT, LINEARISED_NEGLIGIBLE,
+                     "its bias against the secants",
+                     "the unmodified loop differentiated as the smoothed one (width {width:g}); the exact derivative "
+                     "({exact}) is not the slope at the gain's resolution")
+
+
+def _verdict(rules: _Rules, exact: float, estimate: float, value: float, J: float, faithful: bool, width: float,
+             check: float | None) -> tuple[float, Verdict]:
+    """The shared rules of :func:`judge` and :func:`judge_linearised` (their docstrings)."""
+    if _close(exact, estimate, rules.agreement):
+        return exact, Verdict(OK, EXACT, f"exact derivative, confirmed by {rules.label} (width {width:g}) "
+                                         f"within {rules.agreement:.0%}")
+    what = "not finite" if not math.isfinite(exact) else f"{exact:.3g}"
+    unconfirmed = f"the exact derivative ({what}) is not confirmed by {rules.label} ({estimate:.3g})"
+    if not math.isfinite(estimate):
+        return math.nan, Verdict(UNRELIABLE, None, f"{unconfirmed}, which is not finite")
+    if not faithful:
+        return math.nan, Verdict(UNRELIABLE, None, f"{unconfirmed}, and the surrogate is no model of the gain's "
+                                                   f"channel (its RMSE there moves by more than {FIDELITY:.0%}: "
+                                                   "the channel sits at round-off, below the width)")
+    elasticity_ = abs(value * estimate / J) if J != 0.0 else math.inf
+    if elasticity_ < rules.negligible:
+        return math.nan, Verdict(UNRELIABLE, None, f"negligible: {unconfirmed}, and its |elasticity| "
+                                                   f"{elasticity_:.1e} < {rules.negligible:g} is of the size "
+                                                   f"of {rules.bias}")
+    if check is not None and not _close(estimate, check, WIDTHS_AGREEMENT):
+        return math.nan, Verdict(UNRELIABLE, None, f"{unconfirmed}, and {rules.label} disagrees with itself at the "
+                                                   f"check width ({_gap(estimate, check)})")
+    return estimate, Verdict(OK, rules.source, rules.reported.format(width=width, exact=what))
+
+
 def judge(exact: float, smoothed: float, value: float, J: float, faithful: bool = True, width: float = 1e-3,
           check: float | None = None) -> tuple[float, Verdict]:
     """The reported value and its verdict for one entry (:mod:`workbench.analysis.sensitivity`): ``exact`` the derivative of the
@@ -118,27 +164,7 @@ def judge(exact: float, smoothed: float, value: float, J: float, faithful: bool 
     >>> judge(math.nan, 0.0146, 0.6, 7.0)[1].status
     'unreliable'
     """
-    if _close(exact, smoothed, EXACT_AGREEMENT):
-        return exact, Verdict(OK, EXACT, f"exact derivative, confirmed by the surrogate (width {width:g}) "
-                                         f"within {EXACT_AGREEMENT:.0%}")
-    what = "not finite" if not math.isfinite(exact) else f"{exact:.3g}"
-    unconfirmed = f"the exact derivative ({what}) is not confirmed by the surrogate ({smoothed:.3g})"
-    if not math.isfinite(smoothed):
-        return math.nan, Verdict(UNRELIABLE, None, f"{unconfirmed}, which is not finite")
-    if not faithful:
-        return math.nan, Verdict(UNRELIABLE, None, f"{unconfirmed}, and the surrogate is no model of the gain's "
-                                                   f"channel (its RMSE there moves by more than {FIDELITY:.0%}: "
-                                                   "the channel sits at round-off, below the width)")
-    elasticity_ = abs(value * smoothed / J) if J != 0.0 else math.inf
-    if elasticity_ < NEGLIGIBLE_ELASTICITY:
-        return math.nan, Verdict(UNRELIABLE, None, f"negligible: {unconfirmed}, and its |elasticity| "
-                                                   f"{elasticity_:.1e} < {NEGLIGIBLE_ELASTICITY:g} is of the size "
-                                                   "of the smoothing bias")
-    if check is not None and not _close(smoothed, check, WIDTHS_AGREEMENT):
-        return math.nan, Verdict(UNRELIABLE, None, f"{unconfirmed}, and the surrogate disagrees with itself at the "
-                                                   f"check width ({_gap(smoothed, check)})")
-    return smoothed, Verdict(OK, SMOOTHED, f"surrogate (width {width:g}), faithful on the gain's channels; the "
-                                           f"exact derivative ({what}) is not the slope at the gain's resolution")
+    return _verdict(_SMOOTHED, exact, smoothed, value, J, faithful, width, check)
 
 
 def judge_linearised(exact: float, linearised: float, value: float, J: float, width: float = 3e-4,
@@ -147,8 +173,8 @@ def judge_linearised(exact: float, linearised: float, value: float, J: float, wi
     the unmodified loop, ``linearised`` the unmodified loop differentiated as the smoothed one at ``width``
     (workbench/simulation/linearised.py), ``check`` the same at the check width (None: no check).
 
-    E where the linearised number confirms it within LINEARISED_EXACT_AGREEMENT; else the linearised number where its
-    effect is not negligible (|p/J dJ/dp| >= LINEARISED_NEGLIGIBLE) and it agrees with the check width within
+    E where the linearised number confirms it within LINEARISED_EXACT_AGREEMENT; else the linearised number where
+    its effect is not negligible (|p/J dJ/dp| >= LINEARISED_NEGLIGIBLE) and it agrees with the check width within
     WIDTHS_AGREEMENT; else null with the reason.  The trajectory is the unmodified loop's, so no fidelity test.
 
     >>> judge_linearised(-1.8e55, 0.0241, 0.6, 7.0)[1].source  # p3[theta], 10 s set-point study
@@ -158,24 +184,7 @@ def judge_linearised(exact: float, linearised: float, value: float, J: float, wi
     >>> judge_linearised(1.1e54, -0.000415, 2.0, 7.0)[1].ok  # lambda3[theta]: |elasticity| 1.2e-4
     False
     """
-    if _close(exact, linearised, LINEARISED_EXACT_AGREEMENT):
-        return exact, Verdict(OK, EXACT, f"exact derivative, confirmed by the linearised estimate (width {width:g}) "
-                                         f"within {LINEARISED_EXACT_AGREEMENT:.0%}")
-    what = "not finite" if not math.isfinite(exact) else f"{exact:.3g}"
-    unconfirmed = f"the exact derivative ({what}) is not confirmed by the linearised estimate ({linearised:.3g})"
-    if not math.isfinite(linearised):
-        return math.nan, Verdict(UNRELIABLE, None, f"{unconfirmed}, which is not finite")
-    elasticity_ = abs(value * linearised / J) if J != 0.0 else math.inf
-    if elasticity_ < LINEARISED_NEGLIGIBLE:
-        return math.nan, Verdict(UNRELIABLE, None, f"negligible: {unconfirmed}, and its |elasticity| "
-                                                   f"{elasticity_:.1e} < {LINEARISED_NEGLIGIBLE:g} is of the size "
-                                                   "of its bias against the secants")
-    if check is not None and not _close(linearised, check, WIDTHS_AGREEMENT):
-        return math.nan, Verdict(UNRELIABLE, None, f"{unconfirmed}, and it disagrees with itself at the check "
-                                                   f"width ({_gap(linearised, check)})")
-    return linearised, Verdict(OK, LINEARISED, f"the unmodified loop differentiated as the smoothed one (width "
-                                               f"{width:g}); the exact derivative ({what}) is not the slope at "
-                                               "the gain's resolution")
+    return _verdict(_LINEARISED, exact, linearised, value, J, True, width, check)
 
 
 def continuation_judge(exact: float, smoothed: float, narrower: float, faithful: bool = True, width: float = 1e-3,

@@ -24,6 +24,7 @@ import numpy as np
 from workbench.analysis.gradients import MetricGradients, cost_weights
 from workbench.analysis.metrics import TrackingMetrics, metrics_from_errors, tracking_errors
 from workbench.analysis.montecarlo import MonteCarloResult, run_montecarlo
+from workbench.analysis.sensitivity import COST, SensitivityAnalysis, reported_slots
 from workbench.bench import numpy_reference as ref
 from workbench.bench.measure_common import (
     CALIBRATION_ROUNDS,
@@ -236,6 +237,30 @@ def scipy_rk45(exp: Experiment, duration: float, budget_s: float) -> dict:
 
 def gain_slots(exp: Experiment) -> int:
     return sum(spec.size for spec in exp.model.controller.gain_specs)
+
+
+def reported_gradient(exp: Experiment, repeats: int) -> dict:
+    """The cost gradient as ``workbench sensitivity`` reports it (its default method: the exact and the
+    linearised estimate from one sweep, issue 11), its wall and CPU time, against one forward run timed
+    alternately with it (the host's speed drifts)."""
+    analysis = SensitivityAnalysis(exp)
+    slots = reported_slots(exp)
+    ms = analysis.metric_sensitivities(slots, cost_only=True)  # warm: loads the code
+    wall, cpu, fwd, fwd_cpu = [], [], [], []
+    for _ in range(max(repeats, 3)):
+        t0, c0 = time.perf_counter(), time.process_time()
+        analysis.metrics.function(exp.x0, exp.p, exp.w)
+        fwd.append(time.perf_counter() - t0)
+        fwd_cpu.append(time.process_time() - c0)
+        ms = analysis.metric_sensitivities(slots, cost_only=True)
+        wall.append(ms.cost_gradient_s)
+        cpu.append(ms.cost_gradient_cpu_s)
+    reported = float(np.mean(np.isfinite(ms.gradients[COST])))
+    return {"method": analysis.method, "widths": list(analysis.reported_widths), "reported_s": float(np.median(wall)),
+            "reported_cpu_s": float(np.median(cpu)), "forward_s": float(np.median(fwd)),
+            "forward_runs": float(np.median(np.array(wall) / np.array(fwd))),
+            "forward_runs_cpu": float(np.median(np.array(cpu) / np.maximum(np.array(fwd_cpu), 1e-9))),
+            "n_gains": len(slots), "share_reported": reported}
 
 
 def gradient(exp: Experiment, repeats: int) -> dict:

@@ -58,6 +58,8 @@ def run_bench(study_path: Path, repeats: int | None = None, quick: bool = False,
         say("gradient (compiled, then VM)")
         res["gradient"] = m.gradient(exp, repeats)
         res["gradient_vm"] = m.gradient(exp_vm, repeats)
+        say("reported gradient of the cost (workbench sensitivity's default method)")
+        res["reported_gradient"] = m.reported_gradient(exp, repeats)
     if want("montecarlo"):
         say("Monte Carlo, 50 runs")
         res["montecarlo"] = m.montecarlo(study, 50, repeats)
@@ -138,6 +140,12 @@ def format_table(res: dict) -> str:
                          f"{_s(g['fd_forward_s'])} / {_s(g['fd_central_s'])}",
                          f"n+1 / 2n forward runs: x{g['fd_forward_s'] / g['gradient_s']:.0f} / "
                          f"x{g['fd_central_s'] / g['gradient_s']:.0f} the gradient"))
+    if "reported_gradient" in res:
+        r = res["reported_gradient"]
+        rows.append((f"reported gradient of the cost ({r['method']}, width {r['widths'][-1]:g})", _s(r["reported_s"]),
+                     f"= {r['forward_runs']:.1f} forward runs ({r['forward_runs_cpu']:.1f} of CPU); {r['share_reported']:.0%}"
+                     f" of {r['n_gains']} gains reported; central secants of every gain: {2 * r['n_gains']} runs,"
+                     f" x{2 * r['n_gains'] / r['forward_runs']:.0f}"))
     if "montecarlo" in res:
         mc = res["montecarlo"]
         rows.append((f"Monte Carlo {mc['runs']} runs, 1 thread", _s(mc["threads1_s"]),
