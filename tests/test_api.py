@@ -184,3 +184,15 @@ def test_a_broken_plugin_is_one_line_and_only_where_used(tmp_path: Path, monkeyp
     assert "ntsm-dsc" in wb.controllers() and "broken" not in wb.controllers()
     with pytest.raises(StudyError, match=r"controller\.kind: entry point workbench\.controllers:broken .*cannot be loaded"):
         wb.load_study("paper", overrides={**SHORT, "controller.kind": "broken"}).simulate()
+
+
+def test_sensitivity_by_method(study: wb.Study) -> None:
+    """``Study.sensitivity(method=...)``: the default method, the smoothed one on request, each entry with a verdict."""
+    default, smoothed = study.sensitivity(), study.sensitivity(method="smoothed")
+    assert default["method"]["method"] == "linearised" and smoothed["method"]["method"] == "smoothed"
+    for doc in (default, smoothed):
+        for gain, value in doc["gradients"]["cost"].items():
+            verdict = doc["verdicts"]["cost"][gain]
+            assert (value is not None) == (verdict["status"] == "ok") and verdict["reason"]
+    with pytest.raises(ValueError, match="method must be one of"):
+        study.sensitivity(method="smooth")

@@ -179,8 +179,10 @@ class Study:
 
         return _execute(MonteCarlo(), self.spec, runs=runs, seed=seed, baseline=baseline, threads=threads)
 
-    def sensitivity(self, plant: bool = False, top: int | None = None, duration: float | None = None) -> dict[str, Any]:
-        """Exact gradients and elasticities of the metrics: the content of ``workbench sensitivity --json``.
+    def sensitivity(self, plant: bool = False, top: int | None = None, duration: float | None = None,
+                    method: str | None = None) -> dict[str, Any]:
+        """Reported gradients (each with its verdict) and elasticities of the metrics: the content of
+        ``workbench sensitivity --json``; ``method`` as ``--method`` (default: the study's, else linearised).
 
         Example::
 
@@ -189,7 +191,7 @@ class Study:
         """
         from workbench.cli.sensitivity import Sensitivity
 
-        return _execute(Sensitivity(), self.spec, plant=plant, top=top, duration=duration)
+        return _execute(Sensitivity(), self.spec, plant=plant, top=top, duration=duration, method=method)
 
     def tune(self, trials: int | None = None, storage: str | None = None, seed: int | None = None,
              out: str | Path | None = None, duration: float | None = None, workers: int = 1,
