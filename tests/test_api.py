@@ -190,6 +190,8 @@ def test_sensitivity_by_method(study: wb.Study) -> None:
     """``Study.sensitivity(method=...)``: the default method, the smoothed one on request, each entry with a verdict."""
     default, smoothed = study.sensitivity(), study.sensitivity(method="smoothed")
     assert default["method"]["method"] == "linearised" and smoothed["method"]["method"] == "smoothed"
+    # each method at its own default width (the study sets none)
+    assert default["method"]["smoothing"]["widths"] == [3e-4] and smoothed["method"]["smoothing"]["widths"] == [1e-3]
     for doc in (default, smoothed):
         for gain, value in doc["gradients"]["cost"].items():
             verdict = doc["verdicts"]["cost"][gain]

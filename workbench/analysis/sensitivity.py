@@ -365,7 +365,8 @@ def cost_sweep_function(metrics: TrackingMetrics, v: np.ndarray) -> ca.Function:
 @dataclass(frozen=True)
 class SensitivityAnalysis:
     """The compiled metrics and gradient functions for one experiment: the unmodified loop's and, with
-    ``method = "smoothed"``, the surrogate's (built once; its widths are values of its ``p``).
+    ``method = "linearised"``, its copied loop (workbench/simulation/linearised.py), with ``method =
+    "smoothed"`` the surrogate's (built once; the widths are values of ``p``, nothing recompiles).
 
     >>> # SensitivityAnalysis(build_experiment(study)).metric_sensitivities(("c2[theta]",)).verdicts["cost"]
     """
@@ -477,9 +478,10 @@ class SensitivityAnalysis:
                              cost_only: bool = False) -> MetricSensitivities:
         """Reported gradients of every key of KEYS (only ``cost`` with ``cost_only``) with their verdicts.
 
-        The cost's sweeps (exact, the surrogate, and the surrogate at the check width if any) run side by
-        side in up to ``threads`` threads (CasADi releases the GIL); ``cost_gradient_s`` is their wall time,
-        ``cost_gradient_cpu_s`` their CPU time."""
+        Method ``linearised``: one sweep of the copied loop gives every estimate of the cost (and one per
+        metric).  Method ``smoothed``: the cost's sweeps (exact, the surrogate, and the surrogate at the check
+        width if any) run side by side in up to ``threads`` threads (CasADi releases the GIL).
+        ``cost_gradient_s`` is the cost sweeps' wall time, ``cost_gradient_cpu_s`` their CPU time."""
         idx = self.slot_indices(slots)
         keys = (COST,) if cost_only else KEYS
         exp = self.experiment

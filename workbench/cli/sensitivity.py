@@ -137,7 +137,9 @@ class Sensitivity:
         t0 = time.perf_counter()
         exp = build_experiment(study)
         spec = study.sensitivity or SensitivitySpec()
-        analysis = SensitivityAnalysis(exp, method=args.method or spec.method, widths=spec.widths)
+        method = args.method or spec.method
+        # the study's widths are for its own method; another method from --method takes its default widths
+        analysis = SensitivityAnalysis(exp, method=method, widths=spec.widths if method == spec.method else None)
         build_s = time.perf_counter() - t0
         t0 = time.perf_counter()
         check_domain(exp.simulation.run(exp.x0, exp.p, exp.w))  # gradients of a diverged run mean nothing
