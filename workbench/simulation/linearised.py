@@ -45,7 +45,11 @@ def _empty(n: int) -> ca.SX:
 @dataclass(frozen=True)
 class LinearisedStep:
     """The copied step and its derivatives: ``exact`` (x, t, p, w[, v]) and ``smoothed`` (x, t, [p; d], w[, v])
-    steps of one loop; ``copies`` smoothed copies besides the exact one."""
+    steps of one loop; ``copies`` smoothed copies besides the exact one.
+
+    >>> # LinearisedStep(step_function(loop, dt), step_function(smoothed_loop, dt), 1).reverse.name()
+    >>> # 'linearised_adj': (x, t, P, w, out_x_next, out_y, adj_x_next, adj_y) -> (adj_x, adj_t, adj_p, adj_w)
+    """
 
     exact: ca.Function
     smoothed: ca.Function
@@ -196,7 +200,10 @@ class CopyView:
 
 
 def view(linearised: LinearisedSimulation, copy: int, widths: Sequence[float]) -> CopyView:
-    """Copy ``copy`` (0: exact derivatives) of ``linearised`` at ``widths`` (one per smoothed copy)."""
+    """Copy ``copy`` (0: exact derivatives) of ``linearised`` at ``widths`` (one per smoothed copy).
+
+    >>> # X, Y = view(lin, 1, (3e-4,)).symbolic(x0, p, w)  # its derivatives in p: the linearised ones
+    """
     if not 0 <= copy <= linearised.copies:
         raise ValueError(f"copy must be 0 .. {linearised.copies}")
     return CopyView(linearised, copy, tuple(widths))
