@@ -298,6 +298,15 @@ def audit_corpus(corpus: Sequence[AuditCase] = CORPUS, threads: int = 1, root: P
     return CorpusAudit(tuple(audit_case(c, threads, root, method) for c in corpus))
 
 
+def percent(x: float) -> str:
+    """A relative error as a percentage, in powers of ten beyond 1e4 % (the exact method's overflows).
+
+    >>> percent(0.184), percent(3.5e299)
+    ('18.4%', '3.5e+301%')
+    """
+    return f"{x:.1%}" if abs(x) < 100 else f"{100 * x:.2g}%"
+
+
 def _fmt(x: object) -> str:
     if x is None:
         return "null"
@@ -374,7 +383,7 @@ def markdown(audit: CorpusAudit) -> str:
              f"**Corpus**: {s['cases']} studies; share of gains reported {s['share_reported']:.0%}; "
              f"floor share (reported within {FLOOR_TOLERANCE:.0%} of the 0.5 % secant, among gains whose secants agree "
              f"within {SECANTS_AGREE:.0%}) at worst {s['floor_share_min']:.0%} (issue floor {FLOOR_SHARE:.0%}); "
-             f"worst error of a reported number against the nearer secant {s['worst_error']:.1%} "
+             f"worst error of a reported number against the nearer secant {percent(s['worst_error'])} "
              f"({s['wrong']} reported numbers beyond {FLOOR_TOLERANCE:.0%}); cost gradient "
              f"{s['cost_gradient_forward_runs_median']:.1f} forward runs of wall time (median; at most "
              f"{s['cost_gradient_forward_runs_max']:.1f}), {s['cost_gradient_forward_runs_cpu_median']:.1f} of CPU time "
@@ -392,7 +401,7 @@ def markdown(audit: CorpusAudit) -> str:
         alone = r["floor_share_alone"]
         names = list(alone)
         lines.append(f"| {r['study']} | {r['why']} | {r['cost']:.4g} | {r['reported']}/{r['gains']} | {r['secants_agree']} | "
-                     f"{_fmt(r['floor_share'])} | {r['worst_error']:.1%} | {', '.join(r['wrong']) or '-'} | "
+                     f"{_fmt(r['floor_share'])} | {percent(r['worst_error'])} | {', '.join(r['wrong']) or '-'} | "
                      f"{_fmt(alone[names[0]])} | {_fmt(alone[names[-1]])} | {r['cost_gradient_forward_runs']:.1f} | "
                      f"{r['cost_gradient_forward_runs_cpu']:.1f} |")
     lines += ["", f"'exact alone', '{_method(audit)} alone': the floor share each estimate would have if reported "

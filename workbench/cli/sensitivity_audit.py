@@ -8,7 +8,7 @@ import dataclasses
 from pathlib import Path
 
 from workbench.analysis.sensitivity import LINEARISED, METHODS
-from workbench.analysis.sensitivity_audit import CORPUS, audit_corpus, markdown
+from workbench.analysis.sensitivity_audit import CORPUS, audit_corpus, markdown, percent
 from workbench.cli.options import count
 from workbench.cli.sensitivity import available_threads
 from workbench.io import atomic_write_bytes, atomic_write_json
@@ -40,7 +40,7 @@ class SensitivityAudit:
         atomic_write_json(args.out / "audit.json", doc)
         s = audit.summary()
         print(f"{s['cases']} studies: {s['share_reported']:.0%} of the gains reported; floor share at worst "
-              f"{s['floor_share_min']:.0%}; worst error {s['worst_error']:.1%} ({s['wrong']} beyond 25 %); "
+              f"{s['floor_share_min']:.0%}; worst error {percent(s['worst_error'])} ({s['wrong']} beyond 25 %); "
               f"cost gradient {s['cost_gradient_forward_runs_median']:.1f} forward runs (median)")
         print(f"report: {args.out / 'audit.md'}")
         return 0
