@@ -237,11 +237,15 @@ def _derivatives(step: ca.Function) -> tuple[ca.Function, ca.Function]:
     """Forward and reverse derivative of ``step``, checked not to read the nominal outputs
     (the driver passes NULL for them)."""
     fwd, adj = (_renamed(d, name, cse=True) for d, name in ((step.forward(1), STEP_FWD), (step.reverse(1), STEP_ADJ)))
-    for d in (fwd, adj):
-        for i in range(step.n_in(), step.n_in() + step.n_out()):
-            if d.nnz_in(i) != 0:
-                raise RuntimeError(f"{d.name()} reads the nominal output {d.name_in(i)}")
-    return fwd, adj
+    return _reads_no_nominal(step, fwd), _reads_no_nominal(step, adj)
+
+
+def _reads_no_nominal(step: ca.Function, d: ca.Function) -> ca.Function:
+    """``d``, checked not to read ``step``'s nominal outputs (the driver passes NULL for them)."""
+    for i in range(step.n_in(), step.n_in() + step.n_out()):
+        if d.nnz_in(i) != 0:
+            raise RuntimeError(f"{d.name()} reads the nominal output {d.name_in(i)}")
+    return d
 
 
 _PRELUDE = r"""
@@ -269,7 +273,7 @@ def _checked(step: ca.Function, derivatives: Derivatives) -> tuple[ca.Function, 
         if d.n_in() != ref.n_in() or d.n_out() != ref.n_out() or any(
                 d.sparsity_in(i).shape != ref.sparsity_in(i).shape for i in range(d.n_in())):
             raise ValueError(f"{name}: the given derivative does not have the signature of the step's")
-        out.append(_renamed(d, name, cse=True))
+        out.append(_reads_no_nominal(step, _renamed(d, name, cse=True)))
     return out[0], out[1]
 
 
