@@ -104,3 +104,19 @@ def test_linearised_adjoint_agrees_with_its_tangent(setup):
     forward, copy0 = (float(v) for v in along(exp.x0, Pv, exp.w))
     assert forward == pytest.approx(float(G[:, 1] @ s[lin.block:2 * lin.block]), rel=1e-9)
     assert copy0 == 0.0  # copy 0's cost does not move along copy 1's block
+
+
+def test_without_the_native_loop_the_default_method_falls_back_to_smoothed(monkeypatch, capsys):
+    """No C compiler (here: compilation disabled): the linearised loop cannot be built, and the default
+    method becomes the smoothed surrogate on the VM, with one warning line, and still reports verdicts."""
+    from workbench.simulation import compile as jit
+
+    monkeypatch.setenv(jit.ENV_JIT, "0")
+    monkeypatch.setattr(jit, "_warned", set())
+    exp = build_experiment(shortened(load_study(SETPOINT), 0.05))
+    analysis = SensitivityAnalysis(exp)
+    assert analysis.method == "smoothed" and analysis.widths == (1e-3,) and analysis.linearised is None
+    ms = analysis.metric_sensitivities(("c2[theta]", "l2[psi]"), cost_only=True)
+    assert all(v.reason for v in ms.verdicts["cost"]) and ms.method["method"] == "smoothed"
+    err = capsys.readouterr().err
+    assert err.count("using method 'smoothed'") == 1
