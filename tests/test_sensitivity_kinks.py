@@ -7,6 +7,7 @@ round-off by 2-3 s, which is where the exact derivative overflows)."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -182,10 +183,10 @@ def test_sensitivity_section_is_validated():
         assert info.value.field == field
 
 
-def _refinement_setup(duration: float):
+def _refinement_setup(duration: float, refine_gradient: str = "smoothed"):
     study = shortened(load_study(CORPUS / "setpoint.toml"), duration)
     exp = build_experiment(study)
-    spec = study.tuning
+    spec = dataclasses.replace(study.tuning, refine_gradient=refine_gradient)
     space = SearchSpace.build(spec.gains, exp.model.layout, exp.p, tuple(s.name for s in exp.model.controller.gain_specs))
     cost = CostModel(exp, spec, exp.w[:, None])
     optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -204,11 +205,26 @@ def test_refinement_from_the_study_gains_lowers_the_unsmoothed_cost():
     assert result["stop_reason"] and result["nonfinite_penalties"] == 0
 
 
+def test_linearised_refinement_descends_the_true_cost_and_lowers_it():
+    """``refine_gradient = "linearised"``: the value L-BFGS-B sees is the unsmoothed cost itself (independently
+    re-evaluated), one stage at the linearised width, and the refinement lowers it."""
+    spec, space, cost, ostudy = _refinement_setup(3.0, "linearised")
+    surrogate = SurrogateCost(cost, space)
+    assert surrogate.model.kind == "linearised" and surrogate.model.widths == (3e-4,)
+    theta = space.to_internal(params_of(space, space.p0))
+    value, grad, _ = surrogate.value_and_gradient(theta, 3e-4)
+    before = cost.evaluate(space.p0[:, None])[0].value
+    assert value == pytest.approx(before, rel=1e-12) and np.all(np.isfinite(grad))
+    result = refine_from(params_of(space, space.p0), ostudy, cost, surrogate, space, spec)
+    after = cost.evaluate(space.to_p(result["params"])[:, None])[0].value
+    assert after < before and len(result["stages"]) == 1, result["stop_reason"]
+
+
 class _NanSurrogate:
     """A surrogate whose gradient is NaN on every other call: refinement must not pass it on."""
 
     def __init__(self, inner: SurrogateCost) -> None:
-        self.inner, self.calls = inner, 0
+        self.inner, self.calls, self.model = inner, 0, inner.model
 
     def value_and_gradient(self, theta: np.ndarray, delta: float) -> tuple[float, np.ndarray, bool]:
         self.calls += 1
@@ -311,3 +327,14 @@ def test_bad_sensitivity_section_is_one_line_exit_2(tmp_path, capsys):
     assert main(["sensitivity", str(path)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "sensitivity.method" in err and str(path) in err
+
+
+def test_bad_refine_gradient_is_one_line_exit_2(tmp_path, capsys):
+    from workbench.cli.main import main
+
+    text = (CORPUS / "setpoint.toml").read_text().replace("[tuning]\n", '[tuning]\nrefine_gradient = "smooth"\n', 1)
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    assert main(["tune", str(path), "--refine-only", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "tuning.refine_gradient" in err and "linearised" in err

@@ -155,6 +155,24 @@ def test_robust_constraint_jacobian_matches_central_differences_at_fixed_draws(r
     assert float(grads.function(theta, column)[2]) == pytest.approx(np.abs(tr["uF"]).max(), rel=1e-12)
 
 
+def test_linearised_gradient_model_keeps_the_unmodified_values_under_flight_conditions(robust):
+    """``refine_gradient = "linearised"`` on the robust flight study: the cost and the constrained requirement
+    the SLSQP refinement sees are the unmodified loop's (the exact model's, to round-off) on every draw,
+    and their gradients are finite."""
+    _, spec, cost, space = robust
+    lin_spec = dataclasses.replace(spec, refine_gradient="linearised")
+    lin_cost = CostModel(cost.experiment, lin_spec, cost.draws, cost.columns)
+    lin = constraint_gradients(lin_cost, space, lin_spec)
+    exact = constraint_gradients(cost, space, spec, smoothed=False)
+    assert lin.kind == "linearised" and lin.widths == (3e-4,)
+    theta = np.array([(lo + hi) / 2 for lo, hi in space.internal_bounds()])
+    for k in range(cost.draws.shape[1]):
+        column = cost.draws[:, k]
+        a, b = lin.function(theta, column, 3e-4), exact.function(theta, column)
+        assert float(a[0]) == pytest.approx(float(b[0]), rel=1e-12) and float(a[2]) == pytest.approx(float(b[2]), rel=1e-12)
+        assert np.all(np.isfinite(np.asarray(a[1]))) and np.all(np.isfinite(np.asarray(a[3])))
+
+
 # ---- reproduce: the gain sets under flight conditions --------------------------------------------
 
 TUNED_GAINS = ROOT / "reports" / "tune" / "paper-4.1" / "tuned-gains.toml"

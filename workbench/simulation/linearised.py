@@ -193,6 +193,11 @@ class CopyView:
     def horizon(self) -> Horizon:
         return self.linearised.exact.horizon
 
+    @property
+    def inputs(self) -> np.ndarray | None:
+        """The nominal per-step inputs ``V`` (flight conditions), as the simulation's."""
+        return self.linearised.exact.inputs
+
     def symbolic(self, x0: ca.MX, p: ca.MX, w: ca.MX, V: ca.MX | None = None) -> tuple[ca.MX, ca.MX]:
         P = self.linearised.stacked(p, self.widths)
         assert isinstance(P, ca.MX)

@@ -14,6 +14,8 @@ multi_objective = false   # nsga2: Pareto front of (tracking cost, effort)
 refine = true             # gradient refinement from the best trial (L-BFGS-B, smoothed surrogate; tuning/refine.py)
 refine_iterations = 20    # per smoothing width; trials = 0: refinement only, from the study's own gains
 refine_starts = 1         # multi-start: the best trial, then the next best distinct trials, then random points
+refine_gradient = "smoothed"  # smoothed: the smoothed surrogate, width continuation | linearised: the true
+                          # cost, differentiated as the smoothed loop (what workbench sensitivity reports)
 holdout = 20              # held-out Monte Carlo draws for the before/after report
 [tuning.gains]            # name = { low, high, log } ; per-axis: "c2" (all axes) or "c2[phi]"
 eps = { low = 0.05, high = 5.0, log = true }
@@ -51,9 +53,11 @@ from workbench.study.requirement_names import NAMES as REQUIREMENT_NAMES
 from workbench.study.requirement_names import RequirementSettings
 
 SAMPLERS = ("tpe", "cmaes", "nsga2", "random")
+REFINE_GRADIENTS = ("smoothed", "linearised")  # tuning/gradient_model.py
 OBJECTIVES = ("rmse", "mae")
 FIELDS = ("trials", "batch", "seed", "sampler", "objective", "weights", "effort_weight", "chatter_weight",
-          "multi_objective", "refine", "refine_iterations", "refine_starts", "holdout", "gains", "robust",
+          "multi_objective", "refine", "refine_iterations", "refine_starts", "refine_gradient", "holdout", "gains",
+          "robust",
           "constraints", "requirements", *CONDITION_SECTIONS)
 BOUND_FIELDS = ("max", "min")
 SETTINGS_FIELDS = ("band", "tail", "after")
@@ -138,6 +142,7 @@ class TuningSpec:
     refine: bool = True
     refine_iterations: int = 20
     refine_starts: int = 1
+    refine_gradient: str = "smoothed"  # REFINE_GRADIENTS (tuning/gradient_model.py)
     holdout: int = 20
     robust: RobustSpec | None = None
     constraints: tuple[Constraint, ...] = ()
@@ -301,6 +306,7 @@ def parse_tuning(table: Mapping[str, Any], dt: float | None = None) -> TuningSpe
         refine=_bool("tuning.refine", table.get("refine", True)),
         refine_iterations=_int("tuning.refine_iterations", table.get("refine_iterations", 20), 0, 10_000),
         refine_starts=_int("tuning.refine_starts", table.get("refine_starts", 1), 1, MAX_REFINE_STARTS),
+        refine_gradient=_choice("tuning.refine_gradient", table.get("refine_gradient", "smoothed"), REFINE_GRADIENTS),
         holdout=_int("tuning.holdout", table.get("holdout", 20), 0, 10_000),
         robust=robust,
         constraints=tuple(_constraint(k, v) for k, v in _table("tuning.constraints", table.get("constraints", {})).items()),

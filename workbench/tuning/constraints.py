@@ -30,10 +30,9 @@ from scipy.optimize import minimize
 from workbench.analysis.metrics import DISPLAY_SCALE
 from workbench.analysis.requirement_graphs import is_symbolic, symbolic_requirement
 from workbench.analysis.requirements import signals_needed
-from workbench.analysis.sensitivity import smoothed_experiment
 from workbench.model.plant import TRACKED
-from workbench.study.sensitivity_spec import SMOOTHING_WIDTHS
 from workbench.study.tuning_spec import Constraint, TuningSpec
+from workbench.tuning.gradient_model import gradient_model
 from workbench.tuning.objective import CostModel, Evaluation, draw_map
 from workbench.tuning.space import SearchSpace
 
@@ -123,6 +122,8 @@ class ConstraintGradients:
 
     constraints: tuple[Constraint, ...]
     function: ca.Function
+    kind: str = "exact"  # the gradient model (tuning/gradient_model.py): smoothed | linearised | exact
+    widths: tuple[float, ...] = ()  # the continuation's widths (the ``delta`` input of a smoothed function)
     # (draws, threads) -> threaded map of ``function`` (draw_map)
     _maps: dict[tuple[int, int], ca.Function] = field(default_factory=dict, repr=False, compare=False)
 
@@ -143,18 +144,17 @@ class ConstraintGradients:
 def constraint_gradients(cost: CostModel, space: SearchSpace, spec: TuningSpec,
                          smoothed: bool = True) -> ConstraintGradients:
     """The cost and the symbolic constrained requirements with their Jacobians (reverse mode):
-    ``(theta, w, delta)`` of the smoothed loop of width ``delta`` (``smoothed``), else ``(theta, w)``
-    of the unmodified loop (exact derivatives of the discrete map)."""
-    model_cost = cost
-    if smoothed:
-        model_cost = CostModel(smoothed_experiment(cost.experiment, SMOOTHING_WIDTHS[-1]), spec, cost.draws,
-                               cost.columns)
+    ``(theta, w, delta)`` of the gradient model of ``spec.refine_gradient`` (``smoothed``: the smoothed loop
+    of width ``delta``, or the unmodified loop differentiated as it; tuning/gradient_model.py), else
+    ``(theta, w)`` of the unmodified loop (exact derivatives of the discrete map)."""
+    model = gradient_model(cost) if smoothed else None
+    model_cost = cost if model is None else model.cost
     exp = model_cost.experiment
     sym = tuple(c for c in spec.constraints if is_symbolic(c.name))
     theta = ca.MX.sym("theta", len(space.dims))
     w = ca.MX.sym("w", cost.draws.shape[0])
     delta = ca.MX.sym("delta")
-    p = ca.vertcat(space.symbolic()(theta), delta) if smoothed else space.symbolic()(theta)
+    p = space.symbolic()(theta) if model is None else model.p(space.symbolic()(theta), delta)
     terms = model_cost.terms(ca.MX(ca.DM(exp.x0)), p, w)
     value = model_cost.cost_terms(terms)[0]
     rows = model_cost.row_exprs(terms, signals_needed(tuple(c.name for c in sym)))
@@ -167,7 +167,9 @@ def constraint_gradients(cost: CostModel, space: SearchSpace, spec: TuningSpec,
     ins, names = ([theta, w, delta], ["theta", "w", "delta"]) if smoothed else ([theta, w], ["theta", "w"])
     fn = ca.Function("constrained", ins, [value, ca.gradient(value, theta), g, jac], names,
                      ["cost", "gradient", "g", "jacobian"])
-    return ConstraintGradients(sym, fn)
+    if model is None:
+        return ConstraintGradients(sym, fn)
+    return ConstraintGradients(sym, fn, model.kind, model.widths)
 
 
 def _initial_errors(cost: CostModel) -> dict[str, float]:
@@ -214,7 +216,7 @@ def constrained_refine(study: optuna.Study, cost: CostModel, space: SearchSpace,
 
     theta = space.to_internal(start.params)
     iterations, messages = 0, []
-    for delta in SMOOTHING_WIDTHS:  # wide, then narrow: the refinement's continuation
+    for delta in grads.widths:  # wide, then narrow: the refinement's continuation (linearised: one stage)
         res = minimize(lambda th, d=delta: evaluate(th, d)[0], theta, jac=lambda th, d=delta: evaluate(th, d)[1],
                        method="SLSQP", bounds=space.internal_bounds(),
                        constraints=[{"type": "ineq", "fun": lambda th, d=delta: evaluate(th, d)[2],
@@ -225,8 +227,8 @@ def constrained_refine(study: optuna.Study, cost: CostModel, space: SearchSpace,
     after = best_feasible(study)
     return {"start_value": trial_cost(start), "start_feasible": bool(start.user_attrs.get(FEASIBLE, True)),
             "end_value": trial_cost(after) if after else None, "iterations": iterations,
-            "evaluations": len(recorded), "message": "; ".join(messages), "method": "SLSQP", "surrogate": "smoothed",
-            "widths": list(SMOOTHING_WIDTHS), "gradient_constraints": [c.name for c in grads.constraints]}
+            "evaluations": len(recorded), "message": "; ".join(messages), "method": "SLSQP", "surrogate": grads.kind,
+            "widths": list(grads.widths), "gradient_constraints": [c.name for c in grads.constraints]}
 
 
 def _margins(constraints: tuple[Constraint, ...], outs: list) -> tuple[np.ndarray, np.ndarray]:

@@ -32,12 +32,11 @@ import optuna
 from optuna.trial import TrialState
 from scipy.optimize import minimize
 
-from workbench.analysis.sensitivity import smoothed_experiment
 from workbench.simulation.batch import default_threads
 from workbench.simulation.lane_gradient import LaneGradient, lane_gradient
 from workbench.simulation.lanes import worth_lanes
-from workbench.study.sensitivity_spec import SMOOTHING_WIDTHS
 from workbench.study.tuning_spec import TuningSpec
+from workbench.tuning.gradient_model import GradientModel, gradient_model
 from workbench.tuning.objective import CostModel, draw_map
 from workbench.tuning.space import SearchSpace
 
@@ -45,6 +44,7 @@ STAGE, FAIL_REASON = "stage", "fail_reason"
 REFINE_GTOL = 1e-5  # L-BFGS-B pgtol in the tuned coordinates (log gains: relative steps)
 REFINE_FTOL = 1e-9  # L-BFGS-B factr * eps: relative decrease per iteration
 NONFINITE_PENALTY = 10.0
+REFINE_LABELS = {"smoothed": "smoothed surrogate", "linearised": "linearised gradient"}  # the record's method
 
 
 @dataclass(frozen=True)
@@ -65,7 +65,8 @@ class SurrogateCost:
     lanes: bool = True  # the lane gradient when there is one (False: the threaded map)
     function: ca.Function = field(init=False)
     exact: ca.Function = field(init=False)
-    smoothed: CostModel = field(init=False, repr=False)
+    smoothed: CostModel = field(init=False, repr=False)  # the gradient model's cost (tuning/gradient_model.py)
+    model: GradientModel = field(init=False, repr=False)
     to_p: ca.Function = field(init=False, repr=False)  # theta -> (p, d p / d theta) of the unsmoothed layout
     # (draws, threads) -> threaded map of ``function``, made once (see draw_map)
     _maps: dict[tuple[int, int], ca.Function] = field(init=False, default_factory=dict, repr=False, compare=False)
@@ -73,17 +74,18 @@ class SurrogateCost:
     _lanes: list[LaneGradient | None] = field(init=False, default_factory=list, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        exp = smoothed_experiment(self.cost.experiment, SMOOTHING_WIDTHS[1])
-        smoothed = CostModel(exp, self.cost.spec, self.cost.draws, self.cost.columns)
+        model = gradient_model(self.cost)
+        smoothed, exp = model.cost, model.cost.experiment
         theta = ca.MX.sym("theta", len(self.space.dims))
         w, delta = ca.MX.sym("w", self.cost.draws.shape[0]), ca.MX.sym("delta")
         p_theta = self.space.symbolic()(theta)
-        value = smoothed.symbolic(ca.MX(ca.DM(exp.x0)), ca.vertcat(p_theta, delta), w)[0]
+        value = smoothed.symbolic(ca.MX(ca.DM(exp.x0)), model.p(p_theta, delta), w)[0]
         f = ca.Function("surrogate_cost", [theta, w, delta], [value, ca.gradient(value, theta)],
                         ["theta", "w", "delta"], ["cost", "gradient"])
         object.__setattr__(self, "function", f)
         object.__setattr__(self, "exact", self.cost.gradient_function(self.space))
         object.__setattr__(self, "smoothed", smoothed)
+        object.__setattr__(self, "model", model)
         object.__setattr__(self, "to_p", ca.Function("theta_to_p_jac", [theta], [p_theta, ca.jacobian(p_theta, theta)]))
 
     def value_and_gradient(self, theta: np.ndarray, delta: float) -> tuple[float, np.ndarray, bool]:
@@ -108,7 +110,7 @@ class SurrogateCost:
         # lanes for loops without per-step inputs: with them the lane gradient is right (tests) but
         # slower than the threaded map, its V passing through the VM (8 draws of studies/flight.toml at
         # 30 s: 1.81 s against 0.61 s, measured)
-        use = self.lanes and worth_lanes(K, threads) and not self.smoothed.experiment.model.nv
+        use = self.lanes and self.model.lanes and worth_lanes(K, threads) and not self.smoothed.experiment.model.nv
         lane = self._lane_gradient() if use else None
         if lane is not None:
             p, dp = (np.asarray(a, dtype=float) for a in self.to_p(np.asarray(theta, dtype=float)))
@@ -216,7 +218,7 @@ def refine_from(start: dict[str, float], study: optuna.Study, cost: CostModel, s
 
     theta = space.to_internal(start)
     stages: list[dict[str, Any]] = []
-    for delta in SMOOTHING_WIDTHS:
+    for delta in surrogate.model.widths:
         res = minimize(fun_at(delta), theta, jac=True, method="L-BFGS-B", bounds=space.internal_bounds(),
                        options={"maxiter": spec.refine_iterations, "maxfun": 3 * spec.refine_iterations,
                                 "gtol": REFINE_GTOL, "ftol": REFINE_FTOL})
@@ -255,10 +257,12 @@ def refine_study(study: optuna.Study, cost: CostModel, space: SearchSpace, spec:
     best = min(finite, key=lambda r: r["end_value"]) if finite else runs[0]
     start = runs[0]["start_value"] if own or search_best is None else search_best
     projected = own and not np.allclose(space.to_p(params_of(space, space.p0)), space.p0, rtol=1e-12, atol=0.0)
+    widths = ", ".join(f"{d:g}" for d in surrogate.model.widths)
     return {"start_projected": projected,"start_value": start, "end_value": best["end_value"], "iterations": best["iterations"],
             "evaluations": sum(int(r["evaluations"]) for r in runs), "message": best["stop_reason"],
-            "converged": best["converged"], "improved": best["improved"], "method": "smoothed surrogate, widths "
-            + ", ".join(f"{d:g}" for d in SMOOTHING_WIDTHS) + "; unsmoothed cost recorded",
+            "converged": best["converged"], "improved": best["improved"],
+            "method": f"{REFINE_LABELS[surrogate.model.kind]}, widths {widths}; unsmoothed cost recorded",
+            "surrogate": surrogate.model.kind,
             "from": "study gains" if own else "best trial", "starts": [
                 {k: r[k] for k in ("start_value", "end_value", "converged", "improved", "stop_reason", "stages",
                                    "evaluations", "gradient_fallbacks", "nonfinite_penalties")} for r in runs]}

@@ -205,14 +205,16 @@ def _refine_text(r: dict | None) -> str:
         return "Gradient refinement: not run."
     method = r.get("method", "L-BFGS-B")
     end = "no feasible point" if r.get("end_value") is None else f"{r['end_value']:.6g}"
+    linearised = r.get("surrogate") == "linearised" or "linearised gradient" in method
     smoothed = r.get("surrogate") == "smoothed" or "smoothed surrogate" in method
-    gradients = "gradients of the smoothed surrogate, every point judged by its unsmoothed cost" if smoothed \
-        else "exact gradients"
-    label = method if "smoothed surrogate" in method else f"{method}, {gradients}"
+    gradients = ("gradients of the smoothed surrogate, every point judged by its unsmoothed cost" if smoothed
+                 else "the unmodified loop's cost, differentiated as the smoothed loop" if linearised
+                 else "exact gradients")
+    label = method if "smoothed surrogate" in method or "linearised gradient" in method else f"{method}, {gradients}"
     text = (f"Gradient refinement ({label}): cost {r['start_value']:.6g} -> {end} in "
             f"{r['evaluations']} evaluations, {r['iterations']} iterations; {r['message']}.")
     if r.get("gradient_constraints"):
-        text += (f" Constraints with {'surrogate' if smoothed else 'exact'} gradients: "
+        text += (f" Constraints with {'surrogate' if smoothed else 'linearised' if linearised else 'exact'} gradients: "
                  f"{', '.join(r['gradient_constraints'])}; every constraint checked on the unsmoothed loop at every point.")
     return text
 
