@@ -100,34 +100,9 @@ round-off below the width, and up to 5x off where the effect is of the size of t
 the fidelity and size tests remove exactly those.  A check width removes no wrong number on the corpus
 and costs a third sweep.  Every threshold was chosen on this corpus (see each constant).
 
-Continuation in the width, measured and not adopted (issue 11's floor of 90 % stays unmet).  The size
-test nulls small effects whose surrogate numbers are right (m1, b3[theta] on the set-point study).  Its
-candidate replacements, measured on the 10 s corpus with the surrogate's cost gradient at 21 widths
-1e-6 .. 1e-2 against the secants:
-
-- continuation check (:func:`continuation_judge`: S at δ and δ/3 agree within CONTINUATION_AGREEMENT,
-  both faithful), in place of the size test: worst set-point floor share 81 %, but 11 reported numbers
-  > 25 % off, up to 930 % (rho on setpoint-all-axes: S -0.0046 at every width 3e-3 .. 1e-4, secant
-  +0.00054, its term sqrt(rho + |x|) has rho = 1e-4 below the width; lambda4[theta] on the set-point
-  study: -0.00074 / -0.00075, secants -0.00107; zeta on the smooth transient: -25, secant -18.9).  At 5 %:
-  70 %, 8 off.  A number stable under the smoothing is not the unmodified loop's slope where the bias does
-  not vanish between the widths;
-- any pair of widths 3e-3 .. 1e-4, tolerances 3-25 %, with or without a size floor or a bias test: at
-  best 79 % with none off (δ = 3e-4 checked at 1.1e-4, 10 %: three sweeps);
-- a plateau over a ladder of up to 6 widths (3e-3 .. 1e-5, 2-3 consecutive widths agreeing): at best
-  79 % with none off (with |elasticity| >= 1e-3);
-- a bias estimate from the forward passes (p |S| against the smoothing's shift of the gain's channels'
-  RMSE): numbers > 25 % off occur up to a ratio of 95, right ones down to 0.01: no threshold separates;
-- per-channel widths (the widest at which the channel's RMSE moves by <= 3e-4): the surrogate alone is
-  within 25 % for 89-95 % on the set-point studies, but 79 numbers are > 25 % off (35 with |elasticity|
-  >= 1e-4).
-
-For 97-100 % of the gains whose secants agree *some* width of 1e-6 .. 1e-2 (or E) is within 25 %: the
-information is in the width ladder, but none of these observables picks it without false positives.
-Cost: the surrogate at 4 widths as 4 AVX2 lanes of one lane adjoint (workbench.simulation.lanes, seeds
-from one lane forward pass: 0.021 s forward, 0.005 s seeds, 0.060 s adjoint) takes 0.086 s on the
-set-point study, 4.1 forward runs (one forward run 0.021 s, one scalar sweep 0.053 s); with the exact
-sweep 6.6 > 6, the issue's cost floor (2 lanes cost the same, 8 AVX-512 lanes 7.6 alone).
+The smoothed method's alternatives measured and not adopted (continuation in the width, width pairs and
+ladders, bias estimates, per-channel widths) and the linearised method's (check copies, per-term widths,
+anchored primitives): docs/sensitivity-measurements.md.
 """
 
 from __future__ import annotations
@@ -165,6 +140,8 @@ from workbench.analysis.sensitivity_verdict import OK as OK
 from workbench.analysis.sensitivity_verdict import SHARED_GAINS as SHARED_GAINS
 from workbench.analysis.sensitivity_verdict import UNRELIABLE as UNRELIABLE
 from workbench.analysis.sensitivity_verdict import continuation_judge as continuation_judge
+from workbench.analysis.trajectory_sensitivity import TrajectorySensitivities as TrajectorySensitivities
+from workbench.analysis.trajectory_sensitivity import trajectory_sensitivity_function as trajectory_sensitivity_function
 from workbench.loop.closed_loop import ClosedLoop
 from workbench.model.plant import PLANT_SPECS, TRACKED
 from workbench.simulation.compile import warn
@@ -277,51 +254,6 @@ def time_series_slots(ms: MetricSensitivities, top: int = TIME_SERIES_COST_GAINS
         if best and best[0] not in seeds:
             seeds.append(best[0])
     return tuple(seeds)
-
-
-@dataclass(frozen=True)
-class TrajectorySensitivities:
-    """``∂y(t)/∂p_j`` of the tracked states y = (z, φ, θ, ψ), display units (m, deg) per unit of ``p_j``."""
-
-    t: np.ndarray  # N+1
-    slots: tuple[str, ...]  # k seeded slots
-    values: np.ndarray  # k
-    nominal: np.ndarray  # 4 x N+1
-    derivative: np.ndarray  # k x 4 x N+1 (NaN rows: not trustworthy, not drawn)
-    forward_build_s: float
-    forward_run_s: float
-    sources: tuple[str, ...] = ()  # per slot: "exact" | "smoothed" (the model the curve comes from)
-
-    @property
-    def scaled(self) -> np.ndarray:
-        """``p_j ∂y/∂p_j`` (k x 4 x N+1): change of y per relative change of the gain, comparable across gains."""
-        return self.values[:, None, None] * self.derivative
-
-
-def trajectory_sensitivity_function(simulation: Simulation | CopyView, k: int, threads: int = 1) -> ca.Function:
-    """``(x0, p, w, S[np x k]) -> (Y[4 x N+1], dY[4 x k(N+1)])``: the tracked states (SI units: m, rad) and
-    their forward derivatives along the ``k`` columns of ``S``; direction ``j`` is the column block
-    ``j (N+1) .. (j+1)(N+1)``.
-
-    ``Function.forward(1)`` of the simulation, mapped over the ``k`` seeds inside one Function: with the
-    native loop its tangent recursion is compiled; on the VM's block chain it is several times slower to
-    build and to evaluate (``forward(k)`` slower still: CasADi's MX forward sweep costs per direction and
-    per call node)."""
-    sim, model = simulation.function, simulation.model
-    rows = [model.state_names.index(c) for c in TRACKED]
-    x0, p, w = (ca.MX.sym(n, sim.size_in(n)) for n in ("x0", "p", "w"))
-    tracked = ca.Function("tracked", [x0, p, w], [simulation.symbolic(x0, p, w)[0][rows, :]], ["x0", "p", "w"], ["Y"])
-    forward = tracked.forward(1)
-    seed = ca.MX.sym("seed", p.numel())
-    one = ca.Function("direction", [x0, p, w, seed],
-                      [forward(x0, p, w, tracked(x0, p, w), ca.MX.zeros(x0.numel()), seed, ca.MX.zeros(w.numel()))],
-                      ["x0", "p", "w", "seed"], ["dY"])
-    batched = one.map(k, "thread", threads) if threads > 1 else one.map(k)
-    S = ca.MX.sym("S", p.numel(), k)
-    f = ca.Function("trajectory_sensitivity", [x0, p, w, S], [tracked(x0, p, w), batched(x0, p, w, S)],
-                    ["x0", "p", "w", "S"], ["Y", "dY"])
-    assert not f.has_free()
-    return f
 
 
 def smoothed_model(experiment: Experiment) -> ClosedLoop:

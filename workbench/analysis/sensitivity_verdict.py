@@ -37,7 +37,7 @@ NEGLIGIBLE_ELASTICITY = 3e-3
 # also agree with the surrogate at the check width within this.  It can only null more entries: measured
 # at [3e-3, 1e-3] the worst study's floor share drops from 67 % to 65 %, with none > 25 % off either way.
 WIDTHS_AGREEMENT = 0.05
-# relative: the continuation check in the width (measured, not adopted; sensitivity.py's docstring): the surrogate's
+# relative: the continuation check in the width (measured, not adopted; docs/sensitivity-measurements.md): the surrogate's
 # number at a width and at the next narrower width of the scan (a factor 3-3.3) agree within this.  Measured
 # on the corpus of reports/sensitivity/audit.md (21 widths 1e-6 .. 1e-2): at 10 %, replacing the size test,
 # the worst set-point study's floor share is 81 % but 11 numbers up to 930 % off get through; at 5 % 70 %
@@ -194,7 +194,7 @@ def continuation_judge(exact: float, smoothed: float, narrower: float, faithful:
     agree within ``tolerance``" (``faithful``: on the gain's channels at both widths).  A number stable under
     the smoothing is not yet the unmodified loop's slope: where the smoothing bias does not vanish between
     the widths (a term such as ``sqrt(rho + |x|)`` with ``rho`` below the width, or an effect of the size of
-    the bias) it passes numbers 30 %-900 % off the secants (:mod:`workbench.analysis.sensitivity`; tests/test_sensitivity_kinks.py).
+    the bias) it passes numbers 30 %-900 % off the secants (docs/sensitivity-measurements.md; tests/test_sensitivity_kinks.py).
 
     >>> continuation_judge(math.nan, -0.00117, -0.00123, width=1e-3)[1].source  # lambda4[theta], 4 s set-point
     'smoothed'

@@ -1,0 +1,61 @@
+"""Forward-mode time series of the tracked states' sensitivities, ``∂y(t)/∂p`` (the figures of
+``workbench sensitivity``; :meth:`workbench.analysis.sensitivity.SensitivityAnalysis.trajectory_sensitivities`).
+
+>>> # f = trajectory_sensitivity_function(experiment.simulation, k=2); Y, dY = f(x0, p, w, S)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from workbench.model.plant import TRACKED
+from workbench.simulation.linearised import CopyView
+from workbench.simulation.rk4 import Simulation
+
+
+@dataclass(frozen=True)
+class TrajectorySensitivities:
+    """``∂y(t)/∂p_j`` of the tracked states y = (z, φ, θ, ψ), display units (m, deg) per unit of ``p_j``."""
+
+    t: np.ndarray  # N+1
+    slots: tuple[str, ...]  # k seeded slots
+    values: np.ndarray  # k
+    nominal: np.ndarray  # 4 x N+1
+    derivative: np.ndarray  # k x 4 x N+1 (NaN rows: not trustworthy, not drawn)
+    forward_build_s: float
+    forward_run_s: float
+    sources: tuple[str, ...] = ()  # per slot: "exact" | "smoothed" (the model the curve comes from)
+
+    @property
+    def scaled(self) -> np.ndarray:
+        """``p_j ∂y/∂p_j`` (k x 4 x N+1): change of y per relative change of the gain, comparable across gains."""
+        return self.values[:, None, None] * self.derivative
+
+
+def trajectory_sensitivity_function(simulation: Simulation | CopyView, k: int, threads: int = 1) -> ca.Function:
+    """``(x0, p, w, S[np x k]) -> (Y[4 x N+1], dY[4 x k(N+1)])``: the tracked states (SI units: m, rad) and
+    their forward derivatives along the ``k`` columns of ``S``; direction ``j`` is the column block
+    ``j (N+1) .. (j+1)(N+1)``.
+
+    ``Function.forward(1)`` of the simulation, mapped over the ``k`` seeds inside one Function: with the
+    native loop its tangent recursion is compiled; on the VM's block chain it is several times slower to
+    build and to evaluate (``forward(k)`` slower still: CasADi's MX forward sweep costs per direction and
+    per call node)."""
+    sim, model = simulation.function, simulation.model
+    rows = [model.state_names.index(c) for c in TRACKED]
+    x0, p, w = (ca.MX.sym(n, sim.size_in(n)) for n in ("x0", "p", "w"))
+    tracked = ca.Function("tracked", [x0, p, w], [simulation.symbolic(x0, p, w)[0][rows, :]], ["x0", "p", "w"], ["Y"])
+    forward = tracked.forward(1)
+    seed = ca.MX.sym("seed", p.numel())
+    one = ca.Function("direction", [x0, p, w, seed],
+                      [forward(x0, p, w, tracked(x0, p, w), ca.MX.zeros(x0.numel()), seed, ca.MX.zeros(w.numel()))],
+                      ["x0", "p", "w", "seed"], ["dY"])
+    batched = one.map(k, "thread", threads) if threads > 1 else one.map(k)
+    S = ca.MX.sym("S", p.numel(), k)
+    f = ca.Function("trajectory_sensitivity", [x0, p, w, S], [tracked(x0, p, w), batched(x0, p, w, S)],
+                    ["x0", "p", "w", "S"], ["Y", "dY"])
+    assert not f.has_free()
+    return f
