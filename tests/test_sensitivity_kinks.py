@@ -309,7 +309,8 @@ def test_tune_cli_rejects_bad_refinement_flags(tmp_path):
 
 
 def test_audit_page_of_one_short_case():
-    from workbench.analysis.sensitivity_audit import AuditCase, CorpusAudit, audit_case, markdown
+    from workbench.analysis.sensitivity_audit import AuditCase, CorpusAudit, audit_case
+    from workbench.reports.sensitivity_audit_page import markdown
 
     case = audit_case(AuditCase("studies/sensitivity/setpoint.toml", 1.0, why="test"), root=ROOT)
     page = markdown(CorpusAudit((case,)))

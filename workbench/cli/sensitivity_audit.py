@@ -8,11 +8,12 @@ import dataclasses
 from pathlib import Path
 
 from workbench.analysis.sensitivity import LINEARISED, METHODS
-from workbench.analysis.sensitivity_audit import CORPUS, audit_corpus, markdown, percent
+from workbench.analysis.sensitivity_audit import CORPUS, audit_corpus
 from workbench.cli.options import count
 from workbench.cli.sensitivity import available_threads
 from workbench.io import atomic_write_bytes, atomic_write_json
 from workbench.provenance import provenance
+from workbench.reports.sensitivity_audit_page import markdown, percent
 
 DEFAULT_OUT = Path("reports/sensitivity")
 QUICK_DURATION = 4.0  # s: --quick runs every case on this horizon (transients over, errors at round-off)
