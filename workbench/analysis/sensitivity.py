@@ -18,38 +18,9 @@ not depend on ``p``, so they are also the sensitivities of err_z … err_psi) ar
 forward-mode AD (``Function.forward`` of the simulation, one direction per
 seeded slot of ``p``): one compiled function, evaluated once for all seeds.
 
-Exact gradients and finite differences.  The closed loop has ``sign()`` terms
-(ESO (20)/(56), sliding-mode laws) and ``|x|^b`` with ``b < 1`` (terminal
-sliding surface; the finite-time filters (32)/(61) use ``sig^{2p-1}``, i.e.
-``|x|^0.2`` for p = 0.6, whose slope is unbounded at 0).  The simulated cost is
-therefore piecewise smooth: wherever an RK4 stage value of an ESO or filter
-error changes sign as a gain moves, the discrete map has a kink or a small
-jump, and once those errors reach their chattering band the number of sign
-switches over the horizon changes with the gain, so kinks are dense.
-The exact gradient is the derivative of the simulated (discrete) map on the
-smooth piece that contains ``p``; a central finite difference whose step spans
-one or several kinks measures a secant across them instead.  Measured (tests/
-test_sensitivity.py, paper gains with well-damped filters lambda1 = lambda3 = 3,
-lambda2 = lambda4 = 2):
-
-- 1.5 s (the transient): every gain tested agrees to 5e-10 .. 4e-6 relative
-  with a central FD of relative step 1e-6;
-- 1.5 s, r4[theta]: a jump of the cost lies 4e-6 (relative) below the gain,
-  so a step of 1e-5 gives a secant 150 % off while 1e-6 agrees to 1e-8;
-- 3 s: the ψ filter error switches sign 54, 56 or 58 times for relative
-  changes of l2[psi] of -1e-7, 0, -1e-6; the central FD is a stable secant
-  (the same for steps 1e-8 .. 1e-5) that differs from the exact derivative by
-  2.4e-4 relative, while l2[theta] (its channel not chattering) agrees to 7e-8.
-
-- 30 s paper study (printed lambda1, lambda2: the altitude limit cycle switches
-  sign every cycle): altitude gains are rough, the FD of step 1e-6 is 2-5 %
-  off (lambda1, c1, m1) and of step 1e-4 20-180 % off; the top attitude gains
-  agree to 5e-9 .. 1.7e-4 with step 1e-6 (r4[theta]: 1.2e-3), and with step
-  1e-4 r4[theta] is 520 % off.
-
-Neither number is wrong: the exact gradient is the local slope of the map that
-is simulated; for tuning across a rough surface the secant over the scale of
-interest may be the more useful one.
+Exact gradients and finite differences: the closed loop's ``sign()`` and ``|x|^b`` (b < 1) terms make the
+simulated cost piecewise smooth with dense kinks, so a finite difference measures a secant across them;
+where and by how much they differ is measured in docs/sensitivity-measurements.md.
 
 Reported gradients (issue 11).  Where an ESO or filter error sits at round-off,
 ``d|x|^b/dx = b|x|^(b-1)`` multiplies the tangent at every step and the exact derivative overflows
