@@ -13,7 +13,7 @@ from conftest import ROOT, shortened
 
 from workbench.analysis.sensitivity import LINEARISED, SensitivityAnalysis, smoothed_model, trajectory_sensitivity_function
 from workbench.model.plant import TRACKED
-from workbench.simulation.linearised import LinearisedSimulation, view
+from workbench.simulation.linearised import SITE_WIDTH_GAIN, LinearisedSimulation, site_loop, view
 from workbench.simulation.rk4 import step_function
 from workbench.study.build import build_experiment
 from workbench.study.schema import load_study
@@ -27,7 +27,7 @@ GAINS = ("p3[theta]", "c2[theta]", "l1")
 @pytest.fixture(scope="module")
 def setup():
     exp = build_experiment(shortened(load_study(SETPOINT), DURATION))
-    lin = LinearisedSimulation(exp.simulation, smoothed_model(exp), copies=len(WIDTHS))
+    lin = LinearisedSimulation(exp.simulation, copies=len(WIDTHS))
     if not lin.available:
         pytest.skip("no C compiler")
     return exp, lin
@@ -45,8 +45,9 @@ def test_every_copy_is_the_unmodified_trajectory(setup):
 
 def test_copy_zero_is_the_exact_gradient_and_the_others_are_the_smoothed_tangent(setup):
     """Copy 0's cost gradient is the exact adjoint sweep's; copy i's forward tangent is the numpy recursion
-    ``dx_{k+1} = A_k dx_k + B_k e_j`` with ``A_k, B_k`` the smoothed step's Jacobians at the unmodified
-    state ``x_k`` and width ``WIDTHS[i - 1]``; and the adjoint of the copy agrees with its tangent."""
+    ``dx_{k+1} = A_k dx_k + B_k e_j`` with ``A_k, B_k`` the site-width step's Jacobians at the unmodified
+    state ``x_k``, every site at ``sqrt(d^2 + (K da)^2)`` (``d = WIDTHS[i - 1]``, ``da`` its argument's
+    change over the step, computed here from the trajectory)."""
     exp, lin = setup
     analysis = SensitivityAnalysis(exp, method=LINEARISED, widths=WIDTHS)
     names = exp.model.layout.slot_names()
@@ -60,16 +61,20 @@ def test_copy_zero_is_the_exact_gradient_and_the_others_are_the_smoothed_tangent
     assert np.all(np.abs(G[idx, 1:]) < 10.0)  # the linearised ones do not
 
     dt, traj = exp.simulation.horizon.dt, exp.simulation.run(exp.x0, exp.p, exp.w)
-    step = step_function(smoothed_model(exp), dt)
+    sites = site_loop(exp.model)
+    step = step_function(sites.model, dt)
     x, t, p, w = step.sx_in()
     jac = ca.Function("step_jacobians", [x, t, p, w], [ca.jacobian(step(x, t, p, w)[0], x), ca.jacobian(step(x, t, p, w)[0], p)])
     rows = [exp.model.state_names.index(c) for c in TRACKED]
+    pad = np.zeros(sites.capacity - sites.sites)
     for copy, width in enumerate(WIDTHS, start=1):
-        ps = np.append(exp.p, width)
+        at_width = np.concatenate([exp.w, np.full(sites.sites, width), pad])
         dX = np.zeros((exp.model.nx, len(idx)))
         reference = [dX[rows].copy()]
         for k in range(traj.t.size - 1):
-            A, B = (np.asarray(m) for m in jac(traj.states[:, k], traj.t[k], ps, exp.w))
+            a0, a1 = (np.asarray(sites.arguments(traj.t[j], traj.states[:, j], exp.p, at_width)).ravel() for j in (k, k + 1))
+            widths = np.sqrt(width**2 + (SITE_WIDTH_GAIN * (a1 - a0)) ** 2)  # the law of the module, written anew
+            A, B = (np.asarray(m) for m in jac(traj.states[:, k], traj.t[k], exp.p, np.concatenate([exp.w, widths, pad])))
             dX = A @ dX + B[:, idx]
             reference.append(dX[rows].copy())
         ref = np.stack(reference, axis=-1)  # 4 x gains x N+1
@@ -81,6 +86,27 @@ def test_copy_zero_is_the_exact_gradient_and_the_others_are_the_smoothed_tangent
         scale = np.max(np.abs(ref), axis=(0, 2), keepdims=True)  # per gain, over the channels and the horizon
         assert np.max(np.abs(got - ref) / scale) < 1e-8, (copy, width)
         assert np.all(np.isfinite(got)) and np.max(np.abs(got)) < 1e3  # bounded where the exact one overflows
+
+
+def test_site_widths_at_one_width_are_the_smoothed_loop(setup):
+    """Every site at the width ``d`` is the smoothed loop at ``d`` (``smoothing=True``): the site-width
+    plumbing of control/primitives.py changes no expression, for the idealised loop and under flight conditions."""
+    exp, _ = setup
+    flight = build_experiment(shortened(load_study(ROOT / "studies" / "flight.toml"), 0.05))
+    for e in (exp, flight):
+        dt = e.simulation.horizon.dt
+        sites = site_loop(e.model)
+        assert 0 < sites.sites <= sites.capacity
+        site, smooth = step_function(sites.model, dt), step_function(smoothed_model(e), dt)
+        rng = np.random.default_rng(3)
+        extra = [np.asarray(e.simulation.inputs)[:, 1]] if e.model.nv else []
+        for _ in range(3):
+            x, d = e.x0 + 0.01 * rng.normal(size=e.model.nx), 10 ** rng.uniform(-5, -2)
+            widths = np.concatenate([e.w, np.full(sites.sites, d), np.zeros(sites.capacity - sites.sites)])
+            a = site(x, 0.3, e.p, widths, *extra)
+            b = smooth(x, 0.3, np.append(e.p, d), e.w, *extra)
+            for u, v in zip(a, b):
+                assert np.allclose(np.asarray(u), np.asarray(v), rtol=1e-13, atol=1e-15)
 
 
 def test_linearised_adjoint_agrees_with_its_tangent(setup):

@@ -84,3 +84,34 @@ def test_held_signs_stand_for_every_sign_the_primitives_form_and_leave_casadi_al
     assert float(ca.evalf(sign(ca.SX(-2.0), held))) == -1.0 and held.count == 8  # a constant is signed directly
     with pytest.raises(ValueError, match="more than 16"):
         sign(ca.SX.sym("y", 9), held)
+
+
+def test_site_widths_give_every_primitive_element_its_own_width_and_record_its_argument():
+    """With :class:`SiteWidths` each element of each primitive's argument has a width ``delta[k]``; at widths
+    ``d`` everywhere every form is the one-width smoothed form, a width changes only its own site, and the
+    recorded arguments (also those inside dG/de) are expressions of the caller's symbols."""
+    from workbench.control.primitives import SiteWidths, magnitude, nts_slope, sign
+
+    sites = SiteWidths(32)
+    x, e, d = ca.SX.sym("x", 3), ca.SX.sym("e", 2), ca.SX.sym("d")
+    forms = [sign(x, sites), sig(x, 0.6, sites), magnitude(x, sites), nts_term(e, 0.7, 0.2, sites),
+             nts_slope(e, 0.7, 0.2, sites)]
+    one = [sign(x, d), sig(x, 0.6, d), magnitude(x, d), nts_term(e, 0.7, 0.2, d), nts_slope(e, 0.7, 0.2, d)]
+    n = sites.count
+    assert n == 3 + 3 + 3 + 4 + 4  # nts_term and its slope: |atan e| and sign e per element
+    args = ca.Function("args", [x, e], [ca.vertcat(*(ca.vec(a) for a in sites.arguments))])
+    assert not args.has_free()
+    f = ca.Function("sites", [x, e, sites.delta], forms)
+    g = ca.Function("one", [x, e, d], one)
+    rng = np.random.default_rng(5)
+    xv, ev = 1e-3 * rng.normal(size=3), 1e-3 * rng.normal(size=2)
+    widths = np.concatenate([np.full(n, 2e-3), np.zeros(32 - n)])
+    for u, v in zip(f(xv, ev, widths), g(xv, ev, 2e-3)):
+        np.testing.assert_allclose(np.asarray(u), np.asarray(v), rtol=1e-14)
+    wider = widths.copy()
+    wider[0] = 1.0  # the first site: sign(x[0])
+    changed = [np.asarray(a) - np.asarray(b) for a, b in zip(f(xv, ev, wider), f(xv, ev, widths))]
+    assert changed[0][0] != 0 and np.all(changed[0][1:] == 0) and all(np.all(c == 0) for c in changed[1:])
+    assert np.allclose(np.asarray(args(xv, ev)).ravel()[:3], xv)
+    with pytest.raises(ValueError, match="more than 32"):
+        magnitude(ca.SX.sym("y", 32 - n + 1), sites)

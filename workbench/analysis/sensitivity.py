@@ -297,8 +297,7 @@ class SensitivityAnalysis:
         object.__setattr__(self, "gradients", MetricGradients(metrics))
         linearised = None
         if self.method == LINEARISED:
-            linearised = LinearisedSimulation(self.experiment.simulation, smoothed_model(self.experiment),
-                                              copies=len(self._widths(LINEARISED)))
+            linearised = LinearisedSimulation(self.experiment.simulation, copies=len(self._widths(LINEARISED)))
             if not linearised.available:  # no C compiler: the smoothed surrogate, on the VM
                 warn("the linearised estimate needs the native loop; using method 'smoothed'")
                 object.__setattr__(self, "method", SMOOTHED)

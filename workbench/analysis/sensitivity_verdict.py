@@ -119,8 +119,9 @@ _SMOOTHED = _Rules(SMOOTHED, "the surrogate", EXACT_AGREEMENT, NEGLIGIBLE_ELASTI
                    "not the slope at the gain's resolution")
 _LINEARISED = _Rules(LINEARISED, "the linearised estimate", LINEARISED_EXACT_AGREEMENT, LINEARISED_NEGLIGIBLE,
                      "its bias against the secants",
-                     "the unmodified loop differentiated as the smoothed one (width {width:g}); the exact derivative "
-                     "({exact}) is not the slope at the gain's resolution")
+                     "the unmodified loop differentiated as a smoothed one (width {width:g}, per site at least its "
+                     "argument's change over a step); the exact derivative ({exact}) is not the slope at the gain's "
+                     "resolution")
 
 
 def _verdict(rules: _Rules, exact: float, estimate: float, value: float, J: float, faithful: bool, width: float,
@@ -170,8 +171,9 @@ def judge(exact: float, smoothed: float, value: float, J: float, faithful: bool 
 def judge_linearised(exact: float, linearised: float, value: float, J: float, width: float = 3e-4,
                      check: float | None = None) -> tuple[float, Verdict]:
     """The reported value and its verdict for one entry of method ``linearised``: ``exact`` the derivative of
-    the unmodified loop, ``linearised`` the unmodified loop differentiated as the smoothed one at ``width``
-    (workbench/simulation/linearised.py), ``check`` the same at the check width (None: no check).
+    the unmodified loop, ``linearised`` the unmodified loop differentiated as a smoothed one at ``width``
+    (per site at least its argument's change over a step, workbench/simulation/linearised.py), ``check``
+    the same at the check width (None: no check).
 
     E where the linearised number confirms it within LINEARISED_EXACT_AGREEMENT; else the linearised number where
     its effect is not negligible (|p/J dJ/dp| >= LINEARISED_NEGLIGIBLE) and it agrees with the check width within

@@ -30,7 +30,31 @@ from __future__ import annotations
 import casadi as ca
 
 
-class HeldSigns:
+class _Recorder:
+    """Entries of a symbol vector handed out element by element, each caller's argument recorded in order."""
+
+    noun = "entries"
+
+    def __init__(self, capacity: int, name: str) -> None:
+        self.capacity = capacity
+        self.symbols = ca.SX.sym(name, capacity)
+        self.arguments: list[ca.SX] = []
+
+    @property
+    def count(self) -> int:
+        """How many entries of the vector are handed out."""
+        return sum(a.numel() for a in self.arguments)
+
+    def _take(self, x: ca.SX) -> ca.SX:
+        """The next ``x.numel()`` entries in the shape of ``x``, recording ``x``."""
+        start = self.count
+        if start + x.numel() > self.capacity:
+            raise ValueError(f"more than {self.capacity} {self.noun}")
+        self.arguments.append(x)
+        return ca.reshape(self.symbols[start:start + x.numel()], x.shape)
+
+
+class HeldSigns(_Recorder):
     """The ``sign(.)`` terms of one model build, each a held value ``sigma[k]`` (at most ``capacity``).
 
     A recorder, filled while the controller's law is built: ``arguments`` holds each sign's argument in
@@ -42,33 +66,48 @@ class HeldSigns:
     (SX(sigma_0), 1)
     """
 
-    def __init__(self, capacity: int) -> None:
-        self.capacity = capacity
-        self.sigma = ca.SX.sym("sigma", capacity)
-        self.arguments: list[ca.SX] = []
+    noun = "sign terms"
 
-    @property
-    def count(self) -> int:
-        """How many entries of ``sigma`` stand for a sign."""
-        return sum(a.numel() for a in self.arguments)
+    def __init__(self, capacity: int) -> None:
+        super().__init__(capacity, "sigma")
+        self.sigma = self.symbols
 
     def sign(self, x: ca.SX) -> ca.SX:
         """``sigma[k : k + n]`` in the shape of ``x``, recording ``x``; a constant is signed directly."""
         x = ca.SX(x)
-        if x.is_constant():
-            return ca.sign(x)
-        start = self.count
-        if start + x.numel() > self.capacity:
-            raise ValueError(f"more than {self.capacity} sign terms")
-        self.arguments.append(x)
-        return ca.reshape(self.sigma[start:start + x.numel()], x.shape)
+        return ca.sign(x) if x.is_constant() else self._take(x)
 
 
-Width = ca.SX | HeldSigns | None  # None: nominal; an SX: the smoothing width; HeldSigns: the signs held
+class SiteWidths(_Recorder):
+    """One smoothing width per element of every primitive's argument (entries of ``delta``, at most
+    ``capacity``), each argument recorded in the order of ``delta``: the widths of the linearised estimate
+    set from the trajectory (workbench/simulation/linearised.py).
+
+    >>> sites = SiteWidths(4)
+    >>> x = ca.SX.sym("x")
+    >>> magnitude(x, sites), sites.count
+    (SX(sqrt((sq(x)+sq(delta_site_0)))), 1)
+    """
+
+    noun = "smoothed sites"
+
+    def __init__(self, capacity: int) -> None:
+        super().__init__(capacity, "delta_site")
+        self.delta = self.symbols
+
+    def widths(self, x: ca.SX) -> ca.SX:
+        """``delta[k : k + n]`` in the shape of ``x``, recording ``x``."""
+        return self._take(x)
 
 
-def _width(delta: Width) -> ca.SX | None:
-    """The smoothing width of ``delta`` (None for the nominal and the held forms)."""
+Width = ca.SX | HeldSigns | SiteWidths | None  # None: nominal; an SX: the smoothing width; HeldSigns: the signs held
+
+
+def _width(delta: Width, x: ca.SX) -> ca.SX | None:
+    """The smoothing width of ``delta`` for argument ``x`` (None for the nominal and the held forms)."""
+    if isinstance(delta, SiteWidths):
+        x = ca.SX(x)
+        return None if x.is_constant() else delta.widths(x)
     return None if isinstance(delta, HeldSigns) else delta
 
 
@@ -97,7 +136,7 @@ def magnitude(x: ca.SX, delta: Width = None) -> ca.SX:
     >>> float(ca.evalf(magnitude(ca.SX(3.0), ca.SX(4.0))))
     5.0
     """
-    width = _width(delta)
+    width = _width(delta, x)
     return ca.fabs(x) if width is None else ca.sqrt(x * x + width * width)
 
 
@@ -107,7 +146,7 @@ def sign(x: ca.SX, delta: Width = None) -> ca.SX:
     >>> float(ca.evalf(sign(ca.SX(3.0), ca.SX(4.0))))
     0.6
     """
-    width = _width(delta)
+    width = _width(delta, x)
     return _sign(x, delta) if width is None else x / magnitude(x, width)
 
 
@@ -117,7 +156,7 @@ def sig(x: ca.SX, b: ca.SX | float, delta: Width = None) -> ca.SX:
     >>> float(ca.evalf(sig(ca.SX(-4.0), 0.5)))
     -2.0
     """
-    width = _width(delta)
+    width = _width(delta, x)
     if width is None:
         return abs_pow(x, b) * _sign(x, delta)
     return x * ca.exp((b - 1) / 2 * ca.log(x * x + width * width))
@@ -144,7 +183,13 @@ def nts_slope(e: ca.SX, zeta: ca.SX, rho: ca.SX, delta: Width = None) -> ca.SX:
     >>> float(ca.evalf(nts_slope(ca.SX(0.0), 1.0, 1.0)))
     0.0
     """
-    n, width = e.numel(), _width(delta)  # held signs: the exact slope (sign's derivative is 0 anyway)
+    if isinstance(delta, SiteWidths):  # AD in place: the sites' arguments are recorded in terms of e
+        es = ca.SX.sym("e", e.numel())
+        start = len(delta.arguments)
+        slope = ca.diag(ca.jacobian(nts_term(es, zeta, rho, delta), es))
+        delta.arguments[start:] = [ca.substitute(a, es, ca.vec(e)) for a in delta.arguments[start:]]
+        return ca.reshape(ca.substitute(slope, es, ca.vec(e)), e.shape)
+    n, width = e.numel(), _width(delta, e)  # held signs: the exact slope (sign's derivative is 0 anyway)
     es, zs, rs, ds = ca.SX.sym("e", n), ca.SX.sym("zeta"), ca.SX.sym("rho"), ca.SX.sym("delta")
     slope = ca.diag(ca.jacobian(nts_term(es, zs, rs, None if width is None else ds), es))
     f = ca.Function("dG_de", [es, zs, rs, ds], [slope], ["e", "zeta", "rho", "delta"], ["dG_de"])

@@ -14,7 +14,7 @@ import casadi as ca
 import numpy as np
 
 from workbench.control.base import ESTIMATE, SLIDING, ControlContext, Controller
-from workbench.control.primitives import HeldSigns
+from workbench.control.primitives import HeldSigns, SiteWidths
 from workbench.loop.hybrid import FlightModel
 from workbench.model.actuators import LIMIT_CONDITIONS
 from workbench.model.conditions import FlightConditions
@@ -80,6 +80,9 @@ class ClosedLoop:
     smoothing: bool = False  # the surrogate with smoothed sign / |x|^b, width p["delta"] (sensitivities only)
     # every sign(.) of the control primitives a held value sigma (workbench/analysis/held_sign.py, a measurement)
     held_signs: HeldSigns | None = None
+    # one smoothing width per primitive site, entries of the scenario's w (the linearised estimate's widths,
+    # workbench/simulation/linearised.py)
+    site_widths: SiteWidths | None = None
     layout: ParameterLayout = field(init=False)
     state_names: tuple[str, ...] = field(init=False)
     signal_names: tuple[str, ...] = field(init=False)
@@ -91,8 +94,8 @@ class ClosedLoop:
             self._seal_flight(self.conditions)
             return
         ctrl, sc = self.controller, self.scenario
-        if self.smoothing and self.held_signs is not None:
-            raise ValueError("a loop is smoothed or has its signs held, not both")
+        if sum((self.smoothing, self.held_signs is not None, self.site_widths is not None)) > 1:
+            raise ValueError("a loop is smoothed, has its signs held or has site widths: one of them")
         numerics = SMOOTHING_SPECS if self.smoothing else ()
         layout = ParameterLayout(ctrl.gain_specs + PLANT_SPECS + numerics, ctrl.conditions)
         states = STATE_NAMES + ctrl.state_names
@@ -104,7 +107,7 @@ class ClosedLoop:
         xp, xc = x[: len(STATE_NAMES)], x[len(STATE_NAMES):]
         ctx = ControlContext(t=t, plant=PlantState.split(xp), pp=pp, gains=sym,
                              ref=sc.reference, ref_dot=sc.reference_dot,
-                             smoothing=sym["delta"] if self.smoothing else self.held_signs)
+                             smoothing=sym["delta"] if self.smoothing else (self.site_widths or self.held_signs))
         law = ctrl.law(ctx, xc)
         d = sc.disturbance
         xdot = ca.vertcat(plant_rhs(xp, law.u, pp, d), law.state_dot)
@@ -137,11 +140,13 @@ class ClosedLoop:
     def _seal_flight(self, conditions: FlightConditions) -> None:
         if self.held_signs is not None:
             raise ValueError("held signs are a measurement of the idealised loop, not under flight conditions")
+        if self.smoothing and self.site_widths is not None:
+            raise ValueError("a loop is smoothed or has site widths, not both")
         ctrl, sc = self.controller, self.scenario
         numerics = SMOOTHING_SPECS if self.smoothing else ()  # the sensitivity surrogate under flight conditions too
         # numerics last, after the conditions' entries, so that p of the unsmoothed loop is a prefix
         fm = FlightModel(ctrl, conditions, sc.t, sc.w, sc.reference, sc.reference_dot, sc.disturbance,
-                         ctrl.gain_specs + PLANT_SPECS, numerics)
+                         ctrl.gain_specs + PLANT_SPECS, numerics, self.site_widths)
         limits = LIMIT_CONDITIONS if conditions.actuators is not None else ()
         for name, value in (("flight", fm), ("layout", ParameterLayout(fm.layout_specs, ctrl.conditions + limits)),
                             ("state_names", fm.state_names), ("signal_names", fm.signal_names),

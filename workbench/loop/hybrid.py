@@ -14,6 +14,7 @@ import casadi as ca
 import numpy as np
 
 from workbench.control.base import ESTIMATE, ControlContext, ControlLaw, Controller
+from workbench.control.primitives import SiteWidths
 from workbench.model import actuators as act
 from workbench.model.conditions import COMMAND_NAMES, UNCERTAIN, FlightConditions
 from workbench.model.parameters import ParamSpec, Value, scalar
@@ -49,6 +50,7 @@ class FlightModel:
     base_specs: tuple[ParamSpec, ...]
     # after the conditions' entries (the surrogate's smoothing width): p of the loop without them is a prefix
     tail_specs: tuple[ParamSpec, ...] = ()
+    site_widths: SiteWidths | None = None  # one smoothing width per primitive site, entries of w (linearised.py)
     layout_specs: tuple[ParamSpec, ...] = field(init=False)
     state_names: tuple[str, ...] = field(init=False)
     signal_names: tuple[str, ...] = field(init=False)
@@ -211,7 +213,7 @@ class FlightModel:
     def _law(self, measured: ca.SX, xc: ca.SX) -> ControlLaw:
         ctx = ControlContext(t=self.t, plant=PlantState.split(measured), pp=self._nominal(), gains=self._sym,
                              ref=self.reference, ref_dot=self.reference_dot,
-                             smoothing=self._sym.get("delta"))  # the sensitivity surrogate, when present
+                             smoothing=self._sym.get("delta", self.site_widths))  # the sensitivity surrogate
         return self.controller.law(ctx, xc)
 
     def _jump(self, parts: Mapping[str, ca.SX], measured: ca.SX, law: ControlLaw, v: ca.SX) -> dict[str, ca.SX]:

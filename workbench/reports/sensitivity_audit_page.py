@@ -38,9 +38,10 @@ def _fmt(x: object) -> str:
 
 # What each method's audit measures (the page's opening paragraph and the width scan's caption)
 METHOD_NOTES: dict[str, str] = {
-    LINEARISED: ("the exact derivative E and the linearised estimate L (the unmodified loop differentiated as the "
-                 "smoothed one, workbench/simulation/linearised.py) at width 3e-4, from one sweep of one loop; E where L "
-                 "confirms it, else L where its effect is not negligible, else null"),
+    LINEARISED: ("the exact derivative E and the linearised estimate L (the unmodified loop differentiated as a "
+                 "smoothed one, workbench/simulation/linearised.py) at width 3e-4, per site at least its argument's "
+                 "change over a step, from one sweep of one loop; E where L confirms it, else L where its effect is "
+                 "not negligible, else null"),
     SMOOTHED: ("the exact derivative E and the surrogate S at width 1e-3, two sweeps; E where S confirms it, else S where "
                "the surrogate is faithful on the gain's channels and the effect exceeds the smoothing bias, else null"),
     EXACT: "the exact derivative alone",

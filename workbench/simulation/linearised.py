@@ -1,15 +1,22 @@
-"""The unmodified loop, differentiated as the smoothed one: the linearised estimate of issue 11.
+"""The unmodified loop, differentiated as a smoothed one: the linearised estimate of issue 11.
 
 Where an ESO or filter error sits at round-off, ``d|x|^b/dx = b|x|^(b-1)`` (b < 1) multiplies the
 tangent at every step and the exact derivative overflows (1e54 on the set-point study).  The
 smoothed loop (control/primitives.py: ``|x| -> sqrt(x^2 + d^2)`` …) has bounded derivatives, but
 simulated it is another loop: a channel at rest at round-off moves by 300x under the smoothing.
-Here the trajectory is the unmodified loop's, exactly, and only its *linearisation* is the smoothed
+Here the trajectory is the unmodified loop's, exactly, and only its *linearisation* is a smoothed
 loop's: the tangent and the adjoint of step ``k`` are those of the smoothed step evaluated at the
-unmodified state ``x_k`` (a regularised tangent of ``|x|^b`` and ``sign`` below the width ``d``).
+unmodified state ``x_k`` (a regularised tangent of ``|x|^b`` and ``sign`` below the width).
+
+The width is set per primitive site and per step (:class:`SiteLoop`, SITE_WIDTH_GAIN): at least the
+copy's width ``d``, and as wide as the site's argument moves over the step.  A sign or ``|x|^b`` whose
+argument jumps by ``da`` per step answers a perturbation smaller than ``da`` with the slope of its chord
+over ``da``, not with the tangent at a sample (the describing-function gain of a relay in an oscillation of
+amplitude ``da``): on the sensitivity corpus this halves the error of the linearised numbers where the
+argument moves (the altitude gains m1 22 % -> 1 %, c1 12 % -> 0.4 % off the secants on the set-point study).
 
 One native loop carries ``1 + m`` copies of the state: copy 0 differentiated exactly, copies 1..m as
-the smoothed loop at the width held in their block of ``P``.  The step computes the unmodified loop
+the site-width loop at the width held in their block of ``P``.  The step computes the unmodified loop
 once and writes it into every copy; its derivative blocks are evaluated at copy 0's state and gains
 (every copy holds the same numbers), so the common subexpressions of the exact and the smoothed
 derivatives are computed once.  ``P`` stacks one block ``[p; d_i]`` per copy (``p`` the unmodified
@@ -19,7 +26,7 @@ gradients at each width: one forward pass and one adjoint sweep for all of them.
 
 Without a C compiler there is no such loop (``kernel`` is None): the caller uses the smoothed loop.
 
->>> # lin = LinearisedSimulation(experiment.simulation, smoothed_model, copies=2)
+>>> # lin = LinearisedSimulation(experiment.simulation, copies=2)
 >>> # [(X0, Y0), (X1, Y1), (X2, Y2)] = lin.symbolic(x0, lin.stacked(p, (1e-3, 3e-4)), w)
 """
 
@@ -31,10 +38,54 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from workbench.loop.closed_loop import ClosedLoop
+from workbench.control.primitives import SiteWidths
+from workbench.loop.closed_loop import ClosedLoop, Scenario
 from workbench.simulation.compile import JitConfig
 from workbench.simulation.native import horizon_kernel
 from workbench.simulation.rk4 import Horizon, Simulation, step_function, stepped
+
+# The width at each primitive site (control/primitives.py, SiteWidths): ``sqrt(d^2 + (K da)^2)``, ``d`` the
+# copy's width, ``da`` the change of the site's argument over the step on the unmodified trajectory (module
+# docstring).  K measured on the sensitivity corpus (docs/sensitivity-measurements.md, "site widths"): the
+# mean error of the reported linearised numbers 3.2 % at K = 0 (one width), 2.1 % at 0.5 .. 2, one number
+# beyond 25 % at 4.
+SITE_WIDTH_GAIN = 1.0
+# Most primitive sites a controller may have (NTSM-DSC has 64: 16 per channel).
+SITE_CAPACITY = 256
+
+
+@dataclass(frozen=True)
+class SiteLoop:
+    """The loop built with one smoothing width per primitive site: ``model``'s ``w`` is the scenario's
+    followed by ``capacity`` widths, of which the first ``sites`` are used; ``arguments(t, x, p, w)`` are
+    the sites' arguments, in that order.
+
+    >>> # site_loop(experiment.model).sites  ->  64 (NTSM-DSC)
+    """
+
+    model: ClosedLoop
+    arguments: ca.Function
+    sites: int
+    capacity: int
+
+
+def site_loop(loop: ClosedLoop) -> SiteLoop:
+    """:class:`SiteLoop` of ``loop`` (under its flight conditions, if any: then ``arguments`` takes ``v`` too).
+
+    >>> # lin_step = LinearisedStep(step_function(loop, dt), step_function(site_loop(loop).model, dt), 1, ...)
+    """
+    sites = SiteWidths(SITE_CAPACITY)
+    base = loop.scenario
+    scenario = Scenario(t=base.t, reference=base.reference, disturbance=base.disturbance,
+                        w=ca.vertcat(base.w, sites.delta),
+                        w_names=base.w_names + tuple(f"site_width{i}" for i in range(SITE_CAPACITY)))
+    model = ClosedLoop(loop.controller, scenario, conditions=loop.conditions, site_widths=sites)
+    used = 5 if model.nv else 4  # (t, x, p, w[, v]) as the step takes them
+    ins, names = model.ode.sx_in()[:used], model.ode.name_in()[:used]
+    recorded = ca.vertcat(*(ca.vec(a) for a in sites.arguments))
+    arguments = ca.Function("site_arguments", ins, [recorded], names, ["a"])
+    assert not arguments.has_free()
+    return SiteLoop(model, arguments, sites.count, SITE_CAPACITY)
 
 
 def _empty(n: int) -> ca.SX:
@@ -44,25 +95,28 @@ def _empty(n: int) -> ca.SX:
 
 @dataclass(frozen=True)
 class LinearisedStep:
-    """The copied step and its derivatives: ``exact`` (x, t, p, w[, v]) and ``smoothed`` (x, t, [p; d], w[, v])
-    steps of one loop; ``copies`` smoothed copies besides the exact one.
+    """The copied step and its derivatives: ``exact`` (x, t, p, w[, v]) the unmodified loop's step of ``dt``,
+    ``sites`` the same loop with site widths; ``copies`` smoothed copies besides the exact one.
 
-    >>> # LinearisedStep(step_function(loop, dt), step_function(smoothed_loop, dt), 1).reverse.name()
+    >>> # LinearisedStep(step_function(loop, dt), site_loop(loop), dt, 1).reverse.name()
     >>> # 'linearised_adj': (x, t, P, w, out_x_next, out_y, adj_x_next, adj_y) -> (adj_x, adj_t, adj_p, adj_w)
     """
 
     exact: ca.Function
-    smoothed: ca.Function
+    sites: SiteLoop
+    dt: float
     copies: int
     step: ca.Function = field(init=False)
     forward: ca.Function = field(init=False)
     reverse: ca.Function = field(init=False)
 
     def __post_init__(self) -> None:
-        ex, sm = self.exact, self.smoothed
-        n, ns = ex.size1_in(2), sm.size1_in(2)
-        if ns != n + 1 or stepped(ex) != stepped(sm) or ex.size1_out(0) != sm.size1_out(0):
-            raise ValueError("the smoothed step must be the exact one with one width appended to p")
+        ex, sites = self.exact, self.sites
+        sm = step_function(sites.model, self.dt)
+        n, nw = ex.size1_in(2), ex.size1_in(3)
+        ns = n + 1  # a copy's block of P: p and its width
+        if sm.size1_in(2) != n or sm.size1_in(3) != nw + sites.capacity or stepped(ex) != stepped(sm):
+            raise ValueError("the site-width step must be the exact one with the site widths appended to w")
         k, nx, ny = self.copies + 1, ex.size1_out(0), ex.size1_out(1)
         x, t, P, w = ca.SX.sym("x", k * nx), ca.SX.sym("t"), ca.SX.sym("p", k * ns), ca.SX.sym("w", ex.size1_in(3))
         extra = [ca.SX.sym("v", ex.size1_in(4))] if stepped(ex) else []
@@ -73,7 +127,12 @@ class LinearisedStep:
                            names, ["x_next", "y"])
 
         def point(i: int) -> list[ca.SX]:  # where block i is differentiated: copy 0's state and gains, its width
-            return [x1, t, gains if i == 0 else ca.vertcat(gains, P[i * ns + n]), w, *extra]
+            if i == 0:
+                return [x1, t, gains, w, *extra]
+            return [x1, t, gains, ca.vertcat(w, self._site_widths(P[i * ns + n], x1, xn, t, gains, w, extra)), *extra]
+
+        def seed_w(v: ca.SX, i: int) -> ca.SX:  # the seed of w as block i's derivative takes it (no site widths)
+            return v if i == 0 else ca.vertcat(v, ca.SX(sites.capacity, 1))
 
         def block(v: ca.SX, i: int, size: int) -> ca.SX:
             return v[i * size:(i + 1) * size]
@@ -83,8 +142,8 @@ class LinearisedStep:
         dxn, dy = [], []
         for i in range(k):
             f = (ex if i == 0 else sm).forward(1)
-            dp = block(fwd_P, i, ns)[:n] if i == 0 else block(fwd_P, i, ns)
-            out = f(*point(i), _empty(nx), _empty(ny), block(fwd_x, i, nx), fwd_t, dp, fwd_w, *fwd_extra)
+            out = f(*point(i), _empty(nx), _empty(ny), block(fwd_x, i, nx), fwd_t, block(fwd_P, i, ns)[:n],
+                    seed_w(fwd_w, i), *fwd_extra)
             dxn.append(out[0])
             dy.append(out[1])
         nominal = [ca.SX.sym("out_x_next", ca.Sparsity(k * nx, 1)), ca.SX.sym("out_y", ca.Sparsity(k * ny, 1))]
@@ -100,8 +159,8 @@ class LinearisedStep:
             r = (ex if i == 0 else sm).reverse(1)
             out = r(*point(i), _empty(nx), _empty(ny), block(adj_xn, i, nx), block(adj_y, i, ny))
             ax.append(out[0])
-            at, aw = at + out[1], aw + out[3]
-            ap.append(ca.vertcat(out[2], 0) if i == 0 else out[2])
+            at, aw = at + out[1], aw + out[3][:nw]
+            ap.append(ca.vertcat(out[2], 0))  # no derivative in the width
             if extra:
                 av = av + out[4]
         adj_in = [x, t, P, w, *extra, *nominal, adj_xn, adj_y]
@@ -114,14 +173,23 @@ class LinearisedStep:
         object.__setattr__(self, "forward", forward)
         object.__setattr__(self, "reverse", reverse)
 
+    def _site_widths(self, width: ca.SX, x: ca.SX, x_next: ca.SX, t: ca.SX, gains: ca.SX, w: ca.SX,
+                     extra: list[ca.SX]) -> ca.SX:
+        """Every site's width over the step from ``x`` to ``x_next`` (SITE_WIDTH_GAIN), padded to the capacity
+        (under flight conditions the step's input ``v`` at both ends)."""
+        sites = self.sites
+        pad = ca.SX(sites.capacity - sites.sites, 1)
+        at_width = ca.vertcat(w, width * ca.DM.ones(sites.sites), pad)
+        change = (sites.arguments(t + self.dt, x_next, gains, at_width, *extra)
+                  - sites.arguments(t, x, gains, at_width, *extra))
+        return ca.vertcat(ca.sqrt(width * width + (SITE_WIDTH_GAIN * change) ** 2), pad)
+
 
 @dataclass(frozen=True)
 class LinearisedSimulation:
-    """``exact``'s horizon as ``1 + copies`` copies in one native loop (module docstring); ``smoothed`` is
-    the same loop built with ``smoothing=True`` (its ``p`` is ``exact``'s with the width appended)."""
+    """``exact``'s horizon as ``1 + copies`` copies in one native loop (module docstring)."""
 
     exact: Simulation
-    smoothed: ClosedLoop
     copies: int = 2
     kernel: ca.Function | None = field(init=False)
 
@@ -129,7 +197,7 @@ class LinearisedSimulation:
         if self.copies < 1:
             raise ValueError("at least one smoothed copy")
         dt = self.exact.horizon.dt
-        lin = LinearisedStep(step_function(self.exact.model, dt), step_function(self.smoothed, dt), self.copies)
+        lin = LinearisedStep(step_function(self.exact.model, dt), site_loop(self.exact.model), dt, self.copies)
         kernel = horizon_kernel(lin.step, self.exact.horizon.steps, JitConfig.from_env(), (lin.forward, lin.reverse))
         object.__setattr__(self, "kernel", kernel)
 

@@ -2,7 +2,7 @@
 
 - ``"smoothed"`` (the default): the smoothed loop's cost, value and gradient of one smooth function, with
   the width continuation ``SMOOTHING_WIDTHS`` (tuning/refine.py explains why).
-- ``"linearised"``: the unmodified loop's cost, differentiated as the smoothed loop at the width
+- ``"linearised"``: the unmodified loop's cost, differentiated as a smoothed loop (per-site widths) at the width
   ``LINEARISED_WIDTHS`` along the unmodified trajectory (workbench/simulation/linearised.py; what
   ``workbench sensitivity`` reports): the value is the true cost, no continuation.  Without a C compiler
   it falls back to ``"smoothed"`` (one warning line).
@@ -20,7 +20,7 @@ from typing import cast
 
 import casadi as ca
 
-from workbench.analysis.sensitivity import smoothed_experiment, smoothed_model
+from workbench.analysis.sensitivity import smoothed_experiment
 from workbench.simulation.compile import warn
 from workbench.simulation.linearised import LinearisedSimulation, view
 from workbench.simulation.rk4 import Simulation
@@ -54,7 +54,7 @@ def gradient_model(cost: CostModel) -> GradientModel:
     """The model of ``cost.spec.refine_gradient`` for ``cost`` (same spec, draws and draw columns)."""
     exp = cost.experiment
     if cost.spec.refine_gradient == LINEARISED:
-        lin = LinearisedSimulation(exp.simulation, smoothed_model(exp), copies=1)
+        lin = LinearisedSimulation(exp.simulation, copies=1)
         if lin.available:
             # a copy of the linearised loop stands in for the simulation: the graphs use only its interface
             sim = cast(Simulation, view(lin, 1, LINEARISED_WIDTHS))
