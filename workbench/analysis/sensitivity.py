@@ -31,17 +31,18 @@ model at relative steps of 0.5 % to 2 %.  Everything is computed through the com
 
 Method ``"linearised"`` (the default).  One native loop (workbench/simulation/linearised.py) carries
 the unmodified trajectory twice: copy 0 differentiated exactly (E), copy 1 differentiated as the
-smoothed loop of control/primitives.py at width 3e-4 (``LINEARISED_WIDTHS``), its Jacobians evaluated
-at the unmodified states (L: a regularised tangent of ``|x|^b`` and ``sign`` below the width, on the
-true trajectory, so no channel is moved by the smoothing).  One forward pass and one adjoint sweep give
-both, for the cost or any weighted metric.  Per entry (:func:`judge_linearised`): E where L confirms
-it within ``LINEARISED_EXACT_AGREEMENT`` (10 %); else L where its effect is not negligible
-(``|p/J dL| >= LINEARISED_NEGLIGIBLE``, 1e-3); else ``null`` with the reason.  ``widths = [check,
-width]`` adds a copy at the check width that L must agree with (measured: it nulls right numbers
-rather than wrong ones).  Measured over the corpus of reports/sensitivity/audit.md: among the gains
-whose secants agree, 80-95 % per study are reported within 25 % (set-point studies 81-85 %), no
-reported number is more than 18.4 % off the nearer secant, at 4.2-5.2 forward runs of CPU time
-(median 4.8).  L alone is within 25 % for 89-100 %; the nulls are small effects (where L's bias
+smoothed loop of control/primitives.py, its Jacobians evaluated at the unmodified states (L: a
+regularised tangent of ``|x|^b`` and ``sign`` below the width, on the true trajectory, so no channel is
+moved by the smoothing); each primitive site's width is ``sqrt(d^2 + da^2)``, ``d`` = 3e-4
+(``LINEARISED_WIDTHS``) and ``da`` its argument's change over the step.  One forward pass and one
+adjoint sweep give both, for the cost or any weighted metric.  Per entry (:func:`judge_linearised`): E
+where L confirms it within ``LINEARISED_EXACT_AGREEMENT`` (10 %); else L where its effect is not
+negligible (``|p/J dL| >= LINEARISED_NEGLIGIBLE``, 1e-3); else ``null`` with the reason.  ``widths =
+[check, width]`` adds a copy at the check width that L must agree with (measured: it nulls right
+numbers rather than wrong ones).  Measured over the corpus of reports/sensitivity/audit.md: among the
+gains whose secants agree, 80-95 % per study are reported within 25 % (set-point studies 81-85 %), no
+reported number is more than 19.3 % off the nearer secant (set-point studies 8.3-9.0 %), at 4.5-5.0
+forward runs.  L alone is within 25 % for 91-100 %; the nulls are small effects (where L's bias
 against the secants reaches 30-50 %: lambda3[theta], lambda4[theta] under large disturbances) and
 gains where E is right and L is not (the ESO's linear gain L4: the smoothed sign's derivative adds a
 slope the secants do not see).  Without a C compiler the method falls back to ``"smoothed"``.
@@ -79,9 +80,8 @@ anchored primitives): docs/sensitivity-measurements.md.
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
@@ -91,6 +91,19 @@ import numpy as np
 from workbench.analysis.gradients import METRIC_KEYS, MetricGradients, cost_weights
 from workbench.analysis.linearised_sweeps import linearised_cost_function, linearised_metric_function
 from workbench.analysis.metrics import DISPLAY_SCALE, METRICS, TrackingMetrics
+from workbench.analysis.sensitivity_results import COST as COST
+from workbench.analysis.sensitivity_results import COST_KEYS as COST_KEYS
+from workbench.analysis.sensitivity_results import EFFORT as EFFORT
+from workbench.analysis.sensitivity_results import EFFORT_KEYS as EFFORT_KEYS
+from workbench.analysis.sensitivity_results import KEYS as KEYS
+from workbench.analysis.sensitivity_results import TIME_SERIES_COST_GAINS as TIME_SERIES_COST_GAINS
+from workbench.analysis.sensitivity_results import MetricSensitivities as MetricSensitivities
+from workbench.analysis.sensitivity_results import elasticities as elasticities
+from workbench.analysis.sensitivity_results import elasticity as elasticity
+from workbench.analysis.sensitivity_results import ranking as ranking
+from workbench.analysis.sensitivity_results import reported_slots as reported_slots
+from workbench.analysis.sensitivity_results import time_series_slots as time_series_slots
+from workbench.analysis.sensitivity_results import undefined_reason as undefined_reason
 from workbench.analysis.sensitivity_verdict import ALL_CHANNELS as ALL_CHANNELS
 from workbench.analysis.sensitivity_verdict import CONTINUATION_AGREEMENT as CONTINUATION_AGREEMENT
 from workbench.analysis.sensitivity_verdict import (
@@ -114,117 +127,19 @@ from workbench.analysis.sensitivity_verdict import continuation_judge as continu
 from workbench.analysis.trajectory_sensitivity import TrajectorySensitivities as TrajectorySensitivities
 from workbench.analysis.trajectory_sensitivity import trajectory_sensitivity_function as trajectory_sensitivity_function
 from workbench.loop.closed_loop import ClosedLoop
-from workbench.model.plant import PLANT_SPECS, TRACKED
+from workbench.model.plant import TRACKED
 from workbench.simulation.compile import warn
-from workbench.simulation.linearised import CopyView, LinearisedSimulation, view
+from workbench.simulation.linearised import SITE_WIDTH_GAIN, CopyView, LinearisedSimulation, view
 from workbench.simulation.rk4 import Simulation
 from workbench.study.build import Experiment
 from workbench.study.sensitivity_spec import DEFAULT_WIDTHS, EXACT, LINEARISED, METHODS, SMOOTHED
 
-COST = "cost"
-EFFORT = "effort"
 # per key: the raw estimates by name, the (value, verdict) of each slot; the method record; sweep wall, CPU s
 _Judged = tuple[dict[str, dict[str, np.ndarray]], dict[str, list[tuple[float, Verdict]]], dict[str, object], float,
                 float]
-COST_KEYS: tuple[str, ...] = tuple(f"rmse.{c}" for c in TRACKED)
-EFFORT_KEYS: tuple[str, ...] = tuple(f"effort.{c}" for c in TRACKED)
-# every reported key: the 16 metrics, the total effort, the tuning cost
-KEYS: tuple[str, ...] = METRIC_KEYS + (EFFORT, COST)
-# time-series seeds: this many top gains of the cost, plus each channel's top RMSE gain (no panel stays empty)
-TIME_SERIES_COST_GAINS = 4
-
-
 FD_NOTE = ("exact gradients are derivatives of the simulated (discrete) map; sign() and |x|^b (b<1) terms make "
            "the cost piecewise smooth with many kinks (the number of sign switches of the ESO/filter errors "
            "changes with a gain), so a central finite difference whose step spans several kinks can disagree")
-
-
-def elasticity(value: float, J: float, gradient: float) -> float | None:
-    """``∂ln J/∂ln p = p/J · ∂J/∂p``; ``None`` where ``J = 0``, ``p = 0`` or a term is not finite."""
-    if J == 0.0 or value == 0.0 or not all(math.isfinite(x) for x in (value, J, gradient)):
-        return None
-    return value / J * gradient
-
-
-def undefined_reason(value: float, J: float) -> str:
-    """Why :func:`elasticity` is ``None`` (for the notes)."""
-    if J == 0.0:
-        return "J = 0"
-    if value == 0.0:
-        return "p = 0"
-    return "not finite"
-
-
-def elasticities(values: np.ndarray, J: float, gradients: np.ndarray) -> np.ndarray:
-    """Vectorised :func:`elasticity`; NaN where undefined."""
-    out = [elasticity(float(p), float(J), float(g)) for p, g in zip(values, gradients)]
-    return np.array([np.nan if e is None else e for e in out])
-
-
-def ranking(names: Sequence[str], elast: np.ndarray) -> tuple[tuple[str, float | None], ...]:
-    """``(name, elasticity)`` by decreasing ``|elasticity|`` (stable), undefined ones last as ``None``."""
-    defined = [j for j in range(len(names)) if np.isfinite(elast[j])]
-    order = sorted(defined, key=lambda j: -abs(float(elast[j])))
-    rest = [j for j in range(len(names)) if not np.isfinite(elast[j])]
-    return tuple((names[j], float(elast[j])) for j in order) + tuple((names[j], None) for j in rest)
-
-
-def reported_slots(experiment: Experiment, plant: bool = False) -> tuple[str, ...]:
-    """Slot names of the controller gains (``name[phi]`` … for per-axis ones), then the plant's if ``plant``."""
-    specs = tuple(experiment.model.controller.gain_specs) + (PLANT_SPECS if plant else ())
-    return tuple(n for s in specs for n in s.slot_names())
-
-
-@dataclass(frozen=True)
-class MetricSensitivities:
-    """Metric values, reported gradients (NaN where unreliable), their verdicts and elasticities over ``slots``."""
-
-    slots: tuple[str, ...]
-    values: np.ndarray  # p at the slots
-    metrics: Mapping[str, float]  # key -> J
-    gradients: Mapping[str, np.ndarray]  # key -> dJ/dp over slots (NaN where unreliable)
-    cost_gradient_s: float  # the cost's adjoint sweeps
-    gradient_s: float  # every gradient (cost sweeps included)
-    cost_gradient_cpu_s: float = math.nan  # CPU time of the cost's sweeps, all threads (independent of host load)
-    verdicts: Mapping[str, tuple[Verdict, ...]] = field(default_factory=dict)  # key -> one per slot
-    method: Mapping[str, object] = field(default_factory=lambda: {"method": EXACT})
-    estimates: Mapping[str, Mapping[str, np.ndarray]] = field(default_factory=dict)  # key -> name -> raw estimate
-    elasticities: Mapping[str, np.ndarray] = field(init=False)  # key -> p/J dJ/dp, NaN where undefined
-
-    def __post_init__(self) -> None:
-        e = {k: elasticities(self.values, self.metrics[k], g) for k, g in self.gradients.items()}
-        object.__setattr__(self, "elasticities", e)
-
-    def trustworthy_share(self, key: str = COST) -> float:
-        """Share of the slots whose ``key`` gradient is reported."""
-        return float(np.mean(np.isfinite(self.gradients[key]))) if self.slots else 1.0
-
-    def ranking(self, key: str = COST) -> tuple[tuple[str, float | None], ...]:
-        return ranking(self.slots, self.elasticities[key])
-
-    def top(self, n: int, key: str = COST, nonzero: bool = False) -> tuple[str, ...]:
-        """The ``n`` slots of largest ``|elasticity|`` of ``key`` (defined ones; with ``nonzero`` not exactly 0)."""
-        ranked = [s for s, e in self.ranking(key) if e is not None and (e != 0.0 or not nonzero)]
-        return tuple(ranked[:n])
-
-    def undefined(self) -> tuple[tuple[str, str, str], ...]:
-        """``(key, slot, reason)`` of every undefined elasticity: the verdict's reason where the gradient is null."""
-        def reason(k: str, j: int) -> str:
-            if not np.isfinite(self.gradients[k][j]) and k in self.verdicts:
-                return f"gradient unreliable: {self.verdicts[k][j].reason}"
-            return undefined_reason(float(self.values[j]), self.metrics[k])
-        return tuple((k, s, reason(k, j))
-                     for k, e in self.elasticities.items() for j, s in enumerate(self.slots) if not np.isfinite(e[j]))
-
-
-def time_series_slots(ms: MetricSensitivities, top: int = TIME_SERIES_COST_GAINS) -> tuple[str, ...]:
-    """Seeds of the forward sweep: the ``top`` gains of the cost, then the top gain of each ``rmse.*`` not yet in."""
-    seeds = list(ms.top(top, COST, nonzero=True))
-    for key in COST_KEYS:
-        best = ms.top(1, key, nonzero=True)
-        if best and best[0] not in seeds:
-            seeds.append(best[0])
-    return tuple(seeds)
 
 
 def smoothed_model(experiment: Experiment) -> ClosedLoop:
@@ -478,9 +393,12 @@ class SensitivityAnalysis:
             "smoothing": {"widths": list(self.reported_widths), "reported_width": self.width,
                           "agreement_exact": LINEARISED_EXACT_AGREEMENT,
                           **({"agreement_widths": WIDTHS_AGREEMENT} if check else {}),
+                          "site_width_gain": SITE_WIDTH_GAIN,
                           "surrogate": "the unmodified loop's trajectory; its tangent and adjoint those of the "
                                        "smoothed loop (|x| -> sqrt(x^2+d^2), sign(x) -> x/sqrt(x^2+d^2), "
-                                       "sig^b(x) -> x (x^2+d^2)^((b-1)/2)) at each step's unmodified state"},
+                                       "sig^b(x) -> x (x^2+d^2)^((b-1)/2)) at each step's unmodified state, "
+                                       "each primitive site at d = sqrt(width^2 + (site_width_gain da)^2), da its "
+                                       "argument's change over the step"},
             "negligible_elasticity": LINEARISED_NEGLIGIBLE,
             "sweeps": {"cost": 1, "per_metric": 1, "copies": len(names)}}
         return estimates, judged, method, cost_s, cost_cpu_s
