@@ -339,3 +339,41 @@ def test_bad_refine_gradient_is_one_line_exit_2(tmp_path, capsys):
     assert main(["tune", str(path), "--refine-only", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "tuning.refine_gradient" in err and "linearised" in err
+
+
+FLIGHT_DURATION = 4.0  # s: studies/flight.toml (rotor limits, 500 Hz sampling, delay, sensor noise)
+
+
+def test_under_flight_conditions_only_confirmed_exact_derivatives_are_reported():
+    """Under flight conditions the estimates alone are off the secants (measured: up to 7.6x on 30 s), so
+    only an exact derivative confirmed by the linearised estimate is reported, and those match central
+    secants of the unmodified flight loop; the others are null with the flight reason."""
+    from workbench.analysis.sensitivity_verdict import FLIGHT_RULE
+
+    exp = build_experiment(shortened(load_study(ROOT / "studies" / "flight.toml"), FLIGHT_DURATION))
+    assert exp.model.conditions is not None
+    analysis = SensitivityAnalysis(exp, method=LINEARISED)
+    slots = reported_slots(exp)
+    ms = analysis.metric_sensitivities(slots, cost_only=True)
+    secants = central_secants(analysis, slots)
+    assert ms.method["flight_conditions"] == FLIGHT_RULE
+    g, E, L = ms.gradients[COST], ms.estimates[COST][EXACT], ms.estimates[COST][f"{LINEARISED}@{analysis.width:g}"]
+    reported = np.isfinite(g)
+    assert reported.any() and not reported.all()
+    for j in np.nonzero(reported)[0]:
+        verdict = ms.verdicts[COST][j]
+        assert verdict.source == EXACT and g[j] == E[j] and abs(E[j] - L[j]) <= 0.1 * max(abs(E[j]), abs(L[j]))
+        nearer = min(relative(g[j:j + 1], secants[j:j + 1, 0])[0], relative(g[j:j + 1], secants[j:j + 1, 1])[0])
+        assert nearer <= FLOOR_TOLERANCE, (slots[j], g[j], secants[j])
+    assert all("under flight conditions" in ms.verdicts[COST][j].reason for j in np.nonzero(~reported)[0])
+
+
+def test_the_flight_verdict_needs_confirmation_and_a_non_negligible_effect():
+    value, J = 0.2, 5.6
+    assert judge_linearised(-5.55, -3.51, value, J, flight=True)[1].ok is False  # lambda1 of studies/flight.toml
+    assert judge_linearised(-5.55, -3.51, value, J)[1].source == LINEARISED  # the idealised rules would report L
+    ok = judge_linearised(-1.0, -0.95, value, J, flight=True)
+    assert ok[0] == -1.0 and ok[1].source == EXACT
+    tiny = judge_linearised(-1e-3, -1e-3, value, J, flight=True)  # confirmed, |elasticity| 3.6e-5
+    assert not tiny[1].ok and "elasticity" in tiny[1].reason
+    assert not judge(-5.55, -3.51, value, J, flight=True)[1].ok  # the smoothed method's rules too

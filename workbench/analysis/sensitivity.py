@@ -109,6 +109,7 @@ from workbench.analysis.sensitivity_verdict import CONTINUATION_AGREEMENT as CON
 from workbench.analysis.sensitivity_verdict import (
     EXACT_AGREEMENT,
     FIDELITY,
+    FLIGHT_RULE,
     LINEARISED_EXACT_AGREEMENT,
     LINEARISED_NEGLIGIBLE,
     NEGLIGIBLE_ELASTICITY,
@@ -346,9 +347,10 @@ class SensitivityAnalysis:
             values = {COST: costs[0][2]} if keys == (COST,) else self.metric_values()
             names = [name for name, *_ in runs]
             check = names[1] if len(names) == 3 else None
+            flight = exp.model.conditions is not None
             judged = {k: [judge(float(estimates[k][EXACT][j]), float(estimates[k][names[-1]][j]), float(exp.p[i]),
                                 values[k], ok_channels[j], self.width,
-                                None if check is None else float(estimates[k][check][j]))
+                                None if check is None else float(estimates[k][check][j]), flight)
                           for j, i in enumerate(idx)] for k in keys}
             method.update({"smoothing": {"widths": list(self.reported_widths), "reported_width": self.width,
                                          "agreement_exact": EXACT_AGREEMENT, "fidelity": FIDELITY,
@@ -357,6 +359,7 @@ class SensitivityAnalysis:
                                          "surrogate": "|x| -> sqrt(x^2+d^2), sign(x) -> x/sqrt(x^2+d^2), "
                                                       "sig^b(x) -> x (x^2+d^2)^((b-1)/2)"},
                            "negligible_elasticity": NEGLIGIBLE_ELASTICITY,
+                           **({"flight_conditions": FLIGHT_RULE} if flight else {}),
                            "sweeps": {"cost": len(runs), "per_metric": len(runs)}})
         return estimates, judged, method, cost_s, cost_cpu_s
 
@@ -384,9 +387,10 @@ class SensitivityAnalysis:
         estimates = {key: {name: per_key[key][:, i] for i, name in enumerate(names)} for key in keys}
         values = {COST: float(J.item())} if keys == (COST,) else self.metric_values()
         check = names[1] if len(names) == 3 else None
+        flight = exp.model.conditions is not None
         judged = {key: [judge_linearised(float(estimates[key][EXACT][j]), float(estimates[key][names[-1]][j]),
                                          float(exp.p[i]), values[key], self.width,
-                                         None if check is None else float(estimates[key][check][j]))
+                                         None if check is None else float(estimates[key][check][j]), flight)
                         for j, i in enumerate(idx)] for key in keys}
         method: dict[str, object] = {
             "method": LINEARISED,
@@ -400,6 +404,7 @@ class SensitivityAnalysis:
                                        "each primitive site at d = sqrt(width^2 + (site_width_gain da)^2), da its "
                                        "argument's change over the step"},
             "negligible_elasticity": LINEARISED_NEGLIGIBLE,
+            **({"flight_conditions": FLIGHT_RULE} if flight else {}),
             "sweeps": {"cost": 1, "per_metric": 1, "copies": len(names)}}
         return estimates, judged, method, cost_s, cost_cpu_s
 

@@ -95,6 +95,8 @@ CORPUS: tuple[AuditCase, ...] = (
     AuditCase("studies/paper.toml", why="the printed-gains altitude limit cycle over 30 s"),
     AuditCase("studies/sensitivity/setpoint.toml", role="baseline", why="FTDSC baseline (sig^c only)"),
     AuditCase("studies/sensitivity/paper-damped-transient.toml", why="smooth case: 1.5 s transient, damped filters"),
+    AuditCase("studies/flight.toml", why="flight conditions: rotor limits, 500 Hz sampling, delay, sensor noise"),
+    AuditCase("studies/flight.toml", 10.0, why="the same over 10 s"),
 )
 
 
@@ -132,12 +134,13 @@ class CaseAudit:
             alone = {grp: [int(np.sum(near & agree & (np.array(groups) == grp))),
                            int(np.sum(agree & (np.array(groups) == grp)))] for grp in CHANNEL_GROUPS}
             faithful = faithful_channels(rmse, self.rmse)
+            flight = "flight_conditions" in ms.method  # judged by the same rules as the reported numbers
             if ms.method["method"] == LINEARISED:
-                judged = np.array([judge_linearised(float(exact[j]), float(g[j]), float(ms.values[j]), self.cost, w)[0]
-                                   for j in range(len(ms.slots))])
+                judged = np.array([judge_linearised(float(exact[j]), float(g[j]), float(ms.values[j]), self.cost, w,
+                                                    flight=flight)[0] for j in range(len(ms.slots))])
             else:
                 judged = np.array([judge(float(exact[j]), float(g[j]), float(ms.values[j]), self.cost,
-                                         all(faithful[c] for c in channels_of(s, controller)), w)[0]
+                                         all(faithful[c] for c in channels_of(s, controller)), w, flight=flight)[0]
                                    for j, s in enumerate(ms.slots)])
             reported = np.isfinite(judged)
             nearer = np.minimum(relative(judged, sec[:, 0]), relative(judged, sec[:, 1]))

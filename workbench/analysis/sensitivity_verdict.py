@@ -55,6 +55,15 @@ LINEARISED_NEGLIGIBLE = 1e-3
 # number gets through 30 % off.  Where they agree, the exact derivative is reported (smooth cases keep its
 # agreement with small-step finite differences).
 LINEARISED_EXACT_AGREEMENT = 0.10
+# Under flight conditions ([actuators], [sampling], [sensors]) the estimates alone are not the slope at the gain's
+# resolution.  Measured on studies/flight.toml (30 s and 10 s) and on it with one section each
+# (docs/sensitivity-measurements.md, "flight conditions"): the rules above report 1-10 numbers per study more
+# than 25 % off the secants, up to 7.6x (eps; lambda1 E -5.6, L -3.5, secants -2.0 and -2.2), with every one of
+# [actuators], [sampling] or [sensors] alone; E where L confirms it and |elasticity| >= the size test: none off
+# (21-48 % of the gains whose secants agree reported).
+FLIGHT_RULE = ("only an exact derivative confirmed by the linearised estimate and of non-negligible effect is "
+               "reported: with sampling, sensor noise or rotor limits the cost is rough at the gain's resolution "
+               "(docs/sensitivity-measurements.md)")
 OK, UNRELIABLE = "ok", "unreliable"
 ALL_CHANNELS: tuple[str, ...] = TRACKED
 # gains that act on every channel (the NTSM term G(e) of each channel): their surrogate numbers need
@@ -125,9 +134,12 @@ _LINEARISED = _Rules(LINEARISED, "the linearised estimate", LINEARISED_EXACT_AGR
 
 
 def _verdict(rules: _Rules, exact: float, estimate: float, value: float, J: float, faithful: bool, width: float,
-             check: float | None) -> tuple[float, Verdict]:
+             check: float | None, flight: bool = False) -> tuple[float, Verdict]:
     """The shared rules of :func:`judge` and :func:`judge_linearised` (their docstrings)."""
-    if _close(exact, estimate, rules.agreement):
+    confirmed = _close(exact, estimate, rules.agreement)
+    if flight:
+        return _flight_verdict(rules, exact, estimate, value, J, width, confirmed)
+    if confirmed:
         return exact, Verdict(OK, EXACT, f"exact derivative, confirmed by {rules.label} (width {width:g}) "
                                          f"within {rules.agreement:.0%}")
     what = "not finite" if not math.isfinite(exact) else f"{exact:.3g}"
@@ -149,8 +161,22 @@ def _verdict(rules: _Rules, exact: float, estimate: float, value: float, J: floa
     return estimate, Verdict(OK, rules.source, rules.reported.format(width=width, exact=what))
 
 
+def _flight_verdict(rules: _Rules, exact: float, estimate: float, value: float, J: float, width: float,
+                    confirmed: bool) -> tuple[float, Verdict]:
+    """Under flight conditions (FLIGHT_RULE): E where the estimate confirms it and its effect is not negligible."""
+    elasticity_ = abs(value * exact / J) if J != 0.0 and math.isfinite(exact) else 0.0
+    if confirmed and elasticity_ >= rules.negligible:
+        return exact, Verdict(OK, EXACT, f"exact derivative, confirmed by {rules.label} (width {width:g}) within "
+                                         f"{rules.agreement:.0%} (under flight conditions only such numbers are "
+                                         "reported)")
+    what = "not finite" if not math.isfinite(exact) else f"{exact:.3g}"
+    why = (f"its |elasticity| {elasticity_:.1e} < {rules.negligible:g}" if confirmed else
+           f"the exact derivative ({what}) is not confirmed by {rules.label} ({estimate:.3g})")
+    return math.nan, Verdict(UNRELIABLE, None, f"under flight conditions: {why}; {FLIGHT_RULE}")
+
+
 def judge(exact: float, smoothed: float, value: float, J: float, faithful: bool = True, width: float = 1e-3,
-          check: float | None = None) -> tuple[float, Verdict]:
+          check: float | None = None, flight: bool = False) -> tuple[float, Verdict]:
     """The reported value and its verdict for one entry (:mod:`workbench.analysis.sensitivity`): ``exact`` the derivative of the
     unmodified loop, ``smoothed`` the surrogate's at ``width``, ``value`` the gain, ``J`` the metric,
     ``faithful`` whether the surrogate's RMSE is within FIDELITY of the unmodified loop's on the gain's
@@ -165,11 +191,11 @@ def judge(exact: float, smoothed: float, value: float, J: float, faithful: bool 
     >>> judge(math.nan, 0.0146, 0.6, 7.0)[1].status
     'unreliable'
     """
-    return _verdict(_SMOOTHED, exact, smoothed, value, J, faithful, width, check)
+    return _verdict(_SMOOTHED, exact, smoothed, value, J, faithful, width, check, flight)
 
 
 def judge_linearised(exact: float, linearised: float, value: float, J: float, width: float = 3e-4,
-                     check: float | None = None) -> tuple[float, Verdict]:
+                     check: float | None = None, flight: bool = False) -> tuple[float, Verdict]:
     """The reported value and its verdict for one entry of method ``linearised``: ``exact`` the derivative of
     the unmodified loop, ``linearised`` the unmodified loop differentiated as a smoothed one at ``width``
     (per site at least its argument's change over a step, workbench/simulation/linearised.py), ``check``
@@ -178,6 +204,8 @@ def judge_linearised(exact: float, linearised: float, value: float, J: float, wi
     E where the linearised number confirms it within LINEARISED_EXACT_AGREEMENT; else the linearised number where
     its effect is not negligible (|p/J dJ/dp| >= LINEARISED_NEGLIGIBLE) and it agrees with the check width within
     WIDTHS_AGREEMENT; else null with the reason.  The trajectory is the unmodified loop's, so no fidelity test.
+    With ``flight`` (the loop under flight conditions): only E, where L confirms it and its effect is not
+    negligible (FLIGHT_RULE).
 
     >>> judge_linearised(-1.8e55, 0.0241, 0.6, 7.0)[1].source  # p3[theta], 10 s set-point study
     'linearised'
@@ -185,8 +213,10 @@ def judge_linearised(exact: float, linearised: float, value: float, J: float, wi
     'exact'
     >>> judge_linearised(1.1e54, -0.000415, 2.0, 7.0)[1].ok  # lambda3[theta]: |elasticity| 1.2e-4
     False
+    >>> judge_linearised(-5.55, -3.51, 0.2, 5.6, flight=True)[1].ok  # lambda1, studies/flight.toml: secants -2.0
+    False
     """
-    return _verdict(_LINEARISED, exact, linearised, value, J, True, width, check)
+    return _verdict(_LINEARISED, exact, linearised, value, J, True, width, check, flight)
 
 
 def continuation_judge(exact: float, smoothed: float, narrower: float, faithful: bool = True, width: float = 1e-3,

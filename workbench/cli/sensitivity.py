@@ -182,6 +182,8 @@ class Sensitivity:
         share = float(np.mean(np.isfinite(ms.gradients[COST])))
         print(f"cost gradient: {share:.0%} of the gains trustworthy; {unreliable} gradient entries over all metrics "
               "are null (unreliable, reason in the JSON verdicts)")
+        if "flight_conditions" in ms.method:
+            print(f"under flight conditions: {ms.method['flight_conditions']}")
         undefined = [u for u in ms.undefined() if not u[2].startswith("gradient unreliable")]
         if undefined:
             print(f"{len(undefined)} further elasticities are null (J = 0 or p = 0), listed in the JSON notes")
