@@ -19,6 +19,11 @@ the ``numerics`` group of a smoothed :class:`~workbench.loop.closed_loop.ClosedL
 The smoothed loop is built only for sensitivities and refinement; what it is measured against
 is the unmodified loop (``workbench/analysis/sensitivity.py``).
 
+Site widths (the linearised estimate, ``workbench/simulation/linearised.py``).  In place of one width the
+primitives take a :class:`SiteWidths`: every element of every primitive's argument gets its own width,
+an entry of the symbol vector ``delta``, and its argument is recorded, so that the widths can be set per
+site from the trajectory.
+
 Held signs (a measurement only, ``workbench/analysis/held_sign.py``).  In place of a width the
 primitives take a :class:`HeldSigns`: every ``sign(x)`` they form (in ``sign``, ``sig^b``, ``G(e)``)
 becomes a fresh entry of its symbol vector ``sigma`` and its argument is recorded, so that a step can

@@ -72,7 +72,7 @@ class SiteLoop:
 def site_loop(loop: ClosedLoop) -> SiteLoop:
     """:class:`SiteLoop` of ``loop`` (under its flight conditions, if any: then ``arguments`` takes ``v`` too).
 
-    >>> # lin_step = LinearisedStep(step_function(loop, dt), step_function(site_loop(loop).model, dt), 1, ...)
+    >>> # lin_step = LinearisedStep(step_function(loop, dt), site_loop(loop), dt, copies=1)
     """
     sites = SiteWidths(SITE_CAPACITY)
     base = loop.scenario
