@@ -318,3 +318,28 @@ def test_cli_subprocess_json_contract(tmp_path):
     slots = controller_slots()
     assert "m" not in doc["gradients"][COST]  # plant parameters only with --plant
     _check_contract(doc, slots, tmp_path / "fig")
+
+
+def test_time_series_panels_say_what_they_leave_out_above_the_legend(tmp_path, monkeypatch):
+    """Each panel names the gains it leaves out (zero there, or not trustworthy) in its title, where no legend
+    covers it; a panel with nothing to draw says so and has no legend."""
+    import workbench.reports.sensitivity_plots as sp
+    from workbench.analysis.trajectory_sensitivity import TrajectorySensitivities
+
+    t = np.linspace(0.0, 1.0, 11)
+    nominal = np.ones((4, t.size))
+    derivative = np.zeros((3, 4, t.size))
+    derivative[0, 0] = np.sin(t)  # gain a moves z only
+    derivative[1, :] = np.nan  # gain b: not trustworthy anywhere
+    derivative[2, 0] = 0.5 * t  # gain c moves z only
+    ts = TrajectorySensitivities(t=t, slots=("a", "b", "c"), values=np.ones(3), nominal=nominal,
+                                 derivative=derivative, forward_build_s=0.0, forward_run_s=0.0)
+    figures = []
+    monkeypatch.setattr(sp, "save_figure", lambda fig, path: figures.append(fig) or path)
+    sp.plot_time_series(ts, tmp_path / "ts.png")
+    z, phi = figures[0].axes[0], figures[0].axes[1]
+    assert z.get_title(loc="left") == "1 not trustworthy, not drawn" and z.get_legend() is not None
+    labels = [text.get_text() for text in z.get_legend().get_texts()]
+    assert len(labels) == 2 and labels[0].startswith("a = 1") and labels[1].startswith("c = 1")
+    assert phi.get_title(loc="left") == "2 gain(s) ≡ 0 here, 1 not trustworthy, not drawn"
+    assert phi.get_legend() is None and any("nothing trustworthy to plot" in x.get_text() for x in phi.texts)

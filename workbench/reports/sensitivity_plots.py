@@ -106,9 +106,8 @@ def plot_time_series(ts: TrajectorySensitivities, path: Path) -> Path:
                     label=f"{ts.slots[j]} = {ts.values[j]:.3g} ({source[ts.slots[j]]})")
         untrusted, zero = len(ts.slots) - len(trusted), len(trusted) - len(shown)
         notes = ([f"{zero} gain(s) ≡ 0 here"] if zero else []) + ([f"{untrusted} not trustworthy"] if untrusted else [])
-        if notes:
-            ax.text(0.01, 0.01, ", ".join(notes) + ", not drawn", transform=ax.transAxes, fontsize=7, color="0.4",
-                    va="bottom")
+        if notes:  # above the panel, where no legend can cover it
+            ax.set_title(", ".join(notes) + ", not drawn", loc="left", fontsize=7, color="0.4")
         if shown:
             ax.legend(loc="best", fontsize=7)
         else:
