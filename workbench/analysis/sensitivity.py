@@ -62,7 +62,8 @@ passes give each loop's RMSE per channel.  Per entry (:func:`judge`, with the th
   sweep) also requires S to agree with the surrogate at the check width within ``WIDTHS_AGREEMENT``.
 
 The smoothed method, measured against the central secants of the unmodified loop over the corpus of
-reports/sensitivity/audit.md (8 studies; ``workbench sensitivity-audit --method smoothed``).  Before (three sweeps: E and the surrogate
+reports/sensitivity/audit.md (its 8 idealised studies; ``workbench sensitivity-audit --method smoothed``).
+Before (three sweeps: E and the surrogate
 at 1e-3 and 3e-4, reported where two of them agree): 57-90 % of the gains whose secants agree were
 reported within 25 %, at 5.8-9.9 forward runs.  Now: 67-100 %, none more than 5.7 % off, at 5.1-7.1
 forward runs of CPU time (median 5.3; 4.7-5.8 in the audit before, the same two sweeps on a loaded

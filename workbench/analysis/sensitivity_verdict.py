@@ -15,7 +15,7 @@ from workbench.model.plant import TRACKED
 from workbench.study.sensitivity_spec import EXACT, LINEARISED, SMOOTHED
 
 # The thresholds of the verdict (workbench.analysis.sensitivity's docstring), each measured on the corpus of
-# reports/sensitivity/audit.md (8 studies, every controller gain against the 0.5 % and 2 % secants of the
+# reports/sensitivity/audit.md (its 8 idealised studies, every controller gain against the 0.5 % and 2 % secants of the
 # unmodified loop; the scan of widths 1e-5 .. 3e-3 behind REPORTED_WIDTHS in sensitivity_spec.py):
 # relative: the surrogate confirms the exact derivative within this.  At 10 % one exact number 61 % off the
 # secants gets through (r4[phi] of the 30 s paper study: exact -0.232, secants -0.139, -0.144); at 5 % none,
