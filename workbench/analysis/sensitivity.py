@@ -61,26 +61,14 @@ passes give each loop's RMSE per channel.  Per entry (:func:`judge`, with the th
 - else ``null``, with the reason.  An optional check width (``widths = [check, width]``, a third
   sweep) also requires S to agree with the surrogate at the check width within ``WIDTHS_AGREEMENT``.
 
-The smoothed method, measured against the central secants of the unmodified loop over the corpus of
-reports/sensitivity/audit.md (its 8 idealised studies; ``workbench sensitivity-audit --method smoothed``).
-Before (three sweeps: E and the surrogate
-at 1e-3 and 3e-4, reported where two of them agree): 57-90 % of the gains whose secants agree were
-reported within 25 %, at 5.8-9.9 forward runs.  Now: 67-100 %, none more than 5.7 % off, at 5.1-7.1
-forward runs of CPU time (median 5.3; 4.7-5.8 in the audit before, the same two sweeps on a loaded
-host).  The surrogate alone at 1e-3 is within 25 % of the
-secants for 87-100 % of those gains, but it also gives numbers 100-4000x off where a channel sits at
-round-off below the width, and up to 5x off where the effect is of the size of the smoothing bias:
-the fidelity and size tests remove exactly those.  A check width removes no wrong number on the corpus
-and costs a third sweep.  Every threshold was chosen on this corpus (see each constant).
-
-The smoothed method's alternatives measured and not adopted (continuation in the width, width pairs and
+The smoothed method's measurements against the secants: docs/sensitivity-measurements.md ("The smoothed
+method").  The smoothed method's alternatives measured and not adopted (continuation in the width, width pairs and
 ladders, bias estimates, per-channel widths) and the linearised method's (check copies, per-term widths,
 anchored primitives): docs/sensitivity-measurements.md.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -91,7 +79,7 @@ import numpy as np
 
 from workbench.analysis.gradients import METRIC_KEYS, MetricGradients, cost_weights
 from workbench.analysis.linearised_sweeps import linearised_cost_function, linearised_metric_function
-from workbench.analysis.metrics import DISPLAY_SCALE, METRICS, TrackingMetrics
+from workbench.analysis.metrics import METRICS, TrackingMetrics
 from workbench.analysis.sensitivity_results import COST as COST
 from workbench.analysis.sensitivity_results import COST_KEYS as COST_KEYS
 from workbench.analysis.sensitivity_results import EFFORT as EFFORT
@@ -126,13 +114,14 @@ from workbench.analysis.sensitivity_verdict import OK as OK
 from workbench.analysis.sensitivity_verdict import SHARED_GAINS as SHARED_GAINS
 from workbench.analysis.sensitivity_verdict import UNRELIABLE as UNRELIABLE
 from workbench.analysis.sensitivity_verdict import continuation_judge as continuation_judge
+from workbench.analysis.smoothed import cost_sweep_function as cost_sweep_function
+from workbench.analysis.smoothed import smoothed_experiment as smoothed_experiment
+from workbench.analysis.smoothed import smoothed_model as smoothed_model
 from workbench.analysis.trajectory_sensitivity import TrajectorySensitivities as TrajectorySensitivities
+from workbench.analysis.trajectory_sensitivity import seeded_time_series
 from workbench.analysis.trajectory_sensitivity import trajectory_sensitivity_function as trajectory_sensitivity_function
-from workbench.loop.closed_loop import ClosedLoop
-from workbench.model.plant import TRACKED
 from workbench.simulation.compile import warn
-from workbench.simulation.linearised import SITE_WIDTH_GAIN, CopyView, LinearisedSimulation, view
-from workbench.simulation.rk4 import Simulation
+from workbench.simulation.linearised import SITE_WIDTH_GAIN, LinearisedSimulation
 from workbench.study.build import Experiment
 from workbench.study.sensitivity_spec import DEFAULT_WIDTHS, EXACT, LINEARISED, METHODS, SMOOTHED
 
@@ -142,44 +131,6 @@ _Judged = tuple[dict[str, dict[str, np.ndarray]], dict[str, list[tuple[float, Ve
 FD_NOTE = ("exact gradients are derivatives of the simulated (discrete) map; sign() and |x|^b (b<1) terms make "
            "the cost piecewise smooth with many kinks (the number of sign switches of the ESO/filter errors "
            "changes with a gain), so a central finite difference whose step spans several kinks can disagree")
-
-
-def smoothed_model(experiment: Experiment) -> ClosedLoop:
-    """The experiment's loop built with ``smoothing=True`` (its ``p`` ends with the width), under its flight
-    conditions, if any."""
-    return ClosedLoop(experiment.model.controller, experiment.model.scenario, smoothing=True,
-                      conditions=experiment.model.conditions)
-
-
-def smoothed_experiment(experiment: Experiment, width: float) -> Experiment:
-    """The same experiment on the smoothed loop (``ClosedLoop(..., smoothing=True)``): ``p`` ends with ``width``.
-
-    >>> # smoothed_experiment(build_experiment(load_study("studies/paper.toml")), 3e-4).p[-1] == 3e-4
-    """
-    model = smoothed_model(experiment)
-    n = experiment.p.size
-    assert model.layout.slot_names()[:n] == experiment.model.layout.slot_names(), "numerics must follow p"
-    simulation = Simulation(model, experiment.simulation.horizon, experiment.simulation.inputs)
-    return dataclasses.replace(experiment, model=model, simulation=simulation, p=np.append(experiment.p, width))
-
-
-def cost_sweep_function(metrics: TrackingMetrics, v: np.ndarray) -> ca.Function:
-    """``(x0, p, w) -> (dJ/dp, rmse, J)``: the cost ``J = v · metrics`` (``v`` over METRIC_KEYS,
-    :func:`workbench.analysis.gradients.cost_weights`), its gradient (one adjoint sweep) and, from the same
-    forward pass, the RMSE of each channel (the verdict's fidelity test).
-
-    >>> # g, rmse, J = cost_sweep_function(TrackingMetrics(simulation), cost_weights(None))(x0, p, w)
-    """
-    f = metrics.function
-    x0, p, w = (ca.MX.sym(n, f.size_in(n)) for n in ("x0", "p", "w"))
-    sym = metrics.symbolic(x0, p, w)  # inline: one forward pass for all outputs
-    flat = ca.vertcat(*(sym[m] for m in METRICS))  # METRIC_KEYS order
-    terms = [float(v[i]) * flat[i] for i in range(len(METRIC_KEYS)) if v[i]]
-    J = ca.sum1(ca.vertcat(*terms)) if terms else ca.MX(0.0)
-    g = ca.Function("cost_sweep", [x0, p, w], [ca.gradient(J, p), sym["rmse"], J], ["x0", "p", "w"],
-                    ["dJ_dp", "rmse", "J"])
-    assert not g.has_free()
-    return g
 
 
 @dataclass(frozen=True)
@@ -232,6 +183,11 @@ class SensitivityAnalysis:
         sweeps = (metrics,) + (() if surrogate_metrics is None else (surrogate_metrics,))
         object.__setattr__(self, "cost_sweeps", tuple(cost_sweep_function(m, self.cost_vector) for m in sweeps))
         object.__setattr__(self, "build_s", time.perf_counter() - t0)
+
+    @property
+    def flight(self) -> bool:
+        """Whether the loop is under flight conditions (the verdicts then follow FLIGHT_RULE)."""
+        return self.experiment.model.conditions is not None
 
     def _widths(self, method: str) -> tuple[float, ...]:
         """``widths`` checked for ``method`` (linearised: check != width; smoothed: check > width), or its default."""
@@ -348,7 +304,7 @@ class SensitivityAnalysis:
             values = {COST: costs[0][2]} if keys == (COST,) else self.metric_values()
             names = [name for name, *_ in runs]
             check = names[1] if len(names) == 3 else None
-            flight = exp.model.conditions is not None
+            flight = self.flight
             judged = {k: [judge(float(estimates[k][EXACT][j]), float(estimates[k][names[-1]][j]), float(exp.p[i]),
                                 values[k], ok_channels[j], self.width,
                                 None if check is None else float(estimates[k][check][j]), flight)
@@ -388,7 +344,7 @@ class SensitivityAnalysis:
         estimates = {key: {name: per_key[key][:, i] for i, name in enumerate(names)} for key in keys}
         values = {COST: float(J.item())} if keys == (COST,) else self.metric_values()
         check = names[1] if len(names) == 3 else None
-        flight = exp.model.conditions is not None
+        flight = self.flight
         judged = {key: [judge_linearised(float(estimates[key][EXACT][j]), float(estimates[key][names[-1]][j]),
                                          float(exp.p[i]), values[key], self.width,
                                          None if check is None else float(estimates[key][check][j]), flight)
@@ -414,47 +370,7 @@ class SensitivityAnalysis:
         """Forward-mode ``∂y(t)/∂p`` seeded with the unit vectors of ``slots``: one evaluation per model.
 
         ``sources`` (default: all exact) says per slot which loop the curve comes from: the unmodified
-        one (``"exact"``) or the surrogate at the reported width (``"smoothed"``), as the verdict of the
-        slot's cost gradient says.  A curve that is not finite is NaN (not drawn)."""
-        exp = self.experiment
-        if not slots:
-            raise ValueError("no slot to seed")
-        sources = tuple(sources) if sources is not None else (EXACT,) * len(slots)
-        n = exp.simulation.horizon.steps + 1
-        derivative = np.full((len(slots), len(TRACKED), n), np.nan)
-        scale = np.array([DISPLAY_SCALE[c] for c in TRACKED])[:, None]
-        nominal, build_s, run_s = None, 0.0, 0.0
-        for source in (EXACT, SMOOTHED, LINEARISED):
-            rows = [j for j, s in enumerate(sources) if s == source]
-            if not rows:
-                continue
-            target: Simulation | CopyView
-            if source == LINEARISED:
-                if self.linearised is None:
-                    raise ValueError("linearised curves need method = 'linearised'")
-                target, p = view(self.linearised, self.linearised.copies, self.reported_widths), exp.p
-            elif source == SMOOTHED:
-                if self.surrogate is None:
-                    raise ValueError("smoothed curves need method = 'smoothed'")
-                target, p = self.surrogate.simulation, self.surrogate_p(self.width)
-            else:
-                target, p = exp.simulation, exp.p
-            idx = self.slot_indices([slots[j] for j in rows])
-            t0 = time.perf_counter()
-            f = trajectory_sensitivity_function(target, len(idx), min(threads, len(idx)))
-            build_s += time.perf_counter() - t0
-            S = np.zeros((p.size, len(idx)))
-            S[idx, range(len(idx))] = 1.0
-            t0 = time.perf_counter()
-            Y, dY = (np.asarray(v) for v in f(exp.x0, p, exp.w, S))
-            run_s += time.perf_counter() - t0
-            if source == EXACT or nominal is None:
-                nominal = scale * Y
-            block = scale * dY.reshape(len(TRACKED), len(idx), n).transpose(1, 0, 2)
-            for r, j in enumerate(rows):
-                derivative[j] = block[r] if np.all(np.isfinite(block[r])) else np.nan
-        assert nominal is not None
-        return TrajectorySensitivities(t=exp.simulation.horizon.grid, slots=tuple(slots),
-                                       values=exp.p[self.slot_indices(slots)].copy(), nominal=nominal,
-                                       derivative=derivative, forward_build_s=build_s, forward_run_s=run_s,
-                                       sources=sources)
+        one (``"exact"``), the surrogate at the reported width (``"smoothed"``) or the linearised copy
+        (``"linearised"``), as the verdict of the slot's cost gradient says.  A curve that is not finite is
+        NaN (not drawn)."""
+        return seeded_time_series(self, slots, threads, sources)

@@ -6,14 +6,22 @@
 
 from __future__ import annotations
 
+import time
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
 
+from workbench.analysis.metrics import DISPLAY_SCALE
 from workbench.model.plant import TRACKED
-from workbench.simulation.linearised import CopyView
+from workbench.simulation.linearised import CopyView, view
 from workbench.simulation.rk4 import Simulation
+from workbench.study.sensitivity_spec import EXACT, LINEARISED, SMOOTHED
+
+if TYPE_CHECKING:
+    from workbench.analysis.sensitivity import SensitivityAnalysis
 
 
 @dataclass(frozen=True)
@@ -59,3 +67,54 @@ def trajectory_sensitivity_function(simulation: Simulation | CopyView, k: int, t
                     ["x0", "p", "w", "S"], ["Y", "dY"])
     assert not f.has_free()
     return f
+
+
+def seeded_time_series(analysis: SensitivityAnalysis, slots: Sequence[str], threads: int = 1,
+                       sources: Sequence[str] | None = None) -> TrajectorySensitivities:
+    """:meth:`SensitivityAnalysis.trajectory_sensitivities <workbench.analysis.sensitivity.SensitivityAnalysis.trajectory_sensitivities>`:
+    one forward-mode evaluation per model the curves come from (the unmodified loop, the surrogate, the linearised copy).
+
+    >>> # seeded_time_series(analysis, ("c2[theta]",), sources=("linearised",)).derivative.shape  ->  (1, 4, N+1)
+    """
+    exp = analysis.experiment
+    if not slots:
+        raise ValueError("no slot to seed")
+    sources = tuple(sources) if sources is not None else (EXACT,) * len(slots)
+    n = exp.simulation.horizon.steps + 1
+    derivative = np.full((len(slots), len(TRACKED), n), np.nan)
+    scale = np.array([DISPLAY_SCALE[c] for c in TRACKED])[:, None]
+    nominal, build_s, run_s = None, 0.0, 0.0
+    for source in (EXACT, SMOOTHED, LINEARISED):
+        rows = [j for j, s in enumerate(sources) if s == source]
+        if not rows:
+            continue
+        target: Simulation | CopyView
+        if source == LINEARISED:
+            if analysis.linearised is None:
+                raise ValueError("linearised curves need method = 'linearised'")
+            target, p = view(analysis.linearised, analysis.linearised.copies, analysis.reported_widths), exp.p
+        elif source == SMOOTHED:
+            if analysis.surrogate is None:
+                raise ValueError("smoothed curves need method = 'smoothed'")
+            target, p = analysis.surrogate.simulation, analysis.surrogate_p(analysis.width)
+        else:
+            target, p = exp.simulation, exp.p
+        idx = analysis.slot_indices([slots[j] for j in rows])
+        t0 = time.perf_counter()
+        f = trajectory_sensitivity_function(target, len(idx), min(threads, len(idx)))
+        build_s += time.perf_counter() - t0
+        S = np.zeros((p.size, len(idx)))
+        S[idx, range(len(idx))] = 1.0
+        t0 = time.perf_counter()
+        Y, dY = (np.asarray(v) for v in f(exp.x0, p, exp.w, S))
+        run_s += time.perf_counter() - t0
+        if source == EXACT or nominal is None:
+            nominal = scale * Y
+        block = scale * dY.reshape(len(TRACKED), len(idx), n).transpose(1, 0, 2)
+        for r, j in enumerate(rows):
+            derivative[j] = block[r] if np.all(np.isfinite(block[r])) else np.nan
+    assert nominal is not None
+    return TrajectorySensitivities(t=exp.simulation.horizon.grid, slots=tuple(slots),
+                                   values=exp.p[analysis.slot_indices(slots)].copy(), nominal=nominal,
+                                   derivative=derivative, forward_build_s=build_s, forward_run_s=run_s,
+                                   sources=sources)
