@@ -317,6 +317,23 @@ def test_audit_page_of_one_short_case():
     assert "| setpoint (1 s) |" in page and "secant 0.5%" in page
     s = case.summary()
     assert s["gains"] == len(case.rows()) and 0.0 <= s["share_reported"] <= 1.0
+    assert "| of effect |" in page and s["effect_gains"] <= s["secants_agree"]
+
+
+def test_the_audit_counts_the_floor_share_among_the_gains_of_effect_apart():
+    """Four gains at J = 10, by construction: one of effect reported within 25 %, one of effect null, one of no
+    effect (elasticity 1e-4 by the secant) null, one whose secants disagree.  Floor share 1/3, of effect 1/2."""
+    from workbench.analysis.sensitivity import COST, EXACT, MetricSensitivities
+    from workbench.analysis.sensitivity_audit import EFFECT_ELASTICITY, AuditCase, CaseAudit
+
+    g = np.array([1.1, np.nan, np.nan, 1.5])
+    secants = np.array([[1.0, 1.02], [0.5, 0.5], [1e-3, 1e-3], [1.0, 2.0]])
+    ms = MetricSensitivities(("a", "b", "c", "d"), np.ones(4), {COST: 10.0}, {COST: g}, 0.0, 0.0,
+                             estimates={COST: {EXACT: g}})
+    s = CaseAudit(AuditCase("x.toml", why="synthetic"), 10.0, ms, secants, 1.0).summary()
+    assert 1e-3 * 1.0 / 10.0 < EFFECT_ELASTICITY <= 0.5 / 10.0  # gain c is below the threshold, b above it
+    assert s["secants_agree"] == 3 and s["floor_share"] == pytest.approx(1 / 3)
+    assert s["effect_gains"] == 2 and s["effect_share"] == pytest.approx(0.5)
 
 
 def test_bad_sensitivity_section_is_one_line_exit_2(tmp_path, capsys):

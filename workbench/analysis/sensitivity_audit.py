@@ -5,7 +5,8 @@ Per study: the estimates (exact, the surrogate at its width), the reported value
 central secants at relative steps ``SECANT_STEPS``.  Summaries: the share of gains reported, the
 share within ``FLOOR_TOLERANCE`` of the 0.5 % secant among the gains whose two secants agree within
 ``SECANTS_AGREE`` (the issue's floor), the worst error of a reported number against the nearer
-secant, the median bias of each estimate alone, and the cost of the reported cost gradient in
+secant, the same share among the gains *of effect* (``EFFECT_ELASTICITY``), the median bias of each
+estimate alone, and the cost of the reported cost gradient in
 forward runs (wall time of its sweeps / one forward run timed in the same process, and the same
 ratio of CPU times).
 
@@ -37,6 +38,7 @@ from workbench.analysis.sensitivity import (
     judge_linearised,
     reported_slots,
 )
+from workbench.analysis.sensitivity_verdict import LINEARISED_NEGLIGIBLE
 from workbench.resources import studies_dir
 from workbench.study.build import build_experiment
 from workbench.study.schema import SimulationSpec, load_study
@@ -46,6 +48,11 @@ SECANTS_AGREE = 0.10  # the floor counts the gains whose two secants agree withi
 FLOOR_TOLERANCE = 0.25  # a reported gradient within this of the secant (issue 11)
 FLOOR_SHARE = 0.90  # the issue's floor for that share
 FLOOR_FORWARD_RUNS = 6.0  # the issue's floor for the cost of the cost gradient, in forward runs
+# A gain is "of effect" where its secant elasticity |p/J secant(0.5 %)| is at least this: the verdict's size
+# test (LINEARISED_NEGLIGIBLE), applied to the secant, which the verdict does not see.  A 1 % change of a gain
+# below it moves J by less than 1e-5 J.  The floor share among the gains of effect says whether the gains the
+# verdict leaves null are the ones that matter for a design.
+EFFECT_ELASTICITY = LINEARISED_NEGLIGIBLE
 # rounds of (one forward run, the cost gradient's sweeps) timed back to back per case; the cost is the
 # median of the rounds' ratios.  One forward run is 0.05-0.13 s and varies by 2x on a loaded host: timed
 # apart from the sweeps (one round) the ratio moved by up to 2 forward runs between two audits.
@@ -188,6 +195,7 @@ class CaseAudit:
         reported = np.isfinite(g)
         agree = relative(sec[:, 0], sec[:, 1]) <= SECANTS_AGREE
         within = relative(g, sec[:, 0]) <= FLOOR_TOLERANCE
+        effect = agree & (effect_elasticity(ms.values, sec[:, 0], self.cost) >= EFFECT_ELASTICITY)
         nearer = np.minimum(relative(g, sec[:, 0]), relative(g, sec[:, 1]))
         worst = float(np.max(nearer[reported])) if reported.any() else 0.0
         bias = {name: float(np.median(relative(est, sec[:, 0])[agree])) if agree.any() else None
@@ -198,6 +206,8 @@ class CaseAudit:
                 "reported": int(reported.sum()), "share_reported": float(reported.mean()),
                 "secants_agree": int(agree.sum()),
                 "floor_share": float(np.mean(within[agree])) if agree.any() else None,
+                "effect_gains": int(effect.sum()),
+                "effect_share": float(np.mean(within[effect])) if effect.any() else None,
                 "worst_error": worst,
                 "wrong": [ms.slots[j] for j in np.nonzero(reported & (nearer > FLOOR_TOLERANCE))[0]],
                 "median_bias_alone": bias, "floor_share_alone": alone,
@@ -213,6 +223,16 @@ class CaseAudit:
                  "verdict": ms.verdicts[COST][j].record(),
                  **{f"secant {h:.1%}": float(self.secants[j, i]) for i, h in enumerate(SECANT_STEPS)}}
                 for j, s in enumerate(ms.slots)]
+
+
+def effect_elasticity(values: np.ndarray, secant: np.ndarray, J: float) -> np.ndarray:
+    """``|p/J secant|``: the elasticity of the cost by the secant (inf where J = 0).
+
+    >>> effect_elasticity(np.array([2.0, 0.1]), np.array([-0.0006, 1.4]), 7.0).round(5).tolist()
+    [0.00017, 0.02]
+    """
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.abs(values * secant / J) if J != 0.0 else np.full(len(values), np.inf)
 
 
 def _sweeps(ms: MetricSensitivities) -> int:
@@ -285,6 +305,8 @@ class CorpusAudit:
         rows = [c.summary() for c in self.cases]
         return {"cases": len(rows), "share_reported": float(np.mean([r["share_reported"] for r in rows])),
                 "floor_share_min": min(r["floor_share"] for r in rows if r["floor_share"] is not None),
+                "effect_share_min": min((r["effect_share"] for r in rows if r["effect_share"] is not None),
+                                        default=None),
                 "worst_error": max(r["worst_error"] for r in rows),
                 "wrong": sum(len(r["wrong"]) for r in rows),
                 "cost_gradient_forward_runs_median": float(np.median([r["cost_gradient_forward_runs"] for r in rows])),

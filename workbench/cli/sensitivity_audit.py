@@ -40,8 +40,10 @@ class SensitivityAudit:
         atomic_write_bytes(args.out / "audit.md", markdown(audit).encode())
         atomic_write_json(args.out / "audit.json", doc)
         s = audit.summary()
+        effect = "-" if s["effect_share_min"] is None else f"{s['effect_share_min']:.0%}"
         print(f"{s['cases']} studies: {s['share_reported']:.0%} of the gains reported; floor share at worst "
-              f"{s['floor_share_min']:.0%}; worst error {percent(s['worst_error'])} ({s['wrong']} beyond 25 %); "
+              f"{s['floor_share_min']:.0%} ({effect} among the gains of effect); "
+              f"worst error {percent(s['worst_error'])} ({s['wrong']} beyond 25 %); "
               f"cost gradient {s['cost_gradient_forward_runs_median']:.1f} forward runs (median)")
         print(f"report: {args.out / 'audit.md'}")
         return 0

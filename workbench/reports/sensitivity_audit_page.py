@@ -10,6 +10,7 @@ from workbench.analysis.sensitivity import EXACT, LINEARISED, SMOOTHED
 from workbench.analysis.sensitivity_audit import (
     CHANNEL_GROUPS,
     CONTINUATION_PAIRS,
+    EFFECT_ELASTICITY,
     FLOOR_FORWARD_RUNS,
     FLOOR_SHARE,
     FLOOR_TOLERANCE,
@@ -104,7 +105,9 @@ def markdown(audit: CorpusAudit) -> str:
              f"relative steps {', '.join(f'{h:.1%}' for h in SECANT_STEPS)}, of Σ RMSE of the unmodified loop.", "",
              f"**Corpus**: {s['cases']} studies; share of gains reported {s['share_reported']:.0%}; "
              f"floor share (reported within {FLOOR_TOLERANCE:.0%} of the 0.5 % secant, among gains whose secants agree "
-             f"within {SECANTS_AGREE:.0%}) at worst {s['floor_share_min']:.0%} (issue floor {FLOOR_SHARE:.0%}); "
+             f"within {SECANTS_AGREE:.0%}) at worst {s['floor_share_min']:.0%} (issue floor {FLOOR_SHARE:.0%}), "
+             f"among the gains of effect (those whose elasticity by the 0.5 % secant is at least {EFFECT_ELASTICITY:g}) "
+             f"at worst {'-' if s['effect_share_min'] is None else format(s['effect_share_min'], '.0%')}; "
              f"worst error of a reported number against the nearer secant {percent(s['worst_error'])} "
              f"({s['wrong']} reported numbers beyond {FLOOR_TOLERANCE:.0%}); cost gradient "
              f"{s['cost_gradient_forward_runs_median']:.1f} forward runs of wall time (median; at most "
@@ -116,17 +119,21 @@ def markdown(audit: CorpusAudit) -> str:
              "side in threads for smoothed) over the wall time of one "
              "forward run timed in the same process; 'CPU': the same ratio of CPU times (all threads), which does "
              "not depend on how loaded the host is.", "",
-             "| study | why | J | reported | secants agree | floor share | worst error | wrong | "
-             f"exact alone | {_method(audit)} alone | forward runs | CPU |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| study | why | J | reported | secants agree | floor share | of effect | worst error | wrong | "
+             f"exact alone | {_method(audit)} alone | forward runs | CPU |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for c in audit.cases:
         r = c.summary()
         alone = r["floor_share_alone"]
         names = list(alone)
         lines.append(f"| {r['study']} | {r['why']} | {r['cost']:.4g} | {r['reported']}/{r['gains']} | {r['secants_agree']} | "
-                     f"{_fmt(r['floor_share'])} | {percent(r['worst_error'])} | {', '.join(r['wrong']) or '-'} | "
+                     f"{_fmt(r['floor_share'])} | {_fmt(r['effect_share'])} ({r['effect_gains']}) | "
+                     f"{percent(r['worst_error'])} | {', '.join(r['wrong']) or '-'} | "
                      f"{_fmt(alone[names[0]])} | {_fmt(alone[names[-1]])} | {r['cost_gradient_forward_runs']:.1f} | "
                      f"{r['cost_gradient_forward_runs_cpu']:.1f} |")
-    lines += ["", f"'exact alone', '{_method(audit)} alone': the floor share each estimate would have if reported "
+    lines += ["", f"'of effect': the floor share among the gains whose secants agree and whose elasticity by the "
+                  f"0.5 % secant is at least {EFFECT_ELASTICITY:g} (a 1 % change of the gain moves J by at least "
+                  f"{EFFECT_ELASTICITY / 100:g} J; the verdict's size test, applied to the secant), and their number.  "
+                  f"'exact alone', '{_method(audit)} alone': the floor share each estimate would have if reported "
                   "everywhere.", ""]
     lines += scan_markdown(audit)
     for c in audit.cases:
