@@ -36,6 +36,7 @@ from workbench.analysis.sensitivity import (
     ranking,
     reported_slots,
 )
+from workbench.analysis.sensitivity_verdict import NULL_KINDS
 from workbench.cli.sensitivity import Sensitivity
 from workbench.control.registry import controller_class
 from workbench.errors import InputError
@@ -266,6 +267,7 @@ def _check_contract(doc: dict, slots: tuple[str, ...], figures: Path) -> None:
             verdict = doc["verdicts"][key][slot]
             assert verdict["status"] in ("ok", "unreliable") and verdict["reason"], (key, slot)
             assert (v is None) == (verdict["status"] == "unreliable"), (key, slot, v, verdict)
+            assert (verdict["kind"] in NULL_KINDS) == (v is None), (key, slot, verdict)  # why, in one word
             assert v is None or isinstance(v, float), (key, slot)
         assert all(v is None or isinstance(v, float) for v in doc["elasticities"][key].values()), key
     assert list(doc["metrics"]) == list(KEYS)
@@ -316,6 +318,15 @@ def test_cli_subprocess_json_contract(tmp_path):
     assert "note: " in out.stdout
     doc = json.loads((tmp_path / "s.json").read_text())
     slots = controller_slots()
+    # the printed count of the cost's reported gains and of its nulls per kind, against the JSON
+    cost = doc["gradients"][COST]
+    line = next(x for x in out.stdout.splitlines() if x.startswith("cost gradient: "))
+    assert line.startswith(f"cost gradient: {sum(v is not None for v in cost.values())} of {len(cost)} gains reported")
+    kinds = [v["kind"] for v in doc["verdicts"][COST].values() if v["kind"] is not None]
+    words = {"negligible": "of negligible effect", "unconfirmed": "unconfirmed", "flight": "not confirmed under flight",
+             "overflow": "overflowed"}
+    for kind in set(kinds):
+        assert f"{kinds.count(kind)} {words[kind]}" in line, (kind, line)
     assert "m" not in doc["gradients"][COST]  # plant parameters only with --plant
     _check_contract(doc, slots, tmp_path / "fig")
 

@@ -168,6 +168,30 @@ def test_judge_linearised_rules():
     assert "J = 0" not in judge_linearised(math.nan, math.nan, 1.0, 1.0)[1].reason
 
 
+def test_every_null_verdict_says_why_in_one_word():
+    """The kind of each null verdict follows the rule that nulled it; a reported number has none."""
+    from workbench.analysis.sensitivity_verdict import (
+        FLIGHT,
+        NEGLIGIBLE,
+        OVERFLOW,
+        UNCONFIRMED,
+        exact_verdict,
+        null_counts,
+    )
+
+    assert judge_linearised(0.5, 0.54, 1.0, 1.0)[1].kind is None
+    assert judge_linearised(math.nan, 5e-4, 1.0, 1.0)[1].kind == NEGLIGIBLE  # |elasticity| 5e-4
+    assert judge_linearised(math.nan, math.nan, 1.0, 1.0)[1].kind == UNCONFIRMED  # the estimate is not finite
+    assert judge_linearised(0.3, 1.0, 1.0, 1.0, check=1.2)[1].kind == UNCONFIRMED  # the check width disagrees
+    assert judge(0.3, 1.0, 1.0, 1.0, faithful=False)[1].kind == UNCONFIRMED  # no model of the channel
+    assert judge_linearised(0.3, 1.0, 1.0, 1.0, flight=True)[1].kind == FLIGHT
+    assert exact_verdict(math.inf)[1].kind == OVERFLOW and exact_verdict(1.0)[1].kind is None
+    verdicts = [judge_linearised(math.nan, 5e-4, 1.0, 1.0)[1]] * 3 + [exact_verdict(math.nan)[1],
+                                                                     judge_linearised(0.5, 0.54, 1.0, 1.0)[1]]
+    assert null_counts(verdicts) == {NEGLIGIBLE: 3, OVERFLOW: 1}
+    assert judge_linearised(math.nan, 5e-4, 1.0, 1.0)[1].record()["kind"] == NEGLIGIBLE
+
+
 def test_sensitivity_section_is_validated():
     assert parse_sensitivity({}).method == LINEARISED and parse_sensitivity({}).widths == (3e-4,)
     assert parse_sensitivity({"method": "smoothed"}).widths == (1e-3,)

@@ -65,6 +65,11 @@ FLIGHT_RULE = ("only an exact derivative confirmed by the linearised estimate an
                "reported: with sampling, sensor noise or rotor limits the cost is rough at the gain's resolution "
                "(docs/sensitivity-measurements.md)")
 OK, UNRELIABLE = "ok", "unreliable"
+# Why a number is null, in one word (the verdict's ``kind``): its effect is below the size test; the estimates
+# do not confirm each other (or one is not finite, or no model of the gain's channel); under flight conditions
+# only confirmed exact derivatives are reported; method exact: the exact derivative overflowed.
+NEGLIGIBLE, UNCONFIRMED, FLIGHT, OVERFLOW = "negligible", "unconfirmed", "flight", "overflow"
+NULL_KINDS: tuple[str, ...] = (NEGLIGIBLE, UNCONFIRMED, FLIGHT, OVERFLOW)
 ALL_CHANNELS: tuple[str, ...] = TRACKED
 # gains that act on every channel (the NTSM term G(e) of each channel): their surrogate numbers need
 # every channel faithful
@@ -78,13 +83,14 @@ class Verdict:
     status: str
     source: str | None  # "exact" | "smoothed" | "linearised" | None (unreliable)
     reason: str
+    kind: str | None = None  # of an unreliable verdict: one of NULL_KINDS
 
     @property
     def ok(self) -> bool:
         return self.status == OK
 
     def record(self) -> dict[str, str | None]:
-        return {"status": self.status, "source": self.source, "reason": self.reason}
+        return {"status": self.status, "source": self.source, "reason": self.reason, "kind": self.kind}
 
 
 def _close(a: float, b: float, tolerance: float) -> bool:
@@ -145,19 +151,19 @@ def _verdict(rules: _Rules, exact: float, estimate: float, value: float, J: floa
     what = "not finite" if not math.isfinite(exact) else f"{exact:.3g}"
     unconfirmed = f"the exact derivative ({what}) is not confirmed by {rules.label} ({estimate:.3g})"
     if not math.isfinite(estimate):
-        return math.nan, Verdict(UNRELIABLE, None, f"{unconfirmed}, which is not finite")
+        return math.nan, Verdict(UNRELIABLE, None, f"{unconfirmed}, which is not finite", UNCONFIRMED)
     if not faithful:
         return math.nan, Verdict(UNRELIABLE, None, f"{unconfirmed}, and the surrogate is no model of the gain's "
                                                    f"channel (its RMSE there moves by more than {FIDELITY:.0%}: "
-                                                   "the channel sits at round-off, below the width)")
+                                                   "the channel sits at round-off, below the width)", UNCONFIRMED)
     elasticity_ = abs(value * estimate / J) if J != 0.0 else math.inf
     if elasticity_ < rules.negligible:
         return math.nan, Verdict(UNRELIABLE, None, f"negligible: {unconfirmed}, and its |elasticity| "
                                                    f"{elasticity_:.1e} < {rules.negligible:g} is of the size "
-                                                   f"of {rules.bias}")
+                                                   f"of {rules.bias}", NEGLIGIBLE)
     if check is not None and not _close(estimate, check, WIDTHS_AGREEMENT):
         return math.nan, Verdict(UNRELIABLE, None, f"{unconfirmed}, and {rules.label} disagrees with itself at the "
-                                                   f"check width ({_gap(estimate, check)})")
+                                                   f"check width ({_gap(estimate, check)})", UNCONFIRMED)
     return estimate, Verdict(OK, rules.source, rules.reported.format(width=width, exact=what))
 
 
@@ -172,7 +178,7 @@ def _flight_verdict(rules: _Rules, exact: float, estimate: float, value: float, 
     what = "not finite" if not math.isfinite(exact) else f"{exact:.3g}"
     why = (f"its |elasticity| {elasticity_:.1e} < {rules.negligible:g}" if confirmed else
            f"the exact derivative ({what}) is not confirmed by {rules.label} ({estimate:.3g})")
-    return math.nan, Verdict(UNRELIABLE, None, f"under flight conditions: {why}; {FLIGHT_RULE}")
+    return math.nan, Verdict(UNRELIABLE, None, f"under flight conditions: {why}; {FLIGHT_RULE}", FLIGHT)
 
 
 def judge(exact: float, smoothed: float, value: float, J: float, faithful: bool = True, width: float = 1e-3,
@@ -237,9 +243,11 @@ def continuation_judge(exact: float, smoothed: float, narrower: float, faithful:
         return exact, Verdict(OK, EXACT, f"exact derivative, confirmed by the surrogate (width {width:g}) "
                                          f"within {EXACT_AGREEMENT:.0%}")
     if not (math.isfinite(smoothed) and faithful):
-        return math.nan, Verdict(UNRELIABLE, None, "the surrogate is not finite or no model of the gain's channel")
+        return math.nan, Verdict(UNRELIABLE, None, "the surrogate is not finite or no model of the gain's channel",
+                                 UNCONFIRMED)
     if not _close(smoothed, narrower, tolerance):
-        return math.nan, Verdict(UNRELIABLE, None, f"the surrogate moves with the width ({_gap(smoothed, narrower)})")
+        return math.nan, Verdict(UNRELIABLE, None, f"the surrogate moves with the width ({_gap(smoothed, narrower)})",
+                                 UNCONFIRMED)
     return smoothed, Verdict(OK, SMOOTHED, f"surrogate (width {width:g}), stable within {tolerance:.0%} at a "
                                            "narrower width")
 
@@ -249,7 +257,7 @@ def exact_verdict(exact: float) -> tuple[float, Verdict]:
     if math.isfinite(exact):
         return exact, Verdict(OK, EXACT, "exact derivative of the discrete map (not cross-checked)")
     return math.nan, Verdict(UNRELIABLE, None, "exact derivative not finite: the tangent overflowed where an "
-                                               "ESO or filter error sits at a kink of |x|^b (b < 1)")
+                                               "ESO or filter error sits at a kink of |x|^b (b < 1)", OVERFLOW)
 
 
 def faithful_channels(surrogate_rmse: np.ndarray, rmse: np.ndarray) -> dict[str, bool]:
@@ -259,3 +267,13 @@ def faithful_channels(surrogate_rmse: np.ndarray, rmse: np.ndarray) -> dict[str,
     False
     """
     return {c: bool(abs(a - b) <= FIDELITY * abs(b)) for c, a, b in zip(TRACKED, surrogate_rmse, rmse)}
+
+
+def null_counts(verdicts: Sequence[Verdict]) -> dict[str, int]:
+    """How many of ``verdicts`` are null, per kind (NULL_KINDS order; kinds with none left out).
+
+    >>> null_counts([judge_linearised(1.1e54, -0.000415, 2.0, 7.0)[1], judge_linearised(-0.918, -0.911, 1.0, 7.0)[1]])
+    {'negligible': 1}
+    """
+    kinds = [v.kind or UNCONFIRMED for v in verdicts if not v.ok]
+    return {k: kinds.count(k) for k in NULL_KINDS if k in kinds}

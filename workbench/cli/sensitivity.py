@@ -8,6 +8,7 @@ import argparse
 import math
 import os
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +29,7 @@ from workbench.analysis.sensitivity import (
     reported_slots,
     time_series_slots,
 )
+from workbench.analysis.sensitivity_verdict import FLIGHT, NEGLIGIBLE, OVERFLOW, UNCONFIRMED, null_counts
 from workbench.cli.common import add_gains_argument, load_with_gains
 from workbench.cli.options import add_duration, count, with_duration
 from workbench.io import atomic_write_json
@@ -55,6 +57,40 @@ def _number(x: float) -> float | None:
 
 def _by_slot(ms: MetricSensitivities, table: dict[str, np.ndarray]) -> dict[str, dict[str, float | None]]:
     return {k: {s: _number(v) for s, v in zip(ms.slots, table[k])} for k in KEYS}
+
+
+# forward runs timed for the "forward runs" of the cost gradient (their median): one varies by 2x on a loaded host
+FORWARD_TIMINGS = 3
+
+
+def median_time(call: Callable[[], object], n: int) -> float:
+    """The median wall time of ``n`` calls of ``call`` (s).
+
+    >>> median_time(lambda: None, 3) < 1.0
+    True
+    """
+    times = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        call()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def null_line(ms: MetricSensitivities) -> str:
+    """``"; null: 27 of negligible effect (...), 3 unconfirmed"`` for the cost's verdicts ("" when none is null).
+
+    >>> # null_line(ms)  ->  '; null: 27 of negligible effect (|elasticity| < 0.001 ...), 3 unconfirmed'
+    """
+    counts = null_counts(ms.verdicts[COST])
+    if not counts:
+        return ""
+    size = ms.method.get("negligible_elasticity")
+    words = {NEGLIGIBLE: "of negligible effect" + (f" (|elasticity| < {size:g}: a 1 % change of the gain moves J by less "
+                                                   f"than {float(size) / 100:g} J)" if isinstance(size, float) else ""),
+             UNCONFIRMED: "unconfirmed (the estimates disagree)", FLIGHT: "not confirmed under flight conditions",
+             OVERFLOW: "overflowed"}
+    return "; null: " + ", ".join(f"{n} {words[k]}" for k, n in counts.items())
 
 
 def record(ms: MetricSensitivities, ts: TrajectorySensitivities | None, timing: dict[str, float],
@@ -151,9 +187,7 @@ class Sensitivity:
         ms = analysis.metric_sensitivities(slots, threads=threads)
         seeds = time_series_slots(ms, min(args.top, TIME_SERIES_COST_GAINS))
         ts = analysis.trajectory_sensitivities(seeds, threads=threads, sources=seed_sources(ms, seeds)) if seeds else None
-        t0 = time.perf_counter()
-        analysis.metrics.function(exp.x0, exp.p, exp.w)
-        forward_s = time.perf_counter() - t0
+        forward_s = median_time(lambda: analysis.metrics.function(exp.x0, exp.p, exp.w), FORWARD_TIMINGS)
         timing = {"build_s": build_s, "simulate_s": simulate_s, "gradient_s": ms.gradient_s,
                   "cost_gradient_s": ms.cost_gradient_s, "metrics_forward_s": forward_s,
                   "cost_gradient_forward_runs": ms.cost_gradient_s / forward_s,
@@ -179,9 +213,9 @@ class Sensitivity:
         print(f"top {top} trustworthy sensitivities of the cost (elasticity = p/J dJ/dp; method {ms.method['method']}):")
         print(table(ms, top))
         unreliable = sum(int(np.sum(~np.isfinite(ms.gradients[k]))) for k in KEYS)
-        share = float(np.mean(np.isfinite(ms.gradients[COST])))
-        print(f"cost gradient: {share:.0%} of the gains trustworthy; {unreliable} gradient entries over all metrics "
-              "are null (unreliable, reason in the JSON verdicts)")
+        reported = int(np.sum(np.isfinite(ms.gradients[COST])))
+        print(f"cost gradient: {reported} of {len(ms.slots)} gains reported ({reported / max(len(ms.slots), 1):.0%})"
+              f"{null_line(ms)}; {unreliable} gradient entries over all metrics are null (reasons in the JSON verdicts)")
         if "flight_conditions" in ms.method:
             print(f"under flight conditions: {ms.method['flight_conditions']}")
         undefined = [u for u in ms.undefined() if not u[2].startswith("gradient unreliable")]
@@ -190,7 +224,7 @@ class Sensitivity:
         if ts is not None:
             print(f"trajectory sensitivities (forward AD, {len(ts.slots)} directions): {', '.join(ts.slots)}")
         print(f"timing: build {timing['build_s']:.2f} s, gradients {timing['gradient_s']:.2f} s "
-              f"(cost: {timing['cost_gradient_s']:.2f} s = {timing['cost_gradient_forward_runs']:.1f} forward runs), "
-              f"forward run {timing['forward_run_s']:.2f} s "
+              f"(cost: {timing['cost_gradient_s']:.2f} s = {timing['cost_gradient_forward_runs']:.1f} forward runs of "
+              f"{1e3 * timing['metrics_forward_s']:.0f} ms), trajectory sensitivities {timing['forward_run_s']:.2f} s "
               f"(+ build {timing['forward_build_s']:.2f} s)")
         print(f"note: {FD_NOTE}")
