@@ -47,7 +47,7 @@ def test_copy_zero_is_the_exact_gradient_and_the_others_are_the_smoothed_tangent
     """Copy 0's cost gradient is the exact adjoint sweep's; copy i's forward tangent is the numpy recursion
     ``dx_{k+1} = A_k dx_k + B_k e_j`` with ``A_k, B_k`` the site-width step's Jacobians at the unmodified
     state ``x_k``, every site at ``sqrt(d^2 + (K da)^2)`` (``d = WIDTHS[i - 1]``, ``da`` its argument's
-    change over the step, computed here from the trajectory)."""
+    change over the step, computed here from the trajectory, the sites at the last copy's width)."""
     exp, lin = setup
     analysis = SensitivityAnalysis(exp, method=LINEARISED, widths=WIDTHS)
     names = exp.model.layout.slot_names()
@@ -67,8 +67,8 @@ def test_copy_zero_is_the_exact_gradient_and_the_others_are_the_smoothed_tangent
     jac = ca.Function("step_jacobians", [x, t, p, w], [ca.jacobian(step(x, t, p, w)[0], x), ca.jacobian(step(x, t, p, w)[0], p)])
     rows = [exp.model.state_names.index(c) for c in TRACKED]
     pad = np.zeros(sites.capacity - sites.sites)
+    at_width = np.concatenate([exp.w, np.full(sites.sites, WIDTHS[-1]), pad])  # the sites' arguments: at the last width
     for copy, width in enumerate(WIDTHS, start=1):
-        at_width = np.concatenate([exp.w, np.full(sites.sites, width), pad])
         dX = np.zeros((exp.model.nx, len(idx)))
         reference = [dX[rows].copy()]
         for k in range(traj.t.size - 1):
@@ -130,6 +130,35 @@ def test_linearised_adjoint_agrees_with_its_tangent(setup):
     forward, copy0 = (float(v) for v in along(exp.x0, Pv, exp.w))
     assert forward == pytest.approx(float(G[:, 1] @ s[lin.block:2 * lin.block]), rel=1e-9)
     assert copy0 == 0.0  # copy 0's cost does not move along copy 1's block
+
+
+def test_without_the_exact_copy_the_smoothed_copies_are_the_same():
+    """Under flight conditions the loop carries only smoothed copies (``exact_copy=False``): its blocks are,
+    to round-off, the smoothed blocks of the loop with the exact copy at the same widths (two builds of the
+    copied step, one with the exact block and one without), and its trajectory is the unmodified loop's."""
+    from workbench.analysis.gradients import cost_weights
+    from workbench.analysis.linearised_sweeps import linearised_cost_function
+
+    exp = build_experiment(shortened(load_study(ROOT / "studies" / "flight.toml"), 0.5))
+    widths = (3e-3, 3e-4)
+    without = LinearisedSimulation(exp.simulation, copies=2, exact_copy=False)
+    with_exact = LinearisedSimulation(exp.simulation, copies=2)
+    if not (without.available and with_exact.available):
+        pytest.skip("no C compiler")
+    assert (without.blocks, without.reported_copy, with_exact.blocks) == (2, 1, 3)
+    v = cost_weights(None)
+    G0, rmse0, J0 = (np.asarray(a) for a in linearised_cost_function(without, v)(exp.x0, without.stacked(exp.p, widths), exp.w))
+    G1, rmse1, J1 = (np.asarray(a) for a in linearised_cost_function(with_exact, v)(exp.x0, with_exact.stacked(exp.p, widths),
+                                                                                   exp.w))
+    assert G0.shape[1] == 2 and G1.shape[1] == 3
+    assert np.allclose(G0, G1[:, 1:], rtol=1e-10, atol=1e-14) and np.all(np.isfinite(G0))
+    assert not np.allclose(G0[:, 1], G0[:, 0], rtol=1e-3)  # the two widths give two estimates
+    assert np.array_equal(rmse0, rmse1) and J0.item() == J1.item()
+    x0, P, w = ca.MX.sym("x0", exp.model.nx), ca.MX.sym("P", without.block * 2), ca.MX.sym("w", exp.w.size)
+    (X, _), _ = without.symbolic(x0, P, w)
+    traj = exp.simulation.run(exp.x0, exp.p, exp.w)
+    X0 = np.asarray(ca.Function("X", [x0, P, w], [X])(exp.x0, without.stacked(exp.p, widths), exp.w))
+    assert np.array_equal(X0, traj.states)
 
 
 def test_without_the_native_loop_the_default_method_falls_back_to_smoothed(monkeypatch, capsys):

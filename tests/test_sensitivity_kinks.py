@@ -40,6 +40,7 @@ from workbench.tuning.space import SearchSpace
 CORPUS = ROOT / "studies" / "sensitivity"
 KINK_DURATION = 4.0  # s
 SETPOINT_CASES = ("setpoint.toml", "setpoint-damped.toml")
+FLIGHT_CASES = ("setpoint-flight.toml",)  # the corpus's set-point study under flight conditions
 # at least this share of the gains whose two secants agree must be reported (the rest null with a reason)
 MIN_REPORTED_OF_AGREEING = 0.5
 
@@ -176,6 +177,7 @@ def test_every_null_verdict_says_why_in_one_word():
         OVERFLOW,
         UNCONFIRMED,
         exact_verdict,
+        judge_flight_linearised,
         null_counts,
     )
 
@@ -184,7 +186,9 @@ def test_every_null_verdict_says_why_in_one_word():
     assert judge_linearised(math.nan, math.nan, 1.0, 1.0)[1].kind == UNCONFIRMED  # the estimate is not finite
     assert judge_linearised(0.3, 1.0, 1.0, 1.0, check=1.2)[1].kind == UNCONFIRMED  # the check width disagrees
     assert judge(0.3, 1.0, 1.0, 1.0, faithful=False)[1].kind == UNCONFIRMED  # no model of the channel
-    assert judge_linearised(0.3, 1.0, 1.0, 1.0, flight=True)[1].kind == FLIGHT
+    assert judge(0.3, 1.0, 1.0, 1.0, flight=True)[1].kind == FLIGHT
+    assert judge_flight_linearised(1.0, 0.8, 1.0, 1.0)[1].kind == FLIGHT  # the check width disagrees
+    assert judge_flight_linearised(1e-3, 1e-3, 1.0, 1.0)[1].kind == FLIGHT  # |elasticity| 1e-3 < 3e-3
     assert exact_verdict(math.inf)[1].kind == OVERFLOW and exact_verdict(1.0)[1].kind is None
     verdicts = [judge_linearised(math.nan, 5e-4, 1.0, 1.0)[1]] * 3 + [exact_verdict(math.nan)[1],
                                                                      judge_linearised(0.5, 0.54, 1.0, 1.0)[1]]
@@ -278,7 +282,7 @@ def test_no_nan_reaches_the_optimizer(monkeypatch):
 
 def test_corpus_files_exist():
     names = {p.name for p in Path(CORPUS).glob("*.toml")}
-    assert set(SETPOINT_CASES) <= names and len(names) >= 4
+    assert set(SETPOINT_CASES + FLIGHT_CASES) <= names and len(names) >= 4
 
 
 def test_smoothed_primitives_approach_the_nominal_ones_and_have_finite_slopes():
@@ -385,36 +389,49 @@ def test_bad_refine_gradient_is_one_line_exit_2(tmp_path, capsys):
 FLIGHT_DURATION = 4.0  # s: studies/flight.toml (rotor limits, 500 Hz sampling, delay, sensor noise)
 
 
-def test_under_flight_conditions_only_confirmed_exact_derivatives_are_reported():
-    """Under flight conditions the estimates alone are off the secants (measured: up to 7.6x on 30 s), so
-    only an exact derivative confirmed by the linearised estimate is reported, and those match central
-    secants of the unmodified flight loop; the others are null with the flight reason."""
-    from workbench.analysis.sensitivity_verdict import FLIGHT_RULE
+@pytest.mark.parametrize("study", [ROOT / "studies" / "flight.toml", CORPUS / "setpoint-flight.toml"], ids=lambda p: p.stem)
+def test_under_flight_conditions_only_width_confirmed_linearised_numbers_are_reported(study):
+    """Under flight conditions E and L alone are off the secants (measured: up to 7.6x on 30 s), so the loop
+    carries two smoothed copies and no exact one, and only L confirmed at ten times the width is reported;
+    those match central secants of the unmodified flight loop, the others are null with the flight reason."""
+    from workbench.analysis.sensitivity_verdict import (
+        FLIGHT,
+        FLIGHT_CHECK_FACTOR,
+        FLIGHT_LINEARISED_RULE,
+        FLIGHT_WIDTHS_AGREEMENT,
+    )
 
-    exp = build_experiment(shortened(load_study(ROOT / "studies" / "flight.toml"), FLIGHT_DURATION))
+    exp = build_experiment(shortened(load_study(study), FLIGHT_DURATION))
     assert exp.model.conditions is not None
     analysis = SensitivityAnalysis(exp, method=LINEARISED)
+    assert analysis.linearised is not None and not analysis.linearised.exact_copy
+    assert analysis.reported_widths == (FLIGHT_CHECK_FACTOR * analysis.width, analysis.width)
     slots = reported_slots(exp)
     ms = analysis.metric_sensitivities(slots, cost_only=True)
     secants = central_secants(analysis, slots)
-    assert ms.method["flight_conditions"] == FLIGHT_RULE
-    g, E, L = ms.gradients[COST], ms.estimates[COST][EXACT], ms.estimates[COST][f"{LINEARISED}@{analysis.width:g}"]
+    assert ms.method["flight_conditions"] == FLIGHT_LINEARISED_RULE and ms.method["exact_derivative"] is False
+    assert EXACT not in ms.estimates[COST]
+    g = ms.gradients[COST]
+    L, check = (ms.estimates[COST][f"{LINEARISED}@{w:g}"] for w in (analysis.width, analysis.reported_widths[0]))
     reported = np.isfinite(g)
     assert reported.any() and not reported.all()
     for j in np.nonzero(reported)[0]:
-        verdict = ms.verdicts[COST][j]
-        assert verdict.source == EXACT and g[j] == E[j] and abs(E[j] - L[j]) <= 0.1 * max(abs(E[j]), abs(L[j]))
+        assert ms.verdicts[COST][j].source == LINEARISED and g[j] == L[j]
+        assert abs(L[j] - check[j]) <= FLIGHT_WIDTHS_AGREEMENT * max(abs(L[j]), abs(check[j]))
         nearer = min(relative(g[j:j + 1], secants[j:j + 1, 0])[0], relative(g[j:j + 1], secants[j:j + 1, 1])[0])
         assert nearer <= FLOOR_TOLERANCE, (slots[j], g[j], secants[j])
-    assert all("under flight conditions" in ms.verdicts[COST][j].reason for j in np.nonzero(~reported)[0])
+    assert all(ms.verdicts[COST][j].kind == FLIGHT for j in np.nonzero(~reported)[0])
 
 
 def test_the_flight_verdict_needs_confirmation_and_a_non_negligible_effect():
-    value, J = 0.2, 5.6
-    assert judge_linearised(-5.55, -3.51, value, J, flight=True)[1].ok is False  # lambda1 of studies/flight.toml
+    from workbench.analysis.sensitivity_verdict import judge_flight_linearised
+
+    value, J = 0.2, 5.59
+    lambda1 = judge_flight_linearised(-3.51, -2.14, value, J)  # studies/flight.toml, 30 s: secants -2.0, -2.2
+    assert lambda1[1].ok is False and "not confirmed at width 0.003" in lambda1[1].reason
     assert judge_linearised(-5.55, -3.51, value, J)[1].source == LINEARISED  # the idealised rules would report L
-    ok = judge_linearised(-1.0, -0.95, value, J, flight=True)
-    assert ok[0] == -1.0 and ok[1].source == EXACT
-    tiny = judge_linearised(-1e-3, -1e-3, value, J, flight=True)  # confirmed, |elasticity| 3.6e-5
+    ok = judge_flight_linearised(-0.1708, -0.1660, 0.5, J)  # r4[theta]: secants -0.19, -0.18
+    assert ok[0] == -0.1708 and ok[1].source == LINEARISED
+    tiny = judge_flight_linearised(-0.05, -0.05, value, J)  # confirmed, |elasticity| 1.8e-3
     assert not tiny[1].ok and "elasticity" in tiny[1].reason
-    assert not judge(-5.55, -3.51, value, J, flight=True)[1].ok  # the smoothed method's rules too
+    assert not judge(-5.55, -3.51, value, J, flight=True)[1].ok  # the smoothed method: E confirmed by S only

@@ -38,10 +38,10 @@ def weighted_metrics(lin: LinearisedSimulation, x0: ca.MX, P: ca.MX, w: ca.MX,
 def linearised_cost_function(lin: LinearisedSimulation, v: np.ndarray) -> ca.Function:
     """``(x0, P, w) -> (G, rmse, J)``: ``G`` (block x copies) the cost's exact and linearised gradients over
     ``P``'s blocks, the RMSE per channel and the cost ``J = v . metrics`` of the unmodified loop."""
-    x0, P, w = ca.MX.sym("x0", lin.exact.model.nx), ca.MX.sym("P", lin.block * (lin.copies + 1)), \
+    x0, P, w = ca.MX.sym("x0", lin.exact.model.nx), ca.MX.sym("P", lin.block * (lin.blocks)), \
         ca.MX.sym("w", lin.exact.function.size_in("w"))
     total, J, rmse = weighted_metrics(lin, x0, P, w, v)
-    G = ca.reshape(ca.gradient(total, P), lin.block, lin.copies + 1)
+    G = ca.reshape(ca.gradient(total, P), lin.block, lin.blocks)
     f = ca.Function("linearised_cost", [x0, P, w], [G, rmse, J], ["x0", "P", "w"], ["G", "rmse", "J"])
     assert not f.has_free()
     return f
@@ -49,11 +49,11 @@ def linearised_cost_function(lin: LinearisedSimulation, v: np.ndarray) -> ca.Fun
 
 def linearised_metric_function(lin: LinearisedSimulation) -> ca.Function:
     """``(x0, P, w, v) -> G``: as :func:`linearised_cost_function` for the weights ``v`` over METRIC_KEYS."""
-    x0, P, w = ca.MX.sym("x0", lin.exact.model.nx), ca.MX.sym("P", lin.block * (lin.copies + 1)), \
+    x0, P, w = ca.MX.sym("x0", lin.exact.model.nx), ca.MX.sym("P", lin.block * (lin.blocks)), \
         ca.MX.sym("w", lin.exact.function.size_in("w"))
     v = ca.MX.sym("v", len(METRIC_KEYS))
     total, _, _ = weighted_metrics(lin, x0, P, w, v)
-    f = ca.Function("linearised_metrics", [x0, P, w, v], [ca.reshape(ca.gradient(total, P), lin.block, lin.copies + 1)],
+    f = ca.Function("linearised_metrics", [x0, P, w, v], [ca.reshape(ca.gradient(total, P), lin.block, lin.blocks)],
                     ["x0", "P", "w", "v"], ["G"])
     assert not f.has_free()
     return f

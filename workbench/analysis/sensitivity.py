@@ -45,7 +45,10 @@ reported number is more than 19.3 % off the nearer secant (set-point studies 8.3
 forward runs.  L alone is within 25 % for 91-100 %; the nulls are small effects (where L's bias
 against the secants reaches 30-50 %: lambda3[theta], lambda4[theta] under large disturbances) and
 gains where E is right and L is not (the ESO's linear gain L4: the smoothed sign's derivative adds a
-slope the secants do not see).  Without a C compiler the method falls back to ``"smoothed"``.
+slope the secants do not see).  Under flight conditions the loop carries two smoothed copies and no
+exact one (L at the width and at FLIGHT_CHECK_FACTOR times it), and L is reported only where the check
+copy confirms it (:func:`judge_flight_linearised`).  Without a C compiler the method falls back to
+``"smoothed"``.
 
 Method ``"smoothed"`` (the default before).  Two estimates, one adjoint sweep each, side by side in
 threads: the exact derivative E of the unmodified loop and the derivative S of the smoothed loop
@@ -98,7 +101,11 @@ from workbench.analysis.sensitivity_verdict import CONTINUATION_AGREEMENT as CON
 from workbench.analysis.sensitivity_verdict import (
     EXACT_AGREEMENT,
     FIDELITY,
+    FLIGHT_CHECK_FACTOR,
+    FLIGHT_LINEARISED_RULE,
+    FLIGHT_NEGLIGIBLE,
     FLIGHT_RULE,
+    FLIGHT_WIDTHS_AGREEMENT,
     LINEARISED_EXACT_AGREEMENT,
     LINEARISED_NEGLIGIBLE,
     NEGLIGIBLE_ELASTICITY,
@@ -108,6 +115,7 @@ from workbench.analysis.sensitivity_verdict import (
     exact_verdict,
     faithful_channels,
     judge,
+    judge_flight_linearised,
     judge_linearised,
 )
 from workbench.analysis.sensitivity_verdict import OK as OK
@@ -165,7 +173,8 @@ class SensitivityAnalysis:
         object.__setattr__(self, "gradients", MetricGradients(metrics))
         linearised = None
         if self.method == LINEARISED:
-            linearised = LinearisedSimulation(self.experiment.simulation, copies=len(self._widths(LINEARISED)))
+            linearised = LinearisedSimulation(self.experiment.simulation, copies=len(self._widths(LINEARISED)),
+                                              exact_copy=not self.flight)
             if not linearised.available:  # no C compiler: the smoothed surrogate, on the VM
                 warn("the linearised estimate needs the native loop; using method 'smoothed'")
                 object.__setattr__(self, "method", SMOOTHED)
@@ -186,12 +195,16 @@ class SensitivityAnalysis:
 
     @property
     def flight(self) -> bool:
-        """Whether the loop is under flight conditions (the verdicts then follow FLIGHT_RULE)."""
+        """Whether the loop is under flight conditions (the verdicts then follow FLIGHT_LINEARISED_RULE, method
+        smoothed FLIGHT_RULE)."""
         return self.experiment.model.conditions is not None
 
     def _widths(self, method: str) -> tuple[float, ...]:
-        """``widths`` checked for ``method`` (linearised: check != width; smoothed: check > width), or its default."""
+        """``widths`` checked for ``method`` (linearised: check != width; smoothed: check > width), or its default;
+        linearised under flight conditions always with a check width (FLIGHT_CHECK_FACTOR times the width)."""
         widths = DEFAULT_WIDTHS[method] if self.widths is None else tuple(self.widths)
+        if method == LINEARISED and self.flight and len(widths) == 1:
+            widths = (FLIGHT_CHECK_FACTOR * widths[0], widths[0])
         ordered = len(widths) == 1 or (widths[0] != widths[1] if method == LINEARISED else widths[0] > widths[1])
         if len(widths) not in (1, 2) or not ordered or min(widths) <= 0:
             raise ValueError(f"widths must be (width,) or (check, width) with "
@@ -322,7 +335,8 @@ class SensitivityAnalysis:
 
     def _linearised(self, slots: Sequence[str], idx: list[int], keys: tuple[str, ...], threads: int) -> _Judged:
         """Method ``linearised``: the exact and the linearised estimates of the cost from one sweep of the
-        copied loop (and one per metric), judged by :func:`judge_linearised`."""
+        copied loop (and one per metric), judged by :func:`judge_linearised`; under flight conditions the
+        linearised estimates at the check width and at the width, judged by :func:`judge_flight_linearised`."""
         assert self.linearised is not None and self.linearised_sweeps is not None
         exp, lin = self.experiment, self.linearised
         cost_f, metric_f = self.linearised_sweeps
@@ -330,38 +344,46 @@ class SensitivityAnalysis:
         t0, c0 = time.perf_counter(), time.process_time()
         G, _, J = (np.asarray(a) for a in cost_f(exp.x0, P, exp.w))
         cost_s, cost_cpu_s = time.perf_counter() - t0, time.process_time() - c0
-        names = [EXACT] + [f"{LINEARISED}@{w:g}" for w in self.reported_widths]
+        names = ([EXACT] if lin.exact_copy else []) + [f"{LINEARISED}@{w:g}" for w in self.reported_widths]
         per_key: dict[str, np.ndarray] = {COST: G[idx, :]}  # slots x copies
         if keys != (COST,):
             V = np.eye(len(METRIC_KEYS))
             n = min(threads, len(METRIC_KEYS))
             mapped = metric_f.map(len(METRIC_KEYS), "thread", n) if n > 1 else metric_f.map(len(METRIC_KEYS))
             rows = np.asarray(mapped(exp.x0, P, exp.w, V))  # block x (copies * keys), key-major
-            k = lin.copies + 1
+            k = lin.blocks
             for j, key in enumerate(METRIC_KEYS):
                 per_key[key] = rows[idx, j * k:(j + 1) * k]
             per_key[EFFORT] = np.sum([per_key[key] for key in EFFORT_KEYS], axis=0)
         estimates = {key: {name: per_key[key][:, i] for i, name in enumerate(names)} for key in keys}
         values = {COST: float(J.item())} if keys == (COST,) else self.metric_values()
-        check = names[1] if len(names) == 3 else None
-        flight = self.flight
-        judged = {key: [judge_linearised(float(estimates[key][EXACT][j]), float(estimates[key][names[-1]][j]),
-                                         float(exp.p[i]), values[key], self.width,
-                                         None if check is None else float(estimates[key][check][j]), flight)
-                        for j, i in enumerate(idx)] for key in keys}
+        reported = names[-1]
+        check = f"{LINEARISED}@{self.reported_widths[0]:g}" if len(self.reported_widths) == 2 else None
+        if self.flight:
+            assert check is not None
+            judged = {key: [judge_flight_linearised(float(estimates[key][reported][j]), float(estimates[key][check][j]),
+                                                    float(exp.p[i]), values[key], self.width, self.reported_widths[0])
+                            for j, i in enumerate(idx)] for key in keys}
+        else:
+            judged = {key: [judge_linearised(float(estimates[key][EXACT][j]), float(estimates[key][reported][j]),
+                                             float(exp.p[i]), values[key], self.width,
+                                             None if check is None else float(estimates[key][check][j]))
+                            for j, i in enumerate(idx)] for key in keys}
         method: dict[str, object] = {
             "method": LINEARISED,
             "smoothing": {"widths": list(self.reported_widths), "reported_width": self.width,
-                          "agreement_exact": LINEARISED_EXACT_AGREEMENT,
-                          **({"agreement_widths": WIDTHS_AGREEMENT} if check else {}),
+                          **({"agreement_widths": FLIGHT_WIDTHS_AGREEMENT} if self.flight else
+                             {"agreement_exact": LINEARISED_EXACT_AGREEMENT,
+                              **({"agreement_widths": WIDTHS_AGREEMENT} if check else {})}),
                           "site_width_gain": SITE_WIDTH_GAIN,
                           "surrogate": "the unmodified loop's trajectory; its tangent and adjoint those of the "
                                        "smoothed loop (|x| -> sqrt(x^2+d^2), sign(x) -> x/sqrt(x^2+d^2), "
                                        "sig^b(x) -> x (x^2+d^2)^((b-1)/2)) at each step's unmodified state, "
                                        "each primitive site at d = sqrt(width^2 + (site_width_gain da)^2), da its "
                                        "argument's change over the step"},
-            "negligible_elasticity": LINEARISED_NEGLIGIBLE,
-            **({"flight_conditions": FLIGHT_RULE} if flight else {}),
+            "negligible_elasticity": FLIGHT_NEGLIGIBLE if self.flight else LINEARISED_NEGLIGIBLE,
+            **({"flight_conditions": FLIGHT_LINEARISED_RULE} if self.flight else {}),
+            "exact_derivative": lin.exact_copy,
             "sweeps": {"cost": 1, "per_metric": 1, "copies": len(names)}}
         return estimates, judged, method, cost_s, cost_cpu_s
 

@@ -38,7 +38,7 @@ from workbench.analysis.sensitivity import (
     judge_linearised,
     reported_slots,
 )
-from workbench.analysis.sensitivity_verdict import LINEARISED_NEGLIGIBLE
+from workbench.analysis.sensitivity_verdict import FLIGHT_CHECK_FACTOR, LINEARISED_NEGLIGIBLE, judge_flight_linearised
 from workbench.resources import studies_dir
 from workbench.study.build import build_experiment
 from workbench.study.schema import SimulationSpec, load_study
@@ -104,6 +104,7 @@ CORPUS: tuple[AuditCase, ...] = (
     AuditCase("studies/sensitivity/paper-damped-transient.toml", why="smooth case: 1.5 s transient, damped filters"),
     AuditCase("studies/flight.toml", why="flight conditions: rotor limits, 500 Hz sampling, delay, sensor noise"),
     AuditCase("studies/flight.toml", 10.0, why="the same over 10 s"),
+    AuditCase("studies/sensitivity/setpoint-flight.toml", why="the set-point study under the same flight conditions"),
 )
 
 
@@ -125,6 +126,8 @@ class CaseAudit:
     forward_runs: tuple[float, float] = (float("nan"), float("nan"))  # cost gradient / forward run: wall, CPU
     rmse: np.ndarray = field(default_factory=lambda: np.zeros(0))  # the unmodified loop's RMSE per channel
     scan: dict[float, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)  # width -> (gradient, rmse)
+    # linearised under flight conditions: width -> the gradient at the check width (FLIGHT_CHECK_FACTOR x width)
+    scan_check: dict[float, np.ndarray] = field(default_factory=dict)
 
     def scan_summary(self) -> dict[str, Any]:
         """Per scan width: the surrogate alone within FLOOR_TOLERANCE of the 0.5 % secant per channel group
@@ -134,7 +137,7 @@ class CaseAudit:
         agree = relative(sec[:, 0], sec[:, 1]) <= SECANTS_AGREE
         controller = tuple(ms.slots)
         groups = [channel_group(s, controller) for s in ms.slots]
-        exact = ms.estimates[COST][EXACT]
+        exact = ms.estimates[COST].get(EXACT, np.full(len(ms.slots), np.nan))
         out: dict[str, Any] = {}
         for w, (g, rmse) in self.scan.items():
             near = relative(g, sec[:, 0]) <= FLOOR_TOLERANCE
@@ -142,9 +145,13 @@ class CaseAudit:
                            int(np.sum(agree & (np.array(groups) == grp)))] for grp in CHANNEL_GROUPS}
             faithful = faithful_channels(rmse, self.rmse)
             flight = "flight_conditions" in ms.method  # judged by the same rules as the reported numbers
-            if ms.method["method"] == LINEARISED:
-                judged = np.array([judge_linearised(float(exact[j]), float(g[j]), float(ms.values[j]), self.cost, w,
-                                                    flight=flight)[0] for j in range(len(ms.slots))])
+            if ms.method["method"] == LINEARISED and flight:
+                check = self.scan_check[w]
+                judged = np.array([judge_flight_linearised(float(g[j]), float(check[j]), float(ms.values[j]), self.cost,
+                                                           w, FLIGHT_CHECK_FACTOR * w)[0] for j in range(len(ms.slots))])
+            elif ms.method["method"] == LINEARISED:
+                judged = np.array([judge_linearised(float(exact[j]), float(g[j]), float(ms.values[j]), self.cost, w)[0]
+                                   for j in range(len(ms.slots))])
             else:
                 judged = np.array([judge(float(exact[j]), float(g[j]), float(ms.values[j]), self.cost,
                                          all(faithful[c] for c in channels_of(s, controller)), w, flight=flight)[0]
@@ -281,20 +288,22 @@ def audit_case(case: AuditCase, threads: int = 1, root: Path | None = None, meth
         ms = analysis.metric_sensitivities(slots, threads=threads, cost_only=True)
         ratios.append((ms.cost_gradient_s / wall[-1], ms.cost_gradient_cpu_s / max(cpu[-1], 1e-9)))
     idx = analysis.slot_indices(slots)
-    scan = {}
+    scan, scan_check = {}, {}
     if analysis.linearised is not None and analysis.linearised_sweeps is not None:
         lin = analysis.linearised
-        for w in SCAN_WIDTHS:  # every smoothed copy at w: the last one is the reported one
-            G, rmse, _ = (np.asarray(a) for a in analysis.linearised_sweeps[0](exp.x0, lin.stacked(exp.p, (w,) * lin.copies),
-                                                                             exp.w))
+        for w in SCAN_WIDTHS:  # every smoothed copy at w (under flight conditions the check copy at its factor)
+            widths = (FLIGHT_CHECK_FACTOR * w, w) if analysis.flight else (w,) * lin.copies
+            G, rmse, _ = (np.asarray(a) for a in analysis.linearised_sweeps[0](exp.x0, lin.stacked(exp.p, widths), exp.w))
             scan[w] = (G[idx, -1], rmse.ravel())
+            if analysis.flight:
+                scan_check[w] = G[idx, -2]
     elif analysis.surrogate is not None:
         for w in SCAN_WIDTHS:
             g, rmse, _ = analysis.cost_sweep(analysis.cost_sweeps[1], analysis.surrogate_p(w))
             scan[w] = (g[idx], rmse)
     return CaseAudit(case, ms.metrics[COST], ms, central_secants(analysis, slots, threads=threads),
                      float(np.median(wall)), float(np.median(cpu)), tuple(np.median(ratios, axis=0).tolist()),
-                     np.asarray(out[0]).ravel(), scan)
+                     np.asarray(out[0]).ravel(), scan, scan_check)
 
 
 @dataclass(frozen=True)

@@ -61,9 +61,25 @@ LINEARISED_EXACT_AGREEMENT = 0.10
 # than 25 % off the secants, up to 7.6x (eps; lambda1 E -5.6, L -3.5, secants -2.0 and -2.2), with every one of
 # [actuators], [sampling] or [sensors] alone; E where L confirms it and |elasticity| >= the size test: none off
 # (21-48 % of the gains whose secants agree reported).
-FLIGHT_RULE = ("only an exact derivative confirmed by the linearised estimate and of non-negligible effect is "
+FLIGHT_RULE = ("only an exact derivative confirmed by the surrogate and of non-negligible effect is "
                "reported: with sampling, sensor noise or rotor limits the cost is rough at the gain's resolution "
                "(docs/sensitivity-measurements.md)")
+# Method linearised under flight conditions (judge_flight_linearised): the loop carries two smoothed copies and no
+# exact one, the linearised estimate at the reported width and at FLIGHT_CHECK_FACTOR times it; a number is reported
+# where the two agree within FLIGHT_WIDTHS_AGREEMENT and |elasticity| >= FLIGHT_NEGLIGIBLE.  Measured on 9 flight
+# cases (docs/sensitivity-measurements.md, session 7: studies/flight.toml at 30 s and 10 s, with one section each,
+# another noise seed at 30 s and 10 s, and the set-point study under the same conditions with two seeds), against
+# the secants: no number more than 25 % off (worst 16 %); 48-71 % of the gains whose secants agree reported, and
+# 145 of the 189 gains of effect (E confirmed by L, the rule before: 22-64 %, none off either).  Chosen on 2 of the
+# cases and checked on the 7 others, where a tolerance of 20 % with a size test of 2e-3 (none off on the 2) put 5
+# numbers 26-137 % off; at 10 % none off (worst 16 %), at 15 % three (only-sensors c1, n1: 0.62, 0.66 of the secants).
+FLIGHT_CHECK_FACTOR = 10.0
+FLIGHT_WIDTHS_AGREEMENT = 0.05
+FLIGHT_NEGLIGIBLE = 3e-3
+FLIGHT_LINEARISED_RULE = ("only a linearised number confirmed by the same estimate at ten times the width within 5 % "
+                          "and of non-negligible effect (|elasticity| >= 3e-3) is reported, and no exact derivative: "
+                          "with sampling, sensor noise or rotor limits the cost is rough at the gain's resolution "
+                          "(docs/sensitivity-measurements.md)")
 OK, UNRELIABLE = "ok", "unreliable"
 # Why a number is null, in one word (the verdict's ``kind``): its effect is below the size test; the estimates
 # do not confirm each other (or one is not finite, or no model of the gain's channel); under flight conditions
@@ -201,7 +217,7 @@ def judge(exact: float, smoothed: float, value: float, J: float, faithful: bool 
 
 
 def judge_linearised(exact: float, linearised: float, value: float, J: float, width: float = 3e-4,
-                     check: float | None = None, flight: bool = False) -> tuple[float, Verdict]:
+                     check: float | None = None) -> tuple[float, Verdict]:
     """The reported value and its verdict for one entry of method ``linearised``: ``exact`` the derivative of
     the unmodified loop, ``linearised`` the unmodified loop differentiated as a smoothed one at ``width``
     (per site at least its argument's change over a step, workbench/simulation/linearised.py), ``check``
@@ -210,8 +226,7 @@ def judge_linearised(exact: float, linearised: float, value: float, J: float, wi
     E where the linearised number confirms it within LINEARISED_EXACT_AGREEMENT; else the linearised number where
     its effect is not negligible (|p/J dJ/dp| >= LINEARISED_NEGLIGIBLE) and it agrees with the check width within
     WIDTHS_AGREEMENT; else null with the reason.  The trajectory is the unmodified loop's, so no fidelity test.
-    With ``flight`` (the loop under flight conditions): only E, where L confirms it and its effect is not
-    negligible (FLIGHT_RULE).
+    Under flight conditions: :func:`judge_flight_linearised`.
 
     >>> judge_linearised(-1.8e55, 0.0241, 0.6, 7.0)[1].source  # p3[theta], 10 s set-point study
     'linearised'
@@ -219,10 +234,38 @@ def judge_linearised(exact: float, linearised: float, value: float, J: float, wi
     'exact'
     >>> judge_linearised(1.1e54, -0.000415, 2.0, 7.0)[1].ok  # lambda3[theta]: |elasticity| 1.2e-4
     False
-    >>> judge_linearised(-5.55, -3.51, 0.2, 5.6, flight=True)[1].ok  # lambda1, studies/flight.toml: secants -2.0
-    False
     """
-    return _verdict(_LINEARISED, exact, linearised, value, J, True, width, check, flight)
+    return _verdict(_LINEARISED, exact, linearised, value, J, True, width, check)
+
+
+def judge_flight_linearised(linearised: float, check: float, value: float, J: float, width: float = 3e-4,
+                            check_width: float = 3e-3) -> tuple[float, Verdict]:
+    """Method ``linearised`` under flight conditions (FLIGHT_LINEARISED_RULE): ``linearised`` the estimate at
+    ``width``, reported where the estimate at ``check_width`` (``check``) confirms it within FLIGHT_WIDTHS_AGREEMENT
+    and ``|value / J linearised| >= FLIGHT_NEGLIGIBLE``; else null, of kind ``flight``.
+
+    >>> judge_flight_linearised(-0.1708, -0.1660, 0.5, 5.59)[1].source  # r4[theta], studies/flight.toml: secants -0.19
+    'linearised'
+    >>> judge_flight_linearised(-3.51, -2.14, 0.2, 5.59)[1].kind  # lambda1: secants -2.0, -2.2
+    'flight'
+    """
+    label = f"the linearised estimate ({_number(linearised)}) at width {width:g}"
+    if not _close(linearised, check, FLIGHT_WIDTHS_AGREEMENT):
+        return math.nan, Verdict(UNRELIABLE, None, f"under flight conditions: {label} is not confirmed at width "
+                                                   f"{check_width:g} ({_number(check)}, {_gap(linearised, check)}); "
+                                                   f"{FLIGHT_LINEARISED_RULE}", FLIGHT)
+    elasticity_ = abs(value * linearised / J) if J != 0.0 else math.inf
+    if elasticity_ < FLIGHT_NEGLIGIBLE:
+        return math.nan, Verdict(UNRELIABLE, None, f"under flight conditions: {label} has |elasticity| "
+                                                   f"{elasticity_:.1e} < {FLIGHT_NEGLIGIBLE:g}; {FLIGHT_LINEARISED_RULE}",
+                                 FLIGHT)
+    return linearised, Verdict(OK, LINEARISED, f"{label}, confirmed at width {check_width:g} within "
+                                               f"{FLIGHT_WIDTHS_AGREEMENT:.0%} (under flight conditions only such "
+                                               "numbers are reported)")
+
+
+def _number(x: float) -> str:
+    return f"{x:.3g}" if math.isfinite(x) else "not finite"
 
 
 def continuation_judge(exact: float, smoothed: float, narrower: float, faithful: bool = True, width: float = 1e-3,

@@ -92,7 +92,7 @@ def seeded_time_series(analysis: SensitivityAnalysis, slots: Sequence[str], thre
         if source == LINEARISED:
             if analysis.linearised is None:
                 raise ValueError("linearised curves need method = 'linearised'")
-            target, p = view(analysis.linearised, analysis.linearised.copies, analysis.reported_widths), exp.p
+            target, p = view(analysis.linearised, analysis.linearised.reported_copy, analysis.reported_widths), exp.p
         elif source == SMOOTHED:
             if analysis.surrogate is None:
                 raise ValueError("smoothed curves need method = 'smoothed'")

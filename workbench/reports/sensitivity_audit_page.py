@@ -128,13 +128,13 @@ def markdown(audit: CorpusAudit) -> str:
         lines.append(f"| {r['study']} | {r['why']} | {r['cost']:.4g} | {r['reported']}/{r['gains']} | {r['secants_agree']} | "
                      f"{_fmt(r['floor_share'])} | {_fmt(r['effect_share'])} ({r['effect_gains']}) | "
                      f"{percent(r['worst_error'])} | {', '.join(r['wrong']) or '-'} | "
-                     f"{_fmt(alone[names[0]])} | {_fmt(alone[names[-1]])} | {r['cost_gradient_forward_runs']:.1f} | "
+                     f"{_fmt(alone.get(EXACT))} | {_fmt(alone[names[-1]])} | {r['cost_gradient_forward_runs']:.1f} | "
                      f"{r['cost_gradient_forward_runs_cpu']:.1f} |")
     lines += ["", f"'of effect': the floor share among the gains whose secants agree and whose elasticity by the "
                   f"0.5 % secant is at least {EFFECT_ELASTICITY:g} (a 1 % change of the gain moves J by at least "
                   f"{EFFECT_ELASTICITY / 100:g} J; the verdict's size test, applied to the secant), and their number.  "
                   f"'exact alone', '{_method(audit)} alone': the floor share each estimate would have if reported "
-                  "everywhere.", ""]
+                  "everywhere (null: not computed; under flight conditions the linearised method has no exact copy).", ""]
     lines += scan_markdown(audit)
     for c in audit.cases:
         rows = c.rows()

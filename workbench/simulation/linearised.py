@@ -16,7 +16,8 @@ amplitude ``da``): on the sensitivity corpus this halves the error of the linear
 argument moves (the altitude gains m1 22 % -> 1 %, c1 12 % -> 0.4 % off the secants on the set-point study).
 
 One native loop carries ``1 + m`` copies of the state: copy 0 differentiated exactly, copies 1..m as
-the site-width loop at the width held in their block of ``P``.  The step computes the unmodified loop
+the site-width loop at the width held in their block of ``P`` (with ``exact_copy=False``: ``m`` copies, all
+of them smoothed, as under flight conditions, where the exact derivative is not used).  The step computes the unmodified loop
 once and writes it into every copy; its derivative blocks are evaluated at copy 0's state and gains
 (every copy holds the same numbers), so the common subexpressions of the exact and the smoothed
 derivatives are computed once.  ``P`` stacks one block ``[p; d_i]`` per copy (``p`` the unmodified
@@ -96,7 +97,8 @@ def _empty(n: int) -> ca.SX:
 @dataclass(frozen=True)
 class LinearisedStep:
     """The copied step and its derivatives: ``exact`` (x, t, p, w[, v]) the unmodified loop's step of ``dt``,
-    ``sites`` the same loop with site widths; ``copies`` smoothed copies besides the exact one.
+    ``sites`` the same loop with site widths; ``copies`` smoothed copies, after the exact one if ``exact_copy``.
+    The sites' arguments (for their widths, SITE_WIDTH_GAIN) are evaluated once, at the last copy's width.
 
     >>> # LinearisedStep(step_function(loop, dt), site_loop(loop), dt, 1).reverse.name()
     >>> # 'linearised_adj': (x, t, P, w, out_x_next, out_y, adj_x_next, adj_y) -> (adj_x, adj_t, adj_p, adj_w)
@@ -106,6 +108,7 @@ class LinearisedStep:
     sites: SiteLoop
     dt: float
     copies: int
+    exact_copy: bool = True
     step: ca.Function = field(init=False)
     forward: ca.Function = field(init=False)
     reverse: ca.Function = field(init=False)
@@ -117,7 +120,7 @@ class LinearisedStep:
         ns = n + 1  # a copy's block of P: p and its width
         if sm.size1_in(2) != n or sm.size1_in(3) != nw + sites.capacity or stepped(ex) != stepped(sm):
             raise ValueError("the site-width step must be the exact one with the site widths appended to w")
-        k, nx, ny = self.copies + 1, ex.size1_out(0), ex.size1_out(1)
+        k, nx, ny = self.copies + int(self.exact_copy), ex.size1_out(0), ex.size1_out(1)
         x, t, P, w = ca.SX.sym("x", k * nx), ca.SX.sym("t"), ca.SX.sym("p", k * ns), ca.SX.sym("w", ex.size1_in(3))
         extra = [ca.SX.sym("v", ex.size1_in(4))] if stepped(ex) else []
         names = ["x", "t", "p", "w"] + (["v"] if extra else [])
@@ -126,13 +129,19 @@ class LinearisedStep:
         step = ca.Function("linearised_step", [x, t, P, w, *extra], [ca.repmat(xn, k, 1), ca.repmat(y, k, 1)],
                            names, ["x_next", "y"])
 
+        exact_block = 0 if self.exact_copy else -1  # the block differentiated exactly, if any
+        # the nominal next state, as the driver passes it (native.py: the stored trajectory, at the last point the
+        # state itself): the sites' changes need no second evaluation of the exact step in the derivatives
+        out_x_next = ca.SX.sym("out_x_next", k * nx)
+        change = self._site_change(P[(k - 1) * ns + n], x1, out_x_next[:nx], t, gains, w, extra)  # at the last width
+
         def point(i: int) -> list[ca.SX]:  # where block i is differentiated: copy 0's state and gains, its width
-            if i == 0:
+            if i == exact_block:
                 return [x1, t, gains, w, *extra]
-            return [x1, t, gains, ca.vertcat(w, self._site_widths(P[i * ns + n], x1, xn, t, gains, w, extra)), *extra]
+            return [x1, t, gains, ca.vertcat(w, self._site_widths(P[i * ns + n], change)), *extra]
 
         def seed_w(v: ca.SX, i: int) -> ca.SX:  # the seed of w as block i's derivative takes it (no site widths)
-            return v if i == 0 else ca.vertcat(v, ca.SX(sites.capacity, 1))
+            return v if i == exact_block else ca.vertcat(v, ca.SX(sites.capacity, 1))
 
         def block(v: ca.SX, i: int, size: int) -> ca.SX:
             return v[i * size:(i + 1) * size]
@@ -141,12 +150,12 @@ class LinearisedStep:
         fwd_extra = [ca.SX.sym("fwd_v", extra[0].numel())] if extra else []
         dxn, dy = [], []
         for i in range(k):
-            f = (ex if i == 0 else sm).forward(1)
+            f = (ex if i == exact_block else sm).forward(1)
             out = f(*point(i), _empty(nx), _empty(ny), block(fwd_x, i, nx), fwd_t, block(fwd_P, i, ns)[:n],
                     seed_w(fwd_w, i), *fwd_extra)
             dxn.append(out[0])
             dy.append(out[1])
-        nominal = [ca.SX.sym("out_x_next", ca.Sparsity(k * nx, 1)), ca.SX.sym("out_y", ca.Sparsity(k * ny, 1))]
+        nominal = [out_x_next, ca.SX.sym("out_y", ca.Sparsity(k * ny, 1))]
         forward = ca.Function("linearised_fwd", [x, t, P, w, *extra, *nominal, fwd_x, fwd_t, fwd_P, fwd_w, *fwd_extra],
                               [ca.vertcat(*dxn), ca.vertcat(*dy)],
                               names + ["out_x_next", "out_y"] + [f"fwd_{s}" for s in names], ["fwd_x_next", "fwd_y"])
@@ -156,7 +165,7 @@ class LinearisedStep:
         ap: list[ca.SX] = []
         at, aw, av = ca.SX(1, 1), ca.SX(ex.size1_in(3), 1), ca.SX(extra[0].numel() if extra else 0, 1)
         for i in range(k):
-            r = (ex if i == 0 else sm).reverse(1)
+            r = (ex if i == exact_block else sm).reverse(1)
             out = r(*point(i), _empty(nx), _empty(ny), block(adj_xn, i, nx), block(adj_y, i, ny))
             ax.append(out[0])
             at, aw = at + out[1], aw + out[3][:nw]
@@ -173,31 +182,38 @@ class LinearisedStep:
         object.__setattr__(self, "forward", forward)
         object.__setattr__(self, "reverse", reverse)
 
-    def _site_widths(self, width: ca.SX, x: ca.SX, x_next: ca.SX, t: ca.SX, gains: ca.SX, w: ca.SX,
+    def _site_change(self, width: ca.SX, x: ca.SX, x_next: ca.SX, t: ca.SX, gains: ca.SX, w: ca.SX,
                      extra: list[ca.SX]) -> ca.SX:
-        """Every site's width over the step from ``x`` to ``x_next`` (SITE_WIDTH_GAIN), padded to the capacity
-        (under flight conditions the step's input ``v`` at both ends)."""
+        """Every site's argument change over the step from ``x`` to ``x_next``, the sites at ``width`` (under
+        flight conditions the step's input ``v`` at both ends)."""
         sites = self.sites
-        pad = ca.SX(sites.capacity - sites.sites, 1)
-        at_width = ca.vertcat(w, width * ca.DM.ones(sites.sites), pad)
-        change = (sites.arguments(t + self.dt, x_next, gains, at_width, *extra)
-                  - sites.arguments(t, x, gains, at_width, *extra))
-        return ca.vertcat(ca.sqrt(width * width + (SITE_WIDTH_GAIN * change) ** 2), pad)
+        at_width = ca.vertcat(w, width * ca.DM.ones(sites.sites), ca.SX(sites.capacity - sites.sites, 1))
+        return (sites.arguments(t + self.dt, x_next, gains, at_width, *extra)
+                - sites.arguments(t, x, gains, at_width, *extra))
+
+    def _site_widths(self, width: ca.SX, change: ca.SX) -> ca.SX:
+        """Every site's width at the copy's ``width`` and the argument ``change`` (SITE_WIDTH_GAIN), padded to the
+        capacity."""
+        return ca.vertcat(ca.sqrt(width * width + (SITE_WIDTH_GAIN * change) ** 2),
+                          ca.SX(self.sites.capacity - self.sites.sites, 1))
 
 
 @dataclass(frozen=True)
 class LinearisedSimulation:
-    """``exact``'s horizon as ``1 + copies`` copies in one native loop (module docstring)."""
+    """``exact``'s horizon as ``1 + copies`` copies in one native loop (module docstring); with
+    ``exact_copy=False`` as ``copies`` smoothed copies, without the exact one."""
 
     exact: Simulation
     copies: int = 2
+    exact_copy: bool = True
     kernel: ca.Function | None = field(init=False)
 
     def __post_init__(self) -> None:
         if self.copies < 1:
             raise ValueError("at least one smoothed copy")
         dt = self.exact.horizon.dt
-        lin = LinearisedStep(step_function(self.exact.model, dt), site_loop(self.exact.model), dt, self.copies)
+        lin = LinearisedStep(step_function(self.exact.model, dt), site_loop(self.exact.model), dt, self.copies,
+                             self.exact_copy)
         kernel = horizon_kernel(lin.step, self.exact.horizon.steps, JitConfig.from_env(), (lin.forward, lin.reverse))
         object.__setattr__(self, "kernel", kernel)
 
@@ -207,26 +223,37 @@ class LinearisedSimulation:
         return self.kernel is not None
 
     @property
+    def blocks(self) -> int:
+        """Copies in the loop (blocks of ``P``): the exact one, if any, then the smoothed ones."""
+        return self.copies + int(self.exact_copy)
+
+    @property
+    def reported_copy(self) -> int:
+        """The copy whose width is the reported one (the last)."""
+        return self.blocks - 1
+
+    @property
     def block(self) -> int:
         """Entries of one copy's block of ``P``: the unmodified ``p`` and a width."""
         return self.exact.model.layout.size + 1
 
     def stacked(self, p: ca.MX | np.ndarray, widths: Sequence[float]) -> ca.MX | np.ndarray:
-        """``P`` for the unmodified ``p`` and one width per smoothed copy (copy 0's entry is 0, unused).
+        """``P`` for the unmodified ``p`` and one width per smoothed copy (the exact copy's entry is 0, unused).
 
         >>> # lin.stacked(np.ones(3), (1e-3,))  ->  [1, 1, 1, 0, 1, 1, 1, 0.001]
         """
         if len(widths) != self.copies:
             raise ValueError(f"{self.copies} widths expected, got {len(widths)}")
+        entries = (0.0, *widths) if self.exact_copy else tuple(widths)
         if isinstance(p, ca.MX):
-            return ca.vertcat(*(ca.vertcat(p, d) for d in (0.0, *widths)))
-        return np.concatenate([np.append(np.asarray(p, dtype=float), d) for d in (0.0, *widths)])
+            return ca.vertcat(*(ca.vertcat(p, d) for d in entries))
+        return np.concatenate([np.append(np.asarray(p, dtype=float), d) for d in entries])
 
     def symbolic(self, x0: ca.MX, P: ca.MX, w: ca.MX, V: ca.MX | None = None) -> list[tuple[ca.MX, ca.MX]]:
         """``(X_i, Y_i)`` of every copy (the same numbers; copy ``i``'s derivatives are block ``i`` of ``P``'s)."""
         if self.kernel is None:
             raise RuntimeError("the linearised loop needs the native loop (a C compiler)")
-        sim, k = self.exact, self.copies + 1
+        sim, k = self.exact, self.blocks
         nx, ny = sim.model.nx, len(sim.model.signal_names)
         extra = []
         if sim.model.nv:
@@ -273,10 +300,11 @@ class CopyView:
 
 
 def view(linearised: LinearisedSimulation, copy: int, widths: Sequence[float]) -> CopyView:
-    """Copy ``copy`` (0: exact derivatives) of ``linearised`` at ``widths`` (one per smoothed copy).
+    """Copy ``copy`` (0: exact derivatives, if ``linearised`` has that copy) of ``linearised`` at ``widths`` (one per
+    smoothed copy).
 
     >>> # X, Y = view(lin, 1, (3e-4,)).symbolic(x0, p, w)  # its derivatives in p: the linearised ones
     """
-    if not 0 <= copy <= linearised.copies:
-        raise ValueError(f"copy must be 0 .. {linearised.copies}")
+    if not 0 <= copy < linearised.blocks:
+        raise ValueError(f"copy must be 0 .. {linearised.blocks - 1}")
     return CopyView(linearised, copy, tuple(widths))

@@ -39,7 +39,7 @@ from workbench.simulation.compile import EVENTS, CompileEvent, JitConfig, build_
 
 # Names of the generated step functions inside the library.
 STEP, STEP_FWD, STEP_ADJ = "wb_step", "wb_step_fwd", "wb_step_adj"
-DRIVER_VERSION = "6"  # part of every key: bump when the generated or driver code changes
+DRIVER_VERSION = "7"  # part of every key: bump when the generated or driver code changes
 
 _DRIVER = r"""
 /* ---- workbench horizon driver (version {version}) ----
@@ -121,7 +121,7 @@ CASADI_SYMBOL_EXPORT int fwd1_sim(const casadi_real** arg, casadi_real** res, ca
   wb_copy(arg[WB_NIN + 2], dX, WB_NX);
   for (k = 0; k <= WB_N; ++k) {{
     a[0] = X + k * WB_NX; a[1] = arg[1] ? arg[1] + k : 0; a[2] = arg[2]; a[3] = arg[3];
-    a[WB_NIN] = 0; a[WB_NIN + 1] = 0;
+    a[WB_NIN] = X + (k < WB_N ? k + 1 : k) * WB_NX; a[WB_NIN + 1] = 0;  /* the stored next state (the last: itself) */
     a[WB_NIN + 2] = dX + k * WB_NX; a[WB_NIN + 3] = arg[WB_NIN + 3] ? arg[WB_NIN + 3] + k : 0;
     a[WB_NIN + 4] = arg[WB_NIN + 4]; a[WB_NIN + 5] = arg[WB_NIN + 5];
 #if WB_NV
@@ -158,7 +158,7 @@ CASADI_SYMBOL_EXPORT int adj1_sim(const casadi_real** arg, casadi_real** res, ca
     /* lam: adjoint of X[:, k+1] from the later steps (0 past the last point) */
     for (i = 0; i < WB_NX; ++i) seed[i] = lam[i] + (adj_X && k < WB_N ? adj_X[(k + 1) * WB_NX + i] : 0);
     a[0] = X + k * WB_NX; a[1] = arg[1] ? arg[1] + k : 0; a[2] = arg[2]; a[3] = arg[3];
-    a[WB_NIN] = 0; a[WB_NIN + 1] = 0;
+    a[WB_NIN] = X + (k < WB_N ? k + 1 : k) * WB_NX; a[WB_NIN + 1] = 0;  /* the stored next state (the last: itself) */
     a[WB_NIN + 2] = seed; a[WB_NIN + 3] = arg[WB_NIN + 3] ? arg[WB_NIN + 3] + k * WB_NY : 0;
     r[0] = lam; r[1] = res[1] ? res[1] + k : 0; r[2] = gp; r[3] = gw;
 #if WB_NV
@@ -234,15 +234,17 @@ def _renamed(f: ca.Function, name: str, cse: bool = False) -> ca.Function:
 
 
 def _derivatives(step: ca.Function) -> tuple[ca.Function, ca.Function]:
-    """Forward and reverse derivative of ``step``, checked not to read the nominal outputs
-    (the driver passes NULL for them)."""
+    """Forward and reverse derivative of ``step``, checked not to read the nominal outputs (the driver passes
+    the stored next state as ``out_x_next`` and NULL as ``out_y``; exact AD reads neither)."""
     fwd, adj = (_renamed(d, name, cse=True) for d, name in ((step.forward(1), STEP_FWD), (step.reverse(1), STEP_ADJ)))
     return _reads_no_nominal(step, fwd), _reads_no_nominal(step, adj)
 
 
-def _reads_no_nominal(step: ca.Function, d: ca.Function) -> ca.Function:
-    """``d``, checked not to read ``step``'s nominal outputs (the driver passes NULL for them)."""
-    for i in range(step.n_in(), step.n_in() + step.n_out()):
+def _reads_no_nominal(step: ca.Function, d: ca.Function, next_state: bool = False) -> ca.Function:
+    """``d``, checked not to read ``step``'s nominal outputs (the driver passes NULL for ``out_y``); with
+    ``next_state`` it may read ``out_x_next``: the driver passes the stored next state, at the last point the
+    state itself."""
+    for i in range(step.n_in() + int(next_state), step.n_in() + step.n_out()):
         if d.nnz_in(i) != 0:
             raise RuntimeError(f"{d.name()} reads the nominal output {d.name_in(i)}")
     return d
@@ -273,7 +275,7 @@ def _checked(step: ca.Function, derivatives: Derivatives) -> tuple[ca.Function, 
         if d.n_in() != ref.n_in() or d.n_out() != ref.n_out() or any(
                 d.sparsity_in(i).shape != ref.sparsity_in(i).shape for i in range(d.n_in())):
             raise ValueError(f"{name}: the given derivative does not have the signature of the step's")
-        out.append(_reads_no_nominal(step, _renamed(d, name, cse=True)))
+        out.append(_reads_no_nominal(step, _renamed(d, name, cse=True), next_state=True))
     return out[0], out[1]
 
 
