@@ -70,7 +70,7 @@ FLIGHT_RULE = ("only an exact derivative confirmed by the surrogate and of non-n
 # cases (docs/sensitivity-measurements.md, session 7: studies/flight.toml at 30 s and 10 s, with one section each,
 # another noise seed at 30 s and 10 s, and the set-point study under the same conditions with two seeds), against
 # the secants: no number more than 25 % off (worst 16 %); 48-71 % of the gains whose secants agree reported, and
-# 145 of the 189 gains of effect (E confirmed by L, the rule before: 22-64 %, none off either).  Chosen on 2 of the
+# 145 of the 189 gains of effect (E confirmed by L, the rule before: 21-62 %, none off either).  Chosen on 2 of the
 # cases and checked on the 7 others, where a tolerance of 20 % with a size test of 2e-3 (none off on the 2) put 5
 # numbers 26-137 % off; at 10 % none off (worst 16 %), at 15 % three (only-sensors c1, n1: 0.62, 0.66 of the secants).
 FLIGHT_CHECK_FACTOR = 10.0
