@@ -83,7 +83,7 @@ FLIGHT_LINEARISED_RULE = ("only a linearised number confirmed by the same estima
 OK, UNRELIABLE = "ok", "unreliable"
 # Why a number is null, in one word (the verdict's ``kind``): its effect is below the size test; the estimates
 # do not confirm each other (or one is not finite, or no model of the gain's channel); under flight conditions
-# only confirmed exact derivatives are reported; method exact: the exact derivative overflowed.
+# only numbers confirmed by a second estimate are reported; method exact: the exact derivative overflowed.
 NEGLIGIBLE, UNCONFIRMED, FLIGHT, OVERFLOW = "negligible", "unconfirmed", "flight", "overflow"
 NULL_KINDS: tuple[str, ...] = (NEGLIGIBLE, UNCONFIRMED, FLIGHT, OVERFLOW)
 ALL_CHANNELS: tuple[str, ...] = TRACKED
