@@ -54,10 +54,12 @@ def gradient_model(cost: CostModel) -> GradientModel:
     """The model of ``cost.spec.refine_gradient`` for ``cost`` (same spec, draws and draw columns)."""
     exp = cost.experiment
     if cost.spec.refine_gradient == LINEARISED:
-        lin = LinearisedSimulation(exp.simulation, copies=1)
+        # the smoothed copy alone (no exact copy: the refinement reads only the linearised gradient, and the
+        # exact block's adjoint would be computed at every step for nothing)
+        lin = LinearisedSimulation(exp.simulation, copies=1, exact_copy=False)
         if lin.available:
             # a copy of the linearised loop stands in for the simulation: the graphs use only its interface
-            sim = cast(Simulation, view(lin, 1, LINEARISED_WIDTHS))
+            sim = cast(Simulation, view(lin, lin.reported_copy, LINEARISED_WIDTHS))
             model = CostModel(dataclasses.replace(exp, simulation=sim), cost.spec, cost.draws, cost.columns)
             return GradientModel(model, LINEARISED, LINEARISED_WIDTHS[-1:])
         warn("the linearised refinement gradient needs the native loop; using the smoothed surrogate")
