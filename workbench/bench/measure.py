@@ -81,15 +81,25 @@ def simulation(study: Study, repeats: int, jit_enabled: bool) -> tuple[dict, Exp
 FLIGHT_STUDY = Path(__file__).resolve().parents[2] / "studies" / "flight.toml"
 
 
+def with_flight(study: Study) -> Study:
+    """``study`` under its own flight conditions, else those of ``studies/flight.toml`` (rotor limits and lag,
+    500 Hz control with a delay, filtered noise, plant draws).
+
+    >>> # with_flight(load_study("studies/paper.toml")).conditions.sampling.rate  ->  500.0
+    """
+    return dataclasses.replace(study, conditions=study.conditions or load_study(FLIGHT_STUDY).conditions)
+
+
 def flight_conditions(study: Study, repeats: int) -> dict:
-    """The study's simulation with every flight condition on against the idealised loop, timed alternately
-    in this run (same horizon, same machine state); the conditions are the study's own, else those of
-    ``studies/flight.toml`` (rotor limits and lag, 500 Hz control with a delay, filtered noise, plant draws)."""
-    conditions = study.conditions or load_study(FLIGHT_STUDY).conditions
+    """The study's simulation with every flight condition on (:func:`with_flight`) against the idealised loop,
+    timed alternately in this run (same horizon, same machine state)."""
+    flown = with_flight(study)
+    conditions = flown.conditions
+    assert conditions is not None
     ideal = build_experiment(dataclasses.replace(study, conditions=None))
     first = len(jit.EVENTS)
     t0 = time.perf_counter()
-    flight = build_experiment(dataclasses.replace(study, conditions=conditions))
+    flight = build_experiment(flown)
     build_s = time.perf_counter() - t0
     events = jit.EVENTS[first:]
     v = cost_weights(study.tuning)  # the tuning cost over METRIC_KEYS

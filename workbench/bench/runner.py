@@ -9,6 +9,7 @@ from pathlib import Path
 
 from workbench.bench import measure as m
 from workbench.provenance import versions
+from workbench.study.build import build_experiment
 from workbench.study.schema import load_study
 
 # Horizons of the numpy and scipy baselines (s): fixed-step RK4 cost is exactly linear
@@ -60,6 +61,9 @@ def run_bench(study_path: Path, repeats: int | None = None, quick: bool = False,
         res["gradient_vm"] = m.gradient(exp_vm, repeats)
         say("reported gradient of the cost (workbench sensitivity's default method)")
         res["reported_gradient"] = m.reported_gradient(exp, repeats)
+        if want("flight"):
+            say("reported gradient of the cost under flight conditions")
+            res["reported_gradient_flight"] = m.reported_gradient(build_experiment(m.with_flight(study)), repeats)
     if want("montecarlo"):
         say("Monte Carlo, 50 runs")
         res["montecarlo"] = m.montecarlo(study, 50, repeats)
@@ -140,9 +144,12 @@ def format_table(res: dict) -> str:
                          f"{_s(g['fd_forward_s'])} / {_s(g['fd_central_s'])}",
                          f"n+1 / 2n forward runs: x{g['fd_forward_s'] / g['gradient_s']:.0f} / "
                          f"x{g['fd_central_s'] / g['gradient_s']:.0f} the gradient"))
-    if "reported_gradient" in res:
-        r = res["reported_gradient"]
-        rows.append((f"reported gradient of the cost ({r['method']}, width {r['widths'][-1]:g})", _s(r["reported_s"]),
+    for key, label in (("reported_gradient", ""), ("reported_gradient_flight", ", flight conditions")):
+        if key not in res:
+            continue
+        r = res[key]
+        widths = "/".join(f"{w:g}" for w in r["widths"])
+        rows.append((f"reported gradient of the cost{label} ({r['method']}, width {widths})", _s(r["reported_s"]),
                      f"= {r['forward_runs']:.1f} forward runs ({r['forward_runs_cpu']:.1f} of CPU); {r['share_reported']:.0%}"
                      f" of {r['n_gains']} gains reported; central secants of every gain: {2 * r['n_gains']} runs,"
                      f" x{2 * r['n_gains'] / r['forward_runs']:.0f}"))
