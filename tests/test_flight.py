@@ -275,6 +275,26 @@ def test_bad_flight_sections_name_the_field(extra, field):
     assert err.value.field == field and "\n" not in str(err.value) and str(err.value).startswith("s.toml: ")
 
 
+def test_bench_row_of_the_reported_gradient_under_flight_conditions():
+    """The bench's reported gradient under flight conditions: the linearised method there (two smoothed copies),
+    its ratio to a forward run as the row prints it, and a share reported within [0, 1]."""
+    from workbench.bench import measure
+    from workbench.bench.runner import format_table
+    from workbench.study.build import build_experiment
+
+    study = measure.with_flight(shortened(load_study(PAPER_STUDY), 0.05))
+    assert study.conditions is not None and study.conditions.sampling is not None
+    row = measure.reported_gradient(build_experiment(study), repeats=1)
+    assert row["method"] == "linearised" and row["widths"] == [3e-3, 3e-4] and 0.0 <= row["share_reported"] <= 1.0
+    assert row["forward_runs"] > 0 and np.isfinite(row["forward_runs"])
+    res = {"simulation": {"warm_s": 1.0, "build_s": 0.0}, "simulation_vm": {"warm_s": 1.0, "build_s": 0.0},
+           "reported_gradient_flight": row, "duration_s": 0.05, "dt_s": 0.001, "repeats": 1, "study": "s",
+           "machine": {"platform": "p", "cpu_count": 2}, "versions": {},
+           "jit": {"compiler_version": None, "flags": [], "vm_block_steps": 20, "cache_dir": "c"}}
+    line = next(x for x in format_table(res).splitlines() if "flight conditions (linearised" in x)
+    assert "width 0.003/0.0003" in line and f"= {row['forward_runs']:.1f} forward runs" in line
+
+
 def test_bench_row_times_flight_conditions_against_the_idealised_loop():
     from workbench.bench import measure
     from workbench.bench.runner import format_table

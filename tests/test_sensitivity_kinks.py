@@ -405,7 +405,8 @@ def test_under_flight_conditions_only_width_confirmed_linearised_numbers_are_rep
     assert exp.model.conditions is not None
     analysis = SensitivityAnalysis(exp, method=LINEARISED)
     assert analysis.linearised is not None and not analysis.linearised.exact_copy
-    assert analysis.reported_widths == (FLIGHT_CHECK_FACTOR * analysis.width, analysis.width)
+    assert analysis.reported_widths == (3e-3, 3e-4)
+    assert analysis.reported_widths[0] == pytest.approx(FLIGHT_CHECK_FACTOR * analysis.width, rel=1e-14)
     slots = reported_slots(exp)
     ms = analysis.metric_sensitivities(slots, cost_only=True)
     secants = central_secants(analysis, slots)

@@ -101,7 +101,6 @@ from workbench.analysis.sensitivity_verdict import CONTINUATION_AGREEMENT as CON
 from workbench.analysis.sensitivity_verdict import (
     EXACT_AGREEMENT,
     FIDELITY,
-    FLIGHT_CHECK_FACTOR,
     FLIGHT_LINEARISED_RULE,
     FLIGHT_NEGLIGIBLE,
     FLIGHT_RULE,
@@ -114,6 +113,7 @@ from workbench.analysis.sensitivity_verdict import (
     channels_of,
     exact_verdict,
     faithful_channels,
+    flight_check_width,
     judge,
     judge_flight_linearised,
     judge_linearised,
@@ -204,7 +204,7 @@ class SensitivityAnalysis:
         linearised under flight conditions always with a check width (FLIGHT_CHECK_FACTOR times the width)."""
         widths = DEFAULT_WIDTHS[method] if self.widths is None else tuple(self.widths)
         if method == LINEARISED and self.flight and len(widths) == 1:
-            widths = (FLIGHT_CHECK_FACTOR * widths[0], widths[0])
+            widths = (flight_check_width(widths[0]), widths[0])
         ordered = len(widths) == 1 or (widths[0] != widths[1] if method == LINEARISED else widths[0] > widths[1])
         if len(widths) not in (1, 2) or not ordered or min(widths) <= 0:
             raise ValueError(f"widths must be (width,) or (check, width) with "

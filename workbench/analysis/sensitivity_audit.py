@@ -38,7 +38,7 @@ from workbench.analysis.sensitivity import (
     judge_linearised,
     reported_slots,
 )
-from workbench.analysis.sensitivity_verdict import FLIGHT_CHECK_FACTOR, LINEARISED_NEGLIGIBLE, judge_flight_linearised
+from workbench.analysis.sensitivity_verdict import LINEARISED_NEGLIGIBLE, flight_check_width, judge_flight_linearised
 from workbench.resources import studies_dir
 from workbench.study.build import build_experiment
 from workbench.study.schema import SimulationSpec, load_study
@@ -148,7 +148,7 @@ class CaseAudit:
             if ms.method["method"] == LINEARISED and flight:
                 check = self.scan_check[w]
                 judged = np.array([judge_flight_linearised(float(g[j]), float(check[j]), float(ms.values[j]), self.cost,
-                                                           w, FLIGHT_CHECK_FACTOR * w)[0] for j in range(len(ms.slots))])
+                                                           w, flight_check_width(w))[0] for j in range(len(ms.slots))])
             elif ms.method["method"] == LINEARISED:
                 judged = np.array([judge_linearised(float(exact[j]), float(g[j]), float(ms.values[j]), self.cost, w)[0]
                                    for j in range(len(ms.slots))])
@@ -292,7 +292,7 @@ def audit_case(case: AuditCase, threads: int = 1, root: Path | None = None, meth
     if analysis.linearised is not None and analysis.linearised_sweeps is not None:
         lin = analysis.linearised
         for w in SCAN_WIDTHS:  # every smoothed copy at w (under flight conditions the check copy at its factor)
-            widths = (FLIGHT_CHECK_FACTOR * w, w) if analysis.flight else (w,) * lin.copies
+            widths = (flight_check_width(w), w) if analysis.flight else (w,) * lin.copies
             G, rmse, _ = (np.asarray(a) for a in analysis.linearised_sweeps[0](exp.x0, lin.stacked(exp.p, widths), exp.w))
             scan[w] = (G[idx, -1], rmse.ravel())
             if analysis.flight:

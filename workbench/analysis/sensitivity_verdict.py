@@ -74,6 +74,17 @@ FLIGHT_RULE = ("only an exact derivative confirmed by the surrogate and of non-n
 # cases and checked on the 7 others, where a tolerance of 20 % with a size test of 2e-3 (none off on the 2) put 5
 # numbers 26-137 % off; at 10 % none off (worst 16 %), at 15 % three (only-sensors c1, n1: 0.62, 0.66 of the secants).
 FLIGHT_CHECK_FACTOR = 10.0
+
+
+def flight_check_width(width: float) -> float:
+    """The check width under flight conditions: FLIGHT_CHECK_FACTOR times ``width``, to 15 digits.
+
+    >>> flight_check_width(3e-4)
+    0.003
+    """
+    return float(f"{FLIGHT_CHECK_FACTOR * width:.15g}")
+
+
 FLIGHT_WIDTHS_AGREEMENT = 0.05
 FLIGHT_NEGLIGIBLE = 3e-3
 FLIGHT_LINEARISED_RULE = ("only a linearised number confirmed by the same estimate at ten times the width within 5 % "
