@@ -48,10 +48,10 @@ SECANTS_AGREE = 0.10  # the floor counts the gains whose two secants agree withi
 FLOOR_TOLERANCE = 0.25  # a reported gradient within this of the secant (issue 11)
 FLOOR_SHARE = 0.90  # the issue's floor for that share
 FLOOR_FORWARD_RUNS = 6.0  # the issue's floor for the cost of the cost gradient, in forward runs
-# A gain is "of effect" where its secant elasticity |p/J secant(0.5 %)| is at least this: the verdict's size
-# test (LINEARISED_NEGLIGIBLE), applied to the secant, which the verdict does not see.  A 1 % change of a gain
-# below it moves J by less than 1e-5 J.  The floor share among the gains of effect says whether the gains the
-# verdict leaves null are the ones that matter for a design.
+# A gain is "of effect" where its secant elasticity |p/J secant(0.5 %)| is at least this: the idealised verdict's
+# size test (LINEARISED_NEGLIGIBLE; under flight conditions it is 3e-3), applied to the secant, which the verdict
+# does not see.  A 1 % change of a gain below it moves J by less than 1e-5 J.  The floor share among the gains of
+# effect says whether the gains the verdict leaves null are the ones that matter for a design.
 EFFECT_ELASTICITY = LINEARISED_NEGLIGIBLE
 # rounds of (one forward run, the cost gradient's sweeps) timed back to back per case; the cost is the
 # median of the rounds' ratios.  One forward run is 0.05-0.13 s and varies by 2x on a loaded host: timed

@@ -132,7 +132,7 @@ def markdown(audit: CorpusAudit) -> str:
                      f"{r['cost_gradient_forward_runs_cpu']:.1f} |")
     lines += ["", f"'of effect': the floor share among the gains whose secants agree and whose elasticity by the "
                   f"0.5 % secant is at least {EFFECT_ELASTICITY:g} (a 1 % change of the gain moves J by at least "
-                  f"{EFFECT_ELASTICITY / 100:g} J; the verdict's size test, applied to the secant), and their number.  "
+                  f"{EFFECT_ELASTICITY / 100:g} J; the idealised verdict's size test, applied to the secant), and their number.  "
                   f"'exact alone', '{_method(audit)} alone': the floor share each estimate would have if reported "
                   "everywhere (null: not computed; under flight conditions the linearised method has no exact copy).", ""]
     lines += scan_markdown(audit)
