@@ -87,8 +87,9 @@ def flight_check_width(width: float) -> float:
 
 FLIGHT_WIDTHS_AGREEMENT = 0.05
 FLIGHT_NEGLIGIBLE = 3e-3
-FLIGHT_LINEARISED_RULE = ("only a linearised number confirmed by the same estimate at ten times the width within 5 % "
-                          "and of non-negligible effect (|elasticity| >= 3e-3) is reported, and no exact derivative: "
+FLIGHT_LINEARISED_RULE = ("only a linearised number confirmed by the same estimate at the check width (ten times the "
+                          "width unless [sensitivity] widths gives one) within 5 % and of non-negligible effect "
+                          "(|elasticity| >= 3e-3) is reported, and no exact derivative: "
                           "with sampling, sensor noise or rotor limits the cost is rough at the gain's resolution "
                           "(docs/sensitivity-measurements.md)")
 OK, UNRELIABLE = "ok", "unreliable"
