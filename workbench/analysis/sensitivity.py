@@ -128,6 +128,7 @@ from workbench.analysis.smoothed import smoothed_model as smoothed_model
 from workbench.analysis.trajectory_sensitivity import TrajectorySensitivities as TrajectorySensitivities
 from workbench.analysis.trajectory_sensitivity import seeded_time_series
 from workbench.analysis.trajectory_sensitivity import trajectory_sensitivity_function as trajectory_sensitivity_function
+from workbench.simulation.buffered import Buffered
 from workbench.simulation.compile import warn
 from workbench.simulation.linearised import SITE_WIDTH_GAIN, LinearisedSimulation
 from workbench.study.build import Experiment
@@ -159,10 +160,15 @@ class SensitivityAnalysis:
     surrogate: Experiment | None = field(init=False)
     surrogate_gradients: MetricGradients | None = field(init=False)
     cost_sweeps: tuple[ca.Function, ...] = field(init=False)  # (x0, p, w) -> (dJ/dp, rmse, J): unmodified, surrogate
+    # methods exact and smoothed: each sweep's own kept buffer (they run side by side in threads), by estimate name
+    sweep_buffers: dict[str, Buffered] = field(init=False)
     # method "linearised": the unmodified loop with one smoothed copy per width, and its sweeps
     linearised: LinearisedSimulation | None = field(init=False)
-    linearised_sweeps: tuple[ca.Function, ca.Function] | None = field(init=False)  # cost, metric weights
+    # cost (in a kept buffer: its work vector holds whole trajectories, simulation/buffered.py), metric weights
+    linearised_sweeps: tuple[Buffered, ca.Function] | None = field(init=False)
     build_s: float = field(init=False)
+    # the metrics of one forward run in a kept buffer, as the sweeps: the unit of the cost gradient's timings
+    forward: Buffered = field(init=False)
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -170,6 +176,7 @@ class SensitivityAnalysis:
         t0 = time.perf_counter()
         metrics = TrackingMetrics(self.experiment.simulation)
         object.__setattr__(self, "metrics", metrics)
+        object.__setattr__(self, "forward", Buffered(metrics.function))
         object.__setattr__(self, "gradients", MetricGradients(metrics))
         linearised = None
         if self.method == LINEARISED:
@@ -183,7 +190,7 @@ class SensitivityAnalysis:
         object.__setattr__(self, "widths", self._widths(self.method))
         object.__setattr__(self, "linearised", linearised)
         object.__setattr__(self, "linearised_sweeps", None if linearised is None else (
-            linearised_cost_function(linearised, self.cost_vector), linearised_metric_function(linearised)))
+            Buffered(linearised_cost_function(linearised, self.cost_vector)), linearised_metric_function(linearised)))
         surrogate = smoothed_experiment(self.experiment, self.width) if self.method == SMOOTHED else None
         object.__setattr__(self, "surrogate", surrogate)
         surrogate_metrics = None if surrogate is None else TrackingMetrics(surrogate.simulation)
@@ -191,6 +198,8 @@ class SensitivityAnalysis:
                            None if surrogate_metrics is None else MetricGradients(surrogate_metrics))
         sweeps = (metrics,) + (() if surrogate_metrics is None else (surrogate_metrics,))
         object.__setattr__(self, "cost_sweeps", tuple(cost_sweep_function(m, self.cost_vector) for m in sweeps))
+        object.__setattr__(self, "sweep_buffers", {EXACT: Buffered(self.cost_sweeps[0]), **(
+            {} if surrogate is None else {f"{SMOOTHED}@{w:g}": Buffered(self.cost_sweeps[1]) for w in self.reported_widths})})
         object.__setattr__(self, "build_s", time.perf_counter() - t0)
 
     @property
@@ -229,6 +238,15 @@ class SensitivityAnalysis:
         default cost (the RMSE summed over the channels), :func:`workbench.analysis.gradients.cost_weights`."""
         return cost_weights(self.experiment.study.tuning)
 
+    def forward_run(self) -> list[np.ndarray]:
+        """One forward run of the unmodified loop: its metrics (the outputs of ``metrics.function``).  The unit
+        of "forward runs", evaluated as the cost gradient's sweep is: in a kept buffer.
+
+        >>> # median_time(analysis.forward_run, 3)  # seconds of one forward run
+        """
+        exp = self.experiment
+        return self.forward(exp.x0, exp.p, exp.w)
+
     def slot_indices(self, slots: Sequence[str]) -> list[int]:
         names = self.experiment.model.layout.slot_names()
         return [names.index(s) for s in slots]
@@ -252,6 +270,12 @@ class SensitivityAnalysis:
         exp = self.experiment
         g, rmse, J = function(exp.x0, p, exp.w)
         return np.asarray(g).ravel(), np.asarray(rmse).ravel(), float(J)
+
+    def _buffered_sweep(self, name: str, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """:meth:`cost_sweep` of estimate ``name`` in its kept buffer."""
+        exp = self.experiment
+        g, rmse, J = self.sweep_buffers[name](exp.x0, p, exp.w)
+        return g.ravel(), rmse.ravel(), float(J.item())
 
     def _metric_rows(self, gradients: MetricGradients, p: np.ndarray, idx: list[int],
                      threads: int) -> dict[str, np.ndarray]:
@@ -300,7 +324,7 @@ class SensitivityAnalysis:
                      for w in self.reported_widths]
         t0, c0 = time.perf_counter(), time.process_time()
         with ThreadPoolExecutor(max_workers=max(1, min(threads, len(runs))), thread_name_prefix="workbench-sweep") as pool:
-            costs = list(pool.map(lambda run: self.cost_sweep(run[1], run[3]), runs))
+            costs = list(pool.map(lambda run: self._buffered_sweep(run[0], run[3]), runs))
         cost_s, cost_cpu_s = time.perf_counter() - t0, time.process_time() - c0
         estimates: dict[str, dict[str, np.ndarray]] = {k: {} for k in keys}
         for (name, _, gradients, p), (cost, _, _) in zip(runs, costs):

@@ -282,7 +282,7 @@ def audit_case(case: AuditCase, threads: int = 1, root: Path | None = None, meth
     wall, cpu, ratios = [], [], []
     for _ in range(FORWARD_TIMINGS):
         t0, c0 = time.perf_counter(), time.process_time()
-        out = analysis.metrics.function(exp.x0, exp.p, exp.w)
+        out = analysis.forward_run()
         wall.append(time.perf_counter() - t0)
         cpu.append(time.process_time() - c0)
         ms = analysis.metric_sensitivities(slots, threads=threads, cost_only=True)

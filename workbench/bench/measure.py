@@ -259,7 +259,7 @@ def reported_gradient(exp: Experiment, repeats: int) -> dict:
     wall, cpu, fwd, fwd_cpu = [], [], [], []
     for _ in range(max(repeats, 3)):
         t0, c0 = time.perf_counter(), time.process_time()
-        analysis.metrics.function(exp.x0, exp.p, exp.w)
+        analysis.forward_run()
         fwd.append(time.perf_counter() - t0)
         fwd_cpu.append(time.process_time() - c0)
         ms = analysis.metric_sensitivities(slots, cost_only=True)

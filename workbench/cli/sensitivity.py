@@ -187,7 +187,7 @@ class Sensitivity:
         ms = analysis.metric_sensitivities(slots, threads=threads)
         seeds = time_series_slots(ms, min(args.top, TIME_SERIES_COST_GAINS))
         ts = analysis.trajectory_sensitivities(seeds, threads=threads, sources=seed_sources(ms, seeds)) if seeds else None
-        forward_s = median_time(lambda: analysis.metrics.function(exp.x0, exp.p, exp.w), FORWARD_TIMINGS)
+        forward_s = median_time(analysis.forward_run, FORWARD_TIMINGS)
         timing = {"build_s": build_s, "simulate_s": simulate_s, "gradient_s": ms.gradient_s,
                   "cost_gradient_s": ms.cost_gradient_s, "metrics_forward_s": forward_s,
                   "cost_gradient_forward_runs": ms.cost_gradient_s / forward_s,

@@ -57,6 +57,9 @@ class FlightModel:
     ode: ca.Function = field(init=False)
     reset: ca.Function | None = field(init=False)
     outputs: ca.Function = field(init=False)
+    # rows of the signals computed by the control law (its signals and the observer errors): on a hold step
+    # (clock 0) every other row, and the next state, is computed without the law (workbench/simulation/hold.py)
+    law_rows: tuple[int, ...] = field(init=False)
     _sym: Mapping[str, ca.SX] = field(init=False, repr=False, compare=False)  # named entries of the symbolic p
 
     def __post_init__(self) -> None:
@@ -104,15 +107,18 @@ class FlightModel:
             rows.update(zip(channel_names(prefix), ca.vertsplit(vec)))
         rows.update(zip(DISTURBANCE_NAMES, ca.vertsplit(self.disturbance)))
         rows.update(zip(channel_names("dist"), ca.vertsplit(truth)))
+        first_law_row = len(rows)
         rows.update(zip(channel_names("obs_err"), ca.vertsplit(law.signals[ESTIMATE] - truth)))
         for name, vec in law.signals.items():
             rows.update(zip(channel_names(name), ca.vertsplit(vec)))
+        law_rows = tuple(range(first_law_row, len(rows)))
         rows.update(zip(COMMAND_NAMES, ca.vertsplit(u_cmd)))
         rows.update(rotors)
         outputs = ca.Function("outputs", ins, [ca.vertcat(*rows.values())], in_names, ["y"])
         for f in (ode, outputs, *([reset] if reset is not None else [])):
             assert not f.has_free(), f"{f.name()} has free symbols: {f.free_sx()}"
         object.__setattr__(self, "signal_names", tuple(rows))
+        object.__setattr__(self, "law_rows", law_rows)
         object.__setattr__(self, "ode", ode)
         object.__setattr__(self, "reset", reset)
         object.__setattr__(self, "outputs", outputs)

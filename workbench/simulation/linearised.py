@@ -42,6 +42,7 @@ import numpy as np
 from workbench.control.primitives import SiteWidths
 from workbench.loop.closed_loop import ClosedLoop, Scenario
 from workbench.simulation.compile import JitConfig
+from workbench.simulation.hold import HoldAdjoint, dropped, held_input, law_rows
 from workbench.simulation.native import horizon_kernel
 from workbench.simulation.rk4 import Horizon, Simulation, step_function, stepped
 
@@ -109,9 +110,12 @@ class LinearisedStep:
     dt: float
     copies: int
     exact_copy: bool = True
+    # the rows of y computed by the control law of a sampled loop (hold.py: law_rows); None: no hold steps
+    hold_rows: tuple[int, ...] | None = None
     step: ca.Function = field(init=False)
     forward: ca.Function = field(init=False)
     reverse: ca.Function = field(init=False)
+    hold: HoldAdjoint | None = field(init=False)  # the reverse step on hold steps (with hold_rows)
 
     def __post_init__(self) -> None:
         ex, sites = self.exact, self.sites
@@ -161,26 +165,45 @@ class LinearisedStep:
                               names + ["out_x_next", "out_y"] + [f"fwd_{s}" for s in names], ["fwd_x_next", "fwd_y"])
 
         adj_xn, adj_y = ca.SX.sym("adj_x_next", k * nx), ca.SX.sym("adj_y", k * ny)
-        ax: list[ca.SX] = []
-        ap: list[ca.SX] = []
-        at, aw, av = ca.SX(1, 1), ca.SX(ex.size1_in(3), 1), ca.SX(extra[0].numel() if extra else 0, 1)
-        for i in range(k):
-            r = (ex if i == exact_block else sm).reverse(1)
-            out = r(*point(i), _empty(nx), _empty(ny), block(adj_xn, i, nx), block(adj_y, i, ny))
-            ax.append(out[0])
-            at, aw = at + out[1], aw + out[3][:nw]
-            ap.append(ca.vertcat(out[2], 0))  # no derivative in the width
-            if extra:
-                av = av + out[4]
         adj_in = [x, t, P, w, *extra, *nominal, adj_xn, adj_y]
-        adj_out: list[ca.SX] = [ca.vertcat(*ax), at, ca.vertcat(*ap), aw] + ([av] if extra else [])
-        reverse = ca.Function("linearised_adj", adj_in, adj_out, names + ["out_x_next", "out_y", "adj_x_next", "adj_y"],
-                              [f"adj_{s}" for s in names])
-        for f in (step, forward, reverse):
+
+        def adjoint(name: str, held: tuple[int, ...] | None) -> ca.Function:
+            """Every copy's reverse step; with ``held`` (rows of y) on a hold step: the clock at 0 and the seeds of
+            those rows dropped, so that no copy reads the law (workbench/simulation/hold.py)."""
+            ax: list[ca.SX] = []
+            ap: list[ca.SX] = []
+            at, aw, av = ca.SX(1, 1), ca.SX(ex.size1_in(3), 1), ca.SX(extra[0].numel() if extra else 0, 1)
+            for i in range(k):
+                r = (ex if i == exact_block else sm).reverse(1)
+                at_point = point(i)
+                seed_y = block(adj_y, i, ny)
+                if held is not None:
+                    at_point[4] = held_input(at_point[4])
+                    seed_y = dropped(seed_y, held)
+                out = r(*at_point, _empty(nx), _empty(ny), block(adj_xn, i, nx), seed_y)
+                ax.append(out[0])
+                at, aw = at + out[1], aw + out[3][:nw]
+                ap.append(ca.vertcat(out[2], 0))  # no derivative in the width
+                if extra:
+                    av = av + out[4]
+            adj_out: list[ca.SX] = [ca.vertcat(*ax), at, ca.vertcat(*ap), aw] + ([av] if extra else [])
+            return ca.Function(name, adj_in, adj_out, names + ["out_x_next", "out_y", "adj_x_next", "adj_y"],
+                               [f"adj_{s}" for s in names])
+
+        reverse = adjoint("linearised_adj", None)
+        hold = None
+        if self.hold_rows is not None:
+            if not extra:
+                raise ValueError("a hold-step adjoint needs the per-step input v (its clock)")
+            # the rows of every copy's y: the copies' signals are stacked
+            hold = HoldAdjoint(adjoint("linearised_adj_hold", self.hold_rows),
+                               tuple(i * ny + j for i in range(k) for j in self.hold_rows))
+        for f in (step, forward, reverse, *(() if hold is None else (hold.reverse,))):
             assert not f.has_free(), f.name()
         object.__setattr__(self, "step", step)
         object.__setattr__(self, "forward", forward)
         object.__setattr__(self, "reverse", reverse)
+        object.__setattr__(self, "hold", hold)
 
     def _site_change(self, width: ca.SX, x: ca.SX, x_next: ca.SX, t: ca.SX, gains: ca.SX, w: ca.SX,
                      extra: list[ca.SX]) -> ca.SX:
@@ -206,6 +229,9 @@ class LinearisedSimulation:
     exact: Simulation
     copies: int = 2
     exact_copy: bool = True
+    # a sampled loop's hold steps take the adjoint without the control law (simulation/hold.py; False: the full
+    # adjoint at every step, the same numbers, for measurements)
+    hold_steps: bool = True
     kernel: ca.Function | None = field(init=False)
 
     def __post_init__(self) -> None:
@@ -213,8 +239,9 @@ class LinearisedSimulation:
             raise ValueError("at least one smoothed copy")
         dt = self.exact.horizon.dt
         lin = LinearisedStep(step_function(self.exact.model, dt), site_loop(self.exact.model), dt, self.copies,
-                             self.exact_copy)
-        kernel = horizon_kernel(lin.step, self.exact.horizon.steps, JitConfig.from_env(), (lin.forward, lin.reverse))
+                             self.exact_copy, law_rows(self.exact.model) if self.hold_steps else None)
+        kernel = horizon_kernel(lin.step, self.exact.horizon.steps, JitConfig.from_env(), (lin.forward, lin.reverse),
+                                lin.hold)
         object.__setattr__(self, "kernel", kernel)
 
     @property

@@ -13,6 +13,8 @@ of the SX function).  A small C driver (below) loops them over the grid:
 * ``fwd1_sim``: the tangent recursion (forward mode), step by step;
 * ``adj1_sim``: the discrete adjoint, backwards over the stored trajectory (the
   nominal output ``X`` CasADi passes to every reverse call), accumulating ``p`` and ``w``.
+  With a hold-step adjoint (a sampled loop, workbench/simulation/hold.py) it calls that one on the
+  steps where the clock ``V[0, k]`` is 0 and the seeds of the control law's rows of ``Y`` are zero.
 
 The library is loaded with ``casadi.external``: it is a ``casadi.Function`` like any
 other, so Monte Carlo ``map``s, metric graphs and reverse-mode gradients use it
@@ -31,15 +33,17 @@ new horizon costs a fraction of a second of gcc, not seconds.
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import casadi as ca
 
 from workbench.simulation.compile import EVENTS, CompileEvent, JitConfig, build_library, cache_key, warn
+from workbench.simulation.hold import HoldAdjoint
 
 # Names of the generated step functions inside the library.
-STEP, STEP_FWD, STEP_ADJ = "wb_step", "wb_step_fwd", "wb_step_adj"
-DRIVER_VERSION = "7"  # part of every key: bump when the generated or driver code changes
+STEP, STEP_FWD, STEP_ADJ, STEP_ADJ_HOLD = "wb_step", "wb_step_fwd", "wb_step_adj", "wb_step_adj_hold"
+DRIVER_VERSION = "10"  # part of every key: bump when the generated or driver code changes
 
 _DRIVER = r"""
 /* ---- workbench horizon driver (version {version}) ----
@@ -57,6 +61,8 @@ _DRIVER = r"""
 #define WB_SZ_RES {sz_res}
 #define WB_SZ_IW {sz_iw}
 #define WB_SZ_W {sz_w}
+#define WB_HOLD {hold}  /* 1: the step library has a hold-step adjoint */
+#define WB_NHOLD {nhold}  /* the rows of Y it ignores */
 
 /* The step functions' argument and result pointers live on this thread's stack, not in the
    caller's pointer workspace: in a threaded map the workspaces of neighbouring threads can
@@ -71,6 +77,21 @@ static const casadi_int wb_sp_X[3] = {{WB_NX, WB_N + 1, 1}};
 static const casadi_int wb_sp_Y[3] = {{WB_NY, WB_N + 1, 1}};
 #if WB_NV
 static const casadi_int wb_sp_V[3] = {{WB_NV, WB_N + 1, 1}};
+#endif
+
+#if WB_HOLD
+/* Hold steps (workbench/simulation/hold.py): where the clock V[0, k] is 0 and the seeds of these rows of Y are
+   zero, the hold-step adjoint is the step's adjoint without the control law. */
+static const casadi_int wb_hold_rows[WB_NHOLD + 1] = {{{hold_rows}-1}};
+static int wb_holds(const casadi_real* V, const casadi_real* adj_Y, casadi_int k) {{
+  casadi_int i;
+  if (V && V[k * WB_NV] != 0) return 0;
+  if (adj_Y) for (i = 0; i < WB_NHOLD; ++i) if (adj_Y[k * WB_NY + wb_hold_rows[i]] != 0) return 0;
+  return 1;
+}}
+#define WB_STEP_ADJ(k) (wb_holds(WB_NV ? arg[WB_NIN - 1] : 0, arg[WB_NIN + 3], k) ? {step_adj_hold} : {step_adj})
+#else
+#define WB_STEP_ADJ(k) {step_adj}
 #endif
 
 static void wb_copy(const casadi_real* src, casadi_real* dst, casadi_int n) {{
@@ -165,7 +186,7 @@ CASADI_SYMBOL_EXPORT int adj1_sim(const casadi_real** arg, casadi_real** res, ca
     a[4] = arg[4] ? arg[4] + k * WB_NV : 0;
     r[4] = res[4] ? res[4] + k * WB_NV : 0;
 #endif
-    if ({step_adj}(a, r, iw, w, 0)) return 1;
+    if (WB_STEP_ADJ(k)(a, r, iw, w, 0)) return 1;
     if (res[2]) for (i = 0; i < WB_NP; ++i) res[2][i] += gp[i];
     if (res[3]) for (i = 0; i < WB_NW; ++i) res[3][i] += gw[i];
   }}
@@ -226,10 +247,14 @@ def _signatures(nv: int) -> str:
 
 
 def _renamed(f: ca.Function, name: str, cse: bool = False) -> ca.Function:
-    """``f`` under another name; with ``cse`` its common subexpressions merged (the adjoint:
-    7 167 -> 6 788 instructions on the paper study, about 6 % faster)."""
-    sx_in = f.sx_in()
-    out = f.call(sx_in)
+    """``f`` under another name, with dense inputs (but those it does not read at all) and dense outputs: the
+    driver passes and reads whole columns, and generated code stores only structural nonzeros, so a sparse
+    seed or result (the hold-step adjoint's seed of ``y``, its result in ``p``) would be misread.  With ``cse``
+    its common subexpressions merged (the adjoint: 7 167 -> 6 788 instructions on the paper study, about 6 %
+    faster)."""
+    sx_in = [s if f.sparsity_in(i).nnz() == 0 else ca.SX.sym(f.name_in(i), *f.size_in(i))
+             for i, s in enumerate(f.sx_in())]
+    out = [ca.densify(o) for o in f.call(sx_in)]
     return ca.Function(name, sx_in, ca.cse(out) if cse else out, f.name_in(), f.name_out())
 
 
@@ -262,6 +287,7 @@ _PRELUDE = r"""
 int {step}(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int {step_fwd}(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int {step_adj}(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int {step_adj_hold}(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 """
 
 
@@ -279,54 +305,79 @@ def _checked(step: ca.Function, derivatives: Derivatives) -> tuple[ca.Function, 
     return out[0], out[1]
 
 
-def step_source(step: ca.Function, derivatives: Derivatives | None = None) -> tuple[str, ...]:
+def _hold_reverse(step: ca.Function, hold: HoldAdjoint) -> ca.Function:
+    """``hold``'s reverse renamed for the library, checked to have the signature of the step's reverse."""
+    ref = step.reverse(1)
+    d = hold.reverse
+    if d.n_in() != ref.n_in() or d.n_out() != ref.n_out() or any(
+            d.sparsity_in(i).shape != ref.sparsity_in(i).shape for i in range(d.n_in())):
+        raise ValueError(f"{STEP_ADJ_HOLD}: the hold-step adjoint does not have the signature of the step's")
+    return _reads_no_nominal(step, _renamed(d, STEP_ADJ_HOLD, cse=True), next_state=True)
+
+
+def step_source(step: ca.Function, derivatives: Derivatives | None = None,
+                hold: HoldAdjoint | None = None) -> tuple[str, ...]:
     """C of the step library: the generated step and its exact forward and reverse derivatives,
     one translation unit each (compiled in parallel, faster than one file).
 
     ``derivatives`` (forward, reverse) replace the exact ones: a loop whose derivatives are not those of
-    its step (workbench/simulation/linearised.py: the exact step, differentiated as the smoothed loop)."""
+    its step (workbench/simulation/linearised.py: the exact step, differentiated as the smoothed loop).
+    ``hold``: the hold-step adjoint (workbench/simulation/hold.py), a fourth function."""
     step = _renamed(step, STEP)
     sources = []
-    for f in (step, *(_derivatives(step) if derivatives is None else _checked(step, derivatives))):
+    derivs = _derivatives(step) if derivatives is None else _checked(step, derivatives)
+    for f in (step, *derivs, *(() if hold is None else (_hold_reverse(step, hold),))):
         cg = ca.CodeGenerator(f"{f.name()}.c", {"with_header": False})
         cg.add(f)
         sources.append(cg.dump())
     return tuple(sources)
 
 
-def step_key_source(step: ca.Function, derivatives: Derivatives | None = None) -> str:
+def step_key_source(step: ca.Function, derivatives: Derivatives | None = None,
+                    hold: HoldAdjoint | None = None) -> str:
     """What the step library's key hashes: the generated C of ``step`` (its derivatives are a
     deterministic function of it and of the CasADi version, part of every key), of the given
-    ``derivatives`` if any, and DRIVER_VERSION."""
+    ``derivatives`` if any, of the hold-step adjoint and its rows if any (a few ms: it is any function of the
+    step's signature, not one of ``step`` alone), and DRIVER_VERSION."""
     cg = ca.CodeGenerator("wb_key.c", {"with_header": False})
     cg.add(_renamed(step, STEP))
     for d, name in zip(derivatives or (), (STEP_FWD, STEP_ADJ)):
         cg.add(_renamed(d, name))
-    return cg.dump() + DRIVER_VERSION
+    if hold is not None:
+        cg.add(_renamed(hold.reverse, STEP_ADJ_HOLD))
+    rows = "" if hold is None else f"/* hold rows {list(hold.rows)} */"
+    return cg.dump() + rows + DRIVER_VERSION
 
 
-def driver_source(step: ca.Function, n_steps: int, work: dict[str, int]) -> str:
+def driver_source(step: ca.Function, n_steps: int, work: dict[str, int], hold_rows: Sequence[int] | None = None) -> str:
     """C of the driver library for ``n_steps`` steps; ``work``: the step functions' largest work sizes.
-    A step with a fifth input ``v`` (per-step inputs) gives a loop with a fifth input ``V``."""
-    names = {"step": STEP, "step_fwd": STEP_FWD, "step_adj": STEP_ADJ}
+    A step with a fifth input ``v`` (per-step inputs) gives a loop with a fifth input ``V``; ``hold_rows``
+    (with a hold-step adjoint in the step library): the rows of ``Y`` it ignores."""
+    names = {"step": STEP, "step_fwd": STEP_FWD, "step_adj": STEP_ADJ, "step_adj_hold": STEP_ADJ_HOLD}
     nv = step.nnz_in(4) if step.n_in() == 5 else 0
+    if hold_rows is not None and not nv:
+        raise ValueError("a hold-step adjoint needs the per-step input v (its clock)")
+    rows = [] if hold_rows is None else list(hold_rows)
     return (_PRELUDE.format(**names)
             + _DRIVER.format(version=DRIVER_VERSION, n=n_steps, nx=step.nnz_out(0), ny=step.nnz_out(1),
-                             np=step.nnz_in(2), nw=step.nnz_in(3), nv=nv, nin=step.n_in(), **names, **work)
+                             np=step.nnz_in(2), nw=step.nnz_in(3), nv=nv, nin=step.n_in(),
+                             hold=int(hold_rows is not None), nhold=len(rows), hold_rows="".join(f"{i}, " for i in rows),
+                             **names, **work)
             + _signatures(nv))
 
 
-def _work(path: Path) -> dict[str, int]:
-    """Largest work sizes of the step library's three functions, read from the library itself."""
-    fs = [ca.external(n, str(path)) for n in (STEP, STEP_FWD, STEP_ADJ)]
+def _work(path: Path, hold: bool = False) -> dict[str, int]:
+    """Largest work sizes of the step library's functions, read from the library itself."""
+    fs = [ca.external(n, str(path)) for n in (STEP, STEP_FWD, STEP_ADJ, *((STEP_ADJ_HOLD,) if hold else ()))]
     return {"sz_arg": max(int(f.sz_arg()) for f in fs), "sz_res": max(int(f.sz_res()) for f in fs),
             "sz_iw": max(int(f.sz_iw()) for f in fs), "sz_w": max(int(f.sz_w()) for f in fs)}
 
 
 def horizon_kernel(step: ca.Function, n_steps: int, config: JitConfig,
-                   derivatives: Derivatives | None = None) -> ca.Function | None:
+                   derivatives: Derivatives | None = None, hold: HoldAdjoint | None = None) -> ca.Function | None:
     """The native loop, or None when compilation is disabled (``WORKBENCH_JIT=0``), there is
-    no compiler (one warning line) or it fails (one warning line): then the caller uses the VM."""
+    no compiler (one warning line) or it fails (one warning line): then the caller uses the VM.
+    ``hold``: the adjoint sweep calls it on hold steps (workbench/simulation/hold.py)."""
     if not config.enabled:
         EVENTS.append(CompileEvent("sim", "vm", 0.0))
         return None
@@ -334,11 +385,11 @@ def horizon_kernel(step: ca.Function, n_steps: int, config: JitConfig,
         warn("no C compiler found (cc/gcc, or WORKBENCH_CC); using the CasADi VM (slower)")
         EVENTS.append(CompileEvent("sim", "fallback", 0.0))
         return None
-    return native_horizon(step, n_steps, config, derivatives)
+    return native_horizon(step, n_steps, config, derivatives, hold)
 
 
 def native_horizon(step: ca.Function, n_steps: int, config: JitConfig,
-                   derivatives: Derivatives | None = None) -> ca.Function | None:
+                   derivatives: Derivatives | None = None, hold: HoldAdjoint | None = None) -> ca.Function | None:
     """``sim(x0, T[1 x (N+1)], p, w) -> (X[nx x (N+1)], Y[ny x (N+1)])`` from the cache or compiled now;
     None (after one warning line) when it cannot be built: the caller falls back to the VM.
 
@@ -349,17 +400,18 @@ def native_horizon(step: ca.Function, n_steps: int, config: JitConfig,
     t0 = time.perf_counter()
     name = "sim"
     try:
-        step_key = cache_key(step_key_source(step, derivatives), config)
+        step_key = cache_key(step_key_source(step, derivatives, hold), config)
         step_path = config.cache_dir / f"step-{step_key}.so"
         outcome = "cached"
         if not step_path.exists():
-            build_library(step_source(step, derivatives), step_path, config, ("-Wl,-soname," + step_path.name,))
+            build_library(step_source(step, derivatives, hold), step_path, config, ("-Wl,-soname," + step_path.name,))
             outcome = "compiled"
         shape = f"/* step {step_key} N={n_steps} */"
         path = config.cache_dir / f"horizon-{cache_key(shape + _PRELUDE + _DRIVER + _META, config)}.so"
         if not path.exists():
             link = (f"-L{config.cache_dir}", f"-l:{step_path.name}", "-Wl,-rpath,$ORIGIN")
-            build_library(driver_source(step, n_steps, _work(step_path)), path, config, link)
+            work = _work(step_path, hold is not None)
+            build_library(driver_source(step, n_steps, work, None if hold is None else hold.rows), path, config, link)
             outcome = "linked" if outcome == "cached" else outcome
         f = ca.external(name, str(path))
     except Exception as exc:  # noqa: BLE001 -- any failure: the VM still gives the same results

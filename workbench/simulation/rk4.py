@@ -18,6 +18,7 @@ import numpy as np
 from workbench.loop.closed_loop import ClosedLoop
 from workbench.model.parameters import ParameterError
 from workbench.simulation.compile import JitConfig
+from workbench.simulation.hold import loop_hold_adjoint
 from workbench.simulation.native import horizon_kernel
 from workbench.simulation.result import Trajectory
 
@@ -154,7 +155,7 @@ class Simulation:
         if m.nv and (self.inputs is None or np.shape(self.inputs) != (m.nv, grid.size)):
             raise ValueError(f"the model takes per-step inputs {m.input_names}: inputs must be {m.nv} x {grid.size}")
         step = step_function(m, self.horizon.dt)
-        kernel = horizon_kernel(step, self.horizon.steps, JitConfig.from_env())
+        kernel = horizon_kernel(step, self.horizon.steps, JitConfig.from_env(), hold=loop_hold_adjoint(m, step))
         object.__setattr__(self, "kernel", kernel)
         x0, p, w = (ca.MX.sym(n, step.size_in(n)) for n in ("x", "p", "w"))
         if kernel is None:
