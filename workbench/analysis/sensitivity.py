@@ -41,7 +41,7 @@ negligible (``|p/J dL| >= LINEARISED_NEGLIGIBLE``, 1e-3); else ``null`` with the
 [check, width]`` adds a copy at the check width that L must agree with (measured: it nulls right
 numbers rather than wrong ones).  Measured over the corpus of reports/sensitivity/audit.md: among the
 gains whose secants agree, 80-95 % per study are reported within 25 % (set-point studies 81-85 %), no
-reported number is more than 19.3 % off the nearer secant (set-point studies 8.3-9.0 %), at 4.5-5.0
+reported number is more than 19.3 % off the nearer secant (set-point studies 8.3-9.0 %), at 4.0-4.5
 forward runs.  L alone is within 25 % for 91-100 %; the nulls are small effects (where L's bias
 against the secants reaches 30-50 %: lambda3[theta], lambda4[theta] under large disturbances) and
 gains where E is right and L is not (the ESO's linear gain L4: the smoothed sign's derivative adds a

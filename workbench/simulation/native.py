@@ -294,25 +294,24 @@ int {step_adj_hold}(const casadi_real** arg, casadi_real** res, casadi_int* iw, 
 Derivatives = tuple[ca.Function, ca.Function]  # (forward, reverse) in the signatures of step.forward(1), step.reverse(1)
 
 
+def _for_library(step: ca.Function, d: ca.Function, ref: ca.Function, name: str) -> ca.Function:
+    """A given derivative ``d`` renamed ``name`` for the library, checked to have the signature of ``ref`` (the
+    step's own derivative of that kind) and not to read the nominal outputs but the stored next state."""
+    if d.n_in() != ref.n_in() or d.n_out() != ref.n_out() or any(
+            d.sparsity_in(i).shape != ref.sparsity_in(i).shape for i in range(d.n_in())):
+        raise ValueError(f"{name}: the given derivative does not have the signature of the step's")
+    return _reads_no_nominal(step, _renamed(d, name, cse=True), next_state=True)
+
+
 def _checked(step: ca.Function, derivatives: Derivatives) -> tuple[ca.Function, ca.Function]:
     """Given derivative functions renamed for the library, checked to match ``step``'s derivative signatures."""
-    out = []
-    for d, ref, name in zip(derivatives, (step.forward(1), step.reverse(1)), (STEP_FWD, STEP_ADJ)):
-        if d.n_in() != ref.n_in() or d.n_out() != ref.n_out() or any(
-                d.sparsity_in(i).shape != ref.sparsity_in(i).shape for i in range(d.n_in())):
-            raise ValueError(f"{name}: the given derivative does not have the signature of the step's")
-        out.append(_reads_no_nominal(step, _renamed(d, name, cse=True), next_state=True))
-    return out[0], out[1]
+    fwd, adj = derivatives
+    return _for_library(step, fwd, step.forward(1), STEP_FWD), _for_library(step, adj, step.reverse(1), STEP_ADJ)
 
 
 def _hold_reverse(step: ca.Function, hold: HoldAdjoint) -> ca.Function:
     """``hold``'s reverse renamed for the library, checked to have the signature of the step's reverse."""
-    ref = step.reverse(1)
-    d = hold.reverse
-    if d.n_in() != ref.n_in() or d.n_out() != ref.n_out() or any(
-            d.sparsity_in(i).shape != ref.sparsity_in(i).shape for i in range(d.n_in())):
-        raise ValueError(f"{STEP_ADJ_HOLD}: the hold-step adjoint does not have the signature of the step's")
-    return _reads_no_nominal(step, _renamed(d, STEP_ADJ_HOLD, cse=True), next_state=True)
+    return _for_library(step, hold.reverse, step.reverse(1), STEP_ADJ_HOLD)
 
 
 def step_source(step: ca.Function, derivatives: Derivatives | None = None,
