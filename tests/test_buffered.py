@@ -45,3 +45,32 @@ def test_buffered_refuses_wrong_sizes_and_falls_back_on_sparse_signatures():
     plain = Buffered(sparse)
     assert not plain.buffered
     np.testing.assert_array_equal(plain([1.0, 2.0, 3.0])[0], np.asarray(sparse([1.0, 2.0, 3.0])))
+
+
+class _OtherBinding:
+    """A Function whose buffers take another signature (as a CasADi version might): every attribute the
+    function's, ``buffer()`` one that refuses the memoryview call."""
+
+    def __init__(self, f: ca.Function) -> None:
+        self._f = f
+
+    def __getattr__(self, name: str):
+        return getattr(self._f, name)
+
+    def buffer(self):
+        class Refusing:
+            def set_arg(self, *args):
+                raise NotImplementedError("Wrong number or type of arguments")
+
+            set_res = set_arg
+
+        return Refusing(), lambda: None
+
+
+def test_buffered_falls_back_when_the_binding_refuses_buffers():
+    f = _function()
+    b = Buffered(_OtherBinding(f))  # type: ignore[arg-type]
+    assert not b.buffered
+    x, y = np.array([0.1, 0.2, 0.3]), np.eye(2)
+    for got, want in zip(b(x, y), f(x, y)):
+        np.testing.assert_array_equal(got, np.asarray(want))

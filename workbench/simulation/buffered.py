@@ -43,15 +43,18 @@ class Buffered:
         f = self.function
         if not hasattr(f, "buffer") or not _dense(f):
             return
-        buf, trigger = f.buffer()
         ins = [np.zeros(f.nnz_in(i)) for i in range(f.n_in())]
         outs = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
-        # CasADi's Python binding takes (i, memoryview) and sizes the buffer itself; its stub declares the C++
-        # signature (i, buffer, bytes), which the binding refuses
-        for i, a in enumerate(ins):
-            buf.set_arg(i, memoryview(a))  # type: ignore[call-arg, arg-type]
-        for i, r in enumerate(outs):
-            buf.set_res(i, memoryview(r))  # type: ignore[call-arg, arg-type]
+        try:
+            buf, trigger = f.buffer()
+            # CasADi 3.8's Python binding takes (i, memoryview) and sizes the buffer itself; its stub declares the
+            # C++ signature (i, buffer, bytes), which the binding refuses
+            for i, a in enumerate(ins):
+                buf.set_arg(i, memoryview(a))  # type: ignore[call-arg, arg-type]
+            for i, r in enumerate(outs):
+                buf.set_res(i, memoryview(r))  # type: ignore[call-arg, arg-type]
+        except (TypeError, NotImplementedError, RuntimeError):  # another binding of buffers: the plain call
+            return
         # the buffer reads and writes these arrays: they live as long as it does
         self._state.update(buffer=buf, trigger=trigger, ins=ins, outs=outs)
 
