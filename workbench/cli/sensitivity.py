@@ -59,7 +59,8 @@ def _by_slot(ms: MetricSensitivities, table: dict[str, np.ndarray]) -> dict[str,
     return {k: {s: _number(v) for s, v in zip(ms.slots, table[k])} for k in KEYS}
 
 
-# forward runs timed for the "forward runs" of the cost gradient (their median): one varies by 2x on a loaded host
+# forward runs, and cost gradients, timed for the "forward runs" of the cost gradient (the ratio of their medians):
+# one timing varies by 2x on a loaded host
 FORWARD_TIMINGS = 3
 
 
@@ -188,9 +189,12 @@ class Sensitivity:
         seeds = time_series_slots(ms, min(args.top, TIME_SERIES_COST_GAINS))
         ts = analysis.trajectory_sensitivities(seeds, threads=threads, sources=seed_sources(ms, seeds)) if seeds else None
         forward_s = median_time(analysis.forward_run, FORWARD_TIMINGS)
+        cost_s = float(np.median([ms.cost_gradient_s] + [
+            analysis.metric_sensitivities(slots, threads=threads, cost_only=True).cost_gradient_s
+            for _ in range(FORWARD_TIMINGS - 1)]))
         timing = {"build_s": build_s, "simulate_s": simulate_s, "gradient_s": ms.gradient_s,
-                  "cost_gradient_s": ms.cost_gradient_s, "metrics_forward_s": forward_s,
-                  "cost_gradient_forward_runs": ms.cost_gradient_s / forward_s,
+                  "cost_gradient_s": cost_s, "metrics_forward_s": forward_s,
+                  "cost_gradient_forward_runs": cost_s / forward_s,
                   "forward_build_s": 0.0 if ts is None else ts.forward_build_s,
                   "forward_run_s": 0.0 if ts is None else ts.forward_run_s}
         self._print(ms, ts, timing, args.top)
