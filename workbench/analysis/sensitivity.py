@@ -198,8 +198,9 @@ class SensitivityAnalysis:
                            None if surrogate_metrics is None else MetricGradients(surrogate_metrics))
         sweeps = (metrics,) + (() if surrogate_metrics is None else (surrogate_metrics,))
         object.__setattr__(self, "cost_sweeps", tuple(cost_sweep_function(m, self.cost_vector) for m in sweeps))
-        object.__setattr__(self, "sweep_buffers", {EXACT: Buffered(self.cost_sweeps[0]), **(
-            {} if surrogate is None else {f"{SMOOTHED}@{w:g}": Buffered(self.cost_sweeps[1]) for w in self.reported_widths})})
+        swept = {} if self.method == LINEARISED else {EXACT: Buffered(self.cost_sweeps[0]), **(
+            {} if surrogate is None else {f"{SMOOTHED}@{w:g}": Buffered(self.cost_sweeps[1]) for w in self.reported_widths})}
+        object.__setattr__(self, "sweep_buffers", swept)  # a buffer holds its work vector: only those used
         object.__setattr__(self, "build_s", time.perf_counter() - t0)
 
     @property
