@@ -83,6 +83,7 @@ import numpy as np
 from workbench.analysis.gradients import METRIC_KEYS, MetricGradients, cost_weights
 from workbench.analysis.linearised_sweeps import linearised_cost_function, linearised_metric_function
 from workbench.analysis.metrics import METRICS, TrackingMetrics
+from workbench.analysis.sensitivity_method import linearised_record, smoothed_record
 from workbench.analysis.sensitivity_results import COST as COST
 from workbench.analysis.sensitivity_results import COST_KEYS as COST_KEYS
 from workbench.analysis.sensitivity_results import EFFORT as EFFORT
@@ -98,17 +99,10 @@ from workbench.analysis.sensitivity_results import time_series_slots as time_ser
 from workbench.analysis.sensitivity_results import undefined_reason as undefined_reason
 from workbench.analysis.sensitivity_verdict import ALL_CHANNELS as ALL_CHANNELS
 from workbench.analysis.sensitivity_verdict import CONTINUATION_AGREEMENT as CONTINUATION_AGREEMENT
+from workbench.analysis.sensitivity_verdict import OK as OK
+from workbench.analysis.sensitivity_verdict import SHARED_GAINS as SHARED_GAINS
+from workbench.analysis.sensitivity_verdict import UNRELIABLE as UNRELIABLE
 from workbench.analysis.sensitivity_verdict import (
-    EXACT_AGREEMENT,
-    FIDELITY,
-    FLIGHT_LINEARISED_RULE,
-    FLIGHT_NEGLIGIBLE,
-    FLIGHT_RULE,
-    FLIGHT_WIDTHS_AGREEMENT,
-    LINEARISED_EXACT_AGREEMENT,
-    LINEARISED_NEGLIGIBLE,
-    NEGLIGIBLE_ELASTICITY,
-    WIDTHS_AGREEMENT,
     Verdict,
     channels_of,
     exact_verdict,
@@ -118,9 +112,6 @@ from workbench.analysis.sensitivity_verdict import (
     judge_flight_linearised,
     judge_linearised,
 )
-from workbench.analysis.sensitivity_verdict import OK as OK
-from workbench.analysis.sensitivity_verdict import SHARED_GAINS as SHARED_GAINS
-from workbench.analysis.sensitivity_verdict import UNRELIABLE as UNRELIABLE
 from workbench.analysis.sensitivity_verdict import continuation_judge as continuation_judge
 from workbench.analysis.smoothed import cost_sweep_function as cost_sweep_function
 from workbench.analysis.smoothed import smoothed_experiment as smoothed_experiment
@@ -130,7 +121,7 @@ from workbench.analysis.trajectory_sensitivity import seeded_time_series
 from workbench.analysis.trajectory_sensitivity import trajectory_sensitivity_function as trajectory_sensitivity_function
 from workbench.simulation.buffered import Buffered
 from workbench.simulation.compile import warn
-from workbench.simulation.linearised import SITE_WIDTH_GAIN, LinearisedSimulation
+from workbench.simulation.linearised import LinearisedSimulation
 from workbench.study.build import Experiment
 from workbench.study.sensitivity_spec import DEFAULT_WIDTHS, EXACT, LINEARISED, METHODS, SMOOTHED
 
@@ -347,15 +338,7 @@ class SensitivityAnalysis:
                                 values[k], ok_channels[j], self.width,
                                 None if check is None else float(estimates[k][check][j]), flight)
                           for j, i in enumerate(idx)] for k in keys}
-            method.update({"smoothing": {"widths": list(self.reported_widths), "reported_width": self.width,
-                                         "agreement_exact": EXACT_AGREEMENT, "fidelity": FIDELITY,
-                                         "faithful_channels": faithful,
-                                         **({"agreement_widths": WIDTHS_AGREEMENT} if check else {}),
-                                         "surrogate": "|x| -> sqrt(x^2+d^2), sign(x) -> x/sqrt(x^2+d^2), "
-                                                      "sig^b(x) -> x (x^2+d^2)^((b-1)/2)"},
-                           "negligible_elasticity": NEGLIGIBLE_ELASTICITY,
-                           **({"flight_conditions": FLIGHT_RULE} if flight else {}),
-                           "sweeps": {"cost": len(runs), "per_metric": len(runs)}})
+            method = smoothed_record(self.reported_widths, faithful, check is not None, flight, len(runs))
         return estimates, judged, method, cost_s, cost_cpu_s
 
     def _linearised(self, slots: Sequence[str], idx: list[int], keys: tuple[str, ...], threads: int) -> _Judged:
@@ -394,22 +377,7 @@ class SensitivityAnalysis:
                                              float(exp.p[i]), values[key], self.width,
                                              None if check is None else float(estimates[key][check][j]))
                             for j, i in enumerate(idx)] for key in keys}
-        method: dict[str, object] = {
-            "method": LINEARISED,
-            "smoothing": {"widths": list(self.reported_widths), "reported_width": self.width,
-                          **({"agreement_widths": FLIGHT_WIDTHS_AGREEMENT} if self.flight else
-                             {"agreement_exact": LINEARISED_EXACT_AGREEMENT,
-                              **({"agreement_widths": WIDTHS_AGREEMENT} if check else {})}),
-                          "site_width_gain": SITE_WIDTH_GAIN,
-                          "surrogate": "the unmodified loop's trajectory; its tangent and adjoint those of the "
-                                       "smoothed loop (|x| -> sqrt(x^2+d^2), sign(x) -> x/sqrt(x^2+d^2), "
-                                       "sig^b(x) -> x (x^2+d^2)^((b-1)/2)) at each step's unmodified state, "
-                                       "each primitive site at d = sqrt(width^2 + (site_width_gain da)^2), da its "
-                                       "argument's change over the step"},
-            "negligible_elasticity": FLIGHT_NEGLIGIBLE if self.flight else LINEARISED_NEGLIGIBLE,
-            **({"flight_conditions": FLIGHT_LINEARISED_RULE} if self.flight else {}),
-            "exact_derivative": lin.exact_copy,
-            "sweeps": {"cost": 1, "per_metric": 1, "copies": len(names)}}
+        method = linearised_record(self.reported_widths, check is not None, self.flight, lin.exact_copy, len(names))
         return estimates, judged, method, cost_s, cost_cpu_s
 
     def trajectory_sensitivities(self, slots: Sequence[str], threads: int = 1,
