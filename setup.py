@@ -4,8 +4,7 @@ from __future__ import annotations
 
 from setuptools import find_packages, setup
 
-STUDIES = {"workbench.studies": "studies", "workbench.studies.gains": "studies/gains",
-           "workbench.studies.sensitivity": "studies/sensitivity"}
+STUDIES = {"workbench.studies": "studies", "workbench.studies.gains": "studies/gains"}
 
 setup(
     packages=find_packages(include=["workbench", "workbench.*"]) + list(STUDIES),

@@ -11,6 +11,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PAPER_STUDY = ROOT / "studies" / "paper.toml"
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # tests/reference_numpy.py
+sys.path.insert(0, str(ROOT))  # the checkout's benchmarks/ (not installed with the package)
 
 
 def shortened(study, duration: float, dt: float | None = None):

@@ -4,12 +4,15 @@ with the two-branch closed forms of f2 (17), (38), (53), (66))."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import reference_numpy as ref
 from conftest import PAPER_STUDY, shortened
 
-from workbench.model.plant import PLANT_SPECS
+from workbench.model.conditions import FlightConditions, Sampling
+from workbench.model.plant import PLANT_SPECS, STATE_NAMES
 from workbench.simulation.rk4 import rk4_step
 from workbench.study.build import build_experiment
 from workbench.study.schema import load_study
@@ -135,12 +138,14 @@ def test_paper_study_agrees_with_numpy():
     assert np.ptp(X[:, 2]) > 0.5  # the run actually moved
 
 
+@pytest.mark.slow
 def test_second_study_agrees_with_numpy(write_study):
     exp = build_experiment(load_study(write_study(SECOND_STUDY)))
     X = _compare(exp, *second_signals())
     assert np.ptp(X[:, 8]) > 0.05
 
 
+@pytest.mark.slow
 def test_one_step_map_agrees_along_the_paper_trajectory():
     """Same discrete map everywhere: our RK4 step from every numpy state x_k gives the
     numpy x_{k+1}.  Immune to the amplification of round-off that whole-trajectory
@@ -168,3 +173,42 @@ def test_agreement_detects_a_changed_axis_gain(field, write_study):
     X_ref = ref.simulate_reference(exp.x0, gains, plant, reference, disturbance, 1.0, exp.simulation.horizon.dt)
     X = exp.simulation.run(exp.x0, exp.p).states.T[: X_ref.shape[0]]
     assert np.max(np.abs(X - X_ref)) > 1e-6
+
+
+SAMPLE_STEPS = 3  # a sample every 3 steps of dt, one sample of measurement delay
+
+
+def test_hold_steps_report_the_signals_of_the_law_in_force():
+    """Sampled control: at every grid point k the controller's signals and the command are those of the law
+    evaluated at the last sample j = 3 floor(k / 3), computed here in numpy from what that law read (the delay
+    line and the controller states at j, the reference at t_j); ``obs_err`` is the ESO's state at k minus the
+    truth at k."""
+    study = shortened(load_study(PAPER_STUDY), 0.3)
+    dt = study.simulation.dt
+    conditions = FlightConditions(sampling=Sampling(1 / (SAMPLE_STEPS * dt), delay=1))
+    exp = build_experiment(dataclasses.replace(study, conditions=conditions))
+    tr = exp.simulation.run(exp.x0, exp.p)
+    gains, plant = _numpy_inputs(exp)
+    reference, disturbance = paper_signals()
+    delayed = [exp.model.state_names.index(f"delayed1[{n}]") for n in STATE_NAMES]
+    k = np.arange(tr.t.size)
+    j = SAMPLE_STEPS * (k // SAMPLE_STEPS)
+    assert np.any(j != k)
+    law_input = np.vstack([tr.states[delayed], tr.states[ref.N_PLANT:ref.N_STATE]])[:, j]  # what the law read
+    zeta, rho = gains["zeta"], gains["rho"]
+    l_gain, c_gain = np.array([gains["l1"], *gains["l2"]]), np.array([gains["c1"], *gains["c2"]])
+    channels, commands = ("z", "phi", "theta", "psi"), ("uF_cmd", "u1_cmd", "u2_cmd", "u3_cmd")
+    for col in range(k.size):
+        x, t = law_input[:, col], tr.t[j[col]]
+        yd, yd_dot = reference(t)
+        y1, y2, filt = x[[2, 6, 7, 8]], x[[5, 9, 10, 11]], x[[14, 23, 24, 25]]
+        e1 = y1 - yd
+        expected = {**dict(zip((f"s_{c}" for c in channels), y2 - filt + ref.G(e1, zeta, rho))),
+                    **dict(zip((f"virtual_{c}" for c in channels), yd_dot - l_gain * ref.sig(e1, c_gain))),
+                    **dict(zip(commands, ref.controls(t, x, gains, plant, reference, disturbance)))}
+        got = [tr[name][col] for name in expected]
+        np.testing.assert_allclose(got, list(expected.values()), rtol=1e-9, atol=1e-12, err_msg=f"step {col}")
+    for c, est in zip(("z", "phi", "theta", "psi"), (13, 20, 21, 22)):
+        np.testing.assert_allclose(tr[f"obs_err_{c}"], tr.states[est] - tr[f"dist_{c}"], rtol=1e-12, atol=1e-12)
+    rows = list(exp.model.flight.controller_rows)
+    np.testing.assert_array_equal(tr.signals[rows][:, k], tr.signals[rows][:, j])  # held bit for bit

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import os
 import re
 import subprocess
@@ -12,6 +14,7 @@ import casadi as ca
 import numpy as np
 import pytest
 from conftest import PAPER_STUDY, ROOT
+from test_golden import GOLDEN, stable
 
 import workbench as wb
 from workbench.analysis.comparison import LABELS
@@ -188,7 +191,7 @@ def test_a_broken_plugin_is_one_line_and_only_where_used(tmp_path: Path, monkeyp
 
 def test_sensitivity_by_method(study: wb.Study) -> None:
     """``Study.sensitivity(method=...)``: the default method, the smoothed one on request, each entry with a verdict."""
-    default, smoothed = study.sensitivity(), study.sensitivity(method="smoothed")
+    default, smoothed = study.sensitivity().to_json(), study.sensitivity(method="smoothed").to_json()
     assert default["method"]["method"] == "linearised" and smoothed["method"]["method"] == "smoothed"
     # each method at its own default width (the study sets none)
     assert default["method"]["smoothing"]["widths"] == [3e-4] and smoothed["method"]["smoothing"]["widths"] == [1e-3]
@@ -198,3 +201,55 @@ def test_sensitivity_by_method(study: wb.Study) -> None:
             assert (value is not None) == (verdict["status"] == "ok") and verdict["reason"]
     with pytest.raises(ValueError, match="method must be one of"):
         study.sensitivity(method="smooth")
+
+
+GOLDEN_STUDY = GOLDEN / "paper-small.toml"  # a 2 s study with [baseline] and [tuning]
+# (command, its flags, the Study method, its keyword arguments): the same analysis asked both ways
+SAME_ANALYSIS = (
+    ("simulate", ("--duration", "0.5"), "simulate", {"duration": 0.5}),
+    ("simulate", ("--duration", "0.5", "--baseline"), "simulate", {"duration": 0.5, "baseline": True}),
+    ("compare", ("--duration", "0.5"), "compare", {"duration": 0.5}),
+    ("montecarlo", ("--duration", "0.5", "--runs", "3", "--seed", "7"), "montecarlo",
+     {"duration": 0.5, "runs": 3, "seed": 7}),
+    ("sensitivity", ("--duration", "0.5", "--top", "3"), "sensitivity", {"duration": 0.5, "top": 3}),
+    ("tune", ("--trials", "3"), "tune", {"trials": 3}),
+)
+
+
+@pytest.mark.parametrize("command, flags, method, options", SAME_ANALYSIS, ids=[f"{c[0]}{c[1]}" for c in SAME_ANALYSIS])
+def test_each_typed_result_is_the_commands_json(command: str, flags: tuple[str, ...], method: str,
+                                               options: dict, tmp_path: Path, capsys) -> None:
+    """``result.to_json()`` of the API is the ``--json`` of the CLI on the same study, but for wall times and
+    provenance; each result is frozen."""
+    out = ("--out", str(tmp_path / "cli")) if command == "tune" else ()
+    assert main([command, str(GOLDEN_STUDY), *flags, *out, "--json", str(tmp_path / "cli.json")]) == 0
+    capsys.readouterr()
+    api_options = {**options, "out": tmp_path / "api"} if command == "tune" else options
+    result = getattr(wb.load_study(GOLDEN_STUDY), method)(**api_options)
+    assert stable(result.to_json()) == stable(json.loads((tmp_path / "cli.json").read_text()))
+    assert type(result).__name__ in wb.__all__ and getattr(wb, type(result).__name__) is type(result)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        result.study = None  # type: ignore[misc]
+    if command == "tune":  # the report folder, written by the API as by the CLI
+        assert (tmp_path / "api" / "tuned-gains.toml").read_text().splitlines()[1:] == \
+            (tmp_path / "cli" / "tuned-gains.toml").read_text().splitlines()[1:]
+        assert json.loads((tmp_path / "api" / "result.json").read_text())["best_gains"] == result.best_gains
+
+
+def test_duration_is_the_horizon_of_a_study_file(study: wb.Study) -> None:
+    """``duration=`` gives the run of the same study written with that horizon."""
+    short = study.simulate(duration=0.2)
+    written = wb.load_study("paper", overrides={"simulation.duration": 0.2}).simulate()
+    np.testing.assert_array_equal(short.t, written.t)
+    np.testing.assert_array_equal(short["theta"], written["theta"])
+    assert short.study.simulation.duration == 0.2 and study.spec.simulation.duration == 0.5
+    with pytest.raises(wb.InputError, match="whole multiple"):
+        study.simulate(duration=0.0005)
+
+
+def test_the_api_runs_without_argparse_or_optuna() -> None:
+    """The library is not a command line: importing the API loads neither argparse nor optuna (tune's, lazily)."""
+    code = "import sys, workbench.api\nprint('argparse' in sys.modules, 'optuna' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert out.stdout.split() == ["False", "False"]

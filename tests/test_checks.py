@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 from conftest import PAPER_STUDY, ROOT
 
-from workbench.checks import (
+from workbench.control.primitives import nts_slope, nts_term, sig
+from workbench.paper.checks import (
     bounds,
     control_law,
     discretisation,
@@ -29,11 +30,11 @@ from workbench.checks import (
     theorem1,
     theorem1_bound,
 )
-from workbench.checks import filter as filt
-from workbench.checks.record import KINDS, METHODS, RECORD_KEYS, SUMMARY, VERDICTS, Check
-from workbench.checks.registry import REGISTRY, RunResult, run, select
-from workbench.checks.resources import Resources
-from workbench.control.primitives import nts_slope, nts_term, sig
+from workbench.paper.checks import filter as filt
+from workbench.paper.checks.record import KINDS, METHODS, RECORD_KEYS, SUMMARY, VERDICTS, Check
+from workbench.paper.checks.registry import REGISTRY, run, select
+from workbench.paper.checks.resources import Resources
+from workbench.paper.checks.result import CheckReport
 
 
 @pytest.fixture(scope="module")
@@ -283,18 +284,18 @@ def test_command_in_process_writes_json_and_report(tmp_path, capsys, monkeypatch
     assert page.startswith("<!DOCTYPE html>") and "<script" not in page and "http" not in page.split("</head>")[0]
 
 
-def _fake_result(verdict: str) -> RunResult:
+def _fake_result(verdict: str) -> CheckReport:
     def mk(cid: str, kind: str, v: str) -> Check:
         return Check(cid, ("1",), "c", "symbolic", v, kind, {SUMMARY: "s"}, "cond" if v == "conditional" else None)
 
-    return RunResult((mk("p.one", "paper", "fails"), mk("self.one", "self", verdict)), ())
+    return CheckReport((mk("p.one", "paper", "fails"), mk("self.one", "self", verdict)), ())
 
 
 @pytest.mark.parametrize("verdict, normal, strict", [("holds", 0, 0), ("inconclusive", 0, 1), ("fails", 1, 1)])
 def test_exit_status_follows_self_checks_only(verdict, normal, strict, tmp_path, monkeypatch):
     import workbench.cli.check as module
 
-    monkeypatch.setattr(module, "run", lambda resources, entries: _fake_result(verdict))
+    monkeypatch.setattr(module, "run_checks", lambda study, only: _fake_result(verdict))
     for extra, code in (((), normal), (("--strict",), strict)):
         cmd, args = _command_args("--no-report", *extra)
         assert cmd.run(args) == code, (verdict, extra)
@@ -311,6 +312,7 @@ def test_only_selects_and_unknown_pattern_is_an_input_error():
         cmd.run(args)
 
 
+@pytest.mark.slow
 def test_cli_subprocess(tmp_path):
     out = subprocess.run([sys.executable, "-m", "workbench", "check", "--json", str(tmp_path / "c.json"),
                           "--report", str(tmp_path / "rep")], check=False, capture_output=True, text=True, cwd=ROOT, timeout=600)
@@ -323,21 +325,57 @@ def test_cli_subprocess(tmp_path):
 
 
 def test_report_paths_are_under_the_given_directory(tmp_path, baseline):
-    from workbench.checks.report import write_report
+    from workbench.paper.checks.report import write_report
 
-    result = RunResult(tuple(baseline.values()), ())
+    result = CheckReport(tuple(baseline.values()), ())
     md, page = write_report(tmp_path / "r", result)
     assert md.parent == page.parent == tmp_path / "r"
     assert Path(md).read_text().count("### ") == len(baseline)
 
 
-def test_run_report_for_reproduce(tmp_path):
-    """The entry point `workbench reproduce` looks for: every check, the report files, a one-line summary."""
-    from workbench.checks import run_report
-    from workbench.reports.paper_report import checks_summary
+def _floats(obj: Any) -> list[float]:
+    if isinstance(obj, dict):
+        return [x for v in obj.values() for x in _floats(v)]
+    if isinstance(obj, list):
+        return [x for v in obj for x in _floats(v)]
+    return [obj] if isinstance(obj, float) else []
+
+
+def test_run_report_for_reproduce(tmp_path, baseline):
+    """The entry point `workbench reproduce` looks for: every check, the report files, a one-line summary; the
+    committed checks.json names no machine and keeps RESULTS_DIGITS significant digits, verdicts unchanged."""
+    from workbench.paper.checks import run_report
+    from workbench.paper.digits import RESULTS_DIGITS
+    from workbench.paper.report import checks_summary
 
     rep = run_report(tmp_path / "checks", PAPER_STUDY)
     assert all(p.is_file() for p in rep.paths)
-    validate_document(json.loads((tmp_path / "checks" / "checks.json").read_text()))
+    doc = json.loads((tmp_path / "checks" / "checks.json").read_text())
+    validate_document(doc)
+    assert "machine" not in doc["provenance"] and doc["provenance"]["study_sha256"] == rep.result.study_sha256 != ""
+    assert {r["id"]: r["verdict"] for r in doc["checks"]} == {c.id: c.verdict for c in baseline.values()}
+    numbers = _floats([r["evidence"] for r in doc["checks"]])
+    assert numbers and all(x == float(f"{x:.{RESULTS_DIGITS}g}") for x in numbers)
+    written = {r["id"]: r["evidence"] for r in doc["checks"]}
+    tiny = [(c.id, k) for c in baseline.values() for k, v in c.to_json()["evidence"].items()
+            if isinstance(v, float) and 0 < abs(v) < 1e-12]  # round-off: its digits differ between machines
+    assert tiny and all(written[i][k] == 0.0 for i, k in tiny)
     line = checks_summary(rep)
     assert line.startswith(f"{len(REGISTRY)} checks") and "self-checks" in line
+
+
+def test_check_report_is_the_documented_json_and_counts_failures():
+    from workbench.paper.checks import run_checks
+    from workbench.paper.checks.result import PAPER, SCHEMA
+
+    report = run_checks(PAPER_STUDY, ["theorem1.2*", "self.nts_slope"])
+    doc = report.to_json({"study_sha256": report.study_sha256})
+    assert list(doc) == ["schema", "paper", "checks", "summary", "provenance"]
+    assert (doc["schema"], doc["paper"]) == (SCHEMA, PAPER) and doc["summary"] == report.summary()
+    validate_document(doc)
+    wanted = [i for i, _ in select(["theorem1.2*", "self.nts_slope"])]
+    assert [r["id"] for r in doc["checks"]] == [c.id for c in report.checks] == wanted
+    assert report.failures() == [] and report.self_checks_pass(strict=True)
+    broken = CheckReport(report.checks, (("self.x", "ValueError: boom"),))
+    assert broken.failures() == ["self.x"] and not broken.self_checks_pass(strict=False)
+    assert broken.summary()["errors"] == [{"id": "self.x", "message": "ValueError: boom"}]

@@ -8,7 +8,11 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 from conftest import PAPER_STUDY
+from test_golden import stable
+
+from workbench.cli.main import main
 
 SHORT = PAPER_STUDY.read_text().replace("duration = 30.0", "duration = 1.5")
 
@@ -106,3 +110,34 @@ def test_a_diverged_run_is_flagged_in_the_table_its_metrics_stop_there_and_plots
         np.testing.assert_allclose([res.metrics[m][c] for c in expected[m]], list(expected[m].values()), rtol=1e-12)
     assert np.all(np.isfinite([v for m in res.metrics.values() for v in m.values()]))
     assert (tmp_path / "fig" / "errors.png").is_file()
+
+
+@pytest.mark.parametrize("command", ["simulate", "compare", "montecarlo"])
+@pytest.mark.parametrize("value, rule", [("-1", "must be a finite number of seconds > 0"), ("inf", "finite number"),
+                                         ("abc", "is not a number of seconds"), ("0.0005", "whole multiple of dt")])
+def test_a_bad_duration_exits_2_with_one_line(command, value, rule, write_study, capsys):
+    study = write_study(SHORT)
+    assert main([command, str(study), "--duration", value]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and "--duration" in lines[0] and rule in lines[0], lines
+
+
+def _json(capsys, tmp_path, *args: str) -> tuple[str, dict]:
+    """The command's printed lines and its ``--json`` record without wall times and provenance."""
+    assert main([*args, "--json", str(tmp_path / "r.json")]) == 0
+    return capsys.readouterr().out, stable(json.loads((tmp_path / "r.json").read_text()))
+
+
+def test_duration_runs_simulate_compare_and_montecarlo_on_that_horizon(write_study, tmp_path, capsys):
+    """``--duration 0.3`` on a 1.5 s study is the study written with ``duration = 0.3``: same grid, same records."""
+    long = write_study(SHORT, "long.toml")
+    short = write_study(SHORT.replace("duration = 1.5", "duration = 0.3"), "short.toml")
+    printed, by_flag = _json(capsys, tmp_path, "simulate", str(long), "--duration", "0.3",
+                             "--trajectory", str(tmp_path / "tr.npz"))
+    t = np.load(tmp_path / "tr.npz")["t"]
+    assert t.shape == (301,) and t[-1] == 0.3 and "T = 0.3 s" in printed
+    assert by_flag == _json(capsys, tmp_path, "simulate", str(short))[1]
+    for command, extra in (("compare", ()), ("montecarlo", ("--runs", "2"))):
+        by_flag = _json(capsys, tmp_path, command, str(long), "--duration", "0.3", *extra)[1]
+        assert by_flag == _json(capsys, tmp_path, command, str(short), *extra)[1], command
+        assert by_flag != _json(capsys, tmp_path, command, str(long), *extra)[1], command

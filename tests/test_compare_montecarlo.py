@@ -10,6 +10,7 @@ import sys
 import tomllib
 
 import numpy as np
+import pytest
 from conftest import PAPER_STUDY, ROOT, shortened
 
 from workbench.analysis.comparison import compare
@@ -103,6 +104,7 @@ def test_compare_in_process_labels_both_controllers():
     assert runs["ftdsc"].experiment.model.nx == 24 and runs["ntsm-dsc"].experiment.model.nx == 32
 
 
+@pytest.mark.slow
 def test_reproduce_short_horizon_writes_every_linked_file(tmp_path):
     out = tmp_path / "reports" / "paper"
     res = workbench("reproduce", "--duration", "1.0", "--runs", "3", "--out", str(out))

@@ -1,5 +1,5 @@
 """Native compilation of the horizon loop: the disk cache, its keys, the VM fallback, derivatives;
-the numpy reference's re-export; a smoke run of the bench (structure only, never timings)."""
+the numpy reference's independence; a smoke run of the bench (structure only, never timings)."""
 
 from __future__ import annotations
 
@@ -11,12 +11,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import reference_numpy
-from conftest import PAPER_STUDY, shortened
+from conftest import PAPER_STUDY, ROOT, shortened
+from needs import needs_compiler
 
-from workbench.analysis.gradients import METRIC_KEYS, MetricGradients
 from workbench.analysis.metrics import TrackingMetrics
-from workbench.bench import numpy_reference
 from workbench.resources import resolve_study
+from workbench.sensitivity.gradients import METRIC_KEYS, MetricGradients
 from workbench.simulation import compile as jit
 from workbench.study.build import build_experiment
 from workbench.study.schema import load_study
@@ -24,7 +24,7 @@ from workbench.study.schema import load_study
 DURATION = 0.1  # 100 steps: one library to compile
 FLAGS = "-O0"  # the fastest compile; the cache logic does not depend on the level
 
-pytestmark = pytest.mark.skipif(jit.JitConfig.from_env().compiler is None, reason="no C compiler")
+pytestmark = needs_compiler()
 
 
 @pytest.fixture
@@ -155,17 +155,20 @@ def test_derivatives_of_the_compiled_simulation_are_the_vms(cache, monkeypatch):
     assert np.max(np.abs(jacs[1][:, : jacs[1].shape[1] // 2])) > 1e-6 and np.max(np.abs(jacs[1][:, jacs[1].shape[1] // 2:])) > 1e-6
 
 
-def test_the_tests_reference_re_exports_every_public_name():
-    tree = ast.parse(Path(numpy_reference.__file__).read_text())
+def test_the_numpy_reference_is_independent_and_the_bench_times_that_module():
+    """The oracle imports numpy and the standard library only (never ``workbench``), lists every public name,
+    and the bench's numpy baseline is this very module (benchmarks/reference.py loads it, not a copy)."""
+    from benchmarks.reference import numpy_reference
+
+    tree = ast.parse(Path(reference_numpy.__file__).read_text())
+    imported = {a.name.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    imported |= {n.module.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
+    assert imported <= {"numpy", "__future__", "collections", "dataclasses", "typing", "math"}, imported
     defined = {t.id for n in tree.body if isinstance(n, (ast.Assign, ast.AnnAssign))
                for t in (n.targets if isinstance(n, ast.Assign) else [n.target]) if isinstance(t, ast.Name)}
     defined |= {n.name for n in tree.body if isinstance(n, (ast.FunctionDef, ast.ClassDef))}
-    public = {n for n in defined if not n.startswith("_")}
-    assert public == set(numpy_reference.__all__)
-    for name in public:
-        assert getattr(reference_numpy, name) is getattr(numpy_reference, name)
-    source = Path(reference_numpy.__file__).read_text()
-    assert "import *" not in source and "def " not in source
+    assert {n for n in defined if not n.startswith("_")} == set(reference_numpy.__all__)
+    assert numpy_reference() is reference_numpy
 
 
 def _finite_numbers(obj):
@@ -178,10 +181,11 @@ def _finite_numbers(obj):
     return True
 
 
+@pytest.mark.slow
 def test_bench_smoke_on_a_tiny_horizon(cache):
     import json
 
-    from workbench.bench.runner import format_table, run_bench
+    from benchmarks.runner import format_table, run_bench
     from workbench.cli.bench import Bench
 
     res = run_bench(PAPER_STUDY, quick=True, duration=0.05, horizons=(0.05,),
@@ -205,3 +209,15 @@ def test_bench_smoke_on_a_tiny_horizon(cache):
     Bench().add_arguments(parser)
     args = parser.parse_args(["--quick", "--json", "out.json"])
     assert args.quick and resolve_study(args.study).resolve() == PAPER_STUDY.resolve()
+
+
+def test_bench_command_runs_the_checkouts_benchmarks_or_says_where_they_are(tmp_path, monkeypatch, capsys):
+    import workbench.cli.bench as bench
+    from workbench.cli.main import main
+
+    assert Path(bench.benchmarks_runner().__file__).resolve() == ROOT / "benchmarks" / "runner.py"
+    monkeypatch.setattr(bench, "BENCHMARKS", tmp_path / "benchmarks")  # an installed package: no benchmarks/ beside it
+    assert main(["bench", "--quick"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "benchmarks/ folder" in err and "python -m benchmarks" in err
+

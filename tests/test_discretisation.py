@@ -21,8 +21,8 @@ from workbench.analysis.discretisation import (
     smooth_loop_order,
     trapezoid_metrics,
 )
-from workbench.checks.discretisation import RELATIVE_TOLERANCE, check_discretisation, check_rk4_order
-from workbench.checks.resources import Resources
+from workbench.paper.checks.discretisation import RELATIVE_TOLERANCE, check_discretisation, check_rk4_order
+from workbench.paper.checks.resources import Resources
 from workbench.reports.tables import DECIMALS, format_measured, table1
 from workbench.study.build import build_experiment
 from workbench.study.schema import load_study
@@ -131,16 +131,11 @@ def test_simulate_json_carries_the_discretisation_key(write_study, tmp_path):
     assert "observed_order" in d["discretisation"] and d["metrics"]["rmse"]  # existing keys unchanged
 
 
-def test_frozen_sign_loop_integrates_the_same_loop_and_the_bench_rows_print():
-    from workbench.analysis.discretisation import frozen_sign_loop, frozen_sign_metrics
-    from workbench.bench.measure import discretisation
-    from workbench.bench.runner import format_table
+def test_the_bench_rows_of_the_discretisation_print():
+    from benchmarks.measure import discretisation
+    from benchmarks.runner import format_table
 
     study = shortened(load_study(PAPER_STUDY), 0.5)
-    assert frozen_sign_loop(study, study.simulation.dt).signs > 0
-    held, plain = frozen_sign_metrics(study), run_metrics(build_experiment(study))
-    for key, value in plain.items():  # same ODE, the held signs change the solution by O(dt) only
-        assert held[key] == pytest.approx(value, rel=1e-2), key
     d = discretisation(study)
     assert d["smooth_state_order"] == pytest.approx(4.0, abs=0.3)
     res = {"simulation": {"warm_s": 0.1, "build_s": 0.1}, "simulation_vm": {"warm_s": 0.2, "build_s": 0.1},
@@ -148,7 +143,7 @@ def test_frozen_sign_loop_integrates_the_same_loop_and_the_bench_rows_print():
            "dt_s": 0.001, "repeats": 1, "versions": {}, "jit": {"compiler_version": "", "flags": [],
                                                                "vm_block_steps": 20, "cache_dir": ""}}
     text = format_table(res)
-    assert "sign terms held per step" in text and "trapezoid metrics (remedy)" in text
+    assert "trapezoid metrics (remedy)" in text and "discretisation order, smooth loop (RK4)" in text
 
 
 def test_study_option_turns_the_estimate_on_and_is_validated(write_study, tmp_path):

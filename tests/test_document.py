@@ -12,9 +12,6 @@ from pathlib import Path
 import pytest
 from conftest import ROOT
 
-from workbench.checks import report
-from workbench.checks.record import SUMMARY, Check
-from workbench.checks.registry import RunResult
 from workbench.document import (
     Document,
     Entry,
@@ -28,6 +25,9 @@ from workbench.document import (
     to_html,
     to_markdown,
 )
+from workbench.paper.checks import report
+from workbench.paper.checks.record import SUMMARY, Check
+from workbench.paper.checks.result import CheckReport
 
 
 class _Page(HTMLParser):
@@ -97,12 +97,12 @@ def test_text_table_aligns_columns_without_trailing_blanks() -> None:
     assert lines == ["id    n  note", "a    10  long note", "bbb   2  x"]  # n right-aligned, note left
 
 
-def _result() -> RunResult:
+def _result() -> CheckReport:
     def mk(cid: str, kind: str, verdict: str) -> Check:
         return Check(cid, ("1", "2"), "a | claim", "symbolic", verdict, kind, {SUMMARY: "|x| small", "rows": [1, 2]},
                      "cond" if verdict == "conditional" else None)
 
-    return RunResult((mk("p.one", "paper", "fails"), mk("p.two", "paper", "conditional"),
+    return CheckReport((mk("p.one", "paper", "fails"), mk("p.two", "paper", "conditional"),
                       mk("self.one", "self", "holds")), ())
 
 

@@ -1,4 +1,4 @@
-"""Flight conditions (issue 12, items 1 and 6): the mixer, saturation, sampled control with ZOH,
+"""Flight conditions: the mixer, saturation, sampled control with ZOH,
 seeded sensor noise with exact gradients, plant uncertainty, and the idealised loop unchanged.
 
 Every check compares against an independent number: a hand-derived closed form, the idealised
@@ -12,9 +12,10 @@ import casadi as ca
 import numpy as np
 import pytest
 from conftest import PAPER_STUDY, ROOT, shortened
+from needs import needs_compiler
 
+from workbench.loop.closed_loop import ClosedLoop
 from workbench.model import actuators as act
-from workbench.model.closed_loop import ClosedLoop
 from workbench.model.conditions import Actuators, FlightConditions, Sampling, Sensors, Uncertainty
 from workbench.model.plant import PLANT_SPECS, STATE_NAMES
 from workbench.simulation import compile as jit
@@ -176,7 +177,7 @@ def test_gradient_with_noise_on_matches_central_differences(flight):
         assert float(J(exp.p, d)[2]) == pytest.approx(grad[k], rel=1e-9), name  # tangent sweep = adjoint sweep
 
 
-@pytest.mark.skipif(jit.JitConfig.from_env().compiler is None, reason="no C compiler")
+@needs_compiler()
 def test_native_derivatives_in_p_and_V_match_the_vm(flight, monkeypatch):
     """The driver indexes V like T in the tangent and the adjoint sweep: its derivatives agree with
     CasADi's AD of the VM chain, in the directions of p and of V."""
@@ -278,8 +279,8 @@ def test_bad_flight_sections_name_the_field(extra, field):
 def test_bench_row_of_the_reported_gradient_under_flight_conditions():
     """The bench's reported gradient under flight conditions: the linearised method there (two smoothed copies),
     its ratio to a forward run as the row prints it, and a share reported within [0, 1]."""
-    from workbench.bench import measure
-    from workbench.bench.runner import format_table
+    from benchmarks import measure
+    from benchmarks.runner import format_table
     from workbench.study.build import build_experiment
 
     study = measure.with_flight(shortened(load_study(PAPER_STUDY), 0.05))
@@ -296,8 +297,8 @@ def test_bench_row_of_the_reported_gradient_under_flight_conditions():
 
 
 def test_bench_row_times_flight_conditions_against_the_idealised_loop():
-    from workbench.bench import measure
-    from workbench.bench.runner import format_table
+    from benchmarks import measure
+    from benchmarks.runner import format_table
 
     row = measure.flight_conditions(shortened(load_study(PAPER_STUDY), 0.05), repeats=1)
     assert row["ratio"] == pytest.approx(row["flight_s"] / row["ideal_s"]) and np.isfinite(row["ratio"])

@@ -124,6 +124,7 @@ def test_paper_baseline_agrees_with_numpy():
     assert np.ptp(X[:, 2]) > 0.5  # the climb happened
 
 
+@pytest.mark.slow
 def test_second_study_agrees_with_numpy():
     exp = build_experiment(parse_study(SECOND_STUDY))
     gains, _ = _numpy_inputs(exp)
@@ -132,6 +133,7 @@ def test_second_study_agrees_with_numpy():
     assert np.ptp(X[:, 8]) > 0.05
 
 
+@pytest.mark.slow
 def test_one_step_map_agrees_along_the_second_trajectory():
     """Same discrete map at every numpy state (immune to any amplification of round-off)."""
     exp = build_experiment(parse_study(SECOND_STUDY))

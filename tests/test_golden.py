@@ -48,8 +48,10 @@ def differences(expected: Any, got: Any, where: str = "") -> list[str]:
 
     >>> differences({"a": [1.0, "x"]}, {"a": [1.0 + 1e-12, "x"]})
     []
-    >>> differences({"a": 1.0}, {"a": 1.1, "b": 2})
-    ['a: 1.0 != 1.1', ': keys added [\\'b\\']']
+    >>> differences({"a": 1.0}, {"a": 1.1, "b": 2})[0]
+    'a: 1.0 != 1.1'
+    >>> differences({}, {"b": 2})
+    [": keys added ['b']"]
     """
     if isinstance(expected, dict) and isinstance(got, dict):
         out = [d for k in expected if k in got for d in differences(expected[k], got[k], f"{where}.{k}".lstrip("."))]

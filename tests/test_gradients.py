@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 from conftest import PAPER_STUDY, shortened
 
-from workbench.analysis.gradients import METRIC_KEYS, MetricGradients
 from workbench.analysis.metrics import TrackingMetrics
+from workbench.sensitivity.gradients import METRIC_KEYS, MetricGradients
 from workbench.study.build import build_experiment
 from workbench.study.schema import load_study
 

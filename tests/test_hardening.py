@@ -139,6 +139,7 @@ def test_montecarlo_keeps_signals_of_the_figure_runs_only_and_reduces_every_run(
     assert np.any(res.envelope_high > res.signals.max(axis=0))
 
 
+@pytest.mark.slow
 def test_docstrings_are_not_data_the_code_runs_under_python_OO(tmp_path):
     out = tmp_path / "c.json"
     res = subprocess.run([sys.executable, "-OO", "-m", "workbench", "check", "--only", "settling.eso_bound", "--json",
@@ -147,6 +148,6 @@ def test_docstrings_are_not_data_the_code_runs_under_python_OO(tmp_path):
     assert res.returncode == 0, res.stderr
     (record,) = json.loads(out.read_text())["checks"]
     assert "θ1" in record["evidence"]["assumptions"]
-    probe = _run("from workbench.reports.paper_report import baseline_doc, build_document; "
+    probe = _run("from workbench.paper.report import baseline_doc, build_document; "
                  "assert 'omega' in baseline_doc('ftdsc') and build_document.__doc__ is None", tmp_path, "-OO")
     assert probe.returncode == 0, probe.stderr

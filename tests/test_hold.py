@@ -9,19 +9,20 @@ import casadi as ca
 import numpy as np
 import pytest
 from conftest import ROOT, shortened
+from needs import needs_compiler
 
-from workbench.analysis.gradients import cost_weights
-from workbench.analysis.linearised_sweeps import linearised_cost_function
+from workbench.sensitivity.gradients import cost_weights
+from workbench.sensitivity.linearised import LinearisedSimulation
+from workbench.sensitivity.sweeps import linearised_cost_function
 from workbench.simulation import compile as jit
 from workbench.simulation.hold import CLOCK, HoldAdjoint, hold_step, law_rows
-from workbench.simulation.linearised import LinearisedSimulation
 from workbench.simulation.native import horizon_kernel
 from workbench.simulation.rk4 import step_function
 from workbench.study.build import build_experiment
 from workbench.study.schema import load_study
 
 FLIGHT_STUDY = ROOT / "studies" / "flight.toml"
-native = pytest.mark.skipif(jit.JitConfig.from_env().compiler is None, reason="no C compiler")
+native = needs_compiler()
 
 
 @pytest.fixture(scope="module")

@@ -11,10 +11,10 @@ import casadi as ca
 import numpy as np
 import pytest
 from conftest import PAPER_STUDY
+from needs import needs_compiler
 
 from workbench.analysis.montecarlo import run_draws, run_seeds
 from workbench.simulation import lanes as L
-from workbench.simulation.compile import jit_active
 from workbench.simulation.lane_gradient import LANE_GRADIENT_RTOL, lane_gradient, relative_difference
 from workbench.study.build import build_experiment
 from workbench.study.schema import parse_study
@@ -25,8 +25,7 @@ from workbench.tuning.objective import CostModel
 from workbench.tuning.refine import SurrogateCost, params_of
 from workbench.tuning.space import SearchSpace
 
-pytestmark = pytest.mark.skipif(not jit_active() or L.LaneConfig.from_env().lanes < 2,
-                                reason="no C compiler or no lanes")
+pytestmark = [needs_compiler(jit=True), pytest.mark.skipif(L.LaneConfig.from_env().lanes < 2, reason="no SIMD lanes")]
 
 SHORT = PAPER_STUDY.read_text().replace("duration = 30.0", "duration = 0.5")
 FLIGHT_SHORT = (PAPER_STUDY.parent / "flight.toml").read_text().replace("duration = 30.0", "duration = 0.5")

@@ -10,19 +10,19 @@ import casadi as ca
 import numpy as np
 import pytest
 from conftest import PAPER_STUDY
+from needs import needs_compiler
 
 from workbench.analysis.montecarlo import ROWS, draws, run_draws, run_montecarlo, run_seeds
 from workbench.analysis.requirements import hover_thrust_of, requirements, with_rotor_limits
 from workbench.simulation import lanes as L
 from workbench.simulation.batch import Batch
-from workbench.simulation.compile import JitConfig, jit_active
+from workbench.simulation.compile import JitConfig
 from workbench.study.build import build_experiment
 from workbench.study.schema import parse_study
 from workbench.study.tuning_spec import Constraint, RobustSpec
 from workbench.tuning.objective import CostModel
 
-pytestmark = pytest.mark.skipif(not jit_active() or L.LaneConfig.from_env().lanes < 2,
-                                reason="no C compiler or no lanes")
+pytestmark = [needs_compiler(jit=True), pytest.mark.skipif(L.LaneConfig.from_env().lanes < 2, reason="no SIMD lanes")]
 
 SHORT = PAPER_STUDY.read_text().replace("duration = 30.0", "duration = 0.5")
 # rand1 > 0.5 makes a run diverge to non-finite states within ~20 steps (a disturbance of e^100)
@@ -284,9 +284,10 @@ def test_lane_tangent_equals_the_scalar_tangent():
         assert np.all(np.abs(dS[lane] - want) <= 1e-9 * np.maximum(1.0, np.abs(want)))
 
 
+@pytest.mark.slow
 def test_bench_lane_rows_on_a_tiny_horizon():
-    from workbench.bench.measure import _callgrind_split
-    from workbench.bench.runner import format_table, run_bench
+    from benchmarks.measure import _callgrind_split
+    from benchmarks.runner import format_table, run_bench
 
     res = run_bench(PAPER_STUDY, quick=True, duration=0.05, horizons=(), sections=("lanes",))
     ln = res["lanes"]

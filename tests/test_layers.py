@@ -9,15 +9,13 @@ layer is that of its subpackage (or top-level module); imports within one layer 
     control     controllers and their registry
     loop        the closed loop (ClosedLoop, Scenario) and the hybrid loop under flight conditions
     simulation  RK4, native, batch, compile, result
-    study       schema and the section specs ([tuning], [sensitivity], [discretisation], requirement names),
-                the paper's printed numbers, build (Experiment)
-    analysis    metrics, requirements, runs, Monte Carlo, sensitivity, discretisation, comparison,
-                the reproduction's result records (what the reports render)
-    checks      the mechanical derivation checks
-    reports     tables, documents, figures: they render a finished result (the reproduction's page included)
+    study       schema and the section specs ([tuning], [sensitivity], [discretisation], requirement names), build
+    analysis    metrics, requirements, runs, Monte Carlo, discretisation, comparison
+    sensitivity the sensitivity method, its verdicts, trajectory sensitivities and their results
+    reports     tables, documents, figures: they render a finished result
     tuning      objective, search, storage, the tune report (it renders with reports)
-    bench       measurements
-    application the use cases that run several analyses and hand the result to reports (reproduce)
+    paper       what is specific to Niu et al. 2021: its printed numbers, the derivation checks, the reproduction
+    application the use cases: one typed result per command (simulate, compare, montecarlo, tune, ...)
     app         api, testing, cli, the package itself
 """
 
@@ -38,19 +36,14 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("simulation",),
     ("study",),
     ("analysis",),
-    ("checks",),
+    ("sensitivity",),
     ("reports",),
     ("tuning",),
-    ("bench",),
+    ("paper",),
     ("application",),
     ("api", "testing", "cli", "__init__", "__main__"),
 )
 RANK = {part: k for k, parts in enumerate(LAYERS) for part in parts}
-
-# Compatibility aliases that keep an old import path working after a move; no workbench module imports them.
-ALLOWED: dict[str, frozenset[str]] = {
-    "workbench.model.closed_loop": frozenset({"workbench.loop.closed_loop"}),
-}
 
 
 def _module(path: Path) -> str:
@@ -97,7 +90,7 @@ def _violations() -> list[str]:
         module = _module(path)
         rank = RANK[_part(module)]
         for line, target in _imports(path):
-            if RANK[_part(target)] > rank and target not in ALLOWED.get(module, frozenset()):
+            if RANK[_part(target)] > rank:
                 out.append(f"{path.relative_to(ROOT.parent)}:{line}: {module} ({_part(module)}) imports "
                            f"{target} ({_part(target)}, a higher layer)")
     return out
@@ -111,12 +104,6 @@ def test_every_module_has_a_layer() -> None:
 def test_no_import_from_a_higher_layer() -> None:
     bad = _violations()
     assert not bad, "imports against the layer order:\n" + "\n".join(bad)
-
-
-def test_aliases_are_not_imported_inside_the_package() -> None:
-    users = [f"{p.relative_to(ROOT.parent)}:{line}" for p in ROOT.rglob("*.py")
-             for line, target in _imports(p) if target in ALLOWED]
-    assert not users, f"the compatibility aliases are for outside code only: {users}"
 
 
 @pytest.mark.parametrize("source, expected", [
@@ -147,3 +134,89 @@ def test_an_upward_import_is_reported(tmp_path: Path, monkeypatch: pytest.Monkey
     monkeypatch.setattr(__import__(__name__), "ROOT", fake_root)
     assert [v.split(": ", 1)[1] for v in _violations()] == [
         "workbench.model.bad (model) imports workbench.control.base (control, a higher layer)"]
+
+
+def _module_file(module: str, root: Path) -> Path | None:
+    """The file of a dotted ``workbench`` module (a package's ``__init__.py``), or None for a name in a module."""
+    if module == "workbench":
+        return root / "__init__.py"
+    rel = Path(*module.split(".")[1:])
+    return next((c for c in (root / rel.with_suffix(".py"), root / rel / "__init__.py") if c.is_file()), None)
+
+
+def _edges(root: Path) -> dict[str, set[str]]:
+    """Module -> the workbench modules it imports at any depth (``from a import b`` names ``a.b`` when b is a module)."""
+    graph: dict[str, set[str]] = {}
+    for path in sorted(root.rglob("*.py")):
+        module = ".".join(("workbench", *path.relative_to(root).with_suffix("").parts))
+        module = module.removesuffix(".__init__")
+        package = module if path.name == "__init__.py" else module.rpartition(".")[0]
+        targets: set[str] = set()
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Import):
+                targets |= {a.name for a in node.names if a.name.split(".")[0] == "workbench"}
+            elif isinstance(node, ast.ImportFrom):
+                if node.level:
+                    base = ".".join(package.split(".")[: len(package.split(".")) - node.level + 1])
+                    source = f"{base}.{node.module}" if node.module else base
+                else:
+                    source = node.module or ""
+                if source.split(".")[0] != "workbench":
+                    continue
+                for a in node.names:
+                    sub = f"{source}.{a.name}"
+                    targets.add(sub if _module_file(sub, root) is not None else source)
+        graph[module] = {t for t in targets if t != module and _module_file(t, root) is not None}
+    return graph
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan), each sorted."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    found: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(graph.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                component.append(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                found.append(sorted(component))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return found
+
+
+def test_no_import_cycle() -> None:
+    """No two modules import each other, directly or around a loop, lazy imports included."""
+    cycles = _cycles(_edges(ROOT))
+    assert not cycles, "import cycles: " + "; ".join(" <-> ".join(c) for c in cycles)
+
+
+def test_a_cycle_is_reported(tmp_path: Path) -> None:
+    fake_root = tmp_path / "workbench"
+    (fake_root / "analysis").mkdir(parents=True)
+    (fake_root / "__init__.py").write_text("", encoding="utf-8")
+    (fake_root / "analysis" / "__init__.py").write_text("", encoding="utf-8")
+    (fake_root / "analysis" / "a.py").write_text("from workbench.analysis import b\n", encoding="utf-8")
+    (fake_root / "analysis" / "b.py").write_text("def f():\n    from workbench.analysis.a import g\n", encoding="utf-8")
+    (fake_root / "analysis" / "c.py").write_text("from workbench.analysis.a import g\n", encoding="utf-8")
+    assert _cycles(_edges(fake_root)) == [["workbench.analysis.a", "workbench.analysis.b"]]

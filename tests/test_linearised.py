@@ -1,4 +1,4 @@
-"""The linearised loop (workbench/simulation/linearised.py): the unmodified trajectory in every copy, copy 0
+"""The linearised loop (workbench/sensitivity/linearised.py): the unmodified trajectory in every copy, copy 0
 differentiated exactly, the other copies as the smoothed loop at the unmodified states.
 
 Checked against independent computations: the exact loop's own simulation and adjoint sweep, and a plain
@@ -10,15 +10,19 @@ import casadi as ca
 import numpy as np
 import pytest
 from conftest import ROOT, shortened
+from needs import no_compiler
 
-from workbench.analysis.sensitivity import LINEARISED, SensitivityAnalysis, smoothed_model, trajectory_sensitivity_function
 from workbench.model.plant import TRACKED
-from workbench.simulation.linearised import SITE_WIDTH_GAIN, LinearisedSimulation, site_loop, view
+from workbench.sensitivity.analysis import SensitivityAnalysis
+from workbench.sensitivity.linearised import SITE_WIDTH_GAIN, LinearisedSimulation, site_loop, view
+from workbench.sensitivity.smoothed import smoothed_model
+from workbench.sensitivity.trajectory import trajectory_sensitivity_function
 from workbench.simulation.rk4 import step_function
 from workbench.study.build import build_experiment
 from workbench.study.schema import load_study
+from workbench.study.sensitivity_spec import LINEARISED
 
-SETPOINT = ROOT / "studies" / "sensitivity" / "setpoint.toml"
+SETPOINT = ROOT / "tools" / "sensitivity_audit" / "studies" / "setpoint.toml"  # of the sensitivity audit's corpus
 DURATION = 4.0  # s: the theta filter error reaches round-off by 2-3 s, and the exact derivative overflows
 WIDTHS = (1e-3, 3e-4)
 GAINS = ("p3[theta]", "c2[theta]", "l1")
@@ -29,7 +33,7 @@ def setup():
     exp = build_experiment(shortened(load_study(SETPOINT), DURATION))
     lin = LinearisedSimulation(exp.simulation, copies=len(WIDTHS))
     if not lin.available:
-        pytest.skip("no C compiler")
+        no_compiler()
     return exp, lin
 
 
@@ -43,6 +47,7 @@ def test_every_copy_is_the_unmodified_trajectory(setup):
         assert np.array_equal(out[2 * i], traj.states) and np.array_equal(out[2 * i + 1], traj.signals)
 
 
+@pytest.mark.slow
 def test_copy_zero_is_the_exact_gradient_and_the_others_are_the_smoothed_tangent(setup):
     """Copy 0's cost gradient is the exact adjoint sweep's; copy i's forward tangent is the numpy recursion
     ``dx_{k+1} = A_k dx_k + B_k e_j`` with ``A_k, B_k`` the site-width step's Jacobians at the unmodified
@@ -89,7 +94,7 @@ def test_copy_zero_is_the_exact_gradient_and_the_others_are_the_smoothed_tangent
 
 
 def test_site_widths_at_one_width_are_the_smoothed_loop(setup):
-    """Every site at the width ``d`` is the smoothed loop at ``d`` (``smoothing=True``): the site-width
+    """Every site at the width ``d`` is the smoothed loop at ``d`` (variant ``Smoothed``): the site-width
     plumbing of control/primitives.py changes no expression, for the idealised loop and under flight conditions."""
     exp, _ = setup
     flight = build_experiment(shortened(load_study(ROOT / "studies" / "flight.toml"), 0.05))
@@ -114,7 +119,7 @@ def test_linearised_adjoint_agrees_with_its_tangent(setup):
     gains, ``G_i . s`` (adjoint) equals the forward derivative of copy i's cost along ``s``."""
     exp, lin = setup
     analysis = SensitivityAnalysis(exp, method=LINEARISED, widths=WIDTHS)
-    from workbench.analysis.linearised_sweeps import weighted_metrics
+    from workbench.sensitivity.sweeps import weighted_metrics
 
     cost = analysis.linearised_sweeps[0]
     rng = np.random.default_rng(7)
@@ -136,15 +141,15 @@ def test_without_the_exact_copy_the_smoothed_copies_are_the_same():
     """Under flight conditions the loop carries only smoothed copies (``exact_copy=False``): its blocks are,
     to round-off, the smoothed blocks of the loop with the exact copy at the same widths (two builds of the
     copied step, one with the exact block and one without), and its trajectory is the unmodified loop's."""
-    from workbench.analysis.gradients import cost_weights
-    from workbench.analysis.linearised_sweeps import linearised_cost_function
+    from workbench.sensitivity.gradients import cost_weights
+    from workbench.sensitivity.sweeps import linearised_cost_function
 
     exp = build_experiment(shortened(load_study(ROOT / "studies" / "flight.toml"), 0.5))
     widths = (3e-3, 3e-4)
     without = LinearisedSimulation(exp.simulation, copies=2, exact_copy=False)
     with_exact = LinearisedSimulation(exp.simulation, copies=2)
     if not (without.available and with_exact.available):
-        pytest.skip("no C compiler")
+        no_compiler()
     assert (without.blocks, without.reported_copy, with_exact.blocks) == (2, 1, 3)
     v = cost_weights(None)
     G0, rmse0, J0 = (np.asarray(a) for a in linearised_cost_function(without, v)(exp.x0, without.stacked(exp.p, widths), exp.w))

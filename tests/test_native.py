@@ -9,16 +9,17 @@ import ctypes
 import numpy as np
 import pytest
 from conftest import PAPER_STUDY, shortened
+from needs import needs_compiler
 
-from workbench.analysis.gradients import METRIC_KEYS, MetricGradients
 from workbench.analysis.metrics import METRICS, TrackingMetrics
+from workbench.sensitivity.gradients import METRIC_KEYS, MetricGradients
 from workbench.simulation import compile as jit
 from workbench.study.build import build_experiment
 from workbench.study.schema import load_study
 
 DURATION = 0.2  # 200 steps
 
-pytestmark = pytest.mark.skipif(jit.JitConfig.from_env().compiler is None, reason="no C compiler")
+pytestmark = needs_compiler()
 
 Int = ctypes.c_longlong  # casadi_int
 

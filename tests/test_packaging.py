@@ -7,6 +7,7 @@ line), so nothing but the build backend is fetched, from the index CI installs f
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sysconfig
@@ -43,4 +44,11 @@ def test_installed_wheel_works_outside_a_checkout(tmp_path: Path) -> None:
     out = empty / "report"
     run([workbench, "reproduce", "--duration", "1", "--runs", "2", "--out", out], empty)
     assert (out / "index.html").is_file() and (out / "results.json").is_file()
+    committed = [json.loads((out / name).read_text())["provenance"] for name in ("results.json", "checks/checks.json")]
+    assert all("machine" not in p for p in committed) and "machine" in json.loads((out / "timings.json").read_text())
     run([workbench, "check", "--report", empty / "checks"], empty)
+    installed = Path(site)
+    assert not (installed / "benchmarks").exists() and not (installed / "workbench" / "bench").exists()
+    assert not list(installed.glob("workbench/**/*reference*.py"))  # the tests' numpy oracle stays in tests/
+    bench = subprocess.run([str(workbench), "bench", "--quick"], cwd=empty, capture_output=True, text=True, check=False)
+    assert bench.returncode == 2 and bench.stderr.count("\n") == 1 and "python -m benchmarks" in bench.stderr

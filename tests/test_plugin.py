@@ -83,6 +83,7 @@ def test_tune_sensitivity_montecarlo(study: Path) -> None:
     workbench("montecarlo", study, "--runs", "2", "--baseline", cwd=d)
 
 
+@pytest.mark.slow
 def test_reproduce_report_with_the_plugin(study: Path) -> None:
     d = study.parent
     workbench("reproduce", "--study", study, "--gains", "none", "--duration", "1", "--runs", "2", "--no-checks",

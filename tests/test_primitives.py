@@ -60,32 +60,6 @@ def test_guarded_power_has_finite_derivatives_where_the_naive_one_does_not():
     np.testing.assert_allclose(np.asarray(guarded(-0.3, 0.6)), np.asarray(naive(-0.3, 0.6)), rtol=1e-14)
 
 
-def test_held_signs_stand_for_every_sign_the_primitives_form_and_leave_casadi_alone():
-    """With :class:`HeldSigns` each sign is a symbol ``sigma[k]``; put ``sign(x)`` back for it and the
-    held forms equal the numpy references; |x| is never held; ``casadi.sign`` itself is not replaced."""
-    from workbench.control.primitives import HeldSigns, magnitude, sign
-
-    original = ca.sign
-    held = HeldSigns(16)
-    x, e = ca.SX.sym("x", 3), ca.SX.sym("e", 2)
-    forms = [sign(x, held), sig(x, 0.6, held), nts_term(e, 0.7, 0.2, held), magnitude(x, held)]
-    assert ca.sign is original and held.count == 3 + 3 + 2  # sign, sig^b, G(e): one entry per element
-    assert [a.numel() for a in held.arguments] == [3, 3, 2]
-    f = ca.Function("held", [x, e, held.sigma], forms)
-    rng = np.random.default_rng(4)
-    for _ in range(5):
-        xv, ev = rng.normal(size=3), rng.normal(size=2)
-        sigma = np.concatenate([np.sign(xv), np.sign(xv), np.sign(ev), np.zeros(8)])
-        got = [np.asarray(v).ravel() for v in f(xv, ev, sigma)]
-        assert np.array_equal(got[0], np.sign(xv))
-        np.testing.assert_allclose(got[1], np.abs(xv) ** 0.6 * np.sign(xv), rtol=1e-13)
-        np.testing.assert_allclose(got[2], [ref.G(v, 0.7, 0.2) for v in ev], rtol=1e-13)
-        np.testing.assert_allclose(got[3], np.abs(xv), rtol=0)
-    assert float(ca.evalf(sign(ca.SX(-2.0), held))) == -1.0 and held.count == 8  # a constant is signed directly
-    with pytest.raises(ValueError, match="more than 16"):
-        sign(ca.SX.sym("y", 9), held)
-
-
 def test_site_widths_give_every_primitive_element_its_own_width_and_record_its_argument():
     """With :class:`SiteWidths` each element of each primitive's argument has a width ``delta[k]``; at widths
     ``d`` everywhere every form is the one-width smoothed form, a width changes only its own site, and the

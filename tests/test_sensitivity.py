@@ -18,31 +18,35 @@ import subprocess
 import sys
 from pathlib import Path
 
+import casadi as ca
 import numpy as np
 import pytest
 from conftest import PAPER_STUDY
 
 from workbench.analysis.metrics import DISPLAY_SCALE, METRICS
-from workbench.analysis.sensitivity import (
+from workbench.cli.main import main
+from workbench.cli.sensitivity import Sensitivity
+from workbench.control import ESTIMATE, POSITIVE, SLIDING, ControlContext, ControlLaw, Ftdsc, NtsmDsc, ParamSpec
+from workbench.control.base import has_kinks, shared_gains
+from workbench.control.registry import available, controller_class, register_controller, unregister_controller
+from workbench.errors import InputError
+from workbench.model.plant import PLANT_SPECS, TRACKED
+from workbench.sensitivity.analysis import SensitivityAnalysis
+from workbench.sensitivity.results import (
     COST,
     COST_KEYS,
     EFFORT_KEYS,
-    EXACT,
-    FD_NOTE,
     KEYS,
     MetricSensitivities,
-    SensitivityAnalysis,
     elasticity,
     ranking,
     reported_slots,
 )
-from workbench.analysis.sensitivity_verdict import NULL_KINDS
-from workbench.cli.sensitivity import Sensitivity
-from workbench.control.registry import controller_class
-from workbench.errors import InputError
-from workbench.model.plant import PLANT_SPECS, TRACKED
+from workbench.sensitivity.use_case import FD_NOTE
+from workbench.sensitivity.verdict import NULL_KINDS
 from workbench.study.build import build_experiment
 from workbench.study.schema import load_study
+from workbench.study.sensitivity_spec import EXACT
 
 DAMPED = {"lambda1": 3.0, "lambda2": 2.0, "lambda3": 3.0, "lambda4": 2.0}
 SMOOTH_DURATION = 1.5  # s
@@ -79,7 +83,7 @@ def smooth(tmp_path_factory) -> SensitivityAnalysis:
     return SensitivityAnalysis(build_experiment(load_study(study)), method=EXACT)
 
 
-# where the cost is smooth the default method must keep the exact derivative's agreement with FD (issue 11)
+# where the cost is smooth the default method must keep the exact derivative's agreement with FD
 SMOOTH_DEFAULT_TOLERANCE = 1e-5
 
 
@@ -163,9 +167,9 @@ CHATTER_CHANGES = (-1e-6, -1e-7, 0.0, 1e-7, 1e-6)  # relative changes of the gai
 def test_once_a_filter_error_chatters_its_sign_switches_move_with_tiny_gain_changes(tmp_path):
     """On 3 s a finite-time filter error reaches its chattering band: the number of its sign switches
     over the horizon changes with relative gain changes of 1e-6 or less, each change a kink of the
-    cost, so kinks are dense and a finite difference measures a secant (module docstring of
-    analysis/sensitivity.py).  Which gain shows it first depends on round-off, so the test asks only
-    that one of the attitude filter gains does; on the 1.5 s transient none does."""
+    cost, so kinks are dense and a finite difference measures a secant (docs/sensitivities.md).
+    Which gain shows it first depends on round-off, so the test asks only that one of the attitude filter
+    gains does; on the 1.5 s transient none does."""
     def moving(duration: float) -> list[str]:
         exp = build_experiment(load_study(write_damped(tmp_path, duration)))
         names = exp.model.layout.slot_names()
@@ -276,7 +280,9 @@ def _check_contract(doc: dict, slots: tuple[str, ...], figures: Path) -> None:
     for name, e in doc["ranking"]:
         assert e == doc["elasticities"][COST][name]
     assert doc["provenance"]["study_sha256"] and doc["provenance"]["versions"]["casadi"]
-    assert doc["notes"]["finite_differences"] == FD_NOTE
+    assert doc["notes"]["finite_differences"] == FD_NOTE  # ntsm-dsc has sign() and |x|^b terms
+    timing = doc["timing"]
+    assert timing["cost_gradient_forward_runs"] == pytest.approx(timing["cost_gradient_s"] / timing["metrics_forward_s"])
     for name in ("tornado_cost.png", "tornado_rmse.png", "time_sensitivities.png"):
         assert (figures / name).read_bytes()[:8] == PNG, name
 
@@ -335,7 +341,7 @@ def test_time_series_panels_say_what_they_leave_out_above_the_legend(tmp_path, m
     """Each panel names the gains it leaves out (zero there, or not trustworthy) in its title, where no legend
     covers it; a panel with nothing to draw says so and has no legend."""
     import workbench.reports.sensitivity_plots as sp
-    from workbench.analysis.trajectory_sensitivity import TrajectorySensitivities
+    from workbench.sensitivity.trajectory import TrajectorySensitivities
 
     t = np.linspace(0.0, 1.0, 11)
     nominal = np.ones((4, t.size))
@@ -354,3 +360,57 @@ def test_time_series_panels_say_what_they_leave_out_above_the_legend(tmp_path, m
     assert len(labels) == 2 and labels[0].startswith("a = 1") and labels[1].startswith("c = 1")
     assert phi.get_title(loc="left") == "2 gain(s) ≡ 0 here, 1 not trustworthy, not drawn"
     assert phi.get_legend() is None and any("nothing trustworthy to plot" in x.get_text() for x in phi.texts)
+
+
+class SmoothPd:
+    """A PD law on the tracking errors: no sign() or |x|^b term, and it says so (``kinks = False``)."""
+
+    kind = "test-smooth-pd"
+    label = "PD"
+    gain_specs = (ParamSpec("kp", 4.0, "1/s^2", POSITIVE, "proportional gain", "tests/test_sensitivity.py"),
+                  ParamSpec("kd", 2.0, "1/s", POSITIVE, "derivative gain", "tests/test_sensitivity.py"))
+    conditions = ()
+    state_names = ()
+    kinks = False
+
+    def law(self, ctx: ControlContext, xc: ca.SX) -> ControlLaw:
+        s = ctx.gains["kp"] * (ctx.ref - ctx.y1) + ctx.gains["kd"] * (ctx.ref_dot - ctx.y2)
+        u = ca.vertcat(ctx.pp.m * ctx.pp.g + s[0], s[1:])
+        return ControlLaw(u, ca.SX(0, 1), {ESTIMATE: ca.SX.zeros(4), SLIDING: s})
+
+
+# tilted start: no tracking error stays exactly 0 (the RMSE's derivative at 0 is not finite)
+SMOOTH_PD_STUDY = """name = "smooth-pd"
+[simulation]
+duration = 0.2
+dt = 0.001
+[initial]
+phi = 0.1
+theta = -0.1
+psi = 0.05
+[reference]
+z = "1"
+[controller]
+kind = "test-smooth-pd"
+"""
+
+
+def test_the_kink_note_only_where_the_controller_has_kinks(tmp_path, capsys):
+    """A smooth plug-in gets no note about sign() and |x|^b kinks, printed or in the JSON; with no primitive the
+    linearised copy is the exact loop, so every cost entry reports the exact derivative.  The built-ins declare
+    their kinks; a plug-in that declares nothing (the example stsmc) keeps the note."""
+    register_controller(SmoothPd)
+    try:
+        path = tmp_path / "pd.toml"
+        path.write_text(SMOOTH_PD_STUDY)
+        assert main(["sensitivity", str(path), "--json", str(tmp_path / "pd.json")]) == 0
+    finally:
+        unregister_controller(SmoothPd.kind)
+    out = capsys.readouterr().out
+    doc = json.loads((tmp_path / "pd.json").read_text())
+    assert "note:" not in out and "finite_differences" not in doc["notes"] and doc["controller"] == SmoothPd.kind
+    assert {v["source"] for v in doc["verdicts"][COST].values()} == {EXACT}
+    assert has_kinks(NtsmDsc()) and has_kinks(Ftdsc()) and not has_kinks(SmoothPd())
+    assert shared_gains(NtsmDsc()) == ("zeta", "rho") and shared_gains(Ftdsc()) == shared_gains(SmoothPd()) == ()
+    if "stsmc" in available():  # the example plug-in, installed in the dev venv
+        assert has_kinks(available()["stsmc"]())

@@ -1,6 +1,6 @@
-"""Issue 11: reported gradients where the finite-time terms sit at their kinks, checked against
-central secants of the *unmodified* loop (plain simulations, independent of any derivative code),
-and refinement on a set-point study.
+"""Reported gradients where the finite-time terms sit at their kinks, checked against central secants of
+the *unmodified* loop (plain simulations, independent of any derivative code, from the sensitivity audit of
+tools/sensitivity_audit/), and refinement on a set-point study of its corpus.
 
 Horizons are short (4 s: the set-point transients are over and the ESO / filter errors sit at
 round-off by 2-3 s, which is where the exact derivative overflows)."""
@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -16,28 +17,22 @@ import optuna
 import pytest
 from conftest import ROOT, shortened
 
-from workbench.analysis.sensitivity import (
-    COST,
-    EXACT,
-    LINEARISED,
-    SMOOTHED,
-    SensitivityAnalysis,
-    channels_of,
-    continuation_judge,
-    faithful_channels,
-    judge,
-    judge_linearised,
-    reported_slots,
-)
-from workbench.analysis.sensitivity_audit import FLOOR_TOLERANCE, SECANTS_AGREE, central_secants, relative
+from workbench.control.base import shared_gains
+from workbench.sensitivity.analysis import SensitivityAnalysis
+from workbench.sensitivity.results import COST, reported_slots
+from workbench.sensitivity.verdict import channels_of, faithful_channels, judge, judge_linearised
 from workbench.study.build import build_experiment
 from workbench.study.schema import load_study
-from workbench.study.sensitivity_spec import SensitivitySpecError, parse_sensitivity
+from workbench.study.sensitivity_spec import EXACT, LINEARISED, SMOOTHED, SensitivitySpecError, parse_sensitivity
 from workbench.tuning.objective import CostModel
 from workbench.tuning.refine import SurrogateCost, params_of, refine_from
 from workbench.tuning.space import SearchSpace
 
-CORPUS = ROOT / "studies" / "sensitivity"
+AUDIT = ROOT / "tools" / "sensitivity_audit"  # a script folder of the checkout, not part of the package
+sys.path.insert(0, str(AUDIT))
+from audit import CORPUS_DIR, FLOOR_TOLERANCE, SECANTS_AGREE, central_secants, relative  # noqa: E402
+from continuation import continuation_judge  # noqa: E402
+
 KINK_DURATION = 4.0  # s
 SETPOINT_CASES = ("setpoint.toml", "setpoint-damped.toml")
 FLIGHT_CASES = ("setpoint-flight.toml",)  # the corpus's set-point study under flight conditions
@@ -46,7 +41,7 @@ MIN_REPORTED_OF_AGREEING = 0.5
 
 
 def _analysis(name: str, duration: float = KINK_DURATION, method: str = LINEARISED) -> SensitivityAnalysis:
-    return SensitivityAnalysis(build_experiment(shortened(load_study(CORPUS / name), duration)), method=method)
+    return SensitivityAnalysis(build_experiment(shortened(load_study(CORPUS_DIR / name), duration)), method=method)
 
 
 def _case(name: str, method: str):
@@ -121,6 +116,7 @@ def test_the_continuation_check_alone_passes_width_stable_numbers_off_the_secant
     name, analysis, ms, secants = smoothed_case
     exp = analysis.experiment
     idx = analysis.slot_indices(ms.slots)
+    shared = shared_gains(exp.model.controller)
     _, rmse, _ = analysis.cost_sweep(analysis.cost_sweeps[0], exp.p)
     g1, rmse1, _ = analysis.cost_sweep(analysis.cost_sweeps[1], analysis.surrogate_p(analysis.width))
     g2, rmse2, _ = analysis.cost_sweep(analysis.cost_sweeps[1], analysis.surrogate_p(CONTINUATION_NARROWER))
@@ -128,7 +124,7 @@ def test_the_continuation_check_alone_passes_width_stable_numbers_off_the_secant
     exact = ms.estimates[COST][EXACT]
     passed_off = []
     for j, slot in enumerate(ms.slots):
-        faithful = all(fa[c] and fb[c] for c in channels_of(slot, ms.slots))
+        faithful = all(fa[c] and fb[c] for c in channels_of(slot, ms.slots, shared))
         value, verdict = continuation_judge(float(exact[j]), float(g1[idx][j]), float(g2[idx][j]), faithful)
         if verdict.source == SMOOTHED:
             err = min(relative(np.array([value]), secants[j:j + 1, 0])[0],
@@ -171,7 +167,7 @@ def test_judge_linearised_rules():
 
 def test_every_null_verdict_says_why_in_one_word():
     """The kind of each null verdict follows the rule that nulled it; a reported number has none."""
-    from workbench.analysis.sensitivity_verdict import (
+    from workbench.sensitivity.verdict import (
         FLIGHT,
         NEGLIGIBLE,
         OVERFLOW,
@@ -212,7 +208,7 @@ def test_sensitivity_section_is_validated():
 
 
 def _refinement_setup(duration: float, refine_gradient: str = "smoothed"):
-    study = shortened(load_study(CORPUS / "setpoint.toml"), duration)
+    study = shortened(load_study(CORPUS_DIR / "setpoint.toml"), duration)
     exp = build_experiment(study)
     spec = dataclasses.replace(study.tuning, refine_gradient=refine_gradient)
     space = SearchSpace.build(spec.gains, exp.model.layout, exp.p, tuple(s.name for s in exp.model.controller.gain_specs))
@@ -281,7 +277,7 @@ def test_no_nan_reaches_the_optimizer(monkeypatch):
 
 
 def test_corpus_files_exist():
-    names = {p.name for p in Path(CORPUS).glob("*.toml")}
+    names = {p.name for p in Path(CORPUS_DIR).glob("*.toml")}
     assert set(SETPOINT_CASES + FLIGHT_CASES) <= names and len(names) >= 4
 
 
@@ -304,9 +300,9 @@ def test_smoothed_primitives_approach_the_nominal_ones_and_have_finite_slopes():
 
 
 def test_the_numerics_group_exists_only_in_the_smoothed_loop():
-    from workbench.analysis.sensitivity import smoothed_experiment
+    from workbench.sensitivity.smoothed import smoothed_experiment
 
-    exp = build_experiment(shortened(load_study(CORPUS / "setpoint.toml"), 0.01))
+    exp = build_experiment(shortened(load_study(CORPUS_DIR / "setpoint.toml"), 0.01))
     names = exp.model.layout.slot_names()
     assert "delta" not in names
     smoothed = smoothed_experiment(exp, 3e-4)
@@ -332,15 +328,15 @@ def test_tune_refine_only_and_multistart(tmp_path):
 def test_tune_cli_rejects_bad_refinement_flags(tmp_path):
     from workbench.cli.main import main
 
-    assert main(["tune", str(CORPUS / "setpoint.toml"), "--multistart", "0", "--out", str(tmp_path)]) == 2
-    assert main(["tune", str(CORPUS / "setpoint.toml"), "--trials", "-1", "--out", str(tmp_path)]) == 2
+    assert main(["tune", str(CORPUS_DIR / "setpoint.toml"), "--multistart", "0", "--out", str(tmp_path)]) == 2
+    assert main(["tune", str(CORPUS_DIR / "setpoint.toml"), "--trials", "-1", "--out", str(tmp_path)]) == 2
 
 
 def test_audit_page_of_one_short_case():
-    from workbench.analysis.sensitivity_audit import AuditCase, CorpusAudit, audit_case
-    from workbench.reports.sensitivity_audit_page import markdown
+    from audit import AuditCase, CorpusAudit, audit_case
+    from page import markdown
 
-    case = audit_case(AuditCase("studies/sensitivity/setpoint.toml", 1.0, why="test"), root=ROOT)
+    case = audit_case(AuditCase(CORPUS_DIR / "setpoint.toml", 1.0, why="test"))
     page = markdown(CorpusAudit((case,)))
     assert "| setpoint (1 s) |" in page and "secant 0.5%" in page
     s = case.summary()
@@ -351,14 +347,15 @@ def test_audit_page_of_one_short_case():
 def test_the_audit_counts_the_floor_share_among_the_gains_of_effect_apart():
     """Four gains at J = 10, by construction: one of effect reported within 25 %, one of effect null, one of no
     effect (elasticity 1e-4 by the secant) null, one whose secants disagree.  Floor share 1/3, of effect 1/2."""
-    from workbench.analysis.sensitivity import COST, EXACT, MetricSensitivities
-    from workbench.analysis.sensitivity_audit import EFFECT_ELASTICITY, AuditCase, CaseAudit
+    from audit import EFFECT_ELASTICITY, AuditCase, CaseAudit
+
+    from workbench.sensitivity.results import MetricSensitivities
 
     g = np.array([1.1, np.nan, np.nan, 1.5])
     secants = np.array([[1.0, 1.02], [0.5, 0.5], [1e-3, 1e-3], [1.0, 2.0]])
     ms = MetricSensitivities(("a", "b", "c", "d"), np.ones(4), {COST: 10.0}, {COST: g}, 0.0, 0.0,
                              estimates={COST: {EXACT: g}})
-    s = CaseAudit(AuditCase("x.toml", why="synthetic"), 10.0, ms, secants, 1.0).summary()
+    s = CaseAudit(AuditCase(Path("x.toml"), why="synthetic"), 10.0, ms, secants, 1.0).summary()
     assert 1e-3 * 1.0 / 10.0 < EFFECT_ELASTICITY <= 0.5 / 10.0  # gain c is below the threshold, b above it
     assert s["secants_agree"] == 3 and s["floor_share"] == pytest.approx(1 / 3)
     assert s["effect_gains"] == 2 and s["effect_share"] == pytest.approx(0.5)
@@ -367,7 +364,7 @@ def test_the_audit_counts_the_floor_share_among_the_gains_of_effect_apart():
 def test_bad_sensitivity_section_is_one_line_exit_2(tmp_path, capsys):
     from workbench.cli.main import main
 
-    text = (CORPUS / "setpoint.toml").read_text() + '\n[sensitivity]\nmethod = "smooth"\n'
+    text = (CORPUS_DIR / "setpoint.toml").read_text() + '\n[sensitivity]\nmethod = "smooth"\n'
     path = tmp_path / "bad.toml"
     path.write_text(text)
     assert main(["sensitivity", str(path)]) == 2
@@ -378,7 +375,7 @@ def test_bad_sensitivity_section_is_one_line_exit_2(tmp_path, capsys):
 def test_bad_refine_gradient_is_one_line_exit_2(tmp_path, capsys):
     from workbench.cli.main import main
 
-    text = (CORPUS / "setpoint.toml").read_text().replace("[tuning]\n", '[tuning]\nrefine_gradient = "smooth"\n', 1)
+    text = (CORPUS_DIR / "setpoint.toml").read_text().replace("[tuning]\n", '[tuning]\nrefine_gradient = "smooth"\n', 1)
     path = tmp_path / "bad.toml"
     path.write_text(text)
     assert main(["tune", str(path), "--refine-only", "--out", str(tmp_path)]) == 2
@@ -389,12 +386,12 @@ def test_bad_refine_gradient_is_one_line_exit_2(tmp_path, capsys):
 FLIGHT_DURATION = 4.0  # s: studies/flight.toml (rotor limits, 500 Hz sampling, delay, sensor noise)
 
 
-@pytest.mark.parametrize("study", [ROOT / "studies" / "flight.toml", CORPUS / "setpoint-flight.toml"], ids=lambda p: p.stem)
+@pytest.mark.parametrize("study", [ROOT / "studies" / "flight.toml", CORPUS_DIR / "setpoint-flight.toml"], ids=lambda p: p.stem)
 def test_under_flight_conditions_only_width_confirmed_linearised_numbers_are_reported(study):
     """Under flight conditions E and L alone are off the secants (measured: up to 7.6x on 30 s), so the loop
     carries two smoothed copies and no exact one, and only L confirmed at ten times the width is reported;
     those match central secants of the unmodified flight loop, the others are null with the flight reason."""
-    from workbench.analysis.sensitivity_verdict import (
+    from workbench.sensitivity.verdict import (
         FLIGHT,
         FLIGHT_CHECK_FACTOR,
         FLIGHT_LINEARISED_RULE,
@@ -425,7 +422,7 @@ def test_under_flight_conditions_only_width_confirmed_linearised_numbers_are_rep
 
 
 def test_the_flight_verdict_needs_confirmation_and_a_non_negligible_effect():
-    from workbench.analysis.sensitivity_verdict import judge_flight_linearised
+    from workbench.sensitivity.verdict import judge_flight_linearised
 
     value, J = 0.2, 5.59
     lambda1 = judge_flight_linearised(-3.51, -2.14, value, J)  # studies/flight.toml, 30 s: secants -2.0, -2.2

@@ -1,4 +1,4 @@
-"""Tuning under flight conditions (issue 12, items 1 and 5): ``[tuning.<section>]`` conditions reach
+"""Tuning under flight conditions: ``[tuning.<section>]`` conditions reach
 the tuning experiment only, and robust draws carry the plant deviations and the sensor noise
 (common random numbers) into the values, the constraints and the gradients.
 
@@ -19,6 +19,7 @@ from conftest import PAPER_STUDY, ROOT, shortened
 
 from workbench.analysis.montecarlo import run_draws, run_montecarlo, run_seeds
 from workbench.model.conditions import Actuators
+from workbench.paper.digits import RESULTS_DIGITS, rounded
 from workbench.study.build import build_experiment
 from workbench.study.schema import StudyError, load_study, parse_study
 from workbench.study.sensitivity_spec import SMOOTHING_WIDTHS
@@ -185,6 +186,7 @@ def _workbench(*args: str) -> subprocess.CompletedProcess:
 
 
 @pytest.mark.skipif(not TUNED_GAINS.is_file(), reason="no shipped tuned gains")
+@pytest.mark.slow
 def test_reproduce_flight_section_equals_a_direct_montecarlo(tmp_path):
     out = tmp_path / "paper"
     res = _workbench("reproduce", "--duration", "1.0", "--runs", str(REPRODUCE_RUNS), "--no-checks", "--out", str(out),
@@ -205,10 +207,10 @@ def test_reproduce_flight_section_equals_a_direct_montecarlo(tmp_path):
                 "--json", str(tmp_path / f"{label}.json"), *(["--gains", gains] if gains else [])]
         direct = _workbench(*args)
         assert direct.returncode == 0, direct.stderr
-        theirs = json.loads((tmp_path / f"{label}.json").read_text())
+        theirs = rounded(json.loads((tmp_path / f"{label}.json").read_text()), RESULTS_DIGITS)  # as committed
         for c, v in theirs["metrics"]["rmse"].items():
-            assert mine["metrics"]["rmse"][c]["mean"] == pytest.approx(v["mean"], rel=1e-12)
-            assert mine["metrics"]["rmse"][c]["worst"] == pytest.approx(v["worst"], rel=1e-12)
+            assert mine["metrics"]["rmse"][c]["mean"] == v["mean"]
+            assert mine["metrics"]["rmse"][c]["worst"] == v["worst"]
         for name in ("rms.uF", "tv.u1", "peak.rotor", "saturation.rotor", "min.uF"):
             assert mine["requirements"][name] == theirs["requirements"][name], name
     # the nominal gain sets' requirement tables: the values workbench simulate --json reports for the same study
@@ -217,12 +219,12 @@ def test_reproduce_flight_section_equals_a_direct_montecarlo(tmp_path):
     short.write_text(PAPER_STUDY.read_text().replace("duration = 30.0", "duration = 1.0"))
     sim = _workbench("simulate", str(short), "--json", str(tmp_path / "sim.json"))
     assert sim.returncode == 0, sim.stderr
-    assert nominal["ntsm-dsc"] == json.loads((tmp_path / "sim.json").read_text())["requirements"]
+    assert nominal["ntsm-dsc"] == rounded(json.loads((tmp_path / "sim.json").read_text())["requirements"], RESULTS_DIGITS)
     assert "Requirements on the simulated trajectories" in (out / "index.md").read_text()
 
 
 def test_reproduce_without_tuned_gains_notes_the_skip(tmp_path):
-    from workbench.application.reproduce import reproduce
+    from workbench.paper.reproduce import reproduce
 
     rep = reproduce(PAPER_STUDY, None, tmp_path, duration=0.5, runs=2, with_checks=False,
                     tuned_path=tmp_path / "missing.toml")

@@ -10,7 +10,9 @@ Example::
     >>> round(float(run.t[-1]), 3)
     1.0
 
-Names: :func:`load_study`, :func:`parse_study`, :class:`Study`, :class:`Run` (``workbench.api``);
+Names: :func:`load_study`, :func:`parse_study`, :class:`Study` and the results its methods return,
+:class:`SimulationResult`, :class:`ComparisonResult`, :class:`MonteCarloResult`, :class:`SensitivityResult`,
+:class:`TuneResult` (``workbench.api``);
 :func:`register_controller`, :func:`controllers` (``workbench.control.registry``);
 :func:`check_controller` (``workbench.testing``); :func:`studies_dir`, :func:`study_names`
 (``workbench.resources``); the modules ``control`` (controller authoring) and ``testing``.
@@ -31,7 +33,11 @@ _LAZY: dict[str, str] = {
     "load_study": "workbench.api:load_study",
     "parse_study": "workbench.api:parse_study",
     "Study": "workbench.api:Study",
-    "Run": "workbench.api:Run",
+    "SimulationResult": "workbench.api:SimulationResult",
+    "ComparisonResult": "workbench.api:ComparisonResult",
+    "MonteCarloResult": "workbench.api:MonteCarloResult",
+    "TuneResult": "workbench.api:TuneResult",
+    "SensitivityResult": "workbench.api:SensitivityResult",
     "register_controller": "workbench.control.registry:register_controller",
     "unregister_controller": "workbench.control.registry:unregister_controller",
     "controllers": "workbench.control.registry:available",

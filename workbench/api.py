@@ -1,10 +1,8 @@
 """The public Python API: ``import workbench as wb``.
 
-The CLI's commands are thin layers over the same functions: ``simulate`` and ``compare`` over
-:func:`workbench.analysis.run.run_study` / :func:`workbench.analysis.comparison.compare`;
-``montecarlo``, ``sensitivity`` and ``tune`` over their command's ``execute(study, args)``,
-which :meth:`Study.montecarlo`, :meth:`Study.sensitivity` and :meth:`Study.tune` call with
-the command's own defaults, so a result here has the content of the command's ``--json``.
+Every entry point of :class:`Study` returns the typed result of the command of its name
+(:mod:`workbench.application`); the CLI calls the same use cases, and ``result.to_json()`` is the
+command's ``--json``.
 
 Example::
 
@@ -20,104 +18,47 @@ Units: time in s; states and signals in SI units, angles in rad (``run["phi"]``)
 
 from __future__ import annotations
 
-import argparse
-import contextlib
 import dataclasses
 import hashlib
-import io
 import json
 import tempfile
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
-import numpy as np
-
-from workbench.analysis.run import RunResult, run_experiment
+from workbench.application import compare as compare_case
+from workbench.application import montecarlo as montecarlo_case
+from workbench.application import simulate as simulate_case
+from workbench.application.compare import ComparisonResult
+from workbench.application.montecarlo import MonteCarloResult
+from workbench.application.simulate import SimulationResult
+from workbench.application.tune_result import TuneResult
 from workbench.control.registry import class_gain_specs, controller_class
-from workbench.errors import DivergenceError
 from workbench.model.parameters import AXES
 from workbench.resources import resolve_study, study_names
-from workbench.simulation.result import Trajectory
+from workbench.sensitivity import SensitivityResult
 from workbench.study import schema
-from workbench.study.build import Experiment, build_experiment, parameter_values
-from workbench.study.overrides import apply_gains_file
+from workbench.study.build import build_experiment
+from workbench.study.overrides import ROLES, apply_gains_file, with_duration
 
-ROLES = ("controller", "baseline")
-SIGNAL_UNITS = ("time s; positions m, velocities m/s; angles rad, rates rad/s; uF N, u1..u3 N·m; "
-                "metrics: z in m, angles in deg (Table 1)")
+__all__ = ["ComparisonResult", "MonteCarloResult", "SensitivityResult", "SimulationResult", "Study", "TuneResult",
+           "load_study", "parse_study"]
 
 Gains = Mapping[str, float | list[float] | tuple[float, float, float]]
-
-
-@dataclass(frozen=True)
-class Run:
-    """One simulated run: every named state and signal as a numpy array over :attr:`t`.
-
-    ``run["z"]`` (m), ``run["phi"]`` (rad), ``run["err_z"]``, ``run["uF"]`` (N), ``run["est_z"]`` …;
-    :attr:`names` lists them.  :attr:`metrics` is Table 1's ``{"mae"|"rmse": {channel: value}}``
-    with z in m and the angles in deg.
-
-    Example::
-
-        >>> run = wb.load_study("paper", overrides={"simulation.duration": 1.0}).simulate()
-        >>> float(run.t[-1])
-        1.0
-    """
-
-    result: RunResult
-
-    def __getitem__(self, name: str) -> np.ndarray:
-        return self.result.trajectory[name]
-
-    @property
-    def t(self) -> np.ndarray:
-        """The time grid (s), ``k dt`` for ``k = 0..N``."""
-        return self.result.trajectory.t
-
-    @property
-    def names(self) -> tuple[str, ...]:
-        """Every name ``run[...]`` accepts."""
-        return self.result.trajectory.names
-
-    @property
-    def metrics(self) -> dict[str, dict[str, float]]:
-        """Table 1's MAE and RMSE per channel (z m; phi, theta, psi deg)."""
-        return self.result.metrics
-
-    @property
-    def kind(self) -> str:
-        """The controller kind that ran."""
-        return self.result.experiment.kind
-
-    @property
-    def trajectory(self) -> Trajectory:
-        """The underlying trajectory (``.write("run.csv")`` exports it)."""
-        return self.result.trajectory
-
-    @property
-    def diverged(self) -> DivergenceError | None:
-        """Why the run left the model's domain, or None."""
-        return self.result.diverged
-
-    def summary(self) -> dict[str, Any]:
-        """The record ``workbench simulate --json`` writes (without provenance)."""
-        return self.result.summary()
 
 
 @dataclass(frozen=True)
 class Study:
     """A validated study and the entry points of every analysis.
 
-    Build it with :func:`load_study` or :func:`parse_study`.  Experiments (the sealed model
-    and its compiled simulation) are built on first use and reused across calls.
+    Build it with :func:`load_study` or :func:`parse_study`.  ``duration`` (s) runs any analysis on
+    another horizon (same ``dt``), as ``--duration`` does.
     """
 
     spec: schema.Study
-    _experiments: dict[tuple[str, bool], Experiment] = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def name(self) -> str:
@@ -128,116 +69,101 @@ class Study:
 
         Example::
 
-            >>> tuned = study.with_gains({"lambda1": 2.0})
+            >>> import workbench as wb
+            >>> wb.load_study("paper").with_gains({"lambda1": 2.0}).gains()["lambda1"]
+            2.0
         """
-        return Study(_merge_gains(self.spec, gains, role), self._experiments)
+        return Study(_merge_gains(self.spec, gains, role))
 
     def gains(self, role: str = "controller") -> dict[str, float]:
         """The gains the ``role`` controller runs with, by slot name (``"eps2[theta]"`` …).
 
         Example::
 
-            >>> study.gains()["lambda1"]
+            >>> import workbench as wb
+            >>> wb.load_study("paper").gains()["lambda1"]
             0.2
         """
-        exp = self._experiment(role)
+        exp = build_experiment(self.spec, role)
         names = {n for s in exp.model.controller.gain_specs for n in s.slot_names()}
         return {n: float(v) for n, v in zip(exp.model.layout.slot_names(), exp.p) if n in names}
 
-    def simulate(self, gains: Gains | None = None, baseline: bool = False) -> Run:
-        """Simulate the ``[controller]`` (or ``[baseline]``) with ``gains`` over the study's.
+    def simulate(self, gains: Gains | None = None, baseline: bool = False, duration: float | None = None,
+                 discretisation: bool = False) -> SimulationResult:
+        """Simulate the ``[controller]`` (or ``[baseline]``) with ``gains`` over the study's (``workbench simulate``).
 
         Gains are validated as in a study file, with the same one-line :class:`StudyError`.
 
         Example::
 
-            >>> run = study.simulate(gains={"lambda1": 2.0})
-            >>> sorted(run.metrics["rmse"])
-            ['phi', 'psi', 'theta', 'z']
+            >>> import workbench as wb
+            >>> run = wb.load_study("paper").simulate(gains={"lambda1": 2.0}, duration=0.2)
+            >>> sorted(run.metrics["rmse"]), float(run.t[-1])
+            (['phi', 'psi', 'theta', 'z'], 0.2)
         """
-        role = "baseline" if baseline else "controller"
-        spec = self.spec if gains is None else _merge_gains(self.spec, gains, role)
-        exp = self._experiment(role)
-        exp = dataclasses.replace(exp, study=spec, p=parameter_values(spec, exp.model, role))
-        return Run(run_experiment(exp))
+        spec = self.spec if gains is None else _merge_gains(self.spec, gains, "baseline" if baseline else "controller")
+        return simulate_case.simulate(spec, baseline=baseline, discretisation=discretisation, duration=duration)
 
-    def compare(self, gains: Gains | None = None) -> dict[str, Run]:
-        """``[controller]`` and ``[baseline]`` on the same scenario, by kind (``workbench compare``)."""
-        return {r.kind: r for r in (self.simulate(gains), self.simulate(baseline=True))}
+    def compare(self, gains: Gains | None = None, duration: float | None = None,
+                discretisation: bool = False) -> ComparisonResult:
+        """``[controller]`` (with ``gains``) and ``[baseline]`` on the same scenario (``workbench compare``).
+
+        Example::
+
+            >>> import workbench as wb
+            >>> comparison = wb.load_study("paper").compare(duration=0.2)
+            >>> list(comparison), comparison["ftdsc"].kind
+            (['ntsm-dsc', 'ftdsc'], 'ftdsc')
+        """
+        spec = self.spec if gains is None else _merge_gains(self.spec, gains, "controller")
+        return compare_case.compare(spec, discretisation=discretisation, duration=duration)
 
     def montecarlo(self, runs: int | None = None, seed: int | None = None, baseline: bool = False,
-                   threads: int | None = None) -> dict[str, Any]:
-        """The Monte Carlo study of (68)-(69): the content of ``workbench montecarlo --json``.
+                   threads: int | None = None, duration: float | None = None,
+                   discretisation: bool = False) -> MonteCarloResult:
+        """The Monte Carlo study of (68)-(69) (``workbench montecarlo``).
 
         Example::
 
-            >>> mc = study.montecarlo(runs=4, seed=0)
-            >>> mc["runs"], sorted(mc["metrics"])
-            (4, ['mae', 'rmse'])
+            >>> import workbench as wb
+            >>> mc = wb.load_study("paper").montecarlo(runs=2, seed=0, duration=0.2)
+            >>> mc.to_json()["runs"], sorted(mc.metrics)
+            (2, ['mae', 'rmse'])
         """
-        from workbench.cli.montecarlo import MonteCarlo
-
-        return _execute(MonteCarlo(), self.spec, runs=runs, seed=seed, baseline=baseline, threads=threads)
+        return montecarlo_case.montecarlo(self.spec, runs=runs, seed=seed, baseline=baseline, threads=threads,
+                                          discretisation=discretisation, duration=duration)
 
     def sensitivity(self, plant: bool = False, top: int | None = None, duration: float | None = None,
-                    method: str | None = None) -> dict[str, Any]:
-        """Reported gradients (each with its verdict) and elasticities of the metrics: the content of
-        ``workbench sensitivity --json``; ``method`` as ``--method`` (default: the study's, else linearised).
+                    method: str | None = None) -> SensitivityResult:
+        """Reported gradients (each with its verdict) and elasticities of the metrics (``workbench sensitivity``);
+        ``method`` as ``--method`` (default: the study's, else linearised)."""
+        from workbench.sensitivity import analyse
+        from workbench.sensitivity.use_case import DEFAULT_TOP
 
-        Example::
-
-            >>> sens = study.sensitivity()
-            >>> sens["gradients"]["rmse.z"]["lambda1"]  # doctest: +SKIP
-        """
-        from workbench.cli.sensitivity import Sensitivity
-
-        return _execute(Sensitivity(), self.spec, plant=plant, top=top, duration=duration, method=method)
+        return analyse(with_duration(self.spec, duration), plant=plant, top=DEFAULT_TOP if top is None else top,
+                       method=method, threads=None)
 
     def tune(self, trials: int | None = None, storage: str | None = None, seed: int | None = None,
              out: str | Path | None = None, duration: float | None = None, workers: int = 1,
-             study_name: str | None = None) -> dict[str, Any]:
-        """Tune ``[tuning.gains]``: the record ``workbench tune`` writes (``result.json``).
+             study_name: str | None = None, multistart: int | None = None, refine_only: bool = False) -> TuneResult:
+        """Tune ``[tuning.gains]`` (``workbench tune``); ``out``: write the report folder there.
 
-        ``out`` is the report folder (default: a temporary one, deleted afterwards); ``storage`` an
-        optuna URL (default: SQLite in ``out``).
-
-        Example::
-
-            >>> result = study.tune(trials=4, storage="sqlite:///t.db")  # doctest: +SKIP
-            >>> result["best_gains"]  # doctest: +SKIP
+        ``storage`` is an optuna URL (default: SQLite in ``out``, or in a temporary folder without ``out``).
         """
-        from workbench.cli.tune import Tune
+        from workbench.application.tune import default_storage, tune
+        from workbench.application.tune_report import write_report
 
-        options = {"trials": trials, "storage": storage, "seed": seed, "duration": duration, "workers": workers,
-                   "study_name": study_name}
-        if out is not None:
-            return _execute(Tune(), self.spec, out=Path(out), **options, result=Path(out) / "result.json")
-        with tempfile.TemporaryDirectory(prefix="workbench-tune-") as tmp:
-            return _execute(Tune(), self.spec, out=Path(tmp), **options, result=Path(tmp) / "result.json")
+        def run(folder: Path) -> TuneResult:
+            return tune(self.spec, storage=storage or default_storage(folder), trials=trials, seed=seed,
+                        multistart=multistart, refine_only=refine_only, duration=duration, workers=workers,
+                        study_name=study_name)
 
-    def _experiment(self, role: str) -> Experiment:
-        key = (role, False)
-        if key not in self._experiments:
-            self._experiments[key] = build_experiment(self.spec, role)
-        return self._experiments[key]
-
-
-def _execute(command: Any, spec: schema.Study, result: Path | None = None, **options: Any) -> dict[str, Any]:
-    """Run ``command.execute(spec, args)`` with the command's own defaults, ``options`` set; return its JSON."""
-    parser = argparse.ArgumentParser(prog=f"workbench {command.name}")
-    command.add_arguments(parser)
-    args = parser.parse_args([spec.path])
-    for key, value in options.items():
-        if not hasattr(args, key):
-            raise TypeError(f"{command.name}: no option {key!r}")
-        if value is not None:
-            setattr(args, key, value)
-    with tempfile.TemporaryDirectory(prefix="workbench-api-") as tmp:
-        if result is None:
-            args.json = Path(tmp) / "result.json"
-        with contextlib.redirect_stdout(io.StringIO()):
-            command.execute(spec, args)
-        return json.loads((result or args.json).read_text())
+        if out is None:
+            with tempfile.TemporaryDirectory(prefix="workbench-tune-") as tmp:
+                return run(Path(tmp))
+        result = run(Path(out))
+        write_report(result, Path(out))
+        return result
 
 
 def _merge_gains(spec: schema.Study, gains: Gains, role: str) -> schema.Study:

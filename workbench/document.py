@@ -1,7 +1,7 @@
 """A tiny document model rendered to Markdown and to self-contained HTML: the one renderer and stylesheet.
 
-Every report page is a :class:`Document`: the reproduction (:mod:`workbench.reports.paper_report`), the
-tune report and the derivation checks (:mod:`workbench.checks.report`, whose verdict-coloured rows,
+Every report page is a :class:`Document`: the reproduction (:mod:`workbench.paper.report`), the
+tune report and the derivation checks (:mod:`workbench.paper.checks.report`, whose verdict-coloured rows,
 links to anchors and per-check definition lists are :class:`Table` ``row_classes``, :class:`Ref` cells
 and :class:`Entry` blocks).  :func:`text_table` is the terminal's table.  It imports nothing of the
 workbench, so every layer may use it."""

@@ -43,7 +43,7 @@ def atomic_write_json(path: str | Path, obj: Any) -> None:
 def atomic_savefig(fig: Any, path: str | Path, dpi: int) -> None:
     """A matplotlib figure as PNG, atomically (rendered in memory, then renamed into place)."""
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi)
+    fig.savefig(buf, format="png", dpi=dpi, metadata={"Software": None})
     atomic_write_bytes(path, buf.getvalue())
 
 

@@ -21,6 +21,11 @@ def versions() -> dict[str, str]:
     return out
 
 
+def machine() -> dict[str, str]:
+    """The operating system and processor of this machine (``platform``)."""
+    return {"platform": platform.platform(), "processor": platform.machine()}
+
+
 def command() -> list[str]:
     """The command line, with the program named ``workbench`` (not the path of this machine's script).
 
@@ -35,7 +40,16 @@ def provenance(study_sha256: str, **extra: Any) -> dict[str, Any]:
     return {
         "versions": versions(),
         "study_sha256": study_sha256,
-        "machine": {"platform": platform.platform(), "processor": platform.machine()},
+        "machine": machine(),
         "command": command(),
         **extra,
     }
+
+
+def portable_provenance(study_sha256: str, **extra: Any) -> dict[str, Any]:
+    """:func:`provenance` without the machine: what a committed file records, the same on every machine.
+
+    >>> sorted(portable_provenance("abc", seed=0))
+    ['command', 'seed', 'study_sha256', 'versions']
+    """
+    return {k: v for k, v in provenance(study_sha256, **extra).items() if k != "machine"}

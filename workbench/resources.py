@@ -1,10 +1,8 @@
 """Studies and gain sets shipped with the package, addressable by name.
 
-The top-level ``studies/`` folder of the source tree is installed as the package
-``workbench.studies`` (``setup.py`` maps it), so ``paper`` names ``studies/paper.toml`` and
-``filter-fix`` names ``studies/gains/filter-fix.toml`` in a checkout and in an installed
-wheel alike.  A name is looked up only when no file of that path exists, so a relative
-path always means the working directory.
+``paper`` names ``studies/paper.toml`` and ``filter-fix`` names ``studies/gains/filter-fix.toml`` in a
+checkout and in an installed wheel alike (the folder is installed as ``workbench.studies``).  A name is
+looked up only when no file of that path exists, so a relative path always means the working directory.
 """
 
 from __future__ import annotations

@@ -1,27 +1,13 @@
 """The contract every controller meets, as a check any controller package runs on itself.
 
-:func:`check_controller` returns a :class:`ContractReport`; ``report.raise_if_failed()``
-turns it into one assertion for a test suite::
-
-    from workbench.testing import check_controller
+:func:`check_controller` returns a :class:`ContractReport` of named findings (declarations, law shapes,
+signals, finite at t = 0, AD gradient against finite differences, every interval and condition
+enforced); ``report.raise_if_failed()`` turns it into one assertion for a test suite::
 
     def test_contract():
         check_controller(MyController).raise_if_failed()
 
-What is checked (each a named :class:`Finding`):
-
-- ``declarations``: ``kind`` a non-empty string, ``label`` a string (default: the kind); gain
-  names unique and distinct from the plant's; every default inside its interval and meeting
-  every condition; units and sources given; conditions name declared gains (per-axis
-  conditions per-axis gains); state names unique and distinct from the plant's;
-- ``law``: ``u`` is 4 x 1, ``state_dot`` has one entry per state, every signal is a 4-vector;
-- ``signals``: the signals the reports need (``est``, ``s``) are there;
-- ``finite at t = 0``: the ODE, the signals and their Jacobians in ``x`` and ``p`` are finite at
-  t = 0 with zero errors (plant at rest on a zero reference, no disturbance, controller states 0);
-- ``gradient``: the exact (AD) gradient of a smooth cost over a short horizon agrees with
-  central finite differences in every gain slot;
-- ``interval NAME`` / ``condition RULE``: a value breaking the rule is refused with a one-line
-  :class:`~workbench.model.parameters.ParameterError` naming it.
+What each check asks: docs/plugins.md.
 """
 
 from __future__ import annotations
@@ -291,7 +277,7 @@ def _interval_enforced(layout: ParameterLayout, spec: ParamSpec) -> tuple[None, 
             _one_line(exc, spec.name)
             continue
         raise ValueError(f"{spec.name} = {v:g} breaks {iv.describe(spec.name)} but was accepted")
-    return None, f"{iv.describe(spec.name)} refused outside ({', '.join(f'{v:g}' for v in outside)})"
+    return None, f"{spec.name} in {iv.notation()}: {', '.join(f'{v:g}' for v in outside)} refused"
 
 
 def _slots(v: Value) -> tuple[float, ...]:

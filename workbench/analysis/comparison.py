@@ -1,14 +1,14 @@
-"""Both controllers of a study on the same scenario, and the record of the comparison."""
+"""Both controllers of a study on the same scenario, and the record of the comparison against a printed table."""
 
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import Any
 
 from workbench.analysis.run import RunResult, run_study
 from workbench.control.registry import Labels
 from workbench.model.plant import TRACKED
 from workbench.provenance import provenance
-from workbench.study.paper import TABLE1
 from workbench.study.schema import Study
 
 # metric -> channel -> value
@@ -40,7 +40,8 @@ BASELINE_SUFFIX = " (baseline)"  # the baseline's key when it is the controller'
 def run_keys(study: Study) -> tuple[str, str]:
     """The keys of :func:`compare`'s result: the two kinds, the baseline's suffixed when they are equal.
 
-    >>> run_keys(study)  # doctest: +SKIP
+    >>> from workbench.study.schema import load_study
+    >>> run_keys(load_study("paper"))
     ('ntsm-dsc', 'ftdsc')
     """
     ours, base = study.controller.kind, study.role("baseline").kind
@@ -54,14 +55,15 @@ def compare(study: Study) -> dict[str, RunResult]:
     return dict(zip(keys, (run_study(study, "controller"), run_study(study, "baseline"))))
 
 
-def compare_record(study: Study, runs: dict[str, RunResult]) -> dict:
+def compare_record(study: Study, runs: Mapping[str, RunResult], paper: Mapping[str, Metrics]) -> dict[str, Any]:
+    """The JSON record of a comparison: our metrics, the printed ones (``paper``, by kind) and our ratios to them."""
     ours = {k: r.metrics for k, r in runs.items()}
     return {
         "study": study.name,
         "controllers": list(runs),
         "metrics": ours,
-        "paper": {k: v for k, v in TABLE1.items()},
-        "ratio": ratios(ours, TABLE1),
+        "paper": dict(paper),
+        "ratio": ratios(ours, paper),
         "timing": {k: {"build_s": r.build_s, "simulate_s": r.simulate_s} for k, r in runs.items()},
         "diverged": {k: r.summary()["diverged"] for k, r in runs.items()},
         "provenance": provenance(study.sha256, gains_file=study.gains_file),

@@ -12,9 +12,7 @@ On the paper study the order is 1, not 4.  :func:`smooth_loop_order` shows the s
 order 4 on a smooth loop, and Table 1's metric (the mean over the N+1 grid points) at order 1 there
 too: that quadrature is most of the error (:func:`trapezoid_metrics`, the remedy, an option).  What
 remains comes from the ``sign`` and ``|x|^b`` terms evaluated inside the RK4 stages, whose arguments
-change sign in up to 31 % of the steps (:func:`switching_fraction`); holding them over each step
-(:func:`workbench.analysis.held_sign.frozen_sign_loop`, measured here by :func:`frozen_sign_metrics`)
-does not reduce it.
+change sign in up to 31 % of the steps (:func:`switching_fraction`).
 """
 
 from __future__ import annotations
@@ -28,8 +26,6 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from workbench.analysis.held_sign import FrozenSignLoop as FrozenSignLoop  # the held-sign loop, re-exported
-from workbench.analysis.held_sign import frozen_sign_loop
 from workbench.analysis.metrics import metrics_from_errors, tracking_errors
 from workbench.analysis.run import RunResult
 from workbench.simulation.rk4 import rk4_step
@@ -122,7 +118,7 @@ class Estimate:
                 + (f"; {self.note}" if self.note else ""))
 
     def record(self) -> dict:
-        """The ``"discretisation"`` JSON object (README "Discretisation error")."""
+        """The ``"discretisation"`` JSON object (docs/numerics.md)."""
         return {
             "observed_order": self.observed_order,
             "error": self.error,
@@ -303,33 +299,3 @@ def smooth_loop_order(quantity: str = "state", dt: float = 0.05) -> Estimate:
             trap = trapezoid_metrics(grid, np.vstack([X[0]] * 4))
             values.append({"rmse.y": trap["rmse.z"], "mae.y": trap["mae.z"]})
     return estimate_from_values(dt, values)
-
-
-def frozen_sign_metrics(study: Study, role: str = "controller", quadrature: str = "grid") -> dict[str, float]:
-    """Table 1's metrics of ``study`` simulated with the sign terms frozen over each step (see
-    :func:`frozen_sign_loop`), on the native loop when a compiler is there; ``quadrature`` as in
-    :func:`run_metrics`."""
-    from workbench.simulation.compile import JitConfig
-    from workbench.simulation.native import horizon_kernel
-    from workbench.simulation.rk4 import Horizon, block_chain, evaluate_dense
-    from workbench.study.build import parameter_values
-
-    loop = frozen_sign_loop(study, study.simulation.dt, role)
-    horizon = Horizon(study.simulation.duration, study.simulation.dt)
-    p = parameter_values(study, loop.model, role)
-    x0 = loop.model.initial_state(dict(study.initial))
-    kernel = horizon_kernel(loop.step, horizon.steps, JitConfig.from_env())
-    w = np.zeros(0)
-    if kernel is None:
-        _, Y = evaluate_dense(block_chain(loop.step, horizon.grid), (x0, p, w))
-    else:
-        _, Y = evaluate_dense(kernel, (x0, horizon.grid, p, w))
-    E = np.asarray(tracking_errors(loop.model.signal_names, Y))
-    return trapezoid_metrics(horizon.grid, E) if quadrature == "trapezoid" else flatten(metrics_from_errors(E))
-
-
-def estimate_frozen(study: Study, role: str = "controller", quadrature: str = "grid") -> Estimate:
-    """:func:`estimate_from_values` of :func:`frozen_sign_metrics` at dt, dt/2, dt/4."""
-    dt = study.simulation.dt
-    return estimate_from_values(dt, [frozen_sign_metrics(at_dt(study, dt / n), role, quadrature)
-                                     for n in REFINEMENTS])

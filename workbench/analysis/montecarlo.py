@@ -142,7 +142,9 @@ def run_draws(exp: Experiment, seeds: np.ndarray, p: np.ndarray | None = None) -
 
 
 @dataclass(frozen=True)
-class MonteCarloResult:
+class MonteCarloRuns:
+    """The runs of a Monte Carlo study: kept signals, per-run metrics and failures (the command's result wraps it)."""
+
     t: np.ndarray
     run_seeds: np.ndarray
     W: np.ndarray  # (n_rand, runs)
@@ -180,7 +182,7 @@ def _failure(t: np.ndarray, S: np.ndarray) -> dict | None:
 
 
 def run_montecarlo(exp: Experiment, runs: int, seed: int, threads: int | None = None,
-                   progress: Progress | None = None, only_seeds: np.ndarray | None = None) -> MonteCarloResult:
+                   progress: Progress | None = None, only_seeds: np.ndarray | None = None) -> MonteCarloRuns:
     """All runs, evaluated in blocks that are reduced to metrics as they come (bounded memory).
 
     Example: ``run_montecarlo(exp, 50, seed=0).summary()["rmse"]["z"]["mean"]``.
@@ -253,5 +255,5 @@ def run_montecarlo(exp: Experiment, runs: int, seed: int, threads: int | None = 
                     failed.append(record)
                 per_run.append(record)
             del S, d
-    return MonteCarloResult(t=t, run_seeds=seeds, W=W, signals=kept, per_run=per_run, failed=failed,
+    return MonteCarloRuns(t=t, run_seeds=seeds, W=W, signals=kept, per_run=per_run, failed=failed,
                             envelope_low=low, envelope_high=high, envelope_runs=covered, rows=rows)

@@ -1,45 +1,9 @@
-"""Requirements on a simulated trajectory: named metrics ``family.channel`` (docs/core.md, section 4).
+"""Requirements on a simulated trajectory: named metrics ``family.channel`` (overshoot, settling time, peaks, chattering, saturation ...).
 
 The numpy functions here are the reference definitions; :func:`symbolic_requirement` gives the
 differentiable ones as CasADi expressions (for gradient refinement under constraints) and agrees
-with them to rounding.  Errors are ``state - reference`` in display units (z in m, angles in deg,
-as Table 1); inputs in N (``uF``, rotors) and N·m (``u1..u3``); times in s.
-
-Per tracked channel ``c`` in (z, phi, theta, psi), with ``e = err_c`` and ``e0 = e(0)``:
-
-- ``overshoot.c`` (fraction): set-point references only. ``max(0, max_t(-e(t) sign(e0))) / |e0|``:
-  how far the response passes the set-point, relative to the step ``|e0|`` (the classical
-  ``(y_max - r) / (r - y0)``).  Null, with a reason, for a reference that varies in time (no step)
-  or that equals the initial value (no step to overshoot).
-- ``rise_time.c`` (s): set-point references only.  The time from 10 % to 90 % of the step: between
-  the first crossings of ``q(t) = 1 - e(t)/e0`` of 0.1 and 0.9, linearly interpolated on the grid.
-  Null if the response never reaches 90 %.
-- ``settling_time.c`` (s): every reference.  The time after which ``|e| <= band |e0|`` for the rest
-  of the run (band 2 % unless declared), interpolated; for a set-point this is the classical
-  settling time of the step, for a moving reference the time the tracking error takes to shrink
-  to the band of its initial value.  0 if the error starts inside the band; null if it never
-  settles within the run or ``e0 = 0``.
-- ``steady_state_error.c`` (m | deg): mean ``|e|`` over the last ``tail`` fraction of the run
-  (default 10 %).
-- ``peak_error_after.c`` (m | deg): ``max |e(t)|`` for ``t >= after`` (default: the last third,
-  as :func:`workbench.analysis.metrics.residual_errors`).
-- ``eso_error_rms.c``: RMS over the run of ``obs_err_c`` (disturbance estimate minus truth, in the
-  channel's acceleration units: m/s² for z, rad/s² for the angles).
-
-Per input ``u`` in (uF, u1, u2, u3), and per rotor set (``rotor``: rotor1..rotor4, when present):
-
-- ``peak.u`` (N | N·m): ``max_t |u|``; ``peak.rotor``: the largest rotor thrust.
-- ``min.u`` (N | N·m): ``min_t u`` (``min.uF < 0`` is negative total thrust); ``min.rotor``.
-- ``rms.u`` (N | N·m): RMS of ``u`` about hover (``uF - m g``; torques about 0): ``effort.c``.
-- ``tv.u`` (N/s | N·m/s): total variation per second ``sum |u_{k+1} - u_k| / T``: chattering.
-- ``saturation.u``, ``saturation.rotor`` (fraction of time): the fraction of grid points at which
-  the applied input differs from the commanded one (``u`` vs ``u_cmd``; any ``rotor_i`` vs
-  ``rotor_cmd_i``) by more than ``saturation_tol`` relative; with declared rotor limits, the
-  fraction at which any commanded rotor thrust is outside ``[T_min, T_max]`` (right under a motor
-  lag, where applied and commanded differ anyway).  Absent without actuator signals.
-
-And ``peak_tilt`` (deg): ``max_t arccos(cos phi cos theta)``, the largest angle between the body
-z axis and the vertical.
+with them to rounding.  Units as Table 1: errors in m and deg, inputs in N and N·m, times in s.
+Every name and its exact definition: docs/requirements.md.
 """
 
 from __future__ import annotations

@@ -1,22 +1,45 @@
-"""``workbench bench``: the compiled simulation, its gradient and baselines, side by side."""
+"""``workbench bench``: the benchmarks of a checkout (its ``benchmarks/`` folder, not installed), run and printed."""
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 from pathlib import Path
+from types import ModuleType
 
-from workbench.bench.runner import format_table, run_bench
+import workbench
 from workbench.cli.options import count
+from workbench.errors import InputError
 from workbench.io import atomic_write_json
 
 PAPER_STUDY = Path("paper")  # the shipped study of that name (workbench.resources)
+BENCHMARKS = Path(workbench.__file__).resolve().parents[1] / "benchmarks"  # beside the package in a checkout
+
+
+def benchmarks_runner(folder: Path | None = None) -> ModuleType:
+    """``benchmarks.runner`` of the checkout that holds ``folder`` (default :data:`BENCHMARKS`); an
+    :class:`InputError` naming where the benchmarks are when the package is installed without them.
+
+    >>> benchmarks_runner(Path("/nowhere/benchmarks"))  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    workbench.errors.InputError: bench: the benchmarks are not installed with the package; they are ...
+    """
+    folder = BENCHMARKS if folder is None else folder
+    if not (folder / "__init__.py").is_file():
+        raise InputError("bench: the benchmarks are not installed with the package; they are the benchmarks/ folder "
+                         "of the source repository: run `workbench bench` or `python -m benchmarks` from a checkout")
+    root = str(folder.parent)
+    if root not in sys.path:
+        sys.path.insert(0, root)
+    return importlib.import_module(f"{folder.name}.runner")
 
 
 class Bench:
     name = "bench"
     help = ("time the compiled simulation against numpy RK4 and scipy RK45, the exact gradient against "
-            "finite differences, Monte Carlo threads, CLI cold/warm start, memory against the horizon")
+            "finite differences, Monte Carlo threads, CLI cold/warm start, memory against the horizon "
+            "(from a checkout: its benchmarks/ folder)")
 
     def add_arguments(self, parser: argparse.ArgumentParser) -> None:
         parser.add_argument("study", type=Path, nargs="?", default=PAPER_STUDY,
@@ -27,9 +50,10 @@ class Bench:
         parser.add_argument("--repeats", type=count, metavar="N", help="runs per median (default 3, 1 with --quick)")
 
     def run(self, args: argparse.Namespace) -> int:
-        res = run_bench(args.study, repeats=args.repeats, quick=args.quick,
-                        say=lambda s: print(f"bench: {s} ...", file=sys.stderr, flush=True))
-        print(format_table(res))
+        runner = benchmarks_runner()
+        res = runner.run_bench(args.study, repeats=args.repeats, quick=args.quick,
+                               say=lambda s: print(f"bench: {s} ...", file=sys.stderr, flush=True))
+        print(runner.format_table(res))
         if args.json is not None:
             atomic_write_json(args.json, res)
             print(f"json: {args.json}")

@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import hashlib
 import sys
 from pathlib import Path
 
-from workbench.checks.registry import REGISTRY, run, select
-from workbench.checks.report import table, write_json, write_report
-from workbench.checks.resources import PAPER_STUDY, Resources, default_study
-from workbench.errors import InputError
+from workbench.io import atomic_write_json
+from workbench.paper.checks import check_ids, run_checks
+from workbench.paper.checks.report import table, write_report
+from workbench.paper.checks.resources import PAPER_STUDY
 from workbench.provenance import provenance
 from workbench.resources import resolve_study
 
@@ -37,24 +36,18 @@ class Check:
 
     def run(self, args: argparse.Namespace) -> int:
         if args.list:
-            print("\n".join(i for i, _ in REGISTRY))
+            print("\n".join(check_ids()))
             return 0
-        entries = select(args.only)
-        if not entries:
-            raise InputError(f"--only {' '.join(args.only)}: no check id matches (see workbench check --list)")
-        study = resolve_study(args.study) if args.study is not None else default_study()
-        result = run(Resources(study_path=study), entries)
-        print(table(result))
+        report = run_checks(None if args.study is None else resolve_study(args.study), args.only)
+        print(table(report))
         if args.json is not None:
-            digest = hashlib.sha256(study.read_bytes()).hexdigest() if study.is_file() else ""
-            write_json(args.json, result, provenance(digest))
+            atomic_write_json(args.json, report.to_json(provenance(report.study_sha256)))
             print(f"json: {args.json}")
         if not args.no_report:
-            for path in write_report(args.report, result):
+            for path in write_report(args.report, report):
                 print(f"report: {path}")
-        if result.self_checks_pass(strict=args.strict):
+        if report.self_checks_pass(strict=args.strict):
             return 0
-        bad = [c.id for c in result.checks if c.kind == "self" and c.verdict != "holds"] + [i for i, _ in result.errors]
-        print(f"workbench check: self-checks {'did not all hold' if args.strict else 'failed'}: {', '.join(bad)}",
-              file=sys.stderr)
+        print(f"workbench check: self-checks {'did not all hold' if args.strict else 'failed'}: "
+              f"{', '.join(report.failures())}", file=sys.stderr)
         return 1

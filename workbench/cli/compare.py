@@ -5,15 +5,16 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from workbench.analysis.comparison import LABELS, compare, compare_record
-from workbench.analysis.discretisation import DISCRETISATION_HELP, estimate_comparison
-from workbench.analysis.requirements import notes, of_run, values
+from workbench.analysis.comparison import LABELS
+from workbench.analysis.discretisation import DISCRETISATION_HELP
+from workbench.analysis.requirements import values
+from workbench.application.compare import compare
 from workbench.cli.common import add_gains_argument, load_with_gains
+from workbench.cli.options import add_duration
 from workbench.io import atomic_write_json
+from workbench.paper.numbers import TABLE1, is_paper_study
 from workbench.reports.plots import PAPER_FIGURES, plot
 from workbench.reports.tables import requirements_table, table1_beside_paper
-from workbench.study.discretisation_spec import wanted
-from workbench.study.paper import TABLE1, is_paper_study
 
 
 class Compare:
@@ -25,19 +26,19 @@ class Compare:
         parser.add_argument("--json", type=Path, metavar="FILE", help="write metrics per controller, paper, ratios")
         parser.add_argument("--plots", type=Path, metavar="DIR", default=None, help="write Figures 2-6 (PNG)")
         parser.add_argument("--discretisation", action="store_true", help=DISCRETISATION_HELP)
+        add_duration(parser)
         add_gains_argument(parser)
 
     def run(self, args: argparse.Namespace) -> int:
-        study = load_with_gains(args)
-        runs = compare(study)
-        disc = estimate_comparison(study, runs) if wanted(args.discretisation, study.discretisation) else {}
+        result = compare(load_with_gains(args), discretisation=args.discretisation, duration=args.duration)
+        study, runs = result.study, {k: r.run for k, r in result.items()}
+        disc = {k: r.discretisation for k, r in result.items() if r.discretisation is not None}
         print(f"study {study.name} ({study.source}), T = {study.simulation.duration:g} s")
         print(table1_beside_paper({k: r.metrics for k, r in runs.items()}, TABLE1, LABELS,
                                   {k: e.error for k, e in disc.items()}, diverged={k: r.diverged_at for k, r in runs.items()}))
         for kind, e in disc.items():
             print(f"{LABELS.get(kind, kind)}: {e.line()}")
-        reqs = {k: of_run(r.experiment, r.trajectory.t, r.trajectory) for k, r in runs.items()}
-        print(requirements_table({LABELS.get(k, k): values(v) for k, v in reqs.items()}))
+        print(requirements_table({LABELS.get(k, k): values(r.requirements) for k, r in result.items()}))
         for kind, r in runs.items():
             status = "ok" if r.diverged is None else f"DIVERGED: {r.diverged}"
             print(f"{LABELS.get(kind, kind)}: build {r.build_s:.2f} s, simulate {r.simulate_s:.3f} s, {status}")
@@ -47,11 +48,6 @@ class Compare:
             for spec in PAPER_FIGURES:
                 print(f"figure: {plot(spec, labelled, args.plots, diverged=diverged, paper=is_paper_study(study))}")
         if args.json is not None:
-            record = compare_record(study, runs)
-            record["requirements"] = {k: values(v) for k, v in reqs.items()}
-            record["requirement_notes"] = {k: notes(v) for k, v in reqs.items()}
-            if disc:
-                record["discretisation"] = {k: e.record() for k, e in disc.items()}
-            atomic_write_json(args.json, record)
+            atomic_write_json(args.json, result.to_json())
             print(f"json: {args.json}")
         return 0

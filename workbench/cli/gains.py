@@ -5,10 +5,10 @@ from __future__ import annotations
 import argparse
 
 from workbench.control.registry import available
+from workbench.document import text_table
 from workbench.errors import InputError
 from workbench.model.parameters import ParameterLayout, suggest
 from workbench.model.plant import PLANT_SPECS
-from workbench.reports.tables import text_table
 
 
 class Gains:

@@ -25,7 +25,6 @@ COMMANDS: dict[str, str] = {
     "compare": "workbench.cli.compare:Compare",
     "montecarlo": "workbench.cli.montecarlo:MonteCarlo",
     "sensitivity": "workbench.cli.sensitivity:Sensitivity",
-    "sensitivity-audit": "workbench.cli.sensitivity_audit:SensitivityAudit",
     "tune": "workbench.cli.tune:Tune",
     "check": "workbench.cli.check:Check",
     "bench": "workbench.cli.bench:Bench",

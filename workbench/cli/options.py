@@ -11,12 +11,11 @@ from __future__ import annotations
 import argparse
 import math
 
-from workbench.study.overrides import with_duration
 from workbench.study.schema import MAX_RUNS
 
 SEED_MAX = 2**32 - 1  # optuna's samplers and numpy's RandomState take seeds in [0, 2**32)
 
-__all__ = ["SEED_MAX", "add_duration", "add_runs", "add_seed", "count", "duration", "runs", "seed", "trials", "with_duration"]
+__all__ = ["SEED_MAX", "add_duration", "add_runs", "add_seed", "count", "duration", "runs", "seed", "trials"]
 
 
 def duration(text: str) -> float:

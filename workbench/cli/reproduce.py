@@ -6,14 +6,13 @@ import argparse
 import time
 from pathlib import Path
 
-from workbench.analysis.reproduction import TIMINGS_FILE
-from workbench.application.records import results_record, timings_record
-from workbench.application.reproduce import reproduce
 from workbench.cli.options import add_duration, add_runs, add_seed, count
 from workbench.io import atomic_write_json
-from workbench.provenance import command, provenance
-from workbench.reports.paper_report import flight_text, write_report
-from workbench.reports.tables import format_measured
+from workbench.paper.records import results_record, timings_record
+from workbench.paper.report import console_text, write_report
+from workbench.paper.reproduce import reproduce
+from workbench.paper.reproduction import RESULTS_FILE, TIMINGS_FILE
+from workbench.provenance import command
 
 DEFAULT_STUDY = Path("paper")  # shipped study names (workbench.resources), valid outside a checkout
 DEFAULT_GAINS = Path("filter-fix")
@@ -44,25 +43,10 @@ class Reproduce:
         tuned = "default" if args.tuned is None else None if str(args.tuned).lower() == "none" else args.tuned
         rep = reproduce(args.study, gains, args.out, duration=args.duration, runs=args.runs, seed=args.seed,
                         threads=args.threads, with_checks=not args.no_checks, tuned_path=tuned)
-        record = results_record(rep)
-        record["provenance"] = provenance(rep.gain_sets[0].study.sha256, seed=rep.seed,
-                                          gains_file=None if gains is None else str(gains))
-        atomic_write_json(args.out / "results.json", record)
+        atomic_write_json(args.out / RESULTS_FILE, results_record(rep))
         t_report = time.perf_counter()
         write_report(rep, command())
         atomic_write_json(args.out / TIMINGS_FILE, timings_record(rep, report=time.perf_counter() - t_report))
-        for gs in rep.gain_sets:
-            print(f"[{gs.label}]")
-            for kind, r in gs.runs.items():
-                m, disc = r.metrics, gs.discretisation.get(kind)
-                err = {} if disc is None else disc.error
-                print(f"  {kind:9s} " + " | ".join(
-                    f"{fam.upper()} " + " ".join(f"{c}={format_measured(m[fam][c], err.get(f'{fam}.{c}'))}"
-                                                 for c in m[fam])
-                    for fam in ("rmse", "mae")))
-                if disc is not None:
-                    print(f"  {'':9s} {disc.line()}")
-        print(f"under flight conditions ({len(rep.flight[0].result.per_run) if rep.flight else 0} runs each):")
-        print(flight_text(rep))
+        print(console_text(rep))
         print(f"report: {args.out / 'index.html'} ({time.perf_counter() - t0:.1f} s)")
         return 0

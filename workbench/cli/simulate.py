@@ -5,16 +5,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from workbench.analysis.discretisation import DISCRETISATION_HELP, estimate_study
-from workbench.analysis.requirements import notes, of_run, values
-from workbench.analysis.run import run_study
+from workbench.analysis.discretisation import DISCRETISATION_HELP
+from workbench.analysis.requirements import values
+from workbench.application.simulate import simulate
 from workbench.cli.common import add_gains_argument, load_with_gains
+from workbench.cli.options import add_duration
 from workbench.errors import InputError
 from workbench.io import atomic_write_json
-from workbench.provenance import provenance
+from workbench.paper.numbers import is_paper_study
 from workbench.reports.tables import requirements_table, table1
-from workbench.study.discretisation_spec import wanted
-from workbench.study.paper import is_paper_study
 
 
 class Simulate:
@@ -29,24 +28,21 @@ class Simulate:
         parser.add_argument("--plots", type=Path, metavar="DIR", help="write tracking and error figures (PNG)")
         parser.add_argument("--baseline", action="store_true", help="simulate the study's [baseline] controller")
         parser.add_argument("--discretisation", action="store_true", help=DISCRETISATION_HELP)
+        add_duration(parser)
         add_gains_argument(parser)
 
     def run(self, args: argparse.Namespace) -> int:
         if args.trajectory is not None and args.trajectory.suffix not in (".csv", ".npz"):
             raise InputError(f"--trajectory {args.trajectory}: format must be .csv or .npz")
-        study = load_with_gains(args)
-        role = "baseline" if args.baseline else "controller"
-        res = run_study(study, role)
-        estimate = wanted(args.discretisation, study.discretisation) and res.diverged is None
-        disc = estimate_study(study, role, res.metrics) if estimate else None
-        print(f"study {study.name} ({study.source}), controller {res.experiment.kind}, "
+        result = simulate(load_with_gains(args), baseline=args.baseline, discretisation=args.discretisation,
+                          duration=args.duration)
+        study, res, disc, kind = result.study, result.run, result.discretisation, result.kind
+        print(f"study {study.name} ({study.source}), controller {kind}, "
               f"T = {study.simulation.duration:g} s, dt = {study.simulation.dt:g} s")
-        print(table1({res.experiment.kind: res.metrics}, None if disc is None else {res.experiment.kind: disc.error},
-                     diverged={res.experiment.kind: res.diverged_at}))
+        print(table1({kind: res.metrics}, None if disc is None else {kind: disc.error}, diverged={kind: res.diverged_at}))
         if disc is not None:
             print(disc.line())
-        reqs = of_run(res.experiment, res.trajectory.t, res.trajectory)
-        print(requirements_table({res.experiment.kind: values(reqs)}))
+        print(requirements_table({kind: values(result.requirements)}))
         print(f"build {res.build_s:.2f} s, simulate {res.simulate_s:.3f} s (warm)")
         if args.trajectory is not None:
             res.trajectory.write(args.trajectory)
@@ -55,16 +51,12 @@ class Simulate:
             from workbench.control.registry import label
             from workbench.reports.plots import ERRORS, TRACKING, plot  # matplotlib: 0.5 s of import, only here
 
-            name = label(res.experiment.kind)  # legends: the controller class's label, not its kind
+            name = label(kind)  # legends: the controller class's label, not its kind
             runs, diverged = {name: res.trajectory}, {name: res.diverged_at}
             for spec in (TRACKING, ERRORS):
                 print(f"figure: {plot(spec, runs, args.plots, diverged=diverged, paper=is_paper_study(study))}")
         if args.json is not None:
-            record = {"study": study.name, **res.summary(), "requirements": values(reqs),
-                      "requirement_notes": notes(reqs), "provenance": provenance(study.sha256)}
-            if disc is not None:
-                record["discretisation"] = disc.record()
-            atomic_write_json(args.json, record)
+            atomic_write_json(args.json, result.to_json())
             print(f"json: {args.json}")
         if res.diverged is not None:
             raise res.diverged

@@ -35,7 +35,7 @@ class ControlContext:
     ref: ca.SX  # (z_d, phi_d, theta_d, psi_d)
     ref_dot: ca.SX
     # how the primitives (control/primitives.py) form sign/|x|^b: None nominal, an SX the smoothing width,
-    # HeldSigns every sign held over a step (a measurement); controllers pass it on to them as it is
+    # SiteWidths one width per primitive site; controllers pass it on to them as it is
     smoothing: Width = None
 
     @property
@@ -76,6 +76,10 @@ class Controller(Protocol):
     ``law`` must return ``u`` (4 x 1), ``state_dot`` (one entry per ``state_names``) and at
     least the signals ``est`` (disturbance estimate) and ``s`` (sliding/tracking surface),
     4-vectors over (z, phi, theta, psi).  :func:`workbench.testing.check_controller` checks it.
+
+    Optional declarations, read by :func:`shared_gains` and :func:`has_kinks` (absent: their default):
+    ``shared_gains``, the scalar gains that act on every tracked channel, and ``kinks``, whether the law
+    has ``sign()`` or ``|x|^b`` (b < 1) terms.
     """
 
     # Read-only members: a class attribute, a property or a dataclass field all satisfy them
@@ -92,6 +96,29 @@ class Controller(Protocol):
     def state_names(self) -> tuple[str, ...]: ...
 
     def law(self, ctx: ControlContext, xc: ca.SX) -> ControlLaw: ...
+
+
+def shared_gains(controller: Controller) -> tuple[str, ...]:
+    """The scalar gains of ``controller`` that act on every tracked channel: its ``shared_gains``, by
+    default none (a scalar gain then acts on altitude, a per-axis gain on its axis).
+
+    >>> from workbench.control.ntsm_dsc import NtsmDsc
+    >>> shared_gains(NtsmDsc()), shared_gains(object())
+    (('zeta', 'rho'), ())
+    """
+    return tuple(getattr(controller, "shared_gains", ()))
+
+
+def has_kinks(controller: Controller) -> bool:
+    """Whether the law of ``controller`` has kinks, ``sign()`` or ``|x|^b`` (b < 1) terms that make the
+    cost piecewise smooth: its ``kinks``; undeclared means unknown, taken as True.
+
+    >>> from workbench.control.ntsm_dsc import NtsmDsc
+    >>> has_kinks(NtsmDsc()), has_kinks(object())
+    (True, True)
+    """
+    declared = getattr(controller, "kinks", None)
+    return True if declared is None else bool(declared)
 
 
 def stacked(gains: Mapping[str, ca.SX], altitude: str, attitude: str) -> ca.SX:

@@ -61,6 +61,8 @@ class Ftdsc:
     gain_specs = pair_specs(PAIRS)
     conditions = ()
     state_names = STATES.names
+    shared_gains: tuple[str, ...] = ()
+    kinks = True  # sig^c in the virtual control and the reaching law
 
     def law(self, ctx: ControlContext, xc: ca.SX) -> ControlLaw:
         k = {p.key: stacked(ctx.gains, p.altitude, p.attitude) for p in PAIRS}

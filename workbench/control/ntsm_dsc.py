@@ -82,6 +82,8 @@ class NtsmDsc:
         Condition("L3^2 > 4*L4", ("L3", "L4"), lambda a, b: a * a > 4 * b, "eq. (58)", per_axis=True),
     )
     state_names = STATES.names
+    shared_gains = tuple(spec.name for spec in SHARED)  # G(e) of every channel
+    kinks = True  # sign(), sig^b and |x| in the ESO, the filter, the reaching and the adaptive laws
 
     def law(self, ctx: ControlContext, xc: ca.SX) -> ControlLaw:
         k = {p.key: stacked(ctx.gains, p.altitude, p.attitude) for p in PAIRS}

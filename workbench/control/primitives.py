@@ -7,8 +7,8 @@ elsewhere ``exp(b log|x|)``, within ``|b log|x|| + 2`` ulps of ``|x|**b``) and s
 a zero derivative branch at exactly ``x = 0``, so every gradient with respect to
 gains stays finite.
 
-Smoothing (issue 11).  Every primitive takes an optional width ``delta`` (an SX entry of ``p``,
-the ``numerics`` group of a smoothed :class:`~workbench.loop.closed_loop.ClosedLoop`).  With
+Smoothing.  Every primitive takes an optional width ``delta`` (an SX entry of ``p``, the
+``numerics`` group of a smoothed :class:`~workbench.loop.closed_loop.ClosedLoop`).  With
 ``delta = None`` the expression is the nominal one, unchanged.  With a width:
 
 - ``|x|     -> sqrt(x^2 + delta^2)``
@@ -16,18 +16,9 @@ the ``numerics`` group of a smoothed :class:`~workbench.loop.closed_loop.ClosedL
 - ``sig^b(x) = |x|^b sign(x) -> x (x^2 + delta^2)^((b - 1)/2)``: 0 at 0, slope ``delta^(b-1)`` there
   instead of infinite, and within a relative ``(1 - b) delta^2 / (2 x^2)`` of ``sig^b`` for ``|x| >> delta``.
 
-The smoothed loop is built only for sensitivities and refinement; what it is measured against
-is the unmodified loop (``workbench/analysis/sensitivity.py``).
-
-Site widths (the linearised estimate, ``workbench/simulation/linearised.py``).  In place of one width the
-primitives take a :class:`SiteWidths`: every element of every primitive's argument gets its own width,
-an entry of the symbol vector ``delta``, and its argument is recorded, so that the widths can be set per
-site from the trajectory.
-
-Held signs (a measurement only, ``workbench/analysis/held_sign.py``).  In place of a width the
-primitives take a :class:`HeldSigns`: every ``sign(x)`` they form (in ``sign``, ``sig^b``, ``G(e)``)
-becomes a fresh entry of its symbol vector ``sigma`` and its argument is recorded, so that a step can
-evaluate ``sigma = sign(x)`` once at its start and hold it over the RK4 stages; ``|x|`` stays exact.
+In place of one width the primitives take a :class:`SiteWidths`: every element of every primitive's
+argument gets its own width, an entry of the symbol vector ``delta``, and its argument is recorded
+(the linearised sensitivity estimate, :mod:`workbench.sensitivity.linearised`).
 """
 
 from __future__ import annotations
@@ -35,58 +26,9 @@ from __future__ import annotations
 import casadi as ca
 
 
-class _Recorder:
-    """Entries of a symbol vector handed out element by element, each caller's argument recorded in order."""
-
-    noun = "entries"
-
-    def __init__(self, capacity: int, name: str) -> None:
-        self.capacity = capacity
-        self.symbols = ca.SX.sym(name, capacity)
-        self.arguments: list[ca.SX] = []
-
-    @property
-    def count(self) -> int:
-        """How many entries of the vector are handed out."""
-        return sum(a.numel() for a in self.arguments)
-
-    def _take(self, x: ca.SX) -> ca.SX:
-        """The next ``x.numel()`` entries in the shape of ``x``, recording ``x``."""
-        start = self.count
-        if start + x.numel() > self.capacity:
-            raise ValueError(f"more than {self.capacity} {self.noun}")
-        self.arguments.append(x)
-        return ca.reshape(self.symbols[start:start + x.numel()], x.shape)
-
-
-class HeldSigns(_Recorder):
-    """The ``sign(.)`` terms of one model build, each a held value ``sigma[k]`` (at most ``capacity``).
-
-    A recorder, filled while the controller's law is built: ``arguments`` holds each sign's argument in
-    the order of ``sigma``.
-
-    >>> held = HeldSigns(4)
-    >>> x = ca.SX.sym("x")
-    >>> sign(2 * x, held), held.count
-    (SX(sigma_0), 1)
-    """
-
-    noun = "sign terms"
-
-    def __init__(self, capacity: int) -> None:
-        super().__init__(capacity, "sigma")
-        self.sigma = self.symbols
-
-    def sign(self, x: ca.SX) -> ca.SX:
-        """``sigma[k : k + n]`` in the shape of ``x``, recording ``x``; a constant is signed directly."""
-        x = ca.SX(x)
-        return ca.sign(x) if x.is_constant() else self._take(x)
-
-
-class SiteWidths(_Recorder):
+class SiteWidths:
     """One smoothing width per element of every primitive's argument (entries of ``delta``, at most
-    ``capacity``), each argument recorded in the order of ``delta``: the widths of the linearised estimate
-    set from the trajectory (workbench/simulation/linearised.py).
+    ``capacity``), each argument recorded in the order of ``delta``.
 
     >>> sites = SiteWidths(4)
     >>> x = ca.SX.sym("x")
@@ -94,31 +36,34 @@ class SiteWidths(_Recorder):
     (SX(sqrt((sq(x)+sq(delta_site_0)))), 1)
     """
 
-    noun = "smoothed sites"
-
     def __init__(self, capacity: int) -> None:
-        super().__init__(capacity, "delta_site")
-        self.delta = self.symbols
+        self.capacity = capacity
+        self.delta = ca.SX.sym("delta_site", capacity)
+        self.arguments: list[ca.SX] = []
+
+    @property
+    def count(self) -> int:
+        """How many widths are handed out."""
+        return sum(a.numel() for a in self.arguments)
 
     def widths(self, x: ca.SX) -> ca.SX:
-        """``delta[k : k + n]`` in the shape of ``x``, recording ``x``."""
-        return self._take(x)
+        """The next ``x.numel()`` entries of ``delta`` in the shape of ``x``, recording ``x``."""
+        start = self.count
+        if start + x.numel() > self.capacity:
+            raise ValueError(f"more than {self.capacity} smoothed sites")
+        self.arguments.append(x)
+        return ca.reshape(self.delta[start:start + x.numel()], x.shape)
 
 
-Width = ca.SX | HeldSigns | SiteWidths | None  # None: nominal; an SX: the smoothing width; HeldSigns: the signs held
+Width = ca.SX | SiteWidths | None  # None: nominal; an SX: the smoothing width; SiteWidths: one per site
 
 
 def _width(delta: Width, x: ca.SX) -> ca.SX | None:
-    """The smoothing width of ``delta`` for argument ``x`` (None for the nominal and the held forms)."""
+    """The smoothing width of ``delta`` for argument ``x`` (None for the nominal form and constants)."""
     if isinstance(delta, SiteWidths):
         x = ca.SX(x)
         return None if x.is_constant() else delta.widths(x)
-    return None if isinstance(delta, HeldSigns) else delta
-
-
-def _sign(x: ca.SX, delta: Width) -> ca.SX:
-    """The unsmoothed sign: held when ``delta`` is :class:`HeldSigns`."""
-    return delta.sign(x) if isinstance(delta, HeldSigns) else ca.sign(x)
+    return delta
 
 
 def abs_pow(x: ca.SX, b: ca.SX | float) -> ca.SX:
@@ -152,7 +97,7 @@ def sign(x: ca.SX, delta: Width = None) -> ca.SX:
     0.6
     """
     width = _width(delta, x)
-    return _sign(x, delta) if width is None else x / magnitude(x, width)
+    return ca.sign(x) if width is None else x / magnitude(x, width)
 
 
 def sig(x: ca.SX, b: ca.SX | float, delta: Width = None) -> ca.SX:
@@ -163,7 +108,7 @@ def sig(x: ca.SX, b: ca.SX | float, delta: Width = None) -> ca.SX:
     """
     width = _width(delta, x)
     if width is None:
-        return abs_pow(x, b) * _sign(x, delta)
+        return abs_pow(x, b) * ca.sign(x)
     return x * ca.exp((b - 1) / 2 * ca.log(x * x + width * width))
 
 
@@ -194,7 +139,7 @@ def nts_slope(e: ca.SX, zeta: ca.SX, rho: ca.SX, delta: Width = None) -> ca.SX:
         slope = ca.diag(ca.jacobian(nts_term(es, zeta, rho, delta), es))
         delta.arguments[start:] = [ca.substitute(a, es, ca.vec(e)) for a in delta.arguments[start:]]
         return ca.reshape(ca.substitute(slope, es, ca.vec(e)), e.shape)
-    n, width = e.numel(), _width(delta, e)  # held signs: the exact slope (sign's derivative is 0 anyway)
+    n, width = e.numel(), _width(delta, e)
     es, zs, rs, ds = ca.SX.sym("e", n), ca.SX.sym("zeta"), ca.SX.sym("rho"), ca.SX.sym("delta")
     slope = ca.diag(ca.jacobian(nts_term(es, zs, rs, None if width is None else ds), es))
     f = ca.Function("dG_de", [es, zs, rs, ds], [slope], ["e", "zeta", "rho", "delta"], ["dG_de"])

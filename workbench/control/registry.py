@@ -1,14 +1,9 @@
 """The controller registry: built-ins, the ``workbench.controllers`` entry points, and notebook registrations.
 
-A study's ``[controller] kind = "..."`` names a class in this registry.  Packages make a
-controller available without editing the workbench by declaring an entry point::
-
-    [project.entry-points."workbench.controllers"]
-    stsmc = "workbench_stsmc:SuperTwisting"
-
-Entry points are read on first use (never at import), so ``workbench gains --kind`` and
-study validation see every installed plug-in.  :func:`register_controller` adds a class
-from a running session (a notebook).
+A study's ``[controller] kind`` names a class here.  A package makes its controller available with an
+entry point (``[project.entry-points."workbench.controllers"]``, e.g. ``stsmc = "workbench_stsmc:SuperTwisting"``),
+read on first use, never at import; :func:`register_controller` adds a class from a running session.
+Writing a controller: docs/plugins.md.
 """
 
 from __future__ import annotations
@@ -114,6 +109,7 @@ def register_controller(cls: type[Controller], *, replace: bool = False) -> type
         ...     kind = "mine"
         >>> "mine" in wb.controllers()
         True
+        >>> wb.unregister_controller("mine")
     """
     _check_class(cls, "register_controller")
     kind = kind_of(cls)

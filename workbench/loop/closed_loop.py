@@ -8,13 +8,14 @@ is part of the ODE, evaluated wherever the integrator evaluates it.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
 
 from workbench.control.base import ESTIMATE, SLIDING, ControlContext, Controller
-from workbench.control.primitives import HeldSigns, SiteWidths
+from workbench.control.primitives import SiteWidths, Width
 from workbench.loop.hybrid import FlightModel
 from workbench.model.actuators import LIMIT_CONDITIONS
 from workbench.model.conditions import FlightConditions
@@ -55,14 +56,35 @@ class Scenario:
         return ca.jacobian(self.reference, self.t)
 
 
-# The "numerics" group of p, present only in the smoothed loop (issue 11, docs/core.md section 2):
-# the width of the smoothed sign / |x|^b of control/primitives.py, in the units of each argument.
-# The default is measured in workbench/analysis/sensitivity.py (SMOOTHING_WIDTH).
+# The "numerics" group of p, present only in the smoothed loop: the width of the smoothed sign / |x|^b of
+# control/primitives.py, in the units of each argument.
 SMOOTHING_WIDTH_DEFAULT = 1e-3
 SMOOTHING_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("delta", SMOOTHING_WIDTH_DEFAULT, "-", POSITIVE,
-              "smoothing width of sign and |x|^b in the sensitivity surrogate", "issue 11, control/primitives.py"),
+              "smoothing width of sign and |x|^b in the sensitivity surrogate", "control/primitives.py"),
 )
+
+
+@dataclass(frozen=True)
+class Nominal:
+    """The loop as declared: the control primitives unmodified (the default variant)."""
+
+
+@dataclass(frozen=True)
+class Smoothed:
+    """Every sign and |x|^b of the primitives smoothed at one width, the entry ``delta`` of ``p``
+    (SMOOTHING_SPECS, appended after every other entry): the sensitivity surrogate."""
+
+
+@dataclass(frozen=True)
+class SiteSmoothed:
+    """One smoothing width per primitive site, entries of the scenario's ``w`` recorded in ``sites``
+    (the linearised sensitivity estimate, :mod:`workbench.sensitivity.linearised`)."""
+
+    sites: SiteWidths
+
+
+Variant = Nominal | Smoothed | SiteSmoothed  # how a loop forms the control primitives, one per loop
 
 
 @dataclass(frozen=True)
@@ -71,18 +93,15 @@ class ClosedLoop:
 
     With ``conditions`` (flight conditions, :mod:`workbench.model.conditions`) the loop is the
     hybrid :class:`FlightModel`: ``ode`` and ``outputs`` take the per-step input ``v`` too, and
-    ``flight`` builds the step; without, it is the idealised loop, unchanged."""
+    ``flight`` builds the step; without, it is the idealised loop, unchanged.  ``variant`` says how
+    the control primitives are formed: :class:`Nominal` (the default), :class:`Smoothed` or
+    :class:`SiteSmoothed` (the sensitivity estimates' loops)."""
 
     controller: Controller
     scenario: Scenario
     conditions: FlightConditions | None = None
     flight: FlightModel | None = field(init=False, default=None)
-    smoothing: bool = False  # the surrogate with smoothed sign / |x|^b, width p["delta"] (sensitivities only)
-    # every sign(.) of the control primitives a held value sigma (workbench/analysis/held_sign.py, a measurement)
-    held_signs: HeldSigns | None = None
-    # one smoothing width per primitive site, entries of the scenario's w (the linearised estimate's widths,
-    # workbench/simulation/linearised.py)
-    site_widths: SiteWidths | None = None
+    variant: Variant = Nominal()  # how the primitives are formed: Nominal, Smoothed or SiteSmoothed
     layout: ParameterLayout = field(init=False)
     state_names: tuple[str, ...] = field(init=False)
     signal_names: tuple[str, ...] = field(init=False)
@@ -94,10 +113,7 @@ class ClosedLoop:
             self._seal_flight(self.conditions)
             return
         ctrl, sc = self.controller, self.scenario
-        if sum((self.smoothing, self.held_signs is not None, self.site_widths is not None)) > 1:
-            raise ValueError("a loop is smoothed, has its signs held or has site widths: one of them")
-        numerics = SMOOTHING_SPECS if self.smoothing else ()
-        layout = ParameterLayout(ctrl.gain_specs + PLANT_SPECS + numerics, ctrl.conditions)
+        layout = ParameterLayout(ctrl.gain_specs + PLANT_SPECS + self.numerics, ctrl.conditions)
         states = STATE_NAMES + ctrl.state_names
         t, w = sc.t, sc.w
         x = ca.SX.sym("x", len(states))
@@ -107,7 +123,7 @@ class ClosedLoop:
         xp, xc = x[: len(STATE_NAMES)], x[len(STATE_NAMES):]
         ctx = ControlContext(t=t, plant=PlantState.split(xp), pp=pp, gains=sym,
                              ref=sc.reference, ref_dot=sc.reference_dot,
-                             smoothing=sym["delta"] if self.smoothing else (self.site_widths or self.held_signs))
+                             smoothing=self._smoothing(sym))
         law = ctrl.law(ctx, xc)
         d = sc.disturbance
         xdot = ca.vertcat(plant_rhs(xp, law.u, pp, d), law.state_dot)
@@ -137,16 +153,23 @@ class ClosedLoop:
         object.__setattr__(self, "ode", ode)
         object.__setattr__(self, "outputs", outputs)
 
+    @property
+    def numerics(self) -> tuple[ParamSpec, ...]:
+        """The entries of ``p`` the variant adds (after every other one): the smoothed loop's width."""
+        return SMOOTHING_SPECS if isinstance(self.variant, Smoothed) else ()
+
+    def _smoothing(self, gains: Mapping[str, ca.SX]) -> Width:
+        """How the primitives are formed (ControlContext.smoothing): nominal, at ``p["delta"]`` or per site."""
+        if isinstance(self.variant, Smoothed):
+            return gains["delta"]
+        return self.variant.sites if isinstance(self.variant, SiteSmoothed) else None
+
     def _seal_flight(self, conditions: FlightConditions) -> None:
-        if self.held_signs is not None:
-            raise ValueError("held signs are a measurement of the idealised loop, not under flight conditions")
-        if self.smoothing and self.site_widths is not None:
-            raise ValueError("a loop is smoothed or has site widths, not both")
         ctrl, sc = self.controller, self.scenario
-        numerics = SMOOTHING_SPECS if self.smoothing else ()  # the sensitivity surrogate under flight conditions too
+        sites = self.variant.sites if isinstance(self.variant, SiteSmoothed) else None
         # numerics last, after the conditions' entries, so that p of the unsmoothed loop is a prefix
         fm = FlightModel(ctrl, conditions, sc.t, sc.w, sc.reference, sc.reference_dot, sc.disturbance,
-                         ctrl.gain_specs + PLANT_SPECS, numerics, self.site_widths)
+                         ctrl.gain_specs + PLANT_SPECS, self.numerics, sites)
         limits = LIMIT_CONDITIONS if conditions.actuators is not None else ()
         for name, value in (("flight", fm), ("layout", ParameterLayout(fm.layout_specs, ctrl.conditions + limits)),
                             ("state_names", fm.state_names), ("signal_names", fm.signal_names),

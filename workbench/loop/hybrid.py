@@ -1,7 +1,9 @@
 """The closed loop under flight conditions as a hybrid system (sampled controller, actuators, sensors).
 
-The conditions are declared in :mod:`workbench.model.conditions` (see its docstring for the step);
-the model here wraps a controller, so it sits above :mod:`workbench.control`.
+One step: the sample-step jump (the controller reads the delayed measurement, its states advance by
+forward Euler over ``Ts``, the held command takes the new one, the delay line shifts), then RK4 of the
+plant, motor lag and low-pass under the held command.  Conditions: :mod:`workbench.model.conditions`;
+semantics: docs/flight-conditions.md.
 """
 
 from __future__ import annotations
@@ -60,6 +62,9 @@ class FlightModel:
     # rows of the signals computed by the control law (its signals and the observer errors): on a hold step
     # (clock 0) every other row, and the next state, is computed without the law (workbench/simulation/hold.py)
     law_rows: tuple[int, ...] = field(init=False)
+    # rows of the controller's own signals (a subset of law_rows): on a hold step they are reported as at the
+    # last sample, the law in force (workbench/simulation/hold.py, in_force)
+    controller_rows: tuple[int, ...] = field(init=False)
     _sym: Mapping[str, ca.SX] = field(init=False, repr=False, compare=False)  # named entries of the symbolic p
 
     def __post_init__(self) -> None:
@@ -109,9 +114,11 @@ class FlightModel:
         rows.update(zip(channel_names("dist"), ca.vertsplit(truth)))
         first_law_row = len(rows)
         rows.update(zip(channel_names("obs_err"), ca.vertsplit(law.signals[ESTIMATE] - truth)))
+        first_controller_row = len(rows)
         for name, vec in law.signals.items():
             rows.update(zip(channel_names(name), ca.vertsplit(vec)))
         law_rows = tuple(range(first_law_row, len(rows)))
+        controller_rows = tuple(range(first_controller_row, len(rows)))
         rows.update(zip(COMMAND_NAMES, ca.vertsplit(u_cmd)))
         rows.update(rotors)
         outputs = ca.Function("outputs", ins, [ca.vertcat(*rows.values())], in_names, ["y"])
@@ -119,6 +126,7 @@ class FlightModel:
             assert not f.has_free(), f"{f.name()} has free symbols: {f.free_sx()}"
         object.__setattr__(self, "signal_names", tuple(rows))
         object.__setattr__(self, "law_rows", law_rows)
+        object.__setattr__(self, "controller_rows", controller_rows)
         object.__setattr__(self, "ode", ode)
         object.__setattr__(self, "reset", reset)
         object.__setattr__(self, "outputs", outputs)

@@ -1,18 +1,7 @@
 """The four rotors: mixer, per-rotor thrust limits and first-order motor lag.
 
-Eq. (1) of Niu et al. 2021 applies the torques ``l u1``, ``l u2`` (roll, pitch; arm length
-``l``) and ``c u3`` (yaw; ``c`` the force-to-moment factor of the rotors' drag).  For a
-"+" frame with rotor 1 on +x, 2 on +y, 3 on -x, 4 on -y (1 and 3 spinning one way, 2 and 4
-the other), the thrusts ``T1..T4`` give
-
-    F      = T1 + T2 + T3 + T4
-    tau_1  = l (T2 - T4)             (roll)
-    tau_2  = l (T3 - T1)             (pitch)
-    tau_3  = c (T1 - T2 + T3 - T4)   (yaw)
-
-:func:`allocation` is that matrix ``B(l, c)`` (thrusts -> force and torques);
-:func:`rotor_thrusts` inverts it for the commanded ``u`` (the plant's torques being
-``xi2 * u``, ``xi2 = (l, l, c)``), :func:`generalised_inputs` maps thrusts back to ``u``.
+"+" frame: rotor 1 on +x, 2 on +y, 3 on -x, 4 on -y; :func:`allocation` maps thrusts to force and
+torques, :func:`rotor_thrusts` inverts it for a commanded ``u``, :func:`generalised_inputs` maps back.
 """
 
 from __future__ import annotations
@@ -54,6 +43,10 @@ def _levers(arm: ca.SX, c: ca.SX) -> ca.SX:
 
 def allocation(arm: ca.SX, c: ca.SX) -> ca.SX:
     """``B(l, c)``: rotor thrusts (4) -> (F, tau_roll, tau_pitch, tau_yaw), eq. (1) geometry.
+
+    ``F = T1 + T2 + T3 + T4``, ``tau_roll = l (T2 - T4)``, ``tau_pitch = l (T3 - T1)``,
+    ``tau_yaw = c (T1 - T2 + T3 - T4)`` (1 and 3 spin one way, 2 and 4 the other); the plant's
+    torques are ``xi2 * u`` with ``xi2 = (l, l, c)``.
 
     >>> import casadi as ca
     >>> ca.DM(allocation(ca.SX(1.0), ca.SX(1.5))).shape

@@ -1,28 +1,9 @@
-"""Flight conditions inside the closed loop: actuators, sampled control, sensor noise, plant uncertainty.
+"""Flight conditions of a study: actuators, sampled control, sensor noise, plant uncertainty.
 
-This module declares them (the study's sections, their draws); the loop that runs under them,
-:class:`workbench.loop.hybrid.FlightModel`, sits above the controllers.
-
-Each condition is optional; :class:`FlightConditions` with every field None is never built
-(the study's field is None then, and the closed loop is the idealised one, bit for bit).
-
-One step of length ``dt`` of the loop under conditions, ``step(x, t, p, w, v) -> (x_next, y)``:
-
-* the *physical* part (plant, motor lag, sensor low-pass) is integrated by classical RK4;
-* the controller either runs continuously (no ``[sampling]``: its law is part of the RK4 stages,
-  as in the idealised loop) or, with ``[sampling]``, once per sample period ``Ts = M dt``: on a
-  sample step (``v[0] = 1``, the sample clock) it reads the (delayed) measurement, its states
-  advance by one forward-Euler step of length ``Ts`` (a discrete-time controller), and its
-  control is held (zero-order hold, a state) until the next sample.  The clock row of ``V``
-  holds ``Ts`` at a sample step and 0 elsewhere, so the rate is data: one compiled step serves
-  every rate;
-* the measurement of a noisy channel is ``x + sigma xi_k`` (``xi_k`` the channel's entry of
-  ``v``, a standard normal draw held over step ``k``), optionally through an analogue
-  first-order low-pass (a state, integrated with the plant: an anti-aliasing filter);
-* the commanded ``u`` goes through the mixer (:mod:`workbench.model.actuators`), per-rotor
-  saturation and, optionally, a first-order motor lag; the plant sees the applied thrusts;
-* the plant uses ``m (1 + delta_m)``, ``J_i (1 + delta_Ji)``, ``k_i (1 + delta_ki)`` for every
-  uncertain parameter, the controller the nominal values.
+Each is optional (none at all: the idealised loop, bit for bit).  This module declares them and
+their draws, including the per-step input ``V`` (the sample clock: ``Ts`` on a sample step, else 0;
+the noise draws); the loop that runs under them is :class:`workbench.loop.hybrid.FlightModel`.
+Semantics: docs/flight-conditions.md.
 """
 
 from __future__ import annotations

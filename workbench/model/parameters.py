@@ -55,6 +55,18 @@ class Interval:
         right = "" if self.hi is None else f" {'<' if self.hi_open else '<='} {self.hi:g}"
         return f"{left}{name}{right}" if (left or right) else f"{name} finite"
 
+    def notation(self) -> str:
+        """The interval in bracket notation, an unbounded side as an infinity.
+
+        >>> Interval(lo=0.0).notation(), Interval(lo=0.5, hi=1.0, lo_open=False).notation()
+        ('(0, ∞)', '[0.5, 1)')
+        >>> Interval(hi=2.0, hi_open=False).notation()
+        '(-∞, 2]'
+        """
+        left = "(-∞" if self.lo is None else f"{'(' if self.lo_open else '['}{self.lo:g}"
+        right = "∞)" if self.hi is None else f"{self.hi:g}{')' if self.hi_open else ']'}"
+        return f"{left}, {right}"
+
 
 POSITIVE = Interval(lo=0.0)
 NONNEGATIVE = Interval(lo=0.0, lo_open=False)

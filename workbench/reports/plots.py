@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from workbench.analysis.metrics import DISPLAY_SCALE
-from workbench.analysis.montecarlo import MonteCarloResult
+from workbench.analysis.montecarlo import MonteCarloRuns
 from workbench.model.plant import TRACKED
 from workbench.reports.canvas import save_figure, subplots
 from workbench.simulation.result import Trajectory
@@ -103,7 +103,7 @@ def plot(fig_spec: Figure, runs: Mapping[str, Trajectory], folder: Path,
     return save_figure(fig, folder / fig_spec.file)
 
 
-def plot_envelope(signal: Callable[[str], str], res: MonteCarloResult, title: str, ylabel: Callable[[str], str],
+def plot_envelope(signal: Callable[[str], str], res: MonteCarloRuns, title: str, ylabel: Callable[[str], str],
                   scale: Callable[[str], float], path: Path) -> Path:
     """Monte Carlo: the kept runs thin, and the min-max envelope over every run shaded and outlined."""
     fig, axes = subplots(2, 2, figsize=FIGSIZE, sharex=True)
@@ -154,7 +154,7 @@ def plot_filter_sweep(sweep, marks: dict[str, tuple[float, float]], path: Path) 
     return save_figure(fig, path)
 
 
-def montecarlo_figures(res: MonteCarloResult, folder: Path, paper: bool = False) -> list[Path]:
+def montecarlo_figures(res: MonteCarloRuns, folder: Path, paper: bool = False) -> list[Path]:
     """Figures 7 and 8: tracking and observation errors of every run, with their envelope (``paper``: the
     titles cite the paper's figure numbers)."""
     cite = {n: f" (Fig. {n})" if paper else "" for n in (7, 8)}

@@ -11,15 +11,11 @@ import numpy as np
 from matplotlib.axes import Axes
 
 from workbench.analysis.metrics import DISPLAY_UNIT
-from workbench.analysis.sensitivity import (
-    COST,
-    COST_KEYS,
-    MetricSensitivities,
-    TrajectorySensitivities,
-)
 from workbench.model.plant import TRACKED
 from workbench.reports.canvas import save_figure, subplots
 from workbench.reports.plots import FIGSIZE, SYMBOL
+from workbench.sensitivity.results import COST, COST_KEYS, MetricSensitivities
+from workbench.sensitivity.trajectory import TrajectorySensitivities
 
 TORNADO_COST = "tornado_cost.png"
 TORNADO_RMSE = "tornado_rmse.png"
@@ -28,7 +24,7 @@ POSITIVE, NEGATIVE = "tab:red", "tab:blue"  # increasing the gain raises / lower
 
 NEGLIGIBLE = 1e-9  # a curve below this fraction of its panel's largest is round-off of a structural zero
 # A curve p·∂y/∂p above this multiple of max |y| is not a slope at the gain's scale but a tangent amplified
-# at a kink (issue 11: 1e61 on the set-point study); a 1 % gain change moving y by 100x its size is implausible.
+# at a kink (1e61 on the set-point study); a 1 % gain change moving y by 100x its size is implausible.
 IMPLAUSIBLE = 1e4
 
 Bars = Sequence[tuple[str, float]]  # (gain, elasticity), largest |elasticity| first

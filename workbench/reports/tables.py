@@ -10,11 +10,10 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 
-from workbench.analysis.comparison import Metrics
-from workbench.analysis.comparison import ratios as ratios  # computed there; tables format it
+from workbench.analysis.comparison import Metrics, ratios
 from workbench.analysis.metrics import DISPLAY_UNIT
 from workbench.analysis.requirements import unit
-from workbench.document import text_table as text_table  # defined with the other renderers; every text table
+from workbench.document import text_table
 from workbench.model.plant import TRACKED
 
 Errors = Mapping[str, float]  # "rmse.z" -> discretisation error of that metric

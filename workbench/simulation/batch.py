@@ -1,10 +1,8 @@
 """Batched simulation: many (p, w) at once, threads x SIMD lanes.
 
-With a C compiler the runs go through the lane kernel (workbench.simulation.lanes): chunks
-of K runs advanced together in SIMD lanes, one chunk per thread at a time.  Without one (or
-with ``WORKBENCH_LANES=0``) each run is one scalar loop in a CasADi ``map`` over threads.
-Only the requested rows are returned (a few signals rather than every state and signal),
-which keeps a 50-run Monte Carlo batch small in memory.
+With a C compiler the runs go through the lane kernel (:mod:`workbench.simulation.lanes`), else (or
+with ``WORKBENCH_LANES=0``) each run is one scalar loop in a CasADi ``map`` over threads.  Only the
+requested rows are returned, which keeps a Monte Carlo batch small in memory.
 """
 
 from __future__ import annotations

@@ -1,12 +1,9 @@
 """A ``casadi.Function`` evaluated again and again in memory allocated once.
 
-A call of a Function from Python allocates its work vector anew.  The adjoint sweeps of the sensitivity
-analysis hold whole trajectories and their adjoints in it (54 MB on the 10 s set-point study under flight
-conditions, 36 MB on the idealised one): above glibc's largest mmap threshold (32 MB), so every call maps
-fresh pages, zeroes them and takes a page fault on each (a quarter of the sweep's time, measured with
-``perf``).  ``Function.buffer()`` (CasADi >= 3.6) keeps one work vector: :class:`Buffered` wraps it, with
-numpy arrays for the inputs and outputs, and falls back to the plain call where a signature is not dense
-or the CasADi version has no buffers.
+A call from Python allocates the Function's work vector anew, which for the adjoint sweeps (whole
+trajectories and their adjoints, above glibc's mmap threshold) means fresh pages and page faults on
+every call.  :class:`Buffered` keeps one work vector (``Function.buffer()``, CasADi >= 3.6) with numpy
+arrays for the inputs and outputs, and falls back to the plain call where a signature is not dense.
 
 >>> import casadi as ca
 >>> x = ca.SX.sym("x", 2)

@@ -1,19 +1,9 @@
-"""Hold steps of a sampled loop: the step's adjoint where the controller does not run.
+"""Hold steps of a sampled loop: the steps between samples, where the controller holds its command.
 
-Under ``[sampling]`` the control law runs on sample steps only (the clock ``v[0]`` is ``Ts``; with dt = 1 ms
-and 500 Hz, every other step).  On a hold step (clock 0) the jump is the identity and the step moves the
-plant, the motors and the low-pass under the held control: the law's outputs are computed (SX evaluates
-both branches of ``if_else``) and thrown away.  The step's reverse derivative does the same work once more
-and multiplies it by zero, which also turns an infinite partial of the law (``|x|^b`` at 0) into NaN.
-
-:func:`hold_adjoint` is the reverse derivative of the step at clock 0 with the law's signal rows dropped
-(``FlightModel.law_rows``): the law is not in its graph at all.  The native driver (native.py) calls it on
-step ``k`` when ``V[0, k] == 0`` and the seeds of those rows are zero there (the cost and the metrics read
-none of them), else the full reverse: it is the same function at those inputs, so the gradient is the
-same, at about half the adjoint's work on a hold step.
-
->>> # hold = hold_adjoint(step_function(loop, dt), loop.flight.law_rows)
->>> # horizon_kernel(step, n, JitConfig.from_env(), hold=hold)
+Under ``[sampling]`` the control law runs on sample steps only (the clock ``v[0]`` is ``Ts``, else 0).
+:func:`hold_adjoint` is the reverse derivative of a hold step without the law's signal rows, which the
+native driver (native.py) takes where their seeds are zero; :func:`in_force` reports a trajectory's
+controller signals on hold steps as those of the last sample, the law in force.
 """
 
 from __future__ import annotations
@@ -23,6 +13,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import casadi as ca
+import numpy as np
 
 if TYPE_CHECKING:
     from workbench.loop.closed_loop import ClosedLoop
@@ -35,10 +26,7 @@ CLOCK = 0
 @dataclass(frozen=True)
 class HoldAdjoint:
     """``reverse``: a function with the signature of ``step.reverse(1)``, equal to it wherever ``v[CLOCK] == 0``
-    and the seeds of ``rows`` of ``y`` are zero (it ignores those seeds).
-
-    >>> # HoldAdjoint(hold_step(step, rows).reverse(1), rows)
-    """
+    and the seeds of ``rows`` of ``y`` are zero (it ignores those seeds)."""
 
     reverse: ca.Function
     rows: tuple[int, ...]
@@ -69,7 +57,10 @@ def dropped(y: ca.SX, rows: Sequence[int]) -> ca.SX:
 def hold_step(step: ca.Function, rows: Sequence[int]) -> ca.Function:
     """``step`` (x, t, p, w, v) -> (x_next, y) at clock 0, ``rows`` of ``y`` structurally zero.
 
-    >>> # hold_step(step_function(loop, dt), loop.flight.law_rows).n_instructions() < step.n_instructions()
+    >>> x, t, p, w, v = (ca.SX.sym(n) for n in "xtpwv")
+    >>> step = ca.Function("step", [x, t, p, w, v], [x + v * p, ca.vertcat(p * x, x)])
+    >>> hold_step(step, (0,))(1.0, 0.0, 2.0, 0.0, 0.5)
+    (DM(1), DM([00, 1]))
     """
     if step.n_in() != 5:
         raise ValueError("a hold step needs the per-step input v (flight conditions with [sampling])")
@@ -79,26 +70,41 @@ def hold_step(step: ca.Function, rows: Sequence[int]) -> ca.Function:
 
 
 def hold_adjoint(step: ca.Function, rows: Sequence[int]) -> HoldAdjoint:
-    """The reverse derivative of :func:`hold_step` (module docstring).
-
-    >>> # hold_adjoint(step, loop.flight.law_rows).reverse.n_instructions()
-    """
+    """The reverse derivative of :func:`hold_step`."""
     return HoldAdjoint(hold_step(step, rows).reverse(1), tuple(rows))
 
 
 def law_rows(loop: ClosedLoop) -> tuple[int, ...] | None:
-    """The rows of ``loop``'s signals computed by the control law, if it is sampled (it has hold steps); else None.
-
-    >>> # law_rows(build_experiment(load_study("studies/flight.toml")).model)  ->  (29, 30, ..., 60)
-    """
+    """The rows of ``loop``'s signals computed by the control law, if it is sampled (it has hold steps); else None."""
     flight = loop.flight
     return None if flight is None or flight.reset is None else flight.law_rows
 
 
 def loop_hold_adjoint(loop: ClosedLoop, step: ca.Function) -> HoldAdjoint | None:
-    """:func:`hold_adjoint` of ``loop``'s ``step`` if the loop is sampled, else None.
-
-    >>> # horizon_kernel(step, n, config, hold=loop_hold_adjoint(loop, step))
-    """
+    """:func:`hold_adjoint` of ``loop``'s ``step`` if the loop is sampled, else None."""
     rows = law_rows(loop)
     return None if rows is None else hold_adjoint(step, rows)
+
+
+def controller_rows(loop: ClosedLoop) -> tuple[int, ...] | None:
+    """The rows of ``loop``'s signals that the controller declares, if it is sampled; else None."""
+    flight = loop.flight
+    return None if flight is None or flight.reset is None else flight.controller_rows
+
+
+def in_force(Y: np.ndarray, clock: np.ndarray, rows: Sequence[int]) -> np.ndarray:
+    """``Y`` (signals x grid points) with ``rows`` on each hold step (``clock == 0``) as at the last sample step
+    before it; hold steps before the first sample keep their own values.
+
+    >>> Y = np.array([[1.0, 2.0, 3.0, 4.0, 5.0], [1.0, 2.0, 3.0, 4.0, 5.0]])
+    >>> in_force(Y, np.array([0.002, 0.0, 0.0, 0.002, 0.0]), (1,))
+    array([[1., 2., 3., 4., 5.],
+           [1., 1., 1., 4., 4.]])
+    """
+    steps = np.arange(clock.size)
+    last_sample = np.maximum.accumulate(np.where(np.asarray(clock) > 0, steps, -1))
+    source = np.where(last_sample < 0, steps, last_sample)
+    out = np.array(Y, dtype=float)
+    rows = list(rows)
+    out[rows, :] = out[rows][:, source]
+    return out

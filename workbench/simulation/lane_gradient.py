@@ -1,28 +1,9 @@
 """Value and gradient of a graph over one run's simulation, for many runs, on SIMD lanes.
 
-:class:`~workbench.simulation.lanes.LaneReduction` evaluates a graph ``build(x0, p, w)`` that calls
-the simulation once (the tuning cost) on the lane kernel's rows.  :class:`LaneGradient` does the
-same for its gradient, chunk by chunk in the worker threads of a
-:class:`~workbench.simulation.lanes.LaneBatch`:
-
-1. the lane forward pass gives each run's used rows of ``X`` and ``Y`` (``CutGraph.selection``);
-2. per run, the reverse of the cut graph (``from_rows.reverse(1)``, generated to C like
-   ``from_rows``) gives the value, the seeds on those rows, and the graph's direct ``adj_x0``,
-   ``adj_p``, ``adj_w`` (the parts of the graph outside the simulation: metric weights, rotor
-   limits, ...);
-3. the seeds, scattered into ``adj_X`` (K, N+1, nx) and ``adj_Y`` (K, N+1, ny), go to
-   :meth:`~workbench.simulation.lanes.LaneAdjoint.chunk`: K discrete adjoint sweeps at once;
-4. the simulation's adjoints go back through what the call receives (``CutGraph.inputs``: a draw
-   column's plant deviations placed into ``p``, its disturbances cut out of a longer ``w``) by
-   the reverse of that small graph, and add to the direct terms.
-
-Every number comes from generated code of CasADi Functions (the step's ``reverse(1)``, the cut
-graph's ``reverse(1)``, the input graph's ``reverse(1)``); numpy only scatters and adds.
-
-Steps with a per-step input ``v`` (sample clock, sensor noise: ``nv > 0``) run with each run's ``V``
-in its lanes, forward and backward, and the adjoint of every step's ``v`` goes back through the
-input graph too (a draw column's noise is part of its ``w``).  Agreement with the scalar adjoint: see ``LANE_GRADIENT_RTOL`` and the README
-(Performance, "Tangent and adjoint in lanes").
+:class:`LaneGradient` is to the gradient what :class:`~workbench.simulation.lanes.LaneReduction` is to
+the value (the tuning cost): a lane forward pass, the cut graph's reverse per run, K discrete adjoint
+sweeps at once, and the chain back through the call's inputs.  Every number comes from generated code
+of CasADi Functions; numpy only scatters and adds.
 """
 
 from __future__ import annotations
@@ -51,17 +32,13 @@ from workbench.simulation.lanes import (
 from workbench.simulation.rk4 import Simulation, step_function
 
 # Lane gradients agree with the scalar adjoint (ca.gradient through the native loop) to this on the
-# test horizons (<= 1 s), as :func:`relative_difference`: measured 9e-16 (paper, smoothed loop,
-# 8 and 11 robust draws, 0.5 s) and 2e-14 (draw columns with plant deviations).
+# test horizons (<= 1 s), as :func:`relative_difference`.
 LANE_GRADIENT_RTOL = 1e-12
 # The scale floor of relative_difference: an entry a thousand times below the largest one (a
 # near-zero component) is judged against 1e-3 of the largest, not against itself.
 LANE_GRADIENT_FLOOR = 1e-3
-# Over the full 30 s (libmvec), the lane-scalar difference is at most this multiple of the scalar
-# gradient's own change under a one-ulp change of theta (its round-off conditioning): measured at
-# most 1.2 (ratios 0.2-1.2 at 3 points of the paper box x 2 smoothing widths, differences 4e-12 to
-# 1.4e-2, the latter where |gradient| ~ 2e7); so lanes are as exact as the scalar adjoint is
-# reproducible, and libmvec is kept (README, Performance, "Tangent and adjoint in lanes").
+# Over a full 30 s run the lane-scalar difference stays within this multiple of the scalar gradient's
+# own change under a one-ulp change of the gains (its round-off conditioning; docs: performance).
 ROUNDOFF_RATIO = 2.0
 
 
@@ -81,10 +58,16 @@ def relative_difference(got: np.ndarray, want: np.ndarray) -> float:
 @dataclass(frozen=True)
 class LaneGradient:
     """``(values, d value/d p, d value/d w)`` of a scalar graph ``build(x0, p, w)`` over one run's
-    simulation, for every column of ``P`` and ``W``: lane forward, reverse of the cut graph, lane
-    adjoint, chain through the call's inputs (module docstring).
+    simulation, for every column of ``P`` and ``W``, chunk by chunk in the worker threads of a
+    :class:`~workbench.simulation.lanes.LaneBatch`:
 
-    >>> # values, grad_p, grad_w = lane_gradient(exp.simulation, cost_of)(exp.x0, P, W, threads=2)
+    1. the lane forward pass gives each run's used rows of ``X`` and ``Y`` (``CutGraph.selection``);
+    2. per run, the reverse of the cut graph (generated to C) gives the value, the seeds on those rows
+       and the graph's direct ``adj_x0``, ``adj_p``, ``adj_w`` (metric weights, rotor limits, ...);
+    3. the seeds, scattered into ``adj_X`` and ``adj_Y``, go to K discrete adjoint sweeps at once
+       (:meth:`~workbench.simulation.lanes.LaneAdjoint.chunk`), each run with its own ``V``;
+    4. the simulation's adjoints go back through what the call receives (``CutGraph.inputs``) and add
+       to the direct terms.
     """
 
     cut: CutGraph
@@ -170,10 +153,7 @@ def lane_gradient(simulation: Simulation, build: Callable[[ca.MX, ca.MX, ca.MX],
     without a lane kernel or lane adjoint, or for a graph that calls the simulation other than once:
     the caller keeps its threaded map of the scalar gradient.  ``w_size``: as for
     :func:`~workbench.simulation.lanes.lane_reduction`.  ``lanes``: the lane configuration of the
-    adjoint (default from the environment, ``WORKBENCH_VECTOR_MATH`` included).
-
-    >>> # lane_gradient(exp.simulation, lambda x0, p, w: cost.symbolic(x0, p, w)[0], cost.draws.shape[0])
-    """
+    adjoint (default from the environment, ``WORKBENCH_VECTOR_MATH`` included)."""
     step = step_function(simulation.model, simulation.horizon.dt)
     if simulation.kernel is None or step.name_in()[:4] != [STATE, TIME, "p", "w"]:
         return None

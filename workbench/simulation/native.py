@@ -1,33 +1,11 @@
 """The whole horizon as one native loop: ``sim(x0, T, p, w[, V]) -> (X, Y)`` and its exact derivatives.
 
-A step with a fifth input ``v`` (flight conditions: sample clock, sensor noise) gives a loop with a
-fifth input ``V`` (nv x (N+1)), indexed like ``T``: column ``k`` at step ``k`` in the simulation,
-the tangent and the adjoint sweep (which returns ``adj_V`` column by column).
-
-CasADi generates C for one step ``step(x, t, p, w) -> (x_next, y)`` and for its
-forward and reverse derivatives (``step.forward(1)``, ``step.reverse(1)``, exact AD
-of the SX function).  A small C driver (its text: native_driver.py) loops them over the grid:
-
-* ``sim``: ``x_{k+1}, y_k = step(x_k, T_k, p, w)`` for ``k = 0..N`` (the state after the last
-  output point is not kept);
-* ``fwd1_sim``: the tangent recursion (forward mode), step by step;
-* ``adj1_sim``: the discrete adjoint, backwards over the stored trajectory (the
-  nominal output ``X`` CasADi passes to every reverse call), accumulating ``p`` and ``w``.
-  With a hold-step adjoint (a sampled loop, workbench/simulation/hold.py) it calls that one on the
-  steps where the clock ``V[0, k]`` is 0 and the seeds of the control law's rows of ``Y`` are zero.
-
-The library is loaded with ``casadi.external``: it is a ``casadi.Function`` like any
-other, so Monte Carlo ``map``s, metric graphs and reverse-mode gradients use it
-unchanged.  The driver is integrator plumbing only; every number it moves comes from
-the generated step functions.  Why: a chain of thousands of block calls takes a
-noticeable time to build in every process and runs its backward pass on CasADi's VM;
-one loop builds at once, and its adjoint is native (measured in ``workbench bench``).
-
-The generated step code lives in its own library, keyed by the sha256 of the generated C
-of ``step`` (the derivatives are a deterministic function of ``step`` and of the CasADi
-version, part of every key), so a warm process never builds the derivative graphs; the
-driver, with the horizon length compiled in, is a second small library linked to it, so a
-new horizon costs a fraction of a second of gcc, not seconds.
+CasADi generates C for one step ``step(x, t, p, w[, v]) -> (x_next, y)`` and for its forward and
+reverse derivatives; a small C driver (native_driver.py) loops them over the grid: ``sim``, the tangent
+``fwd1_sim`` and the discrete adjoint ``adj1_sim`` (with the hold-step adjoint of hold.py on a sampled
+loop's hold steps).  ``V`` (flight conditions) is indexed like ``T``.  The library loads as a
+``casadi.external``, a Function like any other; the step code and the driver (horizon length compiled
+in) are two cached libraries, so a new horizon recompiles only the small driver.
 """
 
 from __future__ import annotations
@@ -54,8 +32,7 @@ def _renamed(f: ca.Function, name: str, cse: bool = False) -> ca.Function:
     """``f`` under another name, with dense inputs (but those it does not read at all) and dense outputs: the
     driver passes and reads whole columns, and generated code stores only structural nonzeros, so a sparse
     seed or result (the hold-step adjoint's seed of ``y``, its result in ``p``) would be misread.  With ``cse``
-    its common subexpressions merged (the adjoint: 7 167 -> 6 788 instructions on the paper study, about 6 %
-    faster)."""
+    its common subexpressions merged (the adjoint: fewer instructions)."""
     sx_in = [s if f.sparsity_in(i).nnz() == 0 else ca.SX.sym(f.name_in(i), *f.size_in(i))
              for i, s in enumerate(f.sx_in())]
     out = [ca.densify(o) for o in f.call(sx_in)]
@@ -108,7 +85,7 @@ def step_source(step: ca.Function, derivatives: Derivatives | None = None,
     one translation unit each (compiled in parallel, faster than one file).
 
     ``derivatives`` (forward, reverse) replace the exact ones: a loop whose derivatives are not those of
-    its step (workbench/simulation/linearised.py: the exact step, differentiated as the smoothed loop).
+    its step (workbench/sensitivity/linearised.py: the exact step, differentiated as the smoothed loop).
     ``hold``: the hold-step adjoint (workbench/simulation/hold.py), a fourth function."""
     step = _renamed(step, STEP)
     sources = []

@@ -18,7 +18,7 @@ import numpy as np
 from workbench.loop.closed_loop import ClosedLoop
 from workbench.model.parameters import ParameterError
 from workbench.simulation.compile import JitConfig
-from workbench.simulation.hold import loop_hold_adjoint
+from workbench.simulation.hold import CLOCK, controller_rows, in_force, loop_hold_adjoint
 from workbench.simulation.native import horizon_kernel
 from workbench.simulation.result import Trajectory
 
@@ -68,7 +68,7 @@ def step_function(model: ClosedLoop, dt: float) -> ca.Function:
 
     Dense outputs (structurally zero signals, e.g. d1 = 0, as stored zeros) and common
     subexpressions merged (``casadi.cse``: the two mid-point stages share their
-    reference evaluations; 4 164 -> 2 984 instructions on the paper study).  Under flight
+    reference evaluations).  Under flight
     conditions the step of :class:`~workbench.model.conditions.FlightModel`, with the per-step
     input ``v``: ``(x, t, p, w, v) -> (x_next, y)``."""
     if model.flight is not None:
@@ -79,10 +79,8 @@ def step_function(model: ClosedLoop, dt: float) -> ca.Function:
     return ca.Function("rk4_step_y", [x, t, p, w], outs, ["x", "t", "p", "w"], ["x_next", "y"])
 
 
-# Without a C compiler (CasADi's VM) the horizon is a chain of SX blocks of this many steps.
-# Measured on the paper study (T = 30 s, dt = 1 ms): CasADi's mapaccum towers and a map over
-# the stacked trajectory spend seconds handling wide matrices, while a chain of 1 500 block
-# calls joined by one horzcat builds in under a second and evaluates in ~0.25 s.
+# Without a C compiler (CasADi's VM) the horizon is a chain of SX blocks of this many steps, joined
+# by one horzcat: it builds and evaluates faster than a mapaccum over the horizon (docs: performance).
 BLOCK_STEPS = 20
 
 
@@ -189,7 +187,8 @@ class Simulation:
 
     def run(self, x0: np.ndarray, p: np.ndarray, w: np.ndarray | None = None, V: np.ndarray | None = None) -> Trajectory:
         """Evaluate the simulation (the native loop directly, when there is one) and name its rows;
-        ``V``: per-step inputs of this run (default the nominal ``inputs``).
+        ``V``: per-step inputs of this run (default the nominal ``inputs``).  On hold steps the controller's
+        signals are those of the last sample, the law in force (:func:`~workbench.simulation.hold.in_force`).
 
         ``p`` is checked against every declared interval and condition first (the rules a study
         file's gains meet): a broken rule raises :class:`~workbench.model.parameters.ParameterError`."""
@@ -198,12 +197,16 @@ class Simulation:
             raise ParameterError("p", f"p has {np.asarray(p).size} entries, the layout {layout.size}")
         layout.validate(layout.values(p))
         w = np.zeros(0) if w is None else w
-        extra = (self.inputs if V is None else V,) if self.model.nv else ()
+        inputs = self.inputs if V is None else V
+        extra = (inputs,) if self.model.nv else ()
         if self.kernel is None:
             f = self._chain if self.model.nv else self.function
             X, Y = evaluate_dense(f, (x0, p, w, *extra))
         else:
             X, Y = evaluate_dense(self.kernel, (x0, self.horizon.grid, p, w, *extra))
+        rows = controller_rows(self.model)
+        if rows is not None and inputs is not None:  # a sampled loop has per-step inputs (the clock)
+            Y = in_force(Y, np.asarray(inputs)[CLOCK], rows)
         return Trajectory(
             t=self.horizon.grid,
             states=X,

@@ -13,7 +13,7 @@ from workbench.model.parameters import ParameterError, suggest
 from workbench.model.plant import DISTURBANCE_NAMES, PLANT_SPECS, TRACKED
 from workbench.simulation.rk4 import Horizon, Simulation
 from workbench.study.expressions import ExpressionError, parse_expression
-from workbench.study.paper import MONTE_CARLO_68_69
+from workbench.study.montecarlo_spec import MONTE_CARLO_68_69
 from workbench.study.schema import Study, StudyError
 
 PLANT_NAMES = tuple(s.name for s in PLANT_SPECS)
@@ -43,11 +43,7 @@ class Experiment:
 
     def run_inputs(self, seeds: np.ndarray) -> np.ndarray:
         """Per-step inputs of each run: (runs, nv, N+1), the noise drawn from each run's seed
-        (common random numbers: fixed per seed, so a run's gradients are exact).
-
-        >>> exp.run_inputs(np.array([7])).shape  # doctest: +SKIP
-        (1, 5, 30001)
-        """
+        (common random numbers: fixed per seed, so a run's gradients are exact)."""
         c, h = self.model.conditions, self.simulation.horizon
         if c is None or not self.model.nv:
             return np.zeros((len(seeds), 0, h.steps + 1))
@@ -55,11 +51,7 @@ class Experiment:
 
     def parameter_draws(self, seeds: np.ndarray, p: np.ndarray | None = None) -> np.ndarray:
         """``P`` (len(p) x runs): ``p`` (default the study's) with the ``[uncertainty]`` deviations of
-        each run's seed; every column equals ``p`` without that section.
-
-        >>> exp.parameter_draws(np.array([1, 2])).shape  # doctest: +SKIP
-        (75, 2)
-        """
+        each run's seed; every column equals ``p`` without that section."""
         base = self.p if p is None else np.asarray(p, dtype=float)
         P = np.repeat(base[:, None], len(seeds), axis=1)
         c = self.model.conditions

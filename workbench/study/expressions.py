@@ -1,26 +1,14 @@
-"""Safe parsing of signal expressions into CasADi SX.
+"""Safe parsing of a study's signal expressions (``"0.1*sin(0.5*t)"``) into CasADi SX.
 
-Study files give reference and disturbance signals as strings such as
-``"0.1*sin(0.5*t)"``.  This module turns such a string into a
-:class:`casadi.SX` expression *without* ever evaluating Python code:
-the text is parsed with ``ast.parse(text, mode="eval")`` (which only
-builds a syntax tree) and the tree is walked with an explicit
-whitelist.  Anything that is not on the whitelist is refused with an
-:class:`ExpressionError`.
+No Python code is ever evaluated: the text is parsed with ``ast.parse(text, mode="eval")`` and the tree
+walked against a whitelist (numbers, ``+ - * / **``, ``t``, ``pi`` and the caller's symbols,
+``sin cos tan exp log sqrt abs atan tanh``, ``min max``).  Anything else, or a constant part that is not
+finite (``1/0``, ``log(0)``), is an :class:`ExpressionError`.  Grammar: docs/study-files.md.
 
-Accepted grammar
-----------------
-* int and float literals (converted to float; magnitude at most 1e300);
-* unary ``+`` and ``-``; binary ``+ - * / **``; parentheses;
-* the names ``t`` (from ``symbols``), ``pi`` and any further names the
-  caller supplies in ``symbols``;
-* calls ``sin cos tan exp log sqrt abs atan tanh`` (one argument) and
-  ``min max`` (two arguments), positional arguments only.
-
-All arithmetic is done on CasADi SX values.  A part of the expression that
-does not depend on any symbol and evaluates to a non-finite number (``0/0``,
-``1/0``, ``9**9**9**9``, ``log(0)``, an overflow) is refused: it would only
-surface later as a diverged simulation.
+>>> import casadi
+>>> t = casadi.SX.sym("t")
+>>> casadi.Function("r", [t], [parse_expression("2*max(t, 1) + pi", {"t": t})])(3.0)
+DM(9.14159)
 """
 
 from __future__ import annotations

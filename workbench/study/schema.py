@@ -1,7 +1,6 @@
 """Study files (TOML) validated into frozen dataclasses.
 
-A study is data: it is parsed with :mod:`tomllib`, every section and field is
-checked against the contract documented in the README, expressions are kept
+Every section and field is checked against the contract of docs/study-files.md; expressions are kept
 as text here and parsed by the safe parser when the model is built.
 """
 
@@ -82,7 +81,7 @@ class Study:
     baseline: ControllerSpec | None = None
     montecarlo: MonteCarloSpec = field(default_factory=MonteCarloSpec)
     tuning: TuningSpec | None = None
-    sensitivity: SensitivitySpec | None = None  # [sensitivity] (issue 11); None: the defaults
+    sensitivity: SensitivitySpec | None = None  # [sensitivity]; None: the defaults
     gains_file: str | None = None  # a --gains fragment merged over the study (its hash is in sha256)
     conditions: FlightConditions | None = None  # [actuators], [sampling], [sensors], [uncertainty]; None: idealised
     discretisation: DiscretisationSpec | None = None  # [discretisation]; None: estimate only when asked
@@ -96,7 +95,7 @@ class Study:
         """The study ``tune`` builds its experiments from: the ``[tuning.<section>]`` flight conditions
         merged over the study's own (a tuning section replaces the study's section of that name).
 
-        >>> load_study("paper").for_tuning().conditions.actuators.T_max  # doctest: +SKIP
+        >>> load_study("paper").for_tuning().conditions.actuators.T_max
         5.4
         """
         extra = self.tuning.conditions if self.tuning is not None else None

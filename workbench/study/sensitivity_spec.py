@@ -1,14 +1,7 @@
-"""The ``[sensitivity]`` section of a study: method and smoothing of the reported gradients (issue 11).
+"""The ``[sensitivity]`` section of a study: the method and smoothing widths of the reported gradients.
 
-```toml
-[sensitivity]
-method = "linearised"        # linearised (default): the exact derivative and the unmodified loop
-                             # differentiated as the smoothed one, one sweep, verdict per entry |
-                             # smoothed: exact derivative + the smoothed surrogate, two sweeps | exact
-widths = [3e-4]              # the smoothing width (linearised default 3e-4, smoothed 1e-3); [check, width]:
-                             # also the check width (smoothed: check > width, a third sweep; linearised:
-                             # check != width, one more copy in the same sweep), numbers must agree across widths
-```
+``method`` is ``linearised`` (default), ``smoothed`` or ``exact``; ``widths`` the smoothing width, or
+``[check, width]``.  Reference: docs/study-files.md and docs/sensitivities.md.
 """
 
 from __future__ import annotations
@@ -26,15 +19,11 @@ FIELDS = ("method", "widths")
 # The width continuation of the refinement (tuning/refine.py), wide then narrow (units of each smoothed
 # argument: m, rad, and their rates).
 SMOOTHING_WIDTHS: tuple[float, float] = (1e-3, 3e-4)
-# The width of the reported surrogate gradient.  Measured over the corpus of reports/sensitivity/audit.md
-# (the cost gradient at widths 1e-5, 3e-5, 1e-4, 3e-4, 1e-3, 3e-3, each against the secants of the unmodified
-# loop): 1e-3 is the only one at which the two-sweep verdict of analysis/sensitivity.py reports no number
-# > 25 % off (at 3e-4 it would report 3 such numbers, at 1e-4 10, at 3e-3 8: narrower widths chatter in the
-# altitude limit cycle, wider ones bias the theta gains of the set-point studies).
+# The width of the reported surrogate gradient: over the sensitivity audit's corpus of studies, the only
+# width of the scan 1e-5 .. 3e-3 at which no reported number is > 25 % off the secants of the unmodified
+# loop (docs/sensitivities.md).
 REPORTED_WIDTHS: tuple[float, ...] = (1e-3,)
-# The width of the linearised estimate (analysis/sensitivity.py), measured over the same corpus (the audit's
-# width scan, 1e-5 .. 1e-2): 3e-4 is the only width at which its verdict reports no number > 25 % off the
-# secants (1e-4: 16 such numbers over the corpus, 1e-3: 8, 3e-3: 13), worst-study floor share 80 %.
+# The width of the linearised estimate: the same criterion, over the scan 1e-5 .. 1e-2.
 LINEARISED_WIDTHS: tuple[float, ...] = (3e-4,)
 DEFAULT_WIDTHS: dict[str, tuple[float, ...]] = {LINEARISED: LINEARISED_WIDTHS, SMOOTHED: REPORTED_WIDTHS,
                                                 EXACT: REPORTED_WIDTHS}

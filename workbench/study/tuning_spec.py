@@ -1,39 +1,8 @@
 """The ``[tuning]`` section of a study, validated into frozen dataclasses.
 
-```toml
-[tuning]
-trials = 100              # total, including earlier runs on the same storage
-batch = 16                # trials asked together, evaluated in one batch (threads x SIMD lanes)
-seed = 0
-sampler = "tpe"           # tpe | cmaes | nsga2 | random
-objective = "rmse"        # rmse | mae: the weighted sum over channels (z in m, angles in deg)
-weights = { z = 1.0, phi = 1.0, theta = 1.0, psi = 1.0 }
-effort_weight = 0.0       # + weight * sum of effort.* (RMS control about hover)
-chatter_weight = 0.0      # + weight * sum of chatter.* (control total variation per s)
-multi_objective = false   # nsga2: Pareto front of (tracking cost, effort)
-refine = true             # gradient refinement from the best trial (L-BFGS-B, smoothed surrogate; tuning/refine.py)
-refine_iterations = 20    # per smoothing width; trials = 0: refinement only, from the study's own gains
-refine_starts = 1         # multi-start: the best trial, then the next best distinct trials, then random points
-refine_gradient = "smoothed"  # smoothed: the smoothed surrogate, width continuation | linearised: the true
-                          # cost, differentiated as the smoothed loop (what workbench sensitivity reports)
-holdout = 20              # held-out Monte Carlo draws for the before/after report
-[tuning.gains]            # name = { low, high, log } ; per-axis: "c2" (all axes) or "c2[phi]"
-eps = { low = 0.05, high = 5.0, log = true }
-L2 = { ratio = [0.05, 1.0] }   # L2, L4 are tuned through 4 L2 / L1^2 (22), 4 L4 / L3^2 (58)
-[tuning.robust]           # optional: objective over Monte Carlo draws (68)-(69), common random numbers
-draws = 8
-statistic = "mean"        # mean | cvar0.9 (mean of the worst 10 %)
-[tuning.constraints]      # optional: hard requirements (workbench/analysis/requirements.py NAMES)
-"peak.uF" = { max = 25.0 }
-"min.uF" = { min = 2.0 }
-[tuning.requirements]     # optional: the numbers the requirement definitions use
-band = 0.02               # settling band, fraction of the initial error
-tail = 0.1                # steady-state window, fraction of the run
-after = 20.0              # s: peak_error_after.* looks at t >= after (default: the last third)
-[tuning.actuators]        # optional: flight conditions for tune only, merged over the study's own
-T_min = 0.0               # (same schema as [actuators], [sampling], [sensors], [uncertainty])
-T_max = 5.4
-```
+The search (trials, batch, sampler, objective and weights), the refinement, ``[tuning.gains]``, and the
+optional ``[tuning.robust]``, ``[tuning.constraints]``, ``[tuning.requirements]`` and flight-condition
+sections for tune only.  Reference: docs/study-files.md and docs/tuning.md.
 """
 
 from __future__ import annotations
@@ -68,7 +37,7 @@ MAX_TRIALS = 1_000_000
 # Trials asked together and evaluated as one batch.  The search depends on it (the sampler sees the
 # trials told before the batch), not on the number of threads (--workers): the same seed and batch
 # give the same trials on any machine.  16 = two chunks of the widest SIMD lane kernel (8 lanes),
-# one per thread of a 2-core machine; measured on studies/paper.toml (README, Performance).
+# one per thread of a 2-core machine (docs: performance).
 DEFAULT_BATCH = 16
 MAX_BATCH = 4096
 MAX_REFINE_STARTS = 100
@@ -159,7 +128,7 @@ class TuningSpec:
         ``mae``), ``chatter_weight`` on every ``chatter.*`` and, unless ``multi_objective`` (effort is
         then the second objective), ``effort_weight`` on every ``effort.*``; a key not listed weighs 0.
         :class:`workbench.tuning.objective.CostModel` builds the cost from it, and
-        :func:`workbench.analysis.gradients.cost_weights` (the sensitivity's cost, the bench) reads it.
+        :func:`workbench.sensitivity.gradients.cost_weights` (the sensitivity's cost, the bench) reads it.
 
         Example::
 
@@ -233,7 +202,7 @@ def _constraint(name: str, v: Any) -> Constraint:
     field = f"tuning.constraints.\"{name}\""
     if name not in REQUIREMENT_NAMES:
         raise TuningSpecError(field, f"unknown requirement{suggest(name, REQUIREMENT_NAMES)}; "
-                                     "see README: Requirements")
+                                     "see docs/requirements.md")
     if not isinstance(v, dict) or not v or set(v) - set(BOUND_FIELDS):
         raise TuningSpecError(field, "must be { max = … } and/or { min = … }")
     hi = _float(f"{field}.max", v["max"], -math.inf) if "max" in v else None

@@ -1,20 +1,10 @@
 """Requirements as hard constraints: the trial attributes, the penalty for samplers without
 constraint support, and the constrained gradient refinement.
 
-Refinement under constraints is SLSQP (scipy) on the gradients of the cost and of the
-differentiable constrained requirements (peaks, minima, RMS, total variation, overshoot, steady
-error: :func:`workbench.analysis.requirement_graphs.is_symbolic`), one constraint per draw, normalised by
-``max(1, |bound|)``.  Values and gradients are those of the smoothed loop (the surrogate of
-:mod:`workbench.tuning.refine`, the same width continuation), whose gradients mean the slope at a
-gain's resolution: at a kink the exact gradient of the unmodified loop can be 1e38 (measured on
-the shipped tune's best trial), on which SLSQP stops at once ("Inequality constraints incompatible").
-Every point SLSQP evaluates is recorded with its unsmoothed cost and requirements, and the result
-is the best feasible unsmoothed point.  Why SLSQP rather than a penalty continuation: the constraints are few, their
-exact Jacobians cost one reverse sweep each, and SLSQP keeps the box bounds and meets active
-constraints to first order without a penalty schedule to tune.  The requirements without a
-CasADi definition (rise and settling times, saturation fractions) are piecewise constant in the
-gains: they are not given to SLSQP but checked, by their numpy definition, at every point it
-evaluates; a point that breaks any constraint is recorded infeasible and is never best.
+Refinement under constraints is SLSQP on the smoothed surrogate's gradients of the cost and of the
+differentiable constrained requirements, one constraint per draw, normalised by ``max(1, |bound|)``;
+the requirements without a CasADi definition (rise and settling times, saturation fractions) are
+checked at every point SLSQP evaluates.  The result is the best feasible unsmoothed point.  Why: docs/tuning.md.
 """
 
 from __future__ import annotations
@@ -131,10 +121,7 @@ class ConstraintGradients:
                  threads: int | None = None) -> list[tuple[np.ndarray, ...]]:
         """``(cost, gradient, g, jacobian)`` on each draw column (K of them), one threaded map over the
         columns: ``cost`` (1,), ``gradient`` (n,), ``g`` (len(constraints),), ``jacobian`` (len(constraints), n).
-        ``extra``: the smoothing width of a smoothed function (the same for every draw).
-
-        >>> # [cost_k for cost_k, *_ in constraint_gradients(cost, space, spec).per_draw(theta, cost.draws, 1e-3)]
-        """
+        ``extra``: the smoothing width of a smoothed function (the same for every draw)."""
         K, n = draws.shape[1], theta.size
         f = draw_map(self.function, K, threads, self._maps)
         c, d, g, j = (np.asarray(x, dtype=float) for x in f(theta, draws, *extra))

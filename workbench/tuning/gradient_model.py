@@ -1,15 +1,13 @@
-"""The cost model whose gradients the refinement descends (``[tuning] refine_gradient``, issue 11).
+"""The cost model whose gradients the refinement descends (``[tuning] refine_gradient``).
 
 - ``"smoothed"`` (the default): the smoothed loop's cost, value and gradient of one smooth function, with
   the width continuation ``SMOOTHING_WIDTHS`` (tuning/refine.py explains why).
 - ``"linearised"``: the unmodified loop's cost, differentiated as a smoothed loop (per-site widths) at the width
-  ``LINEARISED_WIDTHS`` along the unmodified trajectory (workbench/simulation/linearised.py; what
+  ``LINEARISED_WIDTHS`` along the unmodified trajectory (:mod:`workbench.sensitivity.linearised`; what
   ``workbench sensitivity`` reports): the value is the true cost, no continuation.  Without a C compiler
   it falls back to ``"smoothed"`` (one warning line).
 
 Both graphs take ``(x0, [p; width], w)``: the linearised one ignores the width entry.
-
->>> # model = gradient_model(cost); value = model.cost.symbolic(x0, ca.vertcat(p, model.widths[0]), w)[0]
 """
 
 from __future__ import annotations
@@ -20,15 +18,12 @@ from typing import cast
 
 import casadi as ca
 
-from workbench.analysis.sensitivity import smoothed_experiment
+from workbench.sensitivity.linearised import LinearisedSimulation, view
+from workbench.sensitivity.smoothed import smoothed_experiment
 from workbench.simulation.compile import warn
-from workbench.simulation.linearised import LinearisedSimulation, view
 from workbench.simulation.rk4 import Simulation
 from workbench.study.sensitivity_spec import LINEARISED, LINEARISED_WIDTHS, SMOOTHED, SMOOTHING_WIDTHS
-from workbench.study.tuning_spec import REFINE_GRADIENTS as TUNING_REFINE_GRADIENTS
 from workbench.tuning.objective import CostModel
-
-REFINE_GRADIENTS = TUNING_REFINE_GRADIENTS
 
 
 @dataclass(frozen=True)

@@ -1,25 +1,10 @@
 """The tuning cost as compiled CasADi Functions: batched values and exact gradients.
 
-cost = sum_c w_c metric_c + effort_weight * sum effort + chatter_weight * sum chatter,
-metric = RMSE or MAE of Table 1 (z in m, angles in deg).  Robust mode: the
-statistic (mean or CVaR) of the cost over fixed Monte Carlo draws (common
-random numbers: the same draws for every trial).
-
-A draw is one column of ``CostModel.draws``; :class:`DrawColumns` says what it holds.  Plain
-columns are the disturbance draws ``w``.  Robust tuning under ``[uncertainty]`` / ``[sensors]``
-(:meth:`CostModel.from_runs`) appends to each column the run's plant deviations (the
-``delta_<name>`` entries of ``p``, replacing the trial's) and its per-step inputs ``V`` (sample
-clock and sensor noise, flattened column-major): everything random about a draw travels with it,
-so the batched map, the gradients and the SLSQP refinement, which all take ``(.., w)`` columns,
-see the same K plants and noise sequences for every trial (common random numbers).
-
-With ``[tuning.constraints]`` the same batched evaluation also returns the constrained
-requirements: those with a graph form (:mod:`workbench.analysis.requirement_graphs`: peaks, minima,
-RMS, total variation, saturation fractions, ..., held to the numpy definitions to 1e-12) computed in
-the compiled graph with the trial's rotor limits and hover thrust from ``p``; the others (rise and
-settling times, overshoot) from the trajectory rows they read, by their numpy reference definition
-(:mod:`workbench.analysis.requirements`).  Over several draws a constraint must hold on every
-draw: the reported value is the worst draw's.
+cost = sum_c w_c metric_c + effort_weight * sum effort + chatter_weight * sum chatter, metric = RMSE or MAE
+of Table 1 (z in m, angles in deg); robust mode: the mean or CVaR over fixed Monte Carlo draws (common
+random numbers).  A draw is one column of ``CostModel.draws`` (:class:`DrawColumns`: the disturbances
+``w``, and under uncertainty or noise the run's plant deviations and per-step inputs ``V``).  With
+``[tuning.constraints]`` the same evaluation returns the constrained requirements (over draws: the worst).
 """
 
 from __future__ import annotations
@@ -136,12 +121,7 @@ class CostModel:
     @classmethod
     def from_runs(cls, experiment: Experiment, spec: TuningSpec, runs: RunDraws) -> CostModel:
         """The cost over the draws of ``runs`` (:func:`workbench.analysis.montecarlo.run_draws`): their
-        disturbances, and, where the experiment declares them, their plant deviations and inputs ``V``.
-
-        >>> cost = CostModel.from_runs(exp, spec, run_draws(exp, run_seeds(spec.seed, 8)))  # doctest: +SKIP
-        >>> cost.draw_parameters(exp.p).shape[1]  # doctest: +SKIP
-        8
-        """
+        disturbances, and, where the experiment declares them, their plant deviations and inputs ``V``."""
         layout = experiment.model.layout
         names = tuple(n for n in layout.names if n.startswith("delta_"))
         blocks = [runs.W] + ([np.vstack([runs.P[layout.slice(n)] for n in names])] if names else [])
@@ -153,11 +133,7 @@ class CostModel:
         return cls(experiment, spec, np.vstack(blocks), columns)
 
     def draw_parameters(self, p: np.ndarray) -> np.ndarray:
-        """``P`` (len(p) x K): the parameters each draw simulates for the trial ``p`` (its plant deviations).
-
-        >>> cost.draw_parameters(exp.p)[:, 0].shape  # doctest: +SKIP
-        (75,)
-        """
+        """``P`` (len(p) x K): the parameters each draw simulates for the trial ``p`` (its plant deviations)."""
         P = np.repeat(np.asarray(p, dtype=float)[:, None], self.draws.shape[1], axis=1)
         if self.columns is not None:
             a = self.columns.disturbances

@@ -1,21 +1,9 @@
 """Global search with optuna (ask/tell, trials batched over threads), then gradient refinement.
 
-Failures are data: a trial whose simulation diverges or leaves the domain is
-told FAIL with its reason and the study goes on; a failed trial is never
-best.  Every completed trial satisfies the paper's conditions by construction
-of the search space, and is checked again before it is simulated.  The
-refinement (bounded L-BFGS-B on the exact gradient) writes its evaluations
-into the same optuna study with the user attribute ``stage = "refine"``.
-
-Requirements as hard constraints (``[tuning.constraints]``): every evaluated trial stores the
-constrained values (user attribute ``requirements``), the violation per constraint
-(``constraint_violation``, 0 when met) and ``feasible``; an infeasible trial is never best.  The
-violations are also optuna's constraints of the trial (``Trial.set_constraint``, optuna 5; stored
-before ``tell``), which TPE (c-TPE) and NSGA-II (constrained domination) use, and which optuna's
-own ``best_trial`` respects.  CMA-ES and random search have no constraint support: they are told
-a value that ranks every infeasible trial after every feasible one seen so far (Deb's rule as a
-penalty, :func:`workbench.tuning.constraints.penalised`); the raw cost stays in the user
-attribute ``cost``.  Refinement under constraints: :mod:`workbench.tuning.constraints`.
+A trial that diverges or leaves the domain is told FAIL with its reason and the study goes on.  With
+``[tuning.constraints]`` each trial stores its constrained values, violations and ``feasible``; TPE and
+NSGA-II use them as optuna constraints, CMA-ES and random search get a penalised value
+(:func:`workbench.tuning.constraints.penalised`).  An infeasible or failed trial is never best.
 """
 
 from __future__ import annotations
@@ -104,7 +92,7 @@ def check_sampler(spec: TuningSpec, distributions: dict[str, optuna.distribution
 
 class BatchCost(Protocol):
     """What the search loop needs of a cost: :class:`~workbench.tuning.objective.CostModel`, or a stand-in
-    that does not simulate (:class:`workbench.bench.optuna_reference.SurrogateCost`)."""
+    that does not simulate (the benchmarks time the loop's overhead with one)."""
 
     def evaluate(self, P: np.ndarray, threads: int | None = None) -> list[Evaluation]: ...
 
@@ -136,7 +124,7 @@ class SearchMirror:
 
     Asked on a storage study, a trial costs ~56 writes and ~26 reads (one write per parameter,
     user attribute and constraint, and reads of the running trial by the sampler and by
-    ``set_constraint``: profiled for issue 15; ``workbench bench``, "tuning loop overhead").
+    ``set_constraint``; ``workbench bench``, "tuning loop overhead").
     Here the sampler asks and is told on an in-memory copy of the study, and the finished
     trial (parameters, values, attributes, constraints, the sampler's system attributes) is
     written with one ``Study.add_trial``: one transaction.  A trial is in the storage as soon

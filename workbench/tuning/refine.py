@@ -1,21 +1,9 @@
-"""Gradient refinement of the tuning cost (issue 11): L-BFGS-B on the smoothed surrogate of the cost,
-judged by the unsmoothed cost, until a stated convergence test holds.
+"""Gradient refinement of the tuning cost: L-BFGS-B on the smoothed surrogate, judged by the unsmoothed cost.
 
-Why the surrogate.  The unsmoothed cost is piecewise smooth with kinks wherever an ESO or filter
-error sits at round-off; there its exact gradient is the slope of a smooth piece (or overflows,
-analysis/sensitivity.py), so a quasi-Newton line search on it ends ``ABNORMAL`` (4 of 10 runs on
-studies/paper.toml before this module).  The surrogate's value and gradient are consistent (one
-smooth function), so the line search is well posed; a width continuation (``SMOOTHING_WIDTHS``, wide
-then narrow: values of ``p``, nothing recompiled) brings it towards the unsmoothed loop.  Every
-iterate's *unsmoothed* cost is evaluated and recorded in the optuna study (``stage = "refine"``); the
-result is the best unsmoothed point, so refinement never reports a surrogate number as the cost.
-
-Convergence test (stated in the result): L-BFGS-B's own, ``|proj grad|_inf <= REFINE_GTOL`` or a
-relative decrease of the surrogate below ``REFINE_FTOL`` per iteration, at the narrow width.  A stop
-for any other reason (iteration budget, line search) is reported as not converged, with scipy's
-message.  No NaN reaches the optimizer: a non-finite surrogate gradient falls back to the exact
-gradient of the unsmoothed loop, and a non-finite value is replaced by ``NONFINITE_PENALTY`` times
-the best value so far with the last finite gradient (the line search backtracks); both are counted.
+A width continuation (``SMOOTHING_WIDTHS``, wide then narrow: values of ``p``, nothing recompiled) brings
+the surrogate towards the unsmoothed loop; every iterate's unsmoothed cost is recorded (``stage = "refine"``)
+and the result is the best unsmoothed point.  Converged: L-BFGS-B's own test at the narrow width
+(``REFINE_GTOL``, ``REFINE_FTOL``).  Why the surrogate: docs/tuning.md.
 """
 
 from __future__ import annotations
@@ -54,10 +42,7 @@ class SurrogateCost:
     The K draws' gradients are batched (:meth:`per_draw`): on SIMD lanes
     (:mod:`workbench.simulation.lane_gradient`: lane forward, lane adjoint) when the loop has no
     per-step inputs and a lane kernel compiles, else one threaded map of :attr:`function` over the
-    draw columns (with per-step inputs the lane gradient is tested right but measured slower).
-
-    >>> # SurrogateCost(cost, space).value_and_gradient(theta0, 3e-4)
-    """
+    draw columns (with per-step inputs the lane gradient is tested right but measured slower)."""
 
     cost: CostModel
     space: SearchSpace
@@ -100,16 +85,12 @@ class SurrogateCost:
     def per_draw(self, theta: np.ndarray, delta: float) -> tuple[np.ndarray, np.ndarray]:
         """The surrogate's value (K,) and gradient (K, len(theta)) on each of the K draws, batched: on
         lanes (chained ``d cost/d p @ d p/d theta``; a draw's plant deviations are placed into ``p`` by the
-        cost graph itself, :meth:`CostModel.terms`) or one threaded map of :attr:`function`.
-
-        >>> # values, grads = SurrogateCost(cost, space).per_draw(theta0, 3e-4); grads.shape == (K, len(theta0))
-        """
+        cost graph itself, :meth:`CostModel.terms`) or one threaded map of :attr:`function`."""
         draws = self.cost.draws
         K = draws.shape[1]
         threads = max(1, min(self.threads or default_threads(), K))
         # lanes for loops without per-step inputs: with them the lane gradient is right (tests) but
-        # slower than the threaded map, its V passing through the VM (8 draws of studies/flight.toml at
-        # 30 s: 1.81 s against 0.61 s, measured)
+        # slower than the threaded map, its V passing through the VM (docs: performance)
         use = self.lanes and self.model.lanes and worth_lanes(K, threads) and not self.smoothed.experiment.model.nv
         lane = self._lane_gradient() if use else None
         if lane is not None:
@@ -135,10 +116,7 @@ class SurrogateCost:
 
 def params_of(space: SearchSpace, p: np.ndarray) -> dict[str, float]:
     """The tuned parameters of ``p`` (inverse of ``space.to_p``), clipped into the box.  A dimension that
-    ties the three axes ("c2") takes the phi value: the start is then ``p`` projected onto the space.
-
-    >>> # params_of(space, space.p0) == the study's own gains in the tuned coordinates
-    """
+    ties the three axes ("c2") takes the phi value: the start is then ``p`` projected onto the space."""
     out = {}
     for d in space.dims:
         s = d.slots[0]
@@ -240,10 +218,7 @@ def refine_from(start: dict[str, float], study: optuna.Study, cost: CostModel, s
 
 def refine_study(study: optuna.Study, cost: CostModel, space: SearchSpace, spec: TuningSpec,
                  own: bool = False) -> dict | None:
-    """Refinement of the best trial (or the study's own gains with ``own``), ``spec.refine_starts`` starts.
-
-    >>> # refine_study(ostudy, cost, space, spec, own=True)["converged"]
-    """
+    """Refinement of the best trial (or the study's own gains with ``own``), ``spec.refine_starts`` starts."""
     if spec.refine_iterations == 0 or not spec.refine or spec.multi_objective:
         return None
     completed = [t for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)) if t.values]

@@ -1,29 +1,29 @@
-"""After tuning: the tuned-gains fragment, before/after metrics, and the report section."""
+"""After tuning: the tuned-gains fragment, before/after metrics, importances and figures."""
 
 from __future__ import annotations
 
 import math
 import warnings
+from collections.abc import Collection, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 import optuna
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
+from optuna.trial import FrozenTrial
 
 from workbench.analysis.metrics import DISPLAY_SCALE, metrics_from_errors
 from workbench.analysis.montecarlo import ERRORS, run_draws, run_seeds
-from workbench.analysis.requirements import family, requirements, unit
+from workbench.analysis.requirements import requirements, unit
 from workbench.model.plant import TRACKED
 from workbench.reports.canvas import save_figure, subplots
-from workbench.reports.document import Bullets, Code, Document, Image, Para, Section, Table
 from workbench.simulation.batch import Batch
 from workbench.study.build import Experiment
-from workbench.study.requirement_names import INPUT_FAMILIES
 from workbench.study.tuning_spec import TuningSpec
 from workbench.tuning.constraints import FEASIBLE, trial_cost
 from workbench.tuning.objective import CostModel
-from workbench.tuning.optimize import STAGE, TuneOutcome
+from workbench.tuning.optimize import STAGE
 from workbench.tuning.space import Dimension, SearchSpace
 
 HOLDOUT_SEED_OFFSET = 1_000_003  # held-out draws never coincide with the robust-mode draws
@@ -63,9 +63,10 @@ def mean_metrics(rows: list[dict]) -> dict[str, dict[str, float]]:
     return {m: {c: float(np.nanmean([r[m][c] for r in rows])) for c in TRACKED} for m in ("rmse", "mae")}
 
 
-def history_figure(study: optuna.Study, path: Path) -> Path:
+def history_figure(trials: Sequence[FrozenTrial], path: Path) -> Path:
+    """Every trial's cost by number, search and refinement, feasible or not, and the best feasible so far."""
     fig, ax = subplots(figsize=(8, 4.5))
-    trials = [t for t in study.get_trials(deepcopy=False) if t.values]
+    trials = [t for t in trials if t.values]
     for stage, marker in (("search", "o"), ("refine", "x")):
         for feasible in (True, False):
             pts = [(t.number, trial_cost(t)) for t in trials if t.user_attrs.get(STAGE, "search") == stage
@@ -84,10 +85,10 @@ def history_figure(study: optuna.Study, path: Path) -> Path:
     return _finish(fig, ax, path)
 
 
-def pareto_figure(study: optuna.Study, path: Path) -> Path:
+def pareto_figure(trials: Sequence[FrozenTrial], front: Collection[int], path: Path) -> Path:
+    """Tracking cost against effort of every trial, the Pareto front (trial numbers ``front``) joined."""
     fig, ax = subplots(figsize=(7, 5))
-    done = [t for t in study.get_trials(deepcopy=False) if t.values and len(t.values) == 2]
-    front = {t.number for t in study.best_trials}
+    done = [t for t in trials if t.values and len(t.values) == 2]
     ax.plot([t.values[1] for t in done], [t.values[0] for t in done], "o", ms=3, alpha=0.4, label="trials")
     pts = sorted((t.values[1], t.values[0]) for t in done if t.number in front)
     if pts:
@@ -152,7 +153,7 @@ def requirements_before_after(exp: Experiment, cost: CostModel, spec: TuningSpec
 BOUND_MARGIN = 0.01  # a tuned gain this close to a bound of its range (fraction of the range) is flagged
 
 
-def bound_warnings(space: SearchSpace, params: dict[str, float] | None) -> list[str]:
+def bound_warnings(space: SearchSpace, params: Mapping[str, float] | None) -> list[str]:
     """One sentence per tuned dimension within 1 % of a bound of its range (log ranges: in log).
 
     >>> from workbench.tuning.space import Dimension
@@ -190,104 +191,3 @@ def fmt_gain(v: float | tuple[float, ...]) -> str:
     if isinstance(v, tuple):
         return f"{v[0]:.4g} (every axis)" if len(set(v)) == 1 else "[" + ", ".join(f"{x:.4g}" for x in v) + "]"
     return f"{float(v):.4g}"
-
-
-def _fmt(v: float | None, digits: int = 4) -> str:
-    return "-" if v is None else f"{v:.{digits}g}"
-
-
-def _counts(counts: dict[str, int]) -> str:
-    return ", ".join(f"{n} {k.replace('(refine)', ' (refinement)')}" for k, n in counts.items()) or "none"
-
-
-def _refine_text(r: dict | None) -> str:
-    if not r:
-        return "Gradient refinement: not run."
-    method = r.get("method", "L-BFGS-B")
-    end = "no feasible point" if r.get("end_value") is None else f"{r['end_value']:.6g}"
-    linearised = r.get("surrogate") == "linearised" or "linearised gradient" in method
-    smoothed = r.get("surrogate") == "smoothed" or "smoothed surrogate" in method
-    gradients = ("gradients of the smoothed surrogate, every point judged by its unsmoothed cost" if smoothed
-                 else "the unmodified loop's cost, differentiated as the smoothed loop" if linearised
-                 else "exact gradients")
-    label = method if "smoothed surrogate" in method or "linearised gradient" in method else f"{method}, {gradients}"
-    text = (f"Gradient refinement ({label}): cost {r['start_value']:.6g} -> {end} in "
-            f"{r['evaluations']} evaluations, {r['iterations']} iterations; {r['message']}.")
-    if r.get("gradient_constraints"):
-        text += (f" Constraints with {'surrogate' if smoothed else 'linearised' if linearised else 'exact'} gradients: "
-                 f"{', '.join(r['gradient_constraints'])}; every constraint checked on the unsmoothed loop at every point.")
-    return text
-
-
-def _requirement_rows(reqs: dict[str, dict], names: list[str]) -> tuple[tuple[str, ...], ...]:
-    rows = []
-    for n in names:
-        r = reqs[n]
-        b = r["bound"]
-        bound = "-" if b is None else (f"in [{b['min']:g}, {b['max']:g}]" if b["max"] is not None and b["min"] is not None
-                                       else f"<= {b['max']:g}" if b["max"] is not None else f">= {b['min']:g}")
-        verdict = "-" if r["start_pass"] is None else " -> ".join("pass" if r[f"{k}_pass"] else "FAIL"
-                                                                  for k in ("start", "tuned") if f"{k}_pass" in r)
-        rows.append((n, r["unit"], bound, _fmt(r.get("start")), _fmt(r.get("tuned")), verdict))
-    return tuple(rows)
-
-
-def build_tune_document(name: str, outcome: TuneOutcome, space: SearchSpace, p_best: np.ndarray | None,
-                        before_after: dict[str, dict], figures: list[str], imp: dict[str, float],
-                        reqs: dict[str, dict] | None = None, conditions: str | None = None) -> Document:
-    """The tune report; ``conditions``: the flight conditions tuned under, as study sections (None: idealised)."""
-    gain_rows = tuple((d.param, fmt_gain(dimension_value(d, space.p0)),
-                       "-" if p_best is None else fmt_gain(dimension_value(d, p_best)),
-                       f"[{d.low:g}, {d.high:g}]" + (" log" if d.log else "")) for d in space.dims)
-    metric_rows = []
-    for scenario, rows in before_after.items():
-        for label, m in rows.items():
-            metric_rows.append((scenario, label) + tuple(f"{m['rmse'][c]:.4f} / {m['mae'][c]:.4f}" for c in TRACKED))
-    best_text = "no feasible trial" if outcome.best_value is None else f"{outcome.best_value:.6g}"
-    start_text = "-" if outcome.start_value is None else f"{outcome.start_value:.6g}"
-    blocks: list = [
-        Para(f"Cost of the starting gains: {start_text}; best: {best_text}; wall time {outcome.wall_s:.1f} s; "
-             f"trials by state: {_counts(outcome.counts())}."),
-        Para(_refine_text(outcome.refine)),
-        Para("Tuned in the idealised loop of the paper (no flight conditions)." if conditions is None else
-             "Tuned under flight conditions (the study's sections with [tuning.<section>] merged over them; "
-             "simulate and reproduce do not use the [tuning.*] ones):"),
-        *([Code(conditions)] if conditions is not None else []),
-    ]
-    warnings = bound_warnings(space, outcome.best_params)
-    if warnings:
-        blocks.append(Bullets(tuple(f"Warning: {w}" for w in warnings)))
-    blocks.append(Table(("dimension", "start", "tuned", "range"), gain_rows,
-                        caption="Tuned gains against the starting ones (4 significant digits; exact values in "
-                                "tuned-gains.toml)"))
-    if reqs:
-        effort = [n for n in reqs if family(n) in INPUT_FAMILIES or n.endswith(".rotor")]
-        other = [n for n in reqs if n not in effort]
-        blocks.append(Table(("input metric", "unit", "bound", "start", "tuned", "pass/fail"),
-                            _requirement_rows(reqs, effort),
-                            caption="Effort and peaks, nominal scenario (peak |u|, min u, RMS about hover, "
-                                    "total variation per s)"))
-        blocks.append(Table(("requirement", "unit", "bound", "start", "tuned", "pass/fail"),
-                            _requirement_rows(reqs, other),
-                            caption="Requirements, nominal scenario (README: Requirements); pass/fail for the "
-                                    "constrained ones, on the tuning's draws"))
-        undefined: dict[str, list[str]] = {}
-        for n, r in reqs.items():
-            labels = [k for k in ("start", "tuned") if r.get(f"{k}_note")]
-            for k in labels:
-                tag = n if len(labels) == 2 and r["start_note"] == r["tuned_note"] else f"{n} ({k})"
-                undefined.setdefault(r[f"{k}_note"], []).append(tag)
-        if undefined:
-            blocks.append(Bullets(tuple(f"Undefined ('-'): {', '.join(dict.fromkeys(ns))}: {why}"
-                                        for why, ns in undefined.items())))
-    blocks += [
-        Table(("scenario", "gains") + tuple(f"{c}: RMSE / MAE" for c in TRACKED), tuple(metric_rows),
-              caption="Table-1 metrics before and after (held-out draws were not used in tuning)"),
-        Table(("parameter", "importance"), tuple((k, f"{v:.3f}") for k, v in imp.items()) or (("-", "-"),),
-              caption="optuna parameter importances (fANOVA)"),
-    ]
-    sections = [
-        Section("Result", tuple(blocks)),
-        Section("Figures", tuple(Image(f, f.removesuffix(".png").replace("_", " ")) for f in figures)),
-    ]
-    return Document(f"Tuning: {name}", tuple(sections))

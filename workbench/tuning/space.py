@@ -1,10 +1,8 @@
 """The search space: tuned gains mapped into ``p`` so that no constraint can break.
 
-Direct dimensions set one gain (or one per-axis gain on all axes, or one
-axis).  L2 and L4 are tuned through their ratios ``kappa = 4 L2 / L1^2`` in
-(0, 1] and ``4 L4 / L3^2`` in (0, 1), so (22) and (58) hold by construction;
-exponent ranges must lie inside their declared intervals.  The same map is
-available symbolically (``theta -> p``) for the gradient refinement.
+A dimension sets one gain (one axis, or all axes of a per-axis gain); L2 and L4 are tuned through
+``4 L2 / L1^2`` in (0, 1] and ``4 L4 / L3^2`` in (0, 1), so (22) and (58) hold by construction.  The
+same map is available symbolically (``theta -> p``) for the gradient refinement.
 """
 
 from __future__ import annotations

@@ -1,16 +1,8 @@
 """Optuna storage: an embedded SQLite file for one process, a database server for many.
 
-SQLite is for one worker process: a lock file next to the database makes a
-second process refuse with a message that points to PostgreSQL, instead of
-"database is locked" tracebacks.  On a server URL, the schema is created under
-an advisory lock (PostgreSQL; a retry elsewhere), so any number of workers may
-start at once on an empty database.  The search loop keeps its trials in flight
-in memory and writes each one when it is told
-(:class:`workbench.tuning.optimize.SearchMirror`), so it leaves nothing RUNNING
-here; a RUNNING trial another program (or an older workbench) left behind is
-failed, its reason recorded, when a worker starts: on a server once optuna's
-heartbeat grace period has passed, on SQLite at once.  Only
-optuna's public API is used (storage methods on the storage this module opened).
+A second process on one SQLite file is refused with a message that points to PostgreSQL; on a server the
+schema is created under an advisory lock, so workers may start at once.  A RUNNING trial left behind is
+failed, with its reason, when a worker starts.  Only optuna's public API is used.
 """
 
 from __future__ import annotations
@@ -110,7 +102,7 @@ def open_storage(url: str) -> StorageHandle:
         except BlockingIOError:
             lock.close()
             raise InputError(f"--storage {url}: another worker process is using this SQLite file; SQLite serves one "
-                             "process here - run several workers on PostgreSQL (--storage postgresql://…, see README) "
+                             "process here - run several workers on PostgreSQL (--storage postgresql://…, see docs/tuning.md) "
                              "or use --workers K in one process") from None
         lock.write(str(os.getpid()))
         lock.flush()

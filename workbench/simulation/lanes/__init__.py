@@ -1,38 +1,11 @@
-"""Batches in SIMD lanes: K runs advanced together, one generated step over K lanes.
-
-The scalar kernel (workbench.simulation.native) runs one run per call.  Here the same SX
-step ``step(x, t, p, w[, v]) -> (x_next, y)`` is emitted to C by walking its algorithm
-(``instruction_id`` / ``instruction_input`` / ``instruction_output`` / ``instruction_constant``)
-as the body of one ``#pragma omp simd`` loop over the K lanes, so gcc evaluates every
-instruction on a vector of K runs.  A small driver loops it over the horizon and writes only
-the requested rows of ``X`` and ``Y``:
+"""Batches in SIMD lanes: K runs advanced together by one generated C step over K lanes.
 
 ``lanes(x0[nx x K], T[1 x (N+1)], p[np x K], w[nw x K][, V[nv x K(N+1)]]) -> S[(N+1) x K rows]``
-
-(run ``j`` of the chunk is column block ``j`` of the inputs and of ``S``, as in a CasADi ``map``;
-``S`` is transposed, time down the columns, so that numpy reads it as (runs, rows, N+1) without
-a copy).  Batches call it through ctypes, chunk by chunk on a thread pool (threads x lanes,
-:class:`LaneBatch`); the same library also loads as a ``casadi.external``.  The tangent and
-the adjoint sweeps are generated in the same way (:func:`lane_tangent`, :func:`lane_adjoint`).
-
-Agreement with the scalar kernel.  The arithmetic (+ - * /, sqrt, comparisons, selects, the
-CasADi helpers ``fabs``/``sign`` written as CasADi writes them) is IEEE and compiled with
-``-ffp-contract=off`` (no fused multiply-add), so it is bit-identical lane by lane.  Only the
-transcendental functions (exp, log, sin, cos, atan, ...) come from a vector library (glibc's
-libmvec, at most 4 ulp against the scalar libm's < 1 ulp), so results agree to
-``AGREEMENT_RTOL`` (see the tests), not bit for bit.  With ``vector_math="scalar"`` each lane
-calls the scalar libm and the whole batch is bit-identical to the scalar kernel.
-
-Divergent lanes are masked: once a lane's state is non-finite, its rows read NaN from the next
-point on and the lane keeps running from its initial state (finite inputs keep the vector
-library off its slow special-value paths); the other lanes are unaffected and the batch never stops.
-
-The package, a module per concern: :mod:`~workbench.simulation.lanes.config` (lane count, ISA,
-vector-math library, flags, the cache key), :mod:`~workbench.simulation.lanes.codegen` (C of one step
-over K lanes), :mod:`~workbench.simulation.lanes.kernel` (the horizon driver, the compiled kernel,
-batches of runs), :mod:`~workbench.simulation.lanes.graphs` (graphs over a run's simulation on the
-kernel's rows) and :mod:`~workbench.simulation.lanes.sweeps` (the adjoint and tangent sweeps).  Every
-name is importable from here.
+returns the requested rows of ``X`` and ``Y``; a lane whose state turns non-finite reads NaN from
+then on, the others are unaffected.  Modules: ``config`` (lane count, ISA, vector math, cache key),
+``codegen`` (C of one step over K lanes), ``kernel`` (the horizon driver and batches of runs),
+``graphs`` (graphs over a run on the kernel's rows), ``sweeps`` (adjoint and tangent sweeps).
+Lanes agree with the scalar kernel to ``AGREEMENT_RTOL``, bit for bit with ``vector_math="scalar"``.
 """
 
 from __future__ import annotations
@@ -69,7 +42,6 @@ from workbench.simulation.lanes.graphs import (
     cut_graph,
     lane_reduction,
 )
-from workbench.simulation.lanes.graphs import _kernel_outputs as _kernel_outputs
 from workbench.simulation.lanes.kernel import (
     LaneBatch,
     LaneKernel,

@@ -28,15 +28,14 @@ LANE_FLAGS: tuple[str, ...] = ("-O2", "-ffp-contract=off", "-fno-math-errno", "-
 # Link arguments of each vector-math choice: glibc's libmvec (_ZGV* vector ABI), SLEEF's
 # GNU-ABI build of the same names (Debian libsleef-dev), or none (scalar libm in each lane).
 VECTOR_MATH: dict[str, tuple[str, ...]] = {"libmvec": ("-lmvec",), "sleef": ("-lsleefgnuabi",), "scalar": ()}
-DEFAULT_VECTOR_MATH = "libmvec"  # measured: see README, Performance
+DEFAULT_VECTOR_MATH = "libmvec"  # ships with glibc; faster than SLEEF on K = 8 lanes (docs: performance)
 # Functions both vector libraries export (glibc >= 2.35 for the inverse and hyperbolic ones);
 # any other is called per lane.
 VECTOR_FUNCTIONS: tuple[str, ...] = ("exp", "log", "sin", "cos", "tan", "asin", "acos", "atan", "sinh", "cosh",
                                      "tanh", "erf", "log1p", "expm1", "pow", "atan2")
 # Lanes agree with the scalar kernel to this, relative to max(1, |value|), on the test horizons
-# (<= 1 s of the paper study: measured 4e-16).  Over its 30 s the sign-switching sliding-mode
-# observer turns the few-ulp libm differences into chattering of another phase: obs_err rows
-# differ by up to 5e-4, tracking errors by 1e-8, the RMSE/MAE metrics by 1e-14 (measured; README).
+# (<= 1 s); on long runs the sliding-mode observer turns the vector library's few-ulp differences
+# into chattering of another phase (docs: performance).
 AGREEMENT_RTOL = 1e-12
 
 

@@ -183,10 +183,7 @@ def lane_kernel(step: ca.Function, n_steps: int, rows: Selection, config: JitCon
                 lanes: LaneConfig | None = None) -> LaneKernel | None:
     """The lane kernel from the cache or compiled now; None when compilation is off, the lane
     count is below 2, the step has an operation without a lane form, or the build fails (one
-    warning line): the caller then uses the scalar kernel.
-
-    >>> # lane_kernel(step_function(model, dt), 30_000, Selection((("x", 3),)))  # doctest: +SKIP
-    """
+    warning line): the caller then uses the scalar kernel."""
     config = JitConfig.from_env() if config is None else config
     lanes = LaneConfig.from_env() if lanes is None else lanes
     if not config.enabled or config.compiler is None or lanes.lanes < 2:
@@ -220,10 +217,7 @@ class LaneBatch:
     in turn (ctypes releases the GIL), results as ``(runs, rows, N+1)``.
 
     The last chunk, short of K runs, is padded with copies of its last run (computed, then
-    dropped), so any number of runs works.
-
-    >>> # LaneBatch(kernel, grid)(x0, P, W, threads=2).shape == (runs, len(kernel.selection.rows), grid.size)
-    """
+    dropped), so any number of runs works."""
 
     kernel: LaneKernel
     grid: np.ndarray
@@ -288,9 +282,8 @@ def lane_major(a: np.ndarray, runs: int, take: np.ndarray) -> np.ndarray:
 
 
 def worth_lanes(runs: int, threads: int) -> bool:
-    """Whether ``runs`` on ``threads`` are faster in lanes: one chunk of K = 8 lanes takes about
-    1.2 scalar runs (measured: 8 runs 6.5x faster than the scalar kernel on one core), so while
-    every run can have a core of its own (runs <= threads) the scalar kernel is as fast or faster.
+    """Whether ``runs`` on ``threads`` are faster in lanes: a chunk of K lanes takes little more than
+    one scalar run, so while every run can have a core of its own the scalar kernel is as fast.
 
     >>> worth_lanes(1, 2), worth_lanes(3, 2), worth_lanes(50, 2)
     (False, True, True)
@@ -318,10 +311,7 @@ def selection(state_names: tuple[str, ...], signal_names: tuple[str, ...], names
 def lane_batch(simulation: Simulation, names: tuple[str, ...] | Selection) -> LaneBatch | None:
     """Threads x lanes over ``simulation`` returning the rows ``names``; None when there is no lane
     kernel (no compiler, ``WORKBENCH_JIT=0``, ``WORKBENCH_LANES`` below 2, a failed build): the
-    caller then uses the scalar kernel's threaded map.
-
-    >>> # lane_batch(exp.simulation, ("err_z", "phi"))(exp.x0, exp.p, W, threads=2)  # doctest: +SKIP
-    """
+    caller then uses the scalar kernel's threaded map."""
     if simulation.kernel is None:
         return None
     model = simulation.model

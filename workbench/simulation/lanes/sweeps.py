@@ -131,10 +131,7 @@ class LaneAdjoint:
         """Seeds ``adj_X`` (K, N+1, nx) and ``adj_Y`` (K, N+1, ny) (None: zero); inputs lane-major
         (K, n); ``V`` (K, N+1, nv): the per-step inputs of a step that has them (required then).
         Returns the adjoints of x0, p and w, each (K, n); ``adj_V`` (K, N+1, nv), if given, receives
-        the adjoint of every step's v.
-
-        >>> # adj_x0, adj_p, adj_w = lane_adjoint(step, N).chunk(x0, T, P, W, None, adj_Y)  # doctest: +SKIP
-        """
+        the adjoint of every step's v."""
         if self.per_step and V is None:
             raise ValueError("the step has per-step inputs: pass V (K, N+1, nv)")
         ins = [np.ascontiguousarray(a, dtype=float) for a in (x0, T, P, W)]
@@ -154,10 +151,7 @@ class LaneAdjoint:
 
 def lane_adjoint(step: ca.Function, n_steps: int, config: JitConfig | None = None,
                  lanes: LaneConfig | None = None) -> LaneAdjoint | None:
-    """The lane adjoint of ``step`` from the cache or compiled now; None as for :func:`lane_kernel`.
-
-    >>> # lane_adjoint(step_function(model, dt), 1000)  # doctest: +SKIP
-    """
+    """The lane adjoint of ``step`` from the cache or compiled now; None as for :func:`lane_kernel`."""
     config = JitConfig.from_env() if config is None else config
     lanes = LaneConfig.from_env() if lanes is None else lanes
     loaded = _load_sweep(lambda: adjoint_source(step, n_steps, lanes.lanes, lanes.vector_math), "adj", config, lanes)
@@ -246,10 +240,7 @@ class LaneTangent:
     def chunk(self, x0: np.ndarray, T: np.ndarray, P: np.ndarray, W: np.ndarray, seeds: tuple[np.ndarray | None, ...]
               ) -> np.ndarray:
         """Lane-major inputs (K, n) and seeds (d x0, d p, d w), each (K, n) or None (zero):
-        the tangents of the selected rows, (K, rows, N+1).
-
-        >>> # dS = lane_tangent(step, N, rows).chunk(x0, T, P, W, (None, dP, None))  # doctest: +SKIP
-        """
+        the tangents of the selected rows, (K, rows, N+1)."""
         ins = [np.ascontiguousarray(a, dtype=float) for a in (x0, T, P, W)]
         sd = [None if s is None else np.ascontiguousarray(s, dtype=float) for s in seeds]
         out = np.empty((self.lanes, len(self.selection.rows), ins[1].size))
@@ -262,10 +253,7 @@ class LaneTangent:
 
 def lane_tangent(step: ca.Function, n_steps: int, rows: Selection, config: JitConfig | None = None,
                  lanes: LaneConfig | None = None) -> LaneTangent | None:
-    """The lane tangent of ``step`` from the cache or compiled now; None as for :func:`lane_kernel`.
-
-    >>> # lane_tangent(step_function(model, dt), 1000, Selection((("y", 0),)))  # doctest: +SKIP
-    """
+    """The lane tangent of ``step`` from the cache or compiled now; None as for :func:`lane_kernel`."""
     config = JitConfig.from_env() if config is None else config
     lanes = LaneConfig.from_env() if lanes is None else lanes
     loaded = _load_sweep(lambda: tangent_source(step, n_steps, lanes.lanes, rows, lanes.vector_math), "fwd", config,
@@ -284,10 +272,7 @@ def _load_sweep(source: Callable[[], str], kind: str, config: JitConfig, lanes: 
                 ) -> tuple[Path, ctypes.CDLL] | None:
     """The sweep library ``lanes_<kind>`` of the C ``source()`` from the cache or compiled now, its entry
     point set up for ctypes; None when compilation is off or fails (one warning line: the caller uses
-    the scalar sweep, which gives the same results).
-
-    >>> # _load_sweep(lambda: adjoint_source(step, 1000, 8, "libmvec"), "adj", JitConfig.from_env(), LaneConfig.from_env())
-    """
+    the scalar sweep, which gives the same results)."""
     if not config.enabled or config.compiler is None or lanes.lanes < 2:
         return None
     name = _SWEEP_NAMES[kind]

@@ -1,0 +1,168 @@
+"""``tune``: optuna search under the study's constraints, then gradient refinement; the report is
+:func:`workbench.application.tune_report.write_report`."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import optuna
+
+from workbench.analysis.montecarlo import run_draws, run_seeds
+from workbench.application.tune_result import TuneResult
+from workbench.errors import InputError
+from workbench.io import safe_folder
+from workbench.study.build import Experiment, build_experiment
+from workbench.study.overrides import with_duration
+from workbench.study.schema import Study, StudyError
+from workbench.study.tuning_spec import MAX_REFINE_STARTS, Constraint, TuningSpec, TuningSpecError
+from workbench.tuning.constraints import stored_violations
+from workbench.tuning.objective import CostModel
+from workbench.tuning.optimize import Progress, check_sampler, make_sampler
+from workbench.tuning.optimize import tune as search
+from workbench.tuning.report import holdout_metrics, importances, mean_metrics, metrics_of, requirements_before_after
+from workbench.tuning.space import SearchSpace
+from workbench.tuning.storage import fail_stale, open_storage
+
+DEFAULT_REPORTS = Path("reports/tune")
+# Reasons for which a requirement is undefined whatever the gains (the study's reference or horizon).
+STRUCTURAL = ("not a set-point", "no step", "after the end of the run")
+
+
+def default_out(study: Study, study_name: str | None = None) -> Path:
+    """The report folder by default: ``reports/tune/<optuna study name>``.
+
+    >>> from workbench.study.schema import load_study
+    >>> default_out(load_study("paper")).as_posix()
+    'reports/tune/paper-4.1'
+    """
+    name = study_name or study.name
+    return safe_folder(DEFAULT_REPORTS, name, "--study-name" if study_name else f"{study.path}: name")
+
+
+def default_storage(out: Path) -> str:
+    """The optuna storage by default: SQLite in the report folder.
+
+    >>> default_storage(Path("reports/tune/x"))
+    'sqlite:///reports/tune/x/optuna.db'
+    """
+    return f"sqlite:///{(out / 'optuna.db').as_posix()}"
+
+
+def tune(study: Study, *, storage: str, trials: int | None = None, seed: int | None = None,
+         multistart: int | None = None, refine_only: bool = False, duration: float | None = None, workers: int = 1,
+         study_name: str | None = None, progress: Progress | None = None) -> TuneResult:
+    """Tune ``[tuning.gains]`` of ``study`` in the optuna study ``study_name`` (default the study's name) on ``storage``.
+
+    ``trials``, ``seed``, ``multistart`` override ``[tuning]`` trials, seed and refine_starts; ``refine_only``
+    is ``trials = 0``; ``workers`` trials are evaluated together.  A study that already holds trials is
+    continued.  Ctrl-C stops the search: the result holds what finished (``interrupted``).
+    """
+    if study.tuning is None:
+        raise StudyError(study.path, "tuning", "missing section [tuning] (see docs/tuning.md)")
+    if multistart is not None and not 1 <= multistart <= MAX_REFINE_STARTS:
+        raise InputError(f"--multistart must be in [1, {MAX_REFINE_STARTS}], got {multistart}")
+    n_trials = 0 if refine_only else trials
+    spec = dataclasses.replace(
+        study.tuning,
+        trials=study.tuning.trials if n_trials is None else n_trials,
+        seed=study.tuning.seed if seed is None else seed,
+        refine_starts=study.tuning.refine_starts if multistart is None else multistart,
+    )
+    if spec.trials == 0 and (not spec.refine or spec.refine_iterations == 0):
+        raise InputError("--refine-only / trials = 0 needs refine = true and refine_iterations >= 1")
+    study = with_duration(study, duration).for_tuning()  # [tuning.actuators] ... over the study's conditions
+    name = study_name or study.name
+
+    nominal = build_experiment(study)
+    try:
+        space = SearchSpace.build(spec.gains, nominal.model.layout, nominal.p,
+                                  tuple(s.name for s in nominal.model.controller.gain_specs))
+        check_sampler(spec, space.distributions())
+    except TuningSpecError as exc:
+        raise StudyError(study.path, exc.field, exc.rule) from None
+    mc = build_experiment(study, montecarlo=True)
+    try:
+        if spec.robust is not None:  # K runs seeded from the tuning seed: disturbances, plants, noise
+            cost = CostModel.from_runs(mc, spec, run_draws(mc, run_seeds(spec.seed, spec.robust.draws)))
+        else:
+            cost = CostModel(nominal, spec, nominal.w[:, None])
+    except TuningSpecError as exc:
+        raise StudyError(study.path, exc.field, exc.rule) from None
+    check_defined(study, cost, space)
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    directions: list[Literal["minimize"]] = ["minimize", "minimize"] if spec.multi_objective else ["minimize"]
+    handle = open_storage(storage)
+    try:
+        ostudy = optuna.create_study(storage=handle.storage, study_name=name, load_if_exists=True,
+                                     directions=directions, sampler=make_sampler(spec))
+        stale = fail_stale(ostudy, handle)
+        ostudy.set_user_attr("study_sha256", study.sha256)
+        same_constraints(ostudy, spec, name)
+        outcome = search(ostudy, cost, space, spec, workers, progress=progress, shared=handle.shared)
+        history = tuple(ostudy.get_trials(deepcopy=False))
+        pareto = tuple(t.number for t in ostudy.best_trials) if spec.multi_objective else ()
+        counts, imp = outcome.counts(), importances(ostudy)
+    finally:
+        handle.close()
+    p_best = None if outcome.best_params is None else space.to_p(outcome.best_params)
+    before_after, reqs = compare_gains(study, spec, nominal, mc, cost, space.p0, p_best)
+    return TuneResult(study=study, spec=spec, optuna_study=name, storage=storage, space=space,
+                      start_value=outcome.start_value, best_value=outcome.best_value, best_params=outcome.best_params,
+                      refine=outcome.refine, wall_s=outcome.wall_s, interrupted=outcome.interrupted,
+                      search_trials_run=outcome.search_trials_run, trials=counts, history=history, pareto=pareto,
+                      importances=imp, before_after=before_after, requirements=reqs, stale_trials=stale)
+
+
+def compare_gains(study: Study, spec: TuningSpec, nominal: Experiment, mc: Experiment, cost: CostModel,
+                  p0: np.ndarray, p_best: np.ndarray | None) -> tuple[dict[str, dict], dict[str, dict] | None]:
+    """The starting and the tuned gains side by side: Table 1 metrics (nominal and held-out draws) and requirements."""
+    if p_best is None:
+        return {}, None
+    both = np.column_stack([p0, p_best])
+    before_after = {"nominal": dict(zip(("start", "tuned"), [metrics_of(nominal, both[:, i], nominal.w[:, None])[0]
+                                                              for i in range(2)]))}
+    if spec.holdout:
+        before_after[f"held-out draws ({spec.holdout})"] = {
+            label: mean_metrics(holdout_metrics(mc, both[:, i], spec.seed, spec.holdout))
+            for i, label in enumerate(("start", "tuned"))}
+    return before_after, requirements_before_after(nominal, cost, spec, {"start": p0, "tuned": p_best})
+
+
+def check_defined(study: Study, cost: CostModel, space: SearchSpace) -> None:
+    """A constraint on a requirement the study cannot define (overshoot of a moving reference) is
+    bad input: exit 2 naming the field, before any trial runs."""
+    if not cost.spec.constraints:
+        return
+    ev = cost.evaluate(space.p0[:, None])[0]
+    for name, why in ev.notes.items():
+        if any(s in why for s in STRUCTURAL):
+            raise StudyError(study.path, f'tuning.constraints."{name}"', f"undefined on this study: {why}")
+
+
+def same_constraints(ostudy: optuna.Study, spec: TuningSpec, name: str) -> None:
+    """Trials told under other constraints would carry a stale feasibility: refuse to continue them."""
+    mine = [dataclasses.asdict(c) for c in spec.constraints]
+    theirs = ostudy.user_attrs.get("constraints", [])
+    if ostudy.trials and theirs != mine:
+        text = ", ".join(f"{c['name']} {Constraint(**c).describe()}" for c in theirs) or "none"
+        raise InputError(f"optuna study {name!r} was tuned under other [tuning.constraints] ({text}); "
+                         "use another --study-name or --out")
+    ostudy.set_user_attr("constraints", mine)
+
+
+def no_feasible_message(result: TuneResult) -> str:
+    """One line: why there is no result (no completed trial, or none meets the constraints)."""
+    spec = result.spec
+    done = [t for t in result.history if t.state.name == "COMPLETE"]
+    if not spec.constraints or not done:
+        return f"no completed trial ({len(result.history)} trials, all failed): no tuned gains"
+    broken = {c.name: sum(1 for t in done if stored_violations(t)[i] > 0) for i, c in enumerate(spec.constraints)}
+    worst = ", ".join(f"{n} {c.describe()} broken by {broken[n]}" for c in spec.constraints
+                      for n in (c.name,) if broken[n])
+    return (f"no feasible trial: none of {len(done)} completed trials meets every constraint ({worst} of "
+            f"{len(done)}); loosen [tuning.constraints] or widen [tuning.gains]")
+
