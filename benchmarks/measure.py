@@ -51,11 +51,38 @@ from workbench.study.build import Experiment, build_experiment
 from workbench.study.schema import Study, load_study
 
 __all__ = [
-    "CALIBRATION_ROUNDS", "CALIBRATION_VALUES", "CALLGRIND_DURATION_S", "FLIGHT_STUDY", "TUNED", "calibration",
-    "cli_cold_warm", "conditions_summary", "discretisation", "environment", "flight_conditions", "gain_slots",
-    "gradient", "horizon", "instruction_counts", "jit_description", "lanes", "machine", "montecarlo",
-    "montecarlo_memory", "numpy_inputs", "numpy_rk4", "scipy_rk45", "shortened", "signal_function", "simulation",
-    "tabulated_signals", "timed", "tuning_experiment", "tuning_overhead", "tuning_search", "tuning_throughput",
+    "CALIBRATION_ROUNDS",
+    "CALIBRATION_VALUES",
+    "CALLGRIND_DURATION_S",
+    "FLIGHT_STUDY",
+    "TUNED",
+    "calibration",
+    "cli_cold_warm",
+    "conditions_summary",
+    "discretisation",
+    "environment",
+    "flight_conditions",
+    "gain_slots",
+    "gradient",
+    "horizon",
+    "instruction_counts",
+    "jit_description",
+    "lanes",
+    "machine",
+    "montecarlo",
+    "montecarlo_memory",
+    "numpy_inputs",
+    "numpy_rk4",
+    "scipy_rk45",
+    "shortened",
+    "signal_function",
+    "simulation",
+    "tabulated_signals",
+    "timed",
+    "tuning_experiment",
+    "tuning_overhead",
+    "tuning_search",
+    "tuning_throughput",
 ]
 
 
@@ -72,9 +99,12 @@ def simulation(study: Study, repeats: int, jit_enabled: bool) -> tuple[dict, Exp
         build_s = time.perf_counter() - t0
     events = jit.EVENTS[first:]
     warm, samples = timed(lambda: exp.simulation.run(exp.x0, exp.p, exp.w), repeats)
-    return {"build_s": build_s, "warm_s": warm, "samples_s": samples,
-            "blocks": [{"name": e.name, "outcome": e.outcome, "seconds": e.seconds, "instructions": e.instructions}
-                       for e in events]}, exp
+    return {
+        "build_s": build_s,
+        "warm_s": warm,
+        "samples_s": samples,
+        "blocks": [{"name": e.name, "outcome": e.outcome, "seconds": e.seconds, "instructions": e.instructions} for e in events],
+    }, exp
 
 
 # The conditions of the flight-conditions row: those of this study file (all four on).
@@ -105,10 +135,12 @@ def flight_conditions(study: Study, repeats: int) -> dict:
     events = jit.EVENTS[first:]
     v = cost_weights(study.tuning)  # the tuning cost over METRIC_KEYS
     grads = {name: MetricGradients(TrackingMetrics(e.simulation)).function for name, e in (("ideal", ideal), ("flight", flight))}
-    runs = {"ideal": lambda: ideal.simulation.run(ideal.x0, ideal.p, ideal.w),
-            "flight": lambda: flight.simulation.run(flight.x0, flight.p, flight.w),
-            "ideal_gradient": lambda: grads["ideal"](ideal.x0, ideal.p, ideal.w, v),
-            "flight_gradient": lambda: grads["flight"](flight.x0, flight.p, flight.w, v)}
+    runs = {
+        "ideal": lambda: ideal.simulation.run(ideal.x0, ideal.p, ideal.w),
+        "flight": lambda: flight.simulation.run(flight.x0, flight.p, flight.w),
+        "ideal_gradient": lambda: grads["ideal"](ideal.x0, ideal.p, ideal.w, v),
+        "flight_gradient": lambda: grads["flight"](flight.x0, flight.p, flight.w, v),
+    }
     samples: dict[str, list[float]] = {k: [] for k in runs}
     for fn in runs.values():
         fn()  # warm-up
@@ -116,11 +148,20 @@ def flight_conditions(study: Study, repeats: int) -> dict:
         for name, fn in runs.items():
             samples[name].append(timed(fn, 1, warmup=False)[0])
     med = {k: statistics.median(v) for k, v in samples.items()}
-    return {"ideal_s": med["ideal"], "flight_s": med["flight"], "ratio": med["flight"] / med["ideal"],
-            "ideal_gradient_s": med["ideal_gradient"], "flight_gradient_s": med["flight_gradient"],
-            "gradient_ratio": med["flight_gradient"] / med["ideal_gradient"], "build_s": build_s,
-            "samples_s": samples, "states": flight.model.nx, "inputs": list(flight.model.input_names),
-            "instructions": [e.instructions for e in events], "conditions": conditions_summary(conditions)}
+    return {
+        "ideal_s": med["ideal"],
+        "flight_s": med["flight"],
+        "ratio": med["flight"] / med["ideal"],
+        "ideal_gradient_s": med["ideal_gradient"],
+        "flight_gradient_s": med["flight_gradient"],
+        "gradient_ratio": med["flight_gradient"] / med["ideal_gradient"],
+        "build_s": build_s,
+        "samples_s": samples,
+        "states": flight.model.nx,
+        "inputs": list(flight.model.input_names),
+        "instructions": [e.instructions for e in events],
+        "conditions": conditions_summary(conditions),
+    }
 
 
 def conditions_summary(conditions) -> str:
@@ -194,8 +235,14 @@ def numpy_rk4(exp: Experiment, duration: float, repeats: int) -> dict:
     k2 = min(out["X"].shape[0], round(2.0 / dt) + 1)  # the agreement window of the tests (tests/test_agreement_numpy.py)
     diff = np.abs(ours[:k2] - out["X"][:k2]) / np.maximum(1.0, np.abs(out["X"][:k2]))
     full = exp.simulation.horizon.duration
-    return {"duration_s": duration, "seconds": seconds, "samples_s": samples, "scaled_s": seconds * full / duration,
-            "scale": full / duration, "max_scaled_state_diff_first_2s": float(diff.max())}
+    return {
+        "duration_s": duration,
+        "seconds": seconds,
+        "samples_s": samples,
+        "scaled_s": seconds * full / duration,
+        "scale": full / duration,
+        "max_scaled_state_diff_first_2s": float(diff.max()),
+    }
 
 
 class _Budget(Exception):
@@ -236,9 +283,15 @@ def scipy_rk45(exp: Experiment, duration: float, budget_s: float) -> dict:
         status = f"stopped by the {budget_s:g} s budget"
     seconds = time.perf_counter() - t_start
     full = exp.simulation.horizon.duration
-    return {"duration_s": duration, "reached_s": reached, "seconds": seconds, "nfev": state["nfev"],
-            "status": status, "scaled_s": seconds * full / reached if reached > 0 else float("inf"),
-            "scale": full / reached if reached > 0 else float("inf")}
+    return {
+        "duration_s": duration,
+        "reached_s": reached,
+        "seconds": seconds,
+        "nfev": state["nfev"],
+        "status": status,
+        "scaled_s": seconds * full / reached if reached > 0 else float("inf"),
+        "scale": full / reached if reached > 0 else float("inf"),
+    }
 
 
 # ---------------------------------------------------------------------------
@@ -267,11 +320,17 @@ def reported_gradient(exp: Experiment, repeats: int) -> dict:
         wall.append(ms.cost_gradient_s)
         cpu.append(ms.cost_gradient_cpu_s)
     reported = float(np.mean(np.isfinite(ms.gradients[COST])))
-    return {"method": analysis.method, "widths": list(analysis.reported_widths), "reported_s": float(np.median(wall)),
-            "reported_cpu_s": float(np.median(cpu)), "forward_s": float(np.median(fwd)),
-            "forward_runs": float(np.median(np.array(wall) / np.array(fwd))),
-            "forward_runs_cpu": float(np.median(np.array(cpu) / np.maximum(np.array(fwd_cpu), 1e-9))),
-            "n_gains": len(slots), "share_reported": reported}
+    return {
+        "method": analysis.method,
+        "widths": list(analysis.reported_widths),
+        "reported_s": float(np.median(wall)),
+        "reported_cpu_s": float(np.median(cpu)),
+        "forward_s": float(np.median(fwd)),
+        "forward_runs": float(np.median(np.array(wall) / np.array(fwd))),
+        "forward_runs_cpu": float(np.median(np.array(cpu) / np.maximum(np.array(fwd_cpu), 1e-9))),
+        "n_gains": len(slots),
+        "share_reported": reported,
+    }
 
 
 def gradient(exp: Experiment, repeats: int) -> dict:
@@ -288,10 +347,18 @@ def gradient(exp: Experiment, repeats: int) -> dict:
 
     seconds, samples = timed(run, repeats)
     n = gain_slots(exp)
-    return {"forward_s": forward_s, "gradient_build_s": build_s, "gradient_s": seconds, "samples_s": samples,
-            "ratio": seconds / forward_s, "n_gains": n, "n_parameters": int(exp.p.size),
-            "fd_forward_s": (n + 1) * forward_s, "fd_central_s": 2 * n * forward_s,
-            "gradient_norm": float(np.linalg.norm(holder["g"]))}
+    return {
+        "forward_s": forward_s,
+        "gradient_build_s": build_s,
+        "gradient_s": seconds,
+        "samples_s": samples,
+        "ratio": seconds / forward_s,
+        "n_gains": n,
+        "n_parameters": int(exp.p.size),
+        "fd_forward_s": (n + 1) * forward_s,
+        "fd_central_s": 2 * n * forward_s,
+        "gradient_norm": float(np.linalg.norm(holder["g"])),
+    }
 
 
 # ---------------------------------------------------------------------------
@@ -328,8 +395,14 @@ def lanes(study: Study, runs: int, repeats: int) -> dict:
     W = np.column_stack([draws(s, n) for s in run_seeds(0, runs)])
     cfg = LaneConfig.from_env()
     cores = os.cpu_count() or 1
-    out: dict = {"runs": runs, "lanes": cfg.lanes, "vector_math": cfg.vector_math, "isa_flags": list(cfg.isa_flags),
-                 "threads": cores, "calibration_single_s": calibration(1)["single_s"]}
+    out: dict = {
+        "runs": runs,
+        "lanes": cfg.lanes,
+        "vector_math": cfg.vector_math,
+        "isa_flags": list(cfg.isa_flags),
+        "threads": cores,
+        "calibration_single_s": calibration(1)["single_s"],
+    }
     for label, use in (("lanes", True), ("scalar", False)):
         batch = Batch(exp.simulation, ROWS, lanes=use)
         if use and batch.lane is None:
@@ -342,30 +415,36 @@ def lanes(study: Study, runs: int, repeats: int) -> dict:
     return out
 
 
-
 def discretisation(study: Study) -> dict:
     """Where RK4's order is lost, and the remedy: observed order, largest error and cost of the estimate
     with Table 1's grid-mean metrics (before) and trapezoid-rule metrics (after); RK4 on a smooth loop; the
     fraction of steps in which each sign argument switches (why event location is not cheap)."""
     from workbench.analysis import discretisation as disc
 
-    out: dict = {"smooth_state_order": disc.smooth_loop_order("state").observed_order,
-                 "smooth_grid_metric_order": disc.smooth_loop_order("grid").fits["rmse.y"].order,
-                 "smooth_trapezoid_metric_order": disc.smooth_loop_order("trapezoid").fits["rmse.y"].order}
+    out: dict = {
+        "smooth_state_order": disc.smooth_loop_order("state").observed_order,
+        "smooth_grid_metric_order": disc.smooth_loop_order("grid").fits["rmse.y"].order,
+        "smooth_trapezoid_metric_order": disc.smooth_loop_order("trapezoid").fits["rmse.y"].order,
+    }
     exp = build_experiment(study)
     tr = exp.simulation.run(exp.x0, exp.p, exp.w)
     E = np.asarray(tracking_errors(exp.model.signal_names, tr.signals))
-    metric_s = {"grid": timed(lambda: metrics_from_errors(E), 5)[0],
-                "trapezoid": timed(lambda: disc.trapezoid_metrics(tr.t, E), 5)[0]}
+    metric_s = {"grid": timed(lambda: metrics_from_errors(E), 5)[0], "trapezoid": timed(lambda: disc.trapezoid_metrics(tr.t, E), 5)[0]}
     for quadrature in ("grid", "trapezoid"):
         disc.estimate_study(study, quadrature=quadrature)  # compiles the dt/2 and dt/4 steps (cached)
         t0 = time.perf_counter()
         e = disc.estimate_study(study, quadrature=quadrature)
         wall = time.perf_counter() - t0
         worst = max(e.error, key=e.error.__getitem__)
-        out[quadrature] = {"observed_order": e.observed_order, "error": e.error, "largest": worst,
-                           "largest_error": e.error[worst], "order": {k: f.order for k, f in e.fits.items()},
-                           "estimate_s": wall, "metric_s": metric_s[quadrature],
-                           "monotone": sum(f.monotone for f in e.fits.values())}
+        out[quadrature] = {
+            "observed_order": e.observed_order,
+            "error": e.error,
+            "largest": worst,
+            "largest_error": e.error[worst],
+            "order": {k: f.order for k, f in e.fits.items()},
+            "estimate_s": wall,
+            "metric_s": metric_s[quadrature],
+            "monotone": sum(f.monotone for f in e.fits.values()),
+        }
     out["switching_fraction"] = disc.switching_fraction(exp)
     return out

@@ -20,8 +20,7 @@ from workbench.study.schema import Study
 
 
 def machine() -> dict:
-    return {"platform": platform.platform(), "processor": platform.machine(), "cpu_count": os.cpu_count(),
-            "python": sys.version.split()[0]}
+    return {"platform": platform.platform(), "processor": platform.machine(), "cpu_count": os.cpu_count(), "python": sys.version.split()[0]}
 
 
 # The calibration workload: libm's pow over this many values, this many times (~0.1 s on one
@@ -58,8 +57,13 @@ def calibration(repeats: int) -> dict:
     # minima of at least 5 samples: the machine's capability, not its momentary load
     single = min(timed(work, max(5, repeats))[1])
     together = min(timed(parallel, max(5, repeats))[1])
-    return {"workload": f"numpy.power over {CALIBRATION_VALUES} values x {CALIBRATION_ROUNDS}", "single_s": single,
-            "all_cores_s": together, "cores": cores, "scaling": cores * single / together}
+    return {
+        "workload": f"numpy.power over {CALIBRATION_VALUES} values x {CALIBRATION_ROUNDS}",
+        "single_s": single,
+        "all_cores_s": together,
+        "cores": cores,
+        "scaling": cores * single / together,
+    }
 
 
 def timed(fn: Callable[[], object], repeats: int, warmup: bool = True) -> tuple[float, list[float]]:
@@ -99,7 +103,13 @@ def environment(**values: str | None) -> Iterator[None]:
 
 def jit_description() -> dict:
     cfg = jit.JitConfig.from_env()
-    return {"enabled": cfg.enabled, "active": jit.jit_active(cfg), "compiler": cfg.compiler,
-            "compiler_version": jit.compiler_identity(cfg.compiler).splitlines()[-1] if cfg.compiler else None,
-            "flags": list(cfg.flags), "cache_dir": str(cfg.cache_dir),
-            "backend": "native" if jit.jit_active(cfg) else "vm", "vm_block_steps": rk4.BLOCK_STEPS}
+    return {
+        "enabled": cfg.enabled,
+        "active": jit.jit_active(cfg),
+        "compiler": cfg.compiler,
+        "compiler_version": jit.compiler_identity(cfg.compiler).splitlines()[-1] if cfg.compiler else None,
+        "flags": list(cfg.flags),
+        "cache_dir": str(cfg.cache_dir),
+        "backend": "native" if jit.jit_active(cfg) else "vm",
+        "vm_block_steps": rk4.BLOCK_STEPS,
+    }

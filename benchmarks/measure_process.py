@@ -37,16 +37,28 @@ def instruction_counts(study_path: Path, duration: float = CALLGRIND_DURATION_S)
     with tempfile.TemporaryDirectory(prefix="workbench-callgrind-") as folder:
         script, out = Path(folder) / "run.py", Path(folder) / "callgrind.out"
         script.write_text(_CALLGRIND_SCRIPT)
-        cmd = ["valgrind", "--tool=callgrind", "--collect-atstart=no", "--toggle-collect=sim",
-               f"--callgrind-out-file={out}", sys.executable, str(script), str(study_path), str(duration)]
+        cmd = [
+            "valgrind",
+            "--tool=callgrind",
+            "--collect-atstart=no",
+            "--toggle-collect=sim",
+            f"--callgrind-out-file={out}",
+            sys.executable,
+            str(script),
+            str(study_path),
+            str(duration),
+        ]
         done = subprocess.run(cmd, check=False, capture_output=True, text=True, env=_package_env())
         if done.returncode != 0:
             return {"skipped": f"callgrind failed: {done.stderr.strip()[-200:]}"}
         ann = subprocess.run(["callgrind_annotate", str(out)], check=False, capture_output=True, text=True).stdout
     counts = _callgrind_split(ann)
     steps = round(duration / load_study(study_path).simulation.dt) + 1  # points of the grid: calls of the step
-    return {"steps": steps, "sim_per_step": counts["total"] / steps,
-            "sim_libm_share": counts["libm"] / counts["total"] if counts["total"] else 0.0}
+    return {
+        "steps": steps,
+        "sim_per_step": counts["total"] / steps,
+        "sim_libm_share": counts["libm"] / counts["total"] if counts["total"] else 0.0,
+    }
 
 
 def _package_env() -> dict:
@@ -69,6 +81,7 @@ def _callgrind_split(annotation: str) -> dict[str, float]:
             libm += value
     return {"total": total, "libm": libm}
 
+
 # ---------------------------------------------------------------------------
 # Subprocesses: the CLI cold and warm, memory and time against the horizon
 # ---------------------------------------------------------------------------
@@ -81,8 +94,9 @@ def _cli_env(cache: str, jit_on: bool) -> dict:
 
 def _run_cli(study_path: Path, env: dict) -> float:
     t0 = time.perf_counter()
-    done = subprocess.run([sys.executable, "-m", "workbench", "simulate", str(study_path)],
-                          check=False, capture_output=True, text=True, env=env)
+    done = subprocess.run(
+        [sys.executable, "-m", "workbench", "simulate", str(study_path)], check=False, capture_output=True, text=True, env=env
+    )
     seconds = time.perf_counter() - t0
     if done.returncode not in (0, 3):  # 3: diverged, the results are still written
         raise RuntimeError(f"workbench simulate exited with {done.returncode}: {done.stderr.strip()[-300:]}")
@@ -96,8 +110,12 @@ def cli_cold_warm(study_path: Path, repeats: int) -> dict:
             cold.append(_run_cli(study_path, _cli_env(cache, True)))  # empty cache: compiles
             warm.append(_run_cli(study_path, _cli_env(cache, True)))  # filled cache: loads
             vm.append(_run_cli(study_path, _cli_env(cache, False)))
-    return {"cold_s": statistics.median(cold), "warm_s": statistics.median(warm), "vm_s": statistics.median(vm),
-            "command": f"python -m workbench simulate {study_path}"}
+    return {
+        "cold_s": statistics.median(cold),
+        "warm_s": statistics.median(warm),
+        "vm_s": statistics.median(vm),
+        "command": f"python -m workbench simulate {study_path}",
+    }
 
 
 def _worker(study_path: Path, duration: float, extra: list[str], label: str) -> dict:

@@ -71,12 +71,10 @@ def tuning_search(exp: Experiment, trials: int) -> dict:
         return {"skipped": "the study has no [tuning] section"}
     spec = dataclasses.replace(spec, trials=trials)
     exp = tuning_experiment(exp)
-    space = SearchSpace.build(spec.gains, exp.model.layout, exp.p,
-                              tuple(g.name for g in exp.model.controller.gain_specs))
+    space = SearchSpace.build(spec.gains, exp.model.layout, exp.p, tuple(g.name for g in exp.model.controller.gain_specs))
     cost = CostModel(exp, spec, exp.w[:, None])
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    out: dict = {"trials": trials, "storage": "sqlite", "sampler": spec.sampler,
-                 "workers": sorted({1, os.cpu_count() or 1})}
+    out: dict = {"trials": trials, "storage": "sqlite", "sampler": spec.sampler, "workers": sorted({1, os.cpu_count() or 1})}
     for workers in out["workers"]:
         with tempfile.TemporaryDirectory(prefix="workbench-bench-tune-") as folder:
             handle = open_storage(f"sqlite:///{folder}/optuna.db")
@@ -111,21 +109,21 @@ def tuning_overhead(exp: Experiment, trials: int) -> dict:
     if spec is None:
         return {"skipped": "the study has no [tuning] section"}
     spec = dataclasses.replace(spec, trials=trials)
-    space = SearchSpace.build(spec.gains, exp.model.layout, exp.p,
-                              tuple(g.name for g in exp.model.controller.gain_specs))
+    space = SearchSpace.build(spec.gains, exp.model.layout, exp.p, tuple(g.name for g in exp.model.controller.gain_specs))
     cost = SurrogateCost(exp.p, spec)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    loops = {"memory": lambda study, w: global_search(study, cost, space, spec, w, shared=False),
-             "sqlite": lambda study, w: global_search(study, cost, space, spec, w, shared=False),
-             "storage_ask_tell": lambda study, w: storage_ask_tell(study, cost, space, spec, w)}
+    loops = {
+        "memory": lambda study, w: global_search(study, cost, space, spec, w, shared=False),
+        "sqlite": lambda study, w: global_search(study, cost, space, spec, w, shared=False),
+        "storage_ask_tell": lambda study, w: storage_ask_tell(study, cost, space, spec, w),
+    }
     out: dict = {"trials": trials, "sampler": spec.sampler, "workers": sorted({1, os.cpu_count() or 1})}
     for workers in out["workers"]:
         for label, loop in loops.items():
             with tempfile.TemporaryDirectory(prefix="workbench-bench-loop-") as folder:
                 handle = open_storage(f"sqlite:///{folder}/optuna.db") if label != "memory" else None
                 try:
-                    study = optuna.create_study(storage=handle.storage if handle else None, study_name="bench",
-                                                sampler=make_sampler(spec))
+                    study = optuna.create_study(storage=handle.storage if handle else None, study_name="bench", sampler=make_sampler(spec))
                     t0 = time.perf_counter()
                     loop(study, workers)
                     out[f"workers{workers}_{label}_ms"] = (time.perf_counter() - t0) / trials * 1e3

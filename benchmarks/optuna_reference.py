@@ -45,15 +45,12 @@ class SurrogateCost:
         for column in P.T:
             d = np.log(np.abs(column) + np.finfo(float).tiny) - self.log_p0
             value = float(d @ d)
-            violations = tuple(max(0.0, float(d[i % d.size]) - SURROGATE_MARGIN)
-                               for i in range(len(self.spec.constraints)))
-            out.append(Evaluation(value, 0.0, requirements={c.name: value for c in self.spec.constraints},
-                                  violations=violations))
+            violations = tuple(max(0.0, float(d[i % d.size]) - SURROGATE_MARGIN) for i in range(len(self.spec.constraints)))
+            out.append(Evaluation(value, 0.0, requirements={c.name: value for c in self.spec.constraints}, violations=violations))
         return out
 
 
-def storage_ask_tell(study: optuna.Study, cost: SurrogateCost, space: SearchSpace, spec: TuningSpec,
-                     workers: int) -> int:
+def storage_ask_tell(study: optuna.Study, cost: SurrogateCost, space: SearchSpace, spec: TuningSpec, workers: int) -> int:
     """The search loop on the storage study: ``study.ask`` / ``study.tell``, one write per parameter,
     user attribute and constraint, and a scan of every trial for the best after each batch.
 

@@ -24,9 +24,15 @@ MC_MEMORY_RUNS = {False: (50, 250), True: (20, 100)}
 MC_MEMORY_T = 10.0  # the issue's 200-trial target; --quick: a first look
 
 
-def run_bench(study_path: Path, repeats: int | None = None, quick: bool = False,
-              horizons: tuple[float, ...] | None = None, duration: float | None = None,
-              say: Callable[[str], None] = lambda s: None, sections: tuple[str, ...] | None = None) -> dict:
+def run_bench(
+    study_path: Path,
+    repeats: int | None = None,
+    quick: bool = False,
+    horizons: tuple[float, ...] | None = None,
+    duration: float | None = None,
+    say: Callable[[str], None] = lambda s: None,
+    sections: tuple[str, ...] | None = None,
+) -> dict:
     """Every measurement; ``duration`` shortens the study (for smoke tests), ``sections`` selects some."""
     repeats = repeats or (1 if quick else 3)
     study = load_study(study_path)
@@ -34,9 +40,17 @@ def run_bench(study_path: Path, repeats: int | None = None, quick: bool = False,
         study = m.shortened(study, duration)
     T = study.simulation.duration
     want = (lambda s: True) if sections is None else (lambda s: s in sections)
-    res: dict = {"study": study.name, "study_path": str(study_path), "duration_s": T, "dt_s": study.simulation.dt,
-                 "repeats": repeats, "quick": quick, "machine": m.machine(), "versions": versions(),
-                 "jit": m.jit_description()}
+    res: dict = {
+        "study": study.name,
+        "study_path": str(study_path),
+        "duration_s": T,
+        "dt_s": study.simulation.dt,
+        "repeats": repeats,
+        "quick": quick,
+        "machine": m.machine(),
+        "versions": versions(),
+        "jit": m.jit_description(),
+    }
     t_all = time.perf_counter()
 
     say("machine calibration")
@@ -69,8 +83,7 @@ def run_bench(study_path: Path, repeats: int | None = None, quick: bool = False,
         res["montecarlo"] = m.montecarlo(study, 50, repeats)
         runs = MC_MEMORY_RUNS[quick]
         say(f"Monte Carlo peak memory, {' and '.join(map(str, runs))} runs, T = {MC_MEMORY_T:g} s (subprocesses)")
-        res["montecarlo_memory"] = [m.montecarlo_memory(study_path, MC_MEMORY_T if duration is None else T, r)
-                                    for r in runs]
+        res["montecarlo_memory"] = [m.montecarlo_memory(study_path, MC_MEMORY_T if duration is None else T, r) for r in runs]
     if want("lanes"):
         say("SIMD lanes against the scalar kernel, 50 runs")
         res["lanes"] = m.lanes(study, 50, repeats)
@@ -112,87 +125,151 @@ def format_table(res: dict) -> str:
     if "calibration" in res:
         c = res["calibration"]
         end = res.get("calibration_end", c)
-        rows.append(("machine calibration (numpy pow, 1 thread)", f"{_s(c['single_s'])} / {_s(end['single_s'])}",
-                     f"at the start / end of the run; {c['cores']} threads at once: x{c['scaling']:.2f} / "
-                     f"x{end['scaling']:.2f} the work per second (ceiling of every threaded speed-up)"))
+        rows.append(
+            (
+                "machine calibration (numpy pow, 1 thread)",
+                f"{_s(c['single_s'])} / {_s(end['single_s'])}",
+                f"at the start / end of the run; {c['cores']} threads at once: x{c['scaling']:.2f} / "
+                f"x{end['scaling']:.2f} the work per second (ceiling of every threaded speed-up)",
+            )
+        )
     sim, vm = res["simulation"], res["simulation_vm"]
     ours = sim["warm_s"]
     rows.append(("simulation, warm (compiled)", _s(ours), f"build {_s(sim['build_s'])}"))
     rows.append(("simulation, warm (CasADi VM)", _s(vm["warm_s"]), f"x{vm['warm_s'] / ours:.1f} ours; build {_s(vm['build_s'])}"))
     if "flight" in res:
         f = res["flight"]
-        rows.append((f"flight conditions on: {res['duration_s']:g} s simulation", _s(f["flight_s"]),
-                     f"x{f['ratio']:.2f} the idealised loop ({_s(f['ideal_s'])}, timed alternately; target <= x1.5); "
-                     f"{f['conditions']}"))
-        rows.append(("flight conditions on: exact gradient of the cost", _s(f["flight_gradient_s"]),
-                     f"x{f['gradient_ratio']:.2f} the idealised loop's ({_s(f['ideal_gradient_s'])}), timed alternately"))
+        rows.append(
+            (
+                f"flight conditions on: {res['duration_s']:g} s simulation",
+                _s(f["flight_s"]),
+                f"x{f['ratio']:.2f} the idealised loop ({_s(f['ideal_s'])}, timed alternately; target <= x1.5); {f['conditions']}",
+            )
+        )
+        rows.append(
+            (
+                "flight conditions on: exact gradient of the cost",
+                _s(f["flight_gradient_s"]),
+                f"x{f['gradient_ratio']:.2f} the idealised loop's ({_s(f['ideal_gradient_s'])}), timed alternately",
+            )
+        )
     if "numpy_rk4" in res:
         n = res["numpy_rk4"]
-        rows.append((f"numpy RK4 loop ({n['duration_s']:g} s, x{n['scale']:g})", _s(n["scaled_s"]),
-                     f"x{n['scaled_s'] / ours:.0f} ours; state diff (2 s) {n['max_scaled_state_diff_first_2s']:.1e}"))
+        rows.append(
+            (
+                f"numpy RK4 loop ({n['duration_s']:g} s, x{n['scale']:g})",
+                _s(n["scaled_s"]),
+                f"x{n['scaled_s'] / ours:.0f} ours; state diff (2 s) {n['max_scaled_state_diff_first_2s']:.1e}",
+            )
+        )
     if "scipy_rk45" in res:
         s = res["scipy_rk45"]
-        rows.append((f"solve_ivp RK45 ({s['reached_s']:.3g} s, x{s['scale']:.3g})", _s(s["scaled_s"]),
-                     f"x{s['scaled_s'] / ours:.0f} ours; {s['nfev']} rhs evals; {s['status']}; scaled linearly"))
+        rows.append(
+            (
+                f"solve_ivp RK45 ({s['reached_s']:.3g} s, x{s['scale']:.3g})",
+                _s(s["scaled_s"]),
+                f"x{s['scaled_s'] / ours:.0f} ours; {s['nfev']} rhs evals; {s['status']}; scaled linearly",
+            )
+        )
     for key, label in (("gradient", "compiled"), ("gradient_vm", "VM")):
         if key in res:
             g = res[key]
             rows.append((f"forward cost (metrics, {label})", _s(g["forward_s"]), ""))
-            rows.append((f"exact gradient, {g['n_parameters']} slots ({label})", _s(g["gradient_s"]),
-                         f"= {g['ratio']:.1f} forward runs; build {_s(g['gradient_build_s'])}"))
-            rows.append((f"finite differences, {g['n_gains']} gains ({label})",
-                         f"{_s(g['fd_forward_s'])} / {_s(g['fd_central_s'])}",
-                         f"n+1 / 2n forward runs: x{g['fd_forward_s'] / g['gradient_s']:.0f} / "
-                         f"x{g['fd_central_s'] / g['gradient_s']:.0f} the gradient"))
+            rows.append(
+                (
+                    f"exact gradient, {g['n_parameters']} slots ({label})",
+                    _s(g["gradient_s"]),
+                    f"= {g['ratio']:.1f} forward runs; build {_s(g['gradient_build_s'])}",
+                )
+            )
+            rows.append(
+                (
+                    f"finite differences, {g['n_gains']} gains ({label})",
+                    f"{_s(g['fd_forward_s'])} / {_s(g['fd_central_s'])}",
+                    f"n+1 / 2n forward runs: x{g['fd_forward_s'] / g['gradient_s']:.0f} / "
+                    f"x{g['fd_central_s'] / g['gradient_s']:.0f} the gradient",
+                )
+            )
     for key, label in (("reported_gradient", ""), ("reported_gradient_flight", ", flight conditions")):
         if key not in res:
             continue
         r = res[key]
         widths = "/".join(f"{w:g}" for w in r["widths"])
-        rows.append((f"reported gradient of the cost{label} ({r['method']}, width {widths})", _s(r["reported_s"]),
-                     f"= {r['forward_runs']:.1f} forward runs ({r['forward_runs_cpu']:.1f} of CPU); {r['share_reported']:.0%}"
-                     f" of {r['n_gains']} gains reported; central secants of every gain: {2 * r['n_gains']} runs,"
-                     f" x{2 * r['n_gains'] / r['forward_runs']:.0f}"))
+        rows.append(
+            (
+                f"reported gradient of the cost{label} ({r['method']}, width {widths})",
+                _s(r["reported_s"]),
+                f"= {r['forward_runs']:.1f} forward runs ({r['forward_runs_cpu']:.1f} of CPU); {r['share_reported']:.0%}"
+                f" of {r['n_gains']} gains reported; central secants of every gain: {2 * r['n_gains']} runs,"
+                f" x{2 * r['n_gains'] / r['forward_runs']:.0f}",
+            )
+        )
     if "montecarlo" in res:
         mc = res["montecarlo"]
-        rows.append((f"Monte Carlo {mc['runs']} runs, 1 thread", _s(mc["threads1_s"]),
-                     f"per run {mc['threads1_s'] / mc['runs'] / ours:.2f} x the warm simulation above "
-                     "(random disturbances, one threaded map, metrics)"))
-        rows.append((f"Monte Carlo {mc['runs']} runs, {mc['threads']} threads", _s(mc["threadsN_s"]),
-                     f"speed-up x{mc['speedup']:.2f}"))
+        rows.append(
+            (
+                f"Monte Carlo {mc['runs']} runs, 1 thread",
+                _s(mc["threads1_s"]),
+                f"per run {mc['threads1_s'] / mc['runs'] / ours:.2f} x the warm simulation above "
+                "(random disturbances, one threaded map, metrics)",
+            )
+        )
+        rows.append((f"Monte Carlo {mc['runs']} runs, {mc['threads']} threads", _s(mc["threadsN_s"]), f"speed-up x{mc['speedup']:.2f}"))
     for mm in res.get("montecarlo_memory", []):
-        rows.append((f"Monte Carlo {mm['runs']} runs, T = {mm['duration_s']:g} s: peak RSS",
-                     f"{mm['rss_peak_children_mb']:.0f} MB",
-                     f"estimate {mm['estimate_mb']:.0f} MB + the process ({mm['rss_after_build_mb']:.0f} MB after build)"))
+        rows.append(
+            (
+                f"Monte Carlo {mm['runs']} runs, T = {mm['duration_s']:g} s: peak RSS",
+                f"{mm['rss_peak_children_mb']:.0f} MB",
+                f"estimate {mm['estimate_mb']:.0f} MB + the process ({mm['rss_after_build_mb']:.0f} MB after build)",
+            )
+        )
     if "lanes" in res and "skipped" not in res["lanes"]:
         ln, n = res["lanes"], res["lanes"]["threads"]
-        rows.append((f"SIMD lanes: K = {ln['lanes']}, {ln['vector_math']} ({' '.join(ln['isa_flags'])})",
-                     f"{ln['lanes_threads1_runs_per_s']:.1f} / {ln[f'lanes_threads{n}_runs_per_s']:.1f}",
-                     f"runs/s on 1 / {n} threads; scalar kernel in the same run {ln['scalar_threads1_runs_per_s']:.1f} / "
-                     f"{ln[f'scalar_threads{n}_runs_per_s']:.1f}: x{ln['speedup_threads1']:.2f} / "
-                     f"x{ln[f'speedup_threads{n}']:.2f}"))
+        rows.append(
+            (
+                f"SIMD lanes: K = {ln['lanes']}, {ln['vector_math']} ({' '.join(ln['isa_flags'])})",
+                f"{ln['lanes_threads1_runs_per_s']:.1f} / {ln[f'lanes_threads{n}_runs_per_s']:.1f}",
+                f"runs/s on 1 / {n} threads; scalar kernel in the same run {ln['scalar_threads1_runs_per_s']:.1f} / "
+                f"{ln[f'scalar_threads{n}_runs_per_s']:.1f}: x{ln['speedup_threads1']:.2f} / "
+                f"x{ln[f'speedup_threads{n}']:.2f}",
+            )
+        )
         rows.append(("  calibration before the lane rows", _s(ln["calibration_single_s"]), "numpy pow, 1 thread"))
     if "instructions" in res and "skipped" not in res["instructions"]:
         ic = res["instructions"]
-        rows.append(("instructions per step, scalar loop", f"{ic['sim_per_step']:.0f}",
-                     f"{100 * ic['sim_libm_share']:.0f} % in libm (callgrind, {ic['steps']} steps)"))
+        rows.append(
+            (
+                "instructions per step, scalar loop",
+                f"{ic['sim_per_step']:.0f}",
+                f"{100 * ic['sim_libm_share']:.0f} % in libm (callgrind, {ic['steps']} steps)",
+            )
+        )
     if "tuning" in res and "skipped" not in res["tuning"]:
         t = res["tuning"]
-        rows.append((f"tuning, CostModel.evaluate, batches of {t['trials']}",
-                     f"{t['workers1_trials_per_s']:.2f} / {t['workers2_trials_per_s']:.2f}",
-                     f"trials/s with 1 / 2 workers; CPU {t.get('workers2_cpu_ms_per_trial', float('nan')):.1f} ms "
-                     f"a trial on 2 ({t.get('kernel', 'scalar')} kernel"
-                     + (f", {t['constraints']} constrained requirements in the graph" if t.get("constraints") else "")
-                     + ")"))
+        rows.append(
+            (
+                f"tuning, CostModel.evaluate, batches of {t['trials']}",
+                f"{t['workers1_trials_per_s']:.2f} / {t['workers2_trials_per_s']:.2f}",
+                f"trials/s with 1 / 2 workers; CPU {t.get('workers2_cpu_ms_per_trial', float('nan')):.1f} ms "
+                f"a trial on 2 ({t.get('kernel', 'scalar')} kernel"
+                + (f", {t['constraints']} constrained requirements in the graph" if t.get("constraints") else "")
+                + ")",
+            )
+        )
     if "tuning_search" in res and "skipped" not in res["tuning_search"]:
         t = res["tuning_search"]
         workers = t["workers"]
-        rows.append((f"tuning search loop, {t['trials']} trials ({t['sampler']}, {t['storage']})",
-                     " / ".join(_s(t[f"workers{w}_s"]) for w in workers),
-                     " / ".join(f"{t[f'workers{w}_trials_per_s']:.1f}" for w in workers)
-                     + f" trials/s with {' / '.join(map(str, workers))} worker(s): optuna + storage + cost; the loop's "
-                     "own thread (sampler + storage) "
-                     + " / ".join(f"{t[f'workers{w}_loop_cpu_ms']:.1f}" for w in workers) + " ms CPU per trial"))
+        rows.append(
+            (
+                f"tuning search loop, {t['trials']} trials ({t['sampler']}, {t['storage']})",
+                " / ".join(_s(t[f"workers{w}_s"]) for w in workers),
+                " / ".join(f"{t[f'workers{w}_trials_per_s']:.1f}" for w in workers)
+                + f" trials/s with {' / '.join(map(str, workers))} worker(s): optuna + storage + cost; the loop's "
+                "own thread (sampler + storage) "
+                + " / ".join(f"{t[f'workers{w}_loop_cpu_ms']:.1f}" for w in workers)
+                + " ms CPU per trial",
+            )
+        )
     if "tuning_overhead" in res and "skipped" not in res["tuning_overhead"]:
         t = res["tuning_overhead"]
         workers = t["workers"]
@@ -200,27 +277,44 @@ def format_table(res: dict) -> str:
         def per_worker(loop: str) -> str:
             return " / ".join(f"{t[f'workers{w}_{loop}_ms']:.1f}" for w in workers)
 
-        rows.append((f"tuning loop overhead, {t['trials']} trials ({t['sampler']}, no simulation)",
-                     f"{per_worker('sqlite')} ms",
-                     f"per trial with {' / '.join(map(str, workers))} worker(s), SQLite; in memory (sampler + loop) "
-                     f"{per_worker('memory')} ms; storage-backed ask/tell (the previous loop) "
-                     f"{per_worker('storage_ask_tell')} ms"))
+        rows.append(
+            (
+                f"tuning loop overhead, {t['trials']} trials ({t['sampler']}, no simulation)",
+                f"{per_worker('sqlite')} ms",
+                f"per trial with {' / '.join(map(str, workers))} worker(s), SQLite; in memory (sampler + loop) "
+                f"{per_worker('memory')} ms; storage-backed ask/tell (the previous loop) "
+                f"{per_worker('storage_ask_tell')} ms",
+            )
+        )
     if "discretisation" in res:
         d = res["discretisation"]
         g, t = d["grid"], d["trapezoid"]
         sw = d["switching_fraction"]
-        rows.append(("discretisation order, smooth loop (RK4)", f"{d['smooth_state_order']:.2f}",
-                     f"state at T; its grid-mean / trapezoid RMSE: order {d['smooth_grid_metric_order']:.2f} / "
-                     f"{d['smooth_trapezoid_metric_order']:.2f} (the metric's quadrature)"))
-        rows.append(("discretisation, Table 1 metrics (grid mean)",
-                     f"{g['observed_order']:.2f}", f"largest error {g['largest']} {g['largest_error']:.1e}; estimate "
-                     f"(dt/2, dt/4) {_s(g['estimate_s'])}"))
-        rows.append(("discretisation, trapezoid metrics (remedy)",
-                     f"{t['observed_order']:.2f}" if t["observed_order"] is not None else "n/a",
-                     f"{t['monotone']}/8 metrics monotone; largest error {t['largest']} {t['largest_error']:.1e} "
-                     f"(x{g['largest_error'] / t['largest_error']:.0f}"
-                     f" smaller); metrics {t['metric_s'] * 1e3:.1f} vs {g['metric_s'] * 1e3:.1f} ms; sign switches in "
-                     f"{min(sw.values()):.0%}-{max(sw.values()):.0%} of steps"))
+        rows.append(
+            (
+                "discretisation order, smooth loop (RK4)",
+                f"{d['smooth_state_order']:.2f}",
+                f"state at T; its grid-mean / trapezoid RMSE: order {d['smooth_grid_metric_order']:.2f} / "
+                f"{d['smooth_trapezoid_metric_order']:.2f} (the metric's quadrature)",
+            )
+        )
+        rows.append(
+            (
+                "discretisation, Table 1 metrics (grid mean)",
+                f"{g['observed_order']:.2f}",
+                f"largest error {g['largest']} {g['largest_error']:.1e}; estimate (dt/2, dt/4) {_s(g['estimate_s'])}",
+            )
+        )
+        rows.append(
+            (
+                "discretisation, trapezoid metrics (remedy)",
+                f"{t['observed_order']:.2f}" if t["observed_order"] is not None else "n/a",
+                f"{t['monotone']}/8 metrics monotone; largest error {t['largest']} {t['largest_error']:.1e} "
+                f"(x{g['largest_error'] / t['largest_error']:.0f}"
+                f" smaller); metrics {t['metric_s'] * 1e3:.1f} vs {g['metric_s'] * 1e3:.1f} ms; sign switches in "
+                f"{min(sw.values()):.0%}-{max(sw.values()):.0%} of steps",
+            )
+        )
     if "cli" in res:
         c = res["cli"]
         rows.append(("CLI simulate, cold (compile)", _s(c["cold_s"]), "empty cache dir"))
@@ -230,17 +324,21 @@ def format_table(res: dict) -> str:
     lines = [f"{'measurement':<{w[0]}}  {'value':>{w[1]}}  comparison", "-" * (sum(w) + 4)]
     lines += [f"{a:<{w[0]}}  {b:>{w[1]}}  {c}" for a, b, c in rows]
     if res.get("horizon"):
-        lines += ["", "T (s)  steps    build    forward  gradient  grad/fwd  peak RSS  RSS after forward",
-                  "-" * 80]
+        lines += ["", "T (s)  steps    build    forward  gradient  grad/fwd  peak RSS  RSS after forward", "-" * 80]
         for h in res["horizon"]:
-            lines.append(f"{h['duration_s']:5g}  {h['steps']:6d}  {_s(h['build_s']):>7}  {_s(h['forward_s']):>8}  "
-                         f"{_s(h['gradient_s']):>8}  {h['gradient_s'] / h['forward_s']:8.1f}  "
-                         f"{h['rss_peak_children_mb']:6.0f} MB  {h['rss_after_forward_mb']:6.0f} MB")
+            lines.append(
+                f"{h['duration_s']:5g}  {h['steps']:6d}  {_s(h['build_s']):>7}  {_s(h['forward_s']):>8}  "
+                f"{_s(h['gradient_s']):>8}  {h['gradient_s'] / h['forward_s']:8.1f}  "
+                f"{h['rss_peak_children_mb']:6.0f} MB  {h['rss_after_forward_mb']:6.0f} MB"
+            )
     mach, ver, j = res["machine"], res["versions"], res["jit"]
-    lines += ["", f"study {res['study']}: T = {res['duration_s']:g} s, dt = {res['dt_s']:g} s; medians of "
-              f"{res['repeats']} run(s); {mach['platform']}, {mach['cpu_count']} CPUs; "
-              f"casadi {ver.get('casadi')}, numpy {ver.get('numpy')}, scipy {ver.get('scipy')}, python {ver.get('python')}",
-              f"compiled path: {j['compiler_version'] or 'no compiler'} {' '.join(j['flags'])}, one native loop over "
-              f"the generated RK4 step and its derivatives (VM: blocks of {j['vm_block_steps']} steps); "
-              f"cache {j['cache_dir']}"]
+    lines += [
+        "",
+        f"study {res['study']}: T = {res['duration_s']:g} s, dt = {res['dt_s']:g} s; medians of "
+        f"{res['repeats']} run(s); {mach['platform']}, {mach['cpu_count']} CPUs; "
+        f"casadi {ver.get('casadi')}, numpy {ver.get('numpy')}, scipy {ver.get('scipy')}, python {ver.get('python')}",
+        f"compiled path: {j['compiler_version'] or 'no compiler'} {' '.join(j['flags'])}, one native loop over "
+        f"the generated RK4 step and its derivatives (VM: blocks of {j['vm_block_steps']} steps); "
+        f"cache {j['cache_dir']}",
+    ]
     return "\n".join(lines)

@@ -56,11 +56,18 @@ def child(study_path: str, duration: float, repeats: int) -> dict:
         g = np.asarray(grad(exp.x0, exp.p, exp.w, v)).ravel()
         gradient.append(time.perf_counter() - t0)
     return {
-        "duration_s": duration, "steps": exp.simulation.horizon.steps, "build_s": build_s,
-        "forward_s": statistics.median(forward[1:]), "forward_first_s": forward[0],
-        "gradient_build_s": gradient_build_s, "gradient_s": statistics.median(gradient[1:]),
-        "gradient_first_s": gradient[0], "gradient_finite": bool(np.all(np.isfinite(g))),
-        "rss_after_build_mb": rss_build, "rss_after_forward_mb": rss_forward, "rss_peak_self_mb": _rss_mb(),
+        "duration_s": duration,
+        "steps": exp.simulation.horizon.steps,
+        "build_s": build_s,
+        "forward_s": statistics.median(forward[1:]),
+        "forward_first_s": forward[0],
+        "gradient_build_s": gradient_build_s,
+        "gradient_s": statistics.median(gradient[1:]),
+        "gradient_first_s": gradient[0],
+        "gradient_finite": bool(np.all(np.isfinite(g))),
+        "rss_after_build_mb": rss_build,
+        "rss_after_forward_mb": rss_forward,
+        "rss_peak_self_mb": _rss_mb(),
     }
 
 
@@ -75,15 +82,22 @@ def montecarlo_child(study_path: str, duration: float, runs: int) -> dict:
     rss_build = _rss_mb()
     t0 = time.perf_counter()
     res = run_montecarlo(exp, runs, seed=0)
-    return {"duration_s": duration, "runs": runs, "wall_s": time.perf_counter() - t0, "failed": len(res.failed),
-            "estimate_mb": memory_needed(exp, runs) / 2**20, "rss_after_build_mb": rss_build,
-            "rss_peak_self_mb": _rss_mb()}
+    return {
+        "duration_s": duration,
+        "runs": runs,
+        "wall_s": time.perf_counter() - t0,
+        "failed": len(res.failed),
+        "estimate_mb": memory_needed(exp, runs) / 2**20,
+        "rss_after_build_mb": rss_build,
+        "rss_peak_self_mb": _rss_mb(),
+    }
 
 
 def measure(study_path: str, duration: float, repeats: int, env: dict | None = None, montecarlo: int | None = None) -> dict:
     """Run the child and add its peak RSS as seen by RUSAGE_CHILDREN (call from a process with no other child)."""
-    cmd = [sys.executable, "-m", "benchmarks.worker", study_path, "--duration", str(duration),
-           "--repeats", str(repeats), "--child"] + ([] if montecarlo is None else ["--montecarlo", str(montecarlo)])
+    cmd = [sys.executable, "-m", "benchmarks.worker", study_path, "--duration", str(duration), "--repeats", str(repeats), "--child"] + (
+        [] if montecarlo is None else ["--montecarlo", str(montecarlo)]
+    )
     done = subprocess.run(cmd, check=False, capture_output=True, text=True, env=env)
     if done.returncode != 0:
         raise RuntimeError(f"bench worker failed: {done.stderr.strip().splitlines()[-1:]}")
@@ -101,8 +115,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--montecarlo", type=int, metavar="RUNS", help="measure a Monte Carlo of RUNS runs instead")
     args = ap.parse_args(argv)
     if args.child:
-        out = child(args.study, args.duration, args.repeats) if args.montecarlo is None else \
-            montecarlo_child(args.study, args.duration, args.montecarlo)
+        out = (
+            child(args.study, args.duration, args.repeats)
+            if args.montecarlo is None
+            else montecarlo_child(args.study, args.duration, args.montecarlo)
+        )
     else:
         out = measure(args.study, args.duration, args.repeats, montecarlo=args.montecarlo)
     print(json.dumps(out))

@@ -35,8 +35,9 @@ def needs_compiler(jit: bool = False) -> pytest.MarkDecorator:
     :func:`compiler_missing`); a :class:`RuntimeError` at collection instead when one is required."""
     missing = compiler_missing(jit)
     if missing and compiler_required():
-        raise RuntimeError(f"{REASON}{' (or WORKBENCH_JIT=0)' if jit else ''}, and {REQUIRE_COMPILER}=1 "
-                           "requires one (cc or gcc on PATH, or WORKBENCH_CC)")
+        raise RuntimeError(
+            f"{REASON}{' (or WORKBENCH_JIT=0)' if jit else ''}, and {REQUIRE_COMPILER}=1 requires one (cc or gcc on PATH, or WORKBENCH_CC)"
+        )
     return pytest.mark.skipif(missing, reason=REASON)
 
 

@@ -212,6 +212,7 @@ def simulate_reference(
     ``t_k = k dt``, ``N = round(duration / dt)``; returns shape ``(N + 1, 24)``
     with row 0 equal to (padded) ``x0``.  The controller is evaluated at every stage.
     """
+
     def rhs(t: float, x: FloatArray) -> FloatArray:
         return closed_loop_rhs(t, x, gains, plant, reference, disturbance)
 

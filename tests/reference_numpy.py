@@ -240,9 +240,7 @@ def eso_rhs(
     return d_a, d_b
 
 
-def filter_rhs(
-    out: ArrayLike, varphi: ArrayLike, target: ArrayLike, g: ChannelGains
-) -> tuple[FloatArray, FloatArray]:
+def filter_rhs(out: ArrayLike, varphi: ArrayLike, target: ArrayLike, g: ChannelGains) -> tuple[FloatArray, FloatArray]:
     """Finite-time (Levant/Basin) filter, (32) and (61).
 
     ``d/dt out = varphi - lam_a sig^p(out - target)``;
@@ -398,9 +396,7 @@ def plant_rhs(x_plant: FloatArray, u: FloatArray, plant: Mapping[str, float], di
     return dx
 
 
-def altitude_channel(
-    x: FloatArray, zd: float, zd_dot: float, gains: Mapping[str, _Gain], plant: Mapping[str, float]
-) -> ChannelOutput:
+def altitude_channel(x: FloatArray, zd: float, zd_dot: float, gains: Mapping[str, _Gain], plant: Mapping[str, float]) -> ChannelOutput:
     """Altitude ESO (15)-(20) and controller (31)-(38); ``x1 = z``, ``x2 = zdot``.
 
     ``f1 = cos(phi) cos(theta) / m`` (14), ``drift = -g - k3/m x2``.
@@ -538,6 +534,7 @@ def simulate_reference(
     with row 0 equal to (padded) ``x0``.  The controller is re-evaluated at every
     RK4 stage (continuous-time controller; nothing is held between steps).
     """
+
     def rhs(t: float, x: FloatArray) -> FloatArray:
         return closed_loop_rhs(t, x, gains, plant, reference, disturbance)
 

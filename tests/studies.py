@@ -54,6 +54,5 @@ def tuning_parts(text: str) -> TuningParts:
     """
     study = parse_study(tomllib.loads(text))
     exp = build_experiment(study)
-    space = SearchSpace.build(study.tuning.gains, exp.model.layout, exp.p,
-                              tuple(s.name for s in exp.model.controller.gain_specs))
+    space = SearchSpace.build(study.tuning.gains, exp.model.layout, exp.p, tuple(s.name for s in exp.model.controller.gain_specs))
     return TuningParts(study, exp, space, CostModel(exp, study.tuning, exp.w[:, None]))

@@ -80,25 +80,52 @@ n2 = [0.1, 0.2, 0.15]
 
 def paper_signals():
     """Hand-written numpy twins of studies/paper.toml's [reference] and [disturbance]."""
+
     def reference(t):
-        return (np.array([2.0, 0.1 * np.sin(0.5 * t), 0.1 * np.sin(0.5 * t), 0.1 * np.sin(0.3 * t)]),
-                np.array([0.0, 0.05 * np.cos(0.5 * t), 0.05 * np.cos(0.5 * t), 0.03 * np.cos(0.3 * t)]))
+        return (
+            np.array([2.0, 0.1 * np.sin(0.5 * t), 0.1 * np.sin(0.5 * t), 0.1 * np.sin(0.3 * t)]),
+            np.array([0.0, 0.05 * np.cos(0.5 * t), 0.05 * np.cos(0.5 * t), 0.03 * np.cos(0.3 * t)]),
+        )
 
     def disturbance(t):
-        return np.array([0, 0, 0.1 * np.cos(0.2 * t), 0.5 * np.sin(0.1 * t), 0.6 * np.cos(0.5 * t),
-                         0.2 * np.sin(0.2 * t), 0.1 * np.cos(0.2 * t), 0.2 * np.sin(0.3 * t), 0.2 * np.cos(0.5 * t)])
+        return np.array(
+            [
+                0,
+                0,
+                0.1 * np.cos(0.2 * t),
+                0.5 * np.sin(0.1 * t),
+                0.6 * np.cos(0.5 * t),
+                0.2 * np.sin(0.2 * t),
+                0.1 * np.cos(0.2 * t),
+                0.2 * np.sin(0.3 * t),
+                0.2 * np.cos(0.5 * t),
+            ]
+        )
 
     return reference, disturbance
 
 
 def second_signals():
     def reference(t):
-        return (np.array([1 + 0.5 * np.sin(0.4 * t), 0.05 * np.cos(t), -0.1 * np.sin(0.7 * t), 0.3 * (1 - np.exp(-t))]),
-                np.array([0.2 * np.cos(0.4 * t), -0.05 * np.sin(t), -0.07 * np.cos(0.7 * t), 0.3 * np.exp(-t)]))
+        return (
+            np.array([1 + 0.5 * np.sin(0.4 * t), 0.05 * np.cos(t), -0.1 * np.sin(0.7 * t), 0.3 * (1 - np.exp(-t))]),
+            np.array([0.2 * np.cos(0.4 * t), -0.05 * np.sin(t), -0.07 * np.cos(0.7 * t), 0.3 * np.exp(-t)]),
+        )
 
     def disturbance(t):
-        return np.array([0.05, -0.05 * np.sin(t), 0.2 * np.sin(0.3 * t), 0.3 * np.cos(0.2 * t), -0.4 * np.sin(0.6 * t),
-                         0.1 + 0.1 * np.cos(t), 0.05 * np.sin(0.4 * t), -0.1 * np.cos(0.3 * t), 0.15 * np.sin(0.5 * t)])
+        return np.array(
+            [
+                0.05,
+                -0.05 * np.sin(t),
+                0.2 * np.sin(0.3 * t),
+                0.3 * np.cos(0.2 * t),
+                -0.4 * np.sin(0.6 * t),
+                0.1 + 0.1 * np.cos(t),
+                0.05 * np.sin(0.4 * t),
+                -0.1 * np.cos(0.3 * t),
+                0.15 * np.sin(0.5 * t),
+            ]
+        )
 
     return reference, disturbance
 
@@ -194,7 +221,7 @@ def test_hold_steps_report_the_signals_of_the_law_in_force():
     k = np.arange(tr.t.size)
     j = SAMPLE_STEPS * (k // SAMPLE_STEPS)
     assert np.any(j != k)
-    law_input = np.vstack([tr.states[delayed], tr.states[ref.N_PLANT:ref.N_STATE]])[:, j]  # what the law read
+    law_input = np.vstack([tr.states[delayed], tr.states[ref.N_PLANT : ref.N_STATE]])[:, j]  # what the law read
     zeta, rho = gains["zeta"], gains["rho"]
     l_gain, c_gain = np.array([gains["l1"], *gains["l2"]]), np.array([gains["c1"], *gains["c2"]])
     channels, commands = ("z", "phi", "theta", "psi"), ("uF_cmd", "u1_cmd", "u2_cmd", "u3_cmd")
@@ -203,9 +230,11 @@ def test_hold_steps_report_the_signals_of_the_law_in_force():
         yd, yd_dot = reference(t)
         y1, y2, filt = x[[2, 6, 7, 8]], x[[5, 9, 10, 11]], x[[14, 23, 24, 25]]
         e1 = y1 - yd
-        expected = {**dict(zip((f"s_{c}" for c in channels), y2 - filt + ref.G(e1, zeta, rho))),
-                    **dict(zip((f"virtual_{c}" for c in channels), yd_dot - l_gain * ref.sig(e1, c_gain))),
-                    **dict(zip(commands, ref.controls(t, x, gains, plant, reference, disturbance)))}
+        expected = {
+            **dict(zip((f"s_{c}" for c in channels), y2 - filt + ref.G(e1, zeta, rho))),
+            **dict(zip((f"virtual_{c}" for c in channels), yd_dot - l_gain * ref.sig(e1, c_gain))),
+            **dict(zip(commands, ref.controls(t, x, gains, plant, reference, disturbance))),
+        }
         got = [tr[name][col] for name in expected]
         np.testing.assert_allclose(got, list(expected.values()), rtol=1e-9, atol=1e-12, err_msg=f"step {col}")
     for c, est in zip(("z", "phi", "theta", "psi"), (13, 20, 21, 22)):

@@ -36,8 +36,7 @@ def study() -> wb.Study:
 def test_simulate_by_name_matches_the_layout_path(study: wb.Study) -> None:
     run = study.simulate(gains={"lambda1": 2.0, "eps2[theta]": 4.0})
     # the same run built by hand: the internal modules and p indexed by slot name
-    exp = build_experiment(load_study(PAPER_STUDY).__class__(**{**load_study(PAPER_STUDY).__dict__,
-                                                                  "simulation": study.spec.simulation}))
+    exp = build_experiment(load_study(PAPER_STUDY).__class__(**{**load_study(PAPER_STUDY).__dict__, "simulation": study.spec.simulation}))
     p = exp.p.copy()
     slots = exp.model.layout.slot_names()
     p[slots.index("lambda1")] = 2.0
@@ -71,8 +70,11 @@ def test_gains_by_name_fail_as_in_a_study_file(study: wb.Study, write_study) -> 
 
 
 def test_simulation_run_refuses_broken_gains() -> None:
-    exp = build_experiment(load_study(PAPER_STUDY).__class__(
-        **{**load_study(PAPER_STUDY).__dict__, "simulation": wb.load_study("paper", overrides=SHORT).spec.simulation}))
+    exp = build_experiment(
+        load_study(PAPER_STUDY).__class__(
+            **{**load_study(PAPER_STUDY).__dict__, "simulation": wb.load_study("paper", overrides=SHORT).spec.simulation}
+        )
+    )
     p = exp.p.copy()
     p[exp.model.layout.slot_names().index("L2")] = 5.0
     with pytest.raises(ParameterError, match=r"L1\^2 >= 4\*L2"):
@@ -91,22 +93,30 @@ def test_parse_study_overrides_and_errors() -> None:
 
 def test_version_and_lazy_import() -> None:
     assert wb.__version__ != "" and isinstance(wb.__version__, str)
-    out = subprocess.run([sys.executable, "-c", "import sys, workbench; print('casadi' in sys.modules)"],
-                         capture_output=True, text=True, check=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    out = subprocess.run(
+        [sys.executable, "-c", "import sys, workbench; print('casadi' in sys.modules)"],
+        capture_output=True,
+        text=True,
+        check=True,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
     assert out.stdout.strip() == "False"
     assert main(["--version"]) == 0
 
 
 def test_every_module_keeps_the_backend() -> None:
-    code = ("import importlib, pkgutil, matplotlib\n"
-            "matplotlib.use('svg')\n"
-            "import workbench\n"
-            "for m in pkgutil.walk_packages(workbench.__path__, 'workbench.'):\n"
-            "    if m.name != 'workbench.__main__':\n"
-            "        importlib.import_module(m.name)\n"
-            "print(matplotlib.get_backend())\n")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
-                         env={**os.environ, "PYTHONPATH": str(ROOT)})
+    code = (
+        "import importlib, pkgutil, matplotlib\n"
+        "matplotlib.use('svg')\n"
+        "import workbench\n"
+        "for m in pkgutil.walk_packages(workbench.__path__, 'workbench.'):\n"
+        "    if m.name != 'workbench.__main__':\n"
+        "        importlib.import_module(m.name)\n"
+        "print(matplotlib.get_backend())\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, env={**os.environ, "PYTHONPATH": str(ROOT)}
+    )
     assert out.stdout.strip() == "svg"
 
 
@@ -163,10 +173,8 @@ class NanAtZero(NtsmDsc):
 
 
 def test_the_contract_names_what_is_broken() -> None:
-    failed = {cls.kind: {f.check for f in wb.check_controller(cls).failures()}
-              for cls in (NoEstimate, BrokenDefault, NanAtZero)}
-    assert failed == {"no-estimate": {"signals"}, "broken-default": {"declarations"},
-                      "nan-at-zero": {"finite at t = 0"}}
+    failed = {cls.kind: {f.check for f in wb.check_controller(cls).failures()} for cls in (NoEstimate, BrokenDefault, NanAtZero)}
+    assert failed == {"no-estimate": {"signals"}, "broken-default": {"declarations"}, "nan-at-zero": {"finite at t = 0"}}
     with pytest.raises(AssertionError, match="signals: ValueError: missing signal"):
         wb.check_controller(NoEstimate).raise_if_failed()
 
@@ -209,16 +217,16 @@ SAME_ANALYSIS = (
     ("simulate", ("--duration", "0.5"), "simulate", {"duration": 0.5}),
     ("simulate", ("--duration", "0.5", "--baseline"), "simulate", {"duration": 0.5, "baseline": True}),
     ("compare", ("--duration", "0.5"), "compare", {"duration": 0.5}),
-    ("montecarlo", ("--duration", "0.5", "--runs", "3", "--seed", "7"), "montecarlo",
-     {"duration": 0.5, "runs": 3, "seed": 7}),
+    ("montecarlo", ("--duration", "0.5", "--runs", "3", "--seed", "7"), "montecarlo", {"duration": 0.5, "runs": 3, "seed": 7}),
     ("sensitivity", ("--duration", "0.5", "--top", "3"), "sensitivity", {"duration": 0.5, "top": 3}),
     ("tune", ("--trials", "3"), "tune", {"trials": 3}),
 )
 
 
 @pytest.mark.parametrize("command, flags, method, options", SAME_ANALYSIS, ids=[f"{c[0]}{c[1]}" for c in SAME_ANALYSIS])
-def test_each_typed_result_is_the_commands_json(command: str, flags: tuple[str, ...], method: str,
-                                               options: dict, tmp_path: Path, capsys) -> None:
+def test_each_typed_result_is_the_commands_json(
+    command: str, flags: tuple[str, ...], method: str, options: dict, tmp_path: Path, capsys
+) -> None:
     """``result.to_json()`` of the API is the ``--json`` of the CLI on the same study, but for wall times and
     provenance; each result is frozen."""
     out = ("--out", str(tmp_path / "cli")) if command == "tune" else ()
@@ -231,8 +239,9 @@ def test_each_typed_result_is_the_commands_json(command: str, flags: tuple[str, 
     with pytest.raises(dataclasses.FrozenInstanceError):
         result.study = None  # type: ignore[misc]
     if command == "tune":  # the report folder, written by the API as by the CLI
-        assert (tmp_path / "api" / "tuned-gains.toml").read_text().splitlines()[1:] == \
-            (tmp_path / "cli" / "tuned-gains.toml").read_text().splitlines()[1:]
+        assert (tmp_path / "api" / "tuned-gains.toml").read_text().splitlines()[1:] == (
+            tmp_path / "cli" / "tuned-gains.toml"
+        ).read_text().splitlines()[1:]
         assert json.loads((tmp_path / "api" / "result.json").read_text())["best_gains"] == result.best_gains
 
 
@@ -250,6 +259,7 @@ def test_duration_is_the_horizon_of_a_study_file(study: wb.Study) -> None:
 def test_the_api_runs_without_argparse_or_optuna() -> None:
     """The library is not a command line: importing the API loads neither argparse nor optuna (tune's, lazily)."""
     code = "import sys, workbench.api\nprint('argparse' in sys.modules, 'optuna' in sys.modules)"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
-                         env={**os.environ, "PYTHONPATH": str(ROOT)})
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, env={**os.environ, "PYTHONPATH": str(ROOT)}
+    )
     assert out.stdout.split() == ["False", "False"]

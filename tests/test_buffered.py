@@ -12,8 +12,7 @@ from workbench.simulation.buffered import Buffered
 
 def _function() -> ca.Function:
     x, y = ca.SX.sym("x", 3), ca.SX.sym("y", 2, 2)
-    return ca.Function("f", [x, y], [ca.horzcat(ca.sin(x), x * y[0, 1]), ca.sumsqr(x) + ca.trace(y)], ["x", "y"],
-                       ["a", "b"])
+    return ca.Function("f", [x, y], [ca.horzcat(ca.sin(x), x * y[0, 1]), ca.sumsqr(x) + ca.trace(y)], ["x", "y"], ["a", "b"])
 
 
 def test_buffered_calls_give_the_plain_calls_numbers_call_after_call():

@@ -141,13 +141,14 @@ MUTATIONS: dict[str, tuple[Callable[..., Check], dict[str, Any]]] = {
     "theorem2.43": (bounds.check_43, {"bound": lambda c1: 0.9 * bounds.varsigma(c1)}),
     "theorem2.44": (bounds.check_44, {"exponent": lambda c1: c1 + 2}),
     "theorem2.45": (bounds.check_45, {"constant": lambda c1: 0 * c1}),
-    "theorem2.46": (bounds.check_46, {"m3": lambda l1, eps, n1, m1, c1: 2 ** ((c1 + 1) / 2) * np.minimum(
-        np.minimum(l1, eps), n1 * m1 ** ((1 - c1) / 2))}),
+    "theorem2.46": (
+        bounds.check_46,
+        {"m3": lambda l1, eps, n1, m1, c1: 2 ** ((c1 + 1) / 2) * np.minimum(np.minimum(l1, eps), n1 * m1 ** ((1 - c1) / 2))},
+    ),
     "remark2.48": (bounds.check_48, {"reading": (nts_term, bounds.beta_printed)}),
     "remark2.49": (bounds.check_49, {"factor": lambda c1: 2 ** ((c1 + 3) / 2)}),
     "settling.lemma1": (settling.check_lemma1, {"bound": lambda nu, p, v0: v0 ** (1 - p) / (nu * (2 - p))}),
-    "settling.lemma2": (settling.check_lemma2,
-                        {"bound": lambda a, b, p, v0: theorem1_bound.lemma2_time(a, b, p, v0) / 2}),
+    "settling.lemma2": (settling.check_lemma2, {"bound": lambda a, b, p, v0: theorem1_bound.lemma2_time(a, b, p, v0) / 2}),
     "settling.lemma3": (settling.check_lemma3, {"bound": lambda nu, p, th, v0: v0 ** (1 - p) / (nu * (1 - p))}),
     "settling.t4": (settling.check_t4, {"bound": lambda d0, z, r: abs(np.arctan(d0)) / (2 * z * np.sqrt(r)) / 1e3}),
     "settling.eso_theorem1": (settling_run.check_eso_simulated, {"error_rhs": _fast}),
@@ -187,10 +188,19 @@ def test_each_check_can_change_its_verdict(cid, resources, baseline):
 
 def test_key_findings_on_the_paper(baseline):
     """What the run must keep finding (a regression here changes a reported finding)."""
-    expect = {"theorem1.27": "fails", "theorem1.vdot_sign": "fails", "theorem1.gain_condition": "fails",
-              "theorem1.26": "holds", "sliding.g_at_zero": "conditional", "notes.sqrt_reading": "holds",
-              "notes.beta_reading": "holds", "filter.exponent_domain": "conditional", "control_law.40": "conditional",
-              "theorem2.43": "holds", "observer.error_dynamics_21": "holds"}
+    expect = {
+        "theorem1.27": "fails",
+        "theorem1.vdot_sign": "fails",
+        "theorem1.gain_condition": "fails",
+        "theorem1.26": "holds",
+        "sliding.g_at_zero": "conditional",
+        "notes.sqrt_reading": "holds",
+        "notes.beta_reading": "holds",
+        "filter.exponent_domain": "conditional",
+        "control_law.40": "conditional",
+        "theorem2.43": "holds",
+        "observer.error_dynamics_21": "holds",
+    }
     assert {k: baseline[k].verdict for k in expect} == expect
     cx = baseline["theorem1.vdot_sign"].evidence["counterexample"]
     z1, z2, w = float(cx["Z1"]), float(cx["Z2"]), float(cx["Z2dot"])
@@ -239,18 +249,28 @@ def validate_document(doc: dict[str, Any]) -> None:
 def test_json_validator_rejects_a_broken_record(baseline):
     good = baseline["theorem1.27"].to_json()
     validate_record(good)
-    for broken in ({**good, "verdict": "maybe"}, {**good, "equations": [27]}, {**good, "kind": "other"},
-                   {k: v for k, v in good.items() if k != "claim"}, {**good, "condition": "x"}):
+    for broken in (
+        {**good, "verdict": "maybe"},
+        {**good, "equations": [27]},
+        {**good, "kind": "other"},
+        {k: v for k, v in good.items() if k != "claim"},
+        {**good, "condition": "x"},
+    ):
         with pytest.raises(AssertionError):
             validate_record(broken)
 
 
 def test_record_refuses_bad_values():
-    ok = dict(id="x", equations=("1",), claim="c", method="symbolic", verdict="holds", kind="paper",
-              evidence={SUMMARY: "s"})
+    ok = dict(id="x", equations=("1",), claim="c", method="symbolic", verdict="holds", kind="paper", evidence={SUMMARY: "s"})
     Check(**ok)
-    for bad in ({"verdict": "maybe"}, {"kind": "mine"}, {"method": "guess"}, {"equations": (1,)},
-                {"verdict": "conditional"}, {"evidence": {}}):
+    for bad in (
+        {"verdict": "maybe"},
+        {"kind": "mine"},
+        {"method": "guess"},
+        {"equations": (1,)},
+        {"verdict": "conditional"},
+        {"evidence": {}},
+    ):
         with pytest.raises(ValueError):
             Check(**{**ok, **bad})
 
@@ -304,9 +324,16 @@ def test_exit_status_follows_self_checks_only(verdict, normal, strict, tmp_path,
 def test_only_selects_and_unknown_pattern_is_an_input_error():
     from workbench.errors import InputError
 
-    assert [i for i, _ in select(["theorem1.2*"])] == ["theorem1.24_line2", "theorem1.24_line3", "theorem1.24_line4",
-                                                       "theorem1.25", "theorem1.26", "theorem1.27", "theorem1.28",
-                                                       "theorem1.29"]
+    assert [i for i, _ in select(["theorem1.2*"])] == [
+        "theorem1.24_line2",
+        "theorem1.24_line3",
+        "theorem1.24_line4",
+        "theorem1.25",
+        "theorem1.26",
+        "theorem1.27",
+        "theorem1.28",
+        "theorem1.29",
+    ]
     cmd, args = _command_args("--only", "nothing.*", "--no-report")
     with pytest.raises(InputError):
         cmd.run(args)
@@ -314,13 +341,25 @@ def test_only_selects_and_unknown_pattern_is_an_input_error():
 
 @pytest.mark.slow
 def test_cli_subprocess(tmp_path):
-    out = subprocess.run([sys.executable, "-m", "workbench", "check", "--json", str(tmp_path / "c.json"),
-                          "--report", str(tmp_path / "rep")], check=False, capture_output=True, text=True, cwd=ROOT, timeout=600)
+    out = subprocess.run(
+        [sys.executable, "-m", "workbench", "check", "--json", str(tmp_path / "c.json"), "--report", str(tmp_path / "rep")],
+        check=False,
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=600,
+    )
     assert out.returncode == 0, out.stderr
     validate_document(json.loads((tmp_path / "c.json").read_text()))
     assert (tmp_path / "rep" / "index.md").is_file() and (tmp_path / "rep" / "index.html").is_file()
-    bad = subprocess.run([sys.executable, "-m", "workbench", "check", "--only", "zzz", "--no-report"],
-                         check=False, capture_output=True, text=True, cwd=ROOT, timeout=120)
+    bad = subprocess.run(
+        [sys.executable, "-m", "workbench", "check", "--only", "zzz", "--no-report"],
+        check=False,
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=120,
+    )
     assert bad.returncode == 2 and "no check id matches" in bad.stderr
 
 
@@ -357,8 +396,9 @@ def test_run_report_for_reproduce(tmp_path, baseline):
     numbers = _floats([r["evidence"] for r in doc["checks"]])
     assert numbers and all(x == float(f"{x:.{RESULTS_DIGITS}g}") for x in numbers)
     written = {r["id"]: r["evidence"] for r in doc["checks"]}
-    tiny = [(c.id, k) for c in baseline.values() for k, v in c.to_json()["evidence"].items()
-            if isinstance(v, float) and 0 < abs(v) < 1e-12]  # round-off: its digits differ between machines
+    tiny = [
+        (c.id, k) for c in baseline.values() for k, v in c.to_json()["evidence"].items() if isinstance(v, float) and 0 < abs(v) < 1e-12
+    ]  # round-off: its digits differ between machines
     assert tiny and all(written[i][k] == 0.0 for i, k in tiny)
     line = checks_summary(rep)
     assert line.startswith(f"{len(REGISTRY)} checks") and "self-checks" in line

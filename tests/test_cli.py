@@ -23,8 +23,16 @@ def workbench(*args: str, cwd=None) -> subprocess.CompletedProcess:
 
 def test_simulate_writes_contract_json_trajectory_and_plots(write_study, tmp_path):
     study = write_study(SHORT, "short.toml")
-    out = workbench("simulate", str(study), "--json", str(tmp_path / "r.json"),
-                    "--trajectory", str(tmp_path / "tr.csv"), "--plots", str(tmp_path / "fig"))
+    out = workbench(
+        "simulate",
+        str(study),
+        "--json",
+        str(tmp_path / "r.json"),
+        "--trajectory",
+        str(tmp_path / "tr.csv"),
+        "--plots",
+        str(tmp_path / "fig"),
+    )
     assert out.returncode == 0, out.stderr
     assert "RMSE" in out.stdout and "MAE" in out.stdout
     result = json.loads((tmp_path / "r.json").read_text())
@@ -113,8 +121,15 @@ def test_a_diverged_run_is_flagged_in_the_table_its_metrics_stop_there_and_plots
 
 
 @pytest.mark.parametrize("command", ["simulate", "compare", "montecarlo"])
-@pytest.mark.parametrize("value, rule", [("-1", "must be a finite number of seconds > 0"), ("inf", "finite number"),
-                                         ("abc", "is not a number of seconds"), ("0.0005", "whole multiple of dt")])
+@pytest.mark.parametrize(
+    "value, rule",
+    [
+        ("-1", "must be a finite number of seconds > 0"),
+        ("inf", "finite number"),
+        ("abc", "is not a number of seconds"),
+        ("0.0005", "whole multiple of dt"),
+    ],
+)
 def test_a_bad_duration_exits_2_with_one_line(command, value, rule, write_study, capsys):
     study = write_study(SHORT)
     assert main([command, str(study), "--duration", value]) == 2
@@ -132,8 +147,7 @@ def test_duration_runs_simulate_compare_and_montecarlo_on_that_horizon(write_stu
     """``--duration 0.3`` on a 1.5 s study is the study written with ``duration = 0.3``: same grid, same records."""
     long = write_study(SHORT, "long.toml")
     short = write_study(SHORT.replace("duration = 1.5", "duration = 0.3"), "short.toml")
-    printed, by_flag = _json(capsys, tmp_path, "simulate", str(long), "--duration", "0.3",
-                             "--trajectory", str(tmp_path / "tr.npz"))
+    printed, by_flag = _json(capsys, tmp_path, "simulate", str(long), "--duration", "0.3", "--trajectory", str(tmp_path / "tr.npz"))
     t = np.load(tmp_path / "tr.npz")["t"]
     assert t.shape == (301,) and t[-1] == 0.3 and "T = 0.3 s" in printed
     assert by_flag == _json(capsys, tmp_path, "simulate", str(short))[1]

@@ -24,8 +24,7 @@ SHORT = PAPER_STUDY.read_text().replace("duration = 30.0", "duration = 2.0")
 
 
 def workbench(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "workbench", *args], check=False, capture_output=True, text=True, timeout=900,
-                          cwd=ROOT)
+    return subprocess.run([sys.executable, "-m", "workbench", *args], check=False, capture_output=True, text=True, timeout=900, cwd=ROOT)
 
 
 def test_compare_metrics_are_simulates_and_match_plain_numpy(write_study, tmp_path):
@@ -60,8 +59,7 @@ def test_symbolic_metrics_equal_the_numpy_metric_code():
     U = np.array([tr[n] for n in ("uF", "u1", "u2", "u3")])
     hover = np.array([1.1 * 9.81, 0, 0, 0])[:, None]
     np.testing.assert_allclose(np.asarray(out["effort"]).ravel(), np.sqrt(np.mean((U - hover) ** 2, axis=1)), rtol=1e-12)
-    np.testing.assert_allclose(np.asarray(out["chatter"]).ravel(), np.abs(np.diff(U, axis=1)).sum(axis=1) / 1.0,
-                               rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(out["chatter"]).ravel(), np.abs(np.diff(U, axis=1)).sum(axis=1) / 1.0, rtol=1e-12)
 
 
 def _mc_experiment(extra: str = ""):
@@ -79,8 +77,7 @@ def test_montecarlo_same_seed_identical_and_batch_equals_loop():
     assert not np.array_equal(a.W, c.W)
     for k, s in enumerate(a.run_seeds):  # a loop of single runs (the batch runs in SIMD lanes)
         tr = exp.simulation.run(exp.x0, exp.p, draws(s, exp.model.scenario.w.numel()))
-        np.testing.assert_allclose(a.signals[k, 2], tr["err_theta"], rtol=0,
-                                   atol=AGREEMENT_RTOL * max(1.0, np.abs(tr["err_theta"]).max()))
+        np.testing.assert_allclose(a.signals[k, 2], tr["err_theta"], rtol=0, atol=AGREEMENT_RTOL * max(1.0, np.abs(tr["err_theta"]).max()))
     assert a.W.shape == (13, 5) and np.all((a.W >= 0) & (a.W < 1))
 
 

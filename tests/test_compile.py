@@ -152,7 +152,7 @@ def test_derivatives_of_the_compiled_simulation_are_the_vms(cache, monkeypatch):
     scale = np.maximum(1.0, np.abs(grads[1]))
     assert np.max(np.abs(grads[0] - grads[1]) / scale) <= 1e-9
     assert np.max(np.abs(jacs[0] - jacs[1]) / np.maximum(1.0, np.abs(jacs[1]))) <= 1e-9
-    assert np.max(np.abs(jacs[1][:, : jacs[1].shape[1] // 2])) > 1e-6 and np.max(np.abs(jacs[1][:, jacs[1].shape[1] // 2:])) > 1e-6
+    assert np.max(np.abs(jacs[1][:, : jacs[1].shape[1] // 2])) > 1e-6 and np.max(np.abs(jacs[1][:, jacs[1].shape[1] // 2 :])) > 1e-6
 
 
 def test_the_numpy_reference_is_independent_and_the_bench_times_that_module():
@@ -164,8 +164,13 @@ def test_the_numpy_reference_is_independent_and_the_bench_times_that_module():
     imported = {a.name.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
     imported |= {n.module.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
     assert imported <= {"numpy", "__future__", "collections", "dataclasses", "typing", "math"}, imported
-    defined = {t.id for n in tree.body if isinstance(n, (ast.Assign, ast.AnnAssign))
-               for t in (n.targets if isinstance(n, ast.Assign) else [n.target]) if isinstance(t, ast.Name)}
+    defined = {
+        t.id
+        for n in tree.body
+        if isinstance(n, (ast.Assign, ast.AnnAssign))
+        for t in (n.targets if isinstance(n, ast.Assign) else [n.target])
+        if isinstance(t, ast.Name)
+    }
     defined |= {n.name for n in tree.body if isinstance(n, (ast.FunctionDef, ast.ClassDef))}
     assert {n for n in defined if not n.startswith("_")} == set(reference_numpy.__all__)
     assert numpy_reference() is reference_numpy
@@ -188,11 +193,24 @@ def test_bench_smoke_on_a_tiny_horizon(cache):
     from benchmarks.runner import format_table, run_bench
     from workbench.cli.bench import Bench
 
-    res = run_bench(PAPER_STUDY, quick=True, duration=0.05, horizons=(0.05,),
-                    sections=("numpy", "scipy", "gradient", "tuning", "horizon"))
-    for key in ("calibration", "calibration_end", "simulation", "simulation_vm", "numpy_rk4", "scipy_rk45",
-                "gradient", "gradient_vm", "tuning", "tuning_search", "tuning_overhead", "horizon", "machine", "versions",
-                "jit"):
+    res = run_bench(PAPER_STUDY, quick=True, duration=0.05, horizons=(0.05,), sections=("numpy", "scipy", "gradient", "tuning", "horizon"))
+    for key in (
+        "calibration",
+        "calibration_end",
+        "simulation",
+        "simulation_vm",
+        "numpy_rk4",
+        "scipy_rk45",
+        "gradient",
+        "gradient_vm",
+        "tuning",
+        "tuning_search",
+        "tuning_overhead",
+        "horizon",
+        "machine",
+        "versions",
+        "jit",
+    ):
         assert key in res, key
     assert res["machine"]["cpu_count"] >= 1 and res["repeats"] == 1
     assert res["numpy_rk4"]["max_scaled_state_diff_first_2s"] <= 1e-9
@@ -220,4 +238,3 @@ def test_bench_command_runs_the_checkouts_benchmarks_or_says_where_they_are(tmp_
     assert main(["bench", "--quick"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "benchmarks/ folder" in err and "python -m benchmarks" in err
-

@@ -22,15 +22,19 @@ from workbench.tuning.constraints import COST, FEASIBLE, penalised
 from workbench.tuning.objective import CostModel, Evaluation
 from workbench.tuning.optimize import make_sampler, tune
 
-STUDY = tuning_study("constrained", """trials = 16
+STUDY = tuning_study(
+    "constrained",
+    """trials = 16
 seed = 5
 refine_iterations = 3
 holdout = 0
-""", """lambda1 = { low = 0.1, high = 10.0, log = true }
+""",
+    """lambda1 = { low = 0.1, high = 10.0, log = true }
 lambda2 = { low = 0.1, high = 10.0, log = true }
 l1 = { low = 0.2, high = 5.0, log = true }
 L1 = { low = 0.5, high = 3.0 }
-""")
+""",
+)
 # The printed gains of this study reach peak |uF| = 12.36 N; the bound is met by some trials, not all.
 PEAK_UF = 12.5
 HOVER = 1.1 * 9.81  # N: the default plant's m g (rms.uF only; not constrained here)
@@ -114,9 +118,26 @@ def test_constrained_refinement_ends_feasible():
 def _cli(tmp_path, text: str, *extra: str) -> subprocess.CompletedProcess:
     path = tmp_path / "s.toml"
     path.write_text(text)
-    return subprocess.run([sys.executable, "-m", "workbench", "tune", str(path), "--out", str(tmp_path / "out"),
-                           "--json", str(tmp_path / "r.json"), "--trials", "4", *extra],
-                          check=False, capture_output=True, text=True, timeout=600)
+    return subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "workbench",
+            "tune",
+            str(path),
+            "--out",
+            str(tmp_path / "out"),
+            "--json",
+            str(tmp_path / "r.json"),
+            "--trials",
+            "4",
+            *extra,
+        ],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
 
 
 def test_unmeetable_constraint_exits_4_with_one_line(tmp_path):
@@ -143,9 +164,23 @@ def test_tuned_gains_meet_the_constraints_in_a_fresh_simulate(tmp_path):
     assert res.returncode == 0, res.stderr
     record = json.loads((tmp_path / "r.json").read_text())
     assert record["requirements"]["peak.uF"]["tuned_pass"] is True
-    sim = subprocess.run([sys.executable, "-m", "workbench", "simulate", str(tmp_path / "s.toml"), "--gains",
-                          str(tmp_path / "out" / "tuned-gains.toml"), "--json", str(tmp_path / "sim.json")],
-                         check=False, capture_output=True, text=True, timeout=600)
+    sim = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "workbench",
+            "simulate",
+            str(tmp_path / "s.toml"),
+            "--gains",
+            str(tmp_path / "out" / "tuned-gains.toml"),
+            "--json",
+            str(tmp_path / "sim.json"),
+        ],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert sim.returncode == 0, sim.stderr
     reqs = json.loads((tmp_path / "sim.json").read_text())["requirements"]
     assert reqs["peak.uF"] <= PEAK_UF and reqs["min.uF"] >= 2.0

@@ -86,8 +86,7 @@ def _decimals(text: str) -> int:
 @pytest.mark.parametrize("seed", range(3))
 def test_formatter_never_prints_more_digits_than_the_error_supports(seed):
     rng = np.random.default_rng(seed)
-    for value, error in zip(rng.uniform(-50, 50, 400) * 10.0 ** rng.integers(-3, 3, 400),
-                            10.0 ** rng.uniform(-8, 2, 400)):
+    for value, error in zip(rng.uniform(-50, 50, 400) * 10.0 ** rng.integers(-3, 3, 400), 10.0 ** rng.uniform(-8, 2, 400)):
         text = format_measured(value, error)
         shown, _, err = text.partition(" ± ")
         lead = math.floor(math.log10(float(err)))  # place of the printed error's (only) digit
@@ -99,10 +98,20 @@ def test_formatter_never_prints_more_digits_than_the_error_supports(seed):
 
 
 def test_table_prints_the_estimate_beside_each_value():
-    m = {"rmse": {"z": 0.719034, "phi": 0.840417, "theta": 2.10760, "psi": 1.856341},
-         "mae": {"z": 0.61805, "phi": 0.164483, "theta": 0.447479, "psi": 0.303514}}
-    err = {"rmse.z": 2.8e-5, "rmse.phi": 5.5e-4, "rmse.theta": 9.7e-4, "rmse.psi": 1.13e-3,
-           "mae.z": 5.1e-5, "mae.phi": 1.1e-4, "mae.theta": 2.6e-4, "mae.psi": 2.5e-4}
+    m = {
+        "rmse": {"z": 0.719034, "phi": 0.840417, "theta": 2.10760, "psi": 1.856341},
+        "mae": {"z": 0.61805, "phi": 0.164483, "theta": 0.447479, "psi": 0.303514},
+    }
+    err = {
+        "rmse.z": 2.8e-5,
+        "rmse.phi": 5.5e-4,
+        "rmse.theta": 9.7e-4,
+        "rmse.psi": 1.13e-3,
+        "mae.z": 5.1e-5,
+        "mae.phi": 1.1e-4,
+        "mae.theta": 2.6e-4,
+        "mae.psi": 2.5e-4,
+    }
     text = table1({"ntsm-dsc": m}, {"ntsm-dsc": err})
     assert "1.856 ± 0.001" in text and "0.8404 ± 0.0006" in text and "0.7190 ± 3e-05" in text
     assert table1({"ntsm-dsc": m}) == table1({"ntsm-dsc": m}, {})  # without estimates: as before
@@ -122,8 +131,13 @@ def test_check_holds_at_the_shipped_dt_and_fails_on_a_coarse_one():
 def test_simulate_json_carries_the_discretisation_key(write_study, tmp_path):
     study = write_study(PAPER_STUDY.read_text().replace("duration = 30.0", "duration = 1.0"))
     out = tmp_path / "r.json"
-    proc = subprocess.run([sys.executable, "-m", "workbench", "simulate", str(study), "--discretisation",
-                           "--json", str(out)], check=False, cwd=ROOT, capture_output=True, text=True)
+    proc = subprocess.run(
+        [sys.executable, "-m", "workbench", "simulate", str(study), "--discretisation", "--json", str(out)],
+        check=False,
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    )
     assert proc.returncode == 0, proc.stderr
     assert " ± " in proc.stdout and "observed order" in proc.stdout
     d = json.loads(out.read_text())
@@ -138,10 +152,18 @@ def test_the_bench_rows_of_the_discretisation_print():
     study = shortened(load_study(PAPER_STUDY), 0.5)
     d = discretisation(study)
     assert d["smooth_state_order"] == pytest.approx(4.0, abs=0.3)
-    res = {"simulation": {"warm_s": 0.1, "build_s": 0.1}, "simulation_vm": {"warm_s": 0.2, "build_s": 0.1},
-           "discretisation": d, "machine": {"platform": "p", "cpu_count": 1}, "study": "s", "duration_s": 0.5,
-           "dt_s": 0.001, "repeats": 1, "versions": {}, "jit": {"compiler_version": "", "flags": [],
-                                                               "vm_block_steps": 20, "cache_dir": ""}}
+    res = {
+        "simulation": {"warm_s": 0.1, "build_s": 0.1},
+        "simulation_vm": {"warm_s": 0.2, "build_s": 0.1},
+        "discretisation": d,
+        "machine": {"platform": "p", "cpu_count": 1},
+        "study": "s",
+        "duration_s": 0.5,
+        "dt_s": 0.001,
+        "repeats": 1,
+        "versions": {},
+        "jit": {"compiler_version": "", "flags": [], "vm_block_steps": 20, "cache_dir": ""},
+    }
     text = format_table(res)
     assert "trapezoid metrics (remedy)" in text and "discretisation order, smooth loop (RK4)" in text
 
@@ -150,10 +172,8 @@ def test_study_option_turns_the_estimate_on_and_is_validated(write_study, tmp_pa
     text = PAPER_STUDY.read_text().replace("duration = 30.0", "duration = 0.5")
     on = write_study(text + "\n[discretisation]\ncheck = true\n", "on.toml")
     assert load_study(on).discretisation.check is True and load_study(PAPER_STUDY).discretisation is None
-    proc = subprocess.run([sys.executable, "-m", "workbench", "simulate", str(on)], check=False, cwd=ROOT,
-                          capture_output=True, text=True)
+    proc = subprocess.run([sys.executable, "-m", "workbench", "simulate", str(on)], check=False, cwd=ROOT, capture_output=True, text=True)
     assert proc.returncode == 0 and "observed order" in proc.stdout, proc.stderr
     bad = write_study(text + "\n[discretisation]\ncheck = 1\n", "bad.toml")
-    proc = subprocess.run([sys.executable, "-m", "workbench", "simulate", str(bad)], check=False, cwd=ROOT,
-                          capture_output=True, text=True)
+    proc = subprocess.run([sys.executable, "-m", "workbench", "simulate", str(bad)], check=False, cwd=ROOT, capture_output=True, text=True)
     assert proc.returncode == 2 and "discretisation.check" in proc.stderr and len(proc.stderr.splitlines()) == 1

@@ -59,11 +59,14 @@ def _md_cells(line: str) -> list[str]:
     return [c.strip() for c in re.split(r"(?<!\\)\|", line.strip())[1:-1]]
 
 
-@pytest.mark.parametrize("title, github", [
-    ("theorem1.24_line2", "theorem124_line2"),  # dots dropped, underscores kept
-    ("Readings of the paper", "readings-of-the-paper"),
-    ("Findings about the paper (fails, conditional)", "findings-about-the-paper-fails-conditional"),
-])
+@pytest.mark.parametrize(
+    "title, github",
+    [
+        ("theorem1.24_line2", "theorem124_line2"),  # dots dropped, underscores kept
+        ("Readings of the paper", "readings-of-the-paper"),
+        ("Findings about the paper (fails, conditional)", "findings-about-the-paper-fails-conditional"),
+    ],
+)
 def test_anchor_is_the_one_github_gives_a_heading(title: str, github: str) -> None:
     assert anchor(title) == github
 
@@ -75,13 +78,26 @@ def test_a_pipe_or_a_newline_in_a_cell_stays_in_its_markdown_cell() -> None:
 
 
 def test_html_table_rows_carry_their_classes_and_links_resolve_to_entries() -> None:
-    doc = Document("T", (
-        Section("All", (Table(("id", "verdict"), ((Ref("a.one", f"#{anchor('a.one')}"), "holds"),
-                                                   (Ref("b.two", f"#{anchor('b.two')}"), "fails")),
-                              row_classes=("holds", "fails"), text=True),)),
-        Section("Details", (Entry("a.one", (Term("verdict", "holds", css="holds"),)),
-                            Entry("b.two", (Term("evidence", "line 1\nline 2", pre=True),)))),
-    ))
+    doc = Document(
+        "T",
+        (
+            Section(
+                "All",
+                (
+                    Table(
+                        ("id", "verdict"),
+                        ((Ref("a.one", f"#{anchor('a.one')}"), "holds"), (Ref("b.two", f"#{anchor('b.two')}"), "fails")),
+                        row_classes=("holds", "fails"),
+                        text=True,
+                    ),
+                ),
+            ),
+            Section(
+                "Details",
+                (Entry("a.one", (Term("verdict", "holds", css="holds"),)), Entry("b.two", (Term("evidence", "line 1\nline 2", pre=True),))),
+            ),
+        ),
+    )
     page = _Page(to_html(doc))
     assert page.row_classes == ["", "holds", "fails"]  # the head row has none
     assert page.hrefs == ["#aone", "#btwo"] and {h[1:] for h in page.hrefs} <= page.ids
@@ -99,11 +115,18 @@ def test_text_table_aligns_columns_without_trailing_blanks() -> None:
 
 def _result() -> CheckReport:
     def mk(cid: str, kind: str, verdict: str) -> Check:
-        return Check(cid, ("1", "2"), "a | claim", "symbolic", verdict, kind, {SUMMARY: "|x| small", "rows": [1, 2]},
-                     "cond" if verdict == "conditional" else None)
+        return Check(
+            cid,
+            ("1", "2"),
+            "a | claim",
+            "symbolic",
+            verdict,
+            kind,
+            {SUMMARY: "|x| small", "rows": [1, 2]},
+            "cond" if verdict == "conditional" else None,
+        )
 
-    return CheckReport((mk("p.one", "paper", "fails"), mk("p.two", "paper", "conditional"),
-                      mk("self.one", "self", "holds")), ())
+    return CheckReport((mk("p.one", "paper", "fails"), mk("p.two", "paper", "conditional"), mk("self.one", "self", "holds")), ())
 
 
 def test_checks_page_links_every_check_to_its_details_and_colours_rows_by_verdict(tmp_path: Path) -> None:
@@ -126,8 +149,7 @@ def test_the_readings_link_resolves_from_wherever_the_report_is_written(tmp_path
     assert Path(os.path.normpath(directory / links[0])) == ROOT / "docs" / "paper-readings.md"
 
 
-def test_without_the_readings_file_the_page_names_it_without_a_dead_link(tmp_path: Path,
-                                                                        monkeypatch: pytest.MonkeyPatch) -> None:
+def test_without_the_readings_file_the_page_names_it_without_a_dead_link(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(report, "READINGS", tmp_path / "absent.md")
     md, html_file = report.write_report(tmp_path / "rep", _result())
     assert not [h for h in _Page(html_file.read_text()).hrefs if h.endswith(".md")]
@@ -139,6 +161,7 @@ def test_the_committed_checks_report_links_the_readings_that_exist() -> None:
     folder = ROOT / "reports" / "paper" / "checks"
     links = [h for h in _Page((folder / "index.html").read_text()).hrefs if not h.startswith("#")]
     assert links and all((folder / h).resolve().is_file() for h in links)
-    tracked = subprocess.run(["git", "ls-files", "reports/checks"], cwd=ROOT, capture_output=True, text=True,
-                             check=False).stdout  # workbench check's default folder: written, never committed
+    tracked = subprocess.run(
+        ["git", "ls-files", "reports/checks"], cwd=ROOT, capture_output=True, text=True, check=False
+    ).stdout  # workbench check's default folder: written, never committed
     assert not tracked.strip()

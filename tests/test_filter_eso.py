@@ -54,8 +54,10 @@ def test_closed_loop_esos_recover_constant_disturbances(write_study):
         "simulation": {"duration": 15.0, "dt": DT},
         "reference": {"z": "1"},
         "disturbance": {"d3": "0.3", "d4": "0.2", "d5": "-0.25", "d6": "0.1"},
-        "controller": {"kind": "ntsm-dsc", "gains": {"L1": 3.0, "L2": 2.0, "L3": 3.0, "L4": 2.0,
-                                                      "lambda1": 3.0, "lambda2": 2.0, "lambda3": 3.0, "lambda4": 2.0}},
+        "controller": {
+            "kind": "ntsm-dsc",
+            "gains": {"L1": 3.0, "L2": 2.0, "L3": 3.0, "L4": 2.0, "lambda1": 3.0, "lambda2": 2.0, "lambda3": 3.0, "lambda4": 2.0},
+        },
     }
     exp = build_experiment(parse_study(data))
     tr = exp.simulation.run(exp.x0, exp.p)

@@ -51,8 +51,9 @@ def test_mixer_and_inverse_match_the_hand_derived_closed_form():
         np.testing.assert_allclose(T, hand, rtol=1e-13, atol=1e-13)
         t1, t2, t3, t4 = T
         wrench = np.array(ca.DM(act.allocation(ca.SX(arm), ca.SX(c)) @ ca.SX(T))).ravel()
-        np.testing.assert_allclose(wrench, [t1 + t2 + t3 + t4, arm * (t2 - t4), arm * (t3 - t1), c * (t1 - t2 + t3 - t4)],
-                                   rtol=1e-13, atol=1e-13)
+        np.testing.assert_allclose(
+            wrench, [t1 + t2 + t3 + t4, arm * (t2 - t4), arm * (t3 - t1), c * (t1 - t2 + t3 - t4)], rtol=1e-13, atol=1e-13
+        )
         back = np.array(ca.DM(act.generalised_inputs(ca.SX(T), ca.SX(arm), ca.SX(c)))).ravel()
         np.testing.assert_allclose(back, u, rtol=1e-12, atol=1e-12)
 
@@ -257,16 +258,19 @@ def test_without_conditions_the_step_is_the_idealised_one():
     assert ClosedLoop(m.controller, m.scenario).signal_names == m.signal_names
 
 
-@pytest.mark.parametrize(("extra", "field"), [
-    ("[sampling]\nrate = 300.0\n", "sampling.rate"),
-    ("[sampling]\nrate = 500.0\ndelay = -1\n", "sampling.delay"),
-    ("[actuators]\nT_min = 5.0\nT_max = 4.0\n", "actuators.T_max"),
-    ("[actuators]\nT_max = 4.0\n", "actuators.T_min"),
-    ("[actuators]\nT_min = 0.0\nT_max = 4.0\ntua = 0.1\n", "actuators.tua"),
-    ("[sensors]\nstd = { zz = 0.1 }\n", "sensors.std.zz"),
-    ("[uncertainty]\nm = { uniform = 120.0 }\n", "uncertainty.m.uniform"),
-    ("[uncertainty]\ng = { uniform = 1.0 }\n", "uncertainty.g"),
-])
+@pytest.mark.parametrize(
+    ("extra", "field"),
+    [
+        ("[sampling]\nrate = 300.0\n", "sampling.rate"),
+        ("[sampling]\nrate = 500.0\ndelay = -1\n", "sampling.delay"),
+        ("[actuators]\nT_min = 5.0\nT_max = 4.0\n", "actuators.T_max"),
+        ("[actuators]\nT_max = 4.0\n", "actuators.T_min"),
+        ("[actuators]\nT_min = 0.0\nT_max = 4.0\ntua = 0.1\n", "actuators.tua"),
+        ("[sensors]\nstd = { zz = 0.1 }\n", "sensors.std.zz"),
+        ("[uncertainty]\nm = { uniform = 120.0 }\n", "uncertainty.m.uniform"),
+        ("[uncertainty]\ng = { uniform = 1.0 }\n", "uncertainty.g"),
+    ],
+)
 def test_bad_flight_sections_name_the_field(extra, field):
     import tomllib
 
@@ -288,10 +292,18 @@ def test_bench_row_of_the_reported_gradient_under_flight_conditions():
     row = measure.reported_gradient(build_experiment(study), repeats=1)
     assert row["method"] == "linearised" and row["widths"] == [3e-3, 3e-4] and 0.0 <= row["share_reported"] <= 1.0
     assert row["forward_runs"] > 0 and np.isfinite(row["forward_runs"])
-    res = {"simulation": {"warm_s": 1.0, "build_s": 0.0}, "simulation_vm": {"warm_s": 1.0, "build_s": 0.0},
-           "reported_gradient_flight": row, "duration_s": 0.05, "dt_s": 0.001, "repeats": 1, "study": "s",
-           "machine": {"platform": "p", "cpu_count": 2}, "versions": {},
-           "jit": {"compiler_version": None, "flags": [], "vm_block_steps": 20, "cache_dir": "c"}}
+    res = {
+        "simulation": {"warm_s": 1.0, "build_s": 0.0},
+        "simulation_vm": {"warm_s": 1.0, "build_s": 0.0},
+        "reported_gradient_flight": row,
+        "duration_s": 0.05,
+        "dt_s": 0.001,
+        "repeats": 1,
+        "study": "s",
+        "machine": {"platform": "p", "cpu_count": 2},
+        "versions": {},
+        "jit": {"compiler_version": None, "flags": [], "vm_block_steps": 20, "cache_dir": "c"},
+    }
     line = next(x for x in format_table(res).splitlines() if "flight conditions (linearised" in x)
     assert "width 0.003/0.0003" in line and f"= {row['forward_runs']:.1f} forward runs" in line
 
@@ -304,10 +316,18 @@ def test_bench_row_times_flight_conditions_against_the_idealised_loop():
     assert row["ratio"] == pytest.approx(row["flight_s"] / row["ideal_s"]) and np.isfinite(row["ratio"])
     assert row["gradient_ratio"] == pytest.approx(row["flight_gradient_s"] / row["ideal_gradient_s"])
     assert row["inputs"][0] == "clock" and "500 Hz" in row["conditions"]
-    res = {"simulation": {"warm_s": 1.0, "build_s": 0.0}, "simulation_vm": {"warm_s": 1.0, "build_s": 0.0},
-           "flight": row, "duration_s": 30.0, "dt_s": 0.001, "repeats": 1, "study": "s",
-           "machine": {"platform": "p", "cpu_count": 2}, "versions": {},
-           "jit": {"compiler_version": None, "flags": [], "vm_block_steps": 20, "cache_dir": "c"}}
+    res = {
+        "simulation": {"warm_s": 1.0, "build_s": 0.0},
+        "simulation_vm": {"warm_s": 1.0, "build_s": 0.0},
+        "flight": row,
+        "duration_s": 30.0,
+        "dt_s": 0.001,
+        "repeats": 1,
+        "study": "s",
+        "machine": {"platform": "p", "cpu_count": 2},
+        "versions": {},
+        "jit": {"compiler_version": None, "flags": [], "vm_block_steps": 20, "cache_dir": "c"},
+    }
     table = format_table(res)
     assert "flight conditions on: 30 s simulation" in table and "flight conditions on: exact gradient" in table
 
@@ -318,8 +338,9 @@ def test_cli_refuses_a_rate_that_is_not_a_whole_number_of_steps(tmp_path):
 
     bad = tmp_path / "bad.toml"
     bad.write_text(FLIGHT_STUDY.read_text().replace("rate = 500.0", "rate = 300.0"))
-    out = subprocess.run([sys.executable, "-m", "workbench", "simulate", str(bad)], check=False, capture_output=True,
-                         text=True, cwd=ROOT, timeout=120)
+    out = subprocess.run(
+        [sys.executable, "-m", "workbench", "simulate", str(bad)], check=False, capture_output=True, text=True, cwd=ROOT, timeout=120
+    )
     lines = out.stderr.strip().splitlines()
     assert out.returncode == 2 and len(lines) == 1 and "sampling.rate" in lines[0] and str(bad) in lines[0]
 

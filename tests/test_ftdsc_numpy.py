@@ -36,46 +36,86 @@ def paper_baseline_study(duration: float = 5.0) -> dict[str, Any]:
 SECOND_STUDY: dict[str, Any] = {
     "name": "ftdsc-agreement-b",
     "simulation": {"duration": 6.0, "dt": 0.001},
-    "initial": {"z": 0.4, "zdot": -0.2, "phi": -0.1, "theta": 0.05, "psi": 0.2, "psidot": 0.1,
-                "phidot": -0.05, "xdot": 0.3},
-    "reference": {"z": "1 + 0.5*sin(0.4*t)", "phi": "0.05*cos(t)", "theta": "-0.1*sin(0.7*t)",
-                  "psi": "0.3*(1 - exp(-t))"},
-    "disturbance": {"d1": "0.05", "d2": "-0.05*sin(t)", "d3": "0.2*sin(0.3*t)", "d4": "0.3*cos(0.2*t)",
-                    "d5": "-0.4*sin(0.6*t)", "d6": "0.1 + 0.1*cos(t)", "dJ1": "0.05*sin(0.4*t)",
-                    "dJ2": "-0.1*cos(0.3*t)", "dJ3": "0.15*sin(0.5*t)"},
+    "initial": {"z": 0.4, "zdot": -0.2, "phi": -0.1, "theta": 0.05, "psi": 0.2, "psidot": 0.1, "phidot": -0.05, "xdot": 0.3},
+    "reference": {"z": "1 + 0.5*sin(0.4*t)", "phi": "0.05*cos(t)", "theta": "-0.1*sin(0.7*t)", "psi": "0.3*(1 - exp(-t))"},
+    "disturbance": {
+        "d1": "0.05",
+        "d2": "-0.05*sin(t)",
+        "d3": "0.2*sin(0.3*t)",
+        "d4": "0.3*cos(0.2*t)",
+        "d5": "-0.4*sin(0.6*t)",
+        "d6": "0.1 + 0.1*cos(t)",
+        "dJ1": "0.05*sin(0.4*t)",
+        "dJ2": "-0.1*cos(0.3*t)",
+        "dJ3": "0.15*sin(0.5*t)",
+    },
     "plant": {"m": 1.3, "J2": 1.0, "k3": 0.05, "c": 1.2},
-    "controller": {"kind": "ftdsc", "gains": {
-        "l1": 1.5, "c1": 0.7, "tau1": 0.08, "eps": 0.9, "omega1": 4.0,
-        "l2": [1.2, 0.9, 1.1],
-        "c2": [0.85, 0.7, 0.75],
-        "tau2": [0.04, 0.06, 0.03],
-        "eps2": [3.0, 4.0, 2.0],
-        "omega2": [2.5, 3.5, 5.0],
-    }},
+    "controller": {
+        "kind": "ftdsc",
+        "gains": {
+            "l1": 1.5,
+            "c1": 0.7,
+            "tau1": 0.08,
+            "eps": 0.9,
+            "omega1": 4.0,
+            "l2": [1.2, 0.9, 1.1],
+            "c2": [0.85, 0.7, 0.75],
+            "tau2": [0.04, 0.06, 0.03],
+            "eps2": [3.0, 4.0, 2.0],
+            "omega2": [2.5, 3.5, 5.0],
+        },
+    },
 }
 
 
 def paper_signals() -> Signals:
     """Hand-written numpy twins of studies/paper.toml's [reference] and [disturbance]."""
+
     def reference(t: float) -> tuple[np.ndarray, np.ndarray]:
-        return (np.array([2.0, 0.1 * np.sin(0.5 * t), 0.1 * np.sin(0.5 * t), 0.1 * np.sin(0.3 * t)]),
-                np.array([0.0, 0.05 * np.cos(0.5 * t), 0.05 * np.cos(0.5 * t), 0.03 * np.cos(0.3 * t)]))
+        return (
+            np.array([2.0, 0.1 * np.sin(0.5 * t), 0.1 * np.sin(0.5 * t), 0.1 * np.sin(0.3 * t)]),
+            np.array([0.0, 0.05 * np.cos(0.5 * t), 0.05 * np.cos(0.5 * t), 0.03 * np.cos(0.3 * t)]),
+        )
 
     def disturbance(t: float) -> np.ndarray:
-        return np.array([0, 0, 0.1 * np.cos(0.2 * t), 0.5 * np.sin(0.1 * t), 0.6 * np.cos(0.5 * t),
-                         0.2 * np.sin(0.2 * t), 0.1 * np.cos(0.2 * t), 0.2 * np.sin(0.3 * t), 0.2 * np.cos(0.5 * t)])
+        return np.array(
+            [
+                0,
+                0,
+                0.1 * np.cos(0.2 * t),
+                0.5 * np.sin(0.1 * t),
+                0.6 * np.cos(0.5 * t),
+                0.2 * np.sin(0.2 * t),
+                0.1 * np.cos(0.2 * t),
+                0.2 * np.sin(0.3 * t),
+                0.2 * np.cos(0.5 * t),
+            ]
+        )
 
     return reference, disturbance
 
 
 def second_signals() -> Signals:
     def reference(t: float) -> tuple[np.ndarray, np.ndarray]:
-        return (np.array([1 + 0.5 * np.sin(0.4 * t), 0.05 * np.cos(t), -0.1 * np.sin(0.7 * t), 0.3 * (1 - np.exp(-t))]),
-                np.array([0.2 * np.cos(0.4 * t), -0.05 * np.sin(t), -0.07 * np.cos(0.7 * t), 0.3 * np.exp(-t)]))
+        return (
+            np.array([1 + 0.5 * np.sin(0.4 * t), 0.05 * np.cos(t), -0.1 * np.sin(0.7 * t), 0.3 * (1 - np.exp(-t))]),
+            np.array([0.2 * np.cos(0.4 * t), -0.05 * np.sin(t), -0.07 * np.cos(0.7 * t), 0.3 * np.exp(-t)]),
+        )
 
     def disturbance(t: float) -> np.ndarray:
-        return np.array([0.05, -0.05 * np.sin(t), 0.2 * np.sin(0.3 * t), 0.3 * np.cos(0.2 * t), -0.4 * np.sin(0.6 * t),
-                         0.1 + 0.1 * np.cos(t), 0.05 * np.sin(0.4 * t), -0.1 * np.cos(0.3 * t), 0.15 * np.sin(0.5 * t)])
+        return np.array(
+            [
+                0.05,
+                -0.05 * np.sin(t),
+                0.2 * np.sin(0.3 * t),
+                0.3 * np.cos(0.2 * t),
+                -0.4 * np.sin(0.6 * t),
+                0.1 + 0.1 * np.cos(t),
+                0.05 * np.sin(0.4 * t),
+                -0.1 * np.cos(0.3 * t),
+                0.15 * np.sin(0.5 * t),
+            ]
+        )
 
     return reference, disturbance
 
@@ -115,7 +155,7 @@ def test_state_layout_matches_the_reference():
     assert [names[i] for i in rf.Z1_INDEX] == ["Z1hat", "Z3hat[phi]", "Z3hat[theta]", "Z3hat[psi]"]
     assert [names[i] for i in rf.Z2_INDEX] == ["Z2hat", "Z4hat[phi]", "Z4hat[theta]", "Z4hat[psi]"]
     assert [names[i] for i in rf.XF_INDEX] == ["beta_f", "alpha_f[phi]", "alpha_f[theta]", "alpha_f[psi]"]
-    assert np.all(exp.x0[rf.N_PLANT:] == 0.0)
+    assert np.all(exp.x0[rf.N_PLANT :] == 0.0)
 
 
 def test_paper_baseline_agrees_with_numpy():

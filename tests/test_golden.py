@@ -75,8 +75,9 @@ def run_case(args: tuple[str, ...], tmp: Path) -> Any:
     out = tmp / "out"
     argv = [a.replace("{out}", str(out)) for a in args]
     json_path = tmp / "record.json"
-    proc = subprocess.run([sys.executable, "-m", "workbench", *argv, "--json", str(json_path)], cwd=GOLDEN,
-                          capture_output=True, text=True, check=False)
+    proc = subprocess.run(
+        [sys.executable, "-m", "workbench", *argv, "--json", str(json_path)], cwd=GOLDEN, capture_output=True, text=True, check=False
+    )
     assert proc.returncode == 0, proc.stderr
     return stable(json.loads(json_path.read_text()))
 

@@ -36,8 +36,7 @@ def _files(root: Path) -> set[Path]:
     return {p for p in root.rglob("*") if p.is_file()}
 
 
-@pytest.mark.parametrize(("name", "folder"), [("../paper", "paper"), ("x/../../y", "x-..-..-y"),
-                                              ("{tmp}/abs", None), ("..", None)])
+@pytest.mark.parametrize(("name", "folder"), [("../paper", "paper"), ("x/../../y", "x-..-..-y"), ("{tmp}/abs", None), ("..", None)])
 def test_a_study_name_never_writes_outside_the_output_folder(name, folder, tmp_path, monkeypatch, capsys):
     work = tmp_path / "work"
     work.mkdir()
@@ -61,18 +60,26 @@ def test_a_study_name_never_writes_outside_the_output_folder(name, folder, tmp_p
 
 
 def _run(code: str, cwd: Path, *flags: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, *flags, "-c", code], capture_output=True, text=True, cwd=cwd, check=False,
-                          env={**os.environ, "PYTHONPATH": str(ROOT)})
+    return subprocess.run(
+        [sys.executable, *flags, "-c", code],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        check=False,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
 
 
 @pytest.mark.parametrize("installed", [True, False])
 def test_cmaes_sampler_runs_or_is_refused_before_any_trial(installed, tmp_path):
     study = tmp_path / "s.toml"
-    study.write_text(TUNE_STUDY.format(name="cma").replace("trials = 1", 'trials = 3\nsampler = "cmaes"')
-                     + 'lambda1 = { low = 0.5, high = 5.0 }\n')
+    study.write_text(
+        TUNE_STUDY.format(name="cma").replace("trials = 1", 'trials = 3\nsampler = "cmaes"') + "lambda1 = { low = 0.5, high = 5.0 }\n"
+    )
     block = "" if installed else "sys.modules['cmaes'] = None; "
-    res = _run(f"import sys; {block}from workbench.cli.main import main; "
-               f"sys.exit(main(['tune', {str(study)!r}, '--out', 'out']))", tmp_path)
+    res = _run(
+        f"import sys; {block}from workbench.cli.main import main; sys.exit(main(['tune', {str(study)!r}, '--out', 'out']))", tmp_path
+    )
     if installed:
         assert res.returncode == 0, res.stderr
         assert json.loads((tmp_path / "out" / "result.json").read_text())["trials"]["complete"] == 3
@@ -84,10 +91,13 @@ def test_cmaes_sampler_runs_or_is_refused_before_any_trial(installed, tmp_path):
 
 
 PAPER = str(ROOT / "studies" / "paper.toml")
-FLAGS = {"reproduce": ("--duration", "--runs", "--seed"), "montecarlo": ("--runs", "--seed"),
-         "tune": ("--duration", "--seed"), "sensitivity": ("--duration",)}
-BAD = {"--duration": ("0.0005", "0", "-1", "nan", "inf", "abc"), "--runs": ("0", "-3", "100001", "x"),
-       "--seed": ("-1", str(2**32), "1.5")}
+FLAGS = {
+    "reproduce": ("--duration", "--runs", "--seed"),
+    "montecarlo": ("--runs", "--seed"),
+    "tune": ("--duration", "--seed"),
+    "sensitivity": ("--duration",),
+}
+BAD = {"--duration": ("0.0005", "0", "-1", "nan", "inf", "abc"), "--runs": ("0", "-3", "100001", "x"), "--seed": ("-1", str(2**32), "1.5")}
 CASES = [(cmd, flag, value) for cmd, flags in FLAGS.items() for flag in flags for value in BAD[flag]]
 
 
@@ -142,12 +152,21 @@ def test_montecarlo_keeps_signals_of_the_figure_runs_only_and_reduces_every_run(
 @pytest.mark.slow
 def test_docstrings_are_not_data_the_code_runs_under_python_OO(tmp_path):
     out = tmp_path / "c.json"
-    res = subprocess.run([sys.executable, "-OO", "-m", "workbench", "check", "--only", "settling.eso_bound", "--json",
-                          str(out), "--no-report"], capture_output=True, text=True, cwd=ROOT, check=False,
-                         env={**os.environ, "PYTHONPATH": str(ROOT)})
+    res = subprocess.run(
+        [sys.executable, "-OO", "-m", "workbench", "check", "--only", "settling.eso_bound", "--json", str(out), "--no-report"],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        check=False,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
     assert res.returncode == 0, res.stderr
     (record,) = json.loads(out.read_text())["checks"]
     assert "θ1" in record["evidence"]["assumptions"]
-    probe = _run("from workbench.paper.report import baseline_doc, build_document; "
-                 "assert 'omega' in baseline_doc('ftdsc') and build_document.__doc__ is None", tmp_path, "-OO")
+    probe = _run(
+        "from workbench.paper.report import baseline_doc, build_document; "
+        "assert 'omega' in baseline_doc('ftdsc') and build_document.__doc__ is None",
+        tmp_path,
+        "-OO",
+    )
     assert probe.returncode == 0, probe.stderr

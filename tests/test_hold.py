@@ -41,7 +41,7 @@ def test_on_a_hold_step_nothing_depends_on_a_controller_gain(flight):
     rows = law_rows(flight.model)
     assert rows is not None and [flight.model.signal_names[i] for i in rows[:2]] == ["obs_err_z", "obs_err_phi"]
     x, t, p, w, v = step.sx_in()
-    gains = p[:_gains(flight)]
+    gains = p[: _gains(flight)]
     x_next, y = step(x, t, p, w, v)
     assert ca.depends_on(x_next, gains)
     hx, hy = hold_step(step, rows)(x, t, p, w, v)
@@ -91,8 +91,9 @@ def test_the_driver_takes_the_hold_adjoint_exactly_where_the_rule_says(flight):
     rows = law_rows(flight.model)
     assert rows is not None
     ref = step.reverse(1)
-    zero = ca.Function("zero_adj", ref.sx_in(), [ca.SX.zeros(ref.sparsity_out(i)) for i in range(ref.n_out())],
-                       ref.name_in(), ref.name_out())
+    zero = ca.Function(
+        "zero_adj", ref.sx_in(), [ca.SX.zeros(ref.sparsity_out(i)) for i in range(ref.n_out())], ref.name_in(), ref.name_out()
+    )
     wrong = horizon_kernel(step, flight.simulation.horizon.steps, jit.JitConfig.from_env(), hold=HoldAdjoint(zero, rows))
     rng = np.random.default_rng(4)
     weights = rng.normal(size=(len(flight.model.signal_names), flight.simulation.horizon.steps + 1))

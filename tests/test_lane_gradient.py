@@ -29,7 +29,7 @@ pytestmark = [needs_compiler(jit=True), pytest.mark.skipif(L.LaneConfig.from_env
 
 SHORT = PAPER_STUDY.read_text().replace("duration = 30.0", "duration = 0.5")
 FLIGHT_SHORT = (PAPER_STUDY.parent / "flight.toml").read_text().replace("duration = 30.0", "duration = 0.5")
-UNCERTAIN = '\n[uncertainty]\nm = { uniform = 10.0 }\nJ1 = { uniform = 10.0 }\nk3 = { normal = 20.0 }\n'
+UNCERTAIN = "\n[uncertainty]\nm = { uniform = 10.0 }\nJ1 = { uniform = 10.0 }\nk3 = { normal = 20.0 }\n"
 DELTA = 3e-4
 # Central differences of the batched value (9 draws, the largest gradient entry): step 1e-5 in the
 # tuned (log) coordinates, measured relative error 6e-11 (1e-4: 4e-9 truncation; 1e-6: 1e-9 rounding).
@@ -44,8 +44,7 @@ def _robust(text: str, draws: int, tuning: bool = False):
     study = parse_study(tomllib.loads(text))
     study = study.for_tuning() if tuning else study
     exp = build_experiment(study, montecarlo=True)
-    spec = dataclasses.replace(study.tuning, robust=RobustSpec(draws, "mean"),
-                               constraints=study.tuning.constraints if tuning else ())
+    spec = dataclasses.replace(study.tuning, robust=RobustSpec(draws, "mean"), constraints=study.tuning.constraints if tuning else ())
     space = SearchSpace.build(spec.gains, exp.model.layout, exp.p, tuple(s.name for s in exp.model.controller.gain_specs))
     return exp, spec, space, CostModel.from_runs(exp, spec, run_draws(exp, run_seeds(spec.seed, draws)))
 

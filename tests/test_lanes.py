@@ -45,7 +45,7 @@ def _assert_agree(lane: np.ndarray, scalar: np.ndarray) -> None:
         k = int(bad[0]) if bad.size else b.shape[1]
         scale = np.maximum(1.0, np.abs(b[:, :k]))
         assert np.all(np.abs(a[:, :k] - b[:, :k]) <= L.AGREEMENT_RTOL * scale)
-        assert np.all(np.isnan(a[:, k + 1:]))
+        assert np.all(np.isnan(a[:, k + 1 :]))
 
 
 def test_every_run_agrees_with_the_scalar_kernel_including_diverging_lanes():
@@ -102,8 +102,11 @@ def test_cost_model_over_lanes_equals_the_scalar_map(monkeypatch, constrained):
     P[exp.model.layout.slice("T_max"), 0] = 2.0  # a trial with tuned rotor limits that saturate
     base = exp.study.tuning
     extra = (Constraint("overshoot.z", max=1.0), Constraint("settling_time.z", max=10.0))
-    spec = {"none": dataclasses.replace(base, constraints=()), "graph": base,
-            "mixed": dataclasses.replace(base, constraints=base.constraints + extra)}[constrained]
+    spec = {
+        "none": dataclasses.replace(base, constraints=()),
+        "graph": base,
+        "mixed": dataclasses.replace(base, constraints=base.constraints + extra),
+    }[constrained]
     cost = CostModel(exp, spec, exp.w[:, None])
     assert set(cost.graphed) == ({c.name for c in base.constraints} if constrained != "none" else set())
     assert bool(cost.rows) == (constrained == "mixed")
@@ -123,8 +126,7 @@ def test_cost_model_over_lanes_equals_the_scalar_map(monkeypatch, constrained):
         for j in (0, 1):  # numpy definitions, the trial's own rotor limits and hover thrust
             tr = exp.simulation.run(exp.x0, P[:, j], exp.w)
             layout = exp.model.layout
-            ref = requirements(tr.t, tr, hover_thrust_of(layout, P[:, j]),
-                               with_rotor_limits(spec.requirements, layout, P[:, j]))
+            ref = requirements(tr.t, tr, hover_thrust_of(layout, P[:, j]), with_rotor_limits(spec.requirements, layout, P[:, j]))
             for k, v in lane[j].requirements.items():
                 assert (v is None and ref[k].value is None) or v == pytest.approx(ref[k].value, rel=1e-9, abs=1e-12), k
 
@@ -183,17 +185,25 @@ def test_robust_cost_with_noise_and_plant_draws_over_lanes(monkeypatch):
 def test_cache_key_changes_with_lanes_and_vector_math():
     cfg = JitConfig.from_env()
     base = L.LaneConfig(8, "libmvec", ("-march=x86-64-v4",))
-    keys = {L.lane_key("same source", cfg, c) for c in (
-        base, dataclasses.replace(base, lanes=4), dataclasses.replace(base, vector_math="scalar"),
-        dataclasses.replace(base, vector_math="sleef"), dataclasses.replace(base, isa_flags=("-march=x86-64-v3",)))}
+    keys = {
+        L.lane_key("same source", cfg, c)
+        for c in (
+            base,
+            dataclasses.replace(base, lanes=4),
+            dataclasses.replace(base, vector_math="scalar"),
+            dataclasses.replace(base, vector_math="sleef"),
+            dataclasses.replace(base, isa_flags=("-march=x86-64-v3",)),
+        )
+    }
     assert len(keys) == 5
 
 
 def test_lane_kernel_is_generic_over_a_per_step_input():
     """A step with a per-step input v (column k of each run's V) and a per-run w, on K lanes."""
     x, t, w, v = ca.SX.sym("x", 2), ca.SX.sym("t"), ca.SX.sym("w"), ca.SX.sym("v")
-    step = ca.Function("s", [x, t, w, v], [ca.vertcat(x[0] + ca.exp(-x[1]) * v, x[1] + w * ca.sin(t)), x[0] * 2],
-                       ["x", "t", "w", "v"], ["x_next", "y"])
+    step = ca.Function(
+        "s", [x, t, w, v], [ca.vertcat(x[0] + ca.exp(-x[1]) * v, x[1] + w * ca.sin(t)), x[0] * 2], ["x", "t", "w", "v"], ["x_next", "y"]
+    )
     n = 5
     kernel = L.lane_kernel(step, n, L.Selection((("x", 0), ("y", 0))))
     K = kernel.lanes
@@ -249,8 +259,7 @@ def test_lane_adjoint_with_per_step_inputs_equals_the_scalar_adjoint():
     adj_X, adj_Y = rng.normal(size=(K, points, nx)), rng.normal(size=(K, points, ny))
     V = np.ascontiguousarray(d.V.transpose(0, 2, 1))  # (K, N+1, nv)
     adj_V = np.zeros((K, points, nv))
-    gx0, gp, gw = adjoint.chunk(np.repeat(exp.x0[None, :], K, axis=0), sim.horizon.grid, d.P.T, d.W.T, adj_X, adj_Y,
-                                V=V, adj_V=adj_V)
+    gx0, gp, gw = adjoint.chunk(np.repeat(exp.x0[None, :], K, axis=0), sim.horizon.grid, d.P.T, d.W.T, adj_X, adj_Y, V=V, adj_V=adj_V)
     reverse = sim.kernel.reverse(1)
     for lane in range(K):
         args = [exp.x0, sim.horizon.grid, d.P[:, lane], d.W[:, lane], d.V[lane]]
@@ -273,8 +282,7 @@ def test_lane_tangent_equals_the_scalar_tangent():
     W = _draws(exp, K)
     rng = np.random.default_rng(4)
     dP = rng.normal(size=(K, exp.p.size)) * np.abs(exp.p)
-    dS = tangent.chunk(np.repeat(exp.x0[None, :], K, axis=0), sim.horizon.grid, np.repeat(exp.p[None, :], K, axis=0),
-                       W.T, (None, dP, None))
+    dS = tangent.chunk(np.repeat(exp.x0[None, :], K, axis=0), sim.horizon.grid, np.repeat(exp.p[None, :], K, axis=0), W.T, (None, dP, None))
     forward = sim.kernel.forward(1)
     for lane in range(K):
         args = [exp.x0, sim.horizon.grid, exp.p, W[:, lane]]

@@ -91,8 +91,9 @@ def _violations() -> list[str]:
         rank = RANK[_part(module)]
         for line, target in _imports(path):
             if RANK[_part(target)] > rank:
-                out.append(f"{path.relative_to(ROOT.parent)}:{line}: {module} ({_part(module)}) imports "
-                           f"{target} ({_part(target)}, a higher layer)")
+                out.append(
+                    f"{path.relative_to(ROOT.parent)}:{line}: {module} ({_part(module)}) imports {target} ({_part(target)}, a higher layer)"
+                )
     return out
 
 
@@ -106,16 +107,18 @@ def test_no_import_from_a_higher_layer() -> None:
     assert not bad, "imports against the layer order:\n" + "\n".join(bad)
 
 
-@pytest.mark.parametrize("source, expected", [
-    ("from workbench.cli.main import main\n", ["workbench.cli.main"]),
-    ("def f():\n    from workbench.reports import plots\n", ["workbench.reports"]),
-    ("from workbench import api\n", ["workbench.api"]),
-    ("from workbench import __version__\n", ["workbench"]),
-    ("from . import plant\n", ["workbench.model"]),
-    ("from ..control.base import Controller\n", ["workbench.control.base"]),
-])
-def test_the_reader_sees_every_kind_of_import(tmp_path: Path, source: str, expected: list[str],
-                                              monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.parametrize(
+    "source, expected",
+    [
+        ("from workbench.cli.main import main\n", ["workbench.cli.main"]),
+        ("def f():\n    from workbench.reports import plots\n", ["workbench.reports"]),
+        ("from workbench import api\n", ["workbench.api"]),
+        ("from workbench import __version__\n", ["workbench"]),
+        ("from . import plant\n", ["workbench.model"]),
+        ("from ..control.base import Controller\n", ["workbench.control.base"]),
+    ],
+)
+def test_the_reader_sees_every_kind_of_import(tmp_path: Path, source: str, expected: list[str], monkeypatch: pytest.MonkeyPatch) -> None:
     """The checker itself can fail: lazy, package-level and relative imports are all read."""
     fake_root = tmp_path / "workbench"
     (fake_root / "model").mkdir(parents=True)
@@ -129,11 +132,11 @@ def test_the_reader_sees_every_kind_of_import(tmp_path: Path, source: str, expec
 def test_an_upward_import_is_reported(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     fake_root = tmp_path / "workbench"
     (fake_root / "model").mkdir(parents=True)
-    (fake_root / "model" / "bad.py").write_text("def f():\n    from workbench.control.base import Controller\n",
-                                                encoding="utf-8")
+    (fake_root / "model" / "bad.py").write_text("def f():\n    from workbench.control.base import Controller\n", encoding="utf-8")
     monkeypatch.setattr(__import__(__name__), "ROOT", fake_root)
     assert [v.split(": ", 1)[1] for v in _violations()] == [
-        "workbench.model.bad (model) imports workbench.control.base (control, a higher layer)"]
+        "workbench.model.bad (model) imports workbench.control.base (control, a higher layer)"
+    ]
 
 
 def _module_file(module: str, root: Path) -> Path | None:

@@ -133,7 +133,7 @@ def test_linearised_adjoint_agrees_with_its_tangent(setup):
     total, first, _ = weighted_metrics(lin, x0, P, w, analysis.cost_vector)
     along = ca.Function("along", [x0, P, w], [ca.jtimes(total, P, ca.DM(s)), ca.jtimes(first, P, ca.DM(s))])
     forward, copy0 = (float(v) for v in along(exp.x0, Pv, exp.w))
-    assert forward == pytest.approx(float(G[:, 1] @ s[lin.block:2 * lin.block]), rel=1e-9)
+    assert forward == pytest.approx(float(G[:, 1] @ s[lin.block : 2 * lin.block]), rel=1e-9)
     assert copy0 == 0.0  # copy 0's cost does not move along copy 1's block
 
 
@@ -153,8 +153,7 @@ def test_without_the_exact_copy_the_smoothed_copies_are_the_same():
     assert (without.blocks, without.reported_copy, with_exact.blocks) == (2, 1, 3)
     v = cost_weights(None)
     G0, rmse0, J0 = (np.asarray(a) for a in linearised_cost_function(without, v)(exp.x0, without.stacked(exp.p, widths), exp.w))
-    G1, rmse1, J1 = (np.asarray(a) for a in linearised_cost_function(with_exact, v)(exp.x0, with_exact.stacked(exp.p, widths),
-                                                                                   exp.w))
+    G1, rmse1, J1 = (np.asarray(a) for a in linearised_cost_function(with_exact, v)(exp.x0, with_exact.stacked(exp.p, widths), exp.w))
     assert G0.shape[1] == 2 and G1.shape[1] == 3
     assert np.allclose(G0, G1[:, 1:], rtol=1e-10, atol=1e-14) and np.all(np.isfinite(G0))
     assert not np.allclose(G0[:, 1], G0[:, 0], rtol=1e-3)  # the two widths give two estimates

@@ -36,8 +36,9 @@ def test_installed_wheel_works_outside_a_checkout(tmp_path: Path) -> None:
     site = run([python, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"], empty).stdout.strip()
     (Path(site) / "_test_venv_dependencies.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
     run([python, "-m", "pip", "install", "--quiet", "--no-deps", ROOT], empty)
-    located = run([python, "-c", "import workbench, workbench.resources as r; print(workbench.__file__); "
-                                 "print(r.studies_dir())"], empty).stdout.split()
+    located = run(
+        [python, "-c", "import workbench, workbench.resources as r; print(workbench.__file__); print(r.studies_dir())"], empty
+    ).stdout.split()
     assert located[0].startswith(str(env_dir)) and (Path(located[1]) / "paper.toml").is_file()
     workbench = env_dir / "bin" / "workbench"
     assert run([workbench, "--version"], empty).stdout.startswith("workbench ")

@@ -31,8 +31,7 @@ pytestmark = pytest.mark.skipif(not INSTALLED, reason="pip install ./examples/wo
 
 
 def workbench(*args: str | Path, cwd: Path) -> subprocess.CompletedProcess:
-    out = subprocess.run([sys.executable, "-m", "workbench", *map(str, args)], cwd=cwd, capture_output=True,
-                         text=True, check=False)
+    out = subprocess.run([sys.executable, "-m", "workbench", *map(str, args)], cwd=cwd, capture_output=True, text=True, check=False)
     assert out.returncode == 0, f"workbench {' '.join(map(str, args))}: {out.stderr}"
     return out
 
@@ -47,8 +46,13 @@ def study(tmp_path_factory) -> Path:
 
 
 def test_the_package_passes_its_contract_suite() -> None:
-    out = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(EXAMPLE / "tests")],
-                         capture_output=True, text=True, check=False, cwd=EXAMPLE)
+    out = subprocess.run(
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(EXAMPLE / "tests")],
+        capture_output=True,
+        text=True,
+        check=False,
+        cwd=EXAMPLE,
+    )
     assert out.returncode == 0, out.stdout + out.stderr
 
 
@@ -72,8 +76,16 @@ def test_tune_sensitivity_montecarlo(study: Path) -> None:
     d = study.parent
     workbench("tune", study, "--trials", "3", "--out", d / "tune", "--json", "tune.json", cwd=d)
     tuned = json.loads((d / "tune.json").read_text())
-    assert set(tuned["best_gains"]) == {"lam_z", "kl_z", "lam_att[phi]", "lam_att[theta]", "lam_att[psi]",
-                                        "kl_att[phi]", "kl_att[theta]", "kl_att[psi]"}
+    assert set(tuned["best_gains"]) == {
+        "lam_z",
+        "kl_z",
+        "lam_att[phi]",
+        "lam_att[theta]",
+        "lam_att[psi]",
+        "kl_att[phi]",
+        "kl_att[theta]",
+        "kl_att[psi]",
+    }
     workbench("simulate", study, "--gains", d / "tune" / "tuned-gains.toml", cwd=d)
     workbench("sensitivity", study, "--duration", "1", "--json", "sens.json", "--top", "3", cwd=d)
     sens = json.loads((d / "sens.json").read_text())
@@ -86,8 +98,9 @@ def test_tune_sensitivity_montecarlo(study: Path) -> None:
 @pytest.mark.slow
 def test_reproduce_report_with_the_plugin(study: Path) -> None:
     d = study.parent
-    workbench("reproduce", "--study", study, "--gains", "none", "--duration", "1", "--runs", "2", "--no-checks",
-              "--out", d / "report", cwd=d)
+    workbench(
+        "reproduce", "--study", study, "--gains", "none", "--duration", "1", "--runs", "2", "--no-checks", "--out", d / "report", cwd=d
+    )
     report = (d / "report" / "index.md").read_text()
     assert "super-twisting SMC (plug-in), ours" in report and "The baseline: proposed (ntsm-dsc)" in report
     assert json.loads((d / "report" / "results.json").read_text())["filter_sweep"] is None

@@ -44,9 +44,30 @@ def test_two_workers_share_one_study_without_losing_or_duplicating_trials(tmp_pa
     path.write_text(STUDY)
     name = f"pg-{uuid.uuid4().hex[:8]}"
     t0 = time.time()
-    procs = [subprocess.Popen([sys.executable, "-m", "workbench", "tune", str(path), "--storage", URL, "--study-name",
-                               name, "--out", str(tmp_path / f"w{k}"), "--json", str(tmp_path / f"w{k}.json")],
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT) for k in range(2)]
+    procs = [
+        subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "workbench",
+                "tune",
+                str(path),
+                "--storage",
+                URL,
+                "--study-name",
+                name,
+                "--out",
+                str(tmp_path / f"w{k}"),
+                "--json",
+                str(tmp_path / f"w{k}.json"),
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            cwd=ROOT,
+        )
+        for k in range(2)
+    ]
     outs = [p.communicate(timeout=600) for p in procs]
     wall = time.time() - t0
     for p, (_, err) in zip(procs, outs):
@@ -87,8 +108,10 @@ def test_workers_started_at_the_same_instant_on_a_fresh_database_all_succeed(tmp
     path.write_text(FRESH_STUDY)
     cmd = [sys.executable, "-m", "workbench", "tune", str(path), "--storage", fresh_database, "--study-name", "fresh"]
     t0 = time.time()
-    procs = [subprocess.Popen([*cmd, "--out", str(tmp_path / f"w{k}")], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                              text=True, cwd=ROOT) for k in range(WORKERS)]
+    procs = [
+        subprocess.Popen([*cmd, "--out", str(tmp_path / f"w{k}")], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+        for k in range(WORKERS)
+    ]
     outs = [p.communicate(timeout=600) for p in procs]
     wall = time.time() - t0
     assert [p.returncode for p in procs] == [0] * WORKERS, [err for _, err in outs]
@@ -130,8 +153,7 @@ def test_a_batch_slower_than_the_grace_period_is_not_failed_as_stale(monkeypatch
     _, grace = heartbeat_settings()
     study = parse_study(tomllib.loads(FRESH_STUDY.replace("trials = 12", "trials = 2")))
     exp = build_experiment(study)
-    space = SearchSpace.build(study.tuning.gains, exp.model.layout, exp.p,
-                              tuple(s.name for s in exp.model.controller.gain_specs))
+    space = SearchSpace.build(study.tuning.gains, exp.model.layout, exp.p, tuple(s.name for s in exp.model.controller.gain_specs))
     owner, other = open_storage(URL), open_storage(URL)
     name = f"slow-{uuid.uuid4().hex[:8]}"
     ostudy = optuna.create_study(storage=owner.storage, study_name=name)

@@ -68,8 +68,7 @@ def test_site_widths_give_every_primitive_element_its_own_width_and_record_its_a
 
     sites = SiteWidths(32)
     x, e, d = ca.SX.sym("x", 3), ca.SX.sym("e", 2), ca.SX.sym("d")
-    forms = [sign(x, sites), sig(x, 0.6, sites), magnitude(x, sites), nts_term(e, 0.7, 0.2, sites),
-             nts_slope(e, 0.7, 0.2, sites)]
+    forms = [sign(x, sites), sig(x, 0.6, sites), magnitude(x, sites), nts_term(e, 0.7, 0.2, sites), nts_slope(e, 0.7, 0.2, sites)]
     one = [sign(x, d), sig(x, 0.6, d), magnitude(x, d), nts_term(e, 0.7, 0.2, d), nts_slope(e, 0.7, 0.2, d)]
     n = sites.count
     assert n == 3 + 3 + 3 + 4 + 4  # nts_term and its slope: |atan e| and sign e per element

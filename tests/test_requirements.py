@@ -201,8 +201,14 @@ def test_simulate_compare_montecarlo_json_have_the_same_requirements(tmp_path):
 
     def run(*args: str) -> dict:
         out = tmp_path / f"{args[0]}.json"
-        res = subprocess.run([sys.executable, "-m", "workbench", *args, str(path), "--json", str(out)],
-                             check=False, capture_output=True, text=True, timeout=900, cwd=ROOT)
+        res = subprocess.run(
+            [sys.executable, "-m", "workbench", *args, str(path), "--json", str(out)],
+            check=False,
+            capture_output=True,
+            text=True,
+            timeout=900,
+            cwd=ROOT,
+        )
         assert res.returncode == 0, res.stderr
         return json.loads(out.read_text())
 
@@ -218,15 +224,18 @@ def test_input_saturation_with_rotor_limits_counts_clipping_not_motor_lag():
     """With declared rotor limits, saturation.u is the time fraction at which clipping the rotor commands
     changes u (hand-mixed here): a lagging applied input that differs from its command is not saturation."""
     t = np.linspace(0.0, 1.0, 5)
-    cmds = np.array([[3.0, 3.0, 7.0, 3.0, 3.0],   # rotor 1 above T_max = 6 at one point
-                     [3.0, 3.0, 3.0, 3.0, -1.0],  # rotor 2 below T_min = 0 at another
-                     [3.0, 3.0, 3.0, 3.0, 3.0],
-                     [3.0, 3.0, 3.0, 3.0, 3.0]])
+    cmds = np.array(
+        [
+            [3.0, 3.0, 7.0, 3.0, 3.0],  # rotor 1 above T_max = 6 at one point
+            [3.0, 3.0, 3.0, 3.0, -1.0],  # rotor 2 below T_min = 0 at another
+            [3.0, 3.0, 3.0, 3.0, 3.0],
+            [3.0, 3.0, 3.0, 3.0, 3.0],
+        ]
+    )
     s = {f"rotor_cmd{i + 1}": cmds[i] for i in range(4)}
     s.update({f"rotor{i + 1}": 0.9 * cmds[i] for i in range(4)})  # a lag: applied != commanded everywhere
     # commanded inputs by the "+" mixer: F = sum T, u1 = T2 - T4, u2 = T3 - T1, u3 = T1 - T2 + T3 - T4
-    u_cmd = {"uF": cmds.sum(0), "u1": cmds[1] - cmds[3], "u2": cmds[2] - cmds[0],
-             "u3": cmds[0] - cmds[1] + cmds[2] - cmds[3]}
+    u_cmd = {"uF": cmds.sum(0), "u1": cmds[1] - cmds[3], "u2": cmds[2] - cmds[0], "u3": cmds[0] - cmds[1] + cmds[2] - cmds[3]}
     for u, v in u_cmd.items():
         s[u], s[f"{u}_cmd"] = 0.9 * v, v
     got = requirements(t, s, 0.0, RequirementSettings(rotor_limits=(0.0, 6.0)))

@@ -116,8 +116,7 @@ def metric(analysis: SensitivityAnalysis, p: np.ndarray, key: str) -> float:
     return values[key]
 
 
-def central_difference(analysis: SensitivityAnalysis, slot: str, key: str,
-                       rel: float = REL_STEP) -> tuple[float, float]:
+def central_difference(analysis: SensitivityAnalysis, slot: str, key: str, rel: float = REL_STEP) -> tuple[float, float]:
     """``(dJ/dp, h)`` by a central difference of step ``h = rel · |p|``."""
     exp = analysis.experiment
     j = exp.model.layout.slot_names().index(slot)
@@ -137,18 +136,21 @@ def test_cost_gradient_matches_central_difference(smooth, smooth_record, slot):
     exact = float(smooth_record.gradients[COST][smooth_record.slots.index(slot)])
     fd, h = central_difference(smooth, slot, COST)
     rel = relative_error(exact, fd)
-    assert rel <= TOLERANCE, (f"{slot}: exact dJ/dp = {exact:.9e}, central FD = {fd:.9e} (h = {h:.2e}): "
-                              f"relative error {rel:.2e} > {TOLERANCE:g}")
+    assert rel <= TOLERANCE, (
+        f"{slot}: exact dJ/dp = {exact:.9e}, central FD = {fd:.9e} (h = {h:.2e}): relative error {rel:.2e} > {TOLERANCE:g}"
+    )
 
 
-@pytest.mark.parametrize(("key", "slot"), [("mae.z", "l1"), ("effort", "c1"), ("effort.theta", "c2[theta]"),
-                                           ("rmse.phi", "c2[phi]"), ("mae.psi", "l2[psi]")])
+@pytest.mark.parametrize(
+    ("key", "slot"), [("mae.z", "l1"), ("effort", "c1"), ("effort.theta", "c2[theta]"), ("rmse.phi", "c2[phi]"), ("mae.psi", "l2[psi]")]
+)
 def test_metric_gradients_match_central_difference(smooth, smooth_record, key, slot):
     exact = float(smooth_record.gradients[key][smooth_record.slots.index(slot)])
     fd, h = central_difference(smooth, slot, key)
     rel = relative_error(exact, fd)
-    assert rel <= TOLERANCE, (f"d {key}/d {slot}: exact {exact:.9e}, central FD {fd:.9e} (h = {h:.2e}): "
-                              f"relative error {rel:.2e} > {TOLERANCE:g}")
+    assert rel <= TOLERANCE, (
+        f"d {key}/d {slot}: exact {exact:.9e}, central FD {fd:.9e} (h = {h:.2e}): relative error {rel:.2e} > {TOLERANCE:g}"
+    )
 
 
 def test_cost_sweep_equals_the_sum_of_the_rmse_gradients(smooth_record):
@@ -170,12 +172,13 @@ def test_once_a_filter_error_chatters_its_sign_switches_move_with_tiny_gain_chan
     cost, so kinks are dense and a finite difference measures a secant (docs/sensitivities.md).
     Which gain shows it first depends on round-off, so the test asks only that one of the attitude filter
     gains does; on the 1.5 s transient none does."""
+
     def moving(duration: float) -> list[str]:
         exp = build_experiment(load_study(write_damped(tmp_path, duration)))
         names = exp.model.layout.slot_names()
         found = []
         for slot in CHATTER_GAINS:
-            channel = slot[slot.index("[") + 1:-1]
+            channel = slot[slot.index("[") + 1 : -1]
             counts = set()
             for rel in CHATTER_CHANGES:
                 p = exp.p.copy()
@@ -275,8 +278,9 @@ def _check_contract(doc: dict, slots: tuple[str, ...], figures: Path) -> None:
             assert v is None or isinstance(v, float), (key, slot)
         assert all(v is None or isinstance(v, float) for v in doc["elasticities"][key].values()), key
     assert list(doc["metrics"]) == list(KEYS)
-    assert [name for name, _ in doc["ranking"]] == sorted(slots, key=lambda s: (
-        doc["elasticities"][COST][s] is None, -abs(doc["elasticities"][COST][s] or 0.0)))
+    assert [name for name, _ in doc["ranking"]] == sorted(
+        slots, key=lambda s: (doc["elasticities"][COST][s] is None, -abs(doc["elasticities"][COST][s] or 0.0))
+    )
     for name, e in doc["ranking"]:
         assert e == doc["elasticities"][COST][name]
     assert doc["provenance"]["study_sha256"] and doc["provenance"]["versions"]["casadi"]
@@ -292,13 +296,14 @@ def test_command_in_process_with_plant_parameters(tmp_path, capsys):
     parser = argparse.ArgumentParser()
     cmd.add_arguments(parser)
     study = write_damped(tmp_path, 1.0)
-    args = parser.parse_args([str(study), "--json", str(tmp_path / "s.json"), "--plots", str(tmp_path / "fig"),
-                              "--plant", "--top", "5", "--duration", "0.5"])
+    args = parser.parse_args(
+        [str(study), "--json", str(tmp_path / "s.json"), "--plots", str(tmp_path / "fig"), "--plant", "--top", "5", "--duration", "0.5"]
+    )
     assert cmd.name == "sensitivity" and cmd.help
     assert cmd.run(args) == 0
     out = capsys.readouterr().out
     assert "elasticity" in out and f"note: {FD_NOTE}" in out and "T = 0.5 s" in out
-    table = out[out.index("rank  gain"):].splitlines()[1:6]
+    table = out[out.index("rank  gain") :].splitlines()[1:6]
     assert [line.split()[0] for line in table] == ["1", "2", "3", "4", "5"]
     doc = json.loads((tmp_path / "s.json").read_text())
     gains = controller_slots()
@@ -317,9 +322,25 @@ def test_command_rejects_a_duration_off_the_grid(tmp_path):
 
 
 def test_cli_subprocess_json_contract(tmp_path):
-    out = subprocess.run([sys.executable, "-m", "workbench", "sensitivity", str(PAPER_STUDY), "--json",
-                          str(tmp_path / "s.json"), "--plots", str(tmp_path / "fig"), "--duration", "2"],
-                         check=False, capture_output=True, text=True, timeout=600)
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "workbench",
+            "sensitivity",
+            str(PAPER_STUDY),
+            "--json",
+            str(tmp_path / "s.json"),
+            "--plots",
+            str(tmp_path / "fig"),
+            "--duration",
+            "2",
+        ],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert out.returncode == 0, out.stderr
     assert "note: " in out.stdout
     doc = json.loads((tmp_path / "s.json").read_text())
@@ -329,8 +350,12 @@ def test_cli_subprocess_json_contract(tmp_path):
     line = next(x for x in out.stdout.splitlines() if x.startswith("cost gradient: "))
     assert line.startswith(f"cost gradient: {sum(v is not None for v in cost.values())} of {len(cost)} gains reported")
     kinds = [v["kind"] for v in doc["verdicts"][COST].values() if v["kind"] is not None]
-    words = {"negligible": "of negligible effect", "unconfirmed": "unconfirmed", "flight": "not confirmed under flight",
-             "overflow": "overflowed"}
+    words = {
+        "negligible": "of negligible effect",
+        "unconfirmed": "unconfirmed",
+        "flight": "not confirmed under flight",
+        "overflow": "overflowed",
+    }
     for kind in set(kinds):
         assert f"{kinds.count(kind)} {words[kind]}" in line, (kind, line)
     assert "m" not in doc["gradients"][COST]  # plant parameters only with --plant
@@ -349,8 +374,9 @@ def test_time_series_panels_say_what_they_leave_out_above_the_legend(tmp_path, m
     derivative[0, 0] = np.sin(t)  # gain a moves z only
     derivative[1, :] = np.nan  # gain b: not trustworthy anywhere
     derivative[2, 0] = 0.5 * t  # gain c moves z only
-    ts = TrajectorySensitivities(t=t, slots=("a", "b", "c"), values=np.ones(3), nominal=nominal,
-                                 derivative=derivative, forward_build_s=0.0, forward_run_s=0.0)
+    ts = TrajectorySensitivities(
+        t=t, slots=("a", "b", "c"), values=np.ones(3), nominal=nominal, derivative=derivative, forward_build_s=0.0, forward_run_s=0.0
+    )
     figures = []
     monkeypatch.setattr(sp, "save_figure", lambda fig, path: figures.append(fig) or path)
     sp.plot_time_series(ts, tmp_path / "ts.png")
@@ -367,8 +393,10 @@ class SmoothPd:
 
     kind = "test-smooth-pd"
     label = "PD"
-    gain_specs = (ParamSpec("kp", 4.0, "1/s^2", POSITIVE, "proportional gain", "tests/test_sensitivity.py"),
-                  ParamSpec("kd", 2.0, "1/s", POSITIVE, "derivative gain", "tests/test_sensitivity.py"))
+    gain_specs = (
+        ParamSpec("kp", 4.0, "1/s^2", POSITIVE, "proportional gain", "tests/test_sensitivity.py"),
+        ParamSpec("kd", 2.0, "1/s", POSITIVE, "derivative gain", "tests/test_sensitivity.py"),
+    )
     conditions = ()
     state_names = ()
     kinks = False

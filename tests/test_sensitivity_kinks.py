@@ -51,8 +51,7 @@ def _case(name: str, method: str):
     return name, analysis, ms, central_secants(analysis, slots)
 
 
-@pytest.fixture(scope="module", params=[(c, m) for c in SETPOINT_CASES for m in (LINEARISED, SMOOTHED)],
-                ids=lambda cm: f"{cm[0]}-{cm[1]}")
+@pytest.fixture(scope="module", params=[(c, m) for c in SETPOINT_CASES for m in (LINEARISED, SMOOTHED)], ids=lambda cm: f"{cm[0]}-{cm[1]}")
 def kink_case(request):
     """Both reporting methods on each set-point study: the default (linearised) and the smoothed surrogate."""
     return _case(*request.param)
@@ -80,7 +79,7 @@ def test_reported_gradients_match_secants_or_are_null_with_a_reason(kink_case):
         verdict = ms.verdicts[COST][j]
         if math.isfinite(g[j]):
             assert verdict.ok and verdict.source in (EXACT, ms.method["method"])
-            err = min(relative(g[j:j + 1], secants[j:j + 1, 0])[0], relative(g[j:j + 1], secants[j:j + 1, 1])[0])
+            err = min(relative(g[j : j + 1], secants[j : j + 1, 0])[0], relative(g[j : j + 1], secants[j : j + 1, 1])[0])
             if err > FLOOR_TOLERANCE:
                 wrong.append(f"{slot}: reported {g[j]:.4g}, secants {secants[j, 0]:.4g} / {secants[j, 1]:.4g}")
         else:
@@ -89,7 +88,8 @@ def test_reported_gradients_match_secants_or_are_null_with_a_reason(kink_case):
     agree = relative(secants[:, 0], secants[:, 1]) <= SECANTS_AGREE
     reported = np.isfinite(g) & agree
     assert reported.sum() >= MIN_REPORTED_OF_AGREEING * agree.sum(), (
-        f"{name}: only {reported.sum()} of {agree.sum()} gains with agreeing secants reported")
+        f"{name}: only {reported.sum()} of {agree.sum()} gains with agreeing secants reported"
+    )
 
 
 def test_the_fidelity_test_removes_only_wrong_surrogate_numbers(smoothed_case):
@@ -100,7 +100,7 @@ def test_the_fidelity_test_removes_only_wrong_surrogate_numbers(smoothed_case):
     unfaithful = [j for j, v in enumerate(ms.verdicts[COST]) if "no model of the gain's channel" in v.reason]
     assert unfaithful, f"{name}: expected the phi channel at round-off to be flagged"
     for j in unfaithful:
-        err = min(relative(smoothed[j:j + 1], secants[j:j + 1, 0])[0], relative(smoothed[j:j + 1], secants[j:j + 1, 1])[0])
+        err = min(relative(smoothed[j : j + 1], secants[j : j + 1, 0])[0], relative(smoothed[j : j + 1], secants[j : j + 1, 1])[0])
         assert err > FLOOR_TOLERANCE, (ms.slots[j], smoothed[j], secants[j])
 
 
@@ -127,8 +127,7 @@ def test_the_continuation_check_alone_passes_width_stable_numbers_off_the_secant
         faithful = all(fa[c] and fb[c] for c in channels_of(slot, ms.slots, shared))
         value, verdict = continuation_judge(float(exact[j]), float(g1[idx][j]), float(g2[idx][j]), faithful)
         if verdict.source == SMOOTHED:
-            err = min(relative(np.array([value]), secants[j:j + 1, 0])[0],
-                      relative(np.array([value]), secants[j:j + 1, 1])[0])
+            err = min(relative(np.array([value]), secants[j : j + 1, 0])[0], relative(np.array([value]), secants[j : j + 1, 1])[0])
             if err > FLOOR_TOLERANCE:
                 passed_off.append(slot)
                 assert not math.isfinite(ms.gradients[COST][j]), f"{name}: the verdict reports {slot}"
@@ -186,8 +185,7 @@ def test_every_null_verdict_says_why_in_one_word():
     assert judge_flight_linearised(1.0, 0.8, 1.0, 1.0)[1].kind == FLIGHT  # the check width disagrees
     assert judge_flight_linearised(1e-3, 1e-3, 1.0, 1.0)[1].kind == FLIGHT  # |elasticity| 1e-3 < 3e-3
     assert exact_verdict(math.inf)[1].kind == OVERFLOW and exact_verdict(1.0)[1].kind is None
-    verdicts = [judge_linearised(math.nan, 5e-4, 1.0, 1.0)[1]] * 3 + [exact_verdict(math.nan)[1],
-                                                                     judge_linearised(0.5, 0.54, 1.0, 1.0)[1]]
+    verdicts = [judge_linearised(math.nan, 5e-4, 1.0, 1.0)[1]] * 3 + [exact_verdict(math.nan)[1], judge_linearised(0.5, 0.54, 1.0, 1.0)[1]]
     assert null_counts(verdicts) == {NEGLIGIBLE: 3, OVERFLOW: 1}
     assert judge_linearised(math.nan, 5e-4, 1.0, 1.0)[1].record()["kind"] == NEGLIGIBLE
 
@@ -198,10 +196,14 @@ def test_sensitivity_section_is_validated():
     assert parse_sensitivity({"widths": [3e-3, 1e-3]}).widths == (3e-3, 1e-3)
     assert parse_sensitivity({"widths": [1e-4, 1e-3]}).widths == (1e-4, 1e-3)  # linearised: check != width
     assert parse_sensitivity({"widths": [1e-3]}).widths == (1e-3,)
-    for table, field in (({"method": "smoothed", "widths": [1e-4, 1e-3]}, "sensitivity.widths"),
-                         ({"widths": [1e-3, 1e-3]}, "sensitivity.widths"), ({"method": "smooth"}, "sensitivity.method"),
-                         ({"widths": []}, "sensitivity.widths"), ({"widths": [3e-3, 2e-3, 1e-3]}, "sensitivity.widths"),
-                         ({"width": 1e-3}, "sensitivity.width")):
+    for table, field in (
+        ({"method": "smoothed", "widths": [1e-4, 1e-3]}, "sensitivity.widths"),
+        ({"widths": [1e-3, 1e-3]}, "sensitivity.widths"),
+        ({"method": "smooth"}, "sensitivity.method"),
+        ({"widths": []}, "sensitivity.widths"),
+        ({"widths": [3e-3, 2e-3, 1e-3]}, "sensitivity.widths"),
+        ({"width": 1e-3}, "sensitivity.width"),
+    ):
         with pytest.raises(SensitivitySpecError) as info:
             parse_sensitivity(table)
         assert info.value.field == field
@@ -268,6 +270,7 @@ def test_no_nan_reaches_the_optimizer(monkeypatch):
             value, grad = fun(theta)
             seen.append(math.isfinite(value) and bool(np.all(np.isfinite(grad))))
             return value, grad
+
         return original(checked, x0, **kwargs)
 
     monkeypatch.setattr(refine_module, "minimize", spy)
@@ -353,8 +356,7 @@ def test_the_audit_counts_the_floor_share_among_the_gains_of_effect_apart():
 
     g = np.array([1.1, np.nan, np.nan, 1.5])
     secants = np.array([[1.0, 1.02], [0.5, 0.5], [1e-3, 1e-3], [1.0, 2.0]])
-    ms = MetricSensitivities(("a", "b", "c", "d"), np.ones(4), {COST: 10.0}, {COST: g}, 0.0, 0.0,
-                             estimates={COST: {EXACT: g}})
+    ms = MetricSensitivities(("a", "b", "c", "d"), np.ones(4), {COST: 10.0}, {COST: g}, 0.0, 0.0, estimates={COST: {EXACT: g}})
     s = CaseAudit(AuditCase(Path("x.toml"), why="synthetic"), 10.0, ms, secants, 1.0).summary()
     assert 1e-3 * 1.0 / 10.0 < EFFECT_ELASTICITY <= 0.5 / 10.0  # gain c is below the threshold, b above it
     assert s["secants_agree"] == 3 and s["floor_share"] == pytest.approx(1 / 3)
@@ -416,7 +418,7 @@ def test_under_flight_conditions_only_width_confirmed_linearised_numbers_are_rep
     for j in np.nonzero(reported)[0]:
         assert ms.verdicts[COST][j].source == LINEARISED and g[j] == L[j]
         assert abs(L[j] - check[j]) <= FLIGHT_WIDTHS_AGREEMENT * max(abs(L[j]), abs(check[j]))
-        nearer = min(relative(g[j:j + 1], secants[j:j + 1, 0])[0], relative(g[j:j + 1], secants[j:j + 1, 1])[0])
+        nearer = min(relative(g[j : j + 1], secants[j : j + 1, 0])[0], relative(g[j : j + 1], secants[j : j + 1, 1])[0])
         assert nearer <= FLOOR_TOLERANCE, (slots[j], g[j], secants[j])
     assert all(ms.verdicts[COST][j].kind == FLIGHT for j in np.nonzero(~reported)[0])
 

@@ -48,26 +48,31 @@ def details() -> dict[str, str]:
     return {f.check: f.detail for f in report.findings}
 
 
-@pytest.mark.parametrize(("name", "notation", "tried"), [
-    ("kp", "(0, ∞)", "0, nan"),
-    ("kd", "[0, ∞)", "-1, nan"),
-    ("bias", "(-∞, 2]", "3, nan"),
-    ("trim", "(-∞, ∞)", "nan"),
-    ("mix", "(0, 1)", "0, 1, nan"),
-])
+@pytest.mark.parametrize(
+    ("name", "notation", "tried"),
+    [
+        ("kp", "(0, ∞)", "0, nan"),
+        ("kd", "[0, ∞)", "-1, nan"),
+        ("bias", "(-∞, 2]", "3, nan"),
+        ("trim", "(-∞, ∞)", "nan"),
+        ("mix", "(0, 1)", "0, 1, nan"),
+    ],
+)
 def test_an_unbounded_side_prints_as_infinity(details: dict[str, str], name: str, notation: str, tried: str) -> None:
     assert details[f"interval {name}"] == f"{name} in {notation}: {tried} refused"
 
 
-@pytest.mark.parametrize(("interval", "inside", "outside"), [
-    (Interval(lo=0.0), (1e-300, 1e300), (0.0, -1.0)),
-    (Interval(lo=0.0, lo_open=False), (0.0, 1e300), (-1e-300,)),
-    (Interval(hi=2.0, hi_open=False), (-1e300, 2.0), (2.0 + 1e-12,)),
-    (Interval(), (-1e300, 1e300), ()),
-    (Interval(lo=0.0, hi=1.0), (0.5,), (0.0, 1.0)),
-])
-def test_the_notation_states_the_admissible_set(interval: Interval, inside: tuple[float, ...],
-                                                outside: tuple[float, ...]) -> None:
+@pytest.mark.parametrize(
+    ("interval", "inside", "outside"),
+    [
+        (Interval(lo=0.0), (1e-300, 1e300), (0.0, -1.0)),
+        (Interval(lo=0.0, lo_open=False), (0.0, 1e300), (-1e-300,)),
+        (Interval(hi=2.0, hi_open=False), (-1e300, 2.0), (2.0 + 1e-12,)),
+        (Interval(), (-1e300, 1e300), ()),
+        (Interval(lo=0.0, hi=1.0), (0.5,), (0.0, 1.0)),
+    ],
+)
+def test_the_notation_states_the_admissible_set(interval: Interval, inside: tuple[float, ...], outside: tuple[float, ...]) -> None:
     """Read the notation back as a set and compare membership with ``Interval.contains``."""
     text = interval.notation()
     left, right = text[1:-1].split(", ")

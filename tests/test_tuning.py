@@ -20,24 +20,29 @@ from workbench.tuning.objective import CostModel
 from workbench.tuning.optimize import STAGE, tune
 from workbench.tuning.space import SearchSpace
 
-STUDY = tuning_study("tune-test", """trials = 8
+STUDY = tuning_study(
+    "tune-test",
+    """trials = 8
 seed = 11
 refine_iterations = 3
 holdout = 2
-""", """lambda1 = { low = 0.1, high = 10.0, log = true }
+""",
+    """lambda1 = { low = 0.1, high = 10.0, log = true }
 lambda2 = { low = 0.1, high = 10.0, log = true }
 L1 = { low = 0.5, high = 3.0 }
 L2 = { ratio = [0.05, 1.0] }
 L4 = { ratio = [0.05, 1.0] }
 "c2[theta]" = { low = 0.5, high = 0.95 }
-""")
+""",
+)
 
 
 def _setup(text: str = STUDY, storage: str | None = None, name: str = "t"):
     parts = tuning_parts(text)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    ostudy = optuna.create_study(storage=storage, study_name=name, load_if_exists=True,
-                                 sampler=optuna.samplers.TPESampler(seed=parts.study.tuning.seed))
+    ostudy = optuna.create_study(
+        storage=storage, study_name=name, load_if_exists=True, sampler=optuna.samplers.TPESampler(seed=parts.study.tuning.seed)
+    )
     return parts.study, parts.exp, parts.space, parts.cost, ostudy
 
 
@@ -107,8 +112,8 @@ def test_a_bad_batch_is_a_study_error(value):
 
 
 def test_a_diverging_trial_is_a_failed_trial_and_never_best():
-    text = STUDY.replace('"c2[theta]" = { low = 0.5, high = 0.95 }', 'eps2 = { low = 1e-3, high = 50.0, log = true }')
-    text = text.replace('[reference]', '[disturbance]\nd5 = "10*sin(3*t)"\n[reference]').replace("trials = 8", "trials = 16")
+    text = STUDY.replace('"c2[theta]" = { low = 0.5, high = 0.95 }', "eps2 = { low = 1e-3, high = 50.0, log = true }")
+    text = text.replace("[reference]", '[disturbance]\nd5 = "10*sin(3*t)"\n[reference]').replace("trials = 8", "trials = 16")
     study, _exp, space, cost, ostudy = _setup(text)
     outcome = tune(ostudy, cost, space, study.tuning, workers=2)
     failed = [t for t in ostudy.get_trials() if t.state == TrialState.FAIL]
@@ -120,16 +125,19 @@ def test_a_diverging_trial_is_a_failed_trial_and_never_best():
     assert again.reason is None and again.value == pytest.approx(outcome.best_value, rel=1e-12)
 
 
-@pytest.mark.parametrize("gains, fragment", [
-    ('L2 = { low = 0.1, high = 0.2 }', "ratio"),
-    ('b1 = { low = 0.5, high = 1.0 }', "0 < b1 < 1"),
-    ('p1 = { low = 0.3, high = 0.9 }', "0.5 <= p1 < 1"),
-    ('lamda1 = { low = 0.1, high = 1.0 }', "did you mean 'lambda1'"),
-    ('m = { low = 1.0, high = 2.0 }', "not a gain"),
-    ('L1 = { low = 0.1, high = 0.5 }', "cannot meet"),
-    ('"eps2[yaw]" = { low = 0.1, high = 1.0 }', "no axis"),
-    ('eps = { low = 2.0, high = 1.0 }', "low < high"),
-])
+@pytest.mark.parametrize(
+    "gains, fragment",
+    [
+        ("L2 = { low = 0.1, high = 0.2 }", "ratio"),
+        ("b1 = { low = 0.5, high = 1.0 }", "0 < b1 < 1"),
+        ("p1 = { low = 0.3, high = 0.9 }", "0.5 <= p1 < 1"),
+        ("lamda1 = { low = 0.1, high = 1.0 }", "did you mean 'lambda1'"),
+        ("m = { low = 1.0, high = 2.0 }", "not a gain"),
+        ("L1 = { low = 0.1, high = 0.5 }", "cannot meet"),
+        ('"eps2[yaw]" = { low = 0.1, high = 1.0 }', "no axis"),
+        ("eps = { low = 2.0, high = 1.0 }", "low < high"),
+    ],
+)
 def test_bad_tuning_ranges_are_refused(gains, fragment):
     text = STUDY.split("[tuning.gains]")[0] + "[tuning.gains]\n" + gains + "\n"
     with pytest.raises((StudyError, TuningSpecError)) as info:
@@ -164,15 +172,25 @@ def test_tune_cli_writes_fragment_json_and_report(tmp_path):
     path = tmp_path / "s.toml"
     path.write_text(STUDY.replace("trials = 8", "trials = 4"))
     out = tmp_path / "out"
-    res = subprocess.run([sys.executable, "-m", "workbench", "tune", str(path), "--out", str(out), "--json",
-                          str(tmp_path / "r.json"), "--workers", "2"], check=False, capture_output=True, text=True, timeout=600)
+    res = subprocess.run(
+        [sys.executable, "-m", "workbench", "tune", str(path), "--out", str(out), "--json", str(tmp_path / "r.json"), "--workers", "2"],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert res.returncode == 0, res.stderr
     record = json.loads((tmp_path / "r.json").read_text())
     assert record["best_value"] < record["start_value"] and record["trials"]["complete"] >= 4
     fragment = (out / "tuned-gains.toml").read_text()
     assert "[controller.gains]" in fragment and "lambda1" in fragment
-    sim = subprocess.run([sys.executable, "-m", "workbench", "simulate", str(path), "--gains", str(out / "tuned-gains.toml")],
-                         check=False, capture_output=True, text=True, timeout=600)
+    sim = subprocess.run(
+        [sys.executable, "-m", "workbench", "simulate", str(path), "--gains", str(out / "tuned-gains.toml")],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert sim.returncode == 0, sim.stderr
     for f in ("index.html", "index.md", "history.png", "optuna.db"):
         assert (out / f).is_file()
@@ -183,8 +201,13 @@ def test_multi_objective_nsga2_gives_a_pareto_front(tmp_path):
     path = tmp_path / "mo.toml"
     path.write_text(text)
     out = tmp_path / "out"
-    res = subprocess.run([sys.executable, "-m", "workbench", "tune", str(path), "--out", str(out), "--workers", "2",
-                          "--json", str(tmp_path / "r.json")], check=False, capture_output=True, text=True, timeout=600)
+    res = subprocess.run(
+        [sys.executable, "-m", "workbench", "tune", str(path), "--out", str(out), "--workers", "2", "--json", str(tmp_path / "r.json")],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert res.returncode == 0, res.stderr
     ostudy = optuna.load_study(study_name="tune-test", storage=f"sqlite:///{out / 'optuna.db'}")
     front = ostudy.best_trials
@@ -217,8 +240,9 @@ def test_the_search_reads_the_trials_other_workers_tell_and_never_twice_its_own(
     trial = mirror.ask(dists)
     mirror.memory.tell(trial, 0.5)
     mirror.journal(trial)  # in the storage now, with the worker's token
-    ostudy.add_trial(optuna.trial.create_trial(params=params, distributions=dists, value=2.0,
-                                               user_attrs={STAGE: "search"}))  # another worker, meanwhile
+    ostudy.add_trial(
+        optuna.trial.create_trial(params=params, distributions=dists, value=2.0, user_attrs={STAGE: "search"})
+    )  # another worker, meanwhile
     mirror.sync()
     assert [t.value for t in mirror.memory.trials] == [1.0, 0.5, 2.0]  # the own trial once, the new foreign one
     assert mirror.search_count == 3 and mirror.best.value == 0.5 and mirror.worst_feasible is None
@@ -241,6 +265,7 @@ def test_no_search_trial_is_left_running_in_the_storage(tmp_path):
         seen.append((done, len(optuna.load_study(study_name="t", storage=storage).get_trials())))
 
     from workbench.tuning.optimize import global_search
+
     global_search(ostudy, cost, space, study.tuning, workers=2, progress=progress, shared=False)
     assert seen and all(stored >= done for done, stored in seen)
     assert all(t.state.is_finished() for t in ostudy.get_trials()) and len(ostudy.get_trials()) == 4

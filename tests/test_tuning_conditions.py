@@ -61,11 +61,14 @@ def test_tuning_section_replaces_the_study_section_of_its_name():
     assert merged.sampling == study.conditions.sampling and merged.sensors == study.conditions.sensors
 
 
-@pytest.mark.parametrize(("section", "value", "field"), [
-    ("actuators", {"T_min": 3.0, "T_max": 2.0}, "tuning.actuators.T_max"),
-    ("sampling", {"rate": 300.0}, "tuning.sampling.rate"),
-    ("uncertainty", {"m": {"uniform": 150}}, "tuning.uncertainty.m.uniform"),
-])
+@pytest.mark.parametrize(
+    ("section", "value", "field"),
+    [
+        ("actuators", {"T_min": 3.0, "T_max": 2.0}, "tuning.actuators.T_max"),
+        ("sampling", {"rate": 300.0}, "tuning.sampling.rate"),
+        ("uncertainty", {"m": {"uniform": 150}}, "tuning.uncertainty.m.uniform"),
+    ],
+)
 def test_bad_tuning_conditions_name_the_field(section, value, field):
     raw = tomllib.loads(PAPER_STUDY.read_text())
     raw["tuning"][section] = value
@@ -78,8 +81,9 @@ def test_bad_tuning_conditions_name_the_field(section, value, field):
 def robust():
     """The flight study's tuning, robust over DRAWS draws of disturbances, plants and noise."""
     study = shortened(load_study(FLIGHT_STUDY), DURATION)
-    spec = dataclasses.replace(study.tuning, robust=RobustSpec(draws=DRAWS, statistic="mean"), seed=11,
-                               constraints=(Constraint("peak.uF", max=1e3),))
+    spec = dataclasses.replace(
+        study.tuning, robust=RobustSpec(draws=DRAWS, statistic="mean"), seed=11, constraints=(Constraint("peak.uF", max=1e3),)
+    )
     exp = build_experiment(study, montecarlo=True)
     cost = CostModel.from_runs(exp, spec, run_draws(exp, run_seeds(spec.seed, DRAWS)))
     space = SearchSpace.build(spec.gains, exp.model.layout, exp.p, tuple(s.name for s in exp.model.controller.gain_specs))
@@ -126,8 +130,6 @@ def test_robust_gradient_matches_central_differences_at_fixed_draws(robust):
             down[i] -= h
             fd = (float(grad(up, column)[0]) - float(grad(down, column)[0])) / (2 * h)
             assert g[i] == pytest.approx(fd, rel=1e-4, abs=1e-8)
-
-
 
 
 @pytest.mark.parametrize("smoothed", [False, True])
@@ -181,16 +183,16 @@ REPRODUCE_RUNS = 3
 
 
 def _workbench(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "workbench", *args], check=False, capture_output=True, text=True,
-                          timeout=900, cwd=ROOT)
+    return subprocess.run([sys.executable, "-m", "workbench", *args], check=False, capture_output=True, text=True, timeout=900, cwd=ROOT)
 
 
 @pytest.mark.skipif(not TUNED_GAINS.is_file(), reason="no shipped tuned gains")
 @pytest.mark.slow
 def test_reproduce_flight_section_equals_a_direct_montecarlo(tmp_path):
     out = tmp_path / "paper"
-    res = _workbench("reproduce", "--duration", "1.0", "--runs", str(REPRODUCE_RUNS), "--no-checks", "--out", str(out),
-                     "--tuned", str(TUNED_GAINS))
+    res = _workbench(
+        "reproduce", "--duration", "1.0", "--runs", str(REPRODUCE_RUNS), "--no-checks", "--out", str(out), "--tuned", str(TUNED_GAINS)
+    )
     assert res.returncode == 0, res.stderr
     assert "under flight conditions" in res.stdout and "tuned" in res.stdout
     assert "under flight conditions" in (out / "index.md").read_text()
@@ -198,13 +200,21 @@ def test_reproduce_flight_section_equals_a_direct_montecarlo(tmp_path):
     assert set(flight["gain_sets"]) == {"printed", "filter-fix", "tuned"}
     # the same runs, independently: workbench montecarlo on a study file that declares the sections
     study = tmp_path / "flying.toml"
-    study.write_text(PAPER_STUDY.read_text().replace("duration = 30.0", "duration = 1.0") + "\n"
-                     + flight["conditions"] + "\n")
+    study.write_text(PAPER_STUDY.read_text().replace("duration = 30.0", "duration = 1.0") + "\n" + flight["conditions"] + "\n")
     for label, gains in (("printed", None), ("filter-fix", "filter-fix"), ("tuned", str(TUNED_GAINS))):
         mine = flight["gain_sets"][label]
         assert mine["runs"] == REPRODUCE_RUNS
-        args = ["montecarlo", str(study), "--runs", str(REPRODUCE_RUNS), "--seed", str(flight["seed"]),
-                "--json", str(tmp_path / f"{label}.json"), *(["--gains", gains] if gains else [])]
+        args = [
+            "montecarlo",
+            str(study),
+            "--runs",
+            str(REPRODUCE_RUNS),
+            "--seed",
+            str(flight["seed"]),
+            "--json",
+            str(tmp_path / f"{label}.json"),
+            *(["--gains", gains] if gains else []),
+        ]
         direct = _workbench(*args)
         assert direct.returncode == 0, direct.stderr
         theirs = rounded(json.loads((tmp_path / f"{label}.json").read_text()), RESULTS_DIGITS)  # as committed
@@ -226,8 +236,7 @@ def test_reproduce_flight_section_equals_a_direct_montecarlo(tmp_path):
 def test_reproduce_without_tuned_gains_notes_the_skip(tmp_path):
     from workbench.paper.reproduce import reproduce
 
-    rep = reproduce(PAPER_STUDY, None, tmp_path, duration=0.5, runs=2, with_checks=False,
-                    tuned_path=tmp_path / "missing.toml")
+    rep = reproduce(PAPER_STUDY, None, tmp_path, duration=0.5, runs=2, with_checks=False, tuned_path=tmp_path / "missing.toml")
     assert [g.label for g in rep.flight] == ["printed"]
     assert rep.flight_notes and "does not exist" in rep.flight_notes[0]
 

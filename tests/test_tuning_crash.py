@@ -32,8 +32,13 @@ lambda1 = { low = 0.5, high = 5.0, log = true }
 
 
 def _start(path, out, *extra):
-    return subprocess.Popen([sys.executable, "-m", "workbench", "tune", str(path), "--out", str(out), *extra],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    return subprocess.Popen(
+        [sys.executable, "-m", "workbench", "tune", str(path), "--out", str(out), *extra],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
 
 
 def _count(db, state="COMPLETE"):
@@ -66,8 +71,14 @@ def test_sigkill_loses_no_completed_trial_and_restart_continues(tmp_path):
     completed = {n for n, s in before.items() if s == "COMPLETE"}
     assert len(completed) >= 15
     path.write_text(STUDY.replace("trials = 400", f"trials = {len(before) + 5}"))
-    res = subprocess.run([sys.executable, "-m", "workbench", "tune", str(path), "--out", str(out), "--json",
-                          str(tmp_path / "r.json")], check=False, capture_output=True, text=True, cwd=ROOT, timeout=600)
+    res = subprocess.run(
+        [sys.executable, "-m", "workbench", "tune", str(path), "--out", str(out), "--json", str(tmp_path / "r.json")],
+        check=False,
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=600,
+    )
     assert res.returncode == 0, res.stderr
     with sqlite3.connect(db) as con:
         after = dict(con.execute("select number, state from trials").fetchall())
@@ -100,8 +111,14 @@ def test_second_process_on_one_sqlite_file_is_refused(tmp_path):
     first = _start(path, out)
     try:
         _wait_for(out / "optuna.db", 2, first)
-        second = subprocess.run([sys.executable, "-m", "workbench", "tune", str(path), "--out", str(out)],
-                                check=False, capture_output=True, text=True, cwd=ROOT, timeout=300)
+        second = subprocess.run(
+            [sys.executable, "-m", "workbench", "tune", str(path), "--out", str(out)],
+            check=False,
+            capture_output=True,
+            text=True,
+            cwd=ROOT,
+            timeout=300,
+        )
         assert second.returncode == 2
         assert "PostgreSQL" in second.stderr and "Traceback" not in second.stderr
         assert len(second.stderr.strip().splitlines()) == 1

@@ -44,8 +44,16 @@ from workbench.study import schema
 from workbench.study.build import build_experiment
 from workbench.study.overrides import ROLES, apply_gains_file, with_duration
 
-__all__ = ["ComparisonResult", "MonteCarloResult", "SensitivityResult", "SimulationResult", "Study", "TuneResult",
-           "load_study", "parse_study"]
+__all__ = [
+    "ComparisonResult",
+    "MonteCarloResult",
+    "SensitivityResult",
+    "SimulationResult",
+    "Study",
+    "TuneResult",
+    "load_study",
+    "parse_study",
+]
 
 Gains = Mapping[str, float | list[float] | tuple[float, float, float]]
 
@@ -88,8 +96,9 @@ class Study:
         names = {n for s in exp.model.controller.gain_specs for n in s.slot_names()}
         return {n: float(v) for n, v in zip(exp.model.layout.slot_names(), exp.p) if n in names}
 
-    def simulate(self, gains: Gains | None = None, baseline: bool = False, duration: float | None = None,
-                 discretisation: bool = False) -> SimulationResult:
+    def simulate(
+        self, gains: Gains | None = None, baseline: bool = False, duration: float | None = None, discretisation: bool = False
+    ) -> SimulationResult:
         """Simulate the ``[controller]`` (or ``[baseline]``) with ``gains`` over the study's (``workbench simulate``).
 
         Gains are validated as in a study file, with the same one-line :class:`StudyError`.
@@ -104,8 +113,7 @@ class Study:
         spec = self.spec if gains is None else _merge_gains(self.spec, gains, "baseline" if baseline else "controller")
         return simulate_case.simulate(spec, baseline=baseline, discretisation=discretisation, duration=duration)
 
-    def compare(self, gains: Gains | None = None, duration: float | None = None,
-                discretisation: bool = False) -> ComparisonResult:
+    def compare(self, gains: Gains | None = None, duration: float | None = None, discretisation: bool = False) -> ComparisonResult:
         """``[controller]`` (with ``gains``) and ``[baseline]`` on the same scenario (``workbench compare``).
 
         Example::
@@ -118,9 +126,15 @@ class Study:
         spec = self.spec if gains is None else _merge_gains(self.spec, gains, "controller")
         return compare_case.compare(spec, discretisation=discretisation, duration=duration)
 
-    def montecarlo(self, runs: int | None = None, seed: int | None = None, baseline: bool = False,
-                   threads: int | None = None, duration: float | None = None,
-                   discretisation: bool = False) -> MonteCarloResult:
+    def montecarlo(
+        self,
+        runs: int | None = None,
+        seed: int | None = None,
+        baseline: bool = False,
+        threads: int | None = None,
+        duration: float | None = None,
+        discretisation: bool = False,
+    ) -> MonteCarloResult:
         """The Monte Carlo study of (68)-(69) (``workbench montecarlo``).
 
         Example::
@@ -130,22 +144,34 @@ class Study:
             >>> mc.to_json()["runs"], sorted(mc.metrics)
             (2, ['mae', 'rmse'])
         """
-        return montecarlo_case.montecarlo(self.spec, runs=runs, seed=seed, baseline=baseline, threads=threads,
-                                          discretisation=discretisation, duration=duration)
+        return montecarlo_case.montecarlo(
+            self.spec, runs=runs, seed=seed, baseline=baseline, threads=threads, discretisation=discretisation, duration=duration
+        )
 
-    def sensitivity(self, plant: bool = False, top: int | None = None, duration: float | None = None,
-                    method: str | None = None) -> SensitivityResult:
+    def sensitivity(
+        self, plant: bool = False, top: int | None = None, duration: float | None = None, method: str | None = None
+    ) -> SensitivityResult:
         """Reported gradients (each with its verdict) and elasticities of the metrics (``workbench sensitivity``);
         ``method`` as ``--method`` (default: the study's, else linearised)."""
         from workbench.sensitivity import analyse
         from workbench.sensitivity.use_case import DEFAULT_TOP
 
-        return analyse(with_duration(self.spec, duration), plant=plant, top=DEFAULT_TOP if top is None else top,
-                       method=method, threads=None)
+        return analyse(
+            with_duration(self.spec, duration), plant=plant, top=DEFAULT_TOP if top is None else top, method=method, threads=None
+        )
 
-    def tune(self, trials: int | None = None, storage: str | None = None, seed: int | None = None,
-             out: str | Path | None = None, duration: float | None = None, workers: int = 1,
-             study_name: str | None = None, multistart: int | None = None, refine_only: bool = False) -> TuneResult:
+    def tune(
+        self,
+        trials: int | None = None,
+        storage: str | None = None,
+        seed: int | None = None,
+        out: str | Path | None = None,
+        duration: float | None = None,
+        workers: int = 1,
+        study_name: str | None = None,
+        multistart: int | None = None,
+        refine_only: bool = False,
+    ) -> TuneResult:
         """Tune ``[tuning.gains]`` (``workbench tune``); ``out``: write the report folder there.
 
         ``storage`` is an optuna URL (default: SQLite in ``out``, or in a temporary folder without ``out``).
@@ -154,9 +180,17 @@ class Study:
         from workbench.application.tune_report import write_report
 
         def run(folder: Path) -> TuneResult:
-            return tune(self.spec, storage=storage or default_storage(folder), trials=trials, seed=seed,
-                        multistart=multistart, refine_only=refine_only, duration=duration, workers=workers,
-                        study_name=study_name)
+            return tune(
+                self.spec,
+                storage=storage or default_storage(folder),
+                trials=trials,
+                seed=seed,
+                multistart=multistart,
+                refine_only=refine_only,
+                duration=duration,
+                workers=workers,
+                study_name=study_name,
+            )
 
         if out is None:
             with tempfile.TemporaryDirectory(prefix="workbench-tune-") as tmp:
@@ -233,8 +267,7 @@ def parse_study(text: str, overrides: Mapping[str, Any] | None = None, path: str
     return Study(schema.parse_study(data, path=path, sha256=digest))
 
 
-def load_study(path_or_name: str | Path, overrides: Mapping[str, Any] | None = None,
-               gains_file: str | Path | None = None) -> Study:
+def load_study(path_or_name: str | Path, overrides: Mapping[str, Any] | None = None, gains_file: str | Path | None = None) -> Study:
     """A study file, or a shipped study by name (``"paper"``), with ``overrides`` by dotted name.
 
     ``gains_file`` is a ``--gains`` fragment (a file or a shipped name such as ``"filter-fix"``).

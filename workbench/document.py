@@ -129,8 +129,9 @@ def md_table(head: Sequence[str], rows: Iterable[Sequence[Cell]]) -> list[str]:
         >>> md_table(["a", "b"], [["1", "|x|"]])
         ['| a | b |', '|---|---|', '| 1 | \\\\|x\\\\| |']
     """
-    return (["| " + " | ".join(map(_md_cell, head)) + " |", "|" + "---|" * len(head)]
-            + ["| " + " | ".join(map(_md_cell, r)) + " |" for r in rows])
+    return ["| " + " | ".join(map(_md_cell, head)) + " |", "|" + "---|" * len(head)] + [
+        "| " + " | ".join(map(_md_cell, r)) + " |" for r in rows
+    ]
 
 
 def text_table(head: Sequence[str], body: Sequence[Sequence[str]], left: Container[int] = (0,)) -> str:
@@ -196,9 +197,16 @@ def html_page(title: str, body: Iterable[str]) -> str:
         >>> html_page("T", ["<p>x</p>"]).splitlines()[2]
         '<title>T</title>'
     """
-    return "\n".join(["<!DOCTYPE html>", "<html lang='en'><head><meta charset='utf-8'>",
-                      f"<title>{html.escape(title)}</title>", f"<style>{CSS}</style></head><body>",
-                      *body, "</body></html>"])
+    return "\n".join(
+        [
+            "<!DOCTYPE html>",
+            "<html lang='en'><head><meta charset='utf-8'>",
+            f"<title>{html.escape(title)}</title>",
+            f"<style>{CSS}</style></head><body>",
+            *body,
+            "</body></html>",
+        ]
+    )
 
 
 def to_html(doc: Document) -> str:
@@ -220,8 +228,7 @@ def to_html(doc: Document) -> str:
             elif isinstance(b, Link):
                 out.append(f"<p>{e(b.before)}<a href='{e(b.href)}'>{e(b.text)}</a>{e(b.after)}</p>")
             elif isinstance(b, Entry):
-                out.append(f"<h3 id='{e(anchor(b.title))}'>{e(b.title)}</h3><dl>" + "".join(map(_html_term, b.terms))
-                           + "</dl>")
+                out.append(f"<h3 id='{e(anchor(b.title))}'>{e(b.title)}</h3><dl>" + "".join(map(_html_term, b.terms)) + "</dl>")
     return html_page(doc.title, out)
 
 
@@ -236,8 +243,10 @@ def _html_table(b: Table) -> str:
     cap = f"<caption>{e(b.caption)}</caption>" if b.caption else ""
     head = "".join(f"<th>{e(h)}</th>" for h in b.head)
     classes = b.row_classes or ("",) * len(b.rows)
-    rows = "".join((f"<tr class='{e(c)}'>" if c else "<tr>") + "".join(f"<td>{_html_cell(v)}</td>" for v in r) + "</tr>"
-                   for r, c in zip(b.rows, classes))
+    rows = "".join(
+        (f"<tr class='{e(c)}'>" if c else "<tr>") + "".join(f"<td>{_html_cell(v)}</td>" for v in r) + "</tr>"
+        for r, c in zip(b.rows, classes)
+    )
     table = "<table class='text'>" if b.text else "<table>"
     return f"{table}{cap}<thead><tr>{head}</tr></thead><tbody>{rows}</tbody></table>"
 

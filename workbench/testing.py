@@ -75,8 +75,9 @@ class ContractReport:
     def raise_if_failed(self) -> ContractReport:
         """``self`` if every check holds, else :class:`ContractError`."""
         if not self.ok:
-            raise ContractError(f"controller {self.kind!r} breaks its contract:\n"
-                                + "\n".join(f"  {f.check}: {f.detail}" for f in self.failures()))
+            raise ContractError(
+                f"controller {self.kind!r} breaks its contract:\n" + "\n".join(f"  {f.check}: {f.detail}" for f in self.failures())
+            )
         return self
 
     def __str__(self) -> str:
@@ -139,8 +140,7 @@ def _declarations(cls: type[Controller]) -> tuple[tuple[Controller, ParameterLay
         if not (s.unit and s.source and s.description):
             raise ValueError(f"gain {s.name}: unit, description and source must be given")
         if s.per_axis != isinstance(s.default, tuple) or (isinstance(s.default, tuple) and len(s.default) != len(AXES)):
-            raise ValueError(f"gain {s.name}: a per-axis default is a tuple (phi, theta, psi), a scalar's a number; "
-                             f"got {s.default!r}")
+            raise ValueError(f"gain {s.name}: a per-axis default is a tuple (phi, theta, psi), a scalar's a number; got {s.default!r}")
     plant = {s.name for s in PLANT_SPECS}
     names = [s.name for s in specs]
     clash = sorted({n for n in names if names.count(n) > 1} | (set(names) & plant))
@@ -164,23 +164,31 @@ def _declarations(cls: type[Controller]) -> tuple[tuple[Controller, ParameterLay
         layout.vector()
     except ParameterError as exc:
         raise ValueError(f"the defaults break a declared rule: {exc}") from None
-    return (ctrl, layout), (f"kind {kind!r}, label {label!r}: {len(specs)} gains "
-                            f"({sum(s.size for s in specs)} slots), {len(conds)} conditions, {len(states)} states")
+    return (ctrl, layout), (
+        f"kind {kind!r}, label {label!r}: {len(specs)} gains "
+        f"({sum(s.size for s in specs)} slots), {len(conds)} conditions, {len(states)} states"
+    )
 
 
 def _context(layout: ParameterLayout, nxc: int) -> tuple[ControlContext, ca.SX, ca.SX, ca.SX]:
     t = ca.SX.sym("t")
     x, p = ca.SX.sym("x", len(STATE_NAMES) + nxc), ca.SX.sym("p", layout.size)
     sym = layout.symbols(p)
-    ctx = ControlContext(t=t, plant=PlantState.split(x[: len(STATE_NAMES)]), pp=PlantParams.from_symbols(sym),
-                         gains=sym, ref=ca.SX.zeros(CHANNELS), ref_dot=ca.SX.zeros(CHANNELS))
+    ctx = ControlContext(
+        t=t,
+        plant=PlantState.split(x[: len(STATE_NAMES)]),
+        pp=PlantParams.from_symbols(sym),
+        gains=sym,
+        ref=ca.SX.zeros(CHANNELS),
+        ref_dot=ca.SX.zeros(CHANNELS),
+    )
     return ctx, t, x, p
 
 
 def _law_shapes(ctrl: Controller, layout: ParameterLayout) -> tuple[dict[str, tuple[int, ...]], str]:
     nxc = len(ctrl.state_names)
     ctx, _, x, _ = _context(layout, nxc)
-    law = ctrl.law(ctx, x[len(STATE_NAMES):])
+    law = ctrl.law(ctx, x[len(STATE_NAMES) :])
     if law.u.shape != (CHANNELS, 1):
         raise ValueError(f"u must be 4 x 1 (uF, u1, u2, u3), got {law.u.shape[0]} x {law.u.shape[1]}")
     if law.state_dot.shape != (nxc, 1):
@@ -195,8 +203,9 @@ def _law_shapes(ctrl: Controller, layout: ParameterLayout) -> tuple[dict[str, tu
 def _signals(shapes: Mapping[str, tuple[int, ...]]) -> tuple[bool, str]:
     missing = [s for s in REPORT_SIGNALS if s not in shapes]
     if missing:
-        raise ValueError(f"missing signal(s) the reports need: {', '.join(missing)} "
-                         f"({ESTIMATE}: disturbance estimate, {SLIDING}: sliding surface)")
+        raise ValueError(
+            f"missing signal(s) the reports need: {', '.join(missing)} ({ESTIMATE}: disturbance estimate, {SLIDING}: sliding surface)"
+        )
     return True, f"{', '.join(REPORT_SIGNALS)} present"
 
 
@@ -216,8 +225,11 @@ def _finite_at_zero(ctrl: Controller, layout: ParameterLayout) -> tuple[None, st
     xp = ca.vertcat(x, p)
     f = ca.Function("at_zero", [t, x, p], [xdot, y, ca.jacobian(xdot, xp), ca.jacobian(y, xp)])
     values = f(0.0, np.zeros(model.nx), layout.vector())
-    bad = [name for name, v in zip(("xdot", "signals", "d xdot / d(x, p)", "d signals / d(x, p)"), values)
-           if not np.all(np.isfinite(np.asarray(ca.DM(v))))]
+    bad = [
+        name
+        for name, v in zip(("xdot", "signals", "d xdot / d(x, p)", "d signals / d(x, p)"), values)
+        if not np.all(np.isfinite(np.asarray(ca.DM(v))))
+    ]
     if bad:
         raise ValueError(f"not finite at t = 0 with zero errors: {', '.join(bad)}")
     return None, f"ODE, {len(model.signal_names)} signals and their Jacobians in (x, p) finite"
@@ -254,8 +266,10 @@ def _gradient(ctrl: Controller, layout: ParameterLayout) -> tuple[None, str]:
             raise ValueError(f"d cost / d {slots[i]}: AD {exact[i]:.6e} vs finite differences {fd:.6e}")
         if gap > worst:
             worst, where = gap, slots[i]
-    return None, (f"{gains} gain slots over {GRADIENT_STEPS} steps of {GRADIENT_DT:g} s: largest |AD - FD| "
-                  f"{worst:.2e} ({where or '-'}) against max |gradient| {scale:.2e}")
+    return None, (
+        f"{gains} gain slots over {GRADIENT_STEPS} steps of {GRADIENT_DT:g} s: largest |AD - FD| "
+        f"{worst:.2e} ({where or '-'}) against max |gradient| {scale:.2e}"
+    )
 
 
 def _one_line(exc: ParameterError, must_name: str) -> str:
@@ -267,9 +281,15 @@ def _one_line(exc: ParameterError, must_name: str) -> str:
 
 def _interval_enforced(layout: ParameterLayout, spec: ParamSpec) -> tuple[None, str]:
     iv = spec.interval
-    outside = [v for v in ((iv.lo - 1.0 if not iv.lo_open else iv.lo) if iv.lo is not None else None,
-                           (iv.hi + 1.0 if not iv.hi_open else iv.hi) if iv.hi is not None else None,
-                           math.nan) if v is not None]
+    outside = [
+        v
+        for v in (
+            (iv.lo - 1.0 if not iv.lo_open else iv.lo) if iv.lo is not None else None,
+            (iv.hi + 1.0 if not iv.hi_open else iv.hi) if iv.hi is not None else None,
+            math.nan,
+        )
+        if v is not None
+    ]
     for v in outside:
         try:
             layout.vector({spec.name: v})

@@ -60,7 +60,8 @@ CHANNEL_GROUPS: tuple[str, ...] = ("z", "phi", "theta", "psi", "shared")
 # The continuation check in the width (continuation.py, measured, not adopted): each scan width
 # against the next narrower one (a factor 3-3.3), from the same scan sweeps (no extra run)
 CONTINUATION_PAIRS: tuple[tuple[float, float], ...] = tuple(
-    zip(sorted(SCAN_WIDTHS, reverse=True)[:-1], sorted(SCAN_WIDTHS, reverse=True)[1:]))
+    zip(sorted(SCAN_WIDTHS, reverse=True)[:-1], sorted(SCAN_WIDTHS, reverse=True)[1:])
+)
 
 
 def channel_group(slot: str, controller_slots: tuple[str, ...], shared: Sequence[str] = ()) -> str:
@@ -138,28 +139,46 @@ class CaseAudit:
         out: dict[str, Any] = {}
         for w, (g, rmse) in self.scan.items():
             near = relative(g, sec[:, 0]) <= FLOOR_TOLERANCE
-            alone = {grp: [int(np.sum(near & agree & (np.array(groups) == grp))),
-                           int(np.sum(agree & (np.array(groups) == grp)))] for grp in CHANNEL_GROUPS}
+            alone = {
+                grp: [int(np.sum(near & agree & (np.array(groups) == grp))), int(np.sum(agree & (np.array(groups) == grp)))]
+                for grp in CHANNEL_GROUPS
+            }
             faithful = faithful_channels(rmse, self.rmse)
             flight = "flight_conditions" in ms.method  # judged by the same rules as the reported numbers
             if ms.method["method"] == LINEARISED and flight:
                 check = self.scan_check[w]
-                judged = np.array([judge_flight_linearised(float(g[j]), float(check[j]), float(ms.values[j]), self.cost,
-                                                           w, flight_check_width(w))[0] for j in range(len(ms.slots))])
+                judged = np.array(
+                    [
+                        judge_flight_linearised(float(g[j]), float(check[j]), float(ms.values[j]), self.cost, w, flight_check_width(w))[0]
+                        for j in range(len(ms.slots))
+                    ]
+                )
             elif ms.method["method"] == LINEARISED:
-                judged = np.array([judge_linearised(float(exact[j]), float(g[j]), float(ms.values[j]), self.cost, w)[0]
-                                   for j in range(len(ms.slots))])
+                judged = np.array(
+                    [judge_linearised(float(exact[j]), float(g[j]), float(ms.values[j]), self.cost, w)[0] for j in range(len(ms.slots))]
+                )
             else:
-                judged = np.array([judge(float(exact[j]), float(g[j]), float(ms.values[j]), self.cost,
-                                         all(faithful[c] for c in channels_of(s, controller, self.shared)), w,
-                                         flight=flight)[0]
-                                   for j, s in enumerate(ms.slots)])
+                judged = np.array(
+                    [
+                        judge(
+                            float(exact[j]),
+                            float(g[j]),
+                            float(ms.values[j]),
+                            self.cost,
+                            all(faithful[c] for c in channels_of(s, controller, self.shared)),
+                            w,
+                            flight=flight,
+                        )[0]
+                        for j, s in enumerate(ms.slots)
+                    ]
+                )
             reported = np.isfinite(judged)
             nearer = np.minimum(relative(judged, sec[:, 0]), relative(judged, sec[:, 1]))
-            out[f"{w:g}"] = {"alone": alone,
-                             "floor_share": float(np.mean((relative(judged, sec[:, 0]) <= FLOOR_TOLERANCE)[agree]))
-                             if agree.any() else None,
-                             "wrong": int(np.sum(reported & (nearer > FLOOR_TOLERANCE)))}
+            out[f"{w:g}"] = {
+                "alone": alone,
+                "floor_share": float(np.mean((relative(judged, sec[:, 0]) <= FLOOR_TOLERANCE)[agree])) if agree.any() else None,
+                "wrong": int(np.sum(reported & (nearer > FLOOR_TOLERANCE))),
+            }
         return out
 
     def continuation_summary(self) -> dict[str, Any]:
@@ -178,17 +197,21 @@ class CaseAudit:
                 continue
             (g, rmse), (g2, rmse2) = self.scan[w], self.scan[narrow]
             fa, fb = faithful_channels(rmse, self.rmse), faithful_channels(rmse2, self.rmse)
-            judged = np.array([continuation_judge(float(exact[j]), float(g[j]), float(g2[j]),
-                                                  all(fa[c] and fb[c] for c in channels_of(s, controller, self.shared)),
-                                                  w)[0]
-                               for j, s in enumerate(ms.slots)])
+            judged = np.array(
+                [
+                    continuation_judge(
+                        float(exact[j]), float(g[j]), float(g2[j]), all(fa[c] and fb[c] for c in channels_of(s, controller, self.shared)), w
+                    )[0]
+                    for j, s in enumerate(ms.slots)
+                ]
+            )
             reported = np.isfinite(judged)
             nearer = np.minimum(relative(judged, sec[:, 0]), relative(judged, sec[:, 1]))
             out[f"{w:g}/{narrow:g}"] = {
-                "floor_share": float(np.mean((relative(judged, sec[:, 0]) <= FLOOR_TOLERANCE)[agree]))
-                if agree.any() else None,
+                "floor_share": float(np.mean((relative(judged, sec[:, 0]) <= FLOOR_TOLERANCE)[agree])) if agree.any() else None,
                 "wrong": int(np.sum(reported & (nearer > FLOOR_TOLERANCE))),
-                "worst_error": float(np.max(nearer[reported])) if reported.any() else 0.0}
+                "worst_error": float(np.max(nearer[reported])) if reported.any() else 0.0,
+            }
         return out
 
     def summary(self) -> dict[str, Any]:
@@ -201,31 +224,46 @@ class CaseAudit:
         effect = agree & (effect_elasticity(ms.values, sec[:, 0], self.cost) >= EFFECT_ELASTICITY)
         nearer = np.minimum(relative(g, sec[:, 0]), relative(g, sec[:, 1]))
         worst = float(np.max(nearer[reported])) if reported.any() else 0.0
-        bias = {name: float(np.median(relative(est, sec[:, 0])[agree])) if agree.any() else None
-                for name, est in ms.estimates[COST].items()}
-        alone = {name: float(np.mean(relative(est, sec[:, 0])[agree] <= FLOOR_TOLERANCE)) if agree.any() else None
-                 for name, est in ms.estimates[COST].items()}
-        return {"study": self.case.label, "why": self.case.why, "cost": self.cost, "gains": len(ms.slots),
-                "reported": int(reported.sum()), "share_reported": float(reported.mean()),
-                "secants_agree": int(agree.sum()),
-                "floor_share": float(np.mean(within[agree])) if agree.any() else None,
-                "effect_gains": int(effect.sum()),
-                "effect_share": float(np.mean(within[effect])) if effect.any() else None,
-                "worst_error": worst,
-                "wrong": [ms.slots[j] for j in np.nonzero(reported & (nearer > FLOOR_TOLERANCE))[0]],
-                "median_bias_alone": bias, "floor_share_alone": alone,
-                "cost_gradient_forward_runs": self.forward_runs[0],
-                "cost_gradient_forward_runs_cpu": self.forward_runs[1],
-                "sweeps": _sweeps(ms)}
+        bias = {
+            name: float(np.median(relative(est, sec[:, 0])[agree])) if agree.any() else None for name, est in ms.estimates[COST].items()
+        }
+        alone = {
+            name: float(np.mean(relative(est, sec[:, 0])[agree] <= FLOOR_TOLERANCE)) if agree.any() else None
+            for name, est in ms.estimates[COST].items()
+        }
+        return {
+            "study": self.case.label,
+            "why": self.case.why,
+            "cost": self.cost,
+            "gains": len(ms.slots),
+            "reported": int(reported.sum()),
+            "share_reported": float(reported.mean()),
+            "secants_agree": int(agree.sum()),
+            "floor_share": float(np.mean(within[agree])) if agree.any() else None,
+            "effect_gains": int(effect.sum()),
+            "effect_share": float(np.mean(within[effect])) if effect.any() else None,
+            "worst_error": worst,
+            "wrong": [ms.slots[j] for j in np.nonzero(reported & (nearer > FLOOR_TOLERANCE))[0]],
+            "median_bias_alone": bias,
+            "floor_share_alone": alone,
+            "cost_gradient_forward_runs": self.forward_runs[0],
+            "cost_gradient_forward_runs_cpu": self.forward_runs[1],
+            "sweeps": _sweeps(ms),
+        }
 
     def rows(self) -> list[dict[str, Any]]:
         ms = self.sensitivities
-        return [{"gain": s, "value": float(ms.values[j]),
-                 **{name: float(est[j]) for name, est in ms.estimates[COST].items()},
-                 "reported": None if not np.isfinite(ms.gradients[COST][j]) else float(ms.gradients[COST][j]),
-                 "verdict": ms.verdicts[COST][j].record(),
-                 **{f"secant {h:.1%}": float(self.secants[j, i]) for i, h in enumerate(SECANT_STEPS)}}
-                for j, s in enumerate(ms.slots)]
+        return [
+            {
+                "gain": s,
+                "value": float(ms.values[j]),
+                **{name: float(est[j]) for name, est in ms.estimates[COST].items()},
+                "reported": None if not np.isfinite(ms.gradients[COST][j]) else float(ms.gradients[COST][j]),
+                "verdict": ms.verdicts[COST][j].record(),
+                **{f"secant {h:.1%}": float(self.secants[j, i]) for i, h in enumerate(SECANT_STEPS)},
+            }
+            for j, s in enumerate(ms.slots)
+        ]
 
 
 def effect_elasticity(values: np.ndarray, secant: np.ndarray, J: float) -> np.ndarray:
@@ -244,8 +282,9 @@ def _sweeps(ms: MetricSensitivities) -> int:
     return int(record["cost"]) if isinstance(record, dict) else len(ms.estimates[COST])
 
 
-def central_secants(analysis: SensitivityAnalysis, slots: Sequence[str], steps: Sequence[float] = SECANT_STEPS,
-                    threads: int = 1) -> np.ndarray:
+def central_secants(
+    analysis: SensitivityAnalysis, slots: Sequence[str], steps: Sequence[float] = SECANT_STEPS, threads: int = 1
+) -> np.ndarray:
     """Central secants of the unmodified loop's cost (Σ RMSE) at relative ``steps``: one batched map."""
     exp = analysis.experiment
     idx = analysis.slot_indices(slots)
@@ -295,9 +334,19 @@ def audit_case(case: AuditCase, threads: int = 1, method: str = LINEARISED) -> C
         for w in SCAN_WIDTHS:
             g, rmse, _ = analysis.cost_sweep(analysis.cost_sweeps[1], analysis.surrogate_p(w))
             scan[w] = (g[idx], rmse)
-    return CaseAudit(case, ms.metrics[COST], ms, central_secants(analysis, slots, threads=threads),
-                     float(np.median(wall)), float(np.median(cpu)), tuple(np.median(ratios, axis=0).tolist()),
-                     np.asarray(out[0]).ravel(), scan, scan_check, shared_gains(exp.model.controller))
+    return CaseAudit(
+        case,
+        ms.metrics[COST],
+        ms,
+        central_secants(analysis, slots, threads=threads),
+        float(np.median(wall)),
+        float(np.median(cpu)),
+        tuple(np.median(ratios, axis=0).tolist()),
+        np.asarray(out[0]).ravel(),
+        scan,
+        scan_check,
+        shared_gains(exp.model.controller),
+    )
 
 
 @dataclass(frozen=True)
@@ -306,18 +355,19 @@ class CorpusAudit:
 
     def summary(self) -> dict[str, Any]:
         rows = [c.summary() for c in self.cases]
-        return {"cases": len(rows), "share_reported": float(np.mean([r["share_reported"] for r in rows])),
-                "floor_share_min": min(r["floor_share"] for r in rows if r["floor_share"] is not None),
-                "effect_share_min": min((r["effect_share"] for r in rows if r["effect_share"] is not None),
-                                        default=None),
-                "worst_error": max(r["worst_error"] for r in rows),
-                "wrong": sum(len(r["wrong"]) for r in rows),
-                "cost_gradient_forward_runs_median": float(np.median([r["cost_gradient_forward_runs"] for r in rows])),
-                "cost_gradient_forward_runs_max": max(r["cost_gradient_forward_runs"] for r in rows),
-                "cost_gradient_forward_runs_cpu_median": float(np.median([r["cost_gradient_forward_runs_cpu"]
-                                                                          for r in rows])),
-                "cost_gradient_forward_runs_cpu_max": max(r["cost_gradient_forward_runs_cpu"] for r in rows),
-                "sweeps": max(r["sweeps"] for r in rows)}
+        return {
+            "cases": len(rows),
+            "share_reported": float(np.mean([r["share_reported"] for r in rows])),
+            "floor_share_min": min(r["floor_share"] for r in rows if r["floor_share"] is not None),
+            "effect_share_min": min((r["effect_share"] for r in rows if r["effect_share"] is not None), default=None),
+            "worst_error": max(r["worst_error"] for r in rows),
+            "wrong": sum(len(r["wrong"]) for r in rows),
+            "cost_gradient_forward_runs_median": float(np.median([r["cost_gradient_forward_runs"] for r in rows])),
+            "cost_gradient_forward_runs_max": max(r["cost_gradient_forward_runs"] for r in rows),
+            "cost_gradient_forward_runs_cpu_median": float(np.median([r["cost_gradient_forward_runs_cpu"] for r in rows])),
+            "cost_gradient_forward_runs_cpu_max": max(r["cost_gradient_forward_runs_cpu"] for r in rows),
+            "sweeps": max(r["sweeps"] for r in rows),
+        }
 
 
 def audit_corpus(corpus: Sequence[AuditCase] = CORPUS, threads: int = 1, method: str = LINEARISED) -> CorpusAudit:

@@ -22,8 +22,9 @@ def _close(a: float, b: float, tolerance: float) -> bool:
     return math.isfinite(a) and math.isfinite(b) and abs(a - b) <= tolerance * max(abs(a), abs(b))
 
 
-def continuation_judge(exact: float, smoothed: float, narrower: float, faithful: bool = True, width: float = 1e-3,
-                       tolerance: float = CONTINUATION_AGREEMENT) -> tuple[float, Verdict]:
+def continuation_judge(
+    exact: float, smoothed: float, narrower: float, faithful: bool = True, width: float = 1e-3, tolerance: float = CONTINUATION_AGREEMENT
+) -> tuple[float, Verdict]:
     """As :func:`workbench.sensitivity.verdict.judge`, with the size test replaced by "the surrogate at ``width``
     and at a narrower width agree within ``tolerance``" (``faithful``: on the gain's channels at both widths).
     A number stable under the smoothing is not yet the unmodified loop's slope: where the smoothing bias does not
@@ -33,14 +34,12 @@ def continuation_judge(exact: float, smoothed: float, narrower: float, faithful:
     False
     """
     if _close(exact, smoothed, EXACT_AGREEMENT):
-        return exact, Verdict(OK, EXACT, f"exact derivative, confirmed by the surrogate (width {width:g}) "
-                                         f"within {EXACT_AGREEMENT:.0%}")
+        return exact, Verdict(OK, EXACT, f"exact derivative, confirmed by the surrogate (width {width:g}) within {EXACT_AGREEMENT:.0%}")
     if not (math.isfinite(smoothed) and faithful):
-        return math.nan, Verdict(UNRELIABLE, None, "the surrogate is not finite or no model of the gain's channel",
-                                 UNCONFIRMED)
+        return math.nan, Verdict(UNRELIABLE, None, "the surrogate is not finite or no model of the gain's channel", UNCONFIRMED)
     if not _close(smoothed, narrower, tolerance):
-        gap = (f"{abs(smoothed - narrower) / max(abs(smoothed), abs(narrower), 1e-300):.0%} apart"
-               if math.isfinite(narrower) else "not finite")
+        gap = (
+            f"{abs(smoothed - narrower) / max(abs(smoothed), abs(narrower), 1e-300):.0%} apart" if math.isfinite(narrower) else "not finite"
+        )
         return math.nan, Verdict(UNRELIABLE, None, f"the surrogate moves with the width ({gap})", UNCONFIRMED)
-    return smoothed, Verdict(OK, SMOOTHED, f"surrogate (width {width:g}), stable within {tolerance:.0%} at a "
-                                           "narrower width")
+    return smoothed, Verdict(OK, SMOOTHED, f"surrogate (width {width:g}), stable within {tolerance:.0%} at a narrower width")

@@ -36,12 +36,16 @@ def _fmt(x: object) -> str:
 
 # What each method's audit measures (the page's opening paragraph and the width scan's caption)
 METHOD_NOTES: dict[str, str] = {
-    LINEARISED: ("the exact derivative E and the linearised estimate L (the unmodified loop differentiated as a "
-                 "smoothed one, workbench/sensitivity/linearised.py) at width 3e-4, per site at least its argument's "
-                 "change over a step, from one sweep of one loop; E where L confirms it, else L where its effect is "
-                 "not negligible, else null"),
-    SMOOTHED: ("the exact derivative E and the surrogate S at width 1e-3, two sweeps; E where S confirms it, else S where "
-               "the surrogate is faithful on the gain's channels and the effect exceeds the smoothing bias, else null"),
+    LINEARISED: (
+        "the exact derivative E and the linearised estimate L (the unmodified loop differentiated as a "
+        "smoothed one, workbench/sensitivity/linearised.py) at width 3e-4, per site at least its argument's "
+        "change over a step, from one sweep of one loop; E where L confirms it, else L where its effect is "
+        "not negligible, else null"
+    ),
+    SMOOTHED: (
+        "the exact derivative E and the surrogate S at width 1e-3, two sweeps; E where S confirms it, else S where "
+        "the surrogate is faithful on the gain's channels and the effect exceeds the smoothing bias, else null"
+    ),
     EXACT: "the exact derivative alone",
 }
 
@@ -56,16 +60,20 @@ def scan_markdown(audit: CorpusAudit) -> list[str]:
     if not scans:
         return []
     widths = list(scans[0][1])
-    lines = ["## Width scan", "",
-             f"The {_method(audit)} estimate of the cost gradient at each width (one sweep each), against the secants.  "
-             "First: the floor share and the number of reported values > 25 % off had that width been the reported "
-             f"one (the same verdict: {METHOD_NOTES[_method(audit)]}).  "
-             "Second: the estimate alone, within 25 % of the 0.5 % secant, per channel of the gain, summed over "
-             "the corpus (among gains whose secants agree): the question whether per-channel widths would help.", "",
-             "| study | " + " | ".join(widths) + " |", "|---" * (1 + len(widths)) + "|"]
+    lines = [
+        "## Width scan",
+        "",
+        f"The {_method(audit)} estimate of the cost gradient at each width (one sweep each), against the secants.  "
+        "First: the floor share and the number of reported values > 25 % off had that width been the reported "
+        f"one (the same verdict: {METHOD_NOTES[_method(audit)]}).  "
+        "Second: the estimate alone, within 25 % of the 0.5 % secant, per channel of the gain, summed over "
+        "the corpus (among gains whose secants agree): the question whether per-channel widths would help.",
+        "",
+        "| study | " + " | ".join(widths) + " |",
+        "|---" * (1 + len(widths)) + "|",
+    ]
     for label, scan in scans:
-        lines.append(f"| {label} | " + " | ".join(f"{_fmt(scan[w]['floor_share'])} ({scan[w]['wrong']} wrong)"
-                                                for w in widths) + " |")
+        lines.append(f"| {label} | " + " | ".join(f"{_fmt(scan[w]['floor_share'])} ({scan[w]['wrong']} wrong)" for w in widths) + " |")
     lines += ["", "| channel | " + " | ".join(widths) + " |", "|---" * (1 + len(widths)) + "|"]
     for grp in CHANNEL_GROUPS:
         cells = []
@@ -76,73 +84,104 @@ def scan_markdown(audit: CorpusAudit) -> list[str]:
         lines.append(f"| {grp} | " + " | ".join(cells) + " |")
     if _method(audit) != SMOOTHED:
         return lines + [""]
-    lines += ["", "### Continuation check in the width (measured, not adopted)", "",
-              "The verdict had the size test been replaced by the continuation check "
-              "(`continuation_judge`: the surrogate at a width and at the next narrower one agree within "
-              "10 %, both faithful): floor share (reported numbers > 25 % off the nearer secant).  From the scan's "
-              "sweeps.", "",
-              "| study | " + " | ".join(f"{w:g}/{n:g}" for w, n in CONTINUATION_PAIRS) + " |",
-              "|---" * (1 + len(CONTINUATION_PAIRS)) + "|"]
+    lines += [
+        "",
+        "### Continuation check in the width (measured, not adopted)",
+        "",
+        "The verdict had the size test been replaced by the continuation check "
+        "(`continuation_judge`: the surrogate at a width and at the next narrower one agree within "
+        "10 %, both faithful): floor share (reported numbers > 25 % off the nearer secant).  From the scan's "
+        "sweeps.",
+        "",
+        "| study | " + " | ".join(f"{w:g}/{n:g}" for w, n in CONTINUATION_PAIRS) + " |",
+        "|---" * (1 + len(CONTINUATION_PAIRS)) + "|",
+    ]
     for c in audit.cases:
         if not c.scan:
             continue
         cont = c.continuation_summary()
-        lines.append(f"| {c.case.label} | " + " | ".join(
-            f"{_fmt(cont[k]['floor_share'])} ({cont[k]['wrong']} wrong)" if k in cont else "-"
-            for k in (f"{w:g}/{n:g}" for w, n in CONTINUATION_PAIRS)) + " |")
+        lines.append(
+            f"| {c.case.label} | "
+            + " | ".join(
+                f"{_fmt(cont[k]['floor_share'])} ({cont[k]['wrong']} wrong)" if k in cont else "-"
+                for k in (f"{w:g}/{n:g}" for w, n in CONTINUATION_PAIRS)
+            )
+            + " |"
+        )
     return lines + [""]
 
 
 def markdown(audit: CorpusAudit) -> str:
     """The report page (reports/sensitivity/audit.md)."""
     s = audit.summary()
-    lines = ["# Sensitivity audit: reported gradients against secants of the unmodified loop", "",
-             "Generated by `python tools/sensitivity_audit/run.py`.  Method: `workbench/sensitivity/` "
-             f"(method {_method(audit)}: {METHOD_NOTES[_method(audit)]}).  Secants: central, "
-             f"relative steps {', '.join(f'{h:.1%}' for h in SECANT_STEPS)}, of Σ RMSE of the unmodified loop.", "",
-             f"**Corpus**: {s['cases']} studies; share of gains reported {s['share_reported']:.0%}; "
-             f"floor share (reported within {FLOOR_TOLERANCE:.0%} of the 0.5 % secant, among gains whose secants agree "
-             f"within {SECANTS_AGREE:.0%}) at worst {s['floor_share_min']:.0%} (floor {FLOOR_SHARE:.0%}), "
-             f"among the gains of effect (those whose elasticity by the 0.5 % secant is at least {EFFECT_ELASTICITY:g}) "
-             f"at worst {'-' if s['effect_share_min'] is None else format(s['effect_share_min'], '.0%')}; "
-             f"worst error of a reported number against the nearer secant {percent(s['worst_error'])} "
-             f"({s['wrong']} reported numbers beyond {FLOOR_TOLERANCE:.0%}); cost gradient "
-             f"{s['cost_gradient_forward_runs_median']:.1f} forward runs of wall time (median; at most "
-             f"{s['cost_gradient_forward_runs_max']:.1f}), {s['cost_gradient_forward_runs_cpu_median']:.1f} of CPU time "
-             f"(median; at most {s['cost_gradient_forward_runs_cpu_max']:.1f}; {s['sweeps']} "
-             f"sweep{'' if s['sweeps'] == 1 else 's'}; floor "
-             f"{FLOOR_FORWARD_RUNS:g}).", "",
-             "'forward runs': wall time of the cost's sweeps (one sweep of the copied loop for linearised; side by "
-             "side in threads for smoothed) over the wall time of one "
-             "forward run timed in the same process; 'CPU': the same ratio of CPU times (all threads), which does "
-             "not depend on how loaded the host is.", "",
-             "| study | why | J | reported | secants agree | floor share | of effect | worst error | wrong | "
-             f"exact alone | {_method(audit)} alone | forward runs | CPU |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "# Sensitivity audit: reported gradients against secants of the unmodified loop",
+        "",
+        "Generated by `python tools/sensitivity_audit/run.py`.  Method: `workbench/sensitivity/` "
+        f"(method {_method(audit)}: {METHOD_NOTES[_method(audit)]}).  Secants: central, "
+        f"relative steps {', '.join(f'{h:.1%}' for h in SECANT_STEPS)}, of Σ RMSE of the unmodified loop.",
+        "",
+        f"**Corpus**: {s['cases']} studies; share of gains reported {s['share_reported']:.0%}; "
+        f"floor share (reported within {FLOOR_TOLERANCE:.0%} of the 0.5 % secant, among gains whose secants agree "
+        f"within {SECANTS_AGREE:.0%}) at worst {s['floor_share_min']:.0%} (floor {FLOOR_SHARE:.0%}), "
+        f"among the gains of effect (those whose elasticity by the 0.5 % secant is at least {EFFECT_ELASTICITY:g}) "
+        f"at worst {'-' if s['effect_share_min'] is None else format(s['effect_share_min'], '.0%')}; "
+        f"worst error of a reported number against the nearer secant {percent(s['worst_error'])} "
+        f"({s['wrong']} reported numbers beyond {FLOOR_TOLERANCE:.0%}); cost gradient "
+        f"{s['cost_gradient_forward_runs_median']:.1f} forward runs of wall time (median; at most "
+        f"{s['cost_gradient_forward_runs_max']:.1f}), {s['cost_gradient_forward_runs_cpu_median']:.1f} of CPU time "
+        f"(median; at most {s['cost_gradient_forward_runs_cpu_max']:.1f}; {s['sweeps']} "
+        f"sweep{'' if s['sweeps'] == 1 else 's'}; floor "
+        f"{FLOOR_FORWARD_RUNS:g}).",
+        "",
+        "'forward runs': wall time of the cost's sweeps (one sweep of the copied loop for linearised; side by "
+        "side in threads for smoothed) over the wall time of one "
+        "forward run timed in the same process; 'CPU': the same ratio of CPU times (all threads), which does "
+        "not depend on how loaded the host is.",
+        "",
+        "| study | why | J | reported | secants agree | floor share | of effect | worst error | wrong | "
+        f"exact alone | {_method(audit)} alone | forward runs | CPU |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for c in audit.cases:
         r = c.summary()
         alone = r["floor_share_alone"]
         names = list(alone)
-        lines.append(f"| {r['study']} | {r['why']} | {r['cost']:.4g} | {r['reported']}/{r['gains']} | {r['secants_agree']} | "
-                     f"{_fmt(r['floor_share'])} | {_fmt(r['effect_share'])} ({r['effect_gains']}) | "
-                     f"{percent(r['worst_error'])} | {', '.join(r['wrong']) or '-'} | "
-                     f"{_fmt(alone.get(EXACT))} | {_fmt(alone[names[-1]])} | {r['cost_gradient_forward_runs']:.1f} | "
-                     f"{r['cost_gradient_forward_runs_cpu']:.1f} |")
-    lines += ["", f"'of effect': the floor share among the gains whose secants agree and whose elasticity by the "
-                  f"0.5 % secant is at least {EFFECT_ELASTICITY:g} (a 1 % change of the gain moves J by at least "
-                  f"{EFFECT_ELASTICITY / 100:g} J; the idealised verdict's size test, applied to the secant), and their number.  "
-                  f"'exact alone', '{_method(audit)} alone': the floor share each estimate would have if reported "
-                  "everywhere (null: not computed; under flight conditions the linearised method has no exact copy).", ""]
+        lines.append(
+            f"| {r['study']} | {r['why']} | {r['cost']:.4g} | {r['reported']}/{r['gains']} | {r['secants_agree']} | "
+            f"{_fmt(r['floor_share'])} | {_fmt(r['effect_share'])} ({r['effect_gains']}) | "
+            f"{percent(r['worst_error'])} | {', '.join(r['wrong']) or '-'} | "
+            f"{_fmt(alone.get(EXACT))} | {_fmt(alone[names[-1]])} | {r['cost_gradient_forward_runs']:.1f} | "
+            f"{r['cost_gradient_forward_runs_cpu']:.1f} |"
+        )
+    lines += [
+        "",
+        f"'of effect': the floor share among the gains whose secants agree and whose elasticity by the "
+        f"0.5 % secant is at least {EFFECT_ELASTICITY:g} (a 1 % change of the gain moves J by at least "
+        f"{EFFECT_ELASTICITY / 100:g} J; the idealised verdict's size test, applied to the secant), and their number.  "
+        f"'exact alone', '{_method(audit)} alone': the floor share each estimate would have if reported "
+        "everywhere (null: not computed; under flight conditions the linearised method has no exact copy).",
+        "",
+    ]
     lines += scan_markdown(audit)
     for c in audit.cases:
         rows = c.rows()
         names = [k for k in rows[0] if k == EXACT or k.startswith((SMOOTHED, LINEARISED))]
         secs = [k for k in rows[0] if k.startswith("secant")]
-        lines += [f"## {c.case.label}", "", "| gain | value | " + " | ".join(names) + " | reported | " + " | ".join(secs)
-                  + " | verdict |", "|---" * (4 + len(names) + len(secs)) + "|"]
+        lines += [
+            f"## {c.case.label}",
+            "",
+            "| gain | value | " + " | ".join(names) + " | reported | " + " | ".join(secs) + " | verdict |",
+            "|---" * (4 + len(names) + len(secs)) + "|",
+        ]
         for r in rows:
             v = r["verdict"]
-            lines.append(f"| {r['gain']} | {r['value']:.4g} | " + " | ".join(f"{r[n]:.4g}" for n in names)
-                         + f" | {_fmt(r['reported'])} | " + " | ".join(f"{r[n]:.4g}" for n in secs)
-                         + f" | {v['status']}{'' if v['source'] is None else ' (' + v['source'] + ')'}: {v['reason']} |")
+            lines.append(
+                f"| {r['gain']} | {r['value']:.4g} | "
+                + " | ".join(f"{r[n]:.4g}" for n in names)
+                + f" | {_fmt(r['reported'])} | "
+                + " | ".join(f"{r[n]:.4g}" for n in secs)
+                + f" | {v['status']}{'' if v['source'] is None else ' (' + v['source'] + ')'}: {v['reason']} |"
+            )
         lines.append("")
     return "\n".join(lines)

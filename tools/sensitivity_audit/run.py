@@ -25,8 +25,9 @@ QUICK_DURATION = 4.0  # s: --quick runs every case on this horizon (transients o
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="tools/sensitivity_audit/run.py",
-                                     description="reported gradients against central secants over the corpus")
+    parser = argparse.ArgumentParser(
+        prog="tools/sensitivity_audit/run.py", description="reported gradients against central secants over the corpus"
+    )
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"report folder (default {DEFAULT_OUT})")
     parser.add_argument("--quick", action="store_true", help=f"every case on {QUICK_DURATION:g} s")
     parser.add_argument("--threads", type=count, default=None, help="threads for the secant batches")
@@ -34,18 +35,22 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     corpus = tuple(dataclasses.replace(c, duration=QUICK_DURATION) for c in CORPUS) if args.quick else CORPUS
     audit = audit_corpus(corpus, threads=args.threads or available_threads(), method=args.method)
-    doc = {"summary": audit.summary(),
-           "cases": [{"summary": c.summary(), "gains": c.rows(), "width_scan": c.scan_summary()} for c in audit.cases],
-           "provenance": provenance("")}
+    doc = {
+        "summary": audit.summary(),
+        "cases": [{"summary": c.summary(), "gains": c.rows(), "width_scan": c.scan_summary()} for c in audit.cases],
+        "provenance": provenance(""),
+    }
     args.out.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(args.out / "audit.md", markdown(audit).encode())
     atomic_write_json(args.out / "audit.json", doc)
     s = audit.summary()
     effect = "-" if s["effect_share_min"] is None else f"{s['effect_share_min']:.0%}"
-    print(f"{s['cases']} studies: {s['share_reported']:.0%} of the gains reported; floor share at worst "
-          f"{s['floor_share_min']:.0%} ({effect} among the gains of effect); "
-          f"worst error {percent(s['worst_error'])} ({s['wrong']} beyond 25 %); "
-          f"cost gradient {s['cost_gradient_forward_runs_median']:.1f} forward runs (median)")
+    print(
+        f"{s['cases']} studies: {s['share_reported']:.0%} of the gains reported; floor share at worst "
+        f"{s['floor_share_min']:.0%} ({effect} among the gains of effect); "
+        f"worst error {percent(s['worst_error'])} ({s['wrong']} beyond 25 %); "
+        f"cost gradient {s['cost_gradient_forward_runs_median']:.1f} forward runs (median)"
+    )
     print(f"report: {args.out / 'audit.md'}")
     return 0
 

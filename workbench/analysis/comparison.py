@@ -29,8 +29,7 @@ def ratios(ours: Mapping[str, Metrics], paper: Mapping[str, Metrics]) -> dict[st
         2.0
     """
     return {
-        kind: {m: {c: ours[kind][m][c] / paper[kind][m][c] for c in TRACKED} for m in ("mae", "rmse")}
-        for kind in ours if kind in paper
+        kind: {m: {c: ours[kind][m][c] / paper[kind][m][c] for c in TRACKED} for m in ("mae", "rmse")} for kind in ours if kind in paper
     }
 
 

@@ -43,8 +43,10 @@ REPRESENTATIVE_RUNS = 3
 TABLE1_FAMILIES: tuple[str, ...] = ("rmse", "mae")
 
 Metrics = Mapping[str, Mapping[str, float]]  # family -> channel -> value
-DISCRETISATION_HELP = ("also run at dt/2 and dt/4: the observed order and an error estimate beside every metric "
-                       "(two more step libraries to compile, cached; about 6x the simulation's steps)")
+DISCRETISATION_HELP = (
+    "also run at dt/2 and dt/4: the observed order and an error estimate beside every metric "
+    "(two more step libraries to compile, cached; about 6x the simulation's steps)"
+)
 
 
 def flatten(metrics: Metrics) -> dict[str, float]:
@@ -112,10 +114,12 @@ class Estimate:
         q = self.observed_order
         key = max(self.fits, key=lambda k: self.fits[k].error)
         flat = [k for k, f in self.fits.items() if not f.monotone]
-        return (f"discretisation: observed order {'n/a' if q is None else f'{q:.2f}'} (dt, dt/2, dt/4 = "
-                f"{self.dt:g}, {self.dt / 2:g}, {self.dt / 4:g} s); largest error {key} {self.fits[key].error:.1e}"
-                + (f"; not monotone (plain difference used): {', '.join(flat)}" if flat else "")
-                + (f"; {self.note}" if self.note else ""))
+        return (
+            f"discretisation: observed order {'n/a' if q is None else f'{q:.2f}'} (dt, dt/2, dt/4 = "
+            f"{self.dt:g}, {self.dt / 2:g}, {self.dt / 4:g} s); largest error {key} {self.fits[key].error:.1e}"
+            + (f"; not monotone (plain difference used): {', '.join(flat)}" if flat else "")
+            + (f"; {self.note}" if self.note else "")
+        )
 
     def record(self) -> dict:
         """The ``"discretisation"`` JSON object (docs/numerics.md)."""
@@ -128,7 +132,7 @@ class Estimate:
             "dt": [self.dt / n for n in REFINEMENTS],
             "values": [dict(v) for v in self.values],
             "method": "Richardson from dt, dt/2, dt/4 with the observed order; the plain |m(dt) - m(dt/2)| "
-                      "where the differences do not shrink monotonically",
+            "where the differences do not shrink monotonically",
             **({"note": self.note} if self.note else {}),
         }
 
@@ -156,8 +160,7 @@ def run_metrics(exp: Experiment, quadrature: str = "grid") -> dict[str, float]:
     return trapezoid_metrics(tr.t, E) if quadrature == "trapezoid" else flatten(metrics_from_errors(E))
 
 
-def estimate_study(study: Study, role: str = "controller", reported: Metrics | None = None,
-                   quadrature: str = "grid") -> Estimate:
+def estimate_study(study: Study, role: str = "controller", reported: Metrics | None = None, quadrature: str = "grid") -> Estimate:
     """The error of the metrics ``simulate`` reports for ``role`` (``reported``: those at dt, if already run;
     ``quadrature``: ``"grid"``, Table 1's mean over the grid points, or ``"trapezoid"``, the remedy).
 
@@ -169,8 +172,12 @@ def estimate_study(study: Study, role: str = "controller", reported: Metrics | N
     dt = study.simulation.dt
     if quadrature not in ("grid", "trapezoid"):
         raise ValueError("quadrature must be 'grid' or 'trapezoid'")
-    values = [flatten(reported) if reported is not None and n == 1 and quadrature == "grid" else
-              run_metrics(build_experiment(at_dt(study, dt / n), role), quadrature) for n in REFINEMENTS]
+    values = [
+        flatten(reported)
+        if reported is not None and n == 1 and quadrature == "grid"
+        else run_metrics(build_experiment(at_dt(study, dt / n), role), quadrature)
+        for n in REFINEMENTS
+    ]
     return estimate_from_values(dt, values)
 
 
@@ -184,8 +191,7 @@ def estimate_comparison(study: Study, runs: Mapping[str, RunResult]) -> dict[str
     return {kind: estimate_study(study, r.experiment.role, r.metrics) for kind, r in runs.items() if r.diverged is None}
 
 
-def estimate_montecarlo(study: Study, role: str, seed: int, seeds: Sequence[int],
-                        threads: int | None = None) -> Estimate:
+def estimate_montecarlo(study: Study, role: str, seed: int, seeds: Sequence[int], threads: int | None = None) -> Estimate:
     """The error of the Monte Carlo summary, made on the runs with ``seeds`` (representative: the first
     :data:`REPRESENTATIVE_RUNS` of them; pass those that did not fail): per metric the largest per-run
     error, a bound on the error of the mean and of the worst run if those runs are typical (stated in the
@@ -211,8 +217,10 @@ def estimate_montecarlo(study: Study, role: str, seed: int, seeds: Sequence[int]
     worst = max(range(len(runs)), key=lambda i: sum(runs[i].error.values()))
     keys = runs[0].fits
     fits = {key: max((r.fits[key] for r in runs), key=lambda f: f.error) for key in keys}
-    note = (f"estimated on {len(ok)} representative run(s), run seeds {[int(chosen[k]) for k in ok]}; "
-            "per metric the largest per-run error (order and values: of that run)")
+    note = (
+        f"estimated on {len(ok)} representative run(s), run seeds {[int(chosen[k]) for k in ok]}; "
+        "per metric the largest per-run error (order and values: of that run)"
+    )
     return Estimate(dt=dt, values=runs[worst].values, fits=fits, note=note)
 
 
@@ -280,7 +288,7 @@ def smooth_loop_order(quantity: str = "state", dt: float = 0.05) -> Estimate:
         raise ValueError(f"quantity must be one of {', '.join(QUANTITIES)}")
     t, x = ca.SX.sym("t"), ca.SX.sym("x", 2)
     p, w = ca.SX.sym("p", 0), ca.SX.sym("w", 0)
-    xdot = ca.vertcat(x[1], -SMOOTH_OMEGA**2 * x[0] - 2 * SMOOTH_DAMPING * SMOOTH_OMEGA * x[1] + ca.sin(0.7 * t))
+    xdot = ca.vertcat(x[1], -(SMOOTH_OMEGA**2) * x[0] - 2 * SMOOTH_DAMPING * SMOOTH_OMEGA * x[1] + ca.sin(0.7 * t))
     ode = ca.Function("smooth_ode", [t, x, p, w], [xdot])
     values = []
     for n in REFINEMENTS:

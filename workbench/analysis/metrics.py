@@ -60,8 +60,7 @@ class TrackingMetrics:
         sim = self.simulation.function
         x0, p, w = (ca.MX.sym(n, sim.size_in(n)) for n in ("x0", "p", "w"))
         out = self.symbolic(x0, p, w)
-        f = ca.Function("metrics", [x0, p, w], [out[k] for k in (*METRICS, "tilt")], ["x0", "p", "w"],
-                        [*METRICS, "tilt"])
+        f = ca.Function("metrics", [x0, p, w], [out[k] for k in (*METRICS, "tilt")], ["x0", "p", "w"], [*METRICS, "tilt"])
         assert not f.has_free()
         object.__setattr__(self, "function", f)
 

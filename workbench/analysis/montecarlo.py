@@ -86,8 +86,7 @@ def memory_needed(exp: Experiment, runs: int, threads: int | None = None) -> int
     noise = exp.model.nv * points * FLOAT_BYTES  # one V per run of a block
     block = min(runs, threads * max(BLOCK_PER_THREAD, MAX_LANE_WIDTH))
     trajectory = (len(model.state_names) + len(model.signal_names)) * points * FLOAT_BYTES
-    return ((min(runs, FIGURE_RUNS) + 2) * row + 2 * block * row + block * noise + min(threads, block) * trajectory
-            + runs * RECORD_BYTES)
+    return (min(runs, FIGURE_RUNS) + 2) * row + 2 * block * row + block * noise + min(threads, block) * trajectory + runs * RECORD_BYTES
 
 
 def _gib(n: float) -> str:
@@ -104,8 +103,10 @@ def check_memory(exp: Experiment, runs: int, threads: int | None = None) -> int:
     have = available_memory() - BASELINE_BYTES
     if need > have:
         points = exp.simulation.horizon.steps + 1
-        raise InputError(f"montecarlo: {runs} runs of {points} points need about {_gib(need)} of memory, "
-                         f"{_gib(max(have, 0))} available; use fewer runs, a shorter --duration or a larger dt")
+        raise InputError(
+            f"montecarlo: {runs} runs of {points} points need about {_gib(need)} of memory, "
+            f"{_gib(max(have, 0))} available; use fewer runs, a shorter --duration or a larger dt"
+        )
     return need
 
 
@@ -168,8 +169,7 @@ class MonteCarloRuns:
             out[metric] = {}
             for ch in TRACKED:
                 v = np.array([m[metric][ch] for m in ok]) if ok else np.array([np.nan])
-                out[metric][ch] = {"mean": float(v.mean()), "std": float(v.std(ddof=1)) if v.size > 1 else 0.0,
-                                   "worst": float(v.max())}
+                out[metric][ch] = {"mean": float(v.mean()), "std": float(v.std(ddof=1)) if v.size > 1 else 0.0, "worst": float(v.max())}
         return out
 
 
@@ -181,8 +181,14 @@ def _failure(t: np.ndarray, S: np.ndarray) -> dict | None:
     return {"time": float(t[k]), "reason": reason}
 
 
-def run_montecarlo(exp: Experiment, runs: int, seed: int, threads: int | None = None,
-                   progress: Progress | None = None, only_seeds: np.ndarray | None = None) -> MonteCarloRuns:
+def run_montecarlo(
+    exp: Experiment,
+    runs: int,
+    seed: int,
+    threads: int | None = None,
+    progress: Progress | None = None,
+    only_seeds: np.ndarray | None = None,
+) -> MonteCarloRuns:
     """All runs, evaluated in blocks that are reduced to metrics as they come (bounded memory).
 
     Example: ``run_montecarlo(exp, 50, seed=0).summary()["rmse"]["z"]["mean"]``.
@@ -229,7 +235,7 @@ def run_montecarlo(exp: Experiment, runs: int, seed: int, threads: int | None = 
             W[:, cols] = d.W
             if cols.start < kept.shape[0]:
                 n_kept = min(kept.shape[0], cols.stop) - cols.start
-                kept[cols.start:cols.start + n_kept] = S[:n_kept]
+                kept[cols.start : cols.start + n_kept] = S[:n_kept]
             finite = np.all(np.isfinite(S), axis=2)  # (runs, rows): a row enters the envelope only if finite throughout
             if finite.all():
                 np.minimum(low, S.min(axis=0), out=low)
@@ -244,8 +250,7 @@ def run_montecarlo(exp: Experiment, runs: int, seed: int, threads: int | None = 
                 fail = None if healthy[j] else _failure(t, S[j])
                 record = {"run": k, "run_seed": int(seeds[k]), "draws": d.W[:, j].tolist()}
                 if uncertain:
-                    record["plant_deviations"] = {name: float(d.P[exp.model.layout.slice(name), j][0])
-                                                  for name in uncertain}
+                    record["plant_deviations"] = {name: float(d.P[exp.model.layout.slice(name), j][0]) for name in uncertain}
                 if fail is None:
                     record["metrics"] = metrics_from_errors(scale * S[j, : len(ERRORS)])
                     record["requirements"] = values(of_run(exp, t, dict(zip(rows, S[j]))))
@@ -255,5 +260,15 @@ def run_montecarlo(exp: Experiment, runs: int, seed: int, threads: int | None = 
                     failed.append(record)
                 per_run.append(record)
             del S, d
-    return MonteCarloRuns(t=t, run_seeds=seeds, W=W, signals=kept, per_run=per_run, failed=failed,
-                            envelope_low=low, envelope_high=high, envelope_runs=covered, rows=rows)
+    return MonteCarloRuns(
+        t=t,
+        run_seeds=seeds,
+        W=W,
+        signals=kept,
+        per_run=per_run,
+        failed=failed,
+        envelope_low=low,
+        envelope_high=high,
+        envelope_runs=covered,
+        rows=rows,
+    )

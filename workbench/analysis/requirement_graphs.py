@@ -28,8 +28,17 @@ from workbench.model.plant import TRACKED
 from workbench.study.requirement_names import INPUTS, RequirementSettings
 
 # The families with a CasADi definition (differentiable almost everywhere: max, RMS, total variation).
-SYMBOLIC_FAMILIES: tuple[str, ...] = ("peak", "min", "rms", "tv", "peak_error_after", "steady_state_error",
-                                      "eso_error_rms", "overshoot", "peak_tilt")
+SYMBOLIC_FAMILIES: tuple[str, ...] = (
+    "peak",
+    "min",
+    "rms",
+    "tv",
+    "peak_error_after",
+    "steady_state_error",
+    "eso_error_rms",
+    "overshoot",
+    "peak_tilt",
+)
 
 
 def is_symbolic(name: str) -> bool:
@@ -37,8 +46,14 @@ def is_symbolic(name: str) -> bool:
     return family(name) in SYMBOLIC_FAMILIES and not name.endswith(".rotor")
 
 
-def symbolic_requirement(name: str, t: np.ndarray, rows: Mapping[str, ca.MX], hover_thrust: ca.MX | float,
-                         e0: float | None = None, settings: RequirementSettings = RequirementSettings()) -> ca.MX:
+def symbolic_requirement(
+    name: str,
+    t: np.ndarray,
+    rows: Mapping[str, ca.MX],
+    hover_thrust: ca.MX | float,
+    e0: float | None = None,
+    settings: RequirementSettings = RequirementSettings(),
+) -> ca.MX:
     """The CasADi expression of ``name`` from the MX rows of :func:`signals_needed` (1 x N+1 each).
 
     ``overshoot`` needs the (gain-independent) initial error ``e0`` in display units.  Agrees with
@@ -79,12 +94,9 @@ def symbolic_requirement(name: str, t: np.ndarray, rows: Mapping[str, ca.MX], ho
     raise ValueError(f"{name}: no symbolic definition (only {', '.join(SYMBOLIC_FAMILIES)}, not .rotor)")
 
 
-
-
 # Families :func:`graph_requirement` computes: the symbolic ones whose numpy definition is never
 # undefined on a run (overshoot is, without a set-point), and the saturation fractions.
-GRAPH_FAMILIES: tuple[str, ...] = ("peak", "min", "rms", "tv", "steady_state_error", "eso_error_rms", "peak_tilt",
-                                   "saturation")
+GRAPH_FAMILIES: tuple[str, ...] = ("peak", "min", "rms", "tv", "steady_state_error", "eso_error_rms", "peak_tilt", "saturation")
 
 
 def is_graph(name: str, duration: float, settings: RequirementSettings) -> bool:
@@ -113,9 +125,14 @@ def _saturated(applied: ca.MX, commanded: ca.MX, tol: float) -> ca.MX:
     return ca.fabs(applied - commanded) > tol * ca.fmax(1.0, ca.fabs(commanded))
 
 
-def graph_requirement(name: str, t: np.ndarray, rows: Mapping[str, ca.MX], hover_thrust: ca.MX | float,
-                      settings: RequirementSettings = RequirementSettings(),
-                      rotor_limits: tuple[ca.MX, ca.MX] | None = None) -> ca.MX:
+def graph_requirement(
+    name: str,
+    t: np.ndarray,
+    rows: Mapping[str, ca.MX],
+    hover_thrust: ca.MX | float,
+    settings: RequirementSettings = RequirementSettings(),
+    rotor_limits: tuple[ca.MX, ca.MX] | None = None,
+) -> ca.MX:
     """The CasADi expression of ``name`` (:func:`is_graph`) from the MX rows (1 x N+1) that
     :func:`~workbench.analysis.requirements.signals_needed` names for it.
 

@@ -116,8 +116,9 @@ def _step(ref: np.ndarray | None, e: np.ndarray) -> str | None:
     return None
 
 
-def channel_requirements(t: np.ndarray, e: np.ndarray, ref: np.ndarray | None, obs_err: np.ndarray | None,
-                         settings: RequirementSettings = RequirementSettings()) -> dict[str, Requirement]:
+def channel_requirements(
+    t: np.ndarray, e: np.ndarray, ref: np.ndarray | None, obs_err: np.ndarray | None, settings: RequirementSettings = RequirementSettings()
+) -> dict[str, Requirement]:
     """The channel families of one channel's error ``e`` (display units), keyed by family.
 
     >>> t = np.linspace(0, 1, 3); sorted(channel_requirements(t, np.array([-1, 0.2, 0]), None, None))[0]
@@ -130,38 +131,43 @@ def channel_requirements(t: np.ndarray, e: np.ndarray, ref: np.ndarray | None, o
         out["overshoot"] = Requirement(max(0.0, float(np.max(-e * np.sign(e0)))) / abs(e0))
         q = 1.0 - e / e0
         lo, hi = _first_crossing(t, q, RISE_FROM), _first_crossing(t, q, RISE_TO)
-        out["rise_time"] = (Requirement(None, f"never reached {RISE_TO:.0%} of the step") if hi is None or lo is None
-                            else Requirement(hi - lo))
+        out["rise_time"] = (
+            Requirement(None, f"never reached {RISE_TO:.0%} of the step") if hi is None or lo is None else Requirement(hi - lo)
+        )
     else:
         out["overshoot"] = out["rise_time"] = Requirement(None, why)
     out["settling_time"] = settling_time(t, e, settings.band)
     duration = float(t[-1] - t[0])
     out["steady_state_error"] = Requirement(float(np.mean(np.abs(e[t >= t[-1] - settings.tail * duration]))))
     after = t >= t[0] + settings.after_time(duration)
-    out["peak_error_after"] = (Requirement(float(np.max(np.abs(e[after])))) if after.any()
-                               else Requirement(None, "declared time is after the end of the run"))
+    out["peak_error_after"] = (
+        Requirement(float(np.max(np.abs(e[after])))) if after.any() else Requirement(None, "declared time is after the end of the run")
+    )
     if obs_err is not None:
         out["eso_error_rms"] = Requirement(float(np.sqrt(np.mean(obs_err**2))))
     return out
 
 
-def input_requirements(t: np.ndarray, u: np.ndarray, hover: float, commanded: np.ndarray | None,
-                       settings: RequirementSettings = RequirementSettings()) -> dict[str, Requirement]:
+def input_requirements(
+    t: np.ndarray, u: np.ndarray, hover: float, commanded: np.ndarray | None, settings: RequirementSettings = RequirementSettings()
+) -> dict[str, Requirement]:
     """The input families of one input ``u`` (about its hover value ``hover`` for the RMS).
 
     >>> sorted(input_requirements(np.array([0.0, 1.0]), np.array([1.0, -2.0]), 0.0, None))
     ['min', 'peak', 'rms', 'tv']
     """
-    out = {"peak": Requirement(float(np.max(np.abs(u)))), "min": Requirement(float(np.min(u))),
-           "rms": Requirement(float(np.sqrt(np.mean((u - hover) ** 2)))),
-           "tv": Requirement(float(np.sum(np.abs(np.diff(u))) / (t[-1] - t[0])))}
+    out = {
+        "peak": Requirement(float(np.max(np.abs(u)))),
+        "min": Requirement(float(np.min(u))),
+        "rms": Requirement(float(np.sqrt(np.mean((u - hover) ** 2)))),
+        "tv": Requirement(float(np.sum(np.abs(np.diff(u))) / (t[-1] - t[0]))),
+    }
     if commanded is not None:
         out["saturation"] = Requirement(float(np.mean(_saturated(u, commanded, settings.saturation_tol))))
     return out
 
 
-def _clipped_input_saturation(signals: Signals, rotor_commands: np.ndarray,
-                              settings: RequirementSettings) -> dict[str, Requirement]:
+def _clipped_input_saturation(signals: Signals, rotor_commands: np.ndarray, settings: RequirementSettings) -> dict[str, Requirement]:
     """``saturation.u`` with declared rotor limits: the fraction of time at which clipping the rotor
     commands to ``[T_min, T_max]`` changes input ``u`` (the mixer's rows of eq. (1), in the units of u).
     Applied and commanded inputs also differ under a motor lag, which is not saturation."""
@@ -179,8 +185,9 @@ def _saturated(applied: np.ndarray, commanded: np.ndarray, tol: float) -> np.nda
     return np.abs(applied - commanded) > tol * np.maximum(1.0, np.abs(commanded))
 
 
-def rotor_requirements(rotors: np.ndarray, commands: np.ndarray | None,
-                       settings: RequirementSettings = RequirementSettings()) -> dict[str, Requirement]:
+def rotor_requirements(
+    rotors: np.ndarray, commands: np.ndarray | None, settings: RequirementSettings = RequirementSettings()
+) -> dict[str, Requirement]:
     """``peak``, ``min`` and ``saturation`` over the rotors (rows of ``rotors``, N).
 
     >>> rotor_requirements(np.array([[1.0, 3.0], [2.0, 0.5]]), None)["peak"].value
@@ -191,8 +198,7 @@ def rotor_requirements(rotors: np.ndarray, commands: np.ndarray | None,
         lo, hi = settings.rotor_limits
         out["saturation"] = Requirement(float(np.mean(np.any((commands < lo) | (commands > hi), axis=0))))
     elif commands is not None:
-        out["saturation"] = Requirement(float(np.mean(np.any(_saturated(rotors, commands, settings.saturation_tol),
-                                                             axis=0))))
+        out["saturation"] = Requirement(float(np.mean(np.any(_saturated(rotors, commands, settings.saturation_tol), axis=0))))
     return out
 
 
@@ -205,8 +211,9 @@ def peak_tilt(phi: np.ndarray, theta: np.ndarray) -> float:
     return float(np.max(np.arccos(np.clip(np.cos(phi) * np.cos(theta), -1.0, 1.0)))) * DEG_PER_RAD
 
 
-def requirements(t: np.ndarray, signals: Signals, hover_thrust: float,
-                 settings: RequirementSettings = RequirementSettings()) -> dict[str, Requirement]:
+def requirements(
+    t: np.ndarray, signals: Signals, hover_thrust: float, settings: RequirementSettings = RequirementSettings()
+) -> dict[str, Requirement]:
     """Every requirement whose signals are in ``signals`` (a :class:`Trajectory` works), in :data:`NAMES` order.
 
     ``signals`` needs ``err_c`` (rad for the angles, as simulated); ``ref_c``, ``obs_err_c``, the
@@ -223,15 +230,17 @@ def requirements(t: np.ndarray, signals: Signals, hover_thrust: float,
         if f"err_{c}" not in names:
             continue
         got = channel_requirements(
-            t, DISPLAY_SCALE[c] * np.asarray(signals[f"err_{c}"], dtype=float),
+            t,
+            DISPLAY_SCALE[c] * np.asarray(signals[f"err_{c}"], dtype=float),
             np.asarray(signals[f"ref_{c}"]) if f"ref_{c}" in names else None,
-            np.asarray(signals[f"obs_err_{c}"]) if f"obs_err_{c}" in names else None, settings)
+            np.asarray(signals[f"obs_err_{c}"]) if f"obs_err_{c}" in names else None,
+            settings,
+        )
         out.update({f"{f}.{c}": r for f, r in got.items()})
     for u in INPUTS:
         if u in names:
             cmd = np.asarray(signals[f"{u}_cmd"]) if f"{u}_cmd" in names else None
-            got = input_requirements(t, np.asarray(signals[u], dtype=float), hover_thrust if u == "uF" else 0.0,
-                                     cmd, settings)
+            got = input_requirements(t, np.asarray(signals[u], dtype=float), hover_thrust if u == "uF" else 0.0, cmd, settings)
             out.update({f"{f}.{u}": r for f, r in got.items()})
     if set(ROTORS) <= names:
         cmds = np.vstack([signals[n] for n in ROTOR_COMMANDS]) if set(ROTOR_COMMANDS) <= names else None
@@ -334,10 +343,13 @@ def summary(runs: Sequence[Mapping[str, float | None]]) -> dict[str, dict[str, f
     3.0
     """
     out: dict[str, dict[str, float | None]] = {}
-    for name in (runs[0] if runs else {}):
+    for name in runs[0] if runs else {}:
         v = np.array([r[name] for r in runs if r.get(name) is not None], dtype=float)
         worst = (float(v.min()) if family(name) in LOWER_IS_WORSE else float(v.max())) if v.size else None
-        out[name] = {"mean": float(v.mean()) if v.size else None,
-                     "std": float(v.std(ddof=1)) if v.size > 1 else (0.0 if v.size else None),
-                     "worst": worst, "undefined": int(len(runs) - v.size)}
+        out[name] = {
+            "mean": float(v.mean()) if v.size else None,
+            "std": float(v.std(ddof=1)) if v.size > 1 else (0.0 if v.size else None),
+            "worst": worst,
+            "undefined": int(len(runs) - v.size),
+        }
     return out

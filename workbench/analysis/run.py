@@ -35,8 +35,9 @@ class RunResult:
             "controller": self.experiment.kind,
             "metrics": self.metrics,
             "timing": {"build_s": self.build_s, "simulate_s": self.simulate_s},
-            "diverged": None if self.diverged is None else {"time": self.diverged.time, "message": str(self.diverged),
-                                                            "metrics_over_s": [0.0, self.diverged.time]},
+            "diverged": None
+            if self.diverged is None
+            else {"time": self.diverged.time, "message": str(self.diverged), "metrics_over_s": [0.0, self.diverged.time]},
         }
 
 

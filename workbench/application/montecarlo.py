@@ -50,18 +50,33 @@ class MonteCarloResult:
     def to_json(self) -> dict[str, Any]:
         """The record of ``workbench montecarlo --json``."""
         return {
-            "study": self.study.name, "controller": self.controller, "runs": len(self.runs.per_run), "seed": self.seed,
-            "random_inputs": list(self.random_inputs), "metrics": self.metrics,
-            "requirements": self.runs.requirements_summary(), "failed": self.failed, "per_run": self.runs.per_run,
+            "study": self.study.name,
+            "controller": self.controller,
+            "runs": len(self.runs.per_run),
+            "seed": self.seed,
+            "random_inputs": list(self.random_inputs),
+            "metrics": self.metrics,
+            "requirements": self.runs.requirements_summary(),
+            "failed": self.failed,
+            "per_run": self.runs.per_run,
             "timing": {"wall_s": self.wall_s, "threads": self.threads},
             "provenance": provenance(self.study.sha256, gains_file=self.study.gains_file),
             **({} if self.discretisation is None else {"discretisation": self.discretisation.record()}),
         }
 
 
-def montecarlo(study: Study, *, runs: int | None = None, seed: int | None = None, baseline: bool = False,
-               threads: int | None = None, only_seeds: Sequence[int] | None = None, discretisation: bool = False,
-               duration: float | None = None, progress: Progress | None = None) -> MonteCarloResult:
+def montecarlo(
+    study: Study,
+    *,
+    runs: int | None = None,
+    seed: int | None = None,
+    baseline: bool = False,
+    threads: int | None = None,
+    only_seeds: Sequence[int] | None = None,
+    discretisation: bool = False,
+    duration: float | None = None,
+    progress: Progress | None = None,
+) -> MonteCarloResult:
     """``runs`` seeded runs (default ``[montecarlo] runs``, seed ``[montecarlo] seed``) on ``duration`` s.
 
     ``only_seeds``: only the runs with these run seeds (as reported); ``threads``: default all cores;
@@ -78,11 +93,16 @@ def montecarlo(study: Study, *, runs: int | None = None, seed: int | None = None
     role = "baseline" if baseline else "controller"
     exp = build_experiment(study, role, montecarlo=True)
     t0 = time.perf_counter()
-    res = mc.run_montecarlo(exp, runs, seed, threads=threads, progress=progress,
-                            only_seeds=None if only_seeds is None else np.asarray(only_seeds, dtype=np.uint64))
+    res = mc.run_montecarlo(
+        exp,
+        runs,
+        seed,
+        threads=threads,
+        progress=progress,
+        only_seeds=None if only_seeds is None else np.asarray(only_seeds, dtype=np.uint64),
+    )
     wall = time.perf_counter() - t0
     finished = [r["run_seed"] for r in res.per_run if r["metrics"] is not None]
     estimate = wanted(discretisation, study.discretisation) and bool(finished)
     disc = estimate_montecarlo(study, role, seed, finished, threads=threads) if estimate else None
-    return MonteCarloResult(study, exp.kind, seed, tuple(exp.model.scenario.w_names), res, wall,
-                            threads or default_threads(), disc)
+    return MonteCarloResult(study, exp.kind, seed, tuple(exp.model.scenario.w_names), res, wall, threads or default_threads(), disc)

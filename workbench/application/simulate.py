@@ -68,15 +68,19 @@ class SimulationResult:
 
     def to_json(self) -> dict[str, Any]:
         """The record of ``workbench simulate --json``."""
-        record = {"study": self.study.name, **self.run.summary(), "requirements": values(self.requirements),
-                  "requirement_notes": notes(self.requirements), "provenance": provenance(self.study.sha256)}
+        record = {
+            "study": self.study.name,
+            **self.run.summary(),
+            "requirements": values(self.requirements),
+            "requirement_notes": notes(self.requirements),
+            "provenance": provenance(self.study.sha256),
+        }
         if self.discretisation is not None:
             record["discretisation"] = self.discretisation.record()
         return record
 
 
-def simulate(study: Study, *, baseline: bool = False, discretisation: bool = False,
-             duration: float | None = None) -> SimulationResult:
+def simulate(study: Study, *, baseline: bool = False, discretisation: bool = False, duration: float | None = None) -> SimulationResult:
     """Build and run the ``[controller]`` (or ``[baseline]``) of ``study`` on ``duration`` s (default: its own).
 
     ``discretisation``: also estimate the error of the metrics (as the study's ``[discretisation] check``).
@@ -93,5 +97,9 @@ def simulate(study: Study, *, baseline: bool = False, discretisation: bool = Fal
 def simulation_result(study: Study, run: RunResult, discretisation: bool = False) -> SimulationResult:
     """The result of a finished ``run`` of ``study``: its requirements and, if asked, its discretisation error."""
     estimate = wanted(discretisation, study.discretisation) and run.diverged is None
-    return SimulationResult(study, run, of_run(run.experiment, run.trajectory.t, run.trajectory),
-                            estimate_study(study, run.experiment.role, run.metrics) if estimate else None)
+    return SimulationResult(
+        study,
+        run,
+        of_run(run.experiment, run.trajectory.t, run.trajectory),
+        estimate_study(study, run.experiment.role, run.metrics) if estimate else None,
+    )

@@ -51,9 +51,19 @@ def default_storage(out: Path) -> str:
     return f"sqlite:///{(out / 'optuna.db').as_posix()}"
 
 
-def tune(study: Study, *, storage: str, trials: int | None = None, seed: int | None = None,
-         multistart: int | None = None, refine_only: bool = False, duration: float | None = None, workers: int = 1,
-         study_name: str | None = None, progress: Progress | None = None) -> TuneResult:
+def tune(
+    study: Study,
+    *,
+    storage: str,
+    trials: int | None = None,
+    seed: int | None = None,
+    multistart: int | None = None,
+    refine_only: bool = False,
+    duration: float | None = None,
+    workers: int = 1,
+    study_name: str | None = None,
+    progress: Progress | None = None,
+) -> TuneResult:
     """Tune ``[tuning.gains]`` of ``study`` in the optuna study ``study_name`` (default the study's name) on ``storage``.
 
     ``trials``, ``seed``, ``multistart`` override ``[tuning]`` trials, seed and refine_starts; ``refine_only``
@@ -78,8 +88,7 @@ def tune(study: Study, *, storage: str, trials: int | None = None, seed: int | N
 
     nominal = build_experiment(study)
     try:
-        space = SearchSpace.build(spec.gains, nominal.model.layout, nominal.p,
-                                  tuple(s.name for s in nominal.model.controller.gain_specs))
+        space = SearchSpace.build(spec.gains, nominal.model.layout, nominal.p, tuple(s.name for s in nominal.model.controller.gain_specs))
         check_sampler(spec, space.distributions())
     except TuningSpecError as exc:
         raise StudyError(study.path, exc.field, exc.rule) from None
@@ -97,8 +106,9 @@ def tune(study: Study, *, storage: str, trials: int | None = None, seed: int | N
     directions: list[Literal["minimize"]] = ["minimize", "minimize"] if spec.multi_objective else ["minimize"]
     handle = open_storage(storage)
     try:
-        ostudy = optuna.create_study(storage=handle.storage, study_name=name, load_if_exists=True,
-                                     directions=directions, sampler=make_sampler(spec))
+        ostudy = optuna.create_study(
+            storage=handle.storage, study_name=name, load_if_exists=True, directions=directions, sampler=make_sampler(spec)
+        )
         stale = fail_stale(ostudy, handle)
         ostudy.set_user_attr("study_sha256", study.sha256)
         same_constraints(ostudy, spec, name)
@@ -110,25 +120,41 @@ def tune(study: Study, *, storage: str, trials: int | None = None, seed: int | N
         handle.close()
     p_best = None if outcome.best_params is None else space.to_p(outcome.best_params)
     before_after, reqs = compare_gains(study, spec, nominal, mc, cost, space.p0, p_best)
-    return TuneResult(study=study, spec=spec, optuna_study=name, storage=storage, space=space,
-                      start_value=outcome.start_value, best_value=outcome.best_value, best_params=outcome.best_params,
-                      refine=outcome.refine, wall_s=outcome.wall_s, interrupted=outcome.interrupted,
-                      search_trials_run=outcome.search_trials_run, trials=counts, history=history, pareto=pareto,
-                      importances=imp, before_after=before_after, requirements=reqs, stale_trials=stale)
+    return TuneResult(
+        study=study,
+        spec=spec,
+        optuna_study=name,
+        storage=storage,
+        space=space,
+        start_value=outcome.start_value,
+        best_value=outcome.best_value,
+        best_params=outcome.best_params,
+        refine=outcome.refine,
+        wall_s=outcome.wall_s,
+        interrupted=outcome.interrupted,
+        search_trials_run=outcome.search_trials_run,
+        trials=counts,
+        history=history,
+        pareto=pareto,
+        importances=imp,
+        before_after=before_after,
+        requirements=reqs,
+        stale_trials=stale,
+    )
 
 
-def compare_gains(study: Study, spec: TuningSpec, nominal: Experiment, mc: Experiment, cost: CostModel,
-                  p0: np.ndarray, p_best: np.ndarray | None) -> tuple[dict[str, dict], dict[str, dict] | None]:
+def compare_gains(
+    study: Study, spec: TuningSpec, nominal: Experiment, mc: Experiment, cost: CostModel, p0: np.ndarray, p_best: np.ndarray | None
+) -> tuple[dict[str, dict], dict[str, dict] | None]:
     """The starting and the tuned gains side by side: Table 1 metrics (nominal and held-out draws) and requirements."""
     if p_best is None:
         return {}, None
     both = np.column_stack([p0, p_best])
-    before_after = {"nominal": dict(zip(("start", "tuned"), [metrics_of(nominal, both[:, i], nominal.w[:, None])[0]
-                                                              for i in range(2)]))}
+    before_after = {"nominal": dict(zip(("start", "tuned"), [metrics_of(nominal, both[:, i], nominal.w[:, None])[0] for i in range(2)]))}
     if spec.holdout:
         before_after[f"held-out draws ({spec.holdout})"] = {
-            label: mean_metrics(holdout_metrics(mc, both[:, i], spec.seed, spec.holdout))
-            for i, label in enumerate(("start", "tuned"))}
+            label: mean_metrics(holdout_metrics(mc, both[:, i], spec.seed, spec.holdout)) for i, label in enumerate(("start", "tuned"))
+        }
     return before_after, requirements_before_after(nominal, cost, spec, {"start": p0, "tuned": p_best})
 
 
@@ -149,8 +175,7 @@ def same_constraints(ostudy: optuna.Study, spec: TuningSpec, name: str) -> None:
     theirs = ostudy.user_attrs.get("constraints", [])
     if ostudy.trials and theirs != mine:
         text = ", ".join(f"{c['name']} {Constraint(**c).describe()}" for c in theirs) or "none"
-        raise InputError(f"optuna study {name!r} was tuned under other [tuning.constraints] ({text}); "
-                         "use another --study-name or --out")
+        raise InputError(f"optuna study {name!r} was tuned under other [tuning.constraints] ({text}); use another --study-name or --out")
     ostudy.set_user_attr("constraints", mine)
 
 
@@ -161,8 +186,8 @@ def no_feasible_message(result: TuneResult) -> str:
     if not spec.constraints or not done:
         return f"no completed trial ({len(result.history)} trials, all failed): no tuned gains"
     broken = {c.name: sum(1 for t in done if stored_violations(t)[i] > 0) for i, c in enumerate(spec.constraints)}
-    worst = ", ".join(f"{n} {c.describe()} broken by {broken[n]}" for c in spec.constraints
-                      for n in (c.name,) if broken[n])
-    return (f"no feasible trial: none of {len(done)} completed trials meets every constraint ({worst} of "
-            f"{len(done)}); loosen [tuning.constraints] or widen [tuning.gains]")
-
+    worst = ", ".join(f"{n} {c.describe()} broken by {broken[n]}" for c in spec.constraints for n in (c.name,) if broken[n])
+    return (
+        f"no feasible trial: none of {len(done)} completed trials meets every constraint ({worst} of "
+        f"{len(done)}); loosen [tuning.constraints] or widen [tuning.gains]"
+    )

@@ -26,8 +26,10 @@ def write_report(result: TuneResult, out: Path) -> None:
         figures.append(pareto_figure(result.history, result.pareto, out / "pareto.png").name)
     p_best = result.p_best
     if p_best is not None:
-        comment = (f"tuned by workbench tune on {result.study.path} (optuna study {result.optuna_study!r}, "
-                   f"storage {result.storage}); best cost {result.best_value:.6g}")
+        comment = (
+            f"tuned by workbench tune on {result.study.path} (optuna study {result.optuna_study!r}, "
+            f"storage {result.storage}); best cost {result.best_value:.6g}"
+        )
         atomic_write_bytes(out / GAINS_FILE, gains_fragment(result.space, p_best, comment).encode())
     doc = tune_document(result, figures)
     atomic_write_bytes(out / "index.md", to_markdown(doc).encode())
@@ -50,15 +52,23 @@ def _refine_text(r: Mapping[str, Any] | None) -> str:
     end = "no feasible point" if r.get("end_value") is None else f"{r['end_value']:.6g}"
     linearised = r.get("surrogate") == "linearised" or "linearised gradient" in method
     smoothed = r.get("surrogate") == "smoothed" or "smoothed surrogate" in method
-    gradients = ("gradients of the smoothed surrogate, every point judged by its unsmoothed cost" if smoothed
-                 else "the unmodified loop's cost, differentiated as the smoothed loop" if linearised
-                 else "exact gradients")
+    gradients = (
+        "gradients of the smoothed surrogate, every point judged by its unsmoothed cost"
+        if smoothed
+        else "the unmodified loop's cost, differentiated as the smoothed loop"
+        if linearised
+        else "exact gradients"
+    )
     label = method if "smoothed surrogate" in method or "linearised gradient" in method else f"{method}, {gradients}"
-    text = (f"Gradient refinement ({label}): cost {r['start_value']:.6g} -> {end} in "
-            f"{r['evaluations']} evaluations, {r['iterations']} iterations; {r['message']}.")
+    text = (
+        f"Gradient refinement ({label}): cost {r['start_value']:.6g} -> {end} in "
+        f"{r['evaluations']} evaluations, {r['iterations']} iterations; {r['message']}."
+    )
     if r.get("gradient_constraints"):
-        text += (f" Constraints with {'surrogate' if smoothed else 'linearised' if linearised else 'exact'} gradients: "
-                 f"{', '.join(r['gradient_constraints'])}; every constraint checked on the unsmoothed loop at every point.")
+        text += (
+            f" Constraints with {'surrogate' if smoothed else 'linearised' if linearised else 'exact'} gradients: "
+            f"{', '.join(r['gradient_constraints'])}; every constraint checked on the unsmoothed loop at every point."
+        )
     return text
 
 
@@ -67,10 +77,22 @@ def _requirement_rows(reqs: Mapping[str, Mapping[str, Any]], names: list[str]) -
     for n in names:
         r = reqs[n]
         b = r["bound"]
-        bound = "-" if b is None else (f"in [{b['min']:g}, {b['max']:g}]" if b["max"] is not None and b["min"] is not None
-                                       else f"<= {b['max']:g}" if b["max"] is not None else f">= {b['min']:g}")
-        verdict = "-" if r["start_pass"] is None else " -> ".join("pass" if r[f"{k}_pass"] else "FAIL"
-                                                                  for k in ("start", "tuned") if f"{k}_pass" in r)
+        bound = (
+            "-"
+            if b is None
+            else (
+                f"in [{b['min']:g}, {b['max']:g}]"
+                if b["max"] is not None and b["min"] is not None
+                else f"<= {b['max']:g}"
+                if b["max"] is not None
+                else f">= {b['min']:g}"
+            )
+        )
+        verdict = (
+            "-"
+            if r["start_pass"] is None
+            else " -> ".join("pass" if r[f"{k}_pass"] else "FAIL" for k in ("start", "tuned") if f"{k}_pass" in r)
+        )
         rows.append((n, r["unit"], bound, _fmt(r.get("start")), _fmt(r.get("tuned")), verdict))
     return tuple(rows)
 
@@ -78,9 +100,15 @@ def _requirement_rows(reqs: Mapping[str, Mapping[str, Any]], names: list[str]) -
 def tune_document(result: TuneResult, figures: list[str]) -> Document:
     """The tune report: costs, refinement, tuned gains, requirements, before/after metrics, importances, ``figures``."""
     space, p_best, reqs, conditions = result.space, result.p_best, result.requirements, result.conditions
-    gain_rows = tuple((d.param, fmt_gain(dimension_value(d, space.p0)),
-                       "-" if p_best is None else fmt_gain(dimension_value(d, p_best)),
-                       f"[{d.low:g}, {d.high:g}]" + (" log" if d.log else "")) for d in space.dims)
+    gain_rows = tuple(
+        (
+            d.param,
+            fmt_gain(dimension_value(d, space.p0)),
+            "-" if p_best is None else fmt_gain(dimension_value(d, p_best)),
+            f"[{d.low:g}, {d.high:g}]" + (" log" if d.log else ""),
+        )
+        for d in space.dims
+    )
     metric_rows = []
     for scenario, rows in result.before_after.items():
         for label, m in rows.items():
@@ -88,31 +116,46 @@ def tune_document(result: TuneResult, figures: list[str]) -> Document:
     best_text = "no feasible trial" if result.best_value is None else f"{result.best_value:.6g}"
     start_text = "-" if result.start_value is None else f"{result.start_value:.6g}"
     blocks: list = [
-        Para(f"Cost of the starting gains: {start_text}; best: {best_text}; wall time {result.wall_s:.1f} s; "
-             f"trials by state: {_counts(result.trials)}."),
+        Para(
+            f"Cost of the starting gains: {start_text}; best: {best_text}; wall time {result.wall_s:.1f} s; "
+            f"trials by state: {_counts(result.trials)}."
+        ),
         Para(_refine_text(result.refine)),
-        Para("Tuned in the idealised loop of the paper (no flight conditions)." if conditions is None else
-             "Tuned under flight conditions (the study's sections with [tuning.<section>] merged over them; "
-             "simulate and reproduce do not use the [tuning.*] ones):"),
+        Para(
+            "Tuned in the idealised loop of the paper (no flight conditions)."
+            if conditions is None
+            else "Tuned under flight conditions (the study's sections with [tuning.<section>] merged over them; "
+            "simulate and reproduce do not use the [tuning.*] ones):"
+        ),
         *([Code(conditions)] if conditions is not None else []),
     ]
     warnings = bound_warnings(space, result.best_params)
     if warnings:
         blocks.append(Bullets(tuple(f"Warning: {w}" for w in warnings)))
-    blocks.append(Table(("dimension", "start", "tuned", "range"), gain_rows,
-                        caption="Tuned gains against the starting ones (4 significant digits; exact values in "
-                                "tuned-gains.toml)"))
+    blocks.append(
+        Table(
+            ("dimension", "start", "tuned", "range"),
+            gain_rows,
+            caption="Tuned gains against the starting ones (4 significant digits; exact values in tuned-gains.toml)",
+        )
+    )
     if reqs:
         effort = [n for n in reqs if family(n) in INPUT_FAMILIES or n.endswith(".rotor")]
         other = [n for n in reqs if n not in effort]
-        blocks.append(Table(("input metric", "unit", "bound", "start", "tuned", "pass/fail"),
-                            _requirement_rows(reqs, effort),
-                            caption="Effort and peaks, nominal scenario (peak |u|, min u, RMS about hover, "
-                                    "total variation per s)"))
-        blocks.append(Table(("requirement", "unit", "bound", "start", "tuned", "pass/fail"),
-                            _requirement_rows(reqs, other),
-                            caption="Requirements, nominal scenario (docs/requirements.md); pass/fail for the "
-                                    "constrained ones, on the tuning's draws"))
+        blocks.append(
+            Table(
+                ("input metric", "unit", "bound", "start", "tuned", "pass/fail"),
+                _requirement_rows(reqs, effort),
+                caption="Effort and peaks, nominal scenario (peak |u|, min u, RMS about hover, total variation per s)",
+            )
+        )
+        blocks.append(
+            Table(
+                ("requirement", "unit", "bound", "start", "tuned", "pass/fail"),
+                _requirement_rows(reqs, other),
+                caption="Requirements, nominal scenario (docs/requirements.md); pass/fail for the constrained ones, on the tuning's draws",
+            )
+        )
         undefined: dict[str, list[str]] = {}
         for n, r in reqs.items():
             labels = [k for k in ("start", "tuned") if r.get(f"{k}_note")]
@@ -120,13 +163,18 @@ def tune_document(result: TuneResult, figures: list[str]) -> Document:
                 tag = n if len(labels) == 2 and r["start_note"] == r["tuned_note"] else f"{n} ({k})"
                 undefined.setdefault(r[f"{k}_note"], []).append(tag)
         if undefined:
-            blocks.append(Bullets(tuple(f"Undefined ('-'): {', '.join(dict.fromkeys(ns))}: {why}"
-                                        for why, ns in undefined.items())))
+            blocks.append(Bullets(tuple(f"Undefined ('-'): {', '.join(dict.fromkeys(ns))}: {why}" for why, ns in undefined.items())))
     blocks += [
-        Table(("scenario", "gains") + tuple(f"{c}: RMSE / MAE" for c in TRACKED), tuple(metric_rows),
-              caption="Table-1 metrics before and after (held-out draws were not used in tuning)"),
-        Table(("parameter", "importance"), tuple((k, f"{v:.3f}") for k, v in result.importances.items()) or (("-", "-"),),
-              caption="optuna parameter importances (fANOVA)"),
+        Table(
+            ("scenario", "gains") + tuple(f"{c}: RMSE / MAE" for c in TRACKED),
+            tuple(metric_rows),
+            caption="Table-1 metrics before and after (held-out draws were not used in tuning)",
+        ),
+        Table(
+            ("parameter", "importance"),
+            tuple((k, f"{v:.3f}") for k, v in result.importances.items()) or (("-", "-"),),
+            caption="optuna parameter importances (fANOVA)",
+        ),
     ]
     sections = [
         Section("Result", tuple(blocks)),

@@ -72,10 +72,21 @@ class TuneResult:
 
     def to_json(self) -> dict[str, Any]:
         """The record of ``workbench tune --json`` and of the report folder's ``result.json``."""
-        return {"study": self.study.name, "optuna_study": self.optuna_study, "storage": self.storage,
-                "best_value": self.best_value, "start_value": self.start_value, "best_gains": self.best_gains,
-                "trials": dict(self.trials), "refine": self.refine, "wall_s": self.wall_s,
-                "interrupted": self.interrupted, "search_trials_this_worker": self.search_trials_run,
-                "before_after": self.before_after, "requirements": self.requirements, "conditions": self.conditions,
-                "constraints": [dataclasses.asdict(c) for c in self.spec.constraints],
-                "provenance": provenance(self.study.sha256, seed=self.spec.seed)}
+        return {
+            "study": self.study.name,
+            "optuna_study": self.optuna_study,
+            "storage": self.storage,
+            "best_value": self.best_value,
+            "start_value": self.start_value,
+            "best_gains": self.best_gains,
+            "trials": dict(self.trials),
+            "refine": self.refine,
+            "wall_s": self.wall_s,
+            "interrupted": self.interrupted,
+            "search_trials_this_worker": self.search_trials_run,
+            "before_after": self.before_after,
+            "requirements": self.requirements,
+            "conditions": self.conditions,
+            "constraints": [dataclasses.asdict(c) for c in self.spec.constraints],
+            "provenance": provenance(self.study.sha256, seed=self.spec.seed),
+        }

@@ -27,8 +27,10 @@ def benchmarks_runner(folder: Path | None = None) -> ModuleType:
     """
     folder = BENCHMARKS if folder is None else folder
     if not (folder / "__init__.py").is_file():
-        raise InputError("bench: the benchmarks are not installed with the package; they are the benchmarks/ folder "
-                         "of the source repository: run `workbench bench` or `python -m benchmarks` from a checkout")
+        raise InputError(
+            "bench: the benchmarks are not installed with the package; they are the benchmarks/ folder "
+            "of the source repository: run `workbench bench` or `python -m benchmarks` from a checkout"
+        )
     root = str(folder.parent)
     if root not in sys.path:
         sys.path.insert(0, root)
@@ -37,22 +39,23 @@ def benchmarks_runner(folder: Path | None = None) -> ModuleType:
 
 class Bench:
     name = "bench"
-    help = ("time the compiled simulation against numpy RK4 and scipy RK45, the exact gradient against "
-            "finite differences, Monte Carlo threads, CLI cold/warm start, memory against the horizon "
-            "(from a checkout: its benchmarks/ folder)")
+    help = (
+        "time the compiled simulation against numpy RK4 and scipy RK45, the exact gradient against "
+        "finite differences, Monte Carlo threads, CLI cold/warm start, memory against the horizon "
+        "(from a checkout: its benchmarks/ folder)"
+    )
 
     def add_arguments(self, parser: argparse.ArgumentParser) -> None:
-        parser.add_argument("study", type=Path, nargs="?", default=PAPER_STUDY,
-                            help="study file or shipped name (default: paper)")
+        parser.add_argument("study", type=Path, nargs="?", default=PAPER_STUDY, help="study file or shipped name (default: paper)")
         parser.add_argument("--json", type=Path, metavar="FILE", help="write every number")
-        parser.add_argument("--quick", action="store_true",
-                            help="one run per median, shorter baselines, horizons 10 and 30 s only")
+        parser.add_argument("--quick", action="store_true", help="one run per median, shorter baselines, horizons 10 and 30 s only")
         parser.add_argument("--repeats", type=count, metavar="N", help="runs per median (default 3, 1 with --quick)")
 
     def run(self, args: argparse.Namespace) -> int:
         runner = benchmarks_runner()
-        res = runner.run_bench(args.study, repeats=args.repeats, quick=args.quick,
-                               say=lambda s: print(f"bench: {s} ...", file=sys.stderr, flush=True))
+        res = runner.run_bench(
+            args.study, repeats=args.repeats, quick=args.quick, say=lambda s: print(f"bench: {s} ...", file=sys.stderr, flush=True)
+        )
         print(runner.format_table(res))
         if args.json is not None:
             atomic_write_json(args.json, res)

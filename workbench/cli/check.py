@@ -18,20 +18,26 @@ DEFAULT_REPORT = Path("reports/checks")
 
 class Check:
     name = "check"
-    help = ("check the paper's derivations mechanically (findings) and our implementation against them "
-            "(self-checks); exit 1 only if a self-check fails")
+    help = (
+        "check the paper's derivations mechanically (findings) and our implementation against them "
+        "(self-checks); exit 1 only if a self-check fails"
+    )
 
     def add_arguments(self, parser: argparse.ArgumentParser) -> None:
         parser.add_argument("--json", type=Path, metavar="FILE", help="write every check record and a summary")
-        parser.add_argument("--report", type=Path, metavar="DIR", default=DEFAULT_REPORT,
-                            help=f"write index.md and index.html (default {DEFAULT_REPORT})")
+        parser.add_argument(
+            "--report", type=Path, metavar="DIR", default=DEFAULT_REPORT, help=f"write index.md and index.html (default {DEFAULT_REPORT})"
+        )
         parser.add_argument("--no-report", action="store_true", help="do not write the report")
-        parser.add_argument("--strict", action="store_true",
-                            help="also fail on self-check warnings (inconclusive or conditional self-checks)")
-        parser.add_argument("--only", action="append", metavar="PATTERN",
-                            help="run only checks whose id matches this glob (repeatable), e.g. 'theorem1.*'")
-        parser.add_argument("--study", type=Path, default=None,
-                            help=f"study of the simulation checks, a file or a shipped name (default {PAPER_STUDY})")
+        parser.add_argument(
+            "--strict", action="store_true", help="also fail on self-check warnings (inconclusive or conditional self-checks)"
+        )
+        parser.add_argument(
+            "--only", action="append", metavar="PATTERN", help="run only checks whose id matches this glob (repeatable), e.g. 'theorem1.*'"
+        )
+        parser.add_argument(
+            "--study", type=Path, default=None, help=f"study of the simulation checks, a file or a shipped name (default {PAPER_STUDY})"
+        )
         parser.add_argument("--list", action="store_true", help="list the check ids and exit")
 
     def run(self, args: argparse.Namespace) -> int:
@@ -48,6 +54,8 @@ class Check:
                 print(f"report: {path}")
         if report.self_checks_pass(strict=args.strict):
             return 0
-        print(f"workbench check: self-checks {'did not all hold' if args.strict else 'failed'}: "
-              f"{', '.join(report.failures())}", file=sys.stderr)
+        print(
+            f"workbench check: self-checks {'did not all hold' if args.strict else 'failed'}: {', '.join(report.failures())}",
+            file=sys.stderr,
+        )
         return 1

@@ -10,8 +10,9 @@ from workbench.study.schema import Study, load_study
 
 
 def add_gains_argument(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--gains", type=Path, metavar="FILE",
-                        help="TOML fragment with [controller.gains] / [baseline.gains] applied over the study")
+    parser.add_argument(
+        "--gains", type=Path, metavar="FILE", help="TOML fragment with [controller.gains] / [baseline.gains] applied over the study"
+    )
 
 
 def load_with_gains(args: argparse.Namespace) -> Study:

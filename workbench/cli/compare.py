@@ -34,8 +34,15 @@ class Compare:
         study, runs = result.study, {k: r.run for k, r in result.items()}
         disc = {k: r.discretisation for k, r in result.items() if r.discretisation is not None}
         print(f"study {study.name} ({study.source}), T = {study.simulation.duration:g} s")
-        print(table1_beside_paper({k: r.metrics for k, r in runs.items()}, TABLE1, LABELS,
-                                  {k: e.error for k, e in disc.items()}, diverged={k: r.diverged_at for k, r in runs.items()}))
+        print(
+            table1_beside_paper(
+                {k: r.metrics for k, r in runs.items()},
+                TABLE1,
+                LABELS,
+                {k: e.error for k, e in disc.items()},
+                diverged={k: r.diverged_at for k, r in runs.items()},
+            )
+        )
         for kind, e in disc.items():
             print(f"{LABELS.get(kind, kind)}: {e.line()}")
         print(requirements_table({LABELS.get(k, k): values(r.requirements) for k, r in result.items()}))

@@ -16,15 +16,15 @@ class Gains:
     help = "list every gain and plant parameter: default, unit, admissible range, paper source"
 
     def add_arguments(self, parser: argparse.ArgumentParser) -> None:
-        parser.add_argument("--kind", default="ntsm-dsc",
-                            help="controller kind: a built-in (ntsm-dsc, ftdsc) or an installed plug-in")
+        parser.add_argument("--kind", default="ntsm-dsc", help="controller kind: a built-in (ntsm-dsc, ftdsc) or an installed plug-in")
         parser.add_argument("--markdown", action="store_true", help="print a Markdown table")
 
     def run(self, args: argparse.Namespace) -> int:
         controllers = available()
         if args.kind not in controllers:
-            raise InputError(f"--kind {args.kind}: unknown controller{suggest(args.kind, tuple(controllers))}; "
-                             f"allowed: {', '.join(sorted(controllers))}")
+            raise InputError(
+                f"--kind {args.kind}: unknown controller{suggest(args.kind, tuple(controllers))}; allowed: {', '.join(sorted(controllers))}"
+            )
         ctrl = controllers[args.kind]()
         layout = ParameterLayout(ctrl.gain_specs + PLANT_SPECS, ctrl.conditions)
         rows = [("name", "default", "unit", "rule", "source")]

@@ -25,24 +25,36 @@ class Reproduce:
 
     def add_arguments(self, parser: argparse.ArgumentParser) -> None:
         parser.add_argument("--study", type=Path, default=DEFAULT_STUDY, help=f"study file (default {DEFAULT_STUDY})")
-        parser.add_argument("--gains", type=Path, default=DEFAULT_GAINS,
-                            help=f"second gain set (default {DEFAULT_GAINS}); 'none' to skip")
+        parser.add_argument("--gains", type=Path, default=DEFAULT_GAINS, help=f"second gain set (default {DEFAULT_GAINS}); 'none' to skip")
         parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"report folder (default {DEFAULT_OUT})")
         add_duration(parser, "override the horizon (s), e.g. for a quick look")
         add_runs(parser, "Monte Carlo runs (default: the study's, 50)")
         add_seed(parser, "Monte Carlo seed (default: the study's)")
         parser.add_argument("--threads", type=count, default=None, help="threads for batched runs")
         parser.add_argument("--no-checks", action="store_true", help="skip the derivation checks")
-        parser.add_argument("--tuned", type=Path, default=None,
-                            help="tuned gains for the flight-conditions section (default "
-                                 "reports/tune/<study name>/tuned-gains.toml when present); 'none' to skip")
+        parser.add_argument(
+            "--tuned",
+            type=Path,
+            default=None,
+            help="tuned gains for the flight-conditions section (default "
+            "reports/tune/<study name>/tuned-gains.toml when present); 'none' to skip",
+        )
 
     def run(self, args: argparse.Namespace) -> int:
         t0 = time.perf_counter()
         gains = None if str(args.gains).lower() == "none" else args.gains
         tuned = "default" if args.tuned is None else None if str(args.tuned).lower() == "none" else args.tuned
-        rep = reproduce(args.study, gains, args.out, duration=args.duration, runs=args.runs, seed=args.seed,
-                        threads=args.threads, with_checks=not args.no_checks, tuned_path=tuned)
+        rep = reproduce(
+            args.study,
+            gains,
+            args.out,
+            duration=args.duration,
+            runs=args.runs,
+            seed=args.seed,
+            threads=args.threads,
+            with_checks=not args.no_checks,
+            tuned_path=tuned,
+        )
         atomic_write_json(args.out / RESULTS_FILE, results_record(rep))
         t_report = time.perf_counter()
         write_report(rep, command())

@@ -29,10 +29,17 @@ def null_line(ms: MetricSensitivities) -> str:
     if not counts:
         return ""
     size = ms.method.get("negligible_elasticity")
-    words = {NEGLIGIBLE: "of negligible effect" + (f" (|elasticity| < {size:g}: a 1 % change of the gain moves J by less "
-                                                   f"than {float(size) / 100:g} J)" if isinstance(size, float) else ""),
-             UNCONFIRMED: "unconfirmed (the estimates disagree)", FLIGHT: "not confirmed under flight conditions",
-             OVERFLOW: "overflowed"}
+    words = {
+        NEGLIGIBLE: "of negligible effect"
+        + (
+            f" (|elasticity| < {size:g}: a 1 % change of the gain moves J by less than {float(size) / 100:g} J)"
+            if isinstance(size, float)
+            else ""
+        ),
+        UNCONFIRMED: "unconfirmed (the estimates disagree)",
+        FLIGHT: "not confirmed under flight conditions",
+        OVERFLOW: "overflowed",
+    }
     return "; null: " + ", ".join(f"{n} {words[k]}" for k, n in counts.items())
 
 
@@ -43,25 +50,39 @@ def table(ms: MetricSensitivities, top: int) -> str:
     for rank, (slot, e) in enumerate(ms.ranking(COST)[:top], start=1):
         j = ms.slots.index(slot)
         g, verdict = ms.gradients[COST][j], ms.verdicts[COST][j]
-        body.append([str(rank), slot, f"{ms.values[j]:.6g}", "null" if not math.isfinite(g) else f"{g:+.4e}",
-                     "null" if e is None else f"{e:+.4e}", verdict.source or "unreliable"])
+        body.append(
+            [
+                str(rank),
+                slot,
+                f"{ms.values[j]:.6g}",
+                "null" if not math.isfinite(g) else f"{g:+.4e}",
+                "null" if e is None else f"{e:+.4e}",
+                verdict.source or "unreliable",
+            ]
+        )
     return text_table(head, body, left=(1,))
 
 
 def show(result: SensitivityResult, top: int) -> None:
     """Print the result: the study, the cost, the top ``top`` gains, the nulls, the timing and the notes."""
     study, ms, ts, timing = result.study, result.sensitivities, result.time_series, result.timing
-    print(f"study {study.name} ({study.source}), controller {result.controller}, T = {study.simulation.duration:g} s, "
-          f"dt = {study.simulation.dt:g} s; {len(ms.slots)} slots{' (gains and plant)' if result.plant else ''}")
+    print(
+        f"study {study.name} ({study.source}), controller {result.controller}, T = {study.simulation.duration:g} s, "
+        f"dt = {study.simulation.dt:g} s; {len(ms.slots)} slots{' (gains and plant)' if result.plant else ''}"
+    )
     m = ms.metrics
-    print(f"cost J = sum of RMSE = {m[COST]:.4f}  (z {m['rmse.z']:.4f} m, phi {m['rmse.phi']:.4f}, "
-          f"theta {m['rmse.theta']:.4f}, psi {m['rmse.psi']:.4f} deg); effort = {m['effort']:.4f}")
+    print(
+        f"cost J = sum of RMSE = {m[COST]:.4f}  (z {m['rmse.z']:.4f} m, phi {m['rmse.phi']:.4f}, "
+        f"theta {m['rmse.theta']:.4f}, psi {m['rmse.psi']:.4f} deg); effort = {m['effort']:.4f}"
+    )
     print(f"top {top} trustworthy sensitivities of the cost (elasticity = p/J dJ/dp; method {ms.method['method']}):")
     print(table(ms, top))
     unreliable = sum(int(np.sum(~np.isfinite(ms.gradients[k]))) for k in KEYS)
     reported = int(np.sum(np.isfinite(ms.gradients[COST])))
-    print(f"cost gradient: {reported} of {len(ms.slots)} gains reported ({reported / max(len(ms.slots), 1):.0%})"
-          f"{null_line(ms)}; {unreliable} gradient entries over all metrics are null (reasons in the JSON verdicts)")
+    print(
+        f"cost gradient: {reported} of {len(ms.slots)} gains reported ({reported / max(len(ms.slots), 1):.0%})"
+        f"{null_line(ms)}; {unreliable} gradient entries over all metrics are null (reasons in the JSON verdicts)"
+    )
     if "flight_conditions" in ms.method:
         print(f"under flight conditions: {ms.method['flight_conditions']}")
     undefined = [u for u in ms.undefined() if not u[2].startswith("gradient unreliable")]
@@ -69,10 +90,12 @@ def show(result: SensitivityResult, top: int) -> None:
         print(f"{len(undefined)} further elasticities are null (J = 0 or p = 0), listed in the JSON notes")
     if ts is not None:
         print(f"trajectory sensitivities (forward AD, {len(ts.slots)} directions): {', '.join(ts.slots)}")
-    print(f"timing: build {timing.build_s:.2f} s, gradients {timing.gradient_s:.2f} s "
-          f"(cost: {timing.cost_gradient_s:.2f} s = {timing.cost_gradient_forward_runs:.1f} forward runs of "
-          f"{1e3 * timing.metrics_forward_s:.0f} ms), trajectory sensitivities {timing.forward_run_s:.2f} s "
-          f"(+ build {timing.forward_build_s:.2f} s)")
+    print(
+        f"timing: build {timing.build_s:.2f} s, gradients {timing.gradient_s:.2f} s "
+        f"(cost: {timing.cost_gradient_s:.2f} s = {timing.cost_gradient_forward_runs:.1f} forward runs of "
+        f"{1e3 * timing.metrics_forward_s:.0f} ms), trajectory sensitivities {timing.forward_run_s:.2f} s "
+        f"(+ build {timing.forward_build_s:.2f} s)"
+    )
     if result.finite_difference_note is not None:
         print(f"note: {result.finite_difference_note}")
 
@@ -86,14 +109,23 @@ class Sensitivity:
         parser.add_argument("--json", type=Path, metavar="FILE", help="write gradients, elasticities, ranking, timing")
         parser.add_argument("--plots", type=Path, metavar="DIR", help="write tornado and time-series figures (PNG)")
         parser.add_argument("--plant", action="store_true", help="also the plant parameters (m g l c k1..k6 J1..J3)")
-        parser.add_argument("--top", type=count, default=DEFAULT_TOP, metavar="N",
-                            help=f"gains in the table and the tornado figures (default {DEFAULT_TOP})")
+        parser.add_argument(
+            "--top",
+            type=count,
+            default=DEFAULT_TOP,
+            metavar="N",
+            help=f"gains in the table and the tornado figures (default {DEFAULT_TOP})",
+        )
         add_gains_argument(parser)
         add_duration(parser)
-        parser.add_argument("--method", choices=METHODS, default=None,
-                            help="linearised (default; [sensitivity] method): the unmodified loop differentiated as the "
-                                 "smoothed one, verdict per entry | smoothed: the smoothed surrogate, verdict per "
-                                 "entry | exact: the raw derivative")
+        parser.add_argument(
+            "--method",
+            choices=METHODS,
+            default=None,
+            help="linearised (default; [sensitivity] method): the unmodified loop differentiated as the "
+            "smoothed one, verdict per entry | smoothed: the smoothed surrogate, verdict per "
+            "entry | exact: the raw derivative",
+        )
 
     def run(self, args: argparse.Namespace) -> int:
         study = with_duration(load_with_gains(args), args.duration)

@@ -23,8 +23,9 @@ class Simulate:
     def add_arguments(self, parser: argparse.ArgumentParser) -> None:
         parser.add_argument("study", type=Path, help="study file (TOML)")
         parser.add_argument("--json", type=Path, metavar="FILE", help="write metrics, timing and provenance")
-        parser.add_argument("--trajectory", type=Path, metavar="FILE",
-                            help="write every named signal (.csv or .npz; SI units, angles in rad)")
+        parser.add_argument(
+            "--trajectory", type=Path, metavar="FILE", help="write every named signal (.csv or .npz; SI units, angles in rad)"
+        )
         parser.add_argument("--plots", type=Path, metavar="DIR", help="write tracking and error figures (PNG)")
         parser.add_argument("--baseline", action="store_true", help="simulate the study's [baseline] controller")
         parser.add_argument("--discretisation", action="store_true", help=DISCRETISATION_HELP)
@@ -34,11 +35,11 @@ class Simulate:
     def run(self, args: argparse.Namespace) -> int:
         if args.trajectory is not None and args.trajectory.suffix not in (".csv", ".npz"):
             raise InputError(f"--trajectory {args.trajectory}: format must be .csv or .npz")
-        result = simulate(load_with_gains(args), baseline=args.baseline, discretisation=args.discretisation,
-                          duration=args.duration)
+        result = simulate(load_with_gains(args), baseline=args.baseline, discretisation=args.discretisation, duration=args.duration)
         study, res, disc, kind = result.study, result.run, result.discretisation, result.kind
-        print(f"study {study.name} ({study.source}), controller {kind}, "
-              f"T = {study.simulation.duration:g} s, dt = {study.simulation.dt:g} s")
+        print(
+            f"study {study.name} ({study.source}), controller {kind}, T = {study.simulation.duration:g} s, dt = {study.simulation.dt:g} s"
+        )
         print(table1({kind: res.metrics}, None if disc is None else {kind: disc.error}, diverged={kind: res.diverged_at}))
         if disc is not None:
             print(disc.line())

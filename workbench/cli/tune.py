@@ -24,8 +24,9 @@ class Tune:
 
     def add_arguments(self, parser: argparse.ArgumentParser) -> None:
         parser.add_argument("study", type=Path, help="study file with a [tuning] section")
-        parser.add_argument("--trials", type=trials, default=None,
-                            help="total search trials, 0: refinement only (default: [tuning] trials)")
+        parser.add_argument(
+            "--trials", type=trials, default=None, help="total search trials, 0: refinement only (default: [tuning] trials)"
+        )
         parser.add_argument("--storage", default=None, help="optuna storage URL (default: SQLite in the report folder)")
         parser.add_argument("--study-name", default=None, help="optuna study name (default: the study's name)")
         parser.add_argument("--workers", type=count, default=1, help="trials evaluated together, one thread each")
@@ -33,18 +34,27 @@ class Tune:
         parser.add_argument("--out", type=Path, default=None, help="report folder (default reports/tune/NAME)")
         add_duration(parser)
         parser.add_argument("--json", type=Path, metavar="FILE", help="best value, best gains, trials by state, wall time")
-        parser.add_argument("--refine-only", action="store_true",
-                            help="no search: refine from the study's own gains (same as --trials 0)")
-        parser.add_argument("--multistart", type=count, default=None, metavar="K",
-                            help="refinement starts (default: [tuning] refine_starts)")
+        parser.add_argument("--refine-only", action="store_true", help="no search: refine from the study's own gains (same as --trials 0)")
+        parser.add_argument(
+            "--multistart", type=count, default=None, metavar="K", help="refinement starts (default: [tuning] refine_starts)"
+        )
         add_gains_argument(parser)
 
     def run(self, args: argparse.Namespace) -> int:
         study = load_with_gains(args)
         out = args.out or default_out(study, args.study_name)
-        result = tune(study, storage=args.storage or default_storage(out), trials=args.trials, seed=args.seed,
-                      multistart=args.multistart, refine_only=args.refine_only, duration=args.duration,
-                      workers=args.workers, study_name=args.study_name, progress=ProgressBar("tune"))
+        result = tune(
+            study,
+            storage=args.storage or default_storage(out),
+            trials=args.trials,
+            seed=args.seed,
+            multistart=args.multistart,
+            refine_only=args.refine_only,
+            duration=args.duration,
+            workers=args.workers,
+            study_name=args.study_name,
+            progress=ProgressBar("tune"),
+        )
         write_report(result, out)
         if args.json is not None:
             atomic_write_json(args.json, result.to_json())
@@ -66,15 +76,19 @@ def summarise(result: TuneResult, out: Path) -> None:
     print(f"cost: start {result.start_value}, best {result.best_value} ({result.wall_s:.1f} s)")
     if result.refine:
         r = result.refine
-        print(f"refinement ({r.get('method', 'L-BFGS-B')}, {r.get('from', 'best trial')}, "
-              f"{len(r.get('starts', [])) or 1} start(s)): {_value(r['start_value'])} -> {_value(r['end_value'])} "
-              f"unsmoothed, in {r['evaluations']} evaluations; {r.get('message', '')}")
+        print(
+            f"refinement ({r.get('method', 'L-BFGS-B')}, {r.get('from', 'best trial')}, "
+            f"{len(r.get('starts', [])) or 1} start(s)): {_value(r['start_value'])} -> {_value(r['end_value'])} "
+            f"unsmoothed, in {r['evaluations']} evaluations; {r.get('message', '')}"
+        )
     if result.requirements and result.spec.constraints:
         for c in result.spec.constraints:
             q = result.requirements[c.name]
-            print(f"requirement {c.name} {c.describe()}: start {_value(q['start'])} "
-                  f"({'pass' if q['start_pass'] else 'FAIL'}), tuned {_value(q['tuned'])} "
-                  f"({'pass' if q['tuned_pass'] else 'FAIL'})")
+            print(
+                f"requirement {c.name} {c.describe()}: start {_value(q['start'])} "
+                f"({'pass' if q['start_pass'] else 'FAIL'}), tuned {_value(q['tuned'])} "
+                f"({'pass' if q['tuned_pass'] else 'FAIL'})"
+            )
     for warning in bound_warnings(result.space, result.best_params):
         print(f"warning: {warning}")
     if result.best_params is not None:

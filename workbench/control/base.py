@@ -146,10 +146,16 @@ class GainPair:
 
 def pair_specs(pairs: tuple[GainPair, ...]) -> tuple[ParamSpec, ...]:
     """Declared entries of ``p``: the altitude gains first, then the per-axis attitude gains."""
-    alt = tuple(ParamSpec(g.altitude, g.alt_default, g.unit, g.interval, f"altitude {g.description}",
-                          f"eq. {g.alt_eq}, {g.alt_source}") for g in pairs)
-    att = tuple(ParamSpec(g.attitude, g.att_default, g.unit, g.interval, f"attitude {g.description}",
-                          f"eq. {g.att_eq}, {g.att_source}", per_axis=True) for g in pairs)
+    alt = tuple(
+        ParamSpec(g.altitude, g.alt_default, g.unit, g.interval, f"altitude {g.description}", f"eq. {g.alt_eq}, {g.alt_source}")
+        for g in pairs
+    )
+    att = tuple(
+        ParamSpec(
+            g.attitude, g.att_default, g.unit, g.interval, f"attitude {g.description}", f"eq. {g.att_eq}, {g.att_source}", per_axis=True
+        )
+        for g in pairs
+    )
     return alt + att
 
 
@@ -170,7 +176,7 @@ class ChannelStates:
 
     def split(self, xc: ca.SX) -> list[ca.SX]:
         n = len(self.altitude)
-        return [ca.vertcat(xc[q], xc[n + 3 * q: n + 3 * q + 3]) for q in range(n)]
+        return [ca.vertcat(xc[q], xc[n + 3 * q : n + 3 * q + 3]) for q in range(n)]
 
     def pack(self, quantities: list[ca.SX]) -> ca.SX:
         return ca.vertcat(*(v[0] for v in quantities), *(v[1:4] for v in quantities))

@@ -39,15 +39,37 @@ Per channel (z, phi, theta, psi), with drift ``A0`` and input gain ``B`` of (14)
 RECONSTRUCTED = "reconstruction of [14] (not printed; studies/paper.toml)"
 
 PAIRS: tuple[GainPair, ...] = (
-    GainPair("l", "l1", "l2", 1.0, (1.0, 1.0, 1.0), POSITIVE, "-", "virtual-control gain",
-             "(31)", "(60)", RECONSTRUCTED, RECONSTRUCTED),
-    GainPair("c", "c1", "c2", 0.8, (0.9, 0.9, 0.8), UNIT_OPEN, "-", "virtual-control and reaching exponent",
-             "(31)", "(60)"),
-    GainPair("tau", "tau1", "tau2", 0.05, (0.05, 0.05, 0.05), POSITIVE, "s", "DSC filter time constant",
-             "[14]", "[14]", RECONSTRUCTED, RECONSTRUCTED),
+    GainPair("l", "l1", "l2", 1.0, (1.0, 1.0, 1.0), POSITIVE, "-", "virtual-control gain", "(31)", "(60)", RECONSTRUCTED, RECONSTRUCTED),
+    GainPair("c", "c1", "c2", 0.8, (0.9, 0.9, 0.8), UNIT_OPEN, "-", "virtual-control and reaching exponent", "(31)", "(60)"),
+    GainPair(
+        "tau",
+        "tau1",
+        "tau2",
+        0.05,
+        (0.05, 0.05, 0.05),
+        POSITIVE,
+        "s",
+        "DSC filter time constant",
+        "[14]",
+        "[14]",
+        RECONSTRUCTED,
+        RECONSTRUCTED,
+    ),
     GainPair("eps", "eps", "eps2", 0.5, (2.0, 5.0, 1.0), POSITIVE, "-", "reaching gain", "(36)", "(64)"),
-    GainPair("omega", "omega1", "omega2", 3.0, (3.0, 3.0, 3.0), POSITIVE, "rad/s", "linear ESO bandwidth",
-             "[14]", "[14]", RECONSTRUCTED, RECONSTRUCTED),
+    GainPair(
+        "omega",
+        "omega1",
+        "omega2",
+        3.0,
+        (3.0, 3.0, 3.0),
+        POSITIVE,
+        "rad/s",
+        "linear ESO bandwidth",
+        "[14]",
+        "[14]",
+        RECONSTRUCTED,
+        RECONSTRUCTED,
+    ),
 )
 
 STATES = ChannelStates(altitude=("Z1hat", "Z2hat", "beta_f"), attitude=("Z3hat", "Z4hat", "alpha_f"))
@@ -79,6 +101,12 @@ class Ftdsc:
         innovation = y2 - zhat
         zhat_dot = dhat + 2 * k["omega"] * innovation + drift + gain * u
         dhat_dot = k["omega"] ** 2 * innovation
-        signals = {ESTIMATE: dhat, SLIDING: e2, "eso_err": -innovation, "virtual": virtual,
-                   "filter_err": xf - virtual, "filter_dot": xf_dot}
+        signals = {
+            ESTIMATE: dhat,
+            SLIDING: e2,
+            "eso_err": -innovation,
+            "virtual": virtual,
+            "filter_err": xf - virtual,
+            "filter_dot": xf_dot,
+        }
         return ControlLaw(u=u, state_dot=STATES.pack([zhat_dot, dhat_dot, xf_dot]), signals=signals)

@@ -25,8 +25,9 @@ from workbench.control.primitives import Width, magnitude, nts_slope, nts_term, 
 from workbench.model.parameters import FILTER_EXPONENT, POSITIVE, UNIT_OPEN, Condition, ParamSpec
 
 CHOSEN = "not given in the paper; mirrors the altitude value (studies/paper.toml)"
-CHOSEN_FILTER = ("not given in the paper; the linearised outer loop s^3 + l3 s^2 + (l4 + l2 l3) s + l2 l4 "
-                 "is Hurwitz with margin (studies/paper.toml)")
+CHOSEN_FILTER = (
+    "not given in the paper; the linearised outer loop s^3 + l3 s^2 + (l4 + l2 l3) s + l2 l4 is Hurwitz with margin (studies/paper.toml)"
+)
 
 
 PAIRS: tuple[GainPair, ...] = (
@@ -57,15 +58,17 @@ STATES = ChannelStates(
 )
 
 
-def filter_rhs(xf: ca.SX, varphi: ca.SX, target: ca.SX, lam_a: ca.SX | float, lam_b: ca.SX | float, p: ca.SX | float,
-               delta: Width = None) -> tuple[ca.SX, ca.SX]:
+def filter_rhs(
+    xf: ca.SX, varphi: ca.SX, target: ca.SX, lam_a: ca.SX | float, lam_b: ca.SX | float, p: ca.SX | float, delta: Width = None
+) -> tuple[ca.SX, ca.SX]:
     """Finite-time filter (32)/(61): ``xf`` tracks ``target``, ``xf'`` its derivative; exponent ``2p - 1`` derived."""
     err = xf - target
     return varphi - lam_a * sig(err, p, delta), -lam_b * sig(err, 2 * p - 1, delta)
 
 
-def eso_rhs(zhat: ca.SX, dhat: ca.SX, measured: ca.SX, known: ca.SX,
-            ra: ca.SX, rb: ca.SX, b: ca.SX, La: ca.SX, Lb: ca.SX, delta: Width = None) -> tuple[ca.SX, ca.SX]:
+def eso_rhs(
+    zhat: ca.SX, dhat: ca.SX, measured: ca.SX, known: ca.SX, ra: ca.SX, rb: ca.SX, b: ca.SX, La: ca.SX, Lb: ca.SX, delta: Width = None
+) -> tuple[ca.SX, ca.SX]:
     """Finite-time ESO (20)/(56) of ``measured' = known + d``: ``zhat`` tracks ``measured``, ``dhat`` the disturbance."""
     err = zhat - measured
     return dhat - ra * sig(err, b, delta) - La * err + known, -rb * sign(err, delta) - Lb * err
@@ -111,12 +114,16 @@ class NtsmDsc:
         u = -bracket / gain
 
         # ESO (20)/(56) and adaptive law (37)/(65)
-        zhat_dot, dhat_dot = eso_rhs(zhat, dhat, s_meas, model + gain * u, k["ra"], k["rb"], k["b"], k["La"], k["Lb"],
-                                     dl)
+        zhat_dot, dhat_dot = eso_rhs(zhat, dhat, s_meas, model + gain * u, k["ra"], k["rb"], k["b"], k["La"], k["Lb"], dl)
         ahat_dot = k["m"] * magnitude(s, dl) - k["n"] * ahat
 
         signals = {
-            ESTIMATE: dhat, SLIDING: s, "eso_err": ztil, "virtual": virtual,
-            "filter_err": ferr, "filter_dot": xf_dot, "adaptive": ahat,
+            ESTIMATE: dhat,
+            SLIDING: s,
+            "eso_err": ztil,
+            "virtual": virtual,
+            "filter_err": ferr,
+            "filter_dot": xf_dot,
+            "adaptive": ahat,
         }
         return ControlLaw(u=u, state_dot=STATES.pack([zhat_dot, dhat_dot, xf_dot, varphi_dot, ahat_dot]), signals=signals)

@@ -52,7 +52,7 @@ class SiteWidths:
         if start + x.numel() > self.capacity:
             raise ValueError(f"more than {self.capacity} smoothed sites")
         self.arguments.append(x)
-        return ca.reshape(self.delta[start:start + x.numel()], x.shape)
+        return ca.reshape(self.delta[start : start + x.numel()], x.shape)
 
 
 Width = ca.SX | SiteWidths | None  # None: nominal; an SX: the smoothing width; SiteWidths: one per site

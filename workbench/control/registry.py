@@ -45,8 +45,9 @@ def _plugins() -> tuple[dict[str, type[Controller]], dict[str, str]]:
         except RegistryError as exc:
             broken[ep.name] = str(exc)
         except Exception as exc:  # noqa: BLE001 -- a broken plug-in is reported in one line, not a traceback
-            broken[ep.name] = (f"entry point {GROUP}:{ep.name} ({ep.value}): cannot be loaded "
-                               f"({type(exc).__name__}: {' '.join(str(exc).split())})")
+            broken[ep.name] = (
+                f"entry point {GROUP}:{ep.name} ({ep.value}): cannot be loaded ({type(exc).__name__}: {' '.join(str(exc).split())})"
+            )
         else:
             found[kind_of(cls)] = cls
     return found, broken
@@ -114,8 +115,7 @@ def register_controller(cls: type[Controller], *, replace: bool = False) -> type
     _check_class(cls, "register_controller")
     kind = kind_of(cls)
     if not replace and kind in available() and available()[kind] is not cls:
-        raise RegistryError(f"register_controller: kind {kind!r} is already registered "
-                            f"({available()[kind].__module__}); pass replace=True")
+        raise RegistryError(f"register_controller: kind {kind!r} is already registered ({available()[kind].__module__}); pass replace=True")
     _registered[kind] = cls
     return cls
 

@@ -60,8 +60,14 @@ class Scenario:
 # control/primitives.py, in the units of each argument.
 SMOOTHING_WIDTH_DEFAULT = 1e-3
 SMOOTHING_SPECS: tuple[ParamSpec, ...] = (
-    ParamSpec("delta", SMOOTHING_WIDTH_DEFAULT, "-", POSITIVE,
-              "smoothing width of sign and |x|^b in the sensitivity surrogate", "control/primitives.py"),
+    ParamSpec(
+        "delta",
+        SMOOTHING_WIDTH_DEFAULT,
+        "-",
+        POSITIVE,
+        "smoothing width of sign and |x|^b in the sensitivity surrogate",
+        "control/primitives.py",
+    ),
 )
 
 
@@ -120,10 +126,10 @@ class ClosedLoop:
         p = ca.SX.sym("p", layout.size)
         sym = layout.symbols(p)
         pp = PlantParams.from_symbols(sym)
-        xp, xc = x[: len(STATE_NAMES)], x[len(STATE_NAMES):]
-        ctx = ControlContext(t=t, plant=PlantState.split(xp), pp=pp, gains=sym,
-                             ref=sc.reference, ref_dot=sc.reference_dot,
-                             smoothing=self._smoothing(sym))
+        xp, xc = x[: len(STATE_NAMES)], x[len(STATE_NAMES) :]
+        ctx = ControlContext(
+            t=t, plant=PlantState.split(xp), pp=pp, gains=sym, ref=sc.reference, ref_dot=sc.reference_dot, smoothing=self._smoothing(sym)
+        )
         law = ctrl.law(ctx, xc)
         d = sc.disturbance
         xdot = ca.vertcat(plant_rhs(xp, law.u, pp, d), law.state_dot)
@@ -168,12 +174,27 @@ class ClosedLoop:
         ctrl, sc = self.controller, self.scenario
         sites = self.variant.sites if isinstance(self.variant, SiteSmoothed) else None
         # numerics last, after the conditions' entries, so that p of the unsmoothed loop is a prefix
-        fm = FlightModel(ctrl, conditions, sc.t, sc.w, sc.reference, sc.reference_dot, sc.disturbance,
-                         ctrl.gain_specs + PLANT_SPECS, self.numerics, sites)
+        fm = FlightModel(
+            ctrl,
+            conditions,
+            sc.t,
+            sc.w,
+            sc.reference,
+            sc.reference_dot,
+            sc.disturbance,
+            ctrl.gain_specs + PLANT_SPECS,
+            self.numerics,
+            sites,
+        )
         limits = LIMIT_CONDITIONS if conditions.actuators is not None else ()
-        for name, value in (("flight", fm), ("layout", ParameterLayout(fm.layout_specs, ctrl.conditions + limits)),
-                            ("state_names", fm.state_names), ("signal_names", fm.signal_names),
-                            ("ode", fm.ode), ("outputs", fm.outputs)):
+        for name, value in (
+            ("flight", fm),
+            ("layout", ParameterLayout(fm.layout_specs, ctrl.conditions + limits)),
+            ("state_names", fm.state_names),
+            ("signal_names", fm.signal_names),
+            ("ode", fm.ode),
+            ("outputs", fm.outputs),
+        ):
             object.__setattr__(self, name, value)
 
     @property
@@ -198,5 +219,5 @@ class ClosedLoop:
         if self.flight is not None:
             values = self.layout.values(self.layout.vector() if p is None else p)
             extra = self.flight.initial_extra(x0[: len(STATE_NAMES)], values)
-            x0[self.nx - extra.size:] = extra
+            x0[self.nx - extra.size :] = extra
         return x0

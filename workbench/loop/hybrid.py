@@ -79,7 +79,7 @@ class FlightModel:
         v = ca.SX.sym("v", len(c.input_names))
         sym, k = {}, 0
         for s in specs:
-            sym[s.name] = p[k: k + s.size]
+            sym[s.name] = p[k : k + s.size]
             k += s.size
         object.__setattr__(self, "_sym", sym)
         parts = self._split(x)
@@ -87,7 +87,7 @@ class FlightModel:
         sampled = c.sampling is not None
 
         measured = self.measurement(parts["plant"], parts["lowpass"], v)
-        used = parts["delayed"][-len(STATE_NAMES):] if parts["delayed"].numel() else measured
+        used = parts["delayed"][-len(STATE_NAMES) :] if parts["delayed"].numel() else measured
         law = self._law(used, parts["controller"])
         post = self._jump(parts, measured, law, v) if sampled else dict(parts)
 
@@ -158,13 +158,17 @@ class FlightModel:
 
     def _split(self, x: ca.SX) -> dict[str, ca.SX]:
         c = self.conditions
-        sizes = {"plant": len(STATE_NAMES), "controller": len(self.controller.state_names),
-                 "lag": act.ROTORS if self.lag else 0, "lowpass": len(c.noise_channels) if self.lowpass else 0,
-                 "held": len(CONTROL_NAMES) if c.sampling is not None else 0,
-                 "delayed": len(STATE_NAMES) * (c.sampling.delay if c.sampling is not None else 0)}
+        sizes = {
+            "plant": len(STATE_NAMES),
+            "controller": len(self.controller.state_names),
+            "lag": act.ROTORS if self.lag else 0,
+            "lowpass": len(c.noise_channels) if self.lowpass else 0,
+            "held": len(CONTROL_NAMES) if c.sampling is not None else 0,
+            "delayed": len(STATE_NAMES) * (c.sampling.delay if c.sampling is not None else 0),
+        }
         out, k = {}, 0
         for name, n in sizes.items():
-            out[name] = x[k: k + n]
+            out[name] = x[k : k + n]
             k += n
         return out
 
@@ -221,13 +225,18 @@ class FlightModel:
             return ca.SX(0, 1)
         omega = 2 * math.pi * self._sym["f_lowpass"]
         noise = self._noise(v)
-        return ca.vertcat(*(omega * (xp[STATE_NAMES.index(n)] + noise[n] - xf[i])
-                            for i, n in enumerate(self.conditions.noise_channels)))
+        return ca.vertcat(*(omega * (xp[STATE_NAMES.index(n)] + noise[n] - xf[i]) for i, n in enumerate(self.conditions.noise_channels)))
 
     def _law(self, measured: ca.SX, xc: ca.SX) -> ControlLaw:
-        ctx = ControlContext(t=self.t, plant=PlantState.split(measured), pp=self._nominal(), gains=self._sym,
-                             ref=self.reference, ref_dot=self.reference_dot,
-                             smoothing=self._sym.get("delta", self.site_widths))  # the sensitivity surrogate
+        ctx = ControlContext(
+            t=self.t,
+            plant=PlantState.split(measured),
+            pp=self._nominal(),
+            gains=self._sym,
+            ref=self.reference,
+            ref_dot=self.reference_dot,
+            smoothing=self._sym.get("delta", self.site_widths),
+        )  # the sensitivity surrogate
         return self.controller.law(ctx, xc)
 
     def _jump(self, parts: Mapping[str, ca.SX], measured: ca.SX, law: ControlLaw, v: ca.SX) -> dict[str, ca.SX]:
@@ -252,8 +261,7 @@ class FlightModel:
         limited = act.saturate(cmd, self._sym["T_min"], self._sym["T_max"])
         applied = xm if self.lag else limited
         lag_dot = (limited - xm) / self._sym["tau_motor"] if self.lag else ca.SX(0, 1)
-        signals = {**dict(zip(act.ROTOR_NAMES, ca.vertsplit(applied))),
-                   **dict(zip(act.ROTOR_CMD_NAMES, ca.vertsplit(cmd)))}
+        signals = {**dict(zip(act.ROTOR_NAMES, ca.vertsplit(applied))), **dict(zip(act.ROTOR_CMD_NAMES, ca.vertsplit(cmd)))}
         return act.generalised_inputs(applied, l_arm, c_drag), signals, lag_dot
 
     def step(self, dt: float) -> ca.Function:
@@ -275,8 +283,7 @@ def lumped_truth(xp: ca.SX, xp_dot: ca.SX, u_cmd: ca.SX, nominal: PlantParams) -
     model (nominal parameters, commanded ``u``), per channel (z, phi, theta, psi).
 
     With no uncertainty and no actuator limits it equals eq. (50)'s ``(d3, (d_j - dJ_i yddot_i) / J_i)``."""
-    ctx = ControlContext(t=ca.SX(0), plant=PlantState.split(xp), pp=nominal, gains={}, ref=ca.SX(4, 1),
-                         ref_dot=ca.SX(4, 1))
+    ctx = ControlContext(t=ca.SX(0), plant=PlantState.split(xp), pp=nominal, gains={}, ref=ca.SX(4, 1), ref_dot=ca.SX(4, 1))
     drift, gain = ctx.drift_and_gain()
     accel = ca.vertcat(xp_dot[5], xp_dot[9:12])
     return accel - drift - gain * u_cmd

@@ -26,9 +26,7 @@ LIMIT_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("T_max", 6.0, "N", POSITIVE, "highest thrust of one rotor", _SRC),
 )
 LAG_SPEC = ParamSpec("tau_motor", 0.02, "s", POSITIVE, "first-order time constant of a motor's thrust", _SRC)
-LIMIT_CONDITIONS: tuple[Condition, ...] = (
-    Condition("T_min < T_max", ("T_min", "T_max"), lambda lo, hi: lo < hi, _SRC),
-)
+LIMIT_CONDITIONS: tuple[Condition, ...] = (Condition("T_min < T_max", ("T_min", "T_max"), lambda lo, hi: lo < hi, _SRC),)
 
 
 def _signs() -> ca.DM:

@@ -22,8 +22,10 @@ from workbench.model.plant import (
 
 # Unit of each plant state, for the noise standard deviations.
 STATE_UNITS: dict[str, str] = {
-    **dict.fromkeys(("x", "y", "z"), "m"), **dict.fromkeys(("xdot", "ydot", "zdot"), "m/s"),
-    **dict.fromkeys(("phi", "theta", "psi"), "rad"), **dict.fromkeys(("phidot", "thetadot", "psidot"), "rad/s"),
+    **dict.fromkeys(("x", "y", "z"), "m"),
+    **dict.fromkeys(("xdot", "ydot", "zdot"), "m/s"),
+    **dict.fromkeys(("phi", "theta", "psi"), "rad"),
+    **dict.fromkeys(("phidot", "thetadot", "psidot"), "rad/s"),
 }
 UNCERTAIN: tuple[str, ...] = ("m", "J1", "J2", "J3", "k1", "k2", "k3", "k4", "k5", "k6")
 DISTRIBUTIONS: tuple[str, ...] = ("uniform", "normal")
@@ -141,16 +143,35 @@ class FlightConditions:
                 out.append(_default(act.LAG_SPEC, self.actuators.tau))
         if self.sensors is not None:
             for n in self.noise_channels:
-                out.append(ParamSpec(f"sigma_{n}", self.sensors.std[n], STATE_UNITS[n], Interval(lo=0.0, lo_open=False),
-                                     f"standard deviation of the measurement noise on {n}", _NOMINAL_SOURCE))
+                out.append(
+                    ParamSpec(
+                        f"sigma_{n}",
+                        self.sensors.std[n],
+                        STATE_UNITS[n],
+                        Interval(lo=0.0, lo_open=False),
+                        f"standard deviation of the measurement noise on {n}",
+                        _NOMINAL_SOURCE,
+                    )
+                )
             if self.sensors.cutoff is not None:
-                out.append(ParamSpec("f_lowpass", self.sensors.cutoff, "Hz", Interval(lo=0.0),
-                                     "cut-off of the sensors' first-order low-pass", _NOMINAL_SOURCE))
+                out.append(
+                    ParamSpec(
+                        "f_lowpass",
+                        self.sensors.cutoff,
+                        "Hz",
+                        Interval(lo=0.0),
+                        "cut-off of the sensors' first-order low-pass",
+                        _NOMINAL_SOURCE,
+                    )
+                )
         if self.uncertainty is not None:
             for n in UNCERTAIN:
                 if n in self.uncertainty.spread:
-                    out.append(ParamSpec(f"delta_{n}", 0.0, "1", RELATIVE,
-                                         f"relative deviation of the true {n} from its nominal value", "[uncertainty]"))
+                    out.append(
+                        ParamSpec(
+                            f"delta_{n}", 0.0, "1", RELATIVE, f"relative deviation of the true {n} from its nominal value", "[uncertainty]"
+                        )
+                    )
         return tuple(out)
 
     def inputs(self, steps: int, dt: float, seed: int | None = None) -> np.ndarray:

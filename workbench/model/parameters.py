@@ -189,9 +189,7 @@ class ParameterLayout:
         for s in self.specs:
             for slot, v in zip(s.slot_names(), _as_tuple(values[s.name])):
                 if not s.interval.contains(v):
-                    raise ParameterError(
-                        s.name, f"{slot} = {v:g} violates {s.interval.describe(s.name)}, {s.source}"
-                    )
+                    raise ParameterError(s.name, f"{slot} = {v:g} violates {s.interval.describe(s.name)}, {s.source}")
         for c in self.conditions:
             for axis in range(3 if c.per_axis else 1):
                 args = [_as_tuple(values[n])[axis] for n in c.names]
@@ -236,14 +234,12 @@ def _shape(spec: ParamSpec, raw: object) -> Value:
         if not spec.per_axis:
             raise ParameterError(spec.name, f"{spec.name} is a scalar, got a list")
         if len(raw) != 3 or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in raw):
-            raise ParameterError(
-                spec.name, f"{spec.name} takes a number or a list of 3 numbers [phi, theta, psi]"
-            )
+            raise ParameterError(spec.name, f"{spec.name} takes a number or a list of 3 numbers [phi, theta, psi]")
         return (float(raw[0]), float(raw[1]), float(raw[2]))
     return (float(raw),) * 3 if spec.per_axis else float(raw)
 
 
 def suggest(name: str, choices: Sequence[str]) -> str:
-    """" (did you mean 'x'?)" or ""."""
+    """ " (did you mean 'x'?)" or ""."""
     close = difflib.get_close_matches(name, list(choices), n=1, cutoff=0.6)
     return f" (did you mean {close[0]!r}?)" if close else ""

@@ -14,8 +14,18 @@ import casadi as ca
 from workbench.model.parameters import NONNEGATIVE, POSITIVE, ParamSpec
 
 STATE_NAMES: tuple[str, ...] = (
-    "x", "y", "z", "xdot", "ydot", "zdot",
-    "phi", "theta", "psi", "phidot", "thetadot", "psidot",
+    "x",
+    "y",
+    "z",
+    "xdot",
+    "ydot",
+    "zdot",
+    "phi",
+    "theta",
+    "psi",
+    "phidot",
+    "thetadot",
+    "psidot",
 )
 CONTROL_NAMES: tuple[str, ...] = ("uF", "u1", "u2", "u3")
 DISTURBANCE_NAMES: tuple[str, ...] = ("d1", "d2", "d3", "d4", "d5", "d6", "dJ1", "dJ2", "dJ3")
@@ -65,7 +75,8 @@ class PlantParams:
     def from_symbols(cls, s: dict[str, ca.SX]) -> PlantParams:
         one = ca.SX(1.0)
         return cls(
-            m=s["m"], g=s["g"],
+            m=s["m"],
+            g=s["g"],
             k_lin=ca.vertcat(s["k1"], s["k2"], s["k3"]),
             k_att=ca.vertcat(s["k4"], s["k5"], s["k6"]),
             J=ca.vertcat(s["J1"], s["J2"], s["J3"]),

@@ -26,8 +26,10 @@ def write_figures(rep: Reproduction) -> Figures:
     for gs in rep.gain_sets:
         labelled = {LABELS.get(k, k): r.trajectory for k, r in gs.runs.items()}
         diverged = {LABELS.get(k, k): r.diverged_at for k, r in gs.runs.items()}
-        figures[gs.label] = [str(plot(spec, labelled, out / gs.label, diverged=diverged,
-                                      paper=is_paper_study(gs.study)).relative_to(out)) for spec in PAPER_FIGURES]
+        figures[gs.label] = [
+            str(plot(spec, labelled, out / gs.label, diverged=diverged, paper=is_paper_study(gs.study)).relative_to(out))
+            for spec in PAPER_FIGURES
+        ]
     paper = is_paper_study(rep.gain_sets[0].study)
     for label, mc in rep.montecarlo.items():
         figures[f"montecarlo[{label}]"] = [str(p.relative_to(out)) for p in montecarlo_figures(mc, out / label, paper)]

@@ -41,8 +41,9 @@ class FilterSweep:
         return float(np.mean((self.residual < tolerance) == self.stable_linear()))
 
 
-def sweep_filter_gains(exp: Experiment, lambda1: np.ndarray, lambda2: np.ndarray,
-                       threads: int | None = None, progress: Progress | None = None) -> FilterSweep:
+def sweep_filter_gains(
+    exp: Experiment, lambda1: np.ndarray, lambda2: np.ndarray, threads: int | None = None, progress: Progress | None = None
+) -> FilterSweep:
     slots = exp.model.layout.slot_names()
     i1, i2 = slots.index("lambda1"), slots.index("lambda2")
     L1, L2 = np.meshgrid(lambda1, lambda2)
@@ -51,7 +52,6 @@ def sweep_filter_gains(exp: Experiment, lambda1: np.ndarray, lambda2: np.ndarray
     W = np.repeat(exp.w[:, None], L1.size, axis=1)
     S = Batch(exp.simulation, ("err_z",)).evaluate(exp.x0, P, W, threads=threads, progress=progress)
     n = S.shape[-1]
-    tail = np.abs(S[:, 0, int(n * (1 - SETTLED_FRACTION)):])
+    tail = np.abs(S[:, 0, int(n * (1 - SETTLED_FRACTION)) :])
     residual = np.where(np.all(np.isfinite(tail), axis=1), tail.max(axis=1), np.inf).reshape(L1.shape)
-    return FilterSweep(lambda1=np.asarray(lambda1), lambda2=np.asarray(lambda2), residual=residual,
-                       l1=float(exp.p[slots.index("l1")]))
+    return FilterSweep(lambda1=np.asarray(lambda1), lambda2=np.asarray(lambda2), residual=residual, l1=float(exp.p[slots.index("l1")]))

@@ -29,14 +29,14 @@ CONTROL_RATE = 500.0
 # Standard deviations of the white measurement noise, per measured signal (its unit), at each
 # sample: the error of a typical onboard state estimate, not of a raw sensor.
 SENSOR_STD: dict[str, float] = {
-    "z": 0.02,          # m: barometer/range-finder fusion holds altitude to about 2 cm
-    "zdot": 0.05,       # m/s: climb rate from the same fusion, an order noisier per sample
-    "phi": 0.005,       # rad (0.3 deg): attitude estimate of a MEMS IMU with a complementary filter
-    "theta": 0.005,     # rad (0.3 deg)
-    "psi": 0.01,        # rad (0.6 deg): heading from a magnetometer, twice the tilt error
-    "phidot": 0.002,    # rad/s (0.1 deg/s): gyro noise density 0.005 deg/s/sqrt(Hz) over 250 Hz (Nyquist at 500 Hz)
+    "z": 0.02,  # m: barometer/range-finder fusion holds altitude to about 2 cm
+    "zdot": 0.05,  # m/s: climb rate from the same fusion, an order noisier per sample
+    "phi": 0.005,  # rad (0.3 deg): attitude estimate of a MEMS IMU with a complementary filter
+    "theta": 0.005,  # rad (0.3 deg)
+    "psi": 0.01,  # rad (0.6 deg): heading from a magnetometer, twice the tilt error
+    "phidot": 0.002,  # rad/s (0.1 deg/s): gyro noise density 0.005 deg/s/sqrt(Hz) over 250 Hz (Nyquist at 500 Hz)
     "thetadot": 0.002,  # rad/s
-    "psidot": 0.002,    # rad/s
+    "psidot": 0.002,  # rad/s
 }
 SENSOR_SEED = 0  # the nominal noise sequence; every Monte Carlo run draws its own from its run seed
 # Thrust-to-weight ratio 2, usual for small quadrotors: each rotor gives at most 2 m g / 4 (5.4 N
@@ -64,8 +64,12 @@ class GainSetUnderConditions:
 
     def record(self) -> dict:
         """The summary for results.json: Table-1 metrics and every requirement, mean / std / worst."""
-        return {"runs": len(self.result.per_run), "failed": len(self.result.failed),
-                "metrics": self.result.summary(), "requirements": self.result.requirements_summary()}
+        return {
+            "runs": len(self.result.per_run),
+            "failed": len(self.result.failed),
+            "metrics": self.result.summary(),
+            "requirements": self.result.requirements_summary(),
+        }
 
 
 def reproduce_conditions(study: Study) -> FlightConditions:
@@ -85,10 +89,10 @@ def reproduce_conditions(study: Study) -> FlightConditions:
     )
 
 
-def run_under_conditions(gain_sets: dict[str, Study], runs: int = RUNS, seed: int | None = None,
-                         threads: int | None = None) -> list[GainSetUnderConditions]:
-    """Each labelled study's Monte Carlo under :func:`reproduce_conditions` (its own conditions replaced).
-    """
+def run_under_conditions(
+    gain_sets: dict[str, Study], runs: int = RUNS, seed: int | None = None, threads: int | None = None
+) -> list[GainSetUnderConditions]:
+    """Each labelled study's Monte Carlo under :func:`reproduce_conditions` (its own conditions replaced)."""
     out = []
     for label, study in gain_sets.items():
         flying = dataclasses.replace(study, conditions=reproduce_conditions(study))
@@ -103,9 +107,11 @@ def describe(c: FlightConditions) -> str:
     assert c.actuators is not None and c.sampling is not None and c.sensors is not None and c.uncertainty is not None
     noise = ", ".join(f"{k} {v:g} {STATE_UNITS[k]}" for k, v in c.sensors.std.items())
     spread = ", ".join(f"{k} ±{pct:g} % ({kind})" for k, (kind, pct) in c.uncertainty.spread.items())
-    return (f"control sampled at {c.sampling.rate:g} Hz with zero-order hold; rotor thrusts limited to "
-            f"[{c.actuators.T_min:g}, {c.actuators.T_max:.3g}] N; white measurement noise (std) {noise}; "
-            f"plant {spread}; random disturbances (68)-(69).")
+    return (
+        f"control sampled at {c.sampling.rate:g} Hz with zero-order hold; rotor thrusts limited to "
+        f"[{c.actuators.T_min:g}, {c.actuators.T_max:.3g}] N; white measurement noise (std) {noise}; "
+        f"plant {spread}; random disturbances (68)-(69)."
+    )
 
 
 # The columns of the section's table: (label, statistic name, scale to display units).

@@ -59,20 +59,27 @@ def table1(gs: GainSet) -> Table:
         for kind in ours:
             err = gs.discretisation[kind].error if kind in gs.discretisation else {}
             name = LABELS.get(kind, kind)
-            rows.append((metric.upper(), f"{name}, ours") + tuple(
-                format_measured(ours[kind][metric][c], err.get(f"{metric}.{c}")) for c in TRACKED))
+            rows.append(
+                (metric.upper(), f"{name}, ours") + tuple(format_measured(ours[kind][metric][c], err.get(f"{metric}.{c}")) for c in TRACKED)
+            )
             if kind in TABLE1:  # the paper prints Table 1 for its two schemes only
                 rows.append((metric.upper(), f"{name}, paper") + tuple(f"{TABLE1[kind][metric][c]:.4f}" for c in TRACKED))
                 rows.append((metric.upper(), "ratio ours / paper") + tuple(f"{r[kind][metric][c]:.2f}" for c in TRACKED))
-    return Table(("index", "scheme") + _unit_head(), tuple(rows),
-                 caption=f"Table 1, gain set '{gs.label}': ours (± the discretisation error of dt, see "
-                         f"'Discretisation error') beside {TABLE1_SOURCE}")
+    return Table(
+        ("index", "scheme") + _unit_head(),
+        tuple(rows),
+        caption=f"Table 1, gain set '{gs.label}': ours (± the discretisation error of dt, see "
+        f"'Discretisation error') beside {TABLE1_SOURCE}",
+    )
 
 
 def residual_table(gs: GainSet) -> Table:
     rows = tuple((LABELS.get(k, k),) + tuple(f"{v[c]:.4g}" for c in TRACKED) for k, v in gs.residuals.items())
-    return Table(("scheme",) + _unit_head(), rows,
-                 caption=f"Error after the transient (max |e| over the last third of the run), gain set '{gs.label}'")
+    return Table(
+        ("scheme",) + _unit_head(),
+        rows,
+        caption=f"Error after the transient (max |e| over the last third of the run), gain set '{gs.label}'",
+    )
 
 
 def requirement_table(gs: GainSet) -> Table:
@@ -80,10 +87,12 @@ def requirement_table(gs: GainSet) -> Table:
     (e.g. the overshoot of a moving reference)."""
     values = requirement_values(gs)
     names = list(dict.fromkeys(n for v in values.values() for n in v))
-    rows = tuple((n, unit(n)) + tuple("-" if v.get(n) is None else f"{v[n]:.4g}" for v in values.values())
-                 for n in names)
-    return Table(("requirement", "unit") + tuple(LABELS.get(k, k) for k in values), rows,
-                 caption=f"Requirements on the simulated trajectories, gain set '{gs.label}' (idealised loop)")
+    rows = tuple((n, unit(n)) + tuple("-" if v.get(n) is None else f"{v[n]:.4g}" for v in values.values()) for n in names)
+    return Table(
+        ("requirement", "unit") + tuple(LABELS.get(k, k) for k in values),
+        rows,
+        caption=f"Requirements on the simulated trajectories, gain set '{gs.label}' (idealised loop)",
+    )
 
 
 def _converged(gs: GainSet, kind: str) -> list[str]:
@@ -110,7 +119,8 @@ def findings(rep: Reproduction) -> Bullets:
     items.append(
         f"Gains of {printed.study.path} (gain set '{printed.label}'): the altitude loop of {name} does "
         f"{'not ' if 'z' not in conv else ''}converge: max |e_z| after the transient is {z_res:.3f} m "
-        f"(paper: MAE {_paper_value(ours, 'mae', 'z')}). Converged channels: {', '.join(conv) or 'none'}.")
+        f"(paper: MAE {_paper_value(ours, 'mae', 'z')}). Converged channels: {', '.join(conv) or 'none'}."
+    )
     sw = rep.sweep
     if sw is not None:  # the paper's filter (32): the sweep runs only for controllers that have lambda1, lambda2
         run = printed.runs[ours].experiment
@@ -123,43 +133,52 @@ def findings(rep: Reproduction) -> Bullets:
             f"outer loop ({lam1:g}·({lam2:g} + {l1:g}·{lam1:g}) = {lhs:.3g} {'>' if lhs > rhs else '≤'} {rhs:.3g}). "
             f"Over a {sw.lambda1.size}×{sw.lambda2.size} grid of (λ1, λ2) the nonlinear loop converges (max |e_z| < "
             f"{SWEEP_TOLERANCE} m after the transient) where the linear condition predicts it on "
-            f"{100 * sw.agreement(SWEEP_TOLERANCE):.0f}% of the grid points.")
+            f"{100 * sw.agreement(SWEEP_TOLERANCE):.0f}% of the grid points."
+        )
     for gs in rep.gain_sets[1:]:
         r = ratios({k: x.metrics for k, x in gs.runs.items()}, TABLE1).get(ours)
         items.append(
             f"Gain set '{gs.label}' (ours, not the paper's): converged channels of {name}: "
             f"{', '.join(_converged(gs, ours)) or 'none'}"
-            + ("" if r is None else "; Table 1 ratios ours/paper, RMSE: "
-               + ", ".join(f"{s} {r['rmse'][c]:.2f}" for s, c in zip(CH, TRACKED))) + ".")
+            + (
+                ""
+                if r is None
+                else "; Table 1 ratios ours/paper, RMSE: " + ", ".join(f"{s} {r['rmse'][c]:.2f}" for s, c in zip(CH, TRACKED))
+            )
+            + "."
+        )
     last = rep.gain_sets[-1]
-    better = [s for s, c in zip(CH, TRACKED)
-              if last.runs[ours].metrics["rmse"][c] < last.runs[base].metrics["rmse"][c]]
-    paper_better = [s for s, c in zip(CH, TRACKED)
-                    if ours in TABLE1 and base in TABLE1 and TABLE1[ours]["rmse"][c] < TABLE1[base]["rmse"][c]]
+    better = [s for s, c in zip(CH, TRACKED) if last.runs[ours].metrics["rmse"][c] < last.runs[base].metrics["rmse"][c]]
+    paper_better = [
+        s for s, c in zip(CH, TRACKED) if ours in TABLE1 and base in TABLE1 and TABLE1[ours]["rmse"][c] < TABLE1[base]["rmse"][c]
+    ]
     items.append(
         f"Against {base_name} (gain set '{last.label}'), {name} has the lower RMSE in "
         f"{', '.join(better) or 'no channel'} of z, φ, θ, ψ; the paper reports it lower in "
         f"{', '.join(paper_better) or 'no channel it prints'}. The largest errors after the transient (last third "
         "of the run) are "
-        + ", ".join(f"{sym} {last.residuals[ours][c]:.2g} vs {last.residuals[base][c]:.2g}"
-                    for sym, c in zip(CH, TRACKED))
+        + ", ".join(f"{sym} {last.residuals[ours][c]:.2g} vs {last.residuals[base][c]:.2g}" for sym, c in zip(CH, TRACKED))
         + f" ({name} vs {base_name}; m, deg). For the paper's pair, the finite-time filter and ESO drive the errors "
         "to ~0 where the first-order filter and linear ESO leave a residual, as the paper's Remark 3 says; the "
-        "FTDSC baseline is a reconstruction, so that comparison is only as good as it.")
+        "FTDSC baseline is a reconstruction, so that comparison is only as good as it."
+    )
     for label, mc in rep.montecarlo.items():
         s = mc.summary()
-        items.append(f"Monte Carlo '{label}' ({len(mc.per_run)} runs, seed {rep.seed}): {len(mc.failed)} failed; "
-                     "worst RMSE " + ", ".join(f"{sym} {s['rmse'][c]['worst']:.3f}" for sym, c in zip(CH, TRACKED)) + ".")
+        items.append(
+            f"Monte Carlo '{label}' ({len(mc.per_run)} runs, seed {rep.seed}): {len(mc.failed)} failed; "
+            "worst RMSE " + ", ".join(f"{sym} {s['rmse'][c]['worst']:.3f}" for sym, c in zip(CH, TRACKED)) + "."
+        )
     if rep.flight:
         parts = []
         for flown in rep.flight:
             mean, worst = cells(flown, "mean"), cells(flown, "worst")
             sat = worst["saturation.rotor"]
-            parts.append(f"'{flown.label}' RMSE z {mean['rmse.z']:.3f} m (worst {worst['rmse.z']:.3f}), thrust chattering "
-                         f"{mean['tv.uF']:.3g} N/s, rotors saturated "
-                         + ("(no rotor signals)" if sat is None else f"up to {100 * sat:.2g} % of the time"))
-        items.append(f"{FLIGHT_TITLE} ({len(rep.flight[0].result.per_run)} runs each, see that section): "
-                     + "; ".join(parts) + ".")
+            parts.append(
+                f"'{flown.label}' RMSE z {mean['rmse.z']:.3f} m (worst {worst['rmse.z']:.3f}), thrust chattering "
+                f"{mean['tv.uF']:.3g} N/s, rotors saturated "
+                + ("(no rotor signals)" if sat is None else f"up to {100 * sat:.2g} % of the time")
+            )
+        items.append(f"{FLIGHT_TITLE} ({len(rep.flight[0].result.per_run)} runs each, see that section): " + "; ".join(parts) + ".")
     if rep.checks is not None:
         items.append(f"Derivation checks: {checks_summary(rep.checks)} (report linked below).")
     return Bullets(tuple(items))
@@ -186,12 +205,16 @@ def montecarlo_table(rep: Reproduction) -> Table:
                 e = None if disc is None else disc.error[f"{metric}.{c}"]
                 mean, _, err = format_measured(s[metric][c]["mean"], e).partition(" ± ")
                 places = len(mean.split(".")[1]) if "." in mean else 0
-                cells.append(f"{mean} ± {s[metric][c]['std']:.{places}f} ({s[metric][c]['worst']:.{places}f})"
-                             + (f" [dt: ±{err}]" if err else ""))
+                cells.append(
+                    f"{mean} ± {s[metric][c]['std']:.{places}f} ({s[metric][c]['worst']:.{places}f})" + (f" [dt: ±{err}]" if err else "")
+                )
             rows.append((label, metric.upper()) + tuple(cells))
-    return Table(("gain set", "index") + _unit_head(), tuple(rows),
-                 caption="Monte Carlo (68)-(69): mean ± std (worst) over the runs that did not fail; [dt: ± e] the "
-                         "discretisation error, estimated on a few representative runs (see 'Discretisation error')")
+    return Table(
+        ("gain set", "index") + _unit_head(),
+        tuple(rows),
+        caption="Monte Carlo (68)-(69): mean ± std (worst) over the runs that did not fail; [dt: ± e] the "
+        "discretisation error, estimated on a few representative runs (see 'Discretisation error')",
+    )
 
 
 def discretisation_table(rep: Reproduction) -> Table:
@@ -202,11 +225,14 @@ def discretisation_table(rep: Reproduction) -> Table:
     for label, who, e in cases:
         q = e.observed_order
         for metric in ("mae", "rmse"):
-            rows.append((label, who, metric.upper(), "n/a" if q is None else f"{q:.2f}")
-                        + tuple(f"{e.error[f'{metric}.{c}']:.1e}" for c in TRACKED))
-    return Table(("gain set", "run", "index", "observed order") + _unit_head(), tuple(rows),
-                 caption="Discretisation error of the reported values at dt (Richardson from dt, dt/2, dt/4 with the "
-                         "observed order)")
+            rows.append(
+                (label, who, metric.upper(), "n/a" if q is None else f"{q:.2f}") + tuple(f"{e.error[f'{metric}.{c}']:.1e}" for c in TRACKED)
+            )
+    return Table(
+        ("gain set", "run", "index", "observed order") + _unit_head(),
+        tuple(rows),
+        caption="Discretisation error of the reported values at dt (Richardson from dt, dt/2, dt/4 with the observed order)",
+    )
 
 
 DISCRETISATION_NOTE = (
@@ -215,24 +241,35 @@ DISCRETISATION_NOTE = (
     "over the N+1 grid points, whose end points carry a quadrature error dt/T ((f(0) + f(T))/2 - mean f) that is "
     "large here because the run starts tilted. A trapezoid-rule average removes that term (the angles' differences "
     "drop about a hundredfold); what remains is the irregular error of the sign and |x|^b terms. Table 1 keeps the "
-    "grid mean, so its numbers do not change; the digits printed above are those the error supports.")
+    "grid mean, so its numbers do not change; the digits printed above are those the error supports."
+)
 
 
 def failed_table(rep: Reproduction) -> Table:
-    rows = tuple((label, str(f["run"]), str(f["run_seed"]), f["failure"]["reason"], f"{f['failure']['time']:.3f}")
-                 for label, mc in rep.montecarlo.items() for f in mc.failed)
-    return Table(("gain set", "run", "run seed (--run-seed)", "reason", "t (s)"), rows or (("-", "-", "-", "none", "-"),),
-                 caption="Failed Monte Carlo runs")
+    rows = tuple(
+        (label, str(f["run"]), str(f["run_seed"]), f["failure"]["reason"], f"{f['failure']['time']:.3f}")
+        for label, mc in rep.montecarlo.items()
+        for f in mc.failed
+    )
+    return Table(
+        ("gain set", "run", "run seed (--run-seed)", "reason", "t (s)"),
+        rows or (("-", "-", "-", "none", "-"),),
+        caption="Failed Monte Carlo runs",
+    )
 
 
 def sweep_table(rep: Reproduction) -> Table:
     sw = rep.sweep
     if sw is None:
         raise ValueError("no filter sweep in this reproduction")
-    rows = tuple((f"{l2:.3g}",) + tuple("diverged" if not np.isfinite(v) else f"{v:.3g}" for v in row)
-                 for l2, row in zip(sw.lambda2, sw.residual))
-    return Table(("λ2 \\ λ1",) + tuple(f"{x:.3g}" for x in sw.lambda1), rows,
-                 caption="max |e_z| (m) over the last third of the run, printed gains otherwise")
+    rows = tuple(
+        (f"{l2:.3g}",) + tuple("diverged" if not np.isfinite(v) else f"{v:.3g}" for v in row) for l2, row in zip(sw.lambda2, sw.residual)
+    )
+    return Table(
+        ("λ2 \\ λ1",) + tuple(f"{x:.3g}" for x in sw.lambda1),
+        rows,
+        caption="max |e_z| (m) over the last third of the run, printed gains otherwise",
+    )
 
 
 FLIGHT_STATISTICS = ("mean", "worst")  # worst: the largest over the runs (the smallest for min uF)
@@ -244,19 +281,23 @@ def _flight_rows(rep: Reproduction) -> tuple[tuple[str, ...], ...]:
     for g in rep.flight:
         for stat in FLIGHT_STATISTICS:
             values = cells(g, stat)
-            rows.append((g.label, f"{stat} of {len(g.result.per_run) - len(g.result.failed)}")
-                        + tuple("-" if (v := values[key]) is None else f"{scale * v:.4g}"
-                                for _, key, scale in FLIGHT_COLUMNS))
+            rows.append(
+                (g.label, f"{stat} of {len(g.result.per_run) - len(g.result.failed)}")
+                + tuple("-" if (v := values[key]) is None else f"{scale * v:.4g}" for _, key, scale in FLIGHT_COLUMNS)
+            )
     return tuple(rows)
 
 
 def flight_table(rep: Reproduction) -> Table:
     """Tracking, effort, chattering, peaks and saturation of each gain set under flight conditions."""
     failed = ", ".join(f"{g.label} {len(g.result.failed)}" for g in rep.flight)
-    return Table(("gain set", "statistic") + tuple(label for label, _, _ in FLIGHT_COLUMNS), _flight_rows(rep),
-                 caption=f"Monte Carlo under flight conditions (seed {rep.seed}); failed runs: {failed}. rms: about "
-                         "hover; tv: total variation per second (chattering); torque columns: the largest of u1..u3; "
-                         "saturation: time with a commanded rotor thrust outside its limits")
+    return Table(
+        ("gain set", "statistic") + tuple(label for label, _, _ in FLIGHT_COLUMNS),
+        _flight_rows(rep),
+        caption=f"Monte Carlo under flight conditions (seed {rep.seed}); failed runs: {failed}. rms: about "
+        "hover; tv: total variation per second (chattering); torque columns: the largest of u1..u3; "
+        "saturation: time with a commanded rotor thrust outside its limits",
+    )
 
 
 def flight_text(rep: Reproduction) -> str:
@@ -274,9 +315,13 @@ def console_text(rep: Reproduction) -> str:
         for kind, r in gs.runs.items():
             m, disc = r.metrics, gs.discretisation.get(kind)
             err = {} if disc is None else disc.error
-            lines.append(f"  {kind:9s} " + " | ".join(
-                f"{fam.upper()} " + " ".join(f"{c}={format_measured(m[fam][c], err.get(f'{fam}.{c}'))}" for c in m[fam])
-                for fam in ("rmse", "mae")))
+            lines.append(
+                f"  {kind:9s} "
+                + " | ".join(
+                    f"{fam.upper()} " + " ".join(f"{c}={format_measured(m[fam][c], err.get(f'{fam}.{c}'))}" for c in m[fam])
+                    for fam in ("rmse", "mae")
+                )
+            )
             if disc is not None:
                 lines.append(f"  {'':9s} {disc.line()}")
     lines.append(f"under flight conditions ({len(rep.flight[0].result.per_run) if rep.flight else 0} runs each):")
@@ -286,11 +331,15 @@ def console_text(rep: Reproduction) -> str:
 
 def flight_section(rep: Reproduction) -> Section:
     conditions = reproduce_conditions(rep.gain_sets[0].study)
-    blocks: list[Block] = [Para("Table 1 is computed in the paper's idealised loop. Here each gain set flies a small Monte Carlo "
-                   f"under flight conditions: {describe(conditions)} Every run draws its plant and its noise from its "
-                   "run seed; the same runs are workbench montecarlo on the study with these sections (results.json "
-                   "flight_conditions.conditions)."),
-              flight_table(rep)]
+    blocks: list[Block] = [
+        Para(
+            "Table 1 is computed in the paper's idealised loop. Here each gain set flies a small Monte Carlo "
+            f"under flight conditions: {describe(conditions)} Every run draws its plant and its noise from its "
+            "run seed; the same runs are workbench montecarlo on the study with these sections (results.json "
+            "flight_conditions.conditions)."
+        ),
+        flight_table(rep),
+    ]
     blocks += [Para(f"Note: {n}.") for n in rep.flight_notes]
     return Section(FLIGHT_TITLE, tuple(blocks))
 
@@ -299,15 +348,21 @@ def provenance_section(rep: Reproduction, command: list[str]) -> Section:
     v = versions()
     rows = tuple((k, val) for k, val in v.items())
     files = tuple((gs.label, gs.study.source, gs.study.sha256) for gs in rep.gain_sets)
-    return Section("Provenance", (
-        Table(("package", "version"), rows),
-        Table(("gain set", "files", "sha256 (study + gains)"), files),
-        Link("Wall times of each stage: ", TIMINGS_FILE, TIMINGS_FILE,
-             " (beside this page, not committed: they change with every run)."),
-        Para(f"Monte Carlo seed {rep.seed}; every run's own seed is in results.json (per_run) and reproduces it "
-             "alone with workbench montecarlo --run-seed."),
-        Code(" ".join(command)),
-    ))
+    return Section(
+        "Provenance",
+        (
+            Table(("package", "version"), rows),
+            Table(("gain set", "files", "sha256 (study + gains)"), files),
+            Link(
+                "Wall times of each stage: ", TIMINGS_FILE, TIMINGS_FILE, " (beside this page, not committed: they change with every run)."
+            ),
+            Para(
+                f"Monte Carlo seed {rep.seed}; every run's own seed is in results.json (per_run) and reproduces it "
+                "alone with workbench montecarlo --run-seed."
+            ),
+            Code(" ".join(command)),
+        ),
+    )
 
 
 def baseline_doc(kind: str) -> str:
@@ -324,43 +379,68 @@ def build_document(rep: Reproduction, figures: Figures, command: list[str] | Non
     first = rep.gain_sets[0].study
     sections = [
         Section("Findings", (findings(rep),)),
-        Section("What is the paper's, what is ours", (
-            Para("Paper's claims: the finite-time ESOs estimate the disturbances with a settling time under 10 s "
-                 "(Fig. 6); the proposed scheme tracks better than FTDSC (Table 1, Figs. 2-5); the Monte Carlo tracking "
-                 "errors converge to zero in finite time (Figs. 7-8)."),
-            Para("Our reconstruction choices (the paper does not give them): references, initial state, duration, "
-                 "step, the attitude gains L3, L4, l2, λ3, λ4, p3, m2, n2, and the whole FTDSC baseline. Each is "
-                 f"stated with its reason in {first.path} and in README.md."),
-            Para("Our findings are the bullets above; every number comes from the runs on this page."),
-        )),
+        Section(
+            "What is the paper's, what is ours",
+            (
+                Para(
+                    "Paper's claims: the finite-time ESOs estimate the disturbances with a settling time under 10 s "
+                    "(Fig. 6); the proposed scheme tracks better than FTDSC (Table 1, Figs. 2-5); the Monte Carlo tracking "
+                    "errors converge to zero in finite time (Figs. 7-8)."
+                ),
+                Para(
+                    "Our reconstruction choices (the paper does not give them): references, initial state, duration, "
+                    "step, the attitude gains L3, L4, l2, λ3, λ4, p3, m2, n2, and the whole FTDSC baseline. Each is "
+                    f"stated with its reason in {first.path} and in README.md."
+                ),
+                Para("Our findings are the bullets above; every number comes from the runs on this page."),
+            ),
+        ),
     ]
     for gs in rep.gain_sets:
         blocks: list[Block] = [table1(gs), residual_table(gs), requirement_table(gs)]
-        blocks += [Image(p, f"{gs.label}: {p.split('/')[-1].removesuffix('.png').replace('_', ' ')}")
-                   for p in figures[gs.label]]
+        blocks += [Image(p, f"{gs.label}: {p.split('/')[-1].removesuffix('.png').replace('_', ' ')}") for p in figures[gs.label]]
         sections.append(Section(f"Gain set '{gs.label}': Table 1 and Figures 2-6", tuple(blocks)))
-    mc_blocks: list[Block] = [montecarlo_table(rep), failed_table(rep),
-                 Para("Random disturbances (68)-(69), each rand an independent U(0,1) draw per run: "
-                      + "; ".join(f"{k} = {v}" for k, v in MONTE_CARLO_68_69.items()))]
+    mc_blocks: list[Block] = [
+        montecarlo_table(rep),
+        failed_table(rep),
+        Para(
+            "Random disturbances (68)-(69), each rand an independent U(0,1) draw per run: "
+            + "; ".join(f"{k} = {v}" for k, v in MONTE_CARLO_68_69.items())
+        ),
+    ]
     for label in rep.montecarlo:
-        mc_blocks += [Image(p, f"Monte Carlo, {label}: {p.split('/')[-1].removesuffix('.png').replace('_', ' ')}")
-                      for p in figures[f"montecarlo[{label}]"]]
+        mc_blocks += [
+            Image(p, f"Monte Carlo, {label}: {p.split('/')[-1].removesuffix('.png').replace('_', ' ')}")
+            for p in figures[f"montecarlo[{label}]"]
+        ]
     sections.append(Section("Monte Carlo (section 4.2, Figures 7-8)", tuple(mc_blocks)))
     if rep.montecarlo_discretisation or any(gs.discretisation for gs in rep.gain_sets):
         sections.append(Section("Discretisation error", (discretisation_table(rep), Para(DISCRETISATION_NOTE))))
     if rep.sweep is not None:
-        sections.append(Section("Why the printed filter gains fail", (
-            Image(figures["sweep"][0], "Residual altitude error over the filter gains, with the Routh boundary"),
-            sweep_table(rep),
-        )))
+        sections.append(
+            Section(
+                "Why the printed filter gains fail",
+                (
+                    Image(figures["sweep"][0], "Residual altitude error over the filter gains, with the Routh boundary"),
+                    sweep_table(rep),
+                ),
+            )
+        )
     if rep.flight:
         sections.append(flight_section(rep))
     base = first.role("baseline").kind
     sections.append(Section(f"The baseline: {LABELS.get(base, base)}", (Code(baseline_doc(base)),)))
     if rep.checks is not None:
-        sections.append(Section("Derivation checks", (Link(f"{checks_summary(rep.checks)}. Full list: ",
-                                                           "the derivation checks report",
-                                                           checks_link(rep.checks, rep.out), "."),)))
+        sections.append(
+            Section(
+                "Derivation checks",
+                (
+                    Link(
+                        f"{checks_summary(rep.checks)}. Full list: ", "the derivation checks report", checks_link(rep.checks, rep.out), "."
+                    ),
+                ),
+            )
+        )
     sections.append(provenance_section(rep, command))
     return Document("Reproduction of Niu et al. 2021, section 4", tuple(sections))
 

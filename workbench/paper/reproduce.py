@@ -46,20 +46,26 @@ def tuned_gains_path(study: Study) -> Path:
 
 
 def gain_set(label: str, study: Study) -> GainSet:
-    """Both controllers of ``study``, their residuals after the transient and their discretisation errors.
-    """
+    """Both controllers of ``study``, their residuals after the transient and their discretisation errors."""
     runs = compare(study)
     residuals = {}
     for kind, r in runs.items():
         E = np.asarray(tracking_errors(r.experiment.model.signal_names, r.trajectory.signals))
         residuals[kind] = residual_errors(r.trajectory.t, E)
-    return GainSet(label=label, study=study, runs=runs, residuals=residuals,
-                   discretisation=estimate_comparison(study, runs))
+    return GainSet(label=label, study=study, runs=runs, residuals=residuals, discretisation=estimate_comparison(study, runs))
 
 
-def reproduce(study_path: Path, gains_path: Path | None, out: Path, duration: float | None = None,
-              runs: int | None = None, seed: int | None = None, threads: int | None = None,
-              with_checks: bool = True, tuned_path: Path | str | None = "default") -> Reproduction:
+def reproduce(
+    study_path: Path,
+    gains_path: Path | None,
+    out: Path,
+    duration: float | None = None,
+    runs: int | None = None,
+    seed: int | None = None,
+    threads: int | None = None,
+    with_checks: bool = True,
+    tuned_path: Path | str | None = "default",
+) -> Reproduction:
     """Section 4 end to end; ``tuned_path``: the tuned gains for the flight-conditions section
     (``"default"``: :func:`tuned_gains_path`, skipped with a note when absent; None: skipped).
     """
@@ -84,8 +90,7 @@ def reproduce(study_path: Path, gains_path: Path | None, out: Path, duration: fl
     mc, mc_disc = {}, {}
     for label, study in studies:
         t0 = time.perf_counter()
-        mc[label] = run_montecarlo(mc_experiments[label], n_runs, mc_seed, threads=threads,
-                                   progress=ProgressBar(f"montecarlo[{label}]"))
+        mc[label] = run_montecarlo(mc_experiments[label], n_runs, mc_seed, threads=threads, progress=ProgressBar(f"montecarlo[{label}]"))
         timings[f"montecarlo[{label}]"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         finished = [r["run_seed"] for r in mc[label].per_run if r["metrics"] is not None]
@@ -118,8 +123,16 @@ def reproduce(study_path: Path, gains_path: Path | None, out: Path, duration: fl
         t0 = time.perf_counter()
         checks = run_report(out / CHECKS_DIR)
         timings["checks"] = time.perf_counter() - t0
-    return Reproduction(out=out, gain_sets=tuple(sets), montecarlo=mc, sweep=sweep, checks=checks,
-                        timings=timings, seed=mc_seed, montecarlo_discretisation=mc_disc,
-                        flight=tuple(flight), flight_notes=tuple(notes),
-                        gains_file=None if gains_path is None else str(gains_path))
-
+    return Reproduction(
+        out=out,
+        gain_sets=tuple(sets),
+        montecarlo=mc,
+        sweep=sweep,
+        checks=checks,
+        timings=timings,
+        seed=mc_seed,
+        montecarlo_discretisation=mc_disc,
+        flight=tuple(flight),
+        flight_notes=tuple(notes),
+        gains_file=None if gains_path is None else str(gains_path),
+    )

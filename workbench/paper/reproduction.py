@@ -58,6 +58,5 @@ class Reproduction:
 
 
 def requirement_values(gs: GainSet) -> dict[str, dict[str, float | None]]:
-    """Run key -> every requirement of that run (nominal scenario), the values ``simulate --json`` reports.
-    """
+    """Run key -> every requirement of that run (nominal scenario), the values ``simulate --json`` reports."""
     return {k: values(of_run(r.experiment, r.trajectory.t, r.trajectory)) for k, r in gs.runs.items()}

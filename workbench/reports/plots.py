@@ -52,26 +52,66 @@ def _unit(ch: str, lin: str, ang: str) -> str:
 CONTROL = {"z": "uF", "phi": "u1", "theta": "u2", "psi": "u3"}
 RATE = {"z": "zdot", "phi": "phidot", "theta": "thetadot", "psi": "psidot"}
 
-TRACKING = Figure("tracking.png", "Trajectory / attitude tracking", lambda c: c,
-                  lambda c: f"{SYMBOL[c]} [{_unit(c, 'm', 'deg')}]", _deg, reference=lambda c: f"ref_{c}", paper_figure="Fig. 2")
-ERRORS = Figure("errors.png", "Tracking errors, state − reference", lambda c: f"err_{c}",
-                lambda c: f"e_{SYMBOL[c]} [{_unit(c, 'm', 'deg')}]", _deg, zero_line=True, paper_figure="Fig. 3")
-VELOCITIES = Figure("velocities.png", "Linear / angular velocity", lambda c: RATE[c],
-                    lambda c: f"d{SYMBOL[c]}/dt [{_unit(c, 'm/s', 'deg/s')}]", _deg, reference=lambda c: f"dref_{c}",
-                    reference_label="reference rate", paper_figure="Fig. 4")
-CONTROLS = Figure("controls.png", "Control inputs", lambda c: CONTROL[c],
-                  lambda c: f"{CONTROL[c]} [{_unit(c, 'N', 'N·m')}]", lambda c: 1.0, paper_figure="Fig. 5")
-ESTIMATES = Figure("estimates.png", "ESO estimates against the true lumped disturbance", lambda c: f"est_{c}",
-                   lambda c: f"{SYMBOL[c]} channel [{_unit(c, 'm/s²', 'rad/s²')}]", lambda c: 1.0,
-                   reference=lambda c: f"dist_{c}", reference_label="true disturbance")
-OBSERVATION = Figure("observation_errors.png", "ESO observation errors, estimate − true",
-                     lambda c: f"obs_err_{c}", lambda c: f"{SYMBOL[c]} channel [{_unit(c, 'm/s²', 'rad/s²')}]",
-                     lambda c: 1.0, zero_line=True, paper_figure="Fig. 6")
+TRACKING = Figure(
+    "tracking.png",
+    "Trajectory / attitude tracking",
+    lambda c: c,
+    lambda c: f"{SYMBOL[c]} [{_unit(c, 'm', 'deg')}]",
+    _deg,
+    reference=lambda c: f"ref_{c}",
+    paper_figure="Fig. 2",
+)
+ERRORS = Figure(
+    "errors.png",
+    "Tracking errors, state − reference",
+    lambda c: f"err_{c}",
+    lambda c: f"e_{SYMBOL[c]} [{_unit(c, 'm', 'deg')}]",
+    _deg,
+    zero_line=True,
+    paper_figure="Fig. 3",
+)
+VELOCITIES = Figure(
+    "velocities.png",
+    "Linear / angular velocity",
+    lambda c: RATE[c],
+    lambda c: f"d{SYMBOL[c]}/dt [{_unit(c, 'm/s', 'deg/s')}]",
+    _deg,
+    reference=lambda c: f"dref_{c}",
+    reference_label="reference rate",
+    paper_figure="Fig. 4",
+)
+CONTROLS = Figure(
+    "controls.png",
+    "Control inputs",
+    lambda c: CONTROL[c],
+    lambda c: f"{CONTROL[c]} [{_unit(c, 'N', 'N·m')}]",
+    lambda c: 1.0,
+    paper_figure="Fig. 5",
+)
+ESTIMATES = Figure(
+    "estimates.png",
+    "ESO estimates against the true lumped disturbance",
+    lambda c: f"est_{c}",
+    lambda c: f"{SYMBOL[c]} channel [{_unit(c, 'm/s²', 'rad/s²')}]",
+    lambda c: 1.0,
+    reference=lambda c: f"dist_{c}",
+    reference_label="true disturbance",
+)
+OBSERVATION = Figure(
+    "observation_errors.png",
+    "ESO observation errors, estimate − true",
+    lambda c: f"obs_err_{c}",
+    lambda c: f"{SYMBOL[c]} channel [{_unit(c, 'm/s²', 'rad/s²')}]",
+    lambda c: 1.0,
+    zero_line=True,
+    paper_figure="Fig. 6",
+)
 PAPER_FIGURES = (TRACKING, ERRORS, VELOCITIES, CONTROLS, ESTIMATES, OBSERVATION)
 
 
-def plot(fig_spec: Figure, runs: Mapping[str, Trajectory], folder: Path,
-         diverged: Mapping[str, float | None] | None = None, paper: bool = False) -> Path:
+def plot(
+    fig_spec: Figure, runs: Mapping[str, Trajectory], folder: Path, diverged: Mapping[str, float | None] | None = None, paper: bool = False
+) -> Path:
     """Draw ``fig_spec`` for every labelled run into ``folder``.
 
     ``diverged``: label -> the time that run left the domain; it is drawn up to that time, with a
@@ -90,8 +130,7 @@ def plot(fig_spec: Figure, runs: Mapping[str, Trajectory], folder: Path,
             shown = slice(None) if ends[label] is None else tr.t <= ends[label]
             (line,) = ax.plot(tr.t[shown], k * tr[fig_spec.signal(ch)][shown], lw=1.0, label=label)
             if ends[label] is not None:
-                ax.axvline(ends[label], color=line.get_color(), ls=":", lw=1.5,
-                           label=f"{label}: diverged at t = {ends[label]:g} s")
+                ax.axvline(ends[label], color=line.get_color(), ls=":", lw=1.5, label=f"{label}: diverged at t = {ends[label]:g} s")
         if fig_spec.zero_line:
             ax.axhline(0.0, color="k", lw=0.6)
         ax.set_xlim(first.t[0], first.t[-1])  # the whole horizon, also when a run stops early
@@ -103,8 +142,9 @@ def plot(fig_spec: Figure, runs: Mapping[str, Trajectory], folder: Path,
     return save_figure(fig, folder / fig_spec.file)
 
 
-def plot_envelope(signal: Callable[[str], str], res: MonteCarloRuns, title: str, ylabel: Callable[[str], str],
-                  scale: Callable[[str], float], path: Path) -> Path:
+def plot_envelope(
+    signal: Callable[[str], str], res: MonteCarloRuns, title: str, ylabel: Callable[[str], str], scale: Callable[[str], float], path: Path
+) -> Path:
     """Monte Carlo: the kept runs thin, and the min-max envelope over every run shaded and outlined."""
     fig, axes = subplots(2, 2, figsize=FIGSIZE, sharex=True)
     fig.suptitle(title)
@@ -115,12 +155,18 @@ def plot_envelope(signal: Callable[[str], str], res: MonteCarloRuns, title: str,
         y = k * res.signals[:, row, :]
         finite = np.all(np.isfinite(y), axis=1)
         for i, line in enumerate(y[finite]):
-            ax.plot(t, line, lw=0.4, alpha=0.35, color="tab:blue",
-                    label=f"{int(finite.sum())} runs drawn" if i == 0 else None)
+            ax.plot(t, line, lw=0.4, alpha=0.35, color="tab:blue", label=f"{int(finite.sum())} runs drawn" if i == 0 else None)
         if res.envelope_runs[row]:
-            ax.fill_between(t, k * res.envelope_low[row], k * res.envelope_high[row], facecolor="tab:orange",
-                            alpha=0.3, edgecolor="tab:orange", linewidth=1.0,
-                            label=f"envelope (min-max) of {int(res.envelope_runs[row])} runs")
+            ax.fill_between(
+                t,
+                k * res.envelope_low[row],
+                k * res.envelope_high[row],
+                facecolor="tab:orange",
+                alpha=0.3,
+                edgecolor="tab:orange",
+                linewidth=1.0,
+                label=f"envelope (min-max) of {int(res.envelope_runs[row])} runs",
+            )
         ax.axhline(0.0, color="k", lw=0.6)
         ax.set_ylabel(ylabel(ch))
         ax.grid(True, alpha=0.3)
@@ -129,7 +175,6 @@ def plot_envelope(signal: Callable[[str], str], res: MonteCarloRuns, title: str,
     for ax in axes[1]:
         ax.set_xlabel("t [s]")
     return save_figure(fig, path)
-
 
 
 def plot_filter_sweep(sweep, marks: dict[str, tuple[float, float]], path: Path) -> Path:
@@ -159,8 +204,20 @@ def montecarlo_figures(res: MonteCarloRuns, folder: Path, paper: bool = False) -
     titles cite the paper's figure numbers)."""
     cite = {n: f" (Fig. {n})" if paper else "" for n in (7, 8)}
     return [
-        plot_envelope(lambda c: f"err_{c}", res, f"Monte Carlo tracking errors{cite[7]}",
-                      lambda c: f"e_{c} [{'m' if c == 'z' else 'deg'}]", _deg, folder / "mc_tracking_errors.png"),
-        plot_envelope(lambda c: f"obs_err_{c}", res, f"Monte Carlo observation errors{cite[8]}",
-                      OBSERVATION.ylabel, lambda c: 1.0, folder / "mc_observation_errors.png"),
+        plot_envelope(
+            lambda c: f"err_{c}",
+            res,
+            f"Monte Carlo tracking errors{cite[7]}",
+            lambda c: f"e_{c} [{'m' if c == 'z' else 'deg'}]",
+            _deg,
+            folder / "mc_tracking_errors.png",
+        ),
+        plot_envelope(
+            lambda c: f"obs_err_{c}",
+            res,
+            f"Monte Carlo observation errors{cite[8]}",
+            OBSERVATION.ylabel,
+            lambda c: 1.0,
+            folder / "mc_observation_errors.png",
+        ),
     ]

@@ -30,7 +30,6 @@ IMPLAUSIBLE = 1e4
 Bars = Sequence[tuple[str, float]]  # (gain, elasticity), largest |elasticity| first
 
 
-
 def draw_tornado(ax: Axes, bars: Bars, title: str, fontsize: float = 9) -> None:
     """Horizontal bars, the largest |elasticity| on top, red raises / blue lowers the metric."""
     if not bars:
@@ -47,8 +46,14 @@ def draw_tornado(ax: Axes, bars: Bars, title: str, fontsize: float = 9) -> None:
     span = float(np.max(np.abs(values))) or 1.0
     ax.set_xlim(-1.35 * span, 1.35 * span)
     for yi, v in zip(y, values):
-        ax.text(v + (0.03 if v >= 0 else -0.03) * span, float(yi), f"{v:+.3g}", va="center",
-                ha="left" if v >= 0 else "right", fontsize=fontsize - 1)
+        ax.text(
+            v + (0.03 if v >= 0 else -0.03) * span,
+            float(yi),
+            f"{v:+.3g}",
+            va="center",
+            ha="left" if v >= 0 else "right",
+            fontsize=fontsize - 1,
+        )
     ax.set_title(title, fontsize=10)
     ax.set_xlabel("elasticity ∂ln J/∂ln p", fontsize=9)
     ax.grid(True, axis="x", alpha=0.3)
@@ -62,8 +67,7 @@ def _bars(ms: MetricSensitivities, key: str, top: int) -> Bars:
 def plot_cost_tornado(ms: MetricSensitivities, top: int, path: Path) -> Path:
     """Top ``top`` elasticities of the tuning cost."""
     fig, ax = subplots(figsize=(8, 1.2 + 0.38 * max(top, 3)))
-    draw_tornado(ax, _bars(ms, COST, top),
-                 f"Elasticities of the cost J = Σ RMSE (z m; φ, θ, ψ deg) = {ms.metrics[COST]:.4g}, top {top}")
+    draw_tornado(ax, _bars(ms, COST, top), f"Elasticities of the cost J = Σ RMSE (z m; φ, θ, ψ deg) = {ms.metrics[COST]:.4g}, top {top}")
     fig.text(0.99, 0.005, "red: raising the gain raises J; blue: lowers J", ha="right", va="bottom", fontsize=8)
     return save_figure(fig, path)
 
@@ -73,8 +77,7 @@ def plot_rmse_tornados(ms: MetricSensitivities, top: int, path: Path) -> Path:
     fig, axes = subplots(2, 2, figsize=(FIGSIZE[0] + 1, 1.6 + 0.55 * max(top, 3)))
     fig.suptitle(f"Elasticities of the RMSE per channel, top {top}")
     for ax, key, ch in zip(axes.ravel(), COST_KEYS, TRACKED):
-        draw_tornado(ax, _bars(ms, key, top), f"RMSE {SYMBOL[ch]} = {ms.metrics[key]:.4g} {DISPLAY_UNIT[ch]}",
-                     fontsize=8)
+        draw_tornado(ax, _bars(ms, key, top), f"RMSE {SYMBOL[ch]} = {ms.metrics[key]:.4g} {DISPLAY_UNIT[ch]}", fontsize=8)
     return save_figure(fig, path)
 
 
@@ -91,15 +94,19 @@ def plot_time_series(ts: TrajectorySensitivities, path: Path) -> Path:
     for ax, (c, ch) in zip(axes.ravel(), enumerate(TRACKED)):
         scaled = ts.scaled[:, c, :]
         signal = max(float(np.max(np.abs(ts.nominal[c]))), 1e-12)
-        trusted = [j for j in range(len(ts.slots)) if np.all(np.isfinite(scaled[j]))
-                   and np.max(np.abs(scaled[j])) <= IMPLAUSIBLE * signal]
+        trusted = [j for j in range(len(ts.slots)) if np.all(np.isfinite(scaled[j])) and np.max(np.abs(scaled[j])) <= IMPLAUSIBLE * signal]
         peaks = {j: float(np.max(np.abs(scaled[j]))) for j in trusted}
         top = max(peaks.values(), default=0.0)
         shown = [j for j in trusted if peaks[j] > NEGLIGIBLE * max(top, 1e-300)]
         source = dict(zip(ts.slots, ts.sources or ("exact",) * len(ts.slots)))
         for j in shown:
-            ax.plot(ts.t, scaled[j], lw=1.0, color=colours[j % len(colours)],
-                    label=f"{ts.slots[j]} = {ts.values[j]:.3g} ({source[ts.slots[j]]})")
+            ax.plot(
+                ts.t,
+                scaled[j],
+                lw=1.0,
+                color=colours[j % len(colours)],
+                label=f"{ts.slots[j]} = {ts.values[j]:.3g} ({source[ts.slots[j]]})",
+            )
         untrusted, zero = len(ts.slots) - len(trusted), len(trusted) - len(shown)
         notes = ([f"{zero} gain(s) ≡ 0 here"] if zero else []) + ([f"{untrusted} not trustworthy"] if untrusted else [])
         if notes:  # above the panel, where no legend can cover it
@@ -117,11 +124,9 @@ def plot_time_series(ts: TrajectorySensitivities, path: Path) -> Path:
     return save_figure(fig, path)
 
 
-def sensitivity_figures(ms: MetricSensitivities, ts: TrajectorySensitivities | None, top: int,
-                        folder: Path) -> list[Path]:
+def sensitivity_figures(ms: MetricSensitivities, ts: TrajectorySensitivities | None, top: int, folder: Path) -> list[Path]:
     """Every figure of the command into ``folder``."""
     paths = [plot_cost_tornado(ms, top, folder / TORNADO_COST), plot_rmse_tornados(ms, top, folder / TORNADO_RMSE)]
     if ts is not None:
         paths.append(plot_time_series(ts, folder / TIME_SERIES))
     return paths
-

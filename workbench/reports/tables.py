@@ -68,12 +68,16 @@ def diverged_notes(diverged: Mapping[str, float | None] | None, labels: Mapping[
     Example: ``diverged_notes({"ftdsc": 1.25})`` is
     ``["* ftdsc diverged at t = 1.25 s: its metrics cover [0, 1.25) s only"]``.
     """
-    return [f"{DIVERGED_MARK} {(labels or {}).get(k, k)} diverged at t = {t:g} s: its metrics cover [0, {t:g}) s only"
-            for k, t in (diverged or {}).items() if t is not None]
+    return [
+        f"{DIVERGED_MARK} {(labels or {}).get(k, k)} diverged at t = {t:g} s: its metrics cover [0, {t:g}) s only"
+        for k, t in (diverged or {}).items()
+        if t is not None
+    ]
 
 
-def table1(rows: Mapping[str, Metrics], errors: Mapping[str, Errors] | None = None,
-           diverged: Mapping[str, float | None] | None = None) -> str:
+def table1(
+    rows: Mapping[str, Metrics], errors: Mapping[str, Errors] | None = None, diverged: Mapping[str, float | None] | None = None
+) -> str:
     """``rows``: scheme label -> metrics; one line per (index, scheme) as in Table 1; ``errors``: per scheme
     label the discretisation errors, printed beside the values (:func:`format_measured`); ``diverged``:
     label -> the time the run left the domain (or None), marked and footnoted."""
@@ -88,9 +92,13 @@ def table1(rows: Mapping[str, Metrics], errors: Mapping[str, Errors] | None = No
     return "\n".join([text_table(head, body, left=(0, 1)), *diverged_notes(diverged)])
 
 
-def table1_beside_paper(ours: Mapping[str, Metrics], paper: Mapping[str, Metrics],
-                        labels: Mapping[str, str], errors: Mapping[str, Errors] | None = None,
-                        diverged: Mapping[str, float | None] | None = None) -> str:
+def table1_beside_paper(
+    ours: Mapping[str, Metrics],
+    paper: Mapping[str, Metrics],
+    labels: Mapping[str, str],
+    errors: Mapping[str, Errors] | None = None,
+    diverged: Mapping[str, float | None] | None = None,
+) -> str:
     """Table 1 with our value, the printed value and their ratio in every cell: ``ours / paper (ratio)``;
     with ``errors`` (per scheme) ours is ``value ± error`` (:func:`format_measured`); ``diverged`` marks
     and footnotes the schemes that left the domain."""
@@ -101,8 +109,8 @@ def table1_beside_paper(ours: Mapping[str, Metrics], paper: Mapping[str, Metrics
     for metric in ("mae", "rmse"):
         for kind, m in ours.items():
             cells = [
-                f"{_cell(m[metric][c], errors.get(kind), f'{metric}.{c}')} / {paper[kind][metric][c]:.4f} "
-                f"({r[kind][metric][c]:.2f})" if kind in paper
+                f"{_cell(m[metric][c], errors.get(kind), f'{metric}.{c}')} / {paper[kind][metric][c]:.4f} ({r[kind][metric][c]:.2f})"
+                if kind in paper
                 else _cell(m[metric][c], errors.get(kind), f"{metric}.{c}")
                 for c in TRACKED
             ]
@@ -126,9 +134,10 @@ def montecarlo_table(summary: Mapping[str, Mapping[str, Mapping[str, float]]], e
             cells.append(f"{mean} ± {std} ({s[c]['worst']:.{places}f})")
         body.append([metric.upper()] + cells)
         if errors is not None:
-            body.append([f"{metric.upper()} dt-error"]
-                        + [format_measured(s[c]["mean"], errors.get(f"{metric}.{c}")).partition(" ± ")[2] or "-"
-                           for c in TRACKED])
+            body.append(
+                [f"{metric.upper()} dt-error"]
+                + [format_measured(s[c]["mean"], errors.get(f"{metric}.{c}")).partition(" ± ")[2] or "-" for c in TRACKED]
+            )
     return text_table(head, body, left=(0,))
 
 
@@ -152,6 +161,8 @@ def requirements_table(rows: Mapping[str, Mapping[str, float | None]]) -> str:
 def requirements_summary_table(summary: Mapping[str, Mapping[str, float | None]]) -> str:
     """mean ± std (worst) per requirement over Monte Carlo runs."""
     cell = _requirement_cell
-    body = [[n, unit(n), "- (undefined in every run)" if s["mean"] is None
-             else f"{cell(s['mean'])} ± {cell(s['std'])} ({cell(s['worst'])})"] for n, s in summary.items()]
+    body = [
+        [n, unit(n), "- (undefined in every run)" if s["mean"] is None else f"{cell(s['mean'])} ± {cell(s['std'])} ({cell(s['worst'])})"]
+        for n, s in summary.items()
+    ]
     return text_table(["requirement", "unit", "mean ± std (worst)"], body, left=(0, 1))

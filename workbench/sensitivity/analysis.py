@@ -43,8 +43,7 @@ from workbench.study.build import Experiment
 from workbench.study.sensitivity_spec import DEFAULT_WIDTHS, EXACT, LINEARISED, METHODS, SMOOTHED
 
 # per key: the raw estimates by name, the (value, verdict) of each slot; the method record; sweep wall, CPU s
-_Judged = tuple[dict[str, dict[str, np.ndarray]], dict[str, list[tuple[float, Verdict]]], dict[str, object], float,
-                float]
+_Judged = tuple[dict[str, dict[str, np.ndarray]], dict[str, list[tuple[float, Verdict]]], dict[str, object], float, float]
 
 
 @dataclass(frozen=True)
@@ -82,8 +81,7 @@ class SensitivityAnalysis:
         object.__setattr__(self, "gradients", MetricGradients(metrics))
         linearised = None
         if self.method == LINEARISED:
-            linearised = LinearisedSimulation(self.experiment.simulation, copies=len(self._widths(LINEARISED)),
-                                              exact_copy=not self.flight)
+            linearised = LinearisedSimulation(self.experiment.simulation, copies=len(self._widths(LINEARISED)), exact_copy=not self.flight)
             if not linearised.available:  # no C compiler: the smoothed surrogate, on the VM
                 warn("the linearised estimate needs the native loop; using method 'smoothed'")
                 object.__setattr__(self, "method", SMOOTHED)
@@ -91,17 +89,27 @@ class SensitivityAnalysis:
                 linearised = None
         object.__setattr__(self, "widths", self._widths(self.method))
         object.__setattr__(self, "linearised", linearised)
-        object.__setattr__(self, "linearised_sweeps", None if linearised is None else (
-            Buffered(linearised_cost_function(linearised, self.cost_vector)), linearised_metric_function(linearised)))
+        object.__setattr__(
+            self,
+            "linearised_sweeps",
+            None
+            if linearised is None
+            else (Buffered(linearised_cost_function(linearised, self.cost_vector)), linearised_metric_function(linearised)),
+        )
         surrogate = smoothed_experiment(self.experiment, self.width) if self.method == SMOOTHED else None
         object.__setattr__(self, "surrogate", surrogate)
         surrogate_metrics = None if surrogate is None else TrackingMetrics(surrogate.simulation)
-        object.__setattr__(self, "surrogate_gradients",
-                           None if surrogate_metrics is None else MetricGradients(surrogate_metrics))
+        object.__setattr__(self, "surrogate_gradients", None if surrogate_metrics is None else MetricGradients(surrogate_metrics))
         sweeps = (metrics,) + (() if surrogate_metrics is None else (surrogate_metrics,))
         object.__setattr__(self, "cost_sweeps", tuple(cost_sweep_function(m, self.cost_vector) for m in sweeps))
-        swept = {} if self.method == LINEARISED else {EXACT: Buffered(self.cost_sweeps[0]), **(
-            {} if surrogate is None else {f"{SMOOTHED}@{w:g}": Buffered(self.cost_sweeps[1]) for w in self.reported_widths})}
+        swept = (
+            {}
+            if self.method == LINEARISED
+            else {
+                EXACT: Buffered(self.cost_sweeps[0]),
+                **({} if surrogate is None else {f"{SMOOTHED}@{w:g}": Buffered(self.cost_sweeps[1]) for w in self.reported_widths}),
+            }
+        )
         object.__setattr__(self, "sweep_buffers", swept)  # a buffer holds its work vector: only those used
         object.__setattr__(self, "build_s", time.perf_counter() - t0)
 
@@ -119,8 +127,10 @@ class SensitivityAnalysis:
             widths = (flight_check_width(widths[0]), widths[0])
         ordered = len(widths) == 1 or (widths[0] != widths[1] if method == LINEARISED else widths[0] > widths[1])
         if len(widths) not in (1, 2) or not ordered or min(widths) <= 0:
-            raise ValueError(f"widths must be (width,) or (check, width) with "
-                             f"{'check != width' if method == LINEARISED else 'check > width'}, got {widths!r}")
+            raise ValueError(
+                f"widths must be (width,) or (check, width) with "
+                f"{'check != width' if method == LINEARISED else 'check > width'}, got {widths!r}"
+            )
         return widths
 
     @property
@@ -177,8 +187,7 @@ class SensitivityAnalysis:
         g, rmse, J = self.sweep_buffers[name](exp.x0, p, exp.w)
         return g.ravel(), rmse.ravel(), float(J.item())
 
-    def _metric_rows(self, gradients: MetricGradients, p: np.ndarray, idx: list[int],
-                     threads: int) -> dict[str, np.ndarray]:
+    def _metric_rows(self, gradients: MetricGradients, p: np.ndarray, idx: list[int], threads: int) -> dict[str, np.ndarray]:
         """The 16 metrics' gradients over ``idx`` (batched sweeps) and the total effort's."""
         exp = self.experiment
         rows = gradients.jacobian(exp.x0, p, exp.w, keys=METRIC_KEYS, threads=min(threads, len(METRIC_KEYS)))
@@ -186,8 +195,7 @@ class SensitivityAnalysis:
         grads[EFFORT] = np.sum([grads[k] for k in EFFORT_KEYS], axis=0)
         return grads
 
-    def metric_sensitivities(self, slots: Sequence[str], threads: int = 1,
-                             cost_only: bool = False) -> MetricSensitivities:
+    def metric_sensitivities(self, slots: Sequence[str], threads: int = 1, cost_only: bool = False) -> MetricSensitivities:
         """Reported gradients of every key of KEYS (only ``cost`` with ``cost_only``) with their verdicts.
 
         Method ``linearised``: one sweep of the copied loop gives every estimate of the cost (and one per
@@ -207,21 +215,28 @@ class SensitivityAnalysis:
         grads = {k: np.array([v for v, _ in judged[k]]) for k in keys}
         verdicts = {k: tuple(v for _, v in judged[k]) for k in keys}
         metrics = self.metric_values()
-        return MetricSensitivities(slots=tuple(slots), values=exp.p[idx].copy(),
-                                   metrics={k: metrics[k] for k in keys},
-                                   gradients=grads, cost_gradient_s=cost_s, gradient_s=total_s, verdicts=verdicts,
-                                   cost_gradient_cpu_s=cost_cpu_s,
-                                   method=method, estimates=estimates)
+        return MetricSensitivities(
+            slots=tuple(slots),
+            values=exp.p[idx].copy(),
+            metrics={k: metrics[k] for k in keys},
+            gradients=grads,
+            cost_gradient_s=cost_s,
+            gradient_s=total_s,
+            verdicts=verdicts,
+            cost_gradient_cpu_s=cost_cpu_s,
+            method=method,
+            estimates=estimates,
+        )
 
     def _swept(self, slots: Sequence[str], idx: list[int], keys: tuple[str, ...], threads: int) -> _Judged:
         """Methods ``exact`` and ``smoothed``: one sweep per estimate, side by side in threads."""
         exp = self.experiment
         # (name, cost sweep, metric gradients, p): exact first, the reported surrogate last
-        runs: list[tuple[str, ca.Function, MetricGradients, np.ndarray]] = [
-            (EXACT, self.cost_sweeps[0], self.gradients, exp.p)]
+        runs: list[tuple[str, ca.Function, MetricGradients, np.ndarray]] = [(EXACT, self.cost_sweeps[0], self.gradients, exp.p)]
         if self.surrogate_gradients is not None:
-            runs += [(f"{SMOOTHED}@{w:g}", self.cost_sweeps[1], self.surrogate_gradients, self.surrogate_p(w))
-                     for w in self.reported_widths]
+            runs += [
+                (f"{SMOOTHED}@{w:g}", self.cost_sweeps[1], self.surrogate_gradients, self.surrogate_p(w)) for w in self.reported_widths
+            ]
         t0, c0 = time.perf_counter(), time.process_time()
         with ThreadPoolExecutor(max_workers=max(1, min(threads, len(runs))), thread_name_prefix="workbench-sweep") as pool:
             costs = list(pool.map(lambda run: self._buffered_sweep(run[0], run[3]), runs))
@@ -242,10 +257,22 @@ class SensitivityAnalysis:
             names = [name for name, *_ in runs]
             check = names[1] if len(names) == 3 else None
             flight = self.flight
-            judged = {k: [judge(float(estimates[k][EXACT][j]), float(estimates[k][names[-1]][j]), float(exp.p[i]),
-                                values[k], ok_channels[j], self.width,
-                                None if check is None else float(estimates[k][check][j]), flight)
-                          for j, i in enumerate(idx)] for k in keys}
+            judged = {
+                k: [
+                    judge(
+                        float(estimates[k][EXACT][j]),
+                        float(estimates[k][names[-1]][j]),
+                        float(exp.p[i]),
+                        values[k],
+                        ok_channels[j],
+                        self.width,
+                        None if check is None else float(estimates[k][check][j]),
+                        flight,
+                    )
+                    for j, i in enumerate(idx)
+                ]
+                for k in keys
+            }
             method = smoothed_record(self.reported_widths, faithful, check is not None, flight, len(runs))
         return estimates, judged, method, cost_s, cost_cpu_s
 
@@ -269,7 +296,7 @@ class SensitivityAnalysis:
             rows = np.asarray(mapped(exp.x0, P, exp.w, V))  # block x (copies * keys), key-major
             k = lin.blocks
             for j, key in enumerate(METRIC_KEYS):
-                per_key[key] = rows[idx, j * k:(j + 1) * k]
+                per_key[key] = rows[idx, j * k : (j + 1) * k]
             per_key[EFFORT] = np.sum([per_key[key] for key in EFFORT_KEYS], axis=0)
         estimates = {key: {name: per_key[key][:, i] for i, name in enumerate(names)} for key in keys}
         values = {COST: float(J.item())} if keys == (COST,) else self.metric_values()
@@ -277,19 +304,41 @@ class SensitivityAnalysis:
         check = f"{LINEARISED}@{self.reported_widths[0]:g}" if len(self.reported_widths) == 2 else None
         if self.flight:
             assert check is not None
-            judged = {key: [judge_flight_linearised(float(estimates[key][reported][j]), float(estimates[key][check][j]),
-                                                    float(exp.p[i]), values[key], self.width, self.reported_widths[0])
-                            for j, i in enumerate(idx)] for key in keys}
+            judged = {
+                key: [
+                    judge_flight_linearised(
+                        float(estimates[key][reported][j]),
+                        float(estimates[key][check][j]),
+                        float(exp.p[i]),
+                        values[key],
+                        self.width,
+                        self.reported_widths[0],
+                    )
+                    for j, i in enumerate(idx)
+                ]
+                for key in keys
+            }
         else:
-            judged = {key: [judge_linearised(float(estimates[key][EXACT][j]), float(estimates[key][reported][j]),
-                                             float(exp.p[i]), values[key], self.width,
-                                             None if check is None else float(estimates[key][check][j]))
-                            for j, i in enumerate(idx)] for key in keys}
+            judged = {
+                key: [
+                    judge_linearised(
+                        float(estimates[key][EXACT][j]),
+                        float(estimates[key][reported][j]),
+                        float(exp.p[i]),
+                        values[key],
+                        self.width,
+                        None if check is None else float(estimates[key][check][j]),
+                    )
+                    for j, i in enumerate(idx)
+                ]
+                for key in keys
+            }
         method = linearised_record(self.reported_widths, check is not None, self.flight, lin.exact_copy, len(names))
         return estimates, judged, method, cost_s, cost_cpu_s
 
-    def trajectory_sensitivities(self, slots: Sequence[str], threads: int = 1,
-                                 sources: Sequence[str] | None = None) -> TrajectorySensitivities:
+    def trajectory_sensitivities(
+        self, slots: Sequence[str], threads: int = 1, sources: Sequence[str] | None = None
+    ) -> TrajectorySensitivities:
         """Forward-mode ``∂y(t)/∂p`` seeded with the unit vectors of ``slots``: one evaluation per loop.
 
         ``sources`` (default: all exact) says per slot which loop the curve comes from: the unmodified

@@ -46,13 +46,13 @@ class MetricGradients:
         v = ca.MX.sym("v", len(METRIC_KEYS))
         out = self.metrics.symbolic(x0, p, w)  # inline: no second forward run inside the adjoint
         scalar = ca.dot(v, ca.vertcat(*(out[m] for m in METRICS)))
-        g = ca.Function("metric_gradient", [x0, p, w, v], [ca.gradient(scalar, p)],
-                        ["x0", "p", "w", "v"], ["dJ_dp"])
+        g = ca.Function("metric_gradient", [x0, p, w, v], [ca.gradient(scalar, p)], ["x0", "p", "w", "v"], ["dJ_dp"])
         assert not g.has_free()
         object.__setattr__(self, "function", g)
 
-    def jacobian(self, x0: np.ndarray, p: np.ndarray, w: np.ndarray | None = None,
-                 keys: tuple[str, ...] = METRIC_KEYS, threads: int = 1) -> np.ndarray:
+    def jacobian(
+        self, x0: np.ndarray, p: np.ndarray, w: np.ndarray | None = None, keys: tuple[str, ...] = METRIC_KEYS, threads: int = 1
+    ) -> np.ndarray:
         """Gradients of the metrics ``keys``: one row each, columns the slots of ``p``."""
         V = np.zeros((len(METRIC_KEYS), len(keys)))
         for j, key in enumerate(keys):

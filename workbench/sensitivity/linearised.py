@@ -49,9 +49,13 @@ def site_loop(loop: ClosedLoop) -> SiteLoop:
     """:class:`SiteLoop` of ``loop`` (under its flight conditions, if any: then ``arguments`` takes ``v`` too)."""
     sites = SiteWidths(SITE_CAPACITY)
     base = loop.scenario
-    scenario = Scenario(t=base.t, reference=base.reference, disturbance=base.disturbance,
-                        w=ca.vertcat(base.w, sites.delta),
-                        w_names=base.w_names + tuple(f"site_width{i}" for i in range(SITE_CAPACITY)))
+    scenario = Scenario(
+        t=base.t,
+        reference=base.reference,
+        disturbance=base.disturbance,
+        w=ca.vertcat(base.w, sites.delta),
+        w_names=base.w_names + tuple(f"site_width{i}" for i in range(SITE_CAPACITY)),
+    )
     model = ClosedLoop(loop.controller, scenario, loop.conditions, variant=SiteSmoothed(sites))
     used = 5 if model.nv else 4  # (t, x, p, w[, v]) as the step takes them
     ins, names = model.ode.sx_in()[:used], model.ode.name_in()[:used]
@@ -98,8 +102,7 @@ class LinearisedStep:
         names = ["x", "t", "p", "w"] + (["v"] if extra else [])
         x1, gains = x[:nx], P[:n]
         xn, y = ex(x1, t, gains, w, *extra)
-        step = ca.Function("linearised_step", [x, t, P, w, *extra], [ca.repmat(xn, k, 1), ca.repmat(y, k, 1)],
-                           names, ["x_next", "y"])
+        step = ca.Function("linearised_step", [x, t, P, w, *extra], [ca.repmat(xn, k, 1), ca.repmat(y, k, 1)], names, ["x_next", "y"])
 
         exact_block = 0 if self.exact_copy else -1  # the block differentiated exactly, if any
         # the nominal next state, as the driver passes it (native.py: the stored trajectory, at the last point the
@@ -116,21 +119,24 @@ class LinearisedStep:
             return v if i == exact_block else ca.vertcat(v, ca.SX(sites.capacity, 1))
 
         def block(v: ca.SX, i: int, size: int) -> ca.SX:
-            return v[i * size:(i + 1) * size]
+            return v[i * size : (i + 1) * size]
 
         fwd_x, fwd_t, fwd_P, fwd_w = (ca.SX.sym(f"fwd_{s}", e.numel()) for s, e in zip(names, (x, t, P, w)))
         fwd_extra = [ca.SX.sym("fwd_v", extra[0].numel())] if extra else []
         dxn, dy = [], []
         for i in range(k):
             f = (ex if i == exact_block else sm).forward(1)
-            out = f(*point(i), _empty(nx), _empty(ny), block(fwd_x, i, nx), fwd_t, block(fwd_P, i, ns)[:n],
-                    seed_w(fwd_w, i), *fwd_extra)
+            out = f(*point(i), _empty(nx), _empty(ny), block(fwd_x, i, nx), fwd_t, block(fwd_P, i, ns)[:n], seed_w(fwd_w, i), *fwd_extra)
             dxn.append(out[0])
             dy.append(out[1])
         nominal = [out_x_next, ca.SX.sym("out_y", ca.Sparsity(k * ny, 1))]
-        forward = ca.Function("linearised_fwd", [x, t, P, w, *extra, *nominal, fwd_x, fwd_t, fwd_P, fwd_w, *fwd_extra],
-                              [ca.vertcat(*dxn), ca.vertcat(*dy)],
-                              names + ["out_x_next", "out_y"] + [f"fwd_{s}" for s in names], ["fwd_x_next", "fwd_y"])
+        forward = ca.Function(
+            "linearised_fwd",
+            [x, t, P, w, *extra, *nominal, fwd_x, fwd_t, fwd_P, fwd_w, *fwd_extra],
+            [ca.vertcat(*dxn), ca.vertcat(*dy)],
+            names + ["out_x_next", "out_y"] + [f"fwd_{s}" for s in names],
+            ["fwd_x_next", "fwd_y"],
+        )
 
         adj_xn, adj_y = ca.SX.sym("adj_x_next", k * nx), ca.SX.sym("adj_y", k * ny)
         adj_in = [x, t, P, w, *extra, *nominal, adj_xn, adj_y]
@@ -155,8 +161,7 @@ class LinearisedStep:
                 if extra:
                     av = av + out[4]
             adj_out: list[ca.SX] = [ca.vertcat(*ax), at, ca.vertcat(*ap), aw] + ([av] if extra else [])
-            return ca.Function(name, adj_in, adj_out, names + ["out_x_next", "out_y", "adj_x_next", "adj_y"],
-                               [f"adj_{s}" for s in names])
+            return ca.Function(name, adj_in, adj_out, names + ["out_x_next", "out_y", "adj_x_next", "adj_y"], [f"adj_{s}" for s in names])
 
         reverse = adjoint("linearised_adj", None)
         hold = None
@@ -164,8 +169,7 @@ class LinearisedStep:
             if not extra:
                 raise ValueError("a hold-step adjoint needs the per-step input v (its clock)")
             # the rows of every copy's y: the copies' signals are stacked
-            hold = HoldAdjoint(adjoint("linearised_adj_hold", self.hold_rows),
-                               tuple(i * ny + j for i in range(k) for j in self.hold_rows))
+            hold = HoldAdjoint(adjoint("linearised_adj_hold", self.hold_rows), tuple(i * ny + j for i in range(k) for j in self.hold_rows))
         for f in (step, forward, reverse, *(() if hold is None else (hold.reverse,))):
             assert not f.has_free(), f.name()
         object.__setattr__(self, "step", step)
@@ -173,20 +177,17 @@ class LinearisedStep:
         object.__setattr__(self, "reverse", reverse)
         object.__setattr__(self, "hold", hold)
 
-    def _site_change(self, width: ca.SX, x: ca.SX, x_next: ca.SX, t: ca.SX, gains: ca.SX, w: ca.SX,
-                     extra: list[ca.SX]) -> ca.SX:
+    def _site_change(self, width: ca.SX, x: ca.SX, x_next: ca.SX, t: ca.SX, gains: ca.SX, w: ca.SX, extra: list[ca.SX]) -> ca.SX:
         """Every site's argument change over the step from ``x`` to ``x_next``, the sites at ``width`` (under
         flight conditions the step's input ``v`` at both ends)."""
         sites = self.sites
         at_width = ca.vertcat(w, width * ca.DM.ones(sites.sites), ca.SX(sites.capacity - sites.sites, 1))
-        return (sites.arguments(t + self.dt, x_next, gains, at_width, *extra)
-                - sites.arguments(t, x, gains, at_width, *extra))
+        return sites.arguments(t + self.dt, x_next, gains, at_width, *extra) - sites.arguments(t, x, gains, at_width, *extra)
 
     def _site_widths(self, width: ca.SX, change: ca.SX) -> ca.SX:
         """Every site's width at the copy's ``width`` and the argument ``change`` (SITE_WIDTH_GAIN), padded to the
         capacity."""
-        return ca.vertcat(ca.sqrt(width * width + (SITE_WIDTH_GAIN * change) ** 2),
-                          ca.SX(self.sites.capacity - self.sites.sites, 1))
+        return ca.vertcat(ca.sqrt(width * width + (SITE_WIDTH_GAIN * change) ** 2), ca.SX(self.sites.capacity - self.sites.sites, 1))
 
 
 @dataclass(frozen=True)
@@ -206,10 +207,15 @@ class LinearisedSimulation:
         if self.copies < 1:
             raise ValueError("at least one smoothed copy")
         dt = self.exact.horizon.dt
-        lin = LinearisedStep(step_function(self.exact.model, dt), site_loop(self.exact.model), dt, self.copies,
-                             self.exact_copy, law_rows(self.exact.model) if self.hold_steps else None)
-        kernel = horizon_kernel(lin.step, self.exact.horizon.steps, JitConfig.from_env(), (lin.forward, lin.reverse),
-                                lin.hold)
+        lin = LinearisedStep(
+            step_function(self.exact.model, dt),
+            site_loop(self.exact.model),
+            dt,
+            self.copies,
+            self.exact_copy,
+            law_rows(self.exact.model) if self.hold_steps else None,
+        )
+        kernel = horizon_kernel(lin.step, self.exact.horizon.steps, JitConfig.from_env(), (lin.forward, lin.reverse), lin.hold)
         object.__setattr__(self, "kernel", kernel)
 
     @property
@@ -253,7 +259,7 @@ class LinearisedSimulation:
             assert sim.inputs is not None
             extra = [ca.DM(np.asarray(sim.inputs, dtype=float)) if V is None else V]
         X, Y = self.kernel(ca.repmat(x0, k, 1), ca.DM(sim.horizon.grid).T, P, w, *extra)
-        return [(X[i * nx:(i + 1) * nx, :], Y[i * ny:(i + 1) * ny, :]) for i in range(k)]
+        return [(X[i * nx : (i + 1) * nx, :], Y[i * ny : (i + 1) * ny, :]) for i in range(k)]
 
 
 @dataclass(frozen=True)

@@ -98,12 +98,13 @@ class MetricSensitivities:
 
     def undefined(self) -> tuple[tuple[str, str, str], ...]:
         """``(key, slot, reason)`` of every undefined elasticity: the verdict's reason where the gradient is null."""
+
         def reason(k: str, j: int) -> str:
             if not np.isfinite(self.gradients[k][j]) and k in self.verdicts:
                 return f"gradient unreliable: {self.verdicts[k][j].reason}"
             return undefined_reason(float(self.values[j]), self.metrics[k])
-        return tuple((k, s, reason(k, j))
-                     for k, e in self.elasticities.items() for j, s in enumerate(self.slots) if not np.isfinite(e[j]))
+
+        return tuple((k, s, reason(k, j)) for k, e in self.elasticities.items() for j, s in enumerate(self.slots) if not np.isfinite(e[j]))
 
 
 def time_series_slots(ms: MetricSensitivities, top: int = TIME_SERIES_COST_GAINS) -> tuple[str, ...]:

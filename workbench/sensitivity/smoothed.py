@@ -19,8 +19,7 @@ from workbench.study.build import Experiment
 def smoothed_model(experiment: Experiment) -> ClosedLoop:
     """The experiment's loop, :class:`~workbench.loop.closed_loop.Smoothed` (its ``p`` ends with the width), under
     its flight conditions, if any."""
-    return ClosedLoop(experiment.model.controller, experiment.model.scenario, experiment.model.conditions,
-                      variant=Smoothed())
+    return ClosedLoop(experiment.model.controller, experiment.model.scenario, experiment.model.conditions, variant=Smoothed())
 
 
 def smoothed_experiment(experiment: Experiment, width: float) -> Experiment:
@@ -42,7 +41,6 @@ def cost_sweep_function(metrics: TrackingMetrics, v: np.ndarray) -> ca.Function:
     flat = ca.vertcat(*(sym[m] for m in METRICS))  # METRIC_KEYS order
     terms = [float(v[i]) * flat[i] for i in range(len(METRIC_KEYS)) if v[i]]
     J = ca.sum1(ca.vertcat(*terms)) if terms else ca.MX(0.0)
-    g = ca.Function("cost_sweep", [x0, p, w], [ca.gradient(J, p), sym["rmse"], J], ["x0", "p", "w"],
-                    ["dJ_dp", "rmse", "J"])
+    g = ca.Function("cost_sweep", [x0, p, w], [ca.gradient(J, p), sym["rmse"], J], ["x0", "p", "w"], ["dJ_dp", "rmse", "J"])
     assert not g.has_free()
     return g

@@ -56,19 +56,23 @@ def trajectory_sensitivity_function(simulation: Simulation | CopyView, k: int, t
     tracked = ca.Function("tracked", [x0, p, w], [simulation.symbolic(x0, p, w)[0][rows, :]], ["x0", "p", "w"], ["Y"])
     forward = tracked.forward(1)
     seed = ca.MX.sym("seed", p.numel())
-    one = ca.Function("direction", [x0, p, w, seed],
-                      [forward(x0, p, w, tracked(x0, p, w), ca.MX.zeros(x0.numel()), seed, ca.MX.zeros(w.numel()))],
-                      ["x0", "p", "w", "seed"], ["dY"])
+    one = ca.Function(
+        "direction",
+        [x0, p, w, seed],
+        [forward(x0, p, w, tracked(x0, p, w), ca.MX.zeros(x0.numel()), seed, ca.MX.zeros(w.numel()))],
+        ["x0", "p", "w", "seed"],
+        ["dY"],
+    )
     batched = one.map(k, "thread", threads) if threads > 1 else one.map(k)
     S = ca.MX.sym("S", p.numel(), k)
-    f = ca.Function("trajectory_sensitivity", [x0, p, w, S], [tracked(x0, p, w), batched(x0, p, w, S)],
-                    ["x0", "p", "w", "S"], ["Y", "dY"])
+    f = ca.Function("trajectory_sensitivity", [x0, p, w, S], [tracked(x0, p, w), batched(x0, p, w, S)], ["x0", "p", "w", "S"], ["Y", "dY"])
     assert not f.has_free()
     return f
 
 
-def seeded_time_series(experiment: Experiment, slots: Sequence[str], targets: Mapping[str, Target],
-                       sources: Sequence[str], threads: int = 1) -> TrajectorySensitivities:
+def seeded_time_series(
+    experiment: Experiment, slots: Sequence[str], targets: Mapping[str, Target], sources: Sequence[str], threads: int = 1
+) -> TrajectorySensitivities:
     """``∂y(t)/∂p`` seeded with the unit vectors of ``slots``, slot ``j``'s curve from ``targets[sources[j]]``:
     one forward-mode evaluation per target used.  A curve that is not finite is NaN (not drawn)."""
     exp = experiment
@@ -99,7 +103,13 @@ def seeded_time_series(experiment: Experiment, slots: Sequence[str], targets: Ma
         for r, j in enumerate(rows):
             derivative[j] = block[r] if np.all(np.isfinite(block[r])) else np.nan
     assert nominal is not None
-    return TrajectorySensitivities(t=exp.simulation.horizon.grid, slots=tuple(slots),
-                                   values=exp.p[[names.index(s) for s in slots]].copy(), nominal=nominal,
-                                   derivative=derivative, forward_build_s=build_s, forward_run_s=run_s,
-                                   sources=tuple(sources))
+    return TrajectorySensitivities(
+        t=exp.simulation.horizon.grid,
+        slots=tuple(slots),
+        values=exp.p[[names.index(s) for s in slots]].copy(),
+        nominal=nominal,
+        derivative=derivative,
+        forward_build_s=build_s,
+        forward_run_s=run_s,
+        sources=tuple(sources),
+    )

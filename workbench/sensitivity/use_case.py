@@ -37,11 +37,14 @@ from workbench.study.schema import Study
 from workbench.study.sensitivity_spec import EXACT, METHODS, SensitivitySpec
 
 DEFAULT_TOP = 10  # gains in the table and the tornado figures; the time series seed at most TIME_SERIES_COST_GAINS
-FD_NOTE = ("exact gradients are derivatives of the simulated (discrete) map; sign() and |x|^b (b<1) terms make "
-           "the cost piecewise smooth with many kinks (the number of sign switches of the ESO/filter errors "
-           "changes with a gain), so a central finite difference whose step spans several kinks can disagree")
-COST_NOTE = ("sum over channels of RMSE, z in m, angles in deg (weights 1 on rmse.z, rmse.phi, rmse.theta, "
-             "rmse.psi); effort = sum of effort.*")
+FD_NOTE = (
+    "exact gradients are derivatives of the simulated (discrete) map; sign() and |x|^b (b<1) terms make "
+    "the cost piecewise smooth with many kinks (the number of sign switches of the ESO/filter errors "
+    "changes with a gain), so a central finite difference whose step spans several kinks can disagree"
+)
+COST_NOTE = (
+    "sum over channels of RMSE, z in m, angles in deg (weights 1 on rmse.z, rmse.phi, rmse.theta, rmse.psi); effort = sum of effort.*"
+)
 
 
 def available_threads() -> int:
@@ -67,10 +70,16 @@ class Timing:
         return self.cost_gradient_s / self.metrics_forward_s
 
     def record(self) -> dict[str, float]:
-        return {"build_s": self.build_s, "simulate_s": self.simulate_s, "gradient_s": self.gradient_s,
-                "cost_gradient_s": self.cost_gradient_s, "metrics_forward_s": self.metrics_forward_s,
-                "cost_gradient_forward_runs": self.cost_gradient_forward_runs,
-                "forward_build_s": self.forward_build_s, "forward_run_s": self.forward_run_s}
+        return {
+            "build_s": self.build_s,
+            "simulate_s": self.simulate_s,
+            "gradient_s": self.gradient_s,
+            "cost_gradient_s": self.cost_gradient_s,
+            "metrics_forward_s": self.metrics_forward_s,
+            "cost_gradient_forward_runs": self.cost_gradient_forward_runs,
+            "forward_build_s": self.forward_build_s,
+            "forward_run_s": self.forward_run_s,
+        }
 
 
 def _number(x: float) -> float | None:
@@ -105,13 +114,17 @@ class SensitivityResult:
         def by_slot(table: Mapping[str, np.ndarray]) -> dict[str, dict[str, float | None]]:
             return {k: {s: _number(v) for s, v in zip(ms.slots, table[k])} for k in KEYS}
 
-        peaks = {} if ts is None else {
-            s: {c: float(np.max(np.abs(ts.scaled[j, i]))) for i, c in enumerate(TRACKED)} for j, s in enumerate(ts.slots)}
+        peaks = (
+            {}
+            if ts is None
+            else {s: {c: float(np.max(np.abs(ts.scaled[j, i]))) for i, c in enumerate(TRACKED)} for j, s in enumerate(ts.slots)}
+        )
         notes: dict[str, Any] = {
             "cost": COST_NOTE,
             "elasticity": "p/J dJ/dp; null where J = 0, p = 0 or the gradient is null (unreliable)",
             "gradients": "null where the verdict is unreliable; verdicts[key][gain] = {status, source, reason}",
-            "null_elasticities": [{"metric": k, "gain": s, "reason": r} for k, s, r in ms.undefined()]}
+            "null_elasticities": [{"metric": k, "gain": s, "reason": r} for k, s, r in ms.undefined()],
+        }
         if self.finite_difference_note is not None:
             notes["finite_differences"] = self.finite_difference_note
         return {
@@ -126,8 +139,11 @@ class SensitivityResult:
             "metrics": {k: _number(ms.metrics[k]) for k in KEYS},
             "values": {s: float(v) for s, v in zip(ms.slots, ms.values)},
             "ranking": [[s, e] for s, e in ms.ranking(COST)],
-            "time_series": {"gains": [] if ts is None else list(ts.slots), "peak_abs_p_dy_dp": peaks,
-                            "units": {c: DISPLAY_UNIT[c] for c in TRACKED}},
+            "time_series": {
+                "gains": [] if ts is None else list(ts.slots),
+                "peak_abs_p_dy_dp": peaks,
+                "units": {c: DISPLAY_UNIT[c] for c in TRACKED},
+            },
             "timing": self.timing.record(),
             "notes": notes,
             "provenance": dict(self.provenance),
@@ -144,8 +160,9 @@ def seed_sources(ms: MetricSensitivities, seeds: tuple[str, ...]) -> tuple[str, 
     return tuple(out)
 
 
-def analyse(study: Study, *, plant: bool = False, top: int = DEFAULT_TOP, method: str | None = None,
-            threads: int | None = None) -> SensitivityResult:
+def analyse(
+    study: Study, *, plant: bool = False, top: int = DEFAULT_TOP, method: str | None = None, threads: int | None = None
+) -> SensitivityResult:
     """The sensitivities of ``study``'s controller gains (and of the plant's parameters with ``plant``): every
     metric's and the tuning cost's reported gradient with its verdict, and the forward-mode time series of the
     top ``min(top, TIME_SERIES_COST_GAINS)`` gains.  ``method``: the study's ``[sensitivity]`` method if None
@@ -169,7 +186,15 @@ def analyse(study: Study, *, plant: bool = False, top: int = DEFAULT_TOP, method
     t0 = time.perf_counter()
     analysis.forward_run()
     forward_s = time.perf_counter() - t0
-    timing = Timing(build_s, simulate_s, ms.gradient_s, ms.cost_gradient_s, forward_s,
-                    0.0 if ts is None else ts.forward_build_s, 0.0 if ts is None else ts.forward_run_s)
-    return SensitivityResult(study, exp.kind, ms, ts, timing, plant, has_kinks(exp.model.controller),
-                             provenance(study.sha256, gains_file=study.gains_file))
+    timing = Timing(
+        build_s,
+        simulate_s,
+        ms.gradient_s,
+        ms.cost_gradient_s,
+        forward_s,
+        0.0 if ts is None else ts.forward_build_s,
+        0.0 if ts is None else ts.forward_run_s,
+    )
+    return SensitivityResult(
+        study, exp.kind, ms, ts, timing, plant, has_kinks(exp.model.controller), provenance(study.sha256, gains_file=study.gains_file)
+    )

@@ -34,9 +34,11 @@ LINEARISED_NEGLIGIBLE = 1e-3
 LINEARISED_EXACT_AGREEMENT = 0.10
 # Under flight conditions ([actuators], [sampling], [sensors]) the cost is rough at the gain's resolution:
 # method smoothed reports only confirmed exact derivatives of non-negligible effect
-FLIGHT_RULE = ("only an exact derivative confirmed by the surrogate and of non-negligible effect is "
-               "reported: with sampling, sensor noise or rotor limits the cost is rough at the gain's resolution "
-               "(docs/sensitivities.md)")
+FLIGHT_RULE = (
+    "only an exact derivative confirmed by the surrogate and of non-negligible effect is "
+    "reported: with sampling, sensor noise or rotor limits the cost is rough at the gain's resolution "
+    "(docs/sensitivities.md)"
+)
 # method linearised under flight conditions: the loop carries two smoothed copies and no exact one, the second at
 # this factor times the reported width (judge_flight_linearised)
 FLIGHT_CHECK_FACTOR = 10.0
@@ -55,11 +57,13 @@ def flight_check_width(width: float) -> float:
 # |p/J dJ/dp| >= FLIGHT_NEGLIGIBLE
 FLIGHT_WIDTHS_AGREEMENT = 0.05
 FLIGHT_NEGLIGIBLE = 3e-3
-FLIGHT_LINEARISED_RULE = ("only a linearised number confirmed by the same estimate at the check width (ten times the "
-                          "width unless [sensitivity] widths gives one) within 5 % and of non-negligible effect "
-                          "(|elasticity| >= 3e-3) is reported, and no exact derivative: "
-                          "with sampling, sensor noise or rotor limits the cost is rough at the gain's resolution "
-                          "(docs/sensitivities.md)")
+FLIGHT_LINEARISED_RULE = (
+    "only a linearised number confirmed by the same estimate at the check width (ten times the "
+    "width unless [sensitivity] widths gives one) within 5 % and of non-negligible effect "
+    "(|elasticity| >= 3e-3) is reported, and no exact derivative: "
+    "with sampling, sensor noise or rotor limits the cost is rough at the gain's resolution "
+    "(docs/sensitivities.md)"
+)
 OK, UNRELIABLE = "ok", "unreliable"
 # Why a number is null, in one word (the verdict's ``kind``): its effect is below the size test; the estimates
 # do not confirm each other (or one is not finite, or no model of the gain's channel); under flight conditions
@@ -105,7 +109,7 @@ def channels_of(slot: str, controller_slots: Sequence[str], shared: Sequence[str
     (('theta',), ('z',), ('z', 'phi', 'theta', 'psi'))
     """
     if slot.endswith("]") and "[" in slot:
-        return (slot[slot.index("[") + 1:-1],)
+        return (slot[slot.index("[") + 1 : -1],)
     if slot in shared or slot not in controller_slots:
         return ALL_CHANNELS
     return ("z",)
@@ -123,60 +127,107 @@ class _Rules:
     reported: str  # the reason of a reported estimate, with {width} and {exact}
 
 
-_SMOOTHED = _Rules(SMOOTHED, "the surrogate", EXACT_AGREEMENT, NEGLIGIBLE_ELASTICITY, "the smoothing bias",
-                   "surrogate (width {width:g}), faithful on the gain's channels; the exact derivative ({exact}) is "
-                   "not the slope at the gain's resolution")
-_LINEARISED = _Rules(LINEARISED, "the linearised estimate", LINEARISED_EXACT_AGREEMENT, LINEARISED_NEGLIGIBLE,
-                     "its bias against the secants",
-                     "the unmodified loop differentiated as a smoothed one (width {width:g}, per site at least its "
-                     "argument's change over a step); the exact derivative ({exact}) is not the slope at the gain's "
-                     "resolution")
+_SMOOTHED = _Rules(
+    SMOOTHED,
+    "the surrogate",
+    EXACT_AGREEMENT,
+    NEGLIGIBLE_ELASTICITY,
+    "the smoothing bias",
+    "surrogate (width {width:g}), faithful on the gain's channels; the exact derivative ({exact}) is "
+    "not the slope at the gain's resolution",
+)
+_LINEARISED = _Rules(
+    LINEARISED,
+    "the linearised estimate",
+    LINEARISED_EXACT_AGREEMENT,
+    LINEARISED_NEGLIGIBLE,
+    "its bias against the secants",
+    "the unmodified loop differentiated as a smoothed one (width {width:g}, per site at least its "
+    "argument's change over a step); the exact derivative ({exact}) is not the slope at the gain's "
+    "resolution",
+)
 
 
-def _verdict(rules: _Rules, exact: float, estimate: float, value: float, J: float, faithful: bool, width: float,
-             check: float | None, flight: bool = False) -> tuple[float, Verdict]:
+def _verdict(
+    rules: _Rules,
+    exact: float,
+    estimate: float,
+    value: float,
+    J: float,
+    faithful: bool,
+    width: float,
+    check: float | None,
+    flight: bool = False,
+) -> tuple[float, Verdict]:
     """The shared rules of :func:`judge` and :func:`judge_linearised` (their docstrings)."""
     confirmed = _close(exact, estimate, rules.agreement)
     if flight:
         return _flight_verdict(rules, exact, estimate, value, J, width, confirmed)
     if confirmed:
-        return exact, Verdict(OK, EXACT, f"exact derivative, confirmed by {rules.label} (width {width:g}) "
-                                         f"within {rules.agreement:.0%}")
+        return exact, Verdict(OK, EXACT, f"exact derivative, confirmed by {rules.label} (width {width:g}) within {rules.agreement:.0%}")
     what = "not finite" if not math.isfinite(exact) else f"{exact:.3g}"
     unconfirmed = f"the exact derivative ({what}) is not confirmed by {rules.label} ({estimate:.3g})"
     if not math.isfinite(estimate):
         return math.nan, Verdict(UNRELIABLE, None, f"{unconfirmed}, which is not finite", UNCONFIRMED)
     if not faithful:
-        return math.nan, Verdict(UNRELIABLE, None, f"{unconfirmed}, and the surrogate is no model of the gain's "
-                                                   f"channel (its RMSE there moves by more than {FIDELITY:.0%}: "
-                                                   "the channel sits at round-off, below the width)", UNCONFIRMED)
+        return math.nan, Verdict(
+            UNRELIABLE,
+            None,
+            f"{unconfirmed}, and the surrogate is no model of the gain's "
+            f"channel (its RMSE there moves by more than {FIDELITY:.0%}: "
+            "the channel sits at round-off, below the width)",
+            UNCONFIRMED,
+        )
     elasticity_ = abs(value * estimate / J) if J != 0.0 else math.inf
     if elasticity_ < rules.negligible:
-        return math.nan, Verdict(UNRELIABLE, None, f"negligible: {unconfirmed}, and its |elasticity| "
-                                                   f"{elasticity_:.1e} < {rules.negligible:g} is of the size "
-                                                   f"of {rules.bias}", NEGLIGIBLE)
+        return math.nan, Verdict(
+            UNRELIABLE,
+            None,
+            f"negligible: {unconfirmed}, and its |elasticity| {elasticity_:.1e} < {rules.negligible:g} is of the size of {rules.bias}",
+            NEGLIGIBLE,
+        )
     if check is not None and not _close(estimate, check, WIDTHS_AGREEMENT):
-        return math.nan, Verdict(UNRELIABLE, None, f"{unconfirmed}, and {rules.label} disagrees with itself at the "
-                                                   f"check width ({_gap(estimate, check)})", UNCONFIRMED)
+        return math.nan, Verdict(
+            UNRELIABLE,
+            None,
+            f"{unconfirmed}, and {rules.label} disagrees with itself at the check width ({_gap(estimate, check)})",
+            UNCONFIRMED,
+        )
     return estimate, Verdict(OK, rules.source, rules.reported.format(width=width, exact=what))
 
 
-def _flight_verdict(rules: _Rules, exact: float, estimate: float, value: float, J: float, width: float,
-                    confirmed: bool) -> tuple[float, Verdict]:
+def _flight_verdict(
+    rules: _Rules, exact: float, estimate: float, value: float, J: float, width: float, confirmed: bool
+) -> tuple[float, Verdict]:
     """Under flight conditions (FLIGHT_RULE): E where the estimate confirms it and its effect is not negligible."""
     elasticity_ = abs(value * exact / J) if J != 0.0 and math.isfinite(exact) else 0.0
     if confirmed and elasticity_ >= rules.negligible:
-        return exact, Verdict(OK, EXACT, f"exact derivative, confirmed by {rules.label} (width {width:g}) within "
-                                         f"{rules.agreement:.0%} (under flight conditions only such numbers are "
-                                         "reported)")
+        return exact, Verdict(
+            OK,
+            EXACT,
+            f"exact derivative, confirmed by {rules.label} (width {width:g}) within "
+            f"{rules.agreement:.0%} (under flight conditions only such numbers are "
+            "reported)",
+        )
     what = "not finite" if not math.isfinite(exact) else f"{exact:.3g}"
-    why = (f"its |elasticity| {elasticity_:.1e} < {rules.negligible:g}" if confirmed else
-           f"the exact derivative ({what}) is not confirmed by {rules.label} ({estimate:.3g})")
+    why = (
+        f"its |elasticity| {elasticity_:.1e} < {rules.negligible:g}"
+        if confirmed
+        else f"the exact derivative ({what}) is not confirmed by {rules.label} ({estimate:.3g})"
+    )
     return math.nan, Verdict(UNRELIABLE, None, f"under flight conditions: {why}; {FLIGHT_RULE}", FLIGHT)
 
 
-def judge(exact: float, smoothed: float, value: float, J: float, faithful: bool = True, width: float = 1e-3,
-          check: float | None = None, flight: bool = False) -> tuple[float, Verdict]:
+def judge(
+    exact: float,
+    smoothed: float,
+    value: float,
+    J: float,
+    faithful: bool = True,
+    width: float = 1e-3,
+    check: float | None = None,
+    flight: bool = False,
+) -> tuple[float, Verdict]:
     """The reported value and its verdict for one entry of method ``smoothed``: ``exact`` the derivative of the
     unmodified loop, ``smoothed`` the surrogate's at ``width``, ``value`` the gain, ``J`` the metric,
     ``faithful`` whether the surrogate's RMSE is within FIDELITY of the unmodified loop's on the gain's
@@ -194,8 +245,9 @@ def judge(exact: float, smoothed: float, value: float, J: float, faithful: bool 
     return _verdict(_SMOOTHED, exact, smoothed, value, J, faithful, width, check, flight)
 
 
-def judge_linearised(exact: float, linearised: float, value: float, J: float, width: float = 3e-4,
-                     check: float | None = None) -> tuple[float, Verdict]:
+def judge_linearised(
+    exact: float, linearised: float, value: float, J: float, width: float = 3e-4, check: float | None = None
+) -> tuple[float, Verdict]:
     """The reported value and its verdict for one entry of method ``linearised``: ``exact`` the derivative of
     the unmodified loop, ``linearised`` the unmodified loop differentiated as a smoothed one at ``width``
     (per site at least its argument's change over a step, :mod:`workbench.sensitivity.linearised`), ``check``
@@ -216,8 +268,9 @@ def judge_linearised(exact: float, linearised: float, value: float, J: float, wi
     return _verdict(_LINEARISED, exact, linearised, value, J, True, width, check)
 
 
-def judge_flight_linearised(linearised: float, check: float, value: float, J: float, width: float = 3e-4,
-                            check_width: float = 3e-3) -> tuple[float, Verdict]:
+def judge_flight_linearised(
+    linearised: float, check: float, value: float, J: float, width: float = 3e-4, check_width: float = 3e-3
+) -> tuple[float, Verdict]:
     """Method ``linearised`` under flight conditions (FLIGHT_LINEARISED_RULE): ``linearised`` the estimate at
     ``width``, reported where the estimate at ``check_width`` (``check``) confirms it within FLIGHT_WIDTHS_AGREEMENT
     and ``|value / J linearised| >= FLIGHT_NEGLIGIBLE``; else null, of kind ``flight``.
@@ -229,17 +282,29 @@ def judge_flight_linearised(linearised: float, check: float, value: float, J: fl
     """
     label = f"the linearised estimate ({_number(linearised)}) at width {width:g}"
     if not _close(linearised, check, FLIGHT_WIDTHS_AGREEMENT):
-        return math.nan, Verdict(UNRELIABLE, None, f"under flight conditions: {label} is not confirmed at width "
-                                                   f"{check_width:g} ({_number(check)}, {_gap(linearised, check)}); "
-                                                   f"{FLIGHT_LINEARISED_RULE}", FLIGHT)
+        return math.nan, Verdict(
+            UNRELIABLE,
+            None,
+            f"under flight conditions: {label} is not confirmed at width "
+            f"{check_width:g} ({_number(check)}, {_gap(linearised, check)}); "
+            f"{FLIGHT_LINEARISED_RULE}",
+            FLIGHT,
+        )
     elasticity_ = abs(value * linearised / J) if J != 0.0 else math.inf
     if elasticity_ < FLIGHT_NEGLIGIBLE:
-        return math.nan, Verdict(UNRELIABLE, None, f"under flight conditions: {label} has |elasticity| "
-                                                   f"{elasticity_:.1e} < {FLIGHT_NEGLIGIBLE:g}; {FLIGHT_LINEARISED_RULE}",
-                                 FLIGHT)
-    return linearised, Verdict(OK, LINEARISED, f"{label}, confirmed at width {check_width:g} within "
-                                               f"{FLIGHT_WIDTHS_AGREEMENT:.0%} (under flight conditions only such "
-                                               "numbers are reported)")
+        return math.nan, Verdict(
+            UNRELIABLE,
+            None,
+            f"under flight conditions: {label} has |elasticity| {elasticity_:.1e} < {FLIGHT_NEGLIGIBLE:g}; {FLIGHT_LINEARISED_RULE}",
+            FLIGHT,
+        )
+    return linearised, Verdict(
+        OK,
+        LINEARISED,
+        f"{label}, confirmed at width {check_width:g} within "
+        f"{FLIGHT_WIDTHS_AGREEMENT:.0%} (under flight conditions only such "
+        "numbers are reported)",
+    )
 
 
 def _number(x: float) -> str:
@@ -250,8 +315,12 @@ def exact_verdict(exact: float) -> tuple[float, Verdict]:
     """``method = "exact"``: the derivative of the discrete map, reported where finite (not cross-checked)."""
     if math.isfinite(exact):
         return exact, Verdict(OK, EXACT, "exact derivative of the discrete map (not cross-checked)")
-    return math.nan, Verdict(UNRELIABLE, None, "exact derivative not finite: the tangent overflowed where an "
-                                               "ESO or filter error sits at a kink of |x|^b (b < 1)", OVERFLOW)
+    return math.nan, Verdict(
+        UNRELIABLE,
+        None,
+        "exact derivative not finite: the tangent overflowed where an ESO or filter error sits at a kink of |x|^b (b < 1)",
+        OVERFLOW,
+    )
 
 
 def faithful_channels(surrogate_rmse: np.ndarray, rmse: np.ndarray) -> dict[str, bool]:

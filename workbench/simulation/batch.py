@@ -66,9 +66,17 @@ class Batch:
         """Runs per lane chunk (K), 1 without a lane kernel."""
         return 1 if self.lane is None else int(self.lane.kernel.lanes)
 
-    def evaluate(self, x0: np.ndarray, p: np.ndarray, W: np.ndarray, threads: int | None = None,
-                 progress: Progress | None = None, chunk_per_thread: int = 1, V: np.ndarray | None = None,
-                 use_lanes: bool | None = None) -> np.ndarray:
+    def evaluate(
+        self,
+        x0: np.ndarray,
+        p: np.ndarray,
+        W: np.ndarray,
+        threads: int | None = None,
+        progress: Progress | None = None,
+        chunk_per_thread: int = 1,
+        V: np.ndarray | None = None,
+        use_lanes: bool | None = None,
+    ) -> np.ndarray:
         """Runs over the columns of ``W`` (and of ``p`` if it has as many): (runs, rows, N+1).
 
         ``use_lanes``: force the lane kernel on or off (default: when there are more runs than threads),
@@ -92,8 +100,7 @@ class Batch:
             raise ValueError(f"V must be (runs, nv, N+1) = ({runs}, {nv}, {points}), got {np.shape(V)}")
         if self.lane is not None and (worth_lanes(runs, threads) if use_lanes is None else use_lanes):
             nominal = np.asarray(self.simulation.inputs, dtype=float) if nv else None
-            return self.lane(np.asarray(x0, dtype=float), P, W, threads, progress,
-                             V=(V if V is not None else nominal) if nv else None)
+            return self.lane(np.asarray(x0, dtype=float), P, W, threads, progress, V=(V if V is not None else nominal) if nv else None)
         chunk = max(1, threads * chunk_per_thread)
         out = np.empty((runs, len(self.names), points))
         for start in range(0, runs, chunk):
@@ -116,7 +123,7 @@ class Batch:
         """The map's ``V`` input for runs ``start .. start + n``: their inputs side by side (nv x n (N+1))."""
         if V is None:
             return np.tile(np.asarray(self.simulation.inputs, dtype=float), (1, n))
-        return np.concatenate(list(V[start: start + n]), axis=1)
+        return np.concatenate(list(V[start : start + n]), axis=1)
 
 
 def select(batch_out: np.ndarray, names: Sequence[str], batch: Batch) -> np.ndarray:

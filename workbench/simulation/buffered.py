@@ -23,8 +23,7 @@ import numpy as np
 
 
 def _dense(f: ca.Function) -> bool:
-    return all(f.sparsity_in(i).is_dense() for i in range(f.n_in())) and \
-        all(f.sparsity_out(i).is_dense() for i in range(f.n_out()))
+    return all(f.sparsity_in(i).is_dense() for i in range(f.n_in())) and all(f.sparsity_out(i).is_dense() for i in range(f.n_out()))
 
 
 @dataclass(frozen=True)

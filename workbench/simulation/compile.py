@@ -125,8 +125,10 @@ def _build(sources: tuple[str, ...], target: Path, config: JitConfig, link: tupl
             Path(path).write_text(text)
         cc = str(config.compiler)
         prefix = ("-DCASADI_CODEGEN_PREFIX",)
-        compiles = [[cc, "-fPIC", "-c", *config.flags, *prefix, f"-DCODEGEN_PREFIX=wb{i}_", c, "-o", o]
-                    for i, (c, o) in enumerate(zip(c_files, objects))]
+        compiles = [
+            [cc, "-fPIC", "-c", *config.flags, *prefix, f"-DCODEGEN_PREFIX=wb{i}_", c, "-o", o]
+            for i, (c, o) in enumerate(zip(c_files, objects))
+        ]
         for proc, cmd in [(_run(cmd), cmd) for cmd in compiles]:
             _check(proc, cmd)
         cmd = [cc, *BASE_FLAGS, *config.flags, *objects, "-o", so_tmp, *link, "-lm"]

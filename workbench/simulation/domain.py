@@ -56,5 +56,6 @@ def check_domain(tr: Trajectory) -> None:
     culprits = [n for n, v in state.items() if not np.isfinite(v)]
     culprits += [n for n in ("phi", "theta") if np.isfinite(state[n]) and beyond_tilt(state[n])]
     shown = ", ".join(f"{n} = {state[n]:.4g}" for n in culprits[:4])
-    raise DivergenceError(f"simulation left the domain at t = {tr.t[k]:.4f} s ({shown}; rule: finite states, "
-                          f"|phi|, |theta| < pi/2)", float(tr.t[k]), state)
+    raise DivergenceError(
+        f"simulation left the domain at t = {tr.t[k]:.4f} s ({shown}; rule: finite states, |phi|, |theta| < pi/2)", float(tr.t[k]), state
+    )

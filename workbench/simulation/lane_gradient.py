@@ -86,8 +86,7 @@ class LaneGradient:
             self._maps[key] = f.map(runs)
         return self._maps[key]
 
-    def __call__(self, x0: np.ndarray, P: np.ndarray, W: np.ndarray, threads: int = 1
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def __call__(self, x0: np.ndarray, P: np.ndarray, W: np.ndarray, threads: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Runs ``j``: the graph at ``(x0, P[:, j], W[:, j])`` (single columns broadcast).  Returns the
         values (runs,) and the gradients (runs, np) and (runs, nw) of the graph's ``p`` and ``w``."""
         P, W = (np.asarray(a, dtype=float) for a in (P, W))
@@ -100,7 +99,7 @@ class LaneGradient:
         sim_x0, sim_p, sim_w = sim_in[0], sim_in[2], sim_in[3]
         points = self.batch.grid.size
         per_step = len(sim_in) == 5  # (nv, runs (N+1)) side by side -> (runs, nv, N+1)
-        sim_V = (sim_in[4].reshape(sim_in[4].shape[0], runs, points).transpose(1, 0, 2) if per_step else None)
+        sim_V = sim_in[4].reshape(sim_in[4].shape[0], runs, points).transpose(1, 0, 2) if per_step else None
         K = self.adjoint.lanes
         padded = -(-runs // K) * K
         take = np.minimum(np.arange(padded), runs - 1)
@@ -127,8 +126,7 @@ class LaneGradient:
                     local.adj[which][j][:, i] = seed
             steps = {}
             if sim_V is not None:  # the chunk's V in the adjoint's layout, and where its adjoint goes
-                steps = {"V": np.ascontiguousarray(sim_V[take[rows]].transpose(0, 2, 1)),
-                         "adj_V": np.zeros((K, points, sim_V.shape[1]))}
+                steps = {"V": np.ascontiguousarray(sim_V[take[rows]].transpose(0, 2, 1)), "adj_V": np.zeros((K, points, sim_V.shape[1]))}
             a_x0, a_p, a_w = self.adjoint.chunk(inputs[0], grid, inputs[1], inputs[2], *local.adj, **steps)
             if through_V is not None:
                 through_V[rows] = steps["adj_V"]
@@ -146,8 +144,9 @@ class LaneGradient:
         return value[:runs, 0].copy(), grad_p, grad_w
 
 
-def lane_gradient(simulation: Simulation, build: Callable[[ca.MX, ca.MX, ca.MX], ca.MX],
-                  w_size: int | None = None, lanes: LaneConfig | None = None) -> LaneGradient | None:
+def lane_gradient(
+    simulation: Simulation, build: Callable[[ca.MX, ca.MX, ca.MX], ca.MX], w_size: int | None = None, lanes: LaneConfig | None = None
+) -> LaneGradient | None:
     """:class:`LaneGradient` of the scalar ``build(x0, p, w)`` (MX, calling the simulation once; a step
     with per-step inputs too, each run's ``V`` made by the graph from its ``w`` or the nominal one); None
     without a lane kernel or lane adjoint, or for a graph that calls the simulation other than once:
@@ -178,4 +177,3 @@ def lane_gradient(simulation: Simulation, build: Callable[[ca.MX, ca.MX, ca.MX],
     seeds = [ca.MX.sym(f"adj_{i}", o.sparsity()) for i, o in enumerate(outs)]
     chain = ca.Function("chain", [*gsym, *seeds], [ca.densify(a) for a in ins.reverse(1)(*gsym, *outs, *seeds)])
     return LaneGradient(cut, batch, adjoint, CompiledGraph(library, reverse), chain, step.nnz_out(0), step.nnz_out(1))
-

@@ -33,8 +33,7 @@ def _renamed(f: ca.Function, name: str, cse: bool = False) -> ca.Function:
     driver passes and reads whole columns, and generated code stores only structural nonzeros, so a sparse
     seed or result (the hold-step adjoint's seed of ``y``, its result in ``p``) would be misread.  With ``cse``
     its common subexpressions merged (the adjoint: fewer instructions)."""
-    sx_in = [s if f.sparsity_in(i).nnz() == 0 else ca.SX.sym(f.name_in(i), *f.size_in(i))
-             for i, s in enumerate(f.sx_in())]
+    sx_in = [s if f.sparsity_in(i).nnz() == 0 else ca.SX.sym(f.name_in(i), *f.size_in(i)) for i, s in enumerate(f.sx_in())]
     out = [ca.densify(o) for o in f.call(sx_in)]
     return ca.Function(name, sx_in, ca.cse(out) if cse else out, f.name_in(), f.name_out())
 
@@ -62,8 +61,11 @@ Derivatives = tuple[ca.Function, ca.Function]  # (forward, reverse) in the signa
 def _for_library(step: ca.Function, d: ca.Function, ref: ca.Function, name: str) -> ca.Function:
     """A given derivative ``d`` renamed ``name`` for the library, checked to have the signature of ``ref`` (the
     step's own derivative of that kind) and not to read the nominal outputs but the stored next state."""
-    if d.n_in() != ref.n_in() or d.n_out() != ref.n_out() or any(
-            d.sparsity_in(i).shape != ref.sparsity_in(i).shape for i in range(d.n_in())):
+    if (
+        d.n_in() != ref.n_in()
+        or d.n_out() != ref.n_out()
+        or any(d.sparsity_in(i).shape != ref.sparsity_in(i).shape for i in range(d.n_in()))
+    ):
         raise ValueError(f"{name}: the given derivative does not have the signature of the step's")
     return _reads_no_nominal(step, _renamed(d, name, cse=True), next_state=True)
 
@@ -79,8 +81,7 @@ def _hold_reverse(step: ca.Function, hold: HoldAdjoint) -> ca.Function:
     return _for_library(step, hold.reverse, step.reverse(1), STEP_ADJ_HOLD)
 
 
-def step_source(step: ca.Function, derivatives: Derivatives | None = None,
-                hold: HoldAdjoint | None = None) -> tuple[str, ...]:
+def step_source(step: ca.Function, derivatives: Derivatives | None = None, hold: HoldAdjoint | None = None) -> tuple[str, ...]:
     """C of the step library: the generated step and its exact forward and reverse derivatives,
     one translation unit each (compiled in parallel, faster than one file).
 
@@ -97,8 +98,7 @@ def step_source(step: ca.Function, derivatives: Derivatives | None = None,
     return tuple(sources)
 
 
-def step_key_source(step: ca.Function, derivatives: Derivatives | None = None,
-                    hold: HoldAdjoint | None = None) -> str:
+def step_key_source(step: ca.Function, derivatives: Derivatives | None = None, hold: HoldAdjoint | None = None) -> str:
     """What the step library's key hashes: the generated C of ``step`` (its derivatives are a
     deterministic function of it and of the CasADi version, part of every key), of the given
     ``derivatives`` if any, of the hold-step adjoint and its rows if any (a few ms: it is any function of the
@@ -116,12 +116,17 @@ def step_key_source(step: ca.Function, derivatives: Derivatives | None = None,
 def _work(path: Path, hold: bool = False) -> dict[str, int]:
     """Largest work sizes of the step library's functions, read from the library itself."""
     fs = [ca.external(n, str(path)) for n in (STEP, STEP_FWD, STEP_ADJ, *((STEP_ADJ_HOLD,) if hold else ()))]
-    return {"sz_arg": max(int(f.sz_arg()) for f in fs), "sz_res": max(int(f.sz_res()) for f in fs),
-            "sz_iw": max(int(f.sz_iw()) for f in fs), "sz_w": max(int(f.sz_w()) for f in fs)}
+    return {
+        "sz_arg": max(int(f.sz_arg()) for f in fs),
+        "sz_res": max(int(f.sz_res()) for f in fs),
+        "sz_iw": max(int(f.sz_iw()) for f in fs),
+        "sz_w": max(int(f.sz_w()) for f in fs),
+    }
 
 
-def horizon_kernel(step: ca.Function, n_steps: int, config: JitConfig,
-                   derivatives: Derivatives | None = None, hold: HoldAdjoint | None = None) -> ca.Function | None:
+def horizon_kernel(
+    step: ca.Function, n_steps: int, config: JitConfig, derivatives: Derivatives | None = None, hold: HoldAdjoint | None = None
+) -> ca.Function | None:
     """The native loop, or None when compilation is disabled (``WORKBENCH_JIT=0``), there is
     no compiler (one warning line) or it fails (one warning line): then the caller uses the VM.
     ``hold``: the adjoint sweep calls it on hold steps (workbench/simulation/hold.py)."""
@@ -135,8 +140,9 @@ def horizon_kernel(step: ca.Function, n_steps: int, config: JitConfig,
     return native_horizon(step, n_steps, config, derivatives, hold)
 
 
-def native_horizon(step: ca.Function, n_steps: int, config: JitConfig,
-                   derivatives: Derivatives | None = None, hold: HoldAdjoint | None = None) -> ca.Function | None:
+def native_horizon(
+    step: ca.Function, n_steps: int, config: JitConfig, derivatives: Derivatives | None = None, hold: HoldAdjoint | None = None
+) -> ca.Function | None:
     """``sim(x0, T[1 x (N+1)], p, w) -> (X[nx x (N+1)], Y[ny x (N+1)])`` from the cache or compiled now;
     None (after one warning line) when it cannot be built: the caller falls back to the VM.
 

@@ -190,18 +190,25 @@ CASADI_SYMBOL_EXPORT int {name}_work(casadi_int* sz_arg, casadi_int* sz_res, cas
 
 _NOMINAL_IN = ("x0", "T", "p", "w")
 _NOMINAL_OUT = ("X", "Y")
-_SPARSITY = {"x0": "wb_sp_x", "T": "wb_sp_T", "p": "wb_sp_p", "w": "wb_sp_w", "X": "wb_sp_X", "Y": "wb_sp_Y",
-             "V": "wb_sp_V"}
+_SPARSITY = {"x0": "wb_sp_x", "T": "wb_sp_T", "p": "wb_sp_p", "w": "wb_sp_w", "X": "wb_sp_X", "Y": "wb_sp_Y", "V": "wb_sp_V"}
 
 
 def _meta(name: str, ins: list[tuple[str, str]], outs: list[tuple[str, str]], extra_w: str) -> str:
     """``ins``/``outs``: (name, nominal signal whose sparsity it has)."""
+
     def join(items: list[str]) -> str:
         return ", ".join(items)
+
     return _META.format(
-        name=name, n_in=len(ins), n_out=len(outs), extra_w=extra_w,
-        sp_in=join([_SPARSITY[s] for _, s in ins]), sp_out=join([_SPARSITY[s] for _, s in outs]),
-        nm_in=join([f'"{n}"' for n, _ in ins]), nm_out=join([f'"{n}"' for n, _ in outs]))
+        name=name,
+        n_in=len(ins),
+        n_out=len(outs),
+        extra_w=extra_w,
+        sp_in=join([_SPARSITY[s] for _, s in ins]),
+        sp_out=join([_SPARSITY[s] for _, s in outs]),
+        nm_in=join([f'"{n}"' for n, _ in ins]),
+        nm_out=join([f'"{n}"' for n, _ in outs]),
+    )
 
 
 def _signatures(nv: int) -> str:
@@ -213,9 +220,11 @@ def _signatures(nv: int) -> str:
     fwd_out = [(f"fwd_{n}", n) for n in _NOMINAL_OUT]
     adj_in = nominal_in + outs_as_in + [(f"adj_{n}", n) for n in _NOMINAL_OUT]
     adj_out = [(f"adj_{n}", n) for n in ins]
-    return (_meta("sim", nominal_in, nominal_out, "3 * WB_NX")
-            + _meta("fwd1_sim", fwd_in, fwd_out, "(2 * WB_N + 6) * WB_NX")
-            + _meta("adj1_sim", adj_in, adj_out, "(WB_N + 6) * WB_NX + WB_NP + WB_NW"))
+    return (
+        _meta("sim", nominal_in, nominal_out, "3 * WB_NX")
+        + _meta("fwd1_sim", fwd_in, fwd_out, "(2 * WB_N + 6) * WB_NX")
+        + _meta("adj1_sim", adj_in, adj_out, "(WB_N + 6) * WB_NX + WB_NP + WB_NW")
+    )
 
 
 _PRELUDE = r"""
@@ -243,12 +252,25 @@ def driver_source(step: ca.Function, n_steps: int, work: dict[str, int], hold_ro
     if hold_rows is not None and not nv:
         raise ValueError("a hold-step adjoint needs the per-step input v (its clock)")
     rows = [] if hold_rows is None else list(hold_rows)
-    return (_PRELUDE.format(**names)
-            + _DRIVER.format(version=DRIVER_VERSION, n=n_steps, nx=step.nnz_out(0), ny=step.nnz_out(1),
-                             np=step.nnz_in(2), nw=step.nnz_in(3), nv=nv, nin=step.n_in(),
-                             hold=int(hold_rows is not None), nhold=len(rows), hold_rows="".join(f"{i}, " for i in rows),
-                             **names, **work)
-            + _signatures(nv))
+    return (
+        _PRELUDE.format(**names)
+        + _DRIVER.format(
+            version=DRIVER_VERSION,
+            n=n_steps,
+            nx=step.nnz_out(0),
+            ny=step.nnz_out(1),
+            np=step.nnz_in(2),
+            nw=step.nnz_in(3),
+            nv=nv,
+            nin=step.n_in(),
+            hold=int(hold_rows is not None),
+            nhold=len(rows),
+            hold_rows="".join(f"{i}, " for i in rows),
+            **names,
+            **work,
+        )
+        + _signatures(nv)
+    )
 
 
 # what the driver library's key hashes besides the step library's key and the horizon: every template

@@ -158,8 +158,11 @@ class Simulation:
         x0, p, w = (ca.MX.sym(n, step.size_in(n)) for n in ("x", "p", "w"))
         if kernel is None:
             chain = block_chain(step, grid)
-            f = (ca.Function("simulate", [x0, p, w], list(chain(x0, p, w, self._nominal_inputs())), ["x0", "p", "w"],
-                             ["X", "Y"]) if m.nv else chain)
+            f = (
+                ca.Function("simulate", [x0, p, w], list(chain(x0, p, w, self._nominal_inputs())), ["x0", "p", "w"], ["X", "Y"])
+                if m.nv
+                else chain
+            )
             object.__setattr__(self, "_chain", chain)
         else:
             f = ca.Function("simulate", [x0, p, w], list(self.symbolic(x0, p, w)), ["x0", "p", "w"], ["X", "Y"])

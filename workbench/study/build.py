@@ -86,20 +86,19 @@ def scenario_from_study(study: Study, montecarlo: bool = False) -> Scenario:
         texts.update({n: ("montecarlo.disturbance", v) for n, v in random.items()})
     dist = ca.vertcat(*(parse(section, n, text) for n, (section, text) in texts.items()))
     used = [s for s in rands.values() if ca.depends_on(dist, s)]
-    return Scenario(t=t, reference=ref, disturbance=dist, w=ca.vertcat(*used) if used else ca.SX(0, 1),
-                    w_names=tuple(s.name() for s in used))
+    return Scenario(
+        t=t, reference=ref, disturbance=dist, w=ca.vertcat(*used) if used else ca.SX(0, 1), w_names=tuple(s.name() for s in used)
+    )
 
 
 def parameter_values(study: Study, model: ClosedLoop, role: str = "controller") -> np.ndarray:
     """Validated ``p``: controller gains and plant overrides, each checked in its own section."""
     gain_names = tuple(s.name for s in model.controller.gain_specs)
     gains = study.role(role).gains
-    for section, table, allowed in ((f"{role}.gains", gains, gain_names),
-                                    ("plant", study.plant, PLANT_NAMES)):
+    for section, table, allowed in ((f"{role}.gains", gains, gain_names), ("plant", study.plant, PLANT_NAMES)):
         for name in table:
             if name not in allowed:
-                raise StudyError(study.source, f"{section}.{name}",
-                                 f"unknown name{suggest(name, allowed)}; allowed: {', '.join(allowed)}")
+                raise StudyError(study.source, f"{section}.{name}", f"unknown name{suggest(name, allowed)}; allowed: {', '.join(allowed)}")
     try:
         return model.layout.vector({**gains, **study.plant})
     except ParameterError as exc:
@@ -116,13 +115,18 @@ def build_experiment(study: Study, role: str = "controller", montecarlo: bool = 
         if kind in broken_plugins():
             raise StudyError(study.path, f"{role}.kind", broken_plugins()[kind])
         kinds = tuple(controllers)
-        raise StudyError(study.path, f"{role}.kind",
-                         f"unknown controller {kind!r}{suggest(kind, kinds)}; allowed: {', '.join(kinds)}")
+        raise StudyError(study.path, f"{role}.kind", f"unknown controller {kind!r}{suggest(kind, kinds)}; allowed: {', '.join(kinds)}")
     model = ClosedLoop(controllers[kind](), scenario_from_study(study, montecarlo), study.conditions)
     p = parameter_values(study, model, role)
     horizon = Horizon(study.simulation.duration, study.simulation.dt)
     conditions = study.conditions
     inputs = conditions.inputs(horizon.steps, horizon.dt) if conditions is not None and model.nv else None
-    return Experiment(study=study, model=model, simulation=Simulation(model, horizon, inputs),
-                      x0=model.initial_state(dict(study.initial), p), p=p,
-                      w=np.full(model.scenario.w.numel(), 0.5), role=role)
+    return Experiment(
+        study=study,
+        model=model,
+        simulation=Simulation(model, horizon, inputs),
+        x0=model.initial_state(dict(study.initial), p),
+        p=p,
+        w=np.full(model.scenario.w.numel(), 0.5),
+        role=role,
+    )

@@ -37,8 +37,7 @@ def parse_discretisation(table: Mapping[str, Any]) -> DiscretisationSpec:
     """
     for key in table:
         if key not in DISCRETISATION_FIELDS:
-            raise DiscretisationSpecError(f"discretisation.{key}",
-                                          f"unknown field; allowed: {', '.join(DISCRETISATION_FIELDS)}")
+            raise DiscretisationSpecError(f"discretisation.{key}", f"unknown field; allowed: {', '.join(DISCRETISATION_FIELDS)}")
     check = table.get("check", DiscretisationSpec.check)
     if not isinstance(check, bool):
         raise DiscretisationSpecError("discretisation.check", f"must be true or false, got {check!r}")

@@ -70,8 +70,7 @@ def merge_conditions(base: FlightConditions | None, over: FlightConditions | Non
     """
     if base is None or over is None:
         return over if base is None else base
-    return FlightConditions(**{s: getattr(over, s) if getattr(over, s) is not None else getattr(base, s)
-                               for s in SECTIONS})
+    return FlightConditions(**{s: getattr(over, s) if getattr(over, s) is not None else getattr(base, s) for s in SECTIONS})
 
 
 def conditions_toml(c: FlightConditions) -> str:
@@ -85,14 +84,18 @@ def conditions_toml(c: FlightConditions) -> str:
     """
     parts = []
     if c.actuators is not None:
-        parts.append(f"[actuators]\nT_min = {c.actuators.T_min!r}\nT_max = {c.actuators.T_max!r}"
-                     + (f"\ntau = {c.actuators.tau!r}" if c.actuators.tau is not None else ""))
+        parts.append(
+            f"[actuators]\nT_min = {c.actuators.T_min!r}\nT_max = {c.actuators.T_max!r}"
+            + (f"\ntau = {c.actuators.tau!r}" if c.actuators.tau is not None else "")
+        )
     if c.sampling is not None:
         parts.append(f"[sampling]\nrate = {c.sampling.rate!r}\ndelay = {c.sampling.delay}")
     if c.sensors is not None:
         std = ", ".join(f"{k} = {v!r}" for k, v in c.sensors.std.items())
-        parts.append(f"[sensors]\nseed = {c.sensors.seed}\nstd = {{ {std} }}"
-                     + (f"\ncutoff = {c.sensors.cutoff!r}" if c.sensors.cutoff is not None else ""))
+        parts.append(
+            f"[sensors]\nseed = {c.sensors.seed}\nstd = {{ {std} }}"
+            + (f"\ncutoff = {c.sensors.cutoff!r}" if c.sensors.cutoff is not None else "")
+        )
     if c.uncertainty is not None:
         spread = "\n".join(f"{k} = {{ {kind} = {pct!r} }}" for k, (kind, pct) in c.uncertainty.spread.items())
         parts.append(f"[uncertainty]\n{spread}")
@@ -139,8 +142,7 @@ def _sampling(value: Any, dt: float) -> Sampling:
     t = _table("sampling", value, SAMPLING_FIELDS)
     if "rate" not in t:
         raise FlightSpecError("sampling.rate", "required (Hz, the controller's sample rate)")
-    s = Sampling(rate=_number("sampling.rate", t["rate"], 0.0),
-                 delay=_integer("sampling.delay", t.get("delay", 0), 0, MAX_DELAY))
+    s = Sampling(rate=_number("sampling.rate", t["rate"], 0.0), delay=_integer("sampling.delay", t.get("delay", 0), 0, MAX_DELAY))
     try:
         s.ratio(dt)
     except ValueError as exc:

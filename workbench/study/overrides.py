@@ -32,8 +32,7 @@ def with_duration(study: Study, duration: float | None, flag: str = "--duration"
     try:
         spec = simulation_spec(study.path, duration, study.simulation.dt)
     except StudyError as exc:
-        raise InputError(f"{flag} {duration:g}: {exc.rule.replace('must', 'the horizon must', 1)} "
-                         f"(dt of {study.path})") from None
+        raise InputError(f"{flag} {duration:g}: {exc.rule.replace('must', 'the horizon must', 1)} (dt of {study.path})") from None
     return dataclasses.replace(study, simulation=spec)
 
 

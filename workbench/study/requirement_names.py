@@ -12,8 +12,7 @@ from dataclasses import dataclass
 from workbench.model.plant import CONTROL_OF, TRACKED
 
 INPUTS: tuple[str, ...] = tuple(CONTROL_OF[c] for c in TRACKED)  # uF, u1, u2, u3
-CHANNEL_FAMILIES: tuple[str, ...] = ("overshoot", "rise_time", "settling_time", "steady_state_error",
-                                     "peak_error_after", "eso_error_rms")
+CHANNEL_FAMILIES: tuple[str, ...] = ("overshoot", "rise_time", "settling_time", "steady_state_error", "peak_error_after", "eso_error_rms")
 INPUT_FAMILIES: tuple[str, ...] = ("peak", "min", "rms", "tv", "saturation")
 ROTOR_FAMILIES: tuple[str, ...] = ("peak", "min", "saturation")
 NAMES: tuple[str, ...] = (

@@ -26,8 +26,22 @@ from workbench.study.flight import FlightSpecError, merge_conditions, parse_cond
 from workbench.study.sensitivity_spec import SensitivitySpec, SensitivitySpecError, parse_sensitivity
 from workbench.study.tuning_spec import TuningSpec, TuningSpecError, parse_tuning
 
-SECTIONS = ("name", "description", "simulation", "initial", "reference", "disturbance", "plant", "controller",
-            "baseline", "montecarlo", "tuning", "discretisation", "sensitivity", *FLIGHT_SECTIONS)
+SECTIONS = (
+    "name",
+    "description",
+    "simulation",
+    "initial",
+    "reference",
+    "disturbance",
+    "plant",
+    "controller",
+    "baseline",
+    "montecarlo",
+    "tuning",
+    "discretisation",
+    "sensitivity",
+    *FLIGHT_SECTIONS,
+)
 MONTECARLO_FIELDS = ("runs", "seed", "disturbance")
 MAX_RUNS = 100_000
 SIMULATION_FIELDS = ("duration", "dt")
@@ -169,8 +183,7 @@ def parse_study(data: Mapping[str, Any], path: str = "<study>", sha256: str = ""
         montecarlo=_montecarlo(path, data.get("montecarlo")),
         tuning=_tuning(path, data.get("tuning"), simulation.dt),
         conditions=_conditions(path, data, simulation.dt),
-        discretisation=_section(path, "discretisation", data.get("discretisation"), parse_discretisation,
-                                DiscretisationSpecError),
+        discretisation=_section(path, "discretisation", data.get("discretisation"), parse_discretisation, DiscretisationSpecError),
         sensitivity=_section(path, "sensitivity", data.get("sensitivity"), parse_sensitivity, SensitivitySpecError),
     )
 
@@ -185,8 +198,13 @@ def _conditions(path: str, data: Mapping[str, Any], dt: float) -> FlightConditio
 T = TypeVar("T")  # the frozen dataclass a section parses into
 
 
-def _section(path: str, name: str, value: Any, parse: Callable[[Mapping[str, Any]], T],
-             error: type[DiscretisationSpecError] | type[SensitivitySpecError]) -> T | None:
+def _section(
+    path: str,
+    name: str,
+    value: Any,
+    parse: Callable[[Mapping[str, Any]], T],
+    error: type[DiscretisationSpecError] | type[SensitivitySpecError],
+) -> T | None:
     """An optional section parsed by the parser of its concern (None when absent); the parser's error
     (``field``, ``rule``) becomes a one-line :class:`StudyError` naming the file."""
     if value is None:
@@ -217,8 +235,11 @@ def _montecarlo(path: str, value: Any) -> MonteCarloSpec:
         raise StudyError(path, "montecarlo.seed", f"must be a non-negative integer, got {seed!r}")
     dist = None
     if "disturbance" in table:
-        dist = {k: v for k, v in _expressions(path, "montecarlo.disturbance", table["disturbance"],
-                                              DISTURBANCE_NAMES).items() if k in table["disturbance"]}
+        dist = {
+            k: v
+            for k, v in _expressions(path, "montecarlo.disturbance", table["disturbance"], DISTURBANCE_NAMES).items()
+            if k in table["disturbance"]
+        }
     return MonteCarloSpec(runs=runs, seed=seed, disturbance=None if dist is None else MappingProxyType(dist))
 
 
@@ -227,7 +248,7 @@ def _controller(path: str, section: str, value: Any) -> ControllerSpec:
     _known(path, section, ctrl, CONTROLLER_FIELDS)
     kind = ctrl.get("kind")
     if not isinstance(kind, str):
-        raise StudyError(path, f"{section}.kind", "required string (e.g. \"ntsm-dsc\" or \"ftdsc\")")
+        raise StudyError(path, f"{section}.kind", 'required string (e.g. "ntsm-dsc" or "ftdsc")')
     gains = _table(path, f"{section}.gains", ctrl.get("gains"))
     return ControllerSpec(kind=kind, gains=MappingProxyType(dict(gains)))
 

@@ -25,8 +25,7 @@ SMOOTHING_WIDTHS: tuple[float, float] = (1e-3, 3e-4)
 REPORTED_WIDTHS: tuple[float, ...] = (1e-3,)
 # The width of the linearised estimate: the same criterion, over the scan 1e-5 .. 1e-2.
 LINEARISED_WIDTHS: tuple[float, ...] = (3e-4,)
-DEFAULT_WIDTHS: dict[str, tuple[float, ...]] = {LINEARISED: LINEARISED_WIDTHS, SMOOTHED: REPORTED_WIDTHS,
-                                                EXACT: REPORTED_WIDTHS}
+DEFAULT_WIDTHS: dict[str, tuple[float, ...]] = {LINEARISED: LINEARISED_WIDTHS, SMOOTHED: REPORTED_WIDTHS, EXACT: REPORTED_WIDTHS}
 
 
 class SensitivitySpecError(ValueError):
@@ -51,18 +50,19 @@ def parse_sensitivity(table: Mapping[str, Any]) -> SensitivitySpec:
     """
     for key in table:
         if key not in FIELDS:
-            raise SensitivitySpecError(f"sensitivity.{key}", f"unknown field{suggest(key, FIELDS)}; allowed: "
-                                                             f"{', '.join(FIELDS)}")
+            raise SensitivitySpecError(f"sensitivity.{key}", f"unknown field{suggest(key, FIELDS)}; allowed: {', '.join(FIELDS)}")
     method = table.get("method", LINEARISED)
     if method not in METHODS:
-        raise SensitivitySpecError("sensitivity.method", f"must be one of {', '.join(METHODS)}"
-                                                         f"{suggest(str(method), METHODS)}, got {method!r}")
+        raise SensitivitySpecError(
+            "sensitivity.method", f"must be one of {', '.join(METHODS)}{suggest(str(method), METHODS)}, got {method!r}"
+        )
     widths = table.get("widths", list(DEFAULT_WIDTHS[method]))
     order = "check != width" if method == LINEARISED else "check > width"
-    if (not isinstance(widths, list) or len(widths) not in (1, 2)
-            or any(isinstance(w, bool) or not isinstance(w, (int, float)) or not math.isfinite(w) or w <= 0
-                   for w in widths)
-            or (len(widths) == 2 and not (widths[0] != widths[1] if method == LINEARISED else widths[0] > widths[1]))):
-        raise SensitivitySpecError("sensitivity.widths", f"must be [width] or [check, width] with {order}, both > 0, "
-                                                         f"got {widths!r}")
+    if (
+        not isinstance(widths, list)
+        or len(widths) not in (1, 2)
+        or any(isinstance(w, bool) or not isinstance(w, (int, float)) or not math.isfinite(w) or w <= 0 for w in widths)
+        or (len(widths) == 2 and not (widths[0] != widths[1] if method == LINEARISED else widths[0] > widths[1]))
+    ):
+        raise SensitivitySpecError("sensitivity.widths", f"must be [width] or [check, width] with {order}, both > 0, got {widths!r}")
     return SensitivitySpec(method=method, widths=tuple(float(w) for w in widths))

@@ -24,10 +24,27 @@ from workbench.study.requirement_names import RequirementSettings
 SAMPLERS = ("tpe", "cmaes", "nsga2", "random")
 REFINE_GRADIENTS = ("smoothed", "linearised")  # tuning/gradient_model.py
 OBJECTIVES = ("rmse", "mae")
-FIELDS = ("trials", "batch", "seed", "sampler", "objective", "weights", "effort_weight", "chatter_weight",
-          "multi_objective", "refine", "refine_iterations", "refine_starts", "refine_gradient", "holdout", "gains",
-          "robust",
-          "constraints", "requirements", *CONDITION_SECTIONS)
+FIELDS = (
+    "trials",
+    "batch",
+    "seed",
+    "sampler",
+    "objective",
+    "weights",
+    "effort_weight",
+    "chatter_weight",
+    "multi_objective",
+    "refine",
+    "refine_iterations",
+    "refine_starts",
+    "refine_gradient",
+    "holdout",
+    "gains",
+    "robust",
+    "constraints",
+    "requirements",
+    *CONDITION_SECTIONS,
+)
 BOUND_FIELDS = ("max", "min")
 SETTINGS_FIELDS = ("band", "tail", "after")
 RANGE_FIELDS = ("low", "high", "log")
@@ -86,8 +103,7 @@ class Constraint:
         """
         if value is None or not math.isfinite(value):
             return math.inf
-        return max(0.0, value - self.max if self.max is not None else 0.0,
-                   self.min - value if self.min is not None else 0.0)
+        return max(0.0, value - self.max if self.max is not None else 0.0, self.min - value if self.min is not None else 0.0)
 
     def describe(self) -> str:
         """``"<= 25"``, ``">= 2"`` or ``"in [2, 25]"``."""
@@ -199,10 +215,9 @@ def _range(name: str, v: Any) -> GainRange:
 
 
 def _constraint(name: str, v: Any) -> Constraint:
-    field = f"tuning.constraints.\"{name}\""
+    field = f'tuning.constraints."{name}"'
     if name not in REQUIREMENT_NAMES:
-        raise TuningSpecError(field, f"unknown requirement{suggest(name, REQUIREMENT_NAMES)}; "
-                                     "see docs/requirements.md")
+        raise TuningSpecError(field, f"unknown requirement{suggest(name, REQUIREMENT_NAMES)}; see docs/requirements.md")
     if not isinstance(v, dict) or not v or set(v) - set(BOUND_FIELDS):
         raise TuningSpecError(field, "must be { max = … } and/or { min = … }")
     hi = _float(f"{field}.max", v["max"], -math.inf) if "max" in v else None
@@ -217,8 +232,9 @@ def _settings(v: Any) -> RequirementSettings:
         raise TuningSpecError("tuning.requirements", "must be a table { band = 0.02, tail = 0.1, after = … }")
     for key in v:
         if key not in SETTINGS_FIELDS:
-            raise TuningSpecError(f"tuning.requirements.{key}",
-                                  f"unknown field{suggest(key, SETTINGS_FIELDS)}; allowed: {', '.join(SETTINGS_FIELDS)}")
+            raise TuningSpecError(
+                f"tuning.requirements.{key}", f"unknown field{suggest(key, SETTINGS_FIELDS)}; allowed: {', '.join(SETTINGS_FIELDS)}"
+            )
     band = _float("tuning.requirements.band", v.get("band", 0.02))
     tail = _float("tuning.requirements.tail", v.get("tail", 0.1))
     for key, x in (("band", band), ("tail", tail)):
@@ -252,10 +268,10 @@ def parse_tuning(table: Mapping[str, Any], dt: float | None = None) -> TuningSpe
     if "robust" in table:
         r = table["robust"]
         if not isinstance(r, dict) or set(r) - set(ROBUST_FIELDS):
-            raise TuningSpecError("tuning.robust", "must be { draws = K, statistic = \"mean\" | \"cvar0.9\" }")
+            raise TuningSpecError("tuning.robust", 'must be { draws = K, statistic = "mean" | "cvar0.9" }')
         stat = r.get("statistic", "mean")
         if stat != "mean" and not (isinstance(stat, str) and _CVAR.match(stat)):
-            raise TuningSpecError("tuning.robust.statistic", f"must be \"mean\" or \"cvarA\" with 0 < A < 1, got {stat!r}")
+            raise TuningSpecError("tuning.robust.statistic", f'must be "mean" or "cvarA" with 0 < A < 1, got {stat!r}')
         robust = RobustSpec(draws=_int("tuning.robust.draws", r.get("draws", 8), 1, 10_000), statistic=stat)
     sampler = _choice("tuning.sampler", table.get("sampler", "tpe"), SAMPLERS)
     multi = _bool("tuning.multi_objective", table.get("multi_objective", False))

@@ -80,8 +80,7 @@ def constraint_attrs(ev: Evaluation) -> dict:
     """The user attributes of an evaluation under constraints (empty without constraints)."""
     if not ev.violations:
         return {}
-    return {REQUIREMENTS: ev.requirements, VIOLATION: [min(v, VIOLATION_CAP) for v in ev.violations],
-            FEASIBLE: ev.feasible, COST: ev.value}
+    return {REQUIREMENTS: ev.requirements, VIOLATION: [min(v, VIOLATION_CAP) for v in ev.violations], FEASIBLE: ev.feasible, COST: ev.value}
 
 
 def stored_violations(trial: optuna.trial.FrozenTrial) -> list[float]:
@@ -96,8 +95,7 @@ def trial_cost(t: optuna.trial.FrozenTrial) -> float:
 
 def best_feasible(study: optuna.Study) -> optuna.trial.FrozenTrial | None:
     """The feasible COMPLETE trial of least cost (a trial without constraint attributes is feasible)."""
-    done = [t for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
-            if t.values and t.user_attrs.get(FEASIBLE, True)]
+    done = [t for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)) if t.values and t.user_attrs.get(FEASIBLE, True)]
     return min(done, key=trial_cost) if done else None
 
 
@@ -117,19 +115,17 @@ class ConstraintGradients:
     # (draws, threads) -> threaded map of ``function`` (draw_map)
     _maps: dict[tuple[int, int], ca.Function] = field(default_factory=dict, repr=False, compare=False)
 
-    def per_draw(self, theta: np.ndarray, draws: np.ndarray, *extra: float,
-                 threads: int | None = None) -> list[tuple[np.ndarray, ...]]:
+    def per_draw(self, theta: np.ndarray, draws: np.ndarray, *extra: float, threads: int | None = None) -> list[tuple[np.ndarray, ...]]:
         """``(cost, gradient, g, jacobian)`` on each draw column (K of them), one threaded map over the
         columns: ``cost`` (1,), ``gradient`` (n,), ``g`` (len(constraints),), ``jacobian`` (len(constraints), n).
         ``extra``: the smoothing width of a smoothed function (the same for every draw)."""
         K, n = draws.shape[1], theta.size
         f = draw_map(self.function, K, threads, self._maps)
         c, d, g, j = (np.asarray(x, dtype=float) for x in f(theta, draws, *extra))
-        return [(c[:, k], d[:, k], g[:, k], j[:, k * n:(k + 1) * n]) for k in range(K)]
+        return [(c[:, k], d[:, k], g[:, k], j[:, k * n : (k + 1) * n]) for k in range(K)]
 
 
-def constraint_gradients(cost: CostModel, space: SearchSpace, spec: TuningSpec,
-                         smoothed: bool = True) -> ConstraintGradients:
+def constraint_gradients(cost: CostModel, space: SearchSpace, spec: TuningSpec, smoothed: bool = True) -> ConstraintGradients:
     """The cost and the symbolic constrained requirements with their Jacobians (reverse mode):
     ``(theta, w, delta)`` of the gradient model of ``spec.refine_gradient`` (``smoothed``: the smoothed loop
     of width ``delta``, or the unmodified loop differentiated as it; tuning/gradient_model.py), else
@@ -147,13 +143,13 @@ def constraint_gradients(cost: CostModel, space: SearchSpace, spec: TuningSpec,
     rows = model_cost.row_exprs(terms, signals_needed(tuple(c.name for c in sym)))
     e0 = _initial_errors(cost)
     t = exp.simulation.horizon.grid
-    g = ca.vertcat(*(symbolic_requirement(c.name, t, rows, cost.hover_thrust, e0.get(c.name.partition(".")[2]),
-                                          spec.requirements) for c in sym))
+    g = ca.vertcat(
+        *(symbolic_requirement(c.name, t, rows, cost.hover_thrust, e0.get(c.name.partition(".")[2]), spec.requirements) for c in sym)
+    )
     # one reverse sweep per constraint (ca.jacobian over the native loop's External runs out of memory)
     jac = ca.horzcat(*(ca.gradient(g[i], theta) for i in range(g.numel()))).T if g.numel() else ca.MX(0, theta.numel())
     ins, names = ([theta, w, delta], ["theta", "w", "delta"]) if smoothed else ([theta, w], ["theta", "w"])
-    fn = ca.Function("constrained", ins, [value, ca.gradient(value, theta), g, jac], names,
-                     ["cost", "gradient", "g", "jacobian"])
+    fn = ca.Function("constrained", ins, [value, ca.gradient(value, theta), g, jac], names, ["cost", "gradient", "g", "jacobian"])
     if model is None:
         return ConstraintGradients(sym, fn)
     return ConstraintGradients(sym, fn, model.kind, model.widths)
@@ -204,18 +200,32 @@ def constrained_refine(study: optuna.Study, cost: CostModel, space: SearchSpace,
     theta = space.to_internal(start.params)
     iterations, messages = 0, []
     for delta in grads.widths:  # wide, then narrow: the refinement's continuation (linearised: one stage)
-        res = minimize(lambda th, d=delta: evaluate(th, d)[0], theta, jac=lambda th, d=delta: evaluate(th, d)[1],
-                       method="SLSQP", bounds=space.internal_bounds(),
-                       constraints=[{"type": "ineq", "fun": lambda th, d=delta: evaluate(th, d)[2],
-                                     "jac": lambda th, d=delta: evaluate(th, d)[3]}] if grads.constraints else [],
-                       options={"maxiter": spec.refine_iterations})
+        res = minimize(
+            lambda th, d=delta: evaluate(th, d)[0],
+            theta,
+            jac=lambda th, d=delta: evaluate(th, d)[1],
+            method="SLSQP",
+            bounds=space.internal_bounds(),
+            constraints=[{"type": "ineq", "fun": lambda th, d=delta: evaluate(th, d)[2], "jac": lambda th, d=delta: evaluate(th, d)[3]}]
+            if grads.constraints
+            else [],
+            options={"maxiter": spec.refine_iterations},
+        )
         theta, iterations = res.x, iterations + int(res.nit)
         messages.append(f"width {delta:g}: {res.message}")
     after = best_feasible(study)
-    return {"start_value": trial_cost(start), "start_feasible": bool(start.user_attrs.get(FEASIBLE, True)),
-            "end_value": trial_cost(after) if after else None, "iterations": iterations,
-            "evaluations": len(recorded), "message": "; ".join(messages), "method": "SLSQP", "surrogate": grads.kind,
-            "widths": list(grads.widths), "gradient_constraints": [c.name for c in grads.constraints]}
+    return {
+        "start_value": trial_cost(start),
+        "start_feasible": bool(start.user_attrs.get(FEASIBLE, True)),
+        "end_value": trial_cost(after) if after else None,
+        "iterations": iterations,
+        "evaluations": len(recorded),
+        "message": "; ".join(messages),
+        "method": "SLSQP",
+        "surrogate": grads.kind,
+        "widths": list(grads.widths),
+        "gradient_constraints": [c.name for c in grads.constraints],
+    }
 
 
 def _margins(constraints: tuple[Constraint, ...], outs: list) -> tuple[np.ndarray, np.ndarray]:
@@ -238,6 +248,6 @@ def _record(study: optuna.Study, params: dict, dists: dict, ev: Evaluation, spec
     else:
         state, value = TrialState.COMPLETE, ev.value
     constraints = {c.name: min(v, VIOLATION_CAP) for c, v in zip(spec.constraints, ev.violations)} or None
-    study.add_trial(optuna.trial.create_trial(params=params, distributions=dists, state=state, value=value,
-                                              user_attrs=attrs, constraints=constraints))
-
+    study.add_trial(
+        optuna.trial.create_trial(params=params, distributions=dists, state=state, value=value, user_attrs=attrs, constraints=constraints)
+    )

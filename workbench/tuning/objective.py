@@ -34,8 +34,7 @@ from workbench.study.tuning_spec import Constraint, TuningSpec, TuningSpecError
 from workbench.tuning.space import SearchSpace
 
 
-def draw_map(function: ca.Function, columns: int, threads: int | None,
-             cache: dict[tuple[int, int], ca.Function]) -> ca.Function:
+def draw_map(function: ca.Function, columns: int, threads: int | None, cache: dict[tuple[int, int], ca.Function]) -> ca.Function:
     """``function.map(columns, "thread", threads)`` made once per (columns, threads) and kept in ``cache``:
     the per-draw gradient functions over K draw columns in one call, K draws on every core (making a
     map costs ~50 ms, as much as a short gradient).  ``threads`` None: every core, at most ``columns``.
@@ -163,19 +162,18 @@ class CostModel:
         for c in self.spec.constraints:
             missing = [r for r in signals_needed((c.name,)) if r not in known]
             if missing:
-                raise TuningSpecError(f"tuning.constraints.\"{c.name}\"",
-                                      f"needs the signal(s) {', '.join(missing)} (an [actuators] section)")
+                raise TuningSpecError(
+                    f'tuning.constraints."{c.name}"', f"needs the signal(s) {', '.join(missing)} (an [actuators] section)"
+                )
         duration = self.experiment.simulation.horizon.duration
         graphed = tuple(c.name for c in self.spec.constraints if is_graph(c.name, duration, self.spec.requirements))
         object.__setattr__(self, "graphed", graphed)
-        object.__setattr__(self, "rows", signals_needed(tuple(c.name for c in self.spec.constraints
-                                                              if c.name not in graphed)))
+        object.__setattr__(self, "rows", signals_needed(tuple(c.name for c in self.spec.constraints if c.name not in graphed)))
         sim = self.experiment.simulation.function
         x0, p = (ca.MX.sym(n, sim.size_in(n)) for n in ("x0", "p"))
         w = ca.MX.sym("w", self.draws.shape[0])
         names = ["cost", "effort", "tilt", *(["requirements"] if graphed else []), *(["rows"] if self.rows else [])]
-        object.__setattr__(self, "function", ca.Function("cost", [x0, p, w], list(self.outputs(x0, p, w)),
-                                                         ["x0", "p", "w"], names))
+        object.__setattr__(self, "function", ca.Function("cost", [x0, p, w], list(self.outputs(x0, p, w)), ["x0", "p", "w"], names))
 
     def outputs(self, x0: ca.MX, p: ca.MX, w: ca.MX) -> tuple[ca.MX, ...]:
         """``(cost, effort, tilt[, requirements][, rows])`` of one draw as MX, over one simulation: the
@@ -191,8 +189,7 @@ class CostModel:
             hover = p[layout.slice("m")] * p[layout.slice("g")]
             rows = self.row_exprs(terms, signals_needed(self.graphed))
             t = self.experiment.simulation.horizon.grid
-            out = (*out, ca.vertcat(*[graph_requirement(n, t, rows, hover, self.spec.requirements, limits)
-                                      for n in self.graphed]))
+            out = (*out, ca.vertcat(*[graph_requirement(n, t, rows, hover, self.spec.requirements, limits) for n in self.graphed]))
         if self.rows:
             out = (*out, ca.densify(ca.vertcat(*self.row_exprs(terms).values())))
         return out
@@ -200,8 +197,10 @@ class CostModel:
     def row_exprs(self, terms: dict[str, ca.MX], names: tuple[str, ...] | None = None) -> dict[str, ca.MX]:
         """The named state/signal rows (1 x N+1) of the simulated ``X``, ``Y`` in ``terms``."""
         model = self.experiment.model
-        return {r: terms["X"][model.state_names.index(r), :] if r in model.state_names
-                else terms["Y"][model.signal_names.index(r), :] for r in (self.rows if names is None else names)}
+        return {
+            r: terms["X"][model.state_names.index(r), :] if r in model.state_names else terms["Y"][model.signal_names.index(r), :]
+            for r in (self.rows if names is None else names)
+        }
 
     @property
     def hover_thrust(self) -> float:
@@ -238,8 +237,10 @@ class CostModel:
         reduction = self._lanes[0] if lanes_ok else None
         on_lanes = reduction is not None
         if reduction is not None:
-            res = [np.asarray(r).T for r in reduction(self.experiment.x0, Pk, Wk, threads, V=self._inputs(Wk),
-                                                      simulated=self._simulated(P, Wk))]
+            res = [
+                np.asarray(r).T
+                for r in reduction(self.experiment.x0, Pk, Wk, threads, V=self._inputs(Wk), simulated=self._simulated(P, Wk))
+            ]
         else:
             if (cols, threads) not in self._maps:
                 self._maps[(cols, threads)] = self.function.map(cols, "thread", threads)
@@ -249,11 +250,16 @@ class CostModel:
         rows = None  # (len(self.rows), cols, N+1)
         if self.rows:  # each run's (rows x N+1) matrix, column-major: lanes give it as a column, the map side by side
             last = res[-1]
-            rows = (last.T.reshape(cols, points, len(self.rows)).transpose(2, 0, 1) if on_lanes
-                    else last.reshape(len(self.rows), cols, points))
+            rows = (
+                last.T.reshape(cols, points, len(self.rows)).transpose(2, 0, 1) if on_lanes else last.reshape(len(self.rows), cols, points)
+            )
         draws = [slice(i * k, (i + 1) * k) for i in range(n)]
-        return [self._statistic(cost[i], effort[i], tilt[i], P[:, i], None if graphed is None else graphed[:, d],
-                                None if rows is None else rows[:, d, :]) for i, d in enumerate(draws)]
+        return [
+            self._statistic(
+                cost[i], effort[i], tilt[i], P[:, i], None if graphed is None else graphed[:, d], None if rows is None else rows[:, d, :]
+            )
+            for i, d in enumerate(draws)
+        ]
 
     @property
     def kernel(self) -> str:
@@ -280,19 +286,26 @@ class CostModel:
         start = self.columns.disturbances + len(self.columns.deviations)
         return Wk[start:].T.reshape(Wk.shape[1], self.columns.inputs[1], nv).transpose(0, 2, 1)
 
-    def _statistic(self, cost: np.ndarray, effort: np.ndarray, tilt: np.ndarray, p: np.ndarray,
-                   graphed: np.ndarray | None = None, rows: np.ndarray | None = None) -> Evaluation:
+    def _statistic(
+        self,
+        cost: np.ndarray,
+        effort: np.ndarray,
+        tilt: np.ndarray,
+        p: np.ndarray,
+        graphed: np.ndarray | None = None,
+        rows: np.ndarray | None = None,
+    ) -> Evaluation:
         if not (np.all(np.isfinite(cost)) and np.all(np.isfinite(tilt))):
             return Evaluation(None, None, "non-finite simulation (diverged)")
         if np.any(beyond_tilt(tilt)):
             return Evaluation(None, None, f"left the domain: max(|phi|, |theta|) = {tilt.max():.3g} >= pi/2")
         idx = self.selected(cost)
         reqs, viol, notes = self._constraints(p, graphed, rows)
-        return Evaluation(float(cost[idx].mean()), float(effort.mean()), requirements=reqs, violations=viol,
-                          notes=notes)
+        return Evaluation(float(cost[idx].mean()), float(effort.mean()), requirements=reqs, violations=viol, notes=notes)
 
-    def _constraints(self, p: np.ndarray, graphed: np.ndarray | None, rows: np.ndarray | None
-                     ) -> tuple[dict[str, float | None], tuple[float, ...], dict]:
+    def _constraints(
+        self, p: np.ndarray, graphed: np.ndarray | None, rows: np.ndarray | None
+    ) -> tuple[dict[str, float | None], tuple[float, ...], dict]:
         """The constrained requirements (worst draw) and their violations: the graphed ones as the
         graph computed them (``graphed``: one column per draw), the others by their numpy definitions
         from the rows of each draw of the trial ``p`` (its rotor limits and hover thrust count)."""
@@ -331,5 +344,4 @@ class CostModel:
         theta = ca.MX.sym("theta", len(space.dims))
         w = ca.MX.sym("w", self.draws.shape[0])
         cost = self.symbolic(ca.MX(ca.DM(self.experiment.x0)), space.symbolic()(theta), w)[0]
-        return ca.Function("cost_gradient", [theta, w], [cost, ca.gradient(cost, theta)], ["theta", "w"],
-                           ["cost", "gradient"])
+        return ca.Function("cost_gradient", [theta, w], [cost, ca.gradient(cost, theta)], ["theta", "w"], ["cost", "gradient"])

@@ -84,8 +84,9 @@ def check_sampler(spec: TuningSpec, distributions: dict[str, optuna.distribution
             probe.tell(trial, [float(k)] * len(directions) if spec.multi_objective else float(k))
     except Exception as exc:  # noqa: BLE001 -- whatever stops the sampler is the study's to fix
         hint = f"; pip install {exc.name}" if isinstance(exc, ImportError) and exc.name else ""
-        raise TuningSpecError("tuning.sampler", f"{spec.sampler!r} cannot start ({type(exc).__name__}: {exc}){hint}"
-                              .split("\n")[0]) from None
+        raise TuningSpecError(
+            "tuning.sampler", f"{spec.sampler!r} cannot start ({type(exc).__name__}: {exc}){hint}".split("\n")[0]
+        ) from None
     finally:
         optuna.logging.set_verbosity(verbosity)
 
@@ -226,8 +227,15 @@ def _tell(mirror: SearchMirror, trial: optuna.Trial, ev: Evaluation, spec: Tunin
     mirror.journal(trial)
 
 
-def global_search(study: optuna.Study, cost: BatchCost, space: SearchSpace, spec: TuningSpec, workers: int,
-                  progress: Progress | None = None, shared: bool = True) -> int:
+def global_search(
+    study: optuna.Study,
+    cost: BatchCost,
+    space: SearchSpace,
+    spec: TuningSpec,
+    workers: int,
+    progress: Progress | None = None,
+    shared: bool = True,
+) -> int:
     """Ask batches of ``spec.batch`` trials, evaluate each batch on ``workers`` threads (x SIMD lanes),
     tell; returns how many.  The trials depend on the seed and the batch, not on ``workers``.
 
@@ -278,8 +286,9 @@ def global_search(study: optuna.Study, cost: BatchCost, space: SearchSpace, spec
     return done
 
 
-def _prepare(mirror: SearchMirror, batch: list[optuna.Trial], space: SearchSpace,
-             spec: TuningSpec) -> tuple[list[optuna.Trial], np.ndarray | None]:
+def _prepare(
+    mirror: SearchMirror, batch: list[optuna.Trial], space: SearchSpace, spec: TuningSpec
+) -> tuple[list[optuna.Trial], np.ndarray | None]:
     """Check every condition of the batch: breaking trials are told as failed now; returns the
     others and their parameter columns."""
     ps, ok = [], []
@@ -335,8 +344,15 @@ def refine(study: optuna.Study, cost: CostModel, space: SearchSpace, spec: Tunin
     return refine_study(study, cost, space, spec, own=own)
 
 
-def tune(study: optuna.Study, cost: CostModel, space: SearchSpace, spec: TuningSpec, workers: int,
-         progress: Progress | None = None, shared: bool = True) -> TuneOutcome:
+def tune(
+    study: optuna.Study,
+    cost: CostModel,
+    space: SearchSpace,
+    spec: TuningSpec,
+    workers: int,
+    progress: Progress | None = None,
+    shared: bool = True,
+) -> TuneOutcome:
     """Search then refine; on Ctrl-C the outcome holds what was done (``interrupted``); ``shared``:
     see :func:`global_search`."""
     t0 = time.perf_counter()
@@ -350,6 +366,13 @@ def tune(study: optuna.Study, cost: CostModel, space: SearchSpace, spec: TuningS
     except KeyboardInterrupt:
         interrupted = True
     best = _best(study)
-    return TuneOutcome(study=study, start_value=start, best_params=None if best is None else dict(best.params),
-                       best_value=None if best is None else trial_cost(best), refine=refined,
-                       wall_s=time.perf_counter() - t0, interrupted=interrupted, search_trials_run=ran)
+    return TuneOutcome(
+        study=study,
+        start_value=start,
+        best_params=None if best is None else dict(best.params),
+        best_value=None if best is None else trial_cost(best),
+        refine=refined,
+        wall_s=time.perf_counter() - t0,
+        interrupted=interrupted,
+        search_trials_run=ran,
+    )

@@ -65,8 +65,9 @@ class SurrogateCost:
         w, delta = ca.MX.sym("w", self.cost.draws.shape[0]), ca.MX.sym("delta")
         p_theta = self.space.symbolic()(theta)
         value = smoothed.symbolic(ca.MX(ca.DM(exp.x0)), model.p(p_theta, delta), w)[0]
-        f = ca.Function("surrogate_cost", [theta, w, delta], [value, ca.gradient(value, theta)],
-                        ["theta", "w", "delta"], ["cost", "gradient"])
+        f = ca.Function(
+            "surrogate_cost", [theta, w, delta], [value, ca.gradient(value, theta)], ["theta", "w", "delta"], ["cost", "gradient"]
+        )
         object.__setattr__(self, "function", f)
         object.__setattr__(self, "exact", self.cost.gradient_function(self.space))
         object.__setattr__(self, "smoothed", smoothed)
@@ -109,8 +110,7 @@ class SurrogateCost:
     def _lane_gradient(self) -> LaneGradient | None:
         if not self._lanes:
             sm = self.smoothed
-            self._lanes.append(lane_gradient(sm.experiment.simulation, lambda x0, p, w: sm.symbolic(x0, p, w)[0],
-                                             self.cost.draws.shape[0]))
+            self._lanes.append(lane_gradient(sm.experiment.simulation, lambda x0, p, w: sm.symbolic(x0, p, w)[0], self.cost.draws.shape[0]))
         return self._lanes[0]
 
 
@@ -125,12 +125,13 @@ def params_of(space: SearchSpace, p: np.ndarray) -> dict[str, float]:
     return out
 
 
-def starting_points(study: optuna.Study, space: SearchSpace, starts: int, seed: int,
-                    own: bool) -> list[dict[str, float]]:
+def starting_points(study: optuna.Study, space: SearchSpace, starts: int, seed: int, own: bool) -> list[dict[str, float]]:
     """``starts`` points: the study's own gains (``own``) or the best trial, then the next best distinct
     completed search trials, then seeded uniform points of the box (in the tuned coordinates)."""
-    done = sorted((t for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
-                   if t.values and t.user_attrs.get(STAGE) != "refine"), key=lambda t: t.values[0])
+    done = sorted(
+        (t for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)) if t.values and t.user_attrs.get(STAGE) != "refine"),
+        key=lambda t: t.values[0],
+    )
     points = [params_of(space, space.p0)] if own else []
     for t in done:
         if len(points) >= starts:
@@ -157,8 +158,9 @@ class _Track:
     best_surrogate: float = math.inf
 
 
-def refine_from(start: dict[str, float], study: optuna.Study, cost: CostModel, surrogate: SurrogateCost,
-                space: SearchSpace, spec: TuningSpec) -> dict[str, Any]:
+def refine_from(
+    start: dict[str, float], study: optuna.Study, cost: CostModel, surrogate: SurrogateCost, space: SearchSpace, spec: TuningSpec
+) -> dict[str, Any]:
     """One refinement (width continuation, L-BFGS-B at each width) from ``start``; every iterate recorded."""
     dists: dict[str, optuna.distributions.BaseDistribution] = dict(space.distributions())
     track = _Track()
@@ -167,11 +169,11 @@ def refine_from(start: dict[str, float], study: optuna.Study, cost: CostModel, s
     def record(params: dict[str, float]) -> float | None:
         ev = cost.evaluate(space.to_p(params)[:, None])[0]
         if ev.value is None:
-            trial = optuna.trial.create_trial(params=params, distributions=dists, state=TrialState.FAIL,
-                                              user_attrs={STAGE: "refine", FAIL_REASON: ev.reason})
+            trial = optuna.trial.create_trial(
+                params=params, distributions=dists, state=TrialState.FAIL, user_attrs={STAGE: "refine", FAIL_REASON: ev.reason}
+            )
         else:
-            trial = optuna.trial.create_trial(params=params, distributions=dists, value=ev.value,
-                                              user_attrs={STAGE: "refine"})
+            trial = optuna.trial.create_trial(params=params, distributions=dists, value=ev.value, user_attrs={STAGE: "refine"})
         study.add_trial(trial)
         track.evaluations += 1
         if ev.value is not None and ev.value < track.best_value:
@@ -192,32 +194,52 @@ def refine_from(start: dict[str, float], study: optuna.Study, cost: CostModel, s
             track.best_surrogate = min(track.best_surrogate, value)
             track.last_gradient = grad
             return value, grad
+
         return fun
 
     theta = space.to_internal(start)
     stages: list[dict[str, Any]] = []
     for delta in surrogate.model.widths:
-        res = minimize(fun_at(delta), theta, jac=True, method="L-BFGS-B", bounds=space.internal_bounds(),
-                       options={"maxiter": spec.refine_iterations, "maxfun": 3 * spec.refine_iterations,
-                                "gtol": REFINE_GTOL, "ftol": REFINE_FTOL})
+        res = minimize(
+            fun_at(delta),
+            theta,
+            jac=True,
+            method="L-BFGS-B",
+            bounds=space.internal_bounds(),
+            options={"maxiter": spec.refine_iterations, "maxfun": 3 * spec.refine_iterations, "gtol": REFINE_GTOL, "ftol": REFINE_FTOL},
+        )
         theta = res.x
-        stages.append({"width": delta, "iterations": int(res.nit), "evaluations": int(res.nfev),
-                       "converged": bool(res.success), "message": str(res.message), "surrogate": float(res.fun)})
+        stages.append(
+            {
+                "width": delta,
+                "iterations": int(res.nit),
+                "evaluations": int(res.nfev),
+                "converged": bool(res.success),
+                "message": str(res.message),
+                "surrogate": float(res.fun),
+            }
+        )
     improved = true_start is not None and track.best_value < true_start
     last = stages[-1]
-    reason = (f"converged at width {last['width']:g}: {last['message']}" if last["converged"]
-              else f"not converged: {last['message']}")
+    reason = f"converged at width {last['width']:g}: {last['message']}" if last["converged"] else f"not converged: {last['message']}"
     if not improved:
         reason += "; the surrogate's descent did not lower the unsmoothed cost (its kinks or the smoothing bias)"
-    return {"start_value": true_start, "end_value": track.best_value if math.isfinite(track.best_value) else None,
-            "params": track.best_params, "improved": improved, "converged": bool(last["converged"]),
-            "stop_reason": reason, "stages": stages, "evaluations": track.evaluations,
-            "iterations": sum(int(s["iterations"]) for s in stages),
-            "gradient_fallbacks": track.fallbacks, "nonfinite_penalties": track.penalties}
+    return {
+        "start_value": true_start,
+        "end_value": track.best_value if math.isfinite(track.best_value) else None,
+        "params": track.best_params,
+        "improved": improved,
+        "converged": bool(last["converged"]),
+        "stop_reason": reason,
+        "stages": stages,
+        "evaluations": track.evaluations,
+        "iterations": sum(int(s["iterations"]) for s in stages),
+        "gradient_fallbacks": track.fallbacks,
+        "nonfinite_penalties": track.penalties,
+    }
 
 
-def refine_study(study: optuna.Study, cost: CostModel, space: SearchSpace, spec: TuningSpec,
-                 own: bool = False) -> dict | None:
+def refine_study(study: optuna.Study, cost: CostModel, space: SearchSpace, spec: TuningSpec, own: bool = False) -> dict | None:
     """Refinement of the best trial (or the study's own gains with ``own``), ``spec.refine_starts`` starts."""
     if spec.refine_iterations == 0 or not spec.refine or spec.multi_objective:
         return None
@@ -226,21 +248,42 @@ def refine_study(study: optuna.Study, cost: CostModel, space: SearchSpace, spec:
         return None
     search_best = min((t.values[0] for t in completed), default=None)
     surrogate = SurrogateCost(cost, space)
-    runs = [refine_from(s, study, cost, surrogate, space, spec)
-            for s in starting_points(study, space, spec.refine_starts, spec.seed, own)]
+    runs = [refine_from(s, study, cost, surrogate, space, spec) for s in starting_points(study, space, spec.refine_starts, spec.seed, own)]
     finite = [r for r in runs if r["end_value"] is not None]
     best = min(finite, key=lambda r: r["end_value"]) if finite else runs[0]
     start = runs[0]["start_value"] if own or search_best is None else search_best
     projected = own and not np.allclose(space.to_p(params_of(space, space.p0)), space.p0, rtol=1e-12, atol=0.0)
     widths = ", ".join(f"{d:g}" for d in surrogate.model.widths)
-    return {"start_projected": projected,"start_value": start, "end_value": best["end_value"], "iterations": best["iterations"],
-            "evaluations": sum(int(r["evaluations"]) for r in runs), "message": best["stop_reason"],
-            "converged": best["converged"], "improved": best["improved"],
-            "method": f"{REFINE_LABELS[surrogate.model.kind]}, widths {widths}; unsmoothed cost recorded",
-            "surrogate": surrogate.model.kind,
-            "from": "study gains" if own else "best trial", "starts": [
-                {k: r[k] for k in ("start_value", "end_value", "converged", "improved", "stop_reason", "stages",
-                                   "evaluations", "gradient_fallbacks", "nonfinite_penalties")} for r in runs]}
+    return {
+        "start_projected": projected,
+        "start_value": start,
+        "end_value": best["end_value"],
+        "iterations": best["iterations"],
+        "evaluations": sum(int(r["evaluations"]) for r in runs),
+        "message": best["stop_reason"],
+        "converged": best["converged"],
+        "improved": best["improved"],
+        "method": f"{REFINE_LABELS[surrogate.model.kind]}, widths {widths}; unsmoothed cost recorded",
+        "surrogate": surrogate.model.kind,
+        "from": "study gains" if own else "best trial",
+        "starts": [
+            {
+                k: r[k]
+                for k in (
+                    "start_value",
+                    "end_value",
+                    "converged",
+                    "improved",
+                    "stop_reason",
+                    "stages",
+                    "evaluations",
+                    "gradient_fallbacks",
+                    "nonfinite_penalties",
+                )
+            }
+            for r in runs
+        ],
+    }
 
 
 def with_refine_only(spec: TuningSpec) -> TuningSpec:

@@ -69,15 +69,23 @@ def history_figure(trials: Sequence[FrozenTrial], path: Path) -> Path:
     trials = [t for t in trials if t.values]
     for stage, marker in (("search", "o"), ("refine", "x")):
         for feasible in (True, False):
-            pts = [(t.number, trial_cost(t)) for t in trials if t.user_attrs.get(STAGE, "search") == stage
-                   and t.user_attrs.get(FEASIBLE, True) == feasible]
+            pts = [
+                (t.number, trial_cost(t))
+                for t in trials
+                if t.user_attrs.get(STAGE, "search") == stage and t.user_attrs.get(FEASIBLE, True) == feasible
+            ]
             if pts:
-                ax.plot(*zip(*pts), marker, ms=4, alpha=0.7 if feasible else 0.3, color=None if feasible else "grey",
-                        label=f"{stage} trials" + ("" if feasible else " (infeasible)"))
+                ax.plot(
+                    *zip(*pts),
+                    marker,
+                    ms=4,
+                    alpha=0.7 if feasible else 0.3,
+                    color=None if feasible else "grey",
+                    label=f"{stage} trials" + ("" if feasible else " (infeasible)"),
+                )
     ok = sorted((t for t in trials if t.user_attrs.get(FEASIBLE, True)), key=lambda t: t.number)
     if ok:
-        ax.plot([t.number for t in ok], np.minimum.accumulate([trial_cost(t) for t in ok]), "k-",
-                label="best feasible so far")
+        ax.plot([t.number for t in ok], np.minimum.accumulate([trial_cost(t) for t in ok]), "k-", label="best feasible so far")
     ax.set_yscale("log")
     ax.set_xlabel("trial")
     ax.set_ylabel("cost")
@@ -118,8 +126,7 @@ def importances(study: optuna.Study) -> dict[str, float]:
         return {}
 
 
-def requirements_before_after(exp: Experiment, cost: CostModel, spec: TuningSpec,
-                              gains: dict[str, np.ndarray]) -> dict[str, dict]:
+def requirements_before_after(exp: Experiment, cost: CostModel, spec: TuningSpec, gains: dict[str, np.ndarray]) -> dict[str, dict]:
     """Every requirement of each labelled ``p`` on the nominal scenario, with the bound and pass/fail
     of the constrained ones (on the tuning's draws, worst draw: the definition the tuning used).
 
@@ -166,13 +173,14 @@ def bound_warnings(space: SearchSpace, params: Mapping[str, float] | None) -> li
         if params is None or d.param not in params:
             continue
         v = float(params[d.param])
-        f = ((math.log(v) - math.log(d.low)) / (math.log(d.high) - math.log(d.low)) if d.log
-             else (v - d.low) / (d.high - d.low))
+        f = (math.log(v) - math.log(d.low)) / (math.log(d.high) - math.log(d.low)) if d.log else (v - d.low) / (d.high - d.low)
         if min(f, 1 - f) <= BOUND_MARGIN:
             side, bound = ("upper", d.high) if f > 0.5 else ("lower", d.low)
-            out.append(f"{d.param} = {v:.4g} is within 1 % of the {side} bound {bound:g} of its range "
-                       f"[{d.low:g}, {d.high:g}]{' (log scale)' if d.log else ''}: the optimum may lie beyond it; "
-                       "widen the range, or bound the effort it buys with [tuning.constraints].")
+            out.append(
+                f"{d.param} = {v:.4g} is within 1 % of the {side} bound {bound:g} of its range "
+                f"[{d.low:g}, {d.high:g}]{' (log scale)' if d.log else ''}: the optimum may lie beyond it; "
+                "widen the range, or bound the effort it buys with [tuning.constraints]."
+            )
     return out
 
 

@@ -63,8 +63,7 @@ class SearchSpace:
     dims: tuple[Dimension, ...]
 
     @classmethod
-    def build(cls, ranges: tuple[GainRange, ...], layout: ParameterLayout, p0: np.ndarray,
-              gain_names: tuple[str, ...]) -> SearchSpace:
+    def build(cls, ranges: tuple[GainRange, ...], layout: ParameterLayout, p0: np.ndarray, gain_names: tuple[str, ...]) -> SearchSpace:
         direct: list[Dimension] = []
         ratio: list[Dimension] = []
         taken: dict[int, str] = {}
@@ -80,8 +79,11 @@ class SearchSpace:
             if base in RATIO_PAIRS:
                 if not r.ratio:
                     partner = RATIO_PAIRS[base][0]
-                    raise TuningSpecError(field, f"{base} is tuned through the ratio 4*{base}/{partner}^2 so that "
-                                                 "the condition holds; give ratio = [lo, hi] in (0, 1]")
+                    raise TuningSpecError(
+                        field,
+                        f"{base} is tuned through the ratio 4*{base}/{partner}^2 so that "
+                        "the condition holds; give ratio = [lo, hi] in (0, 1]",
+                    )
                 partner, strict = RATIO_PAIRS[base]
                 pslots = tuple(layout.slice(partner).start + (s - layout.slice(base).start) for s in slots)
                 high = min(r.high, 1 - STRICT_MARGIN) if strict else r.high
@@ -151,7 +153,10 @@ def _respect_fixed_partner(d: Dimension, layout: ParameterLayout, p0: np.ndarray
             return d
         need = max(2 * math.sqrt(p0[s]) for s in deps) * (1 + STRICT_MARGIN if strict else 1)
         if need > d.high:
-            raise TuningSpecError(f"tuning.gains.{d.param}", f"range [{d.low:g}, {d.high:g}] cannot meet "
-                                  f"{partner}^2 {'>' if strict else '>='} 4*{dep} with {dep} fixed (needs {partner} >= {need:g})")
+            raise TuningSpecError(
+                f"tuning.gains.{d.param}",
+                f"range [{d.low:g}, {d.high:g}] cannot meet "
+                f"{partner}^2 {'>' if strict else '>='} 4*{dep} with {dep} fixed (needs {partner} >= {need:g})",
+            )
         return Dimension(d.param, max(d.low, need), d.high, d.log, d.slots)
     return d

@@ -58,8 +58,7 @@ class StorageHandle:
 
     @property
     def heartbeat(self) -> bool:
-        return (isinstance(self.storage, optuna.storages.RDBStorage)
-                and self.storage.get_heartbeat_interval() is not None)
+        return isinstance(self.storage, optuna.storages.RDBStorage) and self.storage.get_heartbeat_interval() is not None
 
     @property
     def shared(self) -> bool:
@@ -89,6 +88,7 @@ def _sqlite_connection(path: Path):
         for pragma in SQLITE_PRAGMAS:
             con.execute(pragma)
         return con
+
     return connect
 
 
@@ -101,9 +101,11 @@ def open_storage(url: str) -> StorageHandle:
             fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             lock.close()
-            raise InputError(f"--storage {url}: another worker process is using this SQLite file; SQLite serves one "
-                             "process here - run several workers on PostgreSQL (--storage postgresql://…, see docs/tuning.md) "
-                             "or use --workers K in one process") from None
+            raise InputError(
+                f"--storage {url}: another worker process is using this SQLite file; SQLite serves one "
+                "process here - run several workers on PostgreSQL (--storage postgresql://…, see docs/tuning.md) "
+                "or use --workers K in one process"
+            ) from None
         lock.write(str(os.getpid()))
         lock.flush()
         try:
@@ -133,6 +135,7 @@ def _server_storage(url: str, interval: int, grace: int) -> optuna.storages.RDBS
     refuses all but one (``UniqueViolation`` on ``pg_type``).  There, the creation runs under a
     session advisory lock; on other servers it is retried.
     """
+
     def create() -> optuna.storages.RDBStorage:
         return optuna.storages.RDBStorage(url, heartbeat_interval=interval, grace_period=grace)
 

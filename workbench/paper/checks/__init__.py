@@ -35,8 +35,7 @@ def check_ids() -> tuple[str, ...]:
     return tuple(i for i, _ in REGISTRY)
 
 
-def run_checks(study: Path | None = None, only: Sequence[str] | None = None,
-               progress: Callable[[str], None] | None = None) -> CheckReport:
+def run_checks(study: Path | None = None, only: Sequence[str] | None = None, progress: Callable[[str], None] | None = None) -> CheckReport:
     """The checks whose id matches a glob of ``only`` (all when None) on ``study`` (default: the shipped
     ``paper``); an :class:`~workbench.errors.InputError` when no id matches.
 
@@ -66,10 +65,12 @@ class ReportedRun:
 
     def summary(self) -> str:
         s = self.result.summary()
-        parts = [f"{k}: " + ", ".join(f"{n} {v}" for v, n in s["by_kind_and_verdict"][k].items() if n)
-                 for k in KINDS if s["by_kind"][k]]
-        ok = "all self-checks hold" if s["self_checks_pass_strict"] else \
-            ("self-checks pass with warnings" if s["self_checks_pass"] else "SELF-CHECKS FAIL")
+        parts = [f"{k}: " + ", ".join(f"{n} {v}" for v, n in s["by_kind_and_verdict"][k].items() if n) for k in KINDS if s["by_kind"][k]]
+        ok = (
+            "all self-checks hold"
+            if s["self_checks_pass_strict"]
+            else ("self-checks pass with warnings" if s["self_checks_pass"] else "SELF-CHECKS FAIL")
+        )
         return f"{s['total']} checks ({'; '.join(parts)}); {ok}"
 
 

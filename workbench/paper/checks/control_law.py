@@ -38,8 +38,7 @@ def closed_loop_rhs(lm: LoopModel, s: Samples, sign_ztilde: float, exponent: tup
     """(40)/(64): −ε sig^c(s) − e − â sign(s) − Z̃, Z̃ = Ẑ2 − Z2 (obs_err: estimate − true lumped disturbance)."""
     eps, c = lm.channel_gain(s, "eps", "eps2"), lm.channel_gain(s, *exponent)
     sv = lm.channel(s, "s")
-    return -eps * sig(sv, c) - lm.channel(s, "err") - lm.channel(s, "adaptive") * np.sign(sv) \
-        + sign_ztilde * lm.channel(s, "obs_err")
+    return -eps * sig(sv, c) - lm.channel(s, "err") - lm.channel(s, "adaptive") * np.sign(sv) + sign_ztilde * lm.channel(s, "obs_err")
 
 
 def jump_across_zero(lm: LoopModel, s: Samples, channel: str) -> tuple[float, float]:
@@ -57,8 +56,9 @@ def jump_across_zero(lm: LoopModel, s: Samples, channel: str) -> tuple[float, fl
     return vals[0] - vals[1], 4 * zeta * np.sqrt(rho)
 
 
-def check_closed_loop(res: Resources, channels: tuple[str, ...] = ("z",), sign_ztilde: float = -1.0,
-                      exponent: tuple[str, str] = ("c1", "c2"), seed: int = 91) -> Check:
+def check_closed_loop(
+    res: Resources, channels: tuple[str, ...] = ("z",), sign_ztilde: float = -1.0, exponent: tuple[str, str] = ("c1", "c2"), seed: int = 91
+) -> Check:
     lm = res.loop
     s = lm.sample(smp.rng(seed), N)
     rows = [TRACKED.index(c) for c in channels]
@@ -68,33 +68,53 @@ def check_closed_loop(res: Resources, channels: tuple[str, ...] = ("z",), sign_z
     jump_ok = all(abs(j - f) <= 1e-6 * f for j, f in jumps)
     has_jump = any(abs(j) > 0 for j, _ in jumps)
     ok = r.ok(smp.IDENTITY_RTOL)
-    verdict, cond = decide(ok and not has_jump, ok and jump_ok,
-                           "e ≠ 0 (away from e = 0, where G jumps by 4ζ√ρ: ṡ = ė2 + f2' holds only there; across "
-                           "e = 0 the sliding variable is discontinuous)")
+    verdict, cond = decide(
+        ok and not has_jump,
+        ok and jump_ok,
+        "e ≠ 0 (away from e = 0, where G jumps by 4ζ√ρ: ṡ = ė2 + f2' holds only there; across e = 0 the sliding variable is discontinuous)",
+    )
     altitude = channels == ("z",)
     eq = ("35", "36", "38", "40") if altitude else ("63", "64", "66")
     k = r.index % s.n
     names = ("z", "phi", "theta", "psi")
     cid = "control_law.40" if altitude else "control_law.64"
     return Check(
-        cid, eq,
-        ("substituting (36) into ṡ1 = ė_z2 + f2' gives (40): ṡ1 = −ε sig^c1(s1) − e_z1 − â1 sign(s1) − Z̃2"
-         if altitude else
-         "substituting (64) into ṡ2i gives the analogue of (40): ṡ2i = −ε2i sig^c2i(s2i) − e_ι1i − â2i sign(s2i) − Z̃4i"),
-        "ad-vs-closed-form", verdict, "paper",
-        {SUMMARY: f"max scaled residual {residual_text(r.worst)} over {s.n} closed-loop points × {len(channels)} channel(s); "
-                  f"jump of s across e = 0: {jumps[0][0]:.3g} = 4ζ√ρ",
-         RESIDUAL: "(∂s/∂x · ẋ + ∂s/∂t, our sealed ODE) − (−ε sig^c(s) − e − â sign(s) − (Ẑ − Z))",
-         MAX_RESIDUAL: r.worst, TOLERANCE: smp.IDENTITY_RTOL, DOMAIN: domain_text(s), SAMPLES: s.n * len(channels),
-         SEED: seed, "channels": list(channels),
-         "jump_across_e_zero": [{"channel": c, "jump": exact(j), "four_zeta_sqrt_rho": exact(f)}
-                                for c, (j, f) in zip(channels, jumps)],
-         "filter_derivative": "β̇_f in (36) is the filter's own right-hand side (32); with it ė_z2 = ẋ2 − β̇_f exactly",
-         COUNTEREXAMPLE: None if ok else {"t": exact(s.t[k]), "channel": names[rows[r.index // s.n]],
-                                          "x": [exact(v) for v in s.x[:, k]], "p": [exact(v) for v in s.p[:, k]]}},
-        cond)
+        cid,
+        eq,
+        (
+            "substituting (36) into ṡ1 = ė_z2 + f2' gives (40): ṡ1 = −ε sig^c1(s1) − e_z1 − â1 sign(s1) − Z̃2"
+            if altitude
+            else "substituting (64) into ṡ2i gives the analogue of (40): ṡ2i = −ε2i sig^c2i(s2i) − e_ι1i − â2i sign(s2i) − Z̃4i"
+        ),
+        "ad-vs-closed-form",
+        verdict,
+        "paper",
+        {
+            SUMMARY: f"max scaled residual {residual_text(r.worst)} over {s.n} closed-loop points × {len(channels)} channel(s); "
+            f"jump of s across e = 0: {jumps[0][0]:.3g} = 4ζ√ρ",
+            RESIDUAL: "(∂s/∂x · ẋ + ∂s/∂t, our sealed ODE) − (−ε sig^c(s) − e − â sign(s) − (Ẑ − Z))",
+            MAX_RESIDUAL: r.worst,
+            TOLERANCE: smp.IDENTITY_RTOL,
+            DOMAIN: domain_text(s),
+            SAMPLES: s.n * len(channels),
+            SEED: seed,
+            "channels": list(channels),
+            "jump_across_e_zero": [{"channel": c, "jump": exact(j), "four_zeta_sqrt_rho": exact(f)} for c, (j, f) in zip(channels, jumps)],
+            "filter_derivative": "β̇_f in (36) is the filter's own right-hand side (32); with it ė_z2 = ẋ2 − β̇_f exactly",
+            COUNTEREXAMPLE: None
+            if ok
+            else {
+                "t": exact(s.t[k]),
+                "channel": names[rows[r.index // s.n]],
+                "x": [exact(v) for v in s.x[:, k]],
+                "p": [exact(v) for v in s.p[:, k]],
+            },
+        },
+        cond,
+    )
 
 
-def check_closed_loop_attitude(res: Resources, sign_ztilde: float = -1.0, exponent: tuple[str, str] = ("c1", "c2"),
-                               seed: int = 92) -> Check:
+def check_closed_loop_attitude(
+    res: Resources, sign_ztilde: float = -1.0, exponent: tuple[str, str] = ("c1", "c2"), seed: int = 92
+) -> Check:
     return check_closed_loop(res, ("phi", "theta", "psi"), sign_ztilde, exponent, seed)

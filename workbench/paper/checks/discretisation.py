@@ -36,19 +36,29 @@ def check_rk4_order(res: Resources, dt: float = 0.05, expected: float = 4.0) -> 
     q = e.observed_order
     ok = q is not None and abs(q - expected) <= ORDER_BAND
     return Check(
-        "self.rk4_order", LOOP_EQUATIONS,
-        "the RK4 step that integrates the loop converges at order 4 where the right-hand side is smooth "
-        "(linear test loop)",
-        "simulation", "holds" if ok else "fails", "self",
-        {SUMMARY: f"observed order {'n/a' if q is None else f'{q:.3f}'} of x(T) (dt = {dt:g}, {dt / 2:g}, "
-                  f"{dt / 4:g} s), expected {expected:g} ± {ORDER_BAND:g}",
-         "order": {k: f.order for k, f in e.fits.items()}, "error": e.error, TOLERANCE: ORDER_BAND,
-         DOMAIN: "damped oscillator x'' + 0.4 x' + x = sin(0.7 t), x(0) = 1, 10 s", SAMPLES: 3, SEED: None,
-         COUNTEREXAMPLE: None if ok else {"observed_order": q}})
+        "self.rk4_order",
+        LOOP_EQUATIONS,
+        "the RK4 step that integrates the loop converges at order 4 where the right-hand side is smooth (linear test loop)",
+        "simulation",
+        "holds" if ok else "fails",
+        "self",
+        {
+            SUMMARY: f"observed order {'n/a' if q is None else f'{q:.3f}'} of x(T) (dt = {dt:g}, {dt / 2:g}, "
+            f"{dt / 4:g} s), expected {expected:g} ± {ORDER_BAND:g}",
+            "order": {k: f.order for k, f in e.fits.items()},
+            "error": e.error,
+            TOLERANCE: ORDER_BAND,
+            DOMAIN: "damped oscillator x'' + 0.4 x' + x = sin(0.7 t), x(0) = 1, 10 s",
+            SAMPLES: 3,
+            SEED: None,
+            COUNTEREXAMPLE: None if ok else {"observed_order": q},
+        },
+    )
 
 
-def check_discretisation(res: Resources, dt: float | None = None, duration: float | None = None,
-                         tolerance: float = RELATIVE_TOLERANCE) -> Check:
+def check_discretisation(
+    res: Resources, dt: float | None = None, duration: float | None = None, tolerance: float = RELATIVE_TOLERANCE
+) -> Check:
     """Observed order of Table 1's metrics on the paper study, and every error below ``tolerance`` x value.
 
     ``dt`` (default: the study's), ``duration`` (default: the study's): to test the check on a coarse step.
@@ -65,15 +75,26 @@ def check_discretisation(res: Resources, dt: float | None = None, duration: floa
     q = e.observed_order
     flat = [k for k, f in e.fits.items() if not f.monotone]
     return Check(
-        "self.discretisation", LOOP_EQUATIONS,
+        "self.discretisation",
+        LOOP_EQUATIONS,
         f"at the study's dt every Table 1 metric's discretisation error is below {tolerance:g} of its value "
         "(Richardson from dt, dt/2, dt/4 with the observed order)",
-        "simulation", "fails" if bad else "holds", "self",
-        {SUMMARY: f"dt = {dt:g} s: observed order {'n/a' if q is None else f'{q:.2f}'}; largest error {worst} "
-                  f"{e.error[worst]:.1e} = {relative[worst]:.1e} of the value (tolerance {tolerance:g})"
-                  + (f"; not monotone: {', '.join(flat)}" if flat else ""),
-         "observed_order": q, "order": {k: f.order for k, f in e.fits.items()}, "error": e.error,
-         "relative_error": relative, "values": dict(values), TOLERANCE: tolerance,
-         DOMAIN: f"{res.study_path}, controller, T = {study.simulation.duration:g} s, dt = {dt:g}, {dt / 2:g}, "
-                 f"{dt / 4:g} s",
-         SAMPLES: 3, SEED: None, COUNTEREXAMPLE: bad or None})
+        "simulation",
+        "fails" if bad else "holds",
+        "self",
+        {
+            SUMMARY: f"dt = {dt:g} s: observed order {'n/a' if q is None else f'{q:.2f}'}; largest error {worst} "
+            f"{e.error[worst]:.1e} = {relative[worst]:.1e} of the value (tolerance {tolerance:g})"
+            + (f"; not monotone: {', '.join(flat)}" if flat else ""),
+            "observed_order": q,
+            "order": {k: f.order for k, f in e.fits.items()},
+            "error": e.error,
+            "relative_error": relative,
+            "values": dict(values),
+            TOLERANCE: tolerance,
+            DOMAIN: f"{res.study_path}, controller, T = {study.simulation.duration:g} s, dt = {dt:g}, {dt / 2:g}, {dt / 4:g} s",
+            SAMPLES: 3,
+            SEED: None,
+            COUNTEREXAMPLE: bad or None,
+        },
+    )

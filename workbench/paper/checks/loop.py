@@ -25,9 +25,18 @@ REFERENCE_TEXT: tuple[str, ...] = ("1 + 0.5 sin(0.7 t)", "0.2 sin(0.5 t)", "0.15
 DISTURBANCE_AMPLITUDE: tuple[float, ...] = (0.1, 0.1, 0.3, 0.5, 0.6, 0.2, 0.1, 0.2, 0.2)  # d1..d6 (§4.1 sizes), dJ1..dJ3
 DISTURBANCE_RATE: tuple[float, ...] = (0.3, 0.4, 0.2, 0.1, 0.5, 0.2, 0.2, 0.3, 0.5)  # rad/s
 SAMPLE_BOX: dict[str, tuple[float, float]] = {  # plant states, SI units; |phi|, |theta| < 1.2 keeps cos > 0.36
-    "x": (-2, 2), "y": (-2, 2), "z": (-1, 3), "xdot": (-2, 2), "ydot": (-2, 2), "zdot": (-2, 2),
-    "phi": (-1.2, 1.2), "theta": (-1.2, 1.2), "psi": (-3, 3),
-    "phidot": (-2, 2), "thetadot": (-2, 2), "psidot": (-2, 2),
+    "x": (-2, 2),
+    "y": (-2, 2),
+    "z": (-1, 3),
+    "xdot": (-2, 2),
+    "ydot": (-2, 2),
+    "zdot": (-2, 2),
+    "phi": (-1.2, 1.2),
+    "theta": (-1.2, 1.2),
+    "psi": (-3, 3),
+    "phidot": (-2, 2),
+    "thetadot": (-2, 2),
+    "psidot": (-2, 2),
 }
 CONTROLLER_BOX = (-1.5, 1.5)  # ESO, filter states
 ADAPTIVE_BOX = (0.0, 1.5)  # a-hat >= 0 (37)/(65) keep it so
@@ -50,8 +59,10 @@ def scenario() -> Scenario:
 
 def disturbance_domain() -> str:
     names = DISTURBANCE_NAMES
-    return ", ".join(f"{n} = {a:g} {'cos' if i % 2 == 0 else 'sin'}({w:g} t)"
-                     for i, (n, a, w) in enumerate(zip(names, DISTURBANCE_AMPLITUDE, DISTURBANCE_RATE)))
+    return ", ".join(
+        f"{n} = {a:g} {'cos' if i % 2 == 0 else 'sin'}({w:g} t)"
+        for i, (n, a, w) in enumerate(zip(names, DISTURBANCE_AMPLITUDE, DISTURBANCE_RATE))
+    )
 
 
 @dataclass(frozen=True)
@@ -103,8 +114,11 @@ class LoopModel:
 
     def gain(self, s: Samples, name: str) -> np.ndarray:
         """A gain over the samples: (n,) for a scalar, (3, n) for a per-axis gain."""
-        return s.p[self.model.layout.slice(name)].squeeze(axis=0) if self.model.layout.spec(name).size == 1 \
+        return (
+            s.p[self.model.layout.slice(name)].squeeze(axis=0)
+            if self.model.layout.spec(name).size == 1
             else s.p[self.model.layout.slice(name)]
+        )
 
     def channel_gain(self, s: Samples, altitude: str, attitude: str) -> np.ndarray:
         """(4, n): altitude gain then the three attitude axes, as the controller stacks them."""
@@ -128,8 +142,15 @@ class LoopModel:
         for a in ("phi", "theta", "psi"):
             near |= np.abs(x[STATE_NAMES.index(a)]) < NONSMOOTH_MARGIN
         keep = np.flatnonzero(~near)[:n]
-        return Samples(t[keep], x[:, keep], p[:, keep], xdot[:, keep], y[:, keep], ydot[:, keep],
-                       rejected=int(near[: keep[-1] + 1].sum()) if keep.size else int(near.sum()))
+        return Samples(
+            t[keep],
+            x[:, keep],
+            p[:, keep],
+            xdot[:, keep],
+            y[:, keep],
+            ydot[:, keep],
+            rejected=int(near[: keep[-1] + 1].sum()) if keep.size else int(near.sum()),
+        )
 
     def _draw(self, gen: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         m = self.model
@@ -162,9 +183,11 @@ class LoopModel:
 
 
 def domain_text(samples: Samples) -> str:
-    return (f"{samples.n} random closed-loop points (t ∈ [{TIME_BOX[0]:g}, {TIME_BOX[1]:g}] s; plant states in "
-            f"{SAMPLE_BOX}; ESO/filter states ∈ {list(CONTROLLER_BOX)}, â ∈ {list(ADAPTIVE_BOX)}; positive gains "
-            f"log-uniform in {list(POSITIVE_GAIN_BOX)}, ζ, ρ in {list(ZETA_RHO_BOX)}, exponents in (0.05, 0.95), "
-            f"p1, p3 in [0.5, 0.99), L2 < L1²/4, L4 < L3²/4; plant parameters ±{PLANT_SPREAD:g}); references "
-            f"{', '.join(REFERENCE_TEXT)}; {disturbance_domain()}; {samples.rejected} draws rejected within "
-            f"{NONSMOOTH_MARGIN:g} of e = 0, s = 0, Z̃1 = 0, filter error = 0, y1 = 0")
+    return (
+        f"{samples.n} random closed-loop points (t ∈ [{TIME_BOX[0]:g}, {TIME_BOX[1]:g}] s; plant states in "
+        f"{SAMPLE_BOX}; ESO/filter states ∈ {list(CONTROLLER_BOX)}, â ∈ {list(ADAPTIVE_BOX)}; positive gains "
+        f"log-uniform in {list(POSITIVE_GAIN_BOX)}, ζ, ρ in {list(ZETA_RHO_BOX)}, exponents in (0.05, 0.95), "
+        f"p1, p3 in [0.5, 0.99), L2 < L1²/4, L4 < L3²/4; plant parameters ±{PLANT_SPREAD:g}); references "
+        f"{', '.join(REFERENCE_TEXT)}; {disturbance_domain()}; {samples.rejected} draws rejected within "
+        f"{NONSMOOTH_MARGIN:g} of e = 0, s = 0, Z̃1 = 0, filter error = 0, y1 = 0"
+    )

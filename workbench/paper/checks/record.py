@@ -64,8 +64,13 @@ class Check:
 
     def to_json(self) -> dict[str, Any]:
         return {
-            "id": self.id, "equations": list(self.equations), "claim": self.claim, "method": self.method,
-            "verdict": self.verdict, "condition": self.condition, "kind": self.kind,
+            "id": self.id,
+            "equations": list(self.equations),
+            "claim": self.claim,
+            "method": self.method,
+            "verdict": self.verdict,
+            "condition": self.condition,
+            "kind": self.kind,
             "evidence": jsonable(self.evidence),
         }
 
@@ -98,8 +103,7 @@ def point(values: Mapping[str, float]) -> dict[str, str]:
     return {k: exact(v) for k, v in values.items()}
 
 
-def decide(literal_ok: bool, conditional_ok: bool | None = None,
-           condition: str | None = None) -> tuple[str, str | None]:
+def decide(literal_ok: bool, conditional_ok: bool | None = None, condition: str | None = None) -> tuple[str, str | None]:
     """Verdict from the claim as printed and, if given, the claim under an extra condition.
 
     ``holds`` if the printed claim holds; ``conditional`` (with ``condition``) if

@@ -93,15 +93,15 @@ REGISTRY: tuple[tuple[str, CheckFn], ...] = (
 
 # Which docs/paper-readings.md item each check answers (for the report).
 NOTES_MAP: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("G(e): √(ρ + |atan e|) reading of (11), (15), (35), (51), (63)", ("notes.sqrt_reading", "lemma5.derivative",
-                                                                        "theorem2.41_line4", "remark2.48")),
+    (
+        "G(e): √(ρ + |atan e|) reading of (11), (15), (35), (51), (63)",
+        ("notes.sqrt_reading", "lemma5.derivative", "theorem2.41_line4", "remark2.48"),
+    ),
     ("f2 at x1 = 0 and the jump 4ζ√ρ of G", ("sliding.g_at_zero", "control_law.40", "control_law.64")),
     ("f2' uses ė = x2 − ẋ1d", ("sliding.f2prime_closed_form",)),
     ("(31) needs β = ẋ1d − l1 sig^c1(e_z1)", ("notes.beta_reading", "theorem2.34", "remark2.48")),
-    ("(32)/(61): p2 = 2p1 − 1; β̇_f is the filter's right-hand side", ("notes.p2", "filter.exponent_domain",
-                                                                      "control_law.40")),
-    ("ESO: Z1 = s_x from measured states, Z2 = d3; Z4 lumps d_j and ΔJ_i ÿ_i", ("notes.eso_states",
-                                                                               "self.eso_in_loop")),
+    ("(32)/(61): p2 = 2p1 − 1; β̇_f is the filter's right-hand side", ("notes.p2", "filter.exponent_domain", "control_law.40")),
+    ("ESO: Z1 = s_x from measured states, Z2 = d3; Z4 lumps d_j and ΔJ_i ÿ_i", ("notes.eso_states", "self.eso_in_loop")),
     ("(22) ≥ vs (58) >", ("notes.strictness", "theorem1.26", "theorem1.gain_condition")),
     ("ς ≠ ζ in (42)-(46)", ("notes.varsigma", "theorem2.43")),
     ("M1's 'min' over a single expression", ("notes.m1_min",)),
@@ -116,8 +116,9 @@ def select(patterns: Sequence[str] | None) -> tuple[tuple[str, CheckFn], ...]:
     return tuple((i, f) for i, f in REGISTRY if any(fnmatch.fnmatchcase(i, p) for p in patterns))
 
 
-def run(resources: Resources, entries: Sequence[tuple[str, CheckFn]] = REGISTRY,
-        progress: Callable[[str], None] | None = None) -> CheckReport:
+def run(
+    resources: Resources, entries: Sequence[tuple[str, CheckFn]] = REGISTRY, progress: Callable[[str], None] | None = None
+) -> CheckReport:
     """Every check of ``entries`` on ``resources``; a check that raises is recorded as an error (a bug of ours)."""
     checks, errors = [], []
     for cid, fn in entries:
@@ -135,4 +136,3 @@ def run(resources: Resources, entries: Sequence[tuple[str, CheckFn]] = REGISTRY,
             continue
         checks.append(c)
     return CheckReport(tuple(checks), tuple(errors))
-

@@ -65,10 +65,12 @@ def table(result: CheckReport) -> str:
     rows = [(c.id, ",".join(c.equations), c.kind, c.verdict, _cut(c.summary, SUMMARY_WIDTH)) for c in result.checks]
     rows += [(i, "", "self", "ERROR", _cut(m, SUMMARY_WIDTH)) for i, m in result.errors]
     s = result.summary()
-    counts = ", ".join(f"{k}: " + ", ".join(f"{n} {v}" for v, n in s["by_kind_and_verdict"][k].items() if n)
-                       for k in KINDS if s["by_kind"][k])
-    return "\n".join([text_table(("id", "equations", "kind", "verdict", "evidence"), rows, left=range(5)), "",
-                      f"{s['total']} checks ({counts})"])
+    counts = ", ".join(
+        f"{k}: " + ", ".join(f"{n} {v}" for v, n in s["by_kind_and_verdict"][k].items() if n) for k in KINDS if s["by_kind"][k]
+    )
+    return "\n".join(
+        [text_table(("id", "equations", "kind", "verdict", "evidence"), rows, left=range(5)), "", f"{s['total']} checks ({counts})"]
+    )
 
 
 def compact(v: Any) -> str:
@@ -85,8 +87,13 @@ def _findings(result: CheckReport) -> list[Check]:
 
 
 def _details(c: Check) -> Entry:
-    terms = [Term("equations", ", ".join(c.equations)), Term("claim", c.claim), Term("method", c.method),
-             Term("kind", c.kind), Term("verdict", c.verdict, css=c.verdict)]
+    terms = [
+        Term("equations", ", ".join(c.equations)),
+        Term("claim", c.claim),
+        Term("method", c.method),
+        Term("kind", c.kind),
+        Term("verdict", c.verdict, css=c.verdict),
+    ]
     if c.condition:
         terms.append(Term("condition", c.condition))
     for k, v in c.to_json()["evidence"].items():
@@ -105,29 +112,48 @@ def page(result: CheckReport, readings: str | None) -> Document:
     """
     s = result.summary()
     by_id = {c.id: c for c in result.checks}
-    counts = Table(("kind", *VERDICTS), tuple((k, *(str(s["by_kind_and_verdict"][k][v]) for v in VERDICTS))
-                                              for k in KINDS), caption="Checks by kind and verdict")
-    checks = Table(("id", "equations", "kind", "verdict", "evidence"),
-                   tuple((Ref(c.id, f"#{anchor(c.id)}"), ", ".join(c.equations), c.kind, c.verdict, c.summary)
-                         for c in result.checks),
-                   row_classes=tuple(c.verdict for c in result.checks), text=True)
-    findings = Bullets(tuple(f"{c.id} ({', '.join(c.equations)}), {c.verdict}: {c.claim}"
-                             + (f" — condition: {c.condition}" if c.condition else "") for c in _findings(result)))
-    source: Block = (Para(f"{READINGS_NAME} is in the source repository (not installed with the package).")
-                     if readings is None else Link("The readings are ", READINGS_NAME, readings,
-                                                   "; each with the checks that test it."))
-    notes = Table(("reading", "checks"), tuple((item, ", ".join(f"{i}: {by_id[i].verdict}" for i in ids if i in by_id))
-                                               for item, ids in NOTES_MAP), text=True)
+    counts = Table(
+        ("kind", *VERDICTS),
+        tuple((k, *(str(s["by_kind_and_verdict"][k][v]) for v in VERDICTS)) for k in KINDS),
+        caption="Checks by kind and verdict",
+    )
+    checks = Table(
+        ("id", "equations", "kind", "verdict", "evidence"),
+        tuple((Ref(c.id, f"#{anchor(c.id)}"), ", ".join(c.equations), c.kind, c.verdict, c.summary) for c in result.checks),
+        row_classes=tuple(c.verdict for c in result.checks),
+        text=True,
+    )
+    findings = Bullets(
+        tuple(
+            f"{c.id} ({', '.join(c.equations)}), {c.verdict}: {c.claim}" + (f" — condition: {c.condition}" if c.condition else "")
+            for c in _findings(result)
+        )
+    )
+    source: Block = (
+        Para(f"{READINGS_NAME} is in the source repository (not installed with the package).")
+        if readings is None
+        else Link("The readings are ", READINGS_NAME, readings, "; each with the checks that test it.")
+    )
+    notes = Table(
+        ("reading", "checks"),
+        tuple((item, ", ".join(f"{i}: {by_id[i].verdict}" for i in ids if i in by_id)) for item, ids in NOTES_MAP),
+        text=True,
+    )
     sections = [
-        Section("Summary", (Para(f"Paper: {PAPER}. workbench check: {s['total']} checks."), counts,
-                            Bullets(tuple(f"{v}: {VERDICT_NOTE[v]}" for v in VERDICTS)))),
+        Section(
+            "Summary",
+            (
+                Para(f"Paper: {PAPER}. workbench check: {s['total']} checks."),
+                counts,
+                Bullets(tuple(f"{v}: {VERDICT_NOTE[v]}" for v in VERDICTS)),
+            ),
+        ),
         Section("All checks", (checks,)),
         Section("Findings about the paper (fails, conditional)", (findings,)),
         Section("Readings of the paper", (source, notes)),
     ]
     if result.errors:
-        sections.append(Section("Errors (checks that crashed: bugs)",
-                                (Bullets(tuple(f"{i}: {m}" for i, m in result.errors)),)))
+        sections.append(Section("Errors (checks that crashed: bugs)", (Bullets(tuple(f"{i}: {m}" for i, m in result.errors)),)))
     sections.append(Section("Details", tuple(_details(c) for c in result.checks)))
     return Document(TITLE, tuple(sections))
 

@@ -51,8 +51,7 @@ class CheckReport:
     study_sha256: str = ""  # of the study the simulation checks ran on ("" when not recorded)
 
     def summary(self) -> RunSummary:
-        by_kind = {k: {v: sum(1 for c in self.checks if c.kind == k and c.verdict == v) for v in VERDICTS}
-                   for k in KINDS}
+        by_kind = {k: {v: sum(1 for c in self.checks if c.kind == k and c.verdict == v) for v in VERDICTS} for k in KINDS}
         return {
             "total": len(self.checks),
             "by_verdict": {v: sum(1 for c in self.checks if c.verdict == v) for v in VERDICTS},
@@ -75,10 +74,16 @@ class CheckReport:
     def rounded(self, digits: int) -> CheckReport:
         """The report with every number of the evidence to ``digits`` significant digits and round-off
         (below :data:`~workbench.paper.checks.record.ROUND_OFF`) as 0: the same text on every machine."""
-        return dataclasses.replace(self, checks=tuple(
-            dataclasses.replace(c, evidence=rounded(c.to_json()["evidence"], digits, ROUND_OFF)) for c in self.checks))
+        return dataclasses.replace(
+            self, checks=tuple(dataclasses.replace(c, evidence=rounded(c.to_json()["evidence"], digits, ROUND_OFF)) for c in self.checks)
+        )
 
     def to_json(self, provenance: dict[str, Any]) -> dict[str, Any]:
         """The document of ``workbench check --json`` (schema :data:`SCHEMA`) with ``provenance``."""
-        return {"schema": SCHEMA, "paper": PAPER, "checks": [c.to_json() for c in self.checks],
-                "summary": self.summary(), "provenance": provenance}
+        return {
+            "schema": SCHEMA,
+            "paper": PAPER,
+            "checks": [c.to_json() for c in self.checks],
+            "summary": self.summary(),
+            "provenance": provenance,
+        }

@@ -44,9 +44,19 @@ def g_reading(e: np.ndarray, zeta: np.ndarray, rho: np.ndarray) -> np.ndarray:
 
 # (role, altitude gain, attitude gain) as the controller stacks them per channel
 GAIN_ROLES: tuple[tuple[str, str, str], ...] = (
-    ("l", "l1", "l2"), ("c", "c1", "c2"), ("la", "lambda1", "lambda3"), ("lb", "lambda2", "lambda4"), ("p", "p1", "p3"),
-    ("eps", "eps", "eps2"), ("m", "m1", "m2"), ("n", "n1", "n2"), ("ra", "r1", "r3"), ("rb", "r2", "r4"),
-    ("b", "b1", "b3"), ("La", "L1", "L3"), ("Lb", "L2", "L4"),
+    ("l", "l1", "l2"),
+    ("c", "c1", "c2"),
+    ("la", "lambda1", "lambda3"),
+    ("lb", "lambda2", "lambda4"),
+    ("p", "p1", "p3"),
+    ("eps", "eps", "eps2"),
+    ("m", "m1", "m2"),
+    ("n", "n1", "n2"),
+    ("ra", "r1", "r3"),
+    ("rb", "r2", "r4"),
+    ("b", "b1", "b3"),
+    ("La", "L1", "L3"),
+    ("Lb", "L2", "L4"),
 )
 
 
@@ -64,8 +74,7 @@ def parts(lm: LoopModel, s: Samples) -> dict[str, np.ndarray]:
     zeta, rho = lm.gain(s, "zeta"), lm.gain(s, "rho")
     e, edot = y1 - ref, y2 - dref
     beta = dref - g["l"] * sig(e, g["c"])  # (31) as read in NOTES, (60)
-    xf, varphi, dhat, ahat = stack("beta_f", "alpha_f"), stack("varphi1", "varphi2"), stack("Z2hat", "Z4hat"), \
-        stack("a1hat", "a2hat")
+    xf, varphi, dhat, ahat = stack("beta_f", "alpha_f"), stack("varphi1", "varphi2"), stack("Z2hat", "Z4hat"), stack("a1hat", "a2hat")
     ferr = xf - beta
     xf_dot = varphi - g["la"] * sig(ferr, g["p"])  # (32)/(61)
     sv = y2 - xf + g_reading(e, zeta, rho)  # (35)/(63)
@@ -77,29 +86,48 @@ def parts(lm: LoopModel, s: Samples) -> dict[str, np.ndarray]:
     xi2 = np.vstack([P["l"], P["l"], P["c"]])
     drift = np.vstack([-P["g"] - P["k3"] / P["m"] * y2[0], -k_att * xi1 * y2[1:] / J])  # (14), (50)
     gain = np.vstack([np.cos(y1[1]) * np.cos(y1[2]) / P["m"], xi2 / J])
-    return {"e": e, "beta": beta, "ferr": ferr, "xf_dot": xf_dot, "varphi": varphi, "s": sv, "f2p": f2p,
-            "drift": drift, "gain": gain, "dhat": dhat, "ahat": ahat, **g}
+    return {
+        "e": e,
+        "beta": beta,
+        "ferr": ferr,
+        "xf_dot": xf_dot,
+        "varphi": varphi,
+        "s": sv,
+        "f2p": f2p,
+        "drift": drift,
+        "gain": gain,
+        "dhat": dhat,
+        "ahat": ahat,
+        **g,
+    }
 
 
 def law_printed(q: Parts) -> np.ndarray:
     """(36)/(64): u = −(1/B)[drift + Ẑ − β̇_f + f2' + ε sig^c(s) + e + â sign(s)]."""
-    bracket = q["drift"] + q["dhat"] - q["xf_dot"] + q["f2p"] + q["eps"] * sig(q["s"], q["c"]) + q["e"] \
-        + q["ahat"] * np.sign(q["s"])
+    bracket = q["drift"] + q["dhat"] - q["xf_dot"] + q["f2p"] + q["eps"] * sig(q["s"], q["c"]) + q["e"] + q["ahat"] * np.sign(q["s"])
     return -bracket / q["gain"]
 
 
-def _record(cid: str, eqs: tuple[str, ...], claim: str, r: smp.Residual, s: Samples, seed: int, residual: str,
-            method: str = "sampling") -> Check:
+def _record(
+    cid: str, eqs: tuple[str, ...], claim: str, r: smp.Residual, s: Samples, seed: int, residual: str, method: str = "sampling"
+) -> Check:
     ok = r.ok(smp.IDENTITY_RTOL)
     verdict, cond = decide(ok)
     if ok and s.n < MIN_ACCEPTED:
         verdict = "inconclusive"
     k = r.index % s.n
-    ev = {SUMMARY: f"max scaled residual {residual_text(r.worst)} over {r.n} values ({s.n} closed-loop points)",
-          RESIDUAL: residual, MAX_RESIDUAL: r.worst, TOLERANCE: smp.IDENTITY_RTOL, DOMAIN: domain_text(s),
-          SAMPLES: s.n, SEED: seed,
-          COUNTEREXAMPLE: None if ok else {"row": int(r.index // s.n), "t": exact(s.t[k]),
-                                           "x": [exact(v) for v in s.x[:, k]], "p": [exact(v) for v in s.p[:, k]]}}
+    ev = {
+        SUMMARY: f"max scaled residual {residual_text(r.worst)} over {r.n} values ({s.n} closed-loop points)",
+        RESIDUAL: residual,
+        MAX_RESIDUAL: r.worst,
+        TOLERANCE: smp.IDENTITY_RTOL,
+        DOMAIN: domain_text(s),
+        SAMPLES: s.n,
+        SEED: seed,
+        COUNTEREXAMPLE: None
+        if ok
+        else {"row": int(r.index // s.n), "t": exact(s.t[k]), "x": [exact(v) for v in s.x[:, k]], "p": [exact(v) for v in s.p[:, k]]},
+    }
     return Check(cid, eqs, claim, method, verdict, "self", ev, cond)
 
 
@@ -108,10 +136,16 @@ def check_control_law(res: Resources, law: Law = law_printed, seed: int = 101) -
     s = lm.sample(smp.rng(seed), N)
     u = np.vstack([lm.signal(s, n) for n in ("uF", "u1", "u2", "u3")])
     r = smp.identity(u.ravel(), law(parts(lm, s)).ravel())
-    return _record("self.control_law", ("31", "32", "35", "36", "38", "60", "61", "63", "64", "66"),
-                   "our compiled control (uF, u1, u2, u3) equals (36)/(64) re-derived in numpy from the printed laws "
-                   "(closed form f2' of (38)/(66), NOTES readings of (31)/(35))", r, s, seed,
-                   "u_compiled − u_(36)/(64) re-derived")
+    return _record(
+        "self.control_law",
+        ("31", "32", "35", "36", "38", "60", "61", "63", "64", "66"),
+        "our compiled control (uF, u1, u2, u3) equals (36)/(64) re-derived in numpy from the printed laws "
+        "(closed form f2' of (38)/(66), NOTES readings of (31)/(35))",
+        r,
+        s,
+        seed,
+        "u_compiled − u_(36)/(64) re-derived",
+    )
 
 
 def check_eso_in_loop(res: Resources, exponent: tuple[str, str] = ("b1", "b3"), seed: int = 102) -> Check:
@@ -121,35 +155,46 @@ def check_eso_in_loop(res: Resources, exponent: tuple[str, str] = ("b1", "b3"), 
     q = parts(lm, s)
     z1, z2 = lm.channel(s, "eso_err"), lm.channel(s, "obs_err")
     rhs1 = z2 - q["ra"] * sig(z1, lm.channel_gain(s, *exponent)) - q["La"] * z1
-    dhat_dot = np.vstack([s.xdot[lm.model.state_names.index(n)] for n in
-                          ("Z2hat", "Z4hat[phi]", "Z4hat[theta]", "Z4hat[psi]")])
-    r = smp.identity(np.concatenate([lm.channel(s, "eso_err", rate=True).ravel(), dhat_dot.ravel()]),
-                     np.concatenate([rhs1.ravel(), (-q["rb"] * np.sign(z1) - q["Lb"] * z1).ravel()]))
-    return _record("self.eso_in_loop", ("15", "19", "20", "21", "50", "51", "55", "56", "57"),
-                   "along our closed-loop ODE the ESO error obeys (21)/(57): Z̃1 = Ẑ1 − s(measured y1, y2), "
-                   "Z̃2 = Ẑ2 − (d3 or f3(d_j − ΔJ_i ÿ_i)); so the plant gives (19)/(55) exactly and the ESO is (20)/(56)",
-                   r, s, seed, "rate of eso_err (chain rule) − (21) first row; Ẑ2' − (−r2 sign Z̃1 − L2 Z̃1)",
-                   "ad-vs-closed-form")
+    dhat_dot = np.vstack([s.xdot[lm.model.state_names.index(n)] for n in ("Z2hat", "Z4hat[phi]", "Z4hat[theta]", "Z4hat[psi]")])
+    r = smp.identity(
+        np.concatenate([lm.channel(s, "eso_err", rate=True).ravel(), dhat_dot.ravel()]),
+        np.concatenate([rhs1.ravel(), (-q["rb"] * np.sign(z1) - q["Lb"] * z1).ravel()]),
+    )
+    return _record(
+        "self.eso_in_loop",
+        ("15", "19", "20", "21", "50", "51", "55", "56", "57"),
+        "along our closed-loop ODE the ESO error obeys (21)/(57): Z̃1 = Ẑ1 − s(measured y1, y2), "
+        "Z̃2 = Ẑ2 − (d3 or f3(d_j − ΔJ_i ÿ_i)); so the plant gives (19)/(55) exactly and the ESO is (20)/(56)",
+        r,
+        s,
+        seed,
+        "rate of eso_err (chain rule) − (21) first row; Ẑ2' − (−r2 sign Z̃1 − L2 Z̃1)",
+        "ad-vs-closed-form",
+    )
 
 
-def check_states_in_loop(res: Resources, p2: Callable[[np.ndarray], np.ndarray] = lambda p: 2 * p - 1,
-                         seed: int = 103) -> Check:
+def check_states_in_loop(res: Resources, p2: Callable[[np.ndarray], np.ndarray] = lambda p: 2 * p - 1, seed: int = 103) -> Check:
     """Virtual control (31)/(60), filter (32)/(61) with p2 = 2p1 − 1 and adaptive law (37)/(65) in our ODE."""
     lm = res.loop
     s = lm.sample(smp.rng(seed), N)
     q = parts(lm, s)
     idx = lm.model.state_names.index
+
     def rows(a: str, b: str) -> np.ndarray:
         return np.vstack([s.xdot[idx(a)], *(s.xdot[idx(f"{b}[{x}]")] for x in ("phi", "theta", "psi"))])
 
     ours = [lm.channel(s, "virtual"), rows("beta_f", "alpha_f"), rows("varphi1", "varphi2"), rows("a1hat", "a2hat")]
-    printed = [q["beta"], q["xf_dot"], -q["lb"] * sig(q["ferr"], p2(q["p"])),
-               q["m"] * np.abs(q["s"]) - q["n"] * q["ahat"]]
+    printed = [q["beta"], q["xf_dot"], -q["lb"] * sig(q["ferr"], p2(q["p"])), q["m"] * np.abs(q["s"]) - q["n"] * q["ahat"]]
     r = smp.identity(np.concatenate([o.ravel() for o in ours]), np.concatenate([p.ravel() for p in printed]))
-    return _record("self.controller_states", ("31", "32", "37", "60", "61", "65"),
-                   "our virtual control, filter states (with p2 = 2p1 − 1) and adaptive law equal (31)/(60) (NOTES "
-                   "reading), (32)/(61) and (37)/(65)", r, s, seed,
-                   "[virtual, β̇_f, φ̇, â̇] compiled − printed")
+    return _record(
+        "self.controller_states",
+        ("31", "32", "37", "60", "61", "65"),
+        "our virtual control, filter states (with p2 = 2p1 − 1) and adaptive law equal (31)/(60) (NOTES reading), (32)/(61) and (37)/(65)",
+        r,
+        s,
+        seed,
+        "[virtual, β̇_f, φ̇, â̇] compiled − printed",
+    )
 
 
 GAIN_CASES: tuple[tuple[str, dict[str, float], bool], ...] = (
@@ -177,8 +222,18 @@ def check_gain_rules(res: Resources, cases: tuple[tuple[str, dict[str, float], b
         if accepted != expected:
             wrong.append(label)
     verdict, cond = decide(not wrong)
-    return Check("self.gain_rules", ("22", "32", "58", "61"),
-                 "our gain validation enforces (22) L1² ≥ 4L2, (58) L3² > 4L4, 1/2 ≤ p1, p3 < 1 and 0 < c < 1",
-                 "symbolic", verdict, "self",
-                 {SUMMARY: f"{len(cases) - len(wrong)}/{len(cases)} cases accepted/refused as expected",
-                  "cases": rows, SAMPLES: len(cases), COUNTEREXAMPLE: wrong or None}, cond)
+    return Check(
+        "self.gain_rules",
+        ("22", "32", "58", "61"),
+        "our gain validation enforces (22) L1² ≥ 4L2, (58) L3² > 4L4, 1/2 ≤ p1, p3 < 1 and 0 < c < 1",
+        "symbolic",
+        verdict,
+        "self",
+        {
+            SUMMARY: f"{len(cases) - len(wrong)}/{len(cases)} cases accepted/refused as expected",
+            "cases": rows,
+            SAMPLES: len(cases),
+            COUNTEREXAMPLE: wrong or None,
+        },
+        cond,
+    )

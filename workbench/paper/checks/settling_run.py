@@ -47,11 +47,10 @@ def entry(t: np.ndarray, inside: np.ndarray, bound: float) -> tuple[str, Evidenc
     again after entering it; "inconclusive": not entered yet and the bound lies beyond the run; else "holds".
     """
     idx = np.flatnonzero(inside)
-    info: Evidence = {"first_entry_s": None if idx.size == 0 else float(t[idx[0]]),
-                               "bound_s": exact(bound), "horizon_s": float(t[-1])}
+    info: Evidence = {"first_entry_s": None if idx.size == 0 else float(t[idx[0]]), "bound_s": exact(bound), "horizon_s": float(t[-1])}
     if idx.size == 0:
         return ("fails" if bound <= t[-1] else "inconclusive"), info
-    left = np.flatnonzero(~inside[idx[0]:])
+    left = np.flatnonzero(~inside[idx[0] :])
     if left.size:
         info["left_again_s"] = float(t[idx[0] + left[0]])
     if t[idx[0]] > bound or left.size:
@@ -89,8 +88,9 @@ def _mu(run: PaperRun, c: str) -> float:
     return float(np.max(np.abs(np.diff(tr[f"dist_{c}"]) / np.diff(tr.t))))
 
 
-def check_eso_bound(res: Resources, bound: Callable[[float, float, float], float] =
-                    lambda m1, m2, v0: float(t_f1(np.array(m1), np.array(m2), np.array(v0)))) -> Check:
+def check_eso_bound(
+    res: Resources, bound: Callable[[float, float, float], float] = lambda m1, m2, v0: float(t_f1(np.array(m1), np.array(m2), np.array(v0)))
+) -> Check:
     run, rows, bad = res.paper_run, [], []
     tr = run.trajectory
     for i, c in enumerate(CHANNELS):
@@ -101,23 +101,46 @@ def check_eso_bound(res: Resources, bound: Callable[[float, float, float], float
         b = bound(m1, lam, 0.5 * z[0] ** 2)
         radius = 2 * (rb + mu) / (THETA1 * lam)
         part, info = entry(tr.t, z <= radius, b)
-        rows.append({"channel": c, "verdict": part, "mu": exact(mu), "lambda_min_Q": exact(lam),
-                     "V1_0": exact(0.5 * z[0] ** 2), "t_f1_bound_s": exact(b), "radius_theta1": exact(radius),
-                     "entered_s": info["first_entry_s"], **info,
-                     "entered_printed_radius_s": settle_time(tr.t, z <= 2 * (rb + mu) / lam),
-                     "largest_norm_after_10s": exact(z[tr.t >= 10].max())})
+        rows.append(
+            {
+                "channel": c,
+                "verdict": part,
+                "mu": exact(mu),
+                "lambda_min_Q": exact(lam),
+                "V1_0": exact(0.5 * z[0] ** 2),
+                "t_f1_bound_s": exact(b),
+                "radius_theta1": exact(radius),
+                "entered_s": info["first_entry_s"],
+                **info,
+                "entered_printed_radius_s": settle_time(tr.t, z <= 2 * (rb + mu) / lam),
+                "largest_norm_after_10s": exact(z[tr.t >= 10].max()),
+            }
+        )
         if part != "holds":
             bad.append(rows[-1])
     verdict, cond = combine([r["verdict"] for r in rows]), None
     return Check(
-        "settling.eso_bound", ("29", "30", "57", "58"),
-        "(30) for the §4.1 gains (θ1 = 0.5; μ = 0.02 for d3, measured for d̄_j): Z̃ enters "
-        "‖Z̃‖ ≤ 2(r+μ)/(θ1λmin(Q)) within t_f1", "simulation", verdict, "paper",
-        {SUMMARY: "; ".join(f"{r['channel']}: t_f1 {float(r['t_f1_bound_s']):.3g} s, in at {_s(r['entered_s'])}"
-                            + (f", out again at {_s(r['left_again_s'])}" if "left_again_s" in r else "") for r in rows),
-         "channels": rows, "assumptions": ASSUMPTIONS,
-         DOMAIN: "studies/paper.toml, 30 s, dt = 1 ms; Z̃ = (eso_err_c, obs_err_c)", SAMPLES: len(rows), SEED: None,
-         COUNTEREXAMPLE: bad or None}, cond)
+        "settling.eso_bound",
+        ("29", "30", "57", "58"),
+        "(30) for the §4.1 gains (θ1 = 0.5; μ = 0.02 for d3, measured for d̄_j): Z̃ enters ‖Z̃‖ ≤ 2(r+μ)/(θ1λmin(Q)) within t_f1",
+        "simulation",
+        verdict,
+        "paper",
+        {
+            SUMMARY: "; ".join(
+                f"{r['channel']}: t_f1 {float(r['t_f1_bound_s']):.3g} s, in at {_s(r['entered_s'])}"
+                + (f", out again at {_s(r['left_again_s'])}" if "left_again_s" in r else "")
+                for r in rows
+            ),
+            "channels": rows,
+            "assumptions": ASSUMPTIONS,
+            DOMAIN: "studies/paper.toml, 30 s, dt = 1 ms; Z̃ = (eso_err_c, obs_err_c)",
+            SAMPLES: len(rows),
+            SEED: None,
+            COUNTEREXAMPLE: bad or None,
+        },
+        cond,
+    )
 
 
 def check_fig6(res: Resources, claim_s: float = FIG6_CLAIM_S) -> Check:
@@ -126,18 +149,27 @@ def check_fig6(res: Resources, claim_s: float = FIG6_CLAIM_S) -> Check:
     rows: list[Evidence] = []
     for c in CHANNELS:
         err = np.abs(tr[f"obs_err_{c}"])
-        rows.append({"channel": c, "settled_s": settle_time(tr.t, err <= FIG6_BAND * err.max()),
-                     "largest": exact(err.max())})
+        rows.append({"channel": c, "settled_s": settle_time(tr.t, err <= FIG6_BAND * err.max()), "largest": exact(err.max())})
     bad = [r for r in rows if r["settled_s"] is None or r["settled_s"] > claim_s]
     verdict, cond = decide(not bad)
     return Check(
-        "settling.fig6", ("20", "56"),
+        "settling.fig6",
+        ("20", "56"),
         f"§4.1 / Fig. 6: the ESOs estimate the disturbances with a settling time below {claim_s:g} s",
-        "simulation", verdict, "paper",
-        {SUMMARY: "; ".join(f"{r['channel']} {_s(r['settled_s'])}" for r in rows) + f" (to {FIG6_BAND:.0%} of the peak)",
-         "channels": rows, TOLERANCE: f"settled: |Z̃2| ≤ {FIG6_BAND:g} × max |Z̃2| for the rest of the run",
-         DOMAIN: "studies/paper.toml (our chosen references and initial state), 30 s", SAMPLES: len(rows), SEED: None,
-         COUNTEREXAMPLE: bad or None}, cond)
+        "simulation",
+        verdict,
+        "paper",
+        {
+            SUMMARY: "; ".join(f"{r['channel']} {_s(r['settled_s'])}" for r in rows) + f" (to {FIG6_BAND:.0%} of the peak)",
+            "channels": rows,
+            TOLERANCE: f"settled: |Z̃2| ≤ {FIG6_BAND:g} × max |Z̃2| for the rest of the run",
+            DOMAIN: "studies/paper.toml (our chosen references and initial state), 30 s",
+            SAMPLES: len(rows),
+            SEED: None,
+            COUNTEREXAMPLE: bad or None,
+        },
+        cond,
+    )
 
 
 def check_theorem2_bound(res: Resources, m3: Callable[..., np.ndarray] = m3_printed) -> Check:
@@ -156,22 +188,47 @@ def check_theorem2_bound(res: Resources, m3: Callable[..., np.ndarray] = m3_prin
         b = v3[0] ** (1 - p) / (nu1 * THETA1 * (1 - p))
         part, info = entry(tr.t, v3 <= region, b)
         first = info["first_entry_s"]
-        rows.append({"channel": c, "verdict": part, "a1": exact(a1), "M3": exact(nu1), "nu2": exact(nu2),
-                     "V3_0": exact(v3[0]), "region_V3": exact(region), "entered_s": first, **info,
-                     "largest_V3_after_entry": None if first is None else exact(v3[tr.t >= first].max())})
+        rows.append(
+            {
+                "channel": c,
+                "verdict": part,
+                "a1": exact(a1),
+                "M3": exact(nu1),
+                "nu2": exact(nu2),
+                "V3_0": exact(v3[0]),
+                "region_V3": exact(region),
+                "entered_s": first,
+                **info,
+                "largest_V3_after_entry": None if first is None else exact(v3[tr.t >= first].max()),
+            }
+        )
         if part != "holds":
             bad.append(rows[-1])
     verdict, cond = combine([r["verdict"] for r in rows]), None
     return Check(
-        "settling.theorem2", ("8", "46", "67"),
+        "settling.theorem2",
+        ("8", "46", "67"),
         "Theorems 2 and 4 with Lemma 3, §4.1 gains (θ1 = 0.5, a1 = max|Z̃2| of the run): V3 enters "
-        "{V3^((c+1)/2) ≤ ν2/((1−θ1)M3)} within V3(0)^(1−p)/(M3θ1(1−p))", "simulation", verdict, "paper",
-        {SUMMARY: "; ".join(f"{r['channel']}: bound {float(r['bound_s']):.3g} s, in at {_s(r['entered_s'])}"
-                            + (f", out again at {_s(r['left_again_s'])}" if "left_again_s" in r else "") for r in rows),
-         "channels": rows, "note": "altitude with the printed λ1 = 0.2, λ2 = 0.3: the filter and the loop settle on a "
-                                   "limit cycle (λ1(λ2 + l1λ1) < l1λ2), so V3 need not enter the region",
-         DOMAIN: "studies/paper.toml, 30 s, dt = 1 ms", SAMPLES: len(rows), SEED: None, COUNTEREXAMPLE: bad or None},
-        cond)
+        "{V3^((c+1)/2) ≤ ν2/((1−θ1)M3)} within V3(0)^(1−p)/(M3θ1(1−p))",
+        "simulation",
+        verdict,
+        "paper",
+        {
+            SUMMARY: "; ".join(
+                f"{r['channel']}: bound {float(r['bound_s']):.3g} s, in at {_s(r['entered_s'])}"
+                + (f", out again at {_s(r['left_again_s'])}" if "left_again_s" in r else "")
+                for r in rows
+            ),
+            "channels": rows,
+            "note": "altitude with the printed λ1 = 0.2, λ2 = 0.3: the filter and the loop settle on a "
+            "limit cycle (λ1(λ2 + l1λ1) < l1λ2), so V3 need not enter the region",
+            DOMAIN: "studies/paper.toml, 30 s, dt = 1 ms",
+            SAMPLES: len(rows),
+            SEED: None,
+            COUNTEREXAMPLE: bad or None,
+        },
+        cond,
+    )
 
 
 BLOCK = 100  # RK4 steps unrolled in one SX function
@@ -200,8 +257,7 @@ def _initial_errors() -> np.ndarray:
     return np.array([[r * a, r * b] for r in SIM_RADII for a, b in dirs], dtype=float).T
 
 
-def check_eso_simulated(res: Resources, error_rhs: ErrorRhs = eso_error_rhs,
-                        worst_case: bool = True) -> Check:
+def check_eso_simulated(res: Resources, error_rhs: ErrorRhs = eso_error_rhs, worst_case: bool = True) -> Check:
     """Theorem 1's conclusion, simulated: the error system (21) with §4.1 gains; Ż2 = −0.99μ sign(Z̃2) or 0."""
     z0 = _initial_errors()
     k = z0.shape[1]
@@ -228,18 +284,28 @@ def check_eso_simulated(res: Resources, error_rhs: ErrorRhs = eso_error_rhs,
     verdict = combine([r["verdict"] for r in rows])
     worst = bad[0] if bad else rows[-1]
     return Check(
-        "settling.eso_theorem1", ("21", "29", "30"),
+        "settling.eso_theorem1",
+        ("21", "29", "30"),
         "Theorem 1's conclusion for the §4.1 ESO gains (whatever theorem1.vdot_sign says of the proof): from "
         "‖Z̃(0)‖ up to 50√2 the error system (21) enters ‖Z̃‖ ≤ 2(r2+μ)/(θ1λmin(Q)) within t_f1 of (30) and stays",
-        "simulation", verdict, "paper",
-        {SUMMARY: f"{k - len(bad)}/{k} initial errors enter the θ1-ball (radius {radius:.4g}) within t_f1; e.g. Z̃(0) = "
-                  f"({worst['Z0'][0]}, {worst['Z0'][1]}): in at {_s(worst['first_entry_s'])}, t_f1 = "
-                  f"{float(worst['bound_s']):.4g} s",
-         "runs": rows, DOMAIN: f"(21) with r1 = 2, r2 = 0.02, b1 = 0.9, L1 = 1, L2 = 0.2, μ = 0.02, Ż2 = "
-                               f"{'−0.99μ sign(Z̃2)' if worst_case else '0'}; Z̃(0) = radius·(±1 or 0, ±1 or 0) for "
-                               f"radius in {list(SIM_RADII)}; RK4 dt = {SIM_DT:g} s over {SIM_T:g} s; θ1 = {THETA1:g}",
-         "why": "the nonlinear term r1 sig^b1(Z̃1) damps Z̃1 only, which slows the Z̃2 mode: a large Z̃2(0) decays "
-                "much more slowly than (30) allows (with r1 = 0 the start (0, 5) enters within its bound); and as "
-                "V1 = ½‖Z̃‖² is not a Lyapunov function of (21) (theorem1.vdot_sign), a trajectory may also leave the "
-                "ball after entering it",
-         SAMPLES: k, SEED: None, COUNTEREXAMPLE: bad[0] if bad else None}, None)
+        "simulation",
+        verdict,
+        "paper",
+        {
+            SUMMARY: f"{k - len(bad)}/{k} initial errors enter the θ1-ball (radius {radius:.4g}) within t_f1; e.g. Z̃(0) = "
+            f"({worst['Z0'][0]}, {worst['Z0'][1]}): in at {_s(worst['first_entry_s'])}, t_f1 = "
+            f"{float(worst['bound_s']):.4g} s",
+            "runs": rows,
+            DOMAIN: f"(21) with r1 = 2, r2 = 0.02, b1 = 0.9, L1 = 1, L2 = 0.2, μ = 0.02, Ż2 = "
+            f"{'−0.99μ sign(Z̃2)' if worst_case else '0'}; Z̃(0) = radius·(±1 or 0, ±1 or 0) for "
+            f"radius in {list(SIM_RADII)}; RK4 dt = {SIM_DT:g} s over {SIM_T:g} s; θ1 = {THETA1:g}",
+            "why": "the nonlinear term r1 sig^b1(Z̃1) damps Z̃1 only, which slows the Z̃2 mode: a large Z̃2(0) decays "
+            "much more slowly than (30) allows (with r1 = 0 the start (0, 5) enters within its bound); and as "
+            "V1 = ½‖Z̃‖² is not a Lyapunov function of (21) (theorem1.vdot_sign), a trajectory may also leave the "
+            "ball after entering it",
+            SAMPLES: k,
+            SEED: None,
+            COUNTEREXAMPLE: bad[0] if bad else None,
+        },
+        None,
+    )

@@ -20,25 +20,42 @@ def _c(v: float) -> str:
 # One CasADi op -> C on scalars a, b, in the form CasADi's own code generator writes them
 # (casadi_fabs and casadi_sign included), so that the lane arithmetic is the scalar kernel's.
 # Library functions are called as wb_<name> (declared by _math_decls).
-LIBM_UNARY: tuple[str, ...] = ("exp", "log", "sin", "cos", "tan", "asin", "acos", "atan", "sinh", "cosh", "tanh",
-                               "erf", "log1p", "expm1")
+LIBM_UNARY: tuple[str, ...] = ("exp", "log", "sin", "cos", "tan", "asin", "acos", "atan", "sinh", "cosh", "tanh", "erf", "log1p", "expm1")
 LIBM_BINARY: tuple[str, ...] = ("pow", "atan2", "fmod")
 _UNARY = {
-    ca.OP_NEG: "(-{a})", ca.OP_SQ: "({a}*{a})", ca.OP_TWICE: "(2.*{a})", ca.OP_INV: "(1./{a})",
-    ca.OP_FABS: "({a}>0 ? {a} : -{a})", ca.OP_SIGN: "({a}<0 ? -1. : {a}>0 ? 1. : {a})",
-    ca.OP_NOT: "(!{a})", ca.OP_SQRT: "__builtin_sqrt({a})", ca.OP_FLOOR: "__builtin_floor({a})",
-    ca.OP_CEIL: "__builtin_ceil({a})", ca.OP_ASSIGN: "{a}",
+    ca.OP_NEG: "(-{a})",
+    ca.OP_SQ: "({a}*{a})",
+    ca.OP_TWICE: "(2.*{a})",
+    ca.OP_INV: "(1./{a})",
+    ca.OP_FABS: "({a}>0 ? {a} : -{a})",
+    ca.OP_SIGN: "({a}<0 ? -1. : {a}>0 ? 1. : {a})",
+    ca.OP_NOT: "(!{a})",
+    ca.OP_SQRT: "__builtin_sqrt({a})",
+    ca.OP_FLOOR: "__builtin_floor({a})",
+    ca.OP_CEIL: "__builtin_ceil({a})",
+    ca.OP_ASSIGN: "{a}",
     **{getattr(ca, f"OP_{f.upper()}"): f"wb_{f}({{a}})" for f in LIBM_UNARY},
 }
 _BINARY = {
-    ca.OP_ADD: "({a}+{b})", ca.OP_SUB: "({a}-{b})", ca.OP_MUL: "({a}*{b})", ca.OP_DIV: "({a}/{b})",
-    ca.OP_LT: "({a}<{b})", ca.OP_LE: "({a}<={b})", ca.OP_EQ: "({a}=={b})", ca.OP_NE: "({a}!={b})",
-    ca.OP_AND: "({a}&&{b})", ca.OP_OR: "({a}||{b})", ca.OP_IF_ELSE_ZERO: "({a}?{b}:0)",
-    ca.OP_POW: "wb_pow({a},{b})", ca.OP_CONSTPOW: "wb_pow({a},{b})", ca.OP_ATAN2: "wb_atan2({a},{b})",
+    ca.OP_ADD: "({a}+{b})",
+    ca.OP_SUB: "({a}-{b})",
+    ca.OP_MUL: "({a}*{b})",
+    ca.OP_DIV: "({a}/{b})",
+    ca.OP_LT: "({a}<{b})",
+    ca.OP_LE: "({a}<={b})",
+    ca.OP_EQ: "({a}=={b})",
+    ca.OP_NE: "({a}!={b})",
+    ca.OP_AND: "({a}&&{b})",
+    ca.OP_OR: "({a}||{b})",
+    ca.OP_IF_ELSE_ZERO: "({a}?{b}:0)",
+    ca.OP_POW: "wb_pow({a},{b})",
+    ca.OP_CONSTPOW: "wb_pow({a},{b})",
+    ca.OP_ATAN2: "wb_atan2({a},{b})",
     # fmin/fmax as selects with C99's NaN rule (the non-NaN operand): gcc has no vector form of the
     # library calls without -ffinite-math-only, and one scalar call in the loop body left the whole
     # step unvectorised (measured: the step with rotor limits 60 ms a run against 16 without)
-    ca.OP_FMOD: "wb_fmod({a},{b})", ca.OP_FMIN: "(({a}<{b} || {b}!={b}) ? {a} : {b})",
+    ca.OP_FMOD: "wb_fmod({a},{b})",
+    ca.OP_FMIN: "(({a}<{b} || {b}!={b}) ? {a} : {b})",
     ca.OP_FMAX: "(({a}>{b} || {b}!={b}) ? {a} : {b})",
     ca.OP_COPYSIGN: "__builtin_copysign({a},{b})",
 }
@@ -83,8 +100,10 @@ def lane_step_source(step: ca.Function, name: str = "wb_lane_step") -> str:
     args += [f"double (*restrict o{i})[WB_K]" for i in range(n_out)]
     decl = ", ".join(f"a{t}" for t in sorted(temps)) or "unused_"
     body = "\n    ".join(lines)
-    return (f"static void {name}({', '.join(args)}) {{\n  int l;\n  #pragma omp simd\n"
-            f"  for (l = 0; l < WB_K; ++l) {{\n    double {decl};\n    {body}\n  }}\n}}\n")
+    return (
+        f"static void {name}({', '.join(args)}) {{\n  int l;\n  #pragma omp simd\n"
+        f"  for (l = 0; l < WB_K; ++l) {{\n    double {decl};\n    {body}\n  }}\n}}\n"
+    )
 
 
 def _math_decls(vector_math: str) -> str:
@@ -101,13 +120,14 @@ def _math_decls(vector_math: str) -> str:
     for f, arity in [(f, 1) for f in LIBM_UNARY] + [(f, 2) for f in LIBM_BINARY]:
         params = ", ".join(["double"] * arity)
         if vector_math != "scalar" and f in VECTOR_FUNCTIONS:
-            lines.append(f'_Pragma("omp declare simd notinbranch") __attribute__((const)) '
-                         f'double wb_{f}({params}) __asm__("{f}");')
+            lines.append(f'_Pragma("omp declare simd notinbranch") __attribute__((const)) double wb_{f}({params}) __asm__("{f}");')
         else:
             names = ", ".join(f"double {v}" for v in "ab"[:arity])
             lines.append(f'__attribute__((const)) double wb_libm_{f}({params}) __asm__("{f}");')
-            lines.append(f'_Pragma("omp declare simd notinbranch") __attribute__((noinline, const, unused)) '
-                         f'static double wb_{f}({names}) {{ return wb_libm_{f}({", ".join("ab"[:arity])}); }}')
+            lines.append(
+                f'_Pragma("omp declare simd notinbranch") __attribute__((noinline, const, unused)) '
+                f"static double wb_{f}({names}) {{ return wb_libm_{f}({', '.join('ab'[:arity])}); }}"
+            )
     return "\n".join(lines) + "\n"
 
 

@@ -31,8 +31,24 @@ VECTOR_MATH: dict[str, tuple[str, ...]] = {"libmvec": ("-lmvec",), "sleef": ("-l
 DEFAULT_VECTOR_MATH = "libmvec"  # ships with glibc; faster than SLEEF on K = 8 lanes (docs: performance)
 # Functions both vector libraries export (glibc >= 2.35 for the inverse and hyperbolic ones);
 # any other is called per lane.
-VECTOR_FUNCTIONS: tuple[str, ...] = ("exp", "log", "sin", "cos", "tan", "asin", "acos", "atan", "sinh", "cosh",
-                                     "tanh", "erf", "log1p", "expm1", "pow", "atan2")
+VECTOR_FUNCTIONS: tuple[str, ...] = (
+    "exp",
+    "log",
+    "sin",
+    "cos",
+    "tan",
+    "asin",
+    "acos",
+    "atan",
+    "sinh",
+    "cosh",
+    "tanh",
+    "erf",
+    "log1p",
+    "expm1",
+    "pow",
+    "atan2",
+)
 # Lanes agree with the scalar kernel to this, relative to max(1, |value|), on the test horizons
 # (<= 1 s); on long runs the sliding-mode observer turns the vector library's few-ulp differences
 # into chattering of another phase (docs: performance).

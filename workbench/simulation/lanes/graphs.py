@@ -81,9 +81,15 @@ class LaneReduction:
     y_rows: tuple[int, ...]
     library: ctypes.CDLL = field(repr=False, compare=False)
 
-    def __call__(self, x0: np.ndarray, P: np.ndarray, W: np.ndarray, threads: int = 1,
-                 V: np.ndarray | None = None,
-                 simulated: tuple[np.ndarray, np.ndarray] | None = None) -> list[np.ndarray]:
+    def __call__(
+        self,
+        x0: np.ndarray,
+        P: np.ndarray,
+        W: np.ndarray,
+        threads: int = 1,
+        V: np.ndarray | None = None,
+        simulated: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> list[np.ndarray]:
         """Each output of ``function`` for every run (columns of P and W): arrays (runs, nnz).
 
         ``simulated``: the ``(p, w)`` columns the simulation inside the graph receives, when the graph
@@ -110,8 +116,9 @@ class LaneReduction:
         return [o[:runs] for o in results]
 
 
-def lane_reduction(simulation: Simulation, build: Callable[[ca.MX, ca.MX, ca.MX], tuple[ca.MX, ...]],
-                   w_size: int | None = None) -> LaneReduction | None:
+def lane_reduction(
+    simulation: Simulation, build: Callable[[ca.MX, ca.MX, ca.MX], tuple[ca.MX, ...]], w_size: int | None = None
+) -> LaneReduction | None:
     """``build(x0, p, w)`` (MX outputs of a graph that calls the simulation once) over lanes; None
     without a lane kernel (the caller keeps its threaded map of the scalar kernel).  ``w_size``: the
     length of the graph's ``w`` when it is not the simulation's (a draw column that also carries
@@ -148,8 +155,9 @@ class CutGraph:
         return Selection(tuple(("x", i) for i in self.x_rows) + tuple(("y", i) for i in self.y_rows))
 
 
-def cut_graph(simulation: Simulation, build: Callable[[ca.MX, ca.MX, ca.MX], tuple[ca.MX, ...]],
-              w_size: int | None = None, name: str = "from_rows") -> CutGraph | None:
+def cut_graph(
+    simulation: Simulation, build: Callable[[ca.MX, ca.MX, ca.MX], tuple[ca.MX, ...]], w_size: int | None = None, name: str = "from_rows"
+) -> CutGraph | None:
     """``build(x0, p, w)`` cut at its one call of the simulation's native loop (``casadi.graph_substitute``);
     None without a native loop, or when the graph calls it other than once."""
     if simulation.kernel is None:
@@ -173,12 +181,14 @@ def cut_graph(simulation: Simulation, build: Callable[[ca.MX, ca.MX, ca.MX], tup
     # One input per row (1 x N+1): each is a row of the lane kernel's (rows, N+1) block of the run, read
     # in place (measured on the paper study's constrained cost: 5.7 ms a run against 7.2 ms for two
     # row-interleaved matrices, plus their transposed copies).
-    row_syms = [[ca.MX.sym(f"{kind}{i}", 1, V.size2()) for i in rows] for kind, V, rows in (("x", X, used[0]),
-                                                                                              ("y", Y, used[1]))]
-    subs = [ca.vertcat(*[syms[rows.index(i)] if i in rows else ca.MX(1, V.size2()) for i in range(V.size1())])
-            for syms, V, rows in ((row_syms[0], X, used[0]), (row_syms[1], Y, used[1]))]
-    f = ca.Function(name, [*row_syms[0], *row_syms[1], x0, p, w],
-                    ca.graph_substitute(outputs, [calls[i] for i in found], [subs[i] for i in found]))
+    row_syms = [[ca.MX.sym(f"{kind}{i}", 1, V.size2()) for i in rows] for kind, V, rows in (("x", X, used[0]), ("y", Y, used[1]))]
+    subs = [
+        ca.vertcat(*[syms[rows.index(i)] if i in rows else ca.MX(1, V.size2()) for i in range(V.size1())])
+        for syms, V, rows in ((row_syms[0], X, used[0]), (row_syms[1], Y, used[1]))
+    ]
+    f = ca.Function(
+        name, [*row_syms[0], *row_syms[1], x0, p, w], ca.graph_substitute(outputs, [calls[i] for i in found], [subs[i] for i in found])
+    )
     call = calls[found[0]].dep(0)
     inputs = ca.Function("sim_inputs", [x0, p, w], [call.dep(i) for i in range(call.n_dep())])
     return CutGraph(f, tuple(used[0]), tuple(used[1]), inputs)

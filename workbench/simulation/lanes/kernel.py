@@ -130,24 +130,38 @@ def driver_source(step: ca.Function, n_steps: int, lanes: int, rows: Selection, 
         step_args.append(f"(const double (*)[WB_K])in{i}")
         if nm == PER_STEP:  # V: nv x K(N+1), run l's column k at (l (N+1) + k) nv
             run_sp.append(f"static const casadi_int wb_sp_{nm}[3] = {{{nz}, WB_K * (WB_N + 1), 1}};")
-            step_packs.append(f"    for (l = 0; l < WB_K; ++l) for (i = 0; i < {nz}; ++i) "
-                              f"in{i}[i][l] = arg[{i}] ? arg[{i}][((casadi_int)l * (WB_N + 1) + k) * {nz} + i] : 0;")
+            step_packs.append(
+                f"    for (l = 0; l < WB_K; ++l) for (i = 0; i < {nz}; ++i) "
+                f"in{i}[i][l] = arg[{i}] ? arg[{i}][((casadi_int)l * (WB_N + 1) + k) * {nz} + i] : 0;"
+            )
             sp_in.append(f"wb_sp_{nm}")
         else:
             run_sp.append(f"static const casadi_int wb_sp_{nm}[3] = {{{nz}, WB_K, 1}};")
-            run_packs.append(f"  for (l = 0; l < WB_K; ++l) for (i = 0; i < {nz}; ++i) "
-                             f"in{i}[i][l] = arg[{i}] ? arg[{i}][l * {nz} + i] : 0;")
+            run_packs.append(
+                f"  for (l = 0; l < WB_K; ++l) for (i = 0; i < {nz}; ++i) in{i}[i][l] = arg[{i}] ? arg[{i}][l * {nz} + i] : 0;"
+            )
             sp_in.append(f"wb_sp_{nm}")
         nm_in.append(f'"{nm}"')
     sel_src = [0 if kind == "x" else 1 for kind, _ in rows.rows] + [0]
     sel_idx = [i for _, i in rows.rows] + [0]
-    return ("\n".join(sizes) + "\n" + _math_decls(vector_math) + lane_step_source(step)
-            + _DRIVER.format(version=LANES_VERSION, n=n_steps, nsel=len(rows.rows),
-                             sel_src=", ".join(map(str, sel_src)), sel_idx=", ".join(map(str, sel_idx)),
-                             run_decls="\n".join(run_decls), run_packs="\n".join(run_packs),
-                             step_packs="\n".join(step_packs), step_args=", ".join(step_args))
-            + _META.format(run_sp="\n".join(run_sp), n_in=len(sp_in), sp_in=", ".join(sp_in),
-                           nm_in=", ".join(nm_in)))
+    return (
+        "\n".join(sizes)
+        + "\n"
+        + _math_decls(vector_math)
+        + lane_step_source(step)
+        + _DRIVER.format(
+            version=LANES_VERSION,
+            n=n_steps,
+            nsel=len(rows.rows),
+            sel_src=", ".join(map(str, sel_src)),
+            sel_idx=", ".join(map(str, sel_idx)),
+            run_decls="\n".join(run_decls),
+            run_packs="\n".join(run_packs),
+            step_packs="\n".join(step_packs),
+            step_args=", ".join(step_args),
+        )
+        + _META.format(run_sp="\n".join(run_sp), n_in=len(sp_in), sp_in=", ".join(sp_in), nm_in=", ".join(nm_in))
+    )
 
 
 @dataclass(frozen=True)
@@ -179,8 +193,9 @@ class LaneKernel:
         return ca.external("lanes", str(self.path))
 
 
-def lane_kernel(step: ca.Function, n_steps: int, rows: Selection, config: JitConfig | None = None,
-                lanes: LaneConfig | None = None) -> LaneKernel | None:
+def lane_kernel(
+    step: ca.Function, n_steps: int, rows: Selection, config: JitConfig | None = None, lanes: LaneConfig | None = None
+) -> LaneKernel | None:
     """The lane kernel from the cache or compiled now; None when compilation is off, the lane
     count is below 2, the step has an operation without a lane form, or the build fails (one
     warning line): the caller then uses the scalar kernel."""
@@ -222,10 +237,16 @@ class LaneBatch:
     kernel: LaneKernel
     grid: np.ndarray
 
-    def __call__(self, x0: np.ndarray, P: np.ndarray, W: np.ndarray, threads: int = 1,
-                 progress: Callable[[int, int], None] | None = None,
-                 after: Callable[[slice, np.ndarray, list[np.ndarray]], None] | None = None,
-                 V: np.ndarray | None = None) -> np.ndarray:
+    def __call__(
+        self,
+        x0: np.ndarray,
+        P: np.ndarray,
+        W: np.ndarray,
+        threads: int = 1,
+        progress: Callable[[int, int], None] | None = None,
+        after: Callable[[slice, np.ndarray, list[np.ndarray]], None] | None = None,
+        V: np.ndarray | None = None,
+    ) -> np.ndarray:
         """Run ``j`` from ``x0`` (nx, or nx x runs), ``P[:, j]`` and ``W[:, j]`` (single columns broadcast).
 
         ``V`` (runs, nv, N+1, or nv x N+1 for every run): the per-step inputs of a step that has

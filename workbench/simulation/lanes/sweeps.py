@@ -83,10 +83,11 @@ CASADI_SYMBOL_EXPORT int lanes_adj(const double** arg, double** res, casadi_int*
 # The per-step input v of a step that has one: column k of each run's V, packed at every step of both
 # sweeps, and its adjoint (one value per step) stored when the caller asks for it.
 _V_DECLS = "  double vk[WB_NV][WB_K], gv[WB_NV][WB_K];\n  const double* V = arg[6];"
-_V_PACK = ("    for (l = 0; l < WB_K; ++l) for (i = 0; i < WB_NV; ++i) "
-           "vk[i][l] = V[((casadi_int)l * (WB_N + 1) + k) * WB_NV + i];")
-_V_STORE = ("    if (res[3]) for (l = 0; l < WB_K; ++l) for (i = 0; i < WB_NV; ++i) "
-            "res[3][((casadi_int)l * (WB_N + 1) + k) * WB_NV + i] = gv[i][l];")
+_V_PACK = "    for (l = 0; l < WB_K; ++l) for (i = 0; i < WB_NV; ++i) vk[i][l] = V[((casadi_int)l * (WB_N + 1) + k) * WB_NV + i];"
+_V_STORE = (
+    "    if (res[3]) for (l = 0; l < WB_K; ++l) for (i = 0; i < WB_NV; ++i) "
+    "res[3][((casadi_int)l * (WB_N + 1) + k) * WB_NV + i] = gv[i][l];"
+)
 
 
 def adjoint_source(step: ca.Function, n_steps: int, lanes: int, vector_math: str) -> str:
@@ -103,15 +104,30 @@ def adjoint_source(step: ca.Function, n_steps: int, lanes: int, vector_math: str
         raise UnsupportedStep(f"step inputs {names}: the lane adjoint takes (x, t, p, w[, v])")
     per_step = len(names) == 5
     adj = step.reverse(1)
-    sizes = [f"#define WB_K {lanes}", f"#define WB_NX {step.nnz_out(0)}", f"#define WB_NY {step.nnz_out(1)}",
-             f"#define WB_NP {step.nnz_in(2)}", f"#define WB_NW {step.nnz_in(3)}"]
+    sizes = [
+        f"#define WB_K {lanes}",
+        f"#define WB_NX {step.nnz_out(0)}",
+        f"#define WB_NY {step.nnz_out(1)}",
+        f"#define WB_NP {step.nnz_in(2)}",
+        f"#define WB_NW {step.nnz_in(3)}",
+    ]
     if per_step:
         sizes.append(f"#define WB_NV {max(step.nnz_in(4), 1)}")
-    parts = {"v_decls": _V_DECLS if per_step else "", "v_pack": _V_PACK if per_step else "",
-             "v_arg": "(const double (*)[WB_K])vk, " if per_step else "", "v_out": ", gv" if per_step else "",
-             "v_store": _V_STORE if per_step else ""}
-    return ("\n".join(sizes) + "\n" + _math_decls(vector_math) + lane_step_source(step)
-            + lane_step_source(adj, "wb_lane_adj") + _ADJOINT.format(version=LANES_VERSION, n=n_steps, **parts))
+    parts = {
+        "v_decls": _V_DECLS if per_step else "",
+        "v_pack": _V_PACK if per_step else "",
+        "v_arg": "(const double (*)[WB_K])vk, " if per_step else "",
+        "v_out": ", gv" if per_step else "",
+        "v_store": _V_STORE if per_step else "",
+    }
+    return (
+        "\n".join(sizes)
+        + "\n"
+        + _math_decls(vector_math)
+        + lane_step_source(step)
+        + lane_step_source(adj, "wb_lane_adj")
+        + _ADJOINT.format(version=LANES_VERSION, n=n_steps, **parts)
+    )
 
 
 @dataclass(frozen=True)
@@ -125,9 +141,17 @@ class LaneAdjoint:
     library: ctypes.CDLL = field(repr=False, compare=False)
     per_step: bool = False  # the step takes a per-step input v (column k of each run's V)
 
-    def chunk(self, x0: np.ndarray, T: np.ndarray, P: np.ndarray, W: np.ndarray, adj_X: np.ndarray | None,
-              adj_Y: np.ndarray | None, V: np.ndarray | None = None, adj_V: np.ndarray | None = None
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def chunk(
+        self,
+        x0: np.ndarray,
+        T: np.ndarray,
+        P: np.ndarray,
+        W: np.ndarray,
+        adj_X: np.ndarray | None,
+        adj_Y: np.ndarray | None,
+        V: np.ndarray | None = None,
+        adj_V: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Seeds ``adj_X`` (K, N+1, nx) and ``adj_Y`` (K, N+1, ny) (None: zero); inputs lane-major
         (K, n); ``V`` (K, N+1, nv): the per-step inputs of a step that has them (required then).
         Returns the adjoints of x0, p and w, each (K, n); ``adj_V`` (K, N+1, nv), if given, receives
@@ -140,17 +164,18 @@ class LaneAdjoint:
         outs = [np.empty((self.lanes, a.shape[1])) for a in (ins[0], ins[2], ins[3])]
         if adj_V is not None and not (adj_V.flags.c_contiguous and adj_V.dtype == np.float64):
             raise ValueError("adj_V must be a C-contiguous float64 array")
-        arg = (ctypes.c_void_p * 7)(*[a.ctypes.data for a in ins], *[None if s is None else s.ctypes.data
-                                                                      for s in seeds],
-                                    None if steps is None else steps.ctypes.data)
+        arg = (ctypes.c_void_p * 7)(
+            *[a.ctypes.data for a in ins],
+            *[None if s is None else s.ctypes.data for s in seeds],
+            None if steps is None else steps.ctypes.data,
+        )
         res = (ctypes.c_void_p * 4)(*[o.ctypes.data for o in outs], None if adj_V is None else adj_V.ctypes.data)
         if self.library.lanes_adj(arg, res, None, None, 0) != 0:
             raise RuntimeError("the lane adjoint failed (out of memory?)")
         return outs[0], outs[1], outs[2]
 
 
-def lane_adjoint(step: ca.Function, n_steps: int, config: JitConfig | None = None,
-                 lanes: LaneConfig | None = None) -> LaneAdjoint | None:
+def lane_adjoint(step: ca.Function, n_steps: int, config: JitConfig | None = None, lanes: LaneConfig | None = None) -> LaneAdjoint | None:
     """The lane adjoint of ``step`` from the cache or compiled now; None as for :func:`lane_kernel`."""
     config = JitConfig.from_env() if config is None else config
     lanes = LaneConfig.from_env() if lanes is None else lanes
@@ -217,14 +242,29 @@ def tangent_source(step: ca.Function, n_steps: int, lanes: int, rows: Selection,
     """
     if step.name_in() != [STATE, TIME, "p", "w"]:
         raise UnsupportedStep(f"step inputs {step.name_in()}: the lane tangent takes (x, t, p, w)")
-    sizes = [f"#define WB_K {lanes}", f"#define WB_NX {step.nnz_out(0)}", f"#define WB_NY {step.nnz_out(1)}",
-             f"#define WB_NP {step.nnz_in(2)}", f"#define WB_NW {step.nnz_in(3)}"]
+    sizes = [
+        f"#define WB_K {lanes}",
+        f"#define WB_NX {step.nnz_out(0)}",
+        f"#define WB_NY {step.nnz_out(1)}",
+        f"#define WB_NP {step.nnz_in(2)}",
+        f"#define WB_NW {step.nnz_in(3)}",
+    ]
     sel_src = [0 if kind == "x" else 1 for kind, _ in rows.rows] + [0]
     sel_idx = [i for _, i in rows.rows] + [0]
-    return ("\n".join(sizes) + "\n" + _math_decls(vector_math) + lane_step_source(step)
-            + lane_step_source(step.forward(1), "wb_lane_fwd")
-            + _TANGENT.format(version=LANES_VERSION, n=n_steps, nsel=len(rows.rows),
-                              sel_src=", ".join(map(str, sel_src)), sel_idx=", ".join(map(str, sel_idx))))
+    return (
+        "\n".join(sizes)
+        + "\n"
+        + _math_decls(vector_math)
+        + lane_step_source(step)
+        + lane_step_source(step.forward(1), "wb_lane_fwd")
+        + _TANGENT.format(
+            version=LANES_VERSION,
+            n=n_steps,
+            nsel=len(rows.rows),
+            sel_src=", ".join(map(str, sel_src)),
+            sel_idx=", ".join(map(str, sel_idx)),
+        )
+    )
 
 
 @dataclass(frozen=True)
@@ -237,8 +277,7 @@ class LaneTangent:
     selection: Selection
     library: ctypes.CDLL = field(repr=False, compare=False)
 
-    def chunk(self, x0: np.ndarray, T: np.ndarray, P: np.ndarray, W: np.ndarray, seeds: tuple[np.ndarray | None, ...]
-              ) -> np.ndarray:
+    def chunk(self, x0: np.ndarray, T: np.ndarray, P: np.ndarray, W: np.ndarray, seeds: tuple[np.ndarray | None, ...]) -> np.ndarray:
         """Lane-major inputs (K, n) and seeds (d x0, d p, d w), each (K, n) or None (zero):
         the tangents of the selected rows, (K, rows, N+1)."""
         ins = [np.ascontiguousarray(a, dtype=float) for a in (x0, T, P, W)]
@@ -251,13 +290,13 @@ class LaneTangent:
         return out
 
 
-def lane_tangent(step: ca.Function, n_steps: int, rows: Selection, config: JitConfig | None = None,
-                 lanes: LaneConfig | None = None) -> LaneTangent | None:
+def lane_tangent(
+    step: ca.Function, n_steps: int, rows: Selection, config: JitConfig | None = None, lanes: LaneConfig | None = None
+) -> LaneTangent | None:
     """The lane tangent of ``step`` from the cache or compiled now; None as for :func:`lane_kernel`."""
     config = JitConfig.from_env() if config is None else config
     lanes = LaneConfig.from_env() if lanes is None else lanes
-    loaded = _load_sweep(lambda: tangent_source(step, n_steps, lanes.lanes, rows, lanes.vector_math), "fwd", config,
-                         lanes)
+    loaded = _load_sweep(lambda: tangent_source(step, n_steps, lanes.lanes, rows, lanes.vector_math), "fwd", config, lanes)
     if loaded is None:
         return None
     path, library = loaded
@@ -268,8 +307,7 @@ def lane_tangent(step: ca.Function, n_steps: int, rows: Selection, config: JitCo
 _SWEEP_NAMES = {"adj": "adjoint", "fwd": "tangent"}
 
 
-def _load_sweep(source: Callable[[], str], kind: str, config: JitConfig, lanes: LaneConfig
-                ) -> tuple[Path, ctypes.CDLL] | None:
+def _load_sweep(source: Callable[[], str], kind: str, config: JitConfig, lanes: LaneConfig) -> tuple[Path, ctypes.CDLL] | None:
     """The sweep library ``lanes_<kind>`` of the C ``source()`` from the cache or compiled now, its entry
     point set up for ctypes; None when compilation is off or fails (one warning line: the caller uses
     the scalar sweep, which gives the same results)."""
