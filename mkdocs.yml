@@ -25,6 +25,7 @@ nav:
       - Performance: performance.md
       - Paper readings: paper-readings.md
       - Core design: core.md
+  - Development: development.md
 
 theme:
   name: material

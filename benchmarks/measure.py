@@ -15,6 +15,7 @@ import dataclasses
 import os
 import statistics
 import time
+from collections.abc import Callable
 from functools import partial
 
 import casadi as ca
@@ -37,11 +38,11 @@ from benchmarks.measure_process import (
     instruction_counts,
     montecarlo_memory,
 )
-from benchmarks.measure_process import _callgrind_split as _callgrind_split
 from benchmarks.measure_tuning import TUNED, tuning_experiment, tuning_overhead, tuning_search, tuning_throughput
 from benchmarks.reference import numpy_reference
 from workbench.analysis.metrics import TrackingMetrics, metrics_from_errors, tracking_errors
 from workbench.analysis.montecarlo import MonteCarloRuns, run_montecarlo
+from workbench.model.conditions import FlightConditions
 from workbench.model.plant import PLANT_SPECS
 from workbench.sensitivity.analysis import SensitivityAnalysis
 from workbench.sensitivity.gradients import MetricGradients, cost_weights
@@ -164,7 +165,7 @@ def flight_conditions(study: Study, repeats: int) -> dict:
     }
 
 
-def conditions_summary(conditions) -> str:
+def conditions_summary(conditions: FlightConditions) -> str:
     """One line: which conditions are on, with their main numbers."""
     parts = []
     if conditions.actuators is not None:
@@ -198,7 +199,9 @@ def signal_function(exp: Experiment) -> ca.Function:
     return ca.Function("signals", [sc.t, sc.w], [sc.reference, sc.reference_dot, sc.disturbance])
 
 
-def tabulated_signals(exp: Experiment, duration: float):
+def tabulated_signals(
+    exp: Experiment, duration: float
+) -> tuple[Callable[[float], tuple[np.ndarray, np.ndarray]], Callable[[float], np.ndarray]]:
     """References and disturbances tabulated on the RK4 half-step grid ``t = j dt/2``, as callables of ``t``.
 
     The numpy RK4 then times the closed loop and the integrator only, not the
@@ -211,11 +214,11 @@ def tabulated_signals(exp: Experiment, duration: float):
     def index(s: float) -> int:
         return round(s * 2 / dt)
 
-    def reference(s: float):
+    def reference(s: float) -> tuple[np.ndarray, np.ndarray]:
         j = index(s)
         return R[:, j], dR[:, j]
 
-    def disturbance(s: float):
+    def disturbance(s: float) -> np.ndarray:
         return D[:, index(s)]
 
     return reference, disturbance
@@ -227,7 +230,7 @@ def numpy_rk4(exp: Experiment, duration: float, repeats: int) -> dict:
     dt = exp.simulation.horizon.dt
     out = {}
 
-    def run():
+    def run() -> None:
         out["X"] = numpy_reference().simulate_reference(exp.x0, gains, plant, reference, disturbance, duration, dt)
 
     seconds, samples = timed(run, repeats, warmup=False)
@@ -260,7 +263,7 @@ def scipy_rk45(exp: Experiment, duration: float, budget_s: float) -> dict:
     state = {"nfev": 0, "t": 0.0}
     t_start = time.perf_counter()
 
-    def signals(t: float):
+    def signals(t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         r, dr, d = sig(t, w)
         return np.asarray(r).ravel(), np.asarray(dr).ravel(), np.asarray(d).ravel()
 
@@ -342,7 +345,7 @@ def gradient(exp: Experiment, repeats: int) -> dict:
     v = cost_weights(exp.study.tuning)  # the tuning cost over METRIC_KEYS
     holder = {}
 
-    def run():
+    def run() -> None:
         holder["g"] = np.asarray(grad(exp.x0, exp.p, exp.w, v)).ravel()
 
     seconds, samples = timed(run, repeats)

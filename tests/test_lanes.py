@@ -17,6 +17,7 @@ from workbench.analysis.requirements import hover_thrust_of, requirements, with_
 from workbench.simulation import lanes as L
 from workbench.simulation.batch import Batch
 from workbench.simulation.compile import JitConfig
+from workbench.simulation.rk4 import step_function
 from workbench.study.build import build_experiment
 from workbench.study.schema import parse_study
 from workbench.study.tuning_spec import Constraint, RobustSpec
@@ -81,7 +82,7 @@ def test_scalar_vector_math_is_bit_identical():
     rows = L.selection(exp.model.state_names, exp.model.signal_names, ROWS)
     machine = L.LaneConfig.from_env()
     config = dataclasses.replace(machine, vector_math="scalar")
-    kernel = L.lane_kernel(L.step_function(exp.model, sim.horizon.dt), sim.horizon.steps, rows, lanes=config)
+    kernel = L.lane_kernel(step_function(exp.model, sim.horizon.dt), sim.horizon.steps, rows, lanes=config)
     W = _draws(exp, kernel.lanes - 1)
     lane = L.LaneBatch(kernel, sim.horizon.grid)(exp.x0, exp.p[:, None], W, threads=2)
     scalar = Batch(sim, ROWS, lanes=False).evaluate(exp.x0, exp.p, W, threads=2)
@@ -225,7 +226,7 @@ def test_lane_adjoint_equals_the_scalar_adjoint():
     """K reverse sweeps at once against the scalar kernel's adjoint (CasADi's reverse of ``sim``)."""
     exp = _experiment()
     sim = exp.simulation
-    step = L.step_function(exp.model, sim.horizon.dt)
+    step = step_function(exp.model, sim.horizon.dt)
     adjoint = L.lane_adjoint(step, sim.horizon.steps)
     K, points = adjoint.lanes, sim.horizon.grid.size
     W = _draws(exp, K)
@@ -249,7 +250,7 @@ def test_lane_adjoint_with_per_step_inputs_equals_the_scalar_adjoint():
     kernel's reverse, including the adjoint of every step's V."""
     exp = build_experiment(parse_study(tomllib.loads(FLIGHT_SHORT)), montecarlo=True)
     sim = exp.simulation
-    step = L.step_function(exp.model, sim.horizon.dt)
+    step = step_function(exp.model, sim.horizon.dt)
     adjoint = L.lane_adjoint(step, sim.horizon.steps)
     assert adjoint is not None and adjoint.per_step
     K, points = adjoint.lanes, sim.horizon.grid.size
@@ -275,7 +276,7 @@ def test_lane_tangent_equals_the_scalar_tangent():
     """K tangent sweeps at once against the scalar kernel's forward derivative (CasADi's forward of ``sim``)."""
     exp = _experiment()
     sim, model = exp.simulation, exp.model
-    step = L.step_function(model, sim.horizon.dt)
+    step = step_function(model, sim.horizon.dt)
     rows = L.selection(model.state_names, model.signal_names, ROWS)
     tangent = L.lane_tangent(step, sim.horizon.steps, rows)
     K = tangent.lanes
@@ -294,7 +295,7 @@ def test_lane_tangent_equals_the_scalar_tangent():
 
 @pytest.mark.slow
 def test_bench_lane_rows_on_a_tiny_horizon():
-    from benchmarks.measure import _callgrind_split
+    from benchmarks.measure_process import _callgrind_split
     from benchmarks.runner import format_table, run_bench
 
     res = run_bench(PAPER_STUDY, quick=True, duration=0.05, horizons=(), sections=("lanes",))

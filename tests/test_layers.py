@@ -14,6 +14,7 @@ layer is that of its subpackage (or top-level module); imports within one layer 
     sensitivity the sensitivity method, its verdicts, trajectory sensitivities and their results
     reports     tables, documents, figures: they render a finished result
     tuning      objective, search, storage, the tune report (it renders with reports)
+    export      the sampled controller as self-contained C, and its software-in-the-loop check
     paper       what is specific to Niu et al. 2021: its printed numbers, the derivation checks, the reproduction
     application the use cases: one typed result per command (simulate, compare, montecarlo, tune, ...)
     app         api, testing, cli, the package itself
@@ -39,6 +40,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("sensitivity",),
     ("reports",),
     ("tuning",),
+    ("export",),
     ("paper",),
     ("application",),
     ("api", "testing", "cli", "__init__", "__main__"),

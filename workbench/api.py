@@ -235,7 +235,7 @@ def _default(kind: str, name: str, source: str, role: str) -> Any:
 
 def _apply_overrides(data: dict[str, Any], overrides: Mapping[str, Any], path: str) -> dict[str, Any]:
     """Dotted names over the decoded TOML, e.g. ``{"simulation.duration": 2.0, "controller.gains.l1": 1.5}``."""
-    out = json.loads(json.dumps(data))  # a deep copy of plain TOML data
+    out: dict[str, Any] = json.loads(json.dumps(data))  # a deep copy of plain TOML data
     for dotted, value in overrides.items():
         keys = dotted.split(".")
         node = out

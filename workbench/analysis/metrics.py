@@ -13,8 +13,8 @@ from typing import cast, overload
 import casadi as ca
 import numpy as np
 
-from workbench.loop.closed_loop import ClosedLoop, channel_names
-from workbench.model.plant import CONTROL_OF, TRACKED
+from workbench.loop.closed_loop import ClosedLoop
+from workbench.model.plant import CONTROL_OF, TRACKED, channel_names
 from workbench.simulation.rk4 import Simulation
 
 METRICS: tuple[str, ...] = ("rmse", "mae", "effort", "chatter")

@@ -23,8 +23,7 @@ import numpy as np
 from workbench.analysis.metrics import DISPLAY_SCALE, metrics_from_errors
 from workbench.analysis.requirements import of_run, rows_of, summary, values
 from workbench.errors import InputError
-from workbench.loop.closed_loop import channel_names
-from workbench.model.plant import TRACKED
+from workbench.model.plant import TRACKED, channel_names
 from workbench.simulation.batch import Batch, Progress, default_threads
 from workbench.simulation.domain import beyond_tilt, first_index, outside
 from workbench.study.build import Experiment

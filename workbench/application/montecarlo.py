@@ -43,7 +43,7 @@ class MonteCarloResult:
         return self.runs.summary()
 
     @property
-    def failed(self) -> list[dict]:
+    def failed(self) -> list[dict[str, Any]]:
         """The runs that left the domain: run, run seed, draws and ``failure`` (time, reason)."""
         return self.runs.failed
 

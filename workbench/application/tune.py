@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import optuna
@@ -145,7 +145,7 @@ def tune(
 
 def compare_gains(
     study: Study, spec: TuningSpec, nominal: Experiment, mc: Experiment, cost: CostModel, p0: np.ndarray, p_best: np.ndarray | None
-) -> tuple[dict[str, dict], dict[str, dict] | None]:
+) -> tuple[dict[str, dict[str, Any]], dict[str, dict[str, Any]] | None]:
     """The starting and the tuned gains side by side: Table 1 metrics (nominal and held-out draws) and requirements."""
     if p_best is None:
         return {}, None

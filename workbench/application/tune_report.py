@@ -8,7 +8,7 @@ from typing import Any
 
 from workbench.analysis.requirements import family
 from workbench.application.tune_result import TuneResult
-from workbench.document import Bullets, Code, Document, Image, Para, Section, Table, to_html, to_markdown
+from workbench.document import Block, Bullets, Code, Document, Image, Para, Section, Table, to_html, to_markdown
 from workbench.io import atomic_write_bytes, atomic_write_json
 from workbench.model.plant import TRACKED
 from workbench.study.requirement_names import INPUT_FAMILIES
@@ -115,7 +115,7 @@ def tune_document(result: TuneResult, figures: list[str]) -> Document:
             metric_rows.append((scenario, label) + tuple(f"{m['rmse'][c]:.4f} / {m['mae'][c]:.4f}" for c in TRACKED))
     best_text = "no feasible trial" if result.best_value is None else f"{result.best_value:.6g}"
     start_text = "-" if result.start_value is None else f"{result.start_value:.6g}"
-    blocks: list = [
+    blocks: list[Block] = [
         Para(
             f"Cost of the starting gains: {start_text}; best: {best_text}; wall time {result.wall_s:.1f} s; "
             f"trials by state: {_counts(result.trials)}."

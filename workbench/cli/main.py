@@ -34,7 +34,8 @@ COMMANDS: dict[str, str] = {
 
 def load(name: str) -> Command:
     module, cls = COMMANDS[name].split(":")
-    return getattr(importlib.import_module(module), cls)()
+    command: Command = getattr(importlib.import_module(module), cls)()
+    return command
 
 
 def parser(names: Sequence[str] | None = None) -> argparse.ArgumentParser:

@@ -27,7 +27,7 @@ from workbench.simulation.rk4 import Horizon, Simulation, step_function, stepped
 # The width at each primitive site (control/primitives.py, SiteWidths): ``sqrt(d^2 + (K da)^2)``, ``d`` the
 # copy's width, ``da`` the change of the site's argument over the step on the unmodified trajectory: a site whose
 # argument jumps by ``da`` per step answers a smaller perturbation with the slope of its chord over ``da``.
-# K: docs/sensitivities.md ("site widths").
+# K: docs/sensitivities.md ("What justifies each threshold").
 SITE_WIDTH_GAIN = 1.0
 # Most primitive sites a controller may have (NTSM-DSC has 64: 16 per channel).
 SITE_CAPACITY = 256

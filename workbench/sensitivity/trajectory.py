@@ -38,7 +38,7 @@ class TrajectorySensitivities:
     @property
     def scaled(self) -> np.ndarray:
         """``p_j ∂y/∂p_j`` (k x 4 x N+1): change of y per relative change of the gain, comparable across gains."""
-        return self.values[:, None, None] * self.derivative
+        return np.asarray(self.values[:, None, None] * self.derivative)
 
 
 def trajectory_sensitivity_function(simulation: Simulation | CopyView, k: int, threads: int = 1) -> ca.Function:

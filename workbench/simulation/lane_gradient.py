@@ -37,9 +37,6 @@ LANE_GRADIENT_RTOL = 1e-12
 # The scale floor of relative_difference: an entry a thousand times below the largest one (a
 # near-zero component) is judged against 1e-3 of the largest, not against itself.
 LANE_GRADIENT_FLOOR = 1e-3
-# Over a full 30 s run the lane-scalar difference stays within this multiple of the scalar gradient's
-# own change under a one-ulp change of the gains (its round-off conditioning; docs: performance).
-ROUNDOFF_RATIO = 2.0
 
 
 def relative_difference(got: np.ndarray, want: np.ndarray) -> float:

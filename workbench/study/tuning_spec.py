@@ -184,7 +184,7 @@ def _bool(field: str, v: Any) -> bool:
 def _choice(field: str, v: Any, allowed: tuple[str, ...]) -> str:
     if v not in allowed:
         raise TuningSpecError(field, f"must be one of {', '.join(allowed)}{suggest(str(v), allowed)}, got {v!r}")
-    return v
+    return str(v)
 
 
 def _range(name: str, v: Any) -> GainRange:

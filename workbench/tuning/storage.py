@@ -12,6 +12,7 @@ import os
 import sqlite3
 import time
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
@@ -82,7 +83,7 @@ def sqlite_path(url: str) -> Path | None:
 SQLITE_PRAGMAS = ("PRAGMA journal_mode=WAL", "PRAGMA synchronous=NORMAL")
 
 
-def _sqlite_connection(path: Path):
+def _sqlite_connection(path: Path) -> Callable[[], sqlite3.Connection]:
     def connect() -> sqlite3.Connection:
         con = sqlite3.connect(str(path), check_same_thread=False)
         for pragma in SQLITE_PRAGMAS:

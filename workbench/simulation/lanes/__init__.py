@@ -51,7 +51,6 @@ from workbench.simulation.lanes.kernel import (
     lane_kernel,
     lane_major,
     selection,
-    step_function,
     worth_lanes,
 )
 from workbench.simulation.lanes.sweeps import (
@@ -103,7 +102,6 @@ __all__ = [
     "lane_tangent",
     "machine_lanes",
     "selection",
-    "step_function",
     "tangent_source",
     "worth_lanes",
 ]
