@@ -42,6 +42,7 @@ _LAZY: dict[str, str] = {
     "unregister_controller": "workbench.control.registry:unregister_controller",
     "controllers": "workbench.control.registry:available",
     "check_controller": "workbench.testing:check_controller",
+    "load_exported": "workbench.export.compiled:load_exported",
     "studies_dir": "workbench.resources:studies_dir",
     "study_names": "workbench.resources:study_names",
     "StudyError": "workbench.study.schema:StudyError",

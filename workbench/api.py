@@ -37,6 +37,7 @@ from workbench.application.montecarlo import MonteCarloResult
 from workbench.application.simulate import SimulationResult
 from workbench.application.tune_result import TuneResult
 from workbench.control.registry import class_gain_specs, controller_class
+from workbench.export.use_case import ExportResult
 from workbench.model.parameters import AXES
 from workbench.resources import resolve_study, study_names
 from workbench.sensitivity import SensitivityResult
@@ -198,6 +199,22 @@ class Study:
         result = run(Path(out))
         write_report(result, Path(out))
         return result
+
+    def export(
+        self,
+        out: str | Path,
+        gains: Gains | None = None,
+        precision: str = "double",
+        prefix: str | None = None,
+        rate: float | None = None,
+        verify: bool = False,
+    ) -> ExportResult:
+        """The sampled ``[controller]`` (with ``gains``) as a C99 library in ``out`` (``workbench export``);
+        ``rate`` (Hz) when the study has no ``[sampling]``; ``wb.load_exported(out)`` loads it."""
+        from workbench.export import use_case
+
+        spec = self.spec if gains is None else _merge_gains(self.spec, gains, "controller")
+        return use_case.export(spec, out, prefix=prefix, precision=precision, rate=rate, verify=verify)
 
 
 def _merge_gains(spec: schema.Study, gains: Gains, role: str) -> schema.Study:

@@ -29,6 +29,7 @@ COMMANDS: dict[str, str] = {
     "check": "workbench.cli.check:Check",
     "bench": "workbench.cli.bench:Bench",
     "gains": "workbench.cli.gains:Gains",
+    "export": "workbench.cli.export:Export",
 }
 
 

@@ -1,0 +1,221 @@
+"""C99 source of a :class:`~workbench.export.law.SampledLaw`: ``NAME.h`` and ``NAME.c``.
+
+The arithmetic is CasADi's code generator's (``ca.CodeGenerator``, ``casadi_real`` the chosen
+precision, ``casadi_int`` int), its internal symbols prefixed ``NAME_``.  Of its output the file keeps
+the evaluation ``casadi_f0`` and what it uses; the exported wrappers (``NAME_law_n_in`` …), the
+sparsity tables they read and the version block are dropped, and the evaluation's unused
+arguments are cast to void (``-Wextra -Werror``).  Around it: the params struct, the state struct
+(controller states and every work array, sizes in the header) and ``NAME_init`` / ``NAME_step``.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+import casadi as ca
+
+from workbench.export.law import Element, SampledLaw
+
+PRECISIONS = {"double": "double", "float": "float"}
+_KEYWORDS = (
+    "auto break case char const continue default do double else enum extern float for goto if inline int long register restrict",
+    "return short signed sizeof static struct switch typedef union unsigned void volatile while _Bool _Complex _Imaginary",
+)
+C_KEYWORDS = frozenset(" ".join(_KEYWORDS).split())
+IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
+_EVAL = "static int casadi_f0("
+_VERSION_BLOCK = re.compile(r"/\* Configuration this file was compiled with \*/\n.*?_casadi_real_size\(void\) \{[^\n]*\}\n", re.S)
+_HELPER = re.compile(r"^(casadi_real casadi_\w+\()", re.M)
+_SPARSITY = re.compile(r"^static const casadi_int casadi_s\d+\[\d+\] = \{[^\n]*\};\n", re.M)
+
+
+def check_identifier(name: str, what: str) -> str:
+    """``name`` if it is a C identifier that is not a keyword, else ValueError naming ``what``.
+
+    >>> check_identifier("ntsm_dsc", "--prefix")
+    'ntsm_dsc'
+    """
+    if not IDENTIFIER.match(name) or name in C_KEYWORDS:
+        raise ValueError(f"{what}: {name!r} is not a C identifier (letters, digits and _, not starting with a digit, no keyword)")
+    return name
+
+
+@dataclass(frozen=True)
+class Generated:
+    """The two files, and the sizes the header declares."""
+
+    header: str
+    source: str
+    sizes: dict[str, int]
+    uses_w: bool  # whether the evaluation reads CasADi's work vector (else its work is in locals)
+    uses_iw: bool
+
+
+def _evaluation(law: SampledLaw, prefix: str, real: str) -> tuple[str, ca.Function]:
+    """CasADi's C of the law: the evaluation ``casadi_f0`` and its helpers, nothing exported."""
+    f = law.function
+    named = ca.Function(f"{prefix}_law", f.sx_in(), [ca.densify(o) for o in f.call(f.sx_in())], f.name_in(), f.name_out())
+    cg = ca.CodeGenerator(f"{prefix}.c", {"with_header": False, "with_export": False, "casadi_real": real, "casadi_int": "int"})
+    cg.add(named)
+    text = cg.dump()
+    head, found, tail = text.partition(_EVAL)
+    if not found or text.count(_EVAL) != 1:
+        raise RuntimeError("unexpected CasADi output: no single evaluation function casadi_f0")
+    end = tail.index("\n}\n") + len("\n}\n")
+    signature_end = tail.index("{\n") + len("{\n")
+    body = _EVAL + tail[:signature_end] + "  (void)iw; (void)w; (void)mem;\n" + tail[signature_end:end]
+    head = _HELPER.sub(r"static \1", _SPARSITY.sub("", _VERSION_BLOCK.sub("", head)))
+    if re.search(r"casadi_s\d", body):
+        raise RuntimeError("unexpected CasADi output: the evaluation reads a sparsity table")
+    return head + body, named
+
+
+def _comment_table(title: str, elements: tuple[Element, ...]) -> list[str]:
+    lines = [f" * {title}:"]
+    width = max(len(e.name) for e in elements) if elements else 0
+    for i, e in enumerate(elements):
+        lines.append(f" *   [{i:2d}] {e.name:<{width}}  {e.unit:<8} {e.description}")
+    return lines
+
+
+def _literal(v: float, real: str) -> str:
+    text = repr(float(v))
+    if "e" not in text and "." not in text and "inf" not in text and "nan" not in text:
+        text += ".0"
+    return text + ("f" if real == "float" else "")
+
+
+def generate(law: SampledLaw, prefix: str, precision: str = "double", source_note: str = "") -> Generated:
+    """``NAME.h`` and ``NAME.c`` of ``law`` under the C prefix ``prefix`` (a C identifier)."""
+    check_identifier(prefix, "--prefix")
+    if precision not in PRECISIONS:
+        raise ValueError(f"--precision: {precision!r} is not one of {', '.join(PRECISIONS)}")
+    for p in law.params:
+        check_identifier(p.name, f"parameter {p.name}")
+    real = PRECISIONS[precision]
+    code, f = _evaluation(law, prefix, real)
+    uses_w, uses_iw = bool(re.search(r"\bw\[", code)), bool(re.search(r"\biw\[", code))
+    P, N = prefix.upper(), prefix
+    sizes = {
+        "N_MEAS": len(law.meas),
+        "N_REF": len(law.ref),
+        "N_CMD": len(law.cmd),
+        "N_STATE": len(law.states),
+        "SZ_ARG": int(f.sz_arg()),
+        "SZ_RES": int(f.sz_res()),
+        "SZ_IW": int(f.sz_iw()),
+        "SZ_W": int(f.sz_w()),
+    }
+    h: list[str] = [
+        f"/* {N}.h: the sampled {law.kind} controller, generated by `workbench export` (CasADi {ca.CasadiMeta.version()}).",
+        f" * {source_note}" if source_note else " *",
+        " * C99, no heap, no mutable globals, libm only.  Do not edit: regenerate.",
+        " *",
+        f" * Call {N}_init once, then {N}_step at every sample (period Ts = params.Ts, {law.rate:g} Hz by default):",
+        " * it reads the measurement and the references of the sample time, advances the controller states by",
+        " * one forward-Euler step of Ts and writes the command, to be held until the next sample.",
+        " *",
+        *_comment_table("meas (the plant states the controller reads)", law.meas),
+        " *",
+        *_comment_table("ref (the references at the sample time and the derivatives the law needs)", law.ref),
+        " *",
+        *_comment_table("cmd (the command to hold until the next sample)", law.cmd),
+        " *",
+        *_comment_table("state.x (the controller states, initialised by init)", law.states),
+        " */",
+        f"#ifndef {P}_H",
+        f"#define {P}_H",
+        "",
+        "#ifdef __cplusplus",
+        'extern "C" {',
+        "#endif",
+        "",
+        f"typedef {real} {N}_real;",
+        "",
+    ]
+    h += [f"#define {P}_{k} {v}" for k, v in sizes.items()]
+    h += [
+        "",
+        "/* Gains, nominal plant values and Ts: may change between steps without regenerating. */",
+        "typedef struct {",
+    ]
+    for p in law.params:
+        field = f"{N}_real {p.name}" + (f"[{p.size}]" if p.size > 1 else "") + ";"
+        h.append(f"    {field:<28} /* {p.unit}: {p.description} */")
+    h += [f"}} {N}_params;", "", "/* The study's (or the tuned) values. */", f"extern const {N}_params {N}_default_params;", ""]
+    h += ["/* Everything the step writes: the controller states and the work arrays. */", "typedef struct {"]
+    h.append(f"    {N}_real x[{P}_N_STATE];        /* controller states, order above */")
+    h.append(f"    {N}_real x_next[{P}_N_STATE];   /* work: the states after the step */")
+    if uses_w:
+        h.append(f"    {N}_real w[{P}_SZ_W];           /* work: CasADi's real work vector */")
+    if uses_iw:
+        h.append(f"    int iw[{P}_SZ_IW];             /* work: CasADi's integer work vector */")
+    h += [
+        f"}} {N}_state;",
+        "",
+        f"/* Controller states to their initial values (the workbench's: {', '.join(sorted({f'{v:g}' for v in law.initial_state}))}). */",
+        f"void {N}_init({N}_state* state, const {N}_params* params);",
+        "",
+        "/* One sample: returns 0 on success. */",
+        f"int {N}_step({N}_state* state, const {N}_params* params, const {N}_real meas[{P}_N_MEAS],",
+        f"    const {N}_real ref[{P}_N_REF], {N}_real cmd[{P}_N_CMD]);",
+        "",
+        "#ifdef __cplusplus",
+        "}",
+        "#endif",
+        "",
+        f"#endif /* {P}_H */",
+        "",
+    ]
+    c: list[str] = [
+        f"/* {N}.c: generated by `workbench export`; the arithmetic is CasADi's code generator's.  Do not edit. */",
+        f'#include "{N}.h"',
+        "",
+        "#include <tgmath.h> /* sqrt, pow, ... of the precision of their argument */",
+        "",
+        f"#define casadi_real {N}_real",
+        "#define CASADI_CODEGEN_PREFIX",
+        f"#define CODEGEN_PREFIX {N}_",
+        "",
+        code.rstrip("\n"),
+        "",
+        f"static const {N}_real {N}_initial_state[{P}_N_STATE] = {{{', '.join(_literal(v, real) for v in law.initial_state)}}};",
+        "",
+        f"const {N}_params {N}_default_params = {{",
+    ]
+    for p in law.params:
+        vals = ", ".join(_literal(v, real) for v in p.value)
+        c.append(f"    {{{vals}}}, /* {p.name} */" if p.size > 1 else f"    {vals}, /* {p.name} */")
+    c += [
+        "};",
+        "",
+        f"void {N}_init({N}_state* state, const {N}_params* params) {{",
+        "    int i;",
+        "    (void)params;",
+        f"    for (i = 0; i < {P}_N_STATE; ++i) state->x[i] = {N}_initial_state[i];",
+        "}",
+        "",
+        f"int {N}_step({N}_state* state, const {N}_params* params, const {N}_real meas[{P}_N_MEAS],",
+        f"    const {N}_real ref[{P}_N_REF], {N}_real cmd[{P}_N_CMD]) {{",
+        f"    const {N}_real* arg[{P}_SZ_ARG];",
+        f"    {N}_real* res[{P}_SZ_RES];",
+        "    int i;",
+        "    arg[0] = meas;",
+        "    arg[1] = ref;",
+        "    arg[2] = state->x;",
+    ]
+    for k, p in enumerate(law.params):
+        c.append(f"    arg[{3 + k}] = {'' if p.size > 1 else '&'}params->{p.name};")
+    c += [
+        "    res[0] = state->x_next;",
+        "    res[1] = cmd;",
+        f"    if (casadi_f0(arg, res, {'state->iw' if uses_iw else '0'}, {'state->w' if uses_w else '0'}, 0)) return 1;",
+        f"    for (i = 0; i < {P}_N_STATE; ++i) state->x[i] = state->x_next[i];",
+        "    return 0;",
+        "}",
+        "",
+    ]
+    if sizes["SZ_ARG"] != 3 + len(law.params) or sizes["SZ_RES"] != 2:
+        raise RuntimeError(f"unexpected CasADi work sizes: sz_arg {sizes['SZ_ARG']}, sz_res {sizes['SZ_RES']}")
+    return Generated("\n".join(h), "\n".join(c), sizes, uses_w, uses_iw)
