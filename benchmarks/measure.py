@@ -5,7 +5,8 @@ where the first call differs: allocations, thread pools).  Nothing here asserts
 on a time; the tests only check structure and finiteness.
 
 The shared helpers are in :mod:`benchmarks.measure_common`, the tuning rows in
-:mod:`benchmarks.measure_tuning` and the subprocess rows in :mod:`benchmarks.measure_process`;
+:mod:`benchmarks.measure_tuning`, the subprocess rows in :mod:`benchmarks.measure_process` and the
+exported controller's step in :mod:`benchmarks.measure_export`;
 every measurement is importable from here.
 """
 
@@ -31,6 +32,7 @@ from benchmarks.measure_common import (
     shortened,
     timed,
 )
+from benchmarks.measure_export import export_step
 from benchmarks.measure_process import (
     CALLGRIND_DURATION_S,
     cli_cold_warm,
@@ -62,6 +64,7 @@ __all__ = [
     "conditions_summary",
     "discretisation",
     "environment",
+    "export_step",
     "flight_conditions",
     "gain_slots",
     "gradient",

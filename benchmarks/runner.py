@@ -90,6 +90,9 @@ def run_bench(
     if want("instructions"):
         say("instruction counts per step (callgrind)")
         res["instructions"] = m.instruction_counts(study_path)
+    if want("export"):
+        say("exported controller step: C, its CasADi Function from Python, the numpy law")
+        res["export"] = m.export_step(study, quick)
     if want("tuning"):
         say("tuning throughput")
         res["tuning"] = m.tuning_throughput(exp, trials=None, repeats=repeats)
@@ -242,6 +245,17 @@ def format_table(res: dict) -> str:
                 "instructions per step, scalar loop",
                 f"{ic['sim_per_step']:.0f}",
                 f"{100 * ic['sim_libm_share']:.0f} % in libm (callgrind, {ic['steps']} steps)",
+            )
+        )
+    if "export" in res and "skipped" not in res["export"]:
+        e = res["export"]
+        numpy_part = "" if e["numpy_median_us"] is None else f"; numpy law {e['numpy_median_us']:.0f} µs: x{e['ratio_numpy']:.0f}"
+        rows.append(
+            (
+                f"exported {e['kind']} step at {e['rate_hz']:g} Hz (C, {e['c_calls']:g} calls)",
+                f"{e['c_median_us']:.2f} µs",
+                f"a call; its CasADi Function from Python {e['casadi_python_median_us']:.0f} µs: x{e['ratio_casadi']:.0f}"
+                f"{numpy_part} (median per call; Cortex-M7 estimate {e['m7_estimate_us']:.0f} µs)",
             )
         )
     if "tuning" in res and "skipped" not in res["tuning"]:

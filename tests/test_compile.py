@@ -6,6 +6,9 @@ from __future__ import annotations
 import argparse
 import ast
 import math
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -61,7 +64,8 @@ def test_cached_and_fresh_compilations_are_bit_identical_and_match_the_vm(cache,
     _, fresh, outcomes = _run(_study())
     assert outcomes == ["compiled"]
     assert len(_libraries(cache, "step-")) == 1 and len(_libraries(cache, "horizon-")) == 1
-    assert not [p for p in cache.iterdir() if p.suffix != ".so"]  # no temporary left behind
+    assert {p.suffix for p in cache.iterdir()} == {".so", jit.CHECKSUM_SUFFIX, jit.LOCK_SUFFIX}  # no temporary left behind
+    assert not list(cache.glob(".*"))
     _, cached, outcomes = _run(_study())
     assert outcomes == ["cached"]
     assert np.array_equal(fresh, cached)
@@ -193,7 +197,9 @@ def test_bench_smoke_on_a_tiny_horizon(cache):
     from benchmarks.runner import format_table, run_bench
     from workbench.cli.bench import Bench
 
-    res = run_bench(PAPER_STUDY, quick=True, duration=0.05, horizons=(0.05,), sections=("numpy", "scipy", "gradient", "tuning", "horizon"))
+    res = run_bench(
+        PAPER_STUDY, quick=True, duration=0.05, horizons=(0.05,), sections=("numpy", "scipy", "gradient", "tuning", "horizon", "export")
+    )
     for key in (
         "calibration",
         "calibration_end",
@@ -207,6 +213,7 @@ def test_bench_smoke_on_a_tiny_horizon(cache):
         "tuning_search",
         "tuning_overhead",
         "horizon",
+        "export",
         "machine",
         "versions",
         "jit",
@@ -217,10 +224,14 @@ def test_bench_smoke_on_a_tiny_horizon(cache):
     assert res["gradient"]["n_gains"] < res["gradient"]["n_parameters"]
     assert res["horizon"][0]["steps"] == 50
     assert res["horizon"][0]["gradient_finite"]
+    e = res["export"]
+    assert e["kind"] == "ntsm-dsc" and e["c_calls"] == 100_000 and 0 < e["c_median_us"] < e["casadi_python_median_us"]
+    assert e["ratio_casadi"] == pytest.approx(e["casadi_python_median_us"] / e["c_median_us"]) and e["numpy_median_us"] > 0
     assert _finite_numbers(res)
     json.dumps(res)
     table = format_table(res)
     assert "exact gradient" in table and "numpy RK4" in table and "tuning search loop" in table
+    assert "exported ntsm-dsc step at 500 Hz" in table
     assert res["tuning_search"]["trials"] == 4
     assert "tuning loop overhead" in table and res["tuning_overhead"]["trials"] == 4
     parser = argparse.ArgumentParser()
@@ -238,3 +249,149 @@ def test_bench_command_runs_the_checkouts_benchmarks_or_says_where_they_are(tmp_
     assert main(["bench", "--quick"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "benchmarks/ folder" in err and "python -m benchmarks" in err
+
+
+# ---------------------------------------------------------------------------
+# The cache checks what it loads: corrupt entries are rebuilt, never loaded
+# ---------------------------------------------------------------------------
+
+# A fresh process: the paper study on DURATION, the sha256 of its states and signals on stdout.
+_SIMULATE = f"""
+import hashlib, numpy as np
+from conftest import PAPER_STUDY, shortened
+from workbench.study.build import build_experiment
+from workbench.study.schema import load_study
+exp = build_experiment(shortened(load_study(PAPER_STUDY), {DURATION}))
+tr = exp.simulation.run(exp.x0, exp.p, exp.w)
+print(hashlib.sha256(np.ascontiguousarray(np.vstack([tr.states, tr.signals])).tobytes()).hexdigest())
+"""
+
+
+def _simulation(cache: Path) -> subprocess.Popen:
+    """A fresh process running ``_SIMULATE`` on ``cache``."""
+    environ = {**os.environ, jit.ENV_CACHE: str(cache), jit.ENV_JIT: "1", jit.ENV_CFLAGS: FLAGS}
+    environ.pop(jit.ENV_CC, None)
+    environ["PYTHONPATH"] = os.pathsep.join([str(ROOT / "tests"), environ.get("PYTHONPATH", "")])
+    pipe = subprocess.PIPE
+    return subprocess.Popen([sys.executable, "-c", _SIMULATE], env=environ, stdout=pipe, stderr=pipe, text=True, cwd=ROOT)
+
+
+def _finished(proc: subprocess.Popen) -> tuple[int, str, list[str]]:
+    """Exit code, the hash of the numbers and the stderr lines of a :func:`_simulation`."""
+    out, err = proc.communicate(timeout=300)
+    return proc.returncode, out.strip(), err.strip().splitlines()
+
+
+def _simulate(cache: Path) -> tuple[int, str, list[str]]:
+    return _finished(_simulation(cache))
+
+
+def _entry(cache: Path, prefix: str) -> Path:
+    (path,) = cache.glob(f"{prefix}-*.so")
+    return path
+
+
+def _matches_its_checksum(library: Path) -> bool:
+    import hashlib
+
+    recorded = jit.checksum_path(library).read_text().split()
+    return recorded == [hashlib.sha256(library.read_bytes()).hexdigest(), library.name]
+
+
+def _flip_a_bit(path: Path) -> None:
+    data = bytearray(path.read_bytes())
+    data[len(data) // 10] ^= 0x40  # in the code: before checksums, this one segfaulted every later run
+    path.write_bytes(bytes(data))
+
+
+def _truncate(path: Path) -> None:
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+
+
+def _empty(path: Path) -> None:
+    path.write_bytes(b"")
+
+
+def _no_checksum(path: Path) -> None:
+    jit.checksum_path(path).unlink()
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    """A cache with the paper study's two libraries, built by a fresh process, and the hash of its numbers."""
+    cache = tmp_path_factory.mktemp("built") / "cache"
+    rc, numbers, err = _simulate(cache)
+    assert rc == 0 and err == [] and len(numbers) == 64
+    assert all(_matches_its_checksum(_entry(cache, kind)) for kind in ("step", "horizon"))
+    return cache, numbers
+
+
+@pytest.mark.parametrize(
+    ("damage", "why"),
+    [(_flip_a_bit, "does not match its checksum"), (_truncate, "is truncated"), (_empty, "is empty"), (_no_checksum, "has no checksum")],
+    ids=["bit-flip", "truncated", "empty", "no-checksum"],
+)
+def test_a_damaged_step_library_is_rebuilt_with_one_warning(built, tmp_path, damage, why):
+    import shutil
+
+    base, numbers = built
+    cache = tmp_path / "cache"
+    shutil.copytree(base, cache)
+    step = _entry(cache, "step")
+    damage(step)
+    assert not (step.exists() and jit.checksum_path(step).exists() and _matches_its_checksum(step))
+    rc, again, err = _simulate(cache)
+    assert rc == 0, err
+    assert len(err) == 1 and str(step) in err[0] and why in err[0] and err[0].endswith("rebuilt"), err
+    assert again == numbers
+    assert _matches_its_checksum(step) and step.read_bytes() == _entry(base, "step").read_bytes()  # the same bytes as the first build
+    assert _simulate(cache) == (0, numbers, [])  # repaired: no warning on the next run
+
+
+def test_a_library_that_fails_to_load_is_rebuilt_once(built, tmp_path):
+    """An entry that matches its checksum but does not load (here: not an ELF file at all)."""
+    import hashlib
+    import shutil
+
+    base, numbers = built
+    cache = tmp_path / "cache"
+    shutil.copytree(base, cache)
+    horizon = _entry(cache, "horizon")
+    horizon.write_bytes(b"not a shared library\n")
+    jit.checksum_path(horizon).write_text(f"{hashlib.sha256(horizon.read_bytes()).hexdigest()}  {horizon.name}\n")
+    rc, again, err = _simulate(cache)
+    assert rc == 0 and again == numbers
+    assert len(err) == 1 and str(horizon) in err[0] and "failed to load" in err[0] and err[0].endswith("rebuilt"), err
+    assert _matches_its_checksum(horizon) and _simulate(cache) == (0, numbers, [])
+
+
+def test_two_processes_repair_one_entry_once(built, tmp_path):
+    """Two processes started together on one damaged entry: one rebuilds it (one warning line in all), both
+    give the numbers of the first build; a reader never sees a half-written library or checksum."""
+    import shutil
+
+    base, numbers = built
+    cache = tmp_path / "cache"
+    shutil.copytree(base, cache)
+    _truncate(_entry(cache, "step"))
+    results = [_finished(proc) for proc in [_simulation(cache) for _ in range(2)]]
+    assert [(rc, out) for rc, out, _ in results] == [(0, numbers)] * 2, results
+    assert sum(len(err) for _, _, err in results) == 1, results
+    assert _matches_its_checksum(_entry(cache, "step"))
+
+
+def test_a_failed_rebuild_falls_back_to_the_vm_with_one_line(cache, monkeypatch, capsys):
+    _, compiled, _ = _run(_study())
+    _truncate(_entry(cache, "step"))
+
+    def failing(*args, **kwargs):
+        raise RuntimeError("cc exited with 1: no space left on device")
+
+    monkeypatch.setattr(jit, "_build", failing)
+    _, out, outcomes = _run(_study())
+    assert outcomes == ["fallback"]
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "is truncated" in err[0] and "rebuilding it failed: cc exited with 1" in err[0] and "VM" in err[0], err
+    monkeypatch.setenv(jit.ENV_JIT, "0")
+    _, vm, _ = _run(_study())
+    assert np.array_equal(out, vm) and np.max(np.abs(compiled - vm) / np.maximum(1.0, np.abs(vm))) <= 1e-12

@@ -7,6 +7,7 @@ requirement and command trajectory.  Each run is 2 s of the study (the agreement
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -23,6 +24,7 @@ from workbench.cli.main import main
 from workbench.export.compiled import STRICT_FLAGS, ExportedController
 from workbench.export.sil import close_loop, expected_commands
 from workbench.export.use_case import DOUBLE_TOLERANCE, ExportResult, compare, export, sampled_study
+from workbench.model.plant import STATE_NAMES
 from workbench.study.build import build_experiment
 from workbench.study.overrides import with_duration
 
@@ -42,6 +44,10 @@ try:
     PLUGIN = True
 except PackageNotFoundError:
     PLUGIN = False
+if not PLUGIN and os.environ.get("WORKBENCH_REQUIRE_PLUGIN") == "1":  # as tests/test_plugin.py
+    raise RuntimeError("workbench-stsmc is not installed (pip install ./examples/workbench-stsmc)")
+needs_plugin = pytest.mark.skipif(not PLUGIN, reason="pip install ./examples/workbench-stsmc (CI does)")
+STSMC = ROOT / "examples" / "workbench-stsmc" / "stsmc.toml"
 
 
 def _study(name: str, **overrides: object) -> wb.Study:
@@ -62,12 +68,7 @@ def _assert_agrees(result: ExportResult, tolerance: float) -> None:
     [
         ("paper", "controller", {}),
         ("paper", "baseline", {}),
-        pytest.param(
-            str(ROOT / "examples" / "workbench-stsmc" / "stsmc.toml"),
-            "controller",
-            {},
-            marks=pytest.mark.skipif(not PLUGIN, reason="workbench-stsmc not installed"),
-        ),
+        pytest.param(str(STSMC), "controller", {}, marks=needs_plugin),
     ],
     ids=["ntsm-dsc", "ftdsc", "stsmc"],
 )
@@ -82,6 +83,36 @@ def test_flight_study_agrees_with_simulate(tmp_path: Path, role: str) -> None:
     result = export(_study("studies/flight.toml").spec, tmp_path, verify=True, cost=False, role=role)
     _assert_agrees(result, DOUBLE_TOLERANCE)
     assert result.sizes["N_CMD"] == 8  # uF, u1..u3 and the four clipped rotor thrusts
+
+
+@needs_plugin
+def test_flight_study_with_the_plugin_controller_agrees_with_simulate(tmp_path: Path) -> None:
+    """The example plug-in's super-twisting law (its gains) under studies/flight.toml's conditions."""
+    flight = _study("studies/flight.toml").spec
+    spec = dataclasses.replace(flight, controller=_study(str(STSMC)).spec.controller)
+    result = export(spec, tmp_path, verify=True, cost=False)
+    assert result.kind == "stsmc"
+    _assert_agrees(result, DOUBLE_TOLERANCE)
+    assert result.sizes["N_CMD"] == 8
+
+
+def test_law_input_is_the_end_of_the_delay_line_else_the_measurement() -> None:
+    """``FlightModel.law_input`` on random states: the last delay entry (flight.toml, delay 1), and
+    with no delay the noisy, low-passed measurement: the low-pass states on the noisy channels."""
+    rng = np.random.default_rng(0)
+    for delay in (1, 0):
+        exp = build_experiment(_study("studies/flight.toml", **{"sampling.delay": delay}).spec)
+        fm = exp.model.flight
+        assert fm is not None
+        names = fm.state_names
+        x, v = rng.normal(size=len(names)), np.asarray(exp.V, dtype=float)[:, 0]
+        got = np.asarray(fm.law_input(0.0, x, exp.p, exp.w, v), dtype=float).ravel()
+        if delay:
+            first = names.index(f"delayed{delay}[{STATE_NAMES[0]}]")
+            expected = x[first : first + len(STATE_NAMES)]
+        else:
+            expected = np.array([x[names.index(f"lowpass[{n}]")] if f"lowpass[{n}]" in names else x[i] for i, n in enumerate(STATE_NAMES)])
+        np.testing.assert_array_equal(got, expected)
 
 
 def test_float_export_deviation_is_bounded(tmp_path: Path) -> None:

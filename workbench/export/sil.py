@@ -4,7 +4,7 @@ The plant is the study's :class:`~workbench.loop.hybrid.FlightModel`, unchanged.
 loop runs the workbench's step as ``simulate`` does (clock 0: no law, the held command).  On a sample
 step it runs the workbench's jump (the delay line shifts), then replaces the law's part of it, the
 controller states and the held command, by the C step's, called on the measurement the law would
-read (:func:`law_input`: noisy, low-passed, delayed) and the references at the sample time; the
+read (``FlightModel.law_input``: noisy, low-passed, delayed) and the references at the sample time; the
 plant then integrates under the C command (the same step at clock 0).  The law's own signal rows
 (``est``, ``s``, ``obs_err``) of a sample step are the workbench's law at the C controller's states.
 Metrics and requirements are computed from the trajectory as ``simulate`` computes them.
@@ -44,23 +44,6 @@ class LoopRun:
     samples: np.ndarray  # grid points of the samples (where the C step ran)
     meas: np.ndarray  # (N_MEAS, samples): what the C step read
     ref: np.ndarray  # (N_REF, samples)
-
-
-def law_input(fm: FlightModel) -> ca.Function:
-    """``(x, v) -> m``: the 12 plant values the law reads at a sample step (the last entry of the
-    delay line, else the measurement: noisy, through the low-pass), as in ``FlightModel.__post_init__``."""
-    names = fm.state_names
-    x = ca.SX.sym("x", len(names))
-    v = ca.SX.sym("v", len(fm.conditions.input_names))
-    delay = 0 if fm.conditions.sampling is None else fm.conditions.sampling.delay
-    if delay:
-        start = names.index(f"delayed{delay}[{STATE_NAMES[0]}]")
-        used = x[start : start + len(STATE_NAMES)]
-    else:
-        lowpass = [names.index(f"lowpass[{n}]") for n in fm.conditions.noise_channels] if fm.lowpass else []
-        xf = ca.vertcat(*(x[i] for i in lowpass)) if lowpass else ca.SX(0, 1)
-        used = fm.measurement(x[: len(STATE_NAMES)], xf, v)
-    return ca.Function("law_input", [x, v], [used], ["x", "v"], ["m"])
 
 
 def sample_step(fm: FlightModel, dt: float) -> ca.Function:
@@ -103,7 +86,7 @@ def close_loop(exp: Experiment, controller: ExportedController) -> LoopRun:
     m = controller.manifest
     hold = DenseCall(fm.step(dt))
     sample = DenseCall(sample_step(fm, dt))
-    read = DenseCall(law_input(fm))
+    read = DenseCall(fm.law_input)
     meas_index = [STATE_NAMES.index(n) for n in controller.meas_names]
     refs = reference_values(exp, int(m["ref_order"]), bool(m["ref_time"]))
     sample_k = np.flatnonzero(V[CLOCK] > 0)
@@ -117,7 +100,7 @@ def close_loop(exp: Experiment, controller: ExportedController) -> LoopRun:
     for k, tk in enumerate(grid):
         X[:, k] = x
         if V[CLOCK, k] > 0:
-            M[:, j] = read(x, V[:, k])[0].ravel()[meas_index]
+            M[:, j] = read(tk, x, exp.p, exp.w, V[:, k])[0].ravel()[meas_index]
             cmd = controller.step(M[:, j], R[:, j])
             j += 1
             x_next, y = sample(x, tk, exp.p, exp.w, V[:, k], controller.state, cmd[: len(COMMAND_NAMES)])

@@ -40,7 +40,8 @@ class FlightModel:
     the held control takes the new command, the delay line shifts.  ``ode`` is the continuous
     part: plant, motor lag and low-pass; without ``[sampling]`` also the controller (its law in
     every RK4 stage), with it the controller frozen and ``u`` the held control.  ``outputs``: the
-    signals at the start of a step (after the jump)."""
+    signals at the start of a step (after the jump).  ``law_input`` is what the law reads: the 12
+    plant values at the end of the delay line, else the measurement (noisy, through the low-pass)."""
 
     controller: Controller
     conditions: FlightConditions
@@ -59,6 +60,7 @@ class FlightModel:
     ode: ca.Function = field(init=False)
     reset: ca.Function | None = field(init=False)
     outputs: ca.Function = field(init=False)
+    law_input: ca.Function = field(init=False)  # (t, x, p, w, v) -> m: the plant values the law reads
     # rows of the signals computed by the control law (its signals and the observer errors): on a hold step
     # (clock 0) every other row, and the next state, is computed without the law (workbench/simulation/hold.py)
     law_rows: tuple[int, ...] = field(init=False)
@@ -89,6 +91,7 @@ class FlightModel:
         measured = self.measurement(parts["plant"], parts["lowpass"], v)
         used = parts["delayed"][-len(STATE_NAMES) :] if parts["delayed"].numel() else measured
         law = self._law(used, parts["controller"])
+        law_input = ca.Function("law_input", ins, [used], in_names, ["m"])
         post = self._jump(parts, measured, law, v) if sampled else dict(parts)
 
         # the ODE is evaluated at the post-jump state: with [sampling] the controller is frozen and
@@ -122,7 +125,7 @@ class FlightModel:
         rows.update(zip(COMMAND_NAMES, ca.vertsplit(u_cmd)))
         rows.update(rotors)
         outputs = ca.Function("outputs", ins, [ca.vertcat(*rows.values())], in_names, ["y"])
-        for f in (ode, outputs, *([reset] if reset is not None else [])):
+        for f in (ode, outputs, law_input, *([reset] if reset is not None else [])):
             assert not f.has_free(), f"{f.name()} has free symbols: {f.free_sx()}"
         object.__setattr__(self, "signal_names", tuple(rows))
         object.__setattr__(self, "law_rows", law_rows)
@@ -130,6 +133,7 @@ class FlightModel:
         object.__setattr__(self, "ode", ode)
         object.__setattr__(self, "reset", reset)
         object.__setattr__(self, "outputs", outputs)
+        object.__setattr__(self, "law_input", law_input)
 
     def _physics(self, parts: Mapping[str, ca.SX], u_cmd: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX, dict[str, ca.SX]]:
         """Plant and motor-lag derivatives, applied ``u`` and rotor signals for a commanded ``u``."""

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import casadi as ca
 
-from workbench.simulation.compile import EVENTS, CompileEvent, JitConfig, build_library, cache_key, warn
+from workbench.simulation.compile import EVENTS, CompileEvent, JitConfig, brief, cache_key, cached_library, load_cached, warn
 from workbench.simulation.hold import HoldAdjoint
 from workbench.simulation.native_driver import (
     DRIVER_TEMPLATES,
@@ -155,21 +155,20 @@ def native_horizon(
     try:
         step_key = cache_key(step_key_source(step, derivatives, hold), config)
         step_path = config.cache_dir / f"step-{step_key}.so"
-        outcome = "cached"
-        if not step_path.exists():
-            build_library(step_source(step, derivatives, hold), step_path, config, ("-Wl,-soname," + step_path.name,))
-            outcome = "compiled"
+        soname = ("-Wl,-soname," + step_path.name,)
+        step_outcome = cached_library(step_path, lambda: step_source(step, derivatives, hold), config, soname)
         shape = f"/* step {step_key} N={n_steps} */"
         path = config.cache_dir / f"horizon-{cache_key(shape + DRIVER_TEMPLATES, config)}.so"
-        if not path.exists():
-            link = (f"-L{config.cache_dir}", f"-l:{step_path.name}", "-Wl,-rpath,$ORIGIN")
-            work = _work(step_path, hold is not None)
-            build_library(driver_source(step, n_steps, work, None if hold is None else hold.rows), path, config, link)
-            outcome = "linked" if outcome == "cached" else outcome
-        f = ca.external(name, str(path))
+        link = (f"-L{config.cache_dir}", f"-l:{step_path.name}", "-Wl,-rpath,$ORIGIN")
+
+        def driver() -> str:
+            return driver_source(step, n_steps, _work(step_path, hold is not None), None if hold is None else hold.rows)
+
+        f, driver_outcome = load_cached(path, driver, config, lambda p: ca.external(name, str(p)), link)
     except Exception as exc:  # noqa: BLE001 -- any failure: the VM still gives the same results
-        warn(f"compiling the horizon loop failed ({exc}); using the CasADi VM (slower)")
+        warn(f"compiling the horizon loop failed ({brief(exc)}); using the CasADi VM (slower)")
         EVENTS.append(CompileEvent(name, "fallback", time.perf_counter() - t0))
         return None
+    outcome = step_outcome if step_outcome == "compiled" else "linked" if driver_outcome == "compiled" else "cached"
     EVENTS.append(CompileEvent(name, outcome, time.perf_counter() - t0, path, int(step.n_instructions())))
     return f

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from workbench.simulation.compile import JitConfig, build_library, cache_key, warn
+from workbench.simulation.compile import JitConfig, brief, cache_key, load_cached, warn
 from workbench.simulation.lanes.kernel import LaneBatch, Selection, lane_batch, lane_major
 from workbench.simulation.rk4 import Simulation
 
@@ -204,10 +204,9 @@ def compile_graph(f: ca.Function) -> ctypes.CDLL | None:
     config = JitConfig.from_env()
     path = config.cache_dir / f"rows-{cache_key(source, config)}.so"
     try:
-        build_library(source, path, config)
-        library = ctypes.CDLL(str(path))
+        library, _ = load_cached(path, lambda: source, config, lambda p: ctypes.CDLL(str(p)))
     except Exception as exc:  # noqa: BLE001 -- any failure: the caller keeps the scalar kernel's map
-        warn(f"compiling the graph over the lane rows failed ({exc}); using the scalar kernel")
+        warn(f"compiling the graph over the lane rows failed ({brief(exc)}); using the scalar kernel")
         return None
     entry = getattr(library, f.name())
     entry.restype = ctypes.c_int

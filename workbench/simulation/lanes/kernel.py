@@ -14,7 +14,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from workbench.simulation.compile import EVENTS, CompileEvent, JitConfig, build_library, warn
+from workbench.simulation.compile import EVENTS, CompileEvent, JitConfig, brief, load_cached, warn
 from workbench.simulation.lanes.codegen import PER_STEP, STATE, TIME, UnsupportedStep, _math_decls, lane_step_source
 from workbench.simulation.lanes.config import LANES_VERSION, VECTOR_MATH, LaneConfig, lane_key
 from workbench.simulation.rk4 import Simulation, step_function
@@ -207,19 +207,15 @@ def lane_kernel(
     try:
         source = driver_source(step, n_steps, lanes.lanes, rows, lanes.vector_math)
         path = config.cache_dir / f"lanes-{lane_key(source, config, lanes)}.so"
-        outcome = "cached"
-        if not path.exists():
-            build = JitConfig(config.enabled, config.cache_dir, config.compiler, lanes.flags)
-            build_library(source, path, build, VECTOR_MATH[lanes.vector_math])
-            outcome = "compiled"
-        library = ctypes.CDLL(str(path))
+        build = JitConfig(config.enabled, config.cache_dir, config.compiler, lanes.flags)
+        library, outcome = load_cached(path, lambda: source, build, lambda p: ctypes.CDLL(str(p)), VECTOR_MATH[lanes.vector_math])
         library.lanes.restype = ctypes.c_int
         library.lanes.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
     except UnsupportedStep as exc:
         warn(f"no lane kernel ({exc}); batches use the scalar kernel")
         return None
     except Exception as exc:  # noqa: BLE001 -- any failure: the scalar kernel gives the same results
-        warn(f"compiling the lane kernel failed ({exc}); batches use the scalar kernel")
+        warn(f"compiling the lane kernel failed ({brief(exc)}); batches use the scalar kernel")
         EVENTS.append(CompileEvent("lanes", "fallback", time.perf_counter() - t0))
         return None
     EVENTS.append(CompileEvent("lanes", outcome, time.perf_counter() - t0, path, int(step.n_instructions())))

@@ -11,7 +11,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from workbench.simulation.compile import JitConfig, build_library, warn
+from workbench.simulation.compile import JitConfig, brief, load_cached, warn
 from workbench.simulation.lanes.codegen import PER_STEP, STATE, TIME, UnsupportedStep, _math_decls, lane_step_source
 from workbench.simulation.lanes.config import LANES_VERSION, VECTOR_MATH, LaneConfig, lane_key
 from workbench.simulation.lanes.kernel import Selection
@@ -317,12 +317,10 @@ def _load_sweep(source: Callable[[], str], kind: str, config: JitConfig, lanes: 
     try:
         text = source()
         path = config.cache_dir / f"lanes-{kind}-{lane_key(text, config, lanes)}.so"
-        if not path.exists():
-            build = JitConfig(config.enabled, config.cache_dir, config.compiler, lanes.flags)
-            build_library(text, path, build, VECTOR_MATH[lanes.vector_math])
-        library = ctypes.CDLL(str(path))
+        build = JitConfig(config.enabled, config.cache_dir, config.compiler, lanes.flags)
+        library, _ = load_cached(path, lambda: text, build, lambda p: ctypes.CDLL(str(p)), VECTOR_MATH[lanes.vector_math])
     except Exception as exc:  # noqa: BLE001 -- any failure: the scalar sweep gives the same results
-        warn(f"compiling the lane {name} failed ({exc}); using the scalar {name}")
+        warn(f"compiling the lane {name} failed ({brief(exc)}); using the scalar {name}")
         return None
     entry = getattr(library, f"lanes_{kind}")
     entry.restype = ctypes.c_int
