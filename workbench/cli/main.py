@@ -3,19 +3,29 @@
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
 import sys
 import traceback
 from collections.abc import Sequence
+from pathlib import Path
 
 from workbench import __version__
 from workbench.cli.base import Command
 from workbench.cli.options import OneLineParser
 from workbench.errors import DivergenceError, InputError
+from workbench.io import check_output_file, check_output_folder
 
 EXIT_INPUT = 2  # bad study file, gain or command line
 EXIT_DIVERGED = 3  # the simulation left the model's domain
 EXIT_INTERNAL = 1
+# the destinations commands write to, checked before any work: a file (--json) or a folder (--out)
+OUTPUT_FILES = ("json", "trajectory")
+OUTPUT_FOLDERS = ("out", "plots", "report")
+# the machine's faults, not the program's: exit 2 naming the path
+ENVIRONMENT_ERRNOS = frozenset(
+    {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.ENAMETOOLONG, errno.EISDIR, errno.ENOTDIR, errno.EEXIST}
+)
 
 # name -> "module:Class".  Only the command that runs is imported (matplotlib, optuna and
 # scipy.optimize cost about a second together); --help and unknown commands load them all.
@@ -65,9 +75,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as exc:  # argparse: --help (0) or a bad command line (2, one line already printed)
         return int(exc.code or 0)
     try:
+        check_outputs(args)
         return int(args.handler.run(args))
     except InputError as exc:
         return _fail(args, f"error: {exc}", EXIT_INPUT)
+    except OSError as exc:
+        if exc.errno not in ENVIRONMENT_ERRNOS or exc.filename is None:
+            return _internal(args, exc)
+        return _fail(args, f"error: {exc.filename}: {exc.strerror}", EXIT_INPUT)
     except DivergenceError as exc:
         return _fail(args, f"diverged: {exc}", EXIT_DIVERGED)
     except BrokenPipeError:  # output piped into e.g. `head`
@@ -75,7 +90,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         return _fail(args, "interrupted", 130)
     except Exception as exc:  # noqa: BLE001 -- a bug: still one line unless --debug
-        return _fail(args, f"internal error: {type(exc).__name__}: {exc} (rerun with --debug)", EXIT_INTERNAL)
+        return _internal(args, exc)
+
+
+def check_outputs(args: argparse.Namespace) -> None:
+    """Refuse an output flag (``--json FILE``, ``--out DIR``, …) that could not be written, before the run."""
+    for name in OUTPUT_FILES + OUTPUT_FOLDERS:
+        path = getattr(args, name, None)
+        if isinstance(path, Path):
+            check = check_output_file if name in OUTPUT_FILES else check_output_folder
+            check(path, f"--{name}")
+
+
+def _internal(args: argparse.Namespace, exc: BaseException) -> int:
+    return _fail(args, f"internal error: {type(exc).__name__}: {exc} (rerun with --debug)", EXIT_INTERNAL)
 
 
 def _fail(args: argparse.Namespace, message: str, code: int) -> int:

@@ -39,6 +39,10 @@ COMMAND_NAMES = tuple(f"{n}_cmd" for n in CONTROL_NAMES)
 # Independent random streams of one run seed (the disturbance draws use the seed alone).
 NOISE_STREAM, PLANT_STREAM = 1, 2
 _NOMINAL_SOURCE = "[sensors]"
+# Classical RK4 is stable on x' = -x / T for dt / T up to this (the real-axis end of its stability
+# region, Hairer & Wanner, Solving ODEs II, IV.2); a motor lag or a low-pass beyond it blows up.
+RK4_REAL_STABILITY = 2.785
+ROTORS = 4
 RELATIVE = Interval(lo=-1.0)  # a relative deviation above -100 % keeps the parameter positive
 
 
@@ -194,3 +198,43 @@ class FlightConditions:
 
 def _default(spec: ParamSpec, value: float) -> ParamSpec:
     return ParamSpec(spec.name, value, spec.unit, spec.interval, spec.description, spec.source, spec.per_axis)
+
+
+def stiffness_rule(rate: float, dt: float, what: str) -> str | None:
+    """Why a first-order state of ``rate`` (1/s) cannot run under RK4 at ``dt``, or None.
+
+    >>> stiffness_rule(1e9, 0.001, "1 / tau") is not None, stiffness_rule(50.0, 0.001, "1 / tau")
+    (True, None)
+    """
+    if not rate * dt > RK4_REAL_STABILITY:  # also a dt not known yet (nan)
+        return None
+    return f"{what} = {rate:.4g} 1/s is beyond RK4's stability at dt = {dt:g} s (needs {what} * dt <= {RK4_REAL_STABILITY})"
+
+
+def hover_rule(actuators: Actuators, m: float, g: float) -> str | None:
+    """Why the rotors cannot hold the vehicle (4 T_max < m g), or None.
+
+    >>> hover_rule(Actuators(0.0, 1e-300), 1.1, 9.81)
+    '4 T_max = 4e-300 N is below the weight m g = 10.79 N: the vehicle cannot hover'
+    """
+    if ROTORS * actuators.T_max >= m * g:
+        return None
+    return f"{ROTORS} T_max = {ROTORS * actuators.T_max:.4g} N is below the weight m g = {m * g:.4g} N: the vehicle cannot hover"
+
+
+def horizon_rules(conditions: FlightConditions, duration: float) -> list[tuple[str, str]]:
+    """``(field, rule)`` of every condition the run of ``duration`` (s) cannot show: a sample period
+    or a measurement delay not shorter than the run.
+
+    >>> horizon_rules(FlightConditions(sampling=Sampling(1000.0, delay=100)), 0.05)
+    [('sampling.delay', '100 samples = 0.1 s at 1000 Hz is not shorter than the run (0.05 s)')]
+    """
+    s = conditions.sampling
+    if s is None:
+        return []
+    period, run = 1.0 / s.rate, f"the run ({duration:g} s)"
+    if period >= duration:
+        return [("sampling.rate", f"{s.rate:g} Hz samples every {period:g} s, not within {run}: needs rate > 1 / duration")]
+    if s.delay * period >= duration:
+        return [("sampling.delay", f"{s.delay} samples = {s.delay * period:g} s at {s.rate:g} Hz is not shorter than {run}")]
+    return []

@@ -10,7 +10,7 @@ import numpy as np
 from workbench.control.registry import available, broken_plugins
 from workbench.loop.closed_loop import ClosedLoop, Scenario
 from workbench.model.parameters import ParameterError, suggest
-from workbench.model.plant import DISTURBANCE_NAMES, PLANT_SPECS, TRACKED
+from workbench.model.plant import DISTURBANCE_NAMES, PLANT_SPECS, STATE_NAMES, TRACKED
 from workbench.simulation.rk4 import Horizon, Simulation
 from workbench.study.expressions import ExpressionError, parse_expression
 from workbench.study.montecarlo_spec import MONTE_CARLO_68_69
@@ -65,6 +65,9 @@ class Experiment:
 
 # Monte Carlo expressions may use rand1 .. rand{MAX_RANDS}, each an independent U(0, 1) draw per run.
 MAX_RANDS = 64
+# The non-finite check of the signals: at most this many times, evaluated this many at once.
+MAX_CHECK_POINTS = 2_000_001
+CHECK_CHUNK = 100_000
 
 
 def scenario_from_study(study: Study, montecarlo: bool = False) -> Scenario:
@@ -85,10 +88,35 @@ def scenario_from_study(study: Study, montecarlo: bool = False) -> Scenario:
         random = study.montecarlo.disturbance if study.montecarlo.disturbance is not None else MONTE_CARLO_68_69
         texts.update({n: ("montecarlo.disturbance", v) for n, v in random.items()})
     dist = ca.vertcat(*(parse(section, n, text) for n, (section, text) in texts.items()))
+    signals = [(f"reference.{n}", ref[i]) for i, n in enumerate(TRACKED)]
+    signals += [(f"reference.{n} (its time derivative)", ca.jacobian(ref[i], t)) for i, n in enumerate(TRACKED)]
+    signals += [(f"{section}.{n}", dist[i]) for i, (n, (section, _)) in enumerate(texts.items())]
+    check_finite_signals(study, t, [(name, e) for name, e in signals if not any(ca.depends_on(e, r) for r in rands.values())])
     used = [s for s in rands.values() if ca.depends_on(dist, s)]
     return Scenario(
         t=t, reference=ref, disturbance=dist, w=ca.vertcat(*used) if used else ca.SX(0, 1), w_names=tuple(s.name() for s in used)
     )
+
+
+def check_finite_signals(study: Study, t: ca.SX, signals: list[tuple[str, ca.SX]]) -> None:
+    """Refuse a signal of ``t`` that is not finite somewhere on the run (``log(t)`` at 0, ``sqrt(t-2)``
+    before 2 s, ``t**1e300`` after 1 s), naming its field and the first such time. Evaluated where RK4
+    evaluates it (every half step), or on ``MAX_CHECK_POINTS`` evenly spaced times of a longer run."""
+    if not signals:
+        return
+    duration, dt = study.simulation.duration, study.simulation.dt
+    points = 2 * round(duration / dt) + 1
+    times = np.linspace(0.0, duration, min(points, MAX_CHECK_POINTS))
+    f = ca.Function("signals", [t], [ca.vertcat(*(e for _, e in signals))])
+    for start in range(0, times.size, CHECK_CHUNK):
+        chunk = times[start : start + CHECK_CHUNK]
+        values = np.asarray(f(chunk[None, :])).reshape(len(signals), chunk.size)
+        bad = ~np.isfinite(values)
+        if bad.any():
+            col = int(np.flatnonzero(bad.any(axis=0))[0])
+            row = int(np.flatnonzero(bad[:, col])[0])
+            rule = f"is {values[row, col]} at t = {chunk[col]:.6g} s: a signal must be finite over the run"
+            raise StudyError(study.source, signals[row][0], rule)
 
 
 def parameter_values(study: Study, model: ClosedLoop, role: str = "controller") -> np.ndarray:
@@ -116,7 +144,14 @@ def build_experiment(study: Study, role: str = "controller", montecarlo: bool = 
             raise StudyError(study.path, f"{role}.kind", broken_plugins()[kind])
         kinds = tuple(controllers)
         raise StudyError(study.path, f"{role}.kind", f"unknown controller {kind!r}{suggest(kind, kinds)}; allowed: {', '.join(kinds)}")
-    model = ClosedLoop(controllers[kind](), scenario_from_study(study, montecarlo), study.conditions)
+    controller = controllers[kind]()
+    names = tuple(controller.state_names)
+    clash = sorted({n for n in names if n in STATE_NAMES} | {n for n in names if names.count(n) > 1})
+    if clash:
+        raise StudyError(
+            study.path, f"{role}.kind", f"controller {kind!r} declares state(s) {', '.join(clash)}: a plant state's name or declared twice"
+        )
+    model = ClosedLoop(controller, scenario_from_study(study, montecarlo), study.conditions)
     p = parameter_values(study, model, role)
     horizon = Horizon(study.simulation.duration, study.simulation.dt)
     conditions = study.conditions

@@ -21,6 +21,7 @@ from workbench.model.conditions import (
     Sampling,
     Sensors,
     Uncertainty,
+    stiffness_rule,
 )
 from workbench.model.parameters import suggest
 from workbench.model.plant import STATE_NAMES
@@ -54,9 +55,9 @@ def parse_conditions(data: Mapping[str, Any], dt: float) -> FlightConditions | N
     if not any(s in data for s in SECTIONS):
         return None
     return FlightConditions(
-        actuators=_actuators(data["actuators"]) if "actuators" in data else None,
+        actuators=_actuators(data["actuators"], dt) if "actuators" in data else None,
         sampling=_sampling(data["sampling"], dt) if "sampling" in data else None,
-        sensors=_sensors(data["sensors"]) if "sensors" in data else None,
+        sensors=_sensors(data["sensors"], dt) if "sensors" in data else None,
         uncertainty=_uncertainty(data["uncertainty"]) if "uncertainty" in data else None,
     )
 
@@ -125,7 +126,7 @@ def _integer(name: str, value: Any, lo: int, hi: int) -> int:
     return value
 
 
-def _actuators(value: Any) -> Actuators:
+def _actuators(value: Any, dt: float) -> Actuators:
     t = _table("actuators", value, ACTUATOR_FIELDS)
     for key in ("T_min", "T_max"):
         if key not in t:
@@ -135,6 +136,7 @@ def _actuators(value: Any) -> Actuators:
     if not lo < hi:
         raise FlightSpecError("actuators.T_max", f"must be > T_min = {lo:g} N, got {hi:g}")
     tau = _number("actuators.tau", t["tau"], 0.0) if "tau" in t else None
+    _stiff("actuators.tau", None if tau is None else 1.0 / tau, dt, "1 / tau")
     return Actuators(T_min=lo, T_max=hi, tau=tau)
 
 
@@ -150,17 +152,24 @@ def _sampling(value: Any, dt: float) -> Sampling:
     return s
 
 
-def _sensors(value: Any) -> Sensors:
+def _sensors(value: Any, dt: float) -> Sensors:
     t = _table("sensors", value, SENSOR_FIELDS)
     std = _table("sensors.std", t.get("std", {}), STATE_NAMES)
     if not std:
         raise FlightSpecError("sensors.std", f"declare at least one standard deviation (of {', '.join(STATE_NAMES)})")
     values = {k: _number(f"sensors.std.{k}", v, 0.0, strict=False) for k, v in std.items()}
     cutoff = _number("sensors.cutoff", t["cutoff"], 0.0) if "cutoff" in t else None
+    _stiff("sensors.cutoff", None if cutoff is None else 2 * math.pi * cutoff, dt, "2 pi cutoff")
     seed = t.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise FlightSpecError("sensors.seed", f"must be a non-negative integer, got {seed!r}")
     return Sensors(std=MappingProxyType(values), cutoff=cutoff, seed=seed)
+
+
+def _stiff(field: str, rate: float | None, dt: float, what: str) -> None:
+    rule = None if rate is None else stiffness_rule(rate, dt, what)
+    if rule is not None:
+        raise FlightSpecError(field, rule)
 
 
 def _uncertainty(value: Any) -> Uncertainty:

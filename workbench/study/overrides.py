@@ -9,14 +9,13 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import tomllib
 from pathlib import Path
 from types import MappingProxyType
 
 from workbench.errors import InputError
 from workbench.model.parameters import suggest
 from workbench.resources import gains_names, resolve_gains
-from workbench.study.schema import Study, StudyError, simulation_spec
+from workbench.study.schema import Study, StudyError, check_physics, decode_toml, simulation_spec
 
 ROLES = ("controller", "baseline")
 
@@ -33,6 +32,10 @@ def with_duration(study: Study, duration: float | None, flag: str = "--duration"
         spec = simulation_spec(study.path, duration, study.simulation.dt)
     except StudyError as exc:
         raise InputError(f"{flag} {duration:g}: {exc.rule.replace('must', 'the horizon must', 1)} (dt of {study.path})") from None
+    try:
+        check_physics(study, duration)
+    except StudyError as exc:
+        raise InputError(f"{flag} {duration:g}: {exc}") from None
     return dataclasses.replace(study, simulation=spec)
 
 
@@ -41,11 +44,11 @@ def apply_gains_file(study: Study, path: str | Path) -> Study:
     path = resolve_gains(path)
     try:
         raw = path.read_bytes()
-        data = tomllib.loads(raw.decode("utf-8"))
     except FileNotFoundError:
         raise StudyError(path, "", f"gains file not found (shipped gain sets: {', '.join(gains_names())})") from None
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+    except OSError as exc:
         raise StudyError(path, "", f"unreadable gains file ({exc})") from None
+    data = decode_toml(path, raw)
     if not data:
         raise StudyError(path, "", "empty gains file (needs [controller.gains] or [baseline.gains])")
     merged = study

@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import math
+import sys
 import tomllib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -17,9 +18,9 @@ from types import MappingProxyType
 from typing import Any, TypeVar
 
 from workbench.errors import InputError
-from workbench.model.conditions import FlightConditions
+from workbench.model.conditions import FlightConditions, horizon_rules, hover_rule
 from workbench.model.parameters import suggest
-from workbench.model.plant import DISTURBANCE_NAMES, STATE_NAMES, TRACKED
+from workbench.model.plant import DISTURBANCE_NAMES, PLANT_SPECS, STATE_NAMES, TRACKED
 from workbench.study.discretisation_spec import DiscretisationSpec, DiscretisationSpecError, parse_discretisation
 from workbench.study.flight import SECTIONS as FLIGHT_SECTIONS
 from workbench.study.flight import FlightSpecError, merge_conditions, parse_conditions
@@ -48,6 +49,8 @@ SIMULATION_FIELDS = ("duration", "dt")
 CONTROLLER_FIELDS = ("kind", "gains")
 # dt above this cannot resolve the closed loop (the ESO and filter poles are O(1..100) 1/s)
 MAX_DT = 0.1
+# TOML 1.0: integers are signed 64-bit; a larger literal "must" be an error (toml.io/en/v1.0.0#integer)
+TOML_INT_MIN, TOML_INT_MAX = -(2**63), 2**63 - 1
 
 
 class StudyError(InputError):
@@ -151,13 +154,42 @@ def load_study(path: str | Path) -> Study:
         raise StudyError(path, "", f"file not found (shipped study names: {', '.join(study_names())})") from None
     except OSError as exc:
         raise StudyError(path, "", f"cannot read file ({exc.strerror or exc})") from None
+    return parse_study(decode_toml(path, raw), path=str(path), sha256=hashlib.sha256(raw).hexdigest())
+
+
+def decode_toml(path: str | Path, raw: bytes) -> dict[str, Any]:
+    """The TOML document of ``raw`` (a leading UTF-8 byte-order mark is ignored); every fault of the
+    text is a :class:`StudyError`: not UTF-8, malformed, nested too deep, an integer outside 64 bits.
+
+    >>> decode_toml("s.toml", b"\\xef\\xbb\\xbfa = 1")
+    {'a': 1}
+    """
     try:
-        data = tomllib.loads(raw.decode("utf-8"))
+        data = tomllib.loads(raw.decode("utf-8-sig"))
     except UnicodeDecodeError:
         raise StudyError(path, "", "not UTF-8 text") from None
     except tomllib.TOMLDecodeError as exc:
         raise StudyError(path, "", f"malformed TOML ({exc})") from None
-    return parse_study(data, path=str(path), sha256=hashlib.sha256(raw).hexdigest())
+    except RecursionError:
+        raise StudyError(path, "", "tables or arrays nested too deep to read") from None
+    except ValueError:  # an integer literal beyond Python's digit limit
+        limit = sys.get_int_max_str_digits()
+        raise StudyError(path, "", f"an integer literal of more than {limit} digits: too long, TOML integers are 64-bit") from None
+    _check_integers(path, data)
+    return data
+
+
+def _check_integers(path: str | Path, data: Mapping[str, Any]) -> None:
+    """Refuse integers outside the signed 64 bits TOML allows (they overflow a float: 10**400)."""
+    todo: list[tuple[str, Any]] = [("", data)]
+    while todo:
+        where, value = todo.pop()
+        if isinstance(value, dict):
+            todo.extend((f"{where}.{k}" if where else str(k), v) for k, v in value.items())
+        elif isinstance(value, list):
+            todo.extend((f"{where}[{i}]", v) for i, v in enumerate(value))
+        elif isinstance(value, int) and not isinstance(value, bool) and not TOML_INT_MIN <= value <= TOML_INT_MAX:
+            raise StudyError(path, where, f"integer outside TOML's 64-bit range [-2**63, 2**63 - 1] ({len(str(abs(value)))} digits)")
 
 
 def parse_study(data: Mapping[str, Any], path: str = "<study>", sha256: str = "") -> Study:
@@ -168,7 +200,7 @@ def parse_study(data: Mapping[str, Any], path: str = "<study>", sha256: str = ""
     sim = _table(path, "simulation", data.get("simulation"), required=True)
     _known(path, "simulation", sim, SIMULATION_FIELDS)
     simulation = _simulation(path, sim)
-    return Study(
+    study = Study(
         path=path,
         sha256=sha256,
         name=_string(path, "name", data.get("name", Path(path).stem)),
@@ -186,6 +218,25 @@ def parse_study(data: Mapping[str, Any], path: str = "<study>", sha256: str = ""
         discretisation=_section(path, "discretisation", data.get("discretisation"), parse_discretisation, DiscretisationSpecError),
         sensitivity=_section(path, "sensitivity", data.get("sensitivity"), parse_sensitivity, SensitivitySpecError),
     )
+    check_physics(study)
+    return study
+
+
+def check_physics(study: Study, duration: float | None = None) -> None:
+    """Refuse flight conditions the vehicle or the run of ``duration`` (default the study's) cannot
+    have: rotors too weak to hover, a sample period or a delay not within the run."""
+    duration = study.simulation.duration if duration is None else duration
+    defaults = {s.name: s.default for s in PLANT_SPECS}
+    m, g = (_number(study.path, f"plant.{k}", study.plant.get(k, defaults[k])) for k in ("m", "g"))
+    tuning = study.tuning.conditions if study.tuning is not None else None
+    for prefix, conditions in (("", study.conditions), ("tuning.", tuning)):
+        if conditions is None:
+            continue
+        rule = hover_rule(conditions.actuators, m, g) if conditions.actuators is not None else None
+        if rule is not None:
+            raise StudyError(study.path, f"{prefix}actuators.T_max", rule)
+        for field_name, why in horizon_rules(conditions, duration):
+            raise StudyError(study.path, prefix + field_name, why)
 
 
 def _conditions(path: str, data: Mapping[str, Any], dt: float) -> FlightConditions | None:

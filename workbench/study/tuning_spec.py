@@ -171,7 +171,7 @@ def _int(field: str, v: Any, lo: int, hi: int) -> int:
 
 def _float(field: str, v: Any, lo: float = 0.0) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < lo:
-        raise TuningSpecError(field, f"must be a finite number >= {lo:g}, got {v!r}")
+        raise TuningSpecError(field, f"must be a finite number{f' >= {lo:g}' if math.isfinite(lo) else ''}, got {v!r}")
     return float(v)
 
 
@@ -270,13 +270,20 @@ def parse_tuning(table: Mapping[str, Any], dt: float | None = None) -> TuningSpe
         if not isinstance(r, dict) or set(r) - set(ROBUST_FIELDS):
             raise TuningSpecError("tuning.robust", 'must be { draws = K, statistic = "mean" | "cvar0.9" }')
         stat = r.get("statistic", "mean")
-        if stat != "mean" and not (isinstance(stat, str) and _CVAR.match(stat)):
+        level = _CVAR.match(stat) if isinstance(stat, str) else None
+        if stat != "mean" and not (level is not None and 0.0 < float(level.group(1)) < 1.0):
             raise TuningSpecError("tuning.robust.statistic", f'must be "mean" or "cvarA" with 0 < A < 1, got {stat!r}')
         robust = RobustSpec(draws=_int("tuning.robust.draws", r.get("draws", 8), 1, 10_000), statistic=stat)
     sampler = _choice("tuning.sampler", table.get("sampler", "tpe"), SAMPLERS)
     multi = _bool("tuning.multi_objective", table.get("multi_objective", False))
     if multi and sampler not in ("nsga2", "random", "tpe"):
         raise TuningSpecError("tuning.sampler", "multi_objective needs nsga2 (or tpe / random)")
+    weights = {k: _float(f"tuning.weights.{k}", v) for k, v in weights.items()}
+    effort = _float("tuning.effort_weight", table.get("effort_weight", 0.0))
+    chatter = _float("tuning.chatter_weight", table.get("chatter_weight", 0.0))
+    if chatter == 0.0 and (multi or effort == 0.0) and all(weights.get(c, 1.0) == 0.0 for c in TRACKED):
+        others = "chatter_weight" if multi else "effort_weight and chatter_weight"
+        raise TuningSpecError("tuning.weights", f"all weights are 0 ({others} too): the cost is 0 for any gains")
     return TuningSpec(
         gains=tuple(_range(k, v) for k, v in gains.items()),
         trials=_int("tuning.trials", table.get("trials", 100), 0, MAX_TRIALS),
@@ -284,9 +291,9 @@ def parse_tuning(table: Mapping[str, Any], dt: float | None = None) -> TuningSpe
         seed=_int("tuning.seed", table.get("seed", 0), 0, 2**32 - 1),
         sampler=sampler,
         objective=_choice("tuning.objective", table.get("objective", "rmse"), OBJECTIVES),
-        weights={k: _float(f"tuning.weights.{k}", v) for k, v in weights.items()},
-        effort_weight=_float("tuning.effort_weight", table.get("effort_weight", 0.0)),
-        chatter_weight=_float("tuning.chatter_weight", table.get("chatter_weight", 0.0)),
+        weights=weights,
+        effort_weight=effort,
+        chatter_weight=chatter,
         multi_objective=multi,
         refine=_bool("tuning.refine", table.get("refine", True)),
         refine_iterations=_int("tuning.refine_iterations", table.get("refine_iterations", 20), 0, 10_000),
