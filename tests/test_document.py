@@ -165,3 +165,11 @@ def test_the_committed_checks_report_links_the_readings_that_exist() -> None:
         ["git", "ls-files", "reports/checks"], cwd=ROOT, capture_output=True, text=True, check=False
     ).stdout  # workbench check's default folder: written, never committed
     assert not tracked.strip()
+
+
+def test_a_study_name_is_escaped_in_markdown_as_in_html():
+    from workbench.document import Document, to_html, to_markdown
+
+    doc = Document("Tuning: <b>x_y</b> [z](w)", ())
+    assert to_markdown(doc).splitlines()[0] == r"# Tuning: \<b\>x\_y\</b\> \[z\](w)"
+    assert "<b>" not in to_html(doc)

@@ -150,8 +150,20 @@ def text_table(head: Sequence[str], body: Sequence[Sequence[str]], left: Contain
     return "\n".join(fmt.format(*row).rstrip() for row in [head, *body])
 
 
+MARKDOWN_SPECIAL = re.compile(r"([\\`*_\[\]<>#|])")
+
+
+def md_escape(text: str) -> str:
+    r"""``text`` with Markdown's special characters escaped, for names a user chose (a study's name).
+
+    >>> print(md_escape("a_b <script>"))
+    a\_b \<script\>
+    """
+    return MARKDOWN_SPECIAL.sub(r"\\\1", text)
+
+
 def to_markdown(doc: Document) -> str:
-    out = [f"# {doc.title}", ""]
+    out = [f"# {md_escape(doc.title)}", ""]
     for s in doc.sections:
         out += [f"## {s.title}", ""]
         for b in s.blocks:
