@@ -1,10 +1,12 @@
-"""Distributed tuning on a real PostgreSQL server: two concurrent worker processes share one study.
+"""Distributed tuning on a real PostgreSQL server: concurrent worker processes share one study, its total
+``trials``, distinct sampler seeds and no repeated parameters.
 
 .ci/run starts the server (.ci/postgres.sh) and sets WORKBENCH_PG_URL; without it the test is skipped.
 """
 
 from __future__ import annotations
 
+import collections
 import json
 import os
 import subprocess
@@ -121,6 +123,34 @@ def test_workers_started_at_the_same_instant_on_a_fresh_database_all_succeed(tmp
     assert all(t.state.is_finished() for t in trials)
     assert len(trials) >= 12
     print(f"{WORKERS} workers on a fresh database: {len(trials)} trials in {wall:.1f} s")
+
+
+SHARE_WORKERS, SHARE_TRIALS, SHARE_BATCH = 4, 40, 4
+
+
+def test_four_workers_share_the_total_trials_and_never_repeat_parameters(tmp_path, fresh_database):
+    path = tmp_path / "s.toml"
+    text = STUDY.replace("trials = 150", f"trials = {SHARE_TRIALS}\nbatch = {SHARE_BATCH}").replace("duration = 2.0", "duration = 0.5")
+    path.write_text(text)
+    cmd = [sys.executable, "-m", "workbench", "tune", str(path), "--storage", fresh_database, "--study-name", "share"]
+    procs = [
+        subprocess.Popen([*cmd, "--out", str(tmp_path / f"w{k}")], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+        for k in range(SHARE_WORKERS)
+    ]
+    outs = [p.communicate(timeout=600) for p in procs]
+    assert [p.returncode for p in procs] == [0] * SHARE_WORKERS, [err for _, err in outs]
+    study = optuna.load_study(study_name="share", storage=fresh_database)
+    trials = study.get_trials()
+    repeats = sum(n - 1 for n in collections.Counter(tuple(sorted(t.params.items())) for t in trials).values())
+    seeds = [w["seed"] for w in study.user_attrs["workers"]]
+    by_worker = collections.Counter(t.user_attrs["worker"] for t in trials)
+    assert len(trials) <= SHARE_TRIALS + (SHARE_WORKERS - 1) * SHARE_BATCH
+    assert len(trials) >= SHARE_TRIALS and all(t.state.is_finished() for t in trials)
+    assert repeats == 0
+    assert len(seeds) == SHARE_WORKERS and len(set(seeds)) == SHARE_WORKERS and seeds[0] == 9  # worker 0: the study's seed
+    assert len(by_worker) >= 2  # trials sampled by more than one worker's seed
+    counts = sorted(by_worker.values())
+    print(f"{SHARE_WORKERS} workers at batch {SHARE_BATCH}: {len(trials)} trials, {repeats} repeats, seeds {seeds}, per worker {counts}")
 
 
 class SlowCost:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -269,3 +270,98 @@ def test_no_search_trial_is_left_running_in_the_storage(tmp_path):
     global_search(ostudy, cost, space, study.tuning, workers=2, progress=progress, shared=False)
     assert seen and all(stored >= done for done, stored in seen)
     assert all(t.state.is_finished() for t in ostudy.get_trials()) and len(ostudy.get_trials()) == 4
+
+
+class _Distance:
+    """A cost without simulation: the squared distance of each column to the first one."""
+
+    def evaluate(self, P, threads=None):
+        from workbench.tuning.objective import Evaluation
+
+        return [Evaluation(float(np.sum((P[:, i] - P[:, 0]) ** 2)), 0.0) for i in range(P.shape[1])]
+
+
+class _Stuck(optuna.samplers.BaseSampler):
+    """A sampler that always proposes the middle of every distribution."""
+
+    def infer_relative_search_space(self, study, trial):
+        return {}
+
+    def sample_relative(self, study, trial, search_space):
+        return {}
+
+    def sample_independent(self, study, trial, param_name, param_distribution):
+        return (param_distribution.low + param_distribution.high) / 2
+
+
+def test_a_proposal_that_repeats_a_stored_trial_is_asked_again():
+    from workbench.tuning.optimize import SearchMirror
+
+    _study, _exp, space, _cost, _ = _setup()
+    dists = space.distributions()
+    first = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=3)).ask(dists).params  # what seed 3 proposes first
+    ostudy = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=3))
+    ostudy.add_trial(optuna.trial.create_trial(params=first, distributions=dists, value=1.0, user_attrs={STAGE: "search"}))
+    mirror = SearchMirror(ostudy, shared=False)
+    mirror.reserve(1)
+    trial = mirror.ask(dists)
+    assert trial is not None and trial.params != first and mirror.repeats == 1
+
+
+def test_a_sampler_that_proposes_only_known_parameters_ends_the_search():
+    from workbench.tuning.optimize import RESAMPLES, SearchMirror, global_search
+
+    study, _exp, space, _cost, _ = _setup()
+    ostudy = optuna.create_study(sampler=_Stuck())
+    spec = dataclasses.replace(study.tuning, trials=10, batch=3)
+    assert global_search(ostudy, _Distance(), space, spec, workers=1, shared=False) == 1  # the middle once, then nothing new
+    assert len(ostudy.get_trials()) == 1
+    mirror = SearchMirror(ostudy, shared=False)
+    mirror.reserve(1)
+    assert mirror.ask(space.distributions()) is None and mirror.repeats == RESAMPLES + 1 and mirror.outstanding == 0
+
+
+def test_the_count_left_subtracts_live_reservations_of_other_workers_only():
+    import time
+
+    from workbench.tuning.optimize import ASKED, SearchMirror
+
+    _study, _exp, space, _cost, _ = _setup()
+    ostudy = optuna.create_study()
+    dists = space.distributions()
+    ostudy.add_trial(optuna.trial.create_trial(params={k: d.low for k, d in dists.items()}, distributions=dists, value=1.0))
+    storage, sid = ostudy._storage, ostudy._study_id
+    storage.set_study_system_attr(sid, ASKED + "live", [5, time.time()])
+    storage.set_study_system_attr(sid, ASKED + "dead", [7, time.time() - 10_000])  # past any grace period
+    mirror = SearchMirror(ostudy, shared=True)
+    assert mirror.left(20) == 20 - 1 - 5
+    assert mirror.claim(20, 4) == 4 and mirror.outstanding == 4 and mirror.left(20) == 20 - 1 - 5 - 4
+    published = storage.get_study_system_attrs(sid)[ASKED + mirror.token]
+    assert published[0] == 4
+    assert SearchMirror(ostudy, shared=True).left(20) == 20 - 1 - 5 - 4  # another worker sees this one's reservation
+
+
+def test_the_refinement_reports_progress_for_every_recorded_evaluation():
+    from workbench.tuning.refine import MAXFUN_PER_ITERATION, refine_study
+
+    study, _exp, space, cost, ostudy = _setup(STUDY.replace("trials = 8", "trials = 4"))
+    spec = dataclasses.replace(study.tuning, refine_starts=2)
+    tune(ostudy, cost, space, dataclasses.replace(spec, refine=False), workers=2)  # a search to refine from
+    calls = []
+    before = len(ostudy.get_trials())
+    result = refine_study(ostudy, cost, space, spec, progress=lambda done, total, note: calls.append((done, total, note)))
+    recorded = len(ostudy.get_trials()) - before  # the refine trials, counted in the storage
+    budget = 2 * MAXFUN_PER_ITERATION * spec.refine_iterations * 2  # starts x maxfun x widths
+    assert result is not None and recorded == result["evaluations"] == len(calls) - 1
+    assert all(total == budget for _, total, _ in calls) and calls[-1][:2] == (budget, budget)
+    assert [d for d, _, _ in calls] == sorted(d for d, _, _ in calls)
+    assert "start 1/2" in calls[0][2] and "start 2/2" in calls[-2][2] and "iteration" in calls[0][2]
+
+
+def test_an_unchanged_refinement_names_why_in_one_clause():
+    from workbench.tuning.refine import unchanged_reason
+
+    assert "fell from 2 to 1.5" in unchanged_reason(2.0, 1.5, 3, False)
+    assert "stationary point" in unchanged_reason(2.0, 2.0, 0, True)
+    assert "line search failed" in unchanged_reason(2.0, 2.0, 4, False)
+    assert "not finite" in unchanged_reason(None, float("inf"), 0, False)

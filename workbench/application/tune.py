@@ -4,6 +4,8 @@
 from __future__ import annotations
 
 import dataclasses
+import os
+import socket
 from pathlib import Path
 from typing import Any, Literal
 
@@ -20,11 +22,11 @@ from workbench.study.schema import Study, StudyError
 from workbench.study.tuning_spec import MAX_REFINE_STARTS, Constraint, TuningSpec, TuningSpecError
 from workbench.tuning.constraints import stored_violations
 from workbench.tuning.objective import CostModel
-from workbench.tuning.optimize import Progress, check_sampler, make_sampler
+from workbench.tuning.optimize import Progress, check_sampler, make_sampler, worker_seed
 from workbench.tuning.optimize import tune as search
 from workbench.tuning.report import holdout_metrics, importances, mean_metrics, metrics_of, requirements_before_after
 from workbench.tuning.space import SearchSpace
-from workbench.tuning.storage import fail_stale, open_storage
+from workbench.tuning.storage import claim_worker, exclusive, fail_stale, open_storage
 
 DEFAULT_REPORTS = Path("reports/tune")
 # Reasons for which a requirement is undefined whatever the gains (the study's reference or horizon).
@@ -63,12 +65,16 @@ def tune(
     workers: int = 1,
     study_name: str | None = None,
     progress: Progress | None = None,
+    refine_progress: Progress | None = None,
 ) -> TuneResult:
     """Tune ``[tuning.gains]`` of ``study`` in the optuna study ``study_name`` (default the study's name) on ``storage``.
 
     ``trials``, ``seed``, ``multistart`` override ``[tuning]`` trials, seed and refine_starts; ``refine_only``
     is ``trials = 0``; ``workers`` trials are evaluated together.  A study that already holds trials is
-    continued.  Ctrl-C stops the search: the result holds what finished (``interrupted``).
+    continued.  Every process that joins the optuna study gets a worker number from the storage and
+    samples with :func:`~workbench.tuning.optimize.worker_seed` of it (the first one: ``seed``).
+    ``progress``, ``refine_progress``: called as the search and the refinement go.  Ctrl-C stops the
+    search: the result holds what finished (``interrupted``).
     """
     if study.tuning is None:
         raise StudyError(study.path, "tuning", "missing section [tuning] (see docs/tuning.md)")
@@ -112,7 +118,20 @@ def tune(
         stale = fail_stale(ostudy, handle)
         ostudy.set_user_attr("study_sha256", study.sha256)
         same_constraints(ostudy, spec, name)
-        outcome = search(ostudy, cost, space, spec, workers, progress=progress, shared=handle.shared)
+        host, pid = socket.gethostname(), os.getpid()
+        worker = claim_worker(ostudy, handle, lambda k: {"seed": worker_seed(spec.seed, k), "host": host, "pid": pid})
+        ostudy.sampler = make_sampler(dataclasses.replace(spec, seed=worker_seed(spec.seed, worker)))  # worker 0: the study's seed
+        outcome = search(
+            ostudy,
+            cost,
+            space,
+            spec,
+            workers,
+            progress=progress,
+            shared=handle.shared,
+            lock=lambda: exclusive(handle),
+            refine_progress=refine_progress,
+        )
         history = tuple(ostudy.get_trials(deepcopy=False))
         pareto = tuple(t.number for t in ostudy.best_trials) if spec.multi_objective else ()
         counts, imp = outcome.counts(), importances(ostudy)

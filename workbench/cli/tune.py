@@ -54,6 +54,7 @@ class Tune:
             workers=args.workers,
             study_name=args.study_name,
             progress=ProgressBar("tune"),
+            refine_progress=ProgressBar("refine"),
         )
         write_report(result, out)
         if args.json is not None:

@@ -17,6 +17,7 @@ import time
 import warnings
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
 from types import FrameType
 from typing import Any, Literal, Protocol
@@ -43,12 +44,17 @@ from workbench.tuning.constraints import (
 )
 from workbench.tuning.objective import CostModel, Evaluation
 from workbench.tuning.space import SearchSpace
+from workbench.tuning.storage import heartbeat_settings
 
 CONSTRAINED_SAMPLERS = ("tpe", "nsga2")  # optuna samplers that use the trials' constraints
 FINISHED = (TrialState.COMPLETE, TrialState.FAIL, TrialState.PRUNED)
+RESAMPLES = 10  # a sampler that proposes an existing trial's parameters is asked again this many times
+WAIT_S = 0.5  # a worker with nothing left to ask polls the others' reservations this often
+ASKED = "workbench:asked:"  # study system attribute per worker: [trials asked and not yet stored, unix time]
 TOKEN_BYTES = 4  # random part of a worker's token: unique even where host name and pid repeat (containers)
 
 Progress = Callable[[int, int, str], None]
+Lock = Callable[[], AbstractContextManager[None]]  # the storage's worker lock (workbench.tuning.storage.exclusive)
 __all__ = ["COST", "FAIL_REASON", "FEASIBLE", "REQUIREMENTS", "STAGE", "VIOLATION", "trial_cost"]
 
 
@@ -62,6 +68,16 @@ def make_sampler(spec: TuningSpec) -> optuna.samplers.BaseSampler:
     # constant liar (optuna 5's default, not 4's): the trials of a batch in flight count as bad, so a
     # batch spreads out (measured on studies/paper.toml, batches of 8-32, 2 seeds: best of 200 as good or better)
     return optuna.samplers.TPESampler(seed=spec.seed, constant_liar=True)
+
+
+def worker_seed(seed: int, worker: int) -> int:
+    """The sampler seed of worker number ``worker`` of a study seeded ``seed``: the seed itself for worker 0
+    (one process reproduces the single-process study), otherwise a 32-bit word of numpy's ``SeedSequence``.
+
+    >>> worker_seed(7, 0), worker_seed(7, 1) == worker_seed(7, 1) != worker_seed(7, 2)
+    (7, True)
+    """
+    return seed if worker == 0 else int(np.random.SeedSequence((seed, worker)).generate_state(1)[0])
 
 
 SAMPLER_PROBE_TRIALS = 3  # enough for every sampler to leave its start-up (independent) sampling
@@ -132,28 +148,36 @@ class SearchMirror:
     as it is told, so a SIGKILL loses none that was told; a trial in flight is not in the
     storage at all (nothing is left RUNNING, no heartbeat is needed).
     On a storage other processes share (``shared``), the trials other workers write are read
-    once per batch (:meth:`sync`) and added to the copy, so the sampler of every worker sees
-    every finished trial; the in-flight trials of other workers are not seen (optuna's
-    constant liar applies within one worker).  On a storage this process alone writes (SQLite
-    under its lock file, in memory) there is nothing to read back, and no read is made.
+    before every batch (:meth:`left`) and added to the copy, so the sampler of every worker sees
+    every finished trial, and each worker publishes how many trials it has asked and not yet
+    stored (a study system attribute, refreshed every heartbeat), so that ``trials`` is the total
+    of all workers.  On a storage this process alone writes (SQLite under its lock file, in
+    memory) there is nothing to read back or publish.  A proposal that repeats the parameters of
+    a known trial is asked again (:data:`RESAMPLES` times, then skipped).
 
     Example::
 
         mirror = SearchMirror(study, shared=False)         # a copy of the study's finished trials
+        mirror.reserve(1)
         trial = mirror.ask(space.distributions())
         mirror.memory.tell(trial, 1.5)
         mirror.journal(trial)                              # now in the storage, one transaction
         mirror.search_count, mirror.best                   # the counts the loop reads, no scan
     """
 
-    def __init__(self, study: optuna.Study, shared: bool) -> None:
-        self.study, self.shared = study, shared
+    def __init__(self, study: optuna.Study, shared: bool, lock: Lock | None = None) -> None:
+        self.study, self.shared, self._lock = study, shared, lock
         self.memory = optuna.create_study(directions=study.directions, sampler=study.sampler)
         self.token = f"{socket.gethostname()}:{os.getpid()}:{secrets.token_hex(TOKEN_BYTES)}"
         self.search_count = 0
+        self.outstanding = 0  # trials this worker asked (reserved) and has not stored yet
+        self.others = 0  # trials the other live workers asked and had not stored, at the last :meth:`left`
+        self.repeats = 0  # proposals that repeated a known trial's parameters (asked again)
         self.best: optuna.trial.FrozenTrial | None = None
         self.worst_feasible: float | None = None
+        self.heartbeat_s, self._grace_s = heartbeat_settings() if shared else (0, 0)
         self._seen: set[int] = set()  # storage numbers of the finished trials already counted
+        self._params: set[tuple] = set()  # the parameters of every known trial
         self._read()
 
     def sync(self) -> None:
@@ -169,11 +193,61 @@ class SearchMirror:
             self._seen.add(t.number)
             if t.user_attrs.get(WORKER) != self.token:
                 self.memory.add_trial(t)
+                self._params.add(_params_key(t.params))
                 self._count(t)
 
-    def ask(self, distributions: dict[str, optuna.distributions.BaseDistribution]) -> optuna.Trial:
-        """A trial of the in-memory study, marked as a search trial (of this worker, on a shared storage)."""
-        trial = self.memory.ask(distributions)
+    def left(self, trials: int) -> int:
+        """How many of ``trials`` search trials are still to ask: minus the stored ones, this worker's in
+        flight and, on a shared storage, those the other live workers asked and have not stored yet."""
+        self.others = self._others_outstanding()  # before the trials: a worker stores its trials, then lowers its count
+        self.sync()
+        return trials - self.search_count - self.outstanding - self.others
+
+    def _others_outstanding(self) -> int:
+        if not self.shared:
+            return 0
+        storage = self.study._storage  # optuna has no public accessor; the calls below are public storage API
+        attrs = storage.get_study_system_attrs(storage.get_study_id_from_name(self.study.study_name))
+        now, mine = time.time(), ASKED + self.token
+        live = [v for k, v in attrs.items() if k.startswith(ASKED) and k != mine and now - float(v[1]) < self._grace_s]
+        return sum(int(n) for n, _ in live)
+
+    def claim(self, trials: int, batch: int) -> int:
+        """Reserve the next batch: ``min(batch, left(trials))`` trials, counted and published under the storage's
+        lock (when given, no two workers reserve the same remainder); returns how many."""
+        with self._lock() if self._lock is not None else nullcontext():
+            n = min(batch, self.left(trials))
+            if n > 0:
+                self.reserve(n)
+        return n
+
+    def reserve(self, n: int) -> None:
+        """Count ``n`` trials about to be asked as this worker's, and publish the count (shared storage)."""
+        self.outstanding += n
+        self.publish()
+
+    def publish(self) -> None:
+        """Write this worker's count of asked, unstored trials with the time (a heartbeat), on a shared storage."""
+        if self.shared:
+            storage = self.study._storage
+            study_id = storage.get_study_id_from_name(self.study.study_name)
+            storage.set_study_system_attr(study_id, ASKED + self.token, [self.outstanding, time.time()])
+
+    def ask(self, distributions: dict[str, optuna.distributions.BaseDistribution]) -> optuna.Trial | None:
+        """A trial of the in-memory study, marked as a search trial (of this worker, on a shared storage),
+        whose parameters no known trial has; ``None`` (and one reserved trial released) if the sampler
+        proposed known ones :data:`RESAMPLES` + 1 times."""
+        for _ in range(RESAMPLES + 1):
+            trial = self.memory.ask(distributions)
+            key = _params_key(trial.params)
+            if key not in self._params:
+                break
+            self.repeats += 1
+            self.memory.tell(trial, state=TrialState.FAIL)  # in memory only: never evaluated nor stored
+        else:
+            self.outstanding -= 1
+            return None
+        self._params.add(key)
         trial.set_user_attr(STAGE, "search")
         if self.shared:  # how :meth:`sync` tells its own trials from the other workers'
             trial.set_user_attr(WORKER, self.token)
@@ -183,6 +257,7 @@ class SearchMirror:
         """Write the told ``trial`` to the storage (one transaction) and count it."""
         frozen = next(t for t in reversed(self.memory.get_trials(deepcopy=False)) if t.number == trial.number)
         self.study.add_trial(frozen)
+        self.outstanding -= 1
         self._count(frozen)
 
     def _count(self, t: optuna.trial.FrozenTrial) -> None:
@@ -195,6 +270,10 @@ class SearchMirror:
         if t.user_attrs.get(FEASIBLE, False):
             cost = trial_cost(t)
             self.worst_feasible = cost if self.worst_feasible is None else max(cost, self.worst_feasible)
+
+
+def _params_key(params: dict[str, Any]) -> tuple:
+    return tuple(sorted(params.items()))
 
 
 def _best(study: optuna.Study) -> optuna.trial.FrozenTrial | None:
@@ -235,6 +314,7 @@ def global_search(
     workers: int,
     progress: Progress | None = None,
     shared: bool = True,
+    lock: Lock | None = None,
 ) -> int:
     """Ask batches of ``spec.batch`` trials, evaluate each batch on ``workers`` threads (x SIMD lanes),
     tell; returns how many.  The trials depend on the seed and the batch, not on ``workers``.
@@ -244,27 +324,32 @@ def global_search(
     trials up to the one before last (``workbench bench`` measures the loop).  The sampler
     works on an in-memory copy of the study and every told trial is journaled to ``study``
     in one transaction (:class:`SearchMirror`); ``shared``: other processes may write to the
-    storage (a database server), whose trials are then read once per batch.  Ctrl-C (SIGINT) stops asking; the batches
-    under way are evaluated and told, so everything asked ends in the storage (a second
-    Ctrl-C interrupts at once).
+    storage (a database server), whose trials are then read before every batch.  ``spec.trials`` is
+    the total of all workers: each batch is reserved under ``lock``, the storage's worker lock
+    (:meth:`SearchMirror.claim`).  A worker with nothing left to ask waits until the other workers'
+    trials are stored (or their reservations expire after the grace period, and it asks them).  A
+    sampler that proposes only known parameters for a whole batch ends the search.  Ctrl-C (SIGINT)
+    stops asking; the batches under way are evaluated and told, so everything asked ends in the
+    storage (a second Ctrl-C interrupts at once).
 
     Example: ``global_search(study, cost, space, spec, workers=2)`` returns ``spec.trials``
     minus the search trials the study already held (fewer if other workers share it).
     """
     dists = space.distributions()
-    mirror = SearchMirror(study, shared)
-    remaining = spec.trials - mirror.search_count
-    total, done = max(remaining, 0), 0
+    mirror = SearchMirror(study, shared, lock)
+    total, done = max(spec.trials - mirror.search_count, 0), 0
     running: tuple[list[optuna.Trial], Future | None] | None = None
+    exhausted = False  # the sampler proposed nothing new for a whole batch
     with StopOnSigint() as stop, ThreadPoolExecutor(max_workers=1, thread_name_prefix="workbench-cost") as pool:
         while True:
             following = None
-            if remaining > 0 and not stop.requested:
-                batch = [mirror.ask(dists) for _ in range(min(spec.batch, remaining))]
-                remaining -= len(batch)
+            wanted = 0 if stop.requested or exhausted else mirror.claim(spec.trials, spec.batch)
+            if wanted > 0:
+                batch = [t for t in (mirror.ask(dists) for _ in range(wanted)) if t is not None]
+                exhausted = not batch
                 following = (batch, *_prepare(mirror, batch, space, spec))
             finished = running
-            results = finished[1].result() if finished is not None and finished[1] is not None else []
+            results = _wait(finished[1], mirror) if finished is not None and finished[1] is not None else []
             running = None
             if following is not None:  # start the next evaluation before telling the last one
                 batch, ok, P = following
@@ -272,18 +357,30 @@ def global_search(
                 done += len(batch) - len(ok)  # told already (constraint failures)
             if finished is not None:
                 _tell_batch(mirror, finished[0], results, spec)
-                mirror.sync()  # the trials other workers told meanwhile
+                mirror.publish()  # after the trials are stored: a reader may count them twice, never miss them
                 done += len(finished[0])
                 if progress is not None:
                     best = mirror.best
                     progress(done, total, f"best {trial_cost(best):.5g}" if best else "no feasible trial yet")
-                in_flight = len(running[0]) if running is not None else 0
-                remaining = min(remaining, spec.trials - mirror.search_count - in_flight)  # other workers
             if running is None:
+                if wanted <= 0 and mirror.others > 0 and not (stop.requested or exhausted):
+                    time.sleep(WAIT_S)  # the other workers' trials will complete the study, or their reservations expire
+                    continue
                 break
     if stop.requested:
         raise KeyboardInterrupt
     return done
+
+
+def _wait(future: Future, mirror: SearchMirror) -> list:
+    """The batch's evaluations; on a shared storage the worker's count is republished every heartbeat meanwhile."""
+    if not mirror.shared:
+        return future.result()
+    while True:
+        try:
+            return future.result(timeout=mirror.heartbeat_s)
+        except TimeoutError:
+            mirror.publish()
 
 
 def _prepare(
@@ -332,16 +429,18 @@ class StopOnSigint:
             signal.signal(signal.SIGINT, self._previous)
 
 
-def refine(study: optuna.Study, cost: CostModel, space: SearchSpace, spec: TuningSpec, own: bool = False) -> dict | None:
+def refine(
+    study: optuna.Study, cost: CostModel, space: SearchSpace, spec: TuningSpec, own: bool = False, progress: Progress | None = None
+) -> dict | None:
     """Gradient refinement: with ``[tuning.constraints]`` SLSQP on exact constraint gradients
     (``workbench/tuning/constraints.py``); otherwise the smoothed surrogate's L-BFGS-B with a width
     continuation, judged by the unsmoothed cost (``workbench/tuning/refine.py``), from the best trial
-    (or the study's gains with ``own``)."""
+    (or the study's gains with ``own``); ``progress`` after every evaluation of the unconstrained one."""
     if spec.constraints and spec.refine and spec.refine_iterations and not spec.multi_objective:
         return constrained_refine(study, cost, space, spec)
     from workbench.tuning.refine import refine_study
 
-    return refine_study(study, cost, space, spec, own=own)
+    return refine_study(study, cost, space, spec, own=own, progress=progress)
 
 
 def tune(
@@ -352,17 +451,19 @@ def tune(
     workers: int,
     progress: Progress | None = None,
     shared: bool = True,
+    lock: Lock | None = None,
+    refine_progress: Progress | None = None,
 ) -> TuneOutcome:
-    """Search then refine; on Ctrl-C the outcome holds what was done (``interrupted``); ``shared``:
-    see :func:`global_search`."""
+    """Search then refine; on Ctrl-C the outcome holds what was done (``interrupted``); ``shared``, ``lock``:
+    see :func:`global_search`; ``refine_progress``: the refinement's (:func:`refine`)."""
     t0 = time.perf_counter()
     start = cost.evaluate(space.p0[:, None])[0].value
     if "start_value" not in study.user_attrs and start is not None:
         study.set_user_attr("start_value", start)
     refined, interrupted, ran = None, False, 0
     try:
-        ran = global_search(study, cost, space, spec, workers, progress, shared) if spec.trials > 0 else 0
-        refined = refine(study, cost, space, spec, own=spec.trials == 0)
+        ran = global_search(study, cost, space, spec, workers, progress, shared, lock) if spec.trials > 0 else 0
+        refined = refine(study, cost, space, spec, own=spec.trials == 0, progress=refine_progress)
     except KeyboardInterrupt:
         interrupted = True
     best = _best(study)

@@ -28,9 +28,11 @@ from workbench.tuning.gradient_model import GradientModel, gradient_model
 from workbench.tuning.objective import CostModel, draw_map
 from workbench.tuning.space import SearchSpace
 
+Progress = Callable[[int, int, str], None]  # (evaluations done, budget, note), as the search's
 STAGE, FAIL_REASON = "stage", "fail_reason"
 REFINE_GTOL = 1e-5  # L-BFGS-B pgtol in the tuned coordinates (log gains: relative steps)
 REFINE_FTOL = 1e-9  # L-BFGS-B factr * eps: relative decrease per iteration
+MAXFUN_PER_ITERATION = 3  # L-BFGS-B maxfun per allowed iteration (line-search evaluations)
 NONFINITE_PENALTY = 10.0
 REFINE_LABELS = {"smoothed": "smoothed surrogate", "linearised": "linearised gradient"}  # the record's method
 
@@ -156,15 +158,25 @@ class _Track:
     penalties: int = 0
     last_gradient: np.ndarray | None = None
     best_surrogate: float = math.inf
+    first_surrogate: float | None = None
+    iterations: int = 0  # L-BFGS-B iterations, over the widths
 
 
 def refine_from(
-    start: dict[str, float], study: optuna.Study, cost: CostModel, surrogate: SurrogateCost, space: SearchSpace, spec: TuningSpec
+    start: dict[str, float],
+    study: optuna.Study,
+    cost: CostModel,
+    surrogate: SurrogateCost,
+    space: SearchSpace,
+    spec: TuningSpec,
+    progress: Callable[[int, str], None] | None = None,
 ) -> dict[str, Any]:
-    """One refinement (width continuation, L-BFGS-B at each width) from ``start``; every iterate recorded."""
+    """One refinement (width continuation, L-BFGS-B at each width) from ``start``; every iterate recorded;
+    ``progress(evaluations, note)`` after each."""
     dists: dict[str, optuna.distributions.BaseDistribution] = dict(space.distributions())
     track = _Track()
     true_start = cost.evaluate(space.to_p(start)[:, None])[0].value
+    width = [surrogate.model.widths[0]]
 
     def record(params: dict[str, float]) -> float | None:
         ev = cost.evaluate(space.to_p(params)[:, None])[0]
@@ -178,6 +190,9 @@ def refine_from(
         track.evaluations += 1
         if ev.value is not None and ev.value < track.best_value:
             track.best_value, track.best_params = ev.value, dict(params)
+        if progress is not None:
+            best = f"{track.best_value:.5g}" if math.isfinite(track.best_value) else "none finite"
+            progress(track.evaluations, f"width {width[0]:g}, iteration {track.iterations}, cost {best}")
         return ev.value
 
     def fun_at(delta: float) -> Callable[[np.ndarray], tuple[float, np.ndarray]]:
@@ -192,6 +207,7 @@ def refine_from(
                 last = track.last_gradient if track.last_gradient is not None else np.zeros_like(theta)
                 return NONFINITE_PENALTY * abs(base), last
             track.best_surrogate = min(track.best_surrogate, value)
+            track.first_surrogate = value if track.first_surrogate is None else track.first_surrogate
             track.last_gradient = grad
             return value, grad
 
@@ -199,14 +215,25 @@ def refine_from(
 
     theta = space.to_internal(start)
     stages: list[dict[str, Any]] = []
+
+    def count(_: Any) -> None:
+        track.iterations += 1
+
     for delta in surrogate.model.widths:
+        width[0] = delta
         res = minimize(
             fun_at(delta),
             theta,
             jac=True,
             method="L-BFGS-B",
+            callback=count,
             bounds=space.internal_bounds(),
-            options={"maxiter": spec.refine_iterations, "maxfun": 3 * spec.refine_iterations, "gtol": REFINE_GTOL, "ftol": REFINE_FTOL},
+            options={
+                "maxiter": spec.refine_iterations,
+                "maxfun": MAXFUN_PER_ITERATION * spec.refine_iterations,
+                "gtol": REFINE_GTOL,
+                "ftol": REFINE_FTOL,
+            },
         )
         theta = res.x
         stages.append(
@@ -223,7 +250,7 @@ def refine_from(
     last = stages[-1]
     reason = f"converged at width {last['width']:g}: {last['message']}" if last["converged"] else f"not converged: {last['message']}"
     if not improved:
-        reason += "; the surrogate's descent did not lower the unsmoothed cost (its kinks or the smoothing bias)"
+        reason += "; " + unchanged_reason(track.first_surrogate, track.best_surrogate, track.iterations, bool(last["converged"]))
     return {
         "start_value": true_start,
         "end_value": track.best_value if math.isfinite(track.best_value) else None,
@@ -239,8 +266,29 @@ def refine_from(
     }
 
 
-def refine_study(study: optuna.Study, cost: CostModel, space: SearchSpace, spec: TuningSpec, own: bool = False) -> dict | None:
-    """Refinement of the best trial (or the study's own gains with ``own``), ``spec.refine_starts`` starts."""
+def unchanged_reason(first_surrogate: float | None, best_surrogate: float, iterations: int, converged: bool) -> str:
+    """Why a refinement left the unsmoothed cost where it started, in one clause.
+
+    >>> unchanged_reason(2.0, 2.0, 0, True)
+    'the start is a stationary point of the surrogate (L-BFGS-B stopped at iteration 0): no descent direction'
+    """
+    if first_surrogate is None or not math.isfinite(best_surrogate):
+        return "the surrogate was not finite at any point (penalised): no descent direction"
+    if best_surrogate < first_surrogate:
+        return (
+            f"the surrogate fell from {first_surrogate:.5g} to {best_surrogate:.5g} but the unsmoothed cost did not "
+            "(its kinks or the smoothing bias)"
+        )
+    if converged or iterations == 0:
+        return f"the start is a stationary point of the surrogate (L-BFGS-B stopped at iteration {iterations}): no descent direction"
+    return f"no step of {iterations} iterations lowered the surrogate below its start {first_surrogate:.5g} (line search failed)"
+
+
+def refine_study(
+    study: optuna.Study, cost: CostModel, space: SearchSpace, spec: TuningSpec, own: bool = False, progress: Progress | None = None
+) -> dict | None:
+    """Refinement of the best trial (or the study's own gains with ``own``), ``spec.refine_starts`` starts;
+    ``progress(done, budget, note)`` after every evaluation (budget: each width's ``maxfun``, for every start)."""
     if spec.refine_iterations == 0 or not spec.refine or spec.multi_objective:
         return None
     completed = [t for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)) if t.values]
@@ -248,7 +296,19 @@ def refine_study(study: optuna.Study, cost: CostModel, space: SearchSpace, spec:
         return None
     search_best = min((t.values[0] for t in completed), default=None)
     surrogate = SurrogateCost(cost, space)
-    runs = [refine_from(s, study, cost, surrogate, space, spec) for s in starting_points(study, space, spec.refine_starts, spec.seed, own)]
+    points = starting_points(study, space, spec.refine_starts, spec.seed, own)
+    per_start = MAXFUN_PER_ITERATION * spec.refine_iterations * len(surrogate.model.widths)
+    budget = len(points) * per_start
+    runs = []
+    for k, point in enumerate(points):
+
+        def step(done: int, note: str, k: int = k) -> None:
+            if progress is not None:
+                progress(min(k * per_start + done, budget), budget, f"start {k + 1}/{len(points)}, {note}")
+
+        runs.append(refine_from(point, study, cost, surrogate, space, spec, step))
+    if progress is not None:
+        progress(budget, budget, "done")
     finite = [r for r in runs if r["end_value"] is not None]
     best = min(finite, key=lambda r: r["end_value"]) if finite else runs[0]
     start = runs[0]["start_value"] if own or search_best is None else search_best

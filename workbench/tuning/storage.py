@@ -12,7 +12,8 @@ import os
 import sqlite3
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
@@ -31,6 +32,7 @@ GRACE_ENV = "WORKBENCH_GRACE_S"
 STALE_REASON = "stale: its worker died before telling a result"
 # pg_advisory_lock key held while optuna creates its tables: the bytes of "workbnch" as an int64
 SCHEMA_LOCK_KEY = int.from_bytes(b"workbnch", "big") & (2**63 - 1)
+WORKERS = "workers"  # study user attribute: one record per worker process that joined the study, by number
 SCHEMA_ATTEMPTS = 5  # other servers: creating the schema is retried, with this many attempts
 SCHEMA_RETRY_S = 0.5
 
@@ -182,3 +184,43 @@ def fail_stale(study: optuna.Study, handle: StorageHandle) -> int:
             storage.set_trial_state_values(tid, TrialState.FAIL)
             stale.add(t.number)
     return len(stale)
+
+
+@contextmanager
+def exclusive(handle: StorageHandle) -> Iterator[None]:
+    """Hold the storage's worker lock (worker numbers, the reservation of a batch): a PostgreSQL advisory
+    lock, or the lock file beside an SQLite database (already held by a process that opened it with
+    :func:`open_storage`).  Other storages are not locked."""
+    path = sqlite_path(handle.url)
+    if path is not None and handle.lock is not None:  # this process holds the file's lock: no other worker
+        yield
+        return
+    if path is not None:  # a handle shared without the lock (library workers): the same lock file, briefly
+        with open(f"{path}.lock", "a") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+            yield
+        return
+    if handle.url.startswith("postgresql"):
+        engine = sqlalchemy.create_engine(handle.url, poolclass=NullPool)
+        try:
+            with engine.connect() as con:  # the lock is released when this connection closes
+                con.execute(sqlalchemy.text("SELECT pg_advisory_lock(:key)"), {"key": SCHEMA_LOCK_KEY})
+                yield
+        finally:
+            engine.dispose()
+        return
+    yield
+
+
+def claim_worker(study: optuna.Study, handle: StorageHandle, record: Callable[[int], dict]) -> int:
+    """The next worker number of ``study`` (0 for the first process that joins it), handed out under the
+    storage's lock so that two processes never get the same one; ``record(number)`` is stored with it in the
+    study's user attribute ``workers``.
+
+    Example: on a fresh study ``claim_worker(study, handle, lambda k: {"seed": k})`` is 0, then 1, ...
+    """
+    with exclusive(handle):
+        workers = list(study.user_attrs.get(WORKERS, []))
+        number = len(workers)
+        study.set_user_attr(WORKERS, [*workers, record(number)])
+    return number
