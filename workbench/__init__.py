@@ -47,6 +47,7 @@ _LAZY: dict[str, str] = {
     "study_names": "workbench.resources:study_names",
     "StudyError": "workbench.study.schema:StudyError",
     "InputError": "workbench.errors:InputError",
+    "ControllerError": "workbench.errors:ControllerError",
     "control": "workbench.control",
     "testing": "workbench.testing",
 }

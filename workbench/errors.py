@@ -14,3 +14,15 @@ class DivergenceError(RuntimeError):
         super().__init__(message)
         self.time = time
         self.state = state
+
+
+class ControllerError(InputError):
+    """A controller's law breaks its contract or raises while it is built: ``controller KIND: what``.
+
+    >>> str(ControllerError("mine", "the law returned no 'est'"))
+    "controller mine: the law returned no 'est'"
+    """
+
+    def __init__(self, kind: str, message: str) -> None:
+        super().__init__(f"controller {kind}: {message}")
+        self.kind = kind

@@ -1,8 +1,8 @@
 """The contract every controller meets, as a check any controller package runs on itself.
 
 :func:`check_controller` returns a :class:`ContractReport` of named findings (declarations, law shapes,
-signals, finite at t = 0, AD gradient against finite differences, every interval and condition
-enforced); ``report.raise_if_failed()`` turns it into one assertion for a test suite::
+signals, finite at t = 0, finite over a short closed-loop run of the paper scenario, AD gradient against
+finite differences, every interval and condition enforced); ``report.raise_if_failed()`` turns it into one assertion for a test suite::
 
     def test_contract():
         check_controller(MyController).raise_if_failed()
@@ -26,6 +26,7 @@ from workbench.control.base import ESTIMATE, SLIDING, ControlContext, Controller
 from workbench.loop.closed_loop import ClosedLoop, Scenario
 from workbench.model.parameters import AXES, Condition, ParameterError, ParameterLayout, ParamSpec, Value, axis_value
 from workbench.model.plant import DISTURBANCE_NAMES, PLANT_SPECS, STATE_NAMES, TRACKED, PlantParams, PlantState
+from workbench.resources import studies_dir
 from workbench.simulation.rk4 import rk4_step
 
 T = TypeVar("T")
@@ -41,6 +42,9 @@ GRADIENT_START = {"z": 0.5, "phi": 0.1, "theta": -0.1, "psi": 0.05}
 GRADIENT_REFERENCE = ("1 + 0.1*sin(t)", "0.05*sin(2*t)", "-0.05*sin(2*t)", "0.02*sin(t)")
 FD_STEP = 1e-6  # relative step of the central differences
 FD_RTOL = 1e-4  # per slot, relative to the largest gradient entry
+# The closed-loop run: the first second of studies/paper.toml at its dt, the controller's default gains.
+RUN_STUDY = "paper.toml"
+RUN_DURATION = 1.0  # s
 # Scalings of the defaults tried to find a point that breaks a condition.
 VIOLATION_FACTORS = (1e-3, 1e-2, 0.1, 0.5, 2.0, 10.0, 100.0, 1e3)
 
@@ -105,7 +109,8 @@ def check_controller(cls: type[Controller]) -> ContractReport:
         return ContractReport(kind, tuple(findings))
     if _guard(findings, "signals", lambda: _signals(law_ok)) is None:
         return ContractReport(kind, tuple(findings))
-    _guard(findings, "finite at t = 0", lambda: _finite_at_zero(ctrl, layout))
+    if _guard(findings, "finite at t = 0", lambda: _finite_at_zero(ctrl, layout)) is not None:  # else the run fails at 0 too
+        _guard(findings, f"finite over {RUN_DURATION:g} s", lambda: _finite_run(ctrl))
     _guard(findings, "gradient", lambda: _gradient(ctrl, layout))
     for spec in layout.specs[: len(ctrl.gain_specs)]:
         _guard(findings, f"interval {spec.name}", partial(_interval_enforced, layout, spec))
@@ -217,7 +222,7 @@ def _scenario(reference: tuple[str, ...] | None) -> Scenario:
     return Scenario(t=t, reference=ref, disturbance=ca.SX.zeros(len(DISTURBANCE_NAMES)))
 
 
-def _finite_at_zero(ctrl: Controller, layout: ParameterLayout) -> tuple[None, str]:
+def _finite_at_zero(ctrl: Controller, layout: ParameterLayout) -> tuple[bool, str]:
     model = ClosedLoop(ctrl, _scenario(None))
     t, x, p = ca.SX.sym("t"), ca.SX.sym("x", model.nx), ca.SX.sym("p", layout.size)
     w = ca.SX(0, 1)
@@ -232,7 +237,38 @@ def _finite_at_zero(ctrl: Controller, layout: ParameterLayout) -> tuple[None, st
     ]
     if bad:
         raise ValueError(f"not finite at t = 0 with zero errors: {', '.join(bad)}")
-    return None, f"ODE, {len(model.signal_names)} signals and their Jacobians in (x, p) finite"
+    return True, f"ODE, {len(model.signal_names)} signals and their Jacobians in (x, p) finite"
+
+
+def _finite_run(ctrl: Controller) -> tuple[None, str]:
+    """RK4 over the first ``RUN_DURATION`` of the paper scenario (its initial state, plant and dt);
+    a failure names the first signal (or state) that is not finite and its time."""
+    from workbench.study.build import scenario_from_study
+    from workbench.study.schema import load_study
+
+    study = load_study(studies_dir() / RUN_STUDY)
+    model = ClosedLoop(ctrl, scenario_from_study(study))
+    dt = study.simulation.dt
+    steps = round(RUN_DURATION / dt)
+    times = np.arange(steps + 1) * dt
+    p = model.layout.vector(dict(study.plant))
+    w = np.zeros(0)
+    run = rk4_step(model.ode, dt).mapaccum("run", steps)
+    states = np.hstack(
+        [
+            model.initial_state(dict(study.initial), p)[:, None],
+            np.asarray(run(model.initial_state(dict(study.initial), p), times[None, :-1], p, w)),
+        ]
+    )
+    signals = np.asarray(model.outputs.map(steps + 1)(times[None, :], states, p, w))
+    for names, values in ((model.signal_names, signals), (model.state_names, states)):
+        bad = ~np.isfinite(values)
+        if bad.any():
+            k = int(np.flatnonzero(bad.any(axis=0))[0])
+            row = int(np.flatnonzero(bad[:, k])[0])
+            others = int(bad[:, k].sum()) - 1
+            raise ValueError(f"{names[row]} = {values[row, k]} at t = {times[k]:.4g} s (and {others} more at that time) on {RUN_STUDY}")
+    return None, f"{steps} RK4 steps of {dt:g} s on {RUN_STUDY}: {len(model.signal_names)} signals and {model.nx} states finite"
 
 
 def _gradient(ctrl: Controller, layout: ParameterLayout) -> tuple[None, str]:

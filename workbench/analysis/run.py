@@ -8,7 +8,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from workbench.analysis.metrics import metrics_from_errors, tracking_errors
-from workbench.errors import DivergenceError
+from workbench.control.registry import is_builtin
+from workbench.errors import ControllerError, DivergenceError
 from workbench.simulation.domain import check_domain, first_exit
 from workbench.simulation.result import Trajectory
 from workbench.study.build import Experiment, build_experiment
@@ -62,5 +63,13 @@ def run_experiment(exp: Experiment, build_s: float = 0.0) -> RunResult:
         check_domain(tr)
         diverged = None
     except DivergenceError as exc:
+        if exit_k and not is_builtin(exp.kind):  # a plug-in's law that turns non-finite on finite states: its fault
+            k = exit_k - 1
+            fault = exp.model.law_fault(float(tr.t[k]), exp.simulation.horizon.dt, tr.states[:, k], exp.p, exp.w)
+            if fault is not None:
+                name, value, at = fault
+                raise ControllerError(
+                    exp.kind, f"the law's signal {name} is {value} at t = {at:.4g} s, with every state finite and inside the domain"
+                ) from exc
         diverged = exc
     return RunResult(exp, tr, metrics, build_s, simulate_s, diverged)

@@ -11,11 +11,12 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import casadi as ca
 
 from workbench.control.primitives import Width
+from workbench.errors import ControllerError
 from workbench.model.parameters import AXES, Condition, Interval, ParamSpec
 from workbench.model.plant import PlantParams, PlantState
 
@@ -96,6 +97,62 @@ class Controller(Protocol):
     def state_names(self) -> tuple[str, ...]: ...
 
     def law(self, ctx: ControlContext, xc: ca.SX) -> ControlLaw: ...
+
+
+VECTOR = (4, 1)  # u = (uF, u1, u2, u3) and every signal over (z, phi, theta, psi)
+CONTROL_SHAPE = "4 x 1 (uF, u1, u2, u3)"
+SIGNAL_SHAPE = "4 x 1 over (z, phi, theta, psi)"
+REQUIRED_SIGNALS = {ESTIMATE: "disturbance estimate", SLIDING: "sliding surface"}
+
+
+def kind_name(controller: object) -> str:
+    """The ``kind`` of a controller instance, else its class name (for messages)."""
+    kind = getattr(controller, "kind", None)
+    return kind if isinstance(kind, str) and kind else type(controller).__name__
+
+
+def one_line(exc: BaseException) -> str:
+    """``Type: message`` of an exception, its whitespace (newlines too) collapsed."""
+    return " ".join(f"{type(exc).__name__}: {exc}".split())
+
+
+def evaluate_law(controller: Controller, ctx: ControlContext, xc: ca.SX) -> ControlLaw:
+    """``controller.law(ctx, xc)`` checked against the contract before CasADi sees it: ``u`` 4 x 1,
+    ``state_dot`` one entry per state name, signals a mapping of 4 x 1 expressions holding ``est`` and ``s``.
+    A broken law, or one that raises, is a :class:`~workbench.errors.ControllerError` (one line)."""
+    kind = kind_name(controller)
+    try:
+        law = controller.law(ctx, xc)
+    except ControllerError:
+        raise
+    except Exception as exc:
+        raise ControllerError(kind, f"law raised {one_line(exc)}") from exc
+    for attr in ("u", "state_dot", "signals"):
+        if not hasattr(law, attr):
+            raise ControllerError(kind, f"the law returned a {type(law).__name__} without {attr!r} (expected a ControlLaw)")
+    _check_shape(kind, "u", law.u, VECTOR, CONTROL_SHAPE)
+    nxc = len(tuple(controller.state_names))
+    _check_shape(kind, "state_dot", law.state_dot, (nxc, 1), f"{nxc} x 1 (one entry per state name)")
+    if not isinstance(law.signals, Mapping):
+        raise ControllerError(kind, f"the law's signals are a {type(law.signals).__name__}, expected a mapping name -> expression")
+    expected = ", ".join(f"{k} ({what})" for k, what in REQUIRED_SIGNALS.items())
+    for key in REQUIRED_SIGNALS:
+        if key not in law.signals:
+            raise ControllerError(kind, f"the law returned no {key!r} signal (expected keys: {expected}, each {SIGNAL_SHAPE})")
+    for name, value in law.signals.items():
+        if not isinstance(name, str) or not name:
+            raise ControllerError(kind, f"the law returned a signal named {name!r}, expected a non-empty string")
+        _check_shape(kind, f"signal {name!r}", value, VECTOR, SIGNAL_SHAPE)
+    return law
+
+
+def _check_shape(kind: str, what: str, value: Any, shape: tuple[int, int], expected: str) -> None:
+    try:
+        rows, cols = ca.SX(value).shape
+    except Exception:  # noqa: BLE001 -- not an SX expression (an MX, a list, ...): named, not CasADi's message
+        raise ControllerError(kind, f"the law's {what} is a {type(value).__name__}, expected a casadi.SX of {expected}") from None
+    if (rows, cols) != shape:
+        raise ControllerError(kind, f"the law's {what} is {rows} x {cols}, expected {expected}")
 
 
 def shared_gains(controller: Controller) -> tuple[str, ...]:

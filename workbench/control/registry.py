@@ -58,6 +58,15 @@ def broken_plugins() -> dict[str, str]:
     return _plugins()[1]
 
 
+def is_builtin(kind: str) -> bool:
+    """Whether ``kind`` names a controller shipped with the workbench (its faults are bugs, not the user's).
+
+    >>> is_builtin("ntsm-dsc"), is_builtin("stsmc")
+    (True, False)
+    """
+    return kind in _builtins()
+
+
 def kind_of(cls: type[Controller]) -> str:
     """The class attribute ``kind`` of a controller class (checked by registration).
 

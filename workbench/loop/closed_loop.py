@@ -14,8 +14,9 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from workbench.control.base import ESTIMATE, SLIDING, ControlContext, Controller
+from workbench.control.base import ESTIMATE, ControlContext, Controller, evaluate_law, kind_name
 from workbench.control.primitives import SiteWidths, Width
+from workbench.errors import ControllerError
 from workbench.loop.hybrid import FlightModel
 from workbench.model.actuators import LIMIT_CONDITIONS
 from workbench.model.conditions import FlightConditions
@@ -130,7 +131,7 @@ class ClosedLoop:
         ctx = ControlContext(
             t=t, plant=PlantState.split(xp), pp=pp, gains=sym, ref=sc.reference, ref_dot=sc.reference_dot, smoothing=self._smoothing(sym)
         )
-        law = ctrl.law(ctx, xc)
+        law = evaluate_law(ctrl, ctx, xc)
         d = sc.disturbance
         xdot = ca.vertcat(plant_rhs(xp, law.u, pp, d), law.state_dot)
 
@@ -151,8 +152,9 @@ class ClosedLoop:
         ode = ca.Function("ode", ins, [xdot], in_names, ["xdot"])
         outputs = ca.Function("outputs", ins, [ca.vertcat(*rows.values())], in_names, ["y"])
         for f in (ode, outputs):
-            assert not f.has_free(), f"{f.name()} has free symbols: {f.free_sx()}"
-        assert ESTIMATE in law.signals and SLIDING in law.signals
+            if f.has_free():  # the scenario's expressions are parsed in t and w only: the law made its own symbols
+                free = ", ".join(str(v) for v in f.free_sx())
+                raise ControllerError(kind_name(ctrl), f"the law uses symbols that are not inputs of the loop: {free}")
         object.__setattr__(self, "layout", layout)
         object.__setattr__(self, "state_names", states)
         object.__setattr__(self, "signal_names", tuple(rows))
@@ -196,6 +198,25 @@ class ClosedLoop:
             ("outputs", fm.outputs),
         ):
             object.__setattr__(self, name, value)
+
+    def law_fault(self, t: float, dt: float, x: np.ndarray, p: np.ndarray, w: np.ndarray) -> tuple[str, float, float] | None:
+        """The first signal the loop makes non-finite from finite states inside the domain (|phi|, |theta|
+        < pi/2), over the RK4 step of ``dt`` from ``(t, x)`` replayed stage by stage: ``(name, value, time)``,
+        else None (the idealised loop only: a run that diverged rather than a law that is not finite)."""
+        if self.conditions is not None:
+            return None
+        tilt = [STATE_NAMES.index(n) for n in ("phi", "theta")]
+        slope = np.zeros(self.nx)
+        for h in (0.0, dt / 2, dt / 2, dt):
+            xs = np.asarray(x, dtype=float) + h * slope
+            if not np.all(np.isfinite(xs)) or np.any(np.abs(xs[tilt]) >= np.pi / 2):
+                return None
+            y = np.asarray(self.outputs(t + h, xs, p, w)).ravel()
+            bad = np.flatnonzero(~np.isfinite(y))
+            if bad.size:
+                return self.signal_names[int(bad[0])], float(y[bad[0]]), t + h
+            slope = np.asarray(self.ode(t + h, xs, p, w)).ravel()
+        return None
 
     @property
     def nx(self) -> int:

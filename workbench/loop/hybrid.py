@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from workbench.control.base import ESTIMATE, ControlContext, ControlLaw, Controller
+from workbench.control.base import ESTIMATE, ControlContext, ControlLaw, Controller, evaluate_law
 from workbench.control.primitives import SiteWidths
 from workbench.model import actuators as act
 from workbench.model.conditions import COMMAND_NAMES, UNCERTAIN, FlightConditions
@@ -241,7 +241,7 @@ class FlightModel:
             ref_dot=self.reference_dot,
             smoothing=self._sym.get("delta", self.site_widths),
         )  # the sensitivity surrogate
-        return self.controller.law(ctx, xc)
+        return evaluate_law(self.controller, ctx, xc)
 
     def _jump(self, parts: Mapping[str, ca.SX], measured: ca.SX, law: ControlLaw, v: ca.SX) -> dict[str, ca.SX]:
         """The state after a sample step's jump (unchanged when the clock ``v[0]`` is 0, else ``Ts``)."""

@@ -7,7 +7,9 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from workbench.control.registry import available, broken_plugins
+from workbench.control.base import one_line
+from workbench.control.registry import available, broken_plugins, is_builtin
+from workbench.errors import ControllerError, InputError
 from workbench.loop.closed_loop import ClosedLoop, Scenario
 from workbench.model.parameters import ParameterError, suggest
 from workbench.model.plant import DISTURBANCE_NAMES, PLANT_SPECS, STATE_NAMES, TRACKED
@@ -144,14 +146,25 @@ def build_experiment(study: Study, role: str = "controller", montecarlo: bool = 
             raise StudyError(study.path, f"{role}.kind", broken_plugins()[kind])
         kinds = tuple(controllers)
         raise StudyError(study.path, f"{role}.kind", f"unknown controller {kind!r}{suggest(kind, kinds)}; allowed: {', '.join(kinds)}")
-    controller = controllers[kind]()
-    names = tuple(controller.state_names)
+    try:
+        controller = controllers[kind]()
+        names = tuple(controller.state_names)
+    except Exception as exc:
+        raise ControllerError(kind, f"cannot be built ({one_line(exc)})") from exc
     clash = sorted({n for n in names if n in STATE_NAMES} | {n for n in names if names.count(n) > 1})
     if clash:
         raise StudyError(
             study.path, f"{role}.kind", f"controller {kind!r} declares state(s) {', '.join(clash)}: a plant state's name or declared twice"
         )
-    model = ClosedLoop(controller, scenario_from_study(study, montecarlo), study.conditions)
+    scenario = scenario_from_study(study, montecarlo)
+    try:
+        model = ClosedLoop(controller, scenario, study.conditions)
+    except InputError:
+        raise
+    except Exception as exc:  # a plug-in's law that breaks the loop (a built-in's is a bug: raised as it is)
+        if is_builtin(kind):
+            raise
+        raise ControllerError(kind, f"the closed loop cannot be built ({one_line(exc)})") from exc
     p = parameter_values(study, model, role)
     horizon = Horizon(study.simulation.duration, study.simulation.dt)
     conditions = study.conditions
