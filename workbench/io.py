@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import fcntl
 import io
 import json
 import os
 import re
+import shutil
 import tempfile
+from collections.abc import Callable, Collection, Iterable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 from workbench.errors import InputError
 
@@ -122,3 +126,132 @@ def _check_writable_parent(folder: Path, flag: str, path: Path) -> None:
         raise InputError(f"{flag} {path}: {existing} is not a folder" + (f" ({_dangling(existing)})" if existing.is_symlink() else ""))
     if not os.access(existing, os.W_OK | os.X_OK):
         raise InputError(f"{flag} {path}: folder {existing} is not writable")
+
+
+# Report sets (docs/outputs.md#report-sets): a folder of files that belong together is written into a
+# staging folder beside it, then swapped in; one process at a time per folder, under a lock file.
+STAGED, ASIDE, DOOMED, LOCK, READY = ".new", ".old", ".del", ".lock", ".ready"  # suffixes of the hidden ``.<name><suffix>``
+SET, MEMBERS = ".set", "members.json"  # staged_files: the hidden ``.set.*`` inside the folder, its list of names
+
+
+def _sibling(folder: Path, suffix: str) -> Path:
+    return folder.parent / f".{folder.name}{suffix}"
+
+
+@contextmanager
+def folder_lock(path: Path, label: str, wait: bool = False) -> Iterator[None]:
+    """Hold the lock file ``path`` (fcntl; released and removed on exit) for the output ``label`` (e.g.
+    ``--out reports/paper``); another process holding it is an InputError naming its pid, or, with
+    ``wait``, is waited for."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    while True:
+        fh: IO[str] = open(path, "a+")  # noqa: SIM115 -- closed below, or held until the block ends
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+        except BlockingIOError:
+            fh.seek(0)
+            pid = fh.read().strip() or "?"
+            fh.close()
+            raise InputError(f"{label}: another process (pid {pid}) is writing this folder; wait for it or use another") from None
+        try:  # the holder before us may have removed the file: lock the one at the path
+            same = os.stat(path).st_ino == os.fstat(fh.fileno()).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        fh.close()
+    try:
+        fh.truncate(0)
+        fh.write(str(os.getpid()))
+        fh.flush()
+        yield
+    finally:
+        path.unlink(missing_ok=True)  # still ours: nobody else can lock it while we hold it
+        fh.close()
+
+
+def _everything(folder: Path) -> Collection[str]:
+    return os.listdir(folder)
+
+
+def recover_folder(folder: Path, made: Callable[[Path], Collection[str]] = _everything) -> None:
+    """Undo what a killed :func:`staged_folder` left (call under :func:`folder_lock`): a staging folder is
+    removed; an old set put aside goes back in place when ``folder`` is missing, else it gives the new one
+    the entries that are not ``made`` by the set, and is removed."""
+    staged, aside, doomed = _sibling(folder, STAGED), _sibling(folder, ASIDE), _sibling(folder, DOOMED)
+    shutil.rmtree(staged, ignore_errors=True)
+    shutil.rmtree(doomed, ignore_errors=True)
+    if not aside.is_dir():
+        return
+    if not os.path.lexists(folder):
+        os.rename(aside, folder)
+        return
+    set_entries = set(made(aside))
+    for entry in os.listdir(aside):
+        if entry not in set_entries and not os.path.lexists(folder / entry):
+            os.rename(aside / entry, folder / entry)
+    os.rename(aside, doomed)  # only the old set is left in it: a kill while deleting cannot mix it in again
+    shutil.rmtree(doomed)
+
+
+@contextmanager
+def staged_folder(folder: Path, made: Callable[[Path], Collection[str]] = _everything, flag: str = "--out") -> Iterator[Path]:
+    """Yield a fresh staging folder beside ``folder`` to write a whole set into; when the block ends
+    normally, swap it in: the old folder is renamed aside, the new one renamed in, the old one's entries
+    that its set did not make (``made(old)``: the set's names) moved over, the old one deleted.  An
+    exception removes the staging folder and leaves ``folder`` as it was.  Holds :func:`folder_lock`
+    throughout: a second process is refused (docs/outputs.md#report-sets).
+    """
+    given, folder = folder, Path(os.path.realpath(folder))  # a symbolic link: swap the folder it names
+    staged, aside = _sibling(folder, STAGED), _sibling(folder, ASIDE)
+    with folder_lock(_sibling(folder, LOCK), f"{flag} {given}"):
+        recover_folder(folder, made)
+        staged.mkdir()
+        try:
+            yield staged
+        except BaseException:
+            shutil.rmtree(staged, ignore_errors=True)
+            raise
+        if folder.is_dir():
+            shutil.copymode(folder, staged)
+            os.rename(folder, aside)
+        os.rename(staged, folder)
+        recover_folder(folder, made)
+
+
+@contextmanager
+def staged_files(folder: Path, names: Iterable[str], flag: str = "--out") -> Iterator[Path]:
+    """The same for a set of files ``names`` inside ``folder``, beside files that are not part of it (a
+    database): written into ``<folder>/.set.new``, renamed to ``.set.ready`` when whole (the commit), then
+    each file moved into place and the set's files the new one lacks removed.  A kill before the commit
+    leaves the old set; after it, the next call finishes the moves before anything else.  Waits for
+    another process writing the same set.
+    """
+    staged, ready = folder / f"{SET}{STAGED}", folder / f"{SET}{READY}"
+    names = list(names)
+    folder.mkdir(parents=True, exist_ok=True)
+    with folder_lock(folder / f"{SET}{LOCK}", f"{flag} {folder}", wait=True):
+        if ready.is_dir():
+            _move_set(ready, folder)
+        shutil.rmtree(staged, ignore_errors=True)
+        staged.mkdir()
+        try:
+            yield staged
+        except BaseException:
+            shutil.rmtree(staged, ignore_errors=True)
+            raise
+        members = [n for n in names if (staged / n).exists()]
+        (staged / MEMBERS).write_text(json.dumps({"all": names, "new": members}))
+        os.rename(staged, ready)
+        _move_set(ready, folder)
+
+
+def _move_set(ready: Path, folder: Path) -> None:
+    """Move a committed set into place (again, after a kill: each step can be repeated)."""
+    members = json.loads((ready / MEMBERS).read_text())
+    for name in members["all"]:
+        if name not in members["new"]:
+            (folder / name).unlink(missing_ok=True)
+        elif (ready / name).exists():
+            os.replace(ready / name, folder / name)
+    shutil.rmtree(ready)

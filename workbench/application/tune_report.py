@@ -9,18 +9,24 @@ from typing import Any
 from workbench.analysis.requirements import family
 from workbench.application.tune_result import TuneResult
 from workbench.document import Block, Bullets, Code, Document, Image, Para, Section, Table, to_html, to_markdown
-from workbench.io import atomic_write_bytes, atomic_write_json
+from workbench.io import atomic_write_bytes, atomic_write_json, staged_files
 from workbench.model.plant import TRACKED
 from workbench.study.requirement_names import INPUT_FAMILIES
 from workbench.tuning.report import bound_warnings, dimension_value, fmt_gain, gains_fragment, history_figure, pareto_figure
 
 GAINS_FILE = "tuned-gains.toml"  # the --gains fragment of the tuned gains
 REPORT_HTML = "index.html"
+REPORT_FILES = ("history.png", "pareto.png", GAINS_FILE, "index.md", REPORT_HTML, "result.json")  # the set; not the database
 
 
 def write_report(result: TuneResult, out: Path) -> None:
-    """Write the report of ``result`` into ``out``: the figures, the tuned gains (if any), the report, the JSON."""
-    out.mkdir(parents=True, exist_ok=True)
+    """Write the report of ``result`` into ``out``: the figures, the tuned gains (if any), the report, the JSON;
+    as one set (:func:`workbench.io.staged_files`): a file of the previous report that this one lacks is removed."""
+    with staged_files(out, REPORT_FILES) as stage:
+        _write_files(result, stage)
+
+
+def _write_files(result: TuneResult, out: Path) -> None:
     figures = [history_figure(result.history, out / "history.png").name]
     if result.spec.multi_objective:
         figures.append(pareto_figure(result.history, result.pareto, out / "pareto.png").name)

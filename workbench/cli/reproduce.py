@@ -7,9 +7,9 @@ import time
 from pathlib import Path
 
 from workbench.cli.options import add_duration, add_runs, add_seed, count
-from workbench.io import atomic_write_json
+from workbench.io import atomic_write_json, staged_folder
 from workbench.paper.records import results_record, timings_record
-from workbench.paper.report import console_text, write_report
+from workbench.paper.report import console_text, report_entries, write_report
 from workbench.paper.reproduce import reproduce
 from workbench.paper.reproduction import RESULTS_FILE, TIMINGS_FILE
 from workbench.provenance import command
@@ -44,21 +44,23 @@ class Reproduce:
         t0 = time.perf_counter()
         gains = None if str(args.gains).lower() == "none" else args.gains
         tuned = "default" if args.tuned is None else None if str(args.tuned).lower() == "none" else args.tuned
-        rep = reproduce(
-            args.study,
-            gains,
-            args.out,
-            duration=args.duration,
-            runs=args.runs,
-            seed=args.seed,
-            threads=args.threads,
-            with_checks=not args.no_checks,
-            tuned_path=tuned,
-        )
-        atomic_write_json(args.out / RESULTS_FILE, results_record(rep))
-        t_report = time.perf_counter()
-        write_report(rep, command())
-        atomic_write_json(args.out / TIMINGS_FILE, timings_record(rep, report=time.perf_counter() - t_report))
+        # the whole set or none of it (docs/outputs.md#report-sets); a file in --out that is not the old set's is kept
+        with staged_folder(args.out, made=report_entries) as stage:
+            rep = reproduce(
+                args.study,
+                gains,
+                stage,
+                duration=args.duration,
+                runs=args.runs,
+                seed=args.seed,
+                threads=args.threads,
+                with_checks=not args.no_checks,
+                tuned_path=tuned,
+            )
+            atomic_write_json(stage / RESULTS_FILE, results_record(rep))
+            t_report = time.perf_counter()
+            write_report(rep, command())
+            atomic_write_json(stage / TIMINGS_FILE, timings_record(rep, report=time.perf_counter() - t_report))
         print(console_text(rep))
         print(f"report: {args.out / 'index.html'} ({time.perf_counter() - t0:.1f} s)")
         return 0

@@ -8,6 +8,7 @@ found.
 from __future__ import annotations
 
 import inspect
+import json
 import os
 from pathlib import Path
 
@@ -38,7 +39,8 @@ from workbench.paper.figures import Figures, write_figures
 from workbench.paper.flight_conditions import COLUMNS as FLIGHT_COLUMNS
 from workbench.paper.flight_conditions import cells, describe, reproduce_conditions
 from workbench.paper.numbers import TABLE1, TABLE1_SOURCE
-from workbench.paper.reproduction import SWEEP_TOLERANCE, TIMINGS_FILE, GainSet, Reproduction, requirement_values
+from workbench.paper.reproduce import CHECKS_DIR
+from workbench.paper.reproduction import RESULTS_FILE, SWEEP_TOLERANCE, TIMINGS_FILE, GainSet, Reproduction, requirement_values
 from workbench.provenance import command as current_command
 from workbench.provenance import versions
 from workbench.reports.tables import format_measured
@@ -445,12 +447,31 @@ def build_document(rep: Reproduction, figures: Figures, command: list[str] | Non
     return Document("Reproduction of Niu et al. 2021, section 4", tuple(sections))
 
 
+PAGES = ("index.md", "index.html")
+SET_FILES = (*PAGES, RESULTS_FILE, TIMINGS_FILE, "filter_sweep.png", CHECKS_DIR)  # besides the gain sets' folders
+
+
+def report_entries(out: Path) -> frozenset[str]:
+    """The names in ``out`` that a reproduction writes: :data:`SET_FILES` and the folders of the gain sets
+    named in its results.json (none when it is missing or unreadable).
+
+    >>> sorted(report_entries(Path("no-such-folder")))[:3]
+    ['checks', 'filter_sweep.png', 'index.html']
+    """
+    try:
+        record = json.loads((Path(out) / RESULTS_FILE).read_text())
+        labels = {str(k) for section in ("gain_sets", "montecarlo") for k in record.get(section, {})}
+    except (OSError, ValueError, AttributeError):
+        labels = set()
+    return frozenset(SET_FILES) | labels
+
+
 def write_report(rep: Reproduction, command: list[str] | None = None) -> Path:
     """Render a finished reproduction into ``rep.out``: every figure, ``index.md`` and ``index.html``;
     returns the HTML page.
     """
     doc = build_document(rep, write_figures(rep), command)
-    page = Path(rep.out) / "index.html"
-    atomic_write_bytes(Path(rep.out) / "index.md", to_markdown(doc).encode())
+    md, page = (Path(rep.out) / name for name in PAGES)
+    atomic_write_bytes(md, to_markdown(doc).encode())
     atomic_write_bytes(page, to_html(doc).encode())
     return page
