@@ -289,6 +289,7 @@ def _command_args(*argv: str) -> tuple[Any, argparse.Namespace]:
     return cmd, parser.parse_args(list(argv))
 
 
+@pytest.mark.slow
 def test_command_in_process_writes_json_and_report(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(ROOT)
     cmd, args = _command_args("--json", str(tmp_path / "c.json"), "--report", str(tmp_path / "rep"))
@@ -380,6 +381,7 @@ def _floats(obj: Any) -> list[float]:
     return [obj] if isinstance(obj, float) else []
 
 
+@pytest.mark.slow
 def test_run_report_for_reproduce(tmp_path, baseline):
     """The entry point `workbench reproduce` looks for: every check, the report files, a one-line summary; the
     committed checks.json names no machine and keeps RESULTS_DIGITS significant digits, verdicts unchanged."""

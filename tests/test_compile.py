@@ -331,6 +331,7 @@ def built(tmp_path_factory):
     [(_flip_a_bit, "does not match its checksum"), (_truncate, "is truncated"), (_empty, "is empty"), (_no_checksum, "has no checksum")],
     ids=["bit-flip", "truncated", "empty", "no-checksum"],
 )
+@pytest.mark.slow
 def test_a_damaged_step_library_is_rebuilt_with_one_warning(built, tmp_path, damage, why):
     import shutil
 
@@ -365,6 +366,7 @@ def test_a_library_that_fails_to_load_is_rebuilt_once(built, tmp_path):
     assert _matches_its_checksum(horizon) and _simulate(cache) == (0, numbers, [])
 
 
+@pytest.mark.slow
 def test_two_processes_repair_one_entry_once(built, tmp_path):
     """Two processes started together on one damaged entry: one rebuilds it (one warning line in all), both
     give the numbers of the first build; a reader never sees a half-written library or checksum."""

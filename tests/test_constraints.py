@@ -140,6 +140,7 @@ def _cli(tmp_path, text: str, *extra: str) -> subprocess.CompletedProcess:
     )
 
 
+@pytest.mark.slow
 def test_unmeetable_constraint_exits_4_with_one_line(tmp_path):
     # hover needs m g = 9.81 N: no gains keep |uF| under 1 N
     res = _cli(tmp_path, STUDY + '[tuning.constraints]\n"peak.uF" = { max = 1.0 }\n')
@@ -158,6 +159,7 @@ def test_undefined_or_unknown_constraint_is_bad_input(tmp_path):
     assert res.returncode == 2 and "did you mean 'overshoot.z'" in res.stderr
 
 
+@pytest.mark.slow
 def test_tuned_gains_meet_the_constraints_in_a_fresh_simulate(tmp_path):
     text = STUDY + CONSTRAINTS
     res = _cli(tmp_path, text, "--workers", "2")
@@ -192,6 +194,7 @@ def test_tuned_gains_meet_the_constraints_in_a_fresh_simulate(tmp_path):
     assert "(SLSQP, gradients of the smoothed surrogate" in report and "exact gradients" not in report
 
 
+@pytest.mark.slow
 def test_resuming_under_other_constraints_is_refused(tmp_path):
     assert _cli(tmp_path, STUDY + CONSTRAINTS).returncode == 0
     res = _cli(tmp_path, STUDY + '[tuning.constraints]\n"peak.uF" = { max = 30.0 }\n')

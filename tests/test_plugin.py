@@ -56,6 +56,7 @@ def test_the_package_passes_its_contract_suite() -> None:
     assert out.returncode == 0, out.stdout + out.stderr
 
 
+@pytest.mark.slow
 def test_simulate_compare_gains(study: Path) -> None:
     d = study.parent
     sim = workbench("simulate", study, "--json", "sim.json", "--plots", "plots", cwd=d)
@@ -72,6 +73,7 @@ def test_simulate_compare_gains(study: Path) -> None:
     assert "a_z^2 >= 2*b_z" in table.stdout and "lam_att[axis]" in table.stdout
 
 
+@pytest.mark.slow
 def test_tune_sensitivity_montecarlo(study: Path) -> None:
     d = study.parent
     workbench("tune", study, "--trials", "3", "--out", d / "tune", "--json", "tune.json", cwd=d)

@@ -197,6 +197,7 @@ def test_tune_cli_writes_fragment_json_and_report(tmp_path):
         assert (out / f).is_file()
 
 
+@pytest.mark.slow
 def test_multi_objective_nsga2_gives_a_pareto_front(tmp_path):
     text = STUDY.replace("seed = 11", 'seed = 11\nsampler = "nsga2"\nmulti_objective = true').replace("trials = 8", "trials = 6")
     path = tmp_path / "mo.toml"

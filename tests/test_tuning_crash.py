@@ -11,6 +11,7 @@ import subprocess
 import sys
 import time
 
+import pytest
 from conftest import ROOT
 
 STUDY = """
@@ -59,6 +60,7 @@ def _wait_for(db, n, proc, timeout=300):
         time.sleep(0.2)
 
 
+@pytest.mark.slow
 def test_sigkill_loses_no_completed_trial_and_restart_continues(tmp_path):
     path, out = tmp_path / "s.toml", tmp_path / "out"
     path.write_text(STUDY)
@@ -93,6 +95,7 @@ def test_sigkill_loses_no_completed_trial_and_restart_continues(tmp_path):
     assert record["trials"]["complete"] >= len(completed)
 
 
+@pytest.mark.slow
 def test_sigint_stops_cleanly_and_saves(tmp_path):
     path, out = tmp_path / "s.toml", tmp_path / "out"
     path.write_text(STUDY)
@@ -107,6 +110,7 @@ def test_sigint_stops_cleanly_and_saves(tmp_path):
     assert _count(out / "optuna.db", "RUNNING") == 0
 
 
+@pytest.mark.slow
 def test_second_process_on_one_sqlite_file_is_refused(tmp_path):
     path, out = tmp_path / "s.toml", tmp_path / "out"
     path.write_text(STUDY)
@@ -164,6 +168,7 @@ print(worker, global_search(ostudy, Cost(), space, study.tuning, 1, shared=True,
 """
 
 
+@pytest.mark.slow
 def test_workers_on_one_sqlite_file_share_trials_seeds_and_the_total(tmp_path):
     """The CLI refuses a second process on one SQLite file; library workers given the file as a shared storage
     (as on a server) get distinct worker numbers and seeds, store exactly ``trials`` and never repeat parameters."""
