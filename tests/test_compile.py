@@ -79,6 +79,7 @@ def test_cached_and_fresh_compilations_are_bit_identical_and_match_the_vm(cache,
     assert np.max(np.abs(fresh - vm) / np.maximum(1.0, np.abs(vm))) <= 1e-12
 
 
+@pytest.mark.slow
 def test_a_changed_model_or_option_misses_the_cache(cache, monkeypatch, write_study):
     _run(_study())
     before = _libraries(cache)

@@ -152,6 +152,7 @@ def test_unmeetable_constraint_exits_4_with_one_line(tmp_path):
     assert record["best_value"] is None and record["best_gains"] is None
 
 
+@pytest.mark.slow
 def test_undefined_or_unknown_constraint_is_bad_input(tmp_path):
     res = _cli(tmp_path, STUDY + '[tuning.constraints]\n"overshoot.phi" = { max = 0.1 }\n')
     assert res.returncode == 2 and "not a set-point" in res.stderr and len(res.stderr.strip().splitlines()) == 1

@@ -118,6 +118,7 @@ def test_table_prints_the_estimate_beside_each_value():
     assert "1.8563" in table1({"ntsm-dsc": m})
 
 
+@pytest.mark.slow
 def test_check_holds_at_the_shipped_dt_and_fails_on_a_coarse_one():
     res = Resources(study_path=PAPER_STUDY)
     shipped = check_discretisation(res)

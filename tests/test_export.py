@@ -78,6 +78,7 @@ def test_idealised_study_at_a_rate_agrees_with_simulate(tmp_path: Path, study: s
     assert result.kind == {"controller": _study(study).spec.controller.kind, "baseline": "ftdsc"}[role]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("role", ["controller", "baseline"])
 def test_flight_study_agrees_with_simulate(tmp_path: Path, role: str) -> None:
     result = export(_study("studies/flight.toml").spec, tmp_path, verify=True, cost=False, role=role)
@@ -85,6 +86,7 @@ def test_flight_study_agrees_with_simulate(tmp_path: Path, role: str) -> None:
     assert result.sizes["N_CMD"] == 8  # uF, u1..u3 and the four clipped rotor thrusts
 
 
+@pytest.mark.slow
 @needs_plugin
 def test_flight_study_with_the_plugin_controller_agrees_with_simulate(tmp_path: Path) -> None:
     """The example plug-in's super-twisting law (its gains) under studies/flight.toml's conditions."""
@@ -115,6 +117,7 @@ def test_law_input_is_the_end_of_the_delay_line_else_the_measurement() -> None:
         np.testing.assert_array_equal(got, expected)
 
 
+@pytest.mark.slow
 def test_float_export_deviation_is_bounded(tmp_path: Path) -> None:
     result = export(_study("studies/flight.toml").spec, tmp_path, precision="float", verify=True, cost=False)
     v = result.verification
@@ -199,6 +202,7 @@ def test_export_refuses_bad_flags(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert len(err.splitlines()) == 1 and needle in err
 
 
+@pytest.mark.slow
 def test_study_export_and_with_duration(tmp_path: Path) -> None:
     study = wb.load_study("studies/flight.toml")
     result = study.export(tmp_path, gains={"lambda1": 0.5}, precision="double")

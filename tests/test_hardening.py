@@ -70,6 +70,7 @@ def _run(code: str, cwd: Path, *flags: str) -> subprocess.CompletedProcess:
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("installed", [True, False])
 def test_cmaes_sampler_runs_or_is_refused_before_any_trial(installed, tmp_path):
     study = tmp_path / "s.toml"

@@ -192,6 +192,7 @@ def test_graph_requirements_agree_with_numpy(limits) -> None:
     assert all(0.0 < v < 1.0 for v in fractions)  # neither all nor nothing saturated: the counts are tested
 
 
+@pytest.mark.slow
 def test_simulate_compare_montecarlo_json_have_the_same_requirements(tmp_path):
     """One definition everywhere: simulate's requirements equal compare's and the one-run Monte Carlo's
     of the same scenario (no random input: the disturbance of the study)."""

@@ -321,6 +321,7 @@ def test_command_rejects_a_duration_off_the_grid(tmp_path):
         Sensitivity().run(parser.parse_args([str(PAPER_STUDY), "--duration", "0.0005"]))
 
 
+@pytest.mark.slow
 def test_cli_subprocess_json_contract(tmp_path):
     out = subprocess.run(
         [

@@ -63,6 +63,7 @@ def smoothed_case(request):
     return _case(request.param, SMOOTHED)
 
 
+@pytest.mark.slow
 def test_exact_derivative_overflows_on_the_set_point_study(kink_case):
     """The premise: some exact derivative is not finite or absurdly large where the errors sit at round-off."""
     _, _, ms, secants = kink_case
@@ -92,6 +93,7 @@ def test_reported_gradients_match_secants_or_are_null_with_a_reason(kink_case):
     )
 
 
+@pytest.mark.slow
 def test_the_fidelity_test_removes_only_wrong_surrogate_numbers(smoothed_case):
     """Where the verdict says the surrogate is no model of a gain's channel, its number is far off the
     secants of the unmodified loop (the set-point studies' phi channel sits at round-off)."""

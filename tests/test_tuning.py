@@ -169,6 +169,7 @@ def test_robust_cvar_selects_the_worst_draws():
     assert abs(ev.value - np.sort(per_draw)[-2:].mean()) < 1e-12
 
 
+@pytest.mark.slow
 def test_tune_cli_writes_fragment_json_and_report(tmp_path):
     path = tmp_path / "s.toml"
     path.write_text(STUDY.replace("trials = 8", "trials = 4"))
