@@ -48,10 +48,7 @@ class TuningParts:
 
 
 def tuning_parts(text: str) -> TuningParts:
-    """Parse ``text`` and build the experiment, the search space over its [tuning.gains] and the cost.
-
-    >>> tuning_parts(tuning_study("t", "trials = 2\\n", "L1 = { low = 0.5, high = 3.0 }\\n")).space  # doctest: +SKIP
-    """
+    """Parse ``text`` and build the experiment, the search space over its [tuning.gains] and the cost."""
     study = parse_study(tomllib.loads(text))
     exp = build_experiment(study)
     space = SearchSpace.build(study.tuning.gains, exp.model.layout, exp.p, tuple(s.name for s in exp.model.controller.gain_specs))

@@ -163,11 +163,6 @@ def run_metrics(exp: Experiment, quadrature: str = "grid") -> dict[str, float]:
 def estimate_study(study: Study, role: str = "controller", reported: Metrics | None = None, quadrature: str = "grid") -> Estimate:
     """The error of the metrics ``simulate`` reports for ``role`` (``reported``: those at dt, if already run;
     ``quadrature``: ``"grid"``, Table 1's mean over the grid points, or ``"trapezoid"``, the remedy).
-
-    >>> from workbench.study.schema import load_study
-    >>> e = estimate_study(load_study("studies/paper.toml"))  # doctest: +SKIP
-    >>> e.observed_order  # doctest: +SKIP
-    1.0...
     """
     dt = study.simulation.dt
     if quadrature not in ("grid", "trapezoid"):
@@ -184,9 +179,6 @@ def estimate_study(study: Study, role: str = "controller", reported: Metrics | N
 def estimate_comparison(study: Study, runs: Mapping[str, RunResult]) -> dict[str, Estimate]:
     """:func:`estimate_study` for each controller of a comparison (``runs``: kind -> its run at dt) that
     did not diverge.
-
-    >>> from workbench.analysis.comparison import compare  # doctest: +SKIP
-    >>> estimate_comparison(study, compare(study))["ftdsc"].error["rmse.z"]  # doctest: +SKIP
     """
     return {kind: estimate_study(study, r.experiment.role, r.metrics) for kind, r in runs.items() if r.diverged is None}
 
@@ -196,10 +188,6 @@ def estimate_montecarlo(study: Study, role: str, seed: int, seeds: Sequence[int]
     :data:`REPRESENTATIVE_RUNS` of them; pass those that did not fail): per metric the largest per-run
     error, a bound on the error of the mean and of the worst run if those runs are typical (stated in the
     record's ``note``).  ValueError if none of them finishes at every step size.
-
-    >>> e = estimate_montecarlo(study, "controller", 0, result.run_seeds)  # doctest: +SKIP
-    >>> e.note  # doctest: +SKIP
-    'estimated on 3 representative run(s), run seeds [...]; ...'
     """
     from workbench.analysis.montecarlo import run_montecarlo
 
@@ -233,10 +221,6 @@ def switching_fraction(exp: Experiment, prefixes: tuple[str, ...] = SWITCHING_SI
     ESO errors ``eso_err_*``, filter errors ``filter_err_*``): near 1, a discrete sliding mode where
     locating switches would mean one root-find per step; near 0, isolated switches that event location
     could repair.
-
-    >>> from workbench.study.schema import load_study  # doctest: +SKIP
-    >>> switching_fraction(build_experiment(load_study("studies/paper.toml")))["s_z"]  # doctest: +SKIP
-    0.9...
     """
     tr = exp.simulation.run(exp.x0, exp.p, exp.w)
     out = {}

@@ -129,10 +129,6 @@ class RunDraws:
 def run_draws(exp: Experiment, seeds: np.ndarray, p: np.ndarray | None = None) -> RunDraws:
     """The draws of the runs ``seeds`` (see :func:`run_seeds`) around ``p`` (default the study's), for
     Monte Carlo and robust tuning: K fixed runs are ``run_draws(exp, run_seeds(seed, K))``.
-
-    >>> d = run_draws(exp, run_seeds(0, 8))  # doctest: +SKIP
-    >>> d.P.shape[1], d.W.shape[1]  # doctest: +SKIP
-    (8, 8)
     """
     seeds = np.asarray(seeds, dtype=np.uint64)
     n = exp.model.scenario.w.numel()

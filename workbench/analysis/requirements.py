@@ -299,9 +299,6 @@ def with_rotor_limits(settings: RequirementSettings, layout: ParameterLayout, p:
     """``settings`` with the rotor limits in ``p`` (entries ``T_min``, ``T_max`` of an ``[actuators]``
     section), so that saturation counts commands outside the limits, right under a motor lag too;
     ``settings`` itself when the layout has no limits.
-
-    >>> with_rotor_limits(RequirementSettings(), exp.model.layout, exp.p).rotor_limits  # doctest: +SKIP
-    (0.0, 6.0)
     """
     if "T_min" not in layout.names or "T_max" not in layout.names:
         return settings
@@ -310,11 +307,7 @@ def with_rotor_limits(settings: RequirementSettings, layout: ParameterLayout, p:
 
 
 def hover_thrust_of(layout: ParameterLayout, p: np.ndarray) -> float:
-    """``m g`` (N) of the plant in ``p``.
-
-    >>> hover_thrust_of(exp.model.layout, exp.p)  # doctest: +SKIP
-    19.62
-    """
+    """``m g`` (N) of the plant in ``p``."""
     v = layout.values(p)
     return scalar(v["m"]) * scalar(v["g"])
 
