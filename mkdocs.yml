@@ -20,6 +20,7 @@ nav:
       - Flight conditions: flight-conditions.md
       - Sensitivities: sensitivities.md
       - Tuning: tuning.md
+      - Certification: certification.md
       - C export: export.md
   - Background:
       - Numerics: numerics.md

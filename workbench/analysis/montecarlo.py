@@ -9,20 +9,19 @@ Memory is bounded: runs are evaluated in blocks, each block is reduced to its
 metrics, requirements and failures at once (its draws, noise included, are made per
 block), and only the signals of the first ``FIGURE_RUNS`` runs (drawn in Figures 7-8)
 and the min/max envelope over all runs are kept.  A request whose memory would not fit
-is refused before any run (:func:`check_memory`), with an estimate of what it needs.
+is refused before any run (:func:`check_draws_memory`), with an estimate of what it needs.
 """
 
 from __future__ import annotations
 
-import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
 
+from workbench.analysis.memory import BUILD_COPIES, FLOAT_BYTES, KERNEL_COPIES, MAX_LANE_WIDTH, SHORTER, check, trajectory_bytes
 from workbench.analysis.metrics import DISPLAY_SCALE, metrics_from_errors
 from workbench.analysis.requirements import of_run, rows_of, summary, values
-from workbench.errors import InputError
 from workbench.model.plant import TRACKED, channel_names
 from workbench.simulation.batch import Batch, Progress, default_threads
 from workbench.simulation.domain import beyond_tilt, first_index, outside
@@ -34,13 +33,8 @@ ROWS = ERRORS + OBSERVATION + ("phi", "theta")
 
 FIGURE_RUNS = 50  # runs whose signals are kept and drawn in Figures 7-8 (the paper's 50); the envelope has all
 BLOCK_PER_THREAD = 4  # runs per thread in one evaluated block, reduced before the next block
-# the widest lane chunk a block may hold per thread (workbench.simulation.lanes: K = 8 with AVX-512)
-MAX_LANE_WIDTH = 8
-FLOAT_BYTES = 8
 # one run's record (draws, metrics, seed as Python dicts and floats): ~1.7 KB by tracemalloc on the paper study
 RECORD_BYTES = 2048
-BASELINE_BYTES = 128 * 2**20  # the process itself: ~90 MB of RSS after building the paper study
-MEMORY_ENV = "WORKBENCH_MEMORY_MB"  # overrides the available memory (tests)
 
 
 def run_seeds(seed: int, runs: int) -> np.ndarray:
@@ -53,60 +47,32 @@ def draws(run_seed: int, n: int) -> np.ndarray:
     return np.random.default_rng(int(run_seed)).uniform(size=n)
 
 
-def available_memory() -> int:
-    """Bytes this process may still use: ``WORKBENCH_MEMORY_MB`` if set, else the kernel's MemAvailable.
-
-    Example: with ``WORKBENCH_MEMORY_MB=512``, ``available_memory() == 512 * 2**20``.
-    """
-    if MEMORY_ENV in os.environ:
-        text = os.environ[MEMORY_ENV]
-        if not text.isdigit():
-            raise InputError(f"environment {MEMORY_ENV}={text!r}: must be a whole number of MiB")
-        return int(text) * 2**20
-    try:
-        with open("/proc/meminfo") as fh:
-            info = dict(line.split(":", 1) for line in fh)
-        return int(info["MemAvailable"].split()[0]) * 1024
-    except (OSError, KeyError, ValueError):
-        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_AVPHYS_PAGES")
-
-
 def memory_needed(exp: Experiment, runs: int, threads: int | None = None) -> int:
     """Estimated peak bytes of :func:`run_montecarlo` with ``runs`` runs (not counting the process itself).
 
-    The kept figure signals and the envelope, one block's output and its copy, the whole
-    trajectory (every state and signal) each thread integrates, and the per-run records.
-    Example: on the paper study (30 001 points) with 50 runs and 2 threads, about 0.2 GB.
+    The built experiment, the kept figure signals and the envelope, one block's output and its copy,
+    the whole trajectory (every state and signal) each thread integrates, and the per-run records.
+    Example: on the paper study (30 001 points) with 50 runs and 2 threads, about 0.25 GB.
     """
     points = exp.simulation.horizon.steps + 1
-    model = exp.model
     threads = threads or default_threads()
     row = len(monte_carlo_rows(exp)) * points * FLOAT_BYTES
     noise = exp.model.nv * points * FLOAT_BYTES  # one V per run of a block
     block = min(runs, threads * max(BLOCK_PER_THREAD, MAX_LANE_WIDTH))
-    trajectory = (len(model.state_names) + len(model.signal_names)) * points * FLOAT_BYTES
-    return (min(runs, FIGURE_RUNS) + 2) * row + 2 * block * row + block * noise + min(threads, block) * trajectory + runs * RECORD_BYTES
+    kept = (min(runs, FIGURE_RUNS) + 2) * row + 2 * block * row + block * noise + runs * RECORD_BYTES
+    return trajectory_bytes(exp, BUILD_COPIES) + kept + min(threads, block) * trajectory_bytes(exp, KERNEL_COPIES)
 
 
-def _gib(n: float) -> str:
-    return f"{n / 2**30:.2f} GiB" if n >= 2**30 else f"{n / 2**20:.0f} MiB"
+def check_draws_memory(exp: Experiment, draws: int, threads: int | None = None, command: str = "montecarlo", extra: int = 0) -> int:
+    """Refuse (``InputError``) ``draws`` Monte Carlo runs whose estimated memory, with ``extra`` bytes, exceeds
+    what is available; else the estimate (bytes beyond the process); ``command`` starts the message.
 
-
-def check_memory(exp: Experiment, runs: int, threads: int | None = None) -> int:
-    """Refuse (``InputError``) a Monte Carlo whose estimated memory exceeds what is available; else the estimate.
-
-    Example: ``check_memory(exp, 50)`` returns about 2e8 on the paper study; on a 10^8-step
-    horizon it raises ``montecarlo: 50 runs of 100000001 points need about 384 GiB …``.
+    Example: ``check_draws_memory(exp, 50)`` returns about 2.5e8 on the paper study; on a 10^8-step
+    horizon it raises ``montecarlo: 50 runs of 100000001 points need about … GiB of memory, …``.
     """
-    need = memory_needed(exp, runs, threads)
-    have = available_memory() - BASELINE_BYTES
-    if need > have:
-        points = exp.simulation.horizon.steps + 1
-        raise InputError(
-            f"montecarlo: {runs} runs of {points} points need about {_gib(need)} of memory, "
-            f"{_gib(max(have, 0))} available; use fewer runs, a shorter --duration or a larger dt"
-        )
-    return need
+    points = exp.simulation.horizon.steps + 1
+    change = "use fewer runs, " + SHORTER.removeprefix("use ")
+    return check(command, memory_needed(exp, draws, threads) + extra, f"{draws} runs of {points} points", change)
 
 
 def monte_carlo_rows(exp: Experiment) -> tuple[str, ...]:
@@ -190,7 +156,7 @@ def run_montecarlo(
     """
     seeds = run_seeds(seed, runs) if only_seeds is None else np.asarray(only_seeds, dtype=np.uint64)
     total = int(seeds.size)
-    check_memory(exp, total, threads)
+    check_draws_memory(exp, total, threads)
     rows = monte_carlo_rows(exp)
     batch = Batch(exp.simulation, rows)
     uncertain = [n for n in exp.model.layout.names if n.startswith("delta_")]

@@ -2,14 +2,19 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from typing import Any
 
 from workbench.analysis import comparison
+from workbench.analysis.memory import check_horizon, check_simulate
 from workbench.analysis.requirements import notes, values
+from workbench.analysis.run import run_experiment
 from workbench.application.simulate import SimulationResult, simulation_result
 from workbench.paper.numbers import TABLE1
+from workbench.study.build import build_experiment
+from workbench.study.discretisation_spec import wanted
 from workbench.study.overrides import with_duration
 from workbench.study.schema import Study
 
@@ -54,5 +59,11 @@ def compare(study: Study, *, discretisation: bool = False, duration: float | Non
     (['ntsm-dsc', 'ftdsc'], ['ftdsc', 'ntsm-dsc'])
     """
     study = with_duration(study, duration)
-    runs = comparison.compare(study)
+    check_horizon(study, "compare", experiments=2)
+    built = {}
+    for key, role in zip(comparison.run_keys(study), ("controller", "baseline")):
+        t0 = time.perf_counter()
+        built[key] = (build_experiment(study, role), time.perf_counter() - t0)
+    check_simulate([exp for exp, _ in built.values()], wanted(discretisation, study.discretisation), command="compare")
+    runs = {key: run_experiment(exp, build_s) for key, (exp, build_s) in built.items()}
     return ComparisonResult(study, {key: simulation_result(study, run, discretisation) for key, run in runs.items()})

@@ -10,7 +10,9 @@ from typing import Any
 import numpy as np
 
 from workbench.analysis import montecarlo as mc
+from workbench.analysis.certificate import RequirementCertificate, certify_runs
 from workbench.analysis.discretisation import Estimate, estimate_montecarlo
+from workbench.analysis.memory import check_horizon, discretisation_memory
 from workbench.provenance import provenance
 from workbench.simulation.batch import Progress, default_threads
 from workbench.study.build import build_experiment
@@ -47,6 +49,14 @@ class MonteCarloResult:
         """The runs that left the domain: run, run seed, draws and ``failure`` (time, reason)."""
         return self.runs.failed
 
+    @property
+    def constraint_rates(self) -> tuple[RequirementCertificate, ...]:
+        """Each ``[tuning.constraints]`` requirement's passes over the runs (a failed run does not pass)."""
+        t = self.study.tuning
+        if t is None or not t.constraints or not self.runs.per_run:
+            return ()
+        return certify_runs(self.runs.per_run, t.constraints).requirements
+
     def to_json(self) -> dict[str, Any]:
         """The record of ``workbench montecarlo --json``."""
         return {
@@ -58,6 +68,10 @@ class MonteCarloResult:
             "metrics": self.metrics,
             "requirements": self.runs.requirements_summary(),
             "failed": self.failed,
+            "constraints": [
+                {"name": r.constraint.name, "bound": r.constraint.describe(), "passes": r.passes, "runs": r.draws, "rate": r.rate}
+                for r in self.constraint_rates
+            ],
             "per_run": self.runs.per_run,
             "timing": {"wall_s": self.wall_s, "threads": self.threads},
             "provenance": provenance(self.study.sha256, gains_file=self.study.gains_file),
@@ -91,7 +105,11 @@ def montecarlo(
     runs = study.montecarlo.runs if runs is None else runs
     seed = study.montecarlo.seed if seed is None else seed
     role = "baseline" if baseline else "controller"
+    check_horizon(study, "montecarlo")
     exp = build_experiment(study, role, montecarlo=True)
+    estimate = wanted(discretisation, study.discretisation)
+    total = runs if only_seeds is None else len(only_seeds)
+    mc.check_draws_memory(exp, total, threads, extra=discretisation_memory(exp) if estimate else 0)
     t0 = time.perf_counter()
     res = mc.run_montecarlo(
         exp,
@@ -103,6 +121,5 @@ def montecarlo(
     )
     wall = time.perf_counter() - t0
     finished = [r["run_seed"] for r in res.per_run if r["metrics"] is not None]
-    estimate = wanted(discretisation, study.discretisation) and bool(finished)
-    disc = estimate_montecarlo(study, role, seed, finished, threads=threads) if estimate else None
+    disc = estimate_montecarlo(study, role, seed, finished, threads=threads) if estimate and finished else None
     return MonteCarloResult(study, exp.kind, seed, tuple(exp.model.scenario.w_names), res, wall, threads or default_threads(), disc)

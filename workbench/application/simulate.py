@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -9,11 +10,13 @@ from typing import Any
 import numpy as np
 
 from workbench.analysis.discretisation import Estimate, estimate_study
+from workbench.analysis.memory import check_horizon, check_simulate
 from workbench.analysis.requirements import Requirement, notes, of_run, values
-from workbench.analysis.run import RunResult, run_study
+from workbench.analysis.run import RunResult, run_experiment
 from workbench.errors import DivergenceError
 from workbench.provenance import provenance
 from workbench.simulation.result import Trajectory
+from workbench.study.build import build_experiment
 from workbench.study.discretisation_spec import wanted
 from workbench.study.overrides import with_duration
 from workbench.study.schema import Study
@@ -91,7 +94,12 @@ def simulate(study: Study, *, baseline: bool = False, discretisation: bool = Fal
     (0.2, 'ntsm-dsc')
     """
     study = with_duration(study, duration)
-    return simulation_result(study, run_study(study, "baseline" if baseline else "controller"), discretisation)
+    check_horizon(study, "simulate")
+    t0 = time.perf_counter()
+    exp = build_experiment(study, "baseline" if baseline else "controller")
+    build_s = time.perf_counter() - t0
+    check_simulate([exp], wanted(discretisation, study.discretisation))
+    return simulation_result(study, run_experiment(exp, build_s), discretisation)
 
 
 def simulation_result(study: Study, run: RunResult, discretisation: bool = False) -> SimulationResult:

@@ -12,14 +12,18 @@ from typing import Any, Literal
 import numpy as np
 import optuna
 
+from workbench.analysis.certificate import DEFAULT_DRAWS
+from workbench.analysis.memory import check_horizon, check_tune_memory
 from workbench.analysis.montecarlo import run_draws, run_seeds
 from workbench.application.tune_result import TuneResult
 from workbench.errors import InputError
 from workbench.io import safe_folder
+from workbench.simulation import batch
 from workbench.study.build import Experiment, build_experiment
 from workbench.study.overrides import with_duration
 from workbench.study.schema import Study, StudyError
 from workbench.study.tuning_spec import MAX_REFINE_STARTS, Constraint, TuningSpec, TuningSpecError
+from workbench.tuning.certification import certify_experiment
 from workbench.tuning.constraints import stored_violations
 from workbench.tuning.objective import CostModel
 from workbench.tuning.optimize import Progress, check_sampler, make_sampler, worker_seed
@@ -66,6 +70,8 @@ def tune(
     study_name: str | None = None,
     progress: Progress | None = None,
     refine_progress: Progress | None = None,
+    certify_draws: int = DEFAULT_DRAWS,
+    certify_progress: batch.Progress | None = None,
 ) -> TuneResult:
     """Tune ``[tuning.gains]`` of ``study`` in the optuna study ``study_name`` (default the study's name) on ``storage``.
 
@@ -89,9 +95,11 @@ def tune(
     )
     if spec.trials == 0 and (not spec.refine or spec.refine_iterations == 0):
         raise InputError("--refine-only / trials = 0 needs refine = true and refine_iterations >= 1")
+    declared, spec = spec, spec.designed()  # the search and the refinement hold the bounds tightened by constraint_margin
     study = with_duration(study, duration).for_tuning()  # [tuning.actuators] ... over the study's conditions
     name = study_name or study.name
 
+    check_horizon(study, "tune", experiments=2)
     nominal = build_experiment(study)
     try:
         space = SearchSpace.build(spec.gains, nominal.model.layout, nominal.p, tuple(s.name for s in nominal.model.controller.gain_specs))
@@ -99,6 +107,7 @@ def tune(
     except TuningSpecError as exc:
         raise StudyError(study.path, exc.field, exc.rule) from None
     mc = build_experiment(study, montecarlo=True)
+    check_tune_memory(mc, spec, workers)
     try:
         if spec.robust is not None:  # K runs seeded from the tuning seed: disturbances, plants, noise
             cost = CostModel.from_runs(mc, spec, run_draws(mc, run_seeds(spec.seed, spec.robust.draws)))
@@ -139,6 +148,9 @@ def tune(
         handle.close()
     p_best = None if outcome.best_params is None else space.to_p(outcome.best_params)
     before_after, reqs = compare_gains(study, spec, nominal, mc, cost, space.p0, p_best)
+    certification = None
+    if spec.constraints and p_best is not None and certify_draws and not outcome.interrupted:
+        certification = certify_experiment(mc, nominal, declared, p_best, draws=certify_draws, progress=certify_progress)
     return TuneResult(
         study=study,
         spec=spec,
@@ -159,6 +171,7 @@ def tune(
         before_after=before_after,
         requirements=reqs,
         stale_trials=stale,
+        certification=certification,
     )
 
 
@@ -191,9 +204,9 @@ def check_defined(study: Study, cost: CostModel, space: SearchSpace) -> None:
 def same_constraints(ostudy: optuna.Study, spec: TuningSpec, name: str) -> None:
     """Trials told under other constraints would carry a stale feasibility: refuse to continue them."""
     mine = [dataclasses.asdict(c) for c in spec.constraints]
-    theirs = ostudy.user_attrs.get("constraints", [])
-    if ostudy.trials and theirs != mine:
-        text = ", ".join(f"{c['name']} {Constraint(**c).describe()}" for c in theirs) or "none"
+    theirs = [Constraint(**c) for c in ostudy.user_attrs.get("constraints", [])]
+    if ostudy.trials and theirs != list(spec.constraints):
+        text = ", ".join(f"{c.name} {c.describe()}" for c in theirs) or "none"
         raise InputError(f"optuna study {name!r} was tuned under other [tuning.constraints] ({text}); use another --study-name or --out")
     ostudy.set_user_attr("constraints", mine)
 

@@ -11,12 +11,24 @@ from workbench.application.tune_result import TuneResult
 from workbench.document import Block, Bullets, Code, Document, Image, Para, Section, Table, to_html, to_markdown
 from workbench.io import atomic_write_bytes, atomic_write_json, staged_files
 from workbench.model.plant import TRACKED
+from workbench.reports.certificate_figures import FILES as CERTIFICATE_FIGURES
+from workbench.reports.certificate_figures import certificate_figures
+from workbench.reports.tables import CERTIFICATE_HEAD, certificate_rows
 from workbench.study.requirement_names import INPUT_FAMILIES
-from workbench.tuning.report import bound_warnings, dimension_value, fmt_gain, gains_fragment, history_figure, pareto_figure
+from workbench.tuning.report import (
+    bound_warnings,
+    dimension_value,
+    failure_counts,
+    fmt_gain,
+    gains_fragment,
+    history_figure,
+    pareto_figure,
+)
 
 GAINS_FILE = "tuned-gains.toml"  # the --gains fragment of the tuned gains
 REPORT_HTML = "index.html"
-REPORT_FILES = ("history.png", "pareto.png", GAINS_FILE, "index.md", REPORT_HTML, "result.json")  # the set; not the database
+# the set; not the database
+REPORT_FILES = ("history.png", "pareto.png", *CERTIFICATE_FIGURES, GAINS_FILE, "index.md", REPORT_HTML, "result.json")
 
 
 def write_report(result: TuneResult, out: Path) -> None:
@@ -30,6 +42,9 @@ def _write_files(result: TuneResult, out: Path) -> None:
     figures = [history_figure(result.history, out / "history.png").name]
     if result.spec.multi_objective:
         figures.append(pareto_figure(result.history, result.pareto, out / "pareto.png").name)
+    c = result.certification
+    if c is not None:
+        figures += [f.name for f in certificate_figures(c.runs, c.nominal, c.certificate, out, c.rotor_limits)]
     p_best = result.p_best
     if p_best is not None:
         comment = (
@@ -101,6 +116,55 @@ def _requirement_rows(reqs: Mapping[str, Mapping[str, Any]], names: list[str]) -
         )
         rows.append((n, r["unit"], bound, _fmt(r.get("start")), _fmt(r.get("tuned")), verdict))
     return tuple(rows)
+
+
+def verdict_text(result: TuneResult) -> str:
+    """The report's first line: the certificate's verdict, or why there is none."""
+    c = result.certification
+    if result.best_params is None:
+        return "NO TUNED GAINS: no feasible trial."
+    if c is not None:
+        cert = c.certificate
+        return f"{cert.verdict.upper()} on {cert.draws} held-out draws (confidence {cert.confidence:g}): {cert.advice()}."
+    if result.spec.constraints:
+        return "NOT CERTIFIED: the certification was not run (--certify-draws 0); run workbench certify on the tuned gains."
+    return "No [tuning.constraints]: nothing to certify; the tuned gains lower the cost only."
+
+
+def _sum_rmse(m: Mapping[str, Any]) -> float:
+    return float(sum(m["rmse"][c] for c in TRACKED))
+
+
+def summary_blocks(result: TuneResult) -> tuple[Block, ...]:
+    """One screen: the verdict, the cost and Σ RMSE before and after, the trials, the certificate table."""
+    rows = [("tuning cost", _fmt(result.start_value, 6), _fmt(result.best_value, 6))]
+    for scenario, pair in result.before_after.items():
+        if "start" in pair and "tuned" in pair:
+            rows.append((f"Σ RMSE, {scenario}", f"{_sum_rmse(pair['start']):.4f}", f"{_sum_rmse(pair['tuned']):.4f}"))
+    failed = failure_counts(result.history)
+    blocks: list[Block] = [
+        Para(verdict_text(result)),
+        Table(("measure", "start", "tuned"), tuple(rows), caption="Cost and Σ RMSE (z in m + angles in deg) before and after"),
+        Para(
+            f"Trials: {_counts(result.trials)}; wall time {result.wall_s:.1f} s."
+            + (f" Failed trials by reason: {', '.join(f'{n} {why}' for why, n in failed.items())}." if failed else "")
+        ),
+    ]
+    c = result.certification
+    if c is not None:
+        cert = c.certificate
+        blocks.append(
+            Table(
+                CERTIFICATE_HEAD,
+                certificate_rows(cert),
+                caption=(
+                    f"Certificate: {cert.draws} held-out draws under the tuning conditions (run seeds disjoint from the "
+                    f"tuning's), one-sided Clopper–Pearson lower bound at confidence {cert.confidence:g}; "
+                    f"{cert.failed_runs} run(s) failed"
+                ),
+            )
+        )
+    return tuple(blocks)
 
 
 def tune_document(result: TuneResult, figures: list[str]) -> Document:
@@ -183,6 +247,7 @@ def tune_document(result: TuneResult, figures: list[str]) -> Document:
         ),
     ]
     sections = [
+        Section("Verdict", summary_blocks(result)),
         Section("Result", tuple(blocks)),
         Section("Figures", tuple(Image(f, f.removesuffix(".png").replace("_", " ")) for f in figures)),
     ]

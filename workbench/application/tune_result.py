@@ -20,6 +20,7 @@ from workbench.study.tuning_spec import TuningSpec
 if TYPE_CHECKING:
     from optuna.trial import FrozenTrial
 
+    from workbench.tuning.certification import CertifyResult
     from workbench.tuning.space import SearchSpace
 
 
@@ -50,6 +51,7 @@ class TuneResult:
     before_after: Mapping[str, Mapping[str, Any]]  # scenario -> "start"/"tuned" -> Table 1 metrics
     requirements: Mapping[str, Mapping[str, Any]] | None  # requirement -> start/tuned values and verdicts
     stale_trials: int = 0  # RUNNING trials of a dead worker, failed before the search
+    certification: CertifyResult | None = None  # the tuned gains on held-out draws (None: no constraints, or not asked)
 
     @property
     def p_best(self) -> np.ndarray | None:
@@ -88,5 +90,6 @@ class TuneResult:
             "requirements": self.requirements,
             "conditions": self.conditions,
             "constraints": [dataclasses.asdict(c) for c in self.spec.constraints],
+            "certificate": None if self.certification is None else self.certification.certificate_json(),
             "provenance": provenance(self.study.sha256, seed=self.spec.seed),
         }

@@ -36,6 +36,7 @@ COMMANDS: dict[str, str] = {
     "montecarlo": "workbench.cli.montecarlo:MonteCarlo",
     "sensitivity": "workbench.cli.sensitivity:Sensitivity",
     "tune": "workbench.cli.tune:Tune",
+    "certify": "workbench.cli.certify:Certify",
     "check": "workbench.cli.check:Check",
     "bench": "workbench.cli.bench:Bench",
     "gains": "workbench.cli.gains:Gains",

@@ -63,6 +63,8 @@ class MonteCarlo:
         if disc is not None:
             print(disc.line())
         print(requirements_summary_table(res.requirements_summary()))
+        for r in result.constraint_rates:
+            print(f"[tuning.constraints] {r.constraint.name} {r.constraint.describe()}: {r.passes} of {r.draws} runs pass ({r.rate:.1%})")
         print(f"failed runs: {len(res.failed)} of {n}")
         for f in res.failed:
             print(

@@ -15,7 +15,7 @@ from workbench.study.schema import MAX_RUNS
 
 SEED_MAX = 2**32 - 1  # optuna's samplers and numpy's RandomState take seeds in [0, 2**32)
 
-__all__ = ["SEED_MAX", "add_duration", "add_runs", "add_seed", "count", "duration", "runs", "seed", "trials"]
+__all__ = ["SEED_MAX", "add_duration", "add_runs", "add_seed", "count", "duration", "probability", "runs", "seed", "trials"]
 
 
 def duration(text: str) -> float:
@@ -48,6 +48,17 @@ def runs(text: str) -> int:
 def seed(text: str) -> int:
     """``--seed S``: an integer in [0, 2**32).  Example: ``seed("2021") == 2021``."""
     return _integer(text, 0, SEED_MAX)
+
+
+def probability(text: str) -> float:
+    """``--probability P``, ``--confidence C``: a number in (0, 1].  Example: ``probability("0.95") == 0.95``."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (math.isfinite(value) and 0.0 < value <= 1.0):
+        raise argparse.ArgumentTypeError(f"must be a number in (0, 1], got {text!r}")
+    return value
 
 
 def count(text: str) -> int:

@@ -5,13 +5,16 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from workbench.analysis.certificate import DEFAULT_DRAWS
 from workbench.application.tune import default_out, default_storage, no_feasible_message, tune
 from workbench.application.tune_report import GAINS_FILE, REPORT_HTML, write_report
 from workbench.application.tune_result import TuneResult
+from workbench.cli.certify import EXIT_NOT_CERTIFIED, verdict_line
 from workbench.cli.common import add_gains_argument, load_with_gains
 from workbench.cli.options import add_duration, add_seed, count, trials
 from workbench.io import atomic_write_json
 from workbench.reports.progress import ProgressBar
+from workbench.reports.tables import certificate_table
 from workbench.tuning.report import bound_warnings
 
 EXIT_NO_FEASIBLE = 4  # no trial met every constraint: no tuned gains
@@ -38,6 +41,13 @@ class Tune:
         parser.add_argument(
             "--multistart", type=count, default=None, metavar="K", help="refinement starts (default: [tuning] refine_starts)"
         )
+        parser.add_argument(
+            "--certify-draws",
+            type=trials,
+            default=DEFAULT_DRAWS,
+            metavar="N",
+            help=f"held-out draws certifying the tuned gains under [tuning.constraints] (default {DEFAULT_DRAWS}; 0: none)",
+        )
         add_gains_argument(parser)
 
     def run(self, args: argparse.Namespace) -> int:
@@ -55,6 +65,8 @@ class Tune:
             study_name=args.study_name,
             progress=ProgressBar("tune"),
             refine_progress=ProgressBar("refine"),
+            certify_draws=args.certify_draws,
+            certify_progress=ProgressBar("certify"),
         )
         write_report(result, out)
         if args.json is not None:
@@ -66,6 +78,8 @@ class Tune:
         if result.best_params is None:
             print(no_feasible_message(result))
             return EXIT_NO_FEASIBLE
+        if result.certification is not None and not result.certification.certificate.certified:
+            return EXIT_NOT_CERTIFIED
         return 0
 
 
@@ -90,6 +104,11 @@ def summarise(result: TuneResult, out: Path) -> None:
                 f"({'pass' if q['start_pass'] else 'FAIL'}), tuned {_value(q['tuned'])} "
                 f"({'pass' if q['tuned_pass'] else 'FAIL'})"
             )
+    if result.certification is not None:
+        cert = result.certification.certificate
+        print(f"certificate of the tuned gains on {cert.draws} held-out draws ({result.certification.wall_s:.1f} s):")
+        print(certificate_table(cert))
+        print(verdict_line(cert))
     for warning in bound_warnings(result.space, result.best_params):
         print(f"warning: {warning}")
     if result.best_params is not None:

@@ -2,12 +2,12 @@
 Table 1, which is computed in the paper's idealised loop.
 
 Each gain set (the printed gains, a second set such as ``filter-fix``, the tuned gains when there
-are some) runs a small Monte Carlo of the study's random disturbances (68)-(69) under
-:func:`reproduce_conditions`: 500 Hz sampled control, sensor noise, rotor limits and +-10 % mass
-and inertia, every run drawing its own plant and noise from its run seed.  It is exactly
-``workbench montecarlo`` on the study with these sections declared (:func:`workbench.study.flight.conditions_toml`
-writes them), so any row can be checked from the command line.  The numbers are chosen for a
-small quadrotor (the paper's 1.1 kg vehicle), each named below with its reason.
+are some) flies the study's random disturbances (68)-(69) under :func:`reproduce_conditions`:
+the study's ``[tuning.*]`` flight conditions (``studies/paper.toml``: 500 Hz sampled control,
+sensor noise, rotor limits and +-10 % mass and inertia), the same definition ``tune`` and
+``certify`` use.  With ``[tuning.constraints]`` the runs are exactly ``workbench certify`` on the
+gain set (held-out draws, one certificate per set); without, a Monte Carlo.  The defaults below
+serve a study that declares no flight conditions, each named with its reason.
 """
 
 from __future__ import annotations
@@ -16,12 +16,14 @@ import dataclasses
 from dataclasses import dataclass
 from types import MappingProxyType
 
+from workbench.analysis.certificate import Certificate
 from workbench.analysis.metrics import DISPLAY_UNIT
 from workbench.analysis.montecarlo import MonteCarloRuns, run_montecarlo
 from workbench.model.conditions import STATE_UNITS, Actuators, FlightConditions, Sampling, Sensors, Uncertainty
 from workbench.model.plant import TRACKED
 from workbench.study.build import build_experiment
 from workbench.study.schema import Study
+from workbench.tuning.certification import certify_experiment
 
 # Hz: a usual flight-controller loop rate (attitude loops run at 250-1000 Hz); with the paper
 # study's dt = 1 ms, one sample every 2 steps.
@@ -49,9 +51,9 @@ ROTORS = 4
 # battery, the CAD-vs-real inertia of a small airframe).
 SPREAD_PERCENT = 10.0
 UNCERTAIN = ("m", "J1", "J2", "J3")
-# Runs per gain set: enough for a mean and a worst case that move little between seeds, small
-# enough that the section adds seconds, not minutes, to ``reproduce``.
-RUNS = 20
+# Draws per gain set: the 500 held-out draws a shipped certificate is judged on (at 0.95 / 0.95,
+# 484 passes certify); --runs lowers it for a quick look.
+RUNS = 500
 
 
 @dataclass(frozen=True)
@@ -61,14 +63,16 @@ class GainSetUnderConditions:
     label: str
     study: Study  # the study with the conditions declared (what ``workbench montecarlo`` would run)
     result: MonteCarloRuns
+    certificate: Certificate | None = None  # under [tuning.constraints]: the runs' certificate
 
     def record(self) -> dict:
-        """The summary for results.json: Table-1 metrics and every requirement, mean / std / worst."""
+        """The summary for results.json: Table-1 metrics and every requirement, mean / std / worst; the certificate."""
         return {
             "runs": len(self.result.per_run),
             "failed": len(self.result.failed),
             "metrics": self.result.summary(),
             "requirements": self.result.requirements_summary(),
+            "certificate": None if self.certificate is None else self.certificate.record(),
         }
 
 
@@ -80,6 +84,9 @@ def reproduce_conditions(study: Study) -> FlightConditions:
     >>> round(c.actuators.T_max, 2), c.sampling.rate
     (5.4, 500.0)
     """
+    declared = study.for_tuning().conditions if study.tuning is not None and study.tuning.conditions is not None else None
+    if declared is not None:
+        return declared
     hover = float(study.plant.get("m", 1.1)) * float(study.plant.get("g", 9.81))
     return FlightConditions(
         actuators=Actuators(T_min=T_MIN, T_max=THRUST_TO_WEIGHT * hover / ROTORS),
@@ -92,13 +99,19 @@ def reproduce_conditions(study: Study) -> FlightConditions:
 def run_under_conditions(
     gain_sets: dict[str, Study], runs: int = RUNS, seed: int | None = None, threads: int | None = None
 ) -> list[GainSetUnderConditions]:
-    """Each labelled study's Monte Carlo under :func:`reproduce_conditions` (its own conditions replaced)."""
+    """Each labelled study under :func:`reproduce_conditions` (its own conditions replaced): certified on
+    ``runs`` held-out draws under ``[tuning.constraints]``, else a Monte Carlo of ``runs`` runs from ``seed``."""
     out = []
     for label, study in gain_sets.items():
         flying = dataclasses.replace(study, conditions=reproduce_conditions(study))
         exp = build_experiment(flying, montecarlo=True)
-        result = run_montecarlo(exp, runs, study.montecarlo.seed if seed is None else seed, threads=threads)
-        out.append(GainSetUnderConditions(label, flying, result))
+        spec = study.tuning
+        if spec is not None and spec.constraints:
+            c = certify_experiment(exp, build_experiment(flying), spec, exp.p, draws=runs, threads=threads)
+            out.append(GainSetUnderConditions(label, flying, c.runs, c.certificate))
+        else:
+            result = run_montecarlo(exp, runs, study.montecarlo.seed if seed is None else seed, threads=threads)
+            out.append(GainSetUnderConditions(label, flying, result))
     return out
 
 

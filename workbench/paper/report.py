@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from workbench.analysis.certificate import Certificate
 from workbench.analysis.comparison import LABELS, ratios, run_keys
 from workbench.analysis.metrics import DISPLAY_UNIT
 from workbench.analysis.requirements import unit
@@ -43,7 +44,7 @@ from workbench.paper.reproduce import CHECKS_DIR
 from workbench.paper.reproduction import RESULTS_FILE, SWEEP_TOLERANCE, TIMINGS_FILE, GainSet, Reproduction, requirement_values
 from workbench.provenance import command as current_command
 from workbench.provenance import versions
-from workbench.reports.tables import format_measured
+from workbench.reports.tables import CERTIFICATE_HEAD, certificate_rows, format_measured
 from workbench.study.montecarlo_spec import MONTE_CARLO_68_69
 
 CH = ("z", "φ", "θ", "ψ")
@@ -333,17 +334,35 @@ def console_text(rep: Reproduction) -> str:
 
 def flight_section(rep: Reproduction) -> Section:
     conditions = reproduce_conditions(rep.gain_sets[0].study)
+    certified = [g for g in rep.flight if g.certificate is not None]
+    how = (
+        "the same runs are workbench certify on each gain set (held-out draws, run seeds disjoint from the tuning's)"
+        if certified
+        else "the same runs are workbench montecarlo on the study with these sections"
+    )
     blocks: list[Block] = [
         Para(
-            "Table 1 is computed in the paper's idealised loop. Here each gain set flies a small Monte Carlo "
-            f"under flight conditions: {describe(conditions)} Every run draws its plant and its noise from its "
-            "run seed; the same runs are workbench montecarlo on the study with these sections (results.json "
-            "flight_conditions.conditions)."
+            "Table 1 is computed in the paper's idealised loop. Here each gain set flies the random disturbances "
+            f"under flight conditions, the study's [tuning.*] sections, as tune sees them: {describe(conditions)} "
+            f"Every run draws its plant and its noise from its run seed; {how} (results.json flight_conditions)."
         ),
         flight_table(rep),
     ]
+    for g in certified:
+        assert g.certificate is not None
+        blocks.append(Para(f"Certificate of '{g.label}': {g.certificate.verdict.upper()}: {g.certificate.advice()}."))
+        blocks.append(certificate_block(g.label, g.certificate))
     blocks += [Para(f"Note: {n}.") for n in rep.flight_notes]
     return Section(FLIGHT_TITLE, tuple(blocks))
+
+
+def certificate_block(label: str, cert: Certificate) -> Table:
+    """One gain set's certificate: per requirement the passes, rate, lower bound, worst value and margin."""
+    return Table(
+        CERTIFICATE_HEAD,
+        certificate_rows(cert),
+        caption=f"Certificate of '{label}': {cert.draws} held-out draws, Clopper–Pearson lower bound at confidence {cert.confidence:g}",
+    )
 
 
 def provenance_section(rep: Reproduction, command: list[str]) -> Section:

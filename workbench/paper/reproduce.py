@@ -16,8 +16,9 @@ import numpy as np
 
 from workbench.analysis.comparison import compare
 from workbench.analysis.discretisation import estimate_comparison, estimate_montecarlo
+from workbench.analysis.memory import SHORTER, check_horizon, check_parts, discretisation_memory, simulate_memory
 from workbench.analysis.metrics import residual_errors, tracking_errors
-from workbench.analysis.montecarlo import check_memory, run_montecarlo
+from workbench.analysis.montecarlo import memory_needed, run_montecarlo
 from workbench.io import safe_folder
 from workbench.paper.checks import run_report
 from workbench.paper.filter_sweep import sweep_filter_gains
@@ -25,7 +26,7 @@ from workbench.paper.flight_conditions import RUNS as FLIGHT_RUNS
 from workbench.paper.flight_conditions import run_under_conditions
 from workbench.paper.reproduction import GainSet, Reproduction
 from workbench.reports.progress import ProgressBar
-from workbench.study.build import build_experiment
+from workbench.study.build import Experiment, build_experiment
 from workbench.study.overrides import apply_gains_file, with_duration
 from workbench.study.schema import Study, load_study
 
@@ -55,6 +56,26 @@ def gain_set(label: str, study: Study) -> GainSet:
     return GainSet(label=label, study=study, runs=runs, residuals=residuals, discretisation=estimate_comparison(study, runs))
 
 
+def check_reproduction_memory(experiments: list[Experiment], runs: int, threads: int | None) -> int:
+    """Refuse a reproduction that cannot fit, before any run: per gain set its Monte Carlo experiment and
+    runs and its two compared runs (at the Monte Carlo model's rows) are kept to the end; the
+    discretisation runs at dt/4 and the flight-conditions Monte Carlo (twice the rows) come and go."""
+    kept = [memory_needed(e, runs, threads) + 2 * simulate_memory(e) for e in experiments]
+    passing = [max(discretisation_memory(e), 2 * memory_needed(e, max(FLIGHT_RUNS, runs), threads)) for e in experiments]
+    points = experiments[0].simulation.horizon.steps + 1
+    change = "use fewer --runs, " + SHORTER.removeprefix("use ")
+    return check_parts("reproduce", kept, passing, f"{len(experiments)} gain sets, {runs} runs of {points} points", change)
+
+
+def flight_draws(runs: int | None) -> int:
+    """The draws of the flight-conditions section: its own default, or at most ``--runs`` when given.
+
+    >>> flight_draws(None), flight_draws(3)
+    (500, 3)
+    """
+    return FLIGHT_RUNS if runs is None else min(FLIGHT_RUNS, runs)
+
+
 def reproduce(
     study_path: Path,
     gains_path: Path | None,
@@ -77,9 +98,9 @@ def reproduce(
 
     n_runs = base.montecarlo.runs if runs is None else runs
     mc_seed = base.montecarlo.seed if seed is None else seed
+    check_horizon(base, "reproduce", experiments=len(studies))
     mc_experiments = {label: build_experiment(study, montecarlo=True) for label, study in studies}
-    for exp in mc_experiments.values():  # a Monte Carlo that cannot fit is refused before any run
-        check_memory(exp, n_runs, threads)
+    check_reproduction_memory(list(mc_experiments.values()), n_runs, threads)
 
     sets = []
     for label, study in studies:
@@ -115,7 +136,7 @@ def reproduce(
         notes.append(f"tuned gains: skipped, {tuned} does not exist (run workbench tune {study_path} first)")
     else:
         flying["tuned"] = apply_gains_file(base, Path(tuned))
-    flight = run_under_conditions(flying, runs=min(FLIGHT_RUNS, n_runs), seed=mc_seed, threads=threads)
+    flight = run_under_conditions(flying, runs=flight_draws(runs), seed=mc_seed, threads=threads)
     timings["flight conditions"] = time.perf_counter() - t0
 
     checks = None

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 
+from workbench.analysis.certificate import Certificate
 from workbench.analysis.comparison import Metrics, ratios
 from workbench.analysis.metrics import DISPLAY_UNIT
 from workbench.analysis.requirements import unit
@@ -166,3 +167,30 @@ def requirements_summary_table(summary: Mapping[str, Mapping[str, float | None]]
         for n, s in summary.items()
     ]
     return text_table(["requirement", "unit", "mean ± std (worst)"], body, left=(0, 1))
+
+
+CERTIFICATE_HEAD = ("requirement", "unit", "bound", "probability", "passes", "rate", "lower bound", "worst", "margin", "verdict")
+
+
+def certificate_rows(cert: Certificate) -> tuple[tuple[str, ...], ...]:
+    """The certificate's rows under :data:`CERTIFICATE_HEAD`: one per requirement (the terminal and the reports)."""
+    return tuple(
+        (
+            r.constraint.name,
+            unit(r.constraint.name),
+            r.constraint.describe().split(" with ")[0],
+            f"{r.probability:g}",
+            f"{r.passes}/{r.draws}",
+            f"{r.rate:.3f}",
+            f"{r.lower_bound:.4f}",
+            _requirement_cell(r.worst),
+            _requirement_cell(r.margin),
+            "certified" if r.certified else "NOT certified",
+        )
+        for r in cert.requirements
+    )
+
+
+def certificate_table(cert: Certificate) -> str:
+    """The certificate as aligned text (:func:`certificate_rows`)."""
+    return text_table(CERTIFICATE_HEAD, certificate_rows(cert), left=(0, 1, 2, 9))

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from workbench.analysis.memory import check_horizon, check_sensitivity
 from workbench.analysis.metrics import DISPLAY_UNIT
 from workbench.control.base import has_kinks
 from workbench.model.plant import TRACKED
@@ -173,8 +174,10 @@ def analyse(
     if chosen not in METHODS:
         raise ValueError(f"method must be one of {', '.join(METHODS)}, got {chosen!r}")
     threads = threads or available_threads()
+    check_horizon(study, "sensitivity")
     t0 = time.perf_counter()
     exp = build_experiment(study)
+    check_sensitivity(exp)
     analysis = SensitivityAnalysis(exp, method=chosen, widths=spec.widths if chosen == spec.method else None)
     build_s = time.perf_counter() - t0
     t0 = time.perf_counter()

@@ -7,6 +7,7 @@ sections for tune only.  Reference: docs/study-files.md and docs/tuning.md.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 from collections.abc import Mapping
@@ -39,13 +40,14 @@ FIELDS = (
     "refine_starts",
     "refine_gradient",
     "holdout",
+    "constraint_margin",
     "gains",
     "robust",
     "constraints",
     "requirements",
     *CONDITION_SECTIONS,
 )
-BOUND_FIELDS = ("max", "min")
+BOUND_FIELDS = ("max", "min", "probability")
 SETTINGS_FIELDS = ("band", "tail", "after")
 RANGE_FIELDS = ("low", "high", "log")
 RATIO_FIELDS = ("ratio",)
@@ -58,6 +60,7 @@ MAX_TRIALS = 1_000_000
 DEFAULT_BATCH = 16
 MAX_BATCH = 4096
 MAX_REFINE_STARTS = 100
+MAX_MARGIN = 0.5  # constraint_margin: a bound tightened by half its size or more is another bound
 _CVAR = re.compile(r"^cvar(0\.\d+)$")
 
 
@@ -89,11 +92,16 @@ class RobustSpec:
 
 @dataclass(frozen=True)
 class Constraint:
-    """A requirement bound: ``min <= value(name) <= max`` (either side may be absent)."""
+    """A requirement bound: ``min <= value(name) <= max`` (either side may be absent).
+
+    ``probability`` None: the bound holds on every draw of the tuning (the worst draw); a number P: it
+    holds on at least a share P of them (a chance constraint; docs/tuning.md#chance-constraints).
+    """
 
     name: str  # a requirement name, e.g. "peak.uF"
     max: float | None = None
     min: float | None = None
+    probability: float | None = None
 
     def violation(self, value: float | None) -> float:
         """How far ``value`` is outside the bound (0 when met; ``math.inf`` when undefined).
@@ -105,11 +113,40 @@ class Constraint:
             return math.inf
         return max(0.0, value - self.max if self.max is not None else 0.0, self.min - value if self.min is not None else 0.0)
 
+    def margin(self, value: float | None) -> float | None:
+        """How far ``value`` is inside the bound, in the requirement's unit (negative: broken; None: undefined).
+
+        >>> Constraint("peak.uF", max=25.0).margin(20.0), Constraint("min.uF", min=2.0).margin(1.5)
+        (5.0, -0.5)
+        """
+        if value is None or not math.isfinite(value):
+            return None
+        sides = [self.max - value if self.max is not None else math.inf, value - self.min if self.min is not None else math.inf]
+        return float(min(sides))
+
     def describe(self) -> str:
-        """``"<= 25"``, ``">= 2"`` or ``"in [2, 25]"``."""
+        """``"<= 25"``, ``">= 2"`` or ``"in [2, 25]"``, then ``" with probability >= 0.95"`` for a chance constraint.
+
+        >>> Constraint("peak.uF", max=25.0, probability=0.95).describe()
+        '<= 25 with probability >= 0.95'
+        """
         if self.max is not None and self.min is not None:
-            return f"in [{self.min:g}, {self.max:g}]"
-        return f"<= {self.max:g}" if self.max is not None else f">= {self.min:g}"
+            text = f"in [{self.min:g}, {self.max:g}]"
+        else:
+            text = f"<= {self.max:g}" if self.max is not None else f">= {self.min:g}"
+        return text if self.probability is None else f"{text} with probability >= {self.probability:g}"
+
+    def tightened(self, margin: float) -> Constraint:
+        """The bound moved inwards by ``margin`` of its size: what the tuning holds, so that held-out draws meet the declared one.
+
+        >>> Constraint("tv.uF", max=80.0).tightened(0.05).max, Constraint("min.uF", min=2.0).tightened(0.1).min
+        (76.0, 2.2)
+        """
+        return dataclasses.replace(
+            self,
+            max=None if self.max is None else self.max - margin * abs(self.max),
+            min=None if self.min is None else self.min + margin * abs(self.min),
+        )
 
 
 @dataclass(frozen=True)
@@ -129,10 +166,17 @@ class TuningSpec:
     refine_starts: int = 1
     refine_gradient: str = "smoothed"  # REFINE_GRADIENTS (tuning/gradient_model.py)
     holdout: int = 20
+    constraint_margin: float = 0.0  # fraction of each bound the search and the refinement keep in reserve
     robust: RobustSpec | None = None
     constraints: tuple[Constraint, ...] = ()
     requirements: RequirementSettings = field(default_factory=RequirementSettings)
     conditions: FlightConditions | None = None  # [tuning.actuators] ...: merged over the study's for tune only
+
+    def designed(self) -> TuningSpec:
+        """The spec the search and the refinement use: every constraint :meth:`~Constraint.tightened` by ``constraint_margin``."""
+        if not self.constraint_margin:
+            return self
+        return dataclasses.replace(self, constraints=tuple(c.tightened(self.constraint_margin) for c in self.constraints))
 
     def channel_weights(self) -> dict[str, float]:
         return {c: (self.weights or {}).get(c, 1.0) for c in TRACKED}
@@ -218,13 +262,18 @@ def _constraint(name: str, v: Any) -> Constraint:
     field = f'tuning.constraints."{name}"'
     if name not in REQUIREMENT_NAMES:
         raise TuningSpecError(field, f"unknown requirement{suggest(name, REQUIREMENT_NAMES)}; see docs/requirements.md")
-    if not isinstance(v, dict) or not v or set(v) - set(BOUND_FIELDS):
-        raise TuningSpecError(field, "must be { max = … } and/or { min = … }")
+    if not isinstance(v, dict) or not set(v) & {"max", "min"} or set(v) - set(BOUND_FIELDS):
+        raise TuningSpecError(field, "must be { max = … } and/or { min = … }, optionally with probability = P (0 < P <= 1)")
     hi = _float(f"{field}.max", v["max"], -math.inf) if "max" in v else None
     lo = _float(f"{field}.min", v["min"], -math.inf) if "min" in v else None
     if hi is not None and lo is not None and not lo <= hi:
         raise TuningSpecError(field, f"needs min <= max, got [{lo:g}, {hi:g}]")
-    return Constraint(name, max=hi, min=lo)
+    probability = None
+    if "probability" in v:
+        probability = _float(f"{field}.probability", v["probability"])
+        if not 0.0 < probability <= 1.0:
+            raise TuningSpecError(f"{field}.probability", f"must be in (0, 1], got {probability:g}")
+    return Constraint(name, max=hi, min=lo, probability=probability)
 
 
 def _settings(v: Any) -> RequirementSettings:
@@ -300,6 +349,7 @@ def parse_tuning(table: Mapping[str, Any], dt: float | None = None) -> TuningSpe
         refine_starts=_int("tuning.refine_starts", table.get("refine_starts", 1), 1, MAX_REFINE_STARTS),
         refine_gradient=_choice("tuning.refine_gradient", table.get("refine_gradient", "smoothed"), REFINE_GRADIENTS),
         holdout=_int("tuning.holdout", table.get("holdout", 20), 0, 10_000),
+        constraint_margin=_margin(table.get("constraint_margin", 0.0)),
         robust=robust,
         constraints=tuple(_constraint(k, v) for k, v in _table("tuning.constraints", table.get("constraints", {})).items()),
         requirements=_settings(table.get("requirements", {})),
@@ -316,6 +366,13 @@ def _conditions(table: Mapping[str, Any], dt: float | None) -> FlightConditions 
         return parse_conditions(sub, dt if dt is not None else math.nan)
     except FlightSpecError as exc:
         raise TuningSpecError(f"tuning.{exc.field}", exc.rule) from None
+
+
+def _margin(v: Any) -> float:
+    x = _float("tuning.constraint_margin", v)
+    if not x < MAX_MARGIN:
+        raise TuningSpecError("tuning.constraint_margin", f"must be in [0, {MAX_MARGIN:g}), got {x:g}")
+    return x
 
 
 def _table(field: str, v: Any) -> Mapping[str, Any]:

@@ -2,13 +2,16 @@
 constraint support, and the constrained gradient refinement.
 
 Refinement under constraints is SLSQP on the smoothed surrogate's gradients of the cost and of the
-differentiable constrained requirements, one constraint per draw, normalised by ``max(1, |bound|)``;
+differentiable constrained requirements, normalised by ``max(1, |bound|)``: one constraint per draw for a
+worst-draw bound, one on the mean of the worst draws (empirical CVaR, :mod:`workbench.analysis.chance`)
+for a chance constraint;
 the requirements without a CasADi definition (rise and settling times, saturation fractions) are
 checked at every point SLSQP evaluates.  The result is the best feasible unsmoothed point.  Why: docs/tuning.md.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -17,6 +20,7 @@ import optuna
 from optuna.trial import TrialState
 from scipy.optimize import minimize
 
+from workbench.analysis.chance import tail
 from workbench.analysis.metrics import DISPLAY_SCALE
 from workbench.analysis.requirement_graphs import is_symbolic, symbolic_requirement
 from workbench.analysis.requirements import signals_needed
@@ -25,6 +29,8 @@ from workbench.study.tuning_spec import Constraint, TuningSpec
 from workbench.tuning.gradient_model import gradient_model
 from workbench.tuning.objective import CostModel, Evaluation, draw_map
 from workbench.tuning.space import SearchSpace
+
+Progress = Callable[[int, int, str], None]  # (done, budget, note), as the search's
 
 STAGE = "stage"
 FAIL_REASON = "fail_reason"
@@ -162,10 +168,13 @@ def _initial_errors(cost: CostModel) -> dict[str, float]:
     return {c: DISPLAY_SCALE[c] * float(tr[f"err_{c}"][0]) for c in TRACKED}
 
 
-def constrained_refine(study: optuna.Study, cost: CostModel, space: SearchSpace, spec: TuningSpec) -> dict | None:
+def constrained_refine(
+    study: optuna.Study, cost: CostModel, space: SearchSpace, spec: TuningSpec, progress: Progress | None = None
+) -> dict | None:
     """SLSQP from the best feasible trial (or the least violating one); every point recorded.
 
-    Returns the refinement record of :func:`workbench.tuning.optimize.refine` plus ``method``.
+    Returns the refinement record of :func:`workbench.tuning.optimize.refine` plus ``method``;
+    ``progress(done, budget, note)`` after every point (budget: ``refine_iterations`` per width).
     """
     start = best_feasible(study) or _least_violating(study)
     if start is None:
@@ -187,6 +196,11 @@ def constrained_refine(study: optuna.Study, cost: CostModel, space: SearchSpace,
             recorded.add(key[:-1])
             ev = cost.evaluate(space.to_p(params)[:, None])[0]
             _record(study, params, dists, ev, spec)
+            if progress is not None:
+                best = best_feasible(study)
+                violation = "failed" if ev.value is None else f"violation {normalised_violation(ev, spec):.3g}"
+                note = f"width {delta:g}, point {len(recorded)}: {violation}, best feasible {_cost_text(best)}"
+                progress(min(len(recorded), budget), budget, note)
         g, jac = _margins(grads.constraints, outs)
         df = np.mean([np.asarray(o[1]).ravel() for o in outs], axis=0)
         if not (np.all(np.isfinite(values)) and np.all(np.isfinite(df)) and np.all(np.isfinite(jac))):
@@ -199,6 +213,7 @@ def constrained_refine(study: optuna.Study, cost: CostModel, space: SearchSpace,
 
     theta = space.to_internal(start.params)
     iterations, messages = 0, []
+    budget = max(1, spec.refine_iterations * len(grads.widths))
     for delta in grads.widths:  # wide, then narrow: the refinement's continuation (linearised: one stage)
         res = minimize(
             lambda th, d=delta: evaluate(th, d)[0],
@@ -214,6 +229,8 @@ def constrained_refine(study: optuna.Study, cost: CostModel, space: SearchSpace,
         theta, iterations = res.x, iterations + int(res.nit)
         messages.append(f"width {delta:g}: {res.message}")
     after = best_feasible(study)
+    if progress is not None:
+        progress(budget, budget, "done")
     return {
         "start_value": trial_cost(start),
         "start_feasible": bool(start.user_attrs.get(FEASIBLE, True)),
@@ -229,16 +246,28 @@ def constrained_refine(study: optuna.Study, cost: CostModel, space: SearchSpace,
 
 
 def _margins(constraints: tuple[Constraint, ...], outs: list) -> tuple[np.ndarray, np.ndarray]:
-    """SLSQP's ``g >= 0`` form of every constraint on every draw, normalised, and its Jacobian."""
+    """SLSQP's ``g >= 0`` form of the constraints, normalised, and its Jacobian: a worst-draw bound on
+    every draw, a chance constraint on the mean of its worst draws (:func:`~workbench.analysis.chance.tail`)."""
+    values = np.array([np.asarray(o[2]).ravel() for o in outs])  # (draws, constraints)
+    d = np.array([np.asarray(o[3]) for o in outs])  # (draws, constraints, n)
     g, jac = [], []
-    for o in outs:
-        values, d = np.asarray(o[2]).ravel(), np.asarray(o[3])
-        for i, c in enumerate(constraints):
-            for bound, sign in ((c.max, -1.0), (c.min, 1.0)):
-                if bound is not None:
-                    g.append(sign * (values[i] - bound) / scale(c))
-                    jac.append(sign * d[i] / scale(c))
+    for i, c in enumerate(constraints):
+        for bound, sign in ((c.max, -1.0), (c.min, 1.0)):
+            if bound is None:
+                continue
+            if c.probability is None:
+                g += list(sign * (values[:, i] - bound) / scale(c))
+                jac += list(sign * d[:, i] / scale(c))
+            else:  # the tail of this side: the draws nearest to breaking it
+                side = Constraint(c.name, max=c.max if sign < 0 else None, min=c.min if sign > 0 else None, probability=c.probability)
+                worst = tail(side, list(values[:, i]))
+                g.append(sign * (values[worst, i].mean() - bound) / scale(c))
+                jac.append(sign * d[worst, i].mean(axis=0) / scale(c))
     return np.array(g), (np.vstack(jac) if jac else np.zeros((0, 0)))
+
+
+def _cost_text(trial: optuna.trial.FrozenTrial | None) -> str:
+    return "none yet" if trial is None else f"{trial_cost(trial):.5g}"
 
 
 def _record(study: optuna.Study, params: dict, dists: dict, ev: Evaluation, spec: TuningSpec) -> None:

@@ -4,7 +4,8 @@ cost = sum_c w_c metric_c + effort_weight * sum effort + chatter_weight * sum ch
 of Table 1 (z in m, angles in deg); robust mode: the mean or CVaR over fixed Monte Carlo draws (common
 random numbers).  A draw is one column of ``CostModel.draws`` (:class:`DrawColumns`: the disturbances
 ``w``, and under uncertainty or noise the run's plant deviations and per-step inputs ``V``).  With
-``[tuning.constraints]`` the same evaluation returns the constrained requirements (over draws: the worst).
+``[tuning.constraints]`` the same evaluation returns the constrained requirements over the draws
+(the worst draw, or for a chance constraint the empirical quantile: :mod:`workbench.analysis.chance`).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from workbench.analysis.chance import passes, value_over_draws
 from workbench.analysis.metrics import TrackingMetrics
 from workbench.analysis.montecarlo import RunDraws
 from workbench.analysis.requirement_graphs import graph_requirement, is_graph
@@ -30,7 +32,7 @@ from workbench.simulation.batch import default_threads
 from workbench.simulation.domain import beyond_tilt
 from workbench.simulation.lanes import LaneReduction, lane_reduction, worth_lanes
 from workbench.study.build import Experiment
-from workbench.study.tuning_spec import Constraint, TuningSpec, TuningSpecError
+from workbench.study.tuning_spec import TuningSpec, TuningSpecError
 from workbench.tuning.space import SearchSpace
 
 
@@ -57,25 +59,14 @@ class Evaluation:
     value: float | None  # the (statistic of the) cost; None if failed
     effort: float | None
     reason: str | None = None  # why it failed
-    requirements: dict[str, float | None] = field(default_factory=dict)  # constrained ones, worst draw
+    requirements: dict[str, float | None] = field(default_factory=dict)  # constrained ones over the draws (value_over_draws)
     violations: tuple[float, ...] = ()  # per constraint, 0 when met (spec order)
     notes: dict[str, str] = field(default_factory=dict)  # why a constrained requirement is null
+    passes: dict[str, int] = field(default_factory=dict)  # constrained ones: draws that meet the bound
 
     @property
     def feasible(self) -> bool:
         return self.value is not None and all(v == 0.0 for v in self.violations)
-
-
-def worst_value(c: Constraint, values: list[float | None]) -> float | None:
-    """The value of the draw that breaks ``c`` most (or is closest to its bound).
-
-    >>> worst_value(Constraint("peak.uF", max=25.0), [20.0, 27.0])
-    27.0
-    """
-    known = [v for v in values if v is not None]
-    if len(known) < len(values):
-        return None
-    return max(known, key=lambda v: (c.violation(v), v if c.max is not None else -v))
 
 
 @dataclass(frozen=True)
@@ -300,17 +291,18 @@ class CostModel:
         if np.any(beyond_tilt(tilt)):
             return Evaluation(None, None, f"left the domain: max(|phi|, |theta|) = {tilt.max():.3g} >= pi/2")
         idx = self.selected(cost)
-        reqs, viol, notes = self._constraints(p, graphed, rows)
-        return Evaluation(float(cost[idx].mean()), float(effort.mean()), requirements=reqs, violations=viol, notes=notes)
+        reqs, viol, notes, met = self._constraints(p, graphed, rows)
+        return Evaluation(float(cost[idx].mean()), float(effort.mean()), requirements=reqs, violations=viol, notes=notes, passes=met)
 
     def _constraints(
         self, p: np.ndarray, graphed: np.ndarray | None, rows: np.ndarray | None
-    ) -> tuple[dict[str, float | None], tuple[float, ...], dict]:
-        """The constrained requirements (worst draw) and their violations: the graphed ones as the
+    ) -> tuple[dict[str, float | None], tuple[float, ...], dict, dict[str, int]]:
+        """The constrained requirements over the draws (:func:`~workbench.analysis.chance.value_over_draws`),
+        their violations, notes and pass counts: the graphed ones as the
         graph computed them (``graphed``: one column per draw), the others by their numpy definitions
         from the rows of each draw of the trial ``p`` (its rotor limits and hover thrust count)."""
         if not self.spec.constraints:
-            return {}, (), {}
+            return {}, (), {}, {}
         per_draw: list[dict[str, Requirement]] = [{} for _ in range(self.draws.shape[1])]
         if graphed is not None:
             for i, name in enumerate(self.graphed):
@@ -323,13 +315,14 @@ class CostModel:
             settings = with_rotor_limits(self.spec.requirements, layout, p)
             for j in range(rows.shape[1]):
                 per_draw[j].update(requirements(t, dict(zip(self.rows, rows[:, j, :])), hover, settings))
-        reqs, notes = {}, {}
+        reqs, notes, met = {}, {}, {}
         for c in self.spec.constraints:
-            reqs[c.name] = worst_value(c, [r[c.name].value for r in per_draw])
+            draw_values = [r[c.name].value for r in per_draw]
+            reqs[c.name], met[c.name] = value_over_draws(c, draw_values), passes(c, draw_values)
             why = [r[c.name].reason for r in per_draw if r[c.name].value is None and r[c.name].reason]
             if why:
                 notes[c.name] = why[0]
-        return reqs, tuple(c.violation(reqs[c.name]) for c in self.spec.constraints), notes
+        return reqs, tuple(c.violation(reqs[c.name]) for c in self.spec.constraints), notes, met
 
     def selected(self, cost: np.ndarray) -> np.ndarray:
         """Indices of the draws the statistic averages: all (mean) or the worst tail (CVaR)."""

@@ -435,9 +435,9 @@ def refine(
     """Gradient refinement: with ``[tuning.constraints]`` SLSQP on exact constraint gradients
     (``workbench/tuning/constraints.py``); otherwise the smoothed surrogate's L-BFGS-B with a width
     continuation, judged by the unsmoothed cost (``workbench/tuning/refine.py``), from the best trial
-    (or the study's gains with ``own``); ``progress`` after every evaluation of the unconstrained one."""
+    (or the study's gains with ``own``); ``progress`` after every evaluation."""
     if spec.constraints and spec.refine and spec.refine_iterations and not spec.multi_objective:
-        return constrained_refine(study, cost, space, spec)
+        return constrained_refine(study, cost, space, spec, progress=progress)
     from workbench.tuning.refine import refine_study
 
     return refine_study(study, cost, space, spec, own=own, progress=progress)

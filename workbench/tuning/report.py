@@ -15,13 +15,13 @@ from optuna.trial import FrozenTrial
 
 from workbench.analysis.metrics import DISPLAY_SCALE, metrics_from_errors
 from workbench.analysis.montecarlo import ERRORS, run_draws, run_seeds
-from workbench.analysis.requirements import requirements, unit
+from workbench.analysis.requirements import requirements, unit, with_rotor_limits
 from workbench.model.plant import TRACKED
 from workbench.reports.canvas import save_figure, subplots
 from workbench.simulation.batch import Batch
 from workbench.study.build import Experiment
 from workbench.study.tuning_spec import TuningSpec
-from workbench.tuning.constraints import FEASIBLE, trial_cost
+from workbench.tuning.constraints import FAIL_REASON, FEASIBLE, trial_cost
 from workbench.tuning.objective import CostModel
 from workbench.tuning.optimize import STAGE
 from workbench.tuning.space import Dimension, SearchSpace
@@ -136,7 +136,7 @@ def requirements_before_after(exp: Experiment, cost: CostModel, spec: TuningSpec
     nominal = {}
     for label, p in gains.items():
         tr = exp.simulation.run(exp.x0, p, exp.w)
-        nominal[label] = requirements(tr.t, tr, hover, spec.requirements)
+        nominal[label] = requirements(tr.t, tr, hover, with_rotor_limits(spec.requirements, exp.model.layout, p))
     bounds = {c.name: c for c in spec.constraints}
     checked = {label: cost.evaluate(p[:, None])[0] for label, p in gains.items()} if bounds else {}
     out: dict[str, dict] = {}
@@ -155,6 +155,22 @@ def requirements_before_after(exp: Experiment, cost: CostModel, spec: TuningSpec
                 row[f"{label}_pass"] = None
         out[name] = row
     return out
+
+
+def failure_counts(trials: Sequence[FrozenTrial]) -> dict[str, int]:
+    """Failed trials by reason (the recorded reason up to its first colon: the numbers after it vary).
+
+    >>> from optuna.trial import create_trial, TrialState
+    >>> t = create_trial(state=TrialState.FAIL, user_attrs={"fail_reason": "left the domain: max = 1.6"})
+    >>> failure_counts([t, t])
+    {'left the domain': 2}
+    """
+    out: dict[str, int] = {}
+    for t in trials:
+        if t.state == optuna.trial.TrialState.FAIL:
+            reason = str(t.user_attrs.get(FAIL_REASON, "no reason recorded")).split(":")[0].strip()
+            out[reason] = out.get(reason, 0) + 1
+    return dict(sorted(out.items(), key=lambda kv: -kv[1]))
 
 
 BOUND_MARGIN = 0.01  # a tuned gain this close to a bound of its range (fraction of the range) is flagged
