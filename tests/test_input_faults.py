@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import errno
 import os
 
@@ -17,7 +19,7 @@ SHORT = PAPER.replace("duration = 30.0", "duration = 0.05")
 # a tune that stops after one refinement step: its faults come before any work
 TUNE0 = (
     SHORT.replace("trials = 200", "trials = 0")
-    .replace("refine_iterations = 20", "refine_iterations = 1")
+    .replace("refine_iterations = 3", "refine_iterations = 1")
     .replace("holdout = 20", "holdout = 0")
 )
 
@@ -152,7 +154,8 @@ def test_tuning_conditions_checked_too(tmp_path, capsys):
     ],
 )
 def test_tuning_nonsense(tuning, field, words, tmp_path, capsys):
-    path = _study(tmp_path, SHORT.replace("holdout = 20", "holdout = 20\n" + tuning))
+    own = re.sub(r"\[tuning\.robust\]\n(#.*\n)*draws = \d+\nstatistic = \"mean\"\n", "", SHORT)  # the study's own, replaced
+    path = _study(tmp_path, own.replace("holdout = 20", "holdout = 20\n" + tuning))
     _fails(["simulate", path], capsys, path, field, *words)
 
 

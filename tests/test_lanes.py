@@ -123,7 +123,7 @@ def test_cost_model_over_lanes_equals_the_scalar_map(monkeypatch, constrained):
             w = b.requirements[k]
             assert (v is None and w is None) or abs(v - w) <= L.AGREEMENT_RTOL * max(1.0, abs(w)), k
     if constrained != "none":
-        assert lane[0].requirements["saturation.rotor"] > 0 and lane[0].violations[len(base.constraints) - 1] > 0
+        assert lane[0].requirements["saturation.rotor"] > 0 and lane[0].violations[[c.name for c in base.constraints].index("saturation.rotor")] > 0
         for j in (0, 1):  # numpy definitions, the trial's own rotor limits and hover thrust
             tr = exp.simulation.run(exp.x0, P[:, j], exp.w)
             layout = exp.model.layout

@@ -151,7 +151,7 @@ def test_every_command_refuses_what_cannot_fit_before_any_run(command, limit, tm
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1, err
     assert err[0].startswith(f"workbench: {command}: ") or f" {command}: " in err[0], err
-    bound = "at least" if limit == "1" and command != "tune" else "about"  # before building: a lower bound
+    bound = "at least" if limit == "1" else "about"  # before building: a lower bound
     assert f"need {bound} " in err[0] and f"{int(limit)} MiB available" in err[0] and "; use " in err[0], err
     assert not (tmp_path / "out.json").exists() and not (tmp_path / "out").exists()
 
