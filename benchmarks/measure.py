@@ -390,11 +390,13 @@ def montecarlo(study: Study, runs: int, repeats: int) -> dict:
 
 def lanes(study: Study, runs: int, repeats: int) -> dict:
     """The SIMD lane kernel against the scalar kernel in the same process, on the same draws:
-    Monte Carlo rows of ``runs`` runs, runs per second on 1 thread and on every core, with a
-    calibration (the machine's speed right before) so that runs on a busy host can be compared."""
+    Monte Carlo rows of ``runs`` runs, runs per second on 1 thread and on every core (the two
+    kernels timed alternately), with the CPU model, the ISA and the lane count they ran on, and a
+    calibration (the machine's speed right before) so that runs on a busy host can be compared.
+    Without a vector ISA (or a lane kernel) the row says so: batches then use the scalar kernel."""
     from workbench.analysis.montecarlo import ROWS, draws, run_seeds
     from workbench.simulation.batch import Batch
-    from workbench.simulation.lanes import LaneConfig
+    from workbench.simulation.lanes import LaneConfig, cpu_model
 
     exp = build_experiment(study, montecarlo=True)
     n = exp.model.scenario.w.numel()
@@ -403,21 +405,30 @@ def lanes(study: Study, runs: int, repeats: int) -> dict:
     cores = os.cpu_count() or 1
     out: dict = {
         "runs": runs,
+        "cpu_model": cpu_model(),
+        "isa": cfg.isa.name,
         "lanes": cfg.lanes,
         "vector_math": cfg.vector_math,
-        "isa_flags": list(cfg.isa_flags),
+        "vector_functions": list(cfg.functions),
+        "isa_flags": list(cfg.isa.flags),
         "threads": cores,
         "calibration_single_s": calibration(1)["single_s"],
     }
-    for label, use in (("lanes", True), ("scalar", False)):
-        batch = Batch(exp.simulation, ROWS, lanes=use)
-        if use and batch.lane is None:
-            return {"skipped": "no lane kernel (no compiler, WORKBENCH_LANES < 2 or a failed build)", **out}
-        for threads in sorted({1, cores}):
-            seconds, _ = timed(partial(batch.evaluate, exp.x0, exp.p, W, threads=threads), repeats)
-            out[f"{label}_threads{threads}_runs_per_s"] = runs / seconds
-    out["speedup_threads1"] = out["lanes_threads1_runs_per_s"] / out["scalar_threads1_runs_per_s"]
-    out[f"speedup_threads{cores}"] = out[f"lanes_threads{cores}_runs_per_s"] / out[f"scalar_threads{cores}_runs_per_s"]
+    batches = {"lanes": Batch(exp.simulation, ROWS, lanes=True), "scalar": Batch(exp.simulation, ROWS, lanes=False)}
+    if batches["lanes"].lane is None:
+        why = "no vector ISA" if cfg.lanes < 2 else "no lane kernel (no compiler, WORKBENCH_LANES < 2 or a failed build)"
+        return {"skipped": f"{why}: batches use the scalar kernel", **out}
+    for threads in sorted({1, cores}):
+        calls = {k: partial(b.evaluate, exp.x0, exp.p, W, threads=threads, use_lanes=k == "lanes") for k, b in batches.items()}
+        samples: dict[str, list[float]] = {k: [] for k in calls}
+        for call in calls.values():
+            call()  # warm-up
+        for _ in range(max(1, repeats)):  # alternately: the host's speed drifts
+            for k, call in calls.items():
+                samples[k].append(timed(call, 1, warmup=False)[0])
+        for k, ts in samples.items():
+            out[f"{k}_threads{threads}_runs_per_s"] = runs / statistics.median(ts)
+        out[f"speedup_threads{threads}"] = out[f"lanes_threads{threads}_runs_per_s"] / out[f"scalar_threads{threads}_runs_per_s"]
     return out
 
 

@@ -20,7 +20,20 @@ from workbench.study.schema import Study
 
 
 def machine() -> dict:
-    return {"platform": platform.platform(), "processor": platform.machine(), "cpu_count": os.cpu_count(), "python": sys.version.split()[0]}
+    """The host: platform, CPU model, core count, the vector ISA the lane kernel is built for and its lanes."""
+    from workbench.simulation.lanes import LaneConfig, cpu_model, host_isas
+
+    lanes = LaneConfig.from_env()
+    return {
+        "platform": platform.platform(),
+        "processor": platform.machine(),
+        "cpu_model": cpu_model(),
+        "cpu_count": os.cpu_count(),
+        "isa": lanes.isa.name,
+        "host_isas": list(host_isas()),
+        "lanes": lanes.lanes,
+        "python": sys.version.split()[0],
+    }
 
 
 # The calibration workload: libm's pow over this many values, this many times (~0.1 s on one

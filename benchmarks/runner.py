@@ -226,18 +226,22 @@ def format_table(res: dict) -> str:
                 f"estimate {mm['estimate_mb']:.0f} MB + the process ({mm['rss_after_build_mb']:.0f} MB after build)",
             )
         )
-    if "lanes" in res and "skipped" not in res["lanes"]:
+    if "lanes" in res:
         ln, n = res["lanes"], res["lanes"]["threads"]
-        rows.append(
-            (
-                f"SIMD lanes: K = {ln['lanes']}, {ln['vector_math']} ({' '.join(ln['isa_flags'])})",
-                f"{ln['lanes_threads1_runs_per_s']:.1f} / {ln[f'lanes_threads{n}_runs_per_s']:.1f}",
-                f"runs/s on 1 / {n} threads; scalar kernel in the same run {ln['scalar_threads1_runs_per_s']:.1f} / "
-                f"{ln[f'scalar_threads{n}_runs_per_s']:.1f}: x{ln['speedup_threads1']:.2f} / "
-                f"x{ln[f'speedup_threads{n}']:.2f}",
+        where = f"{ln['isa']}, {ln['cpu_model']}"
+        if "skipped" in ln:
+            rows.append(("SIMD lanes", "none", f"{ln['skipped']} ({where})"))
+        else:
+            rows.append(
+                (
+                    f"SIMD lanes: {ln['isa']}, K = {ln['lanes']}, {ln['vector_math']} ({' '.join(ln['isa_flags']) or 'default flags'})",
+                    f"{ln['lanes_threads1_runs_per_s']:.1f} / {ln[f'lanes_threads{n}_runs_per_s']:.1f}",
+                    f"runs/s on 1 / {n} threads; scalar kernel in the same run {ln['scalar_threads1_runs_per_s']:.1f} / "
+                    f"{ln[f'scalar_threads{n}_runs_per_s']:.1f}: x{ln['speedup_threads1']:.2f} / "
+                    f"x{ln[f'speedup_threads{n}']:.2f} ({ln['cpu_model']})",
+                )
             )
-        )
-        rows.append(("  calibration before the lane rows", _s(ln["calibration_single_s"]), "numpy pow, 1 thread"))
+            rows.append(("  calibration before the lane rows", _s(ln["calibration_single_s"]), "numpy pow, 1 thread"))
     if "instructions" in res and "skipped" not in res["instructions"]:
         ic = res["instructions"]
         rows.append(
@@ -349,7 +353,8 @@ def format_table(res: dict) -> str:
     lines += [
         "",
         f"study {res['study']}: T = {res['duration_s']:g} s, dt = {res['dt_s']:g} s; medians of "
-        f"{res['repeats']} run(s); {mach['platform']}, {mach['cpu_count']} CPUs; "
+        f"{res['repeats']} run(s); {mach['platform']}, {mach.get('cpu_model', '?')}, {mach['cpu_count']} CPUs, "
+        f"vector ISA {mach.get('isa', '?')} (K = {mach.get('lanes', '?')} lanes); "
         f"casadi {ver.get('casadi')}, numpy {ver.get('numpy')}, scipy {ver.get('scipy')}, python {ver.get('python')}",
         f"compiled path: {j['compiler_version'] or 'no compiler'} {' '.join(j['flags'])}, one native loop over "
         f"the generated RK4 step and its derivatives (VM: blocks of {j['vm_block_steps']} steps); "

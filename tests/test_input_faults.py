@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import re
-
 import errno
 import os
+import re
 
 import pytest
 from conftest import PAPER_STUDY

@@ -123,7 +123,8 @@ def test_cost_model_over_lanes_equals_the_scalar_map(monkeypatch, constrained):
             w = b.requirements[k]
             assert (v is None and w is None) or abs(v - w) <= L.AGREEMENT_RTOL * max(1.0, abs(w)), k
     if constrained != "none":
-        assert lane[0].requirements["saturation.rotor"] > 0 and lane[0].violations[[c.name for c in base.constraints].index("saturation.rotor")] > 0
+        rotor = [c.name for c in base.constraints].index("saturation.rotor")
+        assert lane[0].requirements["saturation.rotor"] > 0 and lane[0].violations[rotor] > 0
         for j in (0, 1):  # numpy definitions, the trial's own rotor limits and hover thrust
             tr = exp.simulation.run(exp.x0, P[:, j], exp.w)
             layout = exp.model.layout
@@ -183,9 +184,9 @@ def test_robust_cost_with_noise_and_plant_draws_over_lanes(monkeypatch):
         assert a.value == pytest.approx(b.value, rel=L.AGREEMENT_RTOL)
 
 
-def test_cache_key_changes_with_lanes_and_vector_math():
+def test_cache_key_changes_with_lanes_isa_and_vector_math():
     cfg = JitConfig.from_env()
-    base = L.LaneConfig(8, "libmvec", ("-march=x86-64-v4",))
+    base = L.LaneConfig(8, "libmvec", L.ISAS["avx512"])
     keys = {
         L.lane_key("same source", cfg, c)
         for c in (
@@ -193,10 +194,11 @@ def test_cache_key_changes_with_lanes_and_vector_math():
             dataclasses.replace(base, lanes=4),
             dataclasses.replace(base, vector_math="scalar"),
             dataclasses.replace(base, vector_math="sleef"),
-            dataclasses.replace(base, isa_flags=("-march=x86-64-v3",)),
+            dataclasses.replace(base, isa=L.ISAS["avx2"]),
+            dataclasses.replace(base, isa=dataclasses.replace(L.ISAS["avx512"], name="neon")),  # the name alone
         )
     }
-    assert len(keys) == 5
+    assert len(keys) == 6
 
 
 def test_lane_kernel_is_generic_over_a_per_step_input():
@@ -300,9 +302,11 @@ def test_bench_lane_rows_on_a_tiny_horizon():
 
     res = run_bench(PAPER_STUDY, quick=True, duration=0.05, horizons=(), sections=("lanes",))
     ln = res["lanes"]
-    assert ln["lanes"] == L.LaneConfig.from_env().lanes and ln["vector_math"] == L.DEFAULT_VECTOR_MATH
+    host = L.LaneConfig.from_env()
+    assert ln["lanes"] == host.lanes and ln["vector_math"] == L.DEFAULT_VECTOR_MATH
+    assert (ln["isa"], ln["cpu_model"]) == (host.isa.name, L.cpu_model())
     assert ln["lanes_threads1_runs_per_s"] > 0 and ln["scalar_threads1_runs_per_s"] > 0
-    assert "SIMD lanes: K =" in format_table(res)
+    assert f"SIMD lanes: {host.isa.name}, K = {host.lanes}" in format_table(res)
     annotation = """--------
 100,000 (100.0%)  PROGRAM TOTALS
  60,000 (60.00%)  ???:wb_step [/cache/step-1.so]

@@ -1,7 +1,8 @@
 """Batched simulation: many (p, w) at once, threads x SIMD lanes.
 
-With a C compiler the runs go through the lane kernel (:mod:`workbench.simulation.lanes`), else (or
-with ``WORKBENCH_LANES=0``) each run is one scalar loop in a CasADi ``map`` over threads.  Only the
+With a C compiler and a vector ISA the runs go through the lane kernel (:mod:`workbench.simulation.lanes`),
+else (or with ``WORKBENCH_LANES=0``, ``WORKBENCH_ISA=none``) each run is one scalar loop in a CasADi ``map``
+over threads.  Only the
 requested rows are returned, which keeps a Monte Carlo batch small in memory.
 """
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import casadi as ca
 
-from workbench.simulation.lanes.config import VECTOR_FUNCTIONS
+from workbench.simulation.lanes.config import LaneConfig
 
 
 def _c(v: float) -> str:
@@ -106,20 +106,44 @@ def lane_step_source(step: ca.Function, name: str = "wb_lane_step") -> str:
     )
 
 
-def _math_decls(vector_math: str) -> str:
+ISA_RECORD = "workbench-lanes-isa="  # then the ISA's name and ";", in the library's bytes
+
+
+def lane_prelude(config: LaneConfig) -> str:
+    """The C every lane library starts with: its lane count, the record of the ISA it is built for
+    (read back by :func:`recorded_isa` before the library is loaded) and the math declarations."""
+    record = f"{ISA_RECORD}{config.isa.name};lanes={config.lanes};"
+    head = f'#define WB_K {config.lanes}\n__attribute__((used)) static const char wb_isa_record[] = "{record}";\n'
+    return head + _math_decls(config.functions)
+
+
+def recorded_isa(library: bytes) -> str | None:
+    """The ISA name recorded in a lane library's bytes (:func:`lane_prelude`), None without a record.
+
+    >>> recorded_isa(b"...workbench-lanes-isa=avx2;lanes=8;...")
+    'avx2'
+    """
+    at = library.find(ISA_RECORD.encode())
+    if at < 0:
+        return None
+    start = at + len(ISA_RECORD)
+    return library[start : library.find(b";", start)].decode(errors="replace")
+
+
+def _math_decls(functions: tuple[str, ...]) -> str:
     """Declarations of the wb_<f> functions the lane step calls.
 
-    With a vector library, ``wb_f`` is the library's ``f`` under another C name (``__asm__``:
-    not a gcc builtin, so gcc cannot merge sin and cos into a ``sincos`` that has no vector
-    form) declared ``omp declare simd``: gcc calls its vector variant ``_ZGV<isa>N<lanes>v_f`` (the
-    x86-64 vector function ABI), which libmvec and SLEEF's GNU-ABI library export.  glibc's own
-    headers declare these only under -ffast-math, which would also drop NaN semantics.  Without
-    one (``scalar``, or a function the libraries lack) ``wb_f`` is a SIMD-clonable wrapper that
-    calls the scalar libm once per lane: the rest of the step stays vectorised."""
+    Each of ``functions`` (those the vector library has for the ISA) is the library's ``f`` under
+    another C name (``__asm__``: not a gcc builtin, so gcc cannot merge sin and cos into a ``sincos``
+    that has no vector form) declared ``omp declare simd``: gcc calls its vector variant
+    ``_ZGV<isa>N<width>v_f`` (the vector function ABI), which libmvec and SLEEF's GNU-ABI library
+    export.  glibc's own headers declare these only under -ffast-math, which would also drop NaN
+    semantics.  Any other ``wb_f`` is a SIMD-clonable wrapper that calls the scalar libm once per
+    lane: the rest of the step stays vectorised."""
     lines = []
     for f, arity in [(f, 1) for f in LIBM_UNARY] + [(f, 2) for f in LIBM_BINARY]:
         params = ", ".join(["double"] * arity)
-        if vector_math != "scalar" and f in VECTOR_FUNCTIONS:
+        if f in functions:
             lines.append(f'_Pragma("omp declare simd notinbranch") __attribute__((const)) double wb_{f}({params}) __asm__("{f}");')
         else:
             names = ", ".join(f"double {v}" for v in "ab"[:arity])

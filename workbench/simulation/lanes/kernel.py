@@ -15,8 +15,8 @@ import casadi as ca
 import numpy as np
 
 from workbench.simulation.compile import EVENTS, CompileEvent, JitConfig, brief, load_cached, warn
-from workbench.simulation.lanes.codegen import PER_STEP, STATE, TIME, UnsupportedStep, _math_decls, lane_step_source
-from workbench.simulation.lanes.config import LANES_VERSION, VECTOR_MATH, LaneConfig, lane_key
+from workbench.simulation.lanes.codegen import PER_STEP, STATE, TIME, UnsupportedStep, lane_prelude, lane_step_source, recorded_isa
+from workbench.simulation.lanes.config import LANES_VERSION, LaneConfig, cpu_model, host_isas, lane_key
 from workbench.simulation.rk4 import Simulation, step_function
 
 # ---------------------------------------------------------------------------
@@ -107,20 +107,21 @@ class Selection:
     rows: tuple[tuple[str, int], ...]
 
 
-def driver_source(step: ca.Function, n_steps: int, lanes: int, rows: Selection, vector_math: str) -> str:
-    """C of the lane library for ``step`` over ``n_steps`` steps on ``lanes`` lanes.
+def driver_source(step: ca.Function, n_steps: int, rows: Selection, config: LaneConfig) -> str:
+    """C of the lane library for ``step`` over ``n_steps`` steps on the lanes of ``config``.
 
     >>> import casadi as ca
+    >>> from workbench.simulation.lanes.config import ISAS
     >>> x, t, p = ca.SX.sym("x"), ca.SX.sym("t"), ca.SX.sym("p")
     >>> f = ca.Function("s", [x, t, p], [x + p * t, x], ["x", "t", "p"], ["x_next", "y"])
-    >>> "wb_lane_step" in driver_source(f, 3, 4, Selection((("x", 0),)), "scalar")
+    >>> "wb_lane_step" in driver_source(f, 3, Selection((("x", 0),)), LaneConfig(4, "scalar", ISAS["avx2"]))
     True
     """
     names = step.name_in()
     if names[0] != STATE or names[1] != TIME:
         raise UnsupportedStep(f"step inputs {names}: expected (x, t, ...)")
     nx, ny = step.nnz_out(0), step.nnz_out(1)
-    sizes = [f"#define WB_K {lanes}", f"#define WB_NX {nx}", f"#define WB_NY {ny}"]
+    sizes = [f"#define WB_NX {nx}", f"#define WB_NY {ny}"]
     run_decls, run_packs, step_packs, run_sp, sp_in, nm_in = [], [], [], [], ["wb_sp_x0", "wb_sp_T"], ['"x0"', '"T"']
     step_args = ["(const double (*)[WB_K])x[cur]", "(const double (*)[WB_K])tk"]
     for i in range(2, step.n_in()):
@@ -145,9 +146,9 @@ def driver_source(step: ca.Function, n_steps: int, lanes: int, rows: Selection, 
     sel_src = [0 if kind == "x" else 1 for kind, _ in rows.rows] + [0]
     sel_idx = [i for _, i in rows.rows] + [0]
     return (
-        "\n".join(sizes)
+        lane_prelude(config)
+        + "\n".join(sizes)
         + "\n"
-        + _math_decls(vector_math)
         + lane_step_source(step)
         + _DRIVER.format(
             version=LANES_VERSION,
@@ -201,14 +202,14 @@ def lane_kernel(
     warning line): the caller then uses the scalar kernel."""
     config = JitConfig.from_env() if config is None else config
     lanes = LaneConfig.from_env() if lanes is None else lanes
-    if not config.enabled or config.compiler is None or lanes.lanes < 2:
+    if not config.enabled or config.compiler is None or lanes.lanes < 2 or not runs_here(lanes):
         return None
     t0 = time.perf_counter()
     try:
-        source = driver_source(step, n_steps, lanes.lanes, rows, lanes.vector_math)
+        source = driver_source(step, n_steps, rows, lanes)
         path = config.cache_dir / f"lanes-{lane_key(source, config, lanes)}.so"
         build = JitConfig(config.enabled, config.cache_dir, config.compiler, lanes.flags)
-        library, outcome = load_cached(path, lambda: source, build, lambda p: ctypes.CDLL(str(p)), VECTOR_MATH[lanes.vector_math])
+        library, outcome = load_cached(path, lambda: source, build, lambda p: load_lanes(p, lanes), lanes.link)
         library.lanes.restype = ctypes.c_int
         library.lanes.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
     except UnsupportedStep as exc:
@@ -220,6 +221,28 @@ def lane_kernel(
         return None
     EVENTS.append(CompileEvent("lanes", outcome, time.perf_counter() - t0, path, int(step.n_instructions())))
     return LaneKernel(path, lanes.lanes, rows, lanes, int(step.n_in()), library)
+
+
+def runs_here(config: LaneConfig) -> bool:
+    """Whether this CPU runs ``config``'s ISA (else one warning line: the caller uses the scalar kernel)."""
+    if config.isa.name in host_isas():
+        return True
+    warn(f"this CPU ({cpu_model()}) cannot run lanes built for {config.isa.name}; batches use the scalar kernel")
+    return False
+
+
+class IsaMismatch(RuntimeError):
+    """A lane library built for another ISA than the one this process runs (it is not loaded)."""
+
+
+def load_lanes(path: Path, config: LaneConfig) -> ctypes.CDLL:
+    """The lane library ``path``, loaded only when the ISA recorded in it is ``config``'s and this CPU
+    runs it: a library built for one ISA is never loaded on another (:class:`IsaMismatch` instead,
+    which makes the cache rebuild the entry)."""
+    isa = recorded_isa(path.read_bytes())
+    if isa != config.isa.name or isa not in host_isas():
+        raise IsaMismatch(f"built for ISA {isa or 'unrecorded'}, this process runs {config.isa.name} on {'/'.join(host_isas())}")
+    return ctypes.CDLL(str(path))
 
 
 @dataclass(frozen=True)

@@ -12,9 +12,9 @@ import casadi as ca
 import numpy as np
 
 from workbench.simulation.compile import JitConfig, brief, load_cached, warn
-from workbench.simulation.lanes.codegen import PER_STEP, STATE, TIME, UnsupportedStep, _math_decls, lane_step_source
-from workbench.simulation.lanes.config import LANES_VERSION, VECTOR_MATH, LaneConfig, lane_key
-from workbench.simulation.lanes.kernel import Selection
+from workbench.simulation.lanes.codegen import PER_STEP, STATE, TIME, UnsupportedStep, lane_prelude, lane_step_source
+from workbench.simulation.lanes.config import LANES_VERSION, LaneConfig, lane_key
+from workbench.simulation.lanes.kernel import Selection, load_lanes, runs_here
 
 # ---------------------------------------------------------------------------
 # The adjoint over K lanes: reverse sweeps of K runs at once
@@ -90,13 +90,14 @@ _V_STORE = (
 )
 
 
-def adjoint_source(step: ca.Function, n_steps: int, lanes: int, vector_math: str) -> str:
-    """C of the lane adjoint of ``step`` (inputs x, t, p, w[, v]) over ``n_steps`` steps on ``lanes`` lanes.
+def adjoint_source(step: ca.Function, n_steps: int, config: LaneConfig) -> str:
+    """C of the lane adjoint of ``step`` (inputs x, t, p, w[, v]) over ``n_steps`` steps on the lanes of ``config``.
 
     >>> import casadi as ca
+    >>> from workbench.simulation.lanes.config import ISAS
     >>> x, t, p, w = ca.SX.sym("x"), ca.SX.sym("t"), ca.SX.sym("p"), ca.SX.sym("w")
     >>> f = ca.Function("s", [x, t, p, w], [x + p * t * w, x], ["x", "t", "p", "w"], ["x_next", "y"])
-    >>> "lanes_adj" in adjoint_source(f, 3, 4, "scalar")
+    >>> "lanes_adj" in adjoint_source(f, 3, LaneConfig(4, "scalar", ISAS["avx2"]))
     True
     """
     names = step.name_in()
@@ -105,7 +106,6 @@ def adjoint_source(step: ca.Function, n_steps: int, lanes: int, vector_math: str
     per_step = len(names) == 5
     adj = step.reverse(1)
     sizes = [
-        f"#define WB_K {lanes}",
         f"#define WB_NX {step.nnz_out(0)}",
         f"#define WB_NY {step.nnz_out(1)}",
         f"#define WB_NP {step.nnz_in(2)}",
@@ -121,9 +121,9 @@ def adjoint_source(step: ca.Function, n_steps: int, lanes: int, vector_math: str
         "v_store": _V_STORE if per_step else "",
     }
     return (
-        "\n".join(sizes)
+        lane_prelude(config)
+        + "\n".join(sizes)
         + "\n"
-        + _math_decls(vector_math)
         + lane_step_source(step)
         + lane_step_source(adj, "wb_lane_adj")
         + _ADJOINT.format(version=LANES_VERSION, n=n_steps, **parts)
@@ -179,7 +179,7 @@ def lane_adjoint(step: ca.Function, n_steps: int, config: JitConfig | None = Non
     """The lane adjoint of ``step`` from the cache or compiled now; None as for :func:`lane_kernel`."""
     config = JitConfig.from_env() if config is None else config
     lanes = LaneConfig.from_env() if lanes is None else lanes
-    loaded = _load_sweep(lambda: adjoint_source(step, n_steps, lanes.lanes, lanes.vector_math), "adj", config, lanes)
+    loaded = _load_sweep(lambda: adjoint_source(step, n_steps, lanes), "adj", config, lanes)
     if loaded is None:
         return None
     path, library = loaded
@@ -231,19 +231,19 @@ CASADI_SYMBOL_EXPORT int lanes_fwd(const double** arg, double** res, casadi_int*
 """
 
 
-def tangent_source(step: ca.Function, n_steps: int, lanes: int, rows: Selection, vector_math: str) -> str:
+def tangent_source(step: ca.Function, n_steps: int, rows: Selection, config: LaneConfig) -> str:
     """C of the lane tangent of ``step`` (inputs x, t, p, w): the selected rows' directional derivatives.
 
     >>> import casadi as ca
+    >>> from workbench.simulation.lanes.config import ISAS
     >>> x, t, p, w = ca.SX.sym("x"), ca.SX.sym("t"), ca.SX.sym("p"), ca.SX.sym("w")
     >>> f = ca.Function("s", [x, t, p, w], [x + p * t * w, x], ["x", "t", "p", "w"], ["x_next", "y"])
-    >>> "lanes_fwd" in tangent_source(f, 3, 4, Selection((("x", 0),)), "scalar")
+    >>> "lanes_fwd" in tangent_source(f, 3, Selection((("x", 0),)), LaneConfig(4, "scalar", ISAS["avx2"]))
     True
     """
     if step.name_in() != [STATE, TIME, "p", "w"]:
         raise UnsupportedStep(f"step inputs {step.name_in()}: the lane tangent takes (x, t, p, w)")
     sizes = [
-        f"#define WB_K {lanes}",
         f"#define WB_NX {step.nnz_out(0)}",
         f"#define WB_NY {step.nnz_out(1)}",
         f"#define WB_NP {step.nnz_in(2)}",
@@ -252,9 +252,9 @@ def tangent_source(step: ca.Function, n_steps: int, lanes: int, rows: Selection,
     sel_src = [0 if kind == "x" else 1 for kind, _ in rows.rows] + [0]
     sel_idx = [i for _, i in rows.rows] + [0]
     return (
-        "\n".join(sizes)
+        lane_prelude(config)
+        + "\n".join(sizes)
         + "\n"
-        + _math_decls(vector_math)
         + lane_step_source(step)
         + lane_step_source(step.forward(1), "wb_lane_fwd")
         + _TANGENT.format(
@@ -296,7 +296,7 @@ def lane_tangent(
     """The lane tangent of ``step`` from the cache or compiled now; None as for :func:`lane_kernel`."""
     config = JitConfig.from_env() if config is None else config
     lanes = LaneConfig.from_env() if lanes is None else lanes
-    loaded = _load_sweep(lambda: tangent_source(step, n_steps, lanes.lanes, rows, lanes.vector_math), "fwd", config, lanes)
+    loaded = _load_sweep(lambda: tangent_source(step, n_steps, rows, lanes), "fwd", config, lanes)
     if loaded is None:
         return None
     path, library = loaded
@@ -311,14 +311,14 @@ def _load_sweep(source: Callable[[], str], kind: str, config: JitConfig, lanes: 
     """The sweep library ``lanes_<kind>`` of the C ``source()`` from the cache or compiled now, its entry
     point set up for ctypes; None when compilation is off or fails (one warning line: the caller uses
     the scalar sweep, which gives the same results)."""
-    if not config.enabled or config.compiler is None or lanes.lanes < 2:
+    if not config.enabled or config.compiler is None or lanes.lanes < 2 or not runs_here(lanes):
         return None
     name = _SWEEP_NAMES[kind]
     try:
         text = source()
         path = config.cache_dir / f"lanes-{kind}-{lane_key(text, config, lanes)}.so"
         build = JitConfig(config.enabled, config.cache_dir, config.compiler, lanes.flags)
-        library, _ = load_cached(path, lambda: text, build, lambda p: ctypes.CDLL(str(p)), VECTOR_MATH[lanes.vector_math])
+        library, _ = load_cached(path, lambda: text, build, lambda p: load_lanes(p, lanes), lanes.link)
     except Exception as exc:  # noqa: BLE001 -- any failure: the scalar sweep gives the same results
         warn(f"compiling the lane {name} failed ({brief(exc)}); using the scalar {name}")
         return None
