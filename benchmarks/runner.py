@@ -8,6 +8,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from benchmarks import measure as m
+from benchmarks import measure_certify
 from workbench.provenance import versions
 from workbench.study.build import build_experiment
 from workbench.study.schema import load_study
@@ -21,7 +22,8 @@ HORIZONS = {False: (10.0, 30.0, 100.0), True: (10.0, 30.0)}
 SEARCH_TRIALS = {False: 200, True: 40}
 # Monte Carlo peak RSS against the number of runs: bounded (signals kept for the figures' runs only)
 MC_MEMORY_RUNS = {False: (50, 250), True: (20, 100)}
-MC_MEMORY_T = 10.0  # the issue's 200-trial target; --quick: a first look
+MC_MEMORY_T = 10.0
+CERTIFY_DRAWS = 200  # the certification row: tune's default held-out draws  # the issue's 200-trial target; --quick: a first look
 
 
 def run_bench(
@@ -101,6 +103,12 @@ def run_bench(
         res["tuning_search"] = m.tuning_search(exp, trials=n)
         say(f"tuning loop overhead (no simulation), {n} trials on 1 and {os.cpu_count() or 1} workers")
         res["tuning_overhead"] = m.tuning_overhead(exp, trials=n)
+    if want("certify") and study.tuning is not None and study.tuning.constraints:
+        say(f"certify, {CERTIFY_DRAWS} held-out draws, against the draws one at a time")
+        res["certification"] = measure_certify.certification(study, CERTIFY_DRAWS)
+    if want("robust_tune") and duration is None and study.tuning is not None:
+        say("robust tune of the shipped study (subprocess)" + (": quick, 16 trials" if quick else ": a few minutes"))
+        res["robust_tune"] = measure_certify.robust_tune(study_path, quick)
     if want("discretisation"):
         say("discretisation: observed order, grid-mean vs trapezoid metrics")
         res["discretisation"] = m.discretisation(study)
@@ -274,6 +282,7 @@ def format_table(res: dict) -> str:
                 + ")",
             )
         )
+    rows += measure_certify.summary_rows(res)
     if "tuning_search" in res and "skipped" not in res["tuning_search"]:
         t = res["tuning_search"]
         workers = t["workers"]

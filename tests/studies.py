@@ -53,3 +53,23 @@ def tuning_parts(text: str) -> TuningParts:
     exp = build_experiment(study)
     space = SearchSpace.build(study.tuning.gains, exp.model.layout, exp.p, tuple(s.name for s in exp.model.controller.gain_specs))
     return TuningParts(study, exp, space, CostModel(exp, study.tuning, exp.w[:, None]))
+
+
+# A one-trial tune of a 0.2 s step: for the tests of the tune command itself (storage, folders, faults).
+TINY_TUNE = """
+name = {name!r}
+[simulation]
+duration = 0.2
+dt = 0.001
+[reference]
+z = "1"
+[controller]
+kind = "ntsm-dsc"
+[tuning]
+trials = 1
+seed = 3
+refine = false
+holdout = 0
+[tuning.gains]
+eps = {{ low = 0.1, high = 5.0, log = true }}
+"""

@@ -207,3 +207,31 @@ def test_constraint_margin_tightens_what_the_tuning_holds():
     assert parse_tuning(table).designed() == parse_tuning(table)
     with pytest.raises(TuningSpecError, match=r"must be in \[0, 0.5\), got 0.6"):
         parse_tuning({**table, "constraint_margin": 0.6})
+
+
+def test_bench_certification_row():
+    """The bench's certification row, on a short horizon: the same verdict as certify, a ratio against the loop."""
+    from conftest import PAPER_STUDY
+
+    from benchmarks.runner import format_table, run_bench
+
+    res = run_bench(PAPER_STUDY, quick=True, duration=0.05, horizons=(), sections=("certify",))
+    c = res["certification"]
+    assert c["draws"] == 200 and c["verdict"] in ("certified", "not certified") and c["ratio"] > 0
+    assert "certify, 200 held-out draws" in format_table(res) and "robust_tune" not in res  # no full tune on a short horizon
+
+
+@pytest.mark.slow
+def test_refine_only_under_constraints_starts_from_the_study_gains(tmp_path):
+    """--refine-only with [tuning.constraints]: SLSQP from the study's own gains (recorded first), not nothing."""
+    import tomllib
+
+    from workbench.application.tune import tune
+    from workbench.study.schema import parse_study
+
+    study = parse_study(tomllib.loads(study_text("own", '"peak.uF" = { max = 30.0, probability = 0.9 }\n')))
+    result = tune(study, storage=f"sqlite:///{tmp_path}/o.db", refine_only=True, certify_draws=0)
+    assert result.refine is not None and result.refine["method"] == "SLSQP"
+    first = result.history[0]
+    assert first.user_attrs["stage"] == "refine" and result.refine["start_value"] == pytest.approx(first.user_attrs["cost"])
+    assert result.best_value is not None and result.best_value <= result.refine["start_value"]

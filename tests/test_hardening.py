@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import errno
+import hashlib
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -11,39 +14,33 @@ from pathlib import Path
 import pytest
 from conftest import ROOT
 
+from studies import TINY_TUNE
 from workbench.cli.main import main
-
-TUNE_STUDY = """
-name = {name!r}
-[simulation]
-duration = 0.2
-dt = 0.001
-[reference]
-z = "1"
-[controller]
-kind = "ntsm-dsc"
-[tuning]
-trials = 1
-seed = 3
-refine = false
-holdout = 0
-[tuning.gains]
-eps = {{ low = 0.1, high = 5.0, log = true }}
-"""
+from workbench.io import folder_lock, safe_folder
+from workbench.paper.checks.report import readings_link
 
 
 def _files(root: Path) -> set[Path]:
     return {p for p in root.rglob("*") if p.is_file()}
 
 
-@pytest.mark.parametrize(("name", "folder"), [("../paper", "paper"), ("x/../../y", "x-..-..-y"), ("{tmp}/abs", None), ("..", None)])
+def _tagged(slug: str, name: str) -> str:
+    """The folder of a name that had to be reduced: the reduction, '-', 8 hex digits of sha256(name)."""
+    return f"{slug}-{hashlib.sha256(name.encode()).hexdigest()[:8]}"
+
+
+@pytest.mark.parametrize(
+    ("name", "folder"),
+    [("../paper", _tagged("paper", "../paper")), ("x/../../y", _tagged("x-..-..-y", "x/../../y")), ("{tmp}/abs", None), ("..", None)],
+)
 def test_a_study_name_never_writes_outside_the_output_folder(name, folder, tmp_path, monkeypatch, capsys):
     work = tmp_path / "work"
     work.mkdir()
     study = tmp_path / "s.toml"
     name = name.format(tmp=tmp_path)  # an absolute path inside tmp_path: a write there would be seen
-    folder = folder or (name.replace("/", "-").lstrip("-") if name.startswith("/") else None)
-    study.write_text(TUNE_STUDY.format(name=name))
+    if name.startswith("/"):
+        folder = _tagged(name.replace("/", "-").lstrip("-"), name)
+    study.write_text(TINY_TUNE.format(name=name))
     before = _files(tmp_path)
     monkeypatch.chdir(work)
     code = main(["tune", str(study), "--trials", "1"])
@@ -57,6 +54,34 @@ def test_a_study_name_never_writes_outside_the_output_folder(name, folder, tmp_p
     else:
         assert code == 0, capsys.readouterr().err
         assert (work / "reports" / "tune" / folder / "result.json").is_file()
+
+
+@pytest.mark.parametrize(
+    "names",
+    [
+        ("../x", "~/x", "x/", "x "),
+        ("a b", "a-b", "a/b", "a\tb", ".a-b"),
+        ("café", "cafè", "caf"),
+        ("paper-4.1", "_paper-4.1", "paper-4.1-"),
+    ],
+)
+def test_names_that_reduce_alike_get_distinct_folders_and_a_clean_name_is_kept(names):
+    folders = [safe_folder(Path("reports/tune"), n, "name") for n in names]
+    assert len(set(folders)) == len(names), folders
+    for n, f in zip(names, folders, strict=True):
+        assert f.parent == Path("reports/tune")
+        assert f.name == n if re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._-]*(?<!-)", n) else f.name.endswith(_tagged("", n)), (n, f)
+
+
+def test_two_study_names_that_reduce_alike_tune_into_two_folders(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    for name in ("../x", "~/x"):
+        study = tmp_path / f"s{len(name)}.toml"
+        study.write_text(TINY_TUNE.format(name=name))
+        assert main(["tune", str(study), "--trials", "1"]) == 0, capsys.readouterr().err
+    folders = sorted(p.parent.name for p in (tmp_path / "reports" / "tune").glob("*/optuna.db"))
+    assert folders == sorted([_tagged("x", "../x"), _tagged("x", "~/x")])
+    assert not (tmp_path / "reports" / "tune" / "x").exists()
 
 
 def _run(code: str, cwd: Path, *flags: str) -> subprocess.CompletedProcess:
@@ -75,7 +100,7 @@ def _run(code: str, cwd: Path, *flags: str) -> subprocess.CompletedProcess:
 def test_cmaes_sampler_runs_or_is_refused_before_any_trial(installed, tmp_path):
     study = tmp_path / "s.toml"
     study.write_text(
-        TUNE_STUDY.format(name="cma").replace("trials = 1", 'trials = 3\nsampler = "cmaes"') + "lambda1 = { low = 0.5, high = 5.0 }\n"
+        TINY_TUNE.format(name="cma").replace("trials = 1", 'trials = 3\nsampler = "cmaes"') + "lambda1 = { low = 0.5, high = 5.0 }\n"
     )
     block = "" if installed else "sys.modules['cmaes'] = None; "
     res = _run(
@@ -171,3 +196,45 @@ def test_docstrings_are_not_data_the_code_runs_under_python_OO(tmp_path):
         "-OO",
     )
     assert probe.returncode == 0, probe.stderr
+
+
+def test_check_report_is_written_as_one_set(tmp_path, monkeypatch, capsys):
+    report = tmp_path / "rep"
+    report.mkdir()
+    (report / "notes.txt").write_text("mine")
+    command = ["check", "--only", "notes.p2", "--report", str(report)]
+    assert main(command) == 0
+    assert capsys.readouterr().out.splitlines()[-2:] == [f"report: {report / 'index.md'}", f"report: {report / 'index.html'}"]
+    first = {p.name: p.read_bytes() for p in report.iterdir()}
+    assert sorted(first) == ["index.html", "index.md", "notes.txt"] and os.listdir(tmp_path) == ["rep"]
+    link = readings_link(report)
+    assert link is None or f"]({link}" in first["index.md"].decode()  # the links are those of the folder, not of its stage
+
+    def half_written(directory: Path, result: object) -> None:
+        (directory / "index.md").write_text("half")
+        raise OSError(errno.ENOSPC, "No space left on device", str(directory / "index.html"))
+
+    monkeypatch.setattr("workbench.cli.check.write_report", half_written)
+    assert main(command) == 2
+    assert {p.name: p.read_bytes() for p in report.iterdir()} == first and os.listdir(tmp_path) == ["rep"]  # the old set, whole
+    capsys.readouterr()
+    with folder_lock(tmp_path / ".rep.lock", "another"):
+        assert main(command) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"--report {report}: another process (pid {os.getpid()})" in err[0], err
+
+
+@pytest.mark.parametrize("where", [".", "..", "mount"])
+def test_a_report_set_never_replaces_the_working_folder_or_a_mount_point(where, tmp_path, monkeypatch, capsys):
+    inner = tmp_path / "work"
+    inner.mkdir()
+    monkeypatch.chdir(inner)
+    if where == "mount":
+        monkeypatch.setattr(os.path, "ismount", lambda p: Path(p) == inner / "mnt")
+        where = "mnt"
+        (inner / "mnt").mkdir()
+    before = sorted(tmp_path.rglob("*"))
+    assert main(["check", "--only", "notes.p2", "--report", where]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"workbench: error: --report {where}: is ") and "use a folder inside it" in err[0], err
+    assert sorted(tmp_path.rglob("*")) == before and inner.is_dir()

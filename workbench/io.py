@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import fcntl
+import hashlib
 import io
 import json
 import os
@@ -60,17 +61,25 @@ def atomic_savefig(fig: Any, path: str | Path, dpi: int) -> None:
 _UNSAFE = re.compile(r"[^A-Za-z0-9._-]+")
 _LEADING = "._-"
 NAME_MAX = 255  # bytes in one path component on Linux, macOS and Windows file systems
+TAG_HEX = 8  # hex digits of sha256(name) appended to a name that had to be changed: 2**32 names apart
 
 
 def safe_folder(parent: Path, name: str, field: str) -> Path:
     """``parent / slug(name)``, guaranteed inside ``parent``; a name with no usable character is an InputError.
 
-    Example: ``safe_folder(Path("reports/tune"), "../paper", "study name")`` is
-    ``reports/tune/paper``; ``"x/../../y"`` gives ``reports/tune/x-..-..-y``; ``".."`` is refused.
+    A name that is not already a clean folder name gets ``-`` and the first hex digits of its sha256,
+    so two names that reduce alike (``../x``, ``~/x``) never share a folder (docs/cli.md, "Report folders"):
+
+    >>> safe_folder(Path("reports/tune"), "paper-4.1", "name").as_posix()
+    'reports/tune/paper-4.1'
+    >>> [safe_folder(Path("r"), n, "name").name for n in ("../x", "~/x")]
+    ['x-d6b96a97', 'x-a46d2df6']
     """
     slug = _UNSAFE.sub("-", name).lstrip(_LEADING).rstrip("-")
     if not slug:
         raise InputError(f"{field} {name!r}: no letter or digit to name a folder under {parent}/ (use --out)")
+    if slug != name:
+        slug = f"{slug}-{hashlib.sha256(name.encode(errors='surrogatepass')).hexdigest()[:TAG_HEX]}"
     if len(slug.encode()) > NAME_MAX:
         raise InputError(f"{field} {name[:40]!r}…: {len(slug)} characters, a folder name has at most {NAME_MAX} (use --out)")
     folder = parent / slug
@@ -200,21 +209,25 @@ def staged_folder(folder: Path, made: Callable[[Path], Collection[str]] = _every
     normally, swap it in: the old folder is renamed aside, the new one renamed in, the old one's entries
     that its set did not make (``made(old)``: the set's names) moved over, the old one deleted.  An
     exception removes the staging folder and leaves ``folder`` as it was.  Holds :func:`folder_lock`
-    throughout: a second process is refused (docs/outputs.md#report-sets).
+    throughout: a second process is refused (docs/outputs.md#report-sets).  A mount point, the working
+    folder or a folder above it cannot be renamed aside: an InputError.
     """
     given, folder = folder, Path(os.path.realpath(folder))  # a symbolic link: swap the folder it names
+    if os.path.ismount(folder) or Path.cwd().resolve().is_relative_to(folder):  # renamed, it would take the mount or cwd
+        where = "a mount point" if os.path.ismount(folder) else "the working folder or one that holds it"
+        raise InputError(f"{flag} {given}: is {where}, which a report set cannot replace; use a folder inside it")
     staged, aside = _sibling(folder, STAGED), _sibling(folder, ASIDE)
     with folder_lock(_sibling(folder, LOCK), f"{flag} {given}"):
         recover_folder(folder, made)
         staged.mkdir()
         try:
             yield staged
+            if folder.is_dir():
+                shutil.copymode(folder, staged)
+                os.rename(folder, aside)
         except BaseException:
             shutil.rmtree(staged, ignore_errors=True)
             raise
-        if folder.is_dir():
-            shutil.copymode(folder, staged)
-            os.rename(folder, aside)
         os.rename(staged, folder)
         recover_folder(folder, made)
 

@@ -105,6 +105,8 @@ class Certificate:
                 continue
             if r.needed is not None and r.passes >= r.needed - max(1, self.draws // 100):
                 hint = "a few passes short: more --draws may certify them"
+            elif r.passes == 0:
+                hint = "broken in every draw: retune with it as a constraint, or widen the bound"
             elif r.passes < r.draws:
                 hint = "broken in some draws: tune with [tuning.robust] draws and these as chance constraints, or widen their bounds"
             else:

@@ -7,21 +7,22 @@ run seed also draws the run's sensor noise (its ``V``) and its plant parameters
 
 Memory is bounded: runs are evaluated in blocks, each block is reduced to its
 metrics, requirements and failures at once (its draws, noise included, are made per
-block), and only the signals of the first ``FIGURE_RUNS`` runs (drawn in Figures 7-8)
-and the min/max envelope over all runs are kept.  A request whose memory would not fit
+block; its requirements in one numpy call per family, :func:`requirements_of_runs`), and
+only the signals of the first ``FIGURE_RUNS`` runs (drawn in Figures 7-8) and the min/max
+envelope over all runs are kept.  A request whose memory would not fit
 is refused before any run (:func:`check_draws_memory`), with an estimate of what it needs.
 """
 
 from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from workbench.analysis.memory import BUILD_COPIES, FLOAT_BYTES, KERNEL_COPIES, MAX_LANE_WIDTH, SHORTER, check, trajectory_bytes
 from workbench.analysis.metrics import DISPLAY_SCALE, metrics_from_errors
-from workbench.analysis.requirements import of_run, rows_of, summary, values
+from workbench.analysis.requirements import of_runs, rows_of, summary, values
 from workbench.model.plant import TRACKED, channel_names
 from workbench.simulation.batch import Batch, Progress, default_threads
 from workbench.simulation.domain import beyond_tilt, first_index, outside
@@ -110,13 +111,29 @@ class MonteCarloRuns:
     t: np.ndarray
     run_seeds: np.ndarray
     W: np.ndarray  # (n_rand, runs)
-    signals: np.ndarray  # (min(runs, FIGURE_RUNS), len(rows), N+1): the runs drawn in the figures
     per_run: list[dict]  # metrics (and "requirements") of each run, or the failure
     failed: list[dict]
     envelope_low: np.ndarray  # (len(rows), N+1): min over the runs whose row is finite throughout
     envelope_high: np.ndarray
     envelope_runs: np.ndarray  # (len(rows),): how many runs each row's envelope covers
     rows: tuple[str, ...] = ROWS  # the rows of signals: ROWS first, then the requirements' rows
+    # the figure runs' signals as simulated, block by block (runs, rows, N+1), until `signals` joins them into one
+    kept_blocks: list[np.ndarray] = field(default_factory=list, repr=False, compare=False)
+
+    @property
+    def signals(self) -> np.ndarray:
+        """(min(runs, FIGURE_RUNS), len(rows), N+1): the runs drawn in the figures, joined on first use
+        (each block freed once copied: no second copy of them all, and none when nobody reads them)."""
+        if len(self.kept_blocks) != 1:
+            joined = np.empty((sum(len(b) for b in self.kept_blocks), len(self.rows), self.t.size))
+            start = 0
+            while self.kept_blocks:
+                block = self.kept_blocks.pop(0)
+                joined[start : start + len(block)] = block
+                start += len(block)
+                del block
+            self.kept_blocks.append(joined)
+        return self.kept_blocks[0]
 
     def requirements_summary(self) -> dict[str, dict[str, float | None]]:
         """mean, std, worst of each requirement over the runs that did not fail."""
@@ -142,6 +159,30 @@ def _failure(t: np.ndarray, S: np.ndarray) -> dict | None:
     return {"time": float(t[k]), "reason": reason}
 
 
+def _fold_envelope(S: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """Fold a block ``S`` (runs, rows, N+1) into the envelope ``low``/``high``, each row of each run only
+    if finite throughout; returns which are (runs, rows).  Row by row, so that the max reads what the
+    min just brought into the cache; a NaN or an infinity reaches the min or the max, so a finite row
+    needs no other pass."""
+    finite = np.ones(S.shape[:2], dtype=bool)
+    for r in range(S.shape[1]):
+        X = S[:, r]
+        row_low, row_high = X.min(axis=0), X.max(axis=0)
+        if not (np.isfinite(row_low).all() and np.isfinite(row_high).all()):
+            finite[:, r] = ok = np.all(np.isfinite(X), axis=1)
+            row_low = np.where(ok[:, None], X, np.inf).min(axis=0)
+            row_high = np.where(ok[:, None], X, -np.inf).max(axis=0)
+        np.minimum(low[r], row_low, out=low[r])
+        np.maximum(high[r], row_high, out=high[r])
+    return finite
+
+
+def _owned(S: np.ndarray) -> np.ndarray:
+    """``S`` itself if it holds all the memory it keeps alive, else a copy (a few runs of a bigger block)."""
+    base = S if S.base is None else S.base
+    return S if getattr(base, "nbytes", 0) == S.nbytes else S.copy()
+
+
 def run_montecarlo(
     exp: Experiment,
     runs: int,
@@ -163,7 +204,8 @@ def run_montecarlo(
     W = np.zeros((exp.model.scenario.w.numel(), total))
     t = exp.simulation.horizon.grid
     scale = np.array([DISPLAY_SCALE[c] for c in TRACKED])[:, None]
-    kept = np.empty((min(total, FIGURE_RUNS), len(rows), t.size))
+    n_kept = min(total, FIGURE_RUNS)
+    kept: list[np.ndarray] = []
     low = np.full((len(rows), t.size), np.inf)
     high = np.full((len(rows), t.size), -np.inf)
     covered = np.zeros(len(rows), dtype=int)
@@ -172,6 +214,8 @@ def run_montecarlo(
     # the lane kernel whenever there is one, even for a single run (a chunk costs ~1.2 scalar runs): the same
     # bits for any thread count, any block, and for a run reproduced alone with --run-seed
     use_lanes = batch.lane is not None
+    deviations = {name: exp.model.layout.slice(name) for name in uncertain}
+    phi, theta = rows.index("phi"), rows.index("theta")
     per_run: list[dict] = []
     failed: list[dict] = []
     starts = list(range(0, total, block))
@@ -194,42 +238,40 @@ def run_montecarlo(
             cols, d, S = pending.result()
             pending = pool.submit(simulate, starts[i + 1]) if i + 1 < len(starts) else None
             W[:, cols] = d.W
-            if cols.start < kept.shape[0]:
-                n_kept = min(kept.shape[0], cols.stop) - cols.start
-                kept[cols.start : cols.start + n_kept] = S[:n_kept]
-            finite = np.all(np.isfinite(S), axis=2)  # (runs, rows): a row enters the envelope only if finite throughout
-            if finite.all():
-                np.minimum(low, S.min(axis=0), out=low)
-                np.maximum(high, S.max(axis=0), out=high)
-            else:
-                np.minimum(low, np.where(finite[..., None], S, np.inf).min(axis=0), out=low)
-                np.maximum(high, np.where(finite[..., None], S, -np.inf).max(axis=0), out=high)
+            if cols.start < n_kept:
+                kept.append(_owned(S[: min(n_kept, cols.stop) - cols.start]))
+            finite = _fold_envelope(S, low, high)  # (runs, rows): a row enters the envelope only if finite throughout
             covered += finite.sum(axis=0)
-            tilt = np.maximum(np.abs(S[:, rows.index("phi")]).max(axis=1), np.abs(S[:, rows.index("theta")]).max(axis=1))
+            tilt = np.maximum(np.abs(S[:, phi]).max(axis=1), np.abs(S[:, theta]).max(axis=1))
             healthy = finite.all(axis=1) & ~beyond_tilt(tilt)
+            fails = [None if healthy[j] else _failure(t, S[j]) for j in range(len(S))]
+            ok = [j for j, f in enumerate(fails) if f is None]
+            # the requirements of the block's finished runs at once (their rows, views when all finished)
+            done = {name: S[:, r] if len(ok) == len(S) else S[ok, r] for r, name in enumerate(rows)}
+            reqs = iter(of_runs(exp, t, done) if ok else [])
             for j, k in enumerate(range(cols.start, cols.stop)):
-                fail = None if healthy[j] else _failure(t, S[j])
                 record = {"run": k, "run_seed": int(seeds[k]), "draws": d.W[:, j].tolist()}
                 if uncertain:
-                    record["plant_deviations"] = {name: float(d.P[exp.model.layout.slice(name), j][0]) for name in uncertain}
+                    record["plant_deviations"] = {name: float(d.P[at, j][0]) for name, at in deviations.items()}
+                fail = fails[j]
                 if fail is None:
                     record["metrics"] = metrics_from_errors(scale * S[j, : len(ERRORS)])
-                    record["requirements"] = values(of_run(exp, t, dict(zip(rows, S[j]))))
+                    record["requirements"] = values(next(reqs))
                 else:
                     record["metrics"] = record["requirements"] = None
                     record["failure"] = fail
                     failed.append(record)
                 per_run.append(record)
-            del S, d
+            del S, d, done
     return MonteCarloRuns(
         t=t,
         run_seeds=seeds,
         W=W,
-        signals=kept,
         per_run=per_run,
         failed=failed,
         envelope_low=low,
         envelope_high=high,
         envelope_runs=covered,
         rows=rows,
+        kept_blocks=kept,
     )

@@ -207,7 +207,10 @@ def same_constraints(ostudy: optuna.Study, spec: TuningSpec, name: str) -> None:
     theirs = [Constraint(**c) for c in ostudy.user_attrs.get("constraints", [])]
     if ostudy.trials and theirs != list(spec.constraints):
         text = ", ".join(f"{c.name} {c.describe()}" for c in theirs) or "none"
-        raise InputError(f"optuna study {name!r} was tuned under other [tuning.constraints] ({text}); use another --study-name or --out")
+        raise InputError(
+            f"optuna study {name!r} was tuned under other [tuning.constraints] ({text}); "
+            "use --fresh to start anew in this folder (the old database is moved aside), or another --study-name or --out"
+        )
     ostudy.set_user_attr("constraints", mine)
 
 

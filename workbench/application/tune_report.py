@@ -141,6 +141,9 @@ def summary_blocks(result: TuneResult) -> tuple[Block, ...]:
     for scenario, pair in result.before_after.items():
         if "start" in pair and "tuned" in pair:
             rows.append((f"Σ RMSE, {scenario}", f"{_sum_rmse(pair['start']):.4f}", f"{_sum_rmse(pair['tuned']):.4f}"))
+    c = result.certification
+    if c is not None:
+        rows.append((f"Σ RMSE, certification draws ({c.certificate.draws})", "-", f"{c.sum_rmse:.4f}"))
     failed = failure_counts(result.history)
     blocks: list[Block] = [
         Para(verdict_text(result)),
@@ -150,7 +153,6 @@ def summary_blocks(result: TuneResult) -> tuple[Block, ...]:
             + (f" Failed trials by reason: {', '.join(f'{n} {why}' for why, n in failed.items())}." if failed else "")
         ),
     ]
-    c = result.certification
     if c is not None:
         cert = c.certificate
         blocks.append(

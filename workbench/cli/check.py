@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from workbench.io import atomic_write_json
+from workbench.io import atomic_write_json, staged_folder
 from workbench.paper.checks import check_ids, run_checks
 from workbench.paper.checks.report import table, write_report
 from workbench.paper.checks.resources import PAPER_STUDY
@@ -14,6 +14,7 @@ from workbench.provenance import provenance
 from workbench.resources import resolve_study
 
 DEFAULT_REPORT = Path("reports/checks")
+REPORT_FILES = ("index.md", "index.html")  # what write_report writes: the set replaced as one
 
 
 class Check:
@@ -50,8 +51,11 @@ class Check:
             atomic_write_json(args.json, report.to_json(provenance(report.study_sha256)))
             print(f"json: {args.json}")
         if not args.no_report:
-            for path in write_report(args.report, report):
-                print(f"report: {path}")
+            # the whole set or none of it (docs/outputs.md#report-sets); other files in the folder are kept
+            with staged_folder(args.report, made=lambda old: REPORT_FILES, flag="--report") as stage:
+                written = write_report(stage, report)
+            for path in written:
+                print(f"report: {args.report / path.name}")
         if report.self_checks_pass(strict=args.strict):
             return 0
         print(

@@ -24,7 +24,18 @@ OUTPUT_FILES = ("json", "trajectory")
 OUTPUT_FOLDERS = ("out", "plots", "report")
 # the machine's faults, not the program's: exit 2 naming the path
 ENVIRONMENT_ERRNOS = frozenset(
-    {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.ENAMETOOLONG, errno.EISDIR, errno.ENOTDIR, errno.EEXIST}
+    {
+        errno.ENOSPC,
+        errno.EDQUOT,
+        errno.EIO,
+        errno.EROFS,
+        errno.EACCES,
+        errno.EPERM,
+        errno.ENAMETOOLONG,
+        errno.EISDIR,
+        errno.ENOTDIR,
+        errno.EEXIST,
+    }
 )
 
 # name -> "module:Class".  Only the command that runs is imported (matplotlib, optuna and

@@ -16,6 +16,7 @@ from workbench.io import atomic_write_json
 from workbench.reports.progress import ProgressBar
 from workbench.reports.tables import certificate_table
 from workbench.tuning.report import bound_warnings
+from workbench.tuning.storage import set_aside, sqlite_path
 
 EXIT_NO_FEASIBLE = 4  # no trial met every constraint: no tuned gains
 EXIT_INTERRUPTED = 130  # Ctrl-C: every finished trial is saved
@@ -48,14 +49,20 @@ class Tune:
             metavar="N",
             help=f"held-out draws certifying the tuned gains under [tuning.constraints] (default {DEFAULT_DRAWS}; 0: none)",
         )
+        parser.add_argument(
+            "--fresh", action="store_true", help="start a new optuna study: the SQLite database is first moved aside to optuna.db.TIME.bak"
+        )
         add_gains_argument(parser)
 
     def run(self, args: argparse.Namespace) -> int:
         study = load_with_gains(args)
         out = args.out or default_out(study, args.study_name)
+        storage = args.storage or default_storage(out)
+        if args.fresh and (aside := set_aside(storage)) is not None:
+            print(f"--fresh: moved {sqlite_path(storage)} aside to {aside}; a new optuna study starts")
         result = tune(
             study,
-            storage=args.storage or default_storage(out),
+            storage=storage,
             trials=args.trials,
             seed=args.seed,
             multistart=args.multistart,

@@ -28,6 +28,7 @@ from workbench.model.plant import TRACKED
 from workbench.study.tuning_spec import Constraint, TuningSpec
 from workbench.tuning.gradient_model import gradient_model
 from workbench.tuning.objective import CostModel, Evaluation, draw_map
+from workbench.tuning.refine import params_of
 from workbench.tuning.space import SearchSpace
 
 Progress = Callable[[int, int, str], None]  # (done, budget, note), as the search's
@@ -169,16 +170,21 @@ def _initial_errors(cost: CostModel) -> dict[str, float]:
 
 
 def constrained_refine(
-    study: optuna.Study, cost: CostModel, space: SearchSpace, spec: TuningSpec, progress: Progress | None = None
+    study: optuna.Study, cost: CostModel, space: SearchSpace, spec: TuningSpec, progress: Progress | None = None, own: bool = False
 ) -> dict | None:
-    """SLSQP from the best feasible trial (or the least violating one); every point recorded.
+    """SLSQP from the best feasible trial (or the least violating one; with ``own``, or without any trial,
+    the study's own gains, recorded first); every point recorded.
 
     Returns the refinement record of :func:`workbench.tuning.optimize.refine` plus ``method``;
     ``progress(done, budget, note)`` after every point (budget: ``refine_iterations`` per width).
     """
-    start = best_feasible(study) or _least_violating(study)
+    start = None if own else best_feasible(study) or _least_violating(study)
     if start is None:
-        return None
+        params = params_of(space, space.p0)
+        _record(study, params, space.distributions(), cost.evaluate(space.to_p(params)[:, None])[0], spec)
+        start = study.get_trials(deepcopy=False)[-1]
+        if not start.values:
+            return None  # the study's own gains fail: no point to refine from
     grads = constraint_gradients(cost, space, spec)
     dists = space.distributions()
     draws = cost.draws

@@ -437,7 +437,7 @@ def refine(
     continuation, judged by the unsmoothed cost (``workbench/tuning/refine.py``), from the best trial
     (or the study's gains with ``own``); ``progress`` after every evaluation."""
     if spec.constraints and spec.refine and spec.refine_iterations and not spec.multi_objective:
-        return constrained_refine(study, cost, space, spec, progress=progress)
+        return constrained_refine(study, cost, space, spec, progress=progress, own=own)
     from workbench.tuning.refine import refine_study
 
     return refine_study(study, cost, space, spec, own=own, progress=progress)

@@ -7,13 +7,14 @@ failed, with its reason, when a worker starts.  Only optuna's public API is used
 
 from __future__ import annotations
 
+import errno
 import fcntl
 import os
 import sqlite3
 import time
 import warnings
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import closing, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
@@ -95,6 +96,81 @@ def _sqlite_connection(path: Path) -> Callable[[], sqlite3.Connection]:
     return connect
 
 
+SIDECARS = ("-wal", "-shm")  # SQLite's files beside a database in WAL mode, named after it
+ASIDE_STAMP = "%Y%m%dT%H%M%SZ"  # UTC, in the name of a database set aside
+
+
+def set_aside(url: str, now: float | None = None) -> Path | None:
+    """Move the SQLite database of ``url`` aside, to ``<db>.<UTC time>.bak``, so that the next
+    :func:`open_storage` starts an empty one; None when there is no database.  The log is first written
+    into the database (one file to keep); a database another process holds is an InputError.
+
+    Example: ``set_aside("sqlite:///reports/tune/x/optuna.db")`` may return
+    ``Path("reports/tune/x/optuna.db.20250102T030405Z.bak")``.
+    """
+    path = sqlite_path(url)
+    if path is None:
+        raise InputError(f"--fresh: --storage {url} is not an SQLite file; use another --study-name for a new study there")
+    if not path.exists():
+        return None
+    with open(f"{path}.lock", "a") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)  # released when the file closes
+        except BlockingIOError:
+            raise InputError(f"--fresh: another worker process is using {path}; wait for it to end") from None
+        try:
+            with closing(sqlite3.connect(str(path))) as con:
+                con.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+                con.execute("PRAGMA journal_mode=DELETE")  # removes the -wal and -shm files
+        except sqlite3.Error:  # not a database: moved as it is, with its log if any
+            pass
+        stamp = time.strftime(ASIDE_STAMP, time.gmtime(time.time() if now is None else now))
+        aside, n = path.with_name(f"{path.name}.{stamp}.bak"), 1
+        while any(os.path.lexists(f"{aside}{s}") for s in ("", *SIDECARS)):
+            aside, n = path.with_name(f"{path.name}.{stamp}-{n}.bak"), n + 1
+        for sidecar in SIDECARS:
+            if os.path.lexists(f"{path}{sidecar}"):
+                os.rename(f"{path}{sidecar}", f"{aside}{sidecar}")
+        os.rename(path, aside)
+    return aside
+
+
+# SQLite's result codes for the machine's faults (the low byte of an extended code) and the errno they mean:
+# SQLite reports ENOSPC as SQLITE_FULL, other failed reads and writes as SQLITE_IOERR_*.
+SQLITE_OS_FAULTS = {
+    sqlite3.SQLITE_FULL: errno.ENOSPC,
+    sqlite3.SQLITE_IOERR: errno.EIO,
+    sqlite3.SQLITE_READONLY: errno.EROFS,
+    sqlite3.SQLITE_CANTOPEN: errno.EACCES,
+}
+KEPT = "the trials committed before it are kept"
+
+
+def os_fault(exc: BaseException, path: Path) -> OSError | None:
+    """The OSError naming ``path`` that an SQLite error of the machine (a full disk, an I/O error) stands
+    for; None for any other error.
+
+    >>> full = sqlite3.OperationalError("database or disk is full")
+    >>> full.sqlite_errorcode = sqlite3.SQLITE_FULL
+    >>> os_fault(full, Path("optuna.db"))
+    OSError(28, 'No space left on device (SQLite: database or disk is full); the trials committed before it are kept')
+    """
+    code = getattr(exc, "sqlite_errorcode", None)
+    number = SQLITE_OS_FAULTS.get(code & 0xFF) if isinstance(exc, sqlite3.Error) and isinstance(code, int) else None
+    if number is None:
+        return None
+    return OSError(number, f"{os.strerror(number)} (SQLite: {exc}); {KEPT}", str(path))
+
+
+def _name_os_faults(engine: sqlalchemy.engine.Engine, path: Path) -> None:
+    """Raise :func:`os_fault` instead of optuna's StorageInternalError ("… e.g. exceeding max length")."""
+
+    def handle(context: sqlalchemy.engine.ExceptionContext) -> BaseException | None:
+        return os_fault(context.original_exception, path)
+
+    sqlalchemy.event.listen(engine, "handle_error", handle)
+
+
 def open_storage(url: str) -> StorageHandle:
     path = sqlite_path(url)
     if path is not None:
@@ -109,13 +185,21 @@ def open_storage(url: str) -> StorageHandle:
                 "process here - run several workers on PostgreSQL (--storage postgresql://…, see docs/tuning.md) "
                 "or use --workers K in one process"
             ) from None
-        lock.write(str(os.getpid()))
-        lock.flush()
+        try:
+            lock.write(str(os.getpid()))
+            lock.flush()
+        except OSError as exc:  # a full disk: the write names no file
+            lock.close()
+            raise OSError(exc.errno, exc.strerror, lock.name) from None
         try:
             storage = optuna.storages.RDBStorage(url, engine_kwargs={"creator": _sqlite_connection(path)})
         except Exception as exc:  # noqa: BLE001 -- not a database, unreadable, a newer schema
             lock.close()
+            fault = next((f for e in _causes(exc) if (f := os_fault(e, path)) is not None), None)
+            if fault is not None:
+                raise fault from None
             raise InputError(f"--storage {url}: cannot open ({type(exc).__name__}: {exc})".split("\n")[0]) from None
+        _name_os_faults(storage.engine, path)
         return StorageHandle(storage=storage, url=url, lock=lock)
     if url.startswith(("sqlite", "mysql", "postgresql")):
         interval, grace = heartbeat_settings()
@@ -129,6 +213,12 @@ def open_storage(url: str) -> StorageHandle:
                 raise InputError(f"--storage {url}: cannot connect ({type(exc).__name__}: {exc})".split("\n")[0]) from None
         return StorageHandle(storage=storage, url=url)
     raise InputError(f"--storage {url}: expected sqlite:///FILE or postgresql://… (or mysql://…)")
+
+
+def _causes(exc: BaseException | None) -> Iterator[BaseException]:
+    while exc is not None:
+        yield exc
+        exc = exc.__cause__ or exc.__context__
 
 
 def _server_storage(url: str, interval: int, grace: int) -> optuna.storages.RDBStorage:
