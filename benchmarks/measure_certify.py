@@ -3,7 +3,8 @@
 The certification of N held-out draws is compared with the same draws simulated one at a time
 (``Simulation.run`` per draw, then the requirements in numpy: the loop a user writes by hand),
 timed on a sample of draws and scaled linearly (every draw is the same horizon).  The robust tune
-is ``workbench tune`` of the study as shipped (search, refinement, certification) in a subprocess.
+is ``workbench tune`` of the study as shipped (search, refinement, certification) in a subprocess,
+outside ``--quick`` only.
 """
 
 from __future__ import annotations
@@ -54,28 +55,24 @@ def certification(study: Study, draws: int) -> dict:
     }
 
 
-def robust_tune(study_path: Path, quick: bool) -> dict:
-    """``workbench tune`` of the shipped study in a fresh folder (quick: 16 trials, 1 iteration, 60 draws)."""
-    extra = ["--trials", "16", "--certify-draws", "60"] if quick else ["--certify-draws", "500"]
+def robust_tune(study_path: Path) -> dict:
+    """``workbench tune`` of the shipped study as committed, in a fresh folder, certified on 500 draws
+    (not in --quick: a shortened search would measure another tune, and none of its trials may be feasible)."""
+    extra = ["--certify-draws", "500"]
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         proc = subprocess.run(
-            [sys.executable, "-m", "workbench", "tune", str(study_path), "--out", tmp, *extra],
-            capture_output=True,
-            text=True,
-            check=False,
+            [sys.executable, "-m", "workbench", "tune", str(study_path), "--out", tmp, *extra], capture_output=True, text=True, check=False
         )
         wall = time.perf_counter() - t0
     lines = [line for line in proc.stdout.splitlines() if line.startswith(("CERTIFIED", "NOT CERTIFIED"))]
     return {
-        "quick": quick,
         "args": extra,
         "wall_s": wall,
         "returncode": proc.returncode,
         "verdict": lines[-1].split(":")[0] if lines else None,
         "target_s": TUNE_BUDGET_S,
-        "within_target": bool(wall <= TUNE_BUDGET_S and not quick),
-        "note": "16 search trials and 60 draws: a first look, not the target" if quick else "the shipped study as committed",
+        "within_target": wall <= TUNE_BUDGET_S,
     }
 
 
@@ -98,7 +95,7 @@ def summary_rows(res: dict) -> list[tuple[str, str, str]]:
             (
                 "robust tune of the shipped study (search, refinement, certification)",
                 f"{t['wall_s']:.1f} s",
-                f"{t['note']}; target <= {t['target_s']:g} s; exit {t['returncode']}, {t['verdict']}",
+                f"tune {' '.join(t['args'])}; target <= {t['target_s']:g} s; exit {t['returncode']}, {t['verdict']}",
             )
         )
     return rows

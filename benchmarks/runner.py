@@ -106,9 +106,9 @@ def run_bench(
     if want("certify") and study.tuning is not None and study.tuning.constraints:
         say(f"certify, {CERTIFY_DRAWS} held-out draws, against the draws one at a time")
         res["certification"] = measure_certify.certification(study, CERTIFY_DRAWS)
-    if want("robust_tune") and duration is None and study.tuning is not None:
-        say("robust tune of the shipped study (subprocess)" + (": quick, 16 trials" if quick else ": a few minutes"))
-        res["robust_tune"] = measure_certify.robust_tune(study_path, quick)
+    if want("robust_tune") and duration is None and study.tuning is not None and not quick:
+        say("robust tune of the shipped study as committed (subprocess): a few minutes")
+        res["robust_tune"] = measure_certify.robust_tune(study_path)
     if want("discretisation"):
         say("discretisation: observed order, grid-mean vs trapezoid metrics")
         res["discretisation"] = m.discretisation(study)

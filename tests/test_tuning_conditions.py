@@ -204,13 +204,10 @@ def test_reproduce_flight_section_equals_a_direct_montecarlo(tmp_path):
     for label, gains in (("printed", None), ("filter-fix", "filter-fix"), ("tuned", str(TUNED_GAINS))):
         mine = flight["gain_sets"][label]
         assert mine["runs"] == REPRODUCE_RUNS
-        args = [
+        args = [  # the certificate's held-out run seeds, each as --run-seed
             "montecarlo",
             str(study),
-            "--runs",
-            str(REPRODUCE_RUNS),
-            "--seed",
-            str(flight["seed"]),
+            *(a for seed in mine["run_seeds"] for a in ("--run-seed", str(seed))),
             "--json",
             str(tmp_path / f"{label}.json"),
             *(["--gains", gains] if gains else []),
@@ -223,6 +220,8 @@ def test_reproduce_flight_section_equals_a_direct_montecarlo(tmp_path):
             assert mine["metrics"]["rmse"][c]["worst"] == v["worst"]
         for name in ("rms.uF", "tv.u1", "peak.rotor", "saturation.rotor", "min.uF"):
             assert mine["requirements"][name] == theirs["requirements"][name], name
+        passes = {r["name"]: r["passes"] for r in mine["certificate"]["requirements"]}
+        assert {r["name"]: r["passes"] for r in theirs["constraints"]} == passes  # the certificate, recounted
     # the nominal gain sets' requirement tables: the values workbench simulate --json reports for the same study
     nominal = json.loads((out / "results.json").read_text())["gain_sets"]["printed"]["requirements"]
     short = tmp_path / "short.toml"

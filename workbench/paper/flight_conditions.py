@@ -73,6 +73,7 @@ class GainSetUnderConditions:
             "metrics": self.result.summary(),
             "requirements": self.result.requirements_summary(),
             "certificate": None if self.certificate is None else self.certificate.record(),
+            "run_seeds": [int(x) for x in self.result.run_seeds],
         }
 
 
