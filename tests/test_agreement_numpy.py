@@ -190,6 +190,7 @@ def test_one_step_map_agrees_along_the_paper_trajectory():
     assert _scaled_difference(X, X_ref).max() < 1e-4
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("field", ["lambda3", "eps2"])
 def test_agreement_detects_a_changed_axis_gain(field, write_study):
     """The comparison is sensitive: perturbing one axis of one gain on one side breaks it."""

@@ -219,11 +219,15 @@ SAME_ANALYSIS = (
     ("compare", ("--duration", "0.5"), "compare", {"duration": 0.5}),
     ("montecarlo", ("--duration", "0.5", "--runs", "3", "--seed", "7"), "montecarlo", {"duration": 0.5, "runs": 3, "seed": 7}),
     ("sensitivity", ("--duration", "0.5", "--top", "3"), "sensitivity", {"duration": 0.5, "top": 3}),
-    ("tune", ("--trials", "3"), "tune", {"trials": 3}),
+    ("tune", ("--trials", "3", "--duration", "1.0"), "tune", {"trials": 3, "duration": 1.0}),
 )
 
 
-@pytest.mark.parametrize("command, flags, method, options", SAME_ANALYSIS, ids=[f"{c[0]}{c[1]}" for c in SAME_ANALYSIS])
+@pytest.mark.parametrize(
+    "command, flags, method, options",
+    [pytest.param(*c, marks=pytest.mark.slow) if c[0] == "tune" else c for c in SAME_ANALYSIS],  # tune: 20 robust draws, 200 certified
+    ids=[f"{c[0]}{c[1]}" for c in SAME_ANALYSIS],
+)
 def test_each_typed_result_is_the_commands_json(
     command: str, flags: tuple[str, ...], method: str, options: dict, tmp_path: Path, capsys
 ) -> None:

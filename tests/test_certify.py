@@ -209,6 +209,7 @@ def test_constraint_margin_tightens_what_the_tuning_holds():
         parse_tuning({**table, "constraint_margin": 0.6})
 
 
+@pytest.mark.slow
 def test_bench_certification_row():
     """The bench's certification row, on a short horizon: the same verdict as certify, a ratio against the loop."""
     from conftest import PAPER_STUDY

@@ -67,7 +67,7 @@ def _unvectorised_loops(source: str, compiler: str, flags: tuple[str, ...], tmp_
     return [p for p in pragmas if not any(p < n <= p + 3 for n in done)]  # gcc names the loop or its first statement
 
 
-@pytest.mark.parametrize("kind", ["idealised", "flight"])
+@pytest.mark.parametrize("kind", [pytest.param("idealised", marks=pytest.mark.slow), "flight"])  # idealised: 15-40 s a compile
 @pytest.mark.parametrize("isa", ["avx512", "avx2", "neon"])
 def test_the_step_loop_is_vectorised_on_every_isa(isa, kind, tmp_path):
     """The cause of lanes no faster than the scalar kernel on AVX2: gcc left the step loop scalar (the arithmetic in

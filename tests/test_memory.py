@@ -78,6 +78,7 @@ SIZES = [
     ("montecarlo", 30.0, 8),
     ("tune", 3.0, 8),
 ]
+FAST_SIZES = [pytest.param(*c, marks=pytest.mark.slow) if c[0] == "tune" else c for c in SIZES]  # tune: ~6 s
 SLOW_SIZES = [
     ("simulate", 300.0, 0),
     ("sensitivity", 30.0, 0),
@@ -102,7 +103,7 @@ LINUX = pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="the p
 
 
 @LINUX
-@pytest.mark.parametrize(("command", "duration", "count"), SIZES)
+@pytest.mark.parametrize(("command", "duration", "count"), FAST_SIZES)
 def test_the_estimate_does_not_undershoot_the_measured_peak(command, duration, count, tmp_path):
     need, peak = _measure(command, duration, count, tmp_path)
     assert need >= peak, f"{command} {duration:g} s ({count}): estimate {need / 2**20:.0f} MiB < peak {peak / 2**20:.0f} MiB"

@@ -27,8 +27,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
+from workbench.analysis.certificate import DEFAULT_CONFIDENCE, DEFAULT_DRAWS
 from workbench.application import compare as compare_case
 from workbench.application import montecarlo as montecarlo_case
 from workbench.application import simulate as simulate_case
@@ -38,6 +39,9 @@ from workbench.application.simulate import SimulationResult
 from workbench.application.tune_result import TuneResult
 from workbench.control.registry import class_gain_specs, controller_class
 from workbench.export.use_case import ExportResult
+
+if TYPE_CHECKING:
+    from workbench.tuning.certification import CertifyResult
 from workbench.model.parameters import AXES
 from workbench.resources import resolve_study, study_names
 from workbench.sensitivity import SensitivityResult
@@ -149,6 +153,26 @@ class Study:
             self.spec, runs=runs, seed=seed, baseline=baseline, threads=threads, discretisation=discretisation, duration=duration
         )
 
+    def certify(
+        self,
+        draws: int = DEFAULT_DRAWS,
+        probability: float | None = None,
+        confidence: float = DEFAULT_CONFIDENCE,
+        duration: float | None = None,
+    ) -> CertifyResult:
+        """The study's gains on ``draws`` held-out draws under its tuning conditions (``workbench certify``).
+
+        Example::
+
+            >>> import workbench as wb
+            >>> c = wb.load_study("paper").certify(draws=3, duration=0.2).certificate
+            >>> c.draws, c.verdict
+            (3, 'not certified')
+        """
+        from workbench.application.certify import certify
+
+        return certify(self.spec, draws=draws, probability=probability, confidence=confidence, duration=duration)
+
     def sensitivity(
         self, plant: bool = False, top: int | None = None, duration: float | None = None, method: str | None = None
     ) -> SensitivityResult:
@@ -172,10 +196,12 @@ class Study:
         study_name: str | None = None,
         multistart: int | None = None,
         refine_only: bool = False,
+        certify_draws: int = DEFAULT_DRAWS,
     ) -> TuneResult:
         """Tune ``[tuning.gains]`` (``workbench tune``); ``out``: write the report folder there.
 
-        ``storage`` is an optuna URL (default: SQLite in ``out``, or in a temporary folder without ``out``).
+        ``storage`` is an optuna URL (default: SQLite in ``out``, or in a temporary folder without ``out``);
+        ``certify_draws``: held-out draws certifying the tuned gains under ``[tuning.constraints]`` (0: none).
         """
         from workbench.application.tune import default_storage, tune
         from workbench.application.tune_report import write_report
@@ -191,6 +217,7 @@ class Study:
                 duration=duration,
                 workers=workers,
                 study_name=study_name,
+                certify_draws=certify_draws,
             )
 
         if out is None:
