@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -236,3 +237,15 @@ def test_refine_only_under_constraints_starts_from_the_study_gains(tmp_path):
     first = result.history[0]
     assert first.user_attrs["stage"] == "refine" and result.refine["start_value"] == pytest.approx(first.user_attrs["cost"])
     assert result.best_value is not None and result.best_value <= result.refine["start_value"]
+
+
+def test_certify_refuses_a_probability_or_confidence_outside_its_range(tmp_path, capsys):
+    from workbench.application.certify import certify
+    from workbench.errors import InputError
+    from workbench.study.schema import load_study
+
+    for kwargs, words in (({"probability": 1.5}, "--probability must be in (0, 1], got 1.5"), ({"confidence": 1.0}, "(0, 1), got 1")):
+        with pytest.raises(InputError, match=re.escape(words)):
+            certify(load_study("paper"), **kwargs)
+    assert main(["certify", "paper", "--confidence", "1"]) == 2
+    assert "--confidence must be in (0, 1), got 1" in capsys.readouterr().err

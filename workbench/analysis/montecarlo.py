@@ -51,16 +51,19 @@ def draws(run_seed: int, n: int) -> np.ndarray:
 def memory_needed(exp: Experiment, runs: int, threads: int | None = None) -> int:
     """Estimated peak bytes of :func:`run_montecarlo` with ``runs`` runs (not counting the process itself).
 
-    The built experiment, the kept figure signals and the envelope, one block's output and its copy,
-    the whole trajectory (every state and signal) each thread integrates, and the per-run records.
-    Example: on the paper study (30 001 points) with 50 runs and 2 threads, about 0.25 GB.
+    The built experiment; the kept figure signals (whole blocks, up to the one holding run FIGURE_RUNS)
+    and the envelope; the blocks in flight beyond them (the one reduced and the one simulated; without
+    any, one block for joining the kept ones); the whole trajectory (every state and signal) each thread
+    integrates; the per-run records.  Example: the paper study (30 001 points), 50 runs, 2 threads: about 0.25 GB.
     """
     points = exp.simulation.horizon.steps + 1
     threads = threads or default_threads()
     row = len(monte_carlo_rows(exp)) * points * FLOAT_BYTES
     noise = exp.model.nv * points * FLOAT_BYTES  # one V per run of a block
     block = min(runs, threads * max(BLOCK_PER_THREAD, MAX_LANE_WIDTH))
-    kept = (min(runs, FIGURE_RUNS) + 2) * row + 2 * block * row + block * noise + runs * RECORD_BYTES
+    kept_runs = min(runs, -(-FIGURE_RUNS // block) * block)
+    in_flight = 2 * block if runs > kept_runs else block
+    kept = (kept_runs + in_flight + 2) * row + block * noise + runs * RECORD_BYTES
     return trajectory_bytes(exp, BUILD_COPIES) + kept + min(threads, block) * trajectory_bytes(exp, KERNEL_COPIES)
 
 

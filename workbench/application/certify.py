@@ -40,9 +40,10 @@ def certify(
     """
     if not 1 <= draws <= MAX_DRAWS:
         raise InputError(f"--draws must be in [1, {MAX_DRAWS}], got {draws}")
-    for name, value, low in (("--probability", probability, 0.0), ("--confidence", confidence, 0.0)):
-        if value is not None and not low < value < 1.0 + (name == "--probability"):
-            raise InputError(f"{name} must be in (0, 1{']' if name == '--probability' else ')'}, got {value:g}")
+    if probability is not None and not 0.0 < probability <= 1.0:
+        raise InputError(f"--probability must be in (0, 1], got {probability:g}")
+    if not 0.0 < confidence < 1.0:
+        raise InputError(f"--confidence must be in (0, 1), got {confidence:g}")
     if study.tuning is None or not study.tuning.constraints:
         raise StudyError(study.path, "tuning.constraints", "certify needs [tuning.constraints]: the requirements to certify")
     spec = study.tuning if seed is None else dataclasses.replace(study.tuning, seed=seed)

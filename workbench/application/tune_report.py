@@ -201,6 +201,13 @@ def tune_document(result: TuneResult, figures: list[str]) -> Document:
         ),
         *([Code(conditions)] if conditions is not None else []),
     ]
+    if result.spec.constraint_margin:
+        blocks.append(
+            Para(
+                f"The bounds below are those the tuning held: {result.spec.constraint_margin:.0%} inside the declared ones "
+                "(constraint_margin); the certificate above judges the declared bounds."
+            )
+        )
     warnings = bound_warnings(space, result.best_params)
     if warnings:
         blocks.append(Bullets(tuple(f"Warning: {w}" for w in warnings)))

@@ -104,6 +104,11 @@ def summarise(result: TuneResult, out: Path) -> None:
             f"unsmoothed, in {r['evaluations']} evaluations; {r.get('message', '')}"
         )
     if result.requirements and result.spec.constraints:
+        if result.spec.constraint_margin:
+            print(
+                f"constraints as tuned: {result.spec.constraint_margin:.0%} inside the declared bounds (constraint_margin); "
+                "the certificate judges the declared ones"
+            )
         for c in result.spec.constraints:
             q = result.requirements[c.name]
             print(
