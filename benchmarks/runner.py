@@ -23,6 +23,23 @@ SEARCH_TRIALS = {False: 200, True: 40}
 # Monte Carlo peak RSS against the number of runs: bounded (signals kept for the figures' runs only)
 MC_MEMORY_RUNS = {False: (50, 250), True: (20, 100)}
 MC_MEMORY_T = 10.0
+# the sections a run may be limited to (``workbench bench --only``); the calibration and the simulation always run
+SECTIONS = (
+    "flight",
+    "numpy",
+    "scipy",
+    "gradient",
+    "montecarlo",
+    "lanes",
+    "instructions",
+    "export",
+    "tuning",
+    "certify",
+    "robust_tune",
+    "discretisation",
+    "cli",
+    "horizon",
+)
 CERTIFY_DRAWS = 200  # the certification row: tune's default held-out draws  # the issue's 200-trial target; --quick: a first look
 
 

@@ -239,10 +239,12 @@ def test_the_documented_benchmark_command_starts_from_the_checkout():
 
 @pytest.mark.slow
 def test_the_documented_benchmark_command_in_quick_mode(tmp_path):
-    """``python -m benchmarks --quick --json FILE`` from the checkout (docs/performance.md): the table and the JSON
-    say where each number was taken (CPU model, ISA, lanes) and the lane kernel's speed-up in the same run."""
+    """``python -m benchmarks --quick --json FILE`` from the checkout (docs/performance.md), limited to the
+    lane rows (``--only``: the whole quick run takes minutes; its other sections run in-process on a tiny
+    horizon in tests/test_compile.py): the table and the JSON say where each number was taken (CPU model,
+    ISA, lanes) and the lane kernel's speed-up in the same run."""
     record = tmp_path / "bench.json"
-    cmd = [sys.executable, "-m", "benchmarks", "--quick", "--json", str(record)]
+    cmd = [sys.executable, "-m", "benchmarks", "--quick", "--only", "lanes", "--json", str(record)]
     out = subprocess.run(cmd, check=False, cwd=ROOT, capture_output=True, text=True)
     assert out.returncode == 0, out.stderr[-2000:]
     res = json.loads(record.read_text())

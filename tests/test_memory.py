@@ -4,6 +4,7 @@ its estimate never undershoots the peak RSS measured in a subprocess."""
 from __future__ import annotations
 
 import dataclasses
+import re
 import subprocess
 import sys
 import time
@@ -42,10 +43,12 @@ def peak_rss(args: list[str], cwd: Path) -> int:
     return int(res.stderr.strip().splitlines()[-1]) * 1024
 
 
-def tune_study(tmp_path: Path, draws: int, constraints: bool = False) -> Path:
-    """studies/flight.toml (or paper.toml with its constraints) as a two-trial search over ``draws`` robust draws."""
+def tune_study(tmp_path: Path, draws: int, constraints: bool = False, refine: bool = False) -> Path:
+    """studies/flight.toml (or paper.toml with its constraints) as a two-trial search over ``draws`` robust
+    draws, or with ``refine`` one refinement iteration from the study's gains (run it with --refine-only)."""
     text = (PAPER_STUDY if constraints else FLIGHT_STUDY).read_text()
-    text = text.replace("trials = 200", "trials = 2").replace("refine = true", "refine = false").replace("holdout = 20", "holdout = 0")
+    text = text.replace("trials = 200", "trials = 2").replace("holdout = 20", "holdout = 0")
+    text = re.sub(r"refine_iterations = \d+", "refine_iterations = 1", text) if refine else text.replace("refine = true", "refine = false")
     text = text.replace("[tuning.gains]", f"[tuning.robust]\ndraws = {draws}\n\n[tuning.gains]", 1)
     path = tmp_path / f"tune-{draws}.toml"
     path.write_text(text)
@@ -61,7 +64,9 @@ def estimate(command: str, path: Path, duration: float, count: int = 0) -> int:
         need = memory.sensitivity_memory(build_experiment(study))
     elif command == "montecarlo":
         need = memory_needed(build_experiment(study, montecarlo=True), count)
-    else:
+    elif command == "export":
+        need = memory.export_memory(build_experiment(study), verify=count == 1)
+    else:  # tune, refine
         tuning = study.for_tuning()
         assert tuning.tuning is not None
         spec = tuning.tuning
@@ -71,7 +76,10 @@ def estimate(command: str, path: Path, duration: float, count: int = 0) -> int:
     return need + memory.BASELINE_BYTES
 
 
+# (command, duration, count): count is the runs of montecarlo, the draws of tune and refine (tune --refine-only),
+# 1 for export --verify
 SIZES = [
+    ("export", 30.0, 0),
     ("simulate", 3.0, 0),
     ("simulate", 30.0, 0),
     ("sensitivity", 3.0, 0),
@@ -86,15 +94,24 @@ SLOW_SIZES = [
     ("montecarlo", 300.0, 8),
     ("tune", 30.0, 8),
     ("tune", 3.0, 64),
+    ("export", 3.0, 1),
+    ("export", 30.0, 1),
+    ("export", 100.0, 0),
+    ("refine", 10.0, 16),
 ]
 
 
 def _measure(command: str, duration: float, count: int, tmp_path: Path) -> tuple[int, int]:
-    path = tune_study(tmp_path, count) if command == "tune" else PAPER_STUDY
-    args = [command, str(path), "--duration", f"{duration:g}"]
+    tuned = command in ("tune", "refine")
+    path = tune_study(tmp_path, count, refine=command == "refine") if tuned else FLIGHT_STUDY if command == "export" else PAPER_STUDY
+    args = ["tune" if tuned else command, str(path), "--duration", f"{duration:g}"]
+    if command == "refine":
+        args += ["--refine-only", "--certify-draws", "0"]
+    if command == "export":
+        args += ["--out", str(tmp_path / "export"), *(["--verify"] if count == 1 else [])]
     if command == "montecarlo":
         args += ["--runs", str(count)]
-    if command == "tune":
+    if tuned:
         args += ["--out", str(tmp_path / "tune")]
     return estimate(command, path, duration, count), peak_rss(args, tmp_path)
 
@@ -139,6 +156,7 @@ COMMANDS = {
     "montecarlo": ["montecarlo", str(PAPER_STUDY), "--runs", "8", "--json", "out.json"],
     "tune": ["tune", str(PAPER_STUDY), "--out", "out"],
     "reproduce": ["reproduce", "--study", str(PAPER_STUDY), "--out", "out", "--no-checks", "--runs", "8"],
+    "export": ["export", str(FLIGHT_STUDY), "--verify", "--out", "out"],
 }
 
 

@@ -11,6 +11,7 @@ import pytest
 from conftest import ROOT
 
 import workbench as wb
+from studies import TINY_TUNE
 from workbench.cli.main import EXIT_INPUT, main
 from workbench.control.base import ESTIMATE, SLIDING, ControlContext, ControlLaw
 from workbench.control.ntsm_dsc import NtsmDsc
@@ -20,6 +21,7 @@ from workbench.study.schema import load_study
 from workbench.testing import check_controller
 
 NAN_FROM = 0.5  # s, where NanLater's law turns NaN
+NAN_LINE = "controller fault-nan-later: the law's signal uF is nan at t = 0.5 s"  # what every command says of it
 DURATION = 0.2  # s, the CLI runs: every fault below is found while the loop is built
 
 
@@ -142,3 +144,38 @@ def test_a_law_that_turns_nan_is_one_line_exit_2(study: Path, capsys: pytest.Cap
     study.write_text(study.read_text().replace(f"duration = {DURATION}", "duration = 1.0"))
     code, err = _simulate(NanLater, study, capsys)
     assert code == EXIT_INPUT and err.count("\n") == 1 and "uF is nan at t = 0.5 s" in err, err
+
+
+def _run(cls: type, study: Path, capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str]:
+    study.write_text(study.read_text().replace('kind = "ntsm-dsc"', f'kind = "{cls.kind}"', 1))
+    wb.register_controller(cls)
+    try:
+        code = main([args[0], str(study), *args[1:]])
+    finally:
+        wb.unregister_controller(cls.kind)
+    return code, capsys.readouterr().err.replace("\r", "\n").strip().splitlines()[-1]
+
+
+def test_a_law_that_turns_nan_in_a_monte_carlo_is_its_fault_not_failed_runs(study: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    code, line = _run(NanLater, study, capsys, "montecarlo", "--runs", "3", "--duration", "0.6")
+    assert code == EXIT_INPUT and line.startswith(
+        "workbench: error: controller fault-nan-later: the law's signal uF is nan at t = 0.5 s"
+    ), line
+
+
+def test_a_law_that_turns_nan_under_flight_conditions_is_named(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Sampled control, noise and rotor limits: the grid point where the held law is NaN on finite states."""
+    path = tmp_path / "flight.toml"
+    path.write_text((ROOT / "studies" / "flight.toml").read_text())
+    code, line = _run(NanLater, path, capsys, "simulate", "--duration", "0.6")
+    assert code == EXIT_INPUT and line.startswith("workbench: error: controller fault-nan-later: the law's signal"), line
+    assert "is nan at t = 0.5 s" in line, line
+
+
+def test_a_law_that_turns_nan_in_a_tune_is_its_fault_not_failed_trials(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = tmp_path / "tune.toml"
+    path.write_text(TINY_TUNE.format(name="nan-tune").replace("duration = 0.2", "duration = 0.6"))
+    code, line = _run(NanLater, path, capsys, "tune", "--out", str(tmp_path / "out"), "--certify-draws", "0")
+    assert code == EXIT_INPUT and line.startswith(
+        "workbench: error: controller fault-nan-later: the law's signal uF is nan at t = 0.5 s"
+    ), line

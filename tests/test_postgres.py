@@ -9,8 +9,10 @@ from __future__ import annotations
 import collections
 import json
 import os
+import shutil
 import subprocess
 import sys
+import tempfile
 import time
 import uuid
 
@@ -195,3 +197,67 @@ def test_a_batch_slower_than_the_grace_period_is_not_failed_as_stale(monkeypatch
     states = [t.state for t in optuna.load_study(study_name=name, storage=other.storage).get_trials()]
     assert failed == 0
     assert states == [TrialState.COMPLETE, TrialState.COMPLETE]
+
+
+def _as_postgres(*statements: str) -> subprocess.CompletedProcess:
+    """``psql`` as the server's superuser, one transaction per statement (CREATE TABLESPACE needs its own)."""
+    commands = " ".join(f'-c "{sql}"' for sql in statements)
+    return subprocess.run(["su", "postgres", "-c", f"psql -q -v ON_ERROR_STOP=1 {commands}"], capture_output=True, text=True, check=False)
+
+
+def _used_kib(folder: str) -> int:
+    st = os.statvfs(folder)
+    return (st.f_blocks - st.f_bfree) * st.f_frsize // 1024
+
+
+@pytest.fixture
+def tiny_database():
+    """A database whose tablespace is a tmpfs the test resizes (root, mount, the server on this machine)."""
+    import psycopg
+
+    folder = tempfile.mkdtemp(prefix="wb-pg-disk-")
+    os.chmod(folder, 0o755)  # the server's user must reach it
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=32m", "tmpfs", folder], capture_output=True, check=False).returncode:
+        pytest.skip("cannot mount a tmpfs here (not root)")
+    shutil.chown(folder, "postgres", "postgres")
+    space, name = (f"wb_tiny_{uuid.uuid4().hex[:10]}" for _ in range(2))
+    user = psycopg.conninfo.conninfo_to_dict(URL)["user"]
+    admin = URL.rsplit("/", 1)[0]
+    made = _as_postgres(f"CREATE TABLESPACE {space} LOCATION '{folder}'", f"GRANT CREATE ON TABLESPACE {space} TO {user}")
+    try:
+        if made.returncode:
+            pytest.skip(f"cannot create a tablespace as postgres: {made.stderr.strip()}")
+        with psycopg.connect(f"{admin}/postgres", autocommit=True) as con:
+            con.execute(f"CREATE DATABASE {name} TABLESPACE {space}")
+        yield f"{admin}/{name}", folder
+    finally:  # room first: the server's checkpoints fail while any tablespace is full
+        subprocess.run(["mount", "-o", "remount,size=32m", folder], check=False)
+        with psycopg.connect(f"{admin}/postgres", autocommit=True) as con:
+            con.execute(f"DROP DATABASE IF EXISTS {name} WITH (FORCE)")
+        _as_postgres(f"DROP TABLESPACE IF EXISTS {space}")
+        subprocess.run(["umount", folder], check=False)
+        os.rmdir(folder)
+
+
+@pytest.mark.slow
+def test_a_full_disk_on_the_database_server_exits_2_naming_it_and_the_same_command_continues(tmp_path, tiny_database):
+    url, folder = tiny_database
+    path = tmp_path / "s.toml"
+    path.write_text(FRESH_STUDY.replace("duration = 0.5", "duration = 0.05"))
+    command = [sys.executable, "-m", "workbench", "tune", str(path), "--storage", url, "--certify-draws", "0", "--out", str(tmp_path / "o")]
+    # the failed worker's reservation cannot be withdrawn on a full disk: it expires after the grace period
+    env = {**os.environ, "WORKBENCH_HEARTBEAT_S": "1", "WORKBENCH_GRACE_S": "2"}
+    assert subprocess.run([*command, "--trials", "2"], capture_output=True, cwd=ROOT, env=env, check=False).returncode == 0  # the schema
+    subprocess.run(["mount", "-o", f"remount,size={_used_kib(folder) + 48}k", folder], check=True)  # a few pages left
+    full = subprocess.run([*command, "--trials", "5000"], capture_output=True, text=True, cwd=ROOT, env=env, check=False)
+    line = full.stderr.replace("\r", "\n").strip().splitlines()[-1]
+    shown = url.replace(":workbench@", ":***@")
+    assert full.returncode == 2 and line.startswith(f"workbench: error: {shown}: No space left on device (database server: "), line
+    assert line.endswith("the trials committed before it are kept"), line
+    kept = optuna.load_study(study_name="pg", storage=url).get_trials()
+    assert 2 < len(kept) < 5000 and all(t.state.is_finished() for t in kept)
+    subprocess.run(["mount", "-o", "remount,size=32m", folder], check=True)
+    more = subprocess.run([*command, "--trials", str(len(kept) + 3)], capture_output=True, text=True, cwd=ROOT, env=env, check=False)
+    assert more.returncode == 0, more.stderr
+    after = optuna.load_study(study_name="pg", storage=url).get_trials()
+    assert [t.params for t in after[: len(kept)]] == [t.params for t in kept] and len(after) == len(kept) + 3

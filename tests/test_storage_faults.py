@@ -139,6 +139,17 @@ def test_fresh_moves_the_database_aside_and_starts_a_new_study(tmp_path, capsys)
     assert _trials(aside) == old and len(_trials(db)) == 1  # the old study whole; a new one of 1 trial
 
 
+def test_fresh_with_a_study_that_fails_its_checks_leaves_the_database_in_place(tmp_path, capsys, monkeypatch):
+    db = tmp_path / "out" / "optuna.db"
+    assert _tune(tmp_path, "--trials", "2") == 0
+    old = _trials(db)
+    capsys.readouterr()
+    monkeypatch.setenv("WORKBENCH_MEMORY_MB", "1")  # the memory check refuses the run before any work
+    assert _tune(tmp_path, "--trials", "1", "--fresh") == 2
+    assert "MiB available" in _last_line(capsys)
+    assert not list((tmp_path / "out").glob("optuna.db.*.bak")) and _trials(db) == old
+
+
 def test_fresh_on_a_database_server_is_refused_before_any_work(tmp_path, capsys):
     assert _tune(tmp_path, "--fresh", "--storage", "postgresql://nobody@127.0.0.1:1/none") == 2
     line = _last_line(capsys)

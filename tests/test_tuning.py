@@ -258,6 +258,21 @@ def test_the_search_reads_the_trials_other_workers_tell_and_never_twice_its_own(
     assert len(alone.memory.trials) == 3
 
 
+def test_a_worker_that_fails_withdraws_its_reservation_so_others_need_not_wait():
+    from workbench.tuning.optimize import SearchMirror, global_search
+
+    study, _exp, space, _cost, ostudy = _setup()
+
+    class Broken:
+        def evaluate(self, P, threads=None):
+            raise RuntimeError("the cost failed")
+
+    with pytest.raises(RuntimeError, match="the cost failed"):
+        global_search(ostudy, Broken(), space, study.tuning, workers=1, shared=True)
+    assert not ostudy.trials  # nothing was told
+    assert SearchMirror(ostudy, shared=True).left(study.tuning.trials) == study.tuning.trials  # nor held back
+
+
 def test_no_search_trial_is_left_running_in_the_storage(tmp_path):
     storage = f"sqlite:///{tmp_path / 'o.db'}"
     text = STUDY.replace("trials = 8", "trials = 4").replace("refine_iterations = 3", "refine_iterations = 0")

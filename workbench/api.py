@@ -197,11 +197,13 @@ class Study:
         multistart: int | None = None,
         refine_only: bool = False,
         certify_draws: int = DEFAULT_DRAWS,
+        fresh: bool = False,
     ) -> TuneResult:
         """Tune ``[tuning.gains]`` (``workbench tune``); ``out``: write the report folder there.
 
         ``storage`` is an optuna URL (default: SQLite in ``out``, or in a temporary folder without ``out``);
-        ``certify_draws``: held-out draws certifying the tuned gains under ``[tuning.constraints]`` (0: none).
+        ``certify_draws``: held-out draws certifying the tuned gains under ``[tuning.constraints]`` (0: none);
+        ``fresh``: move the SQLite database aside first and start a new optuna study (``tune --fresh``).
         """
         from workbench.application.tune import default_storage, tune
         from workbench.application.tune_report import write_report
@@ -218,6 +220,7 @@ class Study:
                 workers=workers,
                 study_name=study_name,
                 certify_draws=certify_draws,
+                fresh=fresh,
             )
 
         if out is None:

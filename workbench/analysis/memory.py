@@ -46,6 +46,9 @@ KERNEL_COPIES = 2.0
 ADJOINT_COPIES = 4.0
 # the draw columns of robust tuning: run_draws' V, its column-major copy and the stacked draws
 DRAW_COPIES = 3
+# export --verify: the software-in-the-loop run's own X, Y and commands, beside the reference simulate it is
+# compared with (a second build, its run and requirements)
+SIL_COPIES = 2.0
 # discretisation: the runs at dt/2 and dt/4 (REFINEMENTS of analysis/discretisation.py), the last the largest
 FINEST = 4
 
@@ -145,6 +148,18 @@ def check_parts(command: str, kept: Sequence[int], passing: Sequence[int], what:
     5242880
     """
     return check(command, sum(kept) + max(passing, default=0), what, change)
+
+
+def export_memory(exp: Experiment, verify: bool) -> int:
+    """Peak bytes of ``export`` on the built ``exp`` beyond the process: the build; with ``verify`` also the
+    reference ``simulate`` (built and run) and the software-in-the-loop run beside it."""
+    return trajectory_bytes(exp, BUILD_COPIES) + (simulate_memory(exp) + trajectory_bytes(exp, SIL_COPIES) if verify else 0)
+
+
+def check_export(exp: Experiment, verify: bool) -> int:
+    """Refuse an export whose build (and with ``verify`` its software-in-the-loop check) cannot fit."""
+    points = exp.simulation.horizon.steps + 1
+    return check("export", export_memory(exp, verify), f"{points} points", SHORTER + (" or no --verify" if verify else ""))
 
 
 def sensitivity_memory(exp: Experiment) -> int:

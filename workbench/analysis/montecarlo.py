@@ -23,6 +23,8 @@ import numpy as np
 from workbench.analysis.memory import BUILD_COPIES, FLOAT_BYTES, KERNEL_COPIES, MAX_LANE_WIDTH, SHORTER, check, trajectory_bytes
 from workbench.analysis.metrics import DISPLAY_SCALE, metrics_from_errors
 from workbench.analysis.requirements import of_runs, rows_of, summary, values
+from workbench.analysis.run import replayed_fault
+from workbench.control.registry import is_builtin
 from workbench.model.plant import TRACKED, channel_names
 from workbench.simulation.batch import Batch, Progress, default_threads
 from workbench.simulation.domain import beyond_tilt, first_index, outside
@@ -34,6 +36,9 @@ ROWS = ERRORS + OBSERVATION + ("phi", "theta")
 
 FIGURE_RUNS = 50  # runs whose signals are kept and drawn in Figures 7-8 (the paper's 50); the envelope has all
 BLOCK_PER_THREAD = 4  # runs per thread in one evaluated block, reduced before the next block
+# a plug-in's non-finite runs replayed alone to tell its law's fault from a divergence: the first few
+# (each costs one single run), so that a study whose runs all diverge stays a Monte Carlo of failures
+FAULT_REPLAYS = 3
 # one run's record (draws, metrics, seed as Python dicts and floats): ~1.7 KB by tracemalloc on the paper study
 RECORD_BYTES = 2048
 
@@ -222,6 +227,7 @@ def run_montecarlo(
     per_run: list[dict] = []
     failed: list[dict] = []
     starts = list(range(0, total, block))
+    replays = 0 if is_builtin(exp.kind) else FAULT_REPLAYS
 
     def simulate(start: int) -> tuple[slice, RunDraws, np.ndarray]:
         cols = slice(start, min(start + block, total))
@@ -248,6 +254,10 @@ def run_montecarlo(
             tilt = np.maximum(np.abs(S[:, phi]).max(axis=1), np.abs(S[:, theta]).max(axis=1))
             healthy = finite.all(axis=1) & ~beyond_tilt(tilt)
             fails = [None if healthy[j] else _failure(t, S[j]) for j in range(len(S))]
+            for j in [j for j, f in enumerate(fails) if f is not None and f["reason"] == "non-finite"][:replays]:
+                replays -= 1  # a plug-in law that turned non-finite on finite states: its fault, exit 2
+                if (fault := replayed_fault(exp, d.P[:, j], d.W[:, j], None if d.V is None else d.V[j])) is not None:
+                    raise fault
             ok = [j for j, f in enumerate(fails) if f is None]
             # the requirements of the block's finished runs at once (their rows, views when all finished)
             done = {name: S[:, r] if len(ok) == len(S) else S[ok, r] for r, name in enumerate(rows)}

@@ -63,13 +63,41 @@ def run_experiment(exp: Experiment, build_s: float = 0.0) -> RunResult:
         check_domain(tr)
         diverged = None
     except DivergenceError as exc:
-        if exit_k and not is_builtin(exp.kind):  # a plug-in's law that turns non-finite on finite states: its fault
-            k = exit_k - 1
-            fault = exp.model.law_fault(float(tr.t[k]), exp.simulation.horizon.dt, tr.states[:, k], exp.p, exp.w)
-            if fault is not None:
-                name, value, at = fault
-                raise ControllerError(
-                    exp.kind, f"the law's signal {name} is {value} at t = {at:.4g} s, with every state finite and inside the domain"
-                ) from exc
+        fault = plugin_fault(exp, tr, exp.p, exp.w)
+        if fault is not None:
+            raise fault from exc
         diverged = exc
     return RunResult(exp, tr, metrics, build_s, simulate_s, diverged)
+
+
+def plugin_fault(exp: Experiment, tr: Trajectory, p: np.ndarray, w: np.ndarray) -> ControllerError | None:
+    """A plug-in law's fault in a run ``tr`` (of ``p``, ``w``) that left the domain: the first signal the
+    loop made non-finite while every state was finite and inside the domain, at a grid point (any loop)
+    or inside the RK4 step before the exit (the idealised loop); None for a built-in law, a run that
+    stayed in the domain, or one that diverged.  Example: ``plugin_fault(exp, tr, exp.p, exp.w)``
+    may be ``ControllerError("mine", "the law's signal u1 is nan at t = 0.5 s, ...")``."""
+    k = first_exit(tr)
+    if k is None or is_builtin(exp.kind):
+        return None
+    tilt = [tr.state_names.index(n) for n in ("phi", "theta")]
+    fault: tuple[str, float, float] | None = None
+    for j in (k - 1, k) if k else (k,):
+        x, y = tr.states[:, j], tr.signals[:, j]
+        if np.all(np.isfinite(x)) and np.all(np.abs(x[tilt]) < np.pi / 2) and not np.all(np.isfinite(y)):
+            bad = int(np.flatnonzero(~np.isfinite(y))[0])
+            fault = (tr.signal_names[bad], float(y[bad]), float(tr.t[j]))
+            break
+    if fault is None and k:
+        fault = exp.model.law_fault(float(tr.t[k - 1]), exp.simulation.horizon.dt, tr.states[:, k - 1], p, w)
+    if fault is None:
+        return None
+    name, value, at = fault
+    return ControllerError(exp.kind, f"the law's signal {name} is {value} at t = {at:.4g} s, with every state finite and inside the domain")
+
+
+def replayed_fault(exp: Experiment, p: np.ndarray, w: np.ndarray, V: np.ndarray | None = None) -> ControllerError | None:
+    """:func:`plugin_fault` of the run ``(p, w, V)`` simulated alone: what a batch that saw the run turn
+    non-finite asks before it records a failed run (None at once for a built-in law)."""
+    if is_builtin(exp.kind):
+        return None
+    return plugin_fault(exp, exp.simulation.run(exp.x0, p, w, V=V), p, w)

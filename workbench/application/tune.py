@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import socket
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Literal
 
@@ -30,7 +31,7 @@ from workbench.tuning.optimize import Progress, check_sampler, make_sampler, wor
 from workbench.tuning.optimize import tune as search
 from workbench.tuning.report import holdout_metrics, importances, mean_metrics, metrics_of, requirements_before_after
 from workbench.tuning.space import SearchSpace
-from workbench.tuning.storage import claim_worker, exclusive, fail_stale, open_storage
+from workbench.tuning.storage import claim_worker, exclusive, fail_stale, open_storage, set_aside
 
 DEFAULT_REPORTS = Path("reports/tune")
 # Reasons for which a requirement is undefined whatever the gains (the study's reference or horizon).
@@ -72,6 +73,8 @@ def tune(
     refine_progress: Progress | None = None,
     certify_draws: int = DEFAULT_DRAWS,
     certify_progress: batch.Progress | None = None,
+    fresh: bool = False,
+    on_set_aside: Callable[[Path], None] | None = None,
 ) -> TuneResult:
     """Tune ``[tuning.gains]`` of ``study`` in the optuna study ``study_name`` (default the study's name) on ``storage``.
 
@@ -80,7 +83,9 @@ def tune(
     continued.  Every process that joins the optuna study gets a worker number from the storage and
     samples with :func:`~workbench.tuning.optimize.worker_seed` of it (the first one: ``seed``).
     ``progress``, ``refine_progress``: called as the search and the refinement go.  Ctrl-C stops the
-    search: the result holds what finished (``interrupted``).
+    search: the result holds what finished (``interrupted``).  ``fresh``: once the study, its gains
+    and its memory are checked, the SQLite database is moved aside (:func:`~workbench.tuning.storage.set_aside`;
+    ``on_set_aside`` is told where) and a new optuna study starts.
     """
     if study.tuning is None:
         raise StudyError(study.path, "tuning", "missing section [tuning] (see docs/tuning.md)")
@@ -119,6 +124,8 @@ def tune(
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     directions: list[Literal["minimize"]] = ["minimize", "minimize"] if spec.multi_objective else ["minimize"]
+    if fresh and (aside := set_aside(storage)) is not None and on_set_aside is not None:
+        on_set_aside(aside)
     handle = open_storage(storage)
     try:
         ostudy = optuna.create_study(

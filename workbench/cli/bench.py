@@ -37,6 +37,22 @@ def benchmarks_runner(folder: Path | None = None) -> ModuleType:
     return importlib.import_module(f"{folder.name}.runner")
 
 
+def sections_of(text: str, known: tuple[str, ...]) -> tuple[str, ...]:
+    """The sections named in ``--only`` (comma-separated), each one of ``known``.
+
+    >>> sections_of("lanes, tuning", ("lanes", "tuning", "cli"))
+    ('lanes', 'tuning')
+    >>> sections_of("lane", ("lanes",))
+    Traceback (most recent call last):
+    workbench.errors.InputError: bench --only: unknown section 'lane'; the sections are lanes
+    """
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    unknown = [n for n in names if n not in known]
+    if unknown or not names:
+        raise InputError(f"bench --only: unknown section {(unknown or [text])[0]!r}; the sections are {', '.join(known)}")
+    return names
+
+
 class Bench:
     name = "bench"
     help = (
@@ -50,11 +66,19 @@ class Bench:
         parser.add_argument("--json", type=Path, metavar="FILE", help="write every number")
         parser.add_argument("--quick", action="store_true", help="one run per median, shorter baselines, horizons 10 and 30 s only")
         parser.add_argument("--repeats", type=count, metavar="N", help="runs per median (default 3, 1 with --quick)")
+        parser.add_argument(
+            "--only", metavar="SECTIONS", help="comma-separated sections (e.g. lanes,tuning); the calibration and the simulation always run"
+        )
 
     def run(self, args: argparse.Namespace) -> int:
         runner = benchmarks_runner()
+        sections = None if args.only is None else sections_of(args.only, runner.SECTIONS)
         res = runner.run_bench(
-            args.study, repeats=args.repeats, quick=args.quick, say=lambda s: print(f"bench: {s} ...", file=sys.stderr, flush=True)
+            args.study,
+            repeats=args.repeats,
+            quick=args.quick,
+            say=lambda s: print(f"bench: {s} ...", file=sys.stderr, flush=True),
+            sections=sections,
         )
         print(runner.format_table(res))
         if args.json is not None:

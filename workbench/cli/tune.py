@@ -16,7 +16,7 @@ from workbench.io import atomic_write_json
 from workbench.reports.progress import ProgressBar
 from workbench.reports.tables import certificate_table
 from workbench.tuning.report import bound_warnings
-from workbench.tuning.storage import set_aside, sqlite_path
+from workbench.tuning.storage import sqlite_path
 
 EXIT_NO_FEASIBLE = 4  # no trial met every constraint: no tuned gains
 EXIT_INTERRUPTED = 130  # Ctrl-C: every finished trial is saved
@@ -58,8 +58,6 @@ class Tune:
         study = load_with_gains(args)
         out = args.out or default_out(study, args.study_name)
         storage = args.storage or default_storage(out)
-        if args.fresh and (aside := set_aside(storage)) is not None:
-            print(f"--fresh: moved {sqlite_path(storage)} aside to {aside}; a new optuna study starts")
         result = tune(
             study,
             storage=storage,
@@ -74,6 +72,8 @@ class Tune:
             refine_progress=ProgressBar("refine"),
             certify_draws=args.certify_draws,
             certify_progress=ProgressBar("certify"),
+            fresh=args.fresh,
+            on_set_aside=lambda aside: print(f"--fresh: moved {sqlite_path(storage)} aside to {aside}; a new optuna study starts"),
         )
         write_report(result, out)
         if args.json is not None:

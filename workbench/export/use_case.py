@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from workbench.analysis.memory import check_export, check_horizon
 from workbench.analysis.requirements import of_run, values
 from workbench.analysis.run import run_study
 from workbench.errors import InputError
@@ -138,7 +139,9 @@ def export(
     except ValueError as exc:
         raise InputError(str(exc)) from None
     spec = sampled_study(study, rate)
+    check_horizon(spec, "export", experiments=2 if verify else 1)
     exp = build_experiment(spec, role)
+    check_export(exp, verify)
     law = law_of(exp)
     gen = generate(law, name, precision, f"study {spec.name} ({spec.source}), controller {law.kind}")
     folder = Path(out)

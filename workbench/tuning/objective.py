@@ -18,7 +18,7 @@ import numpy as np
 
 from workbench.analysis.chance import passes, value_over_draws
 from workbench.analysis.metrics import TrackingMetrics
-from workbench.analysis.montecarlo import RunDraws
+from workbench.analysis.montecarlo import FAULT_REPLAYS, RunDraws
 from workbench.analysis.requirement_graphs import graph_requirement, is_graph
 from workbench.analysis.requirements import (
     Requirement,
@@ -27,6 +27,8 @@ from workbench.analysis.requirements import (
     signals_needed,
     with_rotor_limits,
 )
+from workbench.analysis.run import replayed_fault
+from workbench.control.registry import is_builtin
 from workbench.model.plant import TRACKED
 from workbench.simulation.batch import default_threads
 from workbench.simulation.domain import beyond_tilt
@@ -107,6 +109,8 @@ class CostModel:
     _maps: dict[tuple[int, int], ca.Function] = field(init=False, default_factory=dict, repr=False, compare=False)
     # the cost over SIMD lanes (workbench.simulation.lanes), made at the first evaluate; [None]: none
     _lanes: list[LaneReduction | None] = field(init=False, default_factory=list, repr=False, compare=False)
+    # non-finite draws of a plug-in law replayed so far (at most FAULT_REPLAYS, as the Monte Carlo's)
+    _replays: list[int] = field(init=False, default_factory=lambda: [0], repr=False, compare=False)
 
     @classmethod
     def from_runs(cls, experiment: Experiment, spec: TuningSpec, runs: RunDraws) -> CostModel:
@@ -245,12 +249,32 @@ class CostModel:
                 last.T.reshape(cols, points, len(self.rows)).transpose(2, 0, 1) if on_lanes else last.reshape(len(self.rows), cols, points)
             )
         draws = [slice(i * k, (i + 1) * k) for i in range(n)]
+        for i in range(n):
+            self._check_law(P[:, i], cost[i], tilt[i])
         return [
             self._statistic(
                 cost[i], effort[i], tilt[i], P[:, i], None if graphed is None else graphed[:, d], None if rows is None else rows[:, d, :]
             )
             for i, d in enumerate(draws)
         ]
+
+    def _check_law(self, p: np.ndarray, cost: np.ndarray, tilt: np.ndarray) -> None:
+        """Raise the plug-in law's :class:`~workbench.errors.ControllerError` if the first non-finite draw
+        of the trial ``p`` is its fault (:func:`~workbench.analysis.run.replayed_fault`), not a divergence."""
+        if is_builtin(self.experiment.kind) or self._replays[0] >= FAULT_REPLAYS:
+            return
+        bad = np.flatnonzero(~(np.isfinite(cost) & np.isfinite(tilt)))
+        if not bad.size:
+            return
+        self._replays[0] += 1
+        j = int(bad[0])
+        column = self.draws[:, j : j + 1]
+        V = self._inputs(column)
+        w = column[:, 0] if self.columns is None else column[: self.columns.disturbances, 0]
+        ps = self.draw_parameters(p)[:, j]
+        fault = replayed_fault(self.experiment, ps, w, None if V is None or V.ndim == 2 else V[0])
+        if fault is not None:
+            raise fault
 
     @property
     def kernel(self) -> str:

@@ -15,9 +15,9 @@ import socket
 import threading
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
-from contextlib import AbstractContextManager, nullcontext
+from contextlib import AbstractContextManager, contextmanager, nullcontext, suppress
 from dataclasses import dataclass
 from types import FrameType
 from typing import Any, Literal, Protocol
@@ -42,6 +42,7 @@ from workbench.tuning.constraints import (
     penalised,
     trial_cost,
 )
+from workbench.tuning.journal import writer
 from workbench.tuning.objective import CostModel, Evaluation
 from workbench.tuning.space import SearchSpace
 from workbench.tuning.storage import heartbeat_settings
@@ -137,15 +138,15 @@ WORKER = "worker"  # user attribute on a shared storage: the search process that
 
 
 class SearchMirror:
-    """The sampler's study in memory, every told trial journaled to the storage study in one transaction.
+    """The sampler's study in memory, every told batch journaled to the storage study in one transaction.
 
     Asked on a storage study, a trial costs ~56 writes and ~26 reads (one write per parameter,
     user attribute and constraint, and reads of the running trial by the sampler and by
     ``set_constraint``; ``workbench bench``, "tuning loop overhead").
-    Here the sampler asks and is told on an in-memory copy of the study, and the finished
-    trial (parameters, values, attributes, constraints, the sampler's system attributes) is
-    written with one ``Study.add_trial``: one transaction.  A trial is in the storage as soon
-    as it is told, so a SIGKILL loses none that was told; a trial in flight is not in the
+    Here the sampler asks and is told on an in-memory copy of the study, and each told batch of
+    finished trials (parameters, values, attributes, constraints, the sampler's system attributes)
+    is written in one transaction (:mod:`workbench.tuning.journal`).  A batch is in the storage as
+    soon as it is told, so a SIGKILL loses none that was told; a trial in flight is not in the
     storage at all (nothing is left RUNNING, no heartbeat is needed).
     On a storage other processes share (``shared``), the trials other workers write are read
     before every batch (:meth:`left`) and added to the copy, so the sampler of every worker sees
@@ -178,6 +179,8 @@ class SearchMirror:
         self.heartbeat_s, self._grace_s = heartbeat_settings() if shared else (0, 0)
         self._seen: set[int] = set()  # storage numbers of the finished trials already counted
         self._params: set[tuple] = set()  # the parameters of every known trial
+        self._write = writer(study, alone=not shared)
+        self._staged: list[optuna.trial.FrozenTrial] = []  # told, counted, not yet written (:meth:`flush`)
         self._read()
 
     def sync(self) -> None:
@@ -233,6 +236,14 @@ class SearchMirror:
             study_id = storage.get_study_id_from_name(self.study.study_name)
             storage.set_study_system_attr(study_id, ASKED + self.token, [self.outstanding, time.time()])
 
+    def release(self) -> None:
+        """Withdraw this worker's reservation as it leaves on an error, so the other workers need not wait out
+        the grace period; a storage that fails here too (a full disk) leaves the reservation to expire."""
+        if self.shared and self.outstanding:
+            self.outstanding = 0
+            with suppress(Exception):  # the error that ended the search is the one to report
+                self.publish()
+
     def ask(self, distributions: dict[str, optuna.distributions.BaseDistribution]) -> optuna.Trial | None:
         """A trial of the in-memory study, marked as a search trial (of this worker, on a shared storage),
         whose parameters no known trial has; ``None`` (and one reserved trial released) if the sampler
@@ -253,12 +264,24 @@ class SearchMirror:
             trial.set_user_attr(WORKER, self.token)
         return trial
 
-    def journal(self, trial: optuna.Trial) -> None:
-        """Write the told ``trial`` to the storage (one transaction) and count it."""
+    def journal(self, *trials: optuna.Trial) -> None:
+        """Write the told ``trials`` to the storage and count them: :meth:`stage` each, then :meth:`flush`."""
+        for t in trials:
+            self.stage(t)
+        self.flush()
+
+    def stage(self, trial: optuna.Trial) -> None:
+        """Count the told ``trial`` (the best, the worst feasible cost) and queue it for :meth:`flush`."""
         frozen = next(t for t in reversed(self.memory.get_trials(deepcopy=False)) if t.number == trial.number)
-        self.study.add_trial(frozen)
-        self.outstanding -= 1
         self._count(frozen)
+        self._staged.append(frozen)
+
+    def flush(self) -> None:
+        """Write the staged trials to the storage: one transaction on an SQLite file this process alone
+        writes (:mod:`workbench.tuning.journal`), ``add_trial`` each elsewhere."""
+        staged, self._staged = self._staged, []
+        self._write(staged)
+        self.outstanding -= len(staged)
 
     def _count(self, t: optuna.trial.FrozenTrial) -> None:
         if t.user_attrs.get(STAGE) != "refine":
@@ -281,12 +304,11 @@ def _best(study: optuna.Study) -> optuna.trial.FrozenTrial | None:
 
 
 def _tell(mirror: SearchMirror, trial: optuna.Trial, ev: Evaluation, spec: TuningSpec) -> None:
-    """Tell ``trial`` its evaluation on the in-memory study, then journal it to the storage."""
+    """Tell ``trial`` its evaluation on the in-memory study (:meth:`SearchMirror.journal` then stores it)."""
     memory = mirror.memory
     if ev.value is None:
         trial.set_user_attr(FAIL_REASON, ev.reason or "failed")
         memory.tell(trial, state=TrialState.FAIL)
-        mirror.journal(trial)
         return
     for k, v in constraint_attrs(ev).items():
         trial.set_user_attr(k, v)
@@ -303,7 +325,6 @@ def _tell(mirror: SearchMirror, trial: optuna.Trial, ev: Evaluation, spec: Tunin
                 raise ValueError("a multi-objective evaluation needs its effort")
             told = [value, ev.effort]
         memory.tell(trial, told)
-    mirror.journal(trial)
 
 
 def global_search(
@@ -340,7 +361,7 @@ def global_search(
     total, done = max(spec.trials - mirror.search_count, 0), 0
     running: tuple[list[optuna.Trial], Future | None] | None = None
     exhausted = False  # the sampler proposed nothing new for a whole batch
-    with StopOnSigint() as stop, ThreadPoolExecutor(max_workers=1, thread_name_prefix="workbench-cost") as pool:
+    with StopOnSigint() as stop, ThreadPoolExecutor(max_workers=1, thread_name_prefix="workbench-cost") as pool, _released(mirror):
         while True:
             following = None
             wanted = 0 if stop.requested or exhausted else mirror.claim(spec.trials, spec.batch)
@@ -372,6 +393,16 @@ def global_search(
     return done
 
 
+@contextmanager
+def _released(mirror: SearchMirror) -> Iterator[None]:
+    """:meth:`SearchMirror.release` when the block ends on an exception."""
+    try:
+        yield
+    except BaseException:
+        mirror.release()
+        raise
+
+
 def _wait(future: Future, mirror: SearchMirror) -> list:
     """The batch's evaluations; on a shared storage the worker's count is republished every heartbeat meanwhile."""
     if not mirror.shared:
@@ -395,6 +426,7 @@ def _prepare(
             space.layout.validate(space.layout.values(p))
         except ParameterError as exc:
             _tell(mirror, trial, Evaluation(None, None, f"constraint: {exc}"), spec)
+            mirror.journal(trial)
             continue
         ps.append(p)
         ok.append(trial)
@@ -404,6 +436,8 @@ def _prepare(
 def _tell_batch(mirror: SearchMirror, trials: list[optuna.Trial], evaluations: list, spec: TuningSpec) -> None:
     for trial, ev in zip(trials, evaluations):
         _tell(mirror, trial, ev, spec)
+        mirror.stage(trial)  # counted at once: the next trial's penalty sees it
+    mirror.flush()  # the batch in one transaction: a SIGKILL loses all of it or none
 
 
 class StopOnSigint:

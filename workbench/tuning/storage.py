@@ -146,9 +146,13 @@ SQLITE_OS_FAULTS = {
 KEPT = "the trials committed before it are kept"
 
 
-def os_fault(exc: BaseException, path: Path) -> OSError | None:
-    """The OSError naming ``path`` that an SQLite error of the machine (a full disk, an I/O error) stands
-    for; None for any other error.
+# A database server's SQLSTATE codes for the machine's faults (PostgreSQL's class 53 and 58) and the errno they mean.
+SERVER_OS_FAULTS = {"53100": errno.ENOSPC, "53200": errno.ENOMEM, "58030": errno.EIO}
+
+
+def os_fault(exc: BaseException, where: Path | str) -> OSError | None:
+    """The OSError naming ``where`` (the SQLite file, or the server's URL) that a database error of the
+    machine (a full disk, an I/O error) stands for; None for any other error.
 
     >>> full = sqlite3.OperationalError("database or disk is full")
     >>> full.sqlite_errorcode = sqlite3.SQLITE_FULL
@@ -156,19 +160,35 @@ def os_fault(exc: BaseException, path: Path) -> OSError | None:
     OSError(28, 'No space left on device (SQLite: database or disk is full); the trials committed before it are kept')
     """
     code = getattr(exc, "sqlite_errorcode", None)
-    number = SQLITE_OS_FAULTS.get(code & 0xFF) if isinstance(exc, sqlite3.Error) and isinstance(code, int) else None
+    if isinstance(exc, sqlite3.Error) and isinstance(code, int):
+        number, source = SQLITE_OS_FAULTS.get(code & 0xFF), "SQLite"
+    else:  # psycopg's errors carry the server's SQLSTATE
+        number, source = SERVER_OS_FAULTS.get(str(getattr(exc, "sqlstate", None))), "database server"
     if number is None:
         return None
-    return OSError(number, f"{os.strerror(number)} (SQLite: {exc}); {KEPT}", str(path))
+    message = str(exc).strip().split("\n")[0]
+    return OSError(number, f"{os.strerror(number)} ({source}: {message}); {KEPT}", str(where))
 
 
-def _name_os_faults(engine: sqlalchemy.engine.Engine, path: Path) -> None:
+def _name_os_faults(engine: sqlalchemy.engine.Engine, where: Path | str) -> None:
     """Raise :func:`os_fault` instead of optuna's StorageInternalError ("… e.g. exceeding max length")."""
 
     def handle(context: sqlalchemy.engine.ExceptionContext) -> BaseException | None:
-        return os_fault(context.original_exception, path)
+        return os_fault(context.original_exception, where)
 
     sqlalchemy.event.listen(engine, "handle_error", handle)
+
+
+def shown_url(url: str) -> str:
+    """``url`` with its password hidden, as messages name a database server.
+
+    >>> shown_url("postgresql://me:secret@db:5432/tune")
+    'postgresql://me:***@db:5432/tune'
+    """
+    try:
+        return sqlalchemy.engine.make_url(url).render_as_string(hide_password=True)
+    except sqlalchemy.exc.ArgumentError:
+        return url
 
 
 def open_storage(url: str) -> StorageHandle:
@@ -208,9 +228,10 @@ def open_storage(url: str) -> StorageHandle:
             try:
                 storage = _server_storage(url, interval, grace)
             except ImportError as exc:
-                raise InputError(f"--storage {url}: no database driver ({exc}); pip install 'psycopg[binary]'") from None
+                raise InputError(f"--storage {shown_url(url)}: no database driver ({exc}); pip install 'psycopg[binary]'") from None
             except Exception as exc:  # noqa: BLE001 -- connection refused, bad credentials, unknown database
-                raise InputError(f"--storage {url}: cannot connect ({type(exc).__name__}: {exc})".split("\n")[0]) from None
+                raise InputError(f"--storage {shown_url(url)}: cannot connect ({type(exc).__name__}: {exc})".split("\n")[0]) from None
+        _name_os_faults(storage.engine, shown_url(url))
         return StorageHandle(storage=storage, url=url)
     raise InputError(f"--storage {url}: expected sqlite:///FILE or postgresql://… (or mysql://…)")
 
