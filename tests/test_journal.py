@@ -90,7 +90,11 @@ def test_the_bulk_write_is_refused_on_another_schema_or_a_shared_storage(tmp_pat
     try:
         study = optuna.create_study(storage=handle.storage, study_name="s")
         assert journal.writer(study, alone=False) == study.add_trials  # other processes may write: optuna's numbers
-        monkeypatch.setattr(journal, "SCHEMA", "v0.0.0")  # a schema this code was not verified against
+        assert journal.writer(study, alone=True) != study.add_trials
+        with monkeypatch.context() as m:
+            m.setattr(journal, "SCHEMA", "v0.0.0")  # a schema this code was not verified against
+            assert journal.writer(study, alone=True) == study.add_trials
+        monkeypatch.setattr(journal, "MODELS", (*journal.MODELS, "TrialModelOfAnotherOptuna"))  # a model gone
         assert journal.writer(study, alone=True) == study.add_trials
     finally:
         handle.close()

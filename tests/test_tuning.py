@@ -231,7 +231,7 @@ def test_same_seed_gives_the_same_trials_in_memory_and_journaled_to_sqlite(tmp_p
 
 
 def test_the_search_reads_the_trials_other_workers_tell_and_never_twice_its_own():
-    from workbench.tuning.optimize import WORKER, SearchMirror
+    from workbench.tuning.mirror import WORKER, SearchMirror
 
     _study, _exp, space, _cost, ostudy = _setup()
     dists = space.distributions()
@@ -259,7 +259,8 @@ def test_the_search_reads_the_trials_other_workers_tell_and_never_twice_its_own(
 
 
 def test_a_worker_that_fails_withdraws_its_reservation_so_others_need_not_wait():
-    from workbench.tuning.optimize import SearchMirror, global_search
+    from workbench.tuning.mirror import SearchMirror
+    from workbench.tuning.optimize import global_search
 
     study, _exp, space, _cost, ostudy = _setup()
 
@@ -312,7 +313,7 @@ class _Stuck(optuna.samplers.BaseSampler):
 
 
 def test_a_proposal_that_repeats_a_stored_trial_is_asked_again():
-    from workbench.tuning.optimize import SearchMirror
+    from workbench.tuning.mirror import SearchMirror
 
     _study, _exp, space, _cost, _ = _setup()
     dists = space.distributions()
@@ -326,7 +327,8 @@ def test_a_proposal_that_repeats_a_stored_trial_is_asked_again():
 
 
 def test_a_sampler_that_proposes_only_known_parameters_ends_the_search():
-    from workbench.tuning.optimize import RESAMPLES, SearchMirror, global_search
+    from workbench.tuning.mirror import RESAMPLES, SearchMirror
+    from workbench.tuning.optimize import global_search
 
     study, _exp, space, _cost, _ = _setup()
     ostudy = optuna.create_study(sampler=_Stuck())
@@ -341,7 +343,7 @@ def test_a_sampler_that_proposes_only_known_parameters_ends_the_search():
 def test_the_count_left_subtracts_live_reservations_of_other_workers_only():
     import time
 
-    from workbench.tuning.optimize import ASKED, SearchMirror
+    from workbench.tuning.mirror import ASKED, SearchMirror
 
     _study, _exp, space, _cost, _ = _setup()
     ostudy = optuna.create_study()

@@ -1,15 +1,14 @@
 """Finished trials written to an SQLite study a batch at a time, in one transaction.
 
-``Study.add_trial`` writes a trial row by row: for every parameter, value and attribute a query of the
-trial and a compiled upsert (~1.5 ms each, ~35 ms a trial of the paper study: 90 % of the search
-loop's own time, ``workbench bench``, "tuning loop overhead").  Here a batch of finished trials is
-added as optuna's own ORM rows in one session and flushed together: a few statements per table.
+``Study.add_trial`` writes a trial row by row (for every parameter, value and attribute a query of the
+trial and a compiled upsert): most of the search loop's own time (docs/performance.md, "The search's
+writes").  Here a batch of finished trials is added as optuna's own ORM rows in one session.
 
-This writes optuna's tables through its ORM models (``optuna.storages._rdb.models``, not public API),
-so it is used only on the schema version it was verified against (:data:`SCHEMA`: tests/test_journal.py
-reads every trial back through the public API and compares it with ``add_trial``'s), on an SQLite
-file this process alone writes (the trial numbers are then the study's count).  Anywhere else,
-:func:`writer` returns ``add_trial`` in a loop.
+The ORM models (``optuna.storages._rdb.models``) are not optuna's public API, so they are used only
+on the schema version this was verified against (:data:`SCHEMA`; tests/test_journal.py reads every
+trial back through the public API and compares it with ``add_trial``'s), when every model it needs is
+there, and on an SQLite file this process alone writes (the trial numbers are then the study's count).
+Anywhere else :func:`writer` returns optuna's ``Study.add_trials``.
 """
 
 from __future__ import annotations
@@ -22,6 +21,14 @@ from optuna.distributions import distribution_to_json
 from optuna.trial import FrozenTrial
 
 SCHEMA = "v3.2.0.a"  # optuna's RDB schema version (optuna 4.x-5.x) the bulk write is verified against
+MODELS = (
+    "TrialModel",
+    "TrialValueModel",
+    "TrialParamModel",
+    "TrialUserAttributeModel",
+    "TrialSystemAttributeModel",
+    "TrialIntermediateValueModel",
+)
 
 Write = Callable[[Sequence[FrozenTrial]], None]
 
@@ -50,7 +57,12 @@ def _sqlite_backend(study: optuna.Study) -> optuna.storages.RDBStorage | None:
     backend = getattr(storage, "_backend", storage)  # optuna wraps an RDBStorage in a cache
     if not isinstance(backend, optuna.storages.RDBStorage) or backend.engine.name != "sqlite":
         return None
-    return backend if backend.get_current_version() == SCHEMA else None
+    try:
+        from optuna.storages._rdb import models
+    except ImportError:
+        return None
+    known = all(hasattr(models, name) for name in MODELS)
+    return backend if known and backend.get_current_version() == SCHEMA else None
 
 
 def _bulk_add(backend: optuna.storages.RDBStorage, study_id: int, trials: Sequence[FrozenTrial]) -> None:
