@@ -10,15 +10,14 @@ from conftest import PAPER_STUDY, shortened
 
 from workbench.analysis.metrics import DISPLAY_SCALE, metrics_from_errors
 from workbench.analysis.montecarlo import ERRORS, FIGURE_RUNS, _fold_envelope, _owned, run_montecarlo
+from workbench.analysis.requirement_blocks import of_runs, requirements_of_runs
 from workbench.analysis.requirements import (
     ROTOR_COMMANDS,
     ROTORS,
     RequirementSettings,
     of_run,
-    of_runs,
     peak_tilt,
     requirements,
-    requirements_of_runs,
     values,
 )
 from workbench.model.plant import TRACKED

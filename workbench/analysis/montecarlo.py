@@ -7,7 +7,7 @@ run seed also draws the run's sensor noise (its ``V``) and its plant parameters
 
 Memory is bounded: runs are evaluated in blocks, each block is reduced to its
 metrics, requirements and failures at once (its draws, noise included, are made per
-block; its requirements in one numpy call per family, :func:`requirements_of_runs`), and
+block; its requirements in one numpy call per family, :func:`~workbench.analysis.requirement_blocks.requirements_of_runs`), and
 only the signals of the first ``FIGURE_RUNS`` runs (drawn in Figures 7-8) and the min/max
 envelope over all runs are kept.  A request whose memory would not fit
 is refused before any run (:func:`check_draws_memory`), with an estimate of what it needs.
@@ -22,7 +22,8 @@ import numpy as np
 
 from workbench.analysis.memory import BUILD_COPIES, FLOAT_BYTES, KERNEL_COPIES, MAX_LANE_WIDTH, SHORTER, check, trajectory_bytes
 from workbench.analysis.metrics import DISPLAY_SCALE, metrics_from_errors
-from workbench.analysis.requirements import of_runs, rows_of, summary, values
+from workbench.analysis.requirement_blocks import of_runs
+from workbench.analysis.requirements import rows_of, summary, values
 from workbench.analysis.run import replayed_fault
 from workbench.control.registry import is_builtin
 from workbench.model.plant import TRACKED, channel_names
