@@ -168,8 +168,10 @@ def test_a_law_that_turns_nan_under_flight_conditions_is_named(tmp_path: Path, c
     path = tmp_path / "flight.toml"
     path.write_text((ROOT / "studies" / "flight.toml").read_text())
     code, line = _run(NanLater, path, capsys, "simulate", "--duration", "0.6")
-    assert code == EXIT_INPUT and line.startswith("workbench: error: controller fault-nan-later: the law's signal"), line
-    assert "is nan at t = 0.5 s" in line, line
+    # the commanded thrust (the held one is a state, still finite), not a signal computed from it
+    assert code == EXIT_INPUT and line.startswith(
+        "workbench: error: controller fault-nan-later: the law's signal uF_cmd is nan at t = 0.5 s"
+    ), line
 
 
 def test_a_law_that_turns_nan_in_a_tune_is_its_fault_not_failed_trials(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

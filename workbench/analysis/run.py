@@ -10,10 +10,14 @@ import numpy as np
 from workbench.analysis.metrics import metrics_from_errors, tracking_errors
 from workbench.control.registry import is_builtin
 from workbench.errors import ControllerError, DivergenceError
+from workbench.model.conditions import COMMAND_NAMES
+from workbench.model.plant import CONTROL_NAMES
 from workbench.simulation.domain import check_domain, first_exit
 from workbench.simulation.result import Trajectory
 from workbench.study.build import Experiment, build_experiment
 from workbench.study.schema import Study
+
+LAW_OUTPUTS = frozenset((*CONTROL_NAMES, *COMMAND_NAMES))  # what a law computes: named first when non-finite
 
 
 @dataclass(frozen=True)
@@ -84,8 +88,9 @@ def plugin_fault(exp: Experiment, tr: Trajectory, p: np.ndarray, w: np.ndarray) 
     for j in (k - 1, k) if k else (k,):
         x, y = tr.states[:, j], tr.signals[:, j]
         if np.all(np.isfinite(x)) and np.all(np.abs(x[tilt]) < np.pi / 2) and not np.all(np.isfinite(y)):
-            bad = int(np.flatnonzero(~np.isfinite(y))[0])
-            fault = (tr.signal_names[bad], float(y[bad]), float(tr.t[j]))
+            bad = [int(i) for i in np.flatnonzero(~np.isfinite(y))]
+            first = min(bad, key=lambda i: tr.signal_names[i] not in LAW_OUTPUTS)  # the law's own output first
+            fault = (tr.signal_names[first], float(y[first]), float(tr.t[j]))
             break
     if fault is None and k:
         fault = exp.model.law_fault(float(tr.t[k - 1]), exp.simulation.horizon.dt, tr.states[:, k - 1], p, w)
