@@ -115,6 +115,32 @@ def test_certificate_counts_failed_runs_as_failing():
     assert row.certified == (clopper_pearson_lower(196, 200, 0.95) >= 0.95)
 
 
+def test_the_certificate_shows_the_undeclared_transient_beside_the_verdict():
+    """What the verdict does not cover is shown, not certified: each undeclared transient requirement's worst
+    over the draws that ran, with the draws it is undefined in; a settling time that never settled from a
+    step is shown too; a declared one is only in the table."""
+    c = Constraint("overshoot.z", max=2.0)
+    runs = [
+        {"requirements": {"overshoot.z": 0.5, "settling_time.z": 3.0, "peak_tilt": 4.0, "overshoot.phi": None, "settling_time.phi": None}},
+        {"requirements": {"overshoot.z": 0.7, "settling_time.z": None, "peak_tilt": 9.5, "overshoot.phi": None, "settling_time.phi": None}},
+        {"requirements": None},
+    ]
+    cert = certify_runs(runs, [c])
+    assert [(u.name, u.worst, u.undefined) for u in cert.undeclared] == [("settling_time.z", 3.0, 1), ("peak_tilt", 9.5, 0)]
+    assert cert.record()["undeclared"] == {"settling_time.z": {"worst": 3.0, "undefined": 1}, "peak_tilt": {"worst": 9.5, "undefined": 0}}
+    assert cert.scope().startswith(
+        "not declared, so not certified: worst settling_time.z 3 s (did not settle in 1 of 2 draws), peak_tilt 9.5 deg;"
+    )
+    never = [{"requirements": {"overshoot.z": 0.5, "settling_time.z": None}}] * 3
+    assert (
+        certify_runs(never, [])
+        .scope()
+        .startswith("not declared, so not certified: worst overshoot.z 50 %, settling_time.z did not settle in 3 of 3")
+    )
+    declared = [Constraint(n, max=1e9) for n in ("settling_time.z", "peak_tilt", "overshoot.z")]
+    assert certify_runs(runs[:1], declared).scope() == ""
+
+
 def test_certify_recount_from_montecarlo(tmp_path, capsys):
     """The certificate's pass counts equal a recount from ``montecarlo --json`` per-run values on the same seeds,
     the montecarlo run on a study that declares the same conditions as its own sections."""
@@ -162,7 +188,8 @@ def test_certify_not_certified_names_the_requirement(tmp_path, capsys):
     path.write_text(study_text("broken", f'"tv.uF" = {{ max = {middle!r} }}\n"peak.uF" = {{ max = 1e3 }}\n'))
     capsys.readouterr()
     assert main(["certify", str(path), "--draws", "6", "--probability", "0.5"]) == 5  # 6 of 6 would certify 0.5
-    last = capsys.readouterr().out.strip().splitlines()[-1]
+    *_, scope, last = capsys.readouterr().out.strip().splitlines()
+    assert scope.startswith("not declared, so not certified: worst overshoot.z ")  # the study's 1 m step, no bound on it
     assert last.startswith("NOT CERTIFIED: tv.uF <=") and "3/6 pass" in last and "peak.uF" not in last
     assert "broken in some draws" in last
 

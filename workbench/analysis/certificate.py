@@ -19,6 +19,7 @@ import numpy as np
 from workbench.analysis.chance import badness, clopper_pearson_lower, passes_to_certify
 from workbench.analysis.montecarlo import run_seeds
 from workbench.analysis.requirements import unit
+from workbench.model.plant import TRACKED
 from workbench.study.tuning_spec import Constraint
 
 DEFAULT_DRAWS = 200
@@ -26,6 +27,9 @@ DEFAULT_PROBABILITY = 0.95
 DEFAULT_CONFIDENCE = 0.95
 # the certification's run seeds come from their own stream: seed + this, disjoint from the tuning's
 CERTIFY_SEED_OFFSET = 2_000_003
+# what a flight hangs on besides the declared bounds: the tracking transient and the tilt; when not
+# declared, their worst over the draws is shown beside the verdict (not certified, but not hidden)
+TRANSIENT = (*(f"{f}.{c}" for f in ("overshoot", "settling_time") for c in TRACKED), "peak_tilt")
 
 
 @dataclass(frozen=True)
@@ -74,6 +78,25 @@ class RequirementCertificate:
 
 
 @dataclass(frozen=True)
+class Undeclared:
+    """A transient requirement no constraint declares: its worst over the draws that ran (None: undefined
+    in all of them, a settling time that never settled) and in how many it is undefined."""
+
+    name: str
+    worst: float | None
+    undefined: int
+
+    def shown(self, ran: int) -> str:
+        """``overshoot.z 118 %``, ``settling_time.z 30 s (did not settle in 12 of 500 draws)``."""
+        why = "did not settle" if self.name.startswith("settling_time.") else "undefined"
+        missing = f"{why} in {self.undefined} of {ran} draws"
+        if self.worst is None:
+            return f"{self.name} {missing}"
+        value = f"{100 * self.worst:.3g} %" if unit(self.name) == "fraction" else f"{self.worst:.3g} {unit(self.name)}"
+        return f"{self.name} {value}" + (f" ({missing})" if self.undefined else "")
+
+
+@dataclass(frozen=True)
 class Certificate:
     """The verdict over ``draws`` held-out draws at ``confidence``; :meth:`record` is its JSON."""
 
@@ -82,6 +105,7 @@ class Certificate:
     seed: int  # the stream the run seeds were derived from (see :func:`held_out_seeds`)
     failed_runs: int  # runs that diverged or left the domain (they fail every requirement)
     requirements: tuple[RequirementCertificate, ...]
+    undeclared: tuple[Undeclared, ...] = ()  # the TRANSIENT requirements no constraint declares
 
     @property
     def certified(self) -> bool:
@@ -117,6 +141,18 @@ class Certificate:
             )
         return "; ".join(f"{', '.join(names)}: {hint}" for hint, names in groups.items())
 
+    def scope(self) -> str:
+        """One line on what the verdict does not cover: the undeclared transient's worst values ("" if none).
+
+        >>> cert = Certificate(9, 0.95, 0, 0, (), (Undeclared("overshoot.z", 1.2, 0), Undeclared("settling_time.z", None, 9)))
+        >>> cert.scope().split(";")[0]
+        'not declared, so not certified: worst overshoot.z 120 %, settling_time.z did not settle in 9 of 9 draws'
+        """
+        if not self.undeclared:
+            return ""
+        shown = ", ".join(u.shown(self.draws - self.failed_runs) for u in self.undeclared)
+        return f"not declared, so not certified: worst {shown}; bound them in [tuning.constraints] to certify them"
+
     def record(self) -> dict[str, Any]:
         return {
             "verdict": self.verdict,
@@ -127,6 +163,7 @@ class Certificate:
             "failed_runs": self.failed_runs,
             "requirements": [r.record() for r in self.requirements],
             "advice": self.advice(),
+            "undeclared": {u.name: {"worst": u.worst, "undefined": u.undefined} for u in self.undeclared},
         }
 
 
@@ -195,4 +232,26 @@ def certify_runs(
             )
         )
     failed = sum(1 for r in per_run if r.get("requirements") is None)
-    return Certificate(draws=n, confidence=confidence, seed=seed, failed_runs=failed, requirements=tuple(rows))
+    rest = undeclared(per_run, constraints)
+    return Certificate(draws=n, confidence=confidence, seed=seed, failed_runs=failed, requirements=tuple(rows), undeclared=rest)
+
+
+def undeclared(per_run: Sequence[Mapping[str, Any]], constraints: Sequence[Constraint]) -> tuple[Undeclared, ...]:
+    """The :data:`TRANSIENT` requirements of the runs that no constraint declares: each defined in some run,
+    and a settling time undefined in every run of a channel whose overshoot is defined (a step it never
+    settled from; undefined for lack of a step, it is left out).
+
+    >>> runs = [{"requirements": {"overshoot.z": 0.4, "settling_time.z": None}}, {"requirements": None}]
+    >>> [(u.name, u.worst, u.undefined) for u in undeclared(runs, [])]
+    [('overshoot.z', 0.4, 0), ('settling_time.z', None, 1)]
+    """
+    declared = {c.name for c in constraints}
+    ran = [r["requirements"] for r in per_run if r.get("requirements") is not None]
+    out = []
+    for name in (n for n in TRANSIENT if n not in declared):
+        defined = [float(v) for r in ran if (v := r.get(name)) is not None and math.isfinite(v)]
+        step = f"overshoot.{name.partition('.')[2]}"
+        never_settled = name.startswith("settling_time.") and any(name in r and r.get(step) is not None for r in ran)
+        if defined or never_settled:
+            out.append(Undeclared(name, max(defined) if defined else None, len(ran) - len(defined)))
+    return tuple(out)

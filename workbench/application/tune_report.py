@@ -125,7 +125,8 @@ def verdict_text(result: TuneResult) -> str:
         return "NO TUNED GAINS: no feasible trial."
     if c is not None:
         cert = c.certificate
-        return f"{cert.verdict.upper()} on {cert.draws} held-out draws (confidence {cert.confidence:g}): {cert.advice()}."
+        scope = f" Also: {cert.scope()}." if cert.scope() else ""
+        return f"{cert.verdict.upper()} on {cert.draws} held-out draws (confidence {cert.confidence:g}): {cert.advice()}.{scope}"
     if result.spec.constraints:
         return "NOT CERTIFIED: the certification was not run (--certify-draws 0); run workbench certify on the tuned gains."
     return "No [tuning.constraints]: nothing to certify; the tuned gains lower the cost only."

@@ -65,6 +65,8 @@ class Certify:
         )
         print(certificate_table(cert))
         print(f"mean Σ RMSE over the draws (z in m + angles in deg): {result.sum_rmse:.4f}")
+        if cert.scope():
+            print(cert.scope())
         print(verdict_line(cert))
         if args.plots is not None:
             for path in certificate_figures(result.runs, result.nominal, cert, args.plots, result.rotor_limits):
@@ -76,6 +78,6 @@ class Certify:
 
 
 def verdict_line(cert: Certificate) -> str:
-    """The last line: the verdict and, when not certified, what to try."""
+    """The last line: the verdict and, when not certified, what to try (after :meth:`Certificate.scope`, if any)."""
     failed = f"; {cert.failed_runs} run(s) failed (counted as failing every requirement)" if cert.failed_runs else ""
     return f"{cert.verdict.upper()}: {cert.advice()}{failed}"

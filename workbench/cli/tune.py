@@ -120,6 +120,8 @@ def summarise(result: TuneResult, out: Path) -> None:
         cert = result.certification.certificate
         print(f"certificate of the tuned gains on {cert.draws} held-out draws ({result.certification.wall_s:.1f} s):")
         print(certificate_table(cert))
+        if cert.scope():
+            print(cert.scope())
         print(verdict_line(cert))
     for warning in bound_warnings(result.space, result.best_params):
         print(f"warning: {warning}")

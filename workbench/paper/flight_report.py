@@ -62,7 +62,8 @@ def flight_section(rep: Reproduction) -> Section:
     ]
     for g in certified:
         assert g.certificate is not None
-        blocks.append(Para(f"Certificate of '{g.label}': {g.certificate.verdict.upper()}: {g.certificate.advice()}."))
+        scope = f" Also: {g.certificate.scope()}." if g.certificate.scope() else ""
+        blocks.append(Para(f"Certificate of '{g.label}': {g.certificate.verdict.upper()}: {g.certificate.advice()}.{scope}"))
         blocks.append(certificate_block(g.label, g.certificate))
     blocks += [Para(f"Note: {n}.") for n in rep.flight_notes]
     return Section(FLIGHT_TITLE, tuple(blocks))
