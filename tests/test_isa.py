@@ -251,6 +251,7 @@ def test_the_documented_benchmark_command_in_quick_mode(tmp_path):
     assert res["machine"]["cpu_model"] == L.cpu_model() and res["machine"]["isa"] == HOST.isa.name
     ln = res["lanes"]
     assert (ln["isa"], ln["lanes"], ln["cpu_model"]) == (HOST.isa.name, HOST.lanes, L.cpu_model())
+    assert ln["vector_math"] == L.DEFAULT_VECTOR_MATH
     if HOST.lanes >= 2:
         assert ln["speedup_threads1"] > 0 and f"SIMD lanes: {HOST.isa.name}, K = {HOST.lanes}" in out.stdout
     else:

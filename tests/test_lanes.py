@@ -295,18 +295,10 @@ def test_lane_tangent_equals_the_scalar_tangent():
         assert np.all(np.abs(dS[lane] - want) <= 1e-9 * np.maximum(1.0, np.abs(want)))
 
 
-@pytest.mark.slow
-def test_bench_lane_rows_on_a_tiny_horizon():
+def test_the_callgrind_annotation_splits_into_the_total_and_libm():
+    """The instruction-count row's parser (the lane row itself: tests/test_isa.py, the documented command)."""
     from benchmarks.measure_process import _callgrind_split
-    from benchmarks.runner import format_table, run_bench
 
-    res = run_bench(PAPER_STUDY, quick=True, duration=0.05, horizons=(), sections=("lanes",))
-    ln = res["lanes"]
-    host = L.LaneConfig.from_env()
-    assert ln["lanes"] == host.lanes and ln["vector_math"] == L.DEFAULT_VECTOR_MATH
-    assert (ln["isa"], ln["cpu_model"]) == (host.isa.name, L.cpu_model())
-    assert ln["lanes_threads1_runs_per_s"] > 0 and ln["scalar_threads1_runs_per_s"] > 0
-    assert f"SIMD lanes: {host.isa.name}, K = {host.lanes}" in format_table(res)
     annotation = """--------
 100,000 (100.0%)  PROGRAM TOTALS
  60,000 (60.00%)  ???:wb_step [/cache/step-1.so]

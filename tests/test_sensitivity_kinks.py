@@ -51,13 +51,20 @@ def _case(name: str, method: str):
     return name, analysis, ms, central_secants(analysis, slots)
 
 
-@pytest.fixture(scope="module", params=[(c, m) for c in SETPOINT_CASES for m in (LINEARISED, SMOOTHED)], ids=lambda cm: f"{cm[0]}-{cm[1]}")
+def _params(cases: list) -> list:
+    """``cases``, those of the damped set-point study marked slow (the default run keeps the undamped one)."""
+    return [pytest.param(c, marks=pytest.mark.slow) if "damped" in str(c) else c for c in cases]
+
+
+@pytest.fixture(
+    scope="module", params=_params([(c, m) for c in SETPOINT_CASES for m in (LINEARISED, SMOOTHED)]), ids=lambda cm: f"{cm[0]}-{cm[1]}"
+)
 def kink_case(request):
     """Both reporting methods on each set-point study: the default (linearised) and the smoothed surrogate."""
     return _case(*request.param)
 
 
-@pytest.fixture(scope="module", params=SETPOINT_CASES)
+@pytest.fixture(scope="module", params=_params(list(SETPOINT_CASES)))
 def smoothed_case(request):
     """The smoothed surrogate's rules (fidelity, continuation) on each set-point study."""
     return _case(request.param, SMOOTHED)

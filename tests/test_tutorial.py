@@ -8,12 +8,14 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from conftest import ROOT
 
 TUTORIAL = ROOT / "docs" / "tutorial.md"
 BLOCK = re.compile(r"^```python\n(.*?)^```$", re.S | re.M)
 
 
+@pytest.mark.slow
 def test_tutorial_runs(tmp_path: Path) -> None:
     blocks = BLOCK.findall(TUTORIAL.read_text())
     assert len(blocks) >= 5
