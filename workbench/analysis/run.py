@@ -81,19 +81,17 @@ def plugin_fault(exp: Experiment, tr: Trajectory, p: np.ndarray, w: np.ndarray) 
     stayed in the domain, or one that diverged.  Example: ``plugin_fault(exp, tr, exp.p, exp.w)``
     may be ``ControllerError("mine", "the law's signal u1 is nan at t = 0.5 s, ...")``."""
     k = first_exit(tr)
-    if k is None or is_builtin(exp.kind):
+    if not k or is_builtin(exp.kind):  # None: never left; 0: left from the start, no finite state to blame
         return None
-    tilt = [tr.state_names.index(n) for n in ("phi", "theta")]
+    j = k - 1  # the last grid point inside the domain (first_exit), every state finite there
+    y = tr.signals[:, j]
+    bad = [int(i) for i in np.flatnonzero(~np.isfinite(y))]
     fault: tuple[str, float, float] | None = None
-    for j in (k - 1, k) if k else (k,):
-        x, y = tr.states[:, j], tr.signals[:, j]
-        if np.all(np.isfinite(x)) and np.all(np.abs(x[tilt]) < np.pi / 2) and not np.all(np.isfinite(y)):
-            bad = [int(i) for i in np.flatnonzero(~np.isfinite(y))]
-            first = min(bad, key=lambda i: tr.signal_names[i] not in LAW_OUTPUTS)  # the law's own output first
-            fault = (tr.signal_names[first], float(y[first]), float(tr.t[j]))
-            break
-    if fault is None and k:
-        fault = exp.model.law_fault(float(tr.t[k - 1]), exp.simulation.horizon.dt, tr.states[:, k - 1], p, w)
+    if bad:
+        first = min(bad, key=lambda i: tr.signal_names[i] not in LAW_OUTPUTS)  # the law's own output first
+        fault = (tr.signal_names[first], float(y[first]), float(tr.t[j]))
+    else:
+        fault = exp.model.law_fault(float(tr.t[j]), exp.simulation.horizon.dt, tr.states[:, j], p, w)
     if fault is None:
         return None
     name, value, at = fault

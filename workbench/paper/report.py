@@ -37,6 +37,15 @@ from workbench.paper.checks import ReportedRun
 from workbench.paper.figures import Figures, write_figures
 from workbench.paper.flight_conditions import cells
 from workbench.paper.flight_report import FLIGHT_TITLE, flight_section, flight_text
+from workbench.paper.montecarlo_report import (
+    CH,
+    DISCRETISATION_NOTE,
+    discretisation_table,
+    failed_table,
+    montecarlo_table,
+    sweep_table,
+    unit_head,
+)
 from workbench.paper.numbers import TABLE1, TABLE1_SOURCE
 from workbench.paper.reproduce import CHECKS_DIR
 from workbench.paper.reproduction import RESULTS_FILE, SWEEP_TOLERANCE, TIMINGS_FILE, GainSet, Reproduction, requirement_values
@@ -44,12 +53,6 @@ from workbench.provenance import command as current_command
 from workbench.provenance import versions
 from workbench.reports.tables import format_measured
 from workbench.study.montecarlo_spec import MONTE_CARLO_68_69
-
-CH = ("z", "φ", "θ", "ψ")
-
-
-def _unit_head() -> tuple[str, ...]:
-    return tuple(f"{s} ({DISPLAY_UNIT[c]})" for s, c in zip(CH, TRACKED))
 
 
 def table1(gs: GainSet) -> Table:
@@ -67,7 +70,7 @@ def table1(gs: GainSet) -> Table:
                 rows.append((metric.upper(), f"{name}, paper") + tuple(f"{TABLE1[kind][metric][c]:.4f}" for c in TRACKED))
                 rows.append((metric.upper(), "ratio ours / paper") + tuple(f"{r[kind][metric][c]:.2f}" for c in TRACKED))
     return Table(
-        ("index", "scheme") + _unit_head(),
+        ("index", "scheme") + unit_head(),
         tuple(rows),
         caption=f"Table 1, gain set '{gs.label}': ours (± the discretisation error of dt, see "
         f"'Discretisation error') beside {TABLE1_SOURCE}",
@@ -77,7 +80,7 @@ def table1(gs: GainSet) -> Table:
 def residual_table(gs: GainSet) -> Table:
     rows = tuple((LABELS.get(k, k),) + tuple(f"{v[c]:.4g}" for c in TRACKED) for k, v in gs.residuals.items())
     return Table(
-        ("scheme",) + _unit_head(),
+        ("scheme",) + unit_head(),
         rows,
         caption=f"Error after the transient (max |e| over the last third of the run), gain set '{gs.label}'",
     )
@@ -193,84 +196,6 @@ def checks_summary(checks: ReportedRun) -> str:
 def checks_link(checks: ReportedRun, out: Path) -> str:
     """The checks report's page (where the run wrote it) relative to the report folder ``out``."""
     return Path(os.path.relpath(Path(checks.page).resolve(), Path(out).resolve())).as_posix()
-
-
-def montecarlo_table(rep: Reproduction) -> Table:
-    rows = []
-    for label, mc in rep.montecarlo.items():
-        s = mc.summary()
-        disc = rep.montecarlo_discretisation.get(label)
-        for metric in ("rmse", "mae"):
-            cells = []
-            for c in TRACKED:
-                e = None if disc is None else disc.error[f"{metric}.{c}"]
-                mean, _, err = format_measured(s[metric][c]["mean"], e).partition(" ± ")
-                places = len(mean.split(".")[1]) if "." in mean else 0
-                cells.append(
-                    f"{mean} ± {s[metric][c]['std']:.{places}f} ({s[metric][c]['worst']:.{places}f})" + (f" [dt: ±{err}]" if err else "")
-                )
-            rows.append((label, metric.upper()) + tuple(cells))
-    return Table(
-        ("gain set", "index") + _unit_head(),
-        tuple(rows),
-        caption="Monte Carlo (68)-(69): mean ± std (worst) over the runs that did not fail; [dt: ± e] the "
-        "discretisation error, estimated on a few representative runs (see 'Discretisation error')",
-    )
-
-
-def discretisation_table(rep: Reproduction) -> Table:
-    """Observed order and error per reported run: the evidence behind the digits of the tables."""
-    rows = []
-    cases = [(gs.label, LABELS[k], e) for gs in rep.gain_sets for k, e in gs.discretisation.items()]
-    cases += [(label, "Monte Carlo (representative runs)", e) for label, e in rep.montecarlo_discretisation.items()]
-    for label, who, e in cases:
-        q = e.observed_order
-        for metric in ("mae", "rmse"):
-            rows.append(
-                (label, who, metric.upper(), "n/a" if q is None else f"{q:.2f}") + tuple(f"{e.error[f'{metric}.{c}']:.1e}" for c in TRACKED)
-            )
-    return Table(
-        ("gain set", "run", "index", "observed order") + _unit_head(),
-        tuple(rows),
-        caption="Discretisation error of the reported values at dt (Richardson from dt, dt/2, dt/4 with the observed order)",
-    )
-
-
-DISCRETISATION_NOTE = (
-    "The metrics converge at first order in dt, not RK4's fourth. Measured (workbench bench, row 'discretisation'): "
-    "the RK4 step has order 4 on a smooth loop; the first order comes mostly from the metric itself, Table 1's mean "
-    "over the N+1 grid points, whose end points carry a quadrature error dt/T ((f(0) + f(T))/2 - mean f) that is "
-    "large here because the run starts tilted. A trapezoid-rule average removes that term (the angles' differences "
-    "drop about a hundredfold); what remains is the irregular error of the sign and |x|^b terms. Table 1 keeps the "
-    "grid mean, so its numbers do not change; the digits printed above are those the error supports."
-)
-
-
-def failed_table(rep: Reproduction) -> Table:
-    rows = tuple(
-        (label, str(f["run"]), str(f["run_seed"]), f["failure"]["reason"], f"{f['failure']['time']:.3f}")
-        for label, mc in rep.montecarlo.items()
-        for f in mc.failed
-    )
-    return Table(
-        ("gain set", "run", "run seed (--run-seed)", "reason", "t (s)"),
-        rows or (("-", "-", "-", "none", "-"),),
-        caption="Failed Monte Carlo runs",
-    )
-
-
-def sweep_table(rep: Reproduction) -> Table:
-    sw = rep.sweep
-    if sw is None:
-        raise ValueError("no filter sweep in this reproduction")
-    rows = tuple(
-        (f"{l2:.3g}",) + tuple("diverged" if not np.isfinite(v) else f"{v:.3g}" for v in row) for l2, row in zip(sw.lambda2, sw.residual)
-    )
-    return Table(
-        ("λ2 \\ λ1",) + tuple(f"{x:.3g}" for x in sw.lambda1),
-        rows,
-        caption="max |e_z| (m) over the last third of the run, printed gains otherwise",
-    )
 
 
 def console_text(rep: Reproduction) -> str:
