@@ -99,7 +99,9 @@ def run_bench(
             res["reported_gradient_flight"] = m.reported_gradient(build_experiment(m.with_flight(study)), repeats)
     if want("montecarlo"):
         say("Monte Carlo, 50 runs")
-        res["montecarlo"] = m.montecarlo(study, 50, repeats)
+        res["montecarlo"] = mc = m.montecarlo(study, 50, repeats)
+        for which in ("1", "N"):  # against as many single forward runs of the row "simulation, warm (compiled)"
+            mc[f"threads{which}_vs_single_runs"] = mc["runs"] * res["simulation"]["warm_s"] / mc[f"threads{which}_s"]
         runs = MC_MEMORY_RUNS[quick]
         say(f"Monte Carlo peak memory, {' and '.join(map(str, runs))} runs, T = {MC_MEMORY_T:g} s (subprocesses)")
         res["montecarlo_memory"] = [m.montecarlo_memory(study_path, MC_MEMORY_T if duration is None else T, r) for r in runs]
@@ -238,11 +240,17 @@ def format_table(res: dict) -> str:
             (
                 f"Monte Carlo {mc['runs']} runs, 1 thread",
                 _s(mc["threads1_s"]),
-                f"per run {mc['threads1_s'] / mc['runs'] / ours:.2f} x the warm simulation above "
-                "(random disturbances, one threaded map, metrics)",
+                f"x{mc['threads1_vs_single_runs']:.1f} the {mc['runs']} single runs of the warm simulation above "
+                "(lanes; draws, requirements, envelope and kept signals included)",
             )
         )
-        rows.append((f"Monte Carlo {mc['runs']} runs, {mc['threads']} threads", _s(mc["threadsN_s"]), f"speed-up x{mc['speedup']:.2f}"))
+        rows.append(
+            (
+                f"Monte Carlo {mc['runs']} runs, {mc['threads']} threads",
+                _s(mc["threadsN_s"]),
+                f"x{mc['threadsN_vs_single_runs']:.1f} the {mc['runs']} single runs; speed-up x{mc['speedup']:.2f} over 1 thread",
+            )
+        )
     for mm in res.get("montecarlo_memory", []):
         rows.append(
             (

@@ -7,6 +7,7 @@ from __future__ import annotations
 import casadi as ca
 
 from workbench.simulation.lanes.config import LaneConfig
+from workbench.simulation.lanes.schedule import call_rounds, instructions
 
 
 def _c(v: float) -> str:
@@ -59,6 +60,8 @@ _BINARY = {
     ca.OP_FMAX: "(({a}>{b} || {b}!={b}) ? {a} : {b})",
     ca.OP_COPYSIGN: "__builtin_copysign({a},{b})",
 }
+# the operations emitted as calls of a library function (scheduled in rounds: schedule.py)
+CALL_OPS = frozenset(getattr(ca, f"OP_{f.upper()}") for f in LIBM_UNARY + LIBM_BINARY) | {ca.OP_CONSTPOW}
 
 
 class UnsupportedStep(ValueError):
@@ -68,41 +71,35 @@ class UnsupportedStep(ValueError):
 def lane_step_source(step: ca.Function, name: str = "wb_lane_step") -> str:
     """C of ``name(in_0, ..., out_0, ...)``: ``step`` on K lanes, each argument ``double (*)[K]``
     (row = nonzero, column = lane).  One ``#pragma omp simd`` loop whose body is the step's
-    algorithm, one statement per instruction on per-lane temporaries.
+    algorithm, one statement per instruction, in the order of :func:`call_rounds`.
 
     >>> import casadi as ca
     >>> x = ca.SX.sym("x")
     >>> "exp" in lane_step_source(ca.Function("f", [x], [ca.exp(x) * 2]))
     True
     """
-    n_in, n_out = step.n_in(), step.n_out()
-    lines, temps = [], set()
-    for k in range(step.n_instructions()):
-        op = step.instruction_id(k)
-        ins, outs = step.instruction_input(k), step.instruction_output(k)
+    lines = []
+    for ins in call_rounds(instructions(step), CALL_OPS):
+        op, k, a = ins.op, ins.k, [f"v{j}" for j in ins.operands]
         if op == ca.OP_INPUT:
-            temps.add(outs[0])
-            lines.append(f"a{outs[0]}=i{ins[0]}[{ins[1]}][l];")
+            i, nz = step.instruction_input(k)
+            lines.append(f"const double v{k}=i{i}[{nz}][l];")
         elif op == ca.OP_OUTPUT:
-            lines.append(f"o{outs[0]}[{outs[1]}][l]=a{ins[0]};")
+            o, nz = step.instruction_output(k)
+            lines.append(f"o{o}[{nz}][l]={a[0]};")
         elif op == ca.OP_CONST:
-            temps.add(outs[0])
-            lines.append(f"a{outs[0]}={_c(step.instruction_constant(k))};")
+            lines.append(f"const double v{k}={_c(step.instruction_constant(k))};")
         elif op in _UNARY:
-            temps.add(outs[0])
-            lines.append(f"a{outs[0]}={_UNARY[op].format(a=f'a{ins[0]}')};")
+            lines.append(f"const double v{k}={_UNARY[op].format(a=a[0])};")
         elif op in _BINARY:
-            temps.add(outs[0])
-            lines.append(f"a{outs[0]}={_BINARY[op].format(a=f'a{ins[0]}', b=f'a{ins[1]}')};")
+            lines.append(f"const double v{k}={_BINARY[op].format(a=a[0], b=a[1])};")
         else:
             raise UnsupportedStep(f"operation {op} of {step.name()} has no lane form")
-    args = [f"const double (*restrict i{i})[WB_K]" for i in range(n_in)]
-    args += [f"double (*restrict o{i})[WB_K]" for i in range(n_out)]
-    decl = ", ".join(f"a{t}" for t in sorted(temps)) or "unused_"
+    args = [f"const double (*restrict i{i})[WB_K]" for i in range(step.n_in())]
+    args += [f"double (*restrict o{i})[WB_K]" for i in range(step.n_out())]
     body = "\n    ".join(lines)
     return (
-        f"static void {name}({', '.join(args)}) {{\n  int l;\n  #pragma omp simd\n"
-        f"  for (l = 0; l < WB_K; ++l) {{\n    double {decl};\n    {body}\n  }}\n}}\n"
+        f"static void {name}({', '.join(args)}) {{\n  int l;\n  #pragma omp simd\n  for (l = 0; l < WB_K; ++l) {{\n    {body}\n  }}\n}}\n"
     )
 
 
