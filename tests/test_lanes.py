@@ -144,7 +144,8 @@ def test_per_step_inputs_over_lanes_agree_with_the_scalar_kernel():
     a batch that is not a multiple of the lane count, diverging lanes among them, against the scalar kernel."""
     exp = build_experiment(parse_study(tomllib.loads(FLIGHT_SHORT + DIVERGING_FLIGHT)), montecarlo=True)
     assert exp.model.nv > 0
-    seeds = run_seeds(4, L.LaneConfig.from_env().lanes + 3)
+    # not a multiple of the lane count, and at least 7: the first 5 runs of seed 4 all diverge (K = 2, NEON)
+    seeds = run_seeds(4, max(L.LaneConfig.from_env().lanes + 3, 7))
     d = run_draws(exp, seeds)
     k = exp.model.scenario.w_names.index("rand1")
     assert 0 < (d.W[k] > 0.5).sum() < seeds.size
