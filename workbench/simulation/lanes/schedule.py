@@ -61,14 +61,14 @@ def call_rounds(algorithm: list[Instruction], calls: frozenset[int]) -> list[Ins
     >>> [i.k for i in call_rounds(instructions(f), frozenset({ca.OP_SIN, ca.OP_COS, ca.OP_EXP}))]  # sin and cos side by side, then exp
     [0, 2, 1, 6, 3, 7, 4, 5]
     """
-    depth: list[int] = []
+    depth: dict[int, int] = {}  # by instruction k
     for ins in algorithm:
         d = max((depth[j] for j in ins.operands), default=0)
-        depth.append(d + 1 if ins.op in calls else d)
+        depth[ins.k] = d + 1 if ins.op in calls else d
     # a call of depth d runs in round d - 1, after that round's arithmetic
-    rounds = [depth[i] - 1 if ins.op in calls else depth[i] for i, ins in enumerate(algorithm)]
+    rounds = [depth[ins.k] - 1 if ins.op in calls else depth[ins.k] for ins in algorithm]
     order: list[Instruction] = []
     for r in range(max(rounds, default=-1) + 1):
-        order += [ins for i, ins in enumerate(algorithm) if rounds[i] == r and ins.op not in calls]
-        order += [ins for i, ins in enumerate(algorithm) if rounds[i] == r and ins.op in calls]
+        order += [ins for ins, at in zip(algorithm, rounds) if at == r and ins.op not in calls]
+        order += [ins for ins, at in zip(algorithm, rounds) if at == r and ins.op in calls]
     return order
