@@ -262,12 +262,16 @@ def format_table(res: dict) -> str:
     if "lanes" in res:
         ln, n = res["lanes"], res["lanes"]["threads"]
         where = f"{ln['isa']}, {ln['cpu_model']}"
+        # the vector library's name only if it had functions for this ISA (glibc before 2.38 has none for NEON)
+        math = ln["vector_math"]
+        if not ln["vector_functions"] and math != "scalar":
+            math = f"scalar libm per lane (no {math} functions)"
         if "skipped" in ln:
             rows.append(("SIMD lanes", "none", f"{ln['skipped']} ({where})"))
         else:
             rows.append(
                 (
-                    f"SIMD lanes: {ln['isa']}, K = {ln['lanes']}, {ln['vector_math']} ({' '.join(ln['isa_flags']) or 'default flags'})",
+                    f"SIMD lanes: {ln['isa']}, K = {ln['lanes']}, {math} ({' '.join(ln['isa_flags']) or 'default flags'})",
                     f"{ln['lanes_threads1_runs_per_s']:.1f} / {ln[f'lanes_threads{n}_runs_per_s']:.1f}",
                     f"runs/s on 1 / {n} threads; scalar kernel in the same run {ln['scalar_threads1_runs_per_s']:.1f} / "
                     f"{ln[f'scalar_threads{n}_runs_per_s']:.1f}: x{ln['speedup_threads1']:.2f} / "

@@ -254,6 +254,8 @@ def test_the_documented_benchmark_command_in_quick_mode(tmp_path):
     assert ln["vector_math"] == L.DEFAULT_VECTOR_MATH
     if HOST.lanes >= 2:
         assert ln["speedup_threads1"] > 0 and f"SIMD lanes: {HOST.isa.name}, K = {HOST.lanes}" in out.stdout
+        # the row names the vector library only if it has functions for this ISA (none for NEON before glibc 2.38)
+        assert ("scalar libm per lane" in out.stdout) == (not ln["vector_functions"])
     else:
         assert "skipped" in ln and "batches use the scalar kernel" in out.stdout
     assert f"vector ISA {HOST.isa.name}" in out.stdout
